@@ -1,0 +1,94 @@
+"""The ``lawine`` command line.
+
+::
+
+    lawine run scenes/freefall.toml --duration 2 --out run.npz   # headless run, results to .npz
+    lawine validate scenes/*.toml                                 # report every problem in scene files
+    lawine systems                                                # every loadable system, its stage and purpose
+    lawine play [scene]                                           # open a scene in a window
+    lawine bench {accuracy,scaling,stress,render,all}             # benchmarks
+
+Errors in user input print one line per problem (``lawine: error: ...``) and
+exit with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+
+from engine.errors import LawineError
+
+__all__ = ["main"]
+
+#: Subcommands implemented in other modules: name -> (module, help). Each module has
+#: ``configure(parser)`` to add its arguments and ``main(args) -> int`` to run.
+EXTERNAL_COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("engine.runner", "run a scene headless and write the results"),
+    "validate": ("engine.validate", "check scene files and report every problem"),
+    "systems": ("engine.list_systems", "list every system lawine can load"),
+    "play": ("engine.player", "play a scene in a window (or render it headless)"),
+    "bench": ("benchmarks.cli", "benchmarks: accuracy, scaling, stress, render"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, status 2, like every other input error
+        self.print_usage(sys.stderr)
+        raise SystemExit(_fail(f"{self.prog}: {message}"))
+
+
+def _fail(message: str) -> int:
+    for line in message.splitlines() or [message]:
+        print(f"lawine: error: {line}", file=sys.stderr)
+    return 2
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Callable[[argparse.Namespace], int]]]:
+    parser = _Parser(prog="lawine", description="Snow-avalanche particle simulation.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    runners: dict[str, Callable[[argparse.Namespace], int]] = {}
+    for name, (module_name, help_text) in EXTERNAL_COMMANDS.items():
+        module = _import_command(module_name)
+        doc = (module.__doc__ or help_text) if module else help_text
+        p = sub.add_parser(
+            name, help=help_text, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+        )
+        if module is None:
+            runners[name] = lambda args, m=module_name: _fail(f"command unavailable: {m} is not installed")
+            continue
+        module.configure(p)
+        runners[name] = module.main
+    return parser, runners
+
+
+def _import_command(module_name: str):
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as err:
+        if err.name and module_name.startswith(err.name):
+            return None
+        raise
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser, runners = build_parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return 2
+    try:
+        return int(runners[args.command](args) or 0)
+    except LawineError as err:
+        return _fail(str(err))
+    except KeyboardInterrupt:
+        print("lawine: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

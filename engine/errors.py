@@ -1,0 +1,49 @@
+"""Errors a user can fix, and how they are reported.
+
+Every mistake in user input (a scene file, a resource, a command-line flag)
+becomes a :class:`LawineError`. The command line prints each of its lines as
+``lawine: error: <line>`` and exits with status 2, with no traceback.
+
+A :class:`SceneError` carries every :class:`Problem` found in a scene file, so
+``lawine validate`` can report them all at once instead of one per run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["LawineError", "NonFiniteStateError", "Problem", "SceneError"]
+
+
+class LawineError(Exception):
+    """A user-fixable error. ``str(err)`` is one line per problem, no traceback needed."""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with an input: where (file and key path) and what."""
+
+    file: str
+    key: str
+    message: str
+
+    def __str__(self) -> str:
+        where = f"{self.file}: {self.key}" if self.key else self.file
+        return f"{where}: {self.message}"
+
+
+class SceneError(LawineError):
+    """One or more problems in a scene file (all of them, not just the first)."""
+
+    def __init__(self, problems: list[Problem]) -> None:
+        self.problems = list(problems)
+        super().__init__("\n".join(str(p) for p in self.problems))
+
+    @classmethod
+    def single(cls, file: str | Path, key: str, message: str) -> SceneError:
+        return cls([Problem(str(file), key, message)])
+
+
+class NonFiniteStateError(LawineError):
+    """The simulation produced NaN or inf: which system, which step, how many particles."""

@@ -1,0 +1,300 @@
+"""A running scene: one esper world, its schedule, its clock and its resources.
+
+::
+
+    from engine import Scene
+
+    scene = Scene.load("scenes/freefall.toml")
+    scene.step(100)              # 100 fixed steps of scene.dt (each with its substeps)
+    state = scene.snapshot()     # dict of numpy arrays: position, velocity, radius, mass, id, ...
+    scene.close()                # or use it as a context manager
+
+A scene owns its own esper world (named ``lawine-<n>``); every call that runs
+systems switches to it first, so several scenes can live side by side (tests
+do this). Particle data lives in :class:`~components.ParticleBlock` components;
+systems run over them in the order the :class:`~engine.schedule.Schedule`
+decided.
+
+Shared state that is not a component (the broadphase's pair list, a terrain
+lookup, the renderer's window) goes into :attr:`Scene.resources`, a plain dict
+keyed by name.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import esper
+import numpy as np
+
+from components.particles import IdCounter, Mass, ParticleBlock, Velocity
+from engine.clock import FixedClock
+from engine.entities import EntityBuild, build_order, entity_tables
+from engine.errors import Problem, SceneError
+from engine.schedule import Schedule, ScheduleError, SystemEntry
+from engine.scenefile import SceneSpec, parse_scene, read_scene
+from engine.schema import Context
+
+__all__ = ["DEFAULT_GRAVITY", "Scene"]
+
+#: m/s^2, y up
+DEFAULT_GRAVITY = np.array([0.0, -9.81, 0.0])
+
+_world_numbers = itertools.count(1)
+
+
+class Scene:
+    """A scene built from a :class:`~engine.scenefile.SceneSpec`; see the module docstring."""
+
+    def __init__(self, spec: SceneSpec) -> None:
+        self.spec = spec
+        self.world = f"lawine-{next(_world_numbers)}"
+        self._problems: list[Problem] = []
+        self._closed = False
+        self._build()
+
+    # -- construction -----------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str | Path) -> Scene:
+        """Read, validate and build a scene file. Raises SceneError listing every problem."""
+        return cls(read_scene(path))
+
+    @classmethod
+    def from_toml(cls, text: str, path: str | Path = "<scene>") -> Scene:
+        """Build a scene from TOML text (``path`` is used in messages and for relative resources)."""
+        return cls(parse_scene(text, path))
+
+    def _build(self) -> None:
+        s = self.spec.settings
+        self.name: str = s["name"]
+        self.seed: int = s["seed"]
+        self.dt: float = s["dt"]
+        self.substeps: int = s["substeps"]
+        self.duration: float = s["duration"]
+        self.threads: int = s["threads"]
+        self.gravity: np.ndarray = DEFAULT_GRAVITY.copy() if s["gravity"] is None else np.array(s["gravity"])
+        self.sections = self.spec.sections
+        self.rng = np.random.default_rng(self.seed)
+        self.ids = IdCounter()
+        self.time = 0.0          # simulated seconds since the start
+        self.steps = 0           # fixed steps taken
+        self.resources: dict[str, Any] = {}
+        #: copy positions into prev_position at each step start (the renderer interpolates with it)
+        self.keep_previous = False
+        self.entities: dict[str, int] = {}
+        self.clock = FixedClock(self.dt)
+        self._problems = []
+        if self.threads > 1:
+            from engine.jit import set_threads
+
+            set_threads(self.threads)
+
+        esper.switch_world(self.world)
+        esper.clear_database()
+        ctx = Context(self.spec.file, base_dir=self.spec.path.parent)
+        tables = entity_tables()
+        for entity in self.spec.entities:
+            build = EntityBuild(entity.name, entity.tables)
+            for table_name in build_order(list(entity.tables)):
+                key = f"entities[{entity.index}].{table_name}"
+                tables[table_name].build(entity.tables[table_name], ctx, key, self, build)
+            if build.components:
+                self.entities[entity.name] = esper.create_entity(*build.components)
+        self._problems.extend(ctx.problems)
+
+        entries = []
+        for sys_spec in self.spec.systems:
+            system = sys_spec.cls(self, **sys_spec.params)
+            system.instance_name = sys_spec.name
+            entries.append(
+                SystemEntry(
+                    system=system,
+                    name=sys_spec.name,
+                    stage=sys_spec.cls.stage,
+                    sets=tuple(sys_spec.cls.sets),
+                    enabled=sys_spec.enabled,
+                    after=tuple(sys_spec.cls.after) + tuple(sys_spec.after),
+                    before=tuple(sys_spec.cls.before) + tuple(sys_spec.before),
+                    strict=set(sys_spec.after) | set(sys_spec.before),
+                )
+            )
+        try:
+            self.schedule = Schedule(entries)
+        except ScheduleError as err:
+            self._problems.append(Problem(self.spec.file, "systems", str(err)))
+            self._raise_problems()
+        #: key name (pyglet's, e.g. "W", "F9") -> system or set name, from the scene's ``key`` settings
+        self.key_bindings: dict[str, str] = {sp.key: sp.name for sp in self.spec.systems if sp.key}
+        for entry in self.schedule.entries:
+            entry.system.setup()
+        self._raise_problems()
+
+    def report_problem(self, key: str, message: str) -> None:
+        """Record a problem found while building (systems call this from ``setup``)."""
+        self._problems.append(Problem(self.spec.file, key, message))
+
+    def _raise_problems(self) -> None:
+        if self._problems:
+            problems, self._problems = self._problems, []
+            self._drop_world()
+            raise SceneError(problems)
+
+    def reset(self) -> None:
+        """Rebuild the scene from its spec: time 0, initial state; systems keep their on/off switches."""
+        switches = {e.name: e.enabled for e in self.schedule.entries}
+        sets = dict(self.schedule.set_enabled_flags)
+        keep_previous = self.keep_previous
+        for entry in self.schedule.entries:
+            entry.system.reset()
+        self._build()
+        self.keep_previous = keep_previous
+        for name, on in switches.items():
+            self.schedule.by_name[name].enabled = on
+        self.schedule.set_enabled_flags.update(sets)
+
+    # -- running ----------------------------------------------------------------------------
+    def activate(self) -> None:
+        """Make this scene's esper world the current one."""
+        if esper.current_world != self.world:
+            esper.switch_world(self.world)
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` fixed steps of ``dt`` seconds, each running the fixed stages ``substeps`` times."""
+        self.activate()
+        h = self.dt / self.substeps
+        for _ in range(n):
+            if self.keep_previous:
+                for block in self.blocks():
+                    block.prev_position[: block.count] = block.position[: block.count]
+            self.schedule.begin_step()
+            for _ in range(self.substeps):
+                self.schedule.run_fixed(h)
+                self.time += h
+            self.steps += 1
+
+    def frame(self, elapsed: float) -> int:
+        """One drawn frame: pay out the clock's fixed steps for ``elapsed`` wall seconds, then run frame stages."""
+        steps = self.clock.advance(elapsed)
+        if steps:
+            self.step(steps)
+        self.render(elapsed)
+        return steps
+
+    def render(self, elapsed: float = 0.0) -> None:
+        """Run the frame stages (interpolate, shadow, render, overlay, hud) once."""
+        self.activate()
+        self.schedule.run_frame(elapsed)
+
+    # -- queries ----------------------------------------------------------------------------
+    def blocks(self) -> list[ParticleBlock]:
+        """Every particle block in the scene, in entity order."""
+        self.activate()
+        return [block for _, block in esper.get_component(ParticleBlock)]
+
+    def components(self, *types: type) -> list[tuple[int, tuple[Any, ...]]]:
+        """esper's ``get_components`` in this scene's world."""
+        self.activate()
+        return esper.get_components(*types)
+
+    def entity(self, name: str) -> int:
+        return self.entities[name]
+
+    def component(self, name: str, component_type: type) -> Any:
+        """The component of ``component_type`` on the entity named ``name``."""
+        self.activate()
+        return esper.component_for_entity(self.entities[name], component_type)
+
+    @property
+    def particle_count(self) -> int:
+        return sum(b.count for b in self.blocks())
+
+    def _live(self, column: str) -> np.ndarray:
+        parts = [b.live(column) for b in self.blocks()]
+        if not parts:
+            from components.particles import COLUMNS
+
+            col = COLUMNS[column]
+            return np.zeros((0, *col.shape), dtype=col.dtype)
+        return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """The state as numpy arrays (copies), concatenated over blocks in entity order.
+
+        Keys: ``position`` (n, 3) m, ``velocity`` (n, 3) m/s, ``radius`` (n,) m,
+        ``mass`` (n,) kg, ``id`` (n,), ``asleep`` (n,), ``block`` (n,) block index,
+        ``t`` (s) and ``step`` (0-d arrays).
+        """
+        blocks = self.blocks()
+        out = {c: self._live(c) for c in ("position", "velocity", "radius", "mass", "id", "asleep")}
+        out["block"] = np.concatenate([np.full(b.count, i, dtype=np.int32) for i, b in enumerate(blocks)]) if blocks else np.zeros(0, np.int32)
+        out["t"] = np.asarray(self.time)
+        out["step"] = np.asarray(self.steps)
+        return out
+
+    def energy(self) -> tuple[float, float]:
+        """(kinetic, potential) energy in J of every particle with finite mass.
+
+        K = sum 1/2 m |v|^2;  U = -sum m (g . x), zero at the origin.
+        """
+        kinetic = potential = 0.0
+        for _, (vel, mass) in self.components(Velocity, Mass):
+            m = mass.mass
+            finite = np.isfinite(m)
+            if not finite.all():
+                m = np.where(finite, m, 0.0)
+            v = vel.linear
+            kinetic += 0.5 * float(np.einsum("i,ij,ij->", m, v, v))
+            potential -= float(m @ (vel.block.position[: vel.block.count] @ self.gravity))
+        return kinetic, potential
+
+    def momentum(self) -> np.ndarray:
+        """Total linear momentum sum m v, kg m/s (finite masses only)."""
+        total = np.zeros(3)
+        for _, (vel, mass) in self.components(Velocity, Mass):
+            m = np.where(np.isfinite(mass.mass), mass.mass, 0.0)
+            total += m @ vel.linear
+        return total
+
+    def state_hash(self) -> str:
+        """SHA-256 of the exact bytes of the state: equal hashes mean bit-identical runs."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for block in self.blocks():
+            for column in ("position", "velocity", "id", "mass", "radius"):
+                h.update(np.ascontiguousarray(block.live(column)).tobytes())
+        h.update(np.float64(self.time).tobytes())
+        return h.hexdigest()
+
+    def systems(self) -> Iterator[SystemEntry]:
+        return iter(self.schedule.entries)
+
+    # -- teardown ---------------------------------------------------------------------------
+    def _drop_world(self) -> None:
+        if esper.current_world == self.world:
+            esper.switch_world("default")
+        if self.world in esper.list_worlds():
+            esper.delete_world(self.world)
+
+    def close(self) -> None:
+        """Delete the scene's esper world. The scene cannot run afterwards."""
+        if not self._closed:
+            self._closed = True
+            for entry in getattr(self, "schedule", Schedule([])).entries:
+                close = getattr(entry.system, "close", None)
+                if callable(close):
+                    close()
+            self._drop_world()
+
+    def __enter__(self) -> Scene:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Scene({self.name!r}, t={self.time:.4g} s, particles={self.particle_count})"
+

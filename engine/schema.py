@@ -1,0 +1,369 @@
+"""Declarative validation of TOML tables, collecting every problem.
+
+A *schema* is a ``dict[str, Field]``. :func:`parse_table` checks a TOML table
+against it and returns the converted values; what is wrong goes into the
+:class:`Context` as a :class:`~engine.errors.Problem` naming the file, the key
+path (``systems.drag.linear``) and what was expected versus found. Parsing never
+stops at the first problem, so a user sees everything at once.
+
+Kinds convert and check a single value:
+
+>>> ctx = Context("x.toml")
+>>> parse_table({"dt": 0.01}, {"dt": Field(Float(gt=0.0), doc="s")}, ctx, "scene")
+{'dt': 0.01}
+>>> parse_table({"dt": -1}, {"dt": Field(Float(gt=0.0))}, ctx, "scene"); print(ctx.problems[0])
+{}
+x.toml: scene.dt: expected a number > 0, found -1
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from engine.errors import Problem, SceneError
+
+__all__ = [
+    "INVALID",
+    "REQUIRED",
+    "Array",
+    "Bool",
+    "Choice",
+    "Context",
+    "Field",
+    "Float",
+    "Int",
+    "Kind",
+    "PerParticle",
+    "Str",
+    "StrList",
+    "Table",
+    "Vec",
+    "describe",
+    "parse_table",
+]
+
+
+class _Sentinel:
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __repr__(self) -> str:
+        return self.name
+
+
+#: Returned by a kind when the value is wrong (the problem is already recorded).
+INVALID: Any = _Sentinel("INVALID")
+#: Default of a field that must be given.
+REQUIRED: Any = _Sentinel("REQUIRED")
+
+
+@dataclass
+class Context:
+    """Where we are parsing (the file, for messages and relative paths) and what went wrong."""
+
+    file: str
+    base_dir: Path = field(default_factory=Path.cwd)
+    problems: list[Problem] = field(default_factory=list)
+
+    def problem(self, key: str, message: str) -> Any:
+        self.problems.append(Problem(self.file, key, message))
+        return INVALID
+
+    def expected(self, key: str, expected: str, found: Any) -> Any:
+        return self.problem(key, f"expected {expected}, found {_show(found)}")
+
+    def raise_if_any(self) -> None:
+        if self.problems:
+            raise SceneError(self.problems)
+
+    def resolve_path(self, raw: str) -> Path:
+        """A resource path: absolute, or relative to the scene file's folder, else to lawine's data root."""
+        from engine.data import data_root
+
+        p = Path(raw).expanduser()
+        if p.is_absolute():
+            return p
+        here = self.base_dir / p
+        if here.exists():
+            return here
+        shipped = data_root() / p
+        return shipped if shipped.exists() else here
+
+
+def _show(value: Any) -> str:
+    text = repr(value) if isinstance(value, str) else str(value)
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    if isinstance(value, dict):
+        text = "a table"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+class Kind:
+    """Converts one TOML value, recording a problem and returning INVALID when wrong."""
+
+    expects: str = "a value"
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class Float(Kind):
+    """A finite real number with optional bounds (``ge``/``gt``/``le``/``lt``)."""
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    allow_inf: bool = False
+
+    @property
+    def expects(self) -> str:  # type: ignore[override]
+        parts = []
+        for op, bound in ((">=", self.ge), (">", self.gt), ("<=", self.le), ("<", self.lt)):
+            if bound is not None:
+                parts.append(f"{op} {bound:g}")
+        return "a number" + (" " + " and ".join(parts) if parts else "")
+
+    def check(self, x: float) -> bool:
+        if math.isnan(x) or (math.isinf(x) and not self.allow_inf):
+            return False
+        return not (
+            (self.ge is not None and x < self.ge)
+            or (self.gt is not None and x <= self.gt)
+            or (self.le is not None and x > self.le)
+            or (self.lt is not None and x >= self.lt)
+        )
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if not _is_number(value):
+            return ctx.expected(key, self.expects, value)
+        x = float(value)
+        if not self.check(x):
+            return ctx.expected(key, self.expects, value)
+        return x
+
+
+@dataclass(frozen=True)
+class Int(Kind):
+    """An integer with optional inclusive bounds."""
+
+    ge: int | None = None
+    le: int | None = None
+
+    @property
+    def expects(self) -> str:  # type: ignore[override]
+        parts = [f">= {self.ge}"] if self.ge is not None else []
+        parts += [f"<= {self.le}"] if self.le is not None else []
+        return "an integer" + (" " + " and ".join(parts) if parts else "")
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if not isinstance(value, int) or isinstance(value, bool):
+            return ctx.expected(key, self.expects, value)
+        if (self.ge is not None and value < self.ge) or (self.le is not None and value > self.le):
+            return ctx.expected(key, self.expects, value)
+        return value
+
+
+@dataclass(frozen=True)
+class Bool(Kind):
+    expects: str = "true or false"
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if not isinstance(value, bool):
+            return ctx.expected(key, self.expects, value)
+        return value
+
+
+@dataclass(frozen=True)
+class Str(Kind):
+    expects: str = "a string"
+    nonempty: bool = True
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if not isinstance(value, str) or (self.nonempty and not value):
+            return ctx.expected(key, "a non-empty string" if self.nonempty else "a string", value)
+        return value
+
+
+@dataclass(frozen=True)
+class Choice(Kind):
+    """One of a fixed set of strings."""
+
+    choices: tuple[str, ...] = ()
+
+    @property
+    def expects(self) -> str:  # type: ignore[override]
+        return "one of " + ", ".join(repr(c) for c in self.choices)
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if value not in self.choices:
+            return ctx.expected(key, self.expects, value)
+        return value
+
+
+@dataclass(frozen=True)
+class StrList(Kind):
+    expects: str = "a list of strings"
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if isinstance(value, str):
+            return (value,)
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            return ctx.expected(key, self.expects, value)
+        return tuple(value)
+
+
+@dataclass(frozen=True)
+class Vec(Kind):
+    """A fixed-length list of finite numbers, returned as a float64 array."""
+
+    length: int = 3
+    element: Float = Float()
+
+    @property
+    def expects(self) -> str:  # type: ignore[override]
+        what = self.element.expects.replace("a number", "numbers", 1)
+        return f"a list of {self.length} {what}"
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if (
+            not isinstance(value, list)
+            or len(value) != self.length
+            or not all(_is_number(v) and self.element.check(float(v)) for v in value)
+        ):
+            return ctx.expected(key, self.expects, value)
+        return np.asarray(value, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class Array(Kind):
+    """A list of rows of ``width`` finite numbers (e.g. positions), returned as an (n, width) array."""
+
+    width: int = 3
+    element: Float = Float()
+    max_rows: int = 10_000_000
+
+    @property
+    def expects(self) -> str:  # type: ignore[override]
+        return f"a list of [x, y, z] rows of {self.width} finite numbers"
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if not isinstance(value, list) or not value or len(value) > self.max_rows:
+            return ctx.expected(key, self.expects, value)
+        for i, row in enumerate(value):
+            if (
+                not isinstance(row, list)
+                or len(row) != self.width
+                or not all(_is_number(v) and self.element.check(float(v)) for v in row)
+            ):
+                return ctx.expected(f"{key}[{i}]", f"a row of {self.width} finite numbers", row)
+        return np.asarray(value, dtype=np.float64).reshape(-1, self.width)
+
+
+@dataclass(frozen=True)
+class PerParticle(Kind):
+    """A scalar for all particles, or a list with one value per particle: an array either way (0-d or 1-d)."""
+
+    element: Float = Float()
+
+    @property
+    def expects(self) -> str:  # type: ignore[override]
+        return f"{self.element.expects} or a list of them"
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if isinstance(value, list):
+            if not value or not all(_is_number(v) and self.element.check(float(v)) for v in value):
+                return ctx.expected(key, self.expects, value)
+            return np.asarray(value, dtype=np.float64)
+        x = self.element.convert(value, ctx, key)
+        return x if x is INVALID else np.asarray(x, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class Table(Kind):
+    """A nested table checked against its own schema."""
+
+    schema: Mapping[str, Field] = field(default_factory=dict)
+    expects: str = "a table"
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        if not isinstance(value, dict):
+            return ctx.expected(key, self.expects, value)
+        before = len(ctx.problems)
+        parsed = parse_table(value, self.schema, ctx, key)
+        return parsed if len(ctx.problems) == before else INVALID
+
+
+@dataclass(frozen=True)
+class Custom(Kind):
+    """A kind defined by a function ``(value, ctx, key) -> value or INVALID``."""
+
+    func: Callable[[Any, Context, str], Any] = lambda v, c, k: v
+    expects: str = "a value"
+
+    def convert(self, value: Any, ctx: Context, key: str) -> Any:
+        return self.func(value, ctx, key)
+
+
+@dataclass(frozen=True)
+class Field:
+    """One key of a table: its kind, default (``REQUIRED`` if it must be given), doc and unit."""
+
+    kind: Kind
+    default: Any = REQUIRED
+    doc: str = ""
+    unit: str = ""
+
+
+def join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
+
+
+def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Context, prefix: str) -> dict[str, Any]:
+    """Check ``table`` against ``schema``; return the valid values, defaults filled in.
+
+    Unknown keys, missing required keys and wrong values are recorded in ``ctx``;
+    keys whose value is wrong are left out of the result.
+    """
+    out: dict[str, Any] = {}
+    for key in table:
+        if key not in schema:
+            known = ", ".join(sorted(schema)) or "none"
+            ctx.problem(join(prefix, key), f"unknown key (known keys: {known})")
+    for key, spec in schema.items():
+        path = join(prefix, key)
+        if key in table:
+            value = spec.kind.convert(table[key], ctx, path)
+            if value is not INVALID:
+                out[key] = value
+        elif spec.default is REQUIRED:
+            ctx.problem(path, f"missing (expected {spec.kind.expects})")
+        else:
+            out[key] = spec.default
+    return out
+
+
+def describe(schema: Mapping[str, Field]) -> list[tuple[str, str, str, str]]:
+    """Rows of (key, expected, default, doc) for documentation and ``lawine systems --verbose``."""
+    rows = []
+    for key, spec in schema.items():
+        default = "required" if spec.default is REQUIRED else _show(spec.default)
+        doc = spec.doc + (f" [{spec.unit}]" if spec.unit else "")
+        rows.append((key, spec.kind.expects, default, doc))
+    return rows
+
+
+def as_sequence(value: Any) -> Sequence[Any]:
+    return value if isinstance(value, (list, tuple)) else [value]

@@ -1,0 +1,8 @@
+"""Top-level scene tables besides ``[scene]``, ``[systems]`` and ``[[entities]]``.
+
+Each module listed here registers its table with
+:func:`engine.scenefile.register_section` when imported. Keep these modules
+light: they are imported whenever a scene is read, headless runs included.
+"""
+
+from __future__ import annotations

@@ -1,0 +1,129 @@
+"""The system base class: what every built-in and plugin system derives from.
+
+A system is an esper :class:`~esper.Processor` with a little metadata that the
+:class:`~engine.schedule.Schedule` reads:
+
+``name``
+    The name scenes use (``[systems.drag]``) and the entry-point name.
+``stage``
+    Which stage it runs in: fixed-step stages ``spawn, forces, integrate,
+    collide, post`` (run every substep, ``dt`` = the substep in seconds) or frame
+    stages ``interpolate, shadow, render, overlay, hud`` (run once per drawn frame).
+``query``
+    The component types it needs. It runs only when some entity has all of
+    them and :meth:`System.has_work` agrees (by default: a matched particle
+    block has live particles). An empty query means "always has work".
+``after`` / ``before``
+    Names of systems (or sets) it must run after / before inside its stage.
+    Class-level constraints are soft: a name absent from the scene is ignored.
+``sets``
+    Named sets it belongs to (``debug``); a set can be switched off as a whole.
+``params``
+    Its parameters as a schema (``dict[str, Field]``). The scene table is
+    validated against it and the values arrive as keyword arguments.
+
+Example plugin::
+
+    from engine import System, Field, Float
+    from components import Velocity
+
+    class Wind(System):
+        '''Constant wind pushing particles sideways.'''
+        name = "wind"
+        stage = "forces"
+        query = (Velocity,)
+        params = {"speed": Field(Float(), default=5.0, unit="m/s")}
+
+        def process(self, dt):
+            for _, (vel,) in self.matches():
+                vel.linear[:, 0] += 0.1 * (self.speed - vel.linear[:, 0]) * dt
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import esper
+
+from engine.schema import Field
+
+if TYPE_CHECKING:
+    from engine.scene import Scene
+
+__all__ = ["FIXED_STAGES", "FRAME_STAGES", "STAGES", "System", "is_system_class"]
+
+#: Stages run every fixed (sub)step, in this order.
+FIXED_STAGES: tuple[str, ...] = ("spawn", "forces", "integrate", "collide", "post")
+#: Stages run once per drawn frame, in this order.
+FRAME_STAGES: tuple[str, ...] = ("interpolate", "shadow", "render", "overlay", "hud")
+STAGES: tuple[str, ...] = FIXED_STAGES + FRAME_STAGES
+
+
+class System(esper.Processor):
+    """Base class of lawine systems. Subclasses set the class attributes and override :meth:`process`."""
+
+    name: ClassVar[str] = ""
+    stage: ClassVar[str] = "post"
+    query: ClassVar[tuple[type, ...]] = ()
+    after: ClassVar[tuple[str, ...]] = ()
+    before: ClassVar[tuple[str, ...]] = ()
+    sets: ClassVar[tuple[str, ...]] = ()
+    params: ClassVar[Mapping[str, Field]] = {}
+
+    def __init__(self, scene: Scene, **params: Any) -> None:
+        super().__init__()
+        self.scene = scene
+        #: instance name: the key of the scene's ``[systems.<name>]`` table
+        self.instance_name = type(self).name
+        for key, value in params.items():
+            setattr(self, key, value)
+
+    # -- hooks -------------------------------------------------------------------------------
+    def setup(self) -> None:
+        """Called once after every entity and system exists. Record problems with :meth:`problem`."""
+
+    def problem(self, key: str, message: str) -> None:
+        """Report a scene problem found in :meth:`setup` (e.g. dt too large for this system)."""
+        self.scene.report_problem(f"systems.{self.instance_name}.{key}" if key else f"systems.{self.instance_name}", message)
+
+    def matches(self) -> list[tuple[int, tuple[Any, ...]]]:
+        """The (entity, components) pairs of the query, from esper's cache."""
+        if not self.query:
+            return []
+        return esper.get_components(*self.query)
+
+    def has_work(self) -> bool:
+        """Run condition. Default: the query matches and a matched block has live particles."""
+        if not self.query:
+            return True
+        for _, comps in esper.get_components(*self.query):
+            block = getattr(comps[0], "block", None)
+            if block is None or block.count > 0:
+                return True
+        return False
+
+    def process(self, dt: float) -> None:  # type: ignore[override]
+        """Advance by ``dt`` seconds (a substep for fixed stages, the frame time for frame stages)."""
+        raise NotImplementedError(f"{type(self).__name__}.process")
+
+    def reset(self) -> None:
+        """Forget run-time caches (called when the scene is rebuilt)."""
+
+    # -- description ----------------------------------------------------------------------------
+    @classmethod
+    def description(cls) -> str:
+        doc = inspect.getdoc(cls) or ""
+        return doc.strip().splitlines()[0] if doc.strip() else "(no description)"
+
+
+def is_system_class(obj: object) -> bool:
+    """True for a concrete subclass of :class:`System` with a name and a valid stage."""
+    return (
+        inspect.isclass(obj)
+        and issubclass(obj, System)
+        and obj is not System
+        and isinstance(getattr(obj, "stage", None), str)
+        and obj.stage in STAGES
+    )

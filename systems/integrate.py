@@ -1,0 +1,101 @@
+"""Integration: from accumulated acceleration and drag to new velocities and positions.
+
+Over one substep of length h, force systems have accumulated a constant
+acceleration ``a`` (m/s^2) and a linear drag rate ``k = c/m`` (1/s) for each
+particle. The motion dv/dt = a - k v then has a closed form, so free flight is
+integrated *exactly* at any h (contacts are applied afterwards as velocity
+impulses and position corrections, which makes the whole step a semi-implicit
+Euler method in the sense of Macklin et al. 2019):
+
+    k = 0:   v' = v + a h
+             x' = x + v h + a h^2 / 2
+    k > 0:   v_inf = a / k                 (terminal velocity)
+             v' = v_inf + (v - v_inf) e^{-k h}
+             x' = x + v_inf h + (v - v_inf) (1 - e^{-k h}) / k
+
+``(1 - e^{-kh})/k`` is computed as ``-expm1(-kh)/k`` so it stays accurate
+when kh is tiny. Sleeping particles do not move.
+
+For the work-precision benchmarks two textbook schemes are selectable too:
+``symplectic-euler`` (v' = v + (a - k v) h, x' = x + v' h) and ``euler``
+(explicit: x' = x + v h, v' = v + (a - k v) h).
+
+After integrating, ``acceleration`` and ``drag_rate`` are cleared for the next substep.
+"""
+
+from __future__ import annotations
+
+import math
+
+from components.particles import Transform, Velocity
+from engine.jit import njit
+from engine.schema import Choice, Field
+from engine.system import System
+
+SCHEMES = ("exact", "symplectic-euler", "euler")
+
+
+@njit
+def integrate_exact(x, v, a, k, asleep, h):  # pragma: no cover - compiled
+    n = x.shape[0]
+    for i in range(n):
+        if asleep[i]:
+            a[i, 0] = a[i, 1] = a[i, 2] = 0.0
+            k[i] = 0.0
+            continue
+        ki = k[i]
+        if ki == 0.0:
+            for d in range(3):
+                x[i, d] += v[i, d] * h + 0.5 * a[i, d] * h * h
+                v[i, d] += a[i, d] * h
+        else:
+            decay = math.exp(-ki * h)
+            growth = -math.expm1(-ki * h) / ki  # (1 - e^{-kh}) / k, s
+            for d in range(3):
+                vinf = a[i, d] / ki
+                dv = v[i, d] - vinf
+                x[i, d] += vinf * h + dv * growth
+                v[i, d] = vinf + dv * decay
+        a[i, 0] = a[i, 1] = a[i, 2] = 0.0
+        k[i] = 0.0
+
+
+@njit
+def integrate_euler(x, v, a, k, asleep, h, symplectic):  # pragma: no cover - compiled
+    n = x.shape[0]
+    for i in range(n):
+        if not asleep[i]:
+            for d in range(3):
+                acc = a[i, d] - k[i] * v[i, d]
+                if symplectic:
+                    v[i, d] += acc * h
+                    x[i, d] += v[i, d] * h
+                else:
+                    x[i, d] += v[i, d] * h
+                    v[i, d] += acc * h
+        a[i, 0] = a[i, 1] = a[i, 2] = 0.0
+        k[i] = 0.0
+
+
+class Integrate(System):
+    """Advance velocities and positions; free flight (gravity, linear drag) exactly."""
+
+    name = "integrate"
+    stage = "integrate"
+    query = (Transform, Velocity)
+    params = {
+        "scheme": Field(Choice(SCHEMES), default="exact", doc="exact, symplectic-euler or euler"),
+    }
+
+    scheme: str
+
+    def process(self, dt: float) -> None:
+        for _, (_, vel) in self.matches():
+            b = vel.block
+            n = b.count
+            args = (b.position[:n], b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.asleep[:n], dt)
+            if self.scheme == "exact":
+                integrate_exact(*args)
+            else:
+                integrate_euler(*args, self.scheme == "symplectic-euler")
+
