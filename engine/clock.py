@@ -38,8 +38,19 @@ class FixedClock:
     """Turns wall-clock frame times into a count of fixed steps of ``dt`` seconds."""
 
     __slots__ = (
-        "dt", "max_frame_time", "max_steps", "time_source", "accumulator", "last_time",
-        "paused", "steps_paid", "steps_dropped", "time_dropped", "bad_frames", "sim_time", "wall_time",
+        "accumulator",
+        "bad_frames",
+        "dt",
+        "last_time",
+        "max_frame_time",
+        "max_steps",
+        "paused",
+        "sim_time",
+        "steps_dropped",
+        "steps_paid",
+        "time_dropped",
+        "time_source",
+        "wall_time",
     )
 
     def __init__(
@@ -94,13 +105,13 @@ class FixedClock:
             elapsed = self.max_frame_time
         self.accumulator += elapsed
         # A tiny tolerance so that 0.03 s at dt = 0.01 pays 3 steps despite float rounding.
-        steps = int(math.floor(self.accumulator / self.dt + 1e-9))
-        if steps > self.max_steps:
-            dropped = steps - self.max_steps
-            self.steps_dropped += dropped
-            self.time_dropped += dropped * self.dt
-            steps = self.max_steps
-        self.accumulator = max(0.0, self.accumulator - steps * self.dt)
+        due = math.floor(self.accumulator / self.dt + 1e-9)
+        self.accumulator = max(0.0, self.accumulator - due * self.dt)
+        steps = min(due, self.max_steps)
+        if due > steps:
+            # The debt beyond the cap is forgiven, not carried: carrying it is the spiral of death.
+            self.steps_dropped += due - steps
+            self.time_dropped += (due - steps) * self.dt
         self.steps_paid += steps
         self.sim_time += steps * self.dt
         return steps

@@ -38,10 +38,14 @@ DEFAULT_DENSITY = 400.0
 
 SCHEMA = {
     "position": Field(Array(3), doc="particle centres, one [x, y, z] row each", unit="m"),
-    "velocity": Field(Array(3), default=None, doc="initial velocities, one row each or a single row for all", unit="m/s"),
+    "velocity": Field(
+        Array(3), default=None, doc="initial velocities, one row each or a single row for all", unit="m/s"
+    ),
     "radius": Field(PerParticle(Float(gt=0.0, le=1e4)), default=0.1, doc="sphere radius", unit="m"),
     "mass": Field(PerParticle(Float(gt=0.0)), default=None, doc="mass (instead of density)", unit="kg"),
-    "density": Field(PerParticle(Float(gt=0.0)), default=None, doc=f"density (default {DEFAULT_DENSITY:g})", unit="kg/m^3"),
+    "density": Field(
+        PerParticle(Float(gt=0.0)), default=None, doc=f"density (default {DEFAULT_DENSITY:g})", unit="kg/m^3"
+    ),
     "restitution": Field(PerParticle(Float(ge=0.0, le=1.0)), default=0.5, doc="coefficient of restitution"),
     "friction": Field(PerParticle(Float(ge=0.0)), default=0.3, doc="Coulomb friction coefficient"),
     "collide": Field(Bool(), default=True, doc="give the block a Collider"),

@@ -34,8 +34,8 @@ from components.particles import IdCounter, Mass, ParticleBlock, Velocity
 from engine.clock import FixedClock
 from engine.entities import EntityBuild, build_order, entity_tables
 from engine.errors import Problem, SceneError
-from engine.schedule import Schedule, ScheduleError, SystemEntry
 from engine.scenefile import SceneSpec, parse_scene, read_scene
+from engine.schedule import Schedule, ScheduleError, SystemEntry
 from engine.schema import Context
 
 __all__ = ["DEFAULT_GRAVITY", "Scene"]
@@ -79,6 +79,7 @@ class Scene:
         self.sections = self.spec.sections
         self.rng = np.random.default_rng(self.seed)
         self.ids = IdCounter()
+        self._t0 = 0.0
         self.time = 0.0          # simulated seconds since the start
         self.steps = 0           # fixed steps taken
         self.resources: dict[str, Any] = {}
@@ -170,9 +171,10 @@ class Scene:
                 for block in self.blocks():
                     block.prev_position[: block.count] = block.position[: block.count]
             self.schedule.begin_step()
-            for _ in range(self.substeps):
+            for k in range(1, self.substeps + 1):
                 self.schedule.run_fixed(h)
-                self.time += h
+                # t = (steps + k/substeps) dt, computed afresh so rounding does not accumulate
+                self.time = self._t0 + (self.steps + k / self.substeps) * self.dt
             self.steps += 1
 
     def frame(self, elapsed: float) -> int:
@@ -229,7 +231,8 @@ class Scene:
         """
         blocks = self.blocks()
         out = {c: self._live(c) for c in ("position", "velocity", "radius", "mass", "id", "asleep")}
-        out["block"] = np.concatenate([np.full(b.count, i, dtype=np.int32) for i, b in enumerate(blocks)]) if blocks else np.zeros(0, np.int32)
+        block_index = [np.full(b.count, i, dtype=np.int32) for i, b in enumerate(blocks)]
+        out["block"] = np.concatenate(block_index) if blocks else np.zeros(0, np.int32)
         out["t"] = np.asarray(self.time)
         out["step"] = np.asarray(self.steps)
         return out

@@ -36,7 +36,7 @@ from engine.plugins import PluginError, load_system
 from engine.schema import Bool, Context, Field, Float, Int, Str, StrList, Vec, parse_table
 from engine.system import System
 
-__all__ = ["SCENE_SCHEMA", "SceneSpec", "SystemSpec", "EntitySpec", "read_scene", "parse_scene", "register_section"]
+__all__ = ["SCENE_SCHEMA", "EntitySpec", "SceneSpec", "SystemSpec", "parse_scene", "read_scene", "register_section"]
 
 #: Steps a single run may take at most (duration / dt); more is surely a mistake.
 MAX_STEPS = 100_000_000
@@ -227,7 +227,7 @@ def _parse_entities(items: Any, ctx: Context) -> list[EntitySpec]:
                 ctx.expected(tkey, "a table", body)
                 continue
             parsed[table_name] = parse_table(body, tables[table_name].schema, ctx, tkey)
-        if not parsed:
+        if not [k for k in item if k != "name"]:
             ctx.problem(key, f"entity {name!r} has no component tables (known: {', '.join(sorted(tables))})")
         out.append(EntitySpec(name=name, tables=parsed, index=i))
     return out

@@ -119,7 +119,7 @@ class Schedule:
         except graphlib.CycleError as err:
             cycle = err.args[1]
             raise ScheduleError(f"ordering cycle in stage {stage!r}: {' -> '.join(cycle)}") from None
-        # graphlib found no cycle; order by Kahn's algorithm, ties broken by listing order.
+        # graphlib found no cycle; order depth first, staying close to the listing order.
         return [self.by_name[n] for n in _stable_topological(list(graph), graph, position)]
 
     # -- switching --------------------------------------------------------------------------
@@ -193,22 +193,23 @@ class Schedule:
 
 
 def _stable_topological(names: list[str], graph: dict[str, set[str]], position: dict[str, int]) -> list[str]:
-    """Topological order of ``graph`` (node -> predecessors), ties broken by ``position``."""
-    import heapq
+    """Topological order of ``graph`` (node -> predecessors) that stays closest to the listing order.
 
-    remaining = {n: set(graph[n]) for n in names}
-    successors: dict[str, list[str]] = {n: [] for n in names}
-    for n, preds in graph.items():
-        for p in preds:
-            successors[p].append(n)
-    heap = [(position[n], n) for n in names if not remaining[n]]
-    heapq.heapify(heap)
-    out = []
-    while heap:
-        _, n = heapq.heappop(heap)
+    Depth first in listing order: before a system, place the predecessors it still lacks
+    (themselves in listing order). ``c before a`` in the listing ``a, b, c`` gives ``c, a, b``.
+    The graph is known to be acyclic (graphlib checked).
+    """
+    out: list[str] = []
+    placed: set[str] = set()
+
+    def place(n: str) -> None:
+        if n in placed:
+            return
+        placed.add(n)
+        for p in sorted(graph[n], key=position.__getitem__):
+            place(p)
         out.append(n)
-        for s in successors[n]:
-            remaining[s].discard(n)
-            if not remaining[s]:
-                heapq.heappush(heap, (position[s], s))
+
+    for n in sorted(names, key=position.__getitem__):
+        place(n)
     return out

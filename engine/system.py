@@ -86,7 +86,8 @@ class System(esper.Processor):
 
     def problem(self, key: str, message: str) -> None:
         """Report a scene problem found in :meth:`setup` (e.g. dt too large for this system)."""
-        self.scene.report_problem(f"systems.{self.instance_name}.{key}" if key else f"systems.{self.instance_name}", message)
+        where = f"systems.{self.instance_name}"
+        self.scene.report_problem(f"{where}.{key}" if key else where, message)
 
     def matches(self) -> list[tuple[int, tuple[Any, ...]]]:
         """The (entity, components) pairs of the query, from esper's cache."""

@@ -1,0 +1,130 @@
+"""``lawine run``: run a scene headless and write the results.
+
+::
+
+    lawine run scenes/freefall.toml --duration 2 --out run.npz
+
+runs the scene's fixed stages (no window, no frame stages) for ``--duration``
+seconds of simulated time (default: the scene's ``duration``) or ``--steps``
+steps, and writes the final state and time series to ``--out`` (see
+:mod:`engine.output` for the keys). Ctrl-C stops cleanly: what was computed is
+still written, marked ``interrupted``, and the exit status is 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from engine.errors import LawineError
+
+__all__ = ["RunResult", "configure", "main", "run_scene"]
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scene", type=Path, help="scene file (TOML)")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--duration", type=float, help="simulated seconds to run (default: the scene's duration)")
+    group.add_argument("--steps", type=int, help="fixed steps to run instead of a duration")
+    p.add_argument("--out", type=Path, help="write final state and time series here (.npz)")
+    p.add_argument("--record-every", type=int, default=0, metavar="N",
+                   help="record the time series every N steps (default: about 1000 samples per run)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+
+
+class RunResult:
+    def __init__(self, scene, recorder, interrupted: bool, wall_s: float) -> None:
+        self.scene = scene
+        self.recorder = recorder
+        self.interrupted = interrupted
+        self.wall_s = wall_s
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        s = self.scene
+        out = s.snapshot()
+        out.update(self.recorder.arrays())
+        out.update(
+            scene=np.asarray(s.name), scene_file=np.asarray(str(s.spec.path)), seed=np.asarray(s.seed),
+            dt=np.asarray(s.dt), substeps=np.asarray(s.substeps), steps=np.asarray(s.steps),
+            interrupted=np.asarray(self.interrupted),
+        )
+        return out
+
+
+def _steps_for(scene, duration: float | None, steps: int | None) -> int:
+    if steps is not None:
+        if steps < 0 or steps > 100_000_000:
+            raise LawineError(f"--steps: expected 0..100000000, found {steps}")
+        return steps
+    d = scene.duration if duration is None else duration
+    if not math.isfinite(d) or d < 0:
+        raise LawineError(f"--duration: expected a finite number >= 0, found {d}")
+    n = round(d / scene.dt)
+    if n > 100_000_000:
+        raise LawineError(f"--duration: {d} s at dt = {scene.dt} s is {n:,} steps; that is surely a mistake")
+    return n
+
+
+def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = False) -> RunResult:
+    """Step ``scene`` ``n_steps`` times recording the time series; Ctrl-C ends early, keeping what was done."""
+    from engine.output import Recorder
+    from engine.progress import Progress
+
+    every = record_every if record_every > 0 else max(1, n_steps // 1000)
+    recorder = Recorder(scene)
+    recorder.record()
+    bar = Progress(n_steps, scene.name, enabled=None if progress else False)
+    interrupted = False
+    t0 = time.perf_counter()
+    try:
+        for i in range(1, n_steps + 1):
+            scene.step(1)
+            if i % every == 0 or i == n_steps:
+                recorder.record()
+                bar.update(i)
+    except KeyboardInterrupt:
+        interrupted = True
+        if not recorder.t or recorder.t[-1] != scene.time:
+            recorder.record()
+    finally:
+        bar.close()
+    return RunResult(scene, recorder, interrupted, time.perf_counter() - t0)
+
+
+def main(args: argparse.Namespace) -> int:
+    from engine.output import write_npz
+    from engine.scene import Scene
+
+    if args.out is not None and args.out.suffix != ".npz":
+        raise LawineError(f"--out {args.out}: expected a .npz file name")
+    if args.out is not None and not (args.out.parent if str(args.out.parent) else Path(".")).is_dir():
+        raise LawineError(f"--out {args.out}: folder {args.out.parent} does not exist")
+    scene = Scene.load(args.scene)
+    try:
+        n = _steps_for(scene, args.duration, args.steps)
+        if not args.quiet:
+            print(f"{scene.name}: running {n} steps of {scene.dt:g} s ({scene.particle_count} particles)",
+                  file=sys.stderr, flush=True)
+        result = run_scene(scene, n, record_every=args.record_every, progress=not args.quiet)
+        if args.out is not None:
+            write_npz(args.out, result.arrays())
+        if not args.quiet:
+            k, u = scene.energy()
+            rate = scene.steps / result.wall_s if result.wall_s > 0 else float("inf")
+            print(
+                f"{scene.name}: {scene.steps} steps, t = {scene.time:.4g} s, {scene.particle_count} particles, "
+                f"{result.wall_s:.2f} s wall ({rate:.0f} steps/s), E = {k + u:.6g} J"
+                + (f" -> {args.out}" if args.out else ""),
+                file=sys.stderr if args.out is None else sys.stdout,
+            )
+        if result.interrupted:
+            print(f"lawine: interrupted at t = {scene.time:.4g} s; results so far were written", file=sys.stderr)
+            return 130
+        return 0
+    finally:
+        scene.close()

@@ -1,0 +1,45 @@
+"""``lawine validate``: check scene files and report every problem in each.
+
+::
+
+    lawine validate scenes/*.toml
+
+A scene is valid when it parses, every key is known and well-typed, every
+system and resource can be loaded, and the scene builds (systems' own checks
+included). Each problem is printed as ``file: key.path: what is wrong``;
+the exit status is 2 if any file has a problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from engine.errors import SceneError
+
+__all__ = ["configure", "main"]
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenes", type=Path, nargs="+", help="scene files (TOML)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from engine.scene import Scene
+
+    status = 0
+    for path in args.scenes:
+        try:
+            scene = Scene.load(path)
+        except SceneError as err:
+            for problem in err.problems:
+                print(f"lawine: error: {problem}", file=sys.stderr)
+            status = 2
+            continue
+        with scene:
+            print(
+                f"{path}: ok ({len(scene.schedule.entries)} systems, {len(scene.entities)} entities, "
+                f"{scene.particle_count} particles)"
+            )
+    return status

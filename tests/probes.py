@@ -1,0 +1,75 @@
+"""Small systems used by the engine tests, named in scenes by dotted path (``probes:Probe``)."""
+
+from __future__ import annotations
+
+from components import Collider, Transform, Velocity
+from engine import Field, Float, Int, Str, System
+
+#: (instance name, stage) of every probe run, in order, across all scenes of a test
+LOG: list[str] = []
+
+
+class Probe(System):
+    """Records that it ran (for ordering tests)."""
+
+    name = "probe"
+    stage = "forces"
+    params = {"tag": Field(Str(), default="probe")}
+
+    def process(self, dt):
+        LOG.append(self.instance_name)
+
+
+class PostProbe(Probe):
+    """A probe in the post stage."""
+
+    name = "post_probe"
+    stage = "post"
+
+
+class CollideProbe(System):
+    """Runs only when a block with a Collider has live particles."""
+
+    name = "collide_probe"
+    stage = "collide"
+    query = (Transform, Collider)
+
+    def process(self, dt):
+        LOG.append(self.instance_name)
+
+
+class Kick(System):
+    """Adds a random velocity kick from the scene's RNG (for determinism tests)."""
+
+    name = "kick"
+    stage = "forces"
+    query = (Velocity,)
+    params = {"strength": Field(Float(ge=0.0), default=1.0, unit="m/s"), "every": Field(Int(ge=1), default=1)}
+
+    def process(self, dt):
+        for _, (vel,) in self.matches():
+            vel.linear[:] += self.strength * self.scene.rng.standard_normal(vel.linear.shape) * dt
+
+
+class RejectsLargeDt(System):
+    """Reports a problem from setup when dt exceeds a limit."""
+
+    name = "picky"
+    stage = "post"
+    params = {"max_dt": Field(Float(gt=0.0), default=0.001, unit="s")}
+
+    def setup(self):
+        if self.scene.dt > self.max_dt:
+            self.problem("max_dt", f"scene dt {self.scene.dt} s exceeds {self.max_dt} s")
+
+    def process(self, dt):
+        pass
+
+
+NOT_A_SYSTEM = 42
+
+
+class NotASystem:
+    """Looks like a system but is not a subclass."""
+
+    stage = "forces"

@@ -1,0 +1,147 @@
+"""The command line: headless runs, validation, listing, and bad input (one line, exit 2, no file)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT, SCENES, run_lawine
+
+G = -9.81
+
+
+def test_run_writes_final_state_and_time_series(tmp_path):
+    out = tmp_path / "run.npz"
+    r = run_lawine("run", str(SCENES / "freefall.toml"), "--duration", "2", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    d = np.load(out)
+    for key in ("position", "velocity", "radius", "mass", "id"):
+        assert d[key].shape[0] == 3, key
+    assert d["position"].shape == (3, 3)
+    # first particle dropped from rest at y = 10 m: y(2 s) = 10 + g 2^2 / 2
+    assert d["position"][0, 1] == pytest.approx(10 + 0.5 * G * 4, rel=1e-12)
+    t, k, u = d["series_t"], d["series_kinetic"], d["series_potential"]
+    assert t[0] == 0.0 and t[-1] == pytest.approx(2.0) and np.all(np.diff(t) > 0)
+    # free fall conserves K + U (exact integrator: up to rounding)
+    np.testing.assert_allclose(k + u, (k + u)[0], rtol=1e-12)
+    # momentum changes at rate M g
+    m_total = d["mass"].sum()
+    np.testing.assert_allclose(np.diff(d["series_momentum"][:, 1]) / np.diff(t), m_total * G, rtol=1e-9)
+    assert (d["series_count"] == 3).all()
+    assert list(d["system_names"]) == ["gravity", "integrate"]
+    assert d["series_system_ms"].shape == (t.size, 2)
+    assert not bool(d["interrupted"])
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_validate_reports_every_problem_and_exits_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        '[scene]\ndt = -1\n[systems.nope]\n'
+        '[[entities]]\nname = "p"\nparticles = { position = [[0.0,0.0,0.0]], mass = -1.0 }\n'
+    )
+    r = run_lawine("validate", str(bad), str(SCENES / "freefall.toml"))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 3
+    assert all(line.startswith(f"lawine: error: {bad}: ") for line in lines)
+    assert "scenes/freefall.toml: ok" in r.stdout
+
+
+def test_systems_lists_stage_and_description():
+    r = run_lawine("systems")
+    assert r.returncode == 0
+    gravity = next(line for line in r.stdout.splitlines() if line.startswith("gravity"))
+    assert "forces" in gravity and "gravitational" in gravity.lower()
+
+
+BAD_INPUTS = {
+    "malformed TOML": "[scene\n",
+    "unknown system": "[systems.warp_drive]\n",
+    "unknown component": '[[entities]]\nname = "x"\nspaceship = { a = 1 }\n',
+    "unknown key": "[scene]\ncolour = 1\n",
+    "wrong type": '[scene]\ndt = "small"\n',
+    "negative mass": '[[entities]]\nname = "x"\nparticles = { position = [[0.0,0.0,0.0]], mass = -1.0 }\n',
+    "zero radius": '[[entities]]\nname = "x"\nparticles = { position = [[0.0,0.0,0.0]], radius = 0.0 }\n',
+    "zero dt": "[scene]\ndt = 0.0\n",
+    "nan": "[scene]\ngravity = [0.0, nan, 0.0]\n",
+    "inf": '[[entities]]\nname = "x"\nparticles = { position = [[0.0,inf,0.0]] }\n',
+    "cycle": '[systems.a]\nsystem = "gravity"\nafter = ["b"]\n[systems.b]\nsystem = "gravity"\nafter = ["a"]\n',
+    "plugin does not import": '[systems.x]\nsystem = "nowhere_pkg.mod:Thing"\n',
+    "plugin not a system": '[systems.x]\nsystem = "json:dumps"\n',
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_input_one_line_exit_2_no_traceback_no_output(tmp_path, case):
+    scene = tmp_path / "bad.toml"
+    scene.write_text(BAD_INPUTS[case])
+    out = tmp_path / "out.npz"
+    r = run_lawine("run", str(scene), "--out", str(out))
+    assert r.returncode == 2, (case, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"lawine: error: {scene}"), lines[0]
+    assert not out.exists() and list(tmp_path.iterdir()) == [scene]
+
+
+def test_missing_scene_file_and_bad_flags(tmp_path):
+    r = run_lawine("run", str(tmp_path / "missing.toml"))
+    assert r.returncode == 2 and r.stderr.strip() == f"lawine: error: {tmp_path / 'missing.toml'}: scene file not found"
+    r = run_lawine("run", str(SCENES / "freefall.toml"), "--duration", "nan")
+    assert r.returncode == 2 and "--duration" in r.stderr and "Traceback" not in r.stderr
+    r = run_lawine("run", str(SCENES / "freefall.toml"), "--out", str(tmp_path / "no" / "dir.npz"))
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    r = run_lawine("run", str(SCENES / "freefall.toml"), "--steps", "ten")
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("lawine: error:")
+
+
+def test_ctrl_c_stops_cleanly_and_still_writes(tmp_path):
+    scene = tmp_path / "long.toml"
+    scene.write_text("""
+[scene]
+dt = 0.001
+duration = 100000.0
+[systems.gravity]
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 0.0, 0.0]] }
+""")
+    out = tmp_path / "partial.npz"
+    exe = Path(sys.executable).with_name("lawine")
+    proc = subprocess.Popen([str(exe), "run", str(scene), "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    started = proc.stderr.readline()  # printed once the scene is built and stepping begins
+    assert "running" in started, started
+    time.sleep(0.5)  # let some steps happen before the interrupt
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    d = np.load(out)
+    assert bool(d["interrupted"]) and 0 < float(d["t"]) < 100000.0
+    # what was written is consistent: the final state is the state at the last recorded time
+    assert float(d["series_t"][-1]) == pytest.approx(float(d["t"]))
+    assert d["position"][0, 1] == pytest.approx(0.5 * G * float(d["t"]) ** 2, rel=1e-9)
+
+
+def test_no_progress_bar_when_not_a_tty(tmp_path):
+    r = run_lawine("run", str(SCENES / "freefall.toml"))
+    assert "\r" not in r.stderr and "%" not in r.stderr
+
+
+def test_python_api_documented_example():
+    from engine import Scene
+
+    s = Scene.load(os.path.join(SCENES, "freefall.toml"))
+    s.step(100)
+    snap = s.snapshot()
+    assert set(snap) >= {"position", "velocity", "radius", "mass", "id", "t"}
+    assert float(snap["t"]) == pytest.approx(1.0)
+    s.close()

@@ -1,0 +1,82 @@
+"""Free fall: the integrator against the closed form x(t) = x0 + v0 t + g t^2 / 2.
+
+gravity + integrate is exact for constant acceleration at any dt, so the error
+is rounding only: we ask for 1e-9 relative, which a first-order scheme (error
+O(dt)) misses by orders of magnitude.
+"""
+
+import numpy as np
+import pytest
+from tests_support import SCENES
+
+from engine import Scene
+
+G = np.array([0.0, -9.81, 0.0])
+
+
+def closed_form(x0, v0, t):
+    return x0 + v0 * t + 0.5 * G * t**2, v0 + G * t
+
+
+def test_shipped_freefall_scene_matches_closed_form():
+    with Scene.load(SCENES / "freefall.toml") as s:
+        x0, v0 = s.snapshot()["position"], s.snapshot()["velocity"]
+        s.step(round(s.duration / s.dt))
+        snap = s.snapshot()
+        x, v = closed_form(x0, v0, s.time)
+        np.testing.assert_allclose(snap["position"], x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(snap["velocity"], v, rtol=1e-9, atol=1e-12)
+        assert s.time == pytest.approx(2.0, rel=1e-15)
+
+
+@pytest.mark.parametrize(("dt", "substeps"), [(0.5, 1), (0.1, 3), (1 / 120, 1), (0.001, 7)])
+def test_exact_at_any_dt(make_scene, dt, substeps):
+    s = make_scene(f"""
+[scene]
+dt = {dt}
+substeps = {substeps}
+[systems.gravity]
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = {{ position = [[1.0, 100.0, -2.0]], velocity = [[2.0, 15.0, 1.0]] }}
+""")
+    n = round(2.0 / dt)
+    s.step(n)
+    x, v = closed_form(np.array([1.0, 100.0, -2.0]), np.array([2.0, 15.0, 1.0]), n * dt)
+    np.testing.assert_allclose(s.snapshot()["position"][0], x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(s.snapshot()["velocity"][0], v, rtol=1e-9, atol=1e-9)
+
+
+def test_heavy_and_light_fall_alike(make_scene):
+    """Gravity is an acceleration: mass must not matter (the student project divided by it)."""
+    s = make_scene("""
+[systems.gravity]
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], mass = [0.001, 1000.0] }
+""")
+    s.step(50)
+    y = s.snapshot()["position"][:, 1]
+    assert y[0] == y[1] < 0
+
+
+@pytest.mark.parametrize("scheme", ["symplectic-euler", "euler"])
+def test_textbook_schemes_are_first_order(make_scene, scheme):
+    """Halving dt halves the position error of the Euler schemes (order 1), the reference for benchmarks."""
+    errors = []
+    for dt in (0.02, 0.01):
+        s = make_scene(f"""
+[scene]
+dt = {dt}
+[systems.gravity]
+[systems.integrate]
+scheme = "{scheme}"
+[[entities]]
+name = "p"
+particles = {{ position = [[0.0, 0.0, 0.0]] }}
+""", name=f"{scheme}-{dt}.toml")
+        s.step(round(1.0 / dt))
+        errors.append(abs(s.snapshot()["position"][0, 1] - 0.5 * G[1]))
+    assert errors[0] / errors[1] == pytest.approx(2.0, rel=1e-6)

@@ -1,0 +1,61 @@
+"""ParticleBlock: spawning into free rows, compaction on kill, stable ids, views."""
+
+import numpy as np
+import pytest
+
+from components import Collider, IdCounter, Mass, ParticleBlock, Transform, Velocity
+
+
+def test_spawn_fills_rows_and_derives_inverse_mass():
+    b = ParticleBlock(5)
+    ids = b.spawn(position=np.arange(9.0).reshape(3, 3), mass=np.array([1.0, 2.0, 4.0]))
+    assert b.count == 3 and b.free == 2
+    assert ids.tolist() == [0, 1, 2]
+    np.testing.assert_array_equal(b.inv_mass[:3], [1.0, 0.5, 0.25])
+    np.testing.assert_array_equal(b.prev_position[:3], b.position[:3])
+
+
+def test_infinite_mass_is_immovable():
+    b = ParticleBlock(1)
+    b.spawn(position=np.zeros((1, 3)), mass=np.array([np.inf]))
+    assert b.inv_mass[0] == 0.0
+
+
+def test_spawn_beyond_capacity_is_refused():
+    b = ParticleBlock(2)
+    with pytest.raises(ValueError, match="full"):
+        b.spawn(position=np.zeros((3, 3)))
+    assert b.count == 0
+
+
+def test_kill_compacts_in_order_and_keeps_ids():
+    b = ParticleBlock(6)
+    b.spawn(position=np.arange(18.0).reshape(6, 3), radius=np.arange(6.0) + 1)
+    removed = b.kill(np.array([True, False, True, False, False, True]), reason="out")
+    assert removed == 3 and b.count == 3
+    assert b.id[:3].tolist() == [1, 3, 4]
+    # each surviving row still carries its own data
+    np.testing.assert_array_equal(b.radius[:3], [2.0, 4.0, 5.0])
+    np.testing.assert_array_equal(b.position[:3, 0], [3.0, 9.0, 12.0])
+    assert b.killed == {"out": 3}
+    # freed rows are reused, with fresh ids
+    new = b.spawn(position=np.zeros((2, 3)))
+    assert new.tolist() == [6, 7] and b.count == 5
+
+
+def test_blocks_sharing_a_counter_get_unique_ids():
+    ids = IdCounter()
+    a, b = ParticleBlock(3, ids=ids), ParticleBlock(3, ids=ids)
+    got = np.concatenate([a.spawn(position=np.zeros((2, 3))), b.spawn(position=np.zeros((3, 3)))])
+    assert sorted(got.tolist()) == [0, 1, 2, 3, 4]
+
+
+def test_components_are_live_views_not_copies():
+    b = ParticleBlock(4)
+    b.spawn(position=np.zeros((2, 3)))
+    t, v, m, c = Transform(b), Velocity(b), Mass(b), Collider(b)
+    assert t.position.shape == (2, 3) and v.linear.shape == (2, 3) and m.mass.shape == (2,) and c.radius.shape == (2,)
+    v.linear[:, 1] = 5.0
+    assert (b.velocity[:2, 1] == 5.0).all()
+    b.spawn(position=np.ones((1, 3)))
+    assert t.position.shape == (3, 3)  # the view follows the live count

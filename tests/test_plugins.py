@@ -1,0 +1,141 @@
+"""Plugins: a real out-of-tree distribution adds a system without touching the engine.
+
+The test writes a throwaway package *and its dist-info* (METADATA and
+entry_points.txt, exactly what pip would install) into a temporary folder,
+puts that folder on the path of a fresh ``lawine`` process, and runs a scene
+that names the plugin's system. importlib.metadata discovers it like any
+installed distribution.
+"""
+
+import sys
+
+import numpy as np
+import pytest
+from conftest import run_lawine
+
+from engine import SceneError
+from engine.plugins import PluginError, load_system, refresh
+
+PLUGIN_CODE = '''
+"""A wind plugin: pushes particles along +x with a constant acceleration."""
+from components import Velocity
+from engine import Field, Float, System
+
+
+class Wind(System):
+    """Constant sideways push (a plugin test system)."""
+
+    name = "wind"
+    stage = "forces"
+    query = (Velocity,)
+    params = {"accel": Field(Float(), default=1.0, unit="m/s^2")}
+
+    def process(self, dt):
+        for _, (vel,) in self.matches():
+            vel.acceleration[:, 0] += self.accel
+'''
+
+SCENE = """
+[scene]
+dt = 0.01
+duration = 1.0
+[systems.wind]
+accel = 2.0
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 0.0, 0.0]] }
+"""
+
+
+@pytest.fixture
+def plugin_dir(tmp_path):
+    site = tmp_path / "site"
+    pkg = site / "lawine_wind"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(PLUGIN_CODE)
+    dist = site / "lawine_wind-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: lawine-wind\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[lawine.systems]\nwind = lawine_wind:Wind\n")
+    (dist / "RECORD").write_text("")
+    return site
+
+
+def test_installed_plugin_runs_from_a_scene(plugin_dir, tmp_path):
+    scene = tmp_path / "wind.toml"
+    scene.write_text(SCENE)
+    out = tmp_path / "run.npz"
+    r = run_lawine("run", str(scene), "--out", str(out), env={"PYTHONPATH": str(plugin_dir)})
+    assert r.returncode == 0, r.stderr
+    x = np.load(out)["position"][0, 0]
+    # a = 2 m/s^2 for 1 s from rest: x = a t^2 / 2 = 1 m (integrate is exact)
+    assert x == pytest.approx(1.0, rel=1e-12)
+
+
+def test_plugin_is_listed_with_its_distribution(plugin_dir):
+    r = run_lawine("systems", env={"PYTHONPATH": str(plugin_dir)})
+    assert r.returncode == 0, r.stderr
+    line = next(line for line in r.stdout.splitlines() if line.startswith("wind"))
+    assert "forces" in line and "Constant sideways push" in line and "[lawine-wind]" in line
+
+
+def test_plugin_in_process_via_entry_point(plugin_dir, make_scene, monkeypatch):
+    monkeypatch.syspath_prepend(str(plugin_dir))
+    refresh()
+    try:
+        s = make_scene(SCENE)
+        s.step(100)
+        assert s.snapshot()["position"][0, 0] == pytest.approx(1.0, rel=1e-12)
+    finally:
+        monkeypatch.undo()
+        sys.modules.pop("lawine_wind", None)
+        refresh()
+
+
+def test_dotted_path_names_a_class_without_an_entry_point(make_scene):
+    s = make_scene("""
+[systems.k]
+system = "probes:Kick"
+strength = 0.0
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 0.0, 0.0]] }
+""")
+    assert type(s.schedule.by_name["k"].system).__name__ == "Kick"
+
+
+@pytest.mark.parametrize(
+    ("target", "message"),
+    [
+        ("probes:NOT_A_SYSTEM", "not a lawine system class"),
+        ("probes:NotASystem", "not a lawine system class"),
+        ("no_such_module_xyz:Thing", "cannot import system"),
+        ("probes:Missing", "cannot import system"),
+    ],
+)
+def test_bad_plugin_paths_are_refused(make_scene, target, message):
+    with pytest.raises(SceneError) as err:
+        make_scene(f'[systems.x]\nsystem = "{target}"\n')
+    (problem,) = err.value.problems
+    assert problem.key == "systems.x.system" and message in problem.message
+
+
+def test_unknown_registered_name_lists_known_ones():
+    with pytest.raises(PluginError, match=r"unknown system 'warp'.*gravity"):
+        load_system("warp")
+
+
+def test_plugin_that_raises_on_import_is_a_clear_error(tmp_path, monkeypatch, make_scene):
+    (tmp_path / "explodes.py").write_text("raise RuntimeError('boom')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(SceneError, match="importing system 'explodes:X' failed: RuntimeError: boom"):
+        make_scene('[systems.x]\nsystem = "explodes:X"\n')
+
+
+def test_builtin_systems_are_registered_through_the_same_group():
+    import importlib.metadata
+
+    names = {ep.name for ep in importlib.metadata.entry_points(group="lawine.systems") if ep.dist.name == "lawine"}
+    assert {"gravity", "integrate"} <= names
+

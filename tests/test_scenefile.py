@@ -1,0 +1,143 @@
+"""Scene validation: every problem is collected, with file, key path, expected and found."""
+
+import pytest
+
+from engine import Scene, SceneError
+from engine.scenefile import parse_scene
+
+GOOD = """
+[scene]
+name = "ok"
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 1.0, 0.0]], radius = 0.1, mass = 1.0 }
+"""
+
+
+def problems(text: str, path: str = "bad.toml") -> list[str]:
+    with pytest.raises(SceneError) as err:
+        spec = parse_scene(text, path)
+        Scene(spec).close()
+    return [str(p) for p in err.value.problems]
+
+
+def test_good_scene_parses():
+    spec = parse_scene(GOOD, "good.toml")
+    assert spec.settings["dt"] == 0.01 and [s.name for s in spec.systems] == ["gravity", "integrate"]
+
+
+def test_malformed_toml_names_file_and_position():
+    (msg,) = problems("[scene\nname = 1", "broken.toml")
+    assert msg.startswith("broken.toml: not valid TOML") and "line 1" in msg
+
+
+def test_every_problem_is_reported_at_once():
+    msgs = problems("""
+[scene]
+dt = -0.01
+substeps = 0
+nmae = "typo"
+[systems.gravty]
+[systems.integrate]
+scheme = "rk4"
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 1.0, 0.0]], radius = -1.0, mass = 0.0, restitution = 1.5 }
+[[entities]]
+name = "q"
+spaceship = { warp = 9 }
+""")
+    text = "\n".join(msgs)
+    for key in (
+        "scene.dt", "scene.substeps", "scene.nmae", "systems.gravty", "systems.integrate.scheme",
+        "entities[0].particles.radius", "entities[0].particles.mass", "entities[0].particles.restitution",
+        "entities[1].spaceship",
+    ):
+        assert f"bad.toml: {key}:" in text, key
+    assert len(msgs) == 9
+    assert "expected a number > 0 and <= 1, found -0.01" in text
+    assert "unknown key" in text and "unknown system 'gravty'" in text
+
+
+@pytest.mark.parametrize(
+    ("snippet", "key", "expected"),
+    [
+        ("dt = nan", "scene.dt", "found nan"),
+        ("dt = inf", "scene.dt", "found inf"),
+        ("dt = 0.0", "scene.dt", "> 0"),
+        ("dt = 5.0", "scene.dt", "<= 1"),
+        ('dt = "fast"', "scene.dt", "found 'fast'"),
+        ("gravity = [0.0, nan, 0.0]", "scene.gravity", "list of 3"),
+        ("gravity = [0.0, -9.81]", "scene.gravity", "list of 3"),
+        ("seed = -1", "scene.seed", ">= 0"),
+        ("duration = 1e6\ndt = 0.000001", "scene.duration", "steps"),
+        ("substeps = 1.5", "scene.substeps", "an integer"),
+    ],
+)
+def test_bad_scene_settings(snippet, key, expected):
+    msgs = problems(f"[scene]\n{snippet}\n")
+    assert any(m.startswith(f"bad.toml: {key}:") and expected in m for m in msgs), msgs
+
+
+@pytest.mark.parametrize(
+    ("particles", "key", "expected"),
+    [
+        ("position = [[0.0, nan, 0.0]]", "position[0]", "finite"),
+        ("position = [[0.0, 1.0]]", "position[0]", "row of 3"),
+        ("position = []", "position", "list of"),
+        ("position = [[0.0, 0.0, 0.0]], mass = -2.0", "mass", "> 0"),
+        ("position = [[0.0, 0.0, 0.0]], radius = 0.0", "radius", "> 0"),
+        ("position = [[0.0, 0.0, 0.0]], radius = inf", "radius", "found inf"),
+        ("position = [[0.0, 0.0, 0.0]], friction = -0.1", "friction", ">= 0"),
+        ("position = [[0.0, 0.0, 0.0]], mass = 1.0, density = 2.0", "mass", "not both"),
+        ("position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], radius = [0.1, 0.2, 0.3]", "radius", "one value per particle"),
+        ("position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], velocity = [[0.0, 0.0, 0.0]] ", None, None),
+        ("velocity = [[0.0, 0.0, 0.0]]", "position", "missing"),
+    ],
+)
+def test_bad_particles(particles, key, expected):
+    text = f'[scene]\n[[entities]]\nname = "p"\nparticles = {{ {particles} }}\n'
+    if key is None:  # a single velocity row broadcasts: valid
+        Scene(parse_scene(text, "bad.toml")).close()
+        return
+    msgs = problems(text)
+    assert any(m.startswith(f"bad.toml: entities[0].particles.{key}:") and expected in m for m in msgs), msgs
+
+
+def test_wrong_table_types():
+    msgs = problems('scene = 3\nsystems = "gravity"\nentities = { a = 1 }\nextra = 1\n')
+    text = "\n".join(msgs)
+    assert "bad.toml: scene: expected a table" in text
+    assert "bad.toml: systems: expected a table" in text
+    assert "bad.toml: entities: expected an array" in text
+    assert "bad.toml: extra: unknown top-level key" in text
+
+
+def test_duplicate_entity_names_and_empty_entities():
+    msgs = problems('[[entities]]\nname = "a"\nparticles = { position = [[0.0,0.0,0.0]] }\n'
+                    '[[entities]]\nname = "a"\nparticles = { position = [[0.0,0.0,0.0]] }\n'
+                    '[[entities]]\nname = "b"\n')
+    text = "\n".join(msgs)
+    assert "entities[1].name: duplicate entity name 'a'" in text
+    assert "entities[2]: entity 'b' has no component tables" in text
+
+
+def test_system_common_keys_are_checked():
+    msgs = problems('[systems.gravity]\nenabled = "yes"\nafter = 3\n')
+    text = "\n".join(msgs)
+    assert "systems.gravity.enabled: expected true or false" in text
+    assert "systems.gravity.after: expected a list of strings" in text
+
+
+def test_missing_scene_file(tmp_path):
+    with pytest.raises(SceneError, match="scene file not found"):
+        Scene.load(tmp_path / "nope.toml")
+
+
+def test_gravity_vector_and_defaults():
+    spec = parse_scene("[scene]\ngravity = [0.0, -1.62, 0.0]\n", "moon.toml")
+    assert list(spec.settings["gravity"]) == [0.0, -1.62, 0.0]
+    assert spec.settings["substeps"] == 1 and spec.settings["seed"] == 0

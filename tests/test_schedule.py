@@ -1,0 +1,186 @@
+"""Schedule: stage order, before/after constraints, cycles, run conditions, switches, timing."""
+
+import probes
+import pytest
+
+from engine.errors import SceneError
+
+HEADER = """
+[scene]
+dt = 0.01
+"""
+
+ONE_PARTICLE = """
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 0.0, 0.0]] }
+"""
+
+
+@pytest.fixture(autouse=True)
+def clear_log():
+    probes.LOG.clear()
+
+
+def test_stages_run_in_fixed_order_whatever_the_listing(make_scene):
+    s = make_scene(HEADER + """
+[systems.late]
+system = "probes:PostProbe"
+[systems.early]
+system = "probes:Probe"
+""")
+    s.step()
+    assert probes.LOG == ["early", "late"]
+
+
+def test_listing_order_breaks_ties_and_constraints_reorder(make_scene):
+    s = make_scene(HEADER + """
+[systems.a]
+system = "probes:Probe"
+[systems.b]
+system = "probes:Probe"
+[systems.c]
+system = "probes:Probe"
+before = ["a"]
+""")
+    s.step()
+    assert probes.LOG == ["c", "a", "b"]
+    assert s.schedule.names(["forces"]) == ["c", "a", "b"]
+
+
+def test_cycle_is_an_error_naming_the_systems(make_scene):
+    with pytest.raises(SceneError) as err:
+        make_scene(HEADER + """
+[systems.a]
+system = "probes:Probe"
+after = ["b"]
+[systems.b]
+system = "probes:Probe"
+after = ["a"]
+""")
+    msg = str(err.value)
+    assert "cycle" in msg and "a" in msg and "b" in msg and "systems" in msg
+
+
+def test_unknown_name_in_a_scene_constraint_is_an_error(make_scene):
+    with pytest.raises(SceneError, match="no system or set of that name"):
+        make_scene(HEADER + """
+[systems.a]
+system = "probes:Probe"
+after = ["nonexistent"]
+""")
+
+
+def test_contradicting_stage_order_is_an_error(make_scene):
+    with pytest.raises(SceneError, match="cannot run before"):
+        make_scene(HEADER + """
+[systems.a]
+system = "probes:PostProbe"
+before = ["b"]
+[systems.b]
+system = "probes:Probe"
+""")
+
+
+def test_system_without_matching_entities_does_not_run(make_scene):
+    s = make_scene(HEADER + """
+[systems.col]
+system = "probes:CollideProbe"
+[[entities]]
+name = "ghosts"
+particles = { position = [[0.0, 0.0, 0.0]], collide = false }
+""")
+    s.step(3)
+    assert probes.LOG == []
+    assert s.schedule.by_name["col"].skipped == 3
+
+
+def test_system_runs_when_query_matches_live_particles(make_scene):
+    s = make_scene(HEADER + ONE_PARTICLE + """
+[systems.col]
+system = "probes:CollideProbe"
+""")
+    s.step(2)
+    assert probes.LOG == ["col", "col"]
+    # a block whose particles all died has nothing to do
+    block = s.blocks()[0]
+    block.kill(block.live("id") >= 0)
+    s.step(1)
+    assert probes.LOG == ["col", "col"]
+
+
+def test_disable_and_reenable_at_runtime_keeps_state(make_scene):
+    s = make_scene(HEADER + ONE_PARTICLE + """
+[systems.gravity]
+[systems.integrate]
+""")
+    s.step(10)
+    y = s.snapshot()["position"][0, 1]
+    s.schedule.set_enabled("gravity", False)
+    v = s.snapshot()["velocity"][0].copy()
+    s.step(10)
+    # without gravity the particle keeps its velocity exactly
+    assert (s.snapshot()["velocity"][0] == v).all()
+    assert s.snapshot()["position"][0, 1] < y
+    assert s.schedule.toggle("gravity") is True
+    s.step(1)
+    assert s.snapshot()["velocity"][0, 1] < v[1]
+
+
+def test_scene_can_start_a_system_disabled(make_scene):
+    s = make_scene(HEADER + """
+[systems.a]
+system = "probes:Probe"
+enabled = false
+""")
+    s.step()
+    assert probes.LOG == [] and "a" not in s.schedule.enabled_names()
+
+
+def test_timing_recorded_per_system_and_summed_over_substeps(make_scene):
+    s = make_scene("""
+[scene]
+dt = 0.01
+substeps = 4
+[systems.gravity]
+[systems.integrate]
+""" + ONE_PARTICLE)
+    s.step(3)
+    e = s.schedule.by_name["gravity"]
+    assert e.runs == 12 and e.last_ms > 0 and e.total_ms >= e.last_ms
+    assert set(s.schedule.step_ms()) == {"gravity", "integrate"}
+
+
+def test_sets_switch_all_their_members():
+    from engine.schedule import Schedule, SystemEntry
+    from engine.system import System
+
+    class Dbg(System):
+        name = "dbg"
+        stage = "overlay"
+        sets = ("debug",)
+
+        def process(self, dt):
+            probes.LOG.append("dbg")
+
+    entries = [SystemEntry(Dbg(None), "d1", "overlay", ("debug",)), SystemEntry(Dbg(None), "d2", "overlay", ("debug",))]
+    sched = Schedule(entries)
+    sched.run_frame(0.0)
+    assert probes.LOG == ["dbg", "dbg"]
+    assert sched.toggle("debug") is False
+    sched.run_frame(0.0)
+    assert probes.LOG == ["dbg", "dbg"]
+    sched.set_enabled("debug", True)
+    sched.set_enabled("d2", False)
+    sched.run_frame(0.0)
+    assert probes.LOG == ["dbg", "dbg", "dbg"]
+    with pytest.raises(KeyError):
+        sched.toggle("nope")
+
+
+def test_setup_problems_are_reported_as_scene_errors(make_scene):
+    with pytest.raises(SceneError, match=r"systems\.picky\.max_dt: scene dt 0.01 s exceeds"):
+        make_scene(HEADER + """
+[systems.picky]
+system = "probes:RejectsLargeDt"
+""")
