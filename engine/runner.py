@@ -32,6 +32,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     group.add_argument("--duration", type=float, help="simulated seconds to run (default: the scene's duration)")
     group.add_argument("--steps", type=int, help="fixed steps to run instead of a duration")
     p.add_argument("--out", type=Path, help="write final state and time series here (.npz)")
+    p.add_argument("--maps", type=Path, metavar="DIR",
+                   help="write deposit, peak flow depth, speed and pressure maps (ESRI ASCII) and runout.json "
+                        "into DIR; adds the flow_maps system if the scene lacks it (needs a terrain)")
     p.add_argument("--record-every", type=int, default=0, metavar="N",
                    help="record the time series every N steps (default: about 1000 samples per run)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -96,15 +99,30 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
     return RunResult(scene, recorder, interrupted, time.perf_counter() - t0)
 
 
+def _ensure_flow_maps(spec) -> None:
+    """Append the flow_maps system (default parameters) to a scene spec that lacks it."""
+    from engine.plugins import load_system
+    from engine.scenefile import SystemSpec
+
+    cls = load_system("flow_maps")
+    if not any(issubclass(s.cls, cls) for s in spec.systems):
+        params = {k: f.default for k, f in cls.params.items()}
+        spec.systems.append(SystemSpec(name="flow_maps", cls=cls, params=params))
+
+
 def main(args: argparse.Namespace) -> int:
     from engine.output import write_npz
     from engine.scene import Scene
+    from engine.scenefile import read_scene
 
     if args.out is not None and args.out.suffix != ".npz":
         raise LawineError(f"--out {args.out}: expected a .npz file name")
     if args.out is not None and not (args.out.parent if str(args.out.parent) else Path(".")).is_dir():
         raise LawineError(f"--out {args.out}: folder {args.out.parent} does not exist")
-    scene = Scene.load(args.scene)
+    spec = read_scene(args.scene)
+    if args.maps is not None:
+        _ensure_flow_maps(spec)
+    scene = Scene(spec)
     try:
         n = _steps_for(scene, args.duration, args.steps)
         if not args.quiet:
@@ -113,6 +131,12 @@ def main(args: argparse.Namespace) -> int:
         result = run_scene(scene, n, record_every=args.record_every, progress=not args.quiet)
         if args.out is not None:
             write_npz(args.out, result.arrays())
+        if args.maps is not None:
+            for entry in scene.schedule.entries:
+                if entry.name == "flow_maps" or type(entry.system).__name__ == "FlowMaps":
+                    written = entry.system.write(args.maps)
+                    if not args.quiet:
+                        print(f"maps: {', '.join(str(p) for p in written)}")
         if not args.quiet:
             k, u = scene.energy()
             rate = scene.steps / result.wall_s if result.wall_s > 0 else float("inf")

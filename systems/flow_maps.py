@@ -1,0 +1,226 @@
+"""Flow maps: what an avalanche modeller wants from a run -- deposit, peak depth, speed, pressure, runout.
+
+On the terrain's own grid (one map cell per heightfield node, ``cell`` metres
+square, centred on the node, like the cells of the DEM it came from) the system
+records, every ``every`` steps:
+
+``max_flow_depth`` (m)
+    the largest depth of *moving* snow seen in the cell: the volume of the
+    moving particles in it, spread over the cell and divided by the packing
+    fraction phi of granular snow:  d = sum(4/3 pi r^3) / (cell^2 phi).
+``max_speed`` (m/s)
+    the largest particle speed |v| seen in the cell.
+``max_pressure`` (kPa)
+    the largest dynamic pressure p = rho_flow v^2 / 1000, with the flow's bulk
+    density rho_flow = phi * (particle density): the quantity hazard zoning
+    uses (e.g. the Swiss 30 kPa limit of the red zone).
+
+and at the end (:meth:`FlowMaps.maps`):
+
+``deposit_depth`` (m)
+    the depth of all snow in the cell at that moment, moving or not, by the
+    same volume formula.
+
+A particle counts as moving when |v| > ``moving_speed``. The *runout* summary
+(:meth:`FlowMaps.runout`) takes the highest point of the released snow as the
+start and the affected cell (peak flow depth above ``min_depth``) farthest from
+it horizontally as the tip; the travel angle ("alpha angle" of avalanche
+statistics) is ``atan(drop / horizontal distance)`` between the two.
+
+Binning is a numba kernel over the particle arrays: no per-particle Python.
+``lawine run --maps DIR`` writes the maps as ESRI ASCII grids with the
+terrain's georeference and the summary as ``runout.json``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import esper
+import numpy as np
+
+from components.particles import Collider, Transform
+from engine.jit import njit
+from engine.schema import Field, Float, Int
+from engine.system import System
+
+__all__ = ["FlowMaps", "bin_particles"]
+
+
+@njit
+def bin_particles(pos, vel, radius, mass, x0, z0, cell, moving_speed, volume, moving_volume, moving_mass,
+                  speed_max):  # pragma: no cover - compiled
+    """Add each particle's volume (m^3) and mass (kg) to the map cell of its nearest node.
+
+    volume: all particles; moving_volume / moving_mass: particles with |v| > moving_speed;
+    speed_max: running maximum of |v| per cell. Particles outside the grid are skipped.
+    """
+    nz, nx = volume.shape
+    for p in range(pos.shape[0]):
+        i = int(math.floor((pos[p, 0] - x0) / cell + 0.5))
+        j = int(math.floor((pos[p, 2] - z0) / cell + 0.5))
+        if i < 0 or j < 0 or i >= nx or j >= nz:
+            continue
+        r = radius[p]
+        v = 4.0 / 3.0 * math.pi * r * r * r
+        volume[j, i] += v
+        speed = math.sqrt(vel[p, 0] ** 2 + vel[p, 1] ** 2 + vel[p, 2] ** 2)
+        if speed > moving_speed:
+            moving_volume[j, i] += v
+            moving_mass[j, i] += mass[p]
+        if speed > speed_max[j, i]:
+            speed_max[j, i] = speed
+
+
+class FlowMaps(System):
+    """Peak flow depth, speed and pressure per terrain cell, the final deposit, and the runout."""
+
+    name = "flow_maps"
+    stage = "post"
+    query = (Transform, Collider)
+    params = {
+        "every": Field(Int(ge=1, le=100_000), default=5, doc="record every N steps"),
+        "packing": Field(Float(gt=0.0, le=1.0), default=0.6, doc="packing fraction phi of deposited snow"),
+        "moving_speed": Field(Float(ge=0.0), default=0.1, doc="speed above which a particle counts as flowing",
+                              unit="m/s"),
+        "min_depth": Field(Float(ge=0.0), default=0.01, doc="peak flow depth that marks a cell as affected",
+                           unit="m"),
+    }
+
+    every: int
+    packing: float
+    moving_speed: float
+    min_depth: float
+
+    def setup(self) -> None:
+        from components.terrain import Terrain
+
+        terrains = esper.get_component(Terrain)
+        if not terrains:
+            self.problem("", "flow maps need a terrain entity to map onto")
+            return
+        self.terrain = terrains[0][1]
+        shape = self.terrain.heights.shape
+        self.max_flow_depth = np.zeros(shape)
+        self.max_speed = np.zeros(shape)
+        self.max_pressure = np.zeros(shape)
+        self._volume = np.zeros(shape)
+        self._moving_volume = np.zeros(shape)
+        self._moving_mass = np.zeros(shape)
+        self._substep = 0
+        self.start = self._highest_point()
+
+    def _highest_point(self) -> np.ndarray | None:
+        best = None
+        for _, (tr, _) in self.matches():
+            p = tr.position
+            if p.shape[0]:
+                top = p[int(np.argmax(p[:, 1]))]
+                if best is None or top[1] > best[1]:
+                    best = top.copy()
+        return best
+
+    def process(self, dt: float) -> None:
+        # Record once per `every` fixed steps (the system runs every substep).
+        self._substep += 1
+        if self._substep % (self.every * self.scene.substeps):
+            return
+        if self.start is None:
+            self.start = self._highest_point()
+        self._bin()
+        cell_area = self.terrain.cell**2
+        depth = self._moving_volume / (cell_area * self.packing)
+        np.maximum(self.max_flow_depth, depth, out=self.max_flow_depth)
+        # bulk density of the flow in the cell: rho_flow = phi * m / V of the moving particles
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rho = np.where(self._moving_volume > 0, self.packing * self._moving_mass / self._moving_volume, 0.0)
+        speed_sq = self._speed_now**2
+        np.maximum(self.max_pressure, rho * speed_sq * 1e-3, out=self.max_pressure)
+
+    def _bin(self) -> None:
+        for arr in (self._volume, self._moving_volume, self._moving_mass):
+            arr[:] = 0.0
+        self._speed_now = np.zeros_like(self._volume)
+        t = self.terrain
+        for _, (tr, col) in self.matches():
+            b = tr.block
+            n = b.count
+            bin_particles(b.position[:n], b.velocity[:n], b.radius[:n], b.mass[:n], t.x0, t.z0, t.cell,
+                          self.moving_speed, self._volume, self._moving_volume, self._moving_mass, self._speed_now)
+        np.maximum(self.max_speed, self._speed_now, out=self.max_speed)
+
+    # -- results --------------------------------------------------------------------------------
+    def maps(self) -> dict[str, np.ndarray]:
+        """The maps as (nz, nx) arrays on the terrain grid (row j is the line z = z0 + j cell)."""
+        self.scene.activate()
+        self._bin()
+        deposit = self._volume / (self.terrain.cell**2 * self.packing)
+        return {
+            "deposit_depth": deposit,
+            "max_flow_depth": self.max_flow_depth.copy(),
+            "max_speed": self.max_speed.copy(),
+            "max_pressure": self.max_pressure.copy(),
+        }
+
+    def runout(self) -> dict[str, Any]:
+        """Runout summary: start, tip, horizontal reach, drop, travel (alpha) angle, areas and volumes."""
+        t = self.terrain
+        maps = self.maps()
+        affected = maps["max_flow_depth"] > self.min_depth
+        out: dict[str, Any] = {
+            "affected_area_m2": float(affected.sum() * t.cell**2),
+            "deposit_volume_m3": float(maps["deposit_depth"].sum() * t.cell**2),
+            "max_speed_m_s": float(maps["max_speed"].max()),
+            "max_flow_depth_m": float(maps["max_flow_depth"].max()),
+            "max_pressure_kpa": float(maps["max_pressure"].max()),
+        }
+        if self.start is None or not affected.any():
+            out.update(reach_m=0.0, drop_m=0.0, alpha_deg=None, start=None, tip=None)
+            return out
+        j, i = np.nonzero(affected)
+        xs = t.x0 + i * t.cell
+        zs = t.z0 + j * t.cell
+        dist = np.hypot(xs - self.start[0], zs - self.start[2])
+        k = int(np.argmax(dist))
+        tip = np.array([xs[k], t.heights[j[k], i[k]], zs[k]])
+        drop = float(self.start[1] - tip[1])
+        reach = float(dist[k])
+        out.update(
+            start=[float(v) for v in self.start],
+            tip=[float(v) for v in tip],
+            reach_m=reach,
+            drop_m=drop,
+            alpha_deg=float(math.degrees(math.atan2(drop, reach))) if reach > 0 else None,
+        )
+        return out
+
+    def write(self, folder) -> list:
+        """Write the maps as ESRI ASCII grids and runout.json into ``folder`` (atomically, each file)."""
+        import json
+        from pathlib import Path
+
+        from engine.dem import write_dem
+        from engine.output import atomic_write
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        t = self.terrain
+        east_ref, north_ref = getattr(t, "georef", (0.0, 0.0))
+        nz = t.heights.shape[0]
+        # node (i, j): easting = E_ref + x0 + i cell, northing = N_ref - (z0 + j cell); row 0 (j = 0) is north.
+        xll = east_ref + t.x0 - 0.5 * t.cell
+        yll = north_ref - (t.z0 + (nz - 1) * t.cell) - 0.5 * t.cell
+        written = []
+        for name, grid in self.maps().items():
+            path = folder / f"{name}.asc"
+            tmp = folder / f".{name}.asc.tmp"
+            write_dem(tmp, grid, t.cell, xllcorner=xll, yllcorner=yll, decimals=4)
+            tmp.replace(path)
+            written.append(path)
+        summary = self.runout()
+        summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing)
+        path = folder / "runout.json"
+        atomic_write(path, lambda f: f.write(json.dumps(summary, indent=2).encode()))
+        written.append(path)
+        return written

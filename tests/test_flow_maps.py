@@ -1,0 +1,117 @@
+"""Flow maps (deposit, peak flow depth, speed, pressure, runout) against brute-force references."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from conftest import run_lawine
+from engine.dem import read_dem
+from systems.flow_maps import bin_particles
+
+SCENE = """
+[scene]
+dt = 0.01
+[systems.flow_maps]
+every = 1
+packing = 0.5
+moving_speed = 0.1
+min_depth = 0.001
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [20.0, 10.0], cell = 1.0 }}
+[[entities]]
+name = "snow"
+[entities.particles]
+position = {positions}
+radius = 0.2
+density = 400.0
+"""
+
+
+def reference_bins(pos, vel, radius, x0, z0, cell, shape, moving_speed):
+    """np.add.at reference for bin_particles: nearest node, volume sums and max speed."""
+    i = np.floor((pos[:, 0] - x0) / cell + 0.5).astype(int)
+    j = np.floor((pos[:, 2] - z0) / cell + 0.5).astype(int)
+    inside = (i >= 0) & (j >= 0) & (i < shape[1]) & (j < shape[0])
+    vol = 4 / 3 * np.pi * radius**3
+    speed = np.linalg.norm(vel, axis=1)
+    total, moving, smax = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    np.add.at(total, (j[inside], i[inside]), vol[inside])
+    m = inside & (speed > moving_speed)
+    np.add.at(moving, (j[m], i[m]), vol[m])
+    np.maximum.at(smax, (j[inside], i[inside]), speed[inside])
+    return total, moving, smax
+
+
+def test_binning_matches_brute_force():
+    rng = np.random.default_rng(3)
+    n, shape = 5000, (12, 17)
+    pos = rng.uniform(-3, 20, (n, 3))
+    vel = rng.normal(0, 1, (n, 3))
+    radius = rng.uniform(0.05, 0.3, n)
+    mass = rng.uniform(1, 2, n)
+    vol, mv, mm, smax = (np.zeros(shape) for _ in range(4))
+    bin_particles(pos, vel, radius, mass, -1.0, -2.0, 1.25, 0.5, vol, mv, mm, smax)
+    ref = reference_bins(pos, vel, radius, -1.0, -2.0, 1.25, shape, 0.5)
+    np.testing.assert_allclose(vol, ref[0], rtol=1e-12)
+    np.testing.assert_allclose(mv, ref[1], rtol=1e-12)
+    np.testing.assert_array_equal(smax, ref[2])
+
+
+def test_deposit_volume_and_runout_of_a_known_state(make_scene):
+    # Flat ground 20 m x 10 m centred at the origin, 1 m cells; particles released high at x = -8.
+    start = [[-8.0, 5.0, 0.0], [-8.0, 4.0, 0.0]]
+    s = make_scene(SCENE.format(positions=start))
+    maps_system = s.schedule.by_name["flow_maps"].system
+    block = s.blocks()[0]
+    # The snow "flows" to x = 6 (moving at 3 m/s), is recorded, then stops there.
+    block.position[:2] = [[6.0, 0.2, 0.0], [6.0, 0.2, 1.0]]
+    block.velocity[:2] = [[3.0, 0.0, 0.0], [0.0, 0.0, 4.0]]
+    s.step(1)
+    block.velocity[:2] = 0.0
+    s.step(1)
+    maps = maps_system.maps()
+    v = 4 / 3 * math.pi * 0.2**3
+    # every particle is on the grid: deposit volume = sum of sphere volumes / packing
+    assert maps["deposit_depth"].sum() * 1.0 == pytest.approx(2 * v / 0.5, rel=1e-12)
+    assert maps["max_speed"].max() == pytest.approx(4.0)
+    # peak flow depth in the cell of the first particle: V / (cell^2 phi)
+    assert maps["max_flow_depth"].max() == pytest.approx(v / 0.5, rel=1e-12)
+    # dynamic pressure rho_flow v^2 with rho_flow = phi * 400 kg/m^3, in kPa
+    assert maps["max_pressure"].max() == pytest.approx(0.5 * 400 * 4.0**2 / 1000, rel=1e-12)
+    r = maps_system.runout()
+    # start: the highest released point (-8, 5, 0); tip: the affected node farthest away, (6, 0, 1)
+    assert r["start"] == [-8.0, 5.0, 0.0]
+    assert r["tip"] == [6.0, 0.0, 1.0]
+    reach = math.hypot(14.0, 1.0)
+    assert r["reach_m"] == pytest.approx(reach)
+    assert r["alpha_deg"] == pytest.approx(math.degrees(math.atan2(5.0, reach)))
+
+
+def test_run_writes_maps_as_esri_grids(tmp_path):
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE.format(positions=[[0.0, 1.0, 0.0], [2.0, 1.0, 0.0]]).replace("[systems.flow_maps]\n",
+                                                                                         "[systems.gravity]\n"
+                                                                                         "[systems.integrate]\n"
+                                                                                         "[systems.flow_maps]\n"))
+    out = tmp_path / "maps"
+    r = run_lawine("run", str(scene), "--steps", "20", "--maps", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["deposit_depth.asc", "max_flow_depth.asc", "max_pressure.asc", "max_speed.asc", "runout.json"]
+    grid = read_dem(out / "max_speed.asc")
+    assert grid.heights.shape == (11, 21)
+    # both particles fell freely for 0.2 s: peak speed g t, recorded at the last step
+    assert grid.heights.max() == pytest.approx(9.81 * 0.2, abs=1e-3)
+    summary = json.loads((out / "runout.json").read_text())
+    assert summary["max_speed_m_s"] == pytest.approx(9.81 * 0.2, rel=1e-9)
+
+
+def test_maps_flag_adds_the_system_and_needs_a_terrain(tmp_path):
+    from tests_support import SCENES
+
+    r = run_lawine("run", str(SCENES / "freefall.toml"), "--steps", "2", "--maps", str(tmp_path / "m"))
+    assert r.returncode == 2 and "flow maps need a terrain" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "m").exists()
