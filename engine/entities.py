@@ -58,7 +58,7 @@ class EntityTable:
 
 
 _TABLES: dict[str, EntityTable] = {}
-_MODULES: tuple[str, ...] = ("engine.particles_table",)
+_MODULES: tuple[str, ...] = ("engine.particles_table", "engine.terrain_table", "engine.emitter_table")
 _loaded = False
 
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import graphlib
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from engine.errors import LawineError
@@ -72,6 +72,8 @@ class Schedule:
         self.order: dict[str, list[SystemEntry]] = {stage: self._sort_stage(stage) for stage in STAGES}
         self.fixed: list[SystemEntry] = [e for stage in FIXED_STAGES for e in self.order[stage]]
         self.frame: list[SystemEntry] = [e for stage in FRAME_STAGES for e in self.order[stage]]
+        #: callbacks run after every system that ran, with its entry (the guard's per-system check)
+        self.after_system: list[Callable[[SystemEntry], None]] = []
 
     # -- ordering ---------------------------------------------------------------------------
     def _members(self, name: str) -> list[SystemEntry]:
@@ -182,6 +184,8 @@ class Schedule:
             e.total_ms += ms
             e.runs += 1
             e.ran_last = True
+            for hook in self.after_system:
+                hook(e)
 
     def step_ms(self) -> dict[str, float]:
         """ms per fixed system in the last step."""

@@ -115,3 +115,28 @@ def test_maps_flag_adds_the_system_and_needs_a_terrain(tmp_path):
     r = run_lawine("run", str(SCENES / "freefall.toml"), "--steps", "2", "--maps", str(tmp_path / "m"))
     assert r.returncode == 2 and "flow maps need a terrain" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "m").exists()
+
+
+@pytest.mark.parametrize(("anchor", "offset"), [("center", [0.0, -1400.0, 0.0]), ("file", [5.0, 0.0, -3.0])])
+def test_maps_keep_the_dem_georeference(tmp_path, anchor, offset):
+    """Whatever anchor and offset place the DEM in the world, the maps lie where the DEM lies on the map."""
+    from tests_support import ROOT
+
+    dem = ROOT / "resources" / "slope.asc"
+    scene = tmp_path / "geo.toml"
+    scene.write_text(f"""
+[systems.flow_maps]
+[[entities]]
+name = "mountain"
+terrain = {{ file = "{dem}", anchor = "{anchor}", offset = {offset} }}
+[[entities]]
+name = "p"
+particles = {{ position = [[0.0, 2000.0, 0.0]] }}
+""")
+    out = tmp_path / "maps"
+    r = run_lawine("run", str(scene), "--steps", "1", "--maps", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr
+    source, written = read_dem(dem), read_dem(out / "deposit_depth.asc")
+    assert written.heights.shape == source.heights.shape
+    assert (written.east0, written.north0, written.cellsize) == pytest.approx(
+        (source.east0, source.north0, source.cellsize), abs=1e-6)

@@ -1,0 +1,109 @@
+"""The emitter component: particles waiting to be released into a block.
+
+An :class:`Emitter` is built by the ``emitter`` entity table
+(:mod:`engine.emitter_table`). Everything about its particles -- positions,
+velocities, radii, masses, restitution, friction -- is drawn *once*, when the
+scene is built, from the scene's seeded RNG, so a run is reproducible
+bit for bit and the emission itself is a copy of rows. ``rate`` decides when
+they appear: ``None`` means all at once (at build time), otherwise
+``rate`` particles per second, paid out by :class:`systems.emitter.EmitterSystem`
+with a fractional accumulator (so 0.5 particles per substep gives one every
+other substep, never zero).
+
+``followers`` is for the renderer only: each simulated particle is drawn with
+``followers`` extra flakes scattered within ``follower_jitter`` metres of it
+(no physics). The emitter just carries the numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from components.particles import ParticleBlock
+
+__all__ = ["Emitter"]
+
+
+@dataclass(eq=False)
+class Emitter:
+    """Pending particles of one block and when to release them."""
+
+    #: the block the particles go into
+    block: ParticleBlock
+    #: (count, 3) centres, m
+    position: np.ndarray
+    #: (count, 3) initial velocities, m/s
+    velocity: np.ndarray
+    #: (count,) m
+    radius: np.ndarray
+    #: (count,) kg
+    mass: np.ndarray
+    #: (count,) coefficient of restitution
+    restitution: np.ndarray
+    #: (count,) Coulomb friction coefficient
+    friction: np.ndarray
+    #: particles per second, or None for all at once
+    rate: float | None = None
+    #: "random" or "lattice"
+    layout: str = "random"
+    #: render-only extra flakes per particle, and how far they scatter, m
+    followers: int = 0
+    follower_jitter: float = 0.0
+    #: particles released so far
+    emitted: int = 0
+    #: fractional particles owed by the rate, carried between substeps
+    accumulator: float = 0.0
+
+    @property
+    def count(self) -> int:
+        """Total particles this emitter releases."""
+        return int(self.position.shape[0])
+
+    @property
+    def pending(self) -> int:
+        """Particles not yet released."""
+        return self.count - self.emitted
+
+    @property
+    def max_radius(self) -> float:
+        """Largest radius among all its particles (released or not), m."""
+        return float(self.radius.max()) if self.count else 0.0
+
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) world corners, m, of the box holding every particle it places (spheres included)."""
+        if not self.count:
+            return np.zeros(3), np.zeros(3)
+        r = self.max_radius
+        return self.position.min(axis=0) - r, self.position.max(axis=0) + r
+
+    def release(self, k: int) -> np.ndarray:
+        """Spawn the next ``k`` pending particles into the block; return their ids."""
+        k = min(int(k), self.pending)
+        if k <= 0:
+            return np.zeros(0, dtype=np.int64)
+        rows = slice(self.emitted, self.emitted + k)
+        ids = self.block.spawn(
+            position=self.position[rows],
+            velocity=self.velocity[rows],
+            radius=self.radius[rows],
+            mass=self.mass[rows],
+            restitution=self.restitution[rows],
+            friction=self.friction[rows],
+        )
+        self.emitted += k
+        return ids
+
+    def emit(self, dt: float) -> int:
+        """Release what ``rate`` owes after ``dt`` more seconds; return how many."""
+        if self.pending == 0:
+            return 0
+        if self.rate is None:
+            k = self.pending
+        else:
+            self.accumulator += self.rate * dt
+            k = min(int(self.accumulator), self.pending)
+            self.accumulator -= k
+        self.release(k)
+        return k

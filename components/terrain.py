@@ -1,0 +1,260 @@
+"""The terrain: a heightfield, and the exact triangles both physics and renderer use.
+
+A :class:`Terrain` is a regular grid of heights over the horizontal x-z plane
+(y is up, SI metres). Node ``(i, j)`` -- column ``i`` along +x, row ``j`` along
++z -- sits at::
+
+    x_i = x0 + i * cell,    z_j = z0 + j * cell,    y = heights[j, i]
+
+``heights`` has shape ``(nz, nx)``: one row per z line, so ``heights[j]`` is the
+line ``z = z_j``. (DEM files are mapped with north to -z, so the first row of an
+ESRI grid, its northern edge, is ``j = 0``; see :mod:`engine.dem`.)
+
+The surface
+-----------
+The surface is *piecewise linear*: each grid cell ``(i, j)`` is split into two
+triangles along the fixed diagonal from node ``(i, j)`` to node ``(i+1, j+1)``.
+With the local cell coordinates ``fu = (x - x_i)/cell`` and
+``fw = (z - z_j)/cell`` in [0, 1] and the corner heights ``h00 = h[j, i]``,
+``h10 = h[j, i+1]``, ``h01 = h[j+1, i]``, ``h11 = h[j+1, i+1]``:
+
+* triangle A, ``fw >= fu`` (corners 00, 01, 11)::
+
+      h = h00 + fu (h11 - h01) + fw (h01 - h00)
+
+* triangle B, ``fw < fu`` (corners 00, 11, 10)::
+
+      h = h00 + fu (h10 - h00) + fw (h11 - h10)
+
+The normal of a triangle is ``(-dh/dx, 1, -dh/dz)`` normalised; it is constant
+over the triangle. On the shared diagonal both formulas agree (the surface is
+continuous); :func:`surface_at` picks A there, the rule above. Points on the
+last grid line belong to the last cell.
+
+The *same* triangles come out of :meth:`Terrain.mesh` for drawing: vertex
+``j * nx + i`` is node ``(i, j)``; the cell ``(i, j)`` yields triangles
+``2 c`` (A) and ``2 c + 1`` (B) with ``c = j * (nx - 1) + i``, both wound
+counter-clockwise seen from above, so ``(b - a) x (c - a)`` points up. What
+the renderer draws is therefore exactly what particles collide with.
+
+The extent is ``[x0, x0 + (nx-1) cell] x [z0, z0 + (nz-1) cell]``; outside it
+:meth:`height_at` returns NaN and the collision system applies its extent
+policy (see :mod:`systems.terrain`).
+
+``restitution`` and ``friction`` are the terrain's *factors*: the collision
+uses ``e = e_particle * restitution`` and ``mu = mu_particle * friction``. Both
+default to 1, so by default a particle's own coefficients apply unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from engine.jit import njit
+
+__all__ = ["Terrain", "surface_at"]
+
+
+@njit
+def surface_at(heights, x0, z0, cell, x, z):  # pragma: no cover - compiled
+    """Height and unit normal of the surface above (x, z).
+
+    Returns ``(inside, h, nx, ny, nz)``; ``inside`` is False (and the rest 0)
+    outside the grid's extent. ``heights`` is ``(rows along z, columns along x)``.
+    """
+    nrow = heights.shape[0]
+    ncol = heights.shape[1]
+    u = (x - x0) / cell
+    w = (z - z0) / cell
+    # NaN compares False everywhere, so a NaN coordinate is "outside" too.
+    if not (u >= 0.0 and w >= 0.0 and u <= ncol - 1 and w <= nrow - 1):
+        return False, 0.0, 0.0, 0.0, 0.0
+    # u, w >= 0 here, so int() truncation is floor()
+    i = min(int(u), ncol - 2)
+    j = min(int(w), nrow - 2)
+    fu = u - i
+    fw = w - j
+    h00 = heights[j, i]
+    h10 = heights[j, i + 1]
+    h01 = heights[j + 1, i]
+    h11 = heights[j + 1, i + 1]
+    if fw >= fu:  # triangle A: corners 00, 01, 11
+        gx = h11 - h01
+        gz = h01 - h00
+    else:  # triangle B: corners 00, 11, 10
+        gx = h10 - h00
+        gz = h11 - h10
+    h = h00 + fu * gx + fw * gz
+    # gradient in m/m is g/cell; normal = (-dh/dx, 1, -dh/dz) / |.|
+    ax = -gx / cell
+    az = -gz / cell
+    inv = 1.0 / math.sqrt(ax * ax + 1.0 + az * az)
+    return True, h, ax * inv, inv, az * inv
+
+
+@njit
+def _sample(heights, x0, z0, cell, xs, zs, h_out, n_out):  # pragma: no cover - compiled
+    for k in range(xs.shape[0]):
+        inside, h, nx, ny, nz = surface_at(heights, x0, z0, cell, xs[k], zs[k])
+        if inside:
+            h_out[k] = h
+            n_out[k, 0] = nx
+            n_out[k, 1] = ny
+            n_out[k, 2] = nz
+        else:
+            h_out[k] = np.nan
+            n_out[k, 0] = np.nan
+            n_out[k, 1] = np.nan
+            n_out[k, 2] = np.nan
+
+
+class Terrain:
+    """A heightfield terrain component; see the module docstring for the exact surface."""
+
+    __slots__ = ("cell", "friction", "georef", "heights", "name", "restitution", "source", "x0", "z0")
+
+    def __init__(
+        self,
+        heights: np.ndarray,
+        cell: float,
+        x0: float = 0.0,
+        z0: float = 0.0,
+        *,
+        restitution: float = 1.0,
+        friction: float = 1.0,
+        name: str = "terrain",
+        source: str = "",
+        georef: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        heights = np.ascontiguousarray(heights, dtype=np.float64)
+        if heights.ndim != 2 or heights.shape[0] < 2 or heights.shape[1] < 2:
+            raise ValueError(f"terrain heights must be a 2-d grid of at least 2x2 nodes, got shape {heights.shape}")
+        if not np.isfinite(heights).all():
+            raise ValueError("terrain heights must all be finite")
+        if not (cell > 0.0 and math.isfinite(cell)):
+            raise ValueError(f"terrain cell size must be > 0, got {cell}")
+        #: (nz, nx) node heights, m; row j is the line z = z0 + j cell
+        self.heights = heights
+        #: grid spacing, m (square cells)
+        self.cell = float(cell)
+        #: world x and z of node (0, 0), m
+        self.x0 = float(x0)
+        self.z0 = float(z0)
+        #: factors on the particles' coefficients: e = e_p * restitution, mu = mu_p * friction
+        self.restitution = float(restitution)
+        self.friction = float(friction)
+        self.name = name
+        #: where the heights came from (file path or procedural function), for messages
+        self.source = source
+        #: map coordinates of the world origin, m: easting = georef[0] + x, northing = georef[1] - z
+        #: (north is -z). (0, 0) for terrains without a map (procedural, OBJ).
+        self.georef = (float(georef[0]), float(georef[1]))
+
+    # -- shape ----------------------------------------------------------------------------------
+    @property
+    def nx(self) -> int:
+        """Nodes along x."""
+        return self.heights.shape[1]
+
+    @property
+    def nz(self) -> int:
+        """Nodes along z."""
+        return self.heights.shape[0]
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        """World (x, z) of node (0, 0), m."""
+        return self.x0, self.z0
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, z_min, z_max) of the surface, m."""
+        return (
+            self.x0,
+            self.x0 + (self.nx - 1) * self.cell,
+            self.z0,
+            self.z0 + (self.nz - 1) * self.cell,
+        )
+
+    def inside(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """True where (x, z) lies over the terrain (edges included)."""
+        xmin, xmax, zmin, zmax = self.extent
+        x = np.asarray(x, dtype=np.float64)
+        z = np.asarray(z, dtype=np.float64)
+        return (x >= xmin) & (x <= xmax) & (z >= zmin) & (z <= zmax)
+
+    # -- queries (vectorised) -------------------------------------------------------------------
+    def sample(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(height (n,), unit normal (n, 3)) of the surface above each (x, z); NaN outside the extent."""
+        xs = np.ascontiguousarray(np.asarray(x, dtype=np.float64).ravel())
+        zs = np.ascontiguousarray(np.asarray(z, dtype=np.float64).ravel())
+        if xs.shape != zs.shape:
+            raise ValueError(f"x and z must have the same size, got {xs.shape} and {zs.shape}")
+        h = np.empty(xs.shape[0])
+        n = np.empty((xs.shape[0], 3))
+        _sample(self.heights, self.x0, self.z0, self.cell, xs, zs, h, n)
+        return h, n
+
+    def height_at(self, x: np.ndarray | float, z: np.ndarray | float) -> np.ndarray:
+        """Surface height y(x, z), m, same shape as ``x``; NaN outside the extent."""
+        shape = np.shape(x)
+        h, _ = self.sample(x, z)
+        return h.reshape(shape)
+
+    def normal_at(self, x: np.ndarray | float, z: np.ndarray | float) -> np.ndarray:
+        """Unit upward normal of the triangle above (x, z), shape ``(*x.shape, 3)``; NaN outside."""
+        shape = np.shape(x)
+        _, n = self.sample(x, z)
+        return n.reshape((*shape, 3))
+
+    # -- drawing --------------------------------------------------------------------------------
+    def vertices(self) -> np.ndarray:
+        """(nx*nz, 3) node positions, m; vertex j*nx + i is node (i, j)."""
+        i = np.arange(self.nx, dtype=np.float64)
+        j = np.arange(self.nz, dtype=np.float64)
+        xs, zs = np.meshgrid(self.x0 + i * self.cell, self.z0 + j * self.cell)
+        return np.stack([xs.ravel(), self.heights.ravel(), zs.ravel()], axis=1)
+
+    def triangles(self) -> np.ndarray:
+        """(2 (nx-1)(nz-1), 3) vertex indices, counter-clockwise from above; see the module docstring."""
+        nx, nz = self.nx, self.nz
+        i, j = np.meshgrid(np.arange(nx - 1), np.arange(nz - 1))
+        v00 = (j * nx + i).ravel()
+        v10 = v00 + 1
+        v01 = v00 + nx
+        v11 = v01 + 1
+        tris = np.empty((v00.size * 2, 3), dtype=np.int64)
+        tris[0::2] = np.stack([v00, v01, v11], axis=1)  # A: fw >= fu
+        tris[1::2] = np.stack([v00, v11, v10], axis=1)  # B: fw < fu
+        return tris
+
+    def face_normals(self) -> np.ndarray:
+        """(triangles, 3) unit normal of each triangle: the normal the collision uses."""
+        v = self.vertices()
+        t = self.triangles()
+        n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(vertices (m, 3), vertex normals (m, 3), triangles (k, 3) int64) for drawing.
+
+        The vertices and triangles are exactly the collision surface. The vertex
+        normals are the area-weighted mean of the adjacent face normals, for
+        smooth shading only; the physics uses :meth:`face_normals`.
+        """
+        v = self.vertices()
+        t = self.triangles()
+        area_n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])  # 2 * area * unit normal
+        vn = np.zeros_like(v)
+        for corner in range(3):
+            np.add.at(vn, t[:, corner], area_n)
+        vn /= np.linalg.norm(vn, axis=1, keepdims=True)
+        return v, vn, t
+
+    def __repr__(self) -> str:
+        return (
+            f"Terrain({self.name!r}, {self.nx}x{self.nz} nodes, cell={self.cell:g} m, "
+            f"origin=({self.x0:g}, {self.z0:g}), source={self.source!r})"
+        )

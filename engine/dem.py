@@ -1,0 +1,219 @@
+"""ESRI ASCII grids (``.asc``): digital elevation models read into a heightfield.
+
+The format is a short header of ``key value`` lines followed by ``nrows`` lines
+of ``ncols`` heights, the first line being the *northern* edge::
+
+    ncols         4
+    nrows         3
+    xllcorner     600000.0      # or xllcenter: easting of the lower-left cell's corner (centre), m
+    yllcorner     5200000.0     # or yllcenter: northing, m
+    cellsize      2.0           # m, square cells
+    NODATA_value  -9999         # optional
+    1510.2 1509.8 1509.1 1508.0
+    ...
+
+Each value is the height of a cell centre; lawine uses the centres as the
+heightfield's nodes. Rows may wrap over several lines as long as the total is
+``nrows * ncols``; otherwise the first line that does not fit is named.
+Header keys are case-insensitive; ``dx``/``dy`` (non-square cells) are not
+supported.
+
+Mapping to the world (y up, x east, **north = -z**, a right-handed frame):
+row ``r`` of the file, column ``c``, becomes node ``(i, j) = (c, r)`` of
+:class:`components.terrain.Terrain`, so ``heights[j, i]`` is file row ``j``
+unchanged. The easting of column ``c`` is ``E0 + c * cellsize`` and the
+northing of row ``r`` is ``N0 - r * cellsize`` with ``E0, N0`` the centre of
+the north-west cell; world ``x = easting - E_ref``, ``z = -(northing - N_ref)``
+for a reference chosen by the terrain table's ``anchor``.
+
+NODATA cells are filled from their valid neighbours (repeated 4-neighbour
+means, so a hole is closed from its rim inwards); a grid with no valid cell is
+an error. Every error is a :class:`DemError` naming the file and, where there is
+one, the line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from engine.errors import LawineError
+
+__all__ = ["Dem", "DemError", "fill_nodata", "read_dem", "write_dem"]
+
+_HEADER_KEYS = ("ncols", "nrows", "xllcorner", "xllcenter", "yllcorner", "yllcenter", "cellsize", "nodata_value")
+
+
+class DemError(LawineError):
+    """A DEM file that cannot be used; the message names the file (and line)."""
+
+
+@dataclass
+class Dem:
+    """A DEM as read: heights of cell centres, row 0 = north, and where the grid lies on the map."""
+
+    #: (nrows, ncols) heights, m; row 0 is the northern edge
+    heights: np.ndarray
+    #: m
+    cellsize: float
+    #: easting and northing of the centre of the north-west cell (row 0, column 0), m
+    east0: float
+    north0: float
+    #: how many NODATA cells were filled
+    filled: int = 0
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.heights.shape  # type: ignore[return-value]
+
+
+def read_dem(path: str | Path) -> Dem:
+    """Read an ESRI ASCII grid; raise :class:`DemError` naming the file and line on any problem."""
+    path = Path(path)
+    if not path.exists():
+        raise DemError(f"{path}: DEM file not found")
+    if path.is_dir():
+        raise DemError(f"{path}: is a folder, not a DEM file")
+    try:
+        lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
+    except (OSError, UnicodeDecodeError) as err:
+        raise DemError(f"{path}: cannot read: {err}") from None
+
+    header: dict[str, float] = {}
+    line_no = 0
+    while line_no < len(lines):
+        parts = lines[line_no].split()
+        if not parts:
+            line_no += 1
+            continue
+        key = parts[0].lower()
+        if not key[0].isalpha():
+            break  # first data line
+        if key not in _HEADER_KEYS:
+            known = ", ".join(_HEADER_KEYS)
+            raise DemError(f"{path}: line {line_no + 1}: unknown header key {parts[0]!r} (known: {known})")
+        if len(parts) != 2:
+            raise DemError(f"{path}: line {line_no + 1}: header line {parts[0]!r} needs exactly one value")
+        try:
+            header[key] = float(parts[1])
+        except ValueError:
+            raise DemError(f"{path}: line {line_no + 1}: {parts[0]} value {parts[1]!r} is not a number") from None
+        line_no += 1
+
+    for needed in ("ncols", "nrows", "cellsize"):
+        if needed not in header:
+            raise DemError(f"{path}: header: missing {needed}")
+    for axis in ("x", "y"):
+        corner, centre = f"{axis}llcorner", f"{axis}llcenter"
+        if (corner in header) == (centre in header):
+            raise DemError(f"{path}: header: give exactly one of {corner} and {centre}")
+    ncols, nrows, cell = header["ncols"], header["nrows"], header["cellsize"]
+    if ncols != int(ncols) or nrows != int(nrows) or ncols < 2 or nrows < 2:
+        raise DemError(f"{path}: header: ncols and nrows must be integers >= 2, found {ncols:g} and {nrows:g}")
+    if not (cell > 0 and np.isfinite(cell)):
+        raise DemError(f"{path}: header: cellsize must be > 0, found {cell:g}")
+    ncols, nrows = int(ncols), int(nrows)
+
+    heights = _read_values(path, lines, line_no, nrows, ncols)
+
+    valid = np.isfinite(heights)
+    if "nodata_value" in header:
+        valid &= heights != header["nodata_value"]
+    if not valid.any():
+        raise DemError(f"{path}: every cell is NODATA (or not finite): there is no terrain")
+    filled = int((~valid).sum())
+    if filled:
+        heights = fill_nodata(heights, valid)
+
+    half = 0.5 * cell
+    east_ll = header["xllcenter"] if "xllcenter" in header else header["xllcorner"] + half
+    north_ll = header["yllcenter"] if "yllcenter" in header else header["yllcorner"] + half
+    # The lower-left centre is the south-west cell (last row); row 0 lies (nrows-1) cells further north.
+    return Dem(heights=heights, cellsize=cell, east0=east_ll, north0=north_ll + (nrows - 1) * cell, filled=filled)
+
+
+def _read_values(path: Path, lines: list[str], first: int, nrows: int, ncols: int) -> np.ndarray:
+    """The (nrows, ncols) data block. Fast path: all tokens at once (rows may wrap over lines);
+    on any mismatch, go line by line to name the line that is wrong."""
+    try:
+        values = np.array(" ".join(lines[first:]).split(), dtype=np.float64)
+        if values.size == nrows * ncols:
+            return values.reshape(nrows, ncols)
+    except ValueError:
+        pass
+    rows: list[np.ndarray] = []
+    for k in range(first, len(lines)):
+        text = lines[k].split()
+        if not text:
+            continue
+        try:
+            row = np.array(text, dtype=np.float64)
+        except ValueError:
+            bad = next(t for t in text if not _is_float(t))
+            raise DemError(f"{path}: line {k + 1}: {bad!r} is not a number") from None
+        if row.size != ncols:
+            raise DemError(f"{path}: line {k + 1}: expected {ncols} values (ncols), found {row.size}")
+        rows.append(row)
+        if len(rows) > nrows:
+            raise DemError(f"{path}: line {k + 1}: more data rows than nrows = {nrows}")
+    if len(rows) != nrows:
+        raise DemError(f"{path}: expected {nrows} data rows (nrows), found {len(rows)}")
+    return np.vstack(rows)
+
+
+def _is_float(token: str) -> bool:
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
+
+
+def fill_nodata(heights: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill invalid cells with the mean of their valid 4-neighbours, repeated until none is left."""
+    h = np.where(valid, heights, 0.0).astype(np.float64)
+    ok = valid.copy()
+    while not ok.all():
+        total = np.zeros_like(h)
+        count = np.zeros_like(h)
+        for axis in (0, 1):
+            for shift in (1, -1):
+                # neighbour values and validity, not wrapping around the edges
+                nb_h = np.roll(h, shift, axis=axis)
+                nb_ok = np.roll(ok, shift, axis=axis)
+                edge = [slice(None), slice(None)]
+                edge[axis] = 0 if shift == 1 else -1
+                nb_ok[tuple(edge)] = False
+                total += np.where(nb_ok, nb_h, 0.0)
+                count += nb_ok
+        grow = ~ok & (count > 0)
+        h[grow] = total[grow] / count[grow]
+        ok |= grow
+    return h
+
+
+def write_dem(
+    path: str | Path,
+    heights: np.ndarray,
+    cellsize: float,
+    xllcorner: float = 0.0,
+    yllcorner: float = 0.0,
+    nodata: float = -9999.0,
+    decimals: int = 3,
+) -> None:
+    """Write ``heights`` (row 0 = north) as an ESRI ASCII grid."""
+    heights = np.asarray(heights, dtype=np.float64)
+    nrows, ncols = heights.shape
+    out = [
+        f"ncols {ncols}",
+        f"nrows {nrows}",
+        f"xllcorner {xllcorner!r}",
+        f"yllcorner {yllcorner!r}",
+        f"cellsize {cellsize!r}",
+        f"NODATA_value {nodata:g}",
+    ]
+    fmt = f"{{:.{decimals}f}}"
+    out += [" ".join(fmt.format(v) for v in row) for row in heights]
+    Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")

@@ -1,0 +1,338 @@
+"""The ``emitter`` entity table: a region that releases particles, all at once or at a rate.
+
+::
+
+    [[entities]]
+    name = "release"
+    [entities.emitter]
+    count = 20000                  # particles in total (the block's capacity)
+    rate = 500.0                   # per second; leave out to release all at once when the scene is built
+    box = { min = [-10.0, 0.0, -10.0], max = [10.0, 2.0, 10.0] }   # m, axis-aligned region ...
+    # polygon = [[x, z], ...]      # ... or a polygon in x-z (at least 3 corners) with
+    # y = [0.0, 2.0]               #     a height range, m
+    on_terrain = true              # y values are heights above the terrain surface (needs a terrain
+                                   # entity listed earlier); particles rest on it at y = 0
+    layout = "lattice"             # "random" (uniform, may overlap) or "lattice" (cubic, no overlap)
+    # spacing = 0.25               # m, lattice spacing (default: 2 * largest radius * 1.02)
+    radius = { uniform = [0.08, 0.12] }   # m: a number, or uniform = [lo, hi],
+                                          # normal = [mean, sd], lognormal = [median, sigma]
+    density = 400.0                # kg/m^3, a number or a distribution (or mass = ... in kg, not both)
+    velocity = [0.0, 0.0, 0.0]     # m/s, initial velocity of every particle
+    velocity_jitter = 0.0          # m/s, plus uniform noise in [-j, j] per component
+    restitution = 0.2              # e in [0, 1]
+    friction = 0.6                 # Coulomb mu >= 0
+    collide = true                 # give the block a Collider
+    followers = 0                  # render-only flakes drawn around each particle
+    follower_jitter = 0.3          # m, how far followers scatter (default 3 mean radii)
+
+Distributions are truncated so every value is bounded: ``normal`` and
+``lognormal`` are clipped at 4 standard deviations (of the underlying normal
+for lognormal: ``r = median * exp(sigma * N(0, 1))``). A distribution that can
+reach zero or below for a positive quantity is an error.
+
+Placement. ``random``: centres uniform in the region (rejection sampling for a
+polygon); with ``on_terrain`` the height above the surface is uniform in the
+y range. ``lattice``: a cubic lattice of the given spacing with every centre
+inside the region (edges included): centred in x and z, its bottom layer at
+the region's lowest y; filled bottom layer first; too few lattice sites for
+``count`` is an error. On the terrain a particle
+whose centre is at height ``t`` above the surface sits at
+``y = s(x, z) + r_max / n_y + t`` (s the surface height, n_y the normal's y
+part), so the bottom layer rests on the surface without overlapping it and
+the lattice columns never overlap each other (their horizontal separation is
+already the spacing).
+
+All random draws use ``scene.rng`` (seeded by ``[scene] seed``), in entity
+order, when the scene is built.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from components.emitter import Emitter
+from components.particles import ParticleBlock
+from engine.entities import EntityBuild, entity_table
+from engine.particles_table import DEFAULT_DENSITY, add_block_components, sphere_mass
+from engine.schema import (
+    Array,
+    Bool,
+    Choice,
+    Context,
+    Custom,
+    Field,
+    Float,
+    Int,
+    Table,
+    Vec,
+)
+
+if TYPE_CHECKING:
+    from engine.scene import Scene
+
+#: most particles one emitter may release
+MAX_COUNT = 50_000_000
+#: normal and lognormal draws are clipped at this many standard deviations
+CLIP_SD = 4.0
+
+
+# -- distributions ------------------------------------------------------------------------------
+def _dist_kind(what: str, upper: float = math.inf) -> Custom:
+    """A positive quantity: a number, or {uniform = [lo, hi]}, {normal = [mean, sd]}, {lognormal = [median, sigma]}."""
+
+    def convert(value: Any, ctx: Context, key: str) -> Any:
+        expects = f"a number > 0 or a table with one of uniform, normal, lognormal ({what})"
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not (math.isfinite(value) and 0 < value <= upper):
+                return ctx.expected(key, f"a number > 0 and <= {upper:g} ({what})", value)
+            return ("const", float(value), 0.0)
+        if not isinstance(value, dict) or len(value) != 1:
+            return ctx.expected(key, expects, value)
+        (name, pair), = value.items()
+        if name not in ("uniform", "normal", "lognormal"):
+            return ctx.expected(key, expects, value)
+        ok = (
+            isinstance(pair, list) and len(pair) == 2
+            and all(isinstance(p, (int, float)) and not isinstance(p, bool) and math.isfinite(p) for p in pair)
+        )
+        if not ok:
+            return ctx.expected(f"{key}.{name}", "a list of two finite numbers", pair)
+        a, b = float(pair[0]), float(pair[1])
+        if name == "uniform" and not (0 < a <= b):
+            return ctx.problem(f"{key}.uniform", f"expected [lo, hi] with 0 < lo <= hi, found {pair}")
+        if name == "normal" and not (b >= 0 and a - CLIP_SD * b > 0):
+            return ctx.problem(
+                f"{key}.normal", f"[mean, sd] must have sd >= 0 and mean - {CLIP_SD:g} sd > 0 "
+                f"(the clipped distribution must stay positive), found {pair}",
+            )
+        if name == "lognormal" and not (a > 0 and b >= 0):
+            return ctx.problem(f"{key}.lognormal", f"expected [median > 0, sigma >= 0], found {pair}")
+        dist = (name, a, b)
+        if dist_max(dist) > upper:
+            return ctx.problem(key, f"values reach {dist_max(dist):g}, above the limit {upper:g} ({what})")
+        return dist
+
+    return Custom(func=convert, expects=f"a number or a distribution ({what})")
+
+
+def dist_max(dist: tuple[str, float, float]) -> float:
+    """Largest value a (clipped) distribution can produce."""
+    name, a, b = dist
+    if name == "const":
+        return a
+    if name == "uniform":
+        return b
+    if name == "normal":
+        return a + CLIP_SD * b
+    return a * math.exp(CLIP_SD * b)
+
+
+def dist_mean(dist: tuple[str, float, float]) -> float:
+    name, a, b = dist
+    if name == "uniform":
+        return 0.5 * (a + b)
+    if name == "lognormal":
+        return a * math.exp(0.5 * b * b)
+    return a
+
+
+def sample(dist: tuple[str, float, float], n: int, rng: np.random.Generator) -> np.ndarray:
+    """n draws of a distribution (clipped at CLIP_SD standard deviations)."""
+    name, a, b = dist
+    if name == "const":
+        return np.full(n, a)
+    if name == "uniform":
+        return rng.uniform(a, b, n)
+    z = np.clip(rng.standard_normal(n), -CLIP_SD, CLIP_SD)
+    if name == "normal":
+        return a + b * z
+    return a * np.exp(b * z)
+
+
+SCHEMA = {
+    "count": Field(Int(ge=1, le=MAX_COUNT), doc="particles in total"),
+    "rate": Field(Float(gt=0.0), default=None, doc="particles per second (default: all at once)", unit="1/s"),
+    "box": Field(
+        Table({"min": Field(Vec(3), doc="corner", unit="m"), "max": Field(Vec(3), doc="corner", unit="m")}),
+        default=None, doc="axis-aligned region {min, max}",
+    ),
+    "polygon": Field(Array(2), default=None, doc="region in x-z, [[x, z], ...]", unit="m"),
+    "y": Field(Vec(2), default=None, doc="height range of a polygon region", unit="m"),
+    "on_terrain": Field(Bool(), default=False, doc="heights are above the terrain surface"),
+    "layout": Field(Choice(("random", "lattice")), default="random", doc="random or lattice (no overlap)"),
+    "spacing": Field(Float(gt=0.0), default=None, doc="lattice spacing (default 2.04 x largest radius)", unit="m"),
+    "radius": Field(_dist_kind("radius, m", upper=1e4), default=("const", 0.1, 0.0), doc="radius", unit="m"),
+    "density": Field(_dist_kind("density, kg/m^3"), default=None, doc=f"density (default {DEFAULT_DENSITY:g})",
+                     unit="kg/m^3"),
+    "mass": Field(_dist_kind("mass, kg"), default=None, doc="mass, instead of density", unit="kg"),
+    "velocity": Field(Vec(3), default=None, doc="initial velocity", unit="m/s"),
+    "velocity_jitter": Field(Float(ge=0.0), default=0.0, doc="uniform noise per velocity component", unit="m/s"),
+    "restitution": Field(Float(ge=0.0, le=1.0), default=0.5, doc="coefficient of restitution"),
+    "friction": Field(Float(ge=0.0), default=0.3, doc="Coulomb friction coefficient"),
+    "collide": Field(Bool(), default=True, doc="give the block a Collider"),
+    "followers": Field(Int(ge=0, le=64), default=0, doc="render-only flakes per particle"),
+    "follower_jitter": Field(Float(ge=0.0), default=None, doc="follower scatter (default 3 mean radii)", unit="m"),
+}
+
+
+# -- regions ------------------------------------------------------------------------------------
+def in_polygon(px: np.ndarray, pz: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd rule point-in-polygon test, vectorised over points (loop over the few edges)."""
+    inside = np.zeros(px.shape, dtype=bool)
+    m = poly.shape[0]
+    for k in range(m):
+        (x1, z1), (x2, z2) = poly[k], poly[(k + 1) % m]
+        crosses = (z1 > pz) != (z2 > pz)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = x1 + (pz - z1) * (x2 - x1) / (z2 - z1)
+        inside ^= crosses & (px < x_at)
+    return inside
+
+
+def _polygon_area(poly: np.ndarray) -> float:
+    x, z = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(z, -1)) - np.dot(z, np.roll(x, -1))))
+
+
+def _place_random(n, lo, hi, poly, rng):
+    """n uniform points: x, z in the box (or polygon), t in [lo.y, hi.y]."""
+    if poly is None:
+        return rng.uniform(lo, hi, (n, 3))
+    out = np.empty((0, 3))
+    while out.shape[0] < n:
+        batch = rng.uniform(lo, hi, (max(2 * (n - out.shape[0]), 64), 3))
+        out = np.vstack([out, batch[in_polygon(batch[:, 0], batch[:, 2], poly)]])
+    return out[:n]
+
+
+def _place_lattice(lo, hi, poly, spacing):
+    """Cubic lattice sites with centres in the region: centred in x and z, from the bottom in y.
+
+    Ordered bottom layer first (then z, then x), so a partly used lattice fills from the ground up.
+    """
+    axes = []
+    for d in range(3):
+        span = hi[d] - lo[d]
+        k = math.floor(span / spacing + 1e-9) + 1
+        start = lo[d] if d == 1 else lo[d] + 0.5 * (span - (k - 1) * spacing)
+        axes.append(start + spacing * np.arange(k))
+    ys, zs, xs = np.meshgrid(axes[1], axes[2], axes[0], indexing="ij")
+    sites = np.stack([xs.ravel(), ys.ravel(), zs.ravel()], axis=1)
+    if poly is not None:
+        sites = sites[in_polygon(sites[:, 0], sites[:, 2], poly)]
+    return sites
+
+
+@entity_table(
+    "emitter", SCHEMA, "a region that releases particles (all at once or at a rate)", after=("particles",)
+)
+def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, build: EntityBuild) -> None:
+    if "count" not in values:
+        return
+    count = values["count"]
+    before = len(ctx.problems)
+    # region: box or polygon + y
+    has_box, has_poly = values.get("box") is not None, values.get("polygon") is not None
+    if has_box == has_poly:
+        if "box" in values and "polygon" in values:
+            ctx.problem(key, "give exactly one region: box = {min, max} or polygon = [[x, z], ...] with y")
+        return
+    if has_box:
+        lo, hi = values["box"]["min"], values["box"]["max"]
+        poly = None
+        if (hi < lo).any():
+            ctx.problem(f"{key}.box", f"max {hi.tolist()} must be >= min {lo.tolist()} in every axis")
+        if values["y"] is not None:
+            ctx.problem(f"{key}.y", "y is for polygon regions; a box has its own min/max")
+    else:
+        poly = values["polygon"]
+        if poly.shape[0] < 3 or _polygon_area(poly) <= 0.0:
+            ctx.problem(f"{key}.polygon", "a polygon needs at least 3 corners enclosing some area")
+            return
+        yr = values["y"] if values["y"] is not None else np.zeros(2)
+        if yr[1] < yr[0]:
+            ctx.problem(f"{key}.y", f"expected [low, high] with low <= high, found {yr.tolist()}")
+        lo = np.array([poly[:, 0].min(), yr[0], poly[:, 1].min()])
+        hi = np.array([poly[:, 0].max(), yr[1], poly[:, 1].max()])
+    if values["mass"] is not None and values["density"] is not None:
+        ctx.problem(f"{key}.mass", "give mass or density, not both")
+    terrain = scene.resources.get("terrain")
+    if values["on_terrain"] and terrain is None:
+        ctx.problem(f"{key}.on_terrain", "needs a terrain entity listed before this emitter in [[entities]]")
+    if len(ctx.problems) > before or "radius" not in values:
+        return
+
+    rng = scene.rng
+    radius_dist = values["radius"]
+    r_max = dist_max(radius_dist)
+    # positions: t = height above the surface when on terrain
+    if values["layout"] == "lattice":
+        spacing = values["spacing"] if values["spacing"] is not None else 2.0 * r_max * 1.02
+        if spacing < 2.0 * r_max:
+            ctx.problem(
+                f"{key}.spacing", f"lattice spacing {spacing:g} m is less than the largest diameter "
+                f"{2 * r_max:g} m: particles would overlap",
+            )
+            return
+        sites = _place_lattice(lo, hi, poly, spacing)
+        if sites.shape[0] < count:
+            ctx.problem(
+                f"{key}.count", f"the region holds only {sites.shape[0]} lattice sites at spacing {spacing:g} m, "
+                f"fewer than count = {count}: enlarge the region or lower count",
+            )
+            return
+        pos = sites[:count].copy()
+    else:
+        pos = _place_random(count, lo, hi, poly, rng)
+    radius = sample(radius_dist, count, rng)
+    if values["on_terrain"]:
+        s, n = terrain.sample(pos[:, 0], pos[:, 2])
+        if np.isnan(s).any():
+            xmin, xmax, zmin, zmax = terrain.extent
+            ctx.problem(
+                key, f"{int(np.isnan(s).sum())} particles lie outside the terrain's extent "
+                f"x in [{xmin:g}, {xmax:g}], z in [{zmin:g}, {zmax:g}]",
+            )
+            return
+        # rest on the surface: normal distance r_max from the triangle's plane, plus the height t
+        pos[:, 1] = s + r_max / n[:, 1] + pos[:, 1]
+    if values["mass"] is not None:
+        mass = sample(values["mass"], count, rng)
+    else:
+        density = values["density"] if values["density"] is not None else ("const", DEFAULT_DENSITY, 0.0)
+        mass = sphere_mass(sample(density, count, rng), radius)
+    vel = np.zeros((count, 3)) if values["velocity"] is None else np.tile(values["velocity"], (count, 1))
+    if values["velocity_jitter"] > 0:
+        j = values["velocity_jitter"]
+        vel = vel + rng.uniform(-j, j, (count, 3))
+
+    block = build.find(ParticleBlock)
+    if block is None:
+        block = ParticleBlock(count, name=build.name, ids=scene.ids)
+        add_block_components(build, block, values["collide"])
+    elif block.free < count:
+        ctx.problem(
+            f"{key}.count", f"the entity's particle block has {block.free} free rows, fewer than count = {count} "
+            "(raise particles.capacity)",
+        )
+        return
+    jitter = values["follower_jitter"]
+    emitter = Emitter(
+        block=block,
+        position=pos,
+        velocity=vel,
+        radius=radius,
+        mass=mass,
+        restitution=np.full(count, values["restitution"]),
+        friction=np.full(count, values["friction"]),
+        rate=values["rate"],
+        layout=values["layout"],
+        followers=values["followers"],
+        follower_jitter=3.0 * dist_mean(radius_dist) if jitter is None else jitter,
+    )
+    if emitter.rate is None:
+        emitter.release(count)
+    build.components.append(emitter)

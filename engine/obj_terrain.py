@@ -1,0 +1,136 @@
+"""Terrain from a Wavefront OBJ mesh, resampled onto a heightfield.
+
+The mesh is read with ``pywavefront.Wavefront(path, collect_faces=True,
+create_materials=True)`` (a missing ``.mtl`` is tolerated). Its triangles are
+projected straight down onto the x-z plane and *rasterised* onto a regular grid
+of spacing ``cell`` covering the mesh's x-z bounding box: the height of each
+grid node is the highest triangle above it (the top surface, the one a falling
+particle meets), by barycentric interpolation. Nodes no triangle covers are
+filled from their neighbours like NODATA cells of a DEM.
+
+The result is an ordinary :class:`components.terrain.Terrain`, and *that*
+heightfield is what both the collision and the renderer use, so the drawn
+surface is the physics surface (not the original OBJ triangles; choose ``cell``
+near the mesh's edge length to keep its detail).
+
+A file that is not a surface -- no faces, faces that reference missing
+vertices, or faces whose x-z projection has no area (a wall, a line) -- is an
+:class:`ObjTerrainError` naming the file.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from engine.dem import fill_nodata
+from engine.errors import LawineError
+from engine.jit import njit
+
+__all__ = ["ObjTerrainError", "load_obj_mesh", "obj_heightfield", "rasterize"]
+
+
+class ObjTerrainError(LawineError):
+    """An OBJ file that cannot be used as terrain; the message names the file."""
+
+
+def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (n, 3) float64, triangles (k, 3) int64) of an OBJ file, checked."""
+    path = Path(path)
+    if not path.exists():
+        raise ObjTerrainError(f"{path}: OBJ file not found")
+    if path.is_dir():
+        raise ObjTerrainError(f"{path}: is a folder, not an OBJ file")
+    import pywavefront
+
+    # pywavefront logs every unknown statement as a warning; we check the result ourselves.
+    logger = logging.getLogger("pywavefront")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        scene = pywavefront.Wavefront(str(path), collect_faces=True, create_materials=True)
+    except IndexError:  # pywavefront's face parser indexes the vertex list directly
+        raise ObjTerrainError(f"{path}: a face references a vertex that does not exist") from None
+    except Exception as err:  # pywavefront raises bare Exceptions, ValueError...
+        raise ObjTerrainError(f"{path}: not a readable OBJ file: {type(err).__name__}: {err}") from None
+    finally:
+        logger.setLevel(level)
+    verts = np.asarray(scene.vertices, dtype=np.float64)
+    if verts.ndim != 2 or verts.shape[0] == 0:
+        raise ObjTerrainError(f"{path}: no vertices ('v' lines): not a surface")
+    verts = verts[:, :3]
+    faces = [f for mesh in scene.mesh_list for f in mesh.faces]
+    if not faces:
+        raise ObjTerrainError(f"{path}: no faces ('f' lines): not a surface")
+    tris = np.asarray(faces, dtype=np.int64)
+    if tris.ndim != 2 or tris.shape[1] != 3:
+        raise ObjTerrainError(f"{path}: faces are not triangles after triangulation")
+    if tris.min() < 0 or tris.max() >= verts.shape[0]:
+        raise ObjTerrainError(f"{path}: a face references a vertex that does not exist")
+    if not np.isfinite(verts).all():
+        raise ObjTerrainError(f"{path}: a vertex coordinate is not finite")
+    return verts, tris
+
+
+@njit
+def rasterize(verts, tris, x0, z0, cell, nx, nz, out, covered):  # pragma: no cover - compiled
+    """Highest triangle height above each grid node; ``covered`` marks nodes some triangle covers."""
+    for t in range(tris.shape[0]):
+        ax, ay, az = verts[tris[t, 0], 0], verts[tris[t, 0], 1], verts[tris[t, 0], 2]
+        bx, by, bz = verts[tris[t, 1], 0], verts[tris[t, 1], 1], verts[tris[t, 1], 2]
+        cx, cy, cz = verts[tris[t, 2], 0], verts[tris[t, 2], 1], verts[tris[t, 2], 2]
+        # twice the signed x-z area; a wall (zero area from above) covers no node
+        det = (bx - ax) * (cz - az) - (cx - ax) * (bz - az)
+        if abs(det) < 1e-12 * cell * cell:
+            continue
+        i_lo = max(0, int(np.ceil((min(ax, bx, cx) - x0) / cell - 1e-9)))
+        i_hi = min(nx - 1, int(np.floor((max(ax, bx, cx) - x0) / cell + 1e-9)))
+        j_lo = max(0, int(np.ceil((min(az, bz, cz) - z0) / cell - 1e-9)))
+        j_hi = min(nz - 1, int(np.floor((max(az, bz, cz) - z0) / cell + 1e-9)))
+        for j in range(j_lo, j_hi + 1):
+            pz = z0 + j * cell
+            for i in range(i_lo, i_hi + 1):
+                px = x0 + i * cell
+                # barycentric coordinates of (px, pz) in the projected triangle
+                l1 = ((px - ax) * (cz - az) - (cx - ax) * (pz - az)) / det
+                l2 = ((bx - ax) * (pz - az) - (px - ax) * (bz - az)) / det
+                l0 = 1.0 - l1 - l2
+                eps = -1e-9
+                if l0 >= eps and l1 >= eps and l2 >= eps:
+                    y = l0 * ay + l1 * by + l2 * cy
+                    if not covered[j, i] or y > out[j, i]:
+                        out[j, i] = y
+                        covered[j, i] = True
+
+
+def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.ndarray, float, float, float]:
+    """Resample an OBJ surface: (heights (nz, nx), cell, x0, z0).
+
+    ``cell`` defaults to the median x-z edge length of the mesh.
+    """
+    verts, tris = load_obj_mesh(path)
+    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    area2 = np.abs((b[:, 0] - a[:, 0]) * (c[:, 2] - a[:, 2]) - (c[:, 0] - a[:, 0]) * (b[:, 2] - a[:, 2]))
+    if not (area2 > 0).any():
+        raise ObjTerrainError(f"{path}: every face is vertical or degenerate seen from above: not a terrain surface")
+    if cell is None:
+        edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
+        edges = edges[edges > 0]
+        cell = float(np.median(edges))
+    x0, z0 = float(verts[:, 0].min()), float(verts[:, 2].min())
+    nx = int(np.floor((verts[:, 0].max() - x0) / cell + 1e-9)) + 1
+    nz = int(np.floor((verts[:, 2].max() - z0) / cell + 1e-9)) + 1
+    if nx < 2 or nz < 2:
+        raise ObjTerrainError(f"{path}: the surface is narrower than two cells of {cell:g} m: choose a smaller cell")
+    if nx * nz > 16_000_000:
+        raise ObjTerrainError(f"{path}: {nx}x{nz} nodes at cell {cell:g} m is too many: choose a larger cell")
+    out = np.zeros((nz, nx))
+    covered = np.zeros((nz, nx), dtype=np.bool_)
+    rasterize(verts, np.ascontiguousarray(tris), x0, z0, float(cell), nx, nz, out, covered)
+    if not covered.any():
+        raise ObjTerrainError(f"{path}: no grid node lies under a face at cell {cell:g} m: choose a smaller cell")
+    if not covered.all():
+        out = fill_nodata(out, covered)
+    return out, float(cell), x0, z0

@@ -1,0 +1,151 @@
+"""The ``terrain`` entity table: a heightfield from a DEM, an OBJ mesh or a height function.
+
+::
+
+    [[entities]]
+    name = "ground"
+    [entities.terrain]
+    file = "resources/slope.asc"   # ESRI ASCII grid (.asc) or Wavefront mesh (.obj) ...
+    # function = "slope"           # ... or a procedural function: flat, incline, slope
+    # size = [64.0, 64.0]          # m, extent in x and z (functions only)
+    # cell = 0.5                   # m, grid spacing (functions and .obj; a DEM has its own)
+    # angle = 30.0                 # degrees, incline/slope, falling towards +x
+    # bumpiness = 0.3              # m, slope: bumps within +-bumpiness
+    # wavelength = 8.0             # m, slope: bump wavelength
+    # height = 0.0                 # m, functions: height at x = 0
+    # seed = 0                     # slope: seed of the bumps
+    anchor = "center"              # DEM: "center" puts the grid's centre at x = z = 0, "file" keeps map coordinates
+    offset = [0.0, 0.0, 0.0]       # m, added to the whole terrain after anchoring
+    restitution = 1.0              # factor on the particles' e (e = e_p * this), in [0, 1]
+    friction = 1.0                 # factor on the particles' mu (mu = mu_p * this), >= 0
+
+Functions are centred: the grid spans ``[-size/2, size/2]`` in x and z before
+``offset``. Exactly one of ``file`` and ``function`` must be given. Problems
+with the file (missing, broken header, all NODATA, an OBJ that is not a
+surface) are reported with the file and line, at the key ``...terrain.file``.
+
+The entity gets a :class:`components.terrain.Terrain`; the first terrain of a
+scene is also ``scene.resources["terrain"]`` (emitters place particles on it).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from engine.entities import EntityBuild, entity_table
+from engine.errors import LawineError
+from engine.heightfields import FUNCTIONS
+from engine.schema import Choice, Context, Field, Float, Int, Str, Vec
+
+if TYPE_CHECKING:
+    from engine.scene import Scene
+
+#: most nodes a procedural terrain may have (16M nodes = 128 MB of heights)
+MAX_NODES = 16_000_000
+
+SCHEMA = {
+    "file": Field(Str(), default=None, doc="ESRI ASCII grid (.asc) or OBJ mesh (.obj), relative to the scene"),
+    "function": Field(Choice(tuple(FUNCTIONS)), default=None, doc="procedural height function"),
+    "size": Field(Vec(2, Float(gt=0.0, le=1e6)), default=None, doc="extent in x and z (functions)", unit="m"),
+    "cell": Field(Float(gt=0.0, le=1e5), default=None, doc="grid spacing (functions, OBJ)", unit="m"),
+    "angle": Field(Float(gt=-89.0, lt=89.0), default=30.0, doc="incline/slope angle, falling towards +x", unit="deg"),
+    "bumpiness": Field(Float(ge=0.0), default=0.0, doc="slope bump amplitude", unit="m"),
+    "wavelength": Field(Float(gt=0.0), default=8.0, doc="slope bump wavelength", unit="m"),
+    "height": Field(Float(), default=0.0, doc="function height at x = 0", unit="m"),
+    "seed": Field(Int(ge=0), default=0, doc="seed of the slope's bumps"),
+    "anchor": Field(
+        Choice(("center", "file")), default="center", doc="DEM placement: grid centre at 0, or map coordinates",
+    ),
+    "offset": Field(Vec(3), default=None, doc="translation added to the terrain", unit="m"),
+    "restitution": Field(Float(ge=0.0, le=1.0), default=1.0, doc="factor on particle restitution"),
+    "friction": Field(Float(ge=0.0), default=1.0, doc="factor on particle friction"),
+}
+
+
+def _from_function(values: dict[str, Any], ctx: Context, key: str) -> tuple[np.ndarray, float, float, float] | None:
+    size = values["size"] if values["size"] is not None else np.array([64.0, 64.0])
+    cell = values["cell"] if values["cell"] is not None else 0.5
+    nx = round(size[0] / cell) + 1
+    nz = round(size[1] / cell) + 1
+    if nx < 2 or nz < 2:
+        ctx.problem(f"{key}.cell", f"cell {cell:g} m is larger than the size {size.tolist()}: need at least 2x2 nodes")
+        return None
+    if nx * nz > MAX_NODES:
+        ctx.problem(f"{key}.cell", f"{nx}x{nz} nodes is more than {MAX_NODES:,}: choose a larger cell")
+        return None
+    x0 = -0.5 * (nx - 1) * cell
+    z0 = -0.5 * (nz - 1) * cell
+    xs, zs = np.meshgrid(x0 + cell * np.arange(nx), z0 + cell * np.arange(nz))
+    func = FUNCTIONS[values["function"]]
+    heights = func(
+        xs, zs, angle=values["angle"], height=values["height"], bumpiness=values["bumpiness"],
+        wavelength=values["wavelength"], seed=values["seed"],
+    )
+    return np.asarray(heights, dtype=np.float64), cell, x0, z0
+
+
+def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...] | None:
+    path = ctx.resolve_path(values["file"])
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".asc":
+            from engine.dem import read_dem
+
+            if values["cell"] is not None:
+                ctx.problem(f"{key}.cell", "a DEM has its own cellsize; remove cell")
+                return None
+            dem = read_dem(path)
+            nrows, ncols = dem.shape
+            if values["anchor"] == "file":
+                # world x = easting, z = -northing (north is -z)
+                x0, z0 = dem.east0, -dem.north0
+            else:
+                x0, z0 = -0.5 * (ncols - 1) * dem.cellsize, -0.5 * (nrows - 1) * dem.cellsize
+            return dem.heights, dem.cellsize, x0, z0, (dem.east0, dem.north0)
+        if suffix == ".obj":
+            from engine.obj_terrain import obj_heightfield
+
+            return obj_heightfield(path, values["cell"])
+    except LawineError as err:
+        ctx.problem(f"{key}.file", str(err))
+        return None
+    ctx.problem(f"{key}.file", f"{path}: unknown terrain file type {suffix!r} (expected .asc or .obj)")
+    return None
+
+
+@entity_table("terrain", SCHEMA, "a heightfield terrain from a DEM, an OBJ mesh or a height function")
+def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, build: EntityBuild) -> None:
+    from components.terrain import Terrain
+
+    has_file, has_function = values.get("file") is not None, values.get("function") is not None
+    if has_file == has_function:
+        if "file" in values and "function" in values:  # both valid but both or neither given
+            ctx.problem(key, "give exactly one of file and function")
+        return
+    if has_file and values["size"] is not None:
+        ctx.problem(f"{key}.size", "size is for functions; a file has its own extent")
+        return
+    grid = _from_file(values, ctx, key) if has_file else _from_function(values, ctx, key)
+    if grid is None:
+        return
+    heights, cell, x0, z0, *map_node0 = grid
+    offset = values["offset"] if values["offset"] is not None else np.zeros(3)
+    x0, z0 = x0 + offset[0], z0 + offset[2]
+    # georef: map coordinates of the world origin, so that node 0 at world (x0, z0) lies at the
+    # file's (east0, north0): easting = E + x, northing = N - z.
+    georef = (map_node0[0][0] - x0, map_node0[0][1] + z0) if map_node0 else (0.0, 0.0)
+    terrain = Terrain(
+        heights + offset[1],
+        cell,
+        x0,
+        z0,
+        restitution=values["restitution"],
+        friction=values["friction"],
+        name=build.name,
+        source=values["file"] if has_file else f"function {values['function']}",
+        georef=georef,
+    )
+    build.components.append(terrain)
+    scene.resources.setdefault("terrain", terrain)

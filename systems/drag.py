@@ -1,0 +1,119 @@
+"""Air drag: linear and quadratic drag forces, integrated so they are stable at any dt.
+
+Drag is a *force* (N), so it is divided by each particle's mass. Relative to
+the air velocity ``w`` (``wind``, m/s), with ``u = v - w``:
+
+    linear     F1 = -c1 u            c1 = ``linear`` (N s/m), or Stokes 6 pi mu_air r from ``viscosity``
+    quadratic  F2 = -c2 |u| u        c2 = ``quadratic`` (kg/m), or 1/2 rho_air Cd pi r^2 from ``cd``
+
+How it is integrated
+--------------------
+*Linear drag alone* becomes a linear drag rate ``k1 = c1/m`` (1/s) added to the
+block's ``drag_rate`` column, plus the acceleration ``k1 w`` that makes the air
+the rest frame; :mod:`systems.integrate` then solves ``dv/dt = a - k1 v``
+exactly over the substep h, so free flight with linear drag follows the closed
+form to rounding at any dt.
+
+*With quadratic drag* the whole substep is taken implicitly (backward Euler on
+the drag, with the acceleration ``a`` accumulated so far, i.e. gravity):
+
+    u' = (u + a h) / (1 + k1 h + (c2/m) h |u'|)
+
+whose speed ``s = |u'|`` solves ``(c2/m) h s^2 + (1 + k1 h) s = |u + a h|``, so
+``s = 2 |u + a h| / ((1 + k1 h) + sqrt((1 + k1 h)^2 + 4 (c2/m) h |u + a h|))``.
+Drag sets the velocity to ``u' + w - a h``, so that integrate's ``v += a h``
+lands exactly on ``u' + w``. Backward Euler never steps past the equilibrium
+(no overshoot of terminal velocity, no sign flip) at any h, and its fixed point
+is exact: ``g = k1 v + (c2/m) v^2``, so with quadratic drag alone
+``v_t = sqrt(m g / c2) = sqrt(2 m g / (rho Cd A))`` whatever dt. It is first
+order in h on the way there (``v = v_t tanh(g t / v_t)`` from rest, error O(h)).
+Because it uses the acceleration accumulated so far, drag runs after gravity
+(and after any other force system) in the ``forces`` stage.
+
+Sleeping particles are skipped (integrate does not move them anyway).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from components.particles import Mass, Velocity
+from engine.jit import njit
+from engine.schema import Field, Float, Vec
+from engine.system import System
+
+
+@njit
+def apply_drag(v, a, k, mass, radius, asleep, c1, visc, c2, cd_half_rho_pi, wx, wy, wz, h):  # pragma: no cover
+    """Linear drag into ``k`` and ``a`` (exact in integrate); quadratic as a backward-Euler velocity update."""
+    for i in range(v.shape[0]):
+        if asleep[i]:
+            continue
+        m = mass[i]
+        if not (m > 0.0) or math.isinf(m):
+            continue  # immovable
+        r = radius[i]
+        lin = (c1 + 6.0 * math.pi * visc * r) / m  # k1, 1/s
+        quad = (c2 + cd_half_rho_pi * r * r) / m  # c2/m, 1/m
+        if quad > 0.0:
+            # backward Euler over the substep: u' (1 + k1 h + quad h |u'|) = u + a h
+            px = v[i, 0] - wx + a[i, 0] * h
+            py = v[i, 1] - wy + a[i, 1] * h
+            pz = v[i, 2] - wz + a[i, 2] * h
+            w = math.sqrt(px * px + py * py + pz * pz)
+            b = 1.0 + lin * h
+            s = 2.0 * w / (b + math.sqrt(b * b + 4.0 * quad * h * w))  # stable form of the root, m/s
+            scale = 1.0 / (b + quad * h * s)
+            # leave v such that integrate's v += a h gives u' + w
+            v[i, 0] = px * scale + wx - a[i, 0] * h
+            v[i, 1] = py * scale + wy - a[i, 1] * h
+            v[i, 2] = pz * scale + wz - a[i, 2] * h
+        elif lin > 0.0:
+            k[i] += lin
+            # -k1 (v - w) = -k1 v + k1 w: the wind part is a constant acceleration
+            a[i, 0] += lin * wx
+            a[i, 1] += lin * wy
+            a[i, 2] += lin * wz
+
+
+class Drag(System):
+    """Linear and quadratic air drag forces (per particle from radius, or fixed coefficients), stable at any dt."""
+
+    name = "drag"
+    stage = "forces"
+    query = (Velocity, Mass)
+    after = ("gravity",)
+    params = {
+        "linear": Field(Float(ge=0.0), default=0.0, doc="linear drag coefficient c1, F = -c1 v", unit="N s/m"),
+        "viscosity": Field(
+            Float(ge=0.0), default=0.0, doc="air viscosity for Stokes drag c1 = 6 pi mu r (air: 1.8e-5)", unit="Pa s"
+        ),
+        "quadratic": Field(Float(ge=0.0), default=0.0, doc="quadratic coefficient c2, F = -c2 |v| v", unit="kg/m"),
+        "cd": Field(Float(ge=0.0), default=0.0, doc="drag coefficient Cd: c2 = 1/2 rho Cd pi r^2 (sphere ~0.47)"),
+        "air_density": Field(Float(ge=0.0), default=1.2, doc="air density rho for cd", unit="kg/m^3"),
+        "wind": Field(Vec(3), default=None, doc="air velocity", unit="m/s"),
+    }
+
+    linear: float
+    viscosity: float
+    quadratic: float
+    cd: float
+    air_density: float
+    wind: np.ndarray | None
+
+    def setup(self) -> None:
+        self._wind = np.zeros(3) if self.wind is None else np.asarray(self.wind, dtype=np.float64)
+        # 1/2 rho Cd pi: times r^2 gives c2 in kg/m
+        self._cd_term = 0.5 * self.air_density * self.cd * math.pi
+
+    def process(self, dt: float) -> None:
+        w = self._wind
+        for _, (vel, _) in self.matches():
+            b = vel.block
+            n = b.count
+            apply_drag(
+                b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.mass[:n], b.radius[:n], b.asleep[:n],
+                self.linear, self.viscosity, self.quadratic, self._cd_term, w[0], w[1], w[2], dt,
+            )

@@ -1,0 +1,342 @@
+"""Terrain collision: spheres against the heightfield, with restitution and Coulomb friction.
+
+Runs in the ``collide`` stage, after integration (and after the sphere-sphere
+narrowphase when the scene has one), once per substep of length h.
+
+The surface and its normals are those of :mod:`components.terrain` (two
+triangles per cell, fixed diagonal). For a particle of radius r at x:
+
+    gap  d = (y - s(x, z)) n_y - r
+
+where s is the surface height above the centre and n the unit normal of that
+triangle. For a plane this is exactly the distance of the sphere's surface
+from the plane; on a bumpy heightfield it is the distance to the plane of the
+triangle under the centre (neighbouring triangles are met on later substeps,
+see *Limits*). A particle is in contact when d < 0.
+
+The contact, per particle, as a velocity-level constraint
+----------------------------------------------------------
+With the normal velocity ``vn = v.n``, the normal part of gravity
+``A = max(0, -g.n)`` (m/s^2 pulling into the surface) and the penetration
+``delta = -d``:
+
+1. **Time of impact.** Falling the last delta metres under A sped the particle
+   up, so its normal speed when it first touched was
+   ``vc = sqrt(vn^2 - 2 A delta)`` (0 if the radicand is negative), touched
+   ``tau = (|vn| - vc) / A`` seconds ago.
+2. **Impact** (``e vc > rest_speed + 2 A h``): the particle leaves with normal
+   speed ``e vc`` and we advance it ballistically for the remaining ``tau``:
+   normal offset ``e vc tau - A tau^2 / 2`` above the surface, normal velocity
+   ``e vc - A tau``. The rebound is therefore exact for a ballistic particle:
+   bounce heights follow ``h_n = e^(2n) h_0`` (never higher) at any dt.
+3. **Resting or sliding contact** (slower approach): the particle is projected
+   onto the surface along n and its normal velocity removed, a normal impulse
+   per unit mass ``jn = -vn``. For a particle resting on the surface this is
+   exactly gravity's normal contribution of the substep, ``A h``.
+4. **Coulomb friction** on the tangential velocity ``vt``: the friction impulse
+   per unit mass is bounded by ``mu jn``. If ``|vt| <= mu jn`` the particle
+   sticks (``vt = 0``), else ``vt -= mu jn vt/|vt|``: friction stops a particle
+   but never reverses it. In resting contact the impulse is the integral of a
+   constant force over the substep, so the position is corrected by
+   ``dv h / 2`` as well; a particle at rest on a plane flatter than its
+   friction angle (tan t <= mu) therefore does not move at all (to rounding),
+   and one sliding on a plane accelerates at exactly ``g (sin t - mu cos t)``.
+
+Coefficients: ``e = e_particle * terrain.restitution`` and
+``mu = mu_particle * terrain.friction`` (the terrain's values are factors,
+default 1). Sleeping particles are skipped.
+
+No tunnelling
+-------------
+A heightfield's solid is everything *below* the surface, so the end position
+of a substep is tested against the surface wherever it is: a particle that
+ends inside the ground is caught and put back whatever its speed (a particle
+hitting at 100 m/s ends above the surface, on the rebound of step 2). To stop
+a fast particle flying *through* a ridge within one substep (ending above the
+ground on the far side, or inside it past the crest, where the end point's
+normal would push it out on the wrong side), the chord of a substep
+``x - v h -> x`` longer than cell/2 is sampled at spacing <= cell/2 (at most
+256 samples); if the centre was below the surface at an earlier sample, the
+particle is moved back to the first such sample and the contact is resolved
+there, against the face it actually met. (Particles sliding in contact keep
+their centre a radius above the surface, so the sweep leaves them alone.) After the contact the position is
+re-projected up to twice against the triangle now under it.
+
+Threads
+-------
+With the scene's ``threads > 1`` the particles are processed in parallel
+(``prange``); each writes only its own rows, so the result is bit-identical to
+the serial kernel (tested).
+
+Leaving the extent
+------------------
+``outside = "kill"`` (default): a particle whose centre leaves the terrain's
+x-z extent is removed and counted in ``block.killed["left terrain"]``.
+``outside = "ignore"``: it flies on without terrain contact. Never NaN. (A particle
+whose position is already NaN is left alone, for :mod:`systems.guard` to report.)
+
+Limits
+------
+Only the triangle under the centre is tested each pass, so a sphere touching a
+neighbouring triangle first (radius comparable to the cell, a steep crease)
+meets it a substep late; radii above the cell size are rejected by
+:meth:`TerrainCollision.setup`. The time-of-impact correction uses gravity
+only (drag and neighbours' pushes are ignored in it).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from components.particles import Collider, Elasticity, Transform, Velocity
+from components.terrain import Terrain, surface_at
+from engine.jit import njit, prange
+from engine.schema import Choice, Field, Float
+from engine.system import System
+
+#: most chord samples for the anti-tunnelling sweep per particle and substep
+MAX_SWEEP_SAMPLES = 256
+
+
+@njit
+def resolve_contact(
+    i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside
+):  # pragma: no cover - compiled
+    """Resolve particle i's terrain contact in place; True if it is to be killed for leaving the extent."""
+    if asleep[i]:
+        return False
+    px = x[i, 0]
+    py = x[i, 1]
+    pz = x[i, 2]
+    inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
+    if not inside:
+        # a NaN coordinate is "not inside" too: leave it for the guard to report, do not kill it
+        return kill_outside and math.isfinite(px) and math.isfinite(pz)
+    ri = r[i]
+    d = (py - s) * ny - ri
+    # -- sweep: a fast particle's centre may have entered the solid earlier along its chord ----
+    cx = v[i, 0] * h
+    cy = v[i, 1] * h
+    cz = v[i, 2] * h
+    length = math.sqrt(cx * cx + cy * cy + cz * cz)
+    if length > 0.5 * cell:
+        k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
+        for q in range(1, k):
+            back = 1.0 - q / k  # fraction of the chord still ahead of the sample
+            qx = px - back * cx
+            qy = py - back * cy
+            qz = pz - back * cz
+            ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
+            if ok and qy < qs:  # centre inside the solid: it tunnelled through here
+                px, py, pz = qx, qy, qz
+                s, nx, ny, nz = qs, qnx, qny, qnz
+                d = (py - s) * ny - ri
+                break
+    if d >= 0.0:
+        x[i, 0] = px
+        x[i, 1] = py
+        x[i, 2] = pz
+        return False
+    delta = -d
+    vx = v[i, 0]
+    vy = v[i, 1]
+    vz = v[i, 2]
+    vn = vx * nx + vy * ny + vz * nz
+    pull = -(gx * nx + gy * ny + gz * nz)  # A, m/s^2 into the surface
+    if pull < 0.0:
+        pull = 0.0
+    push = delta  # how far to move along n
+    jn = 0.0  # normal velocity change (impulse per unit mass), m/s
+    resting = True
+    if vn < 0.0:
+        e = e_p[i] * e_fac
+        vc2 = vn * vn - 2.0 * pull * delta
+        vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0
+        out_speed = e * vc
+        if out_speed > rest_speed + 2.0 * pull * h:
+            # impact: leave at e*vc, advanced ballistically for the time since first touch
+            resting = False
+            if pull > 1e-12:
+                tau = (-vn - vc) / pull
+            else:
+                tau = delta / -vn
+            if tau > h:
+                tau = h
+            elif tau < 0.0:
+                tau = 0.0
+            un = out_speed - pull * tau
+            off = out_speed * tau - 0.5 * pull * tau * tau
+            if off < 0.0:
+                off = 0.0
+            push = delta + off
+            jn = un - vn
+        else:
+            jn = -vn  # resting/sliding: remove the normal velocity
+    px += push * nx
+    py += push * ny
+    pz += push * nz
+    vx += jn * nx
+    vy += jn * ny
+    vz += jn * nz
+    # -- Coulomb friction on the tangential velocity --------------------------------------
+    if jn > 0.0:
+        wn = vx * nx + vy * ny + vz * nz
+        tx = vx - wn * nx
+        ty = vy - wn * ny
+        tz = vz - wn * nz
+        speed = math.sqrt(tx * tx + ty * ty + tz * tz)
+        bound = mu_p[i] * mu_fac * jn
+        if speed <= bound:
+            dvx, dvy, dvz = -tx, -ty, -tz  # stick: friction stops it, exactly
+        else:
+            f = bound / speed
+            dvx, dvy, dvz = -f * tx, -f * ty, -f * tz
+        vx += dvx
+        vy += dvy
+        vz += dvz
+        if resting:
+            # a constant force over the substep moves the position by dv h / 2
+            px += 0.5 * h * dvx
+            py += 0.5 * h * dvy
+            pz += 0.5 * h * dvz
+    # -- re-project against the triangle now under the centre (creases, bumps) ---------------
+    for _ in range(2):
+        ok, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
+        if not ok:
+            break
+        d = (py - s) * ny - ri
+        if d >= 0.0:
+            break
+        px -= d * nx
+        py -= d * ny
+        pz -= d * nz
+        wn = vx * nx + vy * ny + vz * nz
+        if wn < 0.0:
+            vx -= wn * nx
+            vy -= wn * ny
+            vz -= wn * nz
+    x[i, 0] = px
+    x[i, 1] = py
+    x[i, 2] = pz
+    v[i, 0] = vx
+    v[i, 1] = vy
+    v[i, 2] = vz
+    return False
+
+
+@njit
+def collide_terrain(
+    x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside
+):  # pragma: no cover - compiled
+    """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill."""
+    n = x.shape[0]
+    outside = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        outside[i] = resolve_contact(
+            i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
+            kill_outside,
+        )
+    return outside
+
+
+@njit(parallel=True)
+def collide_terrain_parallel(
+    x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside
+):  # pragma: no cover - compiled
+    """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
+    n = x.shape[0]
+    outside = np.zeros(n, dtype=np.bool_)
+    for i in prange(n):
+        outside[i] = resolve_contact(
+            i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
+            kill_outside,
+        )
+    return outside
+
+
+class TerrainCollision(System):
+    """Particles against the heightfield terrain: restitution, Coulomb friction, no tunnelling."""
+
+    name = "terrain"
+    stage = "collide"
+    query = (Transform, Velocity, Elasticity, Collider)
+    after = ("narrowphase",)
+    params = {
+        "outside": Field(
+            Choice(("kill", "ignore")), default="kill", doc="what happens to particles leaving the extent"
+        ),
+        "rest_speed": Field(
+            Float(ge=0.0), default=0.01, unit="m/s",
+            doc="rebounds slower than this (plus 2 g_n h) come to rest instead of bouncing",
+        ),
+    }
+
+    outside: str
+    rest_speed: float
+
+    def setup(self) -> None:
+        self.terrains: list[Terrain] = [t for _, (t,) in self.scene.components(Terrain)]
+        if not self.terrains:
+            self.problem("", "the scene has no terrain entity (add an [entities.terrain] table)")
+            return
+        self.gravity = np.asarray(self._gravity(), dtype=np.float64)
+        smallest = min(t.cell for t in self.terrains)
+        largest = self._largest_radius()
+        if largest > smallest:
+            self.problem(
+                "", f"particle radius {largest:g} m is larger than the terrain cell {smallest:g} m; "
+                "the single-triangle contact needs radius <= cell (use a finer terrain or smaller particles)",
+            )
+
+    def _gravity(self) -> np.ndarray:
+        from systems.gravity import Gravity
+
+        for entry in self.scene.schedule.entries:
+            if isinstance(entry.system, Gravity) and entry.system.acceleration is not None:
+                return entry.system.acceleration
+        return self.scene.gravity
+
+    def _largest_radius(self) -> float:
+        largest = 0.0
+        for _, (col,) in self.scene.components(Collider):
+            if col.count:
+                largest = max(largest, float(col.radius.max()))
+        try:
+            from components.emitter import Emitter
+        except ImportError:  # pragma: no cover - emitter module absent
+            return largest
+        for _, (em,) in self.scene.components(Emitter):
+            largest = max(largest, em.max_radius)
+        return largest
+
+    def has_work(self) -> bool:
+        return bool(getattr(self, "terrains", None)) and super().has_work()
+
+    def process(self, dt: float) -> None:
+        g = self.gravity
+        kill = self.outside == "kill"
+        kernel = collide_terrain_parallel if self.scene.threads > 1 else collide_terrain
+        for _, (_, vel, _, _) in self.matches():
+            b = vel.block
+            for t in self.terrains:
+                n = b.count
+                if n == 0:
+                    break
+                outside = kernel(
+                    b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], b.asleep[:n],
+                    t.heights, t.x0, t.z0, t.cell, t.restitution, t.friction,
+                    g[0], g[1], g[2], dt, self.rest_speed, kill and len(self.terrains) == 1,
+                )
+                if kill and len(self.terrains) == 1 and outside.any():
+                    b.kill(outside, "left terrain")
+            if kill and len(self.terrains) > 1 and b.count:
+                # with several terrains a particle is outside when it is outside all of them
+                n = b.count
+                out = np.ones(n, dtype=bool)
+                pos = b.position[:n]
+                for t in self.terrains:
+                    out &= ~t.inside(pos[:, 0], pos[:, 2])
+                if out.any():
+                    b.kill(out, "left terrain")

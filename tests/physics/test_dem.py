@@ -1,0 +1,207 @@
+"""Loading terrain files: ESRI ASCII DEMs and OBJ meshes, good and bad.
+
+Independent answers: node coordinates worked out by hand from the ESRI header definitions (cell
+centres, row 0 = north, north = -z); an OBJ generated from a known function reproduces it at its
+vertices; a tilted-plane OBJ resampled anywhere is that plane; the shipped resources are exactly what
+their generator writes.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import pytest
+from conftest import ROOT, run_lawine
+
+from components.terrain import Terrain
+from engine import SceneError
+from engine.dem import DemError, read_dem
+
+GRID = np.array([[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0], [9.0, 10.0, 11.5, 12.0]])
+
+
+def _write(path, header: str, rows=GRID):
+    body = "\n".join(" ".join(f"{v:g}" for v in row) for row in rows)
+    path.write_text(header.strip() + "\n" + body + "\n")
+    return path
+
+
+HEADER = """
+ncols 4
+nrows 3
+xllcorner 100.0
+yllcorner 200.0
+cellsize 10.0
+NODATA_value -9999
+"""
+
+
+def _terrain(make_scene, path, extra=""):
+    s = make_scene(f"[[entities]]\nname = 'g'\n[entities.terrain]\nfile = '{path}'\n{extra}\n")
+    return s.component("g", Terrain)
+
+
+def test_dem_nodes_are_cell_centres_with_north_to_minus_z(make_scene, tmp_path):
+    t = _terrain(make_scene, _write(tmp_path / "a.asc", HEADER), 'anchor = "file"')
+    # column c: easting 100 + 5 + 10 c; row r (0 = north): northing 200 + 5 + 10 (2 - r); z = -northing
+    for r in range(3):
+        for c in range(4):
+            x, z = 105.0 + 10 * c, -(205.0 + 10 * (2 - r))
+            assert t.height_at(x, z) == pytest.approx(GRID[r, c], abs=1e-12)
+    assert t.extent == (105.0, 135.0, -225.0, -205.0)
+
+
+def test_xllcenter_and_center_anchor_and_offset(make_scene, tmp_path):
+    header = HEADER.replace("xllcorner 100.0", "xllcenter 105.0").replace("yllcorner", "yllcenter")
+    t = _terrain(make_scene, _write(tmp_path / "b.asc", header), 'anchor = "file"')
+    assert (t.x0, t.z0) == (105.0, -(200.0 + 20.0))
+    t2 = _terrain(make_scene, _write(tmp_path / "c.asc", HEADER), "offset = [1.0, -5.0, 2.0]")
+    assert t2.extent == (-15.0 + 1, 15.0 + 1, -10.0 + 2, 10.0 + 2)
+    np.testing.assert_allclose(t2.heights, GRID - 5.0)
+
+
+def test_nodata_holes_are_filled_from_neighbours(tmp_path):
+    plane = 3.0 + 0.5 * np.arange(6)[None, :] - 0.25 * np.arange(5)[:, None]
+    holey = plane.copy()
+    holey[2, 3] = -9999
+    holey[0, 0] = -9999  # a corner
+    header = "ncols 6\nnrows 5\nxllcorner 0\nyllcorner 0\ncellsize 1\nNODATA_value -9999"
+    dem = read_dem(_write(tmp_path / "h.asc", header, holey))
+    assert dem.filled == 2
+    # the mean of the 4 neighbours of an interior node of a plane is the plane itself
+    assert dem.heights[2, 3] == pytest.approx(plane[2, 3], abs=1e-12)
+    assert dem.heights[0, 0] == pytest.approx(0.5 * (plane[0, 1] + plane[1, 0]), abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("header", "rows", "message"),
+    [
+        (HEADER, np.full((3, 4), -9999.0), r"every cell is NODATA"),
+        (HEADER.replace("cellsize 10.0\n", ""), GRID, r"header: missing cellsize"),
+        (HEADER.replace("cellsize 10.0", "cellsize ten"), GRID, r"line 5: cellsize value 'ten' is not a number"),
+        (HEADER.replace("nrows 3", "nrows 3\nxllcenter 5"), GRID, r"give exactly one of xllcorner and xllcenter"),
+        (HEADER.replace("nrows 3", "nrows 3\ndx 5"), GRID, r"line 3: unknown header key 'dx'"),
+        (HEADER, GRID[:, :3], r"line 7: expected 4 values \(ncols\), found 3"),
+        (HEADER, GRID[:2], r"expected 3 data rows \(nrows\), found 2"),
+        (HEADER.replace("nrows 3", "nrows 1"), GRID[:1], r"ncols and nrows must be integers >= 2"),
+        (HEADER.replace("cellsize 10.0", "cellsize -1"), GRID, r"cellsize must be > 0"),
+    ],
+)
+def test_bad_dem_is_reported_with_file_and_key(make_scene, tmp_path, header, rows, message):
+    path = tmp_path / "bad.asc"
+    _write(path, header, rows)
+    with pytest.raises(DemError, match=message):
+        read_dem(path)
+    with pytest.raises(SceneError, match=rf"entities\[0\]\.terrain\.file: {tmp_path}/bad\.asc: .*{message}"):
+        _terrain(make_scene, path)
+
+
+def test_bad_number_in_data_names_the_line(tmp_path):
+    path = tmp_path / "n.asc"
+    path.write_text(HEADER.strip() + "\n1 2 3 4\n5 6 x 8\n9 10 11 12\n")
+    with pytest.raises(DemError, match=r"n\.asc: line 8: 'x' is not a number"):
+        read_dem(path)
+
+
+def test_missing_files_name_the_file(make_scene, tmp_path):
+    for name in ("nope.asc", "nope.obj"):
+        with pytest.raises(SceneError, match=rf"terrain\.file: .*{name}: (DEM|OBJ) file not found"):
+            _terrain(make_scene, tmp_path / name)
+    with pytest.raises(SceneError, match=r"unknown terrain file type '\.png'"):
+        _terrain(make_scene, tmp_path / "map.png")
+
+
+def test_validate_command_reports_a_bad_dem(tmp_path):
+    _write(tmp_path / "flat.asc", HEADER, np.full((3, 4), -9999.0))
+    scene = tmp_path / "s.toml"
+    scene.write_text("[[entities]]\nname = 'g'\nterrain = { file = 'flat.asc' }\n")
+    r = run_lawine("validate", str(scene))
+    assert r.returncode == 2
+    assert "entities[0].terrain.file" in r.stderr + r.stdout and "every cell is NODATA" in r.stderr + r.stdout
+    assert "Traceback" not in r.stderr
+
+
+# -- OBJ ---------------------------------------------------------------------------------------------
+def test_shipped_obj_terrain_reproduces_its_function(make_scene):
+    t = _terrain(make_scene, ROOT / "resources" / "terrain.obj")
+    assert (t.nx, t.nz, t.cell) == (25, 25, 1.0)
+    xs = t.x0 + np.arange(t.nx)
+    zs = t.z0 + np.arange(t.nz)
+    x, z = np.meshgrid(xs, zs)
+    expected = 6.0 - 0.3 * x + 1.5 * np.exp(-((x + 3.0) ** 2 + (z - 2.0) ** 2) / 18.0)
+    np.testing.assert_allclose(t.heights, expected, atol=1e-4)  # the file has 4 decimals
+
+
+def test_obj_plane_resampled_at_any_cell_is_the_plane(make_scene, tmp_path):
+    path = tmp_path / "plane.obj"
+    # y = 1 + 0.2 x - 0.1 z over [0, 4] x [0, 3], as two triangles
+    corners = [(0, 0), (4, 0), (4, 3), (0, 3)]
+    path.write_text("\n".join(f"v {x} {1 + 0.2 * x - 0.1 * z} {z}" for x, z in corners) + "\nf 1 4 3\nf 1 3 2\n")
+    t = _terrain(make_scene, path, "cell = 0.25")
+    x, z = np.meshgrid(t.x0 + 0.25 * np.arange(t.nx), t.z0 + 0.25 * np.arange(t.nz))
+    np.testing.assert_allclose(t.heights, 1 + 0.2 * x - 0.1 * z, atol=1e-12)
+    assert (t.nx, t.nz) == (17, 13)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("v 0 0 0\nv 1 0 0\nv 1 1 0\n", r"no faces \('f' lines\): not a surface"),
+        ("# empty\n", r"no vertices"),
+        ("v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\n",
+         r"every face is vertical or degenerate seen from above: not a terrain surface"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 7\n", r"a face references a vertex that does not exist"),
+        ("v 0 0 zz\n", r"not a readable OBJ file: ValueError"),
+    ],
+)
+def test_obj_that_is_not_a_surface(make_scene, tmp_path, text, message):
+    path = tmp_path / "bad.obj"
+    path.write_text(text)
+    with pytest.raises(SceneError, match=rf"terrain\.file: {tmp_path}/bad\.obj: {message}"):
+        _terrain(make_scene, path)
+
+
+# -- shipped resources ---------------------------------------------------------------------------------
+def test_shipped_dem_is_a_mountain_slope():
+    dem = read_dem(ROOT / "resources" / "slope.asc")
+    assert dem.shape == (128, 128) and dem.cellsize == 2.0 and dem.filled == 0
+    profile = dem.heights[64]
+    slope = np.degrees(np.arctan(-np.diff(profile) / 2.0))
+    assert slope[5:30].mean() > 30, "a steep release zone at the top (west)"
+    assert abs(slope[-20:].mean()) < 5, "a flat runout at the bottom (east)"
+
+
+def test_shipped_resources_are_what_the_generator_writes(tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import make_resources
+    finally:
+        sys.path.remove(str(ROOT / "tools"))
+    from engine.dem import write_dem
+
+    write_dem(tmp_path / "slope.asc", make_resources.slope_heights(), 2.0,
+              xllcorner=2_600_000.0, yllcorner=1_180_000.0, decimals=2)
+    make_resources.write_terrain_obj(tmp_path / "terrain.obj")
+    make_resources.write_flake_obj(tmp_path / "flake.obj")
+    for name in ("slope.asc", "terrain.obj", "flake.obj"):
+        assert (tmp_path / name).read_text() == (ROOT / "resources" / name).read_text(), name
+
+
+def test_flake_obj_is_a_small_two_sided_mesh():
+    import pywavefront
+
+    scene = pywavefront.Wavefront(str(ROOT / "resources" / "flake.obj"), collect_faces=True, create_materials=True)
+    v = np.asarray(scene.vertices)[:, :3]
+    faces = [f for m in scene.mesh_list for f in m.faces]
+    assert 50 <= len(faces) <= 300
+    assert np.linalg.norm(v[:, [0, 2]], axis=1).max() == pytest.approx(1.0, abs=0.05), "unit radius"
+    assert math.isclose(np.abs(v[:, 1]).max(), 0.0)
+
+
+def test_rows_may_wrap_over_lines(tmp_path):
+    path = tmp_path / "w.asc"
+    wrapped = "\n".join(f"{a:g} {b:g}\n{c:g} {d:g}" for a, b, c, d in GRID)
+    path.write_text(HEADER.strip() + "\n" + wrapped + "\n")
+    np.testing.assert_array_equal(read_dem(path).heights, GRID)

@@ -1,0 +1,174 @@
+"""Air drag against closed forms.
+
+* linear drag, dv/dt = g - k v with k = c/m: v = g/k + (v0 - g/k) e^{-kt},
+  x = x0 + (g/k) t + (v0 - g/k)(1 - e^{-kt})/k  -- exact at any dt (1e-9 relative);
+* quadratic drag: terminal speed v_t = sqrt(2 m g / (rho Cd A)) (the fixed point is exact at any dt),
+  and from rest v = v_t tanh(g t / v_t) (first order in dt);
+* huge dt: no overshoot past terminal velocity, no sign flip.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from components.particles import ParticleBlock
+
+G = np.array([0.0, -9.81, 0.0])
+
+
+def _scene(make_scene, drag: str, particles: str, dt: float, substeps: int = 1):
+    return make_scene(f"""
+[scene]
+dt = {dt}
+substeps = {substeps}
+[systems.gravity]
+[systems.drag]
+{drag}
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = {{ {particles} }}
+""")
+
+
+def _linear_closed_form(x0, v0, k, t, wind=None):
+    vinf = G / k + (np.zeros(3) if wind is None else wind)
+    decay = math.exp(-k * t)
+    return x0 + vinf * t + (v0 - vinf) * (1 - decay) / k, vinf + (v0 - vinf) * decay
+
+
+@pytest.mark.parametrize(("dt", "substeps"), [(0.5, 1), (0.1, 3), (1 / 120, 1), (0.002, 2)])
+def test_linear_drag_matches_closed_form_at_any_dt(make_scene, dt, substeps):
+    c, m = 0.3, 2.0  # N s/m, kg
+    s = _scene(make_scene, f"linear = {c}",
+               f"position = [[0.0, 10.0, 0.0]], velocity = [[5.0, 12.0, -3.0]], mass = {m}", dt, substeps)
+    b = s.component("p", ParticleBlock)
+    s.step(round(3.0 / dt))
+    x, v = _linear_closed_form(np.array([0.0, 10.0, 0.0]), np.array([5.0, 12.0, -3.0]), c / m, s.time)
+    np.testing.assert_allclose(b.position[0], x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(b.velocity[0], v, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("dt", [0.5, 1 / 120])
+def test_without_drag_coefficients_free_flight_is_untouched(make_scene, dt):
+    s = _scene(make_scene, "linear = 0.0", "position = [[0.0, 10.0, 0.0]], velocity = [[5.0, 12.0, -3.0]]", dt)
+    b = s.component("p", ParticleBlock)
+    s.step(round(3.0 / dt))
+    t = s.time
+    v0 = np.array([5.0, 12.0, -3.0])
+    np.testing.assert_allclose(b.position[0], np.array([0.0, 10.0, 0.0]) + v0 * t + 0.5 * G * t * t, rtol=1e-9)
+    np.testing.assert_allclose(b.velocity[0], v0 + G * t, rtol=1e-9)
+
+
+def test_stokes_drag_from_radius_and_wind(make_scene):
+    mu_air, r, rho = 1.8e-5, 0.001, 1000.0  # Pa s, m, kg/m^3: a 2 mm droplet
+    m = rho * 4 / 3 * math.pi * r**3
+    wind = np.array([2.0, 0.0, -1.0])
+    s = _scene(make_scene, f"viscosity = {mu_air}\nwind = [2.0, 0.0, -1.0]",
+               f"position = [[0.0, 0.0, 0.0]], radius = {r}, density = {rho}", 0.05)
+    b = s.component("p", ParticleBlock)
+    s.step(40)
+    k = 6 * math.pi * mu_air * r / m  # 1/s
+    x, v = _linear_closed_form(np.zeros(3), np.zeros(3), k, s.time, wind)
+    np.testing.assert_allclose(b.position[0], x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(b.velocity[0], v, rtol=1e-9, atol=1e-12)
+
+
+def _terminal(m, r, cd, rho):
+    return math.sqrt(2 * m * 9.81 / (rho * cd * math.pi * r * r))
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.1, 1.0])
+def test_quadratic_drag_reaches_exact_terminal_velocity(make_scene, dt):
+    m, r, cd, rho = 0.01, 0.05, 0.47, 1.2
+    vt = _terminal(m, r, cd, rho)
+    s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}",
+               f"position = [[0.0, 0.0, 0.0]], radius = {r}, mass = {m}", dt)
+    b = s.component("p", ParticleBlock)
+    speeds = []
+    for _ in range(round(20.0 / dt)):
+        s.step(1)
+        speeds.append(-b.velocity[0, 1])
+    speeds = np.array(speeds)
+    assert speeds[-1] == pytest.approx(vt, rel=1e-9)
+    assert (speeds <= vt * (1 + 1e-12)).all(), "from rest it never overshoots v_t"
+    assert (np.diff(speeds) >= -1e-12).all(), "and speeds up monotonically"
+
+
+def test_quadratic_drag_follows_tanh_with_first_order_error(make_scene):
+    m, r, cd, rho = 0.01, 0.05, 0.47, 1.2
+    vt = _terminal(m, r, cd, rho)
+    errors = []
+    for dt in (0.004, 0.002):
+        s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}",
+               f"position = [[0.0, 0.0, 0.0]], radius = {r}, mass = {m}", dt)
+        b = s.component("p", ParticleBlock)
+        worst = 0.0
+        for _ in range(round(1.5 / dt)):
+            s.step(1)
+            worst = max(worst, abs(-b.velocity[0, 1] - vt * math.tanh(9.81 * s.time / vt)))
+        errors.append(worst / vt)
+    assert errors[0] < 2e-3
+    assert errors[1] == pytest.approx(errors[0] / 2, rel=0.2), "first order: half the dt, half the error"
+
+
+def test_huge_dt_from_above_terminal_no_overshoot_no_sign_flip(make_scene):
+    m, r, cd, rho = 0.01, 0.05, 0.47, 1.2
+    vt = _terminal(m, r, cd, rho)
+    s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}",
+               f"position = [[0.0, 0.0, 0.0]], velocity = [[0.0, -300.0, 0.0]], radius = {r}, mass = {m}", 1.0)
+    b = s.component("p", ParticleBlock)
+    speeds = []
+    for _ in range(20):
+        s.step(1)
+        assert b.velocity[0, 1] < 0, "still falling: no sign flip"
+        speeds.append(-b.velocity[0, 1])
+    speeds = np.array(speeds)
+    assert (np.diff(speeds) <= 1e-12).all() and (speeds >= vt * (1 - 1e-12)).all(), "slows towards v_t, never past it"
+    assert speeds[-1] == pytest.approx(vt, rel=1e-6)
+
+
+def test_pure_quadratic_drag_at_huge_dt_keeps_direction(make_scene):
+    s = make_scene("""
+[scene]
+dt = 1.0
+gravity = [0.0, 0.0, 0.0]
+[systems.drag]
+quadratic = 0.5
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 0.0, 0.0]], velocity = [[30.0, -40.0, 0.0]], mass = 1.0 }
+""")
+    b = s.component("p", ParticleBlock)
+    prev = 50.0
+    for _ in range(10):
+        s.step(1)
+        v = b.velocity[0]
+        speed = float(np.linalg.norm(v))
+        assert 0 < speed < prev
+        np.testing.assert_allclose(v / speed, [0.6, -0.8, 0.0], atol=1e-12)
+        prev = speed
+
+
+def test_immovable_particles_feel_no_drag(make_scene):
+    s = make_scene("""
+[scene]
+gravity = [0.0, 0.0, 0.0]
+[systems.drag]
+linear = 1.0
+cd = 0.5
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], velocity = [[1.0, 0.0, 0.0]], mass = [1.0, 1.0] }
+""")
+    b = s.component("p", ParticleBlock)
+    b.mass[1] = np.inf
+    b.inv_mass[1] = 0.0
+    s.step(10)
+    assert b.velocity[1, 0] == 1.0
+    assert b.velocity[0, 0] < 1.0

@@ -1,0 +1,226 @@
+"""Emitters: counts over time, placement, distributions, seeding and bad input.
+
+Independent answers: floor(rate t) released by time t; brute-force pair distances for "no overlap";
+a triangle's barycentric test for polygon placement; sample statistics against the distribution's
+mean and spread (tolerances a few standard errors); m = rho 4/3 pi r^3.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from components.emitter import Emitter
+from components.particles import Collider, ParticleBlock
+from components.terrain import Terrain
+from engine import SceneError
+
+BOX = "box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }"
+
+
+def _emitter_scene(make_scene, table: str, extra: str = "", seed: int = 1, dt: float = 1 / 120):
+    return make_scene(f"""
+[scene]
+seed = {seed}
+dt = {dt}
+[systems.emitter]
+[systems.integrate]
+{extra}
+[[entities]]
+name = "e"
+emitter = {{ {table} }}
+""")
+
+
+def test_all_at_once_is_released_when_built(make_scene):
+    s = _emitter_scene(make_scene, "count = 500, box = { min = [-1.0, 2.0, -3.0], max = [1.0, 4.0, 3.0] }, "
+                                   "radius = 0.05, density = 200.0, restitution = 0.3, friction = 0.7")
+    b = s.component("e", ParticleBlock)
+    assert b.count == b.capacity == 500
+    p = b.position[:500]
+    assert (p >= [-1, 2, -3]).all() and (p <= [1, 4, 3]).all()
+    np.testing.assert_allclose(b.mass[:500], 200.0 * 4 / 3 * math.pi * 0.05**3)
+    assert (b.restitution[:500] == 0.3).all() and (b.friction[:500] == 0.7).all()
+    assert s.component("e", Collider) is not None
+    assert len(set(b.id[:500].tolist())) == 500
+
+
+@pytest.mark.parametrize(("rate", "dt"), [(100.0, 1 / 120), (7.0, 0.01), (1000.0, 1 / 60)])
+def test_rate_releases_floor_rate_times_t(make_scene, rate, dt):
+    s = _emitter_scene(make_scene, f"count = 100000, rate = {rate}, {BOX}", dt=dt)
+    b = s.component("e", ParticleBlock)
+    assert b.count == 0
+    for steps in (1, 7, 50, 113):
+        s.step(steps)
+        assert b.count == math.floor(rate * s.time + 1e-9)
+
+
+def test_rate_stops_at_count_and_system_goes_idle(make_scene):
+    s = _emitter_scene(make_scene, "count = 10, rate = 100.0, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }")
+    s.step(60)
+    assert s.component("e", ParticleBlock).count == 10
+    assert s.component("e", Emitter).pending == 0
+    entry = s.schedule.by_name["emitter"]
+    runs = entry.runs
+    s.step(5)
+    assert entry.runs == runs, "no pending particles: the schedule skips the emitter"
+
+
+def test_lattice_has_no_overlap_and_stays_in_the_box(make_scene):
+    s = _emitter_scene(make_scene, "count = 400, layout = 'lattice', radius = { uniform = [0.05, 0.1] }, "
+                                   "box = { min = [0.0, 0.0, 0.0], max = [2.0, 1.0, 2.0] }")
+    b = s.component("e", ParticleBlock)
+    p, r = b.position[:400], b.radius[:400]
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+    np.fill_diagonal(d, np.inf)
+    assert (d >= (r[:, None] + r[None, :]) - 1e-12).all(), "no two spheres overlap"
+    assert (p >= 0).all() and (p <= [2, 1, 2]).all()
+    # bottom layer first: the lowest layer is full before the next begins
+    assert p[:, 1].min() == 0.0
+
+
+def test_lattice_on_terrain_rests_on_the_surface(make_scene):
+    s = make_scene("""
+[[entities]]
+name = "g"
+[entities.terrain]
+function = "slope"
+angle = 30.0
+bumpiness = 0.05
+wavelength = 4.0
+size = [10.0, 10.0]
+cell = 0.25
+[[entities]]
+name = "e"
+[entities.emitter]
+count = 300
+layout = "lattice"
+on_terrain = true
+box = { min = [-2.0, 0.0, -2.0], max = [2.0, 0.5, 2.0] }
+radius = 0.1
+""")
+    t = s.component("g", Terrain)
+    b = s.component("e", ParticleBlock)
+    p = b.position[:300]
+    gap = (p[:, 1] - t.height_at(p[:, 0], p[:, 2])) * t.normal_at(p[:, 0], p[:, 2])[:, 1] - 0.1
+    assert gap.min() == pytest.approx(0.0, abs=1e-12), "the bottom layer touches the triangle under it"
+    assert (gap >= -1e-12).all()
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+    np.fill_diagonal(d, np.inf)
+    assert d.min() >= 0.2 - 1e-12
+
+
+def test_polygon_region(make_scene):
+    s = _emitter_scene(make_scene, "count = 2000, polygon = [[0.0, 0.0], [4.0, 0.0], [0.0, 2.0]], y = [1.0, 1.5]")
+    p = s.component("e", ParticleBlock).position[:2000]
+    x, z = p[:, 0], p[:, 2]
+    # inside the triangle (0,0), (4,0), (0,2): x >= 0, z >= 0, x/4 + z/2 <= 1
+    assert (x >= 0).all() and (z >= 0).all() and (x / 4 + z / 2 <= 1 + 1e-12).all()
+    assert (p[:, 1] >= 1.0).all() and (p[:, 1] <= 1.5).all()
+    # uniform over the area: the mean of a uniform triangle is its centroid (4/3, 2/3)
+    assert x.mean() == pytest.approx(4 / 3, abs=0.05) and z.mean() == pytest.approx(2 / 3, abs=0.03)
+
+
+@pytest.mark.parametrize(
+    ("dist", "mean", "sd", "lo", "hi"),
+    [
+        ("{ uniform = [0.08, 0.12] }", 0.10, 0.04 / math.sqrt(12), 0.08, 0.12),
+        ("{ normal = [0.1, 0.01] }", 0.10, 0.01, 0.06, 0.14),
+        ("{ lognormal = [0.1, 0.2] }", 0.1 * math.exp(0.02), 0.1 * math.sqrt((math.exp(0.04) - 1) * math.exp(0.04)),
+         0.1 * math.exp(-0.8), 0.1 * math.exp(0.8)),
+    ],
+)
+def test_radius_distributions(make_scene, dist, mean, sd, lo, hi):
+    n = 20000
+    big = "box = { min = [0.0, 0.0, 0.0], max = [10.0, 10.0, 10.0] }"
+    s = _emitter_scene(make_scene, f"count = {n}, {big}, radius = {dist}")
+    r = s.component("e", ParticleBlock).radius[:n]
+    assert r.mean() == pytest.approx(mean, abs=4 * sd / math.sqrt(n) + 1e-4 * mean)
+    assert r.std() == pytest.approx(sd, rel=0.05)
+    assert r.min() >= lo - 1e-12 and r.max() <= hi + 1e-12
+    assert s.component("e", Emitter).max_radius <= hi + 1e-12
+
+
+def test_mass_distribution_and_velocity(make_scene):
+    s = _emitter_scene(make_scene, "count = 1000, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }, "
+                                   "mass = { uniform = [1.0, 2.0] }, velocity = [1.0, 2.0, 3.0], velocity_jitter = 0.5")
+    b = s.component("e", ParticleBlock)
+    m, v = b.mass[:1000], b.velocity[:1000]
+    assert (m >= 1).all() and (m <= 2).all()
+    np.testing.assert_allclose(b.inv_mass[:1000], 1 / m)
+    assert (np.abs(v - [1, 2, 3]) <= 0.5).all()
+    np.testing.assert_allclose(v.mean(axis=0), [1, 2, 3], atol=0.05)
+
+
+def test_same_seed_same_particles(make_scene):
+    table = "count = 50, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }, radius = { normal = [0.1, 0.01] }"
+    a = _emitter_scene(make_scene, table, seed=5).component("e", ParticleBlock)
+    b = make_scene(f"[scene]\nseed = 5\n[[entities]]\nname = 'e'\nemitter = {{ {table} }}\n", "b.toml").component(
+        "e", ParticleBlock)
+    c = make_scene(f"[scene]\nseed = 6\n[[entities]]\nname = 'e'\nemitter = {{ {table} }}\n", "c.toml").component(
+        "e", ParticleBlock)
+    np.testing.assert_array_equal(a.position[:50], b.position[:50])
+    np.testing.assert_array_equal(a.radius[:50], b.radius[:50])
+    assert not np.array_equal(a.position[:50], c.position[:50])
+
+
+def test_emitter_fills_the_entitys_particle_block(make_scene):
+    s = make_scene("""
+[[entities]]
+name = "e"
+particles = { position = [[0.0, 0.0, 0.0]], capacity = 20 }
+emitter = { count = 20, box = { min = [0.0, 1.0, 0.0], max = [1.0, 2.0, 1.0] } }
+""")
+    b = s.component("e", ParticleBlock)
+    assert b.count == 21 and b.capacity == 21
+
+
+def test_followers_are_stored(make_scene):
+    s = _emitter_scene(make_scene, "count = 5, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }, "
+                                   "radius = 0.02, followers = 8")
+    e = s.component("e", Emitter)
+    assert e.followers == 8 and e.follower_jitter == pytest.approx(0.06)
+    lo, hi = e.box()
+    assert (lo <= e.position.min(axis=0)).all() and (hi >= e.position.max(axis=0)).all()
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ("count = 1000, layout = 'lattice', radius = 0.1, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
+         r"emitter\.count: the region holds only 125 lattice sites"),
+        ("count = 5, radius = { normal = [0.1, 0.05] }, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
+         r"emitter\.radius\.normal: .* must stay positive"),
+        ("count = 5, radius = { uniform = [0.2, 0.1] }, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
+         r"emitter\.radius\.uniform: expected \[lo, hi\]"),
+        (f"count = 5, radius = -1.0, {BOX}", r"emitter\.radius: expected"),
+        ("count = 5, on_terrain = true, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
+         r"emitter\.on_terrain: needs a terrain entity"),
+        ("count = 5, mass = 1.0, density = 2.0, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
+         r"emitter\.mass: give mass or density, not both"),
+        ("count = 5, box = { min = [0.0, 0.0, 0.0], max = [-1.0, 1.0, 1.0] }", r"emitter\.box: max .* must be >= min"),
+        ("count = 5", r"give exactly one region"),
+        (f"count = 5, layout = 'lattice', spacing = 0.1, radius = 0.1, {BOX}",
+         r"emitter\.spacing: lattice spacing 0\.1 m is less than the largest diameter"),
+        ("count = 5, polygon = [[0.0, 0.0], [1.0, 1.0]]", r"emitter\.polygon: a polygon needs at least 3 corners"),
+        ("count = 5, restitution = 2.0, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
+         r"emitter\.restitution: expected a number >= 0 and <= 1"),
+    ],
+)
+def test_bad_emitter_tables(make_scene, table, message):
+    with pytest.raises(SceneError, match=message):
+        make_scene(f"[[entities]]\nname = 'e'\nemitter = {{ {table} }}\n")
+
+
+def test_on_terrain_outside_extent_is_an_error(make_scene):
+    with pytest.raises(SceneError, match="particles lie outside the terrain's extent"):
+        make_scene("""
+[[entities]]
+name = "g"
+terrain = { function = "flat", size = [2.0, 2.0], cell = 0.5 }
+[[entities]]
+name = "e"
+emitter = { count = 5, on_terrain = true, box = { min = [0.0, 0.0, 0.0], max = [5.0, 1.0, 1.0] } }
+""")

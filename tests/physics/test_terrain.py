@@ -1,0 +1,376 @@
+"""Terrain: the surface definition against brute force, and collision against the laws of motion.
+
+Independent answers used here:
+* the surface: barycentric interpolation on the mesh's own triangles, found by brute force;
+* bounces: h_n = e^(2n) h_0 (ballistic flight between impacts, restitution e on the normal speed);
+* sliding: a = g (sin t - mu cos t) along an incline, x = a t^2 / 2;
+* sticking: tan t < mu means no motion at all;
+* braking on flat ground: stop distance v0^2 / (2 mu g), velocity never reverses.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from components.particles import ParticleBlock
+from components.terrain import Terrain
+from engine import SceneError
+
+G = 9.81
+DT = 1.0 / 120.0
+
+
+# -- the surface ------------------------------------------------------------------------------------
+def _brute_surface(terrain: Terrain, x: float, z: float) -> tuple[float, np.ndarray]:
+    """Height and normal from the mesh triangles: find the one containing (x, z) in projection."""
+    v, _, tris = terrain.mesh()
+    a, b, c = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
+    det = (b[:, 0] - a[:, 0]) * (c[:, 2] - a[:, 2]) - (c[:, 0] - a[:, 0]) * (b[:, 2] - a[:, 2])
+    l1 = ((x - a[:, 0]) * (c[:, 2] - a[:, 2]) - (c[:, 0] - a[:, 0]) * (z - a[:, 2])) / det
+    l2 = ((b[:, 0] - a[:, 0]) * (z - a[:, 2]) - (x - a[:, 0]) * (b[:, 2] - a[:, 2])) / det
+    l0 = 1 - l1 - l2
+    hit = np.flatnonzero((l0 > 1e-9) & (l1 > 1e-9) & (l2 > 1e-9))
+    assert hit.size == 1, "a point strictly inside a cell lies in exactly one triangle"
+    k = hit[0]
+    h = l0[k] * a[k, 1] + l1[k] * b[k, 1] + l2[k] * c[k, 1]
+    n = np.cross(b[k] - a[k], c[k] - a[k])
+    return h, n / np.linalg.norm(n)
+
+
+def test_surface_is_the_drawn_triangles():
+    rng = np.random.default_rng(4)
+    t = Terrain(rng.uniform(-2, 3, (5, 7)), cell=0.7, x0=-1.0, z0=2.0)
+    xs = rng.uniform(-1.0, -1.0 + 6 * 0.7, 200)
+    zs = rng.uniform(2.0, 2.0 + 4 * 0.7, 200)
+    h = t.height_at(xs, zs)
+    n = t.normal_at(xs, zs)
+    for k in range(xs.size):
+        hb, nb = _brute_surface(t, xs[k], zs[k])
+        assert h[k] == pytest.approx(hb, abs=1e-12)
+        np.testing.assert_allclose(n[k], nb, atol=1e-12)
+
+
+def test_mesh_layout_and_normals_point_up():
+    t = Terrain(np.arange(12.0).reshape(3, 4) ** 1.5, cell=2.0)
+    v, vn, tris = t.mesh()
+    assert v.shape == (12, 3) and vn.shape == (12, 3)
+    assert tris.shape == (2 * 3 * 2, 3)
+    # vertex j*nx + i is node (i, j)
+    np.testing.assert_allclose(v[1 * 4 + 2], [4.0, t.heights[1, 2], 2.0])
+    assert (t.face_normals()[:, 1] > 0).all()
+    assert (vn[:, 1] > 0).all()
+    np.testing.assert_allclose(np.linalg.norm(vn, axis=1), 1.0)
+
+
+def test_outside_extent_is_nan_and_edges_are_inside():
+    t = Terrain(np.zeros((3, 3)), cell=1.0)
+    assert np.isnan(t.height_at(-0.01, 1.0))
+    assert np.isnan(t.height_at(1.0, 2.01))
+    assert t.height_at(2.0, 2.0) == 0.0  # last grid line belongs to the last cell
+    assert t.extent == (0.0, 2.0, 0.0, 2.0)
+
+
+def test_incline_function_is_an_exact_plane(make_scene):
+    s = make_scene("""
+[[entities]]
+name = "g"
+terrain = { function = "incline", angle = 30.0, size = [10.0, 4.0], cell = 1.0, height = 1.0 }
+""")
+    t = s.component("g", Terrain)
+    x = np.linspace(-4.9, 4.9, 37)
+    z = np.linspace(-1.9, 1.9, 37)
+    np.testing.assert_allclose(t.height_at(x, z), 1.0 - math.tan(math.radians(30)) * x, atol=1e-12)
+    normal = [math.sin(math.radians(30)), math.cos(math.radians(30)), 0.0]
+    np.testing.assert_allclose(t.normal_at(x, z), np.tile(normal, (37, 1)), atol=1e-12)
+
+
+# -- collision --------------------------------------------------------------------------------------
+def _scene(make_scene, terrain: str, particles: str, dt: float = DT, substeps: int = 1, terrain_system: str = ""):
+    return make_scene(f"""
+[scene]
+dt = {dt}
+substeps = {substeps}
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+{terrain_system}
+[[entities]]
+name = "ground"
+terrain = {{ {terrain} }}
+[[entities]]
+name = "p"
+particles = {{ {particles} }}
+""")
+
+
+def _apexes(scene, block, r, n_bounces, max_steps=20000):
+    """Apex height of the lowest point after each bounce: y - r + vy^2 / 2g on the first rising step."""
+    apex = []
+    prev = block.velocity[0, 1]
+    for _ in range(max_steps):
+        scene.step(1)
+        vy = block.velocity[0, 1]
+        if prev <= 0 < vy:
+            apex.append(block.position[0, 1] - r + vy * vy / (2 * G))
+            if len(apex) == n_bounces:
+                break
+        prev = vy
+    return np.array(apex)
+
+
+@pytest.mark.parametrize(("dt", "substeps", "e"), [(DT, 1, 0.8), (1 / 60, 1, 0.6), (1 / 60, 4, 0.9), (0.05, 1, 0.7)])
+def test_bounce_heights_follow_e_squared(make_scene, dt, substeps, e):
+    s = _scene(make_scene, 'function = "flat", size = [4.0, 4.0], cell = 0.5',
+               f"position = [[0.0, 3.1, 0.0]], radius = 0.1, restitution = {e}", dt, substeps)
+    b = s.component("p", ParticleBlock)
+    apex = _apexes(s, b, 0.1, 5)
+    law = 3.0 * e ** (2 * np.arange(1, 6))
+    assert apex.size == 5
+    np.testing.assert_allclose(apex, law, rtol=5e-3)
+    assert (apex <= law * (1 + 1e-9)).all(), "a bounce never rises higher than the law allows"
+
+
+def test_terrain_restitution_multiplies(make_scene):
+    s = _scene(make_scene, 'function = "flat", size = [4.0, 4.0], cell = 0.5, restitution = 0.5',
+               "position = [[0.0, 2.1, 0.0]], radius = 0.1, restitution = 0.8")
+    b = s.component("p", ParticleBlock)
+    apex = _apexes(s, b, 0.1, 1)
+    assert apex[0] == pytest.approx(2.0 * 0.4**2, rel=5e-3)
+
+
+def _on_incline(make_scene, angle, mu, dt=DT, substeps=1, v0=0.0):
+    t = math.radians(angle)
+    n = np.array([math.sin(t), math.cos(t), 0.0])
+    r = 0.1
+    x0 = -20.0
+    # at rest on the plane y = -tan(t) x: centre one radius along the normal
+    p = [float(c) for c in np.array([x0, -math.tan(t) * x0, 0.0]) + r * n]
+    down = np.array([math.cos(t), -math.sin(t), 0.0])
+    vel = [float(c) for c in v0 * down]
+    s = _scene(make_scene, f'function = "incline", angle = {angle}, size = [60.0, 4.0], cell = 1.0',
+               f"position = [[{p[0]!r}, {p[1]!r}, 0.0]], velocity = [[{vel[0]!r}, {vel[1]!r}, 0.0]], "
+               f"radius = {r}, friction = {mu}, restitution = 0.0", dt, substeps)
+    return s, s.component("p", ParticleBlock), np.array(p), down
+
+
+@pytest.mark.parametrize(
+    ("angle", "mu", "dt", "substeps"), [(30.0, 0.3, DT, 1), (45.0, 0.5, 1 / 30, 1), (20.0, 0.0, DT, 3)]
+)
+def test_sliding_block_accelerates_at_g_sin_minus_mu_cos(make_scene, angle, mu, dt, substeps):
+    s, b, p0, down = _on_incline(make_scene, angle, mu, dt, substeps)
+    t = math.radians(angle)
+    a = G * (math.sin(t) - mu * math.cos(t))
+    steps = round(2.0 / dt)
+    s.step(steps)
+    T = s.time
+    travelled = (b.position[0] - p0) @ down
+    assert travelled == pytest.approx(0.5 * a * T * T, rel=1e-9)
+    np.testing.assert_allclose(b.velocity[0], a * T * down, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("angle", "mu", "dt"), [(30.0, 0.6, DT), (20.0, 0.5, 1 / 60), (10.0, 0.2, 0.02), (30.0, 0.8, DT)]
+)
+def test_no_creep_when_flatter_than_friction_angle(make_scene, angle, mu, dt):
+    assert math.tan(math.radians(angle)) < mu
+    s, b, p0, _ = _on_incline(make_scene, angle, mu, dt)
+    s.step(round(10.0 / dt))
+    assert s.time == pytest.approx(10.0)
+    assert np.abs(b.position[0] - p0).max() < 1e-9, "static friction holds it exactly"
+    assert np.abs(b.velocity[0]).max() < 1e-9
+
+
+def test_friction_stops_but_never_reverses(make_scene):
+    mu, v0 = 0.5, 2.0
+    s = _scene(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 1.0',
+               f"position = [[0.0, 0.1, 0.0]], velocity = [[{v0}, 0.0, 0.0]], radius = 0.1, friction = {mu}")
+    b = s.component("p", ParticleBlock)
+    vx = []
+    for _ in range(120):
+        s.step(1)
+        vx.append(b.velocity[0, 0])
+    vx = np.array(vx)
+    assert (vx >= 0).all() and (np.diff(vx) <= 0).all()
+    assert vx[-1] == 0.0
+    # v decreases by mu g per second until it stops: stop distance v0^2 / (2 mu g)
+    assert b.position[0, 0] == pytest.approx(v0**2 / (2 * mu * G), abs=v0 * DT)
+    assert vx[10] == pytest.approx(v0 - mu * G * 11 * DT, rel=1e-9)
+
+
+@pytest.mark.parametrize("direction", [(0.0, -1.0, 0.0), (0.6, -0.8, 0.0), (-0.8, -0.6, 0.0)])
+def test_no_tunnelling_at_100_m_s(make_scene, direction):
+    vel = 100.0 * np.array(direction)
+    s = _scene(make_scene, 'function = "incline", angle = 20.0, size = [40.0, 10.0], cell = 1.0',
+               f"position = [[0.0, 3.0, 0.0]], velocity = [[{vel[0]}, {vel[1]}, 0.0]], radius = 0.1, "
+               "restitution = 0.5, friction = 0.2", dt=1 / 60, terrain_system='outside = "ignore"')
+    b = s.component("p", ParticleBlock)
+    t = s.component("ground", Terrain)
+    for _ in range(30):
+        s.step(1)
+        x = b.position[0]
+        if t.inside(x[0], x[2]):
+            gap = (x[1] - t.height_at(x[0], x[2])) * t.normal_at(x[0], x[2])[1] - 0.1
+            assert gap > -1e-9, "never below the surface at the end of a step"
+        assert np.isfinite(x).all()
+
+
+@pytest.mark.parametrize("start", [-3.0, -2.9, -2.75, -2.6, -2.45])
+def test_no_tunnelling_through_a_thin_ridge(make_scene, tmp_path, start):
+    # a ridge 5 m high and one cell (0.5 m) either side of its crest, hit sideways at 100 m/s;
+    # a step of 0.83 m is longer than the ridge is wide at the particle's height
+    heights = np.zeros((5, 21))
+    heights[:, 10] = 5.0
+    from engine.dem import write_dem
+
+    write_dem(tmp_path / "ridge.asc", heights, 0.5)
+    s = _scene(make_scene, f'file = "{tmp_path / "ridge.asc"}"',
+               f"position = [[{start}, 1.0, 0.0]], velocity = [[100.0, 0.0, 0.0]], radius = 0.05, restitution = 0.0",
+               terrain_system='outside = "ignore"')
+    b = s.component("p", ParticleBlock)
+    crest = s.component("ground", Terrain).x0 + 10 * 0.5
+    for _ in range(20):
+        s.step(1)
+        assert b.position[0, 0] < crest, "stopped on the near side of the ridge"
+
+
+def test_particles_leaving_the_extent_are_killed_and_counted(make_scene):
+    s = _scene(make_scene, 'function = "incline", angle = 40.0, size = [4.0, 4.0], cell = 0.5',
+               "position = [[0.0, 0.2, 0.0], [-1.0, 1.0, 0.0], [0.0, 5.0, 9.0]], radius = 0.1, friction = 0.1")
+    b = s.component("p", ParticleBlock)
+    s.step(1)
+    assert b.count == 2 and b.killed == {"left terrain": 1}  # the one not over the terrain at all
+    s.step(240)
+    assert b.count == 0 and b.killed["left terrain"] == 3
+    assert s.particle_count == 0
+
+
+def test_outside_ignore_keeps_particles_finite(make_scene):
+    s = _scene(make_scene, 'function = "flat", size = [2.0, 2.0], cell = 0.5',
+               "position = [[0.0, 0.1, 0.0]], velocity = [[3.0, 0.0, 0.0]], radius = 0.1, friction = 0.0",
+               terrain_system='outside = "ignore"')
+    b = s.component("p", ParticleBlock)
+    s.step(120)
+    assert b.count == 1 and b.killed == {}
+    assert np.isfinite(b.position[:1]).all()
+    # over the edge after 1/3 s, then in free fall
+    assert b.position[0, 0] == pytest.approx(3.0 * s.time, rel=1e-9)
+    assert b.position[0, 1] < -1.0
+
+
+def test_radius_larger_than_cell_is_an_error(make_scene):
+    with pytest.raises(SceneError, match=r"radius 0\.8 m is larger than the terrain cell 0\.5 m"):
+        _scene(make_scene, 'function = "flat", size = [4.0, 4.0], cell = 0.5',
+               "position = [[0.0, 2.0, 0.0]], radius = 0.8")
+
+
+def test_terrain_system_without_terrain_is_an_error(make_scene):
+    with pytest.raises(SceneError, match=r"systems\.terrain: the scene has no terrain entity"):
+        make_scene("[systems.terrain]\n[[entities]]\nname='p'\nparticles = { position = [[0.0, 1.0, 0.0]] }\n")
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ('function = "flat", restitution = 1.5', r"terrain.restitution: expected a number >= 0 and <= 1"),
+        ('function = "flat", friction = -0.1', r"terrain.friction: expected a number >= 0"),
+        ('function = "flat", file = "x.asc"', r"give exactly one of file and function"),
+        ('angle = 10.0', r"give exactly one of file and function"),
+        ('function = "flat", size = [1.0, 1.0], cell = 2.0', r"terrain.cell: cell 2 m is larger than the size"),
+        ('function = "bowl"', r"terrain.function: expected one of 'flat', 'incline', 'slope'"),
+    ],
+)
+def test_bad_terrain_tables(make_scene, table, message):
+    with pytest.raises(SceneError, match=message):
+        make_scene(f"[[entities]]\nname = 'g'\nterrain = {{ {table} }}\n")
+
+
+def test_bad_particle_coefficients(make_scene):
+    with pytest.raises(SceneError) as err:
+        make_scene("[[entities]]\nname = 'p'\n"
+                   "particles = { position = [[0.0, 1.0, 0.0]], restitution = 1.2, friction = -1.0 }\n")
+    text = str(err.value)
+    assert "particles.restitution" in text and "particles.friction" in text
+
+
+def test_slope_function_bumps_are_bounded_and_seeded(make_scene):
+    s = make_scene("""
+[[entities]]
+name = "a"
+terrain = { function = "slope", angle = 25.0, bumpiness = 0.4, wavelength = 6.0, seed = 3, size = [30.0, 30.0] }
+[[entities]]
+name = "b"
+terrain = { function = "slope", angle = 25.0, bumpiness = 0.4, wavelength = 6.0, seed = 3, size = [30.0, 30.0] }
+[[entities]]
+name = "c"
+terrain = { function = "slope", angle = 25.0, bumpiness = 0.4, wavelength = 6.0, seed = 4, size = [30.0, 30.0] }
+""")
+    a, b, c = (s.component(n, Terrain) for n in "abc")
+    xs = a.x0 + a.cell * np.arange(a.nx)
+    plane = -math.tan(math.radians(25.0)) * xs[None, :]
+    bumps = a.heights - plane
+    assert np.abs(bumps).max() <= 0.4 + 1e-12 and np.abs(bumps).max() > 0.1
+    np.testing.assert_array_equal(a.heights, b.heights)
+    assert not np.array_equal(a.heights, c.heights)
+
+
+def test_kernel_on_random_particles_over_bumpy_terrain():
+    """Many random particles at once, checked against brute-force contact detection from Terrain.sample."""
+    from systems.terrain import collide_terrain, collide_terrain_parallel
+
+    rng = np.random.default_rng(11)
+    xs = np.arange(41) * 0.5
+    heights = 0.4 * np.sin(xs[None, :] * 0.9) * np.cos(xs[:, None] * 0.7) - 0.3 * xs[None, :]
+    t = Terrain(heights, cell=0.5)
+    n = 3000
+    r = rng.uniform(0.05, 0.2, n)
+    x = np.column_stack([rng.uniform(0.5, 19.5, n), np.zeros(n), rng.uniform(0.5, 19.5, n)])
+    s0, n0 = t.sample(x[:, 0], x[:, 2])
+    x[:, 1] = s0 + (r + rng.uniform(-0.15, 0.15, n)) / n0[:, 1]
+    v = rng.normal(0.0, 3.0, (n, 3))
+    before_x, before_v = x.copy(), v.copy()
+    gap0 = (x[:, 1] - s0) * n0[:, 1] - r
+    touching = gap0 < 0  # brute force: which spheres cut the triangle plane under them
+    e = rng.uniform(0, 1, n)
+    mu = rng.uniform(0, 1, n)
+    args = (r, e, mu, np.zeros(n, bool), t.heights, t.x0, t.z0, t.cell, 1.0, 1.0, 0.0, -9.81, 0.0, 1 / 120, 0.01, True)
+    xp, vp = x.copy(), v.copy()
+    out = collide_terrain(x, v, *args)
+    assert not out.any()
+    collide_terrain_parallel(xp, vp, *args)
+    np.testing.assert_array_equal(xp, x)  # the threaded kernel is bit-identical
+    np.testing.assert_array_equal(vp, v)
+    # untouched particles are bit-for-bit unchanged
+    np.testing.assert_array_equal(x[~touching], before_x[~touching])
+    np.testing.assert_array_equal(v[~touching], before_v[~touching])
+    # every touched particle ends out of the ground (against the triangle now under it)
+    s1, n1 = t.sample(x[:, 0], x[:, 2])
+    gap1 = (x[:, 1] - s1) * n1[:, 1] - r
+    assert gap1[touching].min() > -1e-9
+    # contacts never add kinetic energy (restitution <= 1, friction only removes speed)
+    assert ((v**2).sum(axis=1) <= (before_v**2).sum(axis=1) * (1 + 1e-12) + 1e-12)[touching].all()
+
+
+def test_two_terrains_side_by_side(make_scene):
+    s = make_scene("""
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+[[entities]]
+name = "low"
+terrain = { function = "flat", size = [4.0, 4.0], cell = 0.5 }
+[[entities]]
+name = "high"
+terrain = { function = "flat", size = [4.0, 4.0], cell = 0.5, height = 1.0, offset = [10.0, 0.0, 0.0] }
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 2.0, 0.0], [10.0, 2.0, 0.0], [5.0, 2.0, 0.0]], radius = 0.1, restitution = 0.0 }
+""")
+    b = s.component("p", ParticleBlock)
+    s.step(240)
+    assert b.count == 2 and b.killed == {"left terrain": 1}
+    np.testing.assert_allclose(b.position[:2, 1], [0.1, 1.1], atol=1e-9)
