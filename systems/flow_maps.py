@@ -29,7 +29,8 @@ statistics) is ``atan(drop / horizontal distance)`` between the two.
 
 Binning is a numba kernel over the particle arrays: no per-particle Python.
 ``lawine run --maps DIR`` writes the maps as ESRI ASCII grids with the
-terrain's georeference and the summary as ``runout.json``.
+terrain's georeference, the summary as ``runout.json`` and, with matplotlib, a
+picture of all four as ``maps.png``.
 """
 
 from __future__ import annotations
@@ -214,7 +215,7 @@ class FlowMaps(System):
         written = []
         for name, grid in self.maps().items():
             path = folder / f"{name}.asc"
-            tmp = folder / f".{name}.asc.tmp"
+            tmp = folder / f".{name}.asc.tmp"  # write_dem writes in place: rename when complete
             write_dem(tmp, grid, t.cell, xllcorner=xll, yllcorner=yll, decimals=4)
             tmp.replace(path)
             written.append(path)
@@ -223,4 +224,11 @@ class FlowMaps(System):
         path = folder / "runout.json"
         atomic_write(path, lambda f: f.write(json.dumps(summary, indent=2).encode()))
         written.append(path)
+        try:
+            import matplotlib  # noqa: F401  (optional: the picture needs it, the grids do not)
+        except ImportError:
+            return written
+        from engine.maps_plot import plot_maps
+
+        written.append(plot_maps(folder / "maps.png", t, self.maps(), summary, self.scene.name))
         return written

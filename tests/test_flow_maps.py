@@ -100,7 +100,9 @@ def test_run_writes_maps_as_esri_grids(tmp_path):
     r = run_lawine("run", str(scene), "--steps", "20", "--maps", str(out), "--quiet")
     assert r.returncode == 0, r.stderr
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["deposit_depth.asc", "max_flow_depth.asc", "max_pressure.asc", "max_speed.asc", "runout.json"]
+    assert names == ["deposit_depth.asc", "max_flow_depth.asc", "max_pressure.asc", "max_speed.asc", "maps.png",
+                     "runout.json"]
+    assert (out / "maps.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     grid = read_dem(out / "max_speed.asc")
     assert grid.heights.shape == (11, 21)
     # both particles fell freely for 0.2 s: peak speed g t, recorded at the last step

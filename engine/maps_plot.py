@@ -1,0 +1,72 @@
+"""A picture of the flow maps: four panels over a hillshade of the terrain.
+
+``lawine run --maps DIR`` calls :func:`plot_maps` when matplotlib is installed
+(the optional ``bench`` extra) and writes ``DIR/maps.png``; without matplotlib
+the ESRI grids and ``runout.json`` are written all the same.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["hillshade", "plot_maps"]
+
+
+def hillshade(heights: np.ndarray, cell: float, azimuth_deg: float = 315.0, altitude_deg: float = 45.0) -> np.ndarray:
+    """Lambertian shading of a heightfield lit from the north-west: values in [0, 1].
+
+    Rows of ``heights`` run north to south (as in the terrain grid, north = -z).
+    """
+    dz_dy, dz_dx = np.gradient(heights, cell)          # per row (southward), per column (eastward)
+    az, alt = np.radians(azimuth_deg), np.radians(altitude_deg)
+    # surface normal (-dh/dx east, +dh/dy north, 1) with north = -row direction
+    nx, ny, nz = -dz_dx, dz_dy, np.ones_like(heights)
+    norm = np.sqrt(nx**2 + ny**2 + nz**2)
+    lx, ly, lz = np.sin(az) * np.cos(alt), np.cos(az) * np.cos(alt), np.sin(alt)
+    return np.clip((nx * lx + ny * ly + nz * lz) / norm, 0.0, 1.0)
+
+
+def plot_maps(path: str | Path, terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any], title: str) -> Path:
+    """Write the four maps as one PNG (atomically) and return its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from engine.output import atomic_write
+
+    nz, nx = terrain.heights.shape
+    extent = (terrain.x0 - terrain.cell / 2, terrain.x0 + (nx - 0.5) * terrain.cell,
+              terrain.z0 + (nz - 0.5) * terrain.cell, terrain.z0 - terrain.cell / 2)
+    shade = hillshade(terrain.heights, terrain.cell)
+    panels = [
+        ("max_speed", "peak speed (m/s)", "viridis"),
+        ("max_flow_depth", "peak flow depth (m)", "Blues"),
+        ("max_pressure", "peak pressure (kPa)", "inferno"),
+        ("deposit_depth", "deposit depth (m)", "PuBu"),
+    ]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 8.4), constrained_layout=True)
+    for ax, (key, label, cmap) in zip(axes.flat, panels):
+        ax.imshow(shade, cmap="gray", extent=extent, vmin=0, vmax=1)
+        data = np.ma.masked_less_equal(maps[key], 0.0)
+        im = ax.imshow(data, cmap=cmap, extent=extent, alpha=0.85)
+        ax.contour(terrain.heights, levels=15, colors="k", linewidths=0.3, alpha=0.5,
+                   extent=(extent[0], extent[1], extent[3], extent[2]), origin="upper")
+        fig.colorbar(im, ax=ax, shrink=0.85, label=label)
+        if runout.get("start") and runout.get("tip"):
+            ax.plot(runout["start"][0], runout["start"][2], "w^", ms=7, mec="k")
+            ax.plot(runout["tip"][0], runout["tip"][2], "wv", ms=7, mec="k")
+        ax.set_xlabel("x (m, east)")
+        ax.set_ylabel("z (m, south)")
+        ax.set_aspect("equal")
+    alpha = runout.get("alpha_deg")
+    fig.suptitle(f"{title}: reach {runout.get('reach_m', 0):.0f} m, drop {runout.get('drop_m', 0):.0f} m"
+                 + (f", travel angle {alpha:.1f}°" if alpha is not None else ""))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    plt.close(fig)
+    return atomic_write(path, lambda f: f.write(buf.getvalue()))
