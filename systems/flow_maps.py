@@ -59,8 +59,8 @@ def bin_particles(pos, vel, radius, mass, x0, z0, cell, moving_speed, volume, mo
     """
     nz, nx = volume.shape
     for p in range(pos.shape[0]):
-        i = int(math.floor((pos[p, 0] - x0) / cell + 0.5))
-        j = int(math.floor((pos[p, 2] - z0) / cell + 0.5))
+        i = math.floor((pos[p, 0] - x0) / cell + 0.5)
+        j = math.floor((pos[p, 2] - z0) / cell + 0.5)
         if i < 0 or j < 0 or i >= nx or j >= nz:
             continue
         r = radius[p]
@@ -144,7 +144,7 @@ class FlowMaps(System):
             arr[:] = 0.0
         self._speed_now = np.zeros_like(self._volume)
         t = self.terrain
-        for _, (tr, col) in self.matches():
+        for _, (tr, _col) in self.matches():
             b = tr.block
             n = b.count
             bin_particles(b.position[:n], b.velocity[:n], b.radius[:n], b.mass[:n], t.x0, t.z0, t.cell,

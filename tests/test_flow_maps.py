@@ -5,8 +5,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import run_lawine
+
 from engine.dem import read_dem
 from systems.flow_maps import bin_particles
 
@@ -100,7 +100,7 @@ def test_run_writes_maps_as_esri_grids(tmp_path):
     r = run_lawine("run", str(scene), "--steps", "20", "--maps", str(out), "--quiet")
     assert r.returncode == 0, r.stderr
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["deposit_depth.asc", "max_flow_depth.asc", "max_pressure.asc", "max_speed.asc", "maps.png",
+    assert names == ["deposit_depth.asc", "maps.png", "max_flow_depth.asc", "max_pressure.asc", "max_speed.asc",
                      "runout.json"]
     assert (out / "maps.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     grid = read_dem(out / "max_speed.asc")
