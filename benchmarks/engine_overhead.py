@@ -60,8 +60,9 @@ def measure(particles: int, blocks: int, systems: int, steps: int = 200) -> dict
         scene.step(1)
         samples.append((time.perf_counter() - t0) * 1e3)
     scene.close()
-    return {"particles": particles, "blocks": blocks, "systems": systems, "median_ms_per_step": statistics.median(samples),
-            "per_system_block_us": statistics.median(samples) * 1e3 / (systems * blocks)}
+    median = statistics.median(samples)
+    return {"particles": particles, "blocks": blocks, "systems": systems, "median_ms_per_step": median,
+            "per_system_block_us": median * 1e3 / (systems * blocks)}
 
 
 def measure_load(path: str, repeats: int = 5) -> float:

@@ -1,0 +1,114 @@
+"""``lawine bench``: run time against error, scaling with N, and the stability suite.
+
+::
+
+    lawine bench accuracy            # work-precision study -> bench-out/accuracy.{json,csv}, work_precision.png
+    lawine bench scaling --max-n 100000   # dense slope at 1k..1M + the two references -> scaling.{json,csv,png}
+    lawine bench stress              # stability suite; prints a table -> stress.{json,csv}
+    lawine bench render              # renderer frame times (benchmarks/render.py)
+    lawine bench readme              # regenerate docs/performance.md and the README block from bench-out/
+    lawine bench all                 # all of the above, in that order (what `make bench` runs; --quick: no readme)
+
+Every part writes its files as soon as it is done (atomically), so Ctrl-C
+keeps what finished. ``--quick`` runs every part at a small size (seconds, for
+trying the command out); published numbers come from runs without it.
+Progress goes to stderr when it is a terminal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+__all__ = ["configure", "main"]
+
+PARTS = ("accuracy", "scaling", "stress", "render")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the ``bench`` sub-subcommands to ``parser`` (kept free of heavy imports)."""
+    sub = parser.add_subparsers(dest="bench_part", metavar="PART", parser_class=type(parser))
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
+    common.add_argument("--quick", action="store_true", help="small sizes, a few seconds per part")
+    common.add_argument("--repeats", type=int, default=5, help="timed runs per point, at least 5 (default 5)")
+    scaling = argparse.ArgumentParser(add_help=False)
+    scaling.add_argument("--max-n", type=int, default=1_000_000,
+                         help="largest particle count for the scaling run (default 1000000)")
+    scaling.add_argument("--ref-budget", type=float, default=3.0,
+                         help="skip reference sizes expected to take more than this many s per step (default 3)")
+    scaling.add_argument("--threads", type=int, default=1, help="numba threads for lawine (default 1)")
+    for name, parents, help_text in (
+        ("accuracy", [common], "work-precision study against closed forms"),
+        ("scaling", [common, scaling], "ms per step against N, and the two reference implementations"),
+        ("stress", [common], "stability suite: drift, piles, fast particles, clock spikes, dt sweep, NaN guard"),
+        ("render", [common], "renderer frame times (benchmarks/render.py)"),
+        ("readme", [common], "regenerate docs/performance.md and the README block from the JSON files"),
+        ("all", [common, scaling], "accuracy, scaling, stress, render, then readme"),
+    ):
+        sub.add_parser(name, parents=parents, help=help_text, description=help_text)
+
+
+def main(args: argparse.Namespace) -> int:
+    part = getattr(args, "bench_part", None)
+    if not part:
+        print(__doc__.strip().split("\n\n")[1], file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    if args.repeats < 5:
+        print(f"lawine bench: --repeats {args.repeats} raised to 5 (medians are of at least 5 runs)",
+              file=sys.stderr)
+        args.repeats = 5
+    parts = [*PARTS, "readme"] if part == "all" else [part]
+    if part == "all" and args.quick:
+        # quick numbers are for trying the command, never for the README
+        parts.remove("readme")
+    status = 0
+    for name in parts:
+        rc = _run_part(name, args, out)
+        status = max(status, rc)
+    return status
+
+
+def _run_part(name: str, args: argparse.Namespace, out: Path) -> int:
+    if name == "readme":
+        from benchmarks.report import write_readme
+
+        for path in write_readme(out, Path(".")):
+            print(f"wrote {path}")
+        return 0
+    if name == "render":
+        return _run_render(args, out)
+    module = importlib.import_module(f"benchmarks.{name}")
+    return int(module.run(args, out) or 0)
+
+
+def _run_render(args: argparse.Namespace, out: Path) -> int:
+    """The render benchmark belongs to the renderer (benchmarks/render.py); call it if it exists."""
+    try:
+        module = importlib.import_module("benchmarks.render")
+    except ModuleNotFoundError as err:
+        if err.name in ("benchmarks.render",):
+            print("lawine bench render: not available yet (benchmarks/render.py does not exist)")
+            return 0
+        raise
+    fn = getattr(module, "run_render_bench", None)
+    if fn is None:
+        print("lawine bench render: not available yet (benchmarks/render.py has no run_render_bench)")
+        return 0
+    import inspect
+
+    params = inspect.signature(fn).parameters
+    # the renderer's own frame count is the default (its "repeats" means frames, 20 unless --quick)
+    kwargs = {k: v for k, v in (("out_dir", out), ("quick", args.quick)) if k in params}
+    result = fn(**kwargs)
+    if isinstance(result, dict):
+        from benchmarks.report import command_line, machine_info, write_json
+
+        result.setdefault("machine", machine_info())
+        result.setdefault("command", command_line())
+        write_json(out / "render.json", result)
+        return 0
+    return int(result or 0)

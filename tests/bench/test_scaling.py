@@ -1,0 +1,83 @@
+"""The scaling benchmark's machinery on a small stand-in slope (the timings themselves are not asserted)."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from benchmarks import scaling
+
+
+def _mini_slope(n: int, threads: int = 1):
+    from engine.scene import Scene
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-4, 4, n)
+    z = rng.uniform(-4, 4, n)
+    y = -np.tan(np.radians(30)) * x + rng.uniform(0.2, 1.0, n)
+    rows = ", ".join(f"[{a:.4f}, {b:.4f}, {c:.4f}]" for a, b, c in zip(x, y, z))
+    return Scene.from_toml(
+        '[scene]\ndt = 0.01\n[systems.gravity]\n[systems.drag]\nlinear = 0.002\n[systems.integrate]\n'
+        '[systems.broadphase]\n[systems.narrowphase]\n[systems.terrain]\n'
+        '[[entities]]\nname = "ground"\n[entities.terrain]\nfunction = "incline"\nangle = 30.0\n'
+        'size = [20.0, 20.0]\ncell = 0.5\n'
+        f'[[entities]]\nname = "snow"\n[entities.particles]\nposition = [{rows}]\nradius = 0.1\n',
+        path="<mini-slope>")
+
+
+@pytest.fixture
+def mini(monkeypatch):
+    monkeypatch.setattr(scaling, "build_scene", _mini_slope)
+
+
+def test_fit_exponent_recovers_a_power_law():
+    ns = [1_000, 10_000, 100_000, 1_000_000]
+    ms = [0.5 + 0.0, 3e-4 * 10_000**1.2, 3e-4 * 100_000**1.2, 3e-4 * 1_000_000**1.2]
+    assert scaling.fit_exponent(ns, ms) == pytest.approx(1.2, abs=1e-12)  # the 1k point is left out
+
+
+def test_ratios_divide_reference_time_by_lawine_time():
+    rows = [{"impl": "lawine", "n": 1000, "ms_per_step": 2.0}, {"impl": "python", "n": 1000, "ms_per_step": 50.0}]
+    (r,) = scaling.ratios(rows)
+    assert r["python_speedup"] == 25.0 and r["esper_speedup"] is None
+
+
+def test_time_lawine_reports_total_and_per_system_times(mini):
+    out = scaling.time_lawine(200, repeats=5)
+    assert out["samples"] >= 5 and out["particles_at_end"] <= 200
+    assert set(out["per_system_ms"]) == {"gravity", "drag", "integrate", "broadphase", "narrowphase", "terrain"}
+    # the systems' own timers cannot add up to more than the whole step
+    assert sum(out["per_system_ms"].values()) <= out["ms_per_step"] * 1.05
+    assert out["peak_rss_mb"] > 0
+
+
+def test_reference_scene_carries_the_same_particles_terrain_and_drag(mini):
+    scene = _mini_slope(50)
+    try:
+        ref = scaling.reference_scene(scene)
+        snap = scene.snapshot()
+        from components.terrain import Terrain
+
+        ((_, (terrain,)),) = scene.components(Terrain)
+        assert np.array_equal(ref.position, snap["position"])
+        assert np.array_equal(ref.heightmap.heights, terrain.heights)
+        assert ref.drag_rate == pytest.approx(np.mean(0.002 / snap["mass"]))
+        assert ref.restitution == pytest.approx(0.5) and ref.friction == pytest.approx(0.3)
+    finally:
+        scene.close()
+
+
+@pytest.mark.parametrize("impl", ["python", "esper"])
+def test_time_reference_runs_both_references(mini, impl):
+    out = scaling.time_reference(impl, 100)
+    assert out["samples"] >= 5 and out["ms_per_step"] > 0
+
+
+def test_scaling_says_not_available_without_the_dense_slope(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(scaling, "_dense_slope", lambda: None)
+    args = argparse.Namespace(max_n=1000, threads=1, ref_budget=1.0, quick=True, repeats=5)
+    assert scaling.run(args, tmp_path) == 0
+    assert "not available yet" in capsys.readouterr().out
+    assert not (tmp_path / "scaling.json").exists()

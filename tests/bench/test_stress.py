@@ -1,0 +1,72 @@
+"""Every case of the stability suite (`lawine bench stress`) at a small size.
+
+The full sizes (100,000 steps, 10k-particle pile, 5000 fast particles) run from
+the bench command; here the same functions run small enough for `make test`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks import stress as S
+
+KNOWN_FAILURES = {
+    # The terrain's rebound reconstructs the time of impact from the exact ballistic step;
+    # with the symplectic-Euler scheme an elastic ball loses ~3 % of its energy per bounce
+    # (measured: 0.35 J of 10.8 J at dt = 1/120, in K + U and in the shadow energy alike).
+    "bounce-drift-symplectic": "terrain rebound loses energy with scheme = symplectic-euler",
+}
+
+
+@pytest.mark.parametrize("name", [n for n in S.CASES if n not in KNOWN_FAILURES])
+def test_stress_case_passes_at_small_size(name):
+    result = S.run_case(name, quick=True)
+    assert result.result == "pass", f"{name}: {result.worst} {result.details}"
+
+
+@pytest.mark.parametrize("name", sorted(KNOWN_FAILURES))
+@pytest.mark.xfail(strict=True, reason="known: see KNOWN_FAILURES (reported to the terrain owner)")
+def test_known_failing_stress_case(name):
+    result = S.run_case(name, quick=True)
+    assert result.result == "pass", f"{name}: {result.worst}"
+
+
+def test_shadow_energy_is_what_symplectic_euler_keeps_in_free_flight():
+    # no ground: semi-implicit Euler changes K + U by -m g^2 h^2 / 2 per step, but keeps
+    # K + U + 1/2 h m (v . g) exactly (up to rounding)
+    scene = S._scene('[scene]\ndt = 0.01\n[systems.gravity]\n[systems.integrate]\nscheme = "symplectic-euler"\n'
+                     '[[entities]]\nname = "b"\n[entities.particles]\nposition = [[0.0, 0.0, 0.0]]\n'
+                     'velocity = [[1.0, 20.0, 0.0]]\nmass = 2.0\n', "shadow")
+    try:
+        e0, raw0 = S.shadow_energy(scene, "symplectic-euler"), sum(scene.energy())
+        scene.step(200)
+        e1, raw1 = S.shadow_energy(scene, "symplectic-euler"), sum(scene.energy())
+    finally:
+        scene.close()
+    assert e1 == pytest.approx(e0, rel=1e-12)
+    assert raw1 - raw0 == pytest.approx(-200 * 2.0 * 9.81**2 * 0.01**2 / 2, rel=1e-9)
+
+
+def test_dt_sweep_finds_the_euler_stability_limit_two_over_k():
+    dts = (0.05, 0.09, 0.11, 0.2)
+    out = S.dt_sweep(dts).details["stiff-drag"]
+    assert out["exact"] == {"inaccurate_from": None, "unstable_from": None}
+    for scheme in ("symplectic-euler", "euler"):
+        assert out[scheme]["unstable_from"] == 0.11  # first dt above 2/k = 0.1 s
+
+
+def test_clock_spikes_never_pay_more_than_max_steps():
+    r = S.clock_spikes()
+    assert max(r.details["steps"]) <= 5
+    assert all(math.isfinite(float(s)) or s in ("nan", "inf", "-inf") for s in r.details["spikes"])
+    assert np.sum(r.details["steps"]) == r.steps
+
+
+def test_stress_table_has_one_row_per_case():
+    rows = [S.StressResult("a", 10, "pass", "ok"), S.StressResult("bb", 1_000, "fail", "2 lost")]
+    lines = S.table(rows).splitlines()
+    assert lines[0].split() == ["case", "steps", "result", "worst", "figure"]
+    assert lines[2].split()[:3] == ["a", "10", "pass"] and lines[3].split()[:3] == ["bb", "1,000", "fail"]
