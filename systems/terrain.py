@@ -234,6 +234,8 @@ def collide_terrain(
     n = x.shape[0]
     outside = np.zeros(n, dtype=np.bool_)
     for i in range(n):
+        if asleep[i]:
+            continue  # (collide engineer) skip sleepers before the call: a settled deposit costs ~0
         outside[i] = resolve_contact(
             i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
             kill_outside,
@@ -249,6 +251,8 @@ def collide_terrain_parallel(
     n = x.shape[0]
     outside = np.zeros(n, dtype=np.bool_)
     for i in prange(n):
+        if asleep[i]:
+            continue
         outside[i] = resolve_contact(
             i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
             kill_outside,

@@ -8,7 +8,6 @@ import tomllib
 import zipfile
 
 import pytest
-
 from conftest import ROOT
 
 
@@ -16,7 +15,8 @@ from conftest import ROOT
 def wheel(tmp_path_factory):
     out = tmp_path_factory.mktemp("wheel")
     r = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", str(out), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w", str(out),
+         str(ROOT)],
         capture_output=True, text=True, timeout=300,
     )
     if r.returncode != 0:  # no setuptools in this environment: build in isolation (needs the package index)

@@ -1,0 +1,160 @@
+"""Merge: slow, touching particles stick together and become one.
+
+Two collidable particles that overlap (``|x_j - x_i| < r_i + r_j``) and whose
+relative speed ``|v_j - v_i|`` is below ``speed`` (m/s) combine. The heavier
+one survives (the lower collision index on a tie) and becomes
+
+    m   = m_1 + m_2                                   kg    (mass conserved)
+    v   = (m_1 v_1 + m_2 v_2) / m                     m/s   (momentum conserved)
+    x   = (m_1 x_1 + m_2 x_2) / m                     m     (at the centre of mass)
+    r   = (r_1^3 + r_2^3)^(1/3)                       m     (volume conserved)
+    e, mu: mass-weighted means; inv_mass = 1/m; awake, rest timer 0
+
+and keeps its id; the other is removed with ``block.kill(mask, reason="merged")``.
+A particle takes part in at most one merge per substep (pairs are taken in the
+broadphase's deterministic order), so a cluster grows by pair-wise steps.
+Immovable particles (inv_mass 0) and pairs of sleepers never merge, and a merge
+whose result would be larger than ``max_radius`` is skipped (with a terrain, keep
+it at most the terrain cell: the terrain contact assumes radius <= cell, and the
+broadphase's cells grow with the largest radius).
+
+Merge runs in the collide stage *before* the broadphase (it removes rows, which
+would invalidate the broadphase's pair list) and finds its pairs with the same
+grid (:class:`systems.broadphase.Grid`). Kinetic energy is not conserved: the
+merge is a perfectly inelastic collision, losing ``1/2 m_1 m_2/(m_1+m_2) |v_1 - v_2|^2``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from components.particles import Collider, Transform
+from engine.jit import njit
+from engine.schema import Field, Float
+from engine.system import System
+from systems.broadphase import CollisionSet, Grid
+
+__all__ = ["Merge", "choose_merges", "merge_particles"]
+
+
+@njit
+def choose_merges(pi, pj, v, m, w, r, speed, max_radius, used, survivor, absorbed):  # pragma: no cover
+    """Pick disjoint merging pairs in pair order; return how many (written to survivor/absorbed)."""
+    s2 = speed * speed
+    k = 0
+    max_r3 = max_radius * max_radius * max_radius
+    for c in range(pi.shape[0]):
+        i = pi[c]
+        j = pj[c]
+        if used[i] or used[j] or w[i] == 0.0 or w[j] == 0.0:
+            continue
+        u0 = v[j, 0] - v[i, 0]
+        u1 = v[j, 1] - v[i, 1]
+        u2 = v[j, 2] - v[i, 2]
+        if u0 * u0 + u1 * u1 + u2 * u2 >= s2:
+            continue
+        if r[i] ** 3 + r[j] ** 3 > max_r3:
+            continue
+        used[i] = True
+        used[j] = True
+        if m[j] > m[i]:
+            survivor[k] = j
+            absorbed[k] = i
+        else:
+            survivor[k] = i
+            absorbed[k] = j
+        k += 1
+    for c in range(k):
+        used[survivor[c]] = False
+        used[absorbed[c]] = False
+    return k
+
+
+def _column(blocks: list, name: str) -> np.ndarray:
+    parts = [b.live(name) for b in blocks]
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def merge_particles(cs: CollisionSet, i: np.ndarray, j: np.ndarray, *, speed: float,
+                    max_radius: float = np.inf, used: np.ndarray | None = None) -> int:
+    """Merge the qualifying pairs among (i, j) of the collision set's blocks; return how many merged."""
+    if i.shape[0] == 0:
+        return 0
+    blocks = cs.blocks
+    m = _column(blocks, "mass")
+    v, w, r = cs.velocity, cs.inv_mass, cs.radius
+    if used is None or used.shape[0] < cs.count:
+        used = np.zeros(cs.count, dtype=np.bool_)
+    survivor = np.empty(i.shape[0], dtype=np.int64)
+    absorbed = np.empty(i.shape[0], dtype=np.int64)
+    k = choose_merges(i, j, v, m, w, r, float(speed), float(max_radius), used, survivor, absorbed)
+    if k == 0:
+        return 0
+    s, a = survivor[:k], absorbed[:k]
+    x = cs.position
+    m1, m2 = m[s], m[a]
+    mt = m1 + m2                                          # kg
+    f1 = (m1 / mt)[:, None]
+    f2 = (m2 / mt)[:, None]
+    new = {
+        "mass": mt,
+        "inv_mass": 1.0 / mt,
+        # momentum / mass, computed as p / m so that m v reproduces m_1 v_1 + m_2 v_2 to rounding
+        "velocity": (m1[:, None] * v[s] + m2[:, None] * v[a]) / mt[:, None],
+        "position": f1 * x[s] + f2 * x[a],
+        "radius": np.cbrt(r[s] ** 3 + r[a] ** 3),
+        "restitution": f1[:, 0] * cs.restitution[s] + f2[:, 0] * cs.restitution[a],
+        "friction": f1[:, 0] * cs.friction[s] + f2[:, 0] * cs.friction[a],
+        "asleep": np.zeros(k, dtype=np.bool_),
+        "rest_time": np.zeros(k),
+    }
+    sb, sr = cs.locate(s)
+    ab, ar = cs.locate(a)
+    for b_index, block in enumerate(blocks):
+        mine = sb == b_index
+        if mine.any():
+            rows = sr[mine]
+            for name, values in new.items():
+                getattr(block, name)[rows] = values[mine]
+    for b_index, block in enumerate(blocks):
+        mine = ab == b_index
+        if mine.any():
+            mask = np.zeros(block.count, dtype=np.bool_)
+            mask[ar[mine]] = True
+            block.kill(mask, reason="merged")
+    return k
+
+
+class Merge(System):
+    """Combine slowly touching particles into one (mass, momentum and volume conserved)."""
+
+    name = "merge"
+    stage = "collide"
+    query = (Transform, Collider)
+    before = ("broadphase", "narrowphase")
+    params = {
+        "speed": Field(
+            Float(gt=0.0), default=0.5, unit="m/s", doc="relative speed below which touching particles merge",
+        ),
+        "max_radius": Field(Float(gt=0.0, allow_inf=True), default=float("inf"), unit="m",
+                            doc="merges that would grow a particle past this radius are skipped"),
+    }
+
+    speed: float
+    max_radius: float
+
+    def setup(self) -> None:
+        self.grid = Grid()
+        self.collision = CollisionSet()
+        self.merged = 0
+        self._used = np.zeros(0, dtype=np.bool_)
+
+    def process(self, dt: float) -> None:
+        cs = self.collision
+        cs.gather([comps[0].block for _, comps in self.matches()])
+        if cs.count < 2:
+            return
+        i, j = self.grid.find(cs.position, cs.radius, cs.asleep, 0.0, self.scene.threads > 1)
+        if self._used.shape[0] < cs.count:
+            self._used = np.zeros(max(cs.count, 2 * self._used.shape[0]), dtype=np.bool_)
+        self.merged += merge_particles(cs, i, j, speed=self.speed, max_radius=self.max_radius, used=self._used)

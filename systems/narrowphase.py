@@ -1,0 +1,857 @@
+"""Narrowphase: sphere-sphere contacts resolved with impulses and position projection.
+
+For every candidate pair from :mod:`systems.broadphase` whose gap
+``g = |x_j - x_i| - (r_i + r_j)`` is below the broadphase ``margin``, a contact has
+
+    n = (x_j - x_i) / |x_j - x_i|         unit normal from i to j (y up if the centres coincide)
+    w_i, w_j                                inverse masses, 1/kg (0: immovable, or asleep)
+    m_eff = 1 / (w_i + w_j)                 effective mass along n, kg
+    e = max(e_i, e_j)                       restitution (Box2D's mixing rule)
+    mu = sqrt(mu_i mu_j)                    Coulomb friction (Box2D's mixing rule)
+
+**Velocities** (sequential impulses, Gauss-Seidel over the contacts, ``iterations``
+sweeps; Catto 2005, Box2D). With the relative velocity ``u = v_j - v_i`` and its
+normal part ``u_n = u . n`` (negative when approaching) *before* the solve,
+
+    target = -e u_n    if -u_n > restitution_threshold and the gap closes in this substep
+                       (g <= 0, or -u_n h > g), m/s
+    target = -g / h    else, for a speculative contact (g > 0): it may approach until it touches
+    target = 0         else (a resting contact: no bounce)
+
+Each sweep, for each contact:
+
+    normal:    dP = -m_eff (u . n - target);  P_n <- max(P_n + dP, 0)  (accumulated, never pulls)
+               v_i -= w_i dP n;  v_j += w_j dP n
+    friction:  u_t = u - (u . n) n;  dT = -m_eff u_t;
+               T <- T + dT clamped to |T| <= mu P_n  (Coulomb cone);  v_i -= w_i dT;  v_j += w_j dT
+
+Every impulse acts equally and oppositely, so momentum sum(m v) is conserved
+to rounding. For an isolated head-on contact one sweep is exact: the final
+normal speed is -e u_n and the kinetic energy lost is
+``(1 - e^2)/2 m_eff u_n^2``; e = 1 swaps the velocities of equal masses.
+Resting contacts (approach below the threshold) get target 0: they do not bounce.
+A speculative contact (a hair apart, within the margin) may still close at up to
+g/h: it keeps a resting contact alive when rounding lifts it off its support.
+
+**Warm start.** Each contact starts from the impulses (P_n, T) it ended the
+previous substep with, matched by the two particles' ids (``warm_start`` is the
+fraction used, 1 by default): a stack's support forces carry over and Gauss-Seidel
+only corrects them, so tall stacks are stiff with few sweeps.
+
+**Ground.** With a terrain in the scene (``ground = true``), each particle that
+touches it (the terrain system's gap ``(y - s) n_y - r < 0``) and approaches
+slower than the restitution threshold becomes a *ground row* in the same sweeps:
+an immovable plane with normal and Coulomb friction (``mu_p * terrain.friction``).
+So a pile's weight reaches the ground within the substep instead of being passed
+down one layer per substep. Faster impacts are left to the terrain system (it runs
+after this one and bounces them exactly); it finds the resting rows already
+resolved.
+
+**The substep's motion.** Integration already moved the particles with the
+velocities before the contacts. The impulses stand for contact forces over that
+substep, so positions move by ``dv h / 2`` too: a particle resting on a support
+ends where it started (no sinking by ``g h^2 / 2`` per substep, no creep).
+
+**Positions** (projection, ``position_iterations`` Gauss-Seidel sweeps after the
+velocities; ground rows too): with the current penetration ``p = r_i + r_j - |x_j - x_i|``,
+
+    dx = min(beta (p - slop), max_correction) / (w_i + w_j)   for p > slop
+    x_i -= w_i dx n;  x_j += w_j dx n
+
+This moves positions only; velocities are not touched, so separating overlaps
+adds no kinetic energy (unlike a Baumgarte velocity bias). The centre of mass
+does not move (m_i w_i = m_j w_j = 1).
+
+**Sleep.** Before solving, a sleeping particle touching an awake one that moves
+faster than ``wake_speed`` wakes up (its rest timer restarts). "Touching" here
+includes the broadphase's ``wake_margin`` (0.05 m by default): a support that
+moves away has usually left the contact by the end of its first substep. Remaining
+sleepers act as immovable (w = 0) for their awake neighbours: a body resting on
+a sleeping deposit is held without disturbing it. An immovable sleeper is static
+scenery and never wakes. Pairs of two sleepers never reach the narrowphase.
+
+**Parallel, deterministically.** The broadphase splits the particles into two
+halves of its sorted (z-major) order, two slabs of space. Contacts inside half 0
+and inside half 1 share no particle, so each sweep runs them side by side, then
+the few straddling contacts (each group ordered by its first particle's index, so
+the sweeps walk the particle arrays forwards); with one thread the same order is run serially, so
+the result is bit-identical for any thread count. Contact preparation is parallel
+per contact (each writes only its own row).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from components.particles import Collider, Transform
+from components.terrain import Terrain, surface_at
+from engine.jit import njit, prange
+from engine.schema import Bool, Field, Float, Int
+from engine.system import System
+from systems.broadphase import Broadphase, CollisionSet, Pairs
+
+__all__ = ["Narrowphase", "solve_contacts"]
+
+#: Chunks of the (parallel) contact preparation.
+CHUNKS = 32
+
+
+@njit
+def _wake(pi, pj, x, v, w, r, asleep, rest_time, wake_speed, wake_margin, flag):  # pragma: no cover - compiled
+    """Wake sleepers touching an awake particle faster than wake_speed; return how many woke.
+
+    "Touching" includes the broadphase's wake margin: |x_j - x_i| < r_i + r_j + wake_margin.
+
+    An immovable sleeper (inv_mass 0) is static scenery and is never woken.
+    """
+    m = pi.shape[0]
+    w2 = wake_speed * wake_speed
+    any_woken = 0
+    for c in range(m):
+        i = pi[c]
+        j = pj[c]
+        if asleep[i] == asleep[j]:
+            continue
+        s = i if asleep[i] else j
+        a = j if asleep[i] else i
+        if w[s] == 0.0:
+            continue
+        d0 = x[j, 0] - x[i, 0]
+        d1 = x[j, 1] - x[i, 1]
+        d2 = x[j, 2] - x[i, 2]
+        cut = r[i] + r[j] + wake_margin
+        if d0 * d0 + d1 * d1 + d2 * d2 >= cut * cut:
+            continue
+        if v[a, 0] * v[a, 0] + v[a, 1] * v[a, 1] + v[a, 2] * v[a, 2] > w2:
+            flag[s] = True
+            any_woken += 1
+    if any_woken:
+        for c in range(m):  # apply after the pass: decisions above saw only the pre-contact state
+            for s in (pi[c], pj[c]):
+                if flag[s]:
+                    asleep[s] = False
+                    rest_time[s] = 0.0
+                    flag[s] = False
+    return any_woken
+
+
+# Columns of the per-contact array C (one row of 13 float64 per contact, streamed in order).
+N0, N1, N2 = 0, 1, 2   # unit normal from i to j
+ME = 3                 # effective mass m_eff = 1/(w_i + w_j), kg (0: inactive contact)
+TG = 4                 # target normal velocity (restitution), m/s
+FR = 5                 # friction coefficient mu
+PN = 6                 # accumulated normal impulse, kg m/s
+T0, T1, T2 = 7, 8, 9   # accumulated tangential impulse, kg m/s
+WI, WJ = 10, 11        # inverse masses in this contact (0 for an immovable or sleeping particle), 1/kg
+RS = 12                # r_i + r_j, m
+NCOL = 13
+
+
+@njit
+def h_of(inv_h):  # pragma: no cover - compiled
+    """The substep h (s) from 1/h; 0 when unknown (then no contact is speculative)."""
+    return 1.0 / inv_h if inv_h > 0.0 else 0.0
+
+
+@njit
+def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C):  # pragma: no cover
+    """Contact frames for contacts c0..c1-1 (independent rows: safe in parallel).
+
+    A pair is a contact when its gap ``|x_j - x_i| - (r_i + r_j)`` is below ``spec`` (the
+    broadphase margin). With a positive gap it is *speculative*: it may still close at up to
+    gap/h (target normal velocity -gap/h), so a resting contact that rounding lifts a hair off
+    its support keeps its impulse instead of dropping out for a substep.
+    """
+    for c in range(c0, c1):
+        i = pi[c]
+        j = pj[c]
+        d0 = x[j, 0] - x[i, 0]
+        d1 = x[j, 1] - x[i, 1]
+        d2 = x[j, 2] - x[i, 2]
+        dist2 = d0 * d0 + d1 * d1 + d2 * d2
+        cut = r[i] + r[j]
+        wi = 0.0 if asleep[i] else w[i]
+        wj = 0.0 if asleep[j] else w[j]
+        C[c, PN] = 0.0
+        C[c, T0] = 0.0
+        C[c, T1] = 0.0
+        C[c, T2] = 0.0
+        reach = cut + spec
+        if dist2 >= reach * reach or wi + wj == 0.0:
+            C[c, ME] = 0.0  # too far apart, or both immovable: inactive
+            continue
+        if dist2 > 0.0:
+            inv = 1.0 / math.sqrt(dist2)
+            n0 = d0 * inv
+            n1 = d1 * inv
+            n2 = d2 * inv
+        else:
+            n0 = 0.0
+            n1 = 1.0
+            n2 = 0.0
+        C[c, N0] = n0
+        C[c, N1] = n1
+        C[c, N2] = n2
+        C[c, ME] = 1.0 / (wi + wj)
+        # u_n = (v_j - v_i) . n before the solve; negative = approaching
+        un = (v[j, 0] - v[i, 0]) * n0 + (v[j, 1] - v[i, 1]) * n1 + (v[j, 2] - v[i, 2]) * n2
+        gap = math.sqrt(dist2) - cut  # m; < 0 when overlapping
+        if -un > threshold and (gap <= 0.0 or -un * h_of(inv_h) > gap):
+            # an impact (touching, or a speculative contact that closes within this substep): bounce
+            C[c, TG] = -max(e[i], e[j]) * un
+        elif gap > 0.0:
+            C[c, TG] = -gap * inv_h  # speculative: may approach until it touches
+        else:
+            C[c, TG] = 0.0  # resting contact: no bounce
+        C[c, FR] = math.sqrt(mu[i] * mu[j])
+        C[c, WI] = wi
+        C[c, WJ] = wj
+        C[c, RS] = cut
+
+
+@njit
+def _prep_serial(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C):  # pragma: no cover
+    for k in range(bounds.shape[0] - 1):
+        _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C)
+
+
+@njit(parallel=True)
+def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C):  # pragma: no cover
+    for k in prange(bounds.shape[0] - 1):
+        _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C)
+
+
+@njit
+def _solve_velocities(pi, pj, v, C, c0, c1):  # pragma: no cover - compiled
+    """One Gauss-Seidel sweep of normal + friction impulses over contacts c0..c1-1 (module docstring).
+
+    Each contact's row and both particles' velocities are read into locals once and written once.
+    """
+    for c in range(c0, c1):
+        me = C[c, ME]
+        if me == 0.0:
+            continue
+        i = pi[c]
+        j = pj[c]
+        wi = C[c, WI]
+        wj = C[c, WJ]
+        n0 = C[c, N0]
+        n1 = C[c, N1]
+        n2 = C[c, N2]
+        old = C[c, PN]
+        o0 = C[c, T0]
+        o1 = C[c, T1]
+        o2 = C[c, T2]
+        vi0 = v[i, 0]
+        vi1 = v[i, 1]
+        vi2 = v[i, 2]
+        vj0 = v[j, 0]
+        vj1 = v[j, 1]
+        vj2 = v[j, 2]
+        u0 = vj0 - vi0
+        u1 = vj1 - vi1
+        u2 = vj2 - vi2
+        un = u0 * n0 + u1 * n1 + u2 * n2
+        # normal impulse, accumulated and clamped >= 0 (contacts push, never pull), kg m/s
+        acc = old - me * (un - C[c, TG])
+        if acc < 0.0:
+            acc = 0.0
+        dp = acc - old
+        # relative velocity after it: u + (w_i + w_j) dp n
+        k = dp * (wi + wj)
+        u0 += k * n0
+        u1 += k * n1
+        u2 += k * n2
+        d0 = dp * n0
+        d1 = dp * n1
+        d2 = dp * n2
+        a0 = o0
+        a1 = o1
+        a2 = o2
+        f = C[c, FR]
+        if f > 0.0:
+            un = u0 * n0 + u1 * n1 + u2 * n2
+            # tangential relative velocity u_t = u - (u.n) n, m/s; the impulse to stop it: -m_eff u_t
+            a0 = o0 - me * (u0 - un * n0)
+            a1 = o1 - me * (u1 - un * n1)
+            a2 = o2 - me * (u2 - un * n2)
+            # Coulomb cone: |T| <= mu P_n
+            limit = f * acc
+            mag2 = a0 * a0 + a1 * a1 + a2 * a2
+            if mag2 > limit * limit:
+                sc = limit / math.sqrt(mag2)
+                a0 *= sc
+                a1 *= sc
+                a2 *= sc
+            d0 += a0 - o0
+            d1 += a1 - o1
+            d2 += a2 - o2
+        C[c, PN] = acc
+        C[c, T0] = a0
+        C[c, T1] = a1
+        C[c, T2] = a2
+        # this update's total impulse d acts on j, and -d on i, kg m/s
+        v[i, 0] = vi0 - wi * d0
+        v[i, 1] = vi1 - wi * d1
+        v[i, 2] = vi2 - wi * d2
+        v[j, 0] = vj0 + wj * d0
+        v[j, 1] = vj1 + wj * d1
+        v[j, 2] = vj2 + wj * d2
+
+
+@njit
+def _solve_positions(pi, pj, x, C, c0, c1, beta, slop, max_corr):  # pragma: no cover - compiled
+    """One Gauss-Seidel position sweep over contacts c0..c1-1: push overlaps apart, velocities untouched."""
+    for c in range(c0, c1):
+        if C[c, ME] == 0.0:
+            continue
+        i = pi[c]
+        j = pj[c]
+        d0 = x[j, 0] - x[i, 0]
+        d1 = x[j, 1] - x[i, 1]
+        d2 = x[j, 2] - x[i, 2]
+        dist2 = d0 * d0 + d1 * d1 + d2 * d2
+        cut = C[c, RS]
+        if dist2 >= cut * cut:
+            continue
+        if dist2 > 0.0:
+            dist = math.sqrt(dist2)
+            inv = 1.0 / dist
+            n0 = d0 * inv
+            n1 = d1 * inv
+            n2 = d2 * inv
+        else:
+            dist = 0.0
+            n0 = C[c, N0]
+            n1 = C[c, N1]
+            n2 = C[c, N2]
+        pen = cut - dist  # penetration depth, m
+        if pen <= slop:
+            continue
+        corr = beta * (pen - slop)
+        if corr > max_corr:
+            corr = max_corr
+        wi = C[c, WI]
+        wj = C[c, WJ]
+        s = corr / (wi + wj)
+        x[i, 0] -= wi * s * n0
+        x[i, 1] -= wi * s * n1
+        x[i, 2] -= wi * s * n2
+        x[j, 0] += wj * s * n0
+        x[j, 1] += wj * s * n1
+        x[j, 2] += wj * s * n2
+
+
+@njit
+def _ground_rows(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshold,
+                 rows, gnormal, gmu, gpn, gpt):  # pragma: no cover - compiled
+    """Resting particle-terrain contacts: rows of particles touching the surface and not impacting.
+
+    Gap d = (y - s(x, z)) n_y - r as in :mod:`systems.terrain`; a row is made for d < 0 when the
+    approach speed -v.n is at most ``threshold`` (faster impacts are left to the terrain system,
+    which bounces them exactly). Returns the number of rows.
+    """
+    k = 0
+    for i in range(x.shape[0]):
+        if asleep[i] or w[i] == 0.0:
+            continue
+        inside, s, n0, n1, n2 = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
+        if not inside:
+            continue
+        if (x[i, 1] - s) * n1 - r[i] >= 0.0:
+            continue
+        if -(v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2) > threshold:
+            continue
+        rows[k] = i
+        gnormal[k, 0] = n0
+        gnormal[k, 1] = n1
+        gnormal[k, 2] = n2
+        gmu[k] = mu[i] * mu_fac
+        gpn[k] = 0.0
+        gpt[k, 0] = gpt[k, 1] = gpt[k, 2] = 0.0
+        k += 1
+    return k
+
+
+@njit
+def _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt):  # pragma: no cover - compiled
+    """One sweep over the ground rows: the ground is immovable, so impulses per unit mass (m/s)."""
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        n0 = gnormal[k, 0]
+        n1 = gnormal[k, 1]
+        n2 = gnormal[k, 2]
+        vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
+        old = gpn[k]
+        acc = old - vn  # target normal velocity 0: resting contact
+        if acc < 0.0:
+            acc = 0.0
+        dp = acc - old
+        gpn[k] = acc
+        v[i, 0] += dp * n0
+        v[i, 1] += dp * n1
+        v[i, 2] += dp * n2
+        f = gmu[k]
+        if f > 0.0:
+            vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
+            t0 = v[i, 0] - vn * n0
+            t1 = v[i, 1] - vn * n1
+            t2 = v[i, 2] - vn * n2
+            o0 = gpt[k, 0]
+            o1 = gpt[k, 1]
+            o2 = gpt[k, 2]
+            a0 = o0 - t0
+            a1 = o1 - t1
+            a2 = o2 - t2
+            limit = f * acc
+            mag2 = a0 * a0 + a1 * a1 + a2 * a2
+            if mag2 > limit * limit:
+                sc = limit / math.sqrt(mag2)
+                a0 *= sc
+                a1 *= sc
+                a2 *= sc
+            gpt[k, 0] = a0
+            gpt[k, 1] = a1
+            gpt[k, 2] = a2
+            v[i, 0] += a0 - o0
+            v[i, 1] += a1 - o1
+            v[i, 2] += a2 - o2
+
+
+@njit
+def _solve_ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr):  # pragma: no cover
+    """One position sweep over the ground rows: lift particles out of the surface along its normal."""
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        inside, s, n0, n1, n2 = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
+        if not inside:
+            continue
+        pen = r[i] - (x[i, 1] - s) * n1  # = -d, m
+        if pen <= slop:
+            continue
+        corr = beta * (pen - slop)
+        if corr > max_corr:
+            corr = max_corr
+        x[i, 0] += corr * n0
+        x[i, 1] += corr * n1
+        x[i, 2] += corr * n2
+
+
+@njit
+def _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                c0, c1):  # pragma: no cover - compiled
+    """Start contacts c0..c1-1 from the impulse they had last substep (matched by particle ids) and
+    apply it. The stored tangential impulse is projected onto the current tangent plane; contacts
+    without a match start from zero. Serial within the range: impulses touch shared particles.
+    """
+    for c in range(c0, c1):
+        if C[c, ME] == 0.0:
+            continue
+        i = pi[c]
+        j = pj[c]
+        if i >= prev_n or row_id[i] != ids[i]:
+            continue
+        want = ids[j]
+        for e in range(row_start[i], row_start[i + 1]):
+            if entry_id[e] != want:
+                continue
+            n0 = C[c, N0]
+            n1 = C[c, N1]
+            n2 = C[c, N2]
+            p = fraction * entry_imp[e, 0]
+            t0 = entry_imp[e, 1]
+            t1 = entry_imp[e, 2]
+            t2 = entry_imp[e, 3]
+            tn = t0 * n0 + t1 * n1 + t2 * n2
+            t0 = fraction * (t0 - tn * n0)
+            t1 = fraction * (t1 - tn * n1)
+            t2 = fraction * (t2 - tn * n2)
+            C[c, PN] = p
+            C[c, T0] = t0
+            C[c, T1] = t1
+            C[c, T2] = t2
+            wi = C[c, WI]
+            wj = C[c, WJ]
+            q0 = p * n0 + t0
+            q1 = p * n1 + t1
+            q2 = p * n2 + t2
+            v[i, 0] -= wi * q0
+            v[i, 1] -= wi * q1
+            v[i, 2] -= wi * q2
+            v[j, 0] += wj * q0
+            v[j, 1] += wj * q1
+            v[j, 2] += wj * q2
+            break
+
+
+@njit
+def _warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover
+    """Start the ground rows from last substep's ground impulse of the same particle, and apply it."""
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        if i >= prev_n or row_id[i] != ids[i] or prev_gpn[i] == 0.0:
+            continue
+        n0 = gnormal[k, 0]
+        n1 = gnormal[k, 1]
+        n2 = gnormal[k, 2]
+        p = fraction * prev_gpn[i]
+        t0 = prev_gpt[i, 0]
+        t1 = prev_gpt[i, 1]
+        t2 = prev_gpt[i, 2]
+        tn = t0 * n0 + t1 * n1 + t2 * n2
+        t0 = fraction * (t0 - tn * n0)
+        t1 = fraction * (t1 - tn * n1)
+        t2 = fraction * (t2 - tn * n2)
+        gpn[k] = p
+        gpt[k, 0] = t0
+        gpt[k, 1] = t1
+        gpt[k, 2] = t2
+        v[i, 0] += p * n0 + t0
+        v[i, 1] += p * n1 + t1
+        v[i, 2] += p * n2 + t2
+
+
+@njit
+def _warm_serial(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp, split,
+                 rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
+    for hf in range(2):
+        _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                    split[hf], split[hf + 1])
+    _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                split[2], pi.shape[0])
+    _warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
+
+
+@njit(parallel=True)
+def _warm_parallel(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp, split,
+                   rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
+    for hf in prange(2):
+        _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                    split[hf], split[hf + 1])
+    _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                split[2], pi.shape[0])
+    _warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
+
+
+@njit
+def _store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
+                    row_start, row_id, entry_id, entry_imp, prev_gpn, prev_gpt):  # pragma: no cover
+    """Keep this substep's impulses for the next one: contacts grouped by their first particle (CSR)."""
+    for i in range(n + 1):
+        row_start[i] = 0
+    for c in range(pi.shape[0]):
+        row_start[pi[c] + 1] += 1
+    for i in range(n):
+        row_start[i + 1] += row_start[i]
+        row_id[i] = ids[i]
+        prev_gpn[i] = 0.0
+    # scatter, using row_start[i] as the cursor of row i; afterwards row_start[i] is the end of
+    # row i, so shifting by one restores the starts
+    for c in range(pi.shape[0]):
+        i = pi[c]
+        e = row_start[i]
+        row_start[i] = e + 1
+        entry_id[e] = ids[pj[c]]
+        entry_imp[e, 0] = C[c, PN]
+        entry_imp[e, 1] = C[c, T0]
+        entry_imp[e, 2] = C[c, T1]
+        entry_imp[e, 3] = C[c, T2]
+    for i in range(n, 0, -1):
+        row_start[i] = row_start[i - 1]
+    row_start[0] = 0
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        prev_gpn[i] = gpn[k]
+        prev_gpt[i, 0] = gpt[k, 0]
+        prev_gpt[i, 1] = gpt[k, 1]
+        prev_gpt[i, 2] = gpt[k, 2]
+
+
+@njit
+def _partition(pi, pj, part, n, count, oi, oj):  # pragma: no cover - compiled
+    """Reorder pairs as: both in half 0, both in half 1, straddling; each group sorted by i
+    (counting sort, stable), so a sweep walks the particle arrays forwards. Returns the two counts.
+    ``count`` is scratch of n + 1 int64.
+    """
+    m = pi.shape[0]
+    for i in range(n + 1):
+        count[i] = 0
+    n0 = 0
+    n1 = 0
+    for c in range(m):
+        count[pi[c] + 1] += 1
+        a = part[pi[c]]
+        if a == part[pj[c]]:
+            if a == 0:
+                n0 += 1
+            else:
+                n1 += 1
+    for i in range(n):
+        count[i + 1] += count[i]
+    # first pass: sort by i into oi/oj (count[i] is the cursor of row i)
+    for c in range(m):
+        k = count[pi[c]]
+        count[pi[c]] = k + 1
+        oi[k] = pi[c]
+        oj[k] = pj[c]
+    # second pass: stable split into the three groups, written back into pi/pj
+    k0 = 0
+    k1 = n0
+    k2 = n0 + n1
+    for c in range(m):
+        i = oi[c]
+        j = oj[c]
+        a = part[i]
+        if a == part[j]:
+            if a == 0:
+                k = k0
+                k0 += 1
+            else:
+                k = k1
+                k1 += 1
+        else:
+            k = k2
+            k2 += 1
+        pi[k] = i
+        pj[k] = j
+    return n0, n1
+
+
+@njit
+def _finish_substep(x, v, v_before, half_h):  # pragma: no cover - compiled
+    # The impulses stand for contact forces acting over the substep just integrated: a constant
+    # force changing the velocity by dv over h moves the particle by dv h / 2 as well.
+    for i in range(v.shape[0]):
+        x[i, 0] += (v[i, 0] - v_before[i, 0]) * half_h
+        x[i, 1] += (v[i, 1] - v_before[i, 1]) * half_h
+        x[i, 2] += (v[i, 2] - v_before[i, 2]) * half_h
+
+
+@njit
+def _solve_serial(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
+                  iterations, position_iterations, beta, slop, max_corr, v_before, half_h):  # pragma: no cover
+    """Velocity sweeps (half 0, half 1, straddling pairs, ground rows), the impulse's share of the
+    substep's motion, then position sweeps in the same order. Same result as _solve_parallel."""
+    m = pi.shape[0]
+    for _ in range(iterations):
+        for hf in range(2):
+            _solve_velocities(pi, pj, v, C, split[hf], split[hf + 1])
+        _solve_velocities(pi, pj, v, C, split[2], m)
+        _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
+    _finish_substep(x, v, v_before, half_h)
+    for _ in range(position_iterations):
+        for hf in range(2):
+            _solve_positions(pi, pj, x, C, split[hf], split[hf + 1], beta, slop, max_corr)
+        _solve_positions(pi, pj, x, C, split[2], m, beta, slop, max_corr)
+        _solve_ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)
+
+
+@njit(parallel=True)
+def _solve_parallel(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
+                    iterations, position_iterations, beta, slop, max_corr, v_before, half_h):  # pragma: no cover
+    """_solve_serial with the two halves swept at the same time (they share no particle)."""
+    m = pi.shape[0]
+    for _ in range(iterations):
+        for hf in prange(2):
+            _solve_velocities(pi, pj, v, C, split[hf], split[hf + 1])
+        _solve_velocities(pi, pj, v, C, split[2], m)
+        _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
+    _finish_substep(x, v, v_before, half_h)
+    for _ in range(position_iterations):
+        for hf in prange(2):
+            _solve_positions(pi, pj, x, C, split[hf], split[hf + 1], beta, slop, max_corr)
+        _solve_positions(pi, pj, x, C, split[2], m, beta, slop, max_corr)
+        _solve_ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)
+
+
+class _Scratch:
+    """Per-contact and per-ground-row arrays, grown when needed and kept between steps."""
+
+    def __init__(self) -> None:
+        self._arrays: dict[str, np.ndarray] = {}
+        #: particles and contacts of the last solve (whose impulses are stored for warm starting)
+        self.prev_n = 0
+        self.prev_m = 0
+
+    def get(self, name: str, shape: tuple[int, ...], dtype=np.float64) -> np.ndarray:
+        """The first ``shape[0]`` rows of a buffer; growing keeps the old contents (warm-start data)."""
+        arr = self._arrays.get(name)
+        if arr is None or arr.shape[0] < shape[0]:
+            rows = max(shape[0], int(1.5 * (0 if arr is None else arr.shape[0])))
+            grown = np.zeros((rows, *shape[1:]), dtype)
+            if arr is not None:
+                grown[: arr.shape[0]] = arr
+            arr = grown
+            self._arrays[name] = arr
+        return arr[: shape[0]]
+
+
+_NO_HEIGHTS = np.zeros((2, 2))
+
+
+def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
+                   restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
+                   max_correction: float = 0.2, wake_speed: float = 0.5, warm_start: float = 1.0,
+                   parallel: bool = False, terrain: Terrain | None = None, scratch: _Scratch | None = None) -> int:
+    """Resolve the contacts among ``pairs`` in place on the arrays of ``cs``; return the contact count.
+
+    ``h`` is the substep (s) the contacts end; with a ``terrain``, resting particle-ground contacts
+    join the sweeps (see the module docstring).
+    """
+    m = pairs.count
+    scratch = scratch or _Scratch()
+    if m == 0:
+        scratch.prev_n = scratch.prev_m = 0  # nothing to warm start from next time
+        return 0
+    pi, pj = pairs.i[:m], pairs.j[:m]
+    split = np.zeros(3, dtype=np.int64)  # contacts [0, s1) in half 0, [s1, s2) in half 1, then straddling
+    if pairs.part is not None and pairs.part.shape[0] >= cs.count:
+        si, sj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
+        si[:] = pi
+        sj[:] = pj
+        n0, n1 = _partition(si, sj, pairs.part, cs.count, scratch.get("count", (cs.count + 1,), np.int64),
+                            scratch.get("oi", (m,), np.int32), scratch.get("oj", (m,), np.int32))
+        pi, pj = si, sj
+        split[1], split[2] = n0, n0 + n1
+    x, v, w, r = cs.position, cs.velocity, cs.inv_mass, cs.radius
+    n = cs.count
+    asleep = cs.asleep
+    _wake(pi, pj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin, scratch.get("flags", (n,), np.bool_))
+    C = scratch.get("contacts", (m, NCOL))
+    bounds = np.linspace(0, m, min(CHUNKS, m) + 1).astype(np.int64)
+    prep = _prep_parallel if parallel else _prep_serial
+    spec = pairs.margin if h > 0.0 else 0.0
+    prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
+         spec, 1.0 / h if h > 0.0 else 0.0, C)
+    rows = scratch.get("rows", (n,), np.int64)
+    gnormal, gpt = scratch.get("gnormal", (n, 3)), scratch.get("gpt", (n, 3))
+    gmu, gpn = scratch.get("gmu", (n,)), scratch.get("gpn", (n,))
+    if terrain is not None:
+        heights, x0, z0, cell = terrain.heights, terrain.x0, terrain.z0, terrain.cell
+        k = _ground_rows(x, v, r, w, asleep, cs.friction, heights, x0, z0, cell, terrain.friction,
+                         restitution_threshold, rows, gnormal, gmu, gpn, gpt)
+    else:
+        heights, x0, z0, cell, k = _NO_HEIGHTS, 0.0, 0.0, 1.0, 0
+    rows, gnormal, gmu, gpn, gpt = rows[:k], gnormal[:k], gmu[:k], gpn[:k], gpt[:k]
+    # warm start from the impulses of the previous substep (stored on the scratch, matched by id)
+    ids = cs.id
+    prev_n = scratch.prev_n
+    rows_n, rows_m = max(n, prev_n), max(m, scratch.prev_m)
+    row_start = scratch.get("row_start", (rows_n + 1,), np.int64)
+    row_id = scratch.get("row_id", (rows_n,), np.int64)
+    entry_id, entry_imp = scratch.get("entry_id", (rows_m,), np.int64), scratch.get("entry_imp", (rows_m, 4))
+    prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
+    v_before = scratch.get("v_before", (n, 3))
+    v_before[:] = v
+    if warm_start > 0.0 and prev_n > 0:
+        warm = _warm_parallel if parallel else _warm_serial
+        warm(pi, pj, ids, C, v, warm_start, prev_n, row_start, row_id, entry_id, entry_imp, split,
+             rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
+    solve = _solve_parallel if parallel else _solve_serial
+    solve(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
+          iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h)
+    _store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+                    prev_gpn, prev_gpt)
+    scratch.prev_n, scratch.prev_m = n, m
+    return m
+
+
+class Narrowphase(System):
+    """Sphere-sphere contacts: restitution, Coulomb friction, non-energetic position projection."""
+
+    name = "narrowphase"
+    stage = "collide"
+    query = (Transform, Collider)
+    after = ("broadphase", "merge")
+    before = ("terrain",)
+    params = {
+        "iterations": Field(Int(ge=1, le=1000), default=6, doc="Gauss-Seidel velocity sweeps per substep"),
+        "position_iterations": Field(Int(ge=0, le=1000), default=2, doc="position projection sweeps per substep"),
+        "restitution_threshold": Field(
+            Float(ge=0.0), default=0.5, unit="m/s",
+            doc="approach speed below which contacts do not bounce (resting contacts)",
+        ),
+        "position_fraction": Field(
+            Float(gt=0.0, le=1.0), default=0.5, doc="fraction beta of the penetration removed per sweep",
+        ),
+        "slop": Field(Float(ge=0.0), default=0.002, unit="m", doc="penetration left alone (keeps contacts steady)"),
+        "max_correction": Field(
+            Float(gt=0.0), default=0.2, unit="m", doc="largest position push per contact per sweep",
+        ),
+        "wake_speed": Field(
+            Float(gt=0.0), default=0.5, unit="m/s",
+            doc="an awake particle faster than this wakes the sleepers it touches",
+        ),
+        "warm_start": Field(
+            Float(ge=0.0, le=1.0), default=1.0,
+            doc="fraction of last substep's impulse each persisting contact starts from (0: cold start)",
+        ),
+        "ground": Field(
+            Bool(), default=True,
+            doc="solve resting particle-terrain contacts together with the particle contacts",
+        ),
+    }
+
+    iterations: int
+    position_iterations: int
+    restitution_threshold: float
+    position_fraction: float
+    slop: float
+    max_correction: float
+    wake_speed: float
+    warm_start: float
+    ground: bool
+
+    def setup(self) -> None:
+        self._scratch = _Scratch()
+        self.contacts = 0
+        terrains = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
+        #: the terrain whose resting contacts join the solve (the first one; others are left to the terrain system)
+        self.terrain: Terrain | None = terrains[0] if terrains else None
+        if not any(isinstance(e.system, Broadphase) for e in self.scene.schedule.entries):
+            self.problem("", "needs the broadphase: add [systems.broadphase] to the scene")
+        self._check_step()
+
+    def _check_step(self) -> None:
+        """Reject a substep so long that the initial speeds carry particles through each other."""
+        h = self.scene.dt / self.scene.substeps
+        g = float(np.linalg.norm(self.scene.gravity))
+        if self.wake_speed <= g * h:
+            self.problem(
+                "wake_speed",
+                f"must exceed |g| dt/substeps = {g * h:.4g} m/s, or resting particles keep waking their sleeping "
+                f"supports (raise wake_speed or lower dt)",
+            )
+        for _, (tr, col) in self.matches():
+            b = tr.block
+            if b.count == 0:
+                continue
+            speed = np.sqrt((b.live("velocity") ** 2).sum(axis=1))
+            k = int(np.argmax(speed))
+            rmin = float(col.radius.min())
+            if speed[k] * h > rmin:
+                self.scene.report_problem(
+                    "scene.dt",
+                    f"particle {k} of block {b.name!r} moves {speed[k] * h:.4g} m per substep "
+                    f"({speed[k]:.4g} m/s x {h:.4g} s), more than the smallest radius {rmin:.4g} m: "
+                    f"contacts would be missed; lower dt or raise substeps",
+                )
+
+    def process(self, dt: float) -> None:
+        pairs: Pairs | None = self.scene.resources.get("pairs")
+        cs: CollisionSet | None = self.scene.resources.get("collision")
+        if pairs is None or cs is None or pairs.count == 0 or pairs.time != self.scene.time:
+            self.contacts = 0  # nothing touches, or the broadphase did not run this substep (switched off)
+            self._scratch.prev_n = self._scratch.prev_m = 0
+            return
+        self.contacts = solve_contacts(
+            cs, pairs, h=dt,
+            iterations=self.iterations, position_iterations=self.position_iterations,
+            restitution_threshold=self.restitution_threshold, beta=self.position_fraction, slop=self.slop,
+            max_correction=self.max_correction, wake_speed=self.wake_speed,
+            warm_start=self.warm_start, parallel=self.scene.threads > 1,
+            terrain=self.terrain, scratch=self._scratch,
+        )
+        cs.scatter()

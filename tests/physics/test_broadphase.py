@@ -1,0 +1,211 @@
+"""The grid broadphase finds exactly the pairs brute force finds.
+
+The reference is the O(N^2) check of every pair with numpy
+(:func:`systems.broadphase.brute_force_pairs`), which shares no code with the grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from systems.broadphase import CollisionSet, Grid, brute_force_pairs, find_pairs
+
+
+def _same(x, r, asleep=None, margin=0.0, parallel=False, wake_margin=0.0):
+    got = find_pairs(x, r, asleep, margin, parallel, wake_margin)
+    want = brute_force_pairs(x, r, asleep, margin, wake_margin)
+    want = want[np.lexsort((want[:, 1], want[:, 0]))]
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(got, want)
+    return got
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_particles_match_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    n = 1500
+    x = rng.uniform(-6.0, 6.0, (n, 3))
+    r = rng.uniform(0.05, 0.5, n)
+    pairs = _same(x, r)
+    assert len(pairs) > 100  # the test means something
+
+
+def test_clustered_particles_match_brute_force():
+    rng = np.random.default_rng(7)
+    centres = rng.uniform(-50, 50, (6, 3))
+    x = np.concatenate([c + rng.normal(0, 0.6, (250, 3)) for c in centres])
+    r = rng.uniform(0.1, 0.3, x.shape[0])
+    assert len(_same(x, r)) > 500
+
+
+def test_particles_exactly_on_cell_boundaries():
+    # Equal radii 0.25: the cell edge is 2 r (1 + 1e-6), so a lattice of spacing 0.5 puts rows
+    # of particles right at cell faces. Spacing 0.5 touches exactly (distance == r_i + r_j: no
+    # pair, the test is strict); spacing 0.5 - 1e-12 overlaps (a pair).
+    for spacing, expect_pairs in ((0.5, False), (0.5 - 1e-12, True)):
+        g = np.arange(-4, 4) * spacing
+        x = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+        r = np.full(x.shape[0], 0.25)
+        pairs = _same(x, r)
+        assert (len(pairs) > 0) == expect_pairs
+    # Neighbours of every kind (face, edge, corner of a cell) at just under the cutoff.
+    r = np.full(27, 0.5)
+    offsets = np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij"), -1).reshape(-1, 3)
+    x = offsets * (1.0 - 1e-9) / np.sqrt(np.maximum((offsets**2).sum(1), 1))[:, None] - 3.0
+    assert len(_same(x, r)) > 26
+
+
+def test_negative_coordinates_and_mixed_radii():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-1e3 - 4, -1e3 + 4, (800, 3))
+    r = np.where(rng.random(800) < 0.1, 1.5, 0.1)  # a few big spheres set the cell size
+    _same(x, r)
+
+
+def test_huge_extents_use_the_hashed_grid():
+    rng = np.random.default_rng(11)
+    # Two dense clusters a million metres apart: the bounding box would need ~1e18 cells.
+    a = rng.uniform(0, 5, (600, 3))
+    b = rng.uniform(0, 5, (600, 3)) + 1e6
+    x = np.concatenate([a, b, rng.uniform(-1e6, 1e6, (50, 3))])
+    r = rng.uniform(0.1, 0.4, x.shape[0])
+    grid = Grid()
+    grid.find(x, r, np.zeros(x.shape[0], bool))
+    assert not grid.dense
+    _same(x, r)
+    # So wide that an axis would need more than 2^21 cells: the cells grow, the answer stays exact.
+    x[:10] = rng.uniform(-1e12, 1e12, (10, 3))
+    _same(x, r)
+
+
+def test_margin_adds_near_pairs():
+    rng = np.random.default_rng(5)
+    x = rng.uniform(0, 8, (700, 3))
+    r = rng.uniform(0.1, 0.3, 700)
+    plain = _same(x, r)
+    wide = _same(x, r, margin=0.2)
+    assert len(wide) > len(plain)
+
+
+def test_sleeper_pairs_are_left_out():
+    rng = np.random.default_rng(9)
+    x = rng.uniform(0, 6, (900, 3))
+    r = rng.uniform(0.2, 0.4, 900)
+    asleep = rng.random(900) < 0.7
+    pairs = _same(x, r, asleep)
+    assert not (asleep[pairs[:, 0]] & asleep[pairs[:, 1]]).any()
+    assert len(find_pairs(x, r, np.ones(900, bool))) == 0
+    # sleeper-awake pairs reported a little farther out (so moving supports wake their sleepers)
+    wider = _same(x, r, asleep, wake_margin=0.1)
+    assert len(wider) > len(pairs)
+    _same(x, r, asleep, margin=0.05, wake_margin=0.1, parallel=True)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_mostly_asleep_grids_only_the_neighbourhood_of_the_awake(seed):
+    rng = np.random.default_rng(seed)
+    n = 2500
+    x = rng.uniform(0, [40, 2, 40], (n, 3))  # a deposit 2 m deep
+    r = rng.uniform(0.2, 0.45, n)
+    asleep = rng.random(n) < 0.99
+    grid = Grid()
+    i, j = grid.find(x, r, asleep, 0.005, False, 0.05)
+    assert 0 < grid.subset_size < n / 2  # the short cut was taken
+    assert len(i) > 20
+    got = np.stack([i, j], 1).astype(np.int64)
+    got = got[np.lexsort((got[:, 1], got[:, 0]))]
+    np.testing.assert_array_equal(got, brute_force_pairs(x, r, asleep, 0.005, 0.05))
+
+
+def test_parallel_gives_the_same_pairs_in_the_same_order():
+    rng = np.random.default_rng(2)
+    x = rng.uniform(0, 10, (3000, 3))
+    r = rng.uniform(0.1, 0.4, 3000)
+    s = np.zeros(3000, bool)
+    i1, j1 = (a.copy() for a in Grid().find(x, r, s, 0.0, False))
+    i2, j2 = Grid().find(x, r, s, 0.0, True)
+    np.testing.assert_array_equal(i1, i2)
+    np.testing.assert_array_equal(j1, j2)
+
+
+def test_scratch_buffers_survive_growing_and_shrinking():
+    rng = np.random.default_rng(4)
+    grid = Grid()
+    for n in (50, 2000, 10, 3000, 0, 1, 700):
+        x = rng.uniform(0, 4, (n, 3))
+        r = rng.uniform(0.1, 0.3, n)
+        i, j = grid.find(x, r, np.zeros(n, bool))
+        got = np.stack([i, j], 1).astype(np.int64)
+        got = got[np.lexsort((got[:, 1], got[:, 0]))] if len(got) else got.reshape(0, 2)
+        np.testing.assert_array_equal(got, brute_force_pairs(x, r))
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    n=st.integers(2, 120),
+    spread=st.sampled_from([0.5, 3.0, 50.0, 1e5]),
+    rmax=st.floats(0.01, 1.0),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_any_cloud_matches_brute_force(n, spread, rmax, seed):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-spread, spread, (n, 3))
+    # snap some particles onto a coarse lattice so exact ties and shared cell faces happen
+    snap = rng.random(n) < 0.3
+    x[snap] = np.round(x[snap] / rmax) * rmax
+    r = rng.uniform(0.01, 1.0, n) * rmax
+    _same(x, r)
+
+
+def test_several_blocks_share_one_index_space(make_scene):
+    scene = make_scene(
+        """
+[scene]
+gravity = [0.0, 0.0, 0.0]
+[systems.broadphase]
+[[entities]]
+name = "a"
+[entities.particles]
+position = [[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [5.0, 0.0, 0.0]]
+radius = 0.2
+[[entities]]
+name = "ghosts"
+[entities.particles]
+position = [[0.1, 0.0, 0.0]]
+radius = 0.2
+collide = false
+[[entities]]
+name = "b"
+[entities.particles]
+position = [[5.2, 0.0, 0.0], [0.0, 0.35, 0.0]]
+radius = 0.2
+"""
+    )
+    scene.step()
+    cs: CollisionSet = scene.resources["collision"]
+    assert cs.count == 5 and cs.copied  # the non-colliding block is not in it
+    pairs = scene.resources["pairs"].as_array()
+    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    x = np.concatenate([b.live("position") for b in cs.blocks])
+    r = np.concatenate([b.live("radius") for b in cs.blocks])
+    np.testing.assert_array_equal(pairs, brute_force_pairs(x, r))
+    block, row = cs.locate(np.array([2, 3, 4]))
+    assert block.tolist() == [0, 1, 1] and row.tolist() == [2, 0, 1]
+
+
+def test_non_finite_centres_pair_with_nothing_and_do_not_blow_up_the_grid():
+    rng = np.random.default_rng(8)
+    x = rng.uniform(0, 5, (500, 3))
+    r = rng.uniform(0.1, 0.3, 500)
+    want = brute_force_pairs(x[3:], r[3:]) + 3
+    x[0] = np.nan
+    x[1] = [np.inf, 0.0, 0.0]
+    x[2] = [0.0, -np.inf, 1.0]
+    grid = Grid()
+    i, j = grid.find(x, r, np.zeros(500, bool))
+    assert np.isfinite(grid.h) and grid.h < 1.0  # the cell size came from the finite particles
+    got = np.stack([i, j], 1).astype(np.int64)
+    np.testing.assert_array_equal(got[np.lexsort((got[:, 1], got[:, 0]))], want)

@@ -1,0 +1,138 @@
+"""Merging conserves mass, momentum and volume, and lands at the centre of mass.
+
+Independent answers: the totals before the merge (sum m, sum m v, sum r^3) and
+the closed forms r = (r1^3 + r2^3)^(1/3), x = (m1 x1 + m2 x2)/(m1 + m2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+MERGE_SCENE = """
+[scene]
+gravity = [0.0, 0.0, 0.0]
+[systems.merge]
+speed = {speed}
+{extra}
+[[entities]]
+name = "a"
+[entities.particles]
+position = {pa}
+velocity = {va}
+radius = {ra}
+mass = {ma}
+{more}
+"""
+
+
+def _scene(make_scene, pa, va, ra, ma, speed=0.5, extra="", more=""):
+    return make_scene(MERGE_SCENE.format(pa=pa, va=va, ra=ra, ma=ma, speed=speed, extra=extra, more=more))
+
+
+def test_two_slow_touching_particles_become_one(make_scene):
+    scene = _scene(make_scene, [[0.0, 0.0, 0.0], [0.25, 0.0, 0.0]], [[0.1, 0.0, 0.0], [0.0, 0.2, 0.0]],
+                   [0.15, 0.12], [2.0, 1.0])
+    ids = scene.snapshot()["id"]
+    scene.step()
+    b = scene.blocks()[0]
+    assert b.count == 1 and b.killed == {"merged": 1}
+    assert b.id[0] == ids[0]  # the heavier one survives, with its id
+    assert b.mass[0] == 3.0 and b.inv_mass[0] == pytest.approx(1 / 3.0, rel=1e-15)
+    np.testing.assert_allclose(b.velocity[0], [0.2 / 3, 0.2 / 3, 0.0], rtol=1e-15)
+    np.testing.assert_allclose(b.position[0], [0.25 / 3, 0.0, 0.0], rtol=1e-15)
+    assert b.radius[0] == pytest.approx((0.15**3 + 0.12**3) ** (1 / 3), rel=1e-15)
+
+
+def test_fast_or_separated_particles_do_not_merge(make_scene):
+    scene = _scene(make_scene, [[0.0, 0.0, 0.0], [0.25, 0.0, 0.0], [5.0, 0.0, 0.0], [5.35, 0.0, 0.0]],
+                   [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+                   0.15, 1.0)
+    scene.step()
+    assert scene.blocks()[0].count == 4
+
+
+def test_max_radius_stops_growth(make_scene):
+    scene = _scene(make_scene, [[0.0, 0.0, 0.0], [0.25, 0.0, 0.0]], [[0.0, 0.0, 0.0]], 0.15, 1.0,
+                   extra="max_radius = 0.18")
+    scene.step()
+    assert scene.blocks()[0].count == 2
+
+
+def test_merge_across_blocks(make_scene):
+    text = MERGE_SCENE.format(pa=[[0.0, 0.0, 0.0]], va=[[1.0, 0.0, 0.0]], ra=0.1, ma=1.0, speed=2.0, extra="",
+                              more="") + """
+[[entities]]
+name = "b"
+[entities.particles]
+position = [[0.15, 0.0, 0.0], [3.0, 0.0, 0.0]]
+radius = 0.1
+mass = 4.0
+"""
+    scene = make_scene(text)
+    scene.step()
+    a, b = scene.blocks()
+    assert (a.count, b.count) == (0, 2)  # the 4 kg particle of block b absorbed block a's
+    assert b.mass[0] == 5.0
+    np.testing.assert_allclose(b.velocity[0], [0.2, 0.0, 0.0], rtol=1e-15)
+    assert a.killed == {"merged": 1}
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(2, 60), seed=st.integers(0, 2**31))
+def test_random_clusters_conserve_mass_momentum_and_volume(n, seed):
+    from engine import Scene
+
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, 1.2, (n, 3))
+    v = rng.normal(0, 0.3, (n, 3))
+    r = rng.uniform(0.1, 0.3, n)
+    m = rng.uniform(0.1, 10.0, n)
+    text = MERGE_SCENE.format(pa=x.tolist(), va=v.tolist(), ra=r.tolist(), ma=m.tolist(), speed=0.6, extra="",
+                              more="")
+    with Scene.from_toml(text) as scene:
+        scene.step(3)
+        b = scene.blocks()[0]
+        _check_totals(b, x, v, r, m)
+
+
+def test_a_dense_cluster_merges_down():
+    from engine import Scene
+
+    rng = np.random.default_rng(0)
+    n = 80
+    x = rng.uniform(0, 1.0, (n, 3))
+    v = rng.normal(0, 0.1, (n, 3))
+    r = np.full(n, 0.2)
+    m = rng.uniform(0.1, 10.0, n)
+    text = MERGE_SCENE.format(pa=x.tolist(), va=v.tolist(), ra=r.tolist(), ma=m.tolist(), speed=1.0, extra="",
+                              more="")
+    with Scene.from_toml(text) as scene:
+        scene.step(1)
+        b = scene.blocks()[0]
+        assert b.count <= n // 2 + 5  # nearly every particle found a partner in one substep
+        scene.step(10)
+        assert b.count < 10
+        _check_totals(b, x, v, r, m)
+
+
+def _check_totals(b, x, v, r, m):
+    n = x.shape[0]
+    k = b.count
+    assert b.killed.get("merged", 0) == n - k
+    assert b.mass[:k].sum() == pytest.approx(m.sum(), rel=1e-13)
+    np.testing.assert_allclose(b.mass[:k] @ b.velocity[:k], m @ v, rtol=0, atol=1e-12 * np.abs(m[:, None] * v).sum())
+    assert (b.radius[:k] ** 3).sum() == pytest.approx((r**3).sum(), rel=1e-12)
+    # the centre of mass did not move (no integration here)
+    np.testing.assert_allclose(b.mass[:k] @ b.position[:k] / m.sum(), m @ x / m.sum(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.inv_mass[:k], 1.0 / b.mass[:k], rtol=1e-15)
+    assert len(set(b.id[:k].tolist())) == k
+
+
+def test_immovable_particles_never_merge(make_scene):
+    scene = _scene(make_scene, [[0.0, 0.0, 0.0], [0.25, 0.0, 0.0]], [[0.0, 0.0, 0.0]], 0.15, 1.0)
+    scene.blocks()[0].inv_mass[0] = 0.0
+    scene.step()
+    assert scene.blocks()[0].count == 2

@@ -1,0 +1,394 @@
+"""Sphere-sphere contacts obey the collision laws.
+
+Independent answers: conservation of momentum, the closed-form outcome of a
+head-on collision of two spheres with restitution e,
+
+    u_n' = -e u_n,    dK = (1 - e^2)/2 * m1 m2/(m1 + m2) * u_n^2,
+
+the velocity swap of equal masses at e = 1, and the fact that a frictionless
+contact impulse acts along the normal only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from components.particles import ParticleBlock
+from engine.errors import SceneError
+from systems.broadphase import CollisionSet, Grid, Pairs
+from systems.narrowphase import solve_contacts
+
+
+def _block(x, v, m, r, e=0.5, mu=0.0, inv_mass=None):
+    n = len(x)
+    b = ParticleBlock(n)
+    cols = dict(position=np.asarray(x, float), velocity=np.asarray(v, float), mass=np.asarray(m, float),
+                radius=np.broadcast_to(np.asarray(r, float), (n,)).copy(),
+                restitution=np.full(n, e), friction=np.full(n, mu))
+    if inv_mass is not None:
+        cols["inv_mass"] = np.asarray(inv_mass, float)
+    b.spawn(**cols)
+    return b
+
+
+def _solve(b, **kw):
+    cs = CollisionSet()
+    cs.gather([b])
+    i, j = Grid().find(cs.position, cs.radius, cs.asleep)
+    kw.setdefault("restitution_threshold", 0.0)
+    return solve_contacts(cs, Pairs(i.copy(), j.copy()), **kw)
+
+
+def _unit(a, b):
+    d = np.array([np.cos(a) * np.cos(b), np.sin(b), np.sin(a) * np.cos(b)])
+    return d / np.linalg.norm(d)
+
+
+masses = st.floats(0.01, 100.0)
+angles = st.floats(-np.pi, np.pi)
+
+
+@settings(max_examples=60, deadline=None)
+@given(m1=masses, m2=masses, e=st.floats(0.0, 1.0), speed=st.floats(0.1, 20.0), a=angles, b=angles,
+       mu=st.sampled_from([0.0, 0.5]), r1=st.floats(0.02, 2.0), r2=st.floats(0.02, 2.0))
+def test_head_on_collision_law(m1, m2, e, speed, a, b, mu, r1, r2):
+    n = _unit(a, b)
+    x = np.array([np.zeros(3), n * 0.99 * (r1 + r2)])
+    v = np.array([n * speed * m2 / (m1 + m2), -n * speed * m1 / (m1 + m2)]) + np.array([1.0, -2.0, 0.5])
+    blk = _block(x, v, [m1, m2], [r1, r2], e=e, mu=mu)
+    p0 = m1 * v[0] + m2 * v[1]
+    k0 = 0.5 * (m1 * v[0] @ v[0] + m2 * v[1] @ v[1])
+    assert _solve(blk) == 1
+    v1, v2 = blk.live("velocity")
+    p1 = m1 * v1 + m2 * v2
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-12 * (abs(m1 * v[0]) + abs(m2 * v[1])).max())
+    # u_n' = -e u_n  (u_n = -speed before)
+    assert (v2 - v1) @ n == pytest.approx(e * speed, rel=1e-9, abs=1e-12 * speed)
+    k1 = 0.5 * (m1 * v1 @ v1 + m2 * v2 @ v2)
+    dk = (1 - e * e) / 2 * m1 * m2 / (m1 + m2) * speed**2
+    assert k0 - k1 == pytest.approx(dk, rel=1e-8, abs=1e-12 * k0)
+
+
+def test_equal_masses_swap_at_e_equal_one():
+    blk = _block([[0, 0, 0], [0.39, 0, 0]], [[2.0, 0, 0], [-0.5, 0, 0]], [1.0, 1.0], 0.2, e=1.0)
+    _solve(blk)
+    np.testing.assert_array_equal(blk.live("velocity"), [[-0.5, 0, 0], [2.0, 0, 0]])
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        m = rng.uniform(0.1, 50)
+        n = _unit(*rng.uniform(-3, 3, 2))
+        va, vb = n * rng.uniform(1, 5), -n * rng.uniform(1, 5)
+        blk = _block([np.zeros(3), 0.39 * n], [va, vb], [m, m], 0.2, e=1.0)
+        _solve(blk)
+        np.testing.assert_allclose(blk.live("velocity"), [vb, va], rtol=0, atol=1e-14 * 10)
+
+
+@settings(max_examples=40, deadline=None)
+@given(m1=masses, m2=masses, e=st.floats(0.0, 1.0), a=angles, b=angles, seed=st.integers(0, 2**31))
+def test_frictionless_oblique_collision_changes_only_the_normal_component(m1, m2, e, a, b, seed):
+    rng = np.random.default_rng(seed)
+    n = _unit(a, b)
+    v = rng.uniform(-5, 5, (2, 3))
+    v[0] += n * 6.0  # make sure they approach
+    blk = _block([np.zeros(3), 0.59 * n], v, [m1, m2], 0.3, e=e, mu=0.0)
+    _solve(blk)
+    w = blk.live("velocity")
+    tangential = lambda u: u - np.outer(u @ n, n)  # noqa: E731
+    np.testing.assert_allclose(tangential(w), tangential(v), rtol=0, atol=1e-12 * 20)
+
+
+def test_friction_is_bounded_by_the_coulomb_cone_and_can_stop_sliding():
+    n = np.array([0.0, 1.0, 0.0])
+    # weak friction: the tangential impulse is exactly mu times the normal impulse (sliding)
+    blk = _block([[0, 0, 0], [0, 0.39, 0]], [[0, 0, 0], [3.0, -1.0, 0]], [1.0, 2.0], 0.2, e=0.0, mu=0.1)
+    _solve(blk)
+    v1, v2 = blk.live("velocity")
+    jn = 1.0 * (v1 @ n) * -1  # impulse on particle 1 along -n, kg m/s
+    jt = abs(1.0 * v1[0])
+    assert jn > 0 and jt == pytest.approx(0.1 * jn, rel=1e-12)
+    # strong friction: the contact stops the sliding (u_t = 0), never reverses it
+    blk = _block([[0, 0, 0], [0, 0.39, 0]], [[0, 0, 0], [0.3, -2.0, 0]], [1.0, 2.0], 0.2, e=0.0, mu=2.0)
+    _solve(blk)
+    v1, v2 = blk.live("velocity")
+    assert v2[0] - v1[0] == pytest.approx(0.0, abs=1e-12)
+    assert v2[0] > 0
+
+
+def test_immovable_particle_reflects_and_stays():
+    blk = _block([[0, 0, 0], [0, 0.39, 0]], [[0, 0, 0], [0, -4.0, 0]], [1.0, 1.0], 0.2, e=0.5,
+                 inv_mass=[0.0, 1.0])
+    _solve(blk)
+    np.testing.assert_array_equal(blk.live("velocity")[0], 0.0)
+    np.testing.assert_allclose(blk.live("velocity")[1], [0, 2.0, 0], atol=1e-15)
+    p = blk.live("position")
+    np.testing.assert_array_equal(p[0], 0.0)  # position projection does not move it either
+    assert p[1, 1] > 0.39
+
+
+def test_position_projection_adds_no_velocity_and_keeps_the_centre_of_mass():
+    from systems.broadphase import brute_force_pairs
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 3.0, (60, 3))
+    m = rng.uniform(0.5, 3.0, 60)
+    blk = _block(x, np.zeros((60, 3)), m, 0.25, e=0.5, mu=0.3)
+    pairs = brute_force_pairs(x, blk.live("radius"))
+
+    def depth(p):
+        return 0.5 - np.linalg.norm(p[pairs[:, 1]] - p[pairs[:, 0]], axis=1)
+
+    before = depth(x).max()
+    com0 = m @ x / m.sum()
+    _solve(blk, iterations=4, position_iterations=30, beta=0.8, slop=0.001)
+    np.testing.assert_array_equal(blk.live("velocity"), 0.0)  # not one bit of velocity
+    np.testing.assert_allclose(m @ blk.live("position") / m.sum(), com0, rtol=0, atol=1e-13)
+    assert before > 0.1 and depth(blk.live("position")).max() < 0.01  # the overlaps are (nearly) gone
+
+
+def test_slow_contacts_do_not_bounce():
+    blk = _block([[0, 0, 0], [0.39, 0, 0]], [[0.2, 0, 0], [0, 0, 0]], [1.0, 1.0], 0.2, e=1.0)
+    _solve(blk, restitution_threshold=0.5)
+    v1, v2 = blk.live("velocity")
+    assert v2[0] - v1[0] == pytest.approx(0.0, abs=1e-15)  # perfectly inelastic below the threshold
+    blk = _block([[0, 0, 0], [0.39, 0, 0]], [[0.8, 0, 0], [0, 0, 0]], [1.0, 1.0], 0.2, e=1.0)
+    _solve(blk, restitution_threshold=0.5)
+    np.testing.assert_allclose(blk.live("velocity"), [[0, 0, 0], [0.8, 0, 0]], atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_many_body_momentum_is_conserved(seed):
+    rng = np.random.default_rng(seed)
+    n = 300
+    x = rng.uniform(0, 3, (n, 3))
+    v = rng.normal(0, 2, (n, 3))
+    m = rng.uniform(0.1, 10, n)
+    blk = _block(x, v, m, rng.uniform(0.1, 0.3, n), e=0.3, mu=0.4)
+    blk.restitution[:n] = rng.uniform(0, 1, n)
+    blk.friction[:n] = rng.uniform(0, 1, n)
+    p0 = m @ v
+    assert _solve(blk, iterations=10) > 100
+    p1 = m @ blk.live("velocity")
+    scale = np.abs(m[:, None] * v).sum(axis=0)
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-12 * scale.max())
+
+
+def _scene_text(extra: str = "", velocity: str = "[[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]", threads: int = 1) -> str:
+    return f"""
+[scene]
+dt = 0.01
+gravity = [0.0, 0.0, 0.0]
+threads = {threads}
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+{extra}
+[[entities]]
+name = "balls"
+[entities.particles]
+position = [[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]
+velocity = {velocity}
+radius = 0.2
+"""
+
+
+@pytest.mark.parametrize(
+    "extra, key",
+    [
+        ("iterations = -1", "systems.narrowphase.iterations"),
+        ("restitution_threshold = -0.1", "systems.narrowphase.restitution_threshold"),
+        ("position_fraction = 1.5", "systems.narrowphase.position_fraction"),
+        ("slop = -1.0", "systems.narrowphase.slop"),
+        ("wake_speed = 0.0", "systems.narrowphase.wake_speed"),
+    ],
+)
+def test_bad_parameters_are_rejected_with_their_key(make_scene, extra, key):
+    with pytest.raises(SceneError) as err:
+        make_scene(_scene_text(extra))
+    assert key in str(err.value)
+
+
+def test_substep_too_long_for_the_initial_speeds_is_reported(make_scene):
+    with pytest.raises(SceneError) as err:
+        make_scene(_scene_text(velocity="[[30.0, 0.0, 0.0], [0.0, 0.0, 0.0]]"))
+    assert "scene.dt" in str(err.value) and "balls" in str(err.value)
+
+
+def test_scene_collision_is_deterministic_across_runs_and_threads(make_scene):
+    text = """
+[scene]
+dt = 0.005
+seed = 3
+threads = {threads}
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[[entities]]
+name = "floor"
+[entities.particles]
+position = {floor}
+radius = 0.3
+mass = 1e300
+[[entities]]
+name = "rain"
+[entities.particles]
+position = {rain}
+radius = 0.15
+"""
+    rng = np.random.default_rng(0)
+    floor = [[float(a), 0.0, float(b)] for a in np.arange(-2, 2.01, 0.5) for b in np.arange(-2, 2.01, 0.5)]
+    rain = rng.uniform([-1.5, 0.5, -1.5], [1.5, 3.0, 1.5], (150, 3)).round(3).tolist()
+    hashes = []
+    for k, threads in enumerate((1, 1, 2)):
+        s = make_scene(text.format(threads=threads, floor=floor, rain=rain), name=f"s{k}.toml")
+        # static floor: immovable and asleep (not integrated, never woken)
+        s.blocks()[0].inv_mass[:] = 0.0
+        s.blocks()[0].asleep[:] = True
+        s.step(60)
+        hashes.append(s.state_hash())
+    assert hashes[0] == hashes[1] == hashes[2]
+
+
+def test_billiards_scene_follows_the_collision_laws():
+    from tests_support import SCENES
+
+    from engine import Scene
+
+    with Scene.load(SCENES / "billiards.toml") as scene:
+        blocks = {b.name: b for b in scene.blocks()}
+        p0 = scene.momentum()
+        k_oblique0 = 0.5 * 0.17 * 2.0**2
+        scene.step(400)  # 2 s: every pair has collided and separated
+        v = {name: b.live("velocity") for name, b in blocks.items()}
+        snap = scene.snapshot()
+        assert np.isfinite(snap["position"]).all()
+        np.testing.assert_allclose(scene.momentum(), p0, rtol=0, atol=1e-12)
+        # head on, 1 kg at 2 m/s onto 3 kg, e = 0.6: v1' = (m1 - e m2) v/(m1+m2), v2' = (1 + e) m1 v/(m1+m2)
+        np.testing.assert_allclose(v["head_on"][:, 0], [(1 - 0.6 * 3) * 2 / 4, 1.6 * 2 / 4], rtol=1e-12)
+        # equal masses, e = 1: exchange
+        np.testing.assert_allclose(v["cradle"], [[0, 0, 0], [2.0, 0, 0]], atol=1e-12)
+        # oblique, elastic, frictionless: kinetic energy kept, target leaves along the contact normal
+        vo = v["oblique"]
+        assert 0.5 * 0.17 * (vo**2).sum() == pytest.approx(k_oblique0, rel=1e-12)
+        assert vo[1, 1] > 0 and vo[0, 1] < 0 and vo[0] @ vo[1] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_narrowphase_without_broadphase_is_a_scene_error(make_scene):
+    with pytest.raises(SceneError) as err:
+        make_scene(_scene_text().replace("[systems.broadphase]\n", ""))
+    assert "systems.narrowphase" in str(err.value) and "broadphase" in str(err.value)
+
+
+def test_switching_the_broadphase_off_stops_contacts(make_scene):
+    scene = make_scene(_scene_text(velocity="[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]"))
+    scene.schedule.set_enabled("broadphase", False)
+    scene.step(30)  # they pass through each other: no stale pairs are used
+    x = scene.snapshot()["position"][:, 0]
+    assert x[0] > x[1]
+
+
+def test_impact_first_seen_as_a_speculative_contact_still_bounces(make_scene):
+    # the gap after the first integration is 1 mm, inside the broadphase margin (5 mm), and the
+    # 3 m/s approach closes it within the substep: the e-law must hold exactly, not a dead stop
+    text = _scene_text(velocity="[[1.5, 0.0, 0.0], [-1.5, 0.0, 0.0]]").replace("dt = 0.01", "dt = 0.001")
+    text = text.replace("[[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]", "[[0.0, 0.0, 0.0], [0.404, 0.0, 0.0]]")
+    text = text.replace("radius = 0.2", "radius = 0.2\nrestitution = 0.7\nmass = [1.0, 2.0]")
+    scene = make_scene(text)
+    scene.step(1)
+    assert scene.resources["pairs"].count == 1
+    scene.step(40)
+    v = scene.snapshot()["velocity"][:, 0]
+    # exact: v1' = v1 - (1+e) m2/(m1+m2) (v1 - v2), v2' = v2 + (1+e) m1/(m1+m2) (v1 - v2)
+    np.testing.assert_allclose(v, [1.5 - 1.7 * 2 / 3 * 3.0, -1.5 + 1.7 / 3 * 3.0], rtol=1e-12)
+
+
+INCLINE = """
+[scene]
+dt = 0.005
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "plane"
+[entities.terrain]
+function = "incline"
+angle = {angle}
+size = [40.0, 10.0]
+cell = 0.5
+[[entities]]
+name = "pair"
+[entities.particles]
+position = {position}
+radius = 0.2
+friction = 0.3
+restitution = 0.0
+"""
+
+
+def _resting_pair_on_incline(angle_deg):
+    # two touching balls side by side across the slope (along z), resting on the plane y = -tan(t) x
+    t = np.radians(angle_deg)
+    n = np.array([np.sin(t), np.cos(t), 0.0])
+    centre = 0.2 * n
+    return [(centre + np.array([0, 0, -0.2])).tolist(), (centre + np.array([0, 0, 0.2 - 1e-4])).tolist()]
+
+
+@pytest.mark.parametrize("angle, slides", [(30.0, True), (10.0, False)])
+def test_ground_rows_keep_the_incline_law(make_scene, angle, slides):
+    # Coulomb on a plane: a = g (sin t - mu cos t) down-slope when tan t > mu, else no motion at all.
+    # The pair touches, so its ground contacts are solved by the narrowphase's ground rows.
+    scene = make_scene(INCLINE.format(angle=angle, position=_resting_pair_on_incline(angle)))
+    x0 = scene.snapshot()["position"].copy()
+    scene.step(200)  # 1 s
+    assert scene.resources["pairs"].count == 1
+    snap = scene.snapshot()
+    t = np.radians(angle)
+    if slides:
+        a = 9.81 * (np.sin(t) - 0.3 * np.cos(t))
+        down = np.array([np.cos(t), -np.sin(t), 0.0])
+        np.testing.assert_allclose(snap["velocity"] @ down, [a * 1.0, a * 1.0], rtol=1e-9)
+        np.testing.assert_allclose(np.abs(snap["velocity"] @ np.array([np.sin(t), np.cos(t), 0.0])), 0.0,
+                                   atol=1e-9)
+    else:
+        np.testing.assert_allclose(snap["position"], x0, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(snap["velocity"], 0.0, atol=1e-9)
+
+
+def test_collisions_between_blocks_write_back_to_both(make_scene):
+    scene = make_scene("""
+[scene]
+dt = 0.005
+gravity = [0.0, 0.0, 0.0]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+restitution_threshold = 0.0
+[[entities]]
+name = "left"
+[entities.particles]
+position = [[0.0, 0.0, 0.0]]
+velocity = [[2.0, 0.0, 0.0]]
+radius = 0.1
+mass = 1.0
+restitution = 0.6
+friction = 0.0
+[[entities]]
+name = "right"
+[entities.particles]
+position = [[1.0, 0.0, 0.0]]
+radius = 0.1
+mass = 3.0
+restitution = 0.6
+friction = 0.0
+""")
+    p0 = scene.momentum()
+    scene.step(200)
+    left, right = scene.blocks()
+    assert scene.resources["collision"].copied
+    np.testing.assert_allclose(scene.momentum(), p0, rtol=0, atol=1e-14)
+    np.testing.assert_allclose([left.velocity[0, 0], right.velocity[0, 0]], [-0.4, 0.8], rtol=1e-12)

@@ -1,0 +1,116 @@
+"""Stacks and piles stay put once settled: no jitter, no creep.
+
+Independent answer: a body at rest under gravity on a support must not move.
+After a settling period the positions are compared over the following seconds
+against a tight tolerance (far below a radius).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from tests_support import SCENES
+
+STACK = """
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+{terrain_system}
+{floor}
+[[entities]]
+name = "stack"
+[entities.particles]
+position = {stack}
+radius = 0.2
+restitution = 0.3
+friction = 0.5
+"""
+
+FLAT_GROUND = """
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "flat"
+size = [6.0, 6.0]
+cell = 0.5
+"""
+
+FLOOR_PARTICLES = """
+[[entities]]
+name = "floor"
+[entities.particles]
+position = [[0.0, -0.2, 0.0]]
+radius = 0.2
+"""
+
+
+@pytest.mark.parametrize("ground", ["terrain", "immovable particle"])
+def test_ten_high_stack_stays_put(make_scene, ground):
+    base = 0.2 if ground == "terrain" else 0.2 + 1e-9
+    stack = [[0.0, base + 0.4 * k, 0.0] for k in range(10)]
+    text = STACK.format(
+        terrain_system="[systems.terrain]" if ground == "terrain" else "",
+        floor=FLAT_GROUND if ground == "terrain" else FLOOR_PARTICLES,
+        stack=stack,
+    )
+    scene = make_scene(text)
+    if ground != "terrain":
+        floor = scene.blocks()[0]
+        # static scenery: immovable (inv_mass 0) and asleep (not integrated, never woken)
+        floor.inv_mass[:1] = 0.0
+        floor.asleep[:1] = True
+    block = scene.blocks()[-1]
+    scene.step(120)  # 1 s to settle into the contacts' slop
+    settled = block.live("position").copy()
+    # it compressed by less than the solver's slop per contact (2 mm), and stayed a vertical column
+    assert abs(settled[-1, 1] - stack[-1][1]) < 10 * 0.0025
+    np.testing.assert_array_equal(settled[:, [0, 2]], 0.0)
+    scene.step(360)  # 3 more seconds
+    np.testing.assert_allclose(block.live("position"), settled, rtol=0, atol=1e-6)
+    assert np.abs(block.live("velocity")).max() < 1e-9
+
+
+def _heap(make_scene, sleep: bool):
+    text = (SCENES / "pile.toml").read_text()
+    text = text.replace("count = 600", "count = 250")  # smaller for test speed
+    if not sleep:
+        text = text.replace("[systems.sleep]", "[systems.sleep]\nenabled = false")
+    return make_scene(text, name="pile.toml")
+
+
+def test_settled_pile_does_not_creep(make_scene):
+    scene = _heap(make_scene, sleep=False)
+    scene.step(400)  # ~3.3 s: the heap forms and settles
+    p0 = scene.snapshot()["position"]
+    assert p0[:, 1].max() > 1.0  # it is a heap, not a single layer
+    scene.step(240)  # 2 more seconds
+    p1 = scene.snapshot()["position"]
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-5)
+    kinetic, _ = scene.energy()
+    assert kinetic < 1e-8
+
+
+def test_pile_scene_runs_and_falls_asleep(make_scene):
+    scene = _heap(make_scene, sleep=True)
+    scene.step(5)
+    assert np.isfinite(scene.snapshot()["position"]).all()
+    scene.step(600)
+    snap = scene.snapshot()
+    assert np.isfinite(snap["position"]).all() and np.isfinite(snap["velocity"]).all()
+    assert snap["asleep"].all()
+    assert scene.particle_count == 250
+    # asleep means still
+    scene.step(60)
+    np.testing.assert_array_equal(scene.snapshot()["position"], snap["position"])
+
+
+def test_shipped_pile_scene_loads_and_steps():
+    from engine import Scene
+
+    with Scene.load(SCENES / "pile.toml") as scene:
+        scene.step(3)
+        snap = scene.snapshot()
+        assert snap["position"].shape == (600, 3) and np.isfinite(snap["position"]).all()

@@ -1,0 +1,126 @@
+"""Sleep: resting particles fall asleep, cost no work, and wake when disturbed.
+
+Independent answers: the rest timer is a sum of substeps (asleep exactly when
+it reaches ``time``), a sleeping particle's state does not change at all, and
+the broadphase's pair list shrinks to the pairs with an awake member (compared
+with brute force).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.errors import SceneError
+from systems.broadphase import brute_force_pairs
+
+GROUND = """
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[systems.sleep]
+speed = 0.05
+time = {time}
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "flat"
+size = [10.0, 10.0]
+cell = 0.5
+[[entities]]
+name = "balls"
+[entities.particles]
+position = {position}
+velocity = {velocity}
+radius = 0.2
+restitution = 0.0
+friction = 0.5
+"""
+
+
+def _ground_scene(make_scene, position, velocity=None, time=0.5):
+    velocity = velocity or [[0.0, 0.0, 0.0]]
+    return make_scene(GROUND.format(position=position, velocity=velocity, time=time))
+
+
+def test_resting_particle_falls_asleep_after_the_rest_time(make_scene):
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0]], time=0.5)
+    b = scene.blocks()[0]
+    scene.step(49)  # 0.49 s at rest: not yet
+    assert not b.asleep[0] and b.rest_time[0] == pytest.approx(0.49, abs=1e-9)
+    scene.step(1)
+    assert b.asleep[0]
+    x = b.position[:1].copy()
+    scene.step(100)
+    np.testing.assert_array_equal(b.position[:1], x)  # a sleeper does not move
+    np.testing.assert_array_equal(b.velocity[:1], 0.0)
+
+
+def test_moving_particle_stays_awake(make_scene):
+    scene = _ground_scene(make_scene, [[0.0, 1.0, 0.0]], velocity=[[1.0, 0.0, 0.0]])
+    scene.step(40)
+    assert not scene.blocks()[0].asleep[0]
+
+
+def test_a_hit_wakes_the_sleeper(make_scene):
+    # a sleeping ball on the ground, and a ball sliding into it (3 m/s, about 2.5 m/s at contact)
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0], [-0.7, 0.2, 0.0]],
+                          velocity=[[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]], time=0.05)
+    b = scene.blocks()[0]
+    scene.step(6)
+    assert b.asleep[0] and not b.asleep[1]
+    scene.step(40)
+    assert b.position[0, 0] > 0.05  # it was woken and pushed along
+
+
+def test_sleeper_whose_support_moves_away_wakes_and_falls(make_scene):
+    # a sleeping ball resting on a sleeping ball; the lower one is then kicked sideways
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0], [0.0, 0.6, 0.0]], time=0.1)
+    b = scene.blocks()[0]
+    scene.step(30)
+    assert b.asleep[:2].all()
+    top = b.position[1, 1]
+    b.asleep[0] = False
+    b.velocity[0] = [3.0, 0.0, 0.0]
+    scene.step(1)
+    assert not b.asleep[1]  # woken by its support moving faster than wake_speed
+    scene.step(60)
+    assert b.position[1, 1] < top - 0.15  # and it fell down
+
+
+def test_sleeping_pairs_leave_the_pair_list(make_scene):
+    rng = np.random.default_rng(0)
+    pos = rng.uniform([-2, 0.2, -2], [2, 0.2, 2], (60, 3)).round(3)
+    scene = _ground_scene(make_scene, pos.tolist())
+    b = scene.blocks()[0]
+    b.asleep[:40] = True
+    scene.schedule.set_enabled("sleep", False)
+    scene.schedule.set_enabled("narrowphase", False)
+    scene.schedule.set_enabled("terrain", False)
+    scene.step()
+    got = scene.resources["pairs"].as_array()
+    got = got[np.lexsort((got[:, 1], got[:, 0]))]
+    # the broadphase's default margin is 0.005 m; sleeper-awake pairs get its wake_margin (0.05 m) on top
+    want = brute_force_pairs(b.live("position"), b.live("radius"), b.live("asleep"), margin=0.005, wake_margin=0.05)
+    np.testing.assert_array_equal(got, want)
+    b.asleep[:] = True
+    scene.step()
+    assert scene.resources["pairs"].count == 0
+
+
+def test_bad_sleep_parameters_are_rejected(make_scene):
+    with pytest.raises(SceneError) as err:
+        make_scene(GROUND.format(position=[[0.0, 0.2, 0.0]], velocity=[[0.0, 0.0, 0.0]], time=-1.0))
+    assert "systems.sleep.time" in str(err.value)
+
+
+def test_wake_speed_below_a_substep_of_gravity_is_reported(make_scene):
+    text = GROUND.format(position=[[0.0, 0.2, 0.0]], velocity=[[0.0, 0.0, 0.0]], time=0.5)
+    text = text.replace("[systems.narrowphase]", "[systems.narrowphase]\nwake_speed = 0.05")
+    with pytest.raises(SceneError) as err:
+        make_scene(text)
+    assert "systems.narrowphase.wake_speed" in str(err.value)
