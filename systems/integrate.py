@@ -14,7 +14,9 @@ Euler method in the sense of Macklin et al. 2019):
              x' = x + v_inf h + (v - v_inf) (1 - e^{-k h}) / k
 
 ``(1 - e^{-kh})/k`` is computed as ``-expm1(-kh)/k`` so it stays accurate
-when kh is tiny. Sleeping particles do not move.
+when kh is tiny. Sleeping particles and immovable ones (``inv_mass = 0``,
+infinite mass) do not move: an immovable particle is a fixed obstacle that
+contacts push against.
 
 For the work-precision benchmarks two textbook schemes are selectable too:
 ``symplectic-euler`` (v' = v + (a - k v) h, x' = x + v' h) and ``euler``
@@ -36,10 +38,10 @@ SCHEMES = ("exact", "symplectic-euler", "euler")
 
 
 @njit
-def integrate_exact(x, v, a, k, asleep, h):  # pragma: no cover - compiled
+def integrate_exact(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - compiled
     n = x.shape[0]
     for i in range(n):
-        if asleep[i]:
+        if asleep[i] or inv_mass[i] == 0.0:
             a[i, 0] = a[i, 1] = a[i, 2] = 0.0
             k[i] = 0.0
             continue
@@ -61,10 +63,10 @@ def integrate_exact(x, v, a, k, asleep, h):  # pragma: no cover - compiled
 
 
 @njit
-def integrate_euler(x, v, a, k, asleep, h, symplectic):  # pragma: no cover - compiled
+def integrate_euler(x, v, a, k, asleep, inv_mass, h, symplectic):  # pragma: no cover - compiled
     n = x.shape[0]
     for i in range(n):
-        if not asleep[i]:
+        if not asleep[i] and inv_mass[i] != 0.0:
             for d in range(3):
                 acc = a[i, d] - k[i] * v[i, d]
                 if symplectic:
@@ -93,7 +95,8 @@ class Integrate(System):
         for _, (_, vel) in self.matches():
             b = vel.block
             n = b.count
-            args = (b.position[:n], b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.asleep[:n], dt)
+            args = (b.position[:n], b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.asleep[:n],
+                    b.inv_mass[:n], dt)
             if self.scheme == "exact":
                 integrate_exact(*args)
             else:

@@ -80,3 +80,18 @@ particles = {{ position = [[0.0, 0.0, 0.0]] }}
         s.step(round(1.0 / dt))
         errors.append(abs(s.snapshot()["position"][0, 1] - 0.5 * G[1]))
     assert errors[0] / errors[1] == pytest.approx(2.0, rel=1e-6)
+
+
+def test_immovable_particles_stay_put(make_scene):
+    """inv_mass = 0 (infinite mass) is a fixed obstacle: gravity does not move it."""
+    s = make_scene("""
+[systems.gravity]
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]] }
+""")
+    s.blocks()[0].inv_mass[0] = 0.0
+    s.step(20)
+    pos = s.snapshot()["position"]
+    assert (pos[0] == 0.0).all() and pos[1, 1] < 0.0
