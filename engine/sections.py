@@ -6,3 +6,5 @@ light: they are imported whenever a scene is read, headless runs included.
 """
 
 from __future__ import annotations
+
+import engine.view_section  # noqa: F401  ([view]: the player's camera and window)

@@ -1,0 +1,62 @@
+"""Debug overlay F2: the broadphase grid cells that hold at least one particle.
+
+The broadphase (:mod:`systems.broadphase`) files every collidable particle in
+a cell of edge ``h``: ``c = floor((x - lo) / h)`` per axis, with ``lo`` the
+smallest centre. This overlay recomputes the occupied cells of the collision
+set it left in ``scene.resources["collision"]`` with the grid's ``h`` (and its
+``lo`` when the grid records one), keeps each distinct cell once
+(``np.unique`` over packed keys) and draws them as instanced wire cubes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from systems.debug_overlay import DebugOverlay, box_program
+
+
+def occupied_cells(x: np.ndarray, lo: np.ndarray, h: float) -> np.ndarray:
+    """(k, 3) int64 distinct cell coordinates floor((x - lo) / h) of the points x (n, 3)."""
+    if x.shape[0] == 0:
+        return np.zeros((0, 3), np.int64)
+    c = np.floor((x - lo) / h).astype(np.int64)
+    return np.unique(c, axis=0)
+
+
+class DebugCells(DebugOverlay):
+    """Occupied broadphase cells (F2)."""
+
+    name = "debug_cells"
+    color = (0.2, 0.9, 1.0, 0.55)
+
+    def _grid(self) -> Any:
+        for entry in self.scene.schedule.entries:
+            grid = getattr(entry.system, "grid", None)
+            if grid is not None and getattr(grid, "h", 0.0) > 0.0:
+                return grid
+        return None
+
+    def available(self, rc: Any) -> bool:
+        cs = self.scene.resources.get("collision")
+        return cs is not None and getattr(cs, "count", 0) > 0 and self._grid() is not None
+
+    def draw(self, rc: Any, view_proj: np.ndarray) -> None:
+        from engine.gl.draw import WireBoxes
+
+        cs = self.scene.resources["collision"]
+        grid = self._grid()
+        x = np.asarray(cs.position)[: cs.count]
+        lo = np.asarray(getattr(grid, "lo", x.min(axis=0)), dtype=np.float64)
+        h = float(grid.h)
+        cells = occupied_cells(x, lo, h)
+        rows = np.empty((cells.shape[0], 4), np.float32)
+        rows[:, :3] = lo + (cells + 0.5) * h
+        rows[:, 3] = 0.5 * h
+        boxes = rc.resource("cell-boxes", WireBoxes)
+        boxes.instances.upload(rows)
+        prog = box_program(rc).use()
+        prog.mat4("u_view_proj", view_proj)
+        prog.vec4("u_color", self.color)
+        boxes.draw(rows.shape[0])

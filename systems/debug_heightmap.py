@@ -1,0 +1,36 @@
+"""Debug overlay F4: the terrain's heightmap nodes as points.
+
+Each node ``(i, j)`` of each :class:`~components.terrain.Terrain` is drawn at
+``(x0 + i cell, heights[j, i], z0 + j cell)``: exactly the vertices of the
+triangles the physics collides with. Uploaded once per terrain.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from systems.debug_overlay import DebugOverlay
+from systems.render_terrain import terrain_components
+
+
+class DebugHeightmap(DebugOverlay):
+    """Terrain heightmap points (F4)."""
+
+    name = "debug_heightmap"
+    color = (1.0, 0.45, 0.05, 0.9)
+
+    def available(self, rc: Any) -> bool:
+        return bool(terrain_components(self.scene))
+
+    def draw(self, rc: Any, view_proj: np.ndarray) -> None:
+        for k, t in enumerate(terrain_components(self.scene)):
+            key = f"heightmap-{k}"
+            rows = None
+            if self.__dict__.get(key) is not t:
+                self.__dict__[key] = t
+                v = t.vertices().astype(np.float32)
+                rows = np.hstack([v, v])
+            size = 3.0 if t.nx * t.nz < 40_000 else 1.5
+            self.draw_segments(rc, key, rows, view_proj, points=size)

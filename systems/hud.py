@@ -1,0 +1,149 @@
+"""HUD: frame rate, simulated time and slowdown, particle counts, step timings, energy, overlays.
+
+Drawn last, in screen space, with pyglet text over a translucent panel. The
+text is rebuilt four times a second of frame time (laying out text costs far
+more than drawing it), and on demand (``rc.force_hud``, set for screenshots).
+
+What it shows:
+
+* fps (smoothed) and the simulated time; the *slowdown* is
+  ``clock.sim_time / clock.wall_time``, simulated seconds per wall second
+  (1.00 = real time; lower when the simulation cannot keep up and the clock
+  drops steps rather than freeze the window);
+* particles: active and sleeping, and how many render-only followers are drawn;
+* the last step's ms and the three systems that took longest
+  (``scene.schedule`` entries' ``last_ms``);
+* kinetic and potential energy (``scene.energy()``), J;
+* frame passes' ms and which debug overlays are on.
+
+``H`` adds the controls (the player's one key table) in a second panel.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from engine.system import System
+
+__all__ = ["Hud", "hud_lines"]
+
+
+def _si(x: float, unit: str) -> str:
+    for factor, prefix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(x) >= factor:
+            return f"{x / factor:.2f} {prefix}{unit}"
+    return f"{x:.1f} {unit}"
+
+
+def hud_lines(scene: Any, rc: Any) -> list[str]:
+    """The HUD's text, one string per line (also handy in tests and logs)."""
+    clock = scene.clock
+    blocks = scene.blocks()
+    total = sum(b.count for b in blocks)
+    asleep = sum(int(b.asleep[: b.count].sum()) for b in blocks)
+    followers = max(rc.instance_count - rc.particle_count, 0)
+    fixed = scene.schedule.fixed
+    step_ms = sum(e.last_ms for e in fixed)
+    top = sorted((e for e in fixed if e.last_ms > 0), key=lambda e: -e.last_ms)[:3]
+    k, u = scene.energy()
+    status = "PAUSED" if clock.paused else f"slowdown x{clock.slowdown:.2f}"
+    lines = [
+        f"{scene.name}   {rc.fps:5.1f} fps",
+        f"t = {scene.time:7.2f} s   {status}",
+        f"particles {total - asleep:,} active / {asleep:,} asleep" + (f"  (+{followers:,} drawn)" if followers else ""),
+        f"step {step_ms:.2f} ms" + (": " + ", ".join(f"{e.name} {e.last_ms:.2f}" for e in top) if top else ""),
+        f"energy K {_si(k, 'J')}   U {_si(u, 'J')}",
+    ]
+    passes = ", ".join(f"{n} {ms:.1f}" for n, ms in rc.pass_ms.items() if n != "hud")
+    if passes:
+        lines.append(f"frame ms: {passes}")
+    sched = scene.schedule
+    debug_on = sched.set_enabled_flags.get("debug", True)
+    overlays = [e.name.removeprefix("debug_") for e in sched.entries if "debug" in e.sets and e.enabled]
+    if overlays:
+        lines.append("overlays: " + ", ".join(overlays) + ("" if debug_on else "  (hidden: Tab)"))
+    lines.append("H: help")
+    return lines
+
+
+def help_lines(scene: Any) -> list[str]:
+    from engine.player import BINDINGS, MOUSE
+
+    keys = [(b.key, b.help) for b in BINDINGS]
+    keys += [(k, f"toggle {name}") for k, name in scene.key_bindings.items() if k not in {b.key for b in BINDINGS}]
+    width = max(len(k) for k, _ in keys)
+    lines = ["keys"] + [f"  {k.ljust(width)}  {h}" for k, h in keys] + ["mouse"]
+    return lines + [f"  {h.ljust(6)}  {m}" for m, h in MOUSE]
+
+
+class Hud(System):
+    """On-screen statistics: fps, time and slowdown, counts, timings, energy, overlays; help on H."""
+
+    name = "hud"
+    stage = "hud"
+    params = {}
+
+    def has_work(self) -> bool:
+        return "render" in self.scene.resources
+
+    def setup(self) -> None:
+        self._since = 1e9  # frame seconds since the text was rebuilt
+        self._ui: Any = None
+
+    def _build_ui(self, rc: Any) -> Any:
+        import pyglet
+
+        batch = pyglet.graphics.Batch()
+        # About 45 text lines fit the window height at any resolution (7 pt at 360 px, 11 pt at 720 px).
+        size = max(7, min(12, rc.size[1] // 64))
+        back = pyglet.graphics.Group(order=0)
+        front = pyglet.graphics.Group(order=1)
+        ui = type("HudUi", (), {})()
+        ui.batch = batch
+        ui.panel = pyglet.shapes.Rectangle(0, 0, 10, 10, color=(12, 18, 30, 150), batch=batch, group=back)
+        ui.label = pyglet.text.Label(
+            "", font_name=("DejaVu Sans Mono", "Monospace"), font_size=size, color=(235, 240, 250, 255),
+            x=12, y=0, anchor_y="top", multiline=True, width=900, batch=batch, group=front,
+        )
+        ui.help_panel = pyglet.shapes.Rectangle(0, 0, 10, 10, color=(12, 18, 30, 190), batch=batch, group=back)
+        ui.help = pyglet.text.Label(
+            "", font_name=("DejaVu Sans Mono", "Monospace"), font_size=size, color=(235, 240, 250, 255),
+            x=0, y=0, anchor_y="top", multiline=True, width=520, batch=batch, group=front,
+        )
+        ui.delete = lambda: None
+        return ui
+
+    def process(self, dt: float) -> None:
+        from pyglet import gl
+        from pyglet.math import Mat4
+
+        rc = self.scene.resources["render"]
+        with rc.timer("hud"):
+            ui = rc.resource("hud-ui", lambda: self._build_ui(rc))
+            w, h = rc.size
+            self._since += max(dt, 0.0)
+            if self._since >= 0.25 or rc.force_hud:
+                self._since = 0.0
+                rc.force_hud = False
+                ui.label.text = "\n".join(hud_lines(self.scene, rc))
+                ui.label.y = h - 10
+                lw, lh = ui.label.content_width, ui.label.content_height
+                ui.panel.x, ui.panel.y = 4, h - lh - 18
+                ui.panel.width, ui.panel.height = lw + 18, lh + 14
+                if rc.show_help:
+                    ui.help.text = "\n".join(help_lines(self.scene))
+                    hw, hh = ui.help.content_width, ui.help.content_height
+                    ui.help.x, ui.help.y = w - hw - 20, h - 10
+                    ui.help_panel.x, ui.help_panel.y = w - hw - 30, h - hh - 18
+                    ui.help_panel.width, ui.help_panel.height = hw + 24, hh + 14
+                ui.help.visible = ui.help_panel.visible = rc.show_help
+            gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, 0)
+            gl.glViewport(0, 0, w, h)
+            gl.glDisable(gl.GL_DEPTH_TEST)
+            gl.glEnable(gl.GL_BLEND)
+            gl.glBlendFunc(gl.GL_SRC_ALPHA, gl.GL_ONE_MINUS_SRC_ALPHA)
+            win = rc.window
+            win.projection = Mat4.orthogonal_projection(0, w, 0, h, -255, 255)
+            win.view = Mat4()
+            ui.batch.draw()
+            gl.glEnable(gl.GL_DEPTH_TEST)

@@ -1,0 +1,208 @@
+"""Render: the main pass. Sky, the terrain as a lit mesh, and every flake in one instanced draw.
+
+What is drawn and how:
+
+* **Sky**: one full-screen triangle, coloured by the elevation of each pixel's
+  view ray, with a glow around the sun (``sky.frag``). Drawn first, at the far
+  plane, without writing depth.
+* **Terrain**: the physics triangles (:mod:`systems.render_terrain`), snow
+  that turns to rock past about 50 degrees of slope, lit by the sun (Lambert)
+  and a hemispheric sky term, shadowed with the map from :mod:`systems.shadow`
+  if that pass ran this frame, and fogged with distance.
+* **Flakes**: sphere impostors (or, with ``flake_mesh = "resources/flake.obj"``,
+  that small mesh turned at a fixed random angle per flake), one camera-facing quad per instance row of
+  ``x, y, z, r`` (the buffer :mod:`systems.interpolate` uploaded), drawn with
+  a single ``glDrawArraysInstanced``. The fragment shader intersects the view
+  ray with the true sphere, writes its depth (so flakes intersect the terrain
+  and each other correctly) and shades it with its real normal, shadows
+  included.
+
+Lighting is computed in linear colour and gamma-encoded once per pixel.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from engine.schema import Context, Field, Float, Str, Vec
+from engine.system import System
+from systems.render_terrain import terrain_meshes
+
+__all__ = ["Render", "set_lighting"]
+
+
+def set_lighting(prog: Any, rc: Any) -> None:
+    """Set the uniforms of ``common.glsl`` (sun, sky, shadow map, fog) on a program in use."""
+    from pyglet import gl
+
+    light = rc.light
+    prog.vec3("u_light_dir", light.direction)
+    prog.vec3("u_light_color", light.color * light.intensity)
+    prog.float("u_exposure", rc.exposure)
+    prog.vec3("u_ambient", light.ambient)
+    prog.vec3("u_eye", rc.camera.eye)
+    prog.vec3("u_fog_color", rc.fog_color)
+    prog.float("u_fog_density", rc.fog_density)
+    prog.int("u_use_shadow", 1 if rc.shadow_valid else 0)
+    prog.mat4("u_light_vp", rc.light_view_proj)
+    prog.vec2("u_shadow_texel", (rc.shadow_texel, rc.shadow_texel))
+    prog.float("u_texel_world", rc.shadow_texel_world)
+    prog.float("u_depth_bias", rc.shadow_depth_bias)
+    gl.glActiveTexture(gl.GL_TEXTURE0 + 1)
+    gl.glBindTexture(gl.GL_TEXTURE_2D, rc.shadow_texture if rc.shadow_valid else 0)
+    gl.glActiveTexture(gl.GL_TEXTURE0)
+    prog.int("u_shadow_map", 1)
+
+
+def lit_program(rc: Any, name: str) -> Any:
+    """The lit program ``name`` (terrain, flake) compiled for the current PCF radius."""
+    from engine.gl.shader import Program
+
+    pcf = int(rc.shadow_pcf)
+    return rc.resource(f"prog-{name}-pcf{pcf}", lambda: Program(name, name, defines={"PCF_RADIUS": pcf}))
+
+
+class Render(System):
+    """Main pass: sky, lit terrain from the physics triangles, flakes as instanced sphere impostors."""
+
+    name = "render"
+    stage = "render"
+    params = {
+        "flake_color": Field(Vec(3, Float(ge=0.0, le=1.0)), default=None, doc="flake albedo, linear RGB"),
+        "snow_color": Field(Vec(3, Float(ge=0.0, le=1.0)), default=None, doc="terrain snow albedo, linear RGB"),
+        "rock_color": Field(Vec(3, Float(ge=0.0, le=1.0)), default=None, doc="steep terrain albedo, linear RGB"),
+        "radius_scale": Field(Float(gt=0.0, le=100.0), default=1.0, doc="drawn flake radius / collision radius"),
+        "fog": Field(Float(ge=0.0, le=10.0), default=0.6, doc="fog strength (0 = none)"),
+        "flake_mesh": Field(
+            Str(), default=None,
+            doc="draw flakes as this OBJ mesh (unit radius, e.g. resources/flake.obj) instead of spheres",
+        ),
+    }
+
+    flake_color: Any
+    snow_color: Any
+    rock_color: Any
+    radius_scale: float
+    fog: float
+    flake_mesh: str | None
+
+    def setup(self) -> None:
+        if self.flake_mesh is not None:
+            mesh = load_flake_mesh(self.scene, self.flake_mesh)
+            if isinstance(mesh, str):
+                self.problem("flake_mesh", mesh)
+            else:
+                # The shadow pass (which runs first each frame) draws the same mesh.
+                self.scene.resources["flake_mesh"] = mesh
+        self.flake = np.array([0.92, 0.95, 1.0]) if self.flake_color is None else np.asarray(self.flake_color)
+        self.snow = np.array([0.86, 0.89, 0.95]) if self.snow_color is None else np.asarray(self.snow_color)
+        self.rock = np.array([0.16, 0.15, 0.15]) if self.rock_color is None else np.asarray(self.rock_color)
+
+    def has_work(self) -> bool:
+        return "render" in self.scene.resources
+
+    def process(self, dt: float) -> None:
+        from pyglet import gl
+
+        from engine.gl.draw import Impostors
+        from engine.gl.shader import Program
+
+        rc: Any = self.scene.resources["render"]
+        rc.radius_scale = self.radius_scale
+        with rc.timer("main"):
+            meshes = terrain_meshes(self.scene, rc)
+            view, proj = rc.view(), rc.projection()
+            view_proj = proj @ view
+            lo, hi = rc.scene_box()
+            size = float(np.linalg.norm(hi - lo))
+            # Fog thick enough to separate near from far, never to hide the scene: e^-1 at 3 scene sizes.
+            rc.fog_density = self.fog / max(3.0 * size, 1.0)
+            w, h = rc.size
+            gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, 0)
+            gl.glViewport(0, 0, w, h)
+            gl.glDisable(gl.GL_BLEND)
+            gl.glDisable(gl.GL_CULL_FACE)
+
+            # Sky: at the far plane, no depth writes.
+            sky = rc.resource("prog-sky", lambda: Program("sky", "sky")).use()
+            sky.mat4("u_inv_view_proj", np.linalg.inv(view_proj))
+            sky.vec3("u_light_dir", rc.light.direction)
+            sky.vec3("u_zenith", rc.sky_zenith)
+            sky.vec3("u_horizon", rc.fog_color)
+            gl.glDisable(gl.GL_DEPTH_TEST)
+            gl.glDepthMask(gl.GL_FALSE)
+            gl.glBindVertexArray(rc.resource("empty-vao", _EmptyVao).id)
+            gl.glDrawArrays(gl.GL_TRIANGLES, 0, 3)
+            gl.glBindVertexArray(0)
+            gl.glEnable(gl.GL_DEPTH_TEST)
+            gl.glDepthFunc(gl.GL_LESS)
+            gl.glDepthMask(gl.GL_TRUE)
+
+            if meshes:
+                prog = lit_program(rc, "terrain").use()
+                prog.mat4("u_view_proj", view_proj)
+                prog.vec3("u_snow", self.snow)
+                prog.vec3("u_rock", self.rock)
+                set_lighting(prog, rc)
+                for mesh in meshes:
+                    mesh.draw()
+
+            mesh = self.scene.resources.get("flake_mesh")
+            if mesh is None and rc.instance_count and rc.instance_buffer is not None:
+                prog = lit_program(rc, "flake").use()
+                prog.mat4("u_view", view)
+                prog.mat4("u_proj", proj)
+                prog.mat4("u_inv_view", np.linalg.inv(view))
+                prog.float("u_radius_scale", self.radius_scale)
+                prog.vec3("u_albedo", self.flake)
+                prog.vec4("u_tint", (0.0, 0.0, 0.0, 0.0))
+                set_lighting(prog, rc)
+                rc.resource("impostors", lambda: Impostors(rc.instance_buffer)).draw(rc.instance_count)
+            elif rc.instance_count and rc.instance_buffer is not None:
+                prog = lit_program(rc, "flake_mesh").use()
+                prog.mat4("u_view_proj", view_proj)
+                prog.float("u_radius_scale", self.radius_scale)
+                prog.vec3("u_albedo", self.flake)
+                prog.vec4("u_tint", (0.0, 0.0, 0.0, 0.0))
+                set_lighting(prog, rc)
+                flake_mesh_gpu(rc, mesh).draw(rc.instance_count)
+
+
+def load_flake_mesh(scene: Any, raw: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
+    """(vertices, vertex normals, triangles) of a flake OBJ, or the problem with it as a message."""
+    from engine.errors import LawineError
+    from engine.obj_terrain import load_obj_mesh
+
+    path = Context(scene.spec.file, base_dir=scene.spec.path.parent).resolve_path(raw)
+    try:
+        v, t = load_obj_mesh(path)
+    except LawineError as err:
+        return str(err)
+    face = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+    vn = np.zeros_like(v)
+    for corner in range(3):
+        np.add.at(vn, t[:, corner], face)
+    length = np.linalg.norm(vn, axis=1, keepdims=True)
+    vn = np.where(length > 0, vn / np.where(length > 0, length, 1.0), np.array([0.0, 1.0, 0.0]))
+    return v, vn, t
+
+
+def flake_mesh_gpu(rc: Any, mesh: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Any:
+    from engine.gl.draw import InstancedMesh
+
+    return rc.resource(f"flake-mesh-{id(mesh[0])}", lambda: InstancedMesh(*mesh, rc.instance_buffer))
+
+
+class _EmptyVao:
+    """Core profile draws need some vertex array bound, even one without attributes."""
+
+    def __init__(self) -> None:
+        from engine.gl.buffers import VertexArray
+
+        self._vao = VertexArray()
+        self.id = self._vao.id
+
+    def delete(self) -> None:
+        self._vao.delete()

@@ -1,0 +1,125 @@
+"""What the overlays draw, checked against brute force and geometry (no OpenGL needed)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from systems.debug_cells import occupied_cells
+from systems.debug_grid import grid_segments, nice_spacing
+from systems.render_terrain import sky_visibility
+
+INCLINE = """
+[scene]
+name = "contacts"
+[systems.integrate]
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "incline"
+size = [20.0, 20.0]
+cell = 1.0
+angle = 30.0
+[[entities]]
+name = "balls"
+[entities.particles]
+position = [[0.0, 0.0, 0.0]]
+radius = 0.5
+capacity = 8
+"""
+
+
+def test_occupied_cells_equal_brute_force():
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-3, 7, (400, 3))
+    lo, h = x.min(axis=0), 0.7
+    cells = occupied_cells(x, lo, h)
+    brute = {tuple(math.floor((p[d] - lo[d]) / h) for d in range(3)) for p in x}
+    assert {tuple(c) for c in cells} == brute and len(cells) == len(brute)
+
+
+def test_grid_lines_cover_the_box_at_nice_spacing():
+    assert [nice_spacing(e) for e in (20.0, 33.0, 90.0, 0.5)] == [1.0, 2.0, 5.0, 0.05]
+    seg = grid_segments(np.array([-3.2, 0, -1.0]), np.array([4.1, 0, 2.5]), -1.0, 1.0)
+    xs = sorted({float(s[0]) for s in seg if s[0] == s[3]})
+    assert xs[0] <= -3.2 and xs[-1] >= 4.1 and np.allclose(np.diff(xs), 1.0)
+    assert np.all(seg[:, 1] == -1.0) and np.all(seg[:, 4] == -1.0)
+
+
+def test_sky_visibility_darkens_valleys_and_leaves_planes_open():
+    flat = sky_visibility(np.zeros((20, 20)), 1.0)
+    assert np.allclose(flat, 1.0)
+    tilted = np.add.outer(np.zeros(20), np.arange(20) * 0.5)  # a plane: as open as flat ground, away from edges
+    assert np.allclose(sky_visibility(tilted, 1.0).reshape(20, 20)[:, 17:-17], 1.0)
+    v = np.abs(np.arange(41) - 20.0)[None, :].repeat(5, 0)  # a V valley along z
+    vis = sky_visibility(v, 1.0).reshape(5, 41)
+    assert vis[2, 20] < vis[2, 10] < 1.0 + 1e-12 and vis[2, 20] < 0.9
+
+
+def test_terrain_contacts_follow_the_collision_gap(make_scene):
+    from systems.debug_contacts import terrain_contacts
+
+    scene = make_scene(INCLINE)
+    t = scene.resources["terrain"]
+    block = scene.blocks()[0]
+    block.kill(np.ones(block.count, bool))
+    # Points on the incline, and particles placed r (touching), r + 1 mm (touching within 5 % of r)
+    # and 2 r (not touching) away along the plane's normal.
+    foot = np.array([[1.3, 0.0, -2.2], [-4.0, 0.0, 3.5], [2.0, 0.0, 6.0]])
+    foot[:, 1] = t.height_at(foot[:, 0], foot[:, 2])
+    n = t.normal_at(foot[:, 0], foot[:, 2])
+    r = 0.5
+    centres = foot + n * np.array([[r], [r + 0.001], [2 * r]])
+    block.spawn(position=centres, radius=np.full(3, r))
+    points, normals = terrain_contacts(scene)
+    assert points.shape == (2, 3)
+    assert points == pytest.approx(foot[:2], abs=1e-9)
+    # The incline falls towards +x at 30 degrees: its normal is (sin 30, cos 30, 0).
+    assert normals == pytest.approx(np.array([[0.5, math.sqrt(3) / 2, 0.0]] * 2))
+
+
+def test_emitter_boxes_come_from_the_emitter():
+    from systems.debug_emitters import emitter_box
+
+    class Region:
+        def box(self):
+            return [0, 1, 2], [3, 4, 5]
+
+    lo, hi = emitter_box(Region())
+    assert lo.tolist() == [0, 1, 2] and hi.tolist() == [3, 4, 5]
+
+    class Sphere:
+        center = (1.0, 2.0, 3.0)
+        radius = 2.0
+
+    lo, hi = emitter_box(Sphere())
+    assert lo.tolist() == [-1.0, 0.0, 1.0] and hi.tolist() == [3.0, 4.0, 5.0]
+    assert emitter_box(object()) is None
+
+
+def test_missing_or_broken_flake_mesh_is_a_scene_error_naming_file_and_key(make_scene, tmp_path):
+    from engine.errors import SceneError
+
+    base = (
+        '[systems.integrate]\n[systems.render]\nflake_mesh = "{}"\n'
+        "[[entities]]\nparticles = {{ position = [[0.0, 0.0, 0.0]] }}\n"
+    )
+    with pytest.raises(SceneError) as err:
+        make_scene(base.format("nowhere/flake.obj"))
+    assert "systems.render.flake_mesh" in str(err.value) and "flake.obj" in str(err.value)
+    broken = tmp_path / "broken.obj"
+    broken.write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")
+    with pytest.raises(SceneError, match=r"broken\.obj"):
+        make_scene(base.format(broken), name="broken.toml")
+
+
+def test_flake_mesh_loads_with_unit_normals(make_scene):
+    from engine.data import data_root
+
+    scene = make_scene(
+        f'[systems.integrate]\n[systems.render]\nflake_mesh = "{data_root() / "resources" / "flake.obj"}"\n'
+        "[[entities]]\nparticles = { position = [[0.0, 0.0, 0.0]] }\n"
+    )
+    v, n, t = scene.resources["flake_mesh"]
+    assert t.max() < len(v) and np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert np.abs(v).max() == pytest.approx(1.0, abs=0.01)  # unit radius, as the file says

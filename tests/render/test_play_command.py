@@ -1,0 +1,167 @@
+"""``lawine play`` as a user runs it: headless screenshots, the no-display path, and bad input."""
+
+import os
+
+import numpy as np
+import pytest
+from conftest import ROOT, SCENES, run_lawine
+
+from engine.data import default_scene
+
+
+def _scene_to_play():
+    scene = default_scene()
+    return scene if scene.exists() else SCENES / "freefall.toml"
+
+
+def _no_display_env():
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "PYGLET_HEADLESS")}
+    env["DISPLAY"] = ""
+    return env
+
+
+def _read_png(path):
+    mpl_image = pytest.importorskip("matplotlib.image")
+    return (mpl_image.imread(path)[..., :3] * 255).astype(np.float64)
+
+
+def test_headless_screenshot_of_the_default_scene(tmp_path):
+    shot = tmp_path / "out.png"
+    r = run_lawine(
+        "play", str(_scene_to_play()), "--headless", "--frames", "4", "--size", "320x180", "--samples", "4",
+        "--screenshot", str(shot), "--keys", "F3@1,H@2",
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == str(shot)
+    img = _read_png(shot)
+    assert img.shape == (180, 320, 3) and img.std() > 5
+
+
+def test_without_a_display_play_says_so_in_one_line_and_writes_a_png(tmp_path):
+    r = run_lawine("play", str(_scene_to_play()), "--frames", "2", "--size", "160x90", cwd=tmp_path,
+                   env=_no_display_env())
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert "no display" in lines[0] and "headless" in lines[0]
+    path = lines[-1]
+    assert path.endswith(".png") and os.path.isfile(path)
+    assert os.path.dirname(path) == str(tmp_path)
+    assert _read_png(path).shape == (90, 160, 3)
+
+
+def test_bad_play_arguments_are_one_line_errors(tmp_path):
+    r = run_lawine("play", str(tmp_path / "missing.toml"), "--headless", "--frames", "1")
+    assert r.returncode == 2 and "missing.toml" in r.stderr and "Traceback" not in r.stderr
+    r = run_lawine("play", str(SCENES / "freefall.toml"), "--headless", "--keys", "F1@x")
+    assert r.returncode == 2 and "--keys" in r.stderr and "Traceback" not in r.stderr
+    r = run_lawine("play", str(SCENES / "freefall.toml"), "--headless", "--size", "big")
+    assert r.returncode == 2 and "--size" in r.stderr
+
+
+def test_broken_and_missing_shader_files_name_the_file(tmp_path):
+    import pyglet
+
+    pyglet.options["headless"] = True
+    from engine.gl.context import open_window
+    from engine.gl.shader import Program, ShaderError
+
+    window = open_window(16, 16, headless=True)
+    try:
+        with pytest.raises(ShaderError, match=r"nothere\.vert"):
+            Program(tmp_path / "nothere.vert", tmp_path / "nothere.frag")
+        bad = tmp_path / "bad.frag"
+        bad.write_text("#version 330 core\nout vec4 f;\nvoid main() { f = vec4(1.0) + ; }\n")
+        good = ROOT / "engine" / "gl" / "shaders" / "depth.vert"
+        with pytest.raises(ShaderError, match=r"bad\.frag.*does not compile"):
+            Program(good, bad)
+    finally:
+        window.close()
+
+
+def test_old_gl_versions_are_refused_naming_the_version():
+    from engine.gl.context import GLContextError, require_version
+
+    with pytest.raises(GLContextError, match=r"3\.3 or newer.*found 3\.1"):
+        require_version((3, 1), "Some Old GPU")
+    require_version((4, 5))
+
+
+MESH_SCENE = """
+[scene]
+name = "mesh-flakes"
+[systems.integrate]
+[systems.render]
+flake_mesh = "{obj}"
+[view]
+target = [0.0, 1.5, 0.0]
+distance = 9.0
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "flat"
+size = [12.0, 12.0]
+cell = 1.0
+[[entities]]
+name = "flakes"
+[entities.particles]
+position = [[0.0, 2.0, 0.0], [1.5, 1.2, -1.0]]
+radius = 0.8
+"""
+
+
+def test_flakes_drawn_as_an_obj_mesh(tmp_path):
+    scene = tmp_path / "mesh.toml"
+    scene.write_text(MESH_SCENE.format(obj=ROOT / "resources" / "flake.obj"))
+    shots = []
+    for name, text in (("mesh", scene.read_text()), ("spheres", scene.read_text().replace("flake_mesh", "#"))):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(text)
+        shot = tmp_path / f"{name}.png"
+        r = run_lawine("play", str(path), "--headless", "--frames", "2", "--size", "160x90", "--screenshot", str(shot))
+        assert r.returncode == 0, r.stderr
+        shots.append(_read_png(shot))
+    assert np.abs(shots[0] - shots[1]).max(axis=2).sum() > 0  # a flake mesh is not a sphere
+
+
+def test_a_real_window_under_xvfb_runs_frames_and_closes_on_escape(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    if shutil.which("xvfb-run") is None:
+        pytest.skip("xvfb-run is not installed (Debian package xvfb)")
+    script = tmp_path / "win.py"
+    script.write_text(
+        "import pyglet\n"
+        "from engine.player import Player\n"
+        "from pyglet.window import key\n"
+        f"p = Player({str(SCENES / 'freefall.toml')!r}, size=(160, 90))\n"
+        "def check(dt):\n"
+        "    if p.rc.frames >= 10:\n"
+        "        pyglet.clock.unschedule(check)\n"
+        "        print('frames', p.rc.frames, 'steps', p.scene.steps)\n"
+        "        p.window.dispatch_event('on_key_press', key.ESCAPE, 0)\n"
+        "pyglet.clock.schedule_interval(check, 0.02)\n"
+        "p.run_window()\n"
+        "print('running', p.running)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "PYGLET_HEADLESS"}
+    r = subprocess.run(["xvfb-run", "-a", sys.executable, str(script)], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    frames = int(r.stdout.split("frames")[1].split()[0])
+    assert frames >= 10 and "running False" in r.stdout
+
+
+def test_no_display_and_no_egl_says_what_to_install(tmp_path):
+    # An unloadable libEGL first on the library path stands in for a machine without Mesa's EGL.
+    fake = tmp_path / "lib"
+    fake.mkdir()
+    for name in ("libEGL.so", "libEGL.so.1"):
+        (fake / name).write_bytes(b"")
+    env = _no_display_env()
+    env["LD_LIBRARY_PATH"] = str(fake)
+    r = run_lawine("play", str(SCENES / "freefall.toml"), "--frames", "1", cwd=tmp_path, env=env)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("lawine: error:")]
+    assert len(errors) == 1 and "libegl1" in errors[0] and "libegl-mesa0" in errors[0]

@@ -1,0 +1,59 @@
+"""The player's command line: key table, --keys syntax, [view] validation (no OpenGL needed)."""
+
+import pytest
+
+from engine.cli import build_parser
+from engine.errors import LawineError, SceneError
+from engine.player import BINDINGS, Event, key_name, parse_events
+
+
+def test_one_key_table_without_duplicates_lists_every_overlay():
+    keys = [b.key for b in BINDINGS]
+    assert len(keys) == len(set(keys))
+    toggled = {b.action.split()[1] for b in BINDINGS if b.action.startswith("toggle ")}
+    assert {f"F{i}" for i in range(1, 9)} <= set(keys)
+    assert "debug" in toggled and len(toggled) == 9
+
+
+def test_play_help_lists_every_binding(capsys):
+    parser, _ = build_parser()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["play", "--help"])
+    text = capsys.readouterr().out
+    for b in BINDINGS:
+        assert b.key in text and b.help in text
+    assert "orbit" in text and "zoom" in text and "--headless" in text
+
+
+def test_key_names_normalise_to_pyglet_spelling():
+    assert key_name("tab") == "TAB"
+    assert key_name(".") == "PERIOD"
+    assert key_name("Esc") == "ESCAPE"
+    assert key_name("f3") == "F3"
+
+
+def test_parse_events():
+    events = parse_events("F1@10, Tab@2,drag:50:-5@3,rdrag:1:2@4,scroll:-2@5,.@6")
+    assert events[0] == Event(2, "key", key="TAB")
+    assert Event(3, "drag", dx=50.0, dy=-5.0) in events
+    assert Event(4, "rdrag", dx=1.0, dy=2.0) in events
+    assert Event(5, "scroll", dy=-2.0) in events
+    assert Event(6, "key", key="PERIOD") in events
+    assert [e.frame for e in events] == sorted(e.frame for e in events)
+    assert parse_events("") == []
+
+
+@pytest.mark.parametrize("bad", ["F1", "F1@x", "drag:1@3", "drag:a:b@3", "@4", "scroll:1:2@3"])
+def test_bad_events_are_one_clear_error(bad):
+    with pytest.raises(LawineError, match="--keys"):
+        parse_events(bad)
+
+
+def test_view_table_is_validated_with_file_and_key(make_scene):
+    with pytest.raises(SceneError) as err:
+        make_scene(
+            "[view]\npitch = 95.0\nzoom = 1\n[systems.gravity]\n"
+            "[[entities]]\nparticles = { position = [[0.0, 0.0, 0.0]] }\n"
+        )
+    text = str(err.value)
+    assert "view.pitch" in text and "view.zoom" in text and "scene.toml" in text

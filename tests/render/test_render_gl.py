@@ -1,0 +1,344 @@
+"""The player and render systems in an offscreen OpenGL context (headless EGL).
+
+Pixel checks use regions found from first principles (the camera's own
+projection of a known point, the shadow's position from the sun's direction),
+never a stored golden image. Sizes stay tiny: llvmpipe renders on the CPU.
+"""
+
+import numpy as np
+import pytest
+
+from engine.gl.camera import transform_points
+
+#: A small scene for the GL tests: a flat terrain (y = 0) and two big flakes held still (no gravity).
+#: The geometry is simple enough to say from first principles where each thing lands on screen.
+SCENE = """
+[scene]
+name = "render-test"
+dt = 0.01
+[systems.integrate]
+[systems.shadow]
+size = 512
+[systems.hud]
+enabled = false
+[systems.debug_velocity]
+key = "V"
+enabled = false
+[view]
+target = [0.0, 0.0, 0.0]
+distance = 16.0
+yaw = 20.0
+pitch = 40.0
+sun = [0.3, 0.8, 0.2]
+width = 320
+height = 180
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "flat"
+size = [24.0, 24.0]
+cell = 1.0
+[[entities]]
+name = "flakes"
+[entities.particles]
+position = [[0.0, 3.0, 0.0], [4.0, 1.5, -3.0]]
+velocity = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+radius = [1.0, 0.6]
+"""
+
+
+@pytest.fixture(scope="module")
+def player(tmp_path_factory):
+    from engine.player import Player
+
+    path = tmp_path_factory.mktemp("scene") / "render_test.toml"
+    path.write_text(SCENE)
+    p = Player(path, headless=True)
+    yield p
+    p.close()
+
+
+def frame(player, n=1):
+    for _ in range(n):
+        player.frame(1 / 60)
+    img = player.rc.read_pixels().astype(np.float64)
+    player.window.flip()
+    return img
+
+
+def pixel_of(player, point):
+    """Screen pixel (column, row from the top) where the world point lands, by the camera's matrices."""
+    rc = player.rc
+    ndc = transform_points(rc.projection() @ rc.view(), np.asarray(point, float)[None])[0]
+    w, h = rc.size
+    return int((ndc[0] + 1) / 2 * w), int((1 - ndc[1]) / 2 * h)
+
+
+def patch(img, px, r=2):
+    c, row = px
+    return img[row - r : row + r + 1, c - r : c + r + 1].reshape(-1, 3).mean(axis=0)
+
+
+def test_offscreen_window_has_gl_3_3_and_the_asked_size(player):
+    from engine.gl.context import check_version
+
+    assert check_version(player.window) >= (3, 3)
+    assert player.rc.size == (320, 180)
+
+
+def test_picture_shows_sky_terrain_and_flakes(player):
+    img = frame(player, 2)
+    assert img.std() > 10  # not blank
+    sky = img[2:10].reshape(-1, 3).mean(axis=0)
+    assert sky[2] > sky[0] + 15  # the top rows are blue sky
+    ground = patch(img, pixel_of(player, [-4.0, 0.0, 4.0]))  # a bare stretch of terrain near the camera
+    assert np.abs(ground - sky).max() > 20 and ground.min() > 80  # bright snow, unlike the sky
+    c, r = pixel_of(player, [0.0, 3.0, 0.0])
+    window = (slice(r - 12, r + 13), slice(c - 12, c + 13))
+    # Move the flakes out of sight: the pixel where the camera says flake 0 is must change.
+    block = player.scene.blocks()[0]
+    saved = block.position[:2].copy(), block.prev_position[:2].copy()
+    block.position[:2] += 500.0
+    block.prev_position[:2] += 500.0
+    try:
+        without = frame(player)
+    finally:
+        block.position[:2], block.prev_position[:2] = saved
+    changed = np.abs(img[window] - without[window]).max(axis=2) > 8
+    assert changed.sum() > 40  # the flake's shaded disc, where the camera's projection says it is
+    assert np.abs(img - without).max(axis=2)[: r - 40].sum() < np.abs(img - without).max(axis=2)[r - 40 :].sum()
+
+
+def test_overlay_key_changes_picture_and_enabled_set(player):
+    sched = player.scene.schedule
+    player.dispatch(_key("SPACE"))  # paused: the picture changes only by what we switch
+    before = frame(player, 2)
+    assert "debug_bounds" not in sched.enabled_names()
+    player.dispatch(_key("F1"))
+    assert "debug_bounds" in sched.enabled_names()
+    on = frame(player)
+    changed = np.abs(on - before).max(axis=2) > 30
+    assert changed.sum() > 50
+    player.dispatch(_key("TAB"))  # the whole debug set off
+    assert sched.set_enabled_flags["debug"] is False
+    assert "debug_bounds" not in [e.name for e in sched.entries if sched.is_enabled(e)]
+    hidden = frame(player)
+    assert np.abs(hidden - before).max() < 2
+    player.dispatch(_key("TAB"))
+    player.dispatch(_key("F1"))
+    assert "debug_bounds" not in sched.enabled_names()
+    assert np.abs(frame(player) - before).max() < 2
+    player.dispatch(_key("SPACE"))
+
+
+def test_scene_key_binding_toggles_its_system(player):
+    sched = player.scene.schedule
+    assert not sched.by_name["debug_velocity"].enabled
+    player.dispatch(_key("V"))
+    assert sched.by_name["debug_velocity"].enabled
+    player.dispatch(_key("V"))
+    assert not sched.by_name["debug_velocity"].enabled
+
+
+def test_pause_stops_the_simulation_clock_and_period_steps_once(player):
+    scene = player.scene
+    frame(player, 3)
+    player.dispatch(_key("SPACE"))
+    assert scene.clock.paused
+    t, steps, sim = scene.time, scene.steps, scene.clock.sim_time
+    frame(player, 5)
+    assert (scene.time, scene.steps, scene.clock.sim_time) == (t, steps, sim)
+    player.dispatch(_key("PERIOD"))
+    assert scene.steps == steps + 1 and scene.time == pytest.approx(t + scene.dt)
+    player.dispatch(_key("SPACE"))
+    assert not scene.clock.paused
+    frame(player, 3)
+    assert scene.steps > steps + 1
+
+
+def test_camera_drag_and_wheel_move_the_view(player):
+    cam = player.rc.camera
+    before_img = frame(player, 2)
+    view0, d0 = cam.view().copy(), cam.goal.distance
+    from engine.player import Event
+
+    player.dispatch(Event(0, "drag", dx=60.0, dy=0.0))
+    player.dispatch(Event(0, "scroll", dy=2.0))
+    assert cam.goal.distance == pytest.approx(d0 * cam.zoom_step**2)
+    after_img = frame(player, 30)  # smoothing: half a second of frames
+    assert not np.allclose(cam.view(), view0)
+    assert np.abs(after_img - before_img).max(axis=2).mean() > 5
+    player.dispatch(Event(0, "drag", dx=-60.0, dy=0.0))
+    player.dispatch(Event(0, "scroll", dy=-2.0))
+    cam.snap()
+
+
+def test_shadow_darkens_the_ground_under_a_flake(player):
+    scene, rc = player.scene, player.rc
+    # Flake 0: centre (0, 3, 0). Its shadow on the plane y = 0 lies along -sun: p - l * (p_y / l_y).
+    l = rc.light.direction
+    centre = np.array([0.0, 3.0, 0.0])
+    ground = centre - l * (centre[1] / l[1])
+    px = pixel_of(player, ground)
+    lit_with_shadows = patch(frame(player, 2), px).mean()
+    scene.schedule.toggle("shadow")
+    try:
+        without_shadows = patch(frame(player), px).mean()
+    finally:
+        scene.schedule.toggle("shadow")
+    assert lit_with_shadows < without_shadows - 25
+
+
+def test_reset_restarts_the_scene_and_keeps_switches(player):
+    scene = player.scene
+    frame(player, 10)
+    player.dispatch(_key("F3"))
+    assert scene.time > 0
+    player.dispatch(_key("R"))
+    scene = player.scene
+    assert scene.time == 0 and scene.steps == 0
+    assert scene.schedule.by_name["debug_grid"].enabled
+    assert scene.resources["render"] is player.rc
+    img = frame(player, 2)
+    assert img.std() > 10
+    player.dispatch(_key("F3"))
+
+
+def test_hot_switching_a_physics_system_keeps_the_state(player):
+    scene = player.scene
+    frame(player, 2)
+    block = scene.blocks()[0]
+    x1 = block.position[1].copy()
+    scene.schedule.toggle("integrate")  # flake 1 moves at 1 m/s in x; without integrate it stops
+    frame(player, 6)
+    assert np.array_equal(block.position[1], x1)
+    scene.schedule.toggle("integrate")
+    t0 = scene.time
+    frame(player, 6)
+    assert block.position[1, 0] == pytest.approx(x1[0] + 1.0 * (scene.time - t0))
+
+
+def test_every_overlay_draws_or_skips_cleanly(player):
+    sched = player.scene.schedule
+    overlays = [e.name for e in sched.entries if "debug" in e.sets]
+    assert len(overlays) == 8
+    for name in overlays:
+        sched.set_enabled(name, True)
+    try:
+        img = frame(player, 2)
+    finally:
+        for name in overlays:
+            sched.set_enabled(name, False)
+    assert img.std() > 10
+    ran = {e.name for e in sched.entries if e.ran_last}
+    assert {"debug_bounds", "debug_grid", "debug_heightmap", "debug_velocity", "debug_contacts"} <= ran
+    assert "debug_sleep" not in ran  # nothing sleeps: no work, skipped
+
+
+def test_hud_draws_text_in_the_top_left(player):
+    sched = player.scene.schedule
+    plain = frame(player, 2)
+    sched.set_enabled("hud", True)
+    player.rc.force_hud = True
+    try:
+        img = frame(player)
+    finally:
+        sched.set_enabled("hud", False)
+        player.rc.force_hud = False
+    corner = np.abs(img[:40, :120] - plain[:40, :120]).max(axis=2)
+    assert (corner > 40).sum() > 100
+
+
+def test_screenshot_is_written_atomically(player, tmp_path):
+    mpl_image = pytest.importorskip("matplotlib.image")
+    frame(player)
+    player.frame(1 / 60)
+    path = player.screenshot(tmp_path / "shot.png")
+    img = mpl_image.imread(path)
+    assert img.shape == (180, 320, 3)
+    assert [p.name for p in tmp_path.iterdir()] == ["shot.png"]
+    player.window.flip()
+
+
+def _key(name):
+    from engine.player import Event
+
+    return Event(0, "key", key=name)
+
+
+def test_render_only_followers_multiply_the_drawn_flakes(player):
+    interp = player.scene.schedule.by_name["interpolate"].system
+    frame(player)
+    assert player.rc.instance_count == player.rc.particle_count == 2
+    interp.followers = 3
+    try:
+        img = frame(player)
+        assert player.rc.instance_count == 8 and player.rc.particle_count == 2
+        assert img.std() > 10
+    finally:
+        interp.followers = 0
+
+
+def test_a_slow_simulation_is_clamped_and_the_hud_shows_the_slowdown(player, monkeypatch):
+    import time
+
+    from systems.hud import hud_lines
+
+    scene = player.scene
+    real_step = scene.step
+
+    def slow_step(n=1):  # every step takes at least 30 ms of wall time; dt is 10 ms
+        time.sleep(0.03 * n)
+        real_step(n)
+
+    monkeypatch.setattr(scene, "step", slow_step)
+    scene.clock.start()
+    wall0, sim0 = scene.clock.wall_time, scene.clock.sim_time
+    for _ in range(6):
+        time.sleep(0.012)  # a display's frame interval passes
+        player.frame()  # real time, as in the window
+        player.window.flip()
+    assert scene.clock.max_steps == 1  # at most one 30 ms step fits the 40 ms budget of a frame
+    slowdown = (scene.clock.sim_time - sim0) / (scene.clock.wall_time - wall0)
+    assert slowdown < 0.5  # 10 ms of simulation per >= 30 ms of wall time
+    assert any("slowdown x" in line for line in hud_lines(scene, player.rc))
+    scene.clock.max_steps = 5
+
+
+def test_sleeping_particles_are_tinted_blue(player):
+    scene = player.scene
+    block = scene.blocks()[0]
+    c, r = pixel_of(player, block.position[0])
+    window = (slice(r - 4, r + 5), slice(c - 4, c + 5))
+    awake = frame(player)[window].reshape(-1, 3).mean(axis=0)
+    block.asleep[0] = True
+    scene.schedule.set_enabled("debug_sleep", True)
+    try:
+        img = frame(player)
+        assert scene.schedule.by_name["debug_sleep"].ran_last
+    finally:
+        scene.schedule.set_enabled("debug_sleep", False)
+        block.asleep[0] = False
+    tinted = img[window].reshape(-1, 3).mean(axis=0)
+    # Blue gains on red: (b - r) grows by a clear margin where the sleeping flake is drawn.
+    assert (tinted[2] - tinted[0]) > (awake[2] - awake[0]) + 25
+
+
+def test_a_flake_under_another_along_the_sun_is_shadowed(player):
+    scene, rc = player.scene, player.rc
+    block = scene.blocks()[0]
+    saved = block.position[:2].copy(), block.prev_position[:2].copy()
+    l = rc.light.direction
+    # Flake 1 (r = 0.6) 2.4 m straight down-sun of flake 0 (r = 1): flake 0 stands between it and the sun.
+    block.position[1] = block.prev_position[1] = block.position[0] - 2.4 * l
+    pole = block.position[1] + 0.6 * l  # flake 1's sun-facing point
+    player.dispatch(_key("SPACE"))
+    try:
+        shadowed = patch(frame(player, 2), pixel_of(player, pole), 1).mean()
+        scene.schedule.toggle("shadow")
+        lit = patch(frame(player), pixel_of(player, pole), 1).mean()
+        scene.schedule.toggle("shadow")
+    finally:
+        player.dispatch(_key("SPACE"))
+        block.position[:2], block.prev_position[:2] = saved
+    assert shadowed < lit - 15
