@@ -118,6 +118,21 @@ def _dist_kind(what: str, upper: float = math.inf) -> Custom:
     return Custom(func=convert, expects=f"a number or a distribution ({what})")
 
 
+def _coefficient_kind(what: str, upper: float = math.inf) -> Custom:
+    """A coefficient >= 0 (restitution, friction): a number in [0, upper], or a distribution as above."""
+    positive = _dist_kind(what, upper)
+
+    def convert(value: Any, ctx: Context, key: str) -> Any:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not (math.isfinite(value) and 0 <= value <= upper):
+                bound = f" and <= {upper:g}" if math.isfinite(upper) else ""
+                return ctx.expected(key, f"a number >= 0{bound} ({what})", value)
+            return ("const", float(value), 0.0)
+        return positive.func(value, ctx, key)
+
+    return Custom(func=convert, expects=f"a number or a distribution ({what})")
+
+
 def dist_max(dist: tuple[str, float, float]) -> float:
     """Largest value a (clipped) distribution can produce."""
     name, a, b = dist
@@ -170,8 +185,10 @@ SCHEMA = {
     "mass": Field(_dist_kind("mass, kg"), default=None, doc="mass, instead of density", unit="kg"),
     "velocity": Field(Vec(3), default=None, doc="initial velocity", unit="m/s"),
     "velocity_jitter": Field(Float(ge=0.0), default=0.0, doc="uniform noise per velocity component", unit="m/s"),
-    "restitution": Field(Float(ge=0.0, le=1.0), default=0.5, doc="coefficient of restitution"),
-    "friction": Field(Float(ge=0.0), default=0.3, doc="Coulomb friction coefficient"),
+    "restitution": Field(_coefficient_kind("restitution", upper=1.0), default=("const", 0.5, 0.0),
+                         doc="coefficient of restitution in [0, 1], or a distribution"),
+    "friction": Field(_coefficient_kind("friction"), default=("const", 0.3, 0.0),
+                      doc="Coulomb friction coefficient >= 0, or a distribution"),
     "collide": Field(Bool(), default=True, doc="give the block a Collider"),
     "followers": Field(Int(ge=0, le=64), default=0, doc="render-only flakes per particle"),
     "follower_jitter": Field(Float(ge=0.0), default=None, doc="follower scatter (default 3 mean radii)", unit="m"),
@@ -326,8 +343,9 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         velocity=vel,
         radius=radius,
         mass=mass,
-        restitution=np.full(count, values["restitution"]),
-        friction=np.full(count, values["friction"]),
+        # drawn last, so adding a distribution here leaves every other draw of the scene unchanged
+        restitution=sample(values["restitution"], count, rng),
+        friction=sample(values["friction"], count, rng),
         rate=values["rate"],
         layout=values["layout"],
         followers=values["followers"],

@@ -154,6 +154,20 @@ def test_mass_distribution_and_velocity(make_scene):
     np.testing.assert_allclose(v.mean(axis=0), [1, 2, 3], atol=0.05)
 
 
+def test_friction_and_restitution_distributions(make_scene):
+    n = 20000
+    s = _emitter_scene(make_scene, f"count = {n}, {BOX}, friction = {{ uniform = [0.3, 0.6] }}, "
+                                   "restitution = { normal = [0.5, 0.05] }, radius = 0.01")
+    b = s.component("e", ParticleBlock)
+    mu, e = b.friction[:n], b.restitution[:n]
+    assert mu.min() >= 0.3 and mu.max() <= 0.6
+    assert mu.mean() == pytest.approx(0.45, abs=4 * 0.3 / math.sqrt(12 * n))  # uniform: sd = (b - a)/sqrt(12)
+    assert e.std() == pytest.approx(0.05, rel=0.05) and e.min() >= 0.3 and e.max() <= 0.7
+    # a zero coefficient is a valid number (frictionless, perfectly inelastic)
+    z = _emitter_scene(make_scene, f"count = 3, {BOX}, friction = 0.0, restitution = 0.0", seed=2)
+    assert (z.component("e", ParticleBlock).friction[:3] == 0).all()
+
+
 def test_same_seed_same_particles(make_scene):
     table = "count = 50, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }, radius = { normal = [0.1, 0.01] }"
     a = _emitter_scene(make_scene, table, seed=5).component("e", ParticleBlock)
@@ -207,6 +221,8 @@ def test_followers_are_stored(make_scene):
         ("count = 5, polygon = [[0.0, 0.0], [1.0, 1.0]]", r"emitter\.polygon: a polygon needs at least 3 corners"),
         ("count = 5, restitution = 2.0, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
          r"emitter\.restitution: expected a number >= 0 and <= 1"),
+        (f"count = 5, restitution = {{ uniform = [0.5, 1.2] }}, {BOX}", r"emitter\.restitution: values reach 1\.2"),
+        (f"count = 5, friction = -0.1, {BOX}", r"emitter\.friction: expected a number >= 0"),
     ],
 )
 def test_bad_emitter_tables(make_scene, table, message):
