@@ -21,7 +21,7 @@ import math
 import esper
 import numpy as np
 
-from benchmarks.reference_python import _HALF_STENCIL, Heightmap, RefScene
+from benchmarks.reference_python import Heightmap, RefScene, collide_voxels
 
 __all__ = ["Body", "EsperReference", "Position", "Velocity"]
 
@@ -92,20 +92,7 @@ class Collisions(esper.Processor):
             key = (math.floor(pos.x * inv_cell), math.floor(pos.y * inv_cell),
                    math.floor(pos.z * inv_cell))
             voxels.setdefault(key, []).append((pos, vel, body))
-        contacts = 0
-        e = self.e
-        for (cx, cy, cz), members in voxels.items():
-            for ia, a in enumerate(members):
-                for b in members[ia + 1:]:
-                    contacts += _collide(a, b, e)
-            for ox, oy, oz in _HALF_STENCIL:
-                other = voxels.get((cx + ox, cy + oy, cz + oz))
-                if other is None:
-                    continue
-                for a in members:
-                    for b in other:
-                        contacts += _collide(a, b, e)
-        self.contacts = contacts
+        self.contacts = collide_voxels(voxels, _collide, self.e)
 
 
 class Ground(esper.Processor):

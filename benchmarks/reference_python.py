@@ -206,24 +206,11 @@ class PythonReference:
             key = (math.floor(p.x * inv_cell), math.floor(p.y * inv_cell), math.floor(p.z * inv_cell))
             voxels.setdefault(key, []).append(p)
         # 3. sphere collisions: each pair once (same cell: i < j; neighbour cells: half of the 26)
-        contacts = 0
-        e = s.restitution
-        for (cx, cy, cz), members in voxels.items():
-            for ia, a in enumerate(members):
-                for b in members[ia + 1:]:
-                    contacts += collide_pair(a, b, e)
-            for ox, oy, oz in _HALF_STENCIL:
-                other = voxels.get((cx + ox, cy + oy, cz + oz))
-                if other is None:
-                    continue
-                for a in members:
-                    for b in other:
-                        contacts += collide_pair(a, b, e)
-        self.contacts = contacts
+        self.contacts = collide_voxels(voxels, collide_pair, s.restitution)
         # 4. heightmap reflection
         if s.heightmap is not None:
             for p in self.particles:
-                ground_contact(p, s.heightmap, e, s.friction)
+                ground_contact(p, s.heightmap, s.restitution, s.friction)
 
     def run(self, steps: int) -> None:
         for _ in range(steps):
@@ -238,6 +225,23 @@ class PythonReference:
 
 #: The 13 neighbour offsets with (x, y, z) lexicographically > (0, 0, 0): each neighbouring
 #: cell pair is visited once.
+def collide_voxels(voxels: dict, collide, e: float) -> int:
+    """Collide each pair of the voxel dict once (same voxel: i < j; neighbours: half of the 26); count contacts."""
+    contacts = 0
+    for (cx, cy, cz), members in voxels.items():
+        for ia, a in enumerate(members):
+            for b in members[ia + 1:]:
+                contacts += collide(a, b, e)
+        for ox, oy, oz in _HALF_STENCIL:
+            other = voxels.get((cx + ox, cy + oy, cz + oz))
+            if other is None:
+                continue
+            for a in members:
+                for b in other:
+                    contacts += collide(a, b, e)
+    return contacts
+
+
 _HALF_STENCIL: tuple[tuple[int, int, int], ...] = tuple(
     (ox, oy, oz)
     for ox in (-1, 0, 1)
