@@ -61,9 +61,10 @@ Output, in ``scene.resources``:
     space in parallel (in the hashed grid the halves are scattered, so most
     contacts straddle them and run serially: correct, just not faster).
 
-Cost, measured here (2 cores shared with other jobs, so +-50 %): about 14 ms
-per substep at 100k particles on the dense slope (3.4 ms of it the counting
-sort), 10k particles about 1.5 ms.
+Cost, measured here (2 cores, noisy machine, +-30 %): about 12.5 ms per substep
+at 100k particles on the dense slope with one thread (2 ms of it the counting
+sort, 9.3 ms the pair loop: ~21 distance tests per particle after skipping
+out-of-reach neighbour cells, ~1.7 pairs found), 7.6 ms with two threads.
 """
 
 from __future__ import annotations
@@ -86,6 +87,8 @@ AXIS_CELLS = (1 << AXIS_BITS) - 1
 CELL_GUARD = 1e-6
 #: Chunks of the pair loop (fixed, so the output does not depend on the thread count).
 CHUNKS = 32
+#: Relative guard (of the coordinates' size) added to the reach when skipping out-of-reach cells.
+PRUNE_GUARD = 1e-9
 
 
 def _half_stencil() -> np.ndarray:
@@ -277,19 +280,27 @@ def _near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover
 
 
 @njit
-def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
-                cell, bidx, start, cursor, awake_upto, order, skey, xr, ss):  # pragma: no cover - compiled
+def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets, track_awake,
+                cell, bidx, start, rank, awake_upto, order, skey, xr, ss):  # pragma: no cover - compiled
     """Counting sort of the particles by bucket.
 
     Afterwards, in sorted order k: ``order[k]`` is the particle index, ``skey[k]`` its packed cell,
     ``xr[k] = (x, y, z, r)``, ``ss[k]`` its sleep flag. Bucket b holds the sorted rows
-    ``start[b] .. start[b+1]-1`` and ``awake_upto[b]`` counts the awake particles in buckets < b.
+    ``start[b] .. start[b+1]-1`` and, with ``track_awake``, ``awake_upto[b]`` counts the awake
+    particles in buckets < b (without it, when nobody sleeps, ``awake_upto`` is left untouched: the
+    pair loops read it only for sleepers).
+
+    One histogram pass also records each particle's ``rank`` among the earlier particles of its
+    bucket, so the scatter needs no cursor array: particle i goes to ``start[b] + rank[i]`` (stable:
+    inside a bucket particles keep their index order) and is copied into sorted order right there.
     """
     n = x.shape[0]
     nx, ny, nz = dims[0], dims[1], dims[2]
     for b in range(nbuckets + 1):
         start[b] = 0
-        awake_upto[b] = 0
+    if track_awake:
+        for b in range(nbuckets + 1):
+            awake_upto[b] = 0
     for i in range(n):
         # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
         cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
@@ -298,21 +309,18 @@ def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
         b = _bucket_of(cx, cy, cz, nx, ny, dense, mask)
         cell[i] = cx | (cy << 21) | (cz << 42)
         bidx[i] = b
+        rank[i] = start[b + 1]
         start[b + 1] += 1
-        if not asleep[i]:
+        if track_awake and not asleep[i]:
             awake_upto[b + 1] += 1
     for b in range(nbuckets):  # exclusive prefix sums
         start[b + 1] += start[b]
-        awake_upto[b + 1] += awake_upto[b]
-    for b in range(nbuckets):
-        cursor[b] = start[b]
-    for i in range(n):  # stable: inside a bucket particles keep their index order
-        b = bidx[i]
-        k = cursor[b]
-        cursor[b] = k + 1
+    if track_awake:
+        for b in range(nbuckets):
+            awake_upto[b + 1] += awake_upto[b]
+    for i in range(n):
+        k = start[bidx[i]] + rank[i]
         order[k] = i
-    for k in range(n):
-        i = order[k]
         xr[k, 0] = x[i, 0]
         xr[k, 1] = x[i, 1]
         xr[k, 2] = x[i, 2]
@@ -321,15 +329,71 @@ def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
         skey[k] = cell[i]
 
 
+@njit(parallel=True)
+def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
+                         cell, bidx, start, start1, rank, order, skey, xr, ss):  # pragma: no cover - compiled
+    """:func:`_build_grid` in two halves of the particle indices at once, when nobody sleeps.
+
+    Each half counts its particles per bucket (half 0 into ``start``, half 1 into ``start1``) and
+    ranks them inside it; one serial prefix pass then gives bucket b's rows to half 0 first and
+    half 1 after (``start1[b] = start[b] + count0[b]``), so both halves scatter at the same time
+    and every particle lands exactly where the serial stable sort puts it.
+    """
+    n = x.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for part in prange(2):
+        counts = start if part == 0 else start1
+        for b in range(nbuckets + 1):
+            counts[b] = 0
+    for part in prange(2):
+        counts = start if part == 0 else start1
+        for i in range(part * n // 2, (part + 1) * n // 2):
+            # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
+            cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
+            cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
+            cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+            b = _bucket_of(cx, cy, cz, nx, ny, dense, mask)
+            cell[i] = cx | (cy << 21) | (cz << 42)
+            bidx[i] = b
+            rank[i] = counts[b]
+            counts[b] += 1
+    run = 0
+    for b in range(nbuckets):  # exclusive prefix sums: half 0's rows of a bucket, then half 1's
+        c0 = start[b]
+        c1 = start1[b]
+        start[b] = run
+        start1[b] = run + c0
+        run += c0 + c1
+    start[nbuckets] = run
+    for part in prange(2):
+        offsets = start if part == 0 else start1
+        for i in range(part * n // 2, (part + 1) * n // 2):
+            k = offsets[bidx[i]] + rank[i]
+            order[k] = i
+            xr[k, 0] = x[i, 0]
+            xr[k, 1] = x[i, 1]
+            xr[k, 2] = x[i, 2]
+            xr[k, 3] = r[i]
+            ss[k] = asleep[i]
+            skey[k] = cell[i]
+
+
 @njit
 def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
-                 margin, wake, pi, pj):  # pragma: no cover - compiled
+                 margin, wake, lo, inv_h, far, pi, pj):  # pragma: no cover - compiled
     """Dense grid: pairs found from sorted particles k0..k1-1, written to pi/pj[out0 : out0 + cap].
 
     Returns how many pairs there are (even past ``cap``, so the caller can grow and redo).
     Cells along x are consecutive buckets, so the half stencil is five runs of buckets:
     own cell (partners later in sorted order) + the cell at dx = +1; then the 3-cell rows
     (dy = +1, dz = 0) and (dy = -1, 0, +1; dz = +1), each for dx = -1..+1.
+
+    Neighbour cells out of reach are skipped: no partner can be closer than
+    ``reach = r_k + far`` (``far = margin + wake + r_max`` plus a rounding guard, m), so a particle
+    whose distance to a face of its own cell, ``f h`` with ``f`` its offset in the cell (in cells,
+    computed exactly as the grid computed its cell), is at least ``reach`` has no partner across
+    that face: the dx = -1 / +1 cells leave the runs, and the dy = -1 / +1 and dz = +1 rows are
+    not visited. About a fifth fewer distance tests on the dense slope, same pairs in the same order.
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
     lowbits = (1 << 21) - 1
@@ -344,8 +408,16 @@ def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
         xk2 = xr[k, 2]
         rk = xr[k, 3] + margin
         sk = ss[k]
-        xa = max(cx - 1, 0)
-        xb = min(cx + 1, nx - 1)
+        # reach in cells, and the offsets in the cell (a non-finite centre pairs with nothing anyway)
+        lim = (xr[k, 3] + far) * inv_h
+        fx = (xk0 - lo[0]) * inv_h - cx
+        fy = (xk1 - lo[1]) * inv_h - cy
+        fz = (xk2 - lo[2]) * inv_h - cz
+        xa = cx if fx >= lim else max(cx - 1, 0)
+        xb = cx if 1.0 - fx >= lim else min(cx + 1, nx - 1)
+        up_y = 1.0 - fy < lim  # row dy = +1 within reach
+        down_y = fy < lim  # row dy = -1 within reach
+        up_z = 1.0 - fz < lim  # rows dz = +1 within reach
         for run in range(5):
             if run == 0:
                 row = nx * (cy + ny * cz)
@@ -361,6 +433,8 @@ def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
                     az = cz + 1
                 if ay < 0 or ay >= ny or az >= nz:
                     continue
+                if (ay > cy and not up_y) or (ay < cy and not down_y) or (az > cz and not up_z):
+                    continue
                 row = nx * (ay + ny * az)
                 b0 = row + xa
                 b1 = row + xb + 1
@@ -368,6 +442,27 @@ def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
             if sk and awake_upto[b1] - awake_upto[b0] == 0:
                 continue  # a sleeper needs no partner from buckets where everything sleeps
             m1 = start[b1]
+            if wake == 0.0 and not sk:
+                # the common case (an awake particle, no wake margin), as a tight loop: unsigned
+                # indices (no negative-index fix-up) and the same test as below
+                for mm in range(m1 - m0):
+                    m = np.uint64(m0 + mm)
+                    d0 = xr[m, 0] - xk0
+                    d1 = xr[m, 1] - xk1
+                    d2 = xr[m, 2] - xk2
+                    cut = rk + xr[m, 3]
+                    if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                        if found < cap:
+                            a = order[k]
+                            c = order[m]
+                            if a < c:
+                                pi[out0 + found] = a
+                                pj[out0 + found] = c
+                            else:
+                                pi[out0 + found] = c
+                                pj[out0 + found] = a
+                        found += 1
+                continue
             for m in range(m0, m1):
                 d0 = xr[m, 0] - xk0
                 d1 = xr[m, 1] - xk1
@@ -450,28 +545,28 @@ def _hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dim
 
 @njit
 def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-           margin, wake, stencil, pi, pj):  # pragma: no cover - compiled
+           margin, wake, stencil, lo, inv_h, far, pi, pj):  # pragma: no cover - compiled
     if dense:
         return _dense_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
-                            awake_upto, dims, margin, wake, pi, pj)
+                            awake_upto, dims, margin, wake, lo, inv_h, far, pi, pj)
     return _hashed_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
                          awake_upto, dims, mask, margin, wake, stencil, pi, pj)
 
 
 @njit
 def _pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                  margin, wake, stencil, pi, pj, counts):  # pragma: no cover - compiled
+                  margin, wake, stencil, lo, inv_h, far, pi, pj, counts):  # pragma: no cover - compiled
     for c in range(bounds.shape[0] - 1):
         counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                           margin, wake, stencil, pi, pj)
+                           margin, wake, stencil, lo, inv_h, far, pi, pj)
 
 
 @njit(parallel=True)
 def _pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                    margin, wake, stencil, pi, pj, counts):  # pragma: no cover - compiled
+                    margin, wake, stencil, lo, inv_h, far, pi, pj, counts):  # pragma: no cover - compiled
     for c in prange(bounds.shape[0] - 1):
         counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                           margin, wake, stencil, pi, pj)
+                           margin, wake, stencil, lo, inv_h, far, pi, pj)
 
 
 @njit
@@ -552,17 +647,26 @@ class Grid:
             return self._find_near_awake(x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake)
 
         cell = self._scratch("cell", (n,), np.int64)
-        bidx = self._scratch("bidx", (n,), np.int64)
-        start = self._scratch("start", (nbuckets + 1,), np.int64)
-        cursor = self._scratch("cursor", (nbuckets,), np.int64)
-        awake_upto = self._scratch("awake_upto", (nbuckets + 1,), np.int64)
+        bidx = self._scratch("bidx", (n,), np.int32)
+        start = self._scratch("start", (nbuckets + 1,), np.int32)
+        rank = self._scratch("rank", (n,), np.int32)
+        track_awake = awake < n  # someone sleeps: the pair loops need awake counts per bucket
+        awake_upto = self._scratch("awake_upto", (nbuckets + 1 if track_awake else 1,), np.int64)
         order = self._scratch("order", (n,), np.int64)
         skey = self._scratch("skey", (n,), np.int64)
         xr = self._scratch("xr", (n, 4), np.float64)
         ss = self._scratch("ss", (n,), np.bool_)
-        _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
-                    cell, bidx, start, cursor, awake_upto, order, skey, xr, ss)
+        if parallel and not track_awake:
+            start1 = self._scratch("start1", (nbuckets + 1,), np.int32)
+            _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
+                                 cell, bidx, start, start1, rank, order, skey, xr, ss)
+        else:
+            _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets, track_awake,
+                        cell, bidx, start, rank, awake_upto, order, skey, xr, ss)
 
+        # what a partner's reach adds to r_k (m), plus a guard far above the rounding of the cell
+        # offsets (~1e-16 of the coordinates), so a skipped cell surely holds no partner
+        far = float(margin) + wake + float(rmax) + PRUNE_GUARD * (1.0 + widest + float(np.abs(lo).max()))
         chunks = min(CHUNKS, n)
         bounds = np.linspace(0, n, chunks + 1).astype(np.int64)
         counts = self._scratch("counts", (chunks,), np.int64)
@@ -573,7 +677,7 @@ class Grid:
             pi = self._scratch("pi", (chunks * cap,), np.int32)
             pj = self._scratch("pj", (chunks * cap,), np.int32)
             kernel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                   float(margin), wake, HALF_STENCIL, pi, pj, counts)
+                   float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts)
             worst = int(counts.max())
             if worst <= cap:
                 break

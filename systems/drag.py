@@ -40,7 +40,7 @@ import math
 import numpy as np
 
 from components.particles import Mass, Velocity
-from engine.jit import njit
+from engine.jit import njit, prange
 from engine.schema import Field, Float, Vec
 from engine.system import System
 
@@ -78,6 +78,23 @@ def apply_drag(v, a, k, mass, radius, asleep, c1, visc, c2, cd_half_rho_pi, wx, 
             a[i, 2] += lin * wz
 
 
+#: Fewest particles for which the parallel kernel pays for starting the threads (measured here).
+PARALLEL_MIN = 50_000
+#: Fixed chunks of the parallel driver (each chunk runs the serial kernel on its rows).
+CHUNKS = 16
+
+
+@njit(parallel=True)
+def apply_drag_parallel(v, a, k, mass, radius, asleep, c1, visc, c2, cd_half_rho_pi, wx, wy, wz, h):  # pragma: no cover
+    """:func:`apply_drag` over threads: rows are independent, so the result is bit-identical."""
+    n = v.shape[0]
+    for c in prange(CHUNKS):
+        lo = c * n // CHUNKS
+        hi = (c + 1) * n // CHUNKS
+        apply_drag(v[lo:hi], a[lo:hi], k[lo:hi], mass[lo:hi], radius[lo:hi], asleep[lo:hi],
+                   c1, visc, c2, cd_half_rho_pi, wx, wy, wz, h)
+
+
 class Drag(System):
     """Linear and quadratic air drag forces (per particle from radius, or fixed coefficients), stable at any dt."""
 
@@ -110,10 +127,12 @@ class Drag(System):
 
     def process(self, dt: float) -> None:
         w = self._wind
+        threads = self.scene.threads
         for _, (vel, _) in self.matches():
             b = vel.block
             n = b.count
-            apply_drag(
+            kernel = apply_drag_parallel if threads > 1 and n >= PARALLEL_MIN else apply_drag
+            kernel(
                 b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.mass[:n], b.radius[:n], b.asleep[:n],
                 self.linear, self.viscosity, self.quadratic, self._cd_term, w[0], w[1], w[2], dt,
             )

@@ -9,8 +9,32 @@ block's ``acceleration`` column; :mod:`systems.integrate` turns it into motion.
 from __future__ import annotations
 
 from components.particles import Transform, Velocity
+from engine.jit import njit, prange
 from engine.schema import Field, Vec
 from engine.system import System
+
+#: Fewest particles for which the parallel kernel pays for starting the threads (measured here).
+PARALLEL_MIN = 500_000
+#: Fixed chunks of the parallel kernel.
+CHUNKS = 16
+
+
+@njit
+def add_acceleration(a, gx, gy, gz):  # pragma: no cover - compiled
+    """a += g for every row, in place (m/s^2): one pass, no temporary (numpy's ``a += g`` allocates none
+    either, but pays its broadcasting machinery; this is the same IEEE sum per element)."""
+    for i in range(a.shape[0]):
+        a[i, 0] += gx
+        a[i, 1] += gy
+        a[i, 2] += gz
+
+
+@njit(parallel=True)
+def add_acceleration_parallel(a, gx, gy, gz):  # pragma: no cover - compiled
+    """:func:`add_acceleration` over threads (rows are independent: bit-identical)."""
+    n = a.shape[0]
+    for c in prange(CHUNKS):
+        add_acceleration(a[c * n // CHUNKS : (c + 1) * n // CHUNKS], gx, gy, gz)
 
 
 class Gravity(System):
@@ -29,7 +53,10 @@ class Gravity(System):
         self.g = self.scene.gravity if self.acceleration is None else self.acceleration
 
     def process(self, dt: float) -> None:
-        g = self.g
+        gx, gy, gz = (float(c) for c in self.g)
+        threads = self.scene.threads
         for _, (_, vel) in self.matches():
             # a += g  (m/s^2) for every live particle; sleeping ones ignore it in integrate.
-            vel.acceleration[:] += g
+            a = vel.acceleration
+            kernel = add_acceleration_parallel if threads > 1 and a.shape[0] >= PARALLEL_MIN else add_acceleration
+            kernel(a, gx, gy, gz)

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 
 from components.particles import Transform, Velocity
-from engine.jit import njit
+from engine.jit import njit, prange
 from engine.schema import Choice, Field
 from engine.system import System
 
@@ -79,6 +79,32 @@ def integrate_euler(x, v, a, k, asleep, inv_mass, h, symplectic):  # pragma: no 
         k[i] = 0.0
 
 
+#: Fewest particles for which the parallel kernel pays for starting the threads (measured here).
+PARALLEL_MIN = 200_000
+#: Fixed chunks of the parallel drivers (each chunk runs the serial kernel on its rows).
+CHUNKS = 16
+
+
+@njit(parallel=True)
+def integrate_exact_parallel(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - compiled
+    """:func:`integrate_exact` over threads: rows are independent, so the result is bit-identical."""
+    n = x.shape[0]
+    for c in prange(CHUNKS):
+        lo = c * n // CHUNKS
+        hi = (c + 1) * n // CHUNKS
+        integrate_exact(x[lo:hi], v[lo:hi], a[lo:hi], k[lo:hi], asleep[lo:hi], inv_mass[lo:hi], h)
+
+
+@njit(parallel=True)
+def integrate_euler_parallel(x, v, a, k, asleep, inv_mass, h, symplectic):  # pragma: no cover - compiled
+    """:func:`integrate_euler` over threads (bit-identical, as above)."""
+    n = x.shape[0]
+    for c in prange(CHUNKS):
+        lo = c * n // CHUNKS
+        hi = (c + 1) * n // CHUNKS
+        integrate_euler(x[lo:hi], v[lo:hi], a[lo:hi], k[lo:hi], asleep[lo:hi], inv_mass[lo:hi], h, symplectic)
+
+
 class Integrate(System):
     """Advance velocities and positions; free flight (gravity, linear drag) exactly."""
 
@@ -97,8 +123,9 @@ class Integrate(System):
             n = b.count
             args = (b.position[:n], b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.asleep[:n],
                     b.inv_mass[:n], dt)
+            parallel = self.scene.threads > 1 and n >= PARALLEL_MIN
             if self.scheme == "exact":
-                integrate_exact(*args)
+                (integrate_exact_parallel if parallel else integrate_exact)(*args)
             else:
-                integrate_euler(*args, self.scheme == "symplectic-euler")
+                (integrate_euler_parallel if parallel else integrate_euler)(*args, self.scheme == "symplectic-euler")
 

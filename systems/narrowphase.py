@@ -74,9 +74,15 @@ scenery and never wakes. Pairs of two sleepers never reach the narrowphase.
 halves of its sorted (z-major) order, two slabs of space. Contacts inside half 0
 and inside half 1 share no particle, so each sweep runs them side by side, then
 the few straddling contacts (each group ordered by its first particle's index, so
-the sweeps walk the particle arrays forwards); with one thread the same order is run serially, so
-the result is bit-identical for any thread count. Contact preparation is parallel
-per contact (each writes only its own row).
+the sweeps walk the particle arrays forwards); with one thread the two halves are swept
+interleaved (a contact of half 0, one of half 1, ...: they commute exactly, and the processor
+overlaps the two independent chains of dependent updates), so the result is bit-identical for any
+thread count. Contact preparation and the ground rows are parallel per chunk (each writes only its
+own rows).
+
+**Cost** (this 2-core machine, dense slope, 100k particles, ~170k contacts): a velocity sweep
+takes ~16 ns per contact serially (~110 instructions, with the update chain through shared
+particles), so the 6 + 2 sweeps are ~20 ms of the ~29 ms of a serial step of this system.
 """
 
 from __future__ import annotations
@@ -224,17 +230,40 @@ def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, i
 
 
 @njit
-def _solve_velocities(pi, pj, v, C, c0, c1):  # pragma: no cover - compiled
-    """One Gauss-Seidel sweep of normal + friction impulses over contacts c0..c1-1 (module docstring).
+def _nth(t, a0, na, b0, nb):  # pragma: no cover - compiled
+    """The t-th contact of two ranges a0..a0+na-1 and b0..b0+nb-1 taken alternately (a, b, a, b,
+    ...) while both last, then the rest of the longer one.
+
+    Two ranges that share no particle (the two halves) commute exactly, so sweeping them
+    interleaved gives the same bits as sweeping one after the other; but the processor then has two
+    independent chains of dependent contacts to overlap, instead of one (about 20 % faster here).
+    """
+    both = min(na, nb)
+    if t < 2 * both:
+        return (a0 if (t & 1) == 0 else b0) + (t >> 1)
+    t -= both
+    return a0 + t if t < na else b0 + (t - na + both)
+
+
+@njit(error_model="numpy")
+def _solve_velocities(pi, pj, v, C, p0, p1, q0, q1):  # pragma: no cover - compiled
+    """One Gauss-Seidel sweep of normal + friction impulses over contacts p0..p1-1 and q0..q1-1
+    (module docstring); the two ranges must share no particle (see :func:`_nth`).
 
     Each contact's row and both particles' velocities are read into locals once and written once.
+    Indices are unsigned (no negative-index wraparound code per access) and the only division,
+    by sqrt(|T|^2) > limit >= 0, cannot be by zero, so numpy's error model (no zero check) gives
+    the same numbers with fewer instructions.
     """
-    for c in range(c0, c1):
+    na = p1 - p0
+    nb = q1 - q0
+    for t in range(na + nb):
+        c = np.uint64(_nth(t, p0, na, q0, nb))
         me = C[c, ME]
         if me == 0.0:
             continue
-        i = pi[c]
-        j = pj[c]
+        i = np.uint64(pi[c])
+        j = np.uint64(pj[c])
         wi = C[c, WI]
         wj = C[c, WJ]
         n0 = C[c, N0]
@@ -301,14 +330,19 @@ def _solve_velocities(pi, pj, v, C, c0, c1):  # pragma: no cover - compiled
         v[j, 2] = vj2 + wj * d2
 
 
-@njit
-def _solve_positions(pi, pj, x, C, c0, c1, beta, slop, max_corr):  # pragma: no cover - compiled
-    """One Gauss-Seidel position sweep over contacts c0..c1-1: push overlaps apart, velocities untouched."""
-    for c in range(c0, c1):
+@njit(error_model="numpy")
+def _solve_positions(pi, pj, x, C, p0, p1, q0, q1, beta, slop, max_corr):  # pragma: no cover - compiled
+    """One Gauss-Seidel position sweep over contacts p0..p1-1 and q0..q1-1 (interleaved, see
+    :func:`_nth`): push overlaps apart, velocities untouched. (Unsigned indices and numpy's error
+    model as in :func:`_solve_velocities`: 1/dist has dist > 0 and an active contact w_i + w_j > 0.)"""
+    na = p1 - p0
+    nb = q1 - q0
+    for t in range(na + nb):
+        c = np.uint64(_nth(t, p0, na, q0, nb))
         if C[c, ME] == 0.0:
             continue
-        i = pi[c]
-        j = pj[c]
+        i = np.uint64(pi[c])
+        j = np.uint64(pj[c])
         d0 = x[j, 0] - x[i, 0]
         d1 = x[j, 1] - x[i, 1]
         d2 = x[j, 2] - x[i, 2]
@@ -372,6 +406,37 @@ def _ground_rows(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshol
         gpn[k] = 0.0
         gpt[k, 0] = gpt[k, 1] = gpt[k, 2] = 0.0
         k += 1
+    return k
+
+
+@njit(parallel=True)
+def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshold,
+                          rows, gnormal, gmu, gpn, gpt, found):  # pragma: no cover - compiled
+    """:func:`_ground_rows` over threads, same rows in the same order: chunk c of the particles
+    writes its rows into its own slice of the outputs (a chunk has at most as many rows as
+    particles), then the slices are packed in chunk order. ``found`` is scratch of CHUNKS int64.
+    """
+    n = x.shape[0]
+    for c in prange(CHUNKS):
+        lo = c * n // CHUNKS
+        hi = (c + 1) * n // CHUNKS
+        found[c] = _ground_rows(x[lo:hi], v[lo:hi], r[lo:hi], w[lo:hi], asleep[lo:hi], mu[lo:hi], heights,
+                                x0, z0, cell, mu_fac, threshold, rows[lo:hi], gnormal[lo:hi], gmu[lo:hi],
+                                gpn[lo:hi], gpt[lo:hi])
+    k = 0
+    for c in range(CHUNKS):  # pack (k <= lo always: moving rows down never overwrites unread ones)
+        lo = c * n // CHUNKS
+        for q in range(found[c]):
+            rows[k] = rows[lo + q] + lo  # chunk-local row -> particle index
+            gnormal[k, 0] = gnormal[lo + q, 0]
+            gnormal[k, 1] = gnormal[lo + q, 1]
+            gnormal[k, 2] = gnormal[lo + q, 2]
+            gmu[k] = gmu[lo + q]
+            gpn[k] = gpn[lo + q]
+            gpt[k, 0] = gpt[lo + q, 0]
+            gpt[k, 1] = gpt[lo + q, 1]
+            gpt[k, 2] = gpt[lo + q, 2]
+            k += 1
     return k
 
 
@@ -569,6 +634,55 @@ def _store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
         prev_gpt[i, 2] = gpt[k, 2]
 
 
+@njit(parallel=True)
+def _store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+                             prev_gpn, prev_gpt, split):  # pragma: no cover - compiled
+    """:func:`_store_impulses` with the two halves' contacts counted and scattered at the same time:
+    their first particles are disjoint, so they touch disjoint rows; the straddling contacts follow
+    serially, so every row holds the same entries in the same order as the serial kernel makes."""
+    m = pi.shape[0]
+    for i in prange(n + 1):
+        row_start[i] = 0
+    for part in prange(2):
+        for c in range(split[part], split[part + 1]):
+            row_start[pi[c] + 1] += 1
+    for c in range(split[2], m):
+        row_start[pi[c] + 1] += 1
+    for i in range(n):
+        row_start[i + 1] += row_start[i]
+    for i in prange(n):
+        row_id[i] = ids[i]
+        prev_gpn[i] = 0.0
+    for part in prange(2):
+        for c in range(split[part], split[part + 1]):
+            i = pi[c]
+            e = row_start[i]
+            row_start[i] = e + 1
+            entry_id[e] = ids[pj[c]]
+            entry_imp[e, 0] = C[c, PN]
+            entry_imp[e, 1] = C[c, T0]
+            entry_imp[e, 2] = C[c, T1]
+            entry_imp[e, 3] = C[c, T2]
+    for c in range(split[2], m):
+        i = pi[c]
+        e = row_start[i]
+        row_start[i] = e + 1
+        entry_id[e] = ids[pj[c]]
+        entry_imp[e, 0] = C[c, PN]
+        entry_imp[e, 1] = C[c, T0]
+        entry_imp[e, 2] = C[c, T1]
+        entry_imp[e, 3] = C[c, T2]
+    for i in range(n, 0, -1):
+        row_start[i] = row_start[i - 1]
+    row_start[0] = 0
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        prev_gpn[i] = gpn[k]
+        prev_gpt[i, 0] = gpt[k, 0]
+        prev_gpt[i, 1] = gpt[k, 1]
+        prev_gpt[i, 2] = gpt[k, 2]
+
+
 @njit
 def _partition(pi, pj, part, n, count, oi, oj):  # pragma: no cover - compiled
     """Reorder pairs as: both in half 0, both in half 1, straddling; each group sorted by i
@@ -636,15 +750,13 @@ def _solve_serial(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heigh
     substep's motion, then position sweeps in the same order. Same result as _solve_parallel."""
     m = pi.shape[0]
     for _ in range(iterations):
-        for hf in range(2):
-            _solve_velocities(pi, pj, v, C, split[hf], split[hf + 1])
-        _solve_velocities(pi, pj, v, C, split[2], m)
+        _solve_velocities(pi, pj, v, C, split[0], split[1], split[1], split[2])  # the halves, interleaved
+        _solve_velocities(pi, pj, v, C, split[2], m, m, m)
         _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
     _finish_substep(x, v, v_before, half_h)
     for _ in range(position_iterations):
-        for hf in range(2):
-            _solve_positions(pi, pj, x, C, split[hf], split[hf + 1], beta, slop, max_corr)
-        _solve_positions(pi, pj, x, C, split[2], m, beta, slop, max_corr)
+        _solve_positions(pi, pj, x, C, split[0], split[1], split[1], split[2], beta, slop, max_corr)
+        _solve_positions(pi, pj, x, C, split[2], m, m, m, beta, slop, max_corr)
         _solve_ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)
 
 
@@ -655,14 +767,14 @@ def _solve_parallel(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, hei
     m = pi.shape[0]
     for _ in range(iterations):
         for hf in prange(2):
-            _solve_velocities(pi, pj, v, C, split[hf], split[hf + 1])
-        _solve_velocities(pi, pj, v, C, split[2], m)
+            _solve_velocities(pi, pj, v, C, split[hf], split[hf + 1], m, m)
+        _solve_velocities(pi, pj, v, C, split[2], m, m, m)
         _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
     _finish_substep(x, v, v_before, half_h)
     for _ in range(position_iterations):
         for hf in prange(2):
-            _solve_positions(pi, pj, x, C, split[hf], split[hf + 1], beta, slop, max_corr)
-        _solve_positions(pi, pj, x, C, split[2], m, beta, slop, max_corr)
+            _solve_positions(pi, pj, x, C, split[hf], split[hf + 1], m, m, beta, slop, max_corr)
+        _solve_positions(pi, pj, x, C, split[2], m, m, m, beta, slop, max_corr)
         _solve_ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)
 
 
@@ -711,7 +823,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
         si, sj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
         si[:] = pi
         sj[:] = pj
-        n0, n1 = _partition(si, sj, pairs.part, cs.count, scratch.get("count", (cs.count + 1,), np.int64),
+        n0, n1 = _partition(si, sj, pairs.part, cs.count, scratch.get("count", (cs.count + 1,), np.int32),
                             scratch.get("oi", (m,), np.int32), scratch.get("oj", (m,), np.int32))
         pi, pj = si, sj
         split[1], split[2] = n0, n0 + n1
@@ -730,8 +842,12 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     gmu, gpn = scratch.get("gmu", (n,)), scratch.get("gpn", (n,))
     if terrain is not None:
         heights, x0, z0, cell = terrain.heights, terrain.x0, terrain.z0, terrain.cell
-        k = _ground_rows(x, v, r, w, asleep, cs.friction, heights, x0, z0, cell, terrain.friction,
-                         restitution_threshold, rows, gnormal, gmu, gpn, gpt)
+        ground_args = (x, v, r, w, asleep, cs.friction, heights, x0, z0, cell, terrain.friction,
+                       restitution_threshold, rows, gnormal, gmu, gpn, gpt)
+        if parallel:
+            k = _ground_rows_parallel(*ground_args, scratch.get("ground_found", (CHUNKS,), np.int64))
+        else:
+            k = _ground_rows(*ground_args)
     else:
         heights, x0, z0, cell, k = _NO_HEIGHTS, 0.0, 0.0, 1.0, 0
     rows, gnormal, gmu, gpn, gpt = rows[:k], gnormal[:k], gmu[:k], gpn[:k], gpt[:k]
@@ -739,7 +855,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     ids = cs.id
     prev_n = scratch.prev_n
     rows_n, rows_m = max(n, prev_n), max(m, scratch.prev_m)
-    row_start = scratch.get("row_start", (rows_n + 1,), np.int64)
+    row_start = scratch.get("row_start", (rows_n + 1,), np.int32)
     row_id = scratch.get("row_id", (rows_n,), np.int64)
     entry_id, entry_imp = scratch.get("entry_id", (rows_m,), np.int64), scratch.get("entry_imp", (rows_m, 4))
     prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
@@ -752,8 +868,12 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     solve = _solve_parallel if parallel else _solve_serial
     solve(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
           iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h)
-    _store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
-                    prev_gpn, prev_gpt)
+    if parallel:
+        _store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+                                 prev_gpn, prev_gpt, split)
+    else:
+        _store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+                        prev_gpn, prev_gpt)
     scratch.prev_n, scratch.prev_m = n, m
     return m
 

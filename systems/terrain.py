@@ -101,25 +101,26 @@ MAX_SWEEP_SAMPLES = 256
 
 
 @njit
-def resolve_contact(
-    i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside
+def _resolve(
+    px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
+    kill_outside,
 ):  # pragma: no cover - compiled
-    """Resolve particle i's terrain contact in place; True if it is to be killed for leaving the extent."""
-    if asleep[i]:
-        return False
-    px = x[i, 0]
-    py = x[i, 1]
-    pz = x[i, 2]
+    """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
+
+    Returns ``(kill, write, px, py, pz, vx, vy, vz)``: ``kill`` when it left the extent (and is to
+    be killed), ``write`` when the new position and velocity are to be stored. (Scalars in and out,
+    with the heightfield the only array: a numba call passing several arrays costs far more than
+    a resting contact's arithmetic.)
+    """
     inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
     if not inside:
         # a NaN coordinate is "not inside" too: leave it for the guard to report, do not kill it
-        return kill_outside and math.isfinite(px) and math.isfinite(pz)
-    ri = r[i]
+        return kill_outside and math.isfinite(px) and math.isfinite(pz), False, px, py, pz, vx, vy, vz
     d = (py - s) * ny - ri
     # -- sweep: a fast particle's centre may have entered the solid earlier along its chord ----
-    cx = v[i, 0] * h
-    cy = v[i, 1] * h
-    cz = v[i, 2] * h
+    cx = vx * h
+    cy = vy * h
+    cz = vz * h
     length = math.sqrt(cx * cx + cy * cy + cz * cz)
     if length > 0.5 * cell:
         k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
@@ -135,14 +136,8 @@ def resolve_contact(
                 d = (py - s) * ny - ri
                 break
     if d >= 0.0:
-        x[i, 0] = px
-        x[i, 1] = py
-        x[i, 2] = pz
-        return False
+        return False, True, px, py, pz, vx, vy, vz
     delta = -d
-    vx = v[i, 0]
-    vy = v[i, 1]
-    vz = v[i, 2]
     vn = vx * nx + vy * ny + vz * nz
     pull = -(gx * nx + gy * ny + gz * nz)  # A, m/s^2 into the surface
     if pull < 0.0:
@@ -151,7 +146,7 @@ def resolve_contact(
     jn = 0.0  # normal velocity change (impulse per unit mass), m/s
     resting = True
     if vn < 0.0:
-        e = e_p[i] * e_fac
+        e = e_i * e_fac
         vc2 = vn * vn - 2.0 * pull * delta
         vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0
         out_speed = e * vc
@@ -187,7 +182,7 @@ def resolve_contact(
         ty = vy - wn * ny
         tz = vz - wn * nz
         speed = math.sqrt(tx * tx + ty * ty + tz * tz)
-        bound = mu_p[i] * mu_fac * jn
+        bound = mu_i * mu_fac * jn
         if speed <= bound:
             dvx, dvy, dvz = -tx, -ty, -tz  # stick: friction stops it, exactly
         else:
@@ -217,13 +212,46 @@ def resolve_contact(
             vx -= wn * nx
             vy -= wn * ny
             vz -= wn * nz
-    x[i, 0] = px
-    x[i, 1] = py
-    x[i, 2] = pz
-    v[i, 0] = vx
-    v[i, 1] = vy
-    v[i, 2] = vz
-    return False
+    return False, True, px, py, pz, vx, vy, vz
+
+
+@njit
+def resolve_contact(
+    i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside
+):  # pragma: no cover - compiled
+    """Resolve particle i's terrain contact in place; True if it is to be killed for leaving the extent."""
+    if asleep[i]:
+        return False
+    kill, write, px, py, pz, vx, vy, vz = _resolve(
+        x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
+        e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
+    )
+    if write:
+        x[i, 0] = px
+        x[i, 1] = py
+        x[i, 2] = pz
+        v[i, 0] = vx
+        v[i, 1] = vy
+        v[i, 2] = vz
+    return kill
+
+
+@njit
+def _untouched(y, s, ny, r, vx, vy, vz, h, cell):  # pragma: no cover - compiled
+    """True when :func:`resolve_contact` would leave a particle inside the extent exactly as it is:
+    a chord too short to sweep (``|v| h <= cell / 2``) and a gap ``d = (y - s) n_y - r >= 0``.
+
+    Most particles of a pile do not touch the ground, so the kernels below test this first, in
+    the loop, with the same arithmetic as :func:`resolve_contact`. (Scalars only: a numba call
+    that passes arrays, like the one to :func:`resolve_contact`, costs reference counting per
+    call, more than this whole test.)
+    """
+    cx = vx * h
+    cy = vy * h
+    cz = vz * h
+    if math.sqrt(cx * cx + cy * cy + cz * cz) > 0.5 * cell:
+        return False
+    return (y - s) * ny - r >= 0.0
 
 
 @njit
@@ -236,10 +264,21 @@ def collide_terrain(
     for i in range(n):
         if asleep[i]:
             continue  # (collide engineer) skip sleepers before the call: a settled deposit costs ~0
-        outside[i] = resolve_contact(
-            i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-            kill_outside,
+        inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
+        if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
+            continue
+        kill, write, px, py, pz, vx, vy, vz = _resolve(
+            x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
         )
+        if write:
+            x[i, 0] = px
+            x[i, 1] = py
+            x[i, 2] = pz
+            v[i, 0] = vx
+            v[i, 1] = vy
+            v[i, 2] = vz
+        outside[i] = kill
     return outside
 
 
@@ -253,10 +292,21 @@ def collide_terrain_parallel(
     for i in prange(n):
         if asleep[i]:
             continue
-        outside[i] = resolve_contact(
-            i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-            kill_outside,
+        inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
+        if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
+            continue
+        kill, write, px, py, pz, vx, vy, vz = _resolve(
+            x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
         )
+        if write:
+            x[i, 0] = px
+            x[i, 1] = py
+            x[i, 2] = pz
+            v[i, 0] = vx
+            v[i, 1] = vy
+            v[i, 2] = vz
+        outside[i] = kill
     return outside
 
 
