@@ -29,6 +29,11 @@ With the normal velocity ``vn = v.n``, the normal part of gravity
    normal offset ``e vc tau - A tau^2 / 2`` above the surface, normal velocity
    ``e vc - A tau``. The rebound is therefore exact for a ballistic particle:
    bounce heights follow ``h_n = e^(2n) h_0`` (never higher) at any dt.
+   This reconstruction assumes the exact free flight of the ``exact`` scheme.
+   With the textbook schemes (``symplectic-euler``, ``euler``) the rebound is
+   their own reflection instead: ``vn -> -e vn`` and the particle moved back by
+   ``delta + e (|vn| h - delta)``; for e = 1 that is where it was a substep
+   earlier, which keeps symplectic Euler's shadow energy exactly.
 3. **Resting or sliding contact** (slower approach): the particle is projected
    onto the surface along n and its normal velocity removed, a normal impulse
    per unit mass ``jn = -vn``. For a particle resting on the surface this is
@@ -103,7 +108,7 @@ MAX_SWEEP_SAMPLES = 256
 @njit
 def _resolve(
     px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside,
+    kill_outside, ballistic=True,
 ):  # pragma: no cover - compiled
     """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
 
@@ -145,7 +150,21 @@ def _resolve(
     push = delta  # how far to move along n
     jn = 0.0  # normal velocity change (impulse per unit mass), m/s
     resting = True
-    if vn < 0.0:
+    if vn < 0.0 and not ballistic:
+        # the textbook schemes' reflection: v_n -> -e v_n, and the normal coordinate moved back by
+        # e of the substep's travel, push = delta + e (|v_n| h - delta). For e = 1 this returns the
+        # particle to where it was a substep earlier, which keeps symplectic Euler's shadow energy
+        # 1/2 v^2 + A y - 1/2 h A v_n exactly over the bounce (the ballistic reconstruction below
+        # would lose about 3 % per bounce with that integrator).
+        e = e_i * e_fac
+        if e * -vn > rest_speed + 2.0 * pull * h:
+            resting = False
+            travel = -vn * h
+            push = delta + e * (travel - delta) if travel > delta else delta
+            jn = -(1.0 + e) * vn
+        else:
+            jn = -vn
+    elif vn < 0.0:
         e = e_i * e_fac
         vc2 = vn * vn - 2.0 * pull * delta
         vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0
@@ -217,14 +236,15 @@ def _resolve(
 
 @njit
 def resolve_contact(
-    i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside
+    i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
+    ballistic=True,
 ):  # pragma: no cover - compiled
     """Resolve particle i's terrain contact in place; True if it is to be killed for leaving the extent."""
     if asleep[i]:
         return False
     kill, write, px, py, pz, vx, vy, vz = _resolve(
         x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-        e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
+        e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic,
     )
     if write:
         x[i, 0] = px
@@ -256,7 +276,8 @@ def _untouched(y, s, ny, r, vx, vy, vz, h, cell):  # pragma: no cover - compiled
 
 @njit
 def collide_terrain(
-    x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside
+    x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
+    ballistic=True,
 ):  # pragma: no cover - compiled
     """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill."""
     n = x.shape[0]
@@ -269,7 +290,7 @@ def collide_terrain(
             continue
         kill, write, px, py, pz, vx, vy, vz = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic,
         )
         if write:
             x[i, 0] = px
@@ -284,7 +305,8 @@ def collide_terrain(
 
 @njit(parallel=True)
 def collide_terrain_parallel(
-    x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside
+    x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
+    ballistic=True,
 ):  # pragma: no cover - compiled
     """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
     n = x.shape[0]
@@ -297,7 +319,7 @@ def collide_terrain_parallel(
             continue
         kill, write, px, py, pz, vx, vy, vz = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic,
         )
         if write:
             x[i, 0] = px
@@ -336,6 +358,7 @@ class TerrainCollision(System):
             self.problem("", "the scene has no terrain entity (add an [entities.terrain] table)")
             return
         self.gravity = np.asarray(self._gravity(), dtype=np.float64)
+        self.ballistic = self._integrator_scheme() == "exact"
         smallest = min(t.cell for t in self.terrains)
         largest = self._largest_radius()
         if largest > smallest:
@@ -343,6 +366,15 @@ class TerrainCollision(System):
                 "", f"particle radius {largest:g} m is larger than the terrain cell {smallest:g} m; "
                 "the single-triangle contact needs radius <= cell (use a finer terrain or smaller particles)",
             )
+
+    def _integrator_scheme(self) -> str:
+        """The scene's integration scheme: the time-of-impact rebound assumes exact free flight."""
+        from systems.integrate import Integrate
+
+        for entry in self.scene.schedule.entries:
+            if isinstance(entry.system, Integrate):
+                return entry.system.scheme
+        return "exact"
 
     def _gravity(self) -> np.ndarray:
         from systems.gravity import Gravity
@@ -381,7 +413,7 @@ class TerrainCollision(System):
                 outside = kernel(
                     b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], b.asleep[:n],
                     t.heights, t.x0, t.z0, t.cell, t.restitution, t.friction,
-                    g[0], g[1], g[2], dt, self.rest_speed, kill and len(self.terrains) == 1,
+                    g[0], g[1], g[2], dt, self.rest_speed, kill and len(self.terrains) == 1, self.ballistic,
                 )
                 if kill and len(self.terrains) == 1 and outside.any():
                     b.kill(outside, "left terrain")

@@ -13,25 +13,11 @@ import pytest
 
 from benchmarks import stress as S
 
-KNOWN_FAILURES = {
-    # The terrain's rebound reconstructs the time of impact from the exact ballistic step;
-    # with the symplectic-Euler scheme an elastic ball loses ~3 % of its energy per bounce
-    # (measured: 0.35 J of 10.8 J at dt = 1/120, in K + U and in the shadow energy alike).
-    "bounce-drift-symplectic": "terrain rebound loses energy with scheme = symplectic-euler",
-}
 
-
-@pytest.mark.parametrize("name", [n for n in S.CASES if n not in KNOWN_FAILURES])
+@pytest.mark.parametrize("name", list(S.CASES))
 def test_stress_case_passes_at_small_size(name):
     result = S.run_case(name, quick=True)
     assert result.result == "pass", f"{name}: {result.worst} {result.details}"
-
-
-@pytest.mark.parametrize("name", sorted(KNOWN_FAILURES))
-@pytest.mark.xfail(strict=True, reason="known: see KNOWN_FAILURES (reported to the terrain owner)")
-def test_known_failing_stress_case(name):
-    result = S.run_case(name, quick=True)
-    assert result.result == "pass", f"{name}: {result.worst}"
 
 
 def test_shadow_energy_is_what_symplectic_euler_keeps_in_free_flight():
