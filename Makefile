@@ -32,7 +32,7 @@ play: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m ruff check .
-	$(PY) -m pytest -n 2
+	$(PY) -m pytest
 
 bench: $(STAMP)
 	$(VENV)/bin/lawine bench all
