@@ -38,8 +38,14 @@ def main(args: argparse.Namespace) -> int:
             status = 2
             continue
         with scene:
-            print(
-                f"{path}: ok ({len(scene.schedule.entries)} systems, {len(scene.entities)} entities, "
-                f"{scene.particle_count} particles)"
+            counts = (
+                _plural(len(scene.schedule.entries), "system"),
+                _plural(len(scene.entities), "entity", "entities"),
+                _plural(scene.particle_count, "particle"),
             )
+            print(f"{path}: ok ({', '.join(counts)})")
     return status
+
+
+def _plural(n: int, one: str, many: str | None = None) -> str:
+    return f"{n} {one if n == 1 else (many or one + 's')}"
