@@ -43,6 +43,9 @@ from engine.errors import LawineError
 
 __all__ = ["Dem", "DemError", "fill_nodata", "read_dem", "write_dem"]
 
+#: the most cells a DEM may have (a 10k x 10k grid: 0.8 GB of float64 heights)
+MAX_CELLS = 100_000_000
+
 _HEADER_KEYS = ("ncols", "nrows", "xllcorner", "xllcenter", "yllcorner", "yllcenter", "cellsize", "nodata_value")
 
 
@@ -109,12 +112,17 @@ def read_dem(path: str | Path) -> Dem:
         corner, centre = f"{axis}llcorner", f"{axis}llcenter"
         if (corner in header) == (centre in header):
             raise DemError(f"{path}: header: give exactly one of {corner} and {centre}")
+    for key, value in header.items():
+        if key != "nodata_value" and not np.isfinite(value):
+            raise DemError(f"{path}: header: {key} must be a finite number, found {value:g}")
     ncols, nrows, cell = header["ncols"], header["nrows"], header["cellsize"]
     if ncols != int(ncols) or nrows != int(nrows) or ncols < 2 or nrows < 2:
         raise DemError(f"{path}: header: ncols and nrows must be integers >= 2, found {ncols:g} and {nrows:g}")
     if not (cell > 0 and np.isfinite(cell)):
         raise DemError(f"{path}: header: cellsize must be > 0, found {cell:g}")
     ncols, nrows = int(ncols), int(nrows)
+    if ncols * nrows > MAX_CELLS:
+        raise DemError(f"{path}: header: {ncols} x {nrows} cells is more than {MAX_CELLS:,}; resample the DEM")
 
     heights = _read_values(path, lines, line_no, nrows, ncols)
 

@@ -56,8 +56,9 @@ import numpy as np
 from components.emitter import Emitter
 from components.particles import ParticleBlock
 from engine.entities import EntityBuild, entity_table
-from engine.particles_table import DEFAULT_DENSITY, add_block_components, sphere_mass
+from engine.particles_table import DEFAULT_DENSITY, add_block_components, check_mass, sphere_mass
 from engine.schema import (
+    INVALID,
     Array,
     Bool,
     Choice,
@@ -225,22 +226,36 @@ def _place_random(n, lo, hi, poly, rng):
     return out[:n]
 
 
-def _place_lattice(lo, hi, poly, spacing):
+#: the most lattice sites one layer of an emitter's region may have before it is refused
+MAX_LAYER_SITES = 20_000_000
+
+
+def _place_lattice(lo, hi, poly, spacing, count):
     """Cubic lattice sites with centres in the region: centred in x and z, from the bottom in y.
 
     Ordered bottom layer first (then z, then x), so a partly used lattice fills from the ground up.
+    Only the layers needed for ``count`` particles are made; ``None`` if a single layer would have
+    more than :data:`MAX_LAYER_SITES` sites (spacing far too small for the region).
     """
     axes = []
     for d in range(3):
         span = hi[d] - lo[d]
         k = math.floor(span / spacing + 1e-9) + 1
         start = lo[d] if d == 1 else lo[d] + 0.5 * (span - (k - 1) * spacing)
-        axes.append(start + spacing * np.arange(k))
-    ys, zs, xs = np.meshgrid(axes[1], axes[2], axes[0], indexing="ij")
-    sites = np.stack([xs.ravel(), ys.ravel(), zs.ravel()], axis=1)
+        axes.append((start, k))
+    (x0, kx), (y0, ky), (z0, kz) = axes
+    if kx * kz > MAX_LAYER_SITES:
+        return None
+    zs, xs = np.meshgrid(z0 + spacing * np.arange(kz), x0 + spacing * np.arange(kx), indexing="ij")
+    layer = np.stack([xs.ravel(), zs.ravel()], axis=1)
     if poly is not None:
-        sites = sites[in_polygon(sites[:, 0], sites[:, 2], poly)]
-    return sites
+        layer = layer[in_polygon(layer[:, 0], layer[:, 1], poly)]
+    if layer.shape[0] == 0:
+        return np.zeros((0, 3))
+    layers = min(ky, -(-count // layer.shape[0]))  # ceil(count / sites per layer), at most ky
+    ys = y0 + spacing * np.repeat(np.arange(layers), layer.shape[0])
+    tiled = np.tile(layer, (layers, 1))
+    return np.stack([tiled[:, 0], ys, tiled[:, 1]], axis=1)
 
 
 @entity_table(
@@ -294,7 +309,13 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
                 f"{2 * r_max:g} m: particles would overlap",
             )
             return
-        sites = _place_lattice(lo, hi, poly, spacing)
+        sites = _place_lattice(lo, hi, poly, spacing, count)
+        if sites is None:
+            ctx.problem(
+                f"{key}.spacing", f"lattice spacing {spacing:g} m is far too small for the region: one layer would "
+                f"hold more than {MAX_LAYER_SITES:,} sites",
+            )
+            return
         if sites.shape[0] < count:
             ctx.problem(
                 f"{key}.count", f"the region holds only {sites.shape[0]} lattice sites at spacing {spacing:g} m, "
@@ -321,6 +342,8 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     else:
         density = values["density"] if values["density"] is not None else ("const", DEFAULT_DENSITY, 0.0)
         mass = sphere_mass(sample(density, count, rng), radius)
+        if check_mass(mass, ctx, f"{key}.density") is INVALID:
+            return
     vel = np.zeros((count, 3)) if values["velocity"] is None else np.tile(values["velocity"], (count, 1))
     if values["velocity_jitter"] > 0:
         j = values["velocity_jitter"]

@@ -31,29 +31,61 @@ import numpy as np
 
 from engine.errors import LawineError
 
-__all__ = ["Recorder", "atomic_write", "write_npz"]
+__all__ = ["Recorder", "atomic_write", "check_writable", "check_writable_folder", "write_npz"]
 
 
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
     """Call ``write(file)`` on a temporary file beside ``path``, then rename it to ``path``."""
     path = Path(path)
+    check_writable(path)
     folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise LawineError(f"{path}: cannot write: folder {folder} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as err:
+        raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+    try:
+        # mkstemp makes the file private (0600); give it the mode a plain open() would (umask applied)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(err, OSError):
+            raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
         raise
     return path
+
+
+def check_writable(path: str | Path) -> None:
+    """Refuse, before any work is done, an output path that cannot be written as a file."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise LawineError(f"{path}: cannot write: folder {folder} does not exist")
+    if path.is_dir():
+        raise LawineError(f"{path}: cannot write: is a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise LawineError(f"{path}: cannot write: folder {folder} is not writable")
+
+
+def check_writable_folder(folder: str | Path) -> None:
+    """Refuse an output folder that exists as a file or cannot be created or written."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise LawineError(f"{folder}: cannot write maps: exists and is not a folder")
+    parent = folder
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise LawineError(f"{folder}: cannot write maps: {parent} is not a writable folder")
 
 
 def write_npz(path: str | Path, arrays: dict[str, Any]) -> Path:

@@ -55,7 +55,19 @@ SCHEMA = {
 
 def sphere_mass(density: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """m = rho * 4/3 pi r^3, kg."""
-    return density * (4.0 / 3.0) * math.pi * radius**3
+    with np.errstate(over="ignore", under="ignore"):
+        return density * (4.0 / 3.0) * math.pi * radius**3
+
+
+def check_mass(mass: np.ndarray, ctx: Context, key: str) -> Any:
+    """A mass derived from density and radius must still be a finite number > 0 (no overflow, no underflow)."""
+    bad = ~(np.isfinite(mass) & (mass > 0.0))
+    if bad.any():
+        return ctx.problem(
+            key, f"density and radius give a mass of {float(mass[bad][0]):g} kg for {int(bad.sum())} particle(s); "
+            "expected a finite mass > 0",
+        )
+    return mass
 
 
 def per_particle(value: np.ndarray, n: int, ctx: Context, key: str) -> Any:
@@ -99,7 +111,10 @@ def build_particles(values: dict[str, Any], ctx: Context, key: str, scene: Scene
         density = per_particle(
             values["density"] if values["density"] is not None else DEFAULT_DENSITY, n, ctx, f"{key}.density"
         )
-        mass = INVALID if density is INVALID or radius is INVALID else sphere_mass(density, radius)
+        if density is INVALID or radius is INVALID:
+            mass = INVALID
+        else:
+            mass = check_mass(sphere_mass(density, radius), ctx, f"{key}.density")
     restitution = per_particle(values["restitution"], n, ctx, f"{key}.restitution")
     friction = per_particle(values["friction"], n, ctx, f"{key}.friction")
     columns = dict(position=pos, velocity=vel, radius=radius, mass=mass, restitution=restitution, friction=friction)

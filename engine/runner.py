@@ -67,9 +67,12 @@ def _steps_for(scene, duration: float | None, steps: int | None) -> int:
     d = scene.duration if duration is None else duration
     if not math.isfinite(d) or d < 0:
         raise LawineError(f"--duration: expected a finite number >= 0, found {d}")
-    n = round(d / scene.dt)
-    if n > 100_000_000:
-        raise LawineError(f"--duration: {d} s at dt = {scene.dt} s is {n:,} steps; that is surely a mistake")
+    steps_needed = d / scene.dt
+    if steps_needed > 100_000_000:
+        raise LawineError(
+            f"--duration: {d:g} s at dt = {scene.dt:g} s is {steps_needed:.3g} steps; that is surely a mistake"
+        )
+    n = round(steps_needed)
     return n
 
 
@@ -82,21 +85,47 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
     recorder = Recorder(scene)
     recorder.record()
     bar = Progress(n_steps, scene.name, enabled=None if progress else False)
-    interrupted = False
     t0 = time.perf_counter()
-    try:
-        for i in range(1, n_steps + 1):
-            scene.step(1)
-            if i % every == 0 or i == n_steps:
-                recorder.record()
-                bar.update(i)
-    except KeyboardInterrupt:
-        interrupted = True
-        if not recorder.t or recorder.t[-1] != scene.time:
-            recorder.record()
-    finally:
-        bar.close()
-    return RunResult(scene, recorder, interrupted, time.perf_counter() - t0)
+    # Ctrl-C sets a flag that is read between steps, so the state written is never half a step.
+    with _InterruptFlag() as stop:
+        try:
+            for i in range(1, n_steps + 1):
+                scene.step(1)
+                if i % every == 0 or i == n_steps:
+                    recorder.record()
+                    bar.update(i)
+                if stop.raised:
+                    break
+        finally:
+            bar.close()
+    if stop.raised and (not recorder.t or recorder.t[-1] != scene.time):
+        recorder.record()
+    return RunResult(scene, recorder, stop.raised, time.perf_counter() - t0)
+
+
+class _InterruptFlag:
+    """While active, SIGINT (Ctrl-C) only sets ``raised``; outside the main thread it does nothing."""
+
+    def __init__(self) -> None:
+        self.raised = False
+        self._previous = None
+
+    def _handle(self, signum, frame) -> None:
+        self.raised = True
+
+    def __enter__(self) -> _InterruptFlag:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 def _ensure_flow_maps(spec) -> None:
@@ -111,14 +140,22 @@ def _ensure_flow_maps(spec) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from engine.output import write_npz
+    from engine.output import check_writable, check_writable_folder, write_npz
     from engine.scene import Scene
     from engine.scenefile import read_scene
 
-    if args.out is not None and args.out.suffix != ".npz":
-        raise LawineError(f"--out {args.out}: expected a .npz file name")
-    if args.out is not None and not (args.out.parent if str(args.out.parent) else Path(".")).is_dir():
-        raise LawineError(f"--out {args.out}: folder {args.out.parent} does not exist")
+    if args.out is not None:
+        if args.out.suffix != ".npz":
+            raise LawineError(f"--out {args.out}: expected a .npz file name")
+        try:
+            check_writable(args.out)
+        except LawineError as err:
+            raise LawineError(f"--out {err}") from None
+    if args.maps is not None:
+        try:
+            check_writable_folder(args.maps)
+        except LawineError as err:
+            raise LawineError(f"--maps {err}") from None
     spec = read_scene(args.scene)
     if args.maps is not None:
         _ensure_flow_maps(spec)

@@ -33,7 +33,7 @@ import numpy as np
 from components.particles import IdCounter, Mass, ParticleBlock, Velocity
 from engine.clock import FixedClock
 from engine.entities import EntityBuild, build_order, entity_tables
-from engine.errors import Problem, SceneError
+from engine.errors import LawineError, Problem, SceneError
 from engine.scenefile import SceneSpec, parse_scene, read_scene
 from engine.schedule import Schedule, ScheduleError, SystemEntry
 from engine.schema import Context
@@ -68,6 +68,14 @@ class Scene:
         return cls(parse_scene(text, path))
 
     def _build(self) -> None:
+        try:
+            self._build_world()
+        except BaseException:
+            # a scene that failed to build leaves no esper world behind, and "default" current
+            self._drop_world()
+            raise
+
+    def _build_world(self) -> None:
         s = self.spec.settings
         self.name: str = s["name"]
         self.seed: int = s["seed"]
@@ -101,14 +109,23 @@ class Scene:
             build = EntityBuild(entity.name, entity.tables)
             for table_name in build_order(list(entity.tables)):
                 key = f"entities[{entity.index}].{table_name}"
-                tables[table_name].build(entity.tables[table_name], ctx, key, self, build)
+                try:
+                    tables[table_name].build(entity.tables[table_name], ctx, key, self, build)
+                except MemoryError:
+                    ctx.problem(key, "not enough memory to build it: are the counts or sizes what you meant?")
             if build.components:
                 self.entities[entity.name] = esper.create_entity(*build.components)
         self._problems.extend(ctx.problems)
+        # Systems set up on a half-built world only add knock-on errors: report the entities' first.
+        self._raise_problems()
 
         entries = []
         for sys_spec in self.spec.systems:
-            system = sys_spec.cls(self, **sys_spec.params)
+            try:
+                system = sys_spec.cls(self, **sys_spec.params)
+            except Exception as err:  # a plugin's constructor: report it, do not crash
+                self.report_problem(f"systems.{sys_spec.name}", f"cannot start: {type(err).__name__}: {err}")
+                continue
             system.instance_name = sys_spec.name
             entries.append(
                 SystemEntry(
@@ -122,6 +139,7 @@ class Scene:
                     strict=set(sys_spec.after) | set(sys_spec.before),
                 )
             )
+        self._raise_problems()
         try:
             self.schedule = Schedule(entries)
         except ScheduleError as err:
@@ -130,7 +148,12 @@ class Scene:
         #: key name (pyglet's, e.g. "W", "F9") -> system or set name, from the scene's ``key`` settings
         self.key_bindings: dict[str, str] = {sp.key: sp.name for sp in self.spec.systems if sp.key}
         for entry in self.schedule.entries:
-            entry.system.setup()
+            try:
+                entry.system.setup()
+            except LawineError:
+                raise
+            except Exception as err:  # a plugin's setup: report it, do not crash
+                self.report_problem(f"systems.{entry.name}", f"setup failed: {type(err).__name__}: {err}")
         self._raise_problems()
 
     def report_problem(self, key: str, message: str) -> None:
@@ -159,6 +182,8 @@ class Scene:
     # -- running ----------------------------------------------------------------------------
     def activate(self) -> None:
         """Make this scene's esper world the current one."""
+        if self._closed:
+            raise RuntimeError(f"scene {self.name!r} is closed")
         if esper.current_world != self.world:
             esper.switch_world(self.world)
 
@@ -262,14 +287,19 @@ class Scene:
         return total
 
     def state_hash(self) -> str:
-        """SHA-256 of the exact bytes of the state: equal hashes mean bit-identical runs."""
+        """SHA-256 of the exact bytes of the state (every column of every block, the time and the
+        random generator's state): equal hashes mean bit-identical runs."""
         import hashlib
+
+        from components.particles import COLUMNS
 
         h = hashlib.sha256()
         for block in self.blocks():
-            for column in ("position", "velocity", "id", "mass", "radius"):
+            h.update(np.int64(block.count).tobytes())
+            for column in COLUMNS:
                 h.update(np.ascontiguousarray(block.live(column)).tobytes())
         h.update(np.float64(self.time).tobytes())
+        h.update(repr(self.rng.bit_generator.state).encode())
         return h.hexdigest()
 
     def systems(self) -> Iterator[SystemEntry]:
@@ -285,11 +315,11 @@ class Scene:
     def close(self) -> None:
         """Delete the scene's esper world. The scene cannot run afterwards."""
         if not self._closed:
-            self._closed = True
             for entry in getattr(self, "schedule", Schedule([])).entries:
                 close = getattr(entry.system, "close", None)
                 if callable(close):
                     close()
+            self._closed = True
             self._drop_world()
 
     def __enter__(self) -> Scene:

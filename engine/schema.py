@@ -118,6 +118,14 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+def _as_float(value: int | float) -> float:
+    """float(value), with integers too large for a float becoming inf (which no finite bound accepts)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
 @dataclass(frozen=True)
 class Float(Kind):
     """A finite real number with optional bounds (``ge``/``gt``/``le``/``lt``)."""
@@ -149,7 +157,7 @@ class Float(Kind):
     def convert(self, value: Any, ctx: Context, key: str) -> Any:
         if not _is_number(value):
             return ctx.expected(key, self.expects, value)
-        x = float(value)
+        x = _as_float(value)
         if not self.check(x):
             return ctx.expected(key, self.expects, value)
         return x
@@ -241,7 +249,7 @@ class Vec(Kind):
         if (
             not isinstance(value, list)
             or len(value) != self.length
-            or not all(_is_number(v) and self.element.check(float(v)) for v in value)
+            or not all(_is_number(v) and self.element.check(_as_float(v)) for v in value)
         ):
             return ctx.expected(key, self.expects, value)
         return np.asarray(value, dtype=np.float64)
@@ -266,7 +274,7 @@ class Array(Kind):
             if (
                 not isinstance(row, list)
                 or len(row) != self.width
-                or not all(_is_number(v) and self.element.check(float(v)) for v in row)
+                or not all(_is_number(v) and self.element.check(_as_float(v)) for v in row)
             ):
                 return ctx.expected(f"{key}[{i}]", f"a row of {self.width} finite numbers", row)
         return np.asarray(value, dtype=np.float64).reshape(-1, self.width)
@@ -284,7 +292,7 @@ class PerParticle(Kind):
 
     def convert(self, value: Any, ctx: Context, key: str) -> Any:
         if isinstance(value, list):
-            if not value or not all(_is_number(v) and self.element.check(float(v)) for v in value):
+            if not value or not all(_is_number(v) and self.element.check(_as_float(v)) for v in value):
                 return ctx.expected(key, self.expects, value)
             return np.asarray(value, dtype=np.float64)
         x = self.element.convert(value, ctx, key)

@@ -145,3 +145,80 @@ def test_python_api_documented_example():
     assert set(snap) >= {"position", "velocity", "radius", "mass", "id", "t"}
     assert float(snap["t"]) == pytest.approx(1.0)
     s.close()
+
+
+TERRAIN_SCENE = '[systems.terrain]\n[[entities]]\nname = "t"\nterrain = {{ file = "{file}" }}\n'
+RESOURCE_CASES = {
+    "missing DEM": ("nothere.asc", None),
+    "DEM header broken": ("broken.asc", "ncols 3\nnrows two\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n"),
+    "DEM ncols nan": ("nan.asc", "ncols nan\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2\n3 4\n"),
+    "DEM all NODATA": ("empty.asc", "ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n"
+                                    "NODATA_value -9999\n-9999 -9999\n-9999 -9999\n"),
+    "OBJ not a surface": ("wall.obj", "v 0 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\n"),
+    "OBJ garbage": ("junk.obj", "this is not an obj file\n"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(RESOURCE_CASES))
+def test_bad_resource_one_line_exit_2(tmp_path, case):
+    name, content = RESOURCE_CASES[case]
+    if content is not None:
+        (tmp_path / name).write_text(content)
+    scene = tmp_path / "bad.toml"
+    scene.write_text(TERRAIN_SCENE.format(file=name))
+    out = tmp_path / "out.npz"
+    r = run_lawine("run", str(scene), "--out", str(out))
+    assert r.returncode == 2, (case, r.stderr)
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"lawine: error: {scene}: entities[0].terrain.file: "), lines[0]
+    assert name in lines[0] and not out.exists()
+
+
+ABSURD = {
+    "integer too large for a float": ("[scene]\ndt = 1" + "0" * 400 + "\n", "scene.dt"),
+    "lattice far too fine": ('[[entities]]\nname = "e"\nemitter = { count = 10, layout = "lattice", radius = 0.001, '
+                             "box = { min = [0.0, 0.0, 0.0], max = [200.0, 1.0, 200.0] } }\n",
+                             "entities[0].emitter.spacing"),
+    "mass overflows": ('[[entities]]\nname = "p"\nparticles = { position = [[0.0,0.0,0.0]], radius = 1e4, '
+                       "density = 1e300 }\n", "entities[0].particles.density"),
+    "count beyond the limit": ('[[entities]]\nname = "e"\nemitter = { count = 1000000000, '
+                               "box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] } }\n",
+                               "entities[0].emitter.count"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ABSURD))
+def test_absurd_values_one_line_exit_2(tmp_path, case):
+    text, key = ABSURD[case]
+    scene = tmp_path / "bad.toml"
+    scene.write_text(text)
+    r = run_lawine("run", str(scene), "--out", str(tmp_path / "out.npz"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"lawine: error: {scene}: {key}:"), line
+
+
+def test_outputs_that_cannot_be_written_are_refused_before_running(tmp_path):
+    (tmp_path / "dir.npz").mkdir()
+    r = run_lawine("run", str(SCENES / "freefall.toml"), "--out", str(tmp_path / "dir.npz"))
+    assert r.returncode == 2 and "is a folder" in r.stderr and "Traceback" not in r.stderr
+    (tmp_path / "afile").write_text("")
+    out = tmp_path / "m.npz"
+    r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", "--out", str(out), "--maps",
+                   str(tmp_path / "afile"))
+    assert r.returncode == 2 and "not a folder" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()  # refused before the run: nothing half-written
+
+
+def test_output_files_get_the_usual_permissions(tmp_path):
+    import os
+    import stat
+
+    out = tmp_path / "run.npz"
+    r = run_lawine("run", str(SCENES / "freefall.toml"), "--steps", "3", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~umask

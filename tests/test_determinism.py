@@ -66,3 +66,29 @@ def test_reset_returns_to_the_initial_state(make_scene):
     assert s.state_hash() == start and s.time == 0.0
     s.step(50)
     assert s.state_hash() == after50
+
+
+def _avalanche_hash(threads: int, steps: int = 40) -> str:
+    """The default scene (emitter, drag, grid, contacts, terrain, sleep) with its slab cut to 2000 particles."""
+    from tests_support import SCENES
+
+    from engine import Scene
+    from engine.scenefile import parse_scene
+
+    path = SCENES / "avalanche.toml"
+    text = path.read_text().replace("count = 20000", "count = 2000").replace("[scene]", f"[scene]\nthreads = {threads}")
+    with Scene(parse_scene(text, path)) as s:
+        s.step(steps)
+        return s.state_hash()
+
+
+def test_collisions_terrain_and_sleep_are_deterministic_and_thread_independent():
+    serial = _avalanche_hash(1)
+    assert _avalanche_hash(1) == serial
+    # the parallel kernels promise the serial result bit for bit
+    assert _avalanche_hash(2) == serial
+    code = ("import sys; sys.path.insert(0, 'tests'); from test_determinism import _avalanche_hash;"
+            "print(_avalanche_hash(2))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == serial
