@@ -73,3 +73,23 @@ class NotASystem:
     """Looks like a system but is not a subclass."""
 
     stage = "forces"
+
+
+class BrokenInit(System):
+    """Raises in its constructor (a buggy plugin)."""
+
+    name = "broken_init"
+    stage = "post"
+
+    def __init__(self, scene, **params):
+        raise ValueError("bad plugin constructor")
+
+
+class BrokenSetup(System):
+    """Raises in setup (a buggy plugin)."""
+
+    name = "broken_setup"
+    stage = "post"
+
+    def setup(self):
+        raise KeyError("missing thing")

@@ -139,3 +139,26 @@ def test_builtin_systems_are_registered_through_the_same_group():
     names = {ep.name for ep in importlib.metadata.entry_points(group="lawine.systems") if ep.dist.name == "lawine"}
     assert {"gravity", "integrate"} <= names
 
+
+
+@pytest.mark.parametrize(
+    ("target", "message"),
+    [("probes:BrokenInit", "cannot start: ValueError: bad plugin constructor"),
+     ("probes:BrokenSetup", "setup failed: KeyError: 'missing thing'")],
+)
+def test_plugin_that_raises_while_building_is_a_scene_error_and_leaves_no_world(make_scene, target, message):
+    import esper
+
+    worlds = set(esper.list_worlds())
+    with pytest.raises(SceneError) as err:
+        make_scene(f'[systems.x]\nsystem = "{target}"\n')
+    (problem,) = err.value.problems
+    assert problem.key == "systems.x" and problem.message == message
+    assert set(esper.list_worlds()) == worlds and esper.current_world == "default"
+
+
+def test_a_closed_scene_refuses_to_run(make_scene):
+    s = make_scene('[[entities]]\nname = "p"\nparticles = { position = [[0.0, 0.0, 0.0]] }\n')
+    s.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        s.step()
