@@ -162,7 +162,7 @@ def h_of(inv_h):  # pragma: no cover - compiled
 
 
 @njit
-def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C):  # pragma: no cover
+def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact):  # pragma: no cover
     """Contact frames for contacts c0..c1-1 (independent rows: safe in parallel).
 
     A pair is a contact when its gap ``|x_j - x_i| - (r_i + r_j)`` is below ``spec`` (the
@@ -207,6 +207,9 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
         if -un > threshold and (gap <= 0.0 or -un * h_of(inv_h) > gap):
             # an impact (touching, or a speculative contact that closes within this substep): bounce
             C[c, TG] = -max(e[i], e[j]) * un
+            # (parallel chunks may both write True here: the same value, so the race is harmless)
+            impact[i] = True
+            impact[j] = True
         elif gap > 0.0:
             C[c, TG] = -gap * inv_h  # speculative: may approach until it touches
         else:
@@ -218,15 +221,17 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
 
 
 @njit
-def _prep_serial(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C):  # pragma: no cover
+def _prep_serial(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact):  # pragma: no cover
     for k in range(bounds.shape[0] - 1):
-        _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C)
+        _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
+                    impact)
 
 
 @njit(parallel=True)
-def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C):  # pragma: no cover
+def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact):  # pragma: no cover
     for k in prange(bounds.shape[0] - 1):
-        _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C)
+        _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
+                    impact)
 
 
 @njit
@@ -734,10 +739,14 @@ def _partition(pi, pj, part, n, count, oi, oj):  # pragma: no cover - compiled
 
 
 @njit
-def _finish_substep(x, v, v_before, half_h):  # pragma: no cover - compiled
+def _finish_substep(x, v, v_before, half_h, impact):  # pragma: no cover - compiled
     # The impulses stand for contact forces acting over the substep just integrated: a constant
-    # force changing the velocity by dv over h moves the particle by dv h / 2 as well.
+    # force changing the velocity by dv over h moves the particle by dv h / 2 as well. Not so for a
+    # particle that bounced this substep: its impulse is a collision at one instant, and shifting
+    # it by (1 + e) |u_n| h / 2 would lift it higher with every bounce (energy from nowhere).
     for i in range(v.shape[0]):
+        if impact[i]:
+            continue
         x[i, 0] += (v[i, 0] - v_before[i, 0]) * half_h
         x[i, 1] += (v[i, 1] - v_before[i, 1]) * half_h
         x[i, 2] += (v[i, 2] - v_before[i, 2]) * half_h
@@ -745,7 +754,7 @@ def _finish_substep(x, v, v_before, half_h):  # pragma: no cover - compiled
 
 @njit
 def _solve_serial(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
-                  iterations, position_iterations, beta, slop, max_corr, v_before, half_h):  # pragma: no cover
+                  iterations, position_iterations, beta, slop, max_corr, v_before, half_h, impact):  # pragma: no cover
     """Velocity sweeps (half 0, half 1, straddling pairs, ground rows), the impulse's share of the
     substep's motion, then position sweeps in the same order. Same result as _solve_parallel."""
     m = pi.shape[0]
@@ -753,7 +762,7 @@ def _solve_serial(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heigh
         _solve_velocities(pi, pj, v, C, split[0], split[1], split[1], split[2])  # the halves, interleaved
         _solve_velocities(pi, pj, v, C, split[2], m, m, m)
         _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
-    _finish_substep(x, v, v_before, half_h)
+    _finish_substep(x, v, v_before, half_h, impact)
     for _ in range(position_iterations):
         _solve_positions(pi, pj, x, C, split[0], split[1], split[1], split[2], beta, slop, max_corr)
         _solve_positions(pi, pj, x, C, split[2], m, m, m, beta, slop, max_corr)
@@ -762,7 +771,8 @@ def _solve_serial(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heigh
 
 @njit(parallel=True)
 def _solve_parallel(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
-                    iterations, position_iterations, beta, slop, max_corr, v_before, half_h):  # pragma: no cover
+                    iterations, position_iterations, beta, slop, max_corr, v_before, half_h,
+                    impact):  # pragma: no cover
     """_solve_serial with the two halves swept at the same time (they share no particle)."""
     m = pi.shape[0]
     for _ in range(iterations):
@@ -770,7 +780,7 @@ def _solve_parallel(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, hei
             _solve_velocities(pi, pj, v, C, split[hf], split[hf + 1], m, m)
         _solve_velocities(pi, pj, v, C, split[2], m, m, m)
         _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
-    _finish_substep(x, v, v_before, half_h)
+    _finish_substep(x, v, v_before, half_h, impact)
     for _ in range(position_iterations):
         for hf in prange(2):
             _solve_positions(pi, pj, x, C, split[hf], split[hf + 1], m, m, beta, slop, max_corr)
@@ -835,8 +845,10 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     bounds = np.linspace(0, m, min(CHUNKS, m) + 1).astype(np.int64)
     prep = _prep_parallel if parallel else _prep_serial
     spec = pairs.margin if h > 0.0 else 0.0
+    impact = scratch.get("impact", (n,), np.bool_)  # particles that bounced this substep
+    impact[:] = False
     prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
-         spec, 1.0 / h if h > 0.0 else 0.0, C)
+         spec, 1.0 / h if h > 0.0 else 0.0, C, impact)
     rows = scratch.get("rows", (n,), np.int64)
     gnormal, gpt = scratch.get("gnormal", (n, 3)), scratch.get("gpt", (n, 3))
     gmu, gpn = scratch.get("gmu", (n,)), scratch.get("gpn", (n,))
@@ -867,7 +879,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
              rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
     solve = _solve_parallel if parallel else _solve_serial
     solve(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
-          iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h)
+          iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h, impact)
     if parallel:
         _store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
                                  prev_gpn, prev_gpt, split)

@@ -11,6 +11,8 @@ contact impulse acts along the normal only.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -392,3 +394,49 @@ friction = 0.0
     assert scene.resources["collision"].copied
     np.testing.assert_allclose(scene.momentum(), p0, rtol=0, atol=1e-14)
     np.testing.assert_allclose([left.velocity[0, 0], right.velocity[0, 0]], [-0.4, 0.8], rtol=1e-12)
+
+
+BOUNCE_ON_ANVIL = """
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[[entities]]
+name = "anvil"
+particles = {{ position = [[0.0, 0.0, 0.0]], radius = 0.5, mass = 1.0, restitution = {e}, friction = 0.0 }}
+[[entities]]
+name = "ball"
+particles = {{ position = [[0.0, 2.0, 0.0]], radius = 0.1, mass = 1.0, restitution = {e}, friction = 0.0 }}
+"""
+
+
+@pytest.mark.parametrize("e", [1.0, 0.5])
+def test_bouncing_on_a_sphere_follows_the_restitution_law_and_never_gains_energy(make_scene, e):
+    """A ball dropped on an immovable sphere: the apex above the contact follows h_1 = e^2 h_0.
+
+    The contact point is at y = 0.6 (anvil radius 0.5 + ball radius 0.1), the drop h_0 = 1.4 m.
+    """
+    from components.particles import ParticleBlock
+
+    s = make_scene(BOUNCE_ON_ANVIL.format(e=e))
+    anvil, ball = s.component("anvil", ParticleBlock), s.component("ball", ParticleBlock)
+    anvil.inv_mass[0], anvil.mass[0] = 0.0, np.inf
+    e0 = 0.5 * float(ball.velocity[0] @ ball.velocity[0]) + 9.81 * ball.position[0, 1]
+    peaks, rising, e_max = [], False, e0
+    for _ in range(1200):
+        s.step()
+        y, vy = ball.position[0, 1], ball.velocity[0, 1]
+        e_max = max(e_max, 0.5 * float(ball.velocity[0] @ ball.velocity[0]) + 9.81 * y)
+        if rising and vy <= 0:
+            peaks.append(y - 0.6)
+        rising = vy > 0
+    assert e_max <= e0 * (1 + 1e-9)  # never above the energy it started with
+    # the first rebound within 1 % of the law (the contact is resolved at the substep, without
+    # a time-of-impact reconstruction, so later, lower bounces drift by about v h relative)
+    assert peaks[0] == pytest.approx(1.4 * e**2, rel=0.01), peaks
+    if e == 1.0:
+        assert all(h == pytest.approx(1.4, rel=0.005) for h in peaks), peaks  # elastic: no gain, no loss
+    else:
+        assert all(b < a for a, b in itertools.pairwise(peaks)), peaks  # every bounce lower than the last
