@@ -6,9 +6,9 @@ velocities, radii, masses, restitution, friction -- is drawn *once*, when the
 scene is built, from the scene's seeded RNG, so a run is reproducible
 bit for bit and the emission itself is a copy of rows. ``rate`` decides when
 they appear: ``None`` means all at once (at build time), otherwise
-``rate`` particles per second, paid out by :class:`systems.emitter.EmitterSystem`
-with a fractional accumulator (so 0.5 particles per substep gives one every
-other substep, never zero).
+``rate`` particles per second, paid out by :class:`systems.emitter.EmitterSystem`:
+by time t exactly floor(rate t) have been released (so 0.5 particles per substep
+gives one every other substep, never zero).
 
 ``followers`` is for the renderer only: each simulated particle is drawn with
 ``followers`` extra flakes scattered within ``follower_jitter`` metres of it
@@ -17,6 +17,7 @@ other substep, never zero).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,8 +54,8 @@ class Emitter:
     follower_jitter: float = 0.0
     #: particles released so far
     emitted: int = 0
-    #: fractional particles owed by the rate, carried between substeps
-    accumulator: float = 0.0
+    #: seconds of emission so far (the sum of the substeps), s
+    elapsed: float = 0.0
 
     @property
     def count(self) -> int:
@@ -102,8 +103,10 @@ class Emitter:
         if self.rate is None:
             k = self.pending
         else:
-            self.accumulator += self.rate * dt
-            k = min(int(self.accumulator), self.pending)
-            self.accumulator -= k
+            self.elapsed += dt
+            # floor(R t) are owed by time t; the tolerance keeps rounding in the sum of substeps
+            # (ten 0.01 s substeps sum to 0.09999999999999999 s) from withholding one at exact boundaries
+            owed = math.floor(self.rate * self.elapsed * (1.0 + 1e-12) + 1e-9)
+            k = min(max(owed - self.emitted, 0), self.pending)
         self.release(k)
         return k

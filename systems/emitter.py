@@ -1,12 +1,11 @@
 """Emission: releasing each emitter's pending particles at its rate.
 
 Runs first in every substep (stage ``spawn``). An :class:`~components.emitter.Emitter`
-with ``rate`` R particles per second owes ``R h`` particles per substep h;
-the fractional part is carried in its accumulator, so over a time T exactly
-``floor(R T)`` particles (up to ``count``) have been released, whatever the
-substep. Particles and their properties were drawn when the scene was built
-(:mod:`engine.emitter_table`), so emission is a copy of rows into the block
-(no Python loop per particle) and runs are reproducible.
+with ``rate`` R particles per second has released exactly ``floor(R T)``
+particles (up to ``count``) by time T, whatever the substep. Particles and
+their properties were drawn when the scene was built (:mod:`engine.emitter_table`),
+so emission is a copy of rows into the block (no Python loop per particle) and
+runs are reproducible.
 
 Emitters with no rate released everything at build time; the system has no
 work once every emitter is empty, and the schedule then skips it.

@@ -47,14 +47,20 @@ def test_all_at_once_is_released_when_built(make_scene):
     assert len(set(b.id[:500].tolist())) == 500
 
 
-@pytest.mark.parametrize(("rate", "dt"), [(100.0, 1 / 120), (7.0, 0.01), (1000.0, 1 / 60)])
+@pytest.mark.parametrize(("rate", "dt"), [(100.0, 1 / 120), (7.0, 0.01), (1000.0, 1 / 60), (10.0, 0.01)])
 def test_rate_releases_floor_rate_times_t(make_scene, rate, dt):
     s = _emitter_scene(make_scene, f"count = 100000, rate = {rate}, {BOX}", dt=dt)
     b = s.component("e", ParticleBlock)
     assert b.count == 0
-    for steps in (1, 7, 50, 113):
+    steps_done = 0
+    for steps in (1, 7, 2, 10, 50, 113):
         s.step(steps)
-        assert b.count == math.floor(rate * s.time + 1e-9)
+        steps_done += steps
+        # floor(R t) with t = steps dt, in exact rational arithmetic (10/s at 0.01 s: one every 10 steps)
+        from fractions import Fraction
+
+        exact_dt = Fraction(dt).limit_denominator(10**6)  # the intended 1/120, 1/60, 1/100
+        assert b.count == math.floor(Fraction(rate) * steps_done * exact_dt), (rate, dt, steps_done)
 
 
 def test_rate_stops_at_count_and_system_goes_idle(make_scene):
