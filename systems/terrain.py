@@ -377,12 +377,15 @@ class TerrainCollision(System):
         return "exact"
 
     def _gravity(self) -> np.ndarray:
+        """The acceleration the gravity systems switched on now apply, m/s^2 (zero without any)."""
         from systems.gravity import Gravity
 
-        for entry in self.scene.schedule.entries:
-            if isinstance(entry.system, Gravity) and entry.system.acceleration is not None:
-                return entry.system.acceleration
-        return self.scene.gravity
+        g = np.zeros(3)
+        schedule = self.scene.schedule
+        for entry in schedule.entries:
+            if isinstance(entry.system, Gravity) and schedule.is_enabled(entry):
+                g += self.scene.gravity if entry.system.acceleration is None else entry.system.acceleration
+        return g
 
     def _largest_radius(self) -> float:
         largest = 0.0
@@ -401,7 +404,8 @@ class TerrainCollision(System):
         return bool(getattr(self, "terrains", None)) and super().has_work()
 
     def process(self, dt: float) -> None:
-        g = self.gravity
+        # the gravity the contact model assumes is the one that acts now (a system may be off)
+        g = self.gravity = np.asarray(self._gravity(), dtype=np.float64)
         kill = self.outside == "kill"
         kernel = collide_terrain_parallel if self.scene.threads > 1 else collide_terrain
         for _, (_, vel, _, _) in self.matches():
@@ -424,5 +428,6 @@ class TerrainCollision(System):
                 pos = b.position[:n]
                 for t in self.terrains:
                     out &= ~t.inside(pos[:, 0], pos[:, 2])
+                out &= np.isfinite(pos).all(axis=1)  # NaN is the guard's to report, not "left terrain"
                 if out.any():
                     b.kill(out, "left terrain")

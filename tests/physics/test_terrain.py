@@ -374,3 +374,25 @@ particles = { position = [[0.0, 2.0, 0.0], [10.0, 2.0, 0.0], [5.0, 2.0, 0.0]], r
     s.step(240)
     assert b.count == 2 and b.killed == {"left terrain": 1}
     np.testing.assert_allclose(b.position[:2, 1], [0.1, 1.1], atol=1e-9)
+
+
+def test_without_gravity_a_slow_elastic_ball_rebounds(make_scene):
+    """No gravity system: the contact model must not assume g (a 0.1 m/s elastic hit comes back at 0.1 m/s)."""
+    s = make_scene("""
+[systems.integrate]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = { function = "flat", size = [4.0, 4.0], cell = 0.5 }
+[[entities]]
+name = "ball"
+[entities.particles]
+position = [[0.0, 0.15, 0.0]]
+velocity = [[0.0, -0.1, 0.0]]
+radius = 0.1
+restitution = 1.0
+friction = 0.0
+""")
+    s.step(120)  # 1 s: reaches the ground after 0.5 s, flies back up
+    v = s.snapshot()["velocity"][0]
+    assert v[1] == pytest.approx(0.1, rel=1e-9) and v[0] == v[2] == 0.0
