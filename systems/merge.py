@@ -14,9 +14,10 @@ and keeps its id; the other is removed with ``block.kill(mask, reason="merged")`
 A particle takes part in at most one merge per substep (pairs are taken in the
 broadphase's deterministic order), so a cluster grows by pair-wise steps.
 Immovable particles (inv_mass 0) and pairs of sleepers never merge, and a merge
-whose result would be larger than ``max_radius`` is skipped (with a terrain, keep
-it at most the terrain cell: the terrain contact assumes radius <= cell, and the
-broadphase's cells grow with the largest radius).
+whose result would be larger than ``max_radius`` is skipped; with a terrain the
+limit is also the smallest terrain cell (the terrain contact assumes radius <=
+cell). Keep ``max_radius`` modest anyway: the broadphase's cells grow with the
+largest radius.
 
 Merge runs in the collide stage *before* the broadphase (it removes rows, which
 would invalidate the broadphase's pair list) and finds its pairs with the same
@@ -148,6 +149,11 @@ class Merge(System):
         self.collision = CollisionSet()
         self.merged = 0
         self._used = np.zeros(0, dtype=np.bool_)
+        # With a terrain, merged particles must stay within its cell (the terrain contact needs r <= cell).
+        from components.terrain import Terrain
+
+        cells = [t.cell for _, (t,) in self.scene.components(Terrain)]
+        self.limit = min([self.max_radius, *cells])
 
     def process(self, dt: float) -> None:
         cs = self.collision
@@ -157,4 +163,4 @@ class Merge(System):
         i, j = self.grid.find(cs.position, cs.radius, cs.asleep, 0.0, self.scene.threads > 1)
         if self._used.shape[0] < cs.count:
             self._used = np.zeros(max(cs.count, 2 * self._used.shape[0]), dtype=np.bool_)
-        self.merged += merge_particles(cs, i, j, speed=self.speed, max_radius=self.max_radius, used=self._used)
+        self.merged += merge_particles(cs, i, j, speed=self.speed, max_radius=self.limit, used=self._used)

@@ -970,6 +970,22 @@ class Narrowphase(System):
                     f"({speed[k]:.4g} m/s x {h:.4g} s), more than the smallest radius {rmin:.4g} m: "
                     f"contacts would be missed; lower dt or raise substeps",
                 )
+        # particles an emitter releases later must obey the same bound
+        from components.emitter import Emitter
+
+        for _, (em,) in self.scene.components(Emitter):
+            if em.pending == 0:
+                continue
+            rows = slice(em.emitted, em.count)
+            speed = np.sqrt((em.velocity[rows] ** 2).sum(axis=1))
+            rmin = float(em.radius[rows].min())
+            if speed.max() * h > rmin:
+                self.scene.report_problem(
+                    "scene.dt",
+                    f"emitter {em.block.name!r} releases particles moving {speed.max() * h:.4g} m per substep "
+                    f"({speed.max():.4g} m/s x {h:.4g} s), more than its smallest radius {rmin:.4g} m: "
+                    f"contacts would be missed; lower dt or raise substeps",
+                )
 
     def process(self, dt: float) -> None:
         pairs: Pairs | None = self.scene.resources.get("pairs")

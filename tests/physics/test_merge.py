@@ -136,3 +136,27 @@ def test_immovable_particles_never_merge(make_scene):
     scene.blocks()[0].inv_mass[0] = 0.0
     scene.step()
     assert scene.blocks()[0].count == 2
+
+
+def test_merges_never_grow_a_particle_past_the_terrain_cell(make_scene):
+    """The terrain contact needs radius <= cell: merge must respect it even with max_radius unset."""
+    rows = ", ".join(f"[{0.2 * (i % 10) - 1.0:.1f}, 0.12, {0.2 * (i // 10) - 1.0:.1f}]" for i in range(100))
+    s = make_scene(f"""
+[systems.gravity]
+[systems.integrate]
+[systems.merge]
+speed = 3.0
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [4.0, 4.0], cell = 0.25 }}
+[[entities]]
+name = "snow"
+particles = {{ position = [{rows}], radius = 0.1, restitution = 0.0 }}
+""")
+    s.step(120)
+    snap = s.snapshot()
+    assert snap["radius"].max() <= 0.25
+    assert s.blocks()[0].killed.get("merged", 0) > 0  # merging did happen

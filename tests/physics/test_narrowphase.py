@@ -440,3 +440,25 @@ def test_bouncing_on_a_sphere_follows_the_restitution_law_and_never_gains_energy
         assert all(h == pytest.approx(1.4, rel=0.005) for h in peaks), peaks  # elastic: no gain, no loss
     else:
         assert all(b < a for a, b in itertools.pairwise(peaks)), peaks  # every bounce lower than the last
+
+
+def test_substep_check_covers_particles_an_emitter_releases_later(make_scene):
+    from engine import SceneError
+
+    with pytest.raises(SceneError, match=r"scene\.dt: emitter 'shot' releases particles moving 0\.3 m per substep"):
+        make_scene("""
+[scene]
+dt = 0.01
+[systems.emitter]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[[entities]]
+name = "shot"
+[entities.emitter]
+count = 5
+rate = 100.0
+radius = 0.05
+velocity = [30.0, 0.0, 0.0]
+box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }
+""")
