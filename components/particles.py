@@ -72,6 +72,7 @@ COLUMNS: dict[str, Column] = {
     "restitution": Column(np.float64, (), 0.5, "coefficient of restitution e in [0, 1]"),
     "friction": Column(np.float64, (), 0.3, "Coulomb friction coefficient mu >= 0"),
     "rest_time": Column(np.float64, (), 0.0, "seconds spent below the sleep threshold, s"),
+    "rest_speed": Column(np.float64, (), 0.0, "speed when the current rest window began, m/s"),
     "asleep": Column(np.bool_, (), False, "True while the particle sleeps"),
     "id": Column(np.int64, (), -1, "stable particle id, unique within a scene"),
 }
@@ -125,6 +126,7 @@ class ParticleBlock:
     restitution: np.ndarray
     friction: np.ndarray
     rest_time: np.ndarray
+    rest_speed: np.ndarray
     asleep: np.ndarray
     id: np.ndarray
 

@@ -22,10 +22,17 @@ contact layer per substep). A sleeper whose support vanishes without moving
 (killed by another system) is not woken: limitation.
 
 The rest timer (``rest_time`` column, s) restarts whenever the speed exceeds
-the threshold, and when a particle is woken.
+the threshold, and when a particle is woken. Slow is not the same as at rest:
+a particle on a slope just steeper than its friction angle creeps off at a tiny
+acceleration and stays below ``speed`` for a while. So when the window ends,
+its speed is compared with the speed it began with (``rest_speed``); if it
+gained more than ``acceleration`` x ``time``, it is still accelerating and the
+window starts again instead of ending in sleep.
 """
 
 from __future__ import annotations
+
+import math
 
 from components.particles import Collider, Velocity
 from engine.jit import njit
@@ -36,8 +43,12 @@ __all__ = ["Sleep", "update_sleep"]
 
 
 @njit
-def update_sleep(v, asleep, rest_time, speed, time, dt):  # pragma: no cover - compiled
-    """Advance rest timers by dt; put particles at rest for `time` seconds to sleep. Returns how many sleep."""
+def update_sleep(v, asleep, rest_time, rest_speed, speed, time, acceleration, dt):  # pragma: no cover - compiled
+    """Advance rest timers by dt; put particles at rest for `time` seconds to sleep. Returns how many sleep.
+
+    A particle still gaining speed at more than `acceleration` (m/s^2) over its rest window is not
+    at rest, only slow: its window starts again instead of ending in sleep.
+    """
     n = v.shape[0]
     s2 = speed * speed
     sleeping = 0
@@ -45,12 +56,19 @@ def update_sleep(v, asleep, rest_time, speed, time, dt):  # pragma: no cover - c
         if asleep[i]:
             sleeping += 1
             continue
-        if v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2] < s2:
+        v2 = v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2]
+        if v2 < s2:
+            now = math.sqrt(v2)
+            if rest_time[i] == 0.0:
+                rest_speed[i] = now  # a rest window begins
             rest_time[i] += dt
             if rest_time[i] >= time:
-                asleep[i] = True
-                v[i, 0] = v[i, 1] = v[i, 2] = 0.0
-                sleeping += 1
+                if now - rest_speed[i] > acceleration * rest_time[i]:
+                    rest_time[i] = 0.0  # accelerating (e.g. sliding off slowly): not at rest
+                else:
+                    asleep[i] = True
+                    v[i, 0] = v[i, 1] = v[i, 2] = 0.0
+                    sleeping += 1
         else:
             rest_time[i] = 0.0
     return sleeping
@@ -66,10 +84,15 @@ class Sleep(System):
     params = {
         "speed": Field(Float(gt=0.0), default=0.05, unit="m/s", doc="speed below which a particle counts as at rest"),
         "time": Field(Float(ge=0.0), default=0.5, unit="s", doc="how long it must stay at rest to fall asleep"),
+        "acceleration": Field(
+            Float(ge=0.0), default=0.02, unit="m/s^2",
+            doc="a particle gaining speed faster than this over its rest window is not at rest",
+        ),
     }
 
     speed: float
     time: float
+    acceleration: float
 
     def setup(self) -> None:
         #: particles asleep after the last substep, over all matched blocks
@@ -80,5 +103,6 @@ class Sleep(System):
         for _, (vel, _) in self.matches():
             b = vel.block
             n = b.count
-            total += update_sleep(b.velocity[:n], b.asleep[:n], b.rest_time[:n], self.speed, self.time, dt)
+            total += update_sleep(b.velocity[:n], b.asleep[:n], b.rest_time[:n], b.rest_speed[:n], self.speed,
+                                  self.time, self.acceleration, dt)
         self.sleeping = total

@@ -124,3 +124,35 @@ def test_wake_speed_below_a_substep_of_gravity_is_reported(make_scene):
     with pytest.raises(SceneError) as err:
         make_scene(text)
     assert "systems.narrowphase.wake_speed" in str(err.value)
+
+
+def test_a_particle_creeping_off_a_slope_is_not_put_to_sleep(make_scene):
+    """10 degrees, mu = 0.17: a = g (sin t - mu cos t) = 0.061 m/s^2 stays below the sleep speed for
+    almost a second, yet the particle is sliding, not resting: it must cover s = a t^2 / 2."""
+    import math
+
+    angle, mu = math.radians(10.0), 0.17
+    s = make_scene(f"""
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+[systems.sleep]
+[[entities]]
+name = "slope"
+terrain = {{ function = "incline", angle = 10.0, size = [40.0, 10.0], cell = 0.5 }}
+[[entities]]
+name = "block"
+[entities.emitter]
+count = 1
+on_terrain = true
+box = {{ min = [0.0, 0.0, 0.0], max = [0.0, 0.0, 0.0] }}
+radius = 0.1
+friction = {mu}
+restitution = 0.0
+""")
+    x0 = s.snapshot()["position"][0].copy()
+    s.step(1200)  # 10 s
+    moved = float(np.linalg.norm(s.snapshot()["position"][0] - x0))
+    a = 9.81 * (math.sin(angle) - mu * math.cos(angle))
+    assert moved == pytest.approx(0.5 * a * 10.0**2, rel=1e-3)
+    assert not s.snapshot()["asleep"][0]
