@@ -105,10 +105,14 @@ CHUNKS = 32
 
 
 @njit
-def _wake(pi, pj, x, v, w, r, asleep, rest_time, wake_speed, wake_margin, flag):  # pragma: no cover - compiled
-    """Wake sleepers touching an awake particle faster than wake_speed; return how many woke.
+def _wake(pi, pj, x, v, w, r, asleep, rest_time, wake_speed, wake_margin, flag,
+          wake_approach=np.inf):  # pragma: no cover - compiled
+    """Wake sleepers touching an awake particle faster than wake_speed, or approaching them faster
+    than wake_approach along the contact normal; return how many woke.
 
-    "Touching" includes the broadphase's wake margin: |x_j - x_i| < r_i + r_j + wake_margin.
+    "Touching" includes the broadphase's wake margin: |x_j - x_i| < r_i + r_j + wake_margin. The
+    approach test lets a slow push move a sleeper instead of meeting a wall (a particle resting on
+    a sleeper approaches it by about g h per substep, so wake_approach must be above that).
 
     An immovable sleeper (inv_mass 0) is static scenery and is never woken.
     """
@@ -130,7 +134,11 @@ def _wake(pi, pj, x, v, w, r, asleep, rest_time, wake_speed, wake_margin, flag):
         cut = r[i] + r[j] + wake_margin
         if d0 * d0 + d1 * d1 + d2 * d2 >= cut * cut:
             continue
-        if v[a, 0] * v[a, 0] + v[a, 1] * v[a, 1] + v[a, 2] * v[a, 2] > w2:
+        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        # approach speed of the awake particle towards the sleeper (which is at rest), m/s
+        sign = 1.0 if a == i else -1.0  # d points from i to j
+        approach = sign * (v[a, 0] * d0 + v[a, 1] * d1 + v[a, 2] * d2) / dist if dist > 0.0 else 0.0
+        if v[a, 0] * v[a, 0] + v[a, 1] * v[a, 1] + v[a, 2] * v[a, 2] > w2 or approach > wake_approach:
             flag[s] = True
             any_woken += 1
     if any_woken:
@@ -815,7 +823,8 @@ _NO_HEIGHTS = np.zeros((2, 2))
 
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
                    restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
-                   max_correction: float = 0.2, wake_speed: float = 0.5, warm_start: float = 1.0,
+                   max_correction: float = 0.2, wake_speed: float = 0.5, wake_approach: float = np.inf,
+                   warm_start: float = 1.0,
                    parallel: bool = False, terrain: Terrain | None = None, scratch: _Scratch | None = None) -> int:
     """Resolve the contacts among ``pairs`` in place on the arrays of ``cs``; return the contact count.
 
@@ -840,7 +849,8 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     x, v, w, r = cs.position, cs.velocity, cs.inv_mass, cs.radius
     n = cs.count
     asleep = cs.asleep
-    _wake(pi, pj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin, scratch.get("flags", (n,), np.bool_))
+    _wake(pi, pj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin, scratch.get("flags", (n,), np.bool_),
+          wake_approach)
     C = scratch.get("contacts", (m, NCOL))
     bounds = np.linspace(0, m, min(CHUNKS, m) + 1).astype(np.int64)
     prep = _prep_parallel if parallel else _prep_serial
@@ -999,6 +1009,8 @@ class Narrowphase(System):
             iterations=self.iterations, position_iterations=self.position_iterations,
             restitution_threshold=self.restitution_threshold, beta=self.position_fraction, slop=self.slop,
             max_correction=self.max_correction, wake_speed=self.wake_speed,
+            # resting on a sleeper means approaching it by ~|g| h per substep; a push is faster than 2 |g| h
+            wake_approach=2.0 * float(np.linalg.norm(self.scene.gravity)) * dt + 1e-9,
             warm_start=self.warm_start, parallel=self.scene.threads > 1,
             terrain=self.terrain, scratch=self._scratch,
         )

@@ -156,3 +156,33 @@ restitution = 0.0
     a = 9.81 * (math.sin(angle) - mu * math.cos(angle))
     assert moved == pytest.approx(0.5 * a * 10.0**2, rel=1e-3)
     assert not s.snapshot()["asleep"][0]
+
+
+def test_a_slow_push_moves_a_sleeper_and_keeps_momentum(make_scene):
+    """A frictionless slider at 0.4 m/s (below wake_speed) runs into a sleeping ball of equal mass with
+    e = 0: momentum is conserved, so they carry on together at 0.2 m/s (not a wall that stops it)."""
+    from components.particles import ParticleBlock
+
+    s = make_scene("""
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[systems.sleep]
+[[entities]]
+name = "ground"
+terrain = { function = "flat", size = [10.0, 4.0], cell = 0.5 }
+[[entities]]
+name = "b"
+particles = { position = [[0.0, 0.1, 0.0], [-1.0, 0.1, 0.0]], radius = 0.1, restitution = 0.0, friction = 0.0 }
+""")
+    b = s.component("b", ParticleBlock)
+    s.step(90)
+    assert b.asleep[:2].all()
+    b.asleep[1], b.rest_time[1] = False, 0.0
+    b.velocity[1] = [0.4, 0.0, 0.0]
+    p0 = float(b.mass[:2] @ b.velocity[:2, 0])
+    s.step(300)  # contact after 2 s
+    assert float(b.mass[:2] @ b.velocity[:2, 0]) == pytest.approx(p0, rel=1e-9)
+    np.testing.assert_allclose(b.velocity[:2, 0], [0.2, 0.2], rtol=1e-6)
