@@ -111,6 +111,10 @@ def merge_particles(cs: CollisionSet, i: np.ndarray, j: np.ndarray, *, speed: fl
     }
     sb, sr = cs.locate(s)
     ab, ar = cs.locate(a)
+    # the previous position (what the renderer interpolates from) is the pair's centre of mass too,
+    # else the merged flake would be drawn jumping from the survivor's old place
+    prev = _column(blocks, "prev_position")
+    new["prev_position"] = f1 * prev[s] + f2 * prev[a]
     for b_index, block in enumerate(blocks):
         mine = sb == b_index
         if mine.any():
