@@ -127,8 +127,11 @@ class FlowMaps(System):
         self._substep += 1
         if self._substep % (self.every * self.scene.substeps):
             return
-        if self.start is None:
-            self.start = self._highest_point()
+        # the start is the highest point snow was released from: with a rate emitter, particles
+        # released later may start higher than the first ones
+        top = self._highest_point()
+        if top is not None and (self.start is None or top[1] > self.start[1]):
+            self.start = top
         self._bin()
         cell_area = self.terrain.cell**2
         depth = self._moving_volume / (cell_area * self.packing)
