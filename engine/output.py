@@ -31,7 +31,7 @@ import numpy as np
 
 from engine.errors import LawineError
 
-__all__ = ["Recorder", "atomic_write", "check_writable", "check_writable_folder", "write_npz"]
+__all__ = ["Recorder", "atomic_write", "atomic_write_bytes", "check_writable", "check_writable_folder", "write_npz"]
 
 
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
@@ -62,6 +62,14 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
             raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
         raise
     return path
+
+
+def atomic_write_bytes(path: str | Path, data: bytes, *, make_folder: bool = False) -> Path:
+    """Write ``data`` to ``path`` atomically; with ``make_folder``, create the folder first."""
+    path = Path(path)
+    if make_folder:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write(path, lambda f: f.write(data))
 
 
 def check_writable(path: str | Path) -> None:

@@ -12,9 +12,7 @@ place with :func:`os.replace`, so a reader never sees half a screenshot.
 
 from __future__ import annotations
 
-import os
 import struct
-import tempfile
 import zlib
 from pathlib import Path
 
@@ -44,22 +42,10 @@ def encode_png(pixels: np.ndarray, level: int = 6) -> bytes:
 
 
 def write_atomic(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        # mkstemp makes the file private (0600); give it the permissions a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Write ``data`` to ``path`` atomically, creating its folder (see :mod:`engine.output`)."""
+    from engine.output import atomic_write_bytes as write
+
+    return write(path, data, make_folder=True)
 
 
 def write_png(path: str | Path, pixels: np.ndarray) -> Path:
