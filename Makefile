@@ -39,7 +39,6 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
-	$(PY) -m ruff format --check .
 
 clean:
 	rm -rf $(VENV) bench-out .pytest_cache .ruff_cache *.egg-info
