@@ -92,8 +92,8 @@ def read_dem(path: str | Path) -> Dem:
             line_no += 1
             continue
         key = parts[0].lower()
-        if not key[0].isalpha():
-            break  # first data line
+        if not key[0].isalpha() or key in ("nan", "inf", "infinity"):
+            break  # first data line (a number, or a non-finite value the NODATA filling handles)
         if key not in _HEADER_KEYS:
             known = ", ".join(_HEADER_KEYS)
             raise DemError(f"{path}: line {line_no + 1}: unknown header key {parts[0]!r} (known: {known})")

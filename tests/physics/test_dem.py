@@ -205,3 +205,13 @@ def test_rows_may_wrap_over_lines(tmp_path):
     wrapped = "\n".join(f"{a:g} {b:g}\n{c:g} {d:g}" for a, b, c, d in GRID)
     path.write_text(HEADER.strip() + "\n" + wrapped + "\n")
     np.testing.assert_array_equal(read_dem(path).heights, GRID)
+
+
+def test_a_nan_first_value_is_data_filled_like_nodata(tmp_path):
+    """'nan' opening the first data line is a (non-finite) height, not an unknown header key."""
+    path = tmp_path / "n.asc"
+    path.write_text("ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\nnan 2\n3 4\n")
+    dem = read_dem(path)
+    assert dem.filled == 1 and np.isfinite(dem.heights).all()
+    # the hole is filled from its valid 4-neighbours, 2 (east) and 3 (south)
+    assert dem.heights[0, 0] == pytest.approx(2.5)
