@@ -8,6 +8,8 @@ block's ``acceleration`` column; :mod:`systems.integrate` turns it into motion.
 
 from __future__ import annotations
 
+import numpy as np
+
 from components.particles import Transform, Velocity
 from engine.jit import njit, prange
 from engine.schema import Field, Vec
@@ -60,3 +62,17 @@ class Gravity(System):
             a = vel.acceleration
             kernel = add_acceleration_parallel if threads > 1 and a.shape[0] >= PARALLEL_MIN else add_acceleration
             kernel(a, gx, gy, gz)
+
+
+def acting_gravity(scene) -> np.ndarray:
+    """The acceleration the scene's enabled gravity systems apply right now, m/s^2 (zero without any).
+
+    Contact models that reason about gravity (the terrain's time of impact, the narrowphase's
+    wake test) use this rather than the scene's setting, so switching gravity off is honoured.
+    """
+    g = np.zeros(3)
+    schedule = scene.schedule
+    for entry in schedule.entries:
+        if isinstance(entry.system, Gravity) and schedule.is_enabled(entry):
+            g += scene.gravity if entry.system.acceleration is None else entry.system.acceleration
+    return g

@@ -97,6 +97,7 @@ from engine.jit import njit, prange
 from engine.schema import Bool, Field, Float, Int
 from engine.system import System
 from systems.broadphase import Broadphase, CollisionSet, Pairs
+from systems.gravity import acting_gravity
 
 __all__ = ["Narrowphase", "solve_contacts"]
 
@@ -1010,7 +1011,7 @@ class Narrowphase(System):
             restitution_threshold=self.restitution_threshold, beta=self.position_fraction, slop=self.slop,
             max_correction=self.max_correction, wake_speed=self.wake_speed,
             # resting on a sleeper means approaching it by ~|g| h per substep; a push is faster than 2 |g| h
-            wake_approach=2.0 * float(np.linalg.norm(self.scene.gravity)) * dt + 1e-9,
+            wake_approach=2.0 * float(np.linalg.norm(acting_gravity(self.scene))) * dt + 1e-9,
             warm_start=self.warm_start, parallel=self.scene.threads > 1,
             terrain=self.terrain, scratch=self._scratch,
         )

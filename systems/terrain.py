@@ -100,6 +100,7 @@ from components.terrain import Terrain, surface_at
 from engine.jit import njit, prange
 from engine.schema import Choice, Field, Float
 from engine.system import System
+from systems.gravity import acting_gravity
 
 #: most chord samples for the anti-tunnelling sweep per particle and substep
 MAX_SWEEP_SAMPLES = 256
@@ -357,7 +358,6 @@ class TerrainCollision(System):
         if not self.terrains:
             self.problem("", "the scene has no terrain entity (add an [entities.terrain] table)")
             return
-        self.gravity = np.asarray(self._gravity(), dtype=np.float64)
         self.ballistic = self._integrator_scheme() == "exact"
         smallest = min(t.cell for t in self.terrains)
         largest = self._largest_radius()
@@ -375,17 +375,6 @@ class TerrainCollision(System):
             if isinstance(entry.system, Integrate):
                 return entry.system.scheme
         return "exact"
-
-    def _gravity(self) -> np.ndarray:
-        """The acceleration the gravity systems switched on now apply, m/s^2 (zero without any)."""
-        from systems.gravity import Gravity
-
-        g = np.zeros(3)
-        schedule = self.scene.schedule
-        for entry in schedule.entries:
-            if isinstance(entry.system, Gravity) and schedule.is_enabled(entry):
-                g += self.scene.gravity if entry.system.acceleration is None else entry.system.acceleration
-        return g
 
     def _largest_radius(self) -> float:
         largest = 0.0
@@ -405,7 +394,7 @@ class TerrainCollision(System):
 
     def process(self, dt: float) -> None:
         # the gravity the contact model assumes is the one that acts now (a system may be off)
-        g = self.gravity = np.asarray(self._gravity(), dtype=np.float64)
+        g = acting_gravity(self.scene)
         kill = self.outside == "kill"
         kernel = collide_terrain_parallel if self.scene.threads > 1 else collide_terrain
         for _, (_, vel, _, _) in self.matches():
