@@ -128,8 +128,8 @@ class _InterruptFlag:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def _ensure_flow_maps(spec) -> None:
-    """Append the flow_maps system (default parameters) to a scene spec that lacks it."""
+def _ensure_flow_maps(spec) -> type:
+    """Append the flow_maps system (default parameters) to a scene spec that lacks it; return its class."""
     from engine.plugins import load_system
     from engine.scenefile import SystemSpec
 
@@ -137,6 +137,7 @@ def _ensure_flow_maps(spec) -> None:
     if not any(issubclass(s.cls, cls) for s in spec.systems):
         params = {k: f.default for k, f in cls.params.items()}
         spec.systems.append(SystemSpec(name="flow_maps", cls=cls, params=params))
+    return cls
 
 
 def main(args: argparse.Namespace) -> int:
@@ -158,7 +159,7 @@ def main(args: argparse.Namespace) -> int:
             raise LawineError(f"--maps {err}") from None
     spec = read_scene(args.scene)
     if args.maps is not None:
-        _ensure_flow_maps(spec)
+        maps_class = _ensure_flow_maps(spec)
     scene = Scene(spec)
     try:
         n = _steps_for(scene, args.duration, args.steps)
@@ -169,11 +170,10 @@ def main(args: argparse.Namespace) -> int:
         if args.out is not None:
             write_npz(args.out, result.arrays())
         if args.maps is not None:
-            for entry in scene.schedule.entries:
-                if entry.name == "flow_maps" or type(entry.system).__name__ == "FlowMaps":
-                    written = entry.system.write(args.maps)
-                    if not args.quiet:
-                        print(f"maps: {', '.join(str(p) for p in written)}")
+            maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
+            written = maps.write(args.maps)
+            if not args.quiet:
+                print(f"maps: {', '.join(str(p) for p in written)}")
         if not args.quiet:
             k, u = scene.energy()
             rate = scene.steps / result.wall_s if result.wall_s > 0 else float("inf")
