@@ -39,13 +39,14 @@ def profile(n: int, threads: int, steps: int) -> tuple[float, dict[str, float]]:
     from benchmarks.dense_slope import build_dense_slope
 
     totals: dict[str, float] = collections.defaultdict(float)
-    for module in (broadphase, narrowphase):
-        for name in dir(module):
-            if hasattr(getattr(module, name), "py_func"):  # a numba dispatcher
-                _wrap(module, name, totals)
     scene = build_dense_slope(n, threads)
     try:
-        scene.step(3)
+        scene.step(1)  # compile (or load) every kernel before wrapping: compiled callers keep the real ones
+        for module in (broadphase, narrowphase):
+            for name in dir(module):
+                if hasattr(getattr(module, name), "py_func"):  # a numba dispatcher
+                    _wrap(module, name, totals)
+        scene.step(2)
         totals.clear()
         t0 = time.perf_counter()
         scene.step(steps)

@@ -70,19 +70,19 @@ sleepers act as immovable (w = 0) for their awake neighbours: a body resting on
 a sleeping deposit is held without disturbing it. An immovable sleeper is static
 scenery and never wakes. Pairs of two sleepers never reach the narrowphase.
 
-**Parallel, deterministically.** The broadphase splits the particles into two
-halves of its sorted (z-major) order, two slabs of space. Contacts inside half 0
-and inside half 1 share no particle, so each sweep runs them side by side, then
-the few straddling contacts (each group ordered by its first particle's index, so
-the sweeps walk the particle arrays forwards); with one thread the two halves are swept
-interleaved (a contact of half 0, one of half 1, ...: they commute exactly, and the processor
-overlaps the two independent chains of dependent updates), so the result is bit-identical for any
-thread count. Contact preparation and the ground rows are parallel per chunk (each writes only its
-own rows).
+**Order, parallel and deterministic.** The broadphase splits the particles into
+two halves of its sorted (z-major) order, two slabs of space. The contacts are
+partitioned into three groups: both particles in half 0, both in half 1, straddling
+(each sorted by its first particle, so the arrays are walked forwards). Each group
+is then coloured in runs of 4096 contacts (:mod:`systems.contact_sweeps`): inside a
+colour no particle appears twice, so a colour is updated in vector batches, which is
+Gauss-Seidel in colour order exactly. Groups 0 and 1 share no particle: with two
+threads they are swept side by side, then the straddling group; with one thread one
+after the other. The result is bit-identical for any thread count. Contact
+preparation, the colouring and the ground rows are parallel too (each writes only
+its own rows).
 
-**Cost** (this 2-core machine, dense slope, 100k particles, ~170k contacts): a velocity sweep
-takes ~16 ns per contact serially (~110 instructions, with the update chain through shared
-particles), so the 6 + 2 sweeps are ~20 ms of the ~29 ms of a serial step of this system.
+**Cost**: ``python -m benchmarks.kernel_profile`` prints ms per kernel on the dense slope.
 """
 
 from __future__ import annotations
@@ -97,6 +97,31 @@ from engine.jit import njit, prange
 from engine.schema import Bool, Field, Float, Int
 from engine.system import System
 from systems.broadphase import Broadphase, CollisionSet, Pairs
+from systems.contact_memory import store_impulses, store_impulses_parallel, warm_parallel, warm_serial
+from systems.contact_sweeps import (
+    BATCH,
+    CHUNK,
+    COLOURS,
+    FR,
+    ME,
+    N0,
+    N1,
+    N2,
+    NCOL,
+    PN,
+    RS,
+    T0,
+    T1,
+    T2,
+    TG,
+    WI,
+    WJ,
+    bins_needed,
+    colour_groups,
+    colour_groups_parallel,
+    solve_parallel,
+    solve_serial,
+)
 from systems.gravity import acting_gravity
 
 __all__ = ["Narrowphase", "solve_contacts"]
@@ -152,18 +177,6 @@ def _wake(pi, pj, x, v, w, r, asleep, rest_time, wake_speed, wake_margin, flag,
     return any_woken
 
 
-# Columns of the per-contact array C (one row of 13 float64 per contact, streamed in order).
-N0, N1, N2 = 0, 1, 2   # unit normal from i to j
-ME = 3                 # effective mass m_eff = 1/(w_i + w_j), kg (0: inactive contact)
-TG = 4                 # target normal velocity (restitution), m/s
-FR = 5                 # friction coefficient mu
-PN = 6                 # accumulated normal impulse, kg m/s
-T0, T1, T2 = 7, 8, 9   # accumulated tangential impulse, kg m/s
-WI, WJ = 10, 11        # inverse masses in this contact (0 for an immovable or sleeping particle), 1/kg
-RS = 12                # r_i + r_j, m
-NCOL = 13
-
-
 @njit
 def h_of(inv_h):  # pragma: no cover - compiled
     """The substep h (s) from 1/h; 0 when unknown (then no contact is speculative)."""
@@ -189,13 +202,16 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
         cut = r[i] + r[j]
         wi = 0.0 if asleep[i] else w[i]
         wj = 0.0 if asleep[j] else w[j]
-        C[c, PN] = 0.0
-        C[c, T0] = 0.0
-        C[c, T1] = 0.0
-        C[c, T2] = 0.0
+        C[PN, c] = 0.0
+        C[T0, c] = 0.0
+        C[T1, c] = 0.0
+        C[T2, c] = 0.0
         reach = cut + spec
         if dist2 >= reach * reach or wi + wj == 0.0:
-            C[c, ME] = 0.0  # too far apart, or both immovable: inactive
+            # too far apart, or both immovable: inactive, a row every sweep leaves unchanged
+            for k in (N0, N1, N2, ME, TG, FR, WI, WJ):
+                C[k, c] = 0.0
+            C[RS, c] = cut
             continue
         if dist2 > 0.0:
             inv = 1.0 / math.sqrt(dist2)
@@ -206,27 +222,27 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
             n0 = 0.0
             n1 = 1.0
             n2 = 0.0
-        C[c, N0] = n0
-        C[c, N1] = n1
-        C[c, N2] = n2
-        C[c, ME] = 1.0 / (wi + wj)
+        C[N0, c] = n0
+        C[N1, c] = n1
+        C[N2, c] = n2
+        C[ME, c] = 1.0 / (wi + wj)
         # u_n = (v_j - v_i) . n before the solve; negative = approaching
         un = (v[j, 0] - v[i, 0]) * n0 + (v[j, 1] - v[i, 1]) * n1 + (v[j, 2] - v[i, 2]) * n2
         gap = math.sqrt(dist2) - cut  # m; < 0 when overlapping
         if -un > threshold and (gap <= 0.0 or -un * h_of(inv_h) > gap):
             # an impact (touching, or a speculative contact that closes within this substep): bounce
-            C[c, TG] = -max(e[i], e[j]) * un
+            C[TG, c] = -max(e[i], e[j]) * un
             # (parallel chunks may both write True here: the same value, so the race is harmless)
             impact[i] = True
             impact[j] = True
         elif gap > 0.0:
-            C[c, TG] = -gap * inv_h  # speculative: may approach until it touches
+            C[TG, c] = -gap * inv_h  # speculative: may approach until it touches
         else:
-            C[c, TG] = 0.0  # resting contact: no bounce
-        C[c, FR] = math.sqrt(mu[i] * mu[j])
-        C[c, WI] = wi
-        C[c, WJ] = wj
-        C[c, RS] = cut
+            C[TG, c] = 0.0  # resting contact: no bounce
+        C[FR, c] = math.sqrt(mu[i] * mu[j])
+        C[WI, c] = wi
+        C[WJ, c] = wj
+        C[RS, c] = cut
 
 
 @njit
@@ -241,155 +257,6 @@ def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, i
     for k in prange(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
                     impact)
-
-
-@njit
-def _nth(t, a0, na, b0, nb):  # pragma: no cover - compiled
-    """The t-th contact of two ranges a0..a0+na-1 and b0..b0+nb-1 taken alternately (a, b, a, b,
-    ...) while both last, then the rest of the longer one.
-
-    Two ranges that share no particle (the two halves) commute exactly, so sweeping them
-    interleaved gives the same bits as sweeping one after the other; but the processor then has two
-    independent chains of dependent contacts to overlap, instead of one (about 20 % faster here).
-    """
-    both = min(na, nb)
-    if t < 2 * both:
-        return (a0 if (t & 1) == 0 else b0) + (t >> 1)
-    t -= both
-    return a0 + t if t < na else b0 + (t - na + both)
-
-
-@njit(error_model="numpy")
-def _solve_velocities(pi, pj, v, C, p0, p1, q0, q1):  # pragma: no cover - compiled
-    """One Gauss-Seidel sweep of normal + friction impulses over contacts p0..p1-1 and q0..q1-1
-    (module docstring); the two ranges must share no particle (see :func:`_nth`).
-
-    Each contact's row and both particles' velocities are read into locals once and written once.
-    Indices are unsigned (no negative-index wraparound code per access) and the only division,
-    by sqrt(|T|^2) > limit >= 0, cannot be by zero, so numpy's error model (no zero check) gives
-    the same numbers with fewer instructions.
-    """
-    na = p1 - p0
-    nb = q1 - q0
-    for t in range(na + nb):
-        c = np.uint64(_nth(t, p0, na, q0, nb))
-        me = C[c, ME]
-        if me == 0.0:
-            continue
-        i = np.uint64(pi[c])
-        j = np.uint64(pj[c])
-        wi = C[c, WI]
-        wj = C[c, WJ]
-        n0 = C[c, N0]
-        n1 = C[c, N1]
-        n2 = C[c, N2]
-        old = C[c, PN]
-        o0 = C[c, T0]
-        o1 = C[c, T1]
-        o2 = C[c, T2]
-        vi0 = v[i, 0]
-        vi1 = v[i, 1]
-        vi2 = v[i, 2]
-        vj0 = v[j, 0]
-        vj1 = v[j, 1]
-        vj2 = v[j, 2]
-        u0 = vj0 - vi0
-        u1 = vj1 - vi1
-        u2 = vj2 - vi2
-        un = u0 * n0 + u1 * n1 + u2 * n2
-        # normal impulse, accumulated and clamped >= 0 (contacts push, never pull), kg m/s
-        acc = old - me * (un - C[c, TG])
-        if acc < 0.0:
-            acc = 0.0
-        dp = acc - old
-        # relative velocity after it: u + (w_i + w_j) dp n
-        k = dp * (wi + wj)
-        u0 += k * n0
-        u1 += k * n1
-        u2 += k * n2
-        d0 = dp * n0
-        d1 = dp * n1
-        d2 = dp * n2
-        a0 = o0
-        a1 = o1
-        a2 = o2
-        f = C[c, FR]
-        if f > 0.0:
-            un = u0 * n0 + u1 * n1 + u2 * n2
-            # tangential relative velocity u_t = u - (u.n) n, m/s; the impulse to stop it: -m_eff u_t
-            a0 = o0 - me * (u0 - un * n0)
-            a1 = o1 - me * (u1 - un * n1)
-            a2 = o2 - me * (u2 - un * n2)
-            # Coulomb cone: |T| <= mu P_n
-            limit = f * acc
-            mag2 = a0 * a0 + a1 * a1 + a2 * a2
-            if mag2 > limit * limit:
-                sc = limit / math.sqrt(mag2)
-                a0 *= sc
-                a1 *= sc
-                a2 *= sc
-            d0 += a0 - o0
-            d1 += a1 - o1
-            d2 += a2 - o2
-        C[c, PN] = acc
-        C[c, T0] = a0
-        C[c, T1] = a1
-        C[c, T2] = a2
-        # this update's total impulse d acts on j, and -d on i, kg m/s
-        v[i, 0] = vi0 - wi * d0
-        v[i, 1] = vi1 - wi * d1
-        v[i, 2] = vi2 - wi * d2
-        v[j, 0] = vj0 + wj * d0
-        v[j, 1] = vj1 + wj * d1
-        v[j, 2] = vj2 + wj * d2
-
-
-@njit(error_model="numpy")
-def _solve_positions(pi, pj, x, C, p0, p1, q0, q1, beta, slop, max_corr):  # pragma: no cover - compiled
-    """One Gauss-Seidel position sweep over contacts p0..p1-1 and q0..q1-1 (interleaved, see
-    :func:`_nth`): push overlaps apart, velocities untouched. (Unsigned indices and numpy's error
-    model as in :func:`_solve_velocities`: 1/dist has dist > 0 and an active contact w_i + w_j > 0.)"""
-    na = p1 - p0
-    nb = q1 - q0
-    for t in range(na + nb):
-        c = np.uint64(_nth(t, p0, na, q0, nb))
-        if C[c, ME] == 0.0:
-            continue
-        i = np.uint64(pi[c])
-        j = np.uint64(pj[c])
-        d0 = x[j, 0] - x[i, 0]
-        d1 = x[j, 1] - x[i, 1]
-        d2 = x[j, 2] - x[i, 2]
-        dist2 = d0 * d0 + d1 * d1 + d2 * d2
-        cut = C[c, RS]
-        if dist2 >= cut * cut:
-            continue
-        if dist2 > 0.0:
-            dist = math.sqrt(dist2)
-            inv = 1.0 / dist
-            n0 = d0 * inv
-            n1 = d1 * inv
-            n2 = d2 * inv
-        else:
-            dist = 0.0
-            n0 = C[c, N0]
-            n1 = C[c, N1]
-            n2 = C[c, N2]
-        pen = cut - dist  # penetration depth, m
-        if pen <= slop:
-            continue
-        corr = beta * (pen - slop)
-        if corr > max_corr:
-            corr = max_corr
-        wi = C[c, WI]
-        wj = C[c, WJ]
-        s = corr / (wi + wj)
-        x[i, 0] -= wi * s * n0
-        x[i, 1] -= wi * s * n1
-        x[i, 2] -= wi * s * n2
-        x[j, 0] += wj * s * n0
-        x[j, 1] += wj * s * n1
-        x[j, 2] += wj * s * n2
 
 
 @njit
@@ -455,249 +322,6 @@ def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac,
 
 
 @njit
-def _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt):  # pragma: no cover - compiled
-    """One sweep over the ground rows: the ground is immovable, so impulses per unit mass (m/s)."""
-    for k in range(rows.shape[0]):
-        i = rows[k]
-        n0 = gnormal[k, 0]
-        n1 = gnormal[k, 1]
-        n2 = gnormal[k, 2]
-        vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
-        old = gpn[k]
-        acc = old - vn  # target normal velocity 0: resting contact
-        if acc < 0.0:
-            acc = 0.0
-        dp = acc - old
-        gpn[k] = acc
-        v[i, 0] += dp * n0
-        v[i, 1] += dp * n1
-        v[i, 2] += dp * n2
-        f = gmu[k]
-        if f > 0.0:
-            vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
-            t0 = v[i, 0] - vn * n0
-            t1 = v[i, 1] - vn * n1
-            t2 = v[i, 2] - vn * n2
-            o0 = gpt[k, 0]
-            o1 = gpt[k, 1]
-            o2 = gpt[k, 2]
-            a0 = o0 - t0
-            a1 = o1 - t1
-            a2 = o2 - t2
-            limit = f * acc
-            mag2 = a0 * a0 + a1 * a1 + a2 * a2
-            if mag2 > limit * limit:
-                sc = limit / math.sqrt(mag2)
-                a0 *= sc
-                a1 *= sc
-                a2 *= sc
-            gpt[k, 0] = a0
-            gpt[k, 1] = a1
-            gpt[k, 2] = a2
-            v[i, 0] += a0 - o0
-            v[i, 1] += a1 - o1
-            v[i, 2] += a2 - o2
-
-
-@njit
-def _solve_ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr):  # pragma: no cover
-    """One position sweep over the ground rows: lift particles out of the surface along its normal."""
-    for k in range(rows.shape[0]):
-        i = rows[k]
-        inside, s, n0, n1, n2 = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
-        if not inside:
-            continue
-        pen = r[i] - (x[i, 1] - s) * n1  # = -d, m
-        if pen <= slop:
-            continue
-        corr = beta * (pen - slop)
-        if corr > max_corr:
-            corr = max_corr
-        x[i, 0] += corr * n0
-        x[i, 1] += corr * n1
-        x[i, 2] += corr * n2
-
-
-@njit
-def _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                c0, c1):  # pragma: no cover - compiled
-    """Start contacts c0..c1-1 from the impulse they had last substep (matched by particle ids) and
-    apply it. The stored tangential impulse is projected onto the current tangent plane; contacts
-    without a match start from zero. Serial within the range: impulses touch shared particles.
-    """
-    for c in range(c0, c1):
-        if C[c, ME] == 0.0:
-            continue
-        i = pi[c]
-        j = pj[c]
-        if i >= prev_n or row_id[i] != ids[i]:
-            continue
-        want = ids[j]
-        for e in range(row_start[i], row_start[i + 1]):
-            if entry_id[e] != want:
-                continue
-            n0 = C[c, N0]
-            n1 = C[c, N1]
-            n2 = C[c, N2]
-            p = fraction * entry_imp[e, 0]
-            t0 = entry_imp[e, 1]
-            t1 = entry_imp[e, 2]
-            t2 = entry_imp[e, 3]
-            tn = t0 * n0 + t1 * n1 + t2 * n2
-            t0 = fraction * (t0 - tn * n0)
-            t1 = fraction * (t1 - tn * n1)
-            t2 = fraction * (t2 - tn * n2)
-            C[c, PN] = p
-            C[c, T0] = t0
-            C[c, T1] = t1
-            C[c, T2] = t2
-            wi = C[c, WI]
-            wj = C[c, WJ]
-            q0 = p * n0 + t0
-            q1 = p * n1 + t1
-            q2 = p * n2 + t2
-            v[i, 0] -= wi * q0
-            v[i, 1] -= wi * q1
-            v[i, 2] -= wi * q2
-            v[j, 0] += wj * q0
-            v[j, 1] += wj * q1
-            v[j, 2] += wj * q2
-            break
-
-
-@njit
-def _warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover
-    """Start the ground rows from last substep's ground impulse of the same particle, and apply it."""
-    for k in range(rows.shape[0]):
-        i = rows[k]
-        if i >= prev_n or row_id[i] != ids[i] or prev_gpn[i] == 0.0:
-            continue
-        n0 = gnormal[k, 0]
-        n1 = gnormal[k, 1]
-        n2 = gnormal[k, 2]
-        p = fraction * prev_gpn[i]
-        t0 = prev_gpt[i, 0]
-        t1 = prev_gpt[i, 1]
-        t2 = prev_gpt[i, 2]
-        tn = t0 * n0 + t1 * n1 + t2 * n2
-        t0 = fraction * (t0 - tn * n0)
-        t1 = fraction * (t1 - tn * n1)
-        t2 = fraction * (t2 - tn * n2)
-        gpn[k] = p
-        gpt[k, 0] = t0
-        gpt[k, 1] = t1
-        gpt[k, 2] = t2
-        v[i, 0] += p * n0 + t0
-        v[i, 1] += p * n1 + t1
-        v[i, 2] += p * n2 + t2
-
-
-@njit
-def _warm_serial(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp, split,
-                 rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
-    for hf in range(2):
-        _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                    split[hf], split[hf + 1])
-    _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                split[2], pi.shape[0])
-    _warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
-
-
-@njit(parallel=True)
-def _warm_parallel(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp, split,
-                   rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
-    for hf in prange(2):
-        _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                    split[hf], split[hf + 1])
-    _warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                split[2], pi.shape[0])
-    _warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
-
-
-@njit
-def _store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
-                    row_start, row_id, entry_id, entry_imp, prev_gpn, prev_gpt):  # pragma: no cover
-    """Keep this substep's impulses for the next one: contacts grouped by their first particle (CSR)."""
-    for i in range(n + 1):
-        row_start[i] = 0
-    for c in range(pi.shape[0]):
-        row_start[pi[c] + 1] += 1
-    for i in range(n):
-        row_start[i + 1] += row_start[i]
-        row_id[i] = ids[i]
-        prev_gpn[i] = 0.0
-    # scatter, using row_start[i] as the cursor of row i; afterwards row_start[i] is the end of
-    # row i, so shifting by one restores the starts
-    for c in range(pi.shape[0]):
-        i = pi[c]
-        e = row_start[i]
-        row_start[i] = e + 1
-        entry_id[e] = ids[pj[c]]
-        entry_imp[e, 0] = C[c, PN]
-        entry_imp[e, 1] = C[c, T0]
-        entry_imp[e, 2] = C[c, T1]
-        entry_imp[e, 3] = C[c, T2]
-    for i in range(n, 0, -1):
-        row_start[i] = row_start[i - 1]
-    row_start[0] = 0
-    for k in range(rows.shape[0]):
-        i = rows[k]
-        prev_gpn[i] = gpn[k]
-        prev_gpt[i, 0] = gpt[k, 0]
-        prev_gpt[i, 1] = gpt[k, 1]
-        prev_gpt[i, 2] = gpt[k, 2]
-
-
-@njit(parallel=True)
-def _store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
-                             prev_gpn, prev_gpt, split):  # pragma: no cover - compiled
-    """:func:`_store_impulses` with the two halves' contacts counted and scattered at the same time:
-    their first particles are disjoint, so they touch disjoint rows; the straddling contacts follow
-    serially, so every row holds the same entries in the same order as the serial kernel makes."""
-    m = pi.shape[0]
-    for i in prange(n + 1):
-        row_start[i] = 0
-    for part in prange(2):
-        for c in range(split[part], split[part + 1]):
-            row_start[pi[c] + 1] += 1
-    for c in range(split[2], m):
-        row_start[pi[c] + 1] += 1
-    for i in range(n):
-        row_start[i + 1] += row_start[i]
-    for i in prange(n):
-        row_id[i] = ids[i]
-        prev_gpn[i] = 0.0
-    for part in prange(2):
-        for c in range(split[part], split[part + 1]):
-            i = pi[c]
-            e = row_start[i]
-            row_start[i] = e + 1
-            entry_id[e] = ids[pj[c]]
-            entry_imp[e, 0] = C[c, PN]
-            entry_imp[e, 1] = C[c, T0]
-            entry_imp[e, 2] = C[c, T1]
-            entry_imp[e, 3] = C[c, T2]
-    for c in range(split[2], m):
-        i = pi[c]
-        e = row_start[i]
-        row_start[i] = e + 1
-        entry_id[e] = ids[pj[c]]
-        entry_imp[e, 0] = C[c, PN]
-        entry_imp[e, 1] = C[c, T0]
-        entry_imp[e, 2] = C[c, T1]
-        entry_imp[e, 3] = C[c, T2]
-    for i in range(n, 0, -1):
-        row_start[i] = row_start[i - 1]
-    row_start[0] = 0
-    for k in range(rows.shape[0]):
-        i = rows[k]
-        prev_gpn[i] = gpn[k]
-        prev_gpt[i, 0] = gpt[k, 0]
-        prev_gpt[i, 1] = gpt[k, 1]
-        prev_gpt[i, 2] = gpt[k, 2]
-
-
-@njit
 def _partition(pi, pj, part, n, count, oi, oj):  # pragma: no cover - compiled
     """Reorder pairs as: both in half 0, both in half 1, straddling; each group sorted by i
     (counting sort, stable), so a sweep walks the particle arrays forwards. Returns the two counts.
@@ -747,56 +371,6 @@ def _partition(pi, pj, part, n, count, oi, oj):  # pragma: no cover - compiled
     return n0, n1
 
 
-@njit
-def _finish_substep(x, v, v_before, half_h, impact):  # pragma: no cover - compiled
-    # The impulses stand for contact forces acting over the substep just integrated: a constant
-    # force changing the velocity by dv over h moves the particle by dv h / 2 as well. Not so for a
-    # particle that bounced this substep: its impulse is a collision at one instant, and shifting
-    # it by (1 + e) |u_n| h / 2 would lift it higher with every bounce (energy from nowhere).
-    for i in range(v.shape[0]):
-        if impact[i]:
-            continue
-        x[i, 0] += (v[i, 0] - v_before[i, 0]) * half_h
-        x[i, 1] += (v[i, 1] - v_before[i, 1]) * half_h
-        x[i, 2] += (v[i, 2] - v_before[i, 2]) * half_h
-
-
-@njit
-def _solve_serial(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
-                  iterations, position_iterations, beta, slop, max_corr, v_before, half_h, impact):  # pragma: no cover
-    """Velocity sweeps (half 0, half 1, straddling pairs, ground rows), the impulse's share of the
-    substep's motion, then position sweeps in the same order. Same result as _solve_parallel."""
-    m = pi.shape[0]
-    for _ in range(iterations):
-        _solve_velocities(pi, pj, v, C, split[0], split[1], split[1], split[2])  # the halves, interleaved
-        _solve_velocities(pi, pj, v, C, split[2], m, m, m)
-        _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
-    _finish_substep(x, v, v_before, half_h, impact)
-    for _ in range(position_iterations):
-        _solve_positions(pi, pj, x, C, split[0], split[1], split[1], split[2], beta, slop, max_corr)
-        _solve_positions(pi, pj, x, C, split[2], m, m, m, beta, slop, max_corr)
-        _solve_ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)
-
-
-@njit(parallel=True)
-def _solve_parallel(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
-                    iterations, position_iterations, beta, slop, max_corr, v_before, half_h,
-                    impact):  # pragma: no cover
-    """_solve_serial with the two halves swept at the same time (they share no particle)."""
-    m = pi.shape[0]
-    for _ in range(iterations):
-        for hf in prange(2):
-            _solve_velocities(pi, pj, v, C, split[hf], split[hf + 1], m, m)
-        _solve_velocities(pi, pj, v, C, split[2], m, m, m)
-        _solve_ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
-    _finish_substep(x, v, v_before, half_h, impact)
-    for _ in range(position_iterations):
-        for hf in prange(2):
-            _solve_positions(pi, pj, x, C, split[hf], split[hf + 1], m, m, beta, slop, max_corr)
-        _solve_positions(pi, pj, x, C, split[2], m, m, m, beta, slop, max_corr)
-        _solve_ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)
-
-
 class _Scratch:
     """Per-contact and per-ground-row arrays, grown when needed and kept between steps."""
 
@@ -837,22 +411,27 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     if m == 0:
         scratch.prev_n = scratch.prev_m = 0  # nothing to warm start from next time
         return 0
-    pi, pj = pairs.i[:m], pairs.j[:m]
-    split = np.zeros(3, dtype=np.int64)  # contacts [0, s1) in half 0, [s1, s2) in half 1, then straddling
+    # the contacts in solve order, in scratch (the pair list is left as it is): partitioned into
+    # three groups (both in half 0 of space, both in half 1, straddling), each coloured
+    pi, pj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
+    pi[:] = pairs.i[:m]
+    pj[:] = pairs.j[:m]
+    split = np.array([0, m, m], dtype=np.int64)  # groups [0, s1), [s1, s2), [s2, m)
+    oi, oj = scratch.get("oi", (m,), np.int32), scratch.get("oj", (m,), np.int32)
     if pairs.part is not None and pairs.part.shape[0] >= cs.count:
-        si, sj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
-        si[:] = pi
-        sj[:] = pj
-        n0, n1 = _partition(si, sj, pairs.part, cs.count, scratch.get("count", (cs.count + 1,), np.int32),
-                            scratch.get("oi", (m,), np.int32), scratch.get("oj", (m,), np.int32))
-        pi, pj = si, sj
+        n0, n1 = _partition(pi, pj, pairs.part, cs.count, scratch.get("count", (cs.count + 1,), np.int32), oi, oj)
         split[1], split[2] = n0, n0 + n1
+    bins = scratch.get("bins", (3 * bins_needed(m, CHUNK), 3), np.int64)
+    gbins = np.zeros((3, 2), dtype=np.int64)
+    colour = colour_groups_parallel if parallel else colour_groups
+    colour(pi, pj, split, CHUNK, scratch.get("mask", (cs.count,), np.int64), scratch.get("colour", (m,), np.int64),
+           np.zeros((3, COLOURS + 2), np.int64), oi, oj, bins, gbins)
     x, v, w, r = cs.position, cs.velocity, cs.inv_mass, cs.radius
     n = cs.count
     asleep = cs.asleep
     _wake(pi, pj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin, scratch.get("flags", (n,), np.bool_),
           wake_approach)
-    C = scratch.get("contacts", (m, NCOL))
+    C = scratch.get("contacts", (NCOL * m,))[: NCOL * m].reshape(NCOL, m)  # rows: contact_sweeps' columns
     bounds = np.linspace(0, m, min(CHUNKS, m) + 1).astype(np.int64)
     prep = _prep_parallel if parallel else _prep_serial
     spec = pairs.margin if h > 0.0 else 0.0
@@ -885,17 +464,18 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     v_before = scratch.get("v_before", (n, 3))
     v_before[:] = v
     if warm_start > 0.0 and prev_n > 0:
-        warm = _warm_parallel if parallel else _warm_serial
+        warm = warm_parallel if parallel else warm_serial
         warm(pi, pj, ids, C, v, warm_start, prev_n, row_start, row_id, entry_id, entry_imp, split,
              rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
-    solve = _solve_parallel if parallel else _solve_serial
-    solve(pi, pj, x, v, r, C, split, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
-          iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h, impact)
+    solve = solve_parallel if parallel else solve_serial
+    solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("batch", (2, 6, BATCH)), rows, gnormal, gmu, gpn, gpt,
+          heights, x0, z0, cell, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h,
+          impact)
     if parallel:
-        _store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+        store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
                                  prev_gpn, prev_gpt, split)
     else:
-        _store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+        store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
                         prev_gpn, prev_gpt)
     scratch.prev_n, scratch.prev_m = n, m
     return m

@@ -2,9 +2,9 @@
 
 * the parallel drivers of gravity, drag and integrate (rows are independent) equal the serial
   kernels bit for bit, and gravity's kernel equals numpy's ``a + g``;
-* the narrowphase sweeps that interleave two contact ranges sharing no particle equal the same
-  sweeps run one range after the other (Gauss-Seidel order per particle is unchanged), and the
-  interleaving visits every contact exactly once.
+* the broadphase's skipping of out-of-reach cells and its parallel grid build lose nothing.
+
+The narrowphase's coloured, batched sweeps are checked in ``test_contact_sweeps.py``.
 """
 
 from __future__ import annotations
@@ -83,70 +83,6 @@ def test_parallel_drag_is_bit_identical(quadratic):
         kernel(v, a, k, mass, radius, asleep, 0.2, 1.8e-5, quadratic, 0.3, 1.0, 0.0, -0.5, 0.01)
         runs.append(np.concatenate([v.ravel(), a.ravel(), k]))
     np.testing.assert_array_equal(runs[0], runs[1])
-
-
-def test_interleaving_visits_each_contact_once():
-    from systems.narrowphase import _nth
-
-    for na, nb in ((0, 0), (5, 0), (0, 4), (3, 3), (7, 2), (2, 9)):
-        seen = [_nth(t, 10, na, 100, nb) for t in range(na + nb)]
-        assert sorted(seen) == list(range(10, 10 + na)) + list(range(100, 100 + nb))
-        # each range keeps its own order
-        assert [c for c in seen if c < 100] == list(range(10, 10 + na))
-        assert [c for c in seen if c >= 100] == list(range(100, 100 + nb))
-
-
-def _contacts(rng, first: int, count: int, m: int):
-    """m random contacts among particles first..first+count-1, sorted by i, as the narrowphase has them."""
-    i = rng.integers(first, first + count - 1, m)
-    j = i + rng.integers(1, 5, m)
-    j = np.minimum(j, first + count - 1)
-    keep = i < j
-    i, j = i[keep], j[keep]
-    order = np.argsort(i, kind="stable")
-    return i[order].astype(np.int32), j[order].astype(np.int32)
-
-
-def test_interleaved_sweeps_equal_sequential_sweeps():
-    from systems import narrowphase as N
-
-    rng = np.random.default_rng(4)
-    n = 400
-    ia, ja = _contacts(rng, 0, 200, 500)  # range a: particles 0..199
-    ib, jb = _contacts(rng, 200, 200, 450)  # range b: particles 200..399, none shared with a
-    pi, pj = np.concatenate([ia, ib]), np.concatenate([ja, jb])
-    m = pi.shape[0]
-    s = ia.shape[0]
-    C = np.zeros((m, N.NCOL))
-    d = rng.normal(size=(m, 3))
-    C[:, [N.N0, N.N1, N.N2]] = d / np.linalg.norm(d, axis=1, keepdims=True)
-    C[:, N.WI] = rng.uniform(0.0, 2.0, m)
-    C[:, N.WJ] = rng.uniform(0.1, 2.0, m)
-    C[:, N.ME] = 1.0 / (C[:, N.WI] + C[:, N.WJ])
-    C[:, N.ME][rng.random(m) < 0.05] = 0.0  # some inactive contacts
-    C[:, N.TG] = rng.uniform(0.0, 1.0, m)
-    C[:, N.FR] = rng.uniform(0.0, 0.8, m)
-    C[:, N.RS] = rng.uniform(0.5, 1.0, m)
-    v0 = rng.normal(size=(n, 3))
-    x0 = rng.uniform(0.0, 3.0, (n, 3))
-
-    v1, C1 = v0.copy(), C.copy()
-    v2, C2 = v0.copy(), C.copy()
-    for _ in range(3):
-        N._solve_velocities(pi, pj, v1, C1, 0, s, m, m)
-        N._solve_velocities(pi, pj, v1, C1, s, m, m, m)
-        N._solve_velocities(pi, pj, v2, C2, 0, s, s, m)
-    np.testing.assert_array_equal(v1, v2)
-    np.testing.assert_array_equal(C1, C2)
-    assert not np.array_equal(v1, v0)  # the sweeps did something
-
-    x1, x2 = x0.copy(), x0.copy()
-    for _ in range(2):
-        N._solve_positions(pi, pj, x1, C1, 0, s, m, m, 0.5, 0.002, 0.2)
-        N._solve_positions(pi, pj, x1, C1, s, m, m, m, 0.5, 0.002, 0.2)
-        N._solve_positions(pi, pj, x2, C2, 0, s, s, m, 0.5, 0.002, 0.2)
-    np.testing.assert_array_equal(x1, x2)
-    assert not np.array_equal(x1, x0)
 
 
 @pytest.mark.parametrize("wake_margin", [0.0, 0.05])

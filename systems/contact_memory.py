@@ -1,0 +1,210 @@
+"""Warm starting: the impulses contacts ended a substep with, kept and matched to the next one.
+
+A contact that persists from one substep to the next (the same two particles,
+told by their stable ids) starts the next solve from the impulses it ended
+with, and those impulses are applied to the velocities before the first sweep
+(:func:`warm_serial`, :func:`warm_parallel`). A resting stack's support forces
+then carry over and the sweeps only correct them (Catto 2005; Box2D).
+
+**Storage** (:func:`store_impulses`): after a solve, the contacts are grouped by
+their first particle into a compressed row table: ``row_start[i] ..
+row_start[i + 1] - 1`` are particle i's entries, each the partner's id
+(``entry_id``) and the impulses ``(P_n, T_0, T_1, T_2)`` (``entry_imp``, kg m/s);
+``row_id[i]`` is the id particle row i had, so a row that changed owner (kills,
+spawns) matches nothing. Ground rows keep their impulse per particle
+(``prev_gpn``, ``prev_gpt``, m/s: the ground is immovable, so per unit mass).
+
+**Matching** (:func:`warm_pairs`): contact (i, j) scans row i of the table for
+id(j), a few entries. The stored tangential impulse is projected onto the
+current tangent plane (the normal turned a little), and ``fraction`` of both
+is used.
+
+The contact array ``C`` has the layout of :mod:`systems.contact_sweeps`.
+"""
+
+from __future__ import annotations
+
+from engine.jit import njit, prange
+from systems.contact_sweeps import ME, N0, N1, N2, PN, T0, T1, T2, WI, WJ
+
+__all__ = ["store_impulses", "store_impulses_parallel", "warm_ground", "warm_pairs", "warm_parallel", "warm_serial"]
+
+
+@njit
+def warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                c0, c1):  # pragma: no cover - compiled
+    """Start contacts c0..c1-1 from the impulse they had last substep (matched by particle ids) and
+    apply it. The stored tangential impulse is projected onto the current tangent plane; contacts
+    without a match start from zero. Serial within the range: impulses touch shared particles.
+    """
+    for c in range(c0, c1):
+        if C[ME, c] == 0.0:
+            continue
+        i = pi[c]
+        j = pj[c]
+        if i >= prev_n or row_id[i] != ids[i]:
+            continue
+        want = ids[j]
+        for e in range(row_start[i], row_start[i + 1]):
+            if entry_id[e] != want:
+                continue
+            n0 = C[N0, c]
+            n1 = C[N1, c]
+            n2 = C[N2, c]
+            p = fraction * entry_imp[e, 0]
+            t0 = entry_imp[e, 1]
+            t1 = entry_imp[e, 2]
+            t2 = entry_imp[e, 3]
+            tn = t0 * n0 + t1 * n1 + t2 * n2
+            t0 = fraction * (t0 - tn * n0)
+            t1 = fraction * (t1 - tn * n1)
+            t2 = fraction * (t2 - tn * n2)
+            C[PN, c] = p
+            C[T0, c] = t0
+            C[T1, c] = t1
+            C[T2, c] = t2
+            wi = C[WI, c]
+            wj = C[WJ, c]
+            q0 = p * n0 + t0
+            q1 = p * n1 + t1
+            q2 = p * n2 + t2
+            v[i, 0] -= wi * q0
+            v[i, 1] -= wi * q1
+            v[i, 2] -= wi * q2
+            v[j, 0] += wj * q0
+            v[j, 1] += wj * q1
+            v[j, 2] += wj * q2
+            break
+
+
+@njit
+def warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover
+    """Start the ground rows from last substep's ground impulse of the same particle, and apply it."""
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        if i >= prev_n or row_id[i] != ids[i] or prev_gpn[i] == 0.0:
+            continue
+        n0 = gnormal[k, 0]
+        n1 = gnormal[k, 1]
+        n2 = gnormal[k, 2]
+        p = fraction * prev_gpn[i]
+        t0 = prev_gpt[i, 0]
+        t1 = prev_gpt[i, 1]
+        t2 = prev_gpt[i, 2]
+        tn = t0 * n0 + t1 * n1 + t2 * n2
+        t0 = fraction * (t0 - tn * n0)
+        t1 = fraction * (t1 - tn * n1)
+        t2 = fraction * (t2 - tn * n2)
+        gpn[k] = p
+        gpt[k, 0] = t0
+        gpt[k, 1] = t1
+        gpt[k, 2] = t2
+        v[i, 0] += p * n0 + t0
+        v[i, 1] += p * n1 + t1
+        v[i, 2] += p * n2 + t2
+
+
+@njit
+def warm_serial(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp, split,
+                 rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
+    for hf in range(2):
+        warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                    split[hf], split[hf + 1])
+    warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                split[2], pi.shape[0])
+    warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
+
+
+@njit(parallel=True)
+def warm_parallel(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp, split,
+                   rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
+    for hf in prange(2):
+        warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                    split[hf], split[hf + 1])
+    warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
+                split[2], pi.shape[0])
+    warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
+
+
+@njit
+def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
+                    row_start, row_id, entry_id, entry_imp, prev_gpn, prev_gpt):  # pragma: no cover
+    """Keep this substep's impulses for the next one: contacts grouped by their first particle (CSR)."""
+    for i in range(n + 1):
+        row_start[i] = 0
+    for c in range(pi.shape[0]):
+        row_start[pi[c] + 1] += 1
+    for i in range(n):
+        row_start[i + 1] += row_start[i]
+        row_id[i] = ids[i]
+        prev_gpn[i] = 0.0
+    # scatter, using row_start[i] as the cursor of row i; afterwards row_start[i] is the end of
+    # row i, so shifting by one restores the starts
+    for c in range(pi.shape[0]):
+        i = pi[c]
+        e = row_start[i]
+        row_start[i] = e + 1
+        entry_id[e] = ids[pj[c]]
+        entry_imp[e, 0] = C[PN, c]
+        entry_imp[e, 1] = C[T0, c]
+        entry_imp[e, 2] = C[T1, c]
+        entry_imp[e, 3] = C[T2, c]
+    for i in range(n, 0, -1):
+        row_start[i] = row_start[i - 1]
+    row_start[0] = 0
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        prev_gpn[i] = gpn[k]
+        prev_gpt[i, 0] = gpt[k, 0]
+        prev_gpt[i, 1] = gpt[k, 1]
+        prev_gpt[i, 2] = gpt[k, 2]
+
+
+@njit(parallel=True)
+def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+                             prev_gpn, prev_gpt, split):  # pragma: no cover - compiled
+    """:func:`_store_impulses` with the two halves' contacts counted and scattered at the same time:
+    their first particles are disjoint, so they touch disjoint rows; the straddling contacts follow
+    serially, so every row holds the same entries in the same order as the serial kernel makes."""
+    m = pi.shape[0]
+    for i in prange(n + 1):
+        row_start[i] = 0
+    for part in prange(2):
+        for c in range(split[part], split[part + 1]):
+            row_start[pi[c] + 1] += 1
+    for c in range(split[2], m):
+        row_start[pi[c] + 1] += 1
+    for i in range(n):
+        row_start[i + 1] += row_start[i]
+    for i in prange(n):
+        row_id[i] = ids[i]
+        prev_gpn[i] = 0.0
+    for part in prange(2):
+        for c in range(split[part], split[part + 1]):
+            i = pi[c]
+            e = row_start[i]
+            row_start[i] = e + 1
+            entry_id[e] = ids[pj[c]]
+            entry_imp[e, 0] = C[PN, c]
+            entry_imp[e, 1] = C[T0, c]
+            entry_imp[e, 2] = C[T1, c]
+            entry_imp[e, 3] = C[T2, c]
+    for c in range(split[2], m):
+        i = pi[c]
+        e = row_start[i]
+        row_start[i] = e + 1
+        entry_id[e] = ids[pj[c]]
+        entry_imp[e, 0] = C[PN, c]
+        entry_imp[e, 1] = C[T0, c]
+        entry_imp[e, 2] = C[T1, c]
+        entry_imp[e, 3] = C[T2, c]
+    for i in range(n, 0, -1):
+        row_start[i] = row_start[i - 1]
+    row_start[0] = 0
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        prev_gpn[i] = gpn[k]
+        prev_gpt[i, 0] = gpt[k, 0]
+        prev_gpt[i, 1] = gpt[k, 1]
+        prev_gpt[i, 2] = gpt[k, 2]
+

@@ -1,0 +1,522 @@
+"""Gauss-Seidel sweeps over contacts, in colour batches the processor runs eight at a time.
+
+The narrowphase (:mod:`systems.narrowphase`) sets up one row per contact and
+then sweeps the rows several times; this module holds the sweeps. The math of
+one contact update is in the narrowphase's docstring; here is how the updates
+are *ordered* so that a sweep is fast and the same for any thread count.
+
+**Colours.** Two contacts that share no particle commute: applying them in
+either order gives the same bits. A greedy edge colouring (:func:`colour_group`:
+each contact, in order, takes the lowest colour that neither of its particles
+has used yet, a 64-bit mask per particle) splits the contacts into colours in
+which no particle appears twice; a dense packing of spheres needs about 12.
+A sweep visits the colours in order, and inside a colour the contacts are
+independent, so it runs them as *batches*: gather the two particles'
+velocities of up to :data:`BATCH` contacts into a small buffer, update all
+of them in one branch-free loop over contiguous memory (which LLVM compiles to
+AVX vector instructions, four contacts per instruction), scatter the
+velocities back. That is Gauss-Seidel in colour order, exactly: each contact
+still sees every update made before it. A contact whose particles have used
+all 63 colours goes into a last, *sequential* bin, swept one contact at a time.
+
+**Columns.** The per-contact data is one ``(NCOL, m)`` float64 array ``C``
+(structure of arrays: every column contiguous, so the batch loop reads it as
+vectors). Row names: ``N0..N2`` unit normal from i to j, ``ME`` effective mass
+``1/(w_i + w_j)`` (kg; 0 marks an inactive contact, which every update leaves
+unchanged), ``TG`` target normal velocity (m/s), ``FR`` friction coefficient,
+``PN`` accumulated normal impulse (kg m/s), ``T0..T2`` accumulated tangential
+impulse, ``WI``/``WJ`` inverse masses in this contact (1/kg), ``RS`` the radius
+sum (m).
+
+**Bins.** ``bins`` is an ``(nbins, 3)`` int64 table of ``(first, end, kind)``
+contact ranges, ``kind`` :data:`BATCHED` (a colour) or :data:`SEQUENTIAL`.
+The contacts come in three *groups* (the narrowphase's partition: both
+particles in half 0 of space, both in half 1, straddling); each group is
+coloured on its own and ``gbins[g] .. gbins[g + 1] - 1`` are its bins. Groups 0
+and 1 share no particle, so with threads they are swept side by side; one
+thread sweeps group 0 then group 1. Either way every contact sees the same
+updates before it, so the result is bit-identical for any thread count.
+
+Cost here (2-core Xeon, dense slope, 100k particles, 168k contacts): a velocity
+sweep takes ~1.6 ms batched against ~2.7 ms one contact at a time; the
+colouring and the reorder ~2 ms per substep (``python -m benchmarks.kernel_profile``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from components.terrain import surface_at
+from engine.jit import njit, prange
+
+__all__ = [
+    "BATCH", "BATCHED", "CHUNK", "NCOL", "SEQUENTIAL", "bins_needed", "colour_group", "colour_groups",
+    "colour_groups_parallel", "solve_parallel", "solve_serial",
+    "sweep_positions", "sweep_velocities",
+]
+
+# Rows of the per-contact array C (see the module docstring).
+N0, N1, N2 = 0, 1, 2   # unit normal from i to j
+ME = 3                 # effective mass m_eff = 1/(w_i + w_j), kg (0: inactive contact)
+TG = 4                 # target normal velocity (restitution), m/s
+FR = 5                 # friction coefficient mu
+PN = 6                 # accumulated normal impulse, kg m/s
+T0, T1, T2 = 7, 8, 9   # accumulated tangential impulse, kg m/s
+WI, WJ = 10, 11        # inverse masses in this contact (0 for an immovable or sleeping particle), 1/kg
+RS = 12                # r_i + r_j, m
+NCOL = 13
+
+#: Contacts per batch: six velocity columns of this many float64 stay in L1 (12 KB).
+BATCH = 256
+#: Kinds of bin.
+BATCHED, SEQUENTIAL = 0, 1
+#: Contacts coloured together: a run of them touches few enough particles to stay in cache.
+CHUNK = 4096
+#: Colours a particle can take part in (bits of its mask); contacts beyond go to the sequential bin.
+COLOURS = 63
+
+
+# ---------------------------------------------------------------------------------------------
+# Colouring
+# ---------------------------------------------------------------------------------------------
+@njit
+def _lowest_bit(x):  # pragma: no cover - compiled
+    """Index of the lowest set bit of a positive int64 (x & -x is a power of two: log2 is exact)."""
+    return np.int64(math.log2(np.float64(x & -x)))
+
+
+@njit
+def colour_group(pi, pj, c0, c1, mask, colour, count, oi, oj, bins, nb):  # pragma: no cover - compiled
+    """Colour contacts c0..c1-1 greedily and reorder them by colour (stable); append their bins.
+
+    ``mask`` (int64 per particle) must be zero for the group's particles and is left zero.
+    ``colour``/``oi``/``oj`` are scratch of at least c1 entries, ``count`` of COLOURS + 2.
+    Bins go to ``bins[nb:]``; returns the new number of bins.
+    """
+    for k in range(COLOURS + 2):
+        count[k] = 0
+    for c in range(c0, c1):
+        i = pi[c]
+        j = pj[c]
+        used = mask[i] | mask[j]
+        if used == (np.int64(1) << COLOURS) - 1 or used < 0:
+            k = COLOURS  # every colour taken: the sequential bin
+        else:
+            free = ~used & (used + 1)  # the lowest clear bit
+            k = _lowest_bit(free)
+            mask[i] |= free
+            mask[j] |= free
+        colour[c] = k
+        count[k + 1] += 1
+    for c in range(c0, c1):  # leave the masks clean for the next group
+        mask[pi[c]] = 0
+        mask[pj[c]] = 0
+    for k in range(COLOURS + 1):  # exclusive prefix sums: count[k] = first slot of colour k
+        count[k + 1] += count[k]
+    for k in range(COLOURS + 1):
+        lo = c0 + count[k]
+        hi = c0 + count[k + 1]
+        if hi > lo:
+            bins[nb, 0] = lo
+            bins[nb, 1] = hi
+            bins[nb, 2] = SEQUENTIAL if k == COLOURS else BATCHED
+            nb += 1
+    for c in range(c0, c1):  # stable scatter into colour order
+        k = colour[c]
+        s = c0 + count[k]
+        count[k] = count[k] + 1
+        oi[s] = pi[c]
+        oj[s] = pj[c]
+    for c in range(c0, c1):
+        pi[c] = oi[c]
+        pj[c] = oj[c]
+    return nb
+
+
+@njit
+def _colour_chunks(pi, pj, c0, c1, chunk, mask, colour, count, oi, oj, bins, first):  # pragma: no cover - compiled
+    """Colour contacts c0..c1-1 in runs of ``chunk`` contacts, each on its own; bins from row ``first``.
+    Returns the row after the last bin."""
+    nb = first
+    for s in range(c0, c1, chunk):
+        nb = colour_group(pi, pj, s, min(s + chunk, c1), mask, colour, count, oi, oj, bins, nb)
+    return nb
+
+
+def bins_needed(m: int, chunk: int) -> int:
+    """Rows of ``bins`` each group may need: (chunks + 1) x (COLOURS + 1)."""
+    return (m // chunk + 2) * (COLOURS + 1)
+
+
+@njit
+def colour_groups(pi, pj, split, chunk, mask, colour, count, oi, oj, bins, gbins):  # pragma: no cover - compiled
+    """Colour the three groups [split[0], split[1]), [split[1], split[2]), [split[2], m) chunk by chunk.
+
+    Group g's bins are rows ``gbins[g, 0] .. gbins[g, 1] - 1`` of ``bins``, which has
+    ``3 * cap`` rows, group g owning rows from ``g * cap``. ``count`` is (3, COLOURS + 2).
+    """
+    m = pi.shape[0]
+    cap = bins.shape[0] // 3
+    for g in range(3):
+        c1 = split[g + 1] if g < 2 else m
+        gbins[g, 0] = g * cap
+        gbins[g, 1] = _colour_chunks(pi, pj, split[g], c1, chunk, mask, colour, count[g], oi, oj, bins, g * cap)
+
+
+@njit(parallel=True)
+def colour_groups_parallel(pi, pj, split, chunk, mask, colour, count, oi, oj, bins, gbins):  # pragma: no cover
+    """:func:`colour_groups` with groups 0 and 1 (no shared particle, disjoint rows) at the same time."""
+    m = pi.shape[0]
+    cap = bins.shape[0] // 3
+    for g in prange(2):
+        gbins[g, 0] = g * cap
+        gbins[g, 1] = _colour_chunks(pi, pj, split[g], split[g + 1], chunk, mask, colour, count[g], oi, oj, bins,
+                                     g * cap)
+    gbins[2, 0] = 2 * cap
+    gbins[2, 1] = _colour_chunks(pi, pj, split[2], m, chunk, mask, colour, count[2], oi, oj, bins, 2 * cap)
+
+
+# ---------------------------------------------------------------------------------------------
+# Velocity sweeps
+# ---------------------------------------------------------------------------------------------
+@njit(error_model="numpy")
+def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - compiled
+    """One contact's normal + friction update (narrowphase docstring): new accumulated impulses in C,
+    returns the impulse d (kg m/s) that acts on j (and -d on i).
+
+    Branch-free, so the batch loop vectorises: an inactive row (ME = 0, PN = T = 0, WI = WJ = 0)
+    gives d = 0. The only division, limit / sqrt(mag2), is taken only when mag2 > limit^2 >= 0.
+    """
+    me = C[ME, c]
+    wi = C[WI, c]
+    wj = C[WJ, c]
+    n0 = C[N0, c]
+    n1 = C[N1, c]
+    n2 = C[N2, c]
+    old = C[PN, c]
+    o0 = C[T0, c]
+    o1 = C[T1, c]
+    o2 = C[T2, c]
+    u0 = vj0 - vi0
+    u1 = vj1 - vi1
+    u2 = vj2 - vi2
+    un = u0 * n0 + u1 * n1 + u2 * n2
+    # normal impulse, accumulated and clamped >= 0 (contacts push, never pull), kg m/s
+    acc = max(old - me * (un - C[TG, c]), 0.0)
+    dp = acc - old
+    # relative velocity after it: u + (w_i + w_j) dp n
+    k = dp * (wi + wj)
+    u0 += k * n0
+    u1 += k * n1
+    u2 += k * n2
+    un = u0 * n0 + u1 * n1 + u2 * n2
+    # tangential relative velocity u_t = u - (u.n) n, m/s; the impulse to stop it: -m_eff u_t
+    a0 = o0 - me * (u0 - un * n0)
+    a1 = o1 - me * (u1 - un * n1)
+    a2 = o2 - me * (u2 - un * n2)
+    # Coulomb cone |T| <= mu P_n (mu = 0: the cone is the axis, T = 0)
+    limit = C[FR, c] * acc
+    mag2 = a0 * a0 + a1 * a1 + a2 * a2
+    sc = limit / math.sqrt(mag2) if mag2 > limit * limit else 1.0
+    a0 *= sc
+    a1 *= sc
+    a2 *= sc
+    C[PN, c] = acc
+    C[T0, c] = a0
+    C[T1, c] = a1
+    C[T2, c] = a2
+    return dp * n0 + (a0 - o0), dp * n1 + (a1 - o1), dp * n2 + (a2 - o2), wi, wj
+
+
+@njit(error_model="numpy")
+def _velocity_batch(C, U, b0, count):  # pragma: no cover - compiled
+    """Update contacts b0..b0+count-1 (no shared particle) from the velocities gathered in U:
+    U[0:3, k] of particle i, U[3:6, k] of particle j, overwritten with the new ones. Unsigned
+    indices: no negative-index fix-up, so the loop is affine and vectorises."""
+    for t in range(count):
+        k = np.uint64(t)
+        c = np.uint64(b0) + k
+        vi0 = U[0, k]
+        vi1 = U[1, k]
+        vi2 = U[2, k]
+        vj0 = U[3, k]
+        vj1 = U[4, k]
+        vj2 = U[5, k]
+        d0, d1, d2, wi, wj = _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2)
+        U[0, k] = vi0 - wi * d0
+        U[1, k] = vi1 - wi * d1
+        U[2, k] = vi2 - wi * d2
+        U[3, k] = vj0 + wj * d0
+        U[4, k] = vj1 + wj * d1
+        U[5, k] = vj2 + wj * d2
+
+
+@njit(error_model="numpy")
+def _gather(pi, pj, a, U, b0, count):  # pragma: no cover - compiled
+    for t in range(count):
+        k = np.uint64(t)
+        c = np.uint64(b0) + k
+        i = np.uint64(pi[c])
+        j = np.uint64(pj[c])
+        U[0, k] = a[i, 0]
+        U[1, k] = a[i, 1]
+        U[2, k] = a[i, 2]
+        U[3, k] = a[j, 0]
+        U[4, k] = a[j, 1]
+        U[5, k] = a[j, 2]
+
+
+@njit(error_model="numpy")
+def _scatter(pi, pj, a, U, b0, count):  # pragma: no cover - compiled
+    for t in range(count):
+        k = np.uint64(t)
+        c = np.uint64(b0) + k
+        i = np.uint64(pi[c])
+        j = np.uint64(pj[c])
+        a[i, 0] = U[0, k]
+        a[i, 1] = U[1, k]
+        a[i, 2] = U[2, k]
+        a[j, 0] = U[3, k]
+        a[j, 1] = U[4, k]
+        a[j, 2] = U[5, k]
+
+
+@njit(error_model="numpy")
+def _velocities_one_by_one(pi, pj, v, C, c0, c1):  # pragma: no cover - compiled
+    """Sequential Gauss-Seidel over contacts c0..c1-1 (they may share particles)."""
+    for t in range(c0, c1):
+        c = np.uint64(t)
+        i = np.uint64(pi[c])
+        j = np.uint64(pj[c])
+        vi0 = v[i, 0]
+        vi1 = v[i, 1]
+        vi2 = v[i, 2]
+        vj0 = v[j, 0]
+        vj1 = v[j, 1]
+        vj2 = v[j, 2]
+        d0, d1, d2, wi, wj = _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2)
+        v[i, 0] = vi0 - wi * d0
+        v[i, 1] = vi1 - wi * d1
+        v[i, 2] = vi2 - wi * d2
+        v[j, 0] = vj0 + wj * d0
+        v[j, 1] = vj1 + wj * d1
+        v[j, 2] = vj2 + wj * d2
+
+
+@njit(error_model="numpy")
+def sweep_velocities(pi, pj, v, C, bins, b0, b1, U):  # pragma: no cover - compiled
+    """One Gauss-Seidel velocity sweep over bins b0..b1-1, in order (module docstring)."""
+    for b in range(b0, b1):
+        lo = bins[b, 0]
+        hi = bins[b, 1]
+        if bins[b, 2] == SEQUENTIAL:
+            _velocities_one_by_one(pi, pj, v, C, lo, hi)
+            continue
+        for s in range(lo, hi, BATCH):
+            count = min(BATCH, hi - s)
+            _gather(pi, pj, v, U, s, count)
+            _velocity_batch(C, U, s, count)
+            _scatter(pi, pj, v, U, s, count)
+
+
+# ---------------------------------------------------------------------------------------------
+# Position sweeps
+# ---------------------------------------------------------------------------------------------
+@njit(error_model="numpy")
+def _position_update(C, c, xi0, xi1, xi2, xj0, xj1, xj2, beta, slop, max_corr):  # pragma: no cover
+    """Push one overlapping pair apart along the centre line (narrowphase docstring, "Positions").
+
+    Returns the displacement (m) of j (and the scaled opposite of i): (s n, w_i, w_j), zero for an
+    inactive contact or one that overlaps by at most ``slop``. Branch-free like the velocity update.
+    """
+    d0 = xj0 - xi0
+    d1 = xj1 - xi1
+    d2 = xj2 - xi2
+    dist2 = d0 * d0 + d1 * d1 + d2 * d2
+    cut = C[RS, c]
+    wi = C[WI, c]
+    wj = C[WJ, c]
+    dist = math.sqrt(dist2)
+    inv = 1.0 / dist if dist2 > 0.0 else 0.0
+    # unit normal; the prepared one when the centres coincide
+    n0 = d0 * inv if dist2 > 0.0 else C[N0, c]
+    n1 = d1 * inv if dist2 > 0.0 else C[N1, c]
+    n2 = d2 * inv if dist2 > 0.0 else C[N2, c]
+    pen = cut - dist  # penetration depth, m
+    active = C[ME, c] != 0.0 and dist2 < cut * cut and pen > slop
+    corr = min(beta * (pen - slop), max_corr) if active else 0.0
+    s = corr / (wi + wj) if active else 0.0
+    return s * n0, s * n1, s * n2, wi, wj
+
+
+@njit(error_model="numpy")
+def _position_batch(C, U, b0, count, beta, slop, max_corr):  # pragma: no cover - compiled
+    for t in range(count):
+        k = np.uint64(t)
+        c = np.uint64(b0) + k
+        xi0 = U[0, k]
+        xi1 = U[1, k]
+        xi2 = U[2, k]
+        xj0 = U[3, k]
+        xj1 = U[4, k]
+        xj2 = U[5, k]
+        s0, s1, s2, wi, wj = _position_update(C, c, xi0, xi1, xi2, xj0, xj1, xj2, beta, slop, max_corr)
+        U[0, k] = xi0 - wi * s0
+        U[1, k] = xi1 - wi * s1
+        U[2, k] = xi2 - wi * s2
+        U[3, k] = xj0 + wj * s0
+        U[4, k] = xj1 + wj * s1
+        U[5, k] = xj2 + wj * s2
+
+
+@njit(error_model="numpy")
+def _positions_one_by_one(pi, pj, x, C, c0, c1, beta, slop, max_corr):  # pragma: no cover - compiled
+    for t in range(c0, c1):
+        c = np.uint64(t)
+        i = np.uint64(pi[c])
+        j = np.uint64(pj[c])
+        s0, s1, s2, wi, wj = _position_update(C, c, x[i, 0], x[i, 1], x[i, 2], x[j, 0], x[j, 1], x[j, 2],
+                                              beta, slop, max_corr)
+        x[i, 0] = x[i, 0] - wi * s0
+        x[i, 1] = x[i, 1] - wi * s1
+        x[i, 2] = x[i, 2] - wi * s2
+        x[j, 0] = x[j, 0] + wj * s0
+        x[j, 1] = x[j, 1] + wj * s1
+        x[j, 2] = x[j, 2] + wj * s2
+
+
+@njit(error_model="numpy")
+def sweep_positions(pi, pj, x, C, bins, b0, b1, U, beta, slop, max_corr):  # pragma: no cover - compiled
+    """One Gauss-Seidel position sweep over bins b0..b1-1: overlaps pushed apart, velocities untouched."""
+    for b in range(b0, b1):
+        lo = bins[b, 0]
+        hi = bins[b, 1]
+        if bins[b, 2] == SEQUENTIAL:
+            _positions_one_by_one(pi, pj, x, C, lo, hi, beta, slop, max_corr)
+            continue
+        for s in range(lo, hi, BATCH):
+            count = min(BATCH, hi - s)
+            _gather(pi, pj, x, U, s, count)
+            _position_batch(C, U, s, count, beta, slop, max_corr)
+            _scatter(pi, pj, x, U, s, count)
+
+
+# ---------------------------------------------------------------------------------------------
+# Ground rows (particle against the immovable terrain), and the substep's motion
+# ---------------------------------------------------------------------------------------------
+@njit
+def _ground_velocities(rows, v, gnormal, gmu, gpn, gpt):  # pragma: no cover - compiled
+    """One sweep over the ground rows: the ground is immovable, so impulses per unit mass (m/s)."""
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        n0 = gnormal[k, 0]
+        n1 = gnormal[k, 1]
+        n2 = gnormal[k, 2]
+        vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
+        old = gpn[k]
+        acc = old - vn  # target normal velocity 0: resting contact
+        if acc < 0.0:
+            acc = 0.0
+        dp = acc - old
+        gpn[k] = acc
+        v[i, 0] += dp * n0
+        v[i, 1] += dp * n1
+        v[i, 2] += dp * n2
+        f = gmu[k]
+        if f > 0.0:
+            vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
+            t0 = v[i, 0] - vn * n0
+            t1 = v[i, 1] - vn * n1
+            t2 = v[i, 2] - vn * n2
+            o0 = gpt[k, 0]
+            o1 = gpt[k, 1]
+            o2 = gpt[k, 2]
+            a0 = o0 - t0
+            a1 = o1 - t1
+            a2 = o2 - t2
+            limit = f * acc
+            mag2 = a0 * a0 + a1 * a1 + a2 * a2
+            if mag2 > limit * limit:
+                sc = limit / math.sqrt(mag2)
+                a0 *= sc
+                a1 *= sc
+                a2 *= sc
+            gpt[k, 0] = a0
+            gpt[k, 1] = a1
+            gpt[k, 2] = a2
+            v[i, 0] += a0 - o0
+            v[i, 1] += a1 - o1
+            v[i, 2] += a2 - o2
+
+
+@njit
+def _ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr):  # pragma: no cover
+    """One position sweep over the ground rows: lift particles out of the surface along its normal."""
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        inside, s, n0, n1, n2 = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
+        if not inside:
+            continue
+        pen = r[i] - (x[i, 1] - s) * n1  # = -d, m
+        if pen <= slop:
+            continue
+        corr = beta * (pen - slop)
+        if corr > max_corr:
+            corr = max_corr
+        x[i, 0] += corr * n0
+        x[i, 1] += corr * n1
+        x[i, 2] += corr * n2
+
+
+@njit
+def _finish_substep(x, v, v_before, half_h, impact):  # pragma: no cover - compiled
+    # The impulses stand for contact forces acting over the substep just integrated: a constant
+    # force changing the velocity by dv over h moves the particle by dv h / 2 as well. Not so for a
+    # particle that bounced this substep: its impulse is a collision at one instant, and shifting
+    # it by (1 + e) |u_n| h / 2 would lift it higher with every bounce (energy from nowhere).
+    for i in range(v.shape[0]):
+        if impact[i]:
+            continue
+        x[i, 0] += (v[i, 0] - v_before[i, 0]) * half_h
+        x[i, 1] += (v[i, 1] - v_before[i, 1]) * half_h
+        x[i, 2] += (v[i, 2] - v_before[i, 2]) * half_h
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole solve
+# ---------------------------------------------------------------------------------------------
+@njit
+def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
+                 iterations, position_iterations, beta, slop, max_corr, v_before, half_h, impact):  # pragma: no cover
+    """Velocity sweeps (groups 0, 1, 2, then the ground rows), the impulses' share of the substep's
+    motion, then position sweeps in the same order. Bit-identical to :func:`solve_parallel`."""
+    u = U[0]
+    for _ in range(iterations):
+        for g in range(3):
+            sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], u)
+        _ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
+    _finish_substep(x, v, v_before, half_h, impact)
+    for _ in range(position_iterations):
+        for g in range(3):
+            sweep_positions(pi, pj, x, C, bins, gbins[g, 0], gbins[g, 1], u, beta, slop, max_corr)
+        _ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)
+
+
+@njit(parallel=True)
+def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
+                   iterations, position_iterations, beta, slop, max_corr, v_before, half_h,
+                   impact):  # pragma: no cover - compiled
+    """:func:`solve_serial` with groups 0 and 1 (which share no particle) swept at the same time."""
+    for _ in range(iterations):
+        for g in prange(2):
+            sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U[g])
+        sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], U[0])
+        _ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
+    _finish_substep(x, v, v_before, half_h, impact)
+    for _ in range(position_iterations):
+        for g in prange(2):
+            sweep_positions(pi, pj, x, C, bins, gbins[g, 0], gbins[g, 1], U[g], beta, slop, max_corr)
+        sweep_positions(pi, pj, x, C, bins, gbins[2, 0], gbins[2, 1], U[0], beta, slop, max_corr)
+        _ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)

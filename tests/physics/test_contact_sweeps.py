@@ -1,0 +1,211 @@
+"""The narrowphase's coloured sweeps against a plain Gauss-Seidel written out here, contact by contact.
+
+:mod:`systems.contact_sweeps` reorders the contacts by colour and updates each colour in vector
+batches. That must be *exactly* Gauss-Seidel in the new order: the reference below applies the
+update of the narrowphase docstring (normal impulse clamped at 0, friction clamped to the Coulomb
+cone, positions pushed apart by beta (p - slop) capped at max_correction) one contact at a time in
+plain Python, and the sweeps must agree with it to rounding. The colouring itself must be a
+reordering of the same contacts in which no batch holds a particle twice, and the solve must give
+the same bits with one thread and with two.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from engine.jit import set_threads
+from systems import contact_sweeps as S
+
+
+@pytest.fixture(autouse=True)
+def _two_threads():
+    import numba
+
+    before = numba.get_num_threads()
+    set_threads(2)
+    yield
+    set_threads(before)
+
+
+def _contacts(rng, n: int, m: int, hub: int = 0):
+    """m random pairs (i < j) among n particles, sorted by i; ``hub`` extra pairs all on particle 0
+    (more than the 63 colours a particle can take: those go to the sequential bin)."""
+    i = rng.integers(0, n - 1, m)
+    j = np.minimum(i + rng.integers(1, 40, m), n - 1)
+    i = np.concatenate([i, np.zeros(hub, np.int64)])
+    j = np.concatenate([j, rng.integers(1, n, hub)])
+    pairs = np.unique(np.stack([i, j], axis=1), axis=0)  # sorted by (i, j), no duplicates
+    pairs = pairs[pairs[:, 0] < pairs[:, 1]]
+    return pairs[:, 0].astype(np.int32).copy(), pairs[:, 1].astype(np.int32).copy()
+
+
+def _colour(pi, pj, split, n, chunk, parallel=False):
+    m = pi.shape[0]
+    bins = np.zeros((3 * S.bins_needed(m, chunk), 3), np.int64)
+    gbins = np.zeros((3, 2), np.int64)
+    kernel = S.colour_groups_parallel if parallel else S.colour_groups
+    kernel(pi, pj, split, chunk, np.zeros(n, np.int64), np.zeros(m, np.int64), np.zeros((3, S.COLOURS + 2), np.int64),
+           np.zeros(m, np.int32), np.zeros(m, np.int32), bins, gbins)
+    return bins, gbins
+
+
+@pytest.mark.parametrize("chunk", [64, 4096])
+def test_colouring_reorders_the_contacts_and_no_batch_repeats_a_particle(chunk):
+    rng = np.random.default_rng(1)
+    n = 500
+    pi, pj = _contacts(rng, n, 3000, hub=150)
+    before = sorted(zip(pi.tolist(), pj.tolist()))
+    split = np.array([0, 1200, 2000], np.int64)  # three groups (not disjoint here: only the order is tested)
+    bins, gbins = _colour(pi, pj, split, n, chunk)
+    assert sorted(zip(pi.tolist(), pj.tolist())) == before  # the same contacts
+    ends = [1200, 2000, pi.shape[0]]
+    kinds = set()
+    covered = []
+    for g in range(3):
+        for b in range(gbins[g, 0], gbins[g, 1]):
+            lo, hi, kind = bins[b]
+            assert split[g] <= lo < hi <= ends[g]  # a bin stays inside its group
+            assert (lo - split[g]) // chunk == (hi - 1 - split[g]) // chunk  # and inside its chunk
+            covered.extend(range(lo, hi))
+            kinds.add(int(kind))
+            if kind == S.BATCHED:
+                particles = np.concatenate([pi[lo:hi], pj[lo:hi]])
+                assert np.unique(particles).shape[0] == particles.shape[0]
+    assert sorted(covered) == list(range(pi.shape[0]))  # every contact in exactly one bin
+    assert kinds == {S.BATCHED, S.SEQUENTIAL}  # the hub's 150 contacts overflow 63 colours
+
+
+def test_parallel_colouring_equals_the_serial_one():
+    rng = np.random.default_rng(2)
+    n = 600
+    ia, ja = _contacts(rng, 300, 1500)
+    ib, jb = _contacts(rng, 300, 1400)
+    ic, jc = _contacts(rng, n, 200)
+    pi = np.concatenate([ia, ib + 300, ic])
+    pj = np.concatenate([ja, jb + 300, jc])
+    split = np.array([0, ia.shape[0], ia.shape[0] + ib.shape[0]], np.int64)
+    p1, q1 = pi.copy(), pj.copy()
+    b1, g1 = _colour(p1, q1, split, n, 256)
+    p2, q2 = pi.copy(), pj.copy()
+    b2, g2 = _colour(p2, q2, split, n, 256, parallel=True)
+    np.testing.assert_array_equal(p1, p2)
+    np.testing.assert_array_equal(q1, q2)
+    np.testing.assert_array_equal(g1, g2)
+    for g in range(3):
+        np.testing.assert_array_equal(b1[g1[g, 0]:g1[g, 1]], b2[g2[g, 0]:g2[g, 1]])
+
+
+def _rows(rng, m):
+    C = np.zeros((S.NCOL, m))
+    d = rng.normal(size=(m, 3))
+    C[[S.N0, S.N1, S.N2]] = (d / np.linalg.norm(d, axis=1, keepdims=True)).T
+    C[S.WI] = np.where(rng.random(m) < 0.1, 0.0, rng.uniform(0.2, 2.0, m))
+    C[S.WJ] = rng.uniform(0.1, 2.0, m)
+    C[S.ME] = 1.0 / (C[S.WI] + C[S.WJ])
+    C[S.TG] = rng.uniform(0.0, 1.0, m)
+    C[S.FR] = np.where(rng.random(m) < 0.2, 0.0, rng.uniform(0.0, 0.8, m))
+    C[S.PN] = np.where(rng.random(m) < 0.5, rng.uniform(0.0, 0.3, m), 0.0)  # some warm-started
+    C[S.RS] = rng.uniform(0.5, 1.0, m)
+    inactive = rng.random(m) < 0.05
+    C[:, inactive] = 0.0
+    C[S.RS, inactive] = 1.0
+    return C
+
+
+def _reference_velocity_sweep(pi, pj, v, C):
+    """Plain Gauss-Seidel: for each contact in order, the update of the narrowphase docstring."""
+    for c in range(pi.shape[0]):
+        i, j = pi[c], pj[c]
+        me, wi, wj = C[S.ME, c], C[S.WI, c], C[S.WJ, c]
+        if me == 0.0:
+            continue
+        n = C[[S.N0, S.N1, S.N2], c]
+        u = v[j] - v[i]
+        pn = max(C[S.PN, c] - me * (u @ n - C[S.TG, c]), 0.0)
+        dp = pn - C[S.PN, c]
+        u = u + (wi + wj) * dp * n
+        old_t = C[[S.T0, S.T1, S.T2], c]
+        t = old_t - me * (u - (u @ n) * n)
+        limit = C[S.FR, c] * pn
+        if np.linalg.norm(t) > limit:
+            t = t * (limit / np.linalg.norm(t))
+        impulse = dp * n + (t - old_t)
+        v[i] -= wi * impulse
+        v[j] += wj * impulse
+        C[S.PN, c] = pn
+        C[[S.T0, S.T1, S.T2], c] = t
+
+
+def _reference_position_sweep(pi, pj, x, C, beta, slop, max_corr):
+    for c in range(pi.shape[0]):
+        i, j = pi[c], pj[c]
+        if C[S.ME, c] == 0.0:
+            continue
+        d = x[j] - x[i]
+        dist = math.sqrt(d @ d)
+        pen = C[S.RS, c] - dist
+        if pen <= slop:
+            continue
+        n = d / dist
+        corr = min(beta * (pen - slop), max_corr)
+        s = corr / (C[S.WI, c] + C[S.WJ, c])
+        x[i] -= C[S.WI, c] * s * n
+        x[j] += C[S.WJ, c] * s * n
+
+
+def test_coloured_sweeps_are_gauss_seidel_in_colour_order():
+    rng = np.random.default_rng(3)
+    n = 400
+    pi, pj = _contacts(rng, n, 2500, hub=100)
+    split = np.array([0, pi.shape[0], pi.shape[0]], np.int64)
+    bins, gbins = _colour(pi, pj, split, n, 512)  # pi, pj now in colour order
+    m = pi.shape[0]
+    C = _rows(rng, m)
+    v = rng.normal(size=(n, 3))
+    x = rng.uniform(0.0, 4.0, (n, 3))
+    C_ref, v_ref, x_ref = C.copy(), v.copy(), x.copy()
+    v_start, x_start = v.copy(), x.copy()
+    U = np.zeros((6, S.BATCH))
+    for _ in range(3):
+        S.sweep_velocities(pi, pj, v, C, bins, gbins[0, 0], gbins[0, 1], U)
+        _reference_velocity_sweep(pi, pj, v_ref, C_ref)
+    np.testing.assert_allclose(v, v_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(C, C_ref, rtol=1e-12, atol=1e-12)
+    assert np.abs(v - v_start).max() > 0.1  # the sweeps did something
+    for _ in range(2):
+        S.sweep_positions(pi, pj, x, C, bins, gbins[0, 0], gbins[0, 1], U, 0.5, 0.002, 0.2)
+        _reference_position_sweep(pi, pj, x_ref, C_ref, 0.5, 0.002, 0.2)
+    np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-12)
+    assert np.abs(x - x_start).max() > 0.01
+
+
+def test_parallel_solve_equals_the_serial_one_bit_for_bit():
+    rng = np.random.default_rng(5)
+    n = 800
+    ia, ja = _contacts(rng, 400, 2000)
+    ib, jb = _contacts(rng, 400, 1800)
+    ic, jc = _contacts(rng, n, 150)
+    pi = np.concatenate([ia, ib + 400, ic])
+    pj = np.concatenate([ja, jb + 400, jc])
+    split = np.array([0, ia.shape[0], ia.shape[0] + ib.shape[0]], np.int64)
+    bins, gbins = _colour(pi, pj, split, n, 1024)
+    C0 = _rows(rng, pi.shape[0])
+    v0 = rng.normal(size=(n, 3))
+    x0 = rng.uniform(0.0, 6.0, (n, 3))
+    rows = np.arange(0, n, 7)
+    k = rows.shape[0]
+    gnormal = np.tile([0.0, 1.0, 0.0], (k, 1))
+    heights = np.zeros((8, 8))
+    out = []
+    for kernel in (S.solve_serial, S.solve_parallel):
+        x, v, C = x0.copy(), v0.copy(), C0.copy()
+        gpn, gpt = np.zeros(k), np.zeros((k, 3))
+        kernel(pi, pj, x, v, np.full(n, 0.3), C, bins, gbins, np.zeros((2, 6, S.BATCH)), rows, gnormal,
+               np.full(k, 0.4), gpn, gpt, heights, -100.0, -100.0, 30.0, 4, 2, 0.5, 0.002, 0.2, v0.copy(),
+               0.004, np.zeros(n, np.bool_))
+        out.append(np.concatenate([x.ravel(), v.ravel(), C.ravel(), gpn, gpt.ravel()]))
+    np.testing.assert_array_equal(out[0], out[1])
+    assert not np.array_equal(out[0][: 3 * n], x0.ravel())
