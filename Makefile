@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 SYSSTAMP := $(VENV)/.system-packages
 
 # Debian packages for offscreen OpenGL (pyglet headless EGL on Mesa llvmpipe) and text.
-DEB_PACKAGES := libgl1 libglx-mesa0 libgl1-mesa-dri libegl1 libegl-mesa0 libgbm1 xvfb xauth fonts-dejavu-core
+DEB_PACKAGES := libgomp1 libgl1 libglx-mesa0 libgl1-mesa-dri libegl1 libegl-mesa0 libgbm1 xvfb xauth fonts-dejavu-core
 
 .PHONY: play test bench lint install system-packages clean
 

@@ -7,8 +7,17 @@ available") when it cannot write next to the source or into
 folder), and, if even that fails, turns caching off so the code still runs.
 
 Parallel kernels are opt-in (the scene's ``threads`` setting). The threading
-layer is ``workqueue``: OpenMP collapses on this 2-core machine when another
-process holds a core (DESIGN.md).
+layer is OpenMP with ``OMP_WAIT_POLICY=passive`` (threads sleep at the end of a
+parallel loop instead of spinning), falling back to ``workqueue`` where OpenMP
+(Debian's ``libgomp1``) is missing; both environment variables, when set, win.
+Why, measured by ``python -m benchmarks.threading_layers`` on this 2-core machine
+(dense slope, 100k particles, 2 threads): numba's ``workqueue`` layer barely
+speeds up the contact sweeps (its idle workers poll with short sleeps and two
+threads ran no faster than one); OpenMP's default *active* waiting is fastest
+on an idle machine but collapses when another process holds a core (slower
+than the serial kernels, up to twice their time in our runs: the DESIGN.md trap,
+spinning threads wait for the one that is descheduled); passive OpenMP is within
+a few per cent of active when idle and about as fast as serial under contention.
 
 Hot kernels use :func:`njit` from here::
 
@@ -54,7 +63,10 @@ def _choose_cache_dir() -> bool:
 
 
 CACHE_ENABLED: bool = _choose_cache_dir()
-os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
+# OpenMP first (passive waiting), workqueue if OpenMP cannot be loaded; see the module docstring
+os.environ.setdefault("NUMBA_THREADING_LAYER", "default")
+os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
 import numba  # noqa: E402  (must come after NUMBA_CACHE_DIR is set)
 

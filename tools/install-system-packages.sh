@@ -8,7 +8,7 @@ for pkg in "$@"; do
 done
 [ -z "$missing" ] && exit 0
 if ! command -v apt-get >/dev/null 2>&1; then
-    echo "lawine: please install these system packages (OpenGL/EGL for rendering):$missing" >&2
+    echo "lawine: please install these system packages (OpenMP for threads, OpenGL/EGL for rendering):$missing" >&2
     exit 0
 fi
 SUDO=""
