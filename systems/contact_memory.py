@@ -3,7 +3,8 @@
 A contact that persists from one substep to the next (the same two particles,
 told by their stable ids) starts the next solve from the impulses it ended
 with, and those impulses are applied to the velocities before the first sweep
-(:func:`warm_serial`, :func:`warm_parallel`). A resting stack's support forces
+(:func:`recall_serial` finds them, :func:`systems.contact_sweeps.sweep_warm`
+applies them, :func:`warm_ground` does both for the ground rows). A resting stack's support forces
 then carry over and the sweeps only correct them (Catto 2005; Box2D).
 
 **Storage** (:func:`store_impulses`): after a solve, the contacts are grouped by
@@ -14,7 +15,7 @@ row_start[i + 1] - 1`` are particle i's entries, each the partner's id
 spawns) matches nothing. Ground rows keep their impulse per particle
 (``prev_gpn``, ``prev_gpt``, m/s: the ground is immovable, so per unit mass).
 
-**Matching** (:func:`warm_pairs`): contact (i, j) scans row i of the table for
+**Matching** (:func:`recall_serial`): contact (i, j) scans row i of the table for
 id(j), a few entries. The stored tangential impulse is projected onto the
 current tangent plane (the normal turned a little), and ``fraction`` of both
 is used.
@@ -25,19 +26,25 @@ The contact array ``C`` has the layout of :mod:`systems.contact_sweeps`.
 from __future__ import annotations
 
 from engine.jit import njit, prange
-from systems.contact_sweeps import ME, N0, N1, N2, PN, T0, T1, T2, WI, WJ
+from systems.contact_sweeps import ME, N0, N1, N2, PN, T0, T1, T2
 
-__all__ = ["store_impulses", "store_impulses_parallel", "warm_ground", "warm_pairs", "warm_parallel", "warm_serial"]
+__all__ = ["recall_parallel", "recall_serial", "store_impulses", "store_impulses_parallel", "warm_ground"]
 
 
 @njit
-def warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                c0, c1):  # pragma: no cover - compiled
-    """Start contacts c0..c1-1 from the impulse they had last substep (matched by particle ids) and
-    apply it. The stored tangential impulse is projected onto the current tangent plane; contacts
-    without a match start from zero. Serial within the range: impulses touch shared particles.
+def _recall_range(c0, c1, pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
+                  entry_imp):  # pragma: no cover - compiled
+    """Start contacts c0..c1-1 from the impulse they had last substep (matched by particle ids).
+
+    The stored tangential impulse is projected onto the current tangent plane and both are scaled
+    by ``fraction``; contacts without a match start from zero. Writes only the contacts' own rows
+    of C (safe in parallel); :func:`systems.contact_sweeps.sweep_warm` applies them.
     """
     for c in range(c0, c1):
+        C[PN, c] = 0.0
+        C[T0, c] = 0.0
+        C[T1, c] = 0.0
+        C[T2, c] = 0.0
         if C[ME, c] == 0.0:
             continue
         i = pi[c]
@@ -51,30 +58,33 @@ def warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id,
             n0 = C[N0, c]
             n1 = C[N1, c]
             n2 = C[N2, c]
-            p = fraction * entry_imp[e, 0]
             t0 = entry_imp[e, 1]
             t1 = entry_imp[e, 2]
             t2 = entry_imp[e, 3]
             tn = t0 * n0 + t1 * n1 + t2 * n2
-            t0 = fraction * (t0 - tn * n0)
-            t1 = fraction * (t1 - tn * n1)
-            t2 = fraction * (t2 - tn * n2)
-            C[PN, c] = p
-            C[T0, c] = t0
-            C[T1, c] = t1
-            C[T2, c] = t2
-            wi = C[WI, c]
-            wj = C[WJ, c]
-            q0 = p * n0 + t0
-            q1 = p * n1 + t1
-            q2 = p * n2 + t2
-            v[i, 0] -= wi * q0
-            v[i, 1] -= wi * q1
-            v[i, 2] -= wi * q2
-            v[j, 0] += wj * q0
-            v[j, 1] += wj * q1
-            v[j, 2] += wj * q2
+            C[PN, c] = fraction * entry_imp[e, 0]
+            C[T0, c] = fraction * (t0 - tn * n0)
+            C[T1, c] = fraction * (t1 - tn * n1)
+            C[T2, c] = fraction * (t2 - tn * n2)
             break
+
+
+@njit
+def recall_serial(bounds, pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
+                  entry_imp):  # pragma: no cover - compiled
+    """:func:`_recall_range` over the chunks ``bounds[k] .. bounds[k + 1]`` of the contacts."""
+    for k in range(bounds.shape[0] - 1):
+        _recall_range(bounds[k], bounds[k + 1], pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
+                      entry_imp)
+
+
+@njit(parallel=True)
+def recall_parallel(bounds, pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
+                    entry_imp):  # pragma: no cover - compiled
+    """:func:`recall_serial` with the chunks spread over the threads (each writes only its rows)."""
+    for k in prange(bounds.shape[0] - 1):
+        _recall_range(bounds[k], bounds[k + 1], pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
+                      entry_imp)
 
 
 @njit
@@ -102,28 +112,6 @@ def warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_
         v[i, 0] += p * n0 + t0
         v[i, 1] += p * n1 + t1
         v[i, 2] += p * n2 + t2
-
-
-@njit
-def warm_serial(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp, split,
-                 rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
-    for hf in range(2):
-        warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                    split[hf], split[hf + 1])
-    warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                split[2], pi.shape[0])
-    warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
-
-
-@njit(parallel=True)
-def warm_parallel(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp, split,
-                   rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
-    for hf in prange(2):
-        warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                    split[hf], split[hf + 1])
-    warm_pairs(pi, pj, ids, C, v, fraction, prev_n, row_start, row_id, entry_id, entry_imp,
-                split[2], pi.shape[0])
-    warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
 
 
 @njit

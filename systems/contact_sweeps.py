@@ -54,7 +54,7 @@ from engine.jit import njit, prange
 __all__ = [
     "BATCH", "BATCHED", "CHUNK", "NCOL", "SEQUENTIAL", "bins_needed", "colour_group", "colour_groups",
     "colour_groups_parallel", "solve_parallel", "solve_serial",
-    "sweep_positions", "sweep_velocities",
+    "sweep_positions", "sweep_velocities", "sweep_warm",
 ]
 
 # Rows of the per-contact array C (see the module docstring).
@@ -81,38 +81,47 @@ COLOURS = 63
 # ---------------------------------------------------------------------------------------------
 # Colouring
 # ---------------------------------------------------------------------------------------------
-@njit
-def _lowest_bit(x):  # pragma: no cover - compiled
-    """Index of the lowest set bit of a positive int64 (x & -x is a power of two: log2 is exact)."""
-    return np.int64(math.log2(np.float64(x & -x)))
+#: de Bruijn sequence B(2, 6) and its table: bit index of a power of two in one multiply.
+_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_DE_BRUIJN_INDEX = np.zeros(64, dtype=np.int64)
+for _k in range(64):
+    _DE_BRUIJN_INDEX[((1 << _k) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _k
 
 
 @njit
-def colour_group(pi, pj, c0, c1, mask, colour, count, oi, oj, bins, nb):  # pragma: no cover - compiled
-    """Colour contacts c0..c1-1 greedily and reorder them by colour (stable); append their bins.
+def _bit_index(power):  # pragma: no cover - compiled
+    """k for power = 2^k (0 <= k < 64), without a loop."""
+    return _DE_BRUIJN_INDEX[(np.uint64(power) * _DE_BRUIJN) >> np.uint64(58)]
+
+
+@njit
+def colour_group(si, sj, c0, c1, mask, colour, count, pi, pj, bins, nb):  # pragma: no cover - compiled
+    """Colour contacts c0..c1-1 of (si, sj) greedily; write them in colour order (stable) to the same
+    positions of (pi, pj) and append their bins.
 
     ``mask`` (int64 per particle) must be zero for the group's particles and is left zero.
-    ``colour``/``oi``/``oj`` are scratch of at least c1 entries, ``count`` of COLOURS + 2.
+    ``colour`` is scratch of at least c1 entries, ``count`` of COLOURS + 2.
     Bins go to ``bins[nb:]``; returns the new number of bins.
     """
     for k in range(COLOURS + 2):
         count[k] = 0
+    full = (np.int64(1) << COLOURS) - 1
     for c in range(c0, c1):
-        i = pi[c]
-        j = pj[c]
+        i = si[c]
+        j = sj[c]
         used = mask[i] | mask[j]
-        if used == (np.int64(1) << COLOURS) - 1 or used < 0:
+        if used == full:
             k = COLOURS  # every colour taken: the sequential bin
         else:
             free = ~used & (used + 1)  # the lowest clear bit
-            k = _lowest_bit(free)
+            k = _bit_index(free)
             mask[i] |= free
             mask[j] |= free
         colour[c] = k
         count[k + 1] += 1
     for c in range(c0, c1):  # leave the masks clean for the next group
-        mask[pi[c]] = 0
-        mask[pj[c]] = 0
+        mask[si[c]] = 0
+        mask[sj[c]] = 0
     for k in range(COLOURS + 1):  # exclusive prefix sums: count[k] = first slot of colour k
         count[k + 1] += count[k]
     for k in range(COLOURS + 1):
@@ -126,22 +135,19 @@ def colour_group(pi, pj, c0, c1, mask, colour, count, oi, oj, bins, nb):  # prag
     for c in range(c0, c1):  # stable scatter into colour order
         k = colour[c]
         s = c0 + count[k]
-        count[k] = count[k] + 1
-        oi[s] = pi[c]
-        oj[s] = pj[c]
-    for c in range(c0, c1):
-        pi[c] = oi[c]
-        pj[c] = oj[c]
+        count[k] += 1
+        pi[s] = si[c]
+        pj[s] = sj[c]
     return nb
 
 
 @njit
-def _colour_chunks(pi, pj, c0, c1, chunk, mask, colour, count, oi, oj, bins, first):  # pragma: no cover - compiled
+def _colour_chunks(si, sj, c0, c1, chunk, mask, colour, count, pi, pj, bins, first):  # pragma: no cover - compiled
     """Colour contacts c0..c1-1 in runs of ``chunk`` contacts, each on its own; bins from row ``first``.
     Returns the row after the last bin."""
     nb = first
     for s in range(c0, c1, chunk):
-        nb = colour_group(pi, pj, s, min(s + chunk, c1), mask, colour, count, oi, oj, bins, nb)
+        nb = colour_group(si, sj, s, min(s + chunk, c1), mask, colour, count, pi, pj, bins, nb)
     return nb
 
 
@@ -151,31 +157,32 @@ def bins_needed(m: int, chunk: int) -> int:
 
 
 @njit
-def colour_groups(pi, pj, split, chunk, mask, colour, count, oi, oj, bins, gbins):  # pragma: no cover - compiled
-    """Colour the three groups [split[0], split[1]), [split[1], split[2]), [split[2], m) chunk by chunk.
+def colour_groups(si, sj, split, chunk, mask, colour, count, pi, pj, bins, gbins):  # pragma: no cover - compiled
+    """Colour the three groups [split[0], split[1]), [split[1], split[2]), [split[2], m) of (si, sj)
+    chunk by chunk, into (pi, pj).
 
     Group g's bins are rows ``gbins[g, 0] .. gbins[g, 1] - 1`` of ``bins``, which has
     ``3 * cap`` rows, group g owning rows from ``g * cap``. ``count`` is (3, COLOURS + 2).
     """
-    m = pi.shape[0]
+    m = si.shape[0]
     cap = bins.shape[0] // 3
     for g in range(3):
         c1 = split[g + 1] if g < 2 else m
         gbins[g, 0] = g * cap
-        gbins[g, 1] = _colour_chunks(pi, pj, split[g], c1, chunk, mask, colour, count[g], oi, oj, bins, g * cap)
+        gbins[g, 1] = _colour_chunks(si, sj, split[g], c1, chunk, mask, colour, count[g], pi, pj, bins, g * cap)
 
 
 @njit(parallel=True)
-def colour_groups_parallel(pi, pj, split, chunk, mask, colour, count, oi, oj, bins, gbins):  # pragma: no cover
+def colour_groups_parallel(si, sj, split, chunk, mask, colour, count, pi, pj, bins, gbins):  # pragma: no cover
     """:func:`colour_groups` with groups 0 and 1 (no shared particle, disjoint rows) at the same time."""
-    m = pi.shape[0]
+    m = si.shape[0]
     cap = bins.shape[0] // 3
     for g in prange(2):
         gbins[g, 0] = g * cap
-        gbins[g, 1] = _colour_chunks(pi, pj, split[g], split[g + 1], chunk, mask, colour, count[g], oi, oj, bins,
+        gbins[g, 1] = _colour_chunks(si, sj, split[g], split[g + 1], chunk, mask, colour, count[g], pi, pj, bins,
                                      g * cap)
     gbins[2, 0] = 2 * cap
-    gbins[2, 1] = _colour_chunks(pi, pj, split[2], m, chunk, mask, colour, count[2], oi, oj, bins, 2 * cap)
+    gbins[2, 1] = _colour_chunks(si, sj, split[2], m, chunk, mask, colour, count[2], pi, pj, bins, 2 * cap)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -318,6 +325,46 @@ def sweep_velocities(pi, pj, v, C, bins, b0, b1, U):  # pragma: no cover - compi
             count = min(BATCH, hi - s)
             _gather(pi, pj, v, U, s, count)
             _velocity_batch(C, U, s, count)
+            _scatter(pi, pj, v, U, s, count)
+
+
+@njit(error_model="numpy")
+def _warm_batch(C, U, b0, count):  # pragma: no cover - compiled
+    """Apply the warm-start impulses P_n n + T of contacts b0..b0+count-1 (no shared particle)."""
+    for t in range(count):
+        k = np.uint64(t)
+        c = np.uint64(b0) + k
+        p = C[PN, c]
+        q0 = p * C[N0, c] + C[T0, c]
+        q1 = p * C[N1, c] + C[T1, c]
+        q2 = p * C[N2, c] + C[T2, c]
+        wi = C[WI, c]
+        wj = C[WJ, c]
+        U[0, k] -= wi * q0
+        U[1, k] -= wi * q1
+        U[2, k] -= wi * q2
+        U[3, k] += wj * q0
+        U[4, k] += wj * q1
+        U[5, k] += wj * q2
+
+
+@njit(error_model="numpy")
+def sweep_warm(pi, pj, v, C, bins, b0, b1, U):  # pragma: no cover - compiled
+    """Apply every contact's starting impulse (``PN``, ``T``: the warm start) to the velocities, bins
+    b0..b1-1 in order; an inactive or unmatched row holds zeros and changes nothing."""
+    for b in range(b0, b1):
+        lo = bins[b, 0]
+        hi = bins[b, 1]
+        if bins[b, 2] == SEQUENTIAL:
+            for c in range(lo, hi):
+                _gather(pi, pj, v, U, c, 1)
+                _warm_batch(C, U, c, 1)
+                _scatter(pi, pj, v, U, c, 1)
+            continue
+        for s in range(lo, hi, BATCH):
+            count = min(BATCH, hi - s)
+            _gather(pi, pj, v, U, s, count)
+            _warm_batch(C, U, s, count)
             _scatter(pi, pj, v, U, s, count)
 
 
@@ -489,10 +536,15 @@ def _finish_substep(x, v, v_before, half_h, impact):  # pragma: no cover - compi
 # ---------------------------------------------------------------------------------------------
 @njit
 def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
-                 iterations, position_iterations, beta, slop, max_corr, v_before, half_h, impact):  # pragma: no cover
-    """Velocity sweeps (groups 0, 1, 2, then the ground rows), the impulses' share of the substep's
-    motion, then position sweeps in the same order. Bit-identical to :func:`solve_parallel`."""
+                 iterations, position_iterations, beta, slop, max_corr, v_before, half_h, impact,
+                 warm):  # pragma: no cover - compiled
+    """The warm start (with ``warm``), velocity sweeps (groups 0, 1, 2, then the ground rows), the
+    impulses' share of the substep's motion, then position sweeps in the same order.
+    Bit-identical to :func:`solve_parallel`."""
     u = U[0]
+    if warm:
+        for g in range(3):
+            sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], u)
     for _ in range(iterations):
         for g in range(3):
             sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], u)
@@ -507,8 +559,12 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, gp
 @njit(parallel=True)
 def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
                    iterations, position_iterations, beta, slop, max_corr, v_before, half_h,
-                   impact):  # pragma: no cover - compiled
+                   impact, warm):  # pragma: no cover - compiled
     """:func:`solve_serial` with groups 0 and 1 (which share no particle) swept at the same time."""
+    if warm:
+        for g in prange(2):
+            sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U[g])
+        sweep_warm(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], U[0])
     for _ in range(iterations):
         for g in prange(2):
             sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U[g])

@@ -97,7 +97,13 @@ from engine.jit import njit, prange
 from engine.schema import Bool, Field, Float, Int
 from engine.system import System
 from systems.broadphase import Broadphase, CollisionSet, Pairs
-from systems.contact_memory import store_impulses, store_impulses_parallel, warm_parallel, warm_serial
+from systems.contact_memory import (
+    recall_parallel,
+    recall_serial,
+    store_impulses,
+    store_impulses_parallel,
+    warm_ground,
+)
 from systems.contact_sweeps import (
     BATCH,
     CHUNK,
@@ -322,39 +328,26 @@ def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac,
 
 
 @njit
-def _partition(pi, pj, part, n, count, oi, oj):  # pragma: no cover - compiled
-    """Reorder pairs as: both in half 0, both in half 1, straddling; each group sorted by i
-    (counting sort, stable), so a sweep walks the particle arrays forwards. Returns the two counts.
-    ``count`` is scratch of n + 1 int64.
-    """
-    m = pi.shape[0]
-    for i in range(n + 1):
-        count[i] = 0
+def _partition(si, sj, part, oi, oj):  # pragma: no cover - compiled
+    """Copy pairs (si, sj) into (oi, oj) as three groups: both in half 0, both in half 1,
+    straddling; stable, so each group keeps the broadphase's order (spatially coherent: it walks
+    the grid cell by cell). Returns the sizes of the first two groups."""
+    m = si.shape[0]
     n0 = 0
     n1 = 0
     for c in range(m):
-        count[pi[c] + 1] += 1
-        a = part[pi[c]]
-        if a == part[pj[c]]:
+        a = part[si[c]]
+        if a == part[sj[c]]:
             if a == 0:
                 n0 += 1
             else:
                 n1 += 1
-    for i in range(n):
-        count[i + 1] += count[i]
-    # first pass: sort by i into oi/oj (count[i] is the cursor of row i)
-    for c in range(m):
-        k = count[pi[c]]
-        count[pi[c]] = k + 1
-        oi[k] = pi[c]
-        oj[k] = pj[c]
-    # second pass: stable split into the three groups, written back into pi/pj
     k0 = 0
     k1 = n0
     k2 = n0 + n1
     for c in range(m):
-        i = oi[c]
-        j = oj[c]
+        i = si[c]
+        j = sj[c]
         a = part[i]
         if a == part[j]:
             if a == 0:
@@ -366,8 +359,8 @@ def _partition(pi, pj, part, n, count, oi, oj):  # pragma: no cover - compiled
         else:
             k = k2
             k2 += 1
-        pi[k] = i
-        pj[k] = j
+        oi[k] = i
+        oj[k] = j
     return n0, n1
 
 
@@ -414,18 +407,19 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     # the contacts in solve order, in scratch (the pair list is left as it is): partitioned into
     # three groups (both in half 0 of space, both in half 1, straddling), each coloured
     pi, pj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
-    pi[:] = pairs.i[:m]
-    pj[:] = pairs.j[:m]
-    split = np.array([0, m, m], dtype=np.int64)  # groups [0, s1), [s1, s2), [s2, m)
     oi, oj = scratch.get("oi", (m,), np.int32), scratch.get("oj", (m,), np.int32)
+    split = np.array([0, m, m], dtype=np.int64)  # groups [0, s1), [s1, s2), [s2, m)
     if pairs.part is not None and pairs.part.shape[0] >= cs.count:
-        n0, n1 = _partition(pi, pj, pairs.part, cs.count, scratch.get("count", (cs.count + 1,), np.int32), oi, oj)
+        n0, n1 = _partition(pairs.i[:m], pairs.j[:m], pairs.part, oi, oj)
         split[1], split[2] = n0, n0 + n1
+    else:
+        oi[:] = pairs.i[:m]
+        oj[:] = pairs.j[:m]
     bins = scratch.get("bins", (3 * bins_needed(m, CHUNK), 3), np.int64)
     gbins = np.zeros((3, 2), dtype=np.int64)
     colour = colour_groups_parallel if parallel else colour_groups
-    colour(pi, pj, split, CHUNK, scratch.get("mask", (cs.count,), np.int64), scratch.get("colour", (m,), np.int64),
-           np.zeros((3, COLOURS + 2), np.int64), oi, oj, bins, gbins)
+    colour(oi, oj, split, CHUNK, scratch.get("mask", (cs.count,), np.int64), scratch.get("colour", (m,), np.int64),
+           np.zeros((3, COLOURS + 2), np.int64), pi, pj, bins, gbins)  # from (oi, oj) into (pi, pj)
     x, v, w, r = cs.position, cs.velocity, cs.inv_mass, cs.radius
     n = cs.count
     asleep = cs.asleep
@@ -463,14 +457,15 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
     v_before = scratch.get("v_before", (n, 3))
     v_before[:] = v
-    if warm_start > 0.0 and prev_n > 0:
-        warm = warm_parallel if parallel else warm_serial
-        warm(pi, pj, ids, C, v, warm_start, prev_n, row_start, row_id, entry_id, entry_imp, split,
-             rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
+    warm = warm_start > 0.0 and prev_n > 0
+    if warm:
+        recall = recall_parallel if parallel else recall_serial
+        recall(bounds, pi, pj, ids, C, warm_start, prev_n, row_start, row_id, entry_id, entry_imp)
+        warm_ground(ids, v, warm_start, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
     solve = solve_parallel if parallel else solve_serial
     solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("batch", (2, 6, BATCH)), rows, gnormal, gmu, gpn, gpt,
           heights, x0, z0, cell, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h,
-          impact)
+          impact, warm)
     if parallel:
         store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
                                  prev_gpn, prev_gpt, split)

@@ -43,12 +43,13 @@ def _contacts(rng, n: int, m: int, hub: int = 0):
 
 
 def _colour(pi, pj, split, n, chunk, parallel=False):
+    """Colour (pi, pj) in place (the kernels read a copy and write the colour order back)."""
     m = pi.shape[0]
     bins = np.zeros((3 * S.bins_needed(m, chunk), 3), np.int64)
     gbins = np.zeros((3, 2), np.int64)
     kernel = S.colour_groups_parallel if parallel else S.colour_groups
-    kernel(pi, pj, split, chunk, np.zeros(n, np.int64), np.zeros(m, np.int64), np.zeros((3, S.COLOURS + 2), np.int64),
-           np.zeros(m, np.int32), np.zeros(m, np.int32), bins, gbins)
+    kernel(pi.copy(), pj.copy(), split, chunk, np.zeros(n, np.int64), np.zeros(m, np.int64),
+           np.zeros((3, S.COLOURS + 2), np.int64), pi, pj, bins, gbins)
     return bins, gbins
 
 
@@ -205,7 +206,7 @@ def test_parallel_solve_equals_the_serial_one_bit_for_bit():
         gpn, gpt = np.zeros(k), np.zeros((k, 3))
         kernel(pi, pj, x, v, np.full(n, 0.3), C, bins, gbins, np.zeros((2, 6, S.BATCH)), rows, gnormal,
                np.full(k, 0.4), gpn, gpt, heights, -100.0, -100.0, 30.0, 4, 2, 0.5, 0.002, 0.2, v0.copy(),
-               0.004, np.zeros(n, np.bool_))
+               0.004, np.zeros(n, np.bool_), True)
         out.append(np.concatenate([x.ravel(), v.ravel(), C.ravel(), gpn, gpt.ravel()]))
     np.testing.assert_array_equal(out[0], out[1])
     assert not np.array_equal(out[0][: 3 * n], x0.ravel())
