@@ -3,20 +3,23 @@
 A contact that persists from one substep to the next (the same two particles,
 told by their stable ids) starts the next solve from the impulses it ended
 with, and those impulses are applied to the velocities before the first sweep
-(:func:`recall_serial` finds them, :func:`systems.contact_sweeps.sweep_warm`
-applies them, :func:`warm_ground` does both for the ground rows). A resting stack's support forces
-then carry over and the sweeps only correct them (Catto 2005; Box2D).
+(:func:`recall_serial` finds them after the narrowphase prepared the contacts,
+:func:`systems.contact_sweeps.sweep_warm` applies them, :func:`warm_ground` does
+both for the ground rows). A resting stack's support forces then carry over and
+the sweeps only correct them (Catto 2005; Box2D).
 
 **Storage** (:func:`store_impulses`): after a solve, the contacts are grouped by
 their first particle into a compressed row table: ``row_start[i] ..
-row_start[i + 1] - 1`` are particle i's entries, each the partner's id
-(``entry_id``) and the impulses ``(P_n, T_0, T_1, T_2)`` (``entry_imp``, kg m/s);
-``row_id[i]`` is the id particle row i had, so a row that changed owner (kills,
-spawns) matches nothing. Ground rows keep their impulse per particle
+row_start[i + 1] - 1`` are particle i's entries, each the partner's row j > i
+(``entry_part``, int32) and the impulses ``(P_n, T_0, T_1, T_2)`` (``entry_imp``,
+kg m/s); ``row_id[i]`` is the id particle row i had. When the rows still hold the
+same ids (nothing was killed or spawned: the usual case, checked once per
+substep) a row match is a particle match; otherwise both rows' ids are checked,
+so a row that changed owner matches nothing. Ground rows keep their impulse per particle
 (``prev_gpn``, ``prev_gpt``, m/s: the ground is immovable, so per unit mass).
 
-**Matching** (:func:`recall_serial`): contact (i, j) scans row i of the table for
-id(j), a few entries. The stored tangential impulse is projected onto the
+**Matching** (:func:`recall_serial`): contact (i, j) scans row i of the table for j, a
+few entries. The stored tangential impulse is projected onto the
 current tangent plane (the normal turned a little), and ``fraction`` of both
 is used.
 
@@ -32,28 +35,28 @@ __all__ = ["recall_parallel", "recall_serial", "store_impulses", "store_impulses
 
 
 @njit
-def _recall_range(c0, c1, pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
+def _recall_range(c0, c1, pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id, entry_part,
                   entry_imp):  # pragma: no cover - compiled
-    """Start contacts c0..c1-1 from the impulse they had last substep (matched by particle ids).
+    """Start the active contacts c0..c1-1 from the impulses they ended last substep with (C's PN and
+    T rows; zeros, as prepared, for a contact that is new).
 
-    The stored tangential impulse is projected onto the current tangent plane and both are scaled
-    by ``fraction``; contacts without a match start from zero. Writes only the contacts' own rows
-    of C (safe in parallel); :func:`systems.contact_sweeps.sweep_warm` applies them.
+    Contact (i, j), i < j, scans row i of the table for j. The stored tangential impulse is
+    projected onto the current tangent plane and both are scaled by ``fraction``. With
+    ``check_ids`` (rows changed since: kills, spawns) both rows must still hold the ids they had.
+    Writes only the contacts' own rows (safe in parallel). A pass of its own after the contact
+    preparation: done inside it, the lookups and the preparation's particle reads evict each other
+    from the cache. (Written out here, not as a helper called per contact: a call that is not
+    inlined costs reference counting on every array argument, several times the lookup.)
     """
     for c in range(c0, c1):
-        C[PN, c] = 0.0
-        C[T0, c] = 0.0
-        C[T1, c] = 0.0
-        C[T2, c] = 0.0
         if C[ME, c] == 0.0:
             continue
         i = pi[c]
         j = pj[c]
-        if i >= prev_n or row_id[i] != ids[i]:
+        if j >= prev_n or (check_ids and (row_id[i] != ids[i] or row_id[j] != ids[j])):
             continue
-        want = ids[j]
         for e in range(row_start[i], row_start[i + 1]):
-            if entry_id[e] != want:
+            if entry_part[e] != j:
                 continue
             n0 = C[N0, c]
             n1 = C[N1, c]
@@ -70,21 +73,21 @@ def _recall_range(c0, c1, pi, pj, ids, C, fraction, prev_n, row_start, row_id, e
 
 
 @njit
-def recall_serial(bounds, pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
+def recall_serial(bounds, pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id, entry_part,
                   entry_imp):  # pragma: no cover - compiled
     """:func:`_recall_range` over the chunks ``bounds[k] .. bounds[k + 1]`` of the contacts."""
     for k in range(bounds.shape[0] - 1):
-        _recall_range(bounds[k], bounds[k + 1], pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
-                      entry_imp)
+        _recall_range(bounds[k], bounds[k + 1], pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id,
+                      entry_part, entry_imp)
 
 
 @njit(parallel=True)
-def recall_parallel(bounds, pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
+def recall_parallel(bounds, pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id, entry_part,
                     entry_imp):  # pragma: no cover - compiled
     """:func:`recall_serial` with the chunks spread over the threads (each writes only its rows)."""
     for k in prange(bounds.shape[0] - 1):
-        _recall_range(bounds[k], bounds[k + 1], pi, pj, ids, C, fraction, prev_n, row_start, row_id, entry_id,
-                      entry_imp)
+        _recall_range(bounds[k], bounds[k + 1], pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id,
+                      entry_part, entry_imp)
 
 
 @njit
@@ -116,7 +119,7 @@ def warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_
 
 @njit
 def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
-                    row_start, row_id, entry_id, entry_imp, prev_gpn, prev_gpt):  # pragma: no cover
+                   row_start, row_id, entry_part, entry_imp, prev_gpn, prev_gpt):  # pragma: no cover
     """Keep this substep's impulses for the next one: contacts grouped by their first particle (CSR)."""
     for i in range(n + 1):
         row_start[i] = 0
@@ -132,7 +135,7 @@ def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
         i = pi[c]
         e = row_start[i]
         row_start[i] = e + 1
-        entry_id[e] = ids[pj[c]]
+        entry_part[e] = pj[c]
         entry_imp[e, 0] = C[PN, c]
         entry_imp[e, 1] = C[T0, c]
         entry_imp[e, 2] = C[T1, c]
@@ -149,7 +152,7 @@ def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
 
 
 @njit(parallel=True)
-def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
                              prev_gpn, prev_gpt, split):  # pragma: no cover - compiled
     """:func:`_store_impulses` with the two halves' contacts counted and scattered at the same time:
     their first particles are disjoint, so they touch disjoint rows; the straddling contacts follow
@@ -172,7 +175,7 @@ def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id
             i = pi[c]
             e = row_start[i]
             row_start[i] = e + 1
-            entry_id[e] = ids[pj[c]]
+            entry_part[e] = pj[c]
             entry_imp[e, 0] = C[PN, c]
             entry_imp[e, 1] = C[T0, c]
             entry_imp[e, 2] = C[T1, c]
@@ -181,7 +184,7 @@ def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id
         i = pi[c]
         e = row_start[i]
         row_start[i] = e + 1
-        entry_id[e] = ids[pj[c]]
+        entry_part[e] = pj[c]
         entry_imp[e, 0] = C[PN, c]
         entry_imp[e, 1] = C[T0, c]
         entry_imp[e, 2] = C[T1, c]

@@ -191,7 +191,8 @@ def h_of(inv_h):  # pragma: no cover - compiled
 
 @njit
 def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact):  # pragma: no cover
-    """Contact frames for contacts c0..c1-1 (independent rows: safe in parallel).
+    """Contact frames for contacts c0..c1-1 (independent rows: safe in parallel), with zero impulses
+    (:func:`systems.contact_memory.recall_serial` sets the warm start afterwards).
 
     A pair is a contact when its gap ``|x_j - x_i| - (r_i + r_j)`` is below ``spec`` (the
     broadphase margin). With a positive gap it is *speculative*: it may still close at up to
@@ -208,14 +209,10 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
         cut = r[i] + r[j]
         wi = 0.0 if asleep[i] else w[i]
         wj = 0.0 if asleep[j] else w[j]
-        C[PN, c] = 0.0
-        C[T0, c] = 0.0
-        C[T1, c] = 0.0
-        C[T2, c] = 0.0
         reach = cut + spec
         if dist2 >= reach * reach or wi + wj == 0.0:
             # too far apart, or both immovable: inactive, a row every sweep leaves unchanged
-            for k in (N0, N1, N2, ME, TG, FR, WI, WJ):
+            for k in (N0, N1, N2, ME, TG, FR, WI, WJ, PN, T0, T1, T2):
                 C[k, c] = 0.0
             C[RS, c] = cut
             continue
@@ -249,6 +246,10 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
         C[WI, c] = wi
         C[WJ, c] = wj
         C[RS, c] = cut
+        C[PN, c] = 0.0
+        C[T0, c] = 0.0
+        C[T1, c] = 0.0
+        C[T2, c] = 0.0
 
 
 @njit
@@ -431,8 +432,21 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     spec = pairs.margin if h > 0.0 else 0.0
     impact = scratch.get("impact", (n,), np.bool_)  # particles that bounced this substep
     impact[:] = False
+    # the impulses of the previous substep (stored on the scratch): recalled after preparing
+    ids = cs.id
+    prev_n = scratch.prev_n
+    rows_n, rows_m = max(n, prev_n), max(m, scratch.prev_m)
+    row_start = scratch.get("row_start", (rows_n + 1,), np.int32)
+    row_id = scratch.get("row_id", (rows_n,), np.int64)
+    entry_part, entry_imp = scratch.get("entry_part", (rows_m,), np.int32), scratch.get("entry_imp", (rows_m, 4))
+    warm = warm_start > 0.0 and prev_n > 0
+    same_rows = prev_n == n and np.array_equal(row_id[:n], ids)  # nothing killed or spawned since
     prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
          spec, 1.0 / h if h > 0.0 else 0.0, C, impact)
+    if warm:
+        recall = recall_parallel if parallel else recall_serial
+        recall(bounds, pi, pj, C, ids, float(warm_start), prev_n, not same_rows, row_start, row_id, entry_part,
+               entry_imp)
     rows = scratch.get("rows", (n,), np.int64)
     gnormal, gpt = scratch.get("gnormal", (n, 3)), scratch.get("gpt", (n, 3))
     gmu, gpn = scratch.get("gmu", (n,)), scratch.get("gpn", (n,))
@@ -447,30 +461,20 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     else:
         heights, x0, z0, cell, k = _NO_HEIGHTS, 0.0, 0.0, 1.0, 0
     rows, gnormal, gmu, gpn, gpt = rows[:k], gnormal[:k], gmu[:k], gpn[:k], gpt[:k]
-    # warm start from the impulses of the previous substep (stored on the scratch, matched by id)
-    ids = cs.id
-    prev_n = scratch.prev_n
-    rows_n, rows_m = max(n, prev_n), max(m, scratch.prev_m)
-    row_start = scratch.get("row_start", (rows_n + 1,), np.int32)
-    row_id = scratch.get("row_id", (rows_n,), np.int64)
-    entry_id, entry_imp = scratch.get("entry_id", (rows_m,), np.int64), scratch.get("entry_imp", (rows_m, 4))
     prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
     v_before = scratch.get("v_before", (n, 3))
     v_before[:] = v
-    warm = warm_start > 0.0 and prev_n > 0
     if warm:
-        recall = recall_parallel if parallel else recall_serial
-        recall(bounds, pi, pj, ids, C, warm_start, prev_n, row_start, row_id, entry_id, entry_imp)
         warm_ground(ids, v, warm_start, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
     solve = solve_parallel if parallel else solve_serial
     solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("batch", (2, 6, BATCH)), rows, gnormal, gmu, gpn, gpt,
           heights, x0, z0, cell, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h,
           impact, warm)
     if parallel:
-        store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+        store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
                                  prev_gpn, prev_gpt, split)
     else:
-        store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_id, entry_imp,
+        store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
                         prev_gpn, prev_gpt)
     scratch.prev_n, scratch.prev_m = n, m
     return m
