@@ -9,7 +9,8 @@ the dense slope (:mod:`benchmarks.dense_slope`, 2 threads) in a fresh
 subprocess: numba's ``workqueue`` layer, OpenMP with active waiting (GNU's
 default: threads spin at the end of a parallel loop), OpenMP with
 ``OMP_WAIT_POLICY=passive`` (they sleep; lawine's default, see
-:mod:`engine.jit`), and the serial kernels for reference. Each runs on an idle
+:mod:`engine.jit`), passive with ``GOMP_SPINCOUNT=10000`` (a short spin before
+sleeping), and the serial kernels for reference. Each runs on an idle
 machine and again while another process keeps one core busy (a Python busy
 loop), the case where spinning threads wait for the one that is descheduled.
 Printed: the median ms per step of each, and its ratio to the serial run of the
@@ -30,6 +31,7 @@ CONFIGS = (
     ("workqueue", 2, {"NUMBA_THREADING_LAYER": "workqueue"}),
     ("omp active", 2, {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "active"}),
     ("omp passive", 2, {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "passive"}),
+    ("omp spin 1e4", 2, {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "passive", "GOMP_SPINCOUNT": "10000"}),
 )
 
 

@@ -560,7 +560,10 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, gp
 def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
                    iterations, position_iterations, beta, slop, max_corr, v_before, half_h,
                    impact, warm):  # pragma: no cover - compiled
-    """:func:`solve_serial` with groups 0 and 1 (which share no particle) swept at the same time."""
+    """:func:`solve_serial` with groups 0 and 1 (which share no particle) swept at the same time, and
+    the ground rows and the substep's motion (per particle) split between the threads."""
+    k = rows.shape[0]
+    n = x.shape[0]
     if warm:
         for g in prange(2):
             sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U[g])
@@ -569,10 +572,17 @@ def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, 
         for g in prange(2):
             sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U[g])
         sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], U[0])
-        _ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
-    _finish_substep(x, v, v_before, half_h, impact)
+        # ground rows touch one particle each (at most one row per particle): any split is exact
+        for hf in prange(2):
+            a, b = hf * k // 2, (hf + 1) * k // 2
+            _ground_velocities(rows[a:b], v, gnormal[a:b], gmu[a:b], gpn[a:b], gpt[a:b])
+    for hf in prange(2):
+        a, b = hf * n // 2, (hf + 1) * n // 2
+        _finish_substep(x[a:b], v[a:b], v_before[a:b], half_h, impact[a:b])
     for _ in range(position_iterations):
         for g in prange(2):
             sweep_positions(pi, pj, x, C, bins, gbins[g, 0], gbins[g, 1], U[g], beta, slop, max_corr)
         sweep_positions(pi, pj, x, C, bins, gbins[2, 0], gbins[2, 1], U[0], beta, slop, max_corr)
-        _ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)
+        for hf in prange(2):
+            a, b = hf * k // 2, (hf + 1) * k // 2
+            _ground_positions(rows[a:b], x, r, heights, x0, z0, cell, beta, slop, max_corr)
