@@ -12,7 +12,9 @@ written with the collision systems) at N = 1k, 10k, 100k and 1M particles
   runs in a *fresh* Python process, so the figure is that size's own peak (it
   includes the interpreter, numpy and numba, ~100-150 MB, see the 1k row);
 * the exponent b of a least-squares fit ``time ~ N^b`` over N >= 10k (below
-  that the per-step overhead of the schedule dominates).
+  that the per-step overhead of the schedule dominates);
+* the same at N >= 10k with ``--parallel-threads`` threads (default 2; 0 skips),
+  and the issue's speed targets (:data:`TARGETS`) against both, met or not.
 
 The same run times the two references at the sizes where they finish: the
 pure-Python per-particle loop (:mod:`benchmarks.reference_python`) and the
@@ -49,6 +51,8 @@ __all__ = ["SIZES", "dense_slope_available", "fit_exponent", "run", "time_lawine
 
 SIZES = (1_000, 10_000, 100_000, 1_000_000)
 REFERENCES = ("python", "esper")
+#: the physics issue's targets, median ms per step on the dense slope: (N, parallel?, ms)
+TARGETS = ((100_000, False, 20.0), (100_000, True, 12.0), (1_000_000, False, 150.0), (1_000_000, True, 150.0))
 #: a lawine sample lasts at least this long (s), in whole steps
 SAMPLE_S = 0.02
 
@@ -314,6 +318,17 @@ def run(args: Any, out: Path) -> int:
         data["rows"].append(r)
         save()
         _print_row(r)
+    parallel = int(getattr(args, "parallel_threads", 2))
+    data["parallel_threads"] = parallel
+    for n in (sizes if parallel > 1 else []):
+        if n < 10_000:
+            continue
+        say(f"  scaling lawine N = {n:,}, {parallel} threads ...", end="\r")
+        r = _spawn("lawine", n, parallel, args.repeats, timeout=600)
+        r["impl"] = "lawine-parallel"
+        data["rows"].append(r)
+        save()
+        _print_row(r)
     for impl in REFERENCES:
         last: dict[str, Any] | None = None
         for n in sizes:
@@ -354,7 +369,7 @@ def _print_row(r: dict[str, Any]) -> None:
         show(f"{r['impl']:>7} N={r['n']:>9,}: FAILED ({r['error']})")
         return
     extra = ""
-    if r["impl"] == "lawine":
+    if r["impl"] in ("lawine", "lawine-parallel"):
         top = sorted(r["per_system_ms"].items(), key=lambda kv: -kv[1])[:4]
         extra = "  [" + ", ".join(f"{k} {v:.2f}" for k, v in top) + "]"
         extra += f"  first step {r['first_step_s']:.2f} s"
@@ -417,6 +432,18 @@ def plot(data: dict[str, Any], path: Path) -> Path | None:
     return save_figure(fig, path, data.get("command", "lawine bench scaling"), dpi=80)
 
 
+def targets(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The :data:`TARGETS` that this run measured, each with its measured ms and whether it is met."""
+    out = []
+    for n, parallel, target in TARGETS:
+        impl = "lawine-parallel" if parallel else "lawine"
+        row = next((r for r in data["rows"] if r["impl"] == impl and r["n"] == n and "ms_per_step" in r), None)
+        if row is not None:
+            out.append({"n": n, "threads": row["threads"], "target_ms": target, "measured_ms": row["ms_per_step"],
+                        "met": row["ms_per_step"] <= target})
+    return out
+
+
 def markdown(data: dict[str, Any], links: dict[str, str]) -> str:
     from benchmarks.report import fmt, md_table
 
@@ -452,6 +479,21 @@ def markdown(data: dict[str, Any], links: dict[str, str]) -> str:
             ["N", "lawine", "pure Python (objects + voxel dict)", "speed-up", "esper, entity per particle",
              "speed-up"],
             [[f"{r['n']:,}", fmt(r["lawine_ms"]), *ref_cells(r, "python"), *ref_cells(r, "esper")] for r in rat]))
+    par = sorted((r for r in data["rows"] if r["impl"] == "lawine-parallel" and "ms_per_step" in r),
+                 key=lambda r: r["n"])
+    if par:
+        systems = list(par[-1]["per_system_ms"])
+        lines += ["", f"With {data.get('parallel_threads', 2)} threads (`threads = {data.get('parallel_threads', 2)}`, "
+                      "the opt-in parallel kernels):", ""]
+        lines.append(md_table(["N", "ms/step (median)", "min", *[f"{s} ms" for s in systems]],
+                              [[f"{r['n']:,}", fmt(r["ms_per_step"]), fmt(r.get("min_ms_per_step")),
+                                *[fmt(r["per_system_ms"].get(s)) for s in systems]] for r in par]))
+    target_rows = targets(data)
+    if target_rows:
+        lines += ["", "The physics issue's speed targets (median full step):", ""]
+        lines.append(md_table(["N", "threads", "target ms", "measured ms", ""],
+                              [[f"{t['n']:,}", str(t["threads"]), fmt(t["target_ms"]), fmt(t["measured_ms"]),
+                                "met" if t["met"] else "**not met**"] for t in target_rows]))
     failed = [r for r in data["rows"] if "error" in r]
     for r in failed:
         lines.append(f"\n{r['impl']} at N = {r['n']:,} failed: {r['error']}")

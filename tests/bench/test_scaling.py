@@ -44,6 +44,20 @@ def test_ratios_divide_reference_time_by_lawine_time():
     assert r["python_speedup"] == 25.0 and r["esper_speedup"] is None
 
 
+def test_targets_compare_the_matching_rows_with_the_issue_limits():
+    rows = [
+        {"impl": "lawine", "n": 100_000, "threads": 1, "ms_per_step": 19.0, "min_ms_per_step": 18.0,
+         "steps_per_s": 52.6, "first_step_s": 0.1, "peak_rss_mb": 200.0, "per_system_ms": {"narrowphase": 9.0}},
+        {"impl": "lawine-parallel", "n": 100_000, "threads": 2, "ms_per_step": 12.5, "min_ms_per_step": 12.0,
+         "per_system_ms": {"narrowphase": 6.0}},
+        {"impl": "lawine", "n": 1_000_000, "threads": 1, "error": "timed out"},  # not measured: no verdict
+    ]
+    got = {(t["n"], t["threads"]): (t["target_ms"], t["met"]) for t in scaling.targets({"rows": rows})}
+    assert got == {(100_000, 1): (20.0, True), (100_000, 2): (12.0, False)}
+    text = scaling.markdown({"rows": rows, "parallel_threads": 2}, {})
+    assert "| 100,000 | 2 | 12 | 12.5 | **not met** |" in text
+
+
 def test_time_lawine_reports_total_and_per_system_times(mini):
     out = scaling.time_lawine(200, repeats=5)
     assert out["samples"] >= 5 and out["particles_at_end"] <= 200
