@@ -535,54 +535,77 @@ def _finish_substep(x, v, v_before, half_h, impact):  # pragma: no cover - compi
 # The whole solve
 # ---------------------------------------------------------------------------------------------
 @njit
-def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
+def _half_velocities(pi, pj, v, C, bins, gbins, U, g, first, warm, ground, kg, gnormal, gmu, gpn,
+                     gpt):  # pragma: no cover - compiled
+    """One velocity sweep of contact group g (0 or 1) and the ground rows of its half, with the
+    group's warm start before the ``first`` sweep. Touches only the particles of half g."""
+    if first and warm:
+        sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U)
+    sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U)
+    a, b = kg[g], kg[g + 1]
+    _ground_velocities(ground[a:b], v, gnormal[a:b], gmu[a:b], gpn[a:b], gpt[a:b])
+
+
+@njit
+def _half_positions(pi, pj, x, r, C, bins, gbins, U, g, ground, kg, heights, x0, z0, cell, beta, slop,
+                    max_corr):  # pragma: no cover - compiled
+    """One position sweep of contact group g and the ground rows of its half."""
+    sweep_positions(pi, pj, x, C, bins, gbins[g, 0], gbins[g, 1], U, beta, slop, max_corr)
+    a, b = kg[g], kg[g + 1]
+    _ground_positions(ground[a:b], x, r, heights, x0, z0, cell, beta, slop, max_corr)
+
+
+@njit
+def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
                  iterations, position_iterations, beta, slop, max_corr, v_before, half_h, impact,
                  warm):  # pragma: no cover - compiled
-    """The warm start (with ``warm``), velocity sweeps (groups 0, 1, 2, then the ground rows), the
-    impulses' share of the substep's motion, then position sweeps in the same order.
-    Bit-identical to :func:`solve_parallel`."""
+    """The whole contact solve of a substep, in this order:
+
+    1. with ``warm``, the straddling group's warm start (:func:`sweep_warm`);
+    2. ``iterations`` velocity sweeps, each: group 0 (its warm start before the first sweep),
+       the ground rows of half 0 (``rows[kg[0]:kg[1]]``), group 1 and the ground rows of half 1
+       likewise, then the straddling group;
+    3. the impulses' share of the substep's motion (:func:`_finish_substep`);
+    4. ``position_iterations`` position sweeps in the same order.
+
+    Group g and half g's ground rows touch only half g's particles (and the straddling group
+    runs alone), so every particle sees its updates in the same order as if all warm starts came
+    first, and :func:`solve_parallel` gives the same bits.
+    """
     u = U[0]
     if warm:
-        for g in range(3):
-            sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], u)
-    for _ in range(iterations):
-        for g in range(3):
-            sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], u)
-        _ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
+        sweep_warm(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], u)
+    for sweep in range(iterations):
+        for g in range(2):
+            _half_velocities(pi, pj, v, C, bins, gbins, u, g, sweep == 0, warm, rows, kg, gnormal, gmu, gpn, gpt)
+        sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], u)
     _finish_substep(x, v, v_before, half_h, impact)
     for _ in range(position_iterations):
-        for g in range(3):
-            sweep_positions(pi, pj, x, C, bins, gbins[g, 0], gbins[g, 1], u, beta, slop, max_corr)
-        _ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr)
+        for g in range(2):
+            _half_positions(pi, pj, x, r, C, bins, gbins, u, g, rows, kg, heights, x0, z0, cell, beta, slop,
+                            max_corr)
+        sweep_positions(pi, pj, x, C, bins, gbins[2, 0], gbins[2, 1], u, beta, slop, max_corr)
 
 
 @njit(parallel=True)
-def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
+def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
                    iterations, position_iterations, beta, slop, max_corr, v_before, half_h,
                    impact, warm):  # pragma: no cover - compiled
-    """:func:`solve_serial` with groups 0 and 1 (which share no particle) swept at the same time, and
-    the ground rows and the substep's motion (per particle) split between the threads."""
-    k = rows.shape[0]
+    """:func:`solve_serial` with the two halves (groups 0 and 1 and their ground rows) swept at the
+    same time: one parallel region per sweep, plus one for the substep's motion."""
     n = x.shape[0]
     if warm:
-        for g in prange(2):
-            sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U[g])
         sweep_warm(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], U[0])
-    for _ in range(iterations):
+    for sweep in range(iterations):
         for g in prange(2):
-            sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U[g])
+            _half_velocities(pi, pj, v, C, bins, gbins, U[g], g, sweep == 0, warm, rows, kg, gnormal, gmu, gpn,
+                             gpt)
         sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], U[0])
-        # ground rows touch one particle each (at most one row per particle): any split is exact
-        for hf in prange(2):
-            a, b = hf * k // 2, (hf + 1) * k // 2
-            _ground_velocities(rows[a:b], v, gnormal[a:b], gmu[a:b], gpn[a:b], gpt[a:b])
     for hf in prange(2):
         a, b = hf * n // 2, (hf + 1) * n // 2
         _finish_substep(x[a:b], v[a:b], v_before[a:b], half_h, impact[a:b])
     for _ in range(position_iterations):
         for g in prange(2):
-            sweep_positions(pi, pj, x, C, bins, gbins[g, 0], gbins[g, 1], U[g], beta, slop, max_corr)
+            _half_positions(pi, pj, x, r, C, bins, gbins, U[g], g, rows, kg, heights, x0, z0, cell, beta, slop,
+                            max_corr)
         sweep_positions(pi, pj, x, C, bins, gbins[2, 0], gbins[2, 1], U[0], beta, slop, max_corr)
-        for hf in prange(2):
-            a, b = hf * k // 2, (hf + 1) * k // 2
-            _ground_positions(rows[a:b], x, r, heights, x0, z0, cell, beta, slop, max_corr)

@@ -461,13 +461,21 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     else:
         heights, x0, z0, cell, k = _NO_HEIGHTS, 0.0, 0.0, 1.0, 0
     rows, gnormal, gmu, gpn, gpt = rows[:k], gnormal[:k], gmu[:k], gpn[:k], gpt[:k]
+    # ground rows of half 0 first, then half 1 (each solved with its half's contacts), stable
+    kg = np.array([0, k, k], dtype=np.int64)
+    if k and pairs.part is not None and pairs.part.shape[0] >= n:
+        half = pairs.part[rows]
+        by_half = np.argsort(half, kind="stable")
+        for column in (rows, gnormal, gmu, gpn, gpt):
+            column[:] = column[by_half]
+        kg[1] = k - int(half.sum())
     prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
     v_before = scratch.get("v_before", (n, 3))
     v_before[:] = v
     if warm:
         warm_ground(ids, v, warm_start, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
     solve = solve_parallel if parallel else solve_serial
-    solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("batch", (2, 6, BATCH)), rows, gnormal, gmu, gpn, gpt,
+    solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("batch", (2, 6, BATCH)), rows, kg, gnormal, gmu, gpn, gpt,
           heights, x0, z0, cell, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h,
           impact, warm)
     if parallel:

@@ -196,15 +196,16 @@ def test_parallel_solve_equals_the_serial_one_bit_for_bit():
     C0 = _rows(rng, pi.shape[0])
     v0 = rng.normal(size=(n, 3))
     x0 = rng.uniform(0.0, 6.0, (n, 3))
-    rows = np.arange(0, n, 7)
+    rows = np.concatenate([np.arange(0, 400, 7), np.arange(400, n, 7)])  # ground rows of half 0, then half 1
     k = rows.shape[0]
+    kg = np.array([0, np.searchsorted(rows, 400), k])
     gnormal = np.tile([0.0, 1.0, 0.0], (k, 1))
     heights = np.zeros((8, 8))
     out = []
     for kernel in (S.solve_serial, S.solve_parallel):
         x, v, C = x0.copy(), v0.copy(), C0.copy()
         gpn, gpt = np.zeros(k), np.zeros((k, 3))
-        kernel(pi, pj, x, v, np.full(n, 0.3), C, bins, gbins, np.zeros((2, 6, S.BATCH)), rows, gnormal,
+        kernel(pi, pj, x, v, np.full(n, 0.3), C, bins, gbins, np.zeros((2, 6, S.BATCH)), rows, kg, gnormal,
                np.full(k, 0.4), gpn, gpt, heights, -100.0, -100.0, 30.0, 4, 2, 0.5, 0.002, 0.2, v0.copy(),
                0.004, np.zeros(n, np.bool_), True)
         out.append(np.concatenate([x.ravel(), v.ravel(), C.ravel(), gpn, gpt.ravel()]))
