@@ -31,6 +31,7 @@ CONFIGS = (
     ("workqueue", 2, {"NUMBA_THREADING_LAYER": "workqueue"}),
     ("omp active", 2, {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "active"}),
     ("omp passive", 2, {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "passive"}),
+    ("omp spin 1e3", 2, {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "passive", "GOMP_SPINCOUNT": "1000"}),
     ("omp spin 1e4", 2, {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "passive", "GOMP_SPINCOUNT": "10000"}),
 )
 

@@ -37,9 +37,10 @@ and 1 share no particle, so with threads they are swept side by side; one
 thread sweeps group 0 then group 1. Either way every contact sees the same
 updates before it, so the result is bit-identical for any thread count.
 
-Cost here (2-core Xeon, dense slope, 100k particles, 168k contacts): a velocity
-sweep takes ~1.6 ms batched against ~2.7 ms one contact at a time; the
-colouring and the reorder ~2 ms per substep (``python -m benchmarks.kernel_profile``).
+What it buys: ``python -m benchmarks.kernel_profile`` prints the whole solve
+(``solve_serial``/``solve_parallel``) and the colouring per substep. On the
+dense slope at 100k particles the batched sweeps took about half the time of
+the same sweeps one contact at a time in the order the contacts came in.
 """
 
 from __future__ import annotations

@@ -34,9 +34,10 @@ A speculative contact (a hair apart, within the margin) may still close at up to
 g/h: it keeps a resting contact alive when rounding lifts it off its support.
 
 **Warm start.** Each contact starts from the impulses (P_n, T) it ended the
-previous substep with, matched by the two particles' ids (``warm_start`` is the
-fraction used, 1 by default): a stack's support forces carry over and Gauss-Seidel
-only corrects them, so tall stacks are stiff with few sweeps.
+previous substep with (the same two particles: rows, checked against the ids when
+particles were killed or spawned since; :mod:`systems.contact_memory`; ``warm_start``
+is the fraction used, 1 by default): a stack's support forces carry over and
+Gauss-Seidel only corrects them, so tall stacks are stiff with few sweeps.
 
 **Ground.** With a terrain in the scene (``ground = true``), each particle that
 touches it (the terrain system's gap ``(y - s) n_y - r < 0``) and approaches
