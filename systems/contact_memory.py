@@ -28,21 +28,40 @@ The contact array ``C`` has the layout of :mod:`systems.contact_sweeps`.
 
 from __future__ import annotations
 
+import numpy as np
+
 from engine.jit import njit, prange
 from systems.contact_sweeps import ME, N0, N1, N2, PN, T0, T1, T2
 
-__all__ = ["recall_parallel", "recall_serial", "store_impulses", "store_impulses_parallel", "warm_ground"]
+__all__ = ["old_rows", "recall_parallel", "recall_serial", "store_impulses", "store_impulses_parallel", "warm_ground"]
+
+
+def old_rows(row_id: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """The row each particle (``ids``, by current row) had when ``row_id`` was stored, -1 if none.
+
+    Kills compact a block in order and spawns append, so the stored ids are usually increasing
+    and one binary search per particle finds them; otherwise they are sorted first.
+    """
+    if row_id.shape[0] == 0:
+        return np.full(ids.shape[0], -1, dtype=np.int64)
+    increasing = bool(np.all(row_id[1:] > row_id[:-1]))
+    by_id = None if increasing else np.argsort(row_id, kind="stable")
+    sorted_ids = row_id if by_id is None else row_id[by_id]
+    pos = np.minimum(np.searchsorted(sorted_ids, ids), row_id.shape[0] - 1)
+    rows = pos if by_id is None else by_id[pos]
+    return np.where(sorted_ids[pos] == ids, rows, -1).astype(np.int64)
 
 
 @njit
-def _recall_range(c0, c1, pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id, entry_part,
+def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start, entry_part,
                   entry_imp):  # pragma: no cover - compiled
     """Start the active contacts c0..c1-1 from the impulses they ended last substep with (C's PN and
     T rows; zeros, as prepared, for a contact that is new).
 
     Contact (i, j), i < j, scans row i of the table for j. The stored tangential impulse is
     projected onto the current tangent plane and both are scaled by ``fraction``. With
-    ``check_ids`` (rows changed since: kills, spawns) both rows must still hold the ids they had.
+    ``moved`` (rows changed since: kills, spawns) each particle is looked up under the row it had,
+    ``old_row`` (:func:`old_rows`; -1: it is new).
     Writes only the contacts' own rows (safe in parallel). A pass of its own after the contact
     preparation: done inside it, the lookups and the preparation's particle reads evict each other
     from the cache. (Written out here, not as a helper called per contact: a call that is not
@@ -53,10 +72,20 @@ def _recall_range(c0, c1, pi, pj, C, ids, fraction, prev_n, check_ids, row_start
             continue
         i = pi[c]
         j = pj[c]
-        if j >= prev_n or (check_ids and (row_id[i] != ids[i] or row_id[j] != ids[j])):
-            continue
-        for e in range(row_start[i], row_start[i + 1]):
-            if entry_part[e] != j:
+        if moved:
+            a = old_row[i]
+            b = old_row[j]
+            if a < 0 or b < 0:
+                continue
+            if a > b:
+                a, b = b, a
+        else:
+            a = i
+            b = j
+            if b >= prev_n:
+                continue
+        for e in range(row_start[a], row_start[a + 1]):
+            if entry_part[e] != b:
                 continue
             n0 = C[N0, c]
             n1 = C[N1, c]
@@ -73,37 +102,40 @@ def _recall_range(c0, c1, pi, pj, C, ids, fraction, prev_n, check_ids, row_start
 
 
 @njit
-def recall_serial(bounds, pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id, entry_part,
+def recall_serial(bounds, pi, pj, C, fraction, prev_n, moved, old_row, row_start, entry_part,
                   entry_imp):  # pragma: no cover - compiled
     """:func:`_recall_range` over the chunks ``bounds[k] .. bounds[k + 1]`` of the contacts."""
     for k in range(bounds.shape[0] - 1):
-        _recall_range(bounds[k], bounds[k + 1], pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id,
+        _recall_range(bounds[k], bounds[k + 1], pi, pj, C, fraction, prev_n, moved, old_row, row_start,
                       entry_part, entry_imp)
 
 
 @njit(parallel=True)
-def recall_parallel(bounds, pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id, entry_part,
+def recall_parallel(bounds, pi, pj, C, fraction, prev_n, moved, old_row, row_start, entry_part,
                     entry_imp):  # pragma: no cover - compiled
     """:func:`recall_serial` with the chunks spread over the threads (each writes only its rows)."""
     for k in prange(bounds.shape[0] - 1):
-        _recall_range(bounds[k], bounds[k + 1], pi, pj, C, ids, fraction, prev_n, check_ids, row_start, row_id,
+        _recall_range(bounds[k], bounds[k + 1], pi, pj, C, fraction, prev_n, moved, old_row, row_start,
                       entry_part, entry_imp)
 
 
 @njit
-def warm_ground(ids, v, fraction, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover
-    """Start the ground rows from last substep's ground impulse of the same particle, and apply it."""
+def warm_ground(v, fraction, prev_n, moved, old_row, rows, gnormal, gpn, gpt, prev_gpn,
+                prev_gpt):  # pragma: no cover - compiled
+    """Start the ground rows from last substep's ground impulse of the same particle (under its
+    old row when rows ``moved``), and apply it."""
     for k in range(rows.shape[0]):
         i = rows[k]
-        if i >= prev_n or row_id[i] != ids[i] or prev_gpn[i] == 0.0:
+        o = old_row[i] if moved else i
+        if o < 0 or o >= prev_n or prev_gpn[o] == 0.0:
             continue
         n0 = gnormal[k, 0]
         n1 = gnormal[k, 1]
         n2 = gnormal[k, 2]
-        p = fraction * prev_gpn[i]
-        t0 = prev_gpt[i, 0]
-        t1 = prev_gpt[i, 1]
-        t2 = prev_gpt[i, 2]
+        p = fraction * prev_gpn[o]
+        t0 = prev_gpt[o, 0]
+        t1 = prev_gpt[o, 1]
+        t2 = prev_gpt[o, 2]
         tn = t0 * n0 + t1 * n1 + t2 * n2
         t0 = fraction * (t0 - tn * n0)
         t1 = fraction * (t1 - tn * n1)

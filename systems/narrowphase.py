@@ -99,6 +99,7 @@ from engine.schema import Bool, Field, Float, Int
 from engine.system import System
 from systems.broadphase import Broadphase, CollisionSet, Pairs
 from systems.contact_memory import (
+    old_rows,
     recall_parallel,
     recall_serial,
     store_impulses,
@@ -389,6 +390,7 @@ class _Scratch:
 
 
 _NO_HEIGHTS = np.zeros((2, 2))
+_NO_ROWS = np.zeros(0, dtype=np.int64)
 
 
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
@@ -441,13 +443,13 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     row_id = scratch.get("row_id", (rows_n,), np.int64)
     entry_part, entry_imp = scratch.get("entry_part", (rows_m,), np.int32), scratch.get("entry_imp", (rows_m, 4))
     warm = warm_start > 0.0 and prev_n > 0
-    same_rows = prev_n == n and np.array_equal(row_id[:n], ids)  # nothing killed or spawned since
+    moved = warm and not (prev_n == n and np.array_equal(row_id[:n], ids))  # killed or spawned since
+    old_row = old_rows(row_id[:prev_n], ids) if moved else _NO_ROWS
     prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
          spec, 1.0 / h if h > 0.0 else 0.0, C, impact)
     if warm:
         recall = recall_parallel if parallel else recall_serial
-        recall(bounds, pi, pj, C, ids, float(warm_start), prev_n, not same_rows, row_start, row_id, entry_part,
-               entry_imp)
+        recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp)
     rows = scratch.get("rows", (n,), np.int64)
     gnormal, gpt = scratch.get("gnormal", (n, 3)), scratch.get("gpt", (n, 3))
     gmu, gpn = scratch.get("gmu", (n,)), scratch.get("gpn", (n,))
@@ -474,7 +476,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     v_before = scratch.get("v_before", (n, 3))
     v_before[:] = v
     if warm:
-        warm_ground(ids, v, warm_start, prev_n, row_id, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
+        warm_ground(v, warm_start, prev_n, moved, old_row, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
     solve = solve_parallel if parallel else solve_serial
     solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("batch", (2, 6, BATCH)), rows, kg, gnormal, gmu, gpn, gpt,
           heights, x0, z0, cell, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h,

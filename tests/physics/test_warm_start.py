@@ -1,0 +1,92 @@
+"""Warm starting: a contact starts each substep from the impulse it ended the last one with.
+
+Independent answer: statics. A column of n equal balls resting on the ground, under gravity g,
+needs a normal impulse of k m g h at the k-th contact from the top every substep h. With two
+Gauss-Seidel sweeps per substep a cold start cannot build that up through the column (each sweep
+passes the load down about one contact), so the column only comes to rest if the impulses carry
+over. They must also carry over when the rows of the particles shift (a particle earlier in the
+block is killed, or one is spawned): the match is by particle, not by row, so the column goes on
+exactly as the same scene without the change (a cold start would drop it by g h in one substep).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+COLUMN = """
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+iterations = 2
+warm_start = {warm}
+[systems.terrain]
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "flat"
+size = [8.0, 8.0]
+cell = 0.5
+[[entities]]
+name = "balls"
+[entities.particles]
+position = {position}
+capacity = 1
+radius = 0.2
+restitution = 0.0
+friction = 0.5
+"""
+
+SPARES = 3  # resting balls far from the column, in the rows before it
+HEIGHT = 8
+SETTLE = 480  # substeps: 4 s
+
+
+def _scene(make_scene, warm: float):
+    spares = [[-3.0 + 0.6 * k, 0.2, -3.0] for k in range(SPARES)]
+    column = [[0.0, 0.2 + 0.4 * k, 0.0] for k in range(HEIGHT)]
+    scene = make_scene(COLUMN.format(warm=warm, position=spares + column))
+    return scene, scene.blocks()[0].live("id")[SPARES:].copy()
+
+
+def _of_column(scene, ids, name: str) -> np.ndarray:
+    """Rows of the column's particles (found by id: rows shift), in id order (bottom to top)."""
+    block = scene.blocks()[0]
+    rows = np.flatnonzero(np.isin(block.live("id"), ids))
+    return block.live(name)[rows[np.argsort(block.live("id")[rows])]]
+
+
+def test_a_column_comes_to_rest_on_two_sweeps_only_with_the_warm_start(make_scene):
+    warm, ids = _scene(make_scene, 1.0)
+    warm.step(SETTLE)
+    cold, _ = _scene(make_scene, 0.0)
+    cold.step(SETTLE)
+    g, h = 9.81, warm.dt
+    assert np.abs(_of_column(warm, ids, "velocity")).max() < 1e-8  # at rest: the static impulses
+    assert np.abs(_of_column(cold, ids, "velocity")).max() > g * h  # never stops sagging without
+
+
+@pytest.mark.parametrize("change", ["kill an earlier row", "spawn a particle"])
+def test_the_warm_start_follows_particles_whose_rows_shift(make_scene, change):
+    reference, ids = _scene(make_scene, 1.0)
+    scene, _ = _scene(make_scene, 1.0)
+    reference.step(SETTLE)
+    scene.step(SETTLE)
+    block = scene.blocks()[0]
+    if change == "kill an earlier row":
+        mask = np.zeros(block.count, dtype=bool)
+        mask[0] = True  # a spare ball: every row of the column moves down by one
+        block.kill(mask)
+    else:
+        block.spawn(position=np.array([[3.0, 0.2, 3.0]]), radius=0.2, mass=1.0)
+    g, h = 9.81, scene.dt
+    for steps in (1, 60):
+        reference.step(steps)
+        scene.step(steps)
+        np.testing.assert_allclose(_of_column(scene, ids, "velocity"), _of_column(reference, ids, "velocity"),
+                                   rtol=0, atol=1e-6 * g * h)
+        np.testing.assert_allclose(_of_column(scene, ids, "position"), _of_column(reference, ids, "position"),
+                                   rtol=0, atol=1e-9)
