@@ -48,6 +48,11 @@ over all particles); when nothing is awake the broadphase does no work at all.
 The pair loop is split into a fixed number of chunks of sorted particles; each
 chunk writes its own slice of the output and the slices are joined in chunk
 order, so the pairs (and their order) are identical for any thread count.
+When nobody sleeps in a dense grid (a moving scene) the loop goes cell by cell
+(:func:`_cell_chunk`): a cell's particles share their candidates, which are
+copied once into a small column buffer and tested in a branch-free vector loop;
+otherwise particle by particle (:func:`_dense_chunk`, which also skips cells
+out of reach and handles sleepers), or through the hash table.
 
 Output, in ``scene.resources``:
 
@@ -61,10 +66,11 @@ Output, in ``scene.resources``:
     space in parallel (in the hashed grid the halves are scattered, so most
     contacts straddle them and run serially: correct, just not faster).
 
-Cost, measured here (2 cores, noisy machine, +-30 %): about 12.5 ms per substep
-at 100k particles on the dense slope with one thread (2 ms of it the counting
-sort, 9.3 ms the pair loop: ~21 distance tests per particle after skipping
-out-of-reach neighbour cells, ~1.7 pairs found), 7.6 ms with two threads.
+Cost: ``python -m benchmarks.kernel_profile`` prints the counting sort
+(``_build_grid``) and the pair loop (``_pairs_serial``/``_pairs_parallel``)
+per substep. On the dense slope a particle has ~1.7 pairs; the by-cell loop
+makes about 40 distance tests per particle for them, the per-particle loop
+about 21 (it skips cells out of reach) at several times the cost per test.
 """
 
 from __future__ import annotations
@@ -543,9 +549,120 @@ def _hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dim
     return found
 
 
+#: de Bruijn sequence B(2, 6) and its table: the index of a set bit (a power of two) in one multiply.
+_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_DE_BRUIJN_INDEX = np.zeros(64, dtype=np.int64)
+for _k in range(64):
+    _DE_BRUIJN_INDEX[((1 << _k) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _k
+#: candidates one cell's particles test at most in :func:`_cell_chunk` (more: that cell goes the slow way)
+CELL_CANDIDATES = 1024
+
+
+@njit(error_model="numpy")
+def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk):  # pragma: no cover - compiled
+    """Bit t set when candidate q0 + t (t < count <= 64) is within reach of particle k.
+
+    The same test, in the same float64 arithmetic, as the pair loop of :func:`_dense_chunk`; no
+    branch and contiguous columns, so it compiles to vector instructions (four candidates each)."""
+    bits = np.uint64(0)
+    for t in range(count):
+        q = np.uint64(q0 + t)
+        d0 = cand[0, q] - xk0
+        d1 = cand[1, q] - xk1
+        d2 = cand[2, q] - xk2
+        cut = rk + cand[3, q]
+        bits |= np.uint64(d0 * d0 + d1 * d1 + d2 * d2 < cut * cut) << np.uint64(t)
+    return bits
+
+
+@njit(error_model="numpy")
+def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, margin, lo, inv_h, far,
+                pi, pj):  # pragma: no cover - compiled
+    """Dense grid with nobody asleep: the pairs of sorted particles k0..k1-1 (whole cells), cell by cell.
+
+    A cell's particles share their candidates: the cell itself and the next one along x, then the
+    four half-stencil rows of three cells (as in :func:`_dense_chunk`). They are copied once per
+    cell into a small column buffer ``cand`` (the cell's own particles first), and particle p of
+    the cell tests candidates p + 1 .. L - 1 in one branch-free vector loop that sets a bit per
+    hit (:func:`_hit_bits`); the set bits are then read off in order. No cell-face pruning: twice
+    the distance tests of :func:`_dense_chunk`, each several times cheaper. Same pairs (the same
+    float64 test, each pair once), in a different order. A cell with more than
+    :data:`CELL_CANDIDATES` candidates goes through :func:`_dense_chunk` instead.
+    """
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    lowbits = (1 << 21) - 1
+    cand = np.empty((4, CELL_CANDIDATES))
+    cand_id = np.empty(CELL_CANDIDATES, dtype=np.int64)
+    found = 0
+    k = k0
+    while k < k1:
+        key = skey[k]
+        cx = key & lowbits
+        cy = (key >> 21) & lowbits
+        cz = key >> 42
+        row = nx * (cy + ny * cz)
+        c0 = start[row + cx]
+        c1 = start[row + cx + 1]
+        # candidate ranges: own cell + the next along x, then rows (dy, dz) = (1, 0), (-1..1, 1)
+        total = start[row + min(cx + 1, nx - 1) + 1] - c0
+        for run in range(1, 5):
+            ay = cy + 1 if run == 1 else cy + run - 3
+            az = cz if run == 1 else cz + 1
+            if ay >= 0 and ay < ny and az < nz:
+                r2 = nx * (ay + ny * az)
+                total += start[r2 + min(cx + 1, nx - 1) + 1] - start[r2 + max(cx - 1, 0)]
+        if total > CELL_CANDIDATES:
+            found += _dense_chunk(c0, c1, out0 + found, cap - found if found < cap else 0, xr, ss, skey, order,
+                                  start, awake_upto, dims, margin, 0.0, lo, inv_h, far, pi, pj)
+            k = c1
+            continue
+        size = 0
+        for run in range(5):
+            if run == 0:
+                a0 = c0
+                a1 = start[row + min(cx + 1, nx - 1) + 1]
+            else:
+                ay = cy + 1 if run == 1 else cy + run - 3
+                az = cz if run == 1 else cz + 1
+                if ay < 0 or ay >= ny or az >= nz:
+                    continue
+                r2 = nx * (ay + ny * az)
+                a0 = start[r2 + max(cx - 1, 0)]
+                a1 = start[r2 + min(cx + 1, nx - 1) + 1]
+            for m in range(a0, a1):
+                cand[0, size] = xr[m, 0]
+                cand[1, size] = xr[m, 1]
+                cand[2, size] = xr[m, 2]
+                cand[3, size] = xr[m, 3]
+                cand_id[size] = order[m]
+                size += 1
+        for p in range(c1 - c0):
+            xk0 = cand[0, p]
+            xk1 = cand[1, p]
+            xk2 = cand[2, p]
+            rk = cand[3, p] + margin
+            a = cand_id[p]
+            for q0 in range(p + 1, size, 64):
+                bits = _hit_bits(cand, q0, min(64, size - q0), xk0, xk1, xk2, rk)
+                while bits != np.uint64(0):
+                    low = bits & (~bits + np.uint64(1))  # lowest set bit
+                    bits ^= low
+                    q = q0 + _DE_BRUIJN_INDEX[(low * _DE_BRUIJN) >> np.uint64(58)]
+                    if found < cap:
+                        c = cand_id[q]
+                        pi[out0 + found] = min(a, c)
+                        pj[out0 + found] = max(a, c)
+                    found += 1
+        k = c1
+    return found
+
+
 @njit
 def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-           margin, wake, stencil, lo, inv_h, far, pi, pj):  # pragma: no cover - compiled
+           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell):  # pragma: no cover - compiled
+    if by_cell:
+        return _cell_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start, awake_upto,
+                           dims, margin, lo, inv_h, far, pi, pj)
     if dense:
         return _dense_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
                             awake_upto, dims, margin, wake, lo, inv_h, far, pi, pj)
@@ -555,18 +672,18 @@ def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, 
 
 @njit
 def _pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                  margin, wake, stencil, lo, inv_h, far, pi, pj, counts):  # pragma: no cover - compiled
+                  margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
     for c in range(bounds.shape[0] - 1):
         counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                           margin, wake, stencil, lo, inv_h, far, pi, pj)
+                           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
 
 
 @njit(parallel=True)
 def _pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                    margin, wake, stencil, lo, inv_h, far, pi, pj, counts):  # pragma: no cover - compiled
+                    margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
     for c in prange(bounds.shape[0] - 1):
         counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                           margin, wake, stencil, lo, inv_h, far, pi, pj)
+                           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
 
 
 @njit
@@ -669,6 +786,13 @@ class Grid:
         far = float(margin) + wake + float(rmax) + PRUNE_GUARD * (1.0 + widest + float(np.abs(lo).max()))
         chunks = min(CHUNKS, n)
         bounds = np.linspace(0, n, chunks + 1).astype(np.int64)
+        # nobody asleep in a dense grid: pairs cell by cell (vectorised); chunks then hold whole cells
+        by_cell = dense and not track_awake
+        if by_cell:
+            firsts = np.flatnonzero(skey[1:] != skey[:-1]) + 1  # sorted rows that start a cell
+            bounds[1:-1] = firsts[np.minimum(np.searchsorted(firsts, bounds[1:-1]), firsts.shape[0] - 1)] \
+                if firsts.shape[0] else n
+            bounds = np.maximum.accumulate(bounds)
         counts = self._scratch("counts", (chunks,), np.int64)
         kernel = _pairs_parallel if parallel else _pairs_serial
         longest = int(np.diff(bounds).max())
@@ -677,7 +801,7 @@ class Grid:
             pi = self._scratch("pi", (chunks * cap,), np.int32)
             pj = self._scratch("pj", (chunks * cap,), np.int32)
             kernel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
-                   float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts)
+                   float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts, by_cell)
             worst = int(counts.max())
             if worst <= cap:
                 break

@@ -41,6 +41,20 @@ def test_clustered_particles_match_brute_force():
     assert len(_same(x, r)) > 500
 
 
+def test_crowded_cells_beyond_the_vector_buffer_match_brute_force():
+    # one big sphere sets a 2 m cell; 3000 small ones crowd a few cells, so a cell's candidates
+    # outnumber the by-cell kernel's buffer and those cells take the per-particle loop
+    from systems.broadphase import CELL_CANDIDATES
+
+    rng = np.random.default_rng(11)
+    x = np.concatenate([[[10.0, 10.0, 10.0]], rng.uniform(0.0, 0.8, (3000, 3))])  # within 1-8 cells
+    r = np.concatenate([[1.0], rng.uniform(0.005, 0.03, 3000)])
+    assert 3000 > CELL_CANDIDATES  # the first cell's half stencil reaches all of them
+    pairs = _same(x, r)
+    assert len(pairs) > 1000
+    _same(x, r, parallel=True)
+
+
 def test_particles_exactly_on_cell_boundaries():
     # Equal radii 0.25: the cell edge is 2 r (1 + 1e-6), so a lattice of spacing 0.5 puts rows
     # of particles right at cell faces. Spacing 0.5 touches exactly (distance == r_i + r_j: no
