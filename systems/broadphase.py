@@ -70,7 +70,7 @@ Cost: ``python -m benchmarks.kernel_profile`` prints the counting sort
 (``_build_grid``) and the pair loop (``_pairs_serial``/``_pairs_parallel``)
 per substep. On the dense slope a particle has ~1.7 pairs; the by-cell loop
 makes about 40 distance tests per particle for them, the per-particle loop
-about 21 (it skips cells out of reach) at several times the cost per test.
+about 21 (it skips cells out of reach) at over twice the cost per test.
 """
 
 from __future__ import annotations
@@ -585,7 +585,7 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
     cell into a small column buffer ``cand`` (the cell's own particles first), and particle p of
     the cell tests candidates p + 1 .. L - 1 in one branch-free vector loop that sets a bit per
     hit (:func:`_hit_bits`); the set bits are then read off in order. No cell-face pruning: twice
-    the distance tests of :func:`_dense_chunk`, each several times cheaper. Same pairs (the same
+    the distance tests of :func:`_dense_chunk`, each less than half as costly. Same pairs (the same
     float64 test, each pair once), in a different order. A cell with more than
     :data:`CELL_CANDIDATES` candidates goes through :func:`_dense_chunk` instead.
     """
