@@ -41,7 +41,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                          help="skip reference sizes expected to take more than this many s per step (default 3)")
     scaling.add_argument("--threads", type=int, default=1, help="numba threads for lawine (default 1)")
     scaling.add_argument("--parallel-threads", type=int, default=2,
-                         help="also time N >= 10k with this many threads, against the targets (default 2; 0: skip)")
+                         help="also time N >= 10k with this many threads, for the targets (default 2; 0 or 1: skip)")
     for name, parents, help_text in (
         ("accuracy", [common], "work-precision study against closed forms"),
         ("scaling", [common, scaling], "ms per step against N, and the two reference implementations"),

@@ -13,8 +13,9 @@ written with the collision systems) at N = 1k, 10k, 100k and 1M particles
   includes the interpreter, numpy and numba, ~100-150 MB, see the 1k row);
 * the exponent b of a least-squares fit ``time ~ N^b`` over N >= 10k (below
   that the per-step overhead of the schedule dominates);
-* the same at N >= 10k with ``--parallel-threads`` threads (default 2; 0 skips),
-  and the issue's speed targets (:data:`TARGETS`) against both, met or not.
+* ms per step and per system again at N >= 10k with ``--parallel-threads``
+  threads (default 2; 0 or 1 skips), and the issue's speed targets
+  (:data:`TARGETS`) against both, met or not.
 
 The same run times the two references at the sizes where they finish: the
 pure-Python per-particle loop (:mod:`benchmarks.reference_python`) and the
@@ -437,7 +438,8 @@ def targets(data: dict[str, Any]) -> list[dict[str, Any]]:
     out = []
     for n, parallel, target in TARGETS:
         impl = "lawine-parallel" if parallel else "lawine"
-        row = next((r for r in data["rows"] if r["impl"] == impl and r["n"] == n and "ms_per_step" in r), None)
+        row = next((r for r in data["rows"] if r["impl"] == impl and r["n"] == n and "ms_per_step" in r
+                    and (parallel or r.get("threads", 1) == 1)), None)  # a serial target needs a serial run
         if row is not None:
             out.append({"n": n, "threads": row["threads"], "target_ms": target, "measured_ms": row["ms_per_step"],
                         "met": row["ms_per_step"] <= target})

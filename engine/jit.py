@@ -9,7 +9,10 @@ folder), and, if even that fails, turns caching off so the code still runs.
 Parallel kernels are opt-in (the scene's ``threads`` setting). The threading
 layer is OpenMP with ``OMP_WAIT_POLICY=passive`` (threads sleep at the end of a
 parallel loop instead of spinning), falling back to ``workqueue`` where OpenMP
-(Debian's ``libgomp1``) is missing; both environment variables, when set, win.
+(Debian's ``libgomp1``) is missing. ``NUMBA_THREADING_LAYER``, ``NUMBA_THREADING_LAYER_PRIORITY``
+and ``OMP_WAIT_POLICY``, when set, win; all three only act if this module is imported before
+numba is. (GNU OpenMP is not fork-safe once a parallel kernel has run: use ``spawn`` for
+worker processes.)
 Why, measured by ``python -m benchmarks.threading_layers`` on this 2-core machine
 (dense slope, 100k particles, 2 threads): numba's ``workqueue`` layer barely
 speeds up the contact sweeps (its idle workers poll with short sleeps and two

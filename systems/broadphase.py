@@ -80,6 +80,7 @@ import math
 import numpy as np
 
 from components.particles import Collider, ParticleBlock, Transform
+from engine.bits import bit_index
 from engine.jit import njit, prange
 from engine.schema import Field, Float
 from engine.system import System
@@ -549,11 +550,6 @@ def _hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dim
     return found
 
 
-#: de Bruijn sequence B(2, 6) and its table: the index of a set bit (a power of two) in one multiply.
-_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
-_DE_BRUIJN_INDEX = np.zeros(64, dtype=np.int64)
-for _k in range(64):
-    _DE_BRUIJN_INDEX[((1 << _k) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _k
 #: candidates one cell's particles test at most in :func:`_cell_chunk` (more: that cell goes the slow way)
 CELL_CANDIDATES = 1024
 
@@ -647,7 +643,7 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
                 while bits != np.uint64(0):
                     low = bits & (~bits + np.uint64(1))  # lowest set bit
                     bits ^= low
-                    q = q0 + _DE_BRUIJN_INDEX[(low * _DE_BRUIJN) >> np.uint64(58)]
+                    q = q0 + bit_index(low)
                     if found < cap:
                         c = cand_id[q]
                         pi[out0 + found] = min(a, c)

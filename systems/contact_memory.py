@@ -14,9 +14,11 @@ row_start[i + 1] - 1`` are particle i's entries, each the partner's row j > i
 (``entry_part``, int32) and the impulses ``(P_n, T_0, T_1, T_2)`` (``entry_imp``,
 kg m/s); ``row_id[i]`` is the id particle row i had. When the rows still hold the
 same ids (nothing was killed or spawned: the usual case, checked once per
-substep) a row match is a particle match; otherwise both rows' ids are checked,
-so a row that changed owner matches nothing. Ground rows keep their impulse per particle
-(``prev_gpn``, ``prev_gpt``, m/s: the ground is immovable, so per unit mass).
+substep) a row match is a particle match; otherwise every particle is looked up
+under the row its id had (:func:`old_rows`), so kills and spawns, which shift
+rows, keep every surviving contact's warm start. Ground rows keep their impulse
+per particle (``prev_gpn``, ``prev_gpt``, m/s: the ground is immovable, so per
+unit mass), found the same way.
 
 **Matching** (:func:`recall_serial`): contact (i, j) scans row i of the table for j, a
 few entries. The stored tangential impulse is projected onto the
@@ -186,7 +188,7 @@ def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
 @njit(parallel=True)
 def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
                              prev_gpn, prev_gpt, split):  # pragma: no cover - compiled
-    """:func:`_store_impulses` with the two halves' contacts counted and scattered at the same time:
+    """:func:`store_impulses` with the two halves' contacts counted and scattered at the same time:
     their first particles are disjoint, so they touch disjoint rows; the straddling contacts follow
     serially, so every row holds the same entries in the same order as the serial kernel makes."""
     m = pi.shape[0]

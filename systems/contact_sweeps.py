@@ -32,7 +32,7 @@ sum (m).
 contact ranges, ``kind`` :data:`BATCHED` (a colour) or :data:`SEQUENTIAL`.
 The contacts come in three *groups* (the narrowphase's partition: both
 particles in half 0 of space, both in half 1, straddling); each group is
-coloured on its own and ``gbins[g] .. gbins[g + 1] - 1`` are its bins. Groups 0
+coloured on its own and ``gbins[g, 0] .. gbins[g, 1] - 1`` are its bins. Groups 0
 and 1 share no particle, so with threads they are swept side by side; one
 thread sweeps group 0 then group 1. Either way every contact sees the same
 updates before it, so the result is bit-identical for any thread count.
@@ -50,6 +50,7 @@ import math
 import numpy as np
 
 from components.terrain import surface_at
+from engine.bits import bit_index
 from engine.jit import njit, prange
 
 __all__ = [
@@ -82,19 +83,6 @@ COLOURS = 63
 # ---------------------------------------------------------------------------------------------
 # Colouring
 # ---------------------------------------------------------------------------------------------
-#: de Bruijn sequence B(2, 6) and its table: bit index of a power of two in one multiply.
-_DE_BRUIJN = np.uint64(0x03F79D71B4CB0A89)
-_DE_BRUIJN_INDEX = np.zeros(64, dtype=np.int64)
-for _k in range(64):
-    _DE_BRUIJN_INDEX[((1 << _k) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _k
-
-
-@njit
-def _bit_index(power):  # pragma: no cover - compiled
-    """k for power = 2^k (0 <= k < 64), without a loop."""
-    return _DE_BRUIJN_INDEX[(np.uint64(power) * _DE_BRUIJN) >> np.uint64(58)]
-
-
 @njit
 def colour_group(si, sj, c0, c1, mask, colour, count, pi, pj, bins, nb):  # pragma: no cover - compiled
     """Colour contacts c0..c1-1 of (si, sj) greedily; write them in colour order (stable) to the same
@@ -115,7 +103,7 @@ def colour_group(si, sj, c0, c1, mask, colour, count, pi, pj, bins, nb):  # prag
             k = COLOURS  # every colour taken: the sequential bin
         else:
             free = ~used & (used + 1)  # the lowest clear bit
-            k = _bit_index(free)
+            k = bit_index(free)
             mask[i] |= free
             mask[j] |= free
         colour[c] = k
@@ -194,10 +182,13 @@ def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - 
     """One contact's normal + friction update (narrowphase docstring): new accumulated impulses in C,
     returns the impulse d (kg m/s) that acts on j (and -d on i).
 
-    Branch-free, so the batch loop vectorises: an inactive row (ME = 0, PN = T = 0, WI = WJ = 0)
-    gives d = 0. The only division, limit / sqrt(mag2), is taken only when mag2 > limit^2 >= 0.
+    Branch-free, so the batch loop vectorises (the ``if ... else`` are selects): an inactive row
+    (ME = 0) keeps its impulses and gives d = 0 exactly, even when a velocity is not finite (so a
+    NaN is not passed on through a contact that does not act). The only division,
+    limit / sqrt(mag2), is taken only when mag2 > limit^2 >= 0.
     """
     me = C[ME, c]
+    active = me != 0.0
     wi = C[WI, c]
     wj = C[WJ, c]
     n0 = C[N0, c]
@@ -231,11 +222,14 @@ def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - 
     a0 *= sc
     a1 *= sc
     a2 *= sc
-    C[PN, c] = acc
-    C[T0, c] = a0
-    C[T1, c] = a1
-    C[T2, c] = a2
-    return dp * n0 + (a0 - o0), dp * n1 + (a1 - o1), dp * n2 + (a2 - o2), wi, wj
+    C[PN, c] = acc if active else old
+    C[T0, c] = a0 if active else o0
+    C[T1, c] = a1 if active else o1
+    C[T2, c] = a2 if active else o2
+    d0 = dp * n0 + (a0 - o0) if active else 0.0
+    d1 = dp * n1 + (a1 - o1) if active else 0.0
+    d2 = dp * n2 + (a2 - o2) if active else 0.0
+    return d0, d1, d2, wi, wj
 
 
 @njit(error_model="numpy")
@@ -376,8 +370,9 @@ def sweep_warm(pi, pj, v, C, bins, b0, b1, U):  # pragma: no cover - compiled
 def _position_update(C, c, xi0, xi1, xi2, xj0, xj1, xj2, beta, slop, max_corr):  # pragma: no cover
     """Push one overlapping pair apart along the centre line (narrowphase docstring, "Positions").
 
-    Returns the displacement (m) of j (and the scaled opposite of i): (s n, w_i, w_j), zero for an
-    inactive contact or one that overlaps by at most ``slop``. Branch-free like the velocity update.
+    Returns the displacement (m) of j (and the scaled opposite of i): (s n, w_i, w_j), exactly zero
+    for an inactive contact or one that overlaps by at most ``slop`` (also when a position is not
+    finite). Branch-free like the velocity update.
     """
     d0 = xj0 - xi0
     d1 = xj1 - xi1
@@ -396,7 +391,7 @@ def _position_update(C, c, xi0, xi1, xi2, xj0, xj1, xj2, beta, slop, max_corr): 
     active = C[ME, c] != 0.0 and dist2 < cut * cut and pen > slop
     corr = min(beta * (pen - slop), max_corr) if active else 0.0
     s = corr / (wi + wj) if active else 0.0
-    return s * n0, s * n1, s * n2, wi, wj
+    return (s * n0 if active else 0.0), (s * n1 if active else 0.0), (s * n2 if active else 0.0), wi, wj
 
 
 @njit(error_model="numpy")
@@ -576,6 +571,9 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn
     u = U[0]
     if warm:
         sweep_warm(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], u)
+        if iterations == 0:  # (otherwise each half's warm start opens its first sweep)
+            for g in range(2):
+                sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], u)
     for sweep in range(iterations):
         for g in range(2):
             _half_velocities(pi, pj, v, C, bins, gbins, u, g, sweep == 0, warm, rows, kg, gnormal, gmu, gpn, gpt)
@@ -597,6 +595,9 @@ def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, g
     n = x.shape[0]
     if warm:
         sweep_warm(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], U[0])
+        if iterations == 0:
+            for g in prange(2):
+                sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U[g])
     for sweep in range(iterations):
         for g in prange(2):
             _half_velocities(pi, pj, v, C, bins, gbins, U[g], g, sweep == 0, warm, rows, kg, gnormal, gmu, gpn,

@@ -74,7 +74,7 @@ scenery and never wakes. Pairs of two sleepers never reach the narrowphase.
 **Order, parallel and deterministic.** The broadphase splits the particles into
 two halves of its sorted (z-major) order, two slabs of space. The contacts are
 partitioned into three groups: both particles in half 0, both in half 1, straddling
-(each sorted by its first particle, so the arrays are walked forwards). Each group
+(each in the broadphase's order, which walks the grid cell by cell). Each group
 is then coloured in runs of 4096 contacts (:mod:`systems.contact_sweeps`): inside a
 colour no particle appears twice, so a colour is updated in vector batches, which is
 Gauss-Seidel in colour order exactly. Groups 0 and 1 share no particle: with two

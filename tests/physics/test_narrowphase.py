@@ -462,3 +462,17 @@ radius = 0.05
 velocity = [30.0, 0.0, 0.0]
 box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }
 """)
+
+
+def test_a_contact_that_does_not_act_passes_no_nan_on():
+    # a pair a hair apart (inside the broadphase margin, but not speculative without a substep):
+    # the contact row is inactive, so the NaN velocity of one must not reach the other (the guard
+    # then blames the one particle that went bad, not its neighbours)
+    b = _block([[0.0, 0.0, 0.0], [0.401, 0.0, 0.0]], [[np.nan, 0.0, 0.0], [0.3, -0.2, 0.1]], [1.0, 2.0], 0.2)
+    cs = CollisionSet()
+    cs.gather([b])
+    i, j = Grid().find(cs.position, cs.radius, cs.asleep, margin=0.005)
+    assert i.shape[0] == 1
+    solve_contacts(cs, Pairs(i.copy(), j.copy(), margin=0.005), h=0.0)
+    np.testing.assert_array_equal(b.live("velocity")[1], [0.3, -0.2, 0.1])
+    np.testing.assert_array_equal(b.live("position")[1], [0.401, 0.0, 0.0])
