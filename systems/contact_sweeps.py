@@ -54,9 +54,21 @@ from engine.bits import bit_index
 from engine.jit import njit, prange
 
 __all__ = [
-    "BATCH", "BATCHED", "CHUNK", "NCOL", "SEQUENTIAL", "bins_needed", "colour_group", "colour_groups",
-    "colour_groups_parallel", "solve_parallel", "solve_serial",
-    "sweep_positions", "sweep_velocities", "sweep_warm",
+    "BATCH",
+    "BATCHED",
+    "CHUNK",
+    "NCOL",
+    "SEQUENTIAL",
+    "all_finite",
+    "bins_needed",
+    "colour_group",
+    "colour_groups",
+    "colour_groups_parallel",
+    "solve_parallel",
+    "solve_serial",
+    "sweep_positions",
+    "sweep_velocities",
+    "sweep_warm",
 ]
 
 # Rows of the per-contact array C (see the module docstring).
@@ -182,13 +194,13 @@ def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - 
     """One contact's normal + friction update (narrowphase docstring): new accumulated impulses in C,
     returns the impulse d (kg m/s) that acts on j (and -d on i).
 
-    Branch-free, so the batch loop vectorises (the ``if ... else`` are selects): an inactive row
-    (ME = 0) keeps its impulses and gives d = 0 exactly, even when a velocity is not finite (so a
-    NaN is not passed on through a contact that does not act). The only division,
-    limit / sqrt(mag2), is taken only when mag2 > limit^2 >= 0.
+    Branch-free, so the batch loop vectorises: an inactive row (ME = 0, PN = T = 0, WI = WJ = 0)
+    gives d = 0 when the velocities are finite. (A non-finite velocity would reach the partner
+    through 0 * NaN: then the solve sweeps one contact at a time and skips inactive rows, see
+    ``careful`` in :func:`sweep_velocities`. A select here instead stops LLVM vectorising the loop.)
+    The only division, limit / sqrt(mag2), is taken only when mag2 > limit^2 >= 0.
     """
     me = C[ME, c]
-    active = me != 0.0
     wi = C[WI, c]
     wj = C[WJ, c]
     n0 = C[N0, c]
@@ -222,14 +234,11 @@ def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - 
     a0 *= sc
     a1 *= sc
     a2 *= sc
-    C[PN, c] = acc if active else old
-    C[T0, c] = a0 if active else o0
-    C[T1, c] = a1 if active else o1
-    C[T2, c] = a2 if active else o2
-    d0 = dp * n0 + (a0 - o0) if active else 0.0
-    d1 = dp * n1 + (a1 - o1) if active else 0.0
-    d2 = dp * n2 + (a2 - o2) if active else 0.0
-    return d0, d1, d2, wi, wj
+    C[PN, c] = acc
+    C[T0, c] = a0
+    C[T1, c] = a1
+    C[T2, c] = a2
+    return dp * n0 + (a0 - o0), dp * n1 + (a1 - o1), dp * n2 + (a2 - o2), wi, wj
 
 
 @njit(error_model="numpy")
@@ -287,9 +296,12 @@ def _scatter(pi, pj, a, U, b0, count):  # pragma: no cover - compiled
 
 @njit(error_model="numpy")
 def _velocities_one_by_one(pi, pj, v, C, c0, c1):  # pragma: no cover - compiled
-    """Sequential Gauss-Seidel over contacts c0..c1-1 (they may share particles)."""
+    """Sequential Gauss-Seidel over contacts c0..c1-1 (they may share particles); inactive rows
+    are skipped."""
     for t in range(c0, c1):
         c = np.uint64(t)
+        if C[ME, c] == 0.0:
+            continue
         i = np.uint64(pi[c])
         j = np.uint64(pj[c])
         vi0 = v[i, 0]
@@ -308,12 +320,16 @@ def _velocities_one_by_one(pi, pj, v, C, c0, c1):  # pragma: no cover - compiled
 
 
 @njit(error_model="numpy")
-def sweep_velocities(pi, pj, v, C, bins, b0, b1, U):  # pragma: no cover - compiled
-    """One Gauss-Seidel velocity sweep over bins b0..b1-1, in order (module docstring)."""
+def sweep_velocities(pi, pj, v, C, bins, b0, b1, U, careful=False):  # pragma: no cover - compiled
+    """One Gauss-Seidel velocity sweep over bins b0..b1-1, in order (module docstring).
+
+    ``careful`` (some velocity is not finite) sweeps every bin one contact at a time, skipping the
+    inactive rows, so a NaN reaches only the particles it really touches (the same order, so the
+    same numbers for finite velocities)."""
     for b in range(b0, b1):
         lo = bins[b, 0]
         hi = bins[b, 1]
-        if bins[b, 2] == SEQUENTIAL:
+        if careful or bins[b, 2] == SEQUENTIAL:
             _velocities_one_by_one(pi, pj, v, C, lo, hi)
             continue
         for s in range(lo, hi, BATCH):
@@ -532,12 +548,12 @@ def _finish_substep(x, v, v_before, half_h, impact):  # pragma: no cover - compi
 # ---------------------------------------------------------------------------------------------
 @njit
 def _half_velocities(pi, pj, v, C, bins, gbins, U, g, first, warm, ground, kg, gnormal, gmu, gpn,
-                     gpt):  # pragma: no cover - compiled
+                     gpt, careful):  # pragma: no cover - compiled
     """One velocity sweep of contact group g (0 or 1) and the ground rows of its half, with the
     group's warm start before the ``first`` sweep. Touches only the particles of half g."""
     if first and warm:
         sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U)
-    sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U)
+    sweep_velocities(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], U, careful)
     a, b = kg[g], kg[g + 1]
     _ground_velocities(ground[a:b], v, gnormal[a:b], gmu[a:b], gpn[a:b], gpt[a:b])
 
@@ -552,9 +568,18 @@ def _half_positions(pi, pj, x, r, C, bins, gbins, U, g, ground, kg, heights, x0,
 
 
 @njit
+def all_finite(a):  # pragma: no cover - compiled
+    """Whether every entry of the (n, 3) array ``a`` is finite."""
+    for i in range(a.shape[0]):
+        if not (math.isfinite(a[i, 0]) and math.isfinite(a[i, 1]) and math.isfinite(a[i, 2])):
+            return False
+    return True
+
+
+@njit
 def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
                  iterations, position_iterations, beta, slop, max_corr, v_before, half_h, impact,
-                 warm):  # pragma: no cover - compiled
+                 warm, careful=False):  # pragma: no cover - compiled
     """The whole contact solve of a substep, in this order:
 
     1. with ``warm``, the straddling group's warm start (:func:`sweep_warm`);
@@ -566,7 +591,8 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn
 
     Group g and half g's ground rows touch only half g's particles (and the straddling group
     runs alone), so every particle sees its updates in the same order as if all warm starts came
-    first, and :func:`solve_parallel` gives the same bits.
+    first, and :func:`solve_parallel` gives the same bits. ``careful``: some velocity is not
+    finite (:func:`sweep_velocities`).
     """
     u = U[0]
     if warm:
@@ -576,8 +602,9 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn
                 sweep_warm(pi, pj, v, C, bins, gbins[g, 0], gbins[g, 1], u)
     for sweep in range(iterations):
         for g in range(2):
-            _half_velocities(pi, pj, v, C, bins, gbins, u, g, sweep == 0, warm, rows, kg, gnormal, gmu, gpn, gpt)
-        sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], u)
+            _half_velocities(pi, pj, v, C, bins, gbins, u, g, sweep == 0, warm, rows, kg, gnormal, gmu, gpn, gpt,
+                             careful)
+        sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], u, careful)
     _finish_substep(x, v, v_before, half_h, impact)
     for _ in range(position_iterations):
         for g in range(2):
@@ -589,7 +616,7 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn
 @njit(parallel=True)
 def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
                    iterations, position_iterations, beta, slop, max_corr, v_before, half_h,
-                   impact, warm):  # pragma: no cover - compiled
+                   impact, warm, careful=False):  # pragma: no cover - compiled
     """:func:`solve_serial` with the two halves (groups 0 and 1 and their ground rows) swept at the
     same time: one parallel region per sweep, plus one for the substep's motion."""
     n = x.shape[0]
@@ -601,8 +628,8 @@ def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, g
     for sweep in range(iterations):
         for g in prange(2):
             _half_velocities(pi, pj, v, C, bins, gbins, U[g], g, sweep == 0, warm, rows, kg, gnormal, gmu, gpn,
-                             gpt)
-        sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], U[0])
+                             gpt, careful)
+        sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], U[0], careful)
     for hf in prange(2):
         a, b = hf * n // 2, (hf + 1) * n // 2
         _finish_substep(x[a:b], v[a:b], v_before[a:b], half_h, impact[a:b])

@@ -124,6 +124,7 @@ from systems.contact_sweeps import (
     TG,
     WI,
     WJ,
+    all_finite,
     bins_needed,
     colour_groups,
     colour_groups_parallel,
@@ -480,7 +481,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     solve = solve_parallel if parallel else solve_serial
     solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("batch", (2, 6, BATCH)), rows, kg, gnormal, gmu, gpn, gpt,
           heights, x0, z0, cell, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h,
-          impact, warm)
+          impact, warm, not all_finite(v))
     if parallel:
         store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
                                  prev_gpn, prev_gpt, split)
