@@ -152,20 +152,16 @@ def warm_ground(v, fraction, prev_n, moved, old_row, rows, gnormal, gpn, gpt, pr
 
 
 @njit
-def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
-                   row_start, row_id, entry_part, entry_imp, prev_gpn, prev_gpt):  # pragma: no cover
-    """Keep this substep's impulses for the next one: contacts grouped by their first particle (CSR)."""
-    for i in range(n + 1):
-        row_start[i] = 0
-    for c in range(pi.shape[0]):
+def _count_rows(pi, c0, c1, row_start):  # pragma: no cover - compiled
+    """Count contacts c0..c1-1 into their first particle's row (``row_start[i + 1]``)."""
+    for c in range(c0, c1):
         row_start[pi[c] + 1] += 1
-    for i in range(n):
-        row_start[i + 1] += row_start[i]
-        row_id[i] = ids[i]
-        prev_gpn[i] = 0.0
-    # scatter, using row_start[i] as the cursor of row i; afterwards row_start[i] is the end of
-    # row i, so shifting by one restores the starts
-    for c in range(pi.shape[0]):
+
+
+@njit
+def _file_entries(pi, pj, C, c0, c1, row_start, entry_part, entry_imp):  # pragma: no cover - compiled
+    """Write contacts c0..c1-1 into their rows, ``row_start[i]`` being row i's cursor (advanced)."""
+    for c in range(c0, c1):
         i = pi[c]
         e = row_start[i]
         row_start[i] = e + 1
@@ -174,6 +170,12 @@ def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
         entry_imp[e, 1] = C[T0, c]
         entry_imp[e, 2] = C[T1, c]
         entry_imp[e, 3] = C[T2, c]
+
+
+@njit
+def _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
+    """After filing: every cursor stands at its row's end, so shifting by one restores the starts;
+    then keep the ground rows' impulses per particle row."""
     for i in range(n, 0, -1):
         row_start[i] = row_start[i - 1]
     row_start[0] = 0
@@ -185,51 +187,40 @@ def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
         prev_gpt[i, 2] = gpt[k, 2]
 
 
+@njit
+def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
+                   row_start, row_id, entry_part, entry_imp, prev_gpn, prev_gpt):  # pragma: no cover
+    """Keep this substep's impulses for the next one: contacts grouped by their first particle (CSR),
+    the ground rows' impulses per particle."""
+    for i in range(n + 1):
+        row_start[i] = 0
+    _count_rows(pi, 0, pi.shape[0], row_start)
+    for i in range(n):
+        row_start[i + 1] += row_start[i]  # exclusive prefix sums: row i starts at row_start[i]
+        row_id[i] = ids[i]
+        prev_gpn[i] = 0.0
+    _file_entries(pi, pj, C, 0, pi.shape[0], row_start, entry_part, entry_imp)
+    _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt)
+
+
 @njit(parallel=True)
 def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
-                             prev_gpn, prev_gpt, split):  # pragma: no cover - compiled
-    """:func:`store_impulses` with the two halves' contacts counted and scattered at the same time:
+                            prev_gpn, prev_gpt, split):  # pragma: no cover - compiled
+    """:func:`store_impulses` with the two halves' contacts counted and filed at the same time:
     their first particles are disjoint, so they touch disjoint rows; the straddling contacts follow
     serially, so every row holds the same entries in the same order as the serial kernel makes."""
     m = pi.shape[0]
     for i in prange(n + 1):
         row_start[i] = 0
     for part in prange(2):
-        for c in range(split[part], split[part + 1]):
-            row_start[pi[c] + 1] += 1
-    for c in range(split[2], m):
-        row_start[pi[c] + 1] += 1
+        _count_rows(pi, split[part], split[part + 1], row_start)
+    _count_rows(pi, split[2], m, row_start)
     for i in range(n):
         row_start[i + 1] += row_start[i]
     for i in prange(n):
         row_id[i] = ids[i]
         prev_gpn[i] = 0.0
     for part in prange(2):
-        for c in range(split[part], split[part + 1]):
-            i = pi[c]
-            e = row_start[i]
-            row_start[i] = e + 1
-            entry_part[e] = pj[c]
-            entry_imp[e, 0] = C[PN, c]
-            entry_imp[e, 1] = C[T0, c]
-            entry_imp[e, 2] = C[T1, c]
-            entry_imp[e, 3] = C[T2, c]
-    for c in range(split[2], m):
-        i = pi[c]
-        e = row_start[i]
-        row_start[i] = e + 1
-        entry_part[e] = pj[c]
-        entry_imp[e, 0] = C[PN, c]
-        entry_imp[e, 1] = C[T0, c]
-        entry_imp[e, 2] = C[T1, c]
-        entry_imp[e, 3] = C[T2, c]
-    for i in range(n, 0, -1):
-        row_start[i] = row_start[i - 1]
-    row_start[0] = 0
-    for k in range(rows.shape[0]):
-        i = rows[k]
-        prev_gpn[i] = gpn[k]
-        prev_gpt[i, 0] = gpt[k, 0]
-        prev_gpt[i, 1] = gpt[k, 1]
-        prev_gpt[i, 2] = gpt[k, 2]
-
+        _file_entries(pi, pj, C, split[part], split[part + 1], row_start, entry_part, entry_imp)
+    _file_entries(pi, pj, C, split[2], m, row_start, entry_part, entry_imp)
+    _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt)
