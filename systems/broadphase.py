@@ -19,7 +19,7 @@ space far away:
    (21 bits per axis). If the box is so large that an axis would need more
    than 2^21 cells, ``h`` grows to ``extent / (2^21 - 1)``: still exact, only
    slower for dense clusters in a world hundreds of kilometres wide.
-2. **Buckets.** When the box holds at most ``8 N + 65536`` cells, each cell is
+2. **Buckets.** When the box holds at most ``16 N + 65536`` cells, each cell is
    its own bucket (a dense grid, ``bucket = cx + nx (cy + ny cz)``); otherwise
    cells are hashed into a power-of-two table of at least ``2 N`` buckets.
    A hash collision only costs time: the pair loop compares the exact cell key.
@@ -92,6 +92,10 @@ AXIS_BITS = 21
 AXIS_CELLS = (1 << AXIS_BITS) - 1
 #: Relative enlargement of the cell so rounding can never put close particles two cells apart.
 CELL_GUARD = 1e-6
+#: A box of at most this many cells per particle (+ 65536) is a dense grid; more are hashed. The
+#: dense grid costs 4 bytes per cell (8 with threads, 12 with sleepers) and a pass over the cells;
+#: the hashed one loses the by-cell pair loop and the spatial order of the pairs.
+DENSE_CELLS = 16
 #: Chunks of the pair loop (fixed, so the output does not depend on the thread count).
 CHUNKS = 32
 #: Relative guard (of the coordinates' size) added to the reach when skipping out-of-reach cells.
@@ -749,7 +753,7 @@ class Grid:
         inv_h = 1.0 / h
         dims = (np.floor(extent * inv_h).astype(np.int64) + 1).clip(1, AXIS_CELLS)
         cells = int(dims[0]) * int(dims[1]) * int(dims[2])
-        dense = cells <= 8 * n + 65536
+        dense = cells <= DENSE_CELLS * n + 65536
         if dense:
             nbuckets, mask = cells, 0
         else:
@@ -764,7 +768,7 @@ class Grid:
         start = self._scratch("start", (nbuckets + 1,), np.int32)
         rank = self._scratch("rank", (n,), np.int32)
         track_awake = awake < n  # someone sleeps: the pair loops need awake counts per bucket
-        awake_upto = self._scratch("awake_upto", (nbuckets + 1 if track_awake else 1,), np.int64)
+        awake_upto = self._scratch("awake_upto", (nbuckets + 1 if track_awake else 1,), np.int32)
         order = self._scratch("order", (n,), np.int64)
         skey = self._scratch("skey", (n,), np.int64)
         xr = self._scratch("xr", (n, 4), np.float64)

@@ -137,6 +137,10 @@ __all__ = ["Narrowphase", "solve_contacts"]
 
 #: Chunks of the (parallel) contact preparation.
 CHUNKS = 32
+#: Fewest candidate pairs for which ``threads > 1`` uses the parallel kernels: below, the start of
+#: each parallel loop costs more than it saves (dense slope with 2 threads: slower at 7k pairs,
+#: faster at 107k; ``python -m benchmarks.dense_slope --n N --threads 1|2``). Same bits either way.
+PARALLEL_MIN = 50_000
 
 
 @njit
@@ -603,7 +607,7 @@ class Narrowphase(System):
             max_correction=self.max_correction, wake_speed=self.wake_speed,
             # resting on a sleeper means approaching it by ~|g| h per substep; a push is faster than 2 |g| h
             wake_approach=2.0 * float(np.linalg.norm(acting_gravity(self.scene))) * dt + 1e-9,
-            warm_start=self.warm_start, parallel=self.scene.threads > 1,
+            warm_start=self.warm_start, parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
             terrain=self.terrain, scratch=self._scratch,
         )
         cs.scatter()

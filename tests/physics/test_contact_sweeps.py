@@ -211,3 +211,41 @@ def test_parallel_solve_equals_the_serial_one_bit_for_bit():
         out.append(np.concatenate([x.ravel(), v.ravel(), C.ravel(), gpn, gpt.ravel()]))
     np.testing.assert_array_equal(out[0], out[1])
     assert not np.array_equal(out[0][: 3 * n], x0.ravel())
+
+
+def test_parallel_contact_solve_equals_the_serial_one_over_substeps_with_kills():
+    """The whole narrowphase solve (partition, colouring, preparation, warm start recalled and
+    stored, ground rows, sweeps) with parallel kernels gives the serial bits, substep after
+    substep, also when a kill shifts the rows in between."""
+    from components.particles import ParticleBlock
+    from components.terrain import Terrain
+    from systems.broadphase import CollisionSet, Grid, Pairs
+    from systems.narrowphase import _Scratch, solve_contacts
+
+    rng = np.random.default_rng(9)
+    n = 3000
+    terrain = Terrain(rng.uniform(0.0, 0.3, (24, 24)), cell=0.5, x0=-6.0, z0=-6.0, friction=1.0)
+    x = rng.uniform([-5.0, 0.2, -5.0], [5.0, 2.5, 5.0], (n, 3))
+    runs = []
+    for parallel in (False, True):
+        block = ParticleBlock(n)
+        block.spawn(position=x.copy(), velocity=np.full((n, 3), 0.1), radius=0.25, mass=1.0,
+                    restitution=0.2, friction=0.4)
+        scratch, grid, out, contacts = _Scratch(), Grid(), [], []
+        for step in range(6):
+            if step == 3:
+                mask = np.zeros(block.count, dtype=bool)
+                mask[::97] = True
+                block.kill(mask)
+            cs = CollisionSet()
+            cs.gather([block])
+            cs.velocity[:, 1] -= 9.81 * 0.01
+            cs.position += cs.velocity * 0.01
+            i, j = grid.find(cs.position, cs.radius, cs.asleep, 0.005, parallel)
+            contacts.append(solve_contacts(cs, Pairs(i.copy(), j.copy(), 0.005, 0.0, grid.part.copy()), h=0.01,
+                                           parallel=parallel, terrain=terrain, scratch=scratch))
+            out.append(np.concatenate([block.live("position").ravel(), block.live("velocity").ravel()]))
+        runs.append(out)
+        assert min(contacts) > 500  # a crowded cloud: contacts every substep
+    for serial, threaded in zip(*runs):
+        np.testing.assert_array_equal(serial, threaded)
