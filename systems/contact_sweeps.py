@@ -324,8 +324,8 @@ def sweep_velocities(pi, pj, v, C, bins, b0, b1, U, careful=False):  # pragma: n
     """One Gauss-Seidel velocity sweep over bins b0..b1-1, in order (module docstring).
 
     ``careful`` (some velocity is not finite) sweeps every bin one contact at a time, skipping the
-    inactive rows, so a NaN reaches only the particles it really touches (the same order, so the
-    same numbers for finite velocities)."""
+    inactive rows, so a NaN reaches only the particles it really touches (in the same order as the
+    batches: a colour's contacts share no particle)."""
     for b in range(b0, b1):
         lo = bins[b, 0]
         hi = bins[b, 1]
