@@ -20,9 +20,13 @@ space far away:
    than 2^21 cells, ``h`` grows to ``extent / (2^21 - 1)``: still exact, only
    slower for dense clusters in a world hundreds of kilometres wide.
 2. **Buckets.** When the box holds at most ``16 N + 65536`` cells, each cell is
-   its own bucket (a dense grid, ``bucket = cx + nx (cy + ny cz)``); otherwise
-   cells are hashed into a power-of-two table of at least ``2 N`` buckets.
-   A hash collision only costs time: the pair loop compares the exact cell key.
+   its own bucket (a dense grid, ``bucket = cx + nx (cy + ny cz)``). When it holds
+   more but its *occupied* rows of cells along x do not (a slope, a deposit: most
+   of the box is air or ground), only those rows get buckets,
+   ``bucket = cx + nx row(cy, cz)`` with the rows numbered in (cz, cy) order
+   (``rowmap``; an empty row has none). Otherwise cells are hashed into a
+   power-of-two table of at least ``2 N`` buckets. A hash collision only costs
+   time: the pair loop compares the exact cell key.
 3. **Counting sort** of particles by bucket (histogram, exclusive prefix sum,
    stable scatter), then positions, radii and sleep flags are gathered into
    sorted order so the pair loop reads memory in sequence.
@@ -96,6 +100,8 @@ CELL_GUARD = 1e-6
 #: dense grid costs 4 bytes per cell (8 with threads, 12 with sleepers) and a pass over the cells;
 #: the hashed one loses the by-cell pair loop and the spatial order of the pairs.
 DENSE_CELLS = 16
+#: Rows of cells (ny nz) up to which the occupied rows are mapped (4 bytes a row, one pass a substep).
+MAPPED_ROWS = 1 << 22
 #: Chunks of the pair loop (fixed, so the output does not depend on the thread count).
 CHUNKS = 32
 #: Relative guard (of the coordinates' size) added to the reach when skipping out-of-reach cells.
@@ -245,12 +251,45 @@ def _bounds(x, r, asleep):  # pragma: no cover - compiled
 
 
 @njit
-def _bucket_of(cx, cy, cz, nx, ny, dense, mask):  # pragma: no cover - compiled
+def _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap):  # pragma: no cover - compiled
     if dense:
-        return cx + nx * (cy + ny * cz)
+        # row (cy, cz) of the grid's occupied rows, then cx along it
+        return cx + nx * np.int64(rowmap[cy + ny * cz])
     # Spatial hash of the cell (Teschner et al. 2003 primes), folded into the table.
     h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
     return h & mask
+
+
+_NO_ROWS = np.zeros(1, dtype=np.int32)
+
+
+@njit
+def _map_rows(x, lo, inv_h, dims, rowmap):  # pragma: no cover - compiled
+    """Number the occupied rows of cells: ``rowmap[cy + ny cz]`` = the row's place among the
+    occupied rows in (cz, cy) order, -1 for an empty row. Returns how many rows are occupied."""
+    n = x.shape[0]
+    ny, nz = dims[1], dims[2]
+    for k in range(rowmap.shape[0]):
+        rowmap[k] = -1
+    for i in range(n):
+        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
+        cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+        rowmap[cy + ny * cz] = 0
+    rows = 0
+    for k in range(rowmap.shape[0]):
+        if rowmap[k] == 0:
+            rowmap[k] = rows
+            rows += 1
+    return rows
+
+
+@njit
+def _row_start(nx, ny, nz, ay, az, rowmap):  # pragma: no cover - compiled
+    """First bucket of row (ay, az), or -1 when the row is outside the grid or empty."""
+    if ay < 0 or ay >= ny or az < 0 or az >= nz:
+        return -1
+    rid = rowmap[ay + ny * az]
+    return -1 if rid < 0 else nx * np.int64(rid)
 
 
 @njit
@@ -274,14 +313,14 @@ def _near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 for dx in range(-1, 2):
-                    marks[_bucket_of(cx + dx, cy + dy, cz + dz, nx, ny, False, mask)] = True
+                    marks[_bucket_of(cx + dx, cy + dy, cz + dz, nx, ny, False, mask, _NO_ROWS)] = True
     k = 0
     for i in range(n):
         if asleep[i]:
             cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
             cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
             cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-            hit = marks[_bucket_of(cx, cy, cz, nx, ny, False, mask)]
+            hit = marks[_bucket_of(cx, cy, cz, nx, ny, False, mask, _NO_ROWS)]
         else:
             hit = True
         include[i] = hit
@@ -291,7 +330,7 @@ def _near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover
 
 
 @njit
-def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets, track_awake,
+def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets, track_awake,
                 cell, bidx, start, rank, awake_upto, order, skey, xr, ss):  # pragma: no cover - compiled
     """Counting sort of the particles by bucket.
 
@@ -317,7 +356,7 @@ def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets, track_awak
         cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
         cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
         cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-        b = _bucket_of(cx, cy, cz, nx, ny, dense, mask)
+        b = _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap)
         cell[i] = cx | (cy << 21) | (cz << 42)
         bidx[i] = b
         rank[i] = start[b + 1]
@@ -341,7 +380,7 @@ def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets, track_awak
 
 
 @njit(parallel=True)
-def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
+def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets,
                          cell, bidx, start, start1, rank, order, skey, xr, ss):  # pragma: no cover - compiled
     """:func:`_build_grid` in two halves of the particle indices at once, when nobody sleeps.
 
@@ -363,7 +402,7 @@ def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
             cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
             cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
             cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-            b = _bucket_of(cx, cy, cz, nx, ny, dense, mask)
+            b = _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap)
             cell[i] = cx | (cy << 21) | (cz << 42)
             bidx[i] = b
             rank[i] = counts[b]
@@ -390,12 +429,13 @@ def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
 
 
 @njit
-def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
+def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap,
                  margin, wake, lo, inv_h, far, pi, pj):  # pragma: no cover - compiled
     """Dense grid: pairs found from sorted particles k0..k1-1, written to pi/pj[out0 : out0 + cap].
 
     Returns how many pairs there are (even past ``cap``, so the caller can grow and redo).
-    Cells along x are consecutive buckets, so the half stencil is five runs of buckets:
+    Cells along x are consecutive buckets (row (cy, cz) starts at bucket ``nx rowmap[cy + ny cz]``;
+    an empty row has no buckets), so the half stencil is five runs of buckets:
     own cell (partners later in sorted order) + the cell at dx = +1; then the 3-cell rows
     (dy = +1, dz = 0) and (dy = -1, 0, +1; dz = +1), each for dx = -1..+1.
 
@@ -431,7 +471,7 @@ def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
         up_z = 1.0 - fz < lim  # rows dz = +1 within reach
         for run in range(5):
             if run == 0:
-                row = nx * (cy + ny * cz)
+                row = nx * np.int64(rowmap[cy + ny * cz])
                 b0 = row + cx
                 b1 = row + xb + 1
                 m0 = k + 1
@@ -442,11 +482,11 @@ def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
                 else:
                     ay = cy + run - 3
                     az = cz + 1
-                if ay < 0 or ay >= ny or az >= nz:
-                    continue
                 if (ay > cy and not up_y) or (ay < cy and not down_y) or (az > cz and not up_z):
                     continue
-                row = nx * (ay + ny * az)
+                row = _row_start(nx, ny, nz, ay, az, rowmap)
+                if row < 0:
+                    continue  # outside the grid, or an empty row
                 b0 = row + xa
                 b1 = row + xb + 1
                 m0 = start[b0]
@@ -523,7 +563,7 @@ def _hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dim
             az = cz + stencil[s, 2]
             if ax < 0 or ay < 0 or az < 0 or ax >= nx or ay >= ny or az >= nz:
                 continue
-            b = _bucket_of(ax, ay, az, nx, ny, False, mask)
+            b = _bucket_of(ax, ay, az, nx, ny, False, mask, _NO_ROWS)
             if sk and awake_upto[b + 1] - awake_upto[b] == 0:
                 continue
             want = ax | (ay << 21) | (az << 42)
@@ -576,8 +616,8 @@ def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk):  # pragma: no cover - compile
 
 
 @njit(error_model="numpy")
-def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, margin, lo, inv_h, far,
-                pi, pj):  # pragma: no cover - compiled
+def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, margin, lo, inv_h,
+                far, pi, pj):  # pragma: no cover - compiled
     """Dense grid with nobody asleep: the pairs of sorted particles k0..k1-1 (whole cells), cell by cell.
 
     A cell's particles share their candidates: the cell itself and the next one along x, then the
@@ -600,7 +640,7 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
         cx = key & lowbits
         cy = (key >> 21) & lowbits
         cz = key >> 42
-        row = nx * (cy + ny * cz)
+        row = nx * np.int64(rowmap[cy + ny * cz])
         c0 = start[row + cx]
         c1 = start[row + cx + 1]
         # candidate ranges: own cell + the next along x, then rows (dy, dz) = (1, 0), (-1..1, 1)
@@ -608,12 +648,12 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
         for run in range(1, 5):
             ay = cy + 1 if run == 1 else cy + run - 3
             az = cz if run == 1 else cz + 1
-            if ay >= 0 and ay < ny and az < nz:
-                r2 = nx * (ay + ny * az)
+            r2 = _row_start(nx, ny, nz, ay, az, rowmap)
+            if r2 >= 0:
                 total += start[r2 + min(cx + 1, nx - 1) + 1] - start[r2 + max(cx - 1, 0)]
         if total > CELL_CANDIDATES:
             found += _dense_chunk(c0, c1, out0 + found, cap - found if found < cap else 0, xr, ss, skey, order,
-                                  start, awake_upto, dims, margin, 0.0, lo, inv_h, far, pi, pj)
+                                  start, awake_upto, dims, rowmap, margin, 0.0, lo, inv_h, far, pi, pj)
             k = c1
             continue
         size = 0
@@ -624,9 +664,9 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
             else:
                 ay = cy + 1 if run == 1 else cy + run - 3
                 az = cz if run == 1 else cz + 1
-                if ay < 0 or ay >= ny or az >= nz:
+                r2 = _row_start(nx, ny, nz, ay, az, rowmap)
+                if r2 < 0:
                     continue
-                r2 = nx * (ay + ny * az)
                 a0 = start[r2 + max(cx - 1, 0)]
                 a1 = start[r2 + min(cx + 1, nx - 1) + 1]
             for m in range(a0, a1):
@@ -658,31 +698,31 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
 
 
 @njit
-def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
+def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
            margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell):  # pragma: no cover - compiled
     if by_cell:
         return _cell_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start, awake_upto,
-                           dims, margin, lo, inv_h, far, pi, pj)
+                           dims, rowmap, margin, lo, inv_h, far, pi, pj)
     if dense:
         return _dense_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
-                            awake_upto, dims, margin, wake, lo, inv_h, far, pi, pj)
+                            awake_upto, dims, rowmap, margin, wake, lo, inv_h, far, pi, pj)
     return _hashed_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
                          awake_upto, dims, mask, margin, wake, stencil, pi, pj)
 
 
 @njit
-def _pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
+def _pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
                   margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
     for c in range(bounds.shape[0] - 1):
-        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
+        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
                            margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
 
 
 @njit(parallel=True)
-def _pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
+def _pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
                     margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
     for c in prange(bounds.shape[0] - 1):
-        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
+        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
                            margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
 
 
@@ -752,16 +792,12 @@ class Grid:
             h = widest / (AXIS_CELLS - 2)  # a huge world: bigger cells, same exact answer
         inv_h = 1.0 / h
         dims = (np.floor(extent * inv_h).astype(np.int64) + 1).clip(1, AXIS_CELLS)
-        cells = int(dims[0]) * int(dims[1]) * int(dims[2])
-        dense = cells <= DENSE_CELLS * n + 65536
-        if dense:
-            nbuckets, mask = cells, 0
-        else:
-            nbuckets = 1 << max(10, math.ceil(math.log2(2 * n)))
-            mask = nbuckets - 1
-        self.h, self.lo, self.dims, self.dense, self.nbuckets = h, lo, dims, dense, nbuckets
+        self.h, self.lo, self.dims = h, lo, dims
         if 4 * awake < n and not self._subset:
             return self._find_near_awake(x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake)
+        dense, rowmap, nbuckets = self._layout(x, lo, inv_h, dims)
+        mask = 0 if dense else nbuckets - 1
+        self.dense, self.nbuckets = dense, nbuckets
 
         cell = self._scratch("cell", (n,), np.int64)
         bidx = self._scratch("bidx", (n,), np.int32)
@@ -775,10 +811,10 @@ class Grid:
         ss = self._scratch("ss", (n,), np.bool_)
         if parallel and not track_awake:
             start1 = self._scratch("start1", (nbuckets + 1,), np.int32)
-            _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets,
+            _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets,
                                  cell, bidx, start, start1, rank, order, skey, xr, ss)
         else:
-            _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, nbuckets, track_awake,
+            _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets, track_awake,
                         cell, bidx, start, rank, awake_upto, order, skey, xr, ss)
 
         # what a partner's reach adds to r_k (m), plus a guard far above the rounding of the cell
@@ -800,7 +836,7 @@ class Grid:
             cap = int(self.pairs_per_particle * longest) + 64
             pi = self._scratch("pi", (chunks * cap,), np.int32)
             pj = self._scratch("pj", (chunks * cap,), np.int32)
-            kernel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask,
+            kernel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
                    float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts, by_cell)
             worst = int(counts.max())
             if worst <= cap:
@@ -819,6 +855,25 @@ class Grid:
         part[order[n // 2 :]] = 1
         self.part = part
         return out_i, out_j
+
+    def _layout(self, x: np.ndarray, lo: np.ndarray, inv_h: float, dims: np.ndarray) -> tuple[bool, np.ndarray, int]:
+        """(dense, rowmap, buckets): a dense grid over every row of cells when the box is small
+        enough; else a dense grid over the occupied rows only (a slope fills few of its box's rows);
+        else a hash table of at least 2 N buckets."""
+        n = x.shape[0]
+        nx, rows = int(dims[0]), int(dims[1]) * int(dims[2])
+        budget = DENSE_CELLS * n + 65536
+        if nx * rows <= budget:
+            rowmap = self._arrays.get("rowmap_all")
+            if rowmap is None or rowmap.shape[0] != rows:
+                rowmap = self._arrays["rowmap_all"] = np.arange(rows, dtype=np.int32)
+            return True, rowmap, nx * rows
+        if rows <= MAPPED_ROWS:
+            rowmap = self._scratch("rowmap", (rows,), np.int32)
+            occupied = int(_map_rows(x, lo, inv_h, dims, rowmap))
+            if nx * occupied <= budget:
+                return True, rowmap, nx * occupied
+        return False, _NO_ROWS, 1 << max(10, math.ceil(math.log2(2 * n)))
 
     def _find_near_awake(self, x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake):
         """Mostly asleep: grid only the awake particles and the sleepers next to them.

@@ -223,3 +223,25 @@ def test_non_finite_centres_pair_with_nothing_and_do_not_blow_up_the_grid():
     assert np.isfinite(grid.h) and grid.h < 1.0  # the cell size came from the finite particles
     got = np.stack([i, j], 1).astype(np.int64)
     np.testing.assert_array_equal(got[np.lexsort((got[:, 1], got[:, 0]))], want)
+
+
+def test_a_thin_tilted_layer_uses_a_grid_over_its_occupied_rows_only():
+    # particles on a plane tilted along z: the bounding box is mostly empty, too many cells for a
+    # dense grid over all of it, but few rows of cells (along x) hold particles; the pairs equal
+    # brute force either way
+    rng = np.random.default_rng(12)
+    n = 4000
+    u = rng.uniform(0.0, 60.0, n)
+    w = rng.uniform(0.0, 60.0, n)
+    x = np.stack([u, 0.8 * w + rng.uniform(0.0, 0.6, n), w], axis=1)
+    r = rng.uniform(0.1, 0.3, n)
+    grid = Grid()
+    grid.find(x, r, np.zeros(n, dtype=np.bool_))
+    cells = int(np.prod(grid.dims))
+    assert grid.dense and grid.nbuckets < cells / 4  # a dense grid, over the occupied rows only
+    assert cells > 16 * n + 65536  # (a dense grid over every row would be refused)
+    pairs = _same(x, r)
+    assert len(pairs) > 500
+    _same(x, r, parallel=True)
+    asleep = rng.random(n) < 0.5  # sleepers: the per-particle loop, same rows
+    _same(x, r, asleep, wake_margin=0.05)
