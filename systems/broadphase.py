@@ -21,10 +21,11 @@ space far away:
    slower for dense clusters in a world hundreds of kilometres wide.
 2. **Buckets.** When the box holds at most ``16 N + 65536`` cells, each cell is
    its own bucket (a dense grid, ``bucket = cx + nx (cy + ny cz)``). When it holds
-   more but its *occupied* rows of cells along x do not (a slope, a deposit: most
-   of the box is air or ground), only those rows get buckets,
+   more but its *occupied* rows of cells along x (or along z) do not (a slope, a
+   deposit: most of the box is air or ground), only those rows get buckets,
    ``bucket = cx + nx row(cy, cz)`` with the rows numbered in (cz, cy) order
-   (``rowmap``; an empty row has none). Otherwise cells are hashed into a
+   (``rowmap``; an empty row has none), or the same with x and z swapped,
+   whichever needs fewer buckets. Otherwise cells are hashed into a
    power-of-two table of at least ``2 N`` buckets. A hash collision only costs
    time: the pair loop compares the exact cell key.
 3. **Counting sort** of particles by bucket (histogram, exclusive prefix sum,
@@ -251,9 +252,12 @@ def _bounds(x, r, asleep):  # pragma: no cover - compiled
 
 
 @njit
-def _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap):  # pragma: no cover - compiled
+def _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun=False, nz=1):  # pragma: no cover - compiled
     if dense:
-        # row (cy, cz) of the grid's occupied rows, then cx along it
+        # the cell's row of the grid's occupied rows, then its place along the row: rows run
+        # along x (row (cy, cz)), or along z with ``zrun`` (row (cy, cx))
+        if zrun:
+            return cz + nz * np.int64(rowmap[cy + ny * cx])
         return cx + nx * np.int64(rowmap[cy + ny * cz])
     # Spatial hash of the cell (Teschner et al. 2003 primes), folded into the table.
     h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
@@ -264,17 +268,20 @@ _NO_ROWS = np.zeros(1, dtype=np.int32)
 
 
 @njit
-def _map_rows(x, lo, inv_h, dims, rowmap):  # pragma: no cover - compiled
-    """Number the occupied rows of cells: ``rowmap[cy + ny cz]`` = the row's place among the
-    occupied rows in (cz, cy) order, -1 for an empty row. Returns how many rows are occupied."""
+def _map_rows(x, lo, inv_h, dims, rowmap, zrun):  # pragma: no cover - compiled
+    """Number the occupied rows of cells: ``rowmap[cy + ny cz]`` (rows along x) or
+    ``rowmap[cy + ny cx]`` (``zrun``: rows along z) = the row's place among the occupied rows in
+    that order, -1 for an empty row. Returns how many rows are occupied."""
     n = x.shape[0]
-    ny, nz = dims[1], dims[2]
+    ny = dims[1]
+    c = 0 if zrun else 2  # the axis that numbers the rows besides y
+    nc = dims[c]
     for k in range(rowmap.shape[0]):
         rowmap[k] = -1
     for i in range(n):
         cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-        cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-        rowmap[cy + ny * cz] = 0
+        cc = min(max(np.int64(math.floor((x[i, c] - lo[c]) * inv_h)), 0), nc - 1)
+        rowmap[cy + ny * cc] = 0
     rows = 0
     for k in range(rowmap.shape[0]):
         if rowmap[k] == 0:
@@ -330,7 +337,7 @@ def _near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover
 
 
 @njit
-def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets, track_awake,
+def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets, track_awake,
                 cell, bidx, start, rank, awake_upto, order, skey, xr, ss):  # pragma: no cover - compiled
     """Counting sort of the particles by bucket.
 
@@ -356,7 +363,7 @@ def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets, tr
         cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
         cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
         cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-        b = _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap)
+        b = _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
         cell[i] = cx | (cy << 21) | (cz << 42)
         bidx[i] = b
         rank[i] = start[b + 1]
@@ -380,7 +387,7 @@ def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets, tr
 
 
 @njit(parallel=True)
-def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets,
+def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets,
                          cell, bidx, start, start1, rank, order, skey, xr, ss):  # pragma: no cover - compiled
     """:func:`_build_grid` in two halves of the particle indices at once, when nobody sleeps.
 
@@ -402,7 +409,7 @@ def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbu
             cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
             cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
             cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-            b = _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap)
+            b = _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
             cell[i] = cx | (cy << 21) | (cz << 42)
             bidx[i] = b
             rank[i] = counts[b]
@@ -429,7 +436,7 @@ def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbu
 
 
 @njit
-def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap,
+def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun,
                  margin, wake, lo, inv_h, far, pi, pj):  # pragma: no cover - compiled
     """Dense grid: pairs found from sorted particles k0..k1-1, written to pi/pj[out0 : out0 + cap].
 
@@ -445,8 +452,12 @@ def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
     computed exactly as the grid computed its cell), is at least ``reach`` has no partner across
     that face: the dx = -1 / +1 cells leave the runs, and the dy = -1 / +1 and dz = +1 rows are
     not visited. About a fifth fewer distance tests on the dense slope, same pairs in the same order.
+    With ``zrun`` the rows run along z: the same in the frame (z, y, x) (cell coordinates, sizes and
+    offsets swapped; the distance test is the same float64 arithmetic either way).
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
+    if zrun:
+        nx, nz = nz, nx
     lowbits = (1 << 21) - 1
     found = 0
     for k in range(k0, k1):
@@ -464,6 +475,9 @@ def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
         fx = (xk0 - lo[0]) * inv_h - cx
         fy = (xk1 - lo[1]) * inv_h - cy
         fz = (xk2 - lo[2]) * inv_h - cz
+        if zrun:
+            cx, cz = cz, cx
+            fx, fz = fz, fx
         xa = cx if fx >= lim else max(cx - 1, 0)
         xb = cx if 1.0 - fx >= lim else min(cx + 1, nx - 1)
         up_y = 1.0 - fy < lim  # row dy = +1 within reach
@@ -616,8 +630,8 @@ def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk):  # pragma: no cover - compile
 
 
 @njit(error_model="numpy")
-def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, margin, lo, inv_h,
-                far, pi, pj):  # pragma: no cover - compiled
+def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun, margin, lo,
+                inv_h, far, pi, pj):  # pragma: no cover - compiled
     """Dense grid with nobody asleep: the pairs of sorted particles k0..k1-1 (whole cells), cell by cell.
 
     A cell's particles share their candidates: the cell itself and the next one along x, then the
@@ -627,9 +641,12 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
     hit (:func:`_hit_bits`); the set bits are then read off in order. No cell-face pruning: twice
     the distance tests of :func:`_dense_chunk`, each less than half as costly. Same pairs (the same
     float64 test, each pair once), in a different order. A cell with more than
-    :data:`CELL_CANDIDATES` candidates goes through :func:`_dense_chunk` instead.
+    :data:`CELL_CANDIDATES` candidates goes through :func:`_dense_chunk` instead. ``zrun``: rows
+    along z, the same in the frame (z, y, x).
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
+    if zrun:
+        nx, nz = nz, nx
     lowbits = (1 << 21) - 1
     cand = np.empty((4, CELL_CANDIDATES))
     cand_id = np.empty(CELL_CANDIDATES, dtype=np.int64)
@@ -640,6 +657,8 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
         cx = key & lowbits
         cy = (key >> 21) & lowbits
         cz = key >> 42
+        if zrun:
+            cx, cz = cz, cx
         row = nx * np.int64(rowmap[cy + ny * cz])
         c0 = start[row + cx]
         c1 = start[row + cx + 1]
@@ -653,7 +672,7 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
                 total += start[r2 + min(cx + 1, nx - 1) + 1] - start[r2 + max(cx - 1, 0)]
         if total > CELL_CANDIDATES:
             found += _dense_chunk(c0, c1, out0 + found, cap - found if found < cap else 0, xr, ss, skey, order,
-                                  start, awake_upto, dims, rowmap, margin, 0.0, lo, inv_h, far, pi, pj)
+                                  start, awake_upto, dims, rowmap, zrun, margin, 0.0, lo, inv_h, far, pi, pj)
             k = c1
             continue
         size = 0
@@ -698,32 +717,32 @@ def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims,
 
 
 @njit
-def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
+def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
            margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell):  # pragma: no cover - compiled
     if by_cell:
         return _cell_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start, awake_upto,
-                           dims, rowmap, margin, lo, inv_h, far, pi, pj)
+                           dims, rowmap, zrun, margin, lo, inv_h, far, pi, pj)
     if dense:
         return _dense_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
-                            awake_upto, dims, rowmap, margin, wake, lo, inv_h, far, pi, pj)
+                            awake_upto, dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj)
     return _hashed_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
                          awake_upto, dims, mask, margin, wake, stencil, pi, pj)
 
 
 @njit
-def _pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
+def _pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
                   margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
     for c in range(bounds.shape[0] - 1):
         counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
-                           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
+                           zrun, margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
 
 
 @njit(parallel=True)
-def _pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
+def _pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
                     margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
     for c in prange(bounds.shape[0] - 1):
         counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
-                           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
+                           zrun, margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
 
 
 @njit
@@ -795,7 +814,7 @@ class Grid:
         self.h, self.lo, self.dims = h, lo, dims
         if 4 * awake < n and not self._subset:
             return self._find_near_awake(x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake)
-        dense, rowmap, nbuckets = self._layout(x, lo, inv_h, dims)
+        dense, rowmap, zrun, nbuckets = self._layout(x, lo, inv_h, dims)
         mask = 0 if dense else nbuckets - 1
         self.dense, self.nbuckets = dense, nbuckets
 
@@ -811,10 +830,10 @@ class Grid:
         ss = self._scratch("ss", (n,), np.bool_)
         if parallel and not track_awake:
             start1 = self._scratch("start1", (nbuckets + 1,), np.int32)
-            _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets,
+            _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets,
                                  cell, bidx, start, start1, rank, order, skey, xr, ss)
         else:
-            _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, nbuckets, track_awake,
+            _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets, track_awake,
                         cell, bidx, start, rank, awake_upto, order, skey, xr, ss)
 
         # what a partner's reach adds to r_k (m), plus a guard far above the rounding of the cell
@@ -836,7 +855,7 @@ class Grid:
             cap = int(self.pairs_per_particle * longest) + 64
             pi = self._scratch("pi", (chunks * cap,), np.int32)
             pj = self._scratch("pj", (chunks * cap,), np.int32)
-            kernel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
+            kernel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
                    float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts, by_cell)
             worst = int(counts.max())
             if worst <= cap:
@@ -856,24 +875,33 @@ class Grid:
         self.part = part
         return out_i, out_j
 
-    def _layout(self, x: np.ndarray, lo: np.ndarray, inv_h: float, dims: np.ndarray) -> tuple[bool, np.ndarray, int]:
-        """(dense, rowmap, buckets): a dense grid over every row of cells when the box is small
-        enough; else a dense grid over the occupied rows only (a slope fills few of its box's rows);
-        else a hash table of at least 2 N buckets."""
+    def _layout(self, x: np.ndarray, lo: np.ndarray, inv_h: float,
+                dims: np.ndarray) -> tuple[bool, np.ndarray, bool, int]:
+        """(dense, rowmap, zrun, buckets): a dense grid over every row of cells along x when the box
+        is small enough; else a dense grid over the occupied rows only, along x or along z, whichever
+        has fewer buckets (a slope or a deposit fills few of its box's rows along one of them); else
+        a hash table of at least 2 N buckets."""
         n = x.shape[0]
-        nx, rows = int(dims[0]), int(dims[1]) * int(dims[2])
+        nx, ny, nz = int(dims[0]), int(dims[1]), int(dims[2])
         budget = DENSE_CELLS * n + 65536
-        if nx * rows <= budget:
+        if nx * ny * nz <= budget:
             rowmap = self._arrays.get("rowmap_all")
-            if rowmap is None or rowmap.shape[0] != rows:
-                rowmap = self._arrays["rowmap_all"] = np.arange(rows, dtype=np.int32)
-            return True, rowmap, nx * rows
-        if rows <= MAPPED_ROWS:
-            rowmap = self._scratch("rowmap", (rows,), np.int32)
-            occupied = int(_map_rows(x, lo, inv_h, dims, rowmap))
-            if nx * occupied <= budget:
-                return True, rowmap, nx * occupied
-        return False, _NO_ROWS, 1 << max(10, math.ceil(math.log2(2 * n)))
+            if rowmap is None or rowmap.shape[0] != ny * nz:
+                rowmap = self._arrays["rowmap_all"] = np.arange(ny * nz, dtype=np.int32)
+            return True, rowmap, False, nx * ny * nz
+        best: tuple[int, bool] | None = None
+        for zrun, run, rows in ((False, nx, ny * nz), (True, nz, ny * nx)):
+            if rows > MAPPED_ROWS:
+                continue
+            name = "rowmap_z" if zrun else "rowmap"
+            occupied = int(_map_rows(x, lo, inv_h, dims, self._scratch(name, (rows,), np.int32), zrun))
+            if run * occupied <= budget and (best is None or run * occupied < best[0]):
+                best = (run * occupied, zrun)
+        if best is not None:
+            name = "rowmap_z" if best[1] else "rowmap"
+            rows = ny * (nx if best[1] else nz)
+            return True, self._scratch(name, (rows,), np.int32), best[1], best[0]
+        return False, _NO_ROWS, False, 1 << max(10, math.ceil(math.log2(2 * n)))
 
     def _find_near_awake(self, x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake):
         """Mostly asleep: grid only the awake particles and the sleepers next to them.

@@ -225,15 +225,17 @@ def test_non_finite_centres_pair_with_nothing_and_do_not_blow_up_the_grid():
     np.testing.assert_array_equal(got[np.lexsort((got[:, 1], got[:, 0]))], want)
 
 
-def test_a_thin_tilted_layer_uses_a_grid_over_its_occupied_rows_only():
-    # particles on a plane tilted along z: the bounding box is mostly empty, too many cells for a
-    # dense grid over all of it, but few rows of cells (along x) hold particles; the pairs equal
-    # brute force either way
+@pytest.mark.parametrize("tilt", ["along z", "along x"])
+def test_a_thin_tilted_layer_uses_a_grid_over_its_occupied_rows_only(tilt):
+    # particles on a tilted plane: the bounding box is mostly empty, too many cells for a dense
+    # grid over all of it, but few rows of cells (along x, or along z for a plane tilted along x)
+    # hold particles; the pairs equal brute force either way
     rng = np.random.default_rng(12)
     n = 4000
     u = rng.uniform(0.0, 60.0, n)
     w = rng.uniform(0.0, 60.0, n)
-    x = np.stack([u, 0.8 * w + rng.uniform(0.0, 0.6, n), w], axis=1)
+    up = 0.8 * (w if tilt == "along z" else u) + rng.uniform(0.0, 0.6, n)
+    x = np.stack([u, up, w], axis=1)
     r = rng.uniform(0.1, 0.3, n)
     grid = Grid()
     grid.find(x, r, np.zeros(n, dtype=np.bool_))
