@@ -33,9 +33,9 @@ space far away:
    sorted order so the pair loop reads memory in sequence.
 4. **Half stencil.** Each particle looks at its own cell (partners later in
    sorted order) and 13 of its 26 neighbours, those with offset
-   ``(dz > 0) or (dz == 0 and dy > 0) or (dz == dy == 0 and dx > 0)``: every
-   unordered pair of neighbouring cells is visited exactly once, so every pair
-   is found exactly once.
+   ``(dz > 0) or (dz == 0 and dy > 0) or (dz == dy == 0 and dx > 0)`` (with
+   rows along z, x and z swapped): every unordered pair of neighbouring cells
+   is visited exactly once, so every pair is found exactly once.
 
 A pair ``(i, j)``, ``i < j`` in the collision index space, is reported when
 
@@ -97,12 +97,14 @@ AXIS_BITS = 21
 AXIS_CELLS = (1 << AXIS_BITS) - 1
 #: Relative enlargement of the cell so rounding can never put close particles two cells apart.
 CELL_GUARD = 1e-6
-#: A box of at most this many cells per particle (+ 65536) is a dense grid; more are hashed. The
-#: dense grid costs 4 bytes per cell (8 with threads, 12 with sleepers) and a pass over the cells;
-#: the hashed one loses the by-cell pair loop and the spatial order of the pairs.
+#: Buckets per particle (+ 65536) a dense grid may have: over every cell of the box, or over its
+#: occupied rows of cells (see :meth:`Grid._layout`); beyond, cells are hashed. A dense grid costs
+#: at most 8 bytes per bucket and a pass over the buckets; the hashed one loses the by-cell pair
+#: loop and the spatial order of the pairs.
 DENSE_CELLS = 16
-#: Rows of cells (ny nz) up to which the occupied rows are mapped (4 bytes a row, one pass a substep).
-MAPPED_ROWS = 1 << 22
+#: Rows of cells per particle (+ 65536) up to which the occupied rows are looked for (each
+#: candidate's map costs 4 bytes a row and a pass over the rows every substep).
+MAPPED_ROWS = 4
 #: Chunks of the pair loop (fixed, so the output does not depend on the thread count).
 CHUNKS = 32
 #: Relative guard (of the coordinates' size) added to the reach when skipping out-of-reach cells.
@@ -778,6 +780,8 @@ class Grid:
         self.dims = np.ones(3, dtype=np.int64)
         self.dense = True
         self.nbuckets = 0
+        #: the axis the buckets of a row of cells run along (x, or z for a grid over occupied rows)
+        self.rows_along = "x"
 
     def _scratch(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
         arr = self._arrays.get(name)
@@ -816,7 +820,7 @@ class Grid:
             return self._find_near_awake(x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake)
         dense, rowmap, zrun, nbuckets = self._layout(x, lo, inv_h, dims)
         mask = 0 if dense else nbuckets - 1
-        self.dense, self.nbuckets = dense, nbuckets
+        self.dense, self.nbuckets, self.rows_along = dense, nbuckets, "z" if zrun else "x"
 
         cell = self._scratch("cell", (n,), np.int64)
         bidx = self._scratch("bidx", (n,), np.int32)
@@ -866,7 +870,8 @@ class Grid:
         out_i = self._scratch("out_i", (total,), np.int32)
         out_j = self._scratch("out_j", (total,), np.int32)
         _compact(pi, pj, counts, cap, out_i, out_j)
-        # Two halves of the sorted order (the grid is z-major, so two slabs of space): every
+        # Two halves of the sorted order (buckets go row after row, rows in (z, y) or, with rows
+        # along z, in (x, y) order: so the halves are two slabs of space): every
         # particle gets its half in `part`; the narrowphase solves contacts inside each half
         # independently (in parallel) and the few straddling ones afterwards.
         part = self._scratch("part", (n,), np.int8)
@@ -886,12 +891,12 @@ class Grid:
         budget = DENSE_CELLS * n + 65536
         if nx * ny * nz <= budget:
             rowmap = self._arrays.get("rowmap_all")
-            if rowmap is None or rowmap.shape[0] != ny * nz:
-                rowmap = self._arrays["rowmap_all"] = np.arange(ny * nz, dtype=np.int32)
-            return True, rowmap, False, nx * ny * nz
+            if rowmap is None or rowmap.shape[0] < ny * nz:
+                rowmap = self._arrays["rowmap_all"] = np.arange(2 * ny * nz, dtype=np.int32)
+            return True, rowmap[: ny * nz], False, nx * ny * nz
         best: tuple[int, bool] | None = None
         for zrun, run, rows in ((False, nx, ny * nz), (True, nz, ny * nx)):
-            if rows > MAPPED_ROWS:
+            if rows > MAPPED_ROWS * n + 65536:
                 continue
             name = "rowmap_z" if zrun else "rowmap"
             occupied = int(_map_rows(x, lo, inv_h, dims, self._scratch(name, (rows,), np.int32), zrun))
@@ -919,6 +924,8 @@ class Grid:
             self._child = Grid(subset=True)
         i, j = self._child.find(x[sub], r[sub], asleep[sub], margin, parallel, wake_margin)
         self.subset_size = sub.shape[0]
+        # describe the grid that was built
+        self.dense, self.nbuckets, self.rows_along = self._child.dense, self._child.nbuckets, self._child.rows_along
         out_i = self._scratch("out_i", (i.shape[0],), np.int32)
         out_j = self._scratch("out_j", (j.shape[0],), np.int32)
         out_i[:] = sub[i]  # sub is increasing, so i < j still holds

@@ -72,7 +72,7 @@ a sleeping deposit is held without disturbing it. An immovable sleeper is static
 scenery and never wakes. Pairs of two sleepers never reach the narrowphase.
 
 **Order, parallel and deterministic.** The broadphase splits the particles into
-two halves of its sorted (z-major) order, two slabs of space. The contacts are
+two halves of its sorted order (row after row of cells: two slabs of space). The contacts are
 partitioned into three groups: both particles in half 0, both in half 1, straddling
 (each in the broadphase's order, which walks the grid cell by cell). Each group
 is then coloured in runs of 4096 contacts (:mod:`systems.contact_sweeps`): inside a

@@ -241,6 +241,7 @@ def test_a_thin_tilted_layer_uses_a_grid_over_its_occupied_rows_only(tilt):
     grid.find(x, r, np.zeros(n, dtype=np.bool_))
     cells = int(np.prod(grid.dims))
     assert grid.dense and grid.nbuckets < cells / 4  # a dense grid, over the occupied rows only
+    assert grid.rows_along == ("x" if tilt == "along z" else "z")
     assert cells > 16 * n + 65536  # (a dense grid over every row would be refused)
     pairs = _same(x, r)
     assert len(pairs) > 500
