@@ -23,6 +23,19 @@ def _esper_default_world():
 
 
 @pytest.fixture
+def two_threads():
+    """numba's parallel kernels on 2 threads for the test, then back to what they were."""
+    import numba
+
+    from engine.jit import set_threads
+
+    before = numba.get_num_threads()
+    set_threads(2)
+    yield
+    set_threads(before)
+
+
+@pytest.fixture
 def make_scene(tmp_path):
     """Build a Scene from TOML text written to a temp file; closed at teardown."""
     from engine import Scene

@@ -16,18 +16,9 @@ import math
 import numpy as np
 import pytest
 
-from engine.jit import set_threads
 from systems import contact_sweeps as S
 
-
-@pytest.fixture(autouse=True)
-def _two_threads():
-    import numba
-
-    before = numba.get_num_threads()
-    set_threads(2)
-    yield
-    set_threads(before)
+pytestmark = pytest.mark.usefixtures("two_threads")  # the parallel kernels really run in parallel
 
 
 def _contacts(rng, n: int, m: int, hub: int = 0):

@@ -12,17 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.jit import set_threads
-
-
-@pytest.fixture(autouse=True)
-def _two_threads():
-    import numba
-
-    before = numba.get_num_threads()
-    set_threads(2)
-    yield
-    set_threads(before)
+pytestmark = pytest.mark.usefixtures("two_threads")  # the parallel kernels really run in parallel
 
 
 def _particles(n: int, seed: int = 0):
