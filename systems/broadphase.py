@@ -105,6 +105,9 @@ DENSE_CELLS = 16
 #: Rows of cells per particle (+ 65536) up to which the occupied rows are looked for (each
 #: candidate's map costs 4 bytes a row and a pass over the rows every substep).
 MAPPED_ROWS = 4
+#: Fewest collidable particles for which ``threads > 1`` uses the parallel kernels (dense slope with
+#: 2 threads: slower at 10k, faster at 20k; ``lawine bench scaling``). Same pairs either way.
+PARALLEL_MIN = 20_000
 #: Chunks of the pair loop (fixed, so the output does not depend on the thread count).
 CHUNKS = 32
 #: Relative guard (of the coordinates' size) added to the reach when skipping out-of-reach cells.
@@ -999,7 +1002,7 @@ class Broadphase(System):
         blocks = [comps[0].block for _, comps in self.matches()]
         cs = self.collision
         cs.gather(blocks)
-        parallel = self.scene.threads > 1
+        parallel = self.scene.threads > 1 and cs.count >= PARALLEL_MIN
         i, j = self.grid.find(cs.position, cs.radius, cs.asleep, self.margin, parallel, self.wake_margin)
         self.scene.resources["collision"] = cs
         self.scene.resources["pairs"] = Pairs(i, j, self.margin, self.wake_margin, self.grid.part, self.scene.time)

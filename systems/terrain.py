@@ -69,9 +69,9 @@ re-projected up to twice against the triangle now under it.
 
 Threads
 -------
-With the scene's ``threads > 1`` the particles are processed in parallel
-(``prange``); each writes only its own rows, so the result is bit-identical to
-the serial kernel (tested).
+With the scene's ``threads > 1`` the particles of a block of at least
+:data:`PARALLEL_MIN` are processed in parallel (``prange``); each writes only its
+own rows, so the result is bit-identical to the serial kernel (tested).
 
 Leaving the extent
 ------------------
@@ -104,6 +104,9 @@ from systems.gravity import acting_gravity
 
 #: most chord samples for the anti-tunnelling sweep per particle and substep
 MAX_SWEEP_SAMPLES = 256
+#: Fewest particles in a block for which ``threads > 1`` uses the parallel kernel (dense slope with
+#: 2 threads: slower at 10k, faster at 20k; ``lawine bench scaling``). Same bits either way.
+PARALLEL_MIN = 20_000
 
 
 @njit
@@ -396,9 +399,10 @@ class TerrainCollision(System):
         # the gravity the contact model assumes is the one that acts now (a system may be off)
         g = acting_gravity(self.scene)
         kill = self.outside == "kill"
-        kernel = collide_terrain_parallel if self.scene.threads > 1 else collide_terrain
         for _, (_, vel, _, _) in self.matches():
             b = vel.block
+            parallel = self.scene.threads > 1 and b.count >= PARALLEL_MIN
+            kernel = collide_terrain_parallel if parallel else collide_terrain
             for t in self.terrains:
                 n = b.count
                 if n == 0:
