@@ -33,6 +33,17 @@ def _contacts(rng, n: int, m: int, hub: int = 0):
     return pairs[:, 0].astype(np.int32).copy(), pairs[:, 1].astype(np.int32).copy()
 
 
+def _three_groups(rng, half: int, m0: int, m1: int, m2: int):
+    """Contacts as the narrowphase partitions them: m0 among particles 0..half-1, m1 among
+    half..2 half-1 (no particle shared with the first group), m2 straddling anywhere; and the split."""
+    ia, ja = _contacts(rng, half, m0)
+    ib, jb = _contacts(rng, half, m1)
+    ic, jc = _contacts(rng, 2 * half, m2)
+    pi = np.concatenate([ia, ib + half, ic])
+    pj = np.concatenate([ja, jb + half, jc])
+    return pi, pj, np.array([0, ia.shape[0], ia.shape[0] + ib.shape[0]], np.int64)
+
+
 def _colour(pi, pj, split, n, chunk, parallel=False):
     """Colour (pi, pj) in place (the kernels read a copy and write the colour order back)."""
     m = pi.shape[0]
@@ -73,12 +84,7 @@ def test_colouring_reorders_the_contacts_and_no_batch_repeats_a_particle(chunk):
 def test_parallel_colouring_equals_the_serial_one():
     rng = np.random.default_rng(2)
     n = 600
-    ia, ja = _contacts(rng, 300, 1500)
-    ib, jb = _contacts(rng, 300, 1400)
-    ic, jc = _contacts(rng, n, 200)
-    pi = np.concatenate([ia, ib + 300, ic])
-    pj = np.concatenate([ja, jb + 300, jc])
-    split = np.array([0, ia.shape[0], ia.shape[0] + ib.shape[0]], np.int64)
+    pi, pj, split = _three_groups(rng, 300, 1500, 1400, 200)
     p1, q1 = pi.copy(), pj.copy()
     b1, g1 = _colour(p1, q1, split, n, 256)
     p2, q2 = pi.copy(), pj.copy()
@@ -177,12 +183,7 @@ def test_coloured_sweeps_are_gauss_seidel_in_colour_order():
 def test_parallel_solve_equals_the_serial_one_bit_for_bit():
     rng = np.random.default_rng(5)
     n = 800
-    ia, ja = _contacts(rng, 400, 2000)
-    ib, jb = _contacts(rng, 400, 1800)
-    ic, jc = _contacts(rng, n, 150)
-    pi = np.concatenate([ia, ib + 400, ic])
-    pj = np.concatenate([ja, jb + 400, jc])
-    split = np.array([0, ia.shape[0], ia.shape[0] + ib.shape[0]], np.int64)
+    pi, pj, split = _three_groups(rng, 400, 2000, 1800, 150)
     bins, gbins = _colour(pi, pj, split, n, 1024)
     C0 = _rows(rng, pi.shape[0])
     v0 = rng.normal(size=(n, 3))
