@@ -54,9 +54,9 @@ The pair loop is split into a fixed number of chunks of sorted particles; each
 chunk writes its own slice of the output and the slices are joined in chunk
 order, so the pairs (and their order) are identical for any thread count.
 When nobody sleeps in a dense grid (a moving scene) the loop goes cell by cell
-(:func:`_cell_chunk`): a cell's particles share their candidates, which are
+(:func:`systems.grid_pairs.cell_chunk`): a cell's particles share their candidates, which are
 copied once into a small column buffer and tested in a branch-free vector loop;
-otherwise particle by particle (:func:`_dense_chunk`, which also skips cells
+otherwise particle by particle (:func:`systems.grid_pairs.particle_chunk`, which also skips cells
 out of reach and handles sleepers), or through the hash table.
 
 Output, in ``scene.resources``:
@@ -72,7 +72,7 @@ Output, in ``scene.resources``:
     contacts straddle them and run serially: correct, just not faster).
 
 Cost: ``python -m benchmarks.kernel_profile`` prints the counting sort
-(``_build_grid``) and the pair loop (``_pairs_serial``/``_pairs_parallel``)
+(``build_grid``) and the pair loop (``pairs_serial``/``pairs_parallel``)
 per substep. On the dense slope a particle has ~1.7 pairs; the by-cell loop
 makes about 40 distance tests per particle for them, the per-particle loop
 about 21 (it skips cells out of reach) at over twice the cost per test.
@@ -85,10 +85,10 @@ import math
 import numpy as np
 
 from components.particles import Collider, ParticleBlock, Transform
-from engine.bits import bit_index
-from engine.jit import njit, prange
 from engine.schema import Field, Float
 from engine.system import System
+from systems.grid_pairs import compact, pairs_parallel, pairs_serial
+from systems.grid_sort import NO_ROWS, box_bounds, build_grid, build_grid_parallel, map_rows, near_awake
 
 __all__ = ["HALF_STENCIL", "Broadphase", "CollisionSet", "Pairs", "brute_force_pairs", "find_pairs"]
 
@@ -226,543 +226,6 @@ class Pairs:
 
 
 # ---------------------------------------------------------------------------------------------
-# Kernels
-# ---------------------------------------------------------------------------------------------
-@njit
-def _bounds(x, r, asleep):  # pragma: no cover - compiled
-    """Bounding box of the finite centres, the largest radius and the number of awake particles.
-
-    A non-finite centre (NaN/inf, for the guard to report) is left out of the box: it is clamped
-    into an edge cell later and its distance tests are all false, so it pairs with nothing.
-    """
-    n = x.shape[0]
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
-    rmax = 0.0
-    awake = 0
-    for i in range(n):
-        if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1]) and math.isfinite(x[i, 2])):
-            continue
-        for d in range(3):
-            v = x[i, d]
-            if v < lo[d]:
-                lo[d] = v
-            if v > hi[d]:
-                hi[d] = v
-        if r[i] > rmax:
-            rmax = r[i]
-        if not asleep[i]:
-            awake += 1
-    return lo, hi, rmax, awake
-
-
-@njit
-def _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun=False, nz=1):  # pragma: no cover - compiled
-    if dense:
-        # the cell's row of the grid's occupied rows, then its place along the row: rows run
-        # along x (row (cy, cz)), or along z with ``zrun`` (row (cy, cx))
-        if zrun:
-            return cz + nz * np.int64(rowmap[cy + ny * cx])
-        return cx + nx * np.int64(rowmap[cy + ny * cz])
-    # Spatial hash of the cell (Teschner et al. 2003 primes), folded into the table.
-    h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
-    return h & mask
-
-
-_NO_ROWS = np.zeros(1, dtype=np.int32)
-
-
-@njit
-def _map_rows(x, lo, inv_h, dims, rowmap, zrun):  # pragma: no cover - compiled
-    """Number the occupied rows of cells: ``rowmap[cy + ny cz]`` (rows along x) or
-    ``rowmap[cy + ny cx]`` (``zrun``: rows along z) = the row's place among the occupied rows in
-    that order, -1 for an empty row. Returns how many rows are occupied."""
-    n = x.shape[0]
-    ny = dims[1]
-    c = 0 if zrun else 2  # the axis that numbers the rows besides y
-    nc = dims[c]
-    for k in range(rowmap.shape[0]):
-        rowmap[k] = -1
-    for i in range(n):
-        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-        cc = min(max(np.int64(math.floor((x[i, c] - lo[c]) * inv_h)), 0), nc - 1)
-        rowmap[cy + ny * cc] = 0
-    rows = 0
-    for k in range(rowmap.shape[0]):
-        if rowmap[k] == 0:
-            rowmap[k] = rows
-            rows += 1
-    return rows
-
-
-@njit
-def _row_start(nx, ny, nz, ay, az, rowmap):  # pragma: no cover - compiled
-    """First bucket of row (ay, az), or -1 when the row is outside the grid or empty."""
-    if ay < 0 or ay >= ny or az < 0 or az >= nz:
-        return -1
-    rid = rowmap[ay + ny * az]
-    return -1 if rid < 0 else nx * np.int64(rid)
-
-
-@njit
-def _near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover - compiled
-    """Flag the particles that can be in a reported pair: the awake ones, and sleepers in a cell
-    next to (or in) an awake particle's cell. Cells are marked in a hashed bit table (``marks``,
-    power-of-two length): a hash collision only includes an extra sleeper, never misses one.
-    Returns how many are flagged.
-    """
-    n = x.shape[0]
-    nx, ny, nz = dims[0], dims[1], dims[2]
-    mask = marks.shape[0] - 1
-    for b in range(marks.shape[0]):
-        marks[b] = False
-    for i in range(n):
-        if asleep[i]:
-            continue
-        cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
-        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-        cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                for dx in range(-1, 2):
-                    marks[_bucket_of(cx + dx, cy + dy, cz + dz, nx, ny, False, mask, _NO_ROWS)] = True
-    k = 0
-    for i in range(n):
-        if asleep[i]:
-            cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
-            cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-            cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-            hit = marks[_bucket_of(cx, cy, cz, nx, ny, False, mask, _NO_ROWS)]
-        else:
-            hit = True
-        include[i] = hit
-        if hit:
-            k += 1
-    return k
-
-
-@njit
-def _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets, track_awake,
-                cell, bidx, start, rank, awake_upto, order, skey, xr, ss):  # pragma: no cover - compiled
-    """Counting sort of the particles by bucket.
-
-    Afterwards, in sorted order k: ``order[k]`` is the particle index, ``skey[k]`` its packed cell,
-    ``xr[k] = (x, y, z, r)``, ``ss[k]`` its sleep flag. Bucket b holds the sorted rows
-    ``start[b] .. start[b+1]-1`` and, with ``track_awake``, ``awake_upto[b]`` counts the awake
-    particles in buckets < b (without it, when nobody sleeps, ``awake_upto`` is left untouched: the
-    pair loops read it only for sleepers).
-
-    One histogram pass also records each particle's ``rank`` among the earlier particles of its
-    bucket, so the scatter needs no cursor array: particle i goes to ``start[b] + rank[i]`` (stable:
-    inside a bucket particles keep their index order) and is copied into sorted order right there.
-    """
-    n = x.shape[0]
-    nx, ny, nz = dims[0], dims[1], dims[2]
-    for b in range(nbuckets + 1):
-        start[b] = 0
-    if track_awake:
-        for b in range(nbuckets + 1):
-            awake_upto[b] = 0
-    for i in range(n):
-        # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
-        cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
-        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-        cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-        b = _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
-        cell[i] = cx | (cy << 21) | (cz << 42)
-        bidx[i] = b
-        rank[i] = start[b + 1]
-        start[b + 1] += 1
-        if track_awake and not asleep[i]:
-            awake_upto[b + 1] += 1
-    for b in range(nbuckets):  # exclusive prefix sums
-        start[b + 1] += start[b]
-    if track_awake:
-        for b in range(nbuckets):
-            awake_upto[b + 1] += awake_upto[b]
-    for i in range(n):
-        k = start[bidx[i]] + rank[i]
-        order[k] = i
-        xr[k, 0] = x[i, 0]
-        xr[k, 1] = x[i, 1]
-        xr[k, 2] = x[i, 2]
-        xr[k, 3] = r[i]
-        ss[k] = asleep[i]
-        skey[k] = cell[i]
-
-
-@njit(parallel=True)
-def _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets,
-                         cell, bidx, start, start1, rank, order, skey, xr, ss):  # pragma: no cover - compiled
-    """:func:`_build_grid` in two halves of the particle indices at once, when nobody sleeps.
-
-    Each half counts its particles per bucket (half 0 into ``start``, half 1 into ``start1``) and
-    ranks them inside it; one serial prefix pass then gives bucket b's rows to half 0 first and
-    half 1 after (``start1[b] = start[b] + count0[b]``), so both halves scatter at the same time
-    and every particle lands exactly where the serial stable sort puts it.
-    """
-    n = x.shape[0]
-    nx, ny, nz = dims[0], dims[1], dims[2]
-    for part in prange(2):
-        counts = start if part == 0 else start1
-        for b in range(nbuckets + 1):
-            counts[b] = 0
-    for part in prange(2):
-        counts = start if part == 0 else start1
-        for i in range(part * n // 2, (part + 1) * n // 2):
-            # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
-            cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
-            cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-            cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
-            b = _bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
-            cell[i] = cx | (cy << 21) | (cz << 42)
-            bidx[i] = b
-            rank[i] = counts[b]
-            counts[b] += 1
-    run = 0
-    for b in range(nbuckets):  # exclusive prefix sums: half 0's rows of a bucket, then half 1's
-        c0 = start[b]
-        c1 = start1[b]
-        start[b] = run
-        start1[b] = run + c0
-        run += c0 + c1
-    start[nbuckets] = run
-    for part in prange(2):
-        offsets = start if part == 0 else start1
-        for i in range(part * n // 2, (part + 1) * n // 2):
-            k = offsets[bidx[i]] + rank[i]
-            order[k] = i
-            xr[k, 0] = x[i, 0]
-            xr[k, 1] = x[i, 1]
-            xr[k, 2] = x[i, 2]
-            xr[k, 3] = r[i]
-            ss[k] = asleep[i]
-            skey[k] = cell[i]
-
-
-@njit
-def _dense_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun,
-                 margin, wake, lo, inv_h, far, pi, pj):  # pragma: no cover - compiled
-    """Dense grid: pairs found from sorted particles k0..k1-1, written to pi/pj[out0 : out0 + cap].
-
-    Returns how many pairs there are (even past ``cap``, so the caller can grow and redo).
-    Cells along x are consecutive buckets (row (cy, cz) starts at bucket ``nx rowmap[cy + ny cz]``;
-    an empty row has no buckets), so the half stencil is five runs of buckets:
-    own cell (partners later in sorted order) + the cell at dx = +1; then the 3-cell rows
-    (dy = +1, dz = 0) and (dy = -1, 0, +1; dz = +1), each for dx = -1..+1.
-
-    Neighbour cells out of reach are skipped: no partner can be closer than
-    ``reach = r_k + far`` (``far = margin + wake + r_max`` plus a rounding guard, m), so a particle
-    whose distance to a face of its own cell, ``f h`` with ``f`` its offset in the cell (in cells,
-    computed exactly as the grid computed its cell), is at least ``reach`` has no partner across
-    that face: the dx = -1 / +1 cells leave the runs, and the dy = -1 / +1 and dz = +1 rows are
-    not visited. About a fifth fewer distance tests on the dense slope, same pairs in the same order.
-    With ``zrun`` the rows run along z: the same in the frame (z, y, x) (cell coordinates, sizes and
-    offsets swapped; the distance test is the same float64 arithmetic either way).
-    """
-    nx, ny, nz = dims[0], dims[1], dims[2]
-    if zrun:
-        nx, nz = nz, nx
-    lowbits = (1 << 21) - 1
-    found = 0
-    for k in range(k0, k1):
-        key = skey[k]
-        cx = key & lowbits
-        cy = (key >> 21) & lowbits
-        cz = key >> 42
-        xk0 = xr[k, 0]
-        xk1 = xr[k, 1]
-        xk2 = xr[k, 2]
-        rk = xr[k, 3] + margin
-        sk = ss[k]
-        # reach in cells, and the offsets in the cell (a non-finite centre pairs with nothing anyway)
-        lim = (xr[k, 3] + far) * inv_h
-        fx = (xk0 - lo[0]) * inv_h - cx
-        fy = (xk1 - lo[1]) * inv_h - cy
-        fz = (xk2 - lo[2]) * inv_h - cz
-        if zrun:
-            cx, cz = cz, cx
-            fx, fz = fz, fx
-        xa = cx if fx >= lim else max(cx - 1, 0)
-        xb = cx if 1.0 - fx >= lim else min(cx + 1, nx - 1)
-        up_y = 1.0 - fy < lim  # row dy = +1 within reach
-        down_y = fy < lim  # row dy = -1 within reach
-        up_z = 1.0 - fz < lim  # rows dz = +1 within reach
-        for run in range(5):
-            if run == 0:
-                row = nx * np.int64(rowmap[cy + ny * cz])
-                b0 = row + cx
-                b1 = row + xb + 1
-                m0 = k + 1
-            else:
-                if run == 1:
-                    ay = cy + 1
-                    az = cz
-                else:
-                    ay = cy + run - 3
-                    az = cz + 1
-                if (ay > cy and not up_y) or (ay < cy and not down_y) or (az > cz and not up_z):
-                    continue
-                row = _row_start(nx, ny, nz, ay, az, rowmap)
-                if row < 0:
-                    continue  # outside the grid, or an empty row
-                b0 = row + xa
-                b1 = row + xb + 1
-                m0 = start[b0]
-            if sk and awake_upto[b1] - awake_upto[b0] == 0:
-                continue  # a sleeper needs no partner from buckets where everything sleeps
-            m1 = start[b1]
-            if wake == 0.0 and not sk:
-                # the common case (an awake particle, no wake margin), as a tight loop: unsigned
-                # indices (no negative-index fix-up) and the same test as below
-                for mm in range(m1 - m0):
-                    m = np.uint64(m0 + mm)
-                    d0 = xr[m, 0] - xk0
-                    d1 = xr[m, 1] - xk1
-                    d2 = xr[m, 2] - xk2
-                    cut = rk + xr[m, 3]
-                    if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
-                        if found < cap:
-                            a = order[k]
-                            c = order[m]
-                            if a < c:
-                                pi[out0 + found] = a
-                                pj[out0 + found] = c
-                            else:
-                                pi[out0 + found] = c
-                                pj[out0 + found] = a
-                        found += 1
-                continue
-            for m in range(m0, m1):
-                d0 = xr[m, 0] - xk0
-                d1 = xr[m, 1] - xk1
-                d2 = xr[m, 2] - xk2
-                cut = rk + xr[m, 3]
-                if wake > 0.0 and sk != ss[m]:
-                    cut += wake  # sleeper-awake pairs are reported a little early (see wake_margin)
-                if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
-                    if sk and ss[m]:
-                        continue  # two sleepers: no work
-                    if found < cap:
-                        a = order[k]
-                        c = order[m]
-                        if a < c:
-                            pi[out0 + found] = a
-                            pj[out0 + found] = c
-                        else:
-                            pi[out0 + found] = c
-                            pj[out0 + found] = a
-                    found += 1
-    return found
-
-
-@njit
-def _hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, mask,
-                  margin, wake, stencil, pi, pj):  # pragma: no cover - compiled
-    """Hashed grid: like :func:`_dense_chunk`, visiting the 14 stencil cells one by one.
-
-    A bucket may hold several cells, so each partner's exact cell key is compared.
-    """
-    nx, ny, nz = dims[0], dims[1], dims[2]
-    lowbits = (1 << 21) - 1
-    found = 0
-    for k in range(k0, k1):
-        key = skey[k]
-        cx = key & lowbits
-        cy = (key >> 21) & lowbits
-        cz = key >> 42
-        xk0 = xr[k, 0]
-        xk1 = xr[k, 1]
-        xk2 = xr[k, 2]
-        rk = xr[k, 3] + margin
-        sk = ss[k]
-        for s in range(stencil.shape[0]):
-            ax = cx + stencil[s, 0]
-            ay = cy + stencil[s, 1]
-            az = cz + stencil[s, 2]
-            if ax < 0 or ay < 0 or az < 0 or ax >= nx or ay >= ny or az >= nz:
-                continue
-            b = _bucket_of(ax, ay, az, nx, ny, False, mask, _NO_ROWS)
-            if sk and awake_upto[b + 1] - awake_upto[b] == 0:
-                continue
-            want = ax | (ay << 21) | (az << 42)
-            m0 = k + 1 if s == 0 else start[b]
-            m1 = start[b + 1]
-            for m in range(m0, m1):
-                if skey[m] != want:
-                    continue  # another cell hashed into the same bucket
-                d0 = xr[m, 0] - xk0
-                d1 = xr[m, 1] - xk1
-                d2 = xr[m, 2] - xk2
-                cut = rk + xr[m, 3]
-                if wake > 0.0 and sk != ss[m]:
-                    cut += wake
-                if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
-                    if sk and ss[m]:
-                        continue
-                    if found < cap:
-                        a = order[k]
-                        c = order[m]
-                        if a < c:
-                            pi[out0 + found] = a
-                            pj[out0 + found] = c
-                        else:
-                            pi[out0 + found] = c
-                            pj[out0 + found] = a
-                    found += 1
-    return found
-
-
-#: candidates one cell's particles test at most in :func:`_cell_chunk` (more: that cell goes the slow way)
-CELL_CANDIDATES = 1024
-
-
-@njit(error_model="numpy")
-def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk):  # pragma: no cover - compiled
-    """Bit t set when candidate q0 + t (t < count <= 64) is within reach of particle k.
-
-    The same test, in the same float64 arithmetic, as the pair loop of :func:`_dense_chunk`; no
-    branch and contiguous columns, so it compiles to vector instructions (four candidates each)."""
-    bits = np.uint64(0)
-    for t in range(count):
-        q = np.uint64(q0 + t)
-        d0 = cand[0, q] - xk0
-        d1 = cand[1, q] - xk1
-        d2 = cand[2, q] - xk2
-        cut = rk + cand[3, q]
-        bits |= np.uint64(d0 * d0 + d1 * d1 + d2 * d2 < cut * cut) << np.uint64(t)
-    return bits
-
-
-@njit(error_model="numpy")
-def _cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun, margin, lo,
-                inv_h, far, pi, pj):  # pragma: no cover - compiled
-    """Dense grid with nobody asleep: the pairs of sorted particles k0..k1-1 (whole cells), cell by cell.
-
-    A cell's particles share their candidates: the cell itself and the next one along x, then the
-    four half-stencil rows of three cells (as in :func:`_dense_chunk`). They are copied once per
-    cell into a small column buffer ``cand`` (the cell's own particles first), and particle p of
-    the cell tests candidates p + 1 .. L - 1 in one branch-free vector loop that sets a bit per
-    hit (:func:`_hit_bits`); the set bits are then read off in order. No cell-face pruning: twice
-    the distance tests of :func:`_dense_chunk`, each less than half as costly. Same pairs (the same
-    float64 test, each pair once), in a different order. A cell with more than
-    :data:`CELL_CANDIDATES` candidates goes through :func:`_dense_chunk` instead. ``zrun``: rows
-    along z, the same in the frame (z, y, x).
-    """
-    nx, ny, nz = dims[0], dims[1], dims[2]
-    if zrun:
-        nx, nz = nz, nx
-    lowbits = (1 << 21) - 1
-    cand = np.empty((4, CELL_CANDIDATES))
-    cand_id = np.empty(CELL_CANDIDATES, dtype=np.int64)
-    found = 0
-    k = k0
-    while k < k1:
-        key = skey[k]
-        cx = key & lowbits
-        cy = (key >> 21) & lowbits
-        cz = key >> 42
-        if zrun:
-            cx, cz = cz, cx
-        row = nx * np.int64(rowmap[cy + ny * cz])
-        c0 = start[row + cx]
-        c1 = start[row + cx + 1]
-        # candidate ranges: own cell + the next along x, then rows (dy, dz) = (1, 0), (-1..1, 1)
-        total = start[row + min(cx + 1, nx - 1) + 1] - c0
-        for run in range(1, 5):
-            ay = cy + 1 if run == 1 else cy + run - 3
-            az = cz if run == 1 else cz + 1
-            r2 = _row_start(nx, ny, nz, ay, az, rowmap)
-            if r2 >= 0:
-                total += start[r2 + min(cx + 1, nx - 1) + 1] - start[r2 + max(cx - 1, 0)]
-        if total > CELL_CANDIDATES:
-            found += _dense_chunk(c0, c1, out0 + found, cap - found if found < cap else 0, xr, ss, skey, order,
-                                  start, awake_upto, dims, rowmap, zrun, margin, 0.0, lo, inv_h, far, pi, pj)
-            k = c1
-            continue
-        size = 0
-        for run in range(5):
-            if run == 0:
-                a0 = c0
-                a1 = start[row + min(cx + 1, nx - 1) + 1]
-            else:
-                ay = cy + 1 if run == 1 else cy + run - 3
-                az = cz if run == 1 else cz + 1
-                r2 = _row_start(nx, ny, nz, ay, az, rowmap)
-                if r2 < 0:
-                    continue
-                a0 = start[r2 + max(cx - 1, 0)]
-                a1 = start[r2 + min(cx + 1, nx - 1) + 1]
-            for m in range(a0, a1):
-                cand[0, size] = xr[m, 0]
-                cand[1, size] = xr[m, 1]
-                cand[2, size] = xr[m, 2]
-                cand[3, size] = xr[m, 3]
-                cand_id[size] = order[m]
-                size += 1
-        for p in range(c1 - c0):
-            xk0 = cand[0, p]
-            xk1 = cand[1, p]
-            xk2 = cand[2, p]
-            rk = cand[3, p] + margin
-            a = cand_id[p]
-            for q0 in range(p + 1, size, 64):
-                bits = _hit_bits(cand, q0, min(64, size - q0), xk0, xk1, xk2, rk)
-                while bits != np.uint64(0):
-                    low = bits & (~bits + np.uint64(1))  # lowest set bit
-                    bits ^= low
-                    q = q0 + bit_index(low)
-                    if found < cap:
-                        c = cand_id[q]
-                        pi[out0 + found] = min(a, c)
-                        pj[out0 + found] = max(a, c)
-                    found += 1
-        k = c1
-    return found
-
-
-@njit
-def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell):  # pragma: no cover - compiled
-    if by_cell:
-        return _cell_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start, awake_upto,
-                           dims, rowmap, zrun, margin, lo, inv_h, far, pi, pj)
-    if dense:
-        return _dense_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
-                            awake_upto, dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj)
-    return _hashed_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
-                         awake_upto, dims, mask, margin, wake, stencil, pi, pj)
-
-
-@njit
-def _pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-                  margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
-    for c in range(bounds.shape[0] - 1):
-        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
-                           zrun, margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
-
-
-@njit(parallel=True)
-def _pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-                    margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
-    for c in prange(bounds.shape[0] - 1):
-        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
-                           zrun, margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
-
-
-@njit
-def _compact(pi, pj, counts, cap, out_i, out_j):  # pragma: no cover - compiled
-    w = 0
-    for c in range(counts.shape[0]):
-        base = c * cap
-        for t in range(counts[c]):
-            out_i[w] = pi[base + t]
-            out_j[w] = pj[base + t]
-            w += 1
-    return w
-
-
-# ---------------------------------------------------------------------------------------------
 # The grid, with its scratch buffers
 # ---------------------------------------------------------------------------------------------
 class Grid:
@@ -807,7 +270,7 @@ class Grid:
         if n < 2:
             return empty
         x = np.ascontiguousarray(x, dtype=np.float64)
-        lo, hi, rmax, awake = _bounds(x, r, asleep)
+        lo, hi, rmax, awake = box_bounds(x, r, asleep)
         if awake == 0 or not np.isfinite(lo).all():
             return empty  # nobody awake, or no finite centre at all
         extent = hi - lo
@@ -837,10 +300,10 @@ class Grid:
         ss = self._scratch("ss", (n,), np.bool_)
         if parallel and not track_awake:
             start1 = self._scratch("start1", (nbuckets + 1,), np.int32)
-            _build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets,
+            build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets,
                                  cell, bidx, start, start1, rank, order, skey, xr, ss)
         else:
-            _build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets, track_awake,
+            build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets, track_awake,
                         cell, bidx, start, rank, awake_upto, order, skey, xr, ss)
 
         # what a partner's reach adds to r_k (m), plus a guard far above the rounding of the cell
@@ -856,7 +319,7 @@ class Grid:
                 if firsts.shape[0] else n
             bounds = np.maximum.accumulate(bounds)
         counts = self._scratch("counts", (chunks,), np.int64)
-        kernel = _pairs_parallel if parallel else _pairs_serial
+        kernel = pairs_parallel if parallel else pairs_serial
         longest = int(np.diff(bounds).max())
         while True:
             cap = int(self.pairs_per_particle * longest) + 64
@@ -872,7 +335,7 @@ class Grid:
         total = int(counts.sum())
         out_i = self._scratch("out_i", (total,), np.int32)
         out_j = self._scratch("out_j", (total,), np.int32)
-        _compact(pi, pj, counts, cap, out_i, out_j)
+        compact(pi, pj, counts, cap, out_i, out_j)
         # Two halves of the sorted order (buckets go row after row, rows in (z, y) or, with rows
         # along z, in (x, y) order: so the halves are two slabs of space): every
         # particle gets its half in `part`; the narrowphase solves contacts inside each half
@@ -902,14 +365,14 @@ class Grid:
             if rows > MAPPED_ROWS * n + 65536:
                 continue
             name = "rowmap_z" if zrun else "rowmap"
-            occupied = int(_map_rows(x, lo, inv_h, dims, self._scratch(name, (rows,), np.int32), zrun))
+            occupied = int(map_rows(x, lo, inv_h, dims, self._scratch(name, (rows,), np.int32), zrun))
             if run * occupied <= budget and (best is None or run * occupied < best[0]):
                 best = (run * occupied, zrun)
         if best is not None:
             name = "rowmap_z" if best[1] else "rowmap"
             rows = ny * (nx if best[1] else nz)
             return True, self._scratch(name, (rows,), np.int32), best[1], best[0]
-        return False, _NO_ROWS, False, 1 << max(10, math.ceil(math.log2(2 * n)))
+        return False, NO_ROWS, False, 1 << max(10, math.ceil(math.log2(2 * n)))
 
     def _find_near_awake(self, x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake):
         """Mostly asleep: grid only the awake particles and the sleepers next to them.
@@ -921,7 +384,7 @@ class Grid:
         n = x.shape[0]
         marks = self._scratch("marks", (1 << max(10, math.ceil(math.log2(64 * awake))),), np.bool_)
         include = self._scratch("include", (n,), np.bool_)
-        _near_awake(x, asleep, lo, inv_h, dims, marks, include)
+        near_awake(x, asleep, lo, inv_h, dims, marks, include)
         sub = np.flatnonzero(include)
         if self._child is None:
             self._child = Grid(subset=True)

@@ -44,7 +44,7 @@ def test_clustered_particles_match_brute_force():
 def test_crowded_cells_beyond_the_vector_buffer_match_brute_force():
     # one big sphere sets a 2 m cell; 3000 small ones crowd a few cells, so a cell's candidates
     # outnumber the by-cell kernel's buffer and those cells take the per-particle loop
-    from systems.broadphase import CELL_CANDIDATES
+    from systems.grid_pairs import CELL_CANDIDATES
 
     rng = np.random.default_rng(11)
     x = np.concatenate([[[10.0, 10.0, 10.0]], rng.uniform(0.0, 0.8, (3000, 3))])  # within 1-8 cells

@@ -1,0 +1,347 @@
+"""The broadphase's pair loops over a sorted grid (the kernels of :mod:`systems.broadphase`).
+
+Given the counting sort of :mod:`systems.grid_sort`, each loop finds the pairs of
+a chunk of sorted particles and writes them into the chunk's own slice of the
+output (:func:`pairs_serial`, :func:`pairs_parallel`; :func:`compact` joins the
+slices in chunk order, so the pairs and their order do not depend on the thread
+count). Three loops, one test: the same float64 distance test as brute force.
+
+* :func:`cell_chunk`: a dense grid with nobody asleep, cell by cell, the
+  candidates shared by a cell's particles and tested in a vector loop;
+* :func:`particle_chunk`: a dense grid, particle by particle, skipping cells out
+  of reach and handling sleepers and the wake margin;
+* :func:`hashed_chunk`: a hashed grid, the 14 stencil cells one by one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine.bits import bit_index
+from engine.jit import njit, prange
+from systems.grid_sort import NO_ROWS, bucket_of, row_first_bucket
+
+__all__ = ["CELL_CANDIDATES", "cell_chunk", "compact", "hashed_chunk", "pairs_parallel", "pairs_serial",
+           "particle_chunk"]
+
+
+@njit
+def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun,
+                 margin, wake, lo, inv_h, far, pi, pj):  # pragma: no cover - compiled
+    """Dense grid: pairs found from sorted particles k0..k1-1, written to pi/pj[out0 : out0 + cap].
+
+    Returns how many pairs there are (even past ``cap``, so the caller can grow and redo).
+    Cells along x are consecutive buckets (row (cy, cz) starts at bucket ``nx rowmap[cy + ny cz]``;
+    an empty row has no buckets), so the half stencil is five runs of buckets:
+    own cell (partners later in sorted order) + the cell at dx = +1; then the 3-cell rows
+    (dy = +1, dz = 0) and (dy = -1, 0, +1; dz = +1), each for dx = -1..+1.
+
+    Neighbour cells out of reach are skipped: no partner can be closer than
+    ``reach = r_k + far`` (``far = margin + wake + r_max`` plus a rounding guard, m), so a particle
+    whose distance to a face of its own cell, ``f h`` with ``f`` its offset in the cell (in cells,
+    computed exactly as the grid computed its cell), is at least ``reach`` has no partner across
+    that face: the dx = -1 / +1 cells leave the runs, and the dy = -1 / +1 and dz = +1 rows are
+    not visited. About a fifth fewer distance tests on the dense slope, same pairs in the same order.
+    With ``zrun`` the rows run along z: the same in the frame (z, y, x) (cell coordinates, sizes and
+    offsets swapped; the distance test is the same float64 arithmetic either way).
+    """
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    if zrun:
+        nx, nz = nz, nx
+    lowbits = (1 << 21) - 1
+    found = 0
+    for k in range(k0, k1):
+        key = skey[k]
+        cx = key & lowbits
+        cy = (key >> 21) & lowbits
+        cz = key >> 42
+        xk0 = xr[k, 0]
+        xk1 = xr[k, 1]
+        xk2 = xr[k, 2]
+        rk = xr[k, 3] + margin
+        sk = ss[k]
+        # reach in cells, and the offsets in the cell (a non-finite centre pairs with nothing anyway)
+        lim = (xr[k, 3] + far) * inv_h
+        fx = (xk0 - lo[0]) * inv_h - cx
+        fy = (xk1 - lo[1]) * inv_h - cy
+        fz = (xk2 - lo[2]) * inv_h - cz
+        if zrun:
+            cx, cz = cz, cx
+            fx, fz = fz, fx
+        xa = cx if fx >= lim else max(cx - 1, 0)
+        xb = cx if 1.0 - fx >= lim else min(cx + 1, nx - 1)
+        up_y = 1.0 - fy < lim  # row dy = +1 within reach
+        down_y = fy < lim  # row dy = -1 within reach
+        up_z = 1.0 - fz < lim  # rows dz = +1 within reach
+        for run in range(5):
+            if run == 0:
+                row = nx * np.int64(rowmap[cy + ny * cz])
+                b0 = row + cx
+                b1 = row + xb + 1
+                m0 = k + 1
+            else:
+                if run == 1:
+                    ay = cy + 1
+                    az = cz
+                else:
+                    ay = cy + run - 3
+                    az = cz + 1
+                if (ay > cy and not up_y) or (ay < cy and not down_y) or (az > cz and not up_z):
+                    continue
+                row = row_first_bucket(nx, ny, nz, ay, az, rowmap)
+                if row < 0:
+                    continue  # outside the grid, or an empty row
+                b0 = row + xa
+                b1 = row + xb + 1
+                m0 = start[b0]
+            if sk and awake_upto[b1] - awake_upto[b0] == 0:
+                continue  # a sleeper needs no partner from buckets where everything sleeps
+            m1 = start[b1]
+            if wake == 0.0 and not sk:
+                # the common case (an awake particle, no wake margin), as a tight loop: unsigned
+                # indices (no negative-index fix-up) and the same test as below
+                for mm in range(m1 - m0):
+                    m = np.uint64(m0 + mm)
+                    d0 = xr[m, 0] - xk0
+                    d1 = xr[m, 1] - xk1
+                    d2 = xr[m, 2] - xk2
+                    cut = rk + xr[m, 3]
+                    if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                        if found < cap:
+                            a = order[k]
+                            c = order[m]
+                            if a < c:
+                                pi[out0 + found] = a
+                                pj[out0 + found] = c
+                            else:
+                                pi[out0 + found] = c
+                                pj[out0 + found] = a
+                        found += 1
+                continue
+            for m in range(m0, m1):
+                d0 = xr[m, 0] - xk0
+                d1 = xr[m, 1] - xk1
+                d2 = xr[m, 2] - xk2
+                cut = rk + xr[m, 3]
+                if wake > 0.0 and sk != ss[m]:
+                    cut += wake  # sleeper-awake pairs are reported a little early (see wake_margin)
+                if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                    if sk and ss[m]:
+                        continue  # two sleepers: no work
+                    if found < cap:
+                        a = order[k]
+                        c = order[m]
+                        if a < c:
+                            pi[out0 + found] = a
+                            pj[out0 + found] = c
+                        else:
+                            pi[out0 + found] = c
+                            pj[out0 + found] = a
+                    found += 1
+    return found
+
+
+@njit
+def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, mask,
+                  margin, wake, stencil, pi, pj):  # pragma: no cover - compiled
+    """Hashed grid: like :func:`particle_chunk`, visiting the 14 stencil cells one by one.
+
+    A bucket may hold several cells, so each partner's exact cell key is compared.
+    """
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    lowbits = (1 << 21) - 1
+    found = 0
+    for k in range(k0, k1):
+        key = skey[k]
+        cx = key & lowbits
+        cy = (key >> 21) & lowbits
+        cz = key >> 42
+        xk0 = xr[k, 0]
+        xk1 = xr[k, 1]
+        xk2 = xr[k, 2]
+        rk = xr[k, 3] + margin
+        sk = ss[k]
+        for s in range(stencil.shape[0]):
+            ax = cx + stencil[s, 0]
+            ay = cy + stencil[s, 1]
+            az = cz + stencil[s, 2]
+            if ax < 0 or ay < 0 or az < 0 or ax >= nx or ay >= ny or az >= nz:
+                continue
+            b = bucket_of(ax, ay, az, nx, ny, False, mask, NO_ROWS)
+            if sk and awake_upto[b + 1] - awake_upto[b] == 0:
+                continue
+            want = ax | (ay << 21) | (az << 42)
+            m0 = k + 1 if s == 0 else start[b]
+            m1 = start[b + 1]
+            for m in range(m0, m1):
+                if skey[m] != want:
+                    continue  # another cell hashed into the same bucket
+                d0 = xr[m, 0] - xk0
+                d1 = xr[m, 1] - xk1
+                d2 = xr[m, 2] - xk2
+                cut = rk + xr[m, 3]
+                if wake > 0.0 and sk != ss[m]:
+                    cut += wake
+                if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                    if sk and ss[m]:
+                        continue
+                    if found < cap:
+                        a = order[k]
+                        c = order[m]
+                        if a < c:
+                            pi[out0 + found] = a
+                            pj[out0 + found] = c
+                        else:
+                            pi[out0 + found] = c
+                            pj[out0 + found] = a
+                    found += 1
+    return found
+
+
+#: candidates one cell's particles test at most in :func:`cell_chunk` (more: that cell goes the slow way)
+CELL_CANDIDATES = 1024
+
+
+@njit(error_model="numpy")
+def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk):  # pragma: no cover - compiled
+    """Bit t set when candidate q0 + t (t < count <= 64) is within reach of particle k.
+
+    The same test, in the same float64 arithmetic, as the pair loop of :func:`particle_chunk`; no
+    branch and contiguous columns, so it compiles to vector instructions (four candidates each)."""
+    bits = np.uint64(0)
+    for t in range(count):
+        q = np.uint64(q0 + t)
+        d0 = cand[0, q] - xk0
+        d1 = cand[1, q] - xk1
+        d2 = cand[2, q] - xk2
+        cut = rk + cand[3, q]
+        bits |= np.uint64(d0 * d0 + d1 * d1 + d2 * d2 < cut * cut) << np.uint64(t)
+    return bits
+
+
+@njit(error_model="numpy")
+def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun, margin, lo,
+                inv_h, far, pi, pj):  # pragma: no cover - compiled
+    """Dense grid with nobody asleep: the pairs of sorted particles k0..k1-1 (whole cells), cell by cell.
+
+    A cell's particles share their candidates: the cell itself and the next one along x, then the
+    four half-stencil rows of three cells (as in :func:`particle_chunk`). They are copied once per
+    cell into a small column buffer ``cand`` (the cell's own particles first), and particle p of
+    the cell tests candidates p + 1 .. L - 1 in one branch-free vector loop that sets a bit per
+    hit (:func:`_hit_bits`); the set bits are then read off in order. No cell-face pruning: twice
+    the distance tests of :func:`particle_chunk`, each less than half as costly. Same pairs (the same
+    float64 test, each pair once), in a different order. A cell with more than
+    :data:`CELL_CANDIDATES` candidates goes through :func:`particle_chunk` instead. ``zrun``: rows
+    along z, the same in the frame (z, y, x).
+    """
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    if zrun:
+        nx, nz = nz, nx
+    lowbits = (1 << 21) - 1
+    cand = np.empty((4, CELL_CANDIDATES))
+    cand_id = np.empty(CELL_CANDIDATES, dtype=np.int64)
+    found = 0
+    k = k0
+    while k < k1:
+        key = skey[k]
+        cx = key & lowbits
+        cy = (key >> 21) & lowbits
+        cz = key >> 42
+        if zrun:
+            cx, cz = cz, cx
+        row = nx * np.int64(rowmap[cy + ny * cz])
+        c0 = start[row + cx]
+        c1 = start[row + cx + 1]
+        # candidate ranges: own cell + the next along x, then rows (dy, dz) = (1, 0), (-1..1, 1)
+        total = start[row + min(cx + 1, nx - 1) + 1] - c0
+        for run in range(1, 5):
+            ay = cy + 1 if run == 1 else cy + run - 3
+            az = cz if run == 1 else cz + 1
+            r2 = row_first_bucket(nx, ny, nz, ay, az, rowmap)
+            if r2 >= 0:
+                total += start[r2 + min(cx + 1, nx - 1) + 1] - start[r2 + max(cx - 1, 0)]
+        if total > CELL_CANDIDATES:
+            found += particle_chunk(c0, c1, out0 + found, cap - found if found < cap else 0, xr, ss, skey, order,
+                                  start, awake_upto, dims, rowmap, zrun, margin, 0.0, lo, inv_h, far, pi, pj)
+            k = c1
+            continue
+        size = 0
+        for run in range(5):
+            if run == 0:
+                a0 = c0
+                a1 = start[row + min(cx + 1, nx - 1) + 1]
+            else:
+                ay = cy + 1 if run == 1 else cy + run - 3
+                az = cz if run == 1 else cz + 1
+                r2 = row_first_bucket(nx, ny, nz, ay, az, rowmap)
+                if r2 < 0:
+                    continue
+                a0 = start[r2 + max(cx - 1, 0)]
+                a1 = start[r2 + min(cx + 1, nx - 1) + 1]
+            for m in range(a0, a1):
+                cand[0, size] = xr[m, 0]
+                cand[1, size] = xr[m, 1]
+                cand[2, size] = xr[m, 2]
+                cand[3, size] = xr[m, 3]
+                cand_id[size] = order[m]
+                size += 1
+        for p in range(c1 - c0):
+            xk0 = cand[0, p]
+            xk1 = cand[1, p]
+            xk2 = cand[2, p]
+            rk = cand[3, p] + margin
+            a = cand_id[p]
+            for q0 in range(p + 1, size, 64):
+                bits = _hit_bits(cand, q0, min(64, size - q0), xk0, xk1, xk2, rk)
+                while bits != np.uint64(0):
+                    low = bits & (~bits + np.uint64(1))  # lowest set bit
+                    bits ^= low
+                    q = q0 + bit_index(low)
+                    if found < cap:
+                        c = cand_id[q]
+                        pi[out0 + found] = min(a, c)
+                        pj[out0 + found] = max(a, c)
+                    found += 1
+        k = c1
+    return found
+
+
+@njit
+def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
+           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell):  # pragma: no cover - compiled
+    if by_cell:
+        return cell_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start, awake_upto,
+                           dims, rowmap, zrun, margin, lo, inv_h, far, pi, pj)
+    if dense:
+        return particle_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
+                            awake_upto, dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj)
+    return hashed_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
+                         awake_upto, dims, mask, margin, wake, stencil, pi, pj)
+
+
+@njit
+def pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
+                  margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
+    for c in range(bounds.shape[0] - 1):
+        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
+                           zrun, margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
+
+
+@njit(parallel=True)
+def pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
+                    margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
+    for c in prange(bounds.shape[0] - 1):
+        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
+                           zrun, margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
+
+
+@njit
+def compact(pi, pj, counts, cap, out_i, out_j):  # pragma: no cover - compiled
+    w = 0
+    for c in range(counts.shape[0]):
+        base = c * cap
+        for t in range(counts[c]):
+            out_i[w] = pi[base + t]
+            out_j[w] = pj[base + t]
+            w += 1
+    return w

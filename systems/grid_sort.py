@@ -1,0 +1,236 @@
+"""Sorting particles into the broadphase's uniform grid (the kernels of :mod:`systems.broadphase`).
+
+Every substep the grid is built anew (see the broadphase's docstring for the
+geometry): :func:`box_bounds` finds the box, the largest radius and how many are
+awake; :func:`map_rows` numbers the occupied rows of cells when only those get
+buckets; :func:`bucket_of` is a cell's bucket in each layout (dense over every
+row, dense over the occupied rows along x or along z, hashed); :func:`build_grid`
+is the counting sort by bucket that also gathers positions, radii and sleep
+flags into sorted order (:func:`build_grid_parallel`: the same in two halves at
+once); :func:`near_awake` flags the particles worth gridding when most sleep.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from engine.jit import njit, prange
+
+__all__ = [
+    "NO_ROWS", "box_bounds", "bucket_of", "build_grid", "build_grid_parallel", "map_rows", "near_awake",
+    "row_first_bucket",
+]
+
+
+@njit
+def box_bounds(x, r, asleep):  # pragma: no cover - compiled
+    """Bounding box of the finite centres, the largest radius and the number of awake particles.
+
+    A non-finite centre (NaN/inf, for the guard to report) is left out of the box: it is clamped
+    into an edge cell later and its distance tests are all false, so it pairs with nothing.
+    """
+    n = x.shape[0]
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    rmax = 0.0
+    awake = 0
+    for i in range(n):
+        if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1]) and math.isfinite(x[i, 2])):
+            continue
+        for d in range(3):
+            v = x[i, d]
+            if v < lo[d]:
+                lo[d] = v
+            if v > hi[d]:
+                hi[d] = v
+        if r[i] > rmax:
+            rmax = r[i]
+        if not asleep[i]:
+            awake += 1
+    return lo, hi, rmax, awake
+
+
+@njit
+def bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun=False, nz=1):  # pragma: no cover - compiled
+    if dense:
+        # the cell's row of the grid's occupied rows, then its place along the row: rows run
+        # along x (row (cy, cz)), or along z with ``zrun`` (row (cy, cx))
+        if zrun:
+            return cz + nz * np.int64(rowmap[cy + ny * cx])
+        return cx + nx * np.int64(rowmap[cy + ny * cz])
+    # Spatial hash of the cell (Teschner et al. 2003 primes), folded into the table.
+    h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
+    return h & mask
+
+
+NO_ROWS = np.zeros(1, dtype=np.int32)
+
+
+@njit
+def map_rows(x, lo, inv_h, dims, rowmap, zrun):  # pragma: no cover - compiled
+    """Number the occupied rows of cells: ``rowmap[cy + ny cz]`` (rows along x) or
+    ``rowmap[cy + ny cx]`` (``zrun``: rows along z) = the row's place among the occupied rows in
+    that order, -1 for an empty row. Returns how many rows are occupied."""
+    n = x.shape[0]
+    ny = dims[1]
+    c = 0 if zrun else 2  # the axis that numbers the rows besides y
+    nc = dims[c]
+    for k in range(rowmap.shape[0]):
+        rowmap[k] = -1
+    for i in range(n):
+        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
+        cc = min(max(np.int64(math.floor((x[i, c] - lo[c]) * inv_h)), 0), nc - 1)
+        rowmap[cy + ny * cc] = 0
+    rows = 0
+    for k in range(rowmap.shape[0]):
+        if rowmap[k] == 0:
+            rowmap[k] = rows
+            rows += 1
+    return rows
+
+
+@njit
+def row_first_bucket(nx, ny, nz, ay, az, rowmap):  # pragma: no cover - compiled
+    """First bucket of row (ay, az), or -1 when the row is outside the grid or empty."""
+    if ay < 0 or ay >= ny or az < 0 or az >= nz:
+        return -1
+    rid = rowmap[ay + ny * az]
+    return -1 if rid < 0 else nx * np.int64(rid)
+
+
+@njit
+def near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover - compiled
+    """Flag the particles that can be in a reported pair: the awake ones, and sleepers in a cell
+    next to (or in) an awake particle's cell. Cells are marked in a hashed bit table (``marks``,
+    power-of-two length): a hash collision only includes an extra sleeper, never misses one.
+    Returns how many are flagged.
+    """
+    n = x.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    mask = marks.shape[0] - 1
+    for b in range(marks.shape[0]):
+        marks[b] = False
+    for i in range(n):
+        if asleep[i]:
+            continue
+        cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
+        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
+        cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    marks[bucket_of(cx + dx, cy + dy, cz + dz, nx, ny, False, mask, NO_ROWS)] = True
+    k = 0
+    for i in range(n):
+        if asleep[i]:
+            cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
+            cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
+            cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+            hit = marks[bucket_of(cx, cy, cz, nx, ny, False, mask, NO_ROWS)]
+        else:
+            hit = True
+        include[i] = hit
+        if hit:
+            k += 1
+    return k
+
+
+@njit
+def build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets, track_awake,
+                cell, bidx, start, rank, awake_upto, order, skey, xr, ss):  # pragma: no cover - compiled
+    """Counting sort of the particles by bucket.
+
+    Afterwards, in sorted order k: ``order[k]`` is the particle index, ``skey[k]`` its packed cell,
+    ``xr[k] = (x, y, z, r)``, ``ss[k]`` its sleep flag. Bucket b holds the sorted rows
+    ``start[b] .. start[b+1]-1`` and, with ``track_awake``, ``awake_upto[b]`` counts the awake
+    particles in buckets < b (without it, when nobody sleeps, ``awake_upto`` is left untouched: the
+    pair loops read it only for sleepers).
+
+    One histogram pass also records each particle's ``rank`` among the earlier particles of its
+    bucket, so the scatter needs no cursor array: particle i goes to ``start[b] + rank[i]`` (stable:
+    inside a bucket particles keep their index order) and is copied into sorted order right there.
+    """
+    n = x.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for b in range(nbuckets + 1):
+        start[b] = 0
+    if track_awake:
+        for b in range(nbuckets + 1):
+            awake_upto[b] = 0
+    for i in range(n):
+        # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
+        cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
+        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
+        cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+        b = bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
+        cell[i] = cx | (cy << 21) | (cz << 42)
+        bidx[i] = b
+        rank[i] = start[b + 1]
+        start[b + 1] += 1
+        if track_awake and not asleep[i]:
+            awake_upto[b + 1] += 1
+    for b in range(nbuckets):  # exclusive prefix sums
+        start[b + 1] += start[b]
+    if track_awake:
+        for b in range(nbuckets):
+            awake_upto[b + 1] += awake_upto[b]
+    for i in range(n):
+        k = start[bidx[i]] + rank[i]
+        order[k] = i
+        xr[k, 0] = x[i, 0]
+        xr[k, 1] = x[i, 1]
+        xr[k, 2] = x[i, 2]
+        xr[k, 3] = r[i]
+        ss[k] = asleep[i]
+        skey[k] = cell[i]
+
+
+@njit(parallel=True)
+def build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets,
+                         cell, bidx, start, start1, rank, order, skey, xr, ss):  # pragma: no cover - compiled
+    """:func:`build_grid` in two halves of the particle indices at once, when nobody sleeps.
+
+    Each half counts its particles per bucket (half 0 into ``start``, half 1 into ``start1``) and
+    ranks them inside it; one serial prefix pass then gives bucket b's rows to half 0 first and
+    half 1 after (``start1[b] = start[b] + count0[b]``), so both halves scatter at the same time
+    and every particle lands exactly where the serial stable sort puts it.
+    """
+    n = x.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for part in prange(2):
+        counts = start if part == 0 else start1
+        for b in range(nbuckets + 1):
+            counts[b] = 0
+    for part in prange(2):
+        counts = start if part == 0 else start1
+        for i in range(part * n // 2, (part + 1) * n // 2):
+            # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
+            cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
+            cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
+            cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+            b = bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
+            cell[i] = cx | (cy << 21) | (cz << 42)
+            bidx[i] = b
+            rank[i] = counts[b]
+            counts[b] += 1
+    run = 0
+    for b in range(nbuckets):  # exclusive prefix sums: half 0's rows of a bucket, then half 1's
+        c0 = start[b]
+        c1 = start1[b]
+        start[b] = run
+        start1[b] = run + c0
+        run += c0 + c1
+    start[nbuckets] = run
+    for part in prange(2):
+        offsets = start if part == 0 else start1
+        for i in range(part * n // 2, (part + 1) * n // 2):
+            k = offsets[bidx[i]] + rank[i]
+            order[k] = i
+            xr[k, 0] = x[i, 0]
+            xr[k, 1] = x[i, 1]
+            xr[k, 2] = x[i, 2]
+            xr[k, 3] = r[i]
+            ss[k] = asleep[i]
+            skey[k] = cell[i]
