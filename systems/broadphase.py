@@ -21,11 +21,11 @@ space far away:
    slower for dense clusters in a world hundreds of kilometres wide.
 2. **Buckets.** When the box holds at most ``16 N + 65536`` cells, each cell is
    its own bucket (a dense grid, ``bucket = cx + nx (cy + ny cz)``). When it holds
-   more but its *occupied* rows of cells along x (or along z) do not (a slope, a
-   deposit: most of the box is air or ground), only those rows get buckets,
-   ``bucket = cx + nx row(cy, cz)`` with the rows numbered in (cz, cy) order
-   (``rowmap``; an empty row has none), or the same with x and z swapped,
-   whichever needs fewer buckets. Otherwise cells are hashed into a
+   more but the occupied stretches of its rows of cells along x (or along z) do
+   not (a slope, a deposit: most of the box is air or ground), only those get
+   buckets: each row (cy, cz), in (cz, cy) order, from its first to its last
+   occupied cell (``rowmap``; an empty row has none), or the same with x and z
+   swapped, whichever needs fewer buckets. Otherwise cells are hashed into a
    power-of-two table of at least ``2 N`` buckets. A hash collision only costs
    time: the pair loop compares the exact cell key.
 3. **Counting sort** of particles by bucket (histogram, exclusive prefix sum,
@@ -88,7 +88,7 @@ from components.particles import Collider, ParticleBlock, Transform
 from engine.schema import Field, Float
 from engine.system import System
 from systems.grid_pairs import compact, pairs_parallel, pairs_serial
-from systems.grid_sort import NO_ROWS, box_bounds, build_grid, build_grid_parallel, map_rows, near_awake
+from systems.grid_sort import ALL_ROWS, NO_ROWS, box_bounds, build_grid, build_grid_parallel, map_rows, near_awake
 
 __all__ = ["HALF_STENCIL", "Broadphase", "CollisionSet", "Pairs", "brute_force_pairs", "find_pairs"]
 
@@ -103,7 +103,7 @@ CELL_GUARD = 1e-6
 #: loop and the spatial order of the pairs.
 DENSE_CELLS = 16
 #: Rows of cells per particle (+ 65536) up to which the occupied rows are looked for (each
-#: candidate's map costs 4 bytes a row and a pass over the rows every substep).
+#: candidate's table costs 24 bytes a row and a pass over the rows every substep).
 MAPPED_ROWS = 4
 #: Fewest collidable particles for which ``threads > 1`` uses the parallel kernels (dense slope with
 #: 2 threads: slower at 10k, faster at 20k; ``lawine bench scaling``). Same pairs either way.
@@ -231,8 +231,11 @@ class Pairs:
 class Grid:
     """Uniform-grid pair finder that keeps its scratch buffers between calls (grown, never shrunk)."""
 
-    def __init__(self, subset: bool = False) -> None:
+    def __init__(self, subset: bool = False, force_layout: str | None = None) -> None:
         self._arrays: dict[str, np.ndarray] = {}
+        #: tests only: "all", "x", "z" (a dense grid over every cell, or over the occupied stretches
+        #: of rows along x or z) or "hashed", whatever the box; None: chosen per call (_layout)
+        self.force_layout = force_layout
         self._subset = subset
         self._child: Grid | None = None
         #: particles gridded in the last mostly-asleep call (awake ones and sleepers next to them)
@@ -348,30 +351,36 @@ class Grid:
 
     def _layout(self, x: np.ndarray, lo: np.ndarray, inv_h: float,
                 dims: np.ndarray) -> tuple[bool, np.ndarray, bool, int]:
-        """(dense, rowmap, zrun, buckets): a dense grid over every row of cells along x when the box
-        is small enough; else a dense grid over the occupied rows only, along x or along z, whichever
-        has fewer buckets (a slope or a deposit fills few of its box's rows along one of them); else
-        a hash table of at least 2 N buckets."""
+        """(dense, rowmap, zrun, buckets): a dense grid over every cell of the box when it is small
+        enough; else a dense grid over the occupied span of each occupied row of cells, rows along
+        x or along z, whichever has fewer buckets (a slope or a deposit fills little of its box);
+        else a hash table of at least 2 N buckets. (``rowmap``: see
+        :func:`systems.grid_sort.bucket_of`.)"""
         n = x.shape[0]
         nx, ny, nz = int(dims[0]), int(dims[1]), int(dims[2])
         budget = DENSE_CELLS * n + 65536
+        if self.force_layout is not None:  # (tests: one layout whatever the box)
+            if self.force_layout == "hashed":
+                return False, NO_ROWS, False, 1 << max(10, math.ceil(math.log2(2 * n)))
+            if self.force_layout in ("x", "z"):
+                zrun = self.force_layout == "z"
+                table = self._scratch("rowmap_z" if zrun else "rowmap", (ny * (nx if zrun else nz), 3), np.int64)
+                return True, table, zrun, int(map_rows(x, lo, inv_h, dims, table, zrun))
+            budget = nx * ny * nz  # "all"
         if nx * ny * nz <= budget:
-            rowmap = self._arrays.get("rowmap_all")
-            if rowmap is None or rowmap.shape[0] < ny * nz:
-                rowmap = self._arrays["rowmap_all"] = np.arange(2 * ny * nz, dtype=np.int32)
-            return True, rowmap[: ny * nz], False, nx * ny * nz
+            return True, ALL_ROWS, False, nx * ny * nz
         best: tuple[int, bool] | None = None
-        for zrun, run, rows in ((False, nx, ny * nz), (True, nz, ny * nx)):
+        for zrun, rows in ((False, ny * nz), (True, ny * nx)):
             if rows > MAPPED_ROWS * n + 65536:
                 continue
             name = "rowmap_z" if zrun else "rowmap"
-            occupied = int(map_rows(x, lo, inv_h, dims, self._scratch(name, (rows,), np.int32), zrun))
-            if run * occupied <= budget and (best is None or run * occupied < best[0]):
-                best = (run * occupied, zrun)
+            buckets = int(map_rows(x, lo, inv_h, dims, self._scratch(name, (rows, 3), np.int64), zrun))
+            if buckets <= budget and (best is None or buckets < best[0]):
+                best = (buckets, zrun)
         if best is not None:
             name = "rowmap_z" if best[1] else "rowmap"
             rows = ny * (nx if best[1] else nz)
-            return True, self._scratch(name, (rows,), np.int32), best[1], best[0]
+            return True, self._scratch(name, (rows, 3), np.int64), best[1], best[0]
         return False, NO_ROWS, False, 1 << max(10, math.ceil(math.log2(2 * n)))
 
     def _find_near_awake(self, x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake):
@@ -387,7 +396,7 @@ class Grid:
         near_awake(x, asleep, lo, inv_h, dims, marks, include)
         sub = np.flatnonzero(include)
         if self._child is None:
-            self._child = Grid(subset=True)
+            self._child = Grid(subset=True, force_layout=self.force_layout)
         i, j = self._child.find(x[sub], r[sub], asleep[sub], margin, parallel, wake_margin)
         self.subset_size = sub.shape[0]
         # describe the grid that was built

@@ -19,7 +19,7 @@ import numpy as np
 
 from engine.bits import bit_index
 from engine.jit import njit, prange
-from systems.grid_sort import NO_ROWS, bucket_of, row_first_bucket
+from systems.grid_sort import NO_ROWS, bucket_of, row_span
 
 __all__ = ["CELL_CANDIDATES", "cell_chunk", "compact", "hashed_chunk", "pairs_parallel", "pairs_serial",
            "particle_chunk"]
@@ -31,8 +31,8 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
     """Dense grid: pairs found from sorted particles k0..k1-1, written to pi/pj[out0 : out0 + cap].
 
     Returns how many pairs there are (even past ``cap``, so the caller can grow and redo).
-    Cells along x are consecutive buckets (row (cy, cz) starts at bucket ``nx rowmap[cy + ny cz]``;
-    an empty row has no buckets), so the half stencil is five runs of buckets:
+    The cells of a row along x are consecutive buckets (over the row's span, see
+    :func:`systems.grid_sort.bucket_of`), so the half stencil is five runs of buckets:
     own cell (partners later in sorted order) + the cell at dx = +1; then the 3-cell rows
     (dy = +1, dz = 0) and (dy = -1, 0, +1; dz = +1), each for dx = -1..+1.
 
@@ -75,9 +75,9 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
         up_z = 1.0 - fz < lim  # rows dz = +1 within reach
         for run in range(5):
             if run == 0:
-                row = nx * np.int64(rowmap[cy + ny * cz])
-                b0 = row + cx
-                b1 = row + xb + 1
+                first, _, rhi = row_span(nx, ny, nz, cy, cz, rowmap)
+                b0 = first + cx
+                b1 = first + min(xb, rhi) + 1
                 m0 = k + 1
             else:
                 if run == 1:
@@ -88,11 +88,13 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
                     az = cz + 1
                 if (ay > cy and not up_y) or (ay < cy and not down_y) or (az > cz and not up_z):
                     continue
-                row = row_first_bucket(nx, ny, nz, ay, az, rowmap)
-                if row < 0:
-                    continue  # outside the grid, or an empty row
-                b0 = row + xa
-                b1 = row + xb + 1
+                first, rlo, rhi = row_span(nx, ny, nz, ay, az, rowmap)
+                a0 = max(xa, rlo)
+                a1 = min(xb, rhi)
+                if a0 > a1:
+                    continue  # outside the grid, an empty row, or no cell of it within reach
+                b0 = first + a0
+                b1 = first + a1 + 1
                 m0 = start[b0]
             if sk and awake_upto[b1] - awake_upto[b0] == 0:
                 continue  # a sleeper needs no partner from buckets where everything sleeps
@@ -249,17 +251,20 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
         cz = key >> 42
         if zrun:
             cx, cz = cz, cx
-        row = nx * np.int64(rowmap[cy + ny * cz])
-        c0 = start[row + cx]
-        c1 = start[row + cx + 1]
+        first, _, rhi = row_span(nx, ny, nz, cy, cz, rowmap)
+        c0 = start[first + cx]
+        c1 = start[first + cx + 1]
+        own_end = start[first + min(cx + 1, rhi) + 1]
         # candidate ranges: own cell + the next along x, then rows (dy, dz) = (1, 0), (-1..1, 1)
-        total = start[row + min(cx + 1, nx - 1) + 1] - c0
+        total = own_end - c0
         for run in range(1, 5):
             ay = cy + 1 if run == 1 else cy + run - 3
             az = cz if run == 1 else cz + 1
-            r2 = row_first_bucket(nx, ny, nz, ay, az, rowmap)
-            if r2 >= 0:
-                total += start[r2 + min(cx + 1, nx - 1) + 1] - start[r2 + max(cx - 1, 0)]
+            f2, rlo, rhi = row_span(nx, ny, nz, ay, az, rowmap)
+            a0 = max(cx - 1, rlo)
+            a1 = min(cx + 1, rhi)
+            if a0 <= a1:
+                total += start[f2 + a1 + 1] - start[f2 + a0]
         if total > CELL_CANDIDATES:
             found += particle_chunk(c0, c1, out0 + found, cap - found if found < cap else 0, xr, ss, skey, order,
                                   start, awake_upto, dims, rowmap, zrun, margin, 0.0, lo, inv_h, far, pi, pj)
@@ -269,15 +274,15 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
         for run in range(5):
             if run == 0:
                 a0 = c0
-                a1 = start[row + min(cx + 1, nx - 1) + 1]
+                a1 = own_end
             else:
                 ay = cy + 1 if run == 1 else cy + run - 3
                 az = cz if run == 1 else cz + 1
-                r2 = row_first_bucket(nx, ny, nz, ay, az, rowmap)
-                if r2 < 0:
+                f2, rlo, rhi = row_span(nx, ny, nz, ay, az, rowmap)
+                if max(cx - 1, rlo) > min(cx + 1, rhi):
                     continue
-                a0 = start[r2 + max(cx - 1, 0)]
-                a1 = start[r2 + min(cx + 1, nx - 1) + 1]
+                a0 = start[f2 + max(cx - 1, rlo)]
+                a1 = start[f2 + min(cx + 1, rhi) + 1]
             for m in range(a0, a1):
                 cand[0, size] = xr[m, 0]
                 cand[1, size] = xr[m, 1]

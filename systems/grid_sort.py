@@ -2,8 +2,8 @@
 
 Every substep the grid is built anew (see the broadphase's docstring for the
 geometry): :func:`box_bounds` finds the box, the largest radius and how many are
-awake; :func:`map_rows` numbers the occupied rows of cells when only those get
-buckets; :func:`bucket_of` is a cell's bucket in each layout (dense over every
+awake; :func:`map_rows` lays out the occupied rows of cells (and their spans)
+when only those get buckets; :func:`bucket_of` is a cell's bucket in each layout (dense over every
 row, dense over the occupied rows along x or along z, hashed); :func:`build_grid`
 is the counting sort by bucket that also gathers positions, radii and sleep
 flags into sorted order (:func:`build_grid_parallel`: the same in two halves at
@@ -19,8 +19,8 @@ import numpy as np
 from engine.jit import njit, prange
 
 __all__ = [
-    "NO_ROWS", "box_bounds", "bucket_of", "build_grid", "build_grid_parallel", "map_rows", "near_awake",
-    "row_first_bucket",
+    "ALL_ROWS", "NO_ROWS", "box_bounds", "bucket_of", "build_grid", "build_grid_parallel", "map_rows",
+    "near_awake", "row_span",
 ]
 
 
@@ -54,50 +54,78 @@ def box_bounds(x, r, asleep):  # pragma: no cover - compiled
 
 @njit
 def bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun=False, nz=1):  # pragma: no cover - compiled
+    """The bucket of cell (cx, cy, cz).
+
+    Dense: rows of cells run along x, row (cy, cz), or along z with ``zrun``, row (cy, cx); row
+    ``key`` holds the cells ``rowmap[key, 1] .. rowmap[key, 2]`` along it (its occupied span) in
+    consecutive buckets, cell ``c`` in bucket ``rowmap[key, 0] + c``. Hashed: a spatial hash of
+    the cell folded into the table (``mask``). An empty ``rowmap`` (:data:`ALL_ROWS`) stands for
+    every row along x with its full span: bucket ``cx + nx (cy + ny cz)``, no table to read.
+    """
     if dense:
-        # the cell's row of the grid's occupied rows, then its place along the row: rows run
-        # along x (row (cy, cz)), or along z with ``zrun`` (row (cy, cx))
+        if rowmap.shape[0] == 0:
+            return cx + nx * (cy + ny * cz)
         if zrun:
-            return cz + nz * np.int64(rowmap[cy + ny * cx])
-        return cx + nx * np.int64(rowmap[cy + ny * cz])
+            return rowmap[cy + ny * cx, 0] + cz
+        return rowmap[cy + ny * cz, 0] + cx
     # Spatial hash of the cell (Teschner et al. 2003 primes), folded into the table.
     h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
     return h & mask
 
 
-NO_ROWS = np.zeros(1, dtype=np.int32)
+#: the row table of a hashed grid (never read)
+NO_ROWS = np.zeros((1, 3), dtype=np.int64)
+#: the row table of a dense grid over every cell of the box: empty, the rows are implied
+ALL_ROWS = np.zeros((0, 3), dtype=np.int64)
 
 
 @njit
 def map_rows(x, lo, inv_h, dims, rowmap, zrun):  # pragma: no cover - compiled
-    """Number the occupied rows of cells: ``rowmap[cy + ny cz]`` (rows along x) or
-    ``rowmap[cy + ny cx]`` (``zrun``: rows along z) = the row's place among the occupied rows in
-    that order, -1 for an empty row. Returns how many rows are occupied."""
+    """The row table of a dense grid over the occupied cells' rows and spans only.
+
+    Rows run along x (row ``cy + ny cz``) or, with ``zrun``, along z (row ``cy + ny cx``).
+    Afterwards ``rowmap[key] = (first, lo, hi)``: the row's cells lo..hi along it (from its
+    lowest to its highest occupied cell) are buckets first + lo .. first + hi, rows one after the
+    other in key order; an empty row has hi < lo. Returns the number of buckets.
+    """
     n = x.shape[0]
     ny = dims[1]
+    a = 2 if zrun else 0  # the axis rows run along
     c = 0 if zrun else 2  # the axis that numbers the rows besides y
+    na = dims[a]
     nc = dims[c]
     for k in range(rowmap.shape[0]):
-        rowmap[k] = -1
+        rowmap[k, 0] = 0
+        rowmap[k, 1] = na
+        rowmap[k, 2] = -1
     for i in range(n):
+        ca = min(max(np.int64(math.floor((x[i, a] - lo[a]) * inv_h)), 0), na - 1)
         cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
         cc = min(max(np.int64(math.floor((x[i, c] - lo[c]) * inv_h)), 0), nc - 1)
-        rowmap[cy + ny * cc] = 0
-    rows = 0
+        key = cy + ny * cc
+        if ca < rowmap[key, 1]:
+            rowmap[key, 1] = ca
+        if ca > rowmap[key, 2]:
+            rowmap[key, 2] = ca
+    buckets = 0
     for k in range(rowmap.shape[0]):
-        if rowmap[k] == 0:
-            rowmap[k] = rows
-            rows += 1
-    return rows
+        if rowmap[k, 2] >= rowmap[k, 1]:
+            rowmap[k, 0] = buckets - rowmap[k, 1]
+            buckets += rowmap[k, 2] - rowmap[k, 1] + 1
+    return buckets
 
 
 @njit
-def row_first_bucket(nx, ny, nz, ay, az, rowmap):  # pragma: no cover - compiled
-    """First bucket of row (ay, az), or -1 when the row is outside the grid or empty."""
+def row_span(nx, ny, nz, ay, az, rowmap):  # pragma: no cover - compiled
+    """(first, lo, hi) of row (ay, az) (see :func:`bucket_of`; ``nx``, ``nz``: the sizes along the
+    rows and across them, in the frame of the layout); hi < lo when the row is outside the grid or
+    empty."""
     if ay < 0 or ay >= ny or az < 0 or az >= nz:
-        return -1
-    rid = rowmap[ay + ny * az]
-    return -1 if rid < 0 else nx * np.int64(rid)
+        return 0, 1, 0
+    key = ay + ny * az
+    if rowmap.shape[0] == 0:
+        return nx * key, 0, nx - 1
+    return rowmap[key, 0], rowmap[key, 1], rowmap[key, 2]
 
 
 @njit

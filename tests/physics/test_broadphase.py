@@ -225,26 +225,61 @@ def test_non_finite_centres_pair_with_nothing_and_do_not_blow_up_the_grid():
     np.testing.assert_array_equal(got[np.lexsort((got[:, 1], got[:, 0]))], want)
 
 
-@pytest.mark.parametrize("tilt", ["along z", "along x"])
-def test_a_thin_tilted_layer_uses_a_grid_over_its_occupied_rows_only(tilt):
+@pytest.mark.parametrize("tilt", ["along z", "along x", "diagonal"])
+def test_a_thin_tilted_layer_uses_a_grid_over_its_occupied_cells_only(tilt):
     # particles on a tilted plane: the bounding box is mostly empty, too many cells for a dense
-    # grid over all of it, but few rows of cells (along x, or along z for a plane tilted along x)
-    # hold particles; the pairs equal brute force either way
+    # grid over all of it, but each row of cells holds particles over a short stretch only (or
+    # not at all); the pairs equal brute force either way
     rng = np.random.default_rng(12)
     n = 4000
     u = rng.uniform(0.0, 60.0, n)
     w = rng.uniform(0.0, 60.0, n)
-    up = 0.8 * (w if tilt == "along z" else u) + rng.uniform(0.0, 0.6, n)
-    x = np.stack([u, up, w], axis=1)
+    height = {"along z": w, "along x": u, "diagonal": 0.5 * (u + w)}[tilt]
+    x = np.stack([u, 0.8 * height + rng.uniform(0.0, 0.6, n), w], axis=1)
     r = rng.uniform(0.1, 0.3, n)
     grid = Grid()
     grid.find(x, r, np.zeros(n, dtype=np.bool_))
     cells = int(np.prod(grid.dims))
-    assert grid.dense and grid.nbuckets < cells / 4  # a dense grid, over the occupied rows only
-    assert grid.rows_along == ("x" if tilt == "along z" else "z")
+    assert grid.dense and grid.nbuckets < cells / 8  # a dense grid, over the occupied stretches only
     assert cells > 16 * n + 65536  # (a dense grid over every row would be refused)
     pairs = _same(x, r)
     assert len(pairs) > 500
     _same(x, r, parallel=True)
     asleep = rng.random(n) < 0.5  # sleepers: the per-particle loop, same rows
     _same(x, r, asleep, wake_margin=0.05)
+
+
+def _cloud(kind: str, rng, n: int) -> np.ndarray:
+    u, w = rng.uniform(0.0, 12.0, n), rng.uniform(0.0, 12.0, n)
+    if kind == "cube":
+        return rng.uniform(0.0, 6.0, (n, 3))
+    if kind == "slab":
+        return np.stack([u, rng.uniform(0.0, 0.5, n), w], axis=1)
+    if kind == "diagonal":
+        return np.stack([u, 0.7 * (u - w) + rng.uniform(0.0, 0.5, n), w], axis=1)
+    # clumps, some of them on cell faces (coordinates on a 0.5 m lattice)
+    centres = rng.uniform(0.0, 12.0, (8, 3)).round() / 2
+    return centres[rng.integers(0, 8, n)] + rng.normal(0.0, 0.3, (n, 3)).round(1)
+
+
+@pytest.mark.parametrize("layout", ["all", "x", "z", "hashed"])
+@pytest.mark.parametrize("kind", ["cube", "slab", "diagonal", "clumps"])
+def test_every_grid_layout_finds_the_brute_force_pairs(layout, kind):
+    rng = np.random.default_rng(10 * "axzh".index(layout[0]) + len(kind))
+    n = 900
+    x = _cloud(kind, rng, n)
+    r = rng.uniform(0.1, 0.25, n)
+    want = brute_force_pairs(x, r, None, 0.01)
+    want = want[np.lexsort((want[:, 1], want[:, 0]))]
+    for asleep_fraction, wake_margin, parallel in ((0.0, 0.0, False), (0.0, 0.0, True), (0.4, 0.05, False),
+                                                   (0.9, 0.05, True)):
+        asleep = rng.random(n) < asleep_fraction
+        grid = Grid(force_layout=layout)
+        i, j = grid.find(x, r, asleep, 0.01, parallel, wake_margin)
+        got = np.stack([i, j], axis=1).astype(np.int64)
+        got = got[np.lexsort((got[:, 1], got[:, 0]))]
+        expect = want if asleep_fraction == 0.0 else brute_force_pairs(x, r, asleep, 0.01, wake_margin)
+        expect = expect[np.lexsort((expect[:, 1], expect[:, 0]))]
+        np.testing.assert_array_equal(got, expect)
+        assert grid.dense == (layout != "hashed")
+    assert want.shape[0] > 100
