@@ -19,7 +19,7 @@ import numpy as np
 
 from engine.bits import bit_index
 from engine.jit import njit, prange
-from systems.grid_sort import NO_ROWS, bucket_of, row_span
+from systems.grid_sort import NO_ROWS, bucket_of, decode, row_span
 
 __all__ = ["CELL_CANDIDATES", "cell_chunk", "compact", "hashed_chunk", "pairs_parallel", "pairs_serial",
            "particle_chunk"]
@@ -48,13 +48,10 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
     nx, ny, nz = dims[0], dims[1], dims[2]
     if zrun:
         nx, nz = nz, nx
-    lowbits = (1 << 21) - 1
     found = 0
     for k in range(k0, k1):
         key = skey[k]
-        cx = key & lowbits
-        cy = (key >> 21) & lowbits
-        cz = key >> 42
+        cx, cy, cz = decode(key)
         xk0 = xr[k, 0]
         xk1 = xr[k, 1]
         xk2 = xr[k, 2]
@@ -151,13 +148,10 @@ def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
     A bucket may hold several cells, so each partner's exact cell key is compared.
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
-    lowbits = (1 << 21) - 1
     found = 0
     for k in range(k0, k1):
         key = skey[k]
-        cx = key & lowbits
-        cy = (key >> 21) & lowbits
-        cz = key >> 42
+        cx, cy, cz = decode(key)
         xk0 = xr[k, 0]
         xk1 = xr[k, 1]
         xk2 = xr[k, 2]
@@ -239,16 +233,13 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
     nx, ny, nz = dims[0], dims[1], dims[2]
     if zrun:
         nx, nz = nz, nx
-    lowbits = (1 << 21) - 1
     cand = np.empty((4, CELL_CANDIDATES))
     cand_id = np.empty(CELL_CANDIDATES, dtype=np.int64)
     found = 0
     k = k0
     while k < k1:
         key = skey[k]
-        cx = key & lowbits
-        cy = (key >> 21) & lowbits
-        cz = key >> 42
+        cx, cy, cz = decode(key)
         if zrun:
             cx, cz = cz, cx
         first, _, rhi = row_span(nx, ny, nz, cy, cz, rowmap)

@@ -19,8 +19,17 @@ import numpy as np
 from engine.jit import njit, prange
 
 __all__ = [
-    "ALL_ROWS", "NO_ROWS", "box_bounds", "bucket_of", "build_grid", "build_grid_parallel", "map_rows",
-    "near_awake", "row_span",
+    "ALL_ROWS",
+    "NO_ROWS",
+    "box_bounds",
+    "bucket_of",
+    "build_grid",
+    "build_grid_parallel",
+    "cell_index",
+    "decode",
+    "map_rows",
+    "near_awake",
+    "row_span",
 ]
 
 
@@ -50,6 +59,20 @@ def box_bounds(x, r, asleep):  # pragma: no cover - compiled
         if not asleep[i]:
             awake += 1
     return lo, hi, rmax, awake
+
+
+@njit
+def cell_index(v, lo, inv_h, n):  # pragma: no cover - compiled
+    """The cell along one axis, ``floor((v - lo) / h)``, clamped to 0..n-1 (rounding at the box's
+    top face; a non-finite coordinate lands in an edge cell and its distance tests are all false)."""
+    return min(max(np.int64(math.floor((v - lo) * inv_h)), 0), n - 1)
+
+
+@njit
+def decode(key):  # pragma: no cover - compiled
+    """(cx, cy, cz) of a packed cell key ``cx | cy << 21 | cz << 42``."""
+    low = (1 << 21) - 1
+    return key & low, (key >> 21) & low, key >> 42
 
 
 @njit
@@ -99,9 +122,9 @@ def map_rows(x, lo, inv_h, dims, rowmap, zrun):  # pragma: no cover - compiled
         rowmap[k, 1] = na
         rowmap[k, 2] = -1
     for i in range(n):
-        ca = min(max(np.int64(math.floor((x[i, a] - lo[a]) * inv_h)), 0), na - 1)
-        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-        cc = min(max(np.int64(math.floor((x[i, c] - lo[c]) * inv_h)), 0), nc - 1)
+        ca = cell_index(x[i, a], lo[a], inv_h, na)
+        cy = cell_index(x[i, 1], lo[1], inv_h, ny)
+        cc = cell_index(x[i, c], lo[c], inv_h, nc)
         key = cy + ny * cc
         if ca < rowmap[key, 1]:
             rowmap[key, 1] = ca
@@ -143,9 +166,9 @@ def near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover 
     for i in range(n):
         if asleep[i]:
             continue
-        cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
-        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-        cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+        cx = cell_index(x[i, 0], lo[0], inv_h, nx)
+        cy = cell_index(x[i, 1], lo[1], inv_h, ny)
+        cz = cell_index(x[i, 2], lo[2], inv_h, nz)
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 for dx in range(-1, 2):
@@ -153,9 +176,9 @@ def near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover 
     k = 0
     for i in range(n):
         if asleep[i]:
-            cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
-            cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-            cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+            cx = cell_index(x[i, 0], lo[0], inv_h, nx)
+            cy = cell_index(x[i, 1], lo[1], inv_h, ny)
+            cz = cell_index(x[i, 2], lo[2], inv_h, nz)
             hit = marks[bucket_of(cx, cy, cz, nx, ny, False, mask, NO_ROWS)]
         else:
             hit = True
@@ -189,9 +212,9 @@ def build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbucket
             awake_upto[b] = 0
     for i in range(n):
         # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
-        cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
-        cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-        cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+        cx = cell_index(x[i, 0], lo[0], inv_h, nx)
+        cy = cell_index(x[i, 1], lo[1], inv_h, ny)
+        cz = cell_index(x[i, 2], lo[2], inv_h, nz)
         b = bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
         cell[i] = cx | (cy << 21) | (cz << 42)
         bidx[i] = b
@@ -235,9 +258,9 @@ def build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun
         counts = start if part == 0 else start1
         for i in range(part * n // 2, (part + 1) * n // 2):
             # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
-            cx = min(max(np.int64(math.floor((x[i, 0] - lo[0]) * inv_h)), 0), nx - 1)
-            cy = min(max(np.int64(math.floor((x[i, 1] - lo[1]) * inv_h)), 0), ny - 1)
-            cz = min(max(np.int64(math.floor((x[i, 2] - lo[2]) * inv_h)), 0), nz - 1)
+            cx = cell_index(x[i, 0], lo[0], inv_h, nx)
+            cy = cell_index(x[i, 1], lo[1], inv_h, ny)
+            cz = cell_index(x[i, 2], lo[2], inv_h, nz)
             b = bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
             cell[i] = cx | (cy << 21) | (cz << 42)
             bidx[i] = b
