@@ -106,15 +106,9 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
                     d2 = xr[m, 2] - xk2
                     cut = rk + xr[m, 3]
                     if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
-                        if found < cap:
-                            a = order[k]
-                            c = order[m]
-                            if a < c:
-                                pi[out0 + found] = a
-                                pj[out0 + found] = c
-                            else:
-                                pi[out0 + found] = c
-                                pj[out0 + found] = a
+                        if found < cap:  # (i, j) with i < j in the collision index space
+                            pi[out0 + found] = min(order[k], order[m])
+                            pj[out0 + found] = max(order[k], order[m])
                         found += 1
                 continue
             for m in range(m0, m1):
@@ -127,15 +121,9 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
                 if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
                     if sk and ss[m]:
                         continue  # two sleepers: no work
-                    if found < cap:
-                        a = order[k]
-                        c = order[m]
-                        if a < c:
-                            pi[out0 + found] = a
-                            pj[out0 + found] = c
-                        else:
-                            pi[out0 + found] = c
-                            pj[out0 + found] = a
+                    if found < cap:  # (i, j) with i < j in the collision index space
+                        pi[out0 + found] = min(order[k], order[m])
+                        pj[out0 + found] = max(order[k], order[m])
                     found += 1
     return found
 
@@ -181,15 +169,9 @@ def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
                 if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
                     if sk and ss[m]:
                         continue
-                    if found < cap:
-                        a = order[k]
-                        c = order[m]
-                        if a < c:
-                            pi[out0 + found] = a
-                            pj[out0 + found] = c
-                        else:
-                            pi[out0 + found] = c
-                            pj[out0 + found] = a
+                    if found < cap:  # (i, j) with i < j in the collision index space
+                        pi[out0 + found] = min(order[k], order[m])
+                        pj[out0 + found] = max(order[k], order[m])
                     found += 1
     return found
 
