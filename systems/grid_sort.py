@@ -189,6 +189,21 @@ def near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover 
 
 
 @njit
+def _scatter_sorted(i0, i1, offsets, bidx, rank, x, r, asleep, cell, order, skey, xr, ss):  # pragma: no cover
+    """Put particles i0..i1-1 into sorted order: particle i goes to row ``offsets[bidx[i]] + rank[i]``
+    (its bucket's first row for this range, plus its rank among the range's particles there)."""
+    for i in range(i0, i1):
+        k = offsets[bidx[i]] + rank[i]
+        order[k] = i
+        xr[k, 0] = x[i, 0]
+        xr[k, 1] = x[i, 1]
+        xr[k, 2] = x[i, 2]
+        xr[k, 3] = r[i]
+        ss[k] = asleep[i]
+        skey[k] = cell[i]
+
+
+@njit
 def build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets, track_awake,
                 cell, bidx, start, rank, awake_upto, order, skey, xr, ss):  # pragma: no cover - compiled
     """Counting sort of the particles by bucket.
@@ -227,15 +242,7 @@ def build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbucket
     if track_awake:
         for b in range(nbuckets):
             awake_upto[b + 1] += awake_upto[b]
-    for i in range(n):
-        k = start[bidx[i]] + rank[i]
-        order[k] = i
-        xr[k, 0] = x[i, 0]
-        xr[k, 1] = x[i, 1]
-        xr[k, 2] = x[i, 2]
-        xr[k, 3] = r[i]
-        ss[k] = asleep[i]
-        skey[k] = cell[i]
+    _scatter_sorted(0, n, start, bidx, rank, x, r, asleep, cell, order, skey, xr, ss)
 
 
 @njit(parallel=True)
@@ -276,12 +283,5 @@ def build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun
     start[nbuckets] = run
     for part in prange(2):
         offsets = start if part == 0 else start1
-        for i in range(part * n // 2, (part + 1) * n // 2):
-            k = offsets[bidx[i]] + rank[i]
-            order[k] = i
-            xr[k, 0] = x[i, 0]
-            xr[k, 1] = x[i, 1]
-            xr[k, 2] = x[i, 2]
-            xr[k, 3] = r[i]
-            ss[k] = asleep[i]
-            skey[k] = cell[i]
+        _scatter_sorted(part * n // 2, (part + 1) * n // 2, offsets, bidx, rank, x, r, asleep, cell, order, skey,
+                        xr, ss)
