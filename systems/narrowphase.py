@@ -418,7 +418,8 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     pi, pj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
     oi, oj = scratch.get("oi", (m,), np.int32), scratch.get("oj", (m,), np.int32)
     split = np.array([0, m, m], dtype=np.int64)  # groups [0, s1), [s1, s2), [s2, m)
-    if pairs.part is not None and pairs.part.shape[0] >= cs.count:
+    halves = pairs.part is not None and pairs.part.shape[0] >= cs.count  # the broadphase split space in two
+    if halves:
         n0, n1 = _partition(pairs.i[:m], pairs.j[:m], pairs.part, oi, oj)
         split[1], split[2] = n0, n0 + n1
     else:
@@ -471,7 +472,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     rows, gnormal, gmu, gpn, gpt = rows[:k], gnormal[:k], gmu[:k], gpn[:k], gpt[:k]
     # ground rows of half 0 first, then half 1 (each solved with its half's contacts), stable
     kg = np.array([0, k, k], dtype=np.int64)
-    if k and pairs.part is not None and pairs.part.shape[0] >= n:
+    if k and halves:
         half = pairs.part[rows]
         by_half = np.argsort(half, kind="stable")
         for column in (rows, gnormal, gmu, gpn, gpt):
@@ -488,10 +489,10 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
           impact, warm, not all_finite(v))
     if parallel:
         store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
-                                 prev_gpn, prev_gpt, split)
+                                prev_gpn, prev_gpt, split)
     else:
         store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
-                        prev_gpn, prev_gpt)
+                       prev_gpn, prev_gpt)
     scratch.prev_n, scratch.prev_m = n, m
     return m
 
