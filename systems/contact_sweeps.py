@@ -12,10 +12,10 @@ has used yet, a 64-bit mask per particle) splits the contacts into colours in
 which no particle appears twice; a dense packing of spheres needs about 12.
 A sweep visits the colours in order, and inside a colour the contacts are
 independent, so it runs them as *batches*: gather the two particles'
-velocities of up to :data:`BATCH` contacts into a small buffer, update all
-of them in one branch-free loop over contiguous memory (which LLVM compiles to
-AVX vector instructions, four contacts per instruction), scatter the
-velocities back. That is Gauss-Seidel in colour order, exactly: each contact
+velocities of up to :data:`BATCH` contacts into a small staging buffer
+(:data:`STAGE_ROWS`), update all of them in one branch-free loop over
+contiguous memory (which LLVM compiles to AVX vector instructions, four contacts
+per instruction), scatter the velocities back. That is Gauss-Seidel in colour order, exactly: each contact
 still sees every update made before it. A contact whose particles have used
 all 63 colours goes into a last, *sequential* bin, swept one contact at a time.
 
@@ -58,7 +58,10 @@ __all__ = [
     "BATCHED",
     "CHUNK",
     "NCOL",
+    "ROW",
     "SEQUENTIAL",
+    "STAGE",
+    "STAGE_ROWS",
     "all_finite",
     "bins_needed",
     "colour_group",
@@ -82,8 +85,18 @@ WI, WJ = 10, 11        # inverse masses in this contact (0 for an immovable or s
 RS = 12                # r_i + r_j, m
 NCOL = 13
 
-#: Contacts per batch: six velocity columns of this many float64 stay in L1 (12 KB).
+#: Contacts per batch: the staging buffer's ten rows of this many float64 stay in L1 (20 KB).
 BATCH = 256
+#: Row length of the staging buffer ``U`` (float64): one batch. (A pad against rows starting a
+#: multiple of 4 KB apart made no difference we could measure.)
+ROW = BATCH
+#: The staging buffer of one thread: 1-D, ``STAGE_ROWS`` rows of ``ROW``: the velocities (or
+#: positions) of particle i (rows 0-2) and j (rows 3-5) of each contact of a batch, then the
+#: contacts' new accumulated impulses P_n, T_0, T_1, T_2 (rows 6-9). Row r of contact k is
+#: ``U[r * ROW + k]``: every row at a constant offset from one base, which is what lets LLVM
+#: vectorise the batch loops (below) with few runtime alias checks.
+STAGE_ROWS = 10
+STAGE = STAGE_ROWS * ROW
 #: Kinds of bin.
 BATCHED, SEQUENTIAL = 0, 1
 #: Contacts coloured together: a run of them touches few enough particles to stay in cache.
@@ -191,8 +204,9 @@ def colour_groups_parallel(si, sj, split, chunk, mask, colour, count, pi, pj, bi
 # ---------------------------------------------------------------------------------------------
 @njit(error_model="numpy")
 def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - compiled
-    """One contact's normal + friction update (narrowphase docstring): new accumulated impulses in C,
-    returns the impulse d (kg m/s) that acts on j (and -d on i).
+    """One contact's normal + friction update (narrowphase docstring): returns the impulse d (kg m/s)
+    that acts on j (and -d on i), the inverse masses, and the new accumulated impulses
+    (P_n, T_0, T_1, T_2), which the caller stores into C.
 
     Branch-free, so the batch loop vectorises: an inactive row (ME = 0, PN = T = 0, WI = WJ = 0)
     gives d = 0 when the velocities are finite. (A non-finite velocity would reach the partner
@@ -234,34 +248,53 @@ def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - 
     a0 *= sc
     a1 *= sc
     a2 *= sc
-    C[PN, c] = acc
-    C[T0, c] = a0
-    C[T1, c] = a1
-    C[T2, c] = a2
-    return dp * n0 + (a0 - o0), dp * n1 + (a1 - o1), dp * n2 + (a2 - o2), wi, wj
+    return dp * n0 + (a0 - o0), dp * n1 + (a1 - o1), dp * n2 + (a2 - o2), wi, wj, acc, a0, a1, a2
 
 
 @njit(error_model="numpy")
 def _velocity_batch(C, U, b0, count):  # pragma: no cover - compiled
-    """Update contacts b0..b0+count-1 (no shared particle) from the velocities gathered in U:
-    U[0:3, k] of particle i, U[3:6, k] of particle j, overwritten with the new ones. Unsigned
-    indices: no negative-index fix-up, so the loop is affine and vectorises."""
+    """Update contacts b0..b0+count-1 (no shared particle) from the velocities gathered in U
+    (rows 0-5, see :data:`STAGE_ROWS`), overwritten with the new ones.
+
+    The loop writes only U (the new impulses to rows 6-9, copied into C after it): had it written
+    C's four impulse rows as well, LLVM would need more runtime alias checks than it allows
+    (about 200, "too many memory checks needed") and leave the loop scalar, about half as fast.
+    (A caller compiled with its own copy of this loop, as numba does when it loads the caller from
+    its cache, used to get a vectorised one anyway: so the speed depended on whether the process
+    had compiled the kernels or loaded them; docs/benchmarks.md, "Compiled twice".) Unsigned
+    indices: no negative-index fix-up, so the loop is affine."""
     for t in range(count):
         k = np.uint64(t)
         c = np.uint64(b0) + k
-        vi0 = U[0, k]
-        vi1 = U[1, k]
-        vi2 = U[2, k]
-        vj0 = U[3, k]
-        vj1 = U[4, k]
-        vj2 = U[5, k]
-        d0, d1, d2, wi, wj = _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2)
-        U[0, k] = vi0 - wi * d0
-        U[1, k] = vi1 - wi * d1
-        U[2, k] = vi2 - wi * d2
-        U[3, k] = vj0 + wj * d0
-        U[4, k] = vj1 + wj * d1
-        U[5, k] = vj2 + wj * d2
+        vi0 = U[np.uint64(0 * ROW) + k]
+        vi1 = U[np.uint64(1 * ROW) + k]
+        vi2 = U[np.uint64(2 * ROW) + k]
+        vj0 = U[np.uint64(3 * ROW) + k]
+        vj1 = U[np.uint64(4 * ROW) + k]
+        vj2 = U[np.uint64(5 * ROW) + k]
+        d0, d1, d2, wi, wj, acc, a0, a1, a2 = _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2)
+        U[np.uint64(6 * ROW) + k] = acc
+        U[np.uint64(7 * ROW) + k] = a0
+        U[np.uint64(8 * ROW) + k] = a1
+        U[np.uint64(9 * ROW) + k] = a2
+        U[np.uint64(0 * ROW) + k] = vi0 - wi * d0
+        U[np.uint64(1 * ROW) + k] = vi1 - wi * d1
+        U[np.uint64(2 * ROW) + k] = vi2 - wi * d2
+        U[np.uint64(3 * ROW) + k] = vj0 + wj * d0
+        U[np.uint64(4 * ROW) + k] = vj1 + wj * d1
+        U[np.uint64(5 * ROW) + k] = vj2 + wj * d2
+    # the new accumulated impulses into C: a plain copy per row
+    _copy_row(U, 6 * ROW, C[PN], b0, count)
+    _copy_row(U, 7 * ROW, C[T0], b0, count)
+    _copy_row(U, 8 * ROW, C[T1], b0, count)
+    _copy_row(U, 9 * ROW, C[T2], b0, count)
+
+
+@njit(error_model="numpy")
+def _copy_row(U, off, dst, b0, count):  # pragma: no cover - compiled
+    """dst[b0 + t] = U[off + t] for t < count."""
+    for t in range(count):
+        dst[np.uint64(b0) + np.uint64(t)] = U[np.uint64(off) + np.uint64(t)]
 
 
 @njit(error_model="numpy")
@@ -271,12 +304,12 @@ def _gather(pi, pj, a, U, b0, count):  # pragma: no cover - compiled
         c = np.uint64(b0) + k
         i = np.uint64(pi[c])
         j = np.uint64(pj[c])
-        U[0, k] = a[i, 0]
-        U[1, k] = a[i, 1]
-        U[2, k] = a[i, 2]
-        U[3, k] = a[j, 0]
-        U[4, k] = a[j, 1]
-        U[5, k] = a[j, 2]
+        U[np.uint64(0 * ROW) + k] = a[i, 0]
+        U[np.uint64(1 * ROW) + k] = a[i, 1]
+        U[np.uint64(2 * ROW) + k] = a[i, 2]
+        U[np.uint64(3 * ROW) + k] = a[j, 0]
+        U[np.uint64(4 * ROW) + k] = a[j, 1]
+        U[np.uint64(5 * ROW) + k] = a[j, 2]
 
 
 @njit(error_model="numpy")
@@ -286,12 +319,12 @@ def _scatter(pi, pj, a, U, b0, count):  # pragma: no cover - compiled
         c = np.uint64(b0) + k
         i = np.uint64(pi[c])
         j = np.uint64(pj[c])
-        a[i, 0] = U[0, k]
-        a[i, 1] = U[1, k]
-        a[i, 2] = U[2, k]
-        a[j, 0] = U[3, k]
-        a[j, 1] = U[4, k]
-        a[j, 2] = U[5, k]
+        a[i, 0] = U[np.uint64(0 * ROW) + k]
+        a[i, 1] = U[np.uint64(1 * ROW) + k]
+        a[i, 2] = U[np.uint64(2 * ROW) + k]
+        a[j, 0] = U[np.uint64(3 * ROW) + k]
+        a[j, 1] = U[np.uint64(4 * ROW) + k]
+        a[j, 2] = U[np.uint64(5 * ROW) + k]
 
 
 @njit(error_model="numpy")
@@ -310,7 +343,11 @@ def _velocities_one_by_one(pi, pj, v, C, c0, c1):  # pragma: no cover - compiled
         vj0 = v[j, 0]
         vj1 = v[j, 1]
         vj2 = v[j, 2]
-        d0, d1, d2, wi, wj = _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2)
+        d0, d1, d2, wi, wj, acc, a0, a1, a2 = _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2)
+        C[PN, c] = acc
+        C[T0, c] = a0
+        C[T1, c] = a1
+        C[T2, c] = a2
         v[i, 0] = vi0 - wi * d0
         v[i, 1] = vi1 - wi * d1
         v[i, 2] = vi2 - wi * d2
@@ -351,12 +388,12 @@ def _warm_batch(C, U, b0, count):  # pragma: no cover - compiled
         q2 = p * C[N2, c] + C[T2, c]
         wi = C[WI, c]
         wj = C[WJ, c]
-        U[0, k] -= wi * q0
-        U[1, k] -= wi * q1
-        U[2, k] -= wi * q2
-        U[3, k] += wj * q0
-        U[4, k] += wj * q1
-        U[5, k] += wj * q2
+        U[np.uint64(0 * ROW) + k] -= wi * q0
+        U[np.uint64(1 * ROW) + k] -= wi * q1
+        U[np.uint64(2 * ROW) + k] -= wi * q2
+        U[np.uint64(3 * ROW) + k] += wj * q0
+        U[np.uint64(4 * ROW) + k] += wj * q1
+        U[np.uint64(5 * ROW) + k] += wj * q2
 
 
 @njit(error_model="numpy")
@@ -415,19 +452,19 @@ def _position_batch(C, U, b0, count, beta, slop, max_corr):  # pragma: no cover 
     for t in range(count):
         k = np.uint64(t)
         c = np.uint64(b0) + k
-        xi0 = U[0, k]
-        xi1 = U[1, k]
-        xi2 = U[2, k]
-        xj0 = U[3, k]
-        xj1 = U[4, k]
-        xj2 = U[5, k]
+        xi0 = U[np.uint64(0 * ROW) + k]
+        xi1 = U[np.uint64(1 * ROW) + k]
+        xi2 = U[np.uint64(2 * ROW) + k]
+        xj0 = U[np.uint64(3 * ROW) + k]
+        xj1 = U[np.uint64(4 * ROW) + k]
+        xj2 = U[np.uint64(5 * ROW) + k]
         s0, s1, s2, wi, wj = _position_update(C, c, xi0, xi1, xi2, xj0, xj1, xj2, beta, slop, max_corr)
-        U[0, k] = xi0 - wi * s0
-        U[1, k] = xi1 - wi * s1
-        U[2, k] = xi2 - wi * s2
-        U[3, k] = xj0 + wj * s0
-        U[4, k] = xj1 + wj * s1
-        U[5, k] = xj2 + wj * s2
+        U[np.uint64(0 * ROW) + k] = xi0 - wi * s0
+        U[np.uint64(1 * ROW) + k] = xi1 - wi * s1
+        U[np.uint64(2 * ROW) + k] = xi2 - wi * s2
+        U[np.uint64(3 * ROW) + k] = xj0 + wj * s0
+        U[np.uint64(4 * ROW) + k] = xj1 + wj * s1
+        U[np.uint64(5 * ROW) + k] = xj2 + wj * s2
 
 
 @njit(error_model="numpy")

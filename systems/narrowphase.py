@@ -107,7 +107,6 @@ from systems.contact_memory import (
     warm_ground,
 )
 from systems.contact_sweeps import (
-    BATCH,
     CHUNK,
     COLOURS,
     FR,
@@ -118,6 +117,7 @@ from systems.contact_sweeps import (
     NCOL,
     PN,
     RS,
+    STAGE,
     T0,
     T1,
     T2,
@@ -484,7 +484,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     if warm:
         warm_ground(v, warm_start, prev_n, moved, old_row, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
     solve = solve_parallel if parallel else solve_serial
-    solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("batch", (2, 6, BATCH)), rows, kg, gnormal, gmu, gpn, gpt,
+    solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("stage", (2, STAGE)), rows, kg, gnormal, gmu, gpn, gpt,
           heights, x0, z0, cell, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h,
           impact, warm, not all_finite(v))
     if parallel:

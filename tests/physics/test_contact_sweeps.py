@@ -166,7 +166,7 @@ def test_coloured_sweeps_are_gauss_seidel_in_colour_order():
     x = rng.uniform(0.0, 4.0, (n, 3))
     C_ref, v_ref, x_ref = C.copy(), v.copy(), x.copy()
     v_start, x_start = v.copy(), x.copy()
-    U = np.zeros((6, S.BATCH))
+    U = np.zeros(S.STAGE)
     for _ in range(3):
         S.sweep_velocities(pi, pj, v, C, bins, gbins[0, 0], gbins[0, 1], U)
         _reference_velocity_sweep(pi, pj, v_ref, C_ref)
@@ -197,7 +197,7 @@ def test_parallel_solve_equals_the_serial_one_bit_for_bit():
     for kernel in (S.solve_serial, S.solve_parallel):
         x, v, C = x0.copy(), v0.copy(), C0.copy()
         gpn, gpt = np.zeros(k), np.zeros((k, 3))
-        kernel(pi, pj, x, v, np.full(n, 0.3), C, bins, gbins, np.zeros((2, 6, S.BATCH)), rows, kg, gnormal,
+        kernel(pi, pj, x, v, np.full(n, 0.3), C, bins, gbins, np.zeros((2, S.STAGE)), rows, kg, gnormal,
                np.full(k, 0.4), gpn, gpt, heights, -100.0, -100.0, 30.0, 4, 2, 0.5, 0.002, 0.2, v0.copy(),
                0.004, np.zeros(n, np.bool_), True)
         out.append(np.concatenate([x.ravel(), v.ravel(), C.ravel(), gpn, gpt.ravel()]))
