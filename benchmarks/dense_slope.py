@@ -23,10 +23,6 @@ run until at least 99.5 % of the particles sleep, then timed the same way;
 the ratio settled / in motion is the sleep system's payoff.
 
 Parallel kernels are opt-in: ``--threads 2`` sets the scene's ``threads``.
-
-Before timing, :func:`benchmarks.scaling.warm_cache` compiles the kernels in a child
-process (``--no-warm`` skips it), so this process loads them from numba's cache:
-the process that compiles them runs the contact sweeps slower (see there).
 """
 
 from __future__ import annotations
@@ -212,18 +208,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="threads for the parallel kernels")
     parser.add_argument("--settled", action="store_true", help="also time the settled, asleep deposit")
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
-    parser.add_argument("--no-warm", action="store_true",
-                        help="time in this process without compiling the kernels in a child process first "
-                             "(the contact sweeps then run slower here: see benchmarks.scaling.warm_cache)")
     args = parser.parse_args(argv)
     if args.n < 1 or args.threads < 1:
         parser.error("--n and --threads must be >= 1")
-    if not args.no_warm:
-        from benchmarks.scaling import warm_cache
-
-        warm = warm_cache(args.threads)
-        what = f"failed: {warm['error']}" if "error" in warm else f"first step {warm['first_step_s']:.1f} s"
-        print(f"kernels compiled or loaded in a child process ({what})", file=sys.stderr)
     results = {"motion": run_dense_slope(args.n, args.steps, args.threads)}
     if args.settled:
         results["settled"] = run_settled(args.n, args.steps, args.threads)

@@ -28,19 +28,6 @@ printed side by side and drawn in ``scaling.png``.
 Timing follows :mod:`benchmarks.timing`: warm-up excluded, median of >= 5
 samples; each lawine sample is as many steps as fill ~20 ms (at most 50), so
 sub-millisecond steps are not lost in timer noise.
-
-**Compile first, time after** (:func:`warm_cache`). Before any size is timed, one
-child process runs the dense slope at :data:`WARM_N` particles for two steps with the
-parallel threads (every kernel the timed runs call, serial and parallel, gets compiled and
-written to numba's cache) and its first step is reported as ``cold_compile_s``: the
-first-run compile time when the cache was empty, only the cache load when it was not.
-Every timed process then loads the kernels from the cache. That matters for more than
-the first step: in the process that *compiles* them the contact sweeps run about 1.6x
-slower than in any later process. numba compiles each callee on its own first and a
-caller's calls bind to that copy, whose batch loop LLVM left scalar; a caller loaded
-from the cache carries its own, vectorised, copy of the callee
-(docs/benchmarks.md, "Compiled twice"). Without the warm-up, the first size timed
-with threads on a cold cache would carry that penalty.
 """
 
 from __future__ import annotations
@@ -61,13 +48,9 @@ import numpy as np
 
 from benchmarks.timing import show
 
-__all__ = ["SIZES", "WARM_N", "dense_slope_available", "fit_exponent", "run", "time_lawine", "time_reference",
-           "warm_cache"]
+__all__ = ["SIZES", "dense_slope_available", "fit_exponent", "run", "time_lawine", "time_reference"]
 
 SIZES = (1_000, 10_000, 100_000, 1_000_000)
-#: Particles of the cache warm-up run (:func:`warm_cache`): enough that the parallel kernels run
-#: (the broadphase and terrain take threads from 20k particles, the narrowphase from 50k pairs).
-WARM_N = 60_000
 REFERENCES = ("python", "esper")
 #: the physics issue's targets, median ms per step on the dense slope: (N, parallel?, ms)
 TARGETS = ((100_000, False, 20.0), (100_000, True, 12.0), (1_000_000, False, 150.0), (1_000_000, True, 150.0))
@@ -265,15 +248,6 @@ def _worker(argv: list[str]) -> int:
     return 0
 
 
-def warm_cache(threads: int, timeout: float = 600.0) -> dict[str, Any]:
-    """Compile (or load) every dense-slope kernel in a child process before anything is timed.
-
-    Returns the child's row; its ``first_step_s`` is the cold compile time when numba's cache was
-    empty. With ``threads`` > 1 the parallel kernels are compiled too (serial kernels that only
-    run below the parallel thresholds are compiled by the first, small, timed size)."""
-    return _spawn("lawine", WARM_N, max(1, threads), 1, timeout)
-
-
 def _spawn(impl: str, n: int, threads: int, repeats: int, timeout: float) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "benchmarks.scaling", "--impl", impl, "--n", str(n),
            "--threads", str(threads), "--repeats", str(repeats)]
@@ -339,22 +313,13 @@ def run(args: Any, out: Path) -> int:
             flat.append(row)
         write_csv(out / "scaling.csv", flat)
 
-    parallel = int(getattr(args, "parallel_threads", 2))
-    if max(sizes) > WARM_N:  # (smaller sizes run no parallel kernel; the first one compiles the rest)
-        say("  scaling: compiling the kernels in a child process ...", end="\r")
-        warm = warm_cache(max(threads, parallel))
-        data["cold_compile_s"] = warm.get("first_step_s")
-        if "error" in warm:
-            show(f"  cache warm-up failed ({warm['error']}); the first size timed compiles its own kernels")
-        else:
-            show(f"  kernels compiled or loaded in a child process: first step {warm['first_step_s']:.1f} s "
-                 f"(N = {WARM_N:,}, {warm['threads']} threads)")
     for n in sizes:
         say(f"  scaling lawine N = {n:,} ...", end="\r")
         r = _spawn("lawine", n, threads, args.repeats, timeout=600)
         data["rows"].append(r)
         save()
         _print_row(r)
+    parallel = int(getattr(args, "parallel_threads", 2))
     data["parallel_threads"] = parallel
     for n in (sizes if parallel > 1 else []):
         if n < 10_000:
