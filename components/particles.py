@@ -192,6 +192,22 @@ class ParticleBlock:
         self.killed[reason] = self.killed.get(reason, 0) + dead
         return dead
 
+    def reorder(self, order: np.ndarray) -> None:
+        """Permute the live particles: row k gets the particle that was in row ``order[k]``.
+
+        Every column moves together and ids go with their particles, as with :meth:`kill`.
+        ``order`` must be a permutation of ``0 .. count - 1`` (``ValueError`` otherwise).
+        """
+        order = np.asarray(order)
+        n = self.count
+        if order.shape != (n,) or not np.issubdtype(order.dtype, np.integer):
+            raise ValueError(f"reorder needs an integer permutation of shape ({n},), got {order.dtype} {order.shape}")
+        if n and (order.min() < 0 or order.max() >= n or np.bincount(order, minlength=n).max() != 1):
+            raise ValueError("reorder needs a permutation of the live rows (every row exactly once)")
+        for column_name in COLUMNS:
+            arr = getattr(self, column_name)
+            arr[:n] = arr[order]  # fancy indexing copies first, so the in-place write is safe
+
     def __repr__(self) -> str:
         return f"ParticleBlock({self.name!r}, count={self.count}, capacity={self.capacity})"
 

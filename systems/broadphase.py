@@ -59,6 +59,12 @@ copied once into a small column buffer and tested in a branch-free vector loop;
 otherwise particle by particle (:func:`systems.grid_pairs.particle_chunk`, which also skips cells
 out of reach and handles sleepers), or through the hash table.
 
+**Row order** (``sort_every``): every that many substeps, and on the first, the broadphase
+moves the particles of the block into the grid's sorted order right after the counting sort
+(:meth:`components.particles.ParticleBlock.reorder`; the pair loop then reports pairs in the
+new rows), so particles close in space stay close in memory for the contact kernels. Only a
+block of at least :data:`SORT_MIN` particles that is alone in the collision set is sorted.
+
 Output, in ``scene.resources``:
 
 ``"collision"``
@@ -81,11 +87,12 @@ about 21 (it skips cells out of reach) at over twice the cost per test.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
 from components.particles import Collider, ParticleBlock, Transform
-from engine.schema import Field, Float
+from engine.schema import Field, Float, Int
 from engine.system import System
 from systems.grid_pairs import compact, pairs_parallel, pairs_serial
 from systems.grid_sort import ALL_ROWS, NO_ROWS, box_bounds, build_grid, build_grid_parallel, map_rows, near_awake
@@ -110,6 +117,10 @@ MAPPED_ROWS = 4
 PARALLEL_MIN = 20_000
 #: Chunks of the pair loop (fixed, so the output does not depend on the thread count).
 CHUNKS = 32
+#: Fewest particles a block needs for the broadphase to re-sort its rows (``sort_every``). A
+#: scrambled row order slowed the dense slope by about 6 % at 10k particles, 10-14 % at 30k, 24 %
+#: at 100k and 60 % at 1M (each against the packing's own, already spatial, order).
+SORT_MIN = 20_000
 #: Relative guard (of the coordinates' size) added to the reach when skipping out-of-reach cells.
 PRUNE_GUARD = 1e-9
 
@@ -261,11 +272,16 @@ class Grid:
         return arr[: shape[0]]
 
     def find(self, x: np.ndarray, r: np.ndarray, asleep: np.ndarray, margin: float = 0.0,
-             parallel: bool = False, wake_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+             parallel: bool = False, wake_margin: float = 0.0,
+             sort_rows: Callable[[np.ndarray], bool] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """All pairs (i < j) with |x_j - x_i| < r_i + r_j + margin, except sleeper-sleeper pairs;
         pairs of one sleeper and one awake particle within r_i + r_j + margin + wake_margin.
 
         Returns int32 arrays ``(i, j)`` (views of scratch buffers, valid until the next call).
+        ``sort_rows``: called with the grid's sorted order (sorted position -> index) once the grid
+        is built, before any pair is looked for (not when only the awake part is gridded); when it
+        returns True it has moved the particles into that order (index k now holds the particle
+        sorted k-th), and the pairs are reported in the new indices.
         """
         n = x.shape[0]
         empty = self._scratch("out_i", (0,), np.int32), self._scratch("out_j", (0,), np.int32)
@@ -308,6 +324,8 @@ class Grid:
         else:
             build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets, track_awake,
                         cell, bidx, start, rank, awake_upto, order, skey, xr, ss)
+        if sort_rows is not None and sort_rows(order[:n]):
+            order[:n] = np.arange(n)  # the caller moved the particles into sorted order
 
         # what a partner's reach adds to r_k (m), plus a guard far above the rounding of the cell
         # offsets (~1e-16 of the coordinates), so a skipped cell surely holds no partner
@@ -459,14 +477,24 @@ class Broadphase(System):
             doc="pairs of a sleeper and an awake particle are reported this much farther out, so a "
                 "support that moves away still wakes what rests on it",
         ),
+        "sort_every": Field(
+            Int(ge=0, le=1_000_000), default=100,
+            doc="substeps between re-sorts of the particle rows into grid order, so that neighbours in "
+                "space stay neighbours in memory (0: never; only a block of at least 20,000 collidable "
+                "particles that is the only one with a Collider; ids go with their particles)",
+        ),
     }
 
     margin: float
     wake_margin: float
+    sort_every: int
 
     def setup(self) -> None:
         self.grid = Grid()
         self.collision = CollisionSet()
+        #: substeps since the rows were last re-sorted (the first substep sorts), and how many re-sorts
+        self._since_sort = self.sort_every
+        self.sorts = 0
         self.scene.resources["collision"] = self.collision
         self.scene.resources["pairs"] = Pairs(np.zeros(0, np.int32), np.zeros(0, np.int32))
 
@@ -475,6 +503,18 @@ class Broadphase(System):
         cs = self.collision
         cs.gather(blocks)
         parallel = self.scene.threads > 1 and cs.count >= PARALLEL_MIN
-        i, j = self.grid.find(cs.position, cs.radius, cs.asleep, self.margin, parallel, self.wake_margin)
+        sort_rows = None
+        self._since_sort += 1
+        if self.sort_every > 0 and self._since_sort >= self.sort_every and not cs.copied and cs.count >= SORT_MIN:
+            sort_rows = self._sort_rows
+        i, j = self.grid.find(cs.position, cs.radius, cs.asleep, self.margin, parallel, self.wake_margin,
+                              sort_rows)
         self.scene.resources["collision"] = cs
         self.scene.resources["pairs"] = Pairs(i, j, self.margin, self.wake_margin, self.grid.part, self.scene.time)
+
+    def _sort_rows(self, order: np.ndarray) -> bool:
+        """Move the (single) block's particles into the grid's sorted order (see ``sort_every``)."""
+        self.collision.blocks[0].reorder(order)
+        self._since_sort = 0
+        self.sorts += 1
+        return True

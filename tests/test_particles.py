@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from components import Collider, IdCounter, Mass, ParticleBlock, Transform, Velocity
+from components.particles import COLUMNS
 
 
 def test_spawn_fills_rows_and_derives_inverse_mass():
@@ -59,3 +60,27 @@ def test_components_are_live_views_not_copies():
     assert (b.velocity[:2, 1] == 5.0).all()
     b.spawn(position=np.ones((1, 3)))
     assert t.position.shape == (3, 3)  # the view follows the live count
+
+
+def test_reorder_moves_every_column_with_its_particle():
+    b = ParticleBlock(6)
+    rng = np.random.default_rng(3)
+    b.spawn(position=rng.normal(size=(5, 3)), velocity=rng.normal(size=(5, 3)), mass=rng.uniform(1, 2, 5),
+            radius=rng.uniform(0.1, 0.3, 5))
+    b.asleep[:5] = [True, False, False, True, False]
+    before = {name: getattr(b, name)[:5].copy() for name in COLUMNS}
+    order = np.array([3, 0, 4, 1, 2])
+    b.reorder(order)
+    for name in COLUMNS:  # row k now holds what row order[k] held, in every column
+        np.testing.assert_array_equal(getattr(b, name)[:5], before[name][order])
+    assert b.count == 5 and b.id[5] == -1  # the free row is untouched
+
+
+@pytest.mark.parametrize("order", [[0, 1, 1, 2], [0, 1, 2], [0, 1, 2, 4], [0.0, 1.0, 2.0, 3.0]])
+def test_reorder_refuses_anything_but_a_permutation_of_the_live_rows(order):
+    b = ParticleBlock(5)
+    b.spawn(position=np.zeros((4, 3)))
+    ids = b.live("id").copy()
+    with pytest.raises(ValueError, match="reorder needs"):
+        b.reorder(np.array(order))
+    np.testing.assert_array_equal(b.live("id"), ids)  # nothing moved

@@ -5,8 +5,9 @@ needs a normal impulse of k m g h at the k-th contact from the top every substep
 Gauss-Seidel sweeps per substep a cold start cannot build that up through the column (each sweep
 passes the load down about one contact), so the column only comes to rest if the impulses carry
 over. They must also carry over when the rows of the particles shift (a particle earlier in the
-block is killed, or one is spawned): the match is by particle, not by row, so the column goes on
-exactly as the same scene without the change (a cold start would drop it by g h in one substep).
+block is killed, or one is spawned, or the rows are permuted, as the broadphase's re-sort does): the
+match is by particle, not by row, so the column goes on exactly as the same scene without the change
+(a cold start would drop it by g h in one substep).
 """
 
 from __future__ import annotations
@@ -69,8 +70,9 @@ def test_a_column_comes_to_rest_on_two_sweeps_only_with_the_warm_start(make_scen
     assert np.abs(_of_column(cold, ids, "velocity")).max() > g * h  # never stops sagging without
 
 
-@pytest.mark.parametrize("change", ["kill an earlier row", "spawn a particle"])
-def test_the_warm_start_follows_particles_whose_rows_shift(make_scene, change):
+@pytest.mark.parametrize("change", ["kill an earlier row", "spawn a particle", "reverse the rows",
+                                    "re-sort into grid order"])
+def test_the_warm_start_follows_particles_whose_rows_shift(make_scene, monkeypatch, change):
     reference, ids = _scene(make_scene, 1.0)
     scene, _ = _scene(make_scene, 1.0)
     reference.step(SETTLE)
@@ -80,8 +82,21 @@ def test_the_warm_start_follows_particles_whose_rows_shift(make_scene, change):
         mask = np.zeros(block.count, dtype=bool)
         mask[0] = True  # a spare ball: every row of the column moves down by one
         block.kill(mask)
-    else:
+    elif change == "spawn a particle":
         block.spawn(position=np.array([[3.0, 0.2, 3.0]]), radius=0.2, mass=1.0)
+    elif change == "reverse the rows":
+        block.reorder(np.arange(block.count)[::-1])
+    else:  # reversed, then the broadphase moves the rows into its grid's order on the next substep
+        import systems.broadphase as bp
+
+        block.reorder(np.arange(block.count)[::-1])
+        monkeypatch.setattr(bp, "SORT_MIN", 0)
+        system = next(e.system for e in scene.schedule.fixed if e.name == "broadphase")
+        system.sort_every = 1
+        reversed_ids = block.live("id").copy()
+        scene.step(1)
+        reference.step(1)
+        assert system.sorts == 1 and not np.array_equal(block.live("id"), reversed_ids)
     g, h = 9.81, scene.dt
     for steps in (1, 60):
         reference.step(steps)
