@@ -16,6 +16,7 @@ the default solver, so the warm start and the contacts are those of a flowing
 packing. From that state (rebuilt identically for every run: same seed, serial
 kernels, so the state is the same bits) one more step is taken with ``k``
 velocity sweeps, and once with ``--reference`` sweeps (the converged answer).
+The broadphase's row re-sort is off, so the rows of all runs compare one to one.
 Reported per ``k``:
 
 * ``velocity error``: ``|v_k - v_ref| / |v_ref - v_0|`` over all particles
@@ -70,6 +71,8 @@ def one_step(n: int, settle: int, iterations: int, timed_steps: int = 0) -> dict
 
     scene = build_dense_slope(n, 1)
     try:
+        # rows stay put (no re-sort), so the velocities before and after the step compare row by row
+        next(e for e in scene.schedule.fixed if e.name == "broadphase").system.sort_every = 0
         scene.step(settle)
         block = scene.blocks()[0]
         v0 = block.live("velocity").copy()

@@ -62,8 +62,9 @@ def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start
 
     Contact (i, j), i < j, scans row i of the table for j. The stored tangential impulse is
     projected onto the current tangent plane and both are scaled by ``fraction``. With
-    ``moved`` (rows changed since: kills, spawns) each particle is looked up under the row it had,
-    ``old_row`` (:func:`old_rows`; -1: it is new).
+    ``moved`` (rows changed since: kills, spawns, a re-sort) each particle is looked up under the
+    row it had, ``old_row`` (:func:`old_rows`; -1: it is new); when a re-sort swapped the pair's
+    order, the stored tangential impulse (the one on the second particle) changes sign.
     Writes only the contacts' own rows (safe in parallel). A pass of its own after the contact
     preparation: done inside it, the lookups and the preparation's particle reads evict each other
     from the cache. (Written out here, not as a helper called per contact: a call that is not
@@ -74,6 +75,9 @@ def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start
             continue
         i = pi[c]
         j = pj[c]
+        # T is the impulse on the pair's second particle (and -T on its first): stored for the pair
+        # in its old row order, so it changes sign when the rows swapped the two (a re-sort)
+        sign = 1.0
         if moved:
             a = old_row[i]
             b = old_row[j]
@@ -81,6 +85,7 @@ def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start
                 continue
             if a > b:
                 a, b = b, a
+                sign = -1.0
         else:
             a = i
             b = j
@@ -92,9 +97,9 @@ def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start
             n0 = C[N0, c]
             n1 = C[N1, c]
             n2 = C[N2, c]
-            t0 = entry_imp[e, 1]
-            t1 = entry_imp[e, 2]
-            t2 = entry_imp[e, 3]
+            t0 = sign * entry_imp[e, 1]
+            t1 = sign * entry_imp[e, 2]
+            t2 = sign * entry_imp[e, 3]
             tn = t0 * n0 + t1 * n1 + t2 * n2
             C[PN, c] = fraction * entry_imp[e, 0]
             C[T0, c] = fraction * (t0 - tn * n0)

@@ -261,7 +261,7 @@ def _velocity_batch(C, U, b0, count):  # pragma: no cover - compiled
     (about 200, "too many memory checks needed") and leave the loop scalar, about half as fast.
     (A caller compiled with its own copy of this loop, as numba does when it loads the caller from
     its cache, used to get a vectorised one anyway: so the speed depended on whether the process
-    had compiled the kernels or loaded them; docs/benchmarks.md, "Compiled twice".) Unsigned
+    had compiled the kernels or loaded them; docs/benchmarks.md, "Compiled or loaded".) Unsigned
     indices: no negative-index fix-up, so the loop is affine."""
     for t in range(count):
         k = np.uint64(t)

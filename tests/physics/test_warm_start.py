@@ -105,3 +105,48 @@ def test_the_warm_start_follows_particles_whose_rows_shift(make_scene, monkeypat
                                    rtol=0, atol=1e-6 * g * h)
         np.testing.assert_allclose(_of_column(scene, ids, "position"), _of_column(reference, ids, "position"),
                                    rtol=0, atol=1e-9)
+
+
+OFFSET_STACK = """
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "flat"
+size = [4.0, 4.0]
+cell = 0.5
+[[entities]]
+name = "balls"
+[entities.particles]
+position = [[0.0, 0.2, 0.0], [0.15, {top}, 0.0]]
+radius = 0.2
+restitution = 0.0
+friction = 0.5
+"""
+
+
+def test_the_friction_part_of_the_warm_start_survives_swapped_rows(make_scene):
+    """A ball resting off-centre on another is held by friction (tan 22 deg < mu = 0.5): the contact
+    carries a tangential impulse. Swapping the two rows must not flip it (the stored impulse acts
+    on the pair's second particle), so the stack goes on exactly as without the swap."""
+    top = 0.2 + float(np.sqrt(0.4**2 - 0.15**2))
+    reference = make_scene(OFFSET_STACK.format(top=top))
+    scene = make_scene(OFFSET_STACK.format(top=top), name="swapped.toml")
+    reference.step(SETTLE)
+    scene.step(SETTLE)
+    block = scene.blocks()[0]
+    ids = block.live("id").copy()
+    assert np.abs(block.live("velocity")).max() < 1e-8  # at rest, friction holding the top ball
+    block.reorder(np.array([1, 0]))
+    for steps in (1, 60):
+        reference.step(steps)
+        scene.step(steps)
+        for name in ("velocity", "position"):
+            mine = scene.blocks()[0].live(name)[np.argsort(scene.blocks()[0].live("id"))]
+            np.testing.assert_allclose(mine, reference.blocks()[0].live(name)[np.argsort(ids)], rtol=0, atol=1e-12)
