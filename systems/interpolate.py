@@ -25,7 +25,10 @@ so each follower keeps its place relative to its particle from frame to frame
 Output (``scene.resources["render"]``): ``instances`` rows ``x, y, z, r``
 float32, simulated flakes first (all blocks, in block order), then all
 followers; ``instance_count``, ``particle_count``; the drawn box; and the rows
-uploaded to ``instance_buffer`` with one ``glBufferSubData`` by pointer.
+uploaded to ``instance_buffer`` with one ``glBufferSubData`` by pointer. When
+flakes are drawn as a mesh, also one orientation seed per row (``seeds``,
+uploaded to ``seed_buffer``; :func:`orientation_seeds`), hashed from the
+particle id like the followers, so a flake keeps its orientation when rows move.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from engine.jit import njit
 from engine.schema import Field, Float, Int
 from engine.system import System
 
-__all__ = ["Interpolate", "follower_jitter", "interpolate_block"]
+__all__ = ["Interpolate", "follower_jitter", "interpolate_block", "orientation_seeds"]
 
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
@@ -72,6 +75,25 @@ def follower_jitter(ids, followers):  # pragma: no cover - compiled
                 out[i, k, a] = 2.0 * _unit(ids[i], k, a) - 1.0
             out[i, k, 3] = 0.35 + 0.5 * _unit(ids[i], k, 3)
     return out
+
+
+#: the seed slot of a simulated flake (followers use their own k = 0..63)
+_OWN_SLOT = 64
+_SEED_SALT = np.uint64(0xD1B54A32D192ED03)
+_S40 = np.uint64(40)
+
+
+@njit
+def orientation_seeds(seeds, row, frow, ids, followers):  # pragma: no cover - compiled
+    """Per-instance orientation seeds in [0, 1) for a block's rows (simulated from ``row``, followers
+    from ``frow``): a hash of (particle id, slot), 24 bits, so exact in float32. A mesh flake turns by
+    the rotation its seed gives, so it keeps its orientation when rows move (kills, re-sorts)."""
+    for i in range(ids.shape[0]):
+        base = np.uint64(ids[i]) * np.uint64(128)
+        seeds[row + i] = float(_mix((base + np.uint64(_OWN_SLOT)) * _GOLDEN ^ _SEED_SALT) >> _S40) / 16777216.0
+        for k in range(followers):
+            seeds[frow + i * followers + k] = float(_mix((base + np.uint64(k)) * _GOLDEN ^ _SEED_SALT) >> _S40) \
+                / 16777216.0
 
 
 @njit
@@ -152,6 +174,9 @@ class Interpolate(System):
         total = sims + sum(b.count * k for b, k, _, _ in plans)
         if rc.instances.shape[0] < total:
             rc.instances = np.zeros((max(total, 2 * rc.instances.shape[0], 1024), 4), np.float32)
+        meshed = self.scene.resources.get("flake_mesh") is not None  # mesh flakes also need their seeds
+        if meshed and rc.seeds.shape[0] < total:
+            rc.seeds = np.zeros(rc.instances.shape[0], np.float32)
         box = np.array([[np.inf] * 3, [-np.inf] * 3])
         alpha = float(rc.alpha)
         row, frow = 0, sims
@@ -163,6 +188,8 @@ class Interpolate(System):
                         rc.instances, row, frow, b.prev_position[:n], b.position[:n], b.radius[:n], b.id[:n],
                         alpha, k, jitter_m, jitter_r, box,
                     )
+                    if meshed:
+                        orientation_seeds(rc.seeds, row, frow, b.id[:n], k)
                 row += n
                 frow += n * k
         rc.instance_count = total
@@ -174,4 +201,10 @@ class Interpolate(System):
 
                 rc.instance_buffer = rc.resource("instances", Buffer)
             rc.instance_buffer.upload(rc.instances[:total])
+            if meshed:
+                if rc.seed_buffer is None:
+                    from engine.gl.buffers import Buffer
+
+                    rc.seed_buffer = rc.resource("instance-seeds", Buffer)
+                rc.seed_buffer.upload(rc.seeds[:total])
             rc.instance_version += 1

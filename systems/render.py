@@ -160,7 +160,7 @@ class Render(System):
                 prog.vec4("u_tint", (0.0, 0.0, 0.0, 0.0))
                 set_lighting(prog, rc)
                 rc.resource("impostors", lambda: Impostors(rc.instance_buffer)).draw(rc.instance_count)
-            elif rc.instance_count and rc.instance_buffer is not None:
+            elif rc.instance_count and rc.instance_buffer is not None and rc.seed_buffer is not None:
                 prog = lit_program(rc, "flake_mesh").use()
                 prog.mat4("u_view_proj", view_proj)
                 prog.float("u_radius_scale", self.radius_scale)
@@ -192,7 +192,7 @@ def load_flake_mesh(scene: Any, raw: str) -> tuple[np.ndarray, np.ndarray, np.nd
 def flake_mesh_gpu(rc: Any, mesh: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Any:
     from engine.gl.draw import InstancedMesh
 
-    return rc.resource(f"flake-mesh-{id(mesh[0])}", lambda: InstancedMesh(*mesh, rc.instance_buffer))
+    return rc.resource(f"flake-mesh-{id(mesh[0])}", lambda: InstancedMesh(*mesh, rc.instance_buffer, rc.seed_buffer))
 
 
 class _EmptyVao:

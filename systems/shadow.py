@@ -128,7 +128,7 @@ class Shadow(System):
                     mesh.draw()
                 gl.glDisable(gl.GL_POLYGON_OFFSET_FILL)
             mesh = self.scene.resources.get("flake_mesh")
-            if mesh is not None and rc.instance_count and rc.instance_buffer is not None:
+            if mesh is not None and rc.instance_count and rc.instance_buffer is not None and rc.seed_buffer is not None:
                 from systems.render import flake_mesh_gpu
 
                 prog = rc.resource("prog-depth-mesh", lambda: Program("depth_mesh", "depth")).use()

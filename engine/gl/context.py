@@ -171,6 +171,9 @@ class RenderContext:
         self.particle_count = 0      # of which simulated
         self.instance_buffer: Any = None   # engine.gl.buffers.Buffer, made on first upload
         self.instance_version = 0    # bumped on every upload
+        #: per-instance orientation seeds in [0, 1) float32 (only filled when flakes are drawn as a mesh)
+        self.seeds = np.zeros(0, np.float32)
+        self.seed_buffer: Any = None
         #: world box (m) of everything drawn, for the shadow frustum and camera fit
         self.particle_box: tuple[np.ndarray, np.ndarray] | None = None
         self.terrain_box: tuple[np.ndarray, np.ndarray] | None = None

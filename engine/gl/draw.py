@@ -62,9 +62,11 @@ class Impostors:
 
 
 class InstancedMesh:
-    """A small indexed mesh (a flake) drawn once per row of an (x, y, z, r) instance buffer."""
+    """A small indexed mesh (a flake) drawn once per row of an (x, y, z, r) instance buffer, turned by
+    the rotation each row's orientation seed (a float per row of ``seeds``) gives."""
 
-    def __init__(self, vertices: np.ndarray, normals: np.ndarray, triangles: np.ndarray, instances: Buffer) -> None:
+    def __init__(self, vertices: np.ndarray, normals: np.ndarray, triangles: np.ndarray, instances: Buffer,
+                 seeds: Buffer) -> None:
         gl.glBindVertexArray(0)
         self.vbo = static_buffer(np.ascontiguousarray(np.hstack([vertices, normals]), dtype=np.float32))
         self.ibo = static_buffer(np.ascontiguousarray(triangles, dtype=np.uint32).ravel(), gl.GL_ELEMENT_ARRAY_BUFFER)
@@ -73,6 +75,7 @@ class InstancedMesh:
         self.vao.attribute(0, self.vbo, 3, 6, 0)
         self.vao.attribute(1, self.vbo, 3, 6, 3)
         self.vao.attribute(2, instances, 4, 4, divisor=1)
+        self.vao.attribute(3, seeds, 1, 1, divisor=1)
         self.vao.indices(self.ibo)
         gl.glBindVertexArray(0)
 

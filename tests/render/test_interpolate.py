@@ -58,3 +58,19 @@ def test_follower_jitter_looks_uniform():
     assert abs(offsets.mean()) < 0.01 and offsets.std() == pytest.approx(1 / np.sqrt(3), rel=0.01)
     # Neighbouring ids are not correlated.
     assert abs(np.corrcoef(u[:-1, 0, 0], u[1:, 0, 0])[0, 1]) < 0.03
+
+
+def test_orientation_seeds_belong_to_the_particle_id_not_the_row():
+    from systems.interpolate import orientation_seeds
+
+    ids = np.array([7, 3, 12, 5], np.int64)
+    k = 3
+    seeds = np.zeros(4 + 4 * k, np.float32)
+    orientation_seeds(seeds, 0, 4, ids, k)
+    perm = np.array([2, 0, 3, 1])
+    again = np.zeros_like(seeds)
+    orientation_seeds(again, 0, 4, ids[perm], k)
+    np.testing.assert_array_equal(again[:4], seeds[:4][perm])  # each particle's own seed moved with it
+    np.testing.assert_array_equal(again[4:].reshape(4, k), seeds[4:].reshape(4, k)[perm])  # and its followers'
+    assert np.all((seeds >= 0.0) & (seeds < 1.0))
+    assert np.unique(seeds).size == seeds.size  # every flake its own orientation

@@ -342,3 +342,31 @@ def test_a_flake_under_another_along_the_sun_is_shadowed(player):
         player.dispatch(_key("SPACE"))
         block.position[:2], block.prev_position[:2] = saved
     assert shadowed < lit - 15
+
+
+def test_mesh_flakes_keep_their_orientation_when_rows_move(tmp_path):
+    """Each mesh flake turns by a rotation hashed from its particle id, not from its row: swapping the
+    two particles' rows (as a kill or the broadphase's re-sort moves rows) leaves the picture as it was.
+    (The two flakes have the same radius, so only their orientations could tell them apart.)"""
+    from engine.data import data_root
+    from engine.player import Player
+
+    mesh = data_root() / "resources" / "flake.obj"
+    text = SCENE.replace("[systems.integrate]", f'[systems.integrate]\n[systems.render]\nflake_mesh = "{mesh}"')
+    text = text.replace("radius = [1.0, 0.6]", "radius = 1.2").replace("[1.0, 0.0, 0.0]]", "[0.0, 0.0, 0.0]]")
+    path = tmp_path / "mesh.toml"
+    path.write_text(text)
+    p = Player(path, headless=True)
+    try:
+        before = frame(p, 2)
+        block = p.scene.blocks()[0]
+        block.reorder(np.array([1, 0]))
+        after = frame(p)
+        assert np.abs(after - before).max() <= 1.0  # the same picture
+        # ...while swapping only the positions (each flake keeping its id) does change it
+        block.position[:2] = block.position[[1, 0]]
+        block.prev_position[:2] = block.position[:2]
+        swapped = frame(p)
+        assert (np.abs(swapped - before).max(axis=2) > 8).sum() > 40
+    finally:
+        p.close()
