@@ -481,7 +481,7 @@ class Broadphase(System):
             Int(ge=0, le=1_000_000), default=100,
             doc="substeps between re-sorts of the particle rows into grid order, so that neighbours in "
                 "space stay neighbours in memory (0: never; only a block of at least 20,000 collidable "
-                "particles that is the only one with a Collider; ids go with their particles)",
+                "particles that is the only non-empty one with a Collider; ids go with their particles)",
         ),
     }
 

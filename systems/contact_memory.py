@@ -35,18 +35,32 @@ import numpy as np
 from engine.jit import njit, prange
 from systems.contact_sweeps import ME, N0, N1, N2, PN, T0, T1, T2
 
-__all__ = ["old_rows", "recall_parallel", "recall_serial", "store_impulses", "store_impulses_parallel", "warm_ground"]
+__all__ = ["ID_TABLE", "old_rows", "recall_parallel", "recall_serial", "store_impulses", "store_impulses_parallel",
+           "warm_ground"]
+
+#: :func:`old_rows` looks ids up in a table indexed by id while the largest id is below this many
+#: times the particle count (plus 1024): a table of at most a few int64 per particle
+ID_TABLE = 4
 
 
 def old_rows(row_id: np.ndarray, ids: np.ndarray) -> np.ndarray:
     """The row each particle (``ids``, by current row) had when ``row_id`` was stored, -1 if none.
 
     Kills compact a block in order and spawns append, so the stored ids are usually increasing
-    and one binary search per particle finds them; otherwise they are sorted first.
+    and one binary search per particle finds them. After a re-sort they are not; ids are handed
+    out counting up, so a table indexed by id (when the largest id is below a few times the
+    count) finds them in one pass; otherwise they are sorted first.
     """
     if row_id.shape[0] == 0:
         return np.full(ids.shape[0], -1, dtype=np.int64)
     increasing = bool(np.all(row_id[1:] > row_id[:-1]))
+    if not increasing:
+        top = int(row_id.max())
+        if int(row_id.min()) >= 0 and top < ID_TABLE * row_id.shape[0] + 1024:
+            table = np.full(top + 1, -1, dtype=np.int64)
+            table[row_id] = np.arange(row_id.shape[0])
+            known = (ids >= 0) & (ids <= top)
+            return np.where(known, table[np.where(known, ids, 0)], -1).astype(np.int64)
     by_id = None if increasing else np.argsort(row_id, kind="stable")
     sorted_ids = row_id if by_id is None else row_id[by_id]
     pos = np.minimum(np.searchsorted(sorted_ids, ids), row_id.shape[0] - 1)

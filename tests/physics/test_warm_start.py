@@ -150,3 +150,21 @@ def test_the_friction_part_of_the_warm_start_survives_swapped_rows(make_scene):
         for name in ("velocity", "position"):
             mine = scene.blocks()[0].live(name)[np.argsort(scene.blocks()[0].live("id"))]
             np.testing.assert_allclose(mine, reference.blocks()[0].live(name)[np.argsort(ids)], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("stored", ["increasing", "permuted", "permuted, sparse ids"])
+def test_old_rows_finds_every_particle_under_its_stored_row(stored):
+    """Against a brute-force search: the row each id had (-1 for ids not stored), whichever way the
+    stored ids lie (in order after kills and spawns, permuted after a re-sort, or far apart)."""
+    from systems.contact_memory import old_rows
+
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        n = int(rng.integers(1, 400))
+        pool = rng.choice(4 * n + 50, n, replace=False)
+        row_id = np.sort(pool) if stored == "increasing" else rng.permutation(pool)
+        if stored.endswith("sparse ids"):
+            row_id = row_id * 100_000  # beyond the id table: the sorted path
+        ids = np.concatenate([rng.permutation(row_id)[: n // 2], rng.integers(-3, int(row_id.max()) + 5, 8)])
+        want = [int(np.flatnonzero(row_id == k)[0]) if (row_id == k).any() else -1 for k in ids]
+        np.testing.assert_array_equal(old_rows(row_id, ids), want)
