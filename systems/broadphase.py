@@ -118,8 +118,9 @@ PARALLEL_MIN = 20_000
 #: Chunks of the pair loop (fixed, so the output does not depend on the thread count).
 CHUNKS = 32
 #: Fewest particles a block needs for the broadphase to re-sort its rows (``sort_every``). A
-#: scrambled row order slowed the dense slope by about 6 % at 10k particles, 10-14 % at 30k, 24 %
-#: at 100k and 60 % at 1M (each against the packing's own, already spatial, order).
+#: scrambled row order slowed the dense slope by about 7 % at 10k particles, 11 % at 30k, 25-40 %
+#: at 100k and 70 % at 1M against the packing's own, already spatial, order
+#: (``python -m benchmarks.row_order``).
 SORT_MIN = 20_000
 #: Relative guard (of the coordinates' size) added to the reach when skipping out-of-reach cells.
 PRUNE_GUARD = 1e-9

@@ -25,3 +25,4 @@ def test_the_command_line_refuses_a_bad_sweep_list(capsys):
         S.main(["--iterations", "2,x"])
     assert exc.value.code == 2
     assert "--iterations" in capsys.readouterr().err
+
