@@ -107,37 +107,14 @@ def test_the_warm_start_follows_particles_whose_rows_shift(make_scene, monkeypat
                                    rtol=0, atol=1e-9)
 
 
-OFFSET_STACK = """
-[scene]
-dt = 0.008333333333333333
-[systems.gravity]
-[systems.integrate]
-[systems.broadphase]
-[systems.narrowphase]
-[systems.terrain]
-[[entities]]
-name = "ground"
-[entities.terrain]
-function = "flat"
-size = [4.0, 4.0]
-cell = 0.5
-[[entities]]
-name = "balls"
-[entities.particles]
-position = [[0.0, 0.2, 0.0], [0.15, {top}, 0.0]]
-radius = 0.2
-restitution = 0.0
-friction = 0.5
-"""
-
 
 def test_the_friction_part_of_the_warm_start_survives_swapped_rows(make_scene):
     """A ball resting off-centre on another is held by friction (tan 22 deg < mu = 0.5): the contact
     carries a tangential impulse. Swapping the two rows must not flip it (the stored impulse acts
     on the pair's second particle), so the stack goes on exactly as without the swap."""
-    top = 0.2 + float(np.sqrt(0.4**2 - 0.15**2))
-    reference = make_scene(OFFSET_STACK.format(top=top))
-    scene = make_scene(OFFSET_STACK.format(top=top), name="swapped.toml")
+    text = COLUMN.format(warm=1.0, position=[[0.0, 0.2, 0.0], [0.15, 0.2 + float(np.sqrt(0.4**2 - 0.15**2)), 0.0]])
+    reference = make_scene(text)
+    scene = make_scene(text, name="swapped.toml")
     reference.step(SETTLE)
     scene.step(SETTLE)
     block = scene.blocks()[0]
