@@ -202,6 +202,24 @@ def colour_groups_parallel(si, sj, split, chunk, mask, colour, count, pi, pj, bi
 # ---------------------------------------------------------------------------------------------
 # Velocity sweeps
 # ---------------------------------------------------------------------------------------------
+@njit(error_model="numpy", inline="always")
+def _staged_pair(U, k):  # pragma: no cover - compiled
+    """Contact k's staged vectors (rows 0-5 of U): particle i's three components, then j's."""
+    return (U[np.uint64(0 * ROW) + k], U[np.uint64(1 * ROW) + k], U[np.uint64(2 * ROW) + k],
+            U[np.uint64(3 * ROW) + k], U[np.uint64(4 * ROW) + k], U[np.uint64(5 * ROW) + k])
+
+
+@njit(error_model="numpy", inline="always")
+def _stage_pair(U, k, i0, i1, i2, j0, j1, j2):  # pragma: no cover - compiled
+    """Write contact k's two vectors back into rows 0-5 of U."""
+    U[np.uint64(0 * ROW) + k] = i0
+    U[np.uint64(1 * ROW) + k] = i1
+    U[np.uint64(2 * ROW) + k] = i2
+    U[np.uint64(3 * ROW) + k] = j0
+    U[np.uint64(4 * ROW) + k] = j1
+    U[np.uint64(5 * ROW) + k] = j2
+
+
 @njit(error_model="numpy")
 def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - compiled
     """One contact's normal + friction update (narrowphase docstring): returns the impulse d (kg m/s)
@@ -266,23 +284,13 @@ def _velocity_batch(C, U, b0, count):  # pragma: no cover - compiled
     for t in range(count):
         k = np.uint64(t)
         c = np.uint64(b0) + k
-        vi0 = U[np.uint64(0 * ROW) + k]
-        vi1 = U[np.uint64(1 * ROW) + k]
-        vi2 = U[np.uint64(2 * ROW) + k]
-        vj0 = U[np.uint64(3 * ROW) + k]
-        vj1 = U[np.uint64(4 * ROW) + k]
-        vj2 = U[np.uint64(5 * ROW) + k]
+        vi0, vi1, vi2, vj0, vj1, vj2 = _staged_pair(U, k)
         d0, d1, d2, wi, wj, acc, a0, a1, a2 = _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2)
         U[np.uint64(6 * ROW) + k] = acc
         U[np.uint64(7 * ROW) + k] = a0
         U[np.uint64(8 * ROW) + k] = a1
         U[np.uint64(9 * ROW) + k] = a2
-        U[np.uint64(0 * ROW) + k] = vi0 - wi * d0
-        U[np.uint64(1 * ROW) + k] = vi1 - wi * d1
-        U[np.uint64(2 * ROW) + k] = vi2 - wi * d2
-        U[np.uint64(3 * ROW) + k] = vj0 + wj * d0
-        U[np.uint64(4 * ROW) + k] = vj1 + wj * d1
-        U[np.uint64(5 * ROW) + k] = vj2 + wj * d2
+        _stage_pair(U, k, vi0 - wi * d0, vi1 - wi * d1, vi2 - wi * d2, vj0 + wj * d0, vj1 + wj * d1, vj2 + wj * d2)
     # the new accumulated impulses into C: a plain copy per row
     _copy_row(U, 6 * ROW, C[PN], b0, count)
     _copy_row(U, 7 * ROW, C[T0], b0, count)
@@ -452,19 +460,9 @@ def _position_batch(C, U, b0, count, beta, slop, max_corr):  # pragma: no cover 
     for t in range(count):
         k = np.uint64(t)
         c = np.uint64(b0) + k
-        xi0 = U[np.uint64(0 * ROW) + k]
-        xi1 = U[np.uint64(1 * ROW) + k]
-        xi2 = U[np.uint64(2 * ROW) + k]
-        xj0 = U[np.uint64(3 * ROW) + k]
-        xj1 = U[np.uint64(4 * ROW) + k]
-        xj2 = U[np.uint64(5 * ROW) + k]
+        xi0, xi1, xi2, xj0, xj1, xj2 = _staged_pair(U, k)
         s0, s1, s2, wi, wj = _position_update(C, c, xi0, xi1, xi2, xj0, xj1, xj2, beta, slop, max_corr)
-        U[np.uint64(0 * ROW) + k] = xi0 - wi * s0
-        U[np.uint64(1 * ROW) + k] = xi1 - wi * s1
-        U[np.uint64(2 * ROW) + k] = xi2 - wi * s2
-        U[np.uint64(3 * ROW) + k] = xj0 + wj * s0
-        U[np.uint64(4 * ROW) + k] = xj1 + wj * s1
-        U[np.uint64(5 * ROW) + k] = xj2 + wj * s2
+        _stage_pair(U, k, xi0 - wi * s0, xi1 - wi * s1, xi2 - wi * s2, xj0 + wj * s0, xj1 + wj * s1, xj2 + wj * s2)
 
 
 @njit(error_model="numpy")
