@@ -62,8 +62,9 @@ out of reach and handles sleepers), or through the hash table.
 **Row order** (``sort_every``): every that many substeps, and on the first, the broadphase
 moves the particles of the block into the grid's sorted order right after the counting sort
 (:meth:`components.particles.ParticleBlock.reorder`; the pair loop then reports pairs in the
-new rows), so particles close in space stay close in memory for the contact kernels. Only a
-block of at least :data:`SORT_MIN` particles that is alone in the collision set is sorted.
+new rows), so particles close in space stay close in memory for the contact kernels: each
+block in the order the grid sorted its particles (with several blocks the copied columns are
+gathered again). Only when the collision set holds at least :data:`SORT_MIN` particles.
 
 Output, in ``scene.resources``:
 
@@ -274,15 +275,15 @@ class Grid:
 
     def find(self, x: np.ndarray, r: np.ndarray, asleep: np.ndarray, margin: float = 0.0,
              parallel: bool = False, wake_margin: float = 0.0,
-             sort_rows: Callable[[np.ndarray], bool] | None = None) -> tuple[np.ndarray, np.ndarray]:
+             sort_rows: Callable[[np.ndarray], np.ndarray | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """All pairs (i < j) with |x_j - x_i| < r_i + r_j + margin, except sleeper-sleeper pairs;
         pairs of one sleeper and one awake particle within r_i + r_j + margin + wake_margin.
 
         Returns int32 arrays ``(i, j)`` (views of scratch buffers, valid until the next call).
         ``sort_rows``: called with the grid's sorted order (sorted position -> index) once the grid
-        is built, before any pair is looked for (not when only the awake part is gridded); when it
-        returns True it has moved the particles into that order (index k now holds the particle
-        sorted k-th), and the pairs are reported in the new indices.
+        is built, before any pair is looked for (not when only the awake part is gridded). When it
+        has moved the particles (towards that order) it returns their new indices (old index ->
+        new index), and the pairs are reported in the new indices; None: nothing moved.
         """
         n = x.shape[0]
         empty = self._scratch("out_i", (0,), np.int32), self._scratch("out_j", (0,), np.int32)
@@ -325,8 +326,9 @@ class Grid:
         else:
             build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbuckets, track_awake,
                         cell, bidx, start, rank, awake_upto, order, skey, xr, ss)
-        if sort_rows is not None and sort_rows(order[:n]):
-            order[:n] = np.arange(n)  # the caller moved the particles into sorted order
+        moved = sort_rows(order[:n]) if sort_rows is not None else None
+        if moved is not None:
+            order[:n] = moved[order[:n]]  # where the caller moved each particle
 
         # what a partner's reach adds to r_k (m), plus a guard far above the rounding of the cell
         # offsets (~1e-16 of the coordinates), so a skipped cell surely holds no partner
@@ -481,8 +483,8 @@ class Broadphase(System):
         "sort_every": Field(
             Int(ge=0, le=1_000_000), default=100,
             doc="substeps between re-sorts of the particle rows into grid order, so that neighbours in "
-                "space stay neighbours in memory (0: never; only a block of at least 20,000 collidable "
-                "particles that is the only non-empty one with a Collider; ids go with their particles)",
+                "space stay neighbours in memory (0: never; only when at least 20,000 particles collide; "
+                "each block keeps its own rows; ids go with their particles)",
         ),
     }
 
@@ -506,16 +508,29 @@ class Broadphase(System):
         parallel = self.scene.threads > 1 and cs.count >= PARALLEL_MIN
         sort_rows = None
         self._since_sort += 1
-        if self.sort_every > 0 and self._since_sort >= self.sort_every and not cs.copied and cs.count >= SORT_MIN:
+        if self.sort_every > 0 and self._since_sort >= self.sort_every and cs.count >= SORT_MIN:
             sort_rows = self._sort_rows
         i, j = self.grid.find(cs.position, cs.radius, cs.asleep, self.margin, parallel, self.wake_margin,
                               sort_rows)
         self.scene.resources["collision"] = cs
         self.scene.resources["pairs"] = Pairs(i, j, self.margin, self.wake_margin, self.grid.part, self.scene.time)
 
-    def _sort_rows(self, order: np.ndarray) -> bool:
-        """Move the (single) block's particles into the grid's sorted order (see ``sort_every``)."""
-        self.collision.blocks[0].reorder(order)
+    def _sort_rows(self, order: np.ndarray) -> np.ndarray:
+        """Move every block's particles into the grid's sorted order (see ``sort_every``); return
+        each collision index's new index.
+
+        Each block keeps its own rows, so its particles are put in the order in which the grid
+        sorted them (the sorted order restricted to the block); with several blocks the copied
+        columns are gathered again afterwards."""
+        cs = self.collision
+        moved = np.empty(order.shape[0], dtype=np.int64)
+        for block, start in zip(cs.blocks, cs.offsets[:-1]):
+            start = int(start)
+            mine = order[(order >= start) & (order < start + block.count)] - start  # block rows, in sorted order
+            block.reorder(mine)
+            moved[start + mine] = start + np.arange(block.count)
+        if cs.copied:
+            cs.gather(cs.blocks)
         self._since_sort = 0
         self.sorts += 1
-        return True
+        return moved
