@@ -19,10 +19,18 @@ import numpy as np
 
 from engine.bits import bit_index
 from engine.jit import njit, prange
-from systems.grid_sort import NO_ROWS, bucket_of, decode, row_span
+from systems.grid_sort import NO_ROWS, bucket_of, decode, encode, row_span
 
 __all__ = ["CELL_CANDIDATES", "cell_chunk", "compact", "hashed_chunk", "pairs_parallel", "pairs_serial",
            "particle_chunk"]
+
+
+@njit(inline="always")
+def _prober(k, xr, ss, skey, margin):  # pragma: no cover - compiled
+    """Sorted particle k as the one looking for partners: its cell (cx, cy, cz), its centre, its
+    radius plus ``margin`` (m) and its sleep flag."""
+    cx, cy, cz = decode(skey[k])
+    return cx, cy, cz, xr[k, 0], xr[k, 1], xr[k, 2], xr[k, 3] + margin, ss[k]
 
 
 @njit
@@ -50,13 +58,7 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
         nx, nz = nz, nx
     found = 0
     for k in range(k0, k1):
-        key = skey[k]
-        cx, cy, cz = decode(key)
-        xk0 = xr[k, 0]
-        xk1 = xr[k, 1]
-        xk2 = xr[k, 2]
-        rk = xr[k, 3] + margin
-        sk = ss[k]
+        cx, cy, cz, xk0, xk1, xk2, rk, sk = _prober(k, xr, ss, skey, margin)
         # reach in cells, and the offsets in the cell (a non-finite centre pairs with nothing anyway)
         lim = (xr[k, 3] + far) * inv_h
         fx = (xk0 - lo[0]) * inv_h - cx
@@ -138,13 +140,7 @@ def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
     nx, ny, nz = dims[0], dims[1], dims[2]
     found = 0
     for k in range(k0, k1):
-        key = skey[k]
-        cx, cy, cz = decode(key)
-        xk0 = xr[k, 0]
-        xk1 = xr[k, 1]
-        xk2 = xr[k, 2]
-        rk = xr[k, 3] + margin
-        sk = ss[k]
+        cx, cy, cz, xk0, xk1, xk2, rk, sk = _prober(k, xr, ss, skey, margin)
         for s in range(stencil.shape[0]):
             ax = cx + stencil[s, 0]
             ay = cy + stencil[s, 1]
@@ -154,7 +150,7 @@ def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
             b = bucket_of(ax, ay, az, nx, ny, False, mask, NO_ROWS)
             if sk and awake_upto[b + 1] - awake_upto[b] == 0:
                 continue
-            want = ax | (ay << 21) | (az << 42)
+            want = encode(ax, ay, az)
             m0 = k + 1 if s == 0 else start[b]
             m1 = start[b + 1]
             for m in range(m0, m1):

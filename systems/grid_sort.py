@@ -26,7 +26,9 @@ __all__ = [
     "build_grid",
     "build_grid_parallel",
     "cell_index",
+    "cell_of",
     "decode",
+    "encode",
     "map_rows",
     "near_awake",
     "row_span",
@@ -66,6 +68,19 @@ def cell_index(v, lo, inv_h, n):  # pragma: no cover - compiled
     """The cell along one axis, ``floor((v - lo) / h)``, clamped to 0..n-1 (rounding at the box's
     top face; a non-finite coordinate lands in an edge cell and its distance tests are all false)."""
     return min(max(np.int64(math.floor((v - lo) * inv_h)), 0), n - 1)
+
+
+@njit(inline="always")
+def cell_of(x, i, lo, inv_h, nx, ny, nz):  # pragma: no cover - compiled
+    """(cx, cy, cz): the cell of particle ``i`` (:func:`cell_index` along each axis)."""
+    return (cell_index(x[i, 0], lo[0], inv_h, nx), cell_index(x[i, 1], lo[1], inv_h, ny),
+            cell_index(x[i, 2], lo[2], inv_h, nz))
+
+
+@njit
+def encode(cx, cy, cz):  # pragma: no cover - compiled
+    """The packed cell key ``cx | cy << 21 | cz << 42`` (:func:`decode` reads it back)."""
+    return cx | (cy << 21) | (cz << 42)
 
 
 @njit
@@ -166,9 +181,7 @@ def near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover 
     for i in range(n):
         if asleep[i]:
             continue
-        cx = cell_index(x[i, 0], lo[0], inv_h, nx)
-        cy = cell_index(x[i, 1], lo[1], inv_h, ny)
-        cz = cell_index(x[i, 2], lo[2], inv_h, nz)
+        cx, cy, cz = cell_of(x, i, lo, inv_h, nx, ny, nz)
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 for dx in range(-1, 2):
@@ -176,9 +189,7 @@ def near_awake(x, asleep, lo, inv_h, dims, marks, include):  # pragma: no cover 
     k = 0
     for i in range(n):
         if asleep[i]:
-            cx = cell_index(x[i, 0], lo[0], inv_h, nx)
-            cy = cell_index(x[i, 1], lo[1], inv_h, ny)
-            cz = cell_index(x[i, 2], lo[2], inv_h, nz)
+            cx, cy, cz = cell_of(x, i, lo, inv_h, nx, ny, nz)
             hit = marks[bucket_of(cx, cy, cz, nx, ny, False, mask, NO_ROWS)]
         else:
             hit = True
@@ -227,11 +238,9 @@ def build_grid(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun, nbucket
             awake_upto[b] = 0
     for i in range(n):
         # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
-        cx = cell_index(x[i, 0], lo[0], inv_h, nx)
-        cy = cell_index(x[i, 1], lo[1], inv_h, ny)
-        cz = cell_index(x[i, 2], lo[2], inv_h, nz)
+        cx, cy, cz = cell_of(x, i, lo, inv_h, nx, ny, nz)
         b = bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
-        cell[i] = cx | (cy << 21) | (cz << 42)
+        cell[i] = encode(cx, cy, cz)
         bidx[i] = b
         rank[i] = start[b + 1]
         start[b + 1] += 1
@@ -265,11 +274,9 @@ def build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun
         counts = start if part == 0 else start1
         for i in range(part * n // 2, (part + 1) * n // 2):
             # c = floor((x - lo) / h) per axis, clamped against rounding at the top face of the box
-            cx = cell_index(x[i, 0], lo[0], inv_h, nx)
-            cy = cell_index(x[i, 1], lo[1], inv_h, ny)
-            cz = cell_index(x[i, 2], lo[2], inv_h, nz)
+            cx, cy, cz = cell_of(x, i, lo, inv_h, nx, ny, nz)
             b = bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun, nz)
-            cell[i] = cx | (cy << 21) | (cz << 42)
+            cell[i] = encode(cx, cy, cz)
             bidx[i] = b
             rank[i] = counts[b]
             counts[b] += 1
