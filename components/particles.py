@@ -30,6 +30,7 @@ import numpy as np
 
 __all__ = [
     "COLUMNS",
+    "VANISHED_CAP",
     "Collider",
     "Column",
     "Elasticity",
@@ -78,6 +79,11 @@ COLUMNS: dict[str, Column] = {
 }
 
 
+#: killed particles a block remembers for the sleep system (:meth:`ParticleBlock.take_vanished`);
+#: past this many it remembers only that there were more (then every sleeper is woken)
+VANISHED_CAP = 65536
+
+
 class IdCounter:
     """Hands out particle ids, unique across every block of a scene that shares it."""
 
@@ -111,6 +117,11 @@ class ParticleBlock:
         self.ids = ids if ids is not None else IdCounter()
         #: how many particles were killed over the block's life, by reason
         self.killed: dict[str, int] = {}
+        # where the particles killed since the last take_vanished() were, and their radii (m): a
+        # sleeper they supported must wake (systems.sleep); overflow: more than VANISHED_CAP
+        self._vanished: list[np.ndarray] = []
+        self._vanished_rows = 0
+        self._vanished_overflow = False
         for column_name, col in COLUMNS.items():
             setattr(self, column_name, np.full((self.capacity, *col.shape), col.fill, dtype=col.dtype))
 
@@ -182,6 +193,7 @@ class ParticleBlock:
         dead = int(mask.sum())
         if dead == 0:
             return 0
+        self._remember_vanished(mask)
         keep = np.flatnonzero(~mask)
         k = keep.size
         for column_name in COLUMNS:
@@ -191,6 +203,28 @@ class ParticleBlock:
         self.count = k
         self.killed[reason] = self.killed.get(reason, 0) + dead
         return dead
+
+    def _remember_vanished(self, mask: np.ndarray) -> None:
+        dead = int(mask.sum())
+        if self._vanished_overflow or self._vanished_rows + dead > VANISHED_CAP:
+            self._vanished, self._vanished_rows, self._vanished_overflow = [], 0, True
+            return
+        n = self.count
+        # rows (x, y, z, r) of the killed particles
+        self._vanished.append(np.concatenate([self.position[:n][mask], self.radius[:n][mask, None]], axis=1))
+        self._vanished_rows += dead
+
+    def take_vanished(self) -> tuple[np.ndarray, bool]:
+        """The particles killed since the last call, and forget them.
+
+        Returns ``(rows, overflow)``: ``rows[k] = (x, y, z, r)`` of each killed particle (m), in the
+        order they were killed; ``overflow`` is True when more than :data:`VANISHED_CAP` were
+        killed (``rows`` is then empty: the caller must assume any particle may have lost a support).
+        """
+        rows = np.concatenate(self._vanished) if self._vanished else np.zeros((0, 4))
+        overflow = self._vanished_overflow
+        self._vanished, self._vanished_rows, self._vanished_overflow = [], 0, False
+        return rows, overflow
 
     def reorder(self, order: np.ndarray) -> None:
         """Permute the live particles: row k gets the particle that was in row ``order[k]``.

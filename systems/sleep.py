@@ -18,8 +18,18 @@ touching an awake particle that moves faster than the narrowphase's
 support that starts to fall or slide wakes what rests on it while they still
 touch, and the woken particles then wake their own neighbours a substep later,
 so a disturbance spreads through the contact graph (island by island, one
-contact layer per substep). A sleeper whose support vanishes without moving
-(killed by another system) is not woken: limitation.
+contact layer per substep).
+
+A support can also vanish without moving: killed by another system (the
+terrain's ``outside = "kill"``, a merge, a plugin's sink). Every kill is
+remembered by its block (:meth:`components.particles.ParticleBlock.take_vanished`),
+and this system, each substep before anything falls asleep, wakes every sleeper
+within ``r_s + r_k + support_margin`` of a particle k killed since
+(:func:`wake_near_vanished`: the killed particles hashed by cell, one probe per
+sleeper, then an exact distance test against those in the 27 cells around it).
+Immovable sleepers (inv_mass 0) stay asleep, as in the narrowphase. A block that
+killed more than :data:`components.particles.VANISHED_CAP` particles at once
+remembers only that, and then every sleeper wakes.
 
 The rest timer (``rest_time`` column, s) restarts whenever the speed exceeds
 the threshold, and when a particle is woken. Slow is not the same as at rest:
@@ -34,12 +44,106 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from components.particles import Collider, Velocity
 from engine.jit import njit
 from engine.schema import Field, Float
 from engine.system import System
 
-__all__ = ["Sleep", "update_sleep"]
+__all__ = ["Sleep", "update_sleep", "wake_near_vanished"]
+
+#: largest bit table of :func:`wake_near_vanished` (entries)
+MARKS_MAX = 1 << 22
+#: cell coordinates are clamped to +-this before hashing (a far-away particle only costs a test)
+CELL_CLAMP = 2.0**40
+
+
+@njit(inline="always")
+def _cell(v, inv_h):  # pragma: no cover - compiled
+    """floor(v / h) as an integer, clamped (a non-finite v never gets here)."""
+    return np.int64(min(max(math.floor(v * inv_h), -CELL_CLAMP), CELL_CLAMP))
+
+
+@njit(inline="always")
+def _hash(cx, cy, cz, mask):  # pragma: no cover - compiled
+    """Spatial hash of a cell (Teschner et al. 2003 primes), folded into a power-of-two table."""
+    return ((cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)) & mask
+
+
+@njit
+def wake_near_vanished(x, r, inv_mass, asleep, rest_time, dead, margin):  # pragma: no cover - compiled
+    """Wake every movable sleeper i with ``|x_i - c_k| < r_i + r_k + margin`` for some killed
+    particle ``dead[k] = (c_k, r_k)``; return how many woke.
+
+    Cells of size h = (largest sleeper radius) + (largest killed radius) + margin: a sleeper
+    within reach of a killed particle lies in one of the 27 cells around that particle's cell.
+    The killed particles are chained by the hash of their cell; the 27 cells around each are set
+    in a bit table, so a sleeper far from every kill costs one probe. A hash collision only adds
+    a distance test, never misses one. Non-finite positions (the guard's business) are skipped.
+    """
+    n = x.shape[0]
+    rmax_s = -1.0
+    for i in range(n):
+        if asleep[i] and inv_mass[i] > 0.0 and r[i] > rmax_s:
+            rmax_s = r[i]
+    if rmax_s < 0.0 or dead.shape[0] == 0:
+        return 0  # nobody movable sleeps, or nothing was killed
+    rmax_d = 0.0
+    for k in range(dead.shape[0]):
+        rmax_d = max(rmax_d, dead[k, 3])
+    h = rmax_s + rmax_d + margin
+    inv_h = 1.0 / h if h > 0.0 else 1.0
+    size = 1024
+    while size < 2 * dead.shape[0]:
+        size *= 2
+    head = np.full(size, -1, dtype=np.int64)
+    chain = np.full(dead.shape[0], -1, dtype=np.int64)
+    marks_size = size
+    while marks_size < 32 * dead.shape[0] and marks_size < MARKS_MAX:
+        marks_size *= 2
+    marks = np.zeros(marks_size, dtype=np.bool_)
+    for k in range(dead.shape[0]):
+        if not (math.isfinite(dead[k, 0]) and math.isfinite(dead[k, 1]) and math.isfinite(dead[k, 2])):
+            continue
+        cx = _cell(dead[k, 0], inv_h)
+        cy = _cell(dead[k, 1], inv_h)
+        cz = _cell(dead[k, 2], inv_h)
+        b = _hash(cx, cy, cz, size - 1)
+        chain[k] = head[b]
+        head[b] = k
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    marks[_hash(cx + dx, cy + dy, cz + dz, marks_size - 1)] = True
+    woken = 0
+    for i in range(n):
+        if not asleep[i] or inv_mass[i] == 0.0:
+            continue
+        if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1]) and math.isfinite(x[i, 2])):
+            continue
+        cx = _cell(x[i, 0], inv_h)
+        cy = _cell(x[i, 1], inv_h)
+        cz = _cell(x[i, 2], inv_h)
+        if not marks[_hash(cx, cy, cz, marks_size - 1)]:
+            continue  # no killed particle in the 27 cells around
+        hit = False
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    k = head[_hash(cx + dx, cy + dy, cz + dz, size - 1)]
+                    while k >= 0 and not hit:
+                        d0 = x[i, 0] - dead[k, 0]
+                        d1 = x[i, 1] - dead[k, 1]
+                        d2 = x[i, 2] - dead[k, 2]
+                        cut = r[i] + dead[k, 3] + margin
+                        hit = d0 * d0 + d1 * d1 + d2 * d2 < cut * cut
+                        k = chain[k]
+        if hit:
+            asleep[i] = False
+            rest_time[i] = 0.0
+            woken += 1
+    return woken
 
 
 @njit
@@ -88,17 +192,49 @@ class Sleep(System):
             Float(ge=0.0), default=0.02, unit="m/s^2",
             doc="a particle gaining speed faster than this over its rest window is not at rest",
         ),
+        "support_margin": Field(
+            Float(ge=0.0), default=0.05, unit="m",
+            doc="a sleeper within this gap of a particle that was killed wakes (it may have lost a support)",
+        ),
     }
 
     speed: float
     time: float
     acceleration: float
+    support_margin: float
 
     def setup(self) -> None:
         #: particles asleep after the last substep, over all matched blocks
         self.sleeping = 0
+        #: sleepers woken in the last substep because a particle near them was killed
+        self.woken_by_kills = 0
+
+    def _wake_supported(self) -> None:
+        """Wake the sleepers near particles killed since the last substep (any colliding block's)."""
+        blocks = [col.block for _, (_, col) in self.matches()]
+        taken = [b.take_vanished() for b in blocks]
+        overflow = any(o for _, o in taken)
+        dead = [rows for rows, _ in taken if rows.shape[0]]
+        woken = 0
+        if overflow or dead:
+            rows = np.concatenate(dead) if dead else np.zeros((0, 4))
+            for b in blocks:
+                n = b.count
+                asleep = b.asleep[:n]
+                if not asleep.any():
+                    continue
+                if overflow:  # too many kills to remember: any sleeper may have lost its support
+                    wake = asleep & (b.inv_mass[:n] > 0.0)
+                    asleep[wake] = False
+                    b.rest_time[:n][wake] = 0.0
+                    woken += int(wake.sum())
+                else:
+                    woken += wake_near_vanished(b.position[:n], b.radius[:n], b.inv_mass[:n], asleep,
+                                                b.rest_time[:n], rows, self.support_margin)
+        self.woken_by_kills = woken
 
     def process(self, dt: float) -> None:
+        self._wake_supported()
         total = 0
         for _, (vel, _) in self.matches():
             b = vel.block

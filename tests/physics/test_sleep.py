@@ -10,9 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from components.particles import VANISHED_CAP, ParticleBlock
 from engine.errors import SceneError
 from systems.broadphase import brute_force_pairs
+from systems.sleep import wake_near_vanished
 
 GROUND = """
 [scene]
@@ -90,6 +94,80 @@ def test_sleeper_whose_support_moves_away_wakes_and_falls(make_scene):
     assert not b.asleep[1]  # woken by its support moving faster than wake_speed
     scene.step(60)
     assert b.position[1, 1] < top - 0.15  # and it fell down
+
+
+def test_sleeper_whose_support_is_killed_wakes_and_falls(make_scene):
+    # two sleeping balls stacked on the ground; the lower one is removed (as a sink or a merge would)
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0], [0.0, 0.6, 0.0], [3.0, 0.6, 0.0]], time=0.1)
+    b = scene.blocks()[0]
+    scene.step(30)
+    b.asleep[2] = True  # a sleeper far from the kill (floating, held only by sleep)
+    assert b.asleep[:3].all()
+    top = b.position[1, 1]
+    b.kill(np.array([True, False, False]))
+    scene.step(1)
+    assert not b.asleep[0] and b.asleep[1]  # the top ball (now row 0) woke; the far one sleeps on
+    assert scene.schedule.by_name["sleep"].system.woken_by_kills == 1
+    scene.step(30)
+    # it falls freely onto the ground: its centre ends at its radius above it
+    assert b.position[0, 1] == pytest.approx(0.2, abs=0.01) and b.position[0, 1] < top - 0.3
+
+
+def _brute_force_woken(x, r, w, asleep, dead, margin):
+    if dead.shape[0] == 0:
+        return np.zeros(x.shape[0], dtype=bool)
+    d = np.linalg.norm(x[:, None, :] - dead[None, :, :3], axis=2)
+    near = (d < r[:, None] + dead[None, :, 3] + margin).any(axis=1)
+    return asleep & (w > 0.0) & near
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 300), k=st.integers(0, 40),
+       spread=st.sampled_from([0.5, 3.0, 1e4]), margin=st.sampled_from([0.0, 0.05, 1.0]))
+def test_wake_near_vanished_equals_brute_force(seed, n, k, spread, margin):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-spread, spread, (n, 3))
+    r = rng.uniform(0.01, 0.5, n)
+    w = np.where(rng.random(n) < 0.1, 0.0, 1.0)  # some immovable: they never wake
+    asleep = rng.random(n) < 0.7
+    dead = np.concatenate([rng.uniform(-spread, spread, (k, 3)), rng.uniform(0.01, 0.5, (k, 1))], axis=1)
+    if k:
+        dead[: k // 2, :3] = x[rng.integers(0, n, k // 2), :3] + rng.normal(0.0, 0.3, (k // 2, 3))  # near some
+    want = _brute_force_woken(x, r, w, asleep, dead, margin)
+    rest = np.ones(n)
+    before = asleep.copy()
+    woken = wake_near_vanished(x, r, w, asleep, rest, dead, margin)
+    assert woken == int(want.sum())
+    np.testing.assert_array_equal(asleep, before & ~want)
+    np.testing.assert_array_equal(rest, np.where(want, 0.0, 1.0))
+
+
+def test_wake_near_vanished_skips_non_finite_positions():
+    x = np.array([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0]])
+    dead = np.array([[0.3, 0.0, 0.0, 0.1], [np.inf, 0.0, 0.0, 0.1]])
+    asleep = np.array([True, True])
+    assert wake_near_vanished(x, np.full(2, 0.25), np.ones(2), asleep, np.zeros(2), dead, 0.0) == 1
+    assert asleep.tolist() == [False, True]
+
+
+def test_block_remembers_its_kills_until_taken():
+    b = ParticleBlock(8)
+    b.spawn(position=np.arange(15.0).reshape(5, 3), radius=np.array([0.1, 0.2, 0.3, 0.4, 0.5]))
+    b.kill(np.array([False, True, False, True, False]))
+    b.kill(np.array([True, False, False]))
+    rows, overflow = b.take_vanished()
+    assert not overflow
+    np.testing.assert_array_equal(rows, [[3, 4, 5, 0.2], [9, 10, 11, 0.4], [0, 1, 2, 0.1]])
+    assert b.take_vanished()[0].shape == (0, 4)  # taken: forgotten
+
+
+def test_block_that_killed_too_many_reports_overflow():
+    b = ParticleBlock(VANISHED_CAP + 1)
+    b.spawn(position=np.zeros((VANISHED_CAP + 1, 3)))
+    b.kill(np.ones(VANISHED_CAP + 1, dtype=bool))
+    rows, overflow = b.take_vanished()
+    assert overflow and rows.shape == (0, 4)
+    assert b.take_vanished()[1] is False
 
 
 def test_sleeping_pairs_leave_the_pair_list(make_scene):
