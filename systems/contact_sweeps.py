@@ -58,10 +58,14 @@ __all__ = [
     "BATCHED",
     "CHUNK",
     "NCOL",
+    "POSITION_READS",
     "ROW",
     "SEQUENTIAL",
     "STAGE",
     "STAGE_ROWS",
+    "VELOCITY_READS",
+    "VELOCITY_WRITES",
+    "WARM_READS",
     "all_finite",
     "bins_needed",
     "colour_group",
@@ -84,6 +88,15 @@ T0, T1, T2 = 7, 8, 9   # accumulated tangential impulse, kg m/s
 WI, WJ = 10, 11        # inverse masses in this contact (0 for an immovable or sleeping particle), 1/kg
 RS = 12                # r_i + r_j, m
 NCOL = 13
+
+#: The rows of C each kind of sweep needs per contact (its result depends on them), and the rows a
+#: velocity sweep writes: what a sweep must move through memory when C does not fit in the caches
+#: (``benchmarks/roofline.py``; checked against the kernels in tests/physics/test_contact_sweeps.py).
+#: A position sweep also reads the normal where two centres coincide, which costs no traffic otherwise.
+VELOCITY_READS = (N0, N1, N2, ME, TG, FR, PN, T0, T1, T2, WI, WJ)
+VELOCITY_WRITES = (PN, T0, T1, T2)
+POSITION_READS = (ME, WI, WJ, RS)
+WARM_READS = (N0, N1, N2, PN, T0, T1, T2, WI, WJ)
 
 #: Contacts per batch: the staging buffer's ten rows of this many float64 stay in L1 (20 KB).
 BATCH = 256

@@ -241,3 +241,47 @@ def test_parallel_contact_solve_equals_the_serial_one_over_substeps_with_kills()
         assert min(contacts) > 500  # a crowded cloud: contacts every substep
     for serial, threaded in zip(*runs):
         np.testing.assert_array_equal(serial, threaded)
+
+
+def _sweep_result(kind, pi, pj, v, x, C, bins, gbins):
+    """(particle state, C) after one sweep of ``kind`` on copies."""
+    v, x, C, U = v.copy(), x.copy(), C.copy(), np.zeros(S.STAGE)
+    b0, b1 = gbins[0, 0], gbins[0, 1]
+    if kind == "velocity":
+        S.sweep_velocities(pi, pj, v, C, bins, b0, b1, U)
+        return v, C
+    if kind == "position":
+        S.sweep_positions(pi, pj, x, C, bins, b0, b1, U, 0.5, 0.002, 0.2)
+        return x, C
+    S.sweep_warm(pi, pj, v, C, bins, b0, b1, U)
+    return v, C
+
+
+@pytest.mark.parametrize("kind, reads, writes", [
+    ("velocity", S.VELOCITY_READS, S.VELOCITY_WRITES),
+    ("position", S.POSITION_READS, ()),
+    ("warm", S.WARM_READS, ()),
+])
+def test_each_sweep_depends_on_exactly_the_rows_it_declares(kind, reads, writes):
+    # the roofline benchmark counts these rows as a sweep's memory traffic: a row the result depends
+    # on must be listed, and a listed row must matter (changing it changes the result)
+    rng = np.random.default_rng(7)
+    n = 300
+    pi, pj = _contacts(rng, n, 1500)
+    split = np.array([0, pi.shape[0], pi.shape[0]], np.int64)
+    bins, gbins = _colour(pi, pj, split, n, 512)
+    C = _rows(rng, pi.shape[0])
+    C[[S.T0, S.T1, S.T2]] = rng.normal(0.0, 0.05, (3, pi.shape[0])) * (C[S.ME] != 0.0)  # warm tangents
+    v = rng.normal(size=(n, 3))
+    x = rng.uniform(0.0, 3.0, (n, 3))
+    state, after = _sweep_result(kind, pi, pj, v, x, C, bins, gbins)
+    for row in range(S.NCOL):
+        changed = C.copy()
+        # another value, and zero for a tenth (zero switches contacts off via ME, cones via FR)
+        changed[row] = np.where(rng.random(pi.shape[0]) < 0.1, 0.0, C[row] * 1.3 + 0.01)
+        state2, after2 = _sweep_result(kind, pi, pj, v, x, changed, bins, gbins)
+        compared = np.arange(S.NCOL) if row in writes else np.delete(np.arange(S.NCOL), row)  # (the row itself differs)
+        depends = not (np.array_equal(state, state2) and np.array_equal(after[compared], after2[compared]))
+        assert depends == (row in reads), f"{kind} sweep, row {row}"
+    written = [r for r in range(S.NCOL) if not np.array_equal(after[r], C[r])]
+    assert written == sorted(writes)
