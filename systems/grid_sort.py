@@ -36,12 +36,42 @@ __all__ = [
 
 
 @njit
+def _box_bounds_finite(x, r, asleep):  # pragma: no cover - compiled
+    """:func:`box_bounds` assuming every centre is finite, in one branch-free (vectorised) pass; the
+    last value is 0.0 when that held (the sum of x - x over every coordinate: NaN if one is not finite)."""
+    lo0 = lo1 = lo2 = np.inf
+    hi0 = hi1 = hi2 = -np.inf
+    rmax = 0.0
+    awake = 0
+    bad = 0.0
+    for i in range(x.shape[0]):
+        a = x[i, 0]
+        b = x[i, 1]
+        c = x[i, 2]
+        bad += (a - a) + (b - b) + (c - c)
+        lo0 = a if a < lo0 else lo0
+        lo1 = b if b < lo1 else lo1
+        lo2 = c if c < lo2 else lo2
+        hi0 = a if a > hi0 else hi0
+        hi1 = b if b > hi1 else hi1
+        hi2 = c if c > hi2 else hi2
+        rmax = r[i] if r[i] > rmax else rmax
+        awake += np.int64(not asleep[i])
+    return np.array([lo0, lo1, lo2]), np.array([hi0, hi1, hi2]), rmax, awake, bad
+
+
+@njit
 def box_bounds(x, r, asleep):  # pragma: no cover - compiled
     """Bounding box of the finite centres, the largest radius and the number of awake particles.
 
     A non-finite centre (NaN/inf, for the guard to report) is left out of the box: it is clamped
     into an edge cell later and its distance tests are all false, so it pairs with nothing.
+    (The usual case, every centre finite, takes one vectorised pass; otherwise a second pass skips
+    the non-finite ones.)
     """
+    lo, hi, rmax, awake, bad = _box_bounds_finite(x, r, asleep)
+    if bad == 0.0:
+        return lo, hi, rmax, awake
     n = x.shape[0]
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)

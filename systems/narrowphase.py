@@ -433,8 +433,9 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     x, v, w, r = cs.position, cs.velocity, cs.inv_mass, cs.radius
     n = cs.count
     asleep = cs.asleep
-    _wake(pi, pj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin, scratch.get("flags", (n,), np.bool_),
-          wake_approach)
+    if asleep.any():  # (nobody asleep: nobody to wake, and no pass over the contacts)
+        _wake(pi, pj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin,
+              scratch.get("flags", (n,), np.bool_), wake_approach)
     C = scratch.get("contacts", (NCOL * m,))[: NCOL * m].reshape(NCOL, m)  # rows: contact_sweeps' columns
     bounds = np.linspace(0, m, min(CHUNKS, m) + 1).astype(np.int64)
     prep = _prep_parallel if parallel else _prep_serial

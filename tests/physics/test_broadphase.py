@@ -210,6 +210,22 @@ radius = 0.2
     assert block.tolist() == [0, 1, 1] and row.tolist() == [2, 0, 1]
 
 
+@pytest.mark.parametrize("bad_rows", [0, 1, 3])
+def test_box_bounds_cover_the_finite_centres_only(bad_rows):
+    from systems.grid_sort import box_bounds
+
+    rng = np.random.default_rng(9 + bad_rows)
+    x = rng.uniform(-50.0, 80.0, (1000, 3))
+    r = rng.uniform(0.1, 0.9, 1000)
+    asleep = rng.random(1000) < 0.3
+    x[rng.choice(1000, bad_rows, replace=False), rng.integers(0, 3)] = [np.nan, np.inf, -np.inf][:bad_rows]
+    ok = np.isfinite(x).all(axis=1)
+    lo, hi, rmax, awake = box_bounds(x, r, asleep)
+    np.testing.assert_array_equal(lo, x[ok].min(axis=0))
+    np.testing.assert_array_equal(hi, x[ok].max(axis=0))
+    assert rmax == r[ok].max() and awake == int((~asleep & ok).sum())
+
+
 def test_non_finite_centres_pair_with_nothing_and_do_not_blow_up_the_grid():
     rng = np.random.default_rng(8)
     x = rng.uniform(0, 5, (500, 3))
