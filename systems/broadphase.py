@@ -96,7 +96,17 @@ from components.particles import Collider, ParticleBlock, Transform
 from engine.schema import Field, Float, Int
 from engine.system import System
 from systems.grid_pairs import compact, pairs_parallel, pairs_serial
-from systems.grid_sort import ALL_ROWS, NO_ROWS, box_bounds, build_grid, build_grid_parallel, map_rows, near_awake
+from systems.grid_sort import (
+    ALL_ROWS,
+    NO_ROWS,
+    box_bounds,
+    build_grid,
+    build_grid_parallel,
+    map_rows,
+    mark_halves,
+    near_awake,
+    snap_to_cells,
+)
 
 __all__ = ["HALF_STENCIL", "Broadphase", "CollisionSet", "Pairs", "brute_force_pairs", "find_pairs"]
 
@@ -338,10 +348,7 @@ class Grid:
         # nobody asleep in a dense grid: pairs cell by cell (vectorised); chunks then hold whole cells
         by_cell = dense and not track_awake
         if by_cell:
-            firsts = np.flatnonzero(skey[1:] != skey[:-1]) + 1  # sorted rows that start a cell
-            bounds[1:-1] = firsts[np.minimum(np.searchsorted(firsts, bounds[1:-1]), firsts.shape[0] - 1)] \
-                if firsts.shape[0] else n
-            bounds = np.maximum.accumulate(bounds)
+            snap_to_cells(skey[:n], bounds)
         counts = self._scratch("counts", (chunks,), np.int64)
         kernel = pairs_parallel if parallel else pairs_serial
         longest = int(np.diff(bounds).max())
@@ -365,8 +372,7 @@ class Grid:
         # particle gets its half in `part`; the narrowphase solves contacts inside each half
         # independently (in parallel) and the few straddling ones afterwards.
         part = self._scratch("part", (n,), np.int8)
-        part[order[: n // 2]] = 0
-        part[order[n // 2 :]] = 1
+        mark_halves(order, n, part)
         self.part = part
         return out_i, out_j
 

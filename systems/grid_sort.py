@@ -7,7 +7,9 @@ when only those get buckets; :func:`bucket_of` is a cell's bucket in each layout
 row, dense over the occupied rows along x or along z, hashed); :func:`build_grid`
 is the counting sort by bucket that also gathers positions, radii and sleep
 flags into sorted order (:func:`build_grid_parallel`: the same in two halves at
-once); :func:`near_awake` flags the particles worth gridding when most sleep.
+once); :func:`near_awake` flags the particles worth gridding when most sleep;
+:func:`snap_to_cells` moves chunk bounds onto cell starts and :func:`mark_halves`
+splits the sorted order in two.
 """
 
 from __future__ import annotations
@@ -30,8 +32,10 @@ __all__ = [
     "decode",
     "encode",
     "map_rows",
+    "mark_halves",
     "near_awake",
     "row_span",
+    "snap_to_cells",
 ]
 
 
@@ -322,3 +326,22 @@ def build_grid_parallel(x, r, asleep, lo, inv_h, dims, dense, mask, rowmap, zrun
         offsets = start if part == 0 else start1
         _scatter_sorted(part * n // 2, (part + 1) * n // 2, offsets, bidx, rank, x, r, asleep, cell, order, skey,
                         xr, ss)
+
+
+@njit
+def snap_to_cells(skey, bounds):  # pragma: no cover - compiled
+    """Move each inner chunk bound ``bounds[1:-1]`` forward to the first sorted row that starts a
+    cell (``skey`` changes there), or to the end: chunks then hold whole cells. Bounds stay ordered."""
+    n = skey.shape[0]
+    for c in range(1, bounds.shape[0] - 1):
+        k = max(bounds[c], bounds[c - 1])
+        while 0 < k < n and skey[k] == skey[k - 1]:
+            k += 1
+        bounds[c] = k
+
+
+@njit
+def mark_halves(order, n, part):  # pragma: no cover - compiled
+    """``part[order[k]]`` = 0 for the first half of the sorted order (k < n // 2), 1 for the rest."""
+    for k in range(n):
+        part[order[k]] = 0 if k < n // 2 else 1

@@ -336,6 +336,39 @@ def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac,
 
 
 @njit
+def _split_by_half(rows, gnormal, gmu, part, trows, tnormal, tmu):  # pragma: no cover - compiled
+    """Reorder the ground rows (particle, normal, friction) stably: those of half 0 (``part``) first,
+    then half 1, through the scratch ``t*``. Returns how many are in half 0. (Their impulses are
+    still zero: the warm start fills them in afterwards.)"""
+    k = rows.shape[0]
+    k0 = 0
+    for q in range(k):
+        if part[rows[q]] == 0:
+            k0 += 1
+    a = 0
+    b = k0
+    for q in range(k):
+        if part[rows[q]] == 0:
+            d = a
+            a += 1
+        else:
+            d = b
+            b += 1
+        trows[d] = rows[q]
+        tnormal[d, 0] = gnormal[q, 0]
+        tnormal[d, 1] = gnormal[q, 1]
+        tnormal[d, 2] = gnormal[q, 2]
+        tmu[d] = gmu[q]
+    for q in range(k):
+        rows[q] = trows[q]
+        gnormal[q, 0] = tnormal[q, 0]
+        gnormal[q, 1] = tnormal[q, 1]
+        gnormal[q, 2] = tnormal[q, 2]
+        gmu[q] = tmu[q]
+    return k0
+
+
+@njit
 def _partition(si, sj, part, oi, oj):  # pragma: no cover - compiled
     """Copy pairs (si, sj) into (oi, oj) as three groups: both in half 0, both in half 1,
     straddling; stable, so each group keeps the broadphase's order (spatially coherent: it walks
@@ -474,11 +507,8 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     # ground rows of half 0 first, then half 1 (each solved with its half's contacts), stable
     kg = np.array([0, k, k], dtype=np.int64)
     if k and halves:
-        half = pairs.part[rows]
-        by_half = np.argsort(half, kind="stable")
-        for column in (rows, gnormal, gmu, gpn, gpt):
-            column[:] = column[by_half]
-        kg[1] = k - int(half.sum())
+        kg[1] = _split_by_half(rows, gnormal, gmu, pairs.part, scratch.get("rows_tmp", (k,), np.int64),
+                               scratch.get("gnormal_tmp", (k, 3)), scratch.get("gmu_tmp", (k,)))
     prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
     v_before = scratch.get("v_before", (n, 3))
     v_before[:] = v
