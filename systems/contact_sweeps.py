@@ -49,7 +49,6 @@ import math
 
 import numpy as np
 
-from components.terrain import surface_at
 from engine.bits import bit_index
 from engine.jit import njit, prange
 
@@ -559,14 +558,20 @@ def _ground_velocities(rows, v, gnormal, gmu, gpn, gpt):  # pragma: no cover - c
 
 
 @njit
-def _ground_positions(rows, x, r, heights, x0, z0, cell, beta, slop, max_corr):  # pragma: no cover
-    """One position sweep over the ground rows: lift particles out of the surface along its normal."""
+def _ground_positions(rows, x, r, gnormal, gref, beta, slop, max_corr):  # pragma: no cover - compiled
+    """One position sweep over the ground rows: lift particles out of the surface along its normal.
+
+    The penetration is ``r - (p - gref) . n`` against the plane of the triangle the row was made
+    on: over that triangle the same as :mod:`systems.terrain`'s ``r - (y - s(x, z)) n_y``. The
+    plane is kept for the substep (the pushes are millimetres; the terrain system, which runs
+    next, checks the exact surface), so no surface lookup per row and sweep.
+    """
     for k in range(rows.shape[0]):
         i = rows[k]
-        inside, s, n0, n1, n2 = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
-        if not inside:
-            continue
-        pen = r[i] - (x[i, 1] - s) * n1  # = -d, m
+        n0 = gnormal[k, 0]
+        n1 = gnormal[k, 1]
+        n2 = gnormal[k, 2]
+        pen = r[i] - ((x[i, 0] - gref[k, 0]) * n0 + (x[i, 1] - gref[k, 1]) * n1 + (x[i, 2] - gref[k, 2]) * n2)
         if pen <= slop:
             continue
         corr = beta * (pen - slop)
@@ -607,12 +612,12 @@ def _half_velocities(pi, pj, v, C, bins, gbins, U, g, first, warm, ground, kg, g
 
 
 @njit
-def _half_positions(pi, pj, x, r, C, bins, gbins, U, g, ground, kg, heights, x0, z0, cell, beta, slop,
+def _half_positions(pi, pj, x, r, C, bins, gbins, U, g, ground, kg, gnormal, gref, beta, slop,
                     max_corr):  # pragma: no cover - compiled
     """One position sweep of contact group g and the ground rows of its half."""
     sweep_positions(pi, pj, x, C, bins, gbins[g, 0], gbins[g, 1], U, beta, slop, max_corr)
     a, b = kg[g], kg[g + 1]
-    _ground_positions(ground[a:b], x, r, heights, x0, z0, cell, beta, slop, max_corr)
+    _ground_positions(ground[a:b], x, r, gnormal[a:b], gref[a:b], beta, slop, max_corr)
 
 
 @njit
@@ -625,9 +630,9 @@ def all_finite(a):  # pragma: no cover - compiled
 
 
 @njit
-def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
-                 iterations, position_iterations, beta, slop, max_corr, v_before, half_h, impact,
-                 warm, careful=False):  # pragma: no cover - compiled
+def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gmu, gpn, gpt, iterations,
+                 position_iterations, beta, slop, max_corr, v_before, half_h, impact, warm,
+                 careful=False):  # pragma: no cover - compiled
     """The whole contact solve of a substep, in this order:
 
     1. with ``warm``, the straddling group's warm start (:func:`sweep_warm`);
@@ -656,15 +661,14 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn
     _finish_substep(x, v, v_before, half_h, impact)
     for _ in range(position_iterations):
         for g in range(2):
-            _half_positions(pi, pj, x, r, C, bins, gbins, u, g, rows, kg, heights, x0, z0, cell, beta, slop,
-                            max_corr)
+            _half_positions(pi, pj, x, r, C, bins, gbins, u, g, rows, kg, gnormal, gref, beta, slop, max_corr)
         sweep_positions(pi, pj, x, C, bins, gbins[2, 0], gbins[2, 1], u, beta, slop, max_corr)
 
 
 @njit(parallel=True)
-def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, gpn, gpt, heights, x0, z0, cell,
-                   iterations, position_iterations, beta, slop, max_corr, v_before, half_h,
-                   impact, warm, careful=False):  # pragma: no cover - compiled
+def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gmu, gpn, gpt, iterations,
+                   position_iterations, beta, slop, max_corr, v_before, half_h, impact, warm,
+                   careful=False):  # pragma: no cover - compiled
     """:func:`solve_serial` with the two halves (groups 0 and 1 and their ground rows) swept at the
     same time: one parallel region per sweep, plus one for the substep's motion."""
     n = x.shape[0]
@@ -683,6 +687,5 @@ def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gmu, g
         _finish_substep(x[a:b], v[a:b], v_before[a:b], half_h, impact[a:b])
     for _ in range(position_iterations):
         for g in prange(2):
-            _half_positions(pi, pj, x, r, C, bins, gbins, U[g], g, rows, kg, heights, x0, z0, cell, beta, slop,
-                            max_corr)
+            _half_positions(pi, pj, x, r, C, bins, gbins, U[g], g, rows, kg, gnormal, gref, beta, slop, max_corr)
         sweep_positions(pi, pj, x, C, bins, gbins[2, 0], gbins[2, 1], U[0], beta, slop, max_corr)

@@ -46,7 +46,9 @@ an immovable plane with normal and Coulomb friction (``mu_p * terrain.friction``
 So a pile's weight reaches the ground within the substep instead of being passed
 down one layer per substep. Faster impacts are left to the terrain system (it runs
 after this one and bounces them exactly); it finds the resting rows already
-resolved.
+resolved. A row keeps the plane of the surface triangle under its particle (normal and a
+point), and its position sweeps push out of that plane: the same surface over that triangle,
+without a lookup per sweep.
 
 **The substep's motion.** Integration already moved the particles with the
 velocities before the contacts. The impulses stand for contact forces over that
@@ -275,12 +277,15 @@ def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, i
 
 @njit
 def _ground_rows(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshold,
-                 rows, gnormal, gmu, gpn, gpt):  # pragma: no cover - compiled
+                 rows, gnormal, gref, gmu, gpn, gpt):  # pragma: no cover - compiled
     """Resting particle-terrain contacts: rows of particles touching the surface and not impacting.
 
     Gap d = (y - s(x, z)) n_y - r as in :mod:`systems.terrain`; a row is made for d < 0 when the
     approach speed -v.n is at most ``threshold`` (faster impacts are left to the terrain system,
-    which bounces them exactly). Returns the number of rows.
+    which bounces them exactly). Each row keeps the surface's plane under the particle: its unit
+    normal ``gnormal`` and the point ``gref = (x, s(x, z), z)`` on it (the surface is planar over
+    each triangle, so ``(p - gref) . n`` is the gap d + r of any point p over that triangle).
+    Returns the number of rows.
     """
     k = 0
     for i in range(x.shape[0]):
@@ -297,6 +302,9 @@ def _ground_rows(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshol
         gnormal[k, 0] = n0
         gnormal[k, 1] = n1
         gnormal[k, 2] = n2
+        gref[k, 0] = x[i, 0]
+        gref[k, 1] = s
+        gref[k, 2] = x[i, 2]
         gmu[k] = mu[i] * mu_fac
         gpn[k] = 0.0
         gpt[k, 0] = gpt[k, 1] = gpt[k, 2] = 0.0
@@ -306,7 +314,7 @@ def _ground_rows(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshol
 
 @njit(parallel=True)
 def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshold,
-                          rows, gnormal, gmu, gpn, gpt, found):  # pragma: no cover - compiled
+                          rows, gnormal, gref, gmu, gpn, gpt, found):  # pragma: no cover - compiled
     """:func:`_ground_rows` over threads, same rows in the same order: chunk c of the particles
     writes its rows into its own slice of the outputs (a chunk has at most as many rows as
     particles), then the slices are packed in chunk order. ``found`` is scratch of CHUNKS int64.
@@ -316,8 +324,8 @@ def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac,
         lo = c * n // CHUNKS
         hi = (c + 1) * n // CHUNKS
         found[c] = _ground_rows(x[lo:hi], v[lo:hi], r[lo:hi], w[lo:hi], asleep[lo:hi], mu[lo:hi], heights,
-                                x0, z0, cell, mu_fac, threshold, rows[lo:hi], gnormal[lo:hi], gmu[lo:hi],
-                                gpn[lo:hi], gpt[lo:hi])
+                                x0, z0, cell, mu_fac, threshold, rows[lo:hi], gnormal[lo:hi], gref[lo:hi],
+                                gmu[lo:hi], gpn[lo:hi], gpt[lo:hi])
     k = 0
     for c in range(CHUNKS):  # pack (k <= lo always: moving rows down never overwrites unread ones)
         lo = c * n // CHUNKS
@@ -326,6 +334,9 @@ def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac,
             gnormal[k, 0] = gnormal[lo + q, 0]
             gnormal[k, 1] = gnormal[lo + q, 1]
             gnormal[k, 2] = gnormal[lo + q, 2]
+            gref[k, 0] = gref[lo + q, 0]
+            gref[k, 1] = gref[lo + q, 1]
+            gref[k, 2] = gref[lo + q, 2]
             gmu[k] = gmu[lo + q]
             gpn[k] = gpn[lo + q]
             gpt[k, 0] = gpt[lo + q, 0]
@@ -336,8 +347,8 @@ def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac,
 
 
 @njit
-def _split_by_half(rows, gnormal, gmu, part, trows, tnormal, tmu):  # pragma: no cover - compiled
-    """Reorder the ground rows (particle, normal, friction) stably: those of half 0 (``part``) first,
+def _split_by_half(rows, gnormal, gref, gmu, part, trows, tnormal, tref, tmu):  # pragma: no cover - compiled
+    """Reorder the ground rows (particle, plane, friction) stably: those of half 0 (``part``) first,
     then half 1, through the scratch ``t*``. Returns how many are in half 0. (Their impulses are
     still zero: the warm start fills them in afterwards.)"""
     k = rows.shape[0]
@@ -358,12 +369,18 @@ def _split_by_half(rows, gnormal, gmu, part, trows, tnormal, tmu):  # pragma: no
         tnormal[d, 0] = gnormal[q, 0]
         tnormal[d, 1] = gnormal[q, 1]
         tnormal[d, 2] = gnormal[q, 2]
+        tref[d, 0] = gref[q, 0]
+        tref[d, 1] = gref[q, 1]
+        tref[d, 2] = gref[q, 2]
         tmu[d] = gmu[q]
     for q in range(k):
         rows[q] = trows[q]
         gnormal[q, 0] = tnormal[q, 0]
         gnormal[q, 1] = tnormal[q, 1]
         gnormal[q, 2] = tnormal[q, 2]
+        gref[q, 0] = tref[q, 0]
+        gref[q, 1] = tref[q, 1]
+        gref[q, 2] = tref[q, 2]
         gmu[q] = tmu[q]
     return k0
 
@@ -427,7 +444,6 @@ class _Scratch:
         return arr[: shape[0]]
 
 
-_NO_HEIGHTS = np.zeros((2, 2))
 _NO_ROWS = np.zeros(0, dtype=np.int64)
 
 
@@ -491,33 +507,33 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
         recall = recall_parallel if parallel else recall_serial
         recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp)
     rows = scratch.get("rows", (n,), np.int64)
-    gnormal, gpt = scratch.get("gnormal", (n, 3)), scratch.get("gpt", (n, 3))
+    gnormal, gref, gpt = scratch.get("gnormal", (n, 3)), scratch.get("gref", (n, 3)), scratch.get("gpt", (n, 3))
     gmu, gpn = scratch.get("gmu", (n,)), scratch.get("gpn", (n,))
     if terrain is not None:
-        heights, x0, z0, cell = terrain.heights, terrain.x0, terrain.z0, terrain.cell
-        ground_args = (x, v, r, w, asleep, cs.friction, heights, x0, z0, cell, terrain.friction,
-                       restitution_threshold, rows, gnormal, gmu, gpn, gpt)
+        ground_args = (x, v, r, w, asleep, cs.friction, terrain.heights, terrain.x0, terrain.z0, terrain.cell,
+                       terrain.friction, restitution_threshold, rows, gnormal, gref, gmu, gpn, gpt)
         if parallel:
             k = _ground_rows_parallel(*ground_args, scratch.get("ground_found", (CHUNKS,), np.int64))
         else:
             k = _ground_rows(*ground_args)
     else:
-        heights, x0, z0, cell, k = _NO_HEIGHTS, 0.0, 0.0, 1.0, 0
-    rows, gnormal, gmu, gpn, gpt = rows[:k], gnormal[:k], gmu[:k], gpn[:k], gpt[:k]
+        k = 0
+    rows, gnormal, gref, gmu, gpn, gpt = rows[:k], gnormal[:k], gref[:k], gmu[:k], gpn[:k], gpt[:k]
     # ground rows of half 0 first, then half 1 (each solved with its half's contacts), stable
     kg = np.array([0, k, k], dtype=np.int64)
     if k and halves:
-        kg[1] = _split_by_half(rows, gnormal, gmu, pairs.part, scratch.get("rows_tmp", (k,), np.int64),
-                               scratch.get("gnormal_tmp", (k, 3)), scratch.get("gmu_tmp", (k,)))
+        kg[1] = _split_by_half(rows, gnormal, gref, gmu, pairs.part, scratch.get("rows_tmp", (k,), np.int64),
+                               scratch.get("gnormal_tmp", (k, 3)), scratch.get("gref_tmp", (k, 3)),
+                               scratch.get("gmu_tmp", (k,)))
     prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
     v_before = scratch.get("v_before", (n, 3))
     v_before[:] = v
     if warm:
         warm_ground(v, warm_start, prev_n, moved, old_row, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
     solve = solve_parallel if parallel else solve_serial
-    solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("stage", (2, STAGE)), rows, kg, gnormal, gmu, gpn, gpt,
-          heights, x0, z0, cell, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h,
-          impact, warm, not all_finite(v))
+    solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("stage", (2, STAGE)), rows, kg, gnormal, gref, gmu, gpn,
+          gpt, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h, impact, warm,
+          not all_finite(v))
     if parallel:
         store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
                                 prev_gpn, prev_gpt, split)

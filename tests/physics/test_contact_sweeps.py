@@ -192,14 +192,14 @@ def test_parallel_solve_equals_the_serial_one_bit_for_bit():
     k = rows.shape[0]
     kg = np.array([0, np.searchsorted(rows, 400), k])
     gnormal = np.tile([0.0, 1.0, 0.0], (k, 1))
-    heights = np.zeros((8, 8))
+    gref = np.zeros((k, 3))  # the ground plane y = 0
     out = []
     for kernel in (S.solve_serial, S.solve_parallel):
         x, v, C = x0.copy(), v0.copy(), C0.copy()
         gpn, gpt = np.zeros(k), np.zeros((k, 3))
         kernel(pi, pj, x, v, np.full(n, 0.3), C, bins, gbins, np.zeros((2, S.STAGE)), rows, kg, gnormal,
-               np.full(k, 0.4), gpn, gpt, heights, -100.0, -100.0, 30.0, 4, 2, 0.5, 0.002, 0.2, v0.copy(),
-               0.004, np.zeros(n, np.bool_), True)
+               gref, np.full(k, 0.4), gpn, gpt, 4, 2, 0.5, 0.002, 0.2, v0.copy(), 0.004, np.zeros(n, np.bool_),
+               True)
         out.append(np.concatenate([x.ravel(), v.ravel(), C.ravel(), gpn, gpt.ravel()]))
     np.testing.assert_array_equal(out[0], out[1])
     assert not np.array_equal(out[0][: 3 * n], x0.ravel())
@@ -285,3 +285,53 @@ def test_each_sweep_depends_on_exactly_the_rows_it_declares(kind, reads, writes)
         assert depends == (row in reads), f"{kind} sweep, row {row}"
     written = [r for r in range(S.NCOL) if not np.array_equal(after[r], C[r])]
     assert written == sorted(writes)
+
+
+def _reference_ground_velocity_sweep(rows, v, gnormal, gmu, gpn, gpt):
+    """Ground rows one by one (narrowphase docstring): per unit mass, target normal velocity 0."""
+    for k, i in enumerate(rows):
+        n = gnormal[k]
+        pn = max(gpn[k] - v[i] @ n, 0.0)
+        v[i] += (pn - gpn[k]) * n
+        gpn[k] = pn
+        t = gpt[k] - (v[i] - (v[i] @ n) * n)
+        limit = gmu[k] * pn
+        if np.linalg.norm(t) > limit:
+            t = t * (limit / np.linalg.norm(t)) if limit > 0.0 else np.zeros(3)
+        v[i] += t - gpt[k]
+        gpt[k] = t
+
+
+def test_ground_rows_sweep_like_the_plain_loop_and_lift_out_of_the_exact_surface():
+    from components.terrain import surface_at
+
+    rng = np.random.default_rng(11)
+    n, k = 900, 600
+    rows = np.sort(rng.choice(n, k, replace=False)).astype(np.int64)
+    # a planar heightfield tilted in x and z: the surface the rows are made on, exactly
+    xs = np.arange(12) * 2.0
+    heights = 0.3 * xs[None, :] - 0.2 * xs[:, None] + 5.0
+    x = np.column_stack([rng.uniform(1.0, 21.0, n), np.zeros(n), rng.uniform(1.0, 21.0, n)])
+    r = rng.uniform(0.1, 0.4, n)
+    surf = np.array([surface_at(heights, 0.0, 0.0, 2.0, x[i, 0], x[i, 2]) for i in range(n)])
+    x[:, 1] = surf[:, 1] + (r - rng.uniform(0.0, 0.05, n)) / surf[:, 3]  # every particle a little into it
+    gnormal = surf[rows][:, 2:5].copy()
+    gref = np.column_stack([x[rows, 0], surf[rows, 1], x[rows, 2]])
+    gmu = np.where(rng.random(k) < 0.2, 0.0, rng.uniform(0.1, 0.8, k))
+    gpn = np.where(rng.random(k) < 0.5, rng.uniform(0.0, 0.2, k), 0.0)
+    gpt = rng.normal(0.0, 0.02, (k, 3)) * ((gpn > 0.0) & (gmu > 0.0))[:, None]  # no friction, no tangent
+    gpt -= (gpt * gnormal).sum(axis=1, keepdims=True) * gnormal  # warm tangents lie in the plane
+    v = rng.normal(size=(n, 3))
+    v_ref, gpn_ref, gpt_ref = v.copy(), gpn.copy(), gpt.copy()
+    for _ in range(3):
+        S._ground_velocities(rows, v, gnormal, gmu, gpn, gpt)
+        _reference_ground_velocity_sweep(rows, v_ref, gnormal, gmu, gpn_ref, gpt_ref)
+    np.testing.assert_allclose(v, v_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(gpn, gpn_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(gpt, gpt_ref, rtol=1e-12, atol=1e-12)
+    assert (gpn > 0.0).sum() > k // 4  # rows pushed: the sweep did something
+    # one position sweep with beta = 1, slop 0: each row's particle ends exactly touching the surface
+    S._ground_positions(rows, x, r, gnormal, gref, 1.0, 0.0, 1.0)
+    after = np.array([surface_at(heights, 0.0, 0.0, 2.0, x[i, 0], x[i, 2]) for i in rows])
+    gap = (x[rows, 1] - after[:, 1]) * after[:, 3] - r[rows]  # the terrain system's gap, on the exact surface
+    np.testing.assert_allclose(gap, 0.0, atol=1e-12)
