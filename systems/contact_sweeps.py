@@ -37,6 +37,13 @@ and 1 share no particle, so with threads they are swept side by side; one
 thread sweeps group 0 then group 1. Either way every contact sees the same
 updates before it, so the result is bit-identical for any thread count.
 
+**Fused multiply-adds.** The sweep kernels let LLVM fuse a multiply and an add into one
+instruction with one rounding (numba ``fastmath={"contract"}``, nothing else of fast-math: no
+reassociation, NaN and infinity kept): 4-6 % faster solves on the dense slope at 100k,
+measured side by side. Every update is still applied equally and oppositely, and one
+machine gives the same bits with any thread count; a processor without FMA rounds
+differently.
+
 What it buys: ``python -m benchmarks.kernel_profile`` prints the whole solve
 (``solve_serial``/``solve_parallel``) and the colouring per substep. On the
 dense slope at 100k particles the batched sweeps took about half the time of
@@ -214,14 +221,14 @@ def colour_groups_parallel(si, sj, split, chunk, mask, colour, count, pi, pj, bi
 # ---------------------------------------------------------------------------------------------
 # Velocity sweeps
 # ---------------------------------------------------------------------------------------------
-@njit(error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always", fastmath={"contract"})
 def _staged_pair(U, k):  # pragma: no cover - compiled
     """Contact k's staged vectors (rows 0-5 of U): particle i's three components, then j's."""
     return (U[np.uint64(0 * ROW) + k], U[np.uint64(1 * ROW) + k], U[np.uint64(2 * ROW) + k],
             U[np.uint64(3 * ROW) + k], U[np.uint64(4 * ROW) + k], U[np.uint64(5 * ROW) + k])
 
 
-@njit(error_model="numpy", inline="always")
+@njit(error_model="numpy", inline="always", fastmath={"contract"})
 def _stage_pair(U, k, i0, i1, i2, j0, j1, j2):  # pragma: no cover - compiled
     """Write contact k's two vectors back into rows 0-5 of U."""
     U[np.uint64(0 * ROW) + k] = i0
@@ -232,7 +239,7 @@ def _stage_pair(U, k, i0, i1, i2, j0, j1, j2):  # pragma: no cover - compiled
     U[np.uint64(5 * ROW) + k] = j2
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - compiled
     """One contact's normal + friction update (narrowphase docstring): returns the impulse d (kg m/s)
     that acts on j (and -d on i), the inverse masses, and the new accumulated impulses
@@ -281,7 +288,7 @@ def _velocity_update(C, c, vi0, vi1, vi2, vj0, vj1, vj2):  # pragma: no cover - 
     return dp * n0 + (a0 - o0), dp * n1 + (a1 - o1), dp * n2 + (a2 - o2), wi, wj, acc, a0, a1, a2
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _velocity_batch(C, U, b0, count):  # pragma: no cover - compiled
     """Update contacts b0..b0+count-1 (no shared particle) from the velocities gathered in U
     (rows 0-5, see :data:`STAGE_ROWS`), overwritten with the new ones.
@@ -310,14 +317,14 @@ def _velocity_batch(C, U, b0, count):  # pragma: no cover - compiled
     _copy_row(U, 9 * ROW, C[T2], b0, count)
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _copy_row(U, off, dst, b0, count):  # pragma: no cover - compiled
     """dst[b0 + t] = U[off + t] for t < count."""
     for t in range(count):
         dst[np.uint64(b0) + np.uint64(t)] = U[np.uint64(off) + np.uint64(t)]
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _gather(pi, pj, a, U, b0, count):  # pragma: no cover - compiled
     for t in range(count):
         k = np.uint64(t)
@@ -332,7 +339,7 @@ def _gather(pi, pj, a, U, b0, count):  # pragma: no cover - compiled
         U[np.uint64(5 * ROW) + k] = a[j, 2]
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _scatter(pi, pj, a, U, b0, count):  # pragma: no cover - compiled
     for t in range(count):
         k = np.uint64(t)
@@ -347,7 +354,7 @@ def _scatter(pi, pj, a, U, b0, count):  # pragma: no cover - compiled
         a[j, 2] = U[np.uint64(5 * ROW) + k]
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _velocities_one_by_one(pi, pj, v, C, c0, c1):  # pragma: no cover - compiled
     """Sequential Gauss-Seidel over contacts c0..c1-1 (they may share particles); inactive rows
     are skipped."""
@@ -376,7 +383,7 @@ def _velocities_one_by_one(pi, pj, v, C, c0, c1):  # pragma: no cover - compiled
         v[j, 2] = vj2 + wj * d2
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def sweep_velocities(pi, pj, v, C, bins, b0, b1, U, careful=False):  # pragma: no cover - compiled
     """One Gauss-Seidel velocity sweep over bins b0..b1-1, in order (module docstring).
 
@@ -396,7 +403,7 @@ def sweep_velocities(pi, pj, v, C, bins, b0, b1, U, careful=False):  # pragma: n
             _scatter(pi, pj, v, U, s, count)
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _warm_batch(C, U, b0, count):  # pragma: no cover - compiled
     """Apply the warm-start impulses P_n n + T of contacts b0..b0+count-1 (no shared particle)."""
     for t in range(count):
@@ -416,7 +423,7 @@ def _warm_batch(C, U, b0, count):  # pragma: no cover - compiled
         U[np.uint64(5 * ROW) + k] += wj * q2
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def sweep_warm(pi, pj, v, C, bins, b0, b1, U):  # pragma: no cover - compiled
     """Apply every contact's starting impulse (``PN``, ``T``: the warm start) to the velocities, bins
     b0..b1-1 in order; an inactive or unmatched row holds zeros and changes nothing."""
@@ -439,7 +446,7 @@ def sweep_warm(pi, pj, v, C, bins, b0, b1, U):  # pragma: no cover - compiled
 # ---------------------------------------------------------------------------------------------
 # Position sweeps
 # ---------------------------------------------------------------------------------------------
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _position_update(C, c, xi0, xi1, xi2, xj0, xj1, xj2, beta, slop, max_corr):  # pragma: no cover
     """Push one overlapping pair apart along the centre line (narrowphase docstring, "Positions").
 
@@ -467,7 +474,7 @@ def _position_update(C, c, xi0, xi1, xi2, xj0, xj1, xj2, beta, slop, max_corr): 
     return (s * n0 if active else 0.0), (s * n1 if active else 0.0), (s * n2 if active else 0.0), wi, wj
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _position_batch(C, U, b0, count, beta, slop, max_corr):  # pragma: no cover - compiled
     for t in range(count):
         k = np.uint64(t)
@@ -477,7 +484,7 @@ def _position_batch(C, U, b0, count, beta, slop, max_corr):  # pragma: no cover 
         _stage_pair(U, k, xi0 - wi * s0, xi1 - wi * s1, xi2 - wi * s2, xj0 + wj * s0, xj1 + wj * s1, xj2 + wj * s2)
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _positions_one_by_one(pi, pj, x, C, c0, c1, beta, slop, max_corr):  # pragma: no cover - compiled
     for t in range(c0, c1):
         c = np.uint64(t)
@@ -493,7 +500,7 @@ def _positions_one_by_one(pi, pj, x, C, c0, c1, beta, slop, max_corr):  # pragma
         x[j, 2] = x[j, 2] + wj * s2
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def sweep_positions(pi, pj, x, C, bins, b0, b1, U, beta, slop, max_corr):  # pragma: no cover - compiled
     """One Gauss-Seidel position sweep over bins b0..b1-1: overlaps pushed apart, velocities untouched."""
     for b in range(b0, b1):
