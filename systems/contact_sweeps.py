@@ -39,8 +39,8 @@ updates before it, so the result is bit-identical for any thread count.
 
 **Fused multiply-adds.** The sweep kernels let LLVM fuse a multiply and an add into one
 instruction with one rounding (numba ``fastmath={"contract"}``, nothing else of fast-math: no
-reassociation, NaN and infinity kept): 4-6 % faster solves on the dense slope at 100k,
-measured side by side. Every update is still applied equally and oppositely, and one
+reassociation, NaN and infinity kept): a few per cent faster solves on the dense slope
+(measured side by side while adding it). Every update is still applied equally and oppositely, and one
 machine gives the same bits with any thread count; a processor without FMA rounds
 differently.
 
