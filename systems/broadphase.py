@@ -228,18 +228,22 @@ class Pairs:
     ``wake_margin`` (m): how much farther out sleeper-awake pairs were reported;
     ``part`` (int8 per collision index, or None): a split of the particles into two halves of
     space; contacts inside one half share no particle with contacts inside the other.
+    ``split`` (or None): the pairs come grouped by ``part``, ``[0, split[0])`` both in half 0,
+    ``[split[0], split[1])`` both in half 1, the rest straddling (each group in the order found).
     """
 
-    __slots__ = ("count", "i", "j", "margin", "part", "time", "wake_margin")
+    __slots__ = ("count", "i", "j", "margin", "part", "split", "time", "wake_margin")
 
     def __init__(self, i: np.ndarray, j: np.ndarray, margin: float = 0.0, wake_margin: float = 0.0,
-                 part: np.ndarray | None = None, time: float | None = None) -> None:
+                 part: np.ndarray | None = None, time: float | None = None,
+                 split: tuple[int, int] | None = None) -> None:
         self.i = i
         self.j = j
         self.count = int(i.shape[0])
         self.margin = float(margin)
         self.wake_margin = float(wake_margin)
         self.part = part
+        self.split = split
         #: scene time (s) of the substep they were found in (None: not from a scene)
         self.time = time
 
@@ -265,6 +269,9 @@ class Grid:
         self.subset_size = 0
         #: half (0 or 1) of every particle in the last grid's sorted order (int8, per index)
         self.part = np.zeros(0, dtype=np.int8)
+        #: the last pairs come as three groups: [0, split[0]) both in half 0, [split[0], split[1])
+        #: both in half 1, the rest straddling
+        self.split = (0, 0)
         self.pairs_per_particle = 4.0
         #: last grid: cell size (m), lowest corner (m), cells per axis, dense or hashed, buckets
         self.h = 0.0
@@ -298,6 +305,7 @@ class Grid:
         n = x.shape[0]
         empty = self._scratch("out_i", (0,), np.int32), self._scratch("out_j", (0,), np.int32)
         self.part = self._scratch("part", (0,), np.int8)
+        self.split = (0, 0)
         if n < 2:
             return empty
         x = np.ascontiguousarray(x, dtype=np.float64)
@@ -349,7 +357,7 @@ class Grid:
         by_cell = dense and not track_awake
         if by_cell:
             snap_to_cells(skey[:n], bounds)
-        counts = self._scratch("counts", (chunks,), np.int64)
+        counts = self._scratch("counts", (chunks, 3), np.int64)  # per chunk: front, back, lower half
         kernel = pairs_parallel if parallel else pairs_serial
         longest = int(np.diff(bounds).max())
         while True:
@@ -357,20 +365,22 @@ class Grid:
             pi = self._scratch("pi", (chunks * cap,), np.int32)
             pj = self._scratch("pj", (chunks * cap,), np.int32)
             kernel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-                   float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts, by_cell)
-            worst = int(counts.max())
+                   float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts, by_cell, n // 2)
+            worst = int((counts[:, 0] + counts[:, 1]).max())
             if worst <= cap:
                 break
             # A chunk overflowed: grow the per-particle estimate and redo (rare; the estimate is kept).
             self.pairs_per_particle = 1.5 * worst / longest
-        total = int(counts.sum())
+        total = int(counts[:, :2].sum())
         out_i = self._scratch("out_i", (total,), np.int32)
         out_j = self._scratch("out_j", (total,), np.int32)
-        compact(pi, pj, counts, cap, out_i, out_j)
+        n0, n1 = compact(pi, pj, counts, cap, out_i, out_j)
+        self.split = (int(n0), int(n0 + n1))
         # Two halves of the sorted order (buckets go row after row, rows in (z, y) or, with rows
         # along z, in (x, y) order: so the halves are two slabs of space): every
         # particle gets its half in `part`; the narrowphase solves contacts inside each half
-        # independently (in parallel) and the few straddling ones afterwards.
+        # independently (in parallel) and the few straddling ones afterwards. The pairs already
+        # come in those three groups (half 0, half 1, straddling: `split`, see systems.grid_pairs).
         part = self._scratch("part", (n,), np.int8)
         mark_halves(order, n, part)
         self.part = part
@@ -437,6 +447,7 @@ class Grid:
         if i.shape[0]:
             part[sub] = self._child.part
         self.part = part
+        self.split = self._child.split  # (the subset's pairs, in its groups)
         return out_i, out_j
 
 
@@ -519,7 +530,8 @@ class Broadphase(System):
         i, j = self.grid.find(cs.position, cs.radius, cs.asleep, self.margin, parallel, self.wake_margin,
                               sort_rows)
         self.scene.resources["collision"] = cs
-        self.scene.resources["pairs"] = Pairs(i, j, self.margin, self.wake_margin, self.grid.part, self.scene.time)
+        self.scene.resources["pairs"] = Pairs(i, j, self.margin, self.wake_margin, self.grid.part, self.scene.time,
+                                              self.grid.split)
 
     def _sort_rows(self, order: np.ndarray) -> np.ndarray:
         """Move every block's particles into the grid's sorted order (see ``sort_every``); return

@@ -6,6 +6,13 @@ output (:func:`pairs_serial`, :func:`pairs_parallel`; :func:`compact` joins the
 slices in chunk order, so the pairs and their order do not depend on the thread
 count). Three loops, one test: the same float64 distance test as brute force.
 
+**Groups.** The sorted order is cut in two halves at ``split`` (two slabs of
+space, see :mod:`systems.broadphase`). A pair with both particles in one half goes to
+the front of its chunk's slice, one that straddles the cut to the back
+(:func:`_emit`), and :func:`compact` writes all half-0 pairs, then all half-1
+pairs, then the straddling ones, each in the order they were found: the
+narrowphase's three groups, with no pass of its own to sort them.
+
 * :func:`cell_chunk`: a dense grid with nobody asleep, cell by cell, the
   candidates shared by a cell's particles and tested in a vector loop;
 * :func:`particle_chunk`: a dense grid, particle by particle, skipping cells out
@@ -33,12 +40,38 @@ def _prober(k, xr, ss, skey, margin):  # pragma: no cover - compiled
     return cx, cy, cz, xr[k, 0], xr[k, 1], xr[k, 2], xr[k, 3] + margin, ss[k]
 
 
+@njit(inline="always")
+def _emit(pi, pj, out0, cap, front, back, low, a, b, ka, kb, split):  # pragma: no cover - compiled
+    """Report pair (a, b) (collision indices) of the sorted particles at ka and kb into the slice
+    ``pi/pj[out0 : out0 + cap]``: at the front when both lie on one side of ``split``, else at the
+    back (filled from the end). ``front``, ``back``: pairs so far (written while they fit, counted
+    on past ``cap`` so the caller can grow and redo); ``low``: front pairs in the lower half.
+    Returns the three counts."""
+    lo = min(a, b)
+    hi = max(a, b)
+    below = ka < split
+    if below == (kb < split):
+        if front + back < cap:
+            pi[out0 + front] = lo
+            pj[out0 + front] = hi
+        front += 1
+        if below:
+            low += 1
+    else:
+        if front + back < cap:
+            pi[out0 + cap - 1 - back] = lo
+            pj[out0 + cap - 1 - back] = hi
+        back += 1
+    return front, back, low
+
+
 @njit
 def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun,
-                 margin, wake, lo, inv_h, far, pi, pj):  # pragma: no cover - compiled
-    """Dense grid: pairs found from sorted particles k0..k1-1, written to pi/pj[out0 : out0 + cap].
+                 margin, wake, lo, inv_h, far, pi, pj, split, front=0, back=0, low=0):  # pragma: no cover
+    """Dense grid: pairs found from sorted particles k0..k1-1, written to pi/pj[out0 : out0 + cap]
+    (:func:`_emit`, starting from the counts ``front``, ``back``, ``low`` already there).
 
-    Returns how many pairs there are (even past ``cap``, so the caller can grow and redo).
+    Returns the counts (front, back, low) (even past ``cap``, so the caller can grow and redo).
     The cells of a row along x are consecutive buckets (over the row's span, see
     :func:`systems.grid_sort.bucket_of`), so the half stencil is five runs of buckets:
     own cell (partners later in sorted order) + the cell at dx = +1; then the 3-cell rows
@@ -56,7 +89,6 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
     nx, ny, nz = dims[0], dims[1], dims[2]
     if zrun:
         nx, nz = nz, nx
-    found = 0
     for k in range(k0, k1):
         cx, cy, cz, xk0, xk1, xk2, rk, sk = _prober(k, xr, ss, skey, margin)
         # reach in cells, and the offsets in the cell (a non-finite centre pairs with nothing anyway)
@@ -98,9 +130,11 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
             if sk and awake_upto[b1] - awake_upto[b0] == 0:
                 continue  # a sleeper needs no partner from buckets where everything sleeps
             m1 = start[b1]
-            if wake == 0.0 and not sk:
-                # the common case (an awake particle, no wake margin), as a tight loop: unsigned
-                # indices (no negative-index fix-up) and the same test as below
+            if wake == 0.0 and not sk and not (k < split <= m1 - 1):
+                # the common case (an awake particle, no wake margin, the run on its side of the
+                # split: partners lie after k), as a tight loop: unsigned indices (no negative-index
+                # fix-up), the same test as below, every pair to the front
+                below = k < split
                 for mm in range(m1 - m0):
                     m = np.uint64(m0 + mm)
                     d0 = xr[m, 0] - xk0
@@ -108,10 +142,11 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
                     d2 = xr[m, 2] - xk2
                     cut = rk + xr[m, 3]
                     if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
-                        if found < cap:  # (i, j) with i < j in the collision index space
-                            pi[out0 + found] = min(order[k], order[m])
-                            pj[out0 + found] = max(order[k], order[m])
-                        found += 1
+                        if front + back < cap:  # (i, j) with i < j in the collision index space
+                            pi[out0 + front] = min(order[k], order[m])
+                            pj[out0 + front] = max(order[k], order[m])
+                        front += 1
+                        low += below
                 continue
             for m in range(m0, m1):
                 d0 = xr[m, 0] - xk0
@@ -123,22 +158,19 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
                 if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
                     if sk and ss[m]:
                         continue  # two sleepers: no work
-                    if found < cap:  # (i, j) with i < j in the collision index space
-                        pi[out0 + found] = min(order[k], order[m])
-                        pj[out0 + found] = max(order[k], order[m])
-                    found += 1
-    return found
+                    front, back, low = _emit(pi, pj, out0, cap, front, back, low, order[k], order[m], k, m, split)
+    return front, back, low
 
 
 @njit
 def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, mask,
-                  margin, wake, stencil, pi, pj):  # pragma: no cover - compiled
+                  margin, wake, stencil, pi, pj, split):  # pragma: no cover - compiled
     """Hashed grid: like :func:`particle_chunk`, visiting the 14 stencil cells one by one.
 
     A bucket may hold several cells, so each partner's exact cell key is compared.
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
-    found = 0
+    front = back = low = 0
     for k in range(k0, k1):
         cx, cy, cz, xk0, xk1, xk2, rk, sk = _prober(k, xr, ss, skey, margin)
         for s in range(stencil.shape[0]):
@@ -165,11 +197,8 @@ def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
                 if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
                     if sk and ss[m]:
                         continue
-                    if found < cap:  # (i, j) with i < j in the collision index space
-                        pi[out0 + found] = min(order[k], order[m])
-                        pj[out0 + found] = max(order[k], order[m])
-                    found += 1
-    return found
+                    front, back, low = _emit(pi, pj, out0, cap, front, back, low, order[k], order[m], k, m, split)
+    return front, back, low
 
 
 #: candidates one cell's particles test at most in :func:`cell_chunk` (more: that cell goes the slow way)
@@ -195,7 +224,7 @@ def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk):  # pragma: no cover - compile
 
 @njit(error_model="numpy")
 def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun, margin, lo,
-                inv_h, far, pi, pj):  # pragma: no cover - compiled
+                inv_h, far, pi, pj, split):  # pragma: no cover - compiled
     """Dense grid with nobody asleep: the pairs of sorted particles k0..k1-1 (whole cells), cell by cell.
 
     A cell's particles share their candidates: the cell itself and the next one along x, then the
@@ -213,7 +242,8 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
         nx, nz = nz, nx
     cand = np.empty((4, CELL_CANDIDATES))
     cand_id = np.empty(CELL_CANDIDATES, dtype=np.int64)
-    found = 0
+    cand_at = np.empty(CELL_CANDIDATES, dtype=np.int64)  # sorted positions
+    front = back = low_half = 0
     k = k0
     while k < k1:
         key = skey[k]
@@ -235,11 +265,13 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
             if a0 <= a1:
                 total += start[f2 + a1 + 1] - start[f2 + a0]
         if total > CELL_CANDIDATES:
-            found += particle_chunk(c0, c1, out0 + found, cap - found if found < cap else 0, xr, ss, skey, order,
-                                  start, awake_upto, dims, rowmap, zrun, margin, 0.0, lo, inv_h, far, pi, pj)
+            front, back, low_half = particle_chunk(c0, c1, out0, cap, xr, ss, skey, order, start, awake_upto,
+                                                   dims, rowmap, zrun, margin, 0.0, lo, inv_h, far, pi, pj, split,
+                                                   front, back, low_half)
             k = c1
             continue
         size = 0
+        last = c0  # the last sorted position among the candidates
         for run in range(5):
             if run == 0:
                 a0 = c0
@@ -258,7 +290,13 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
                 cand[2, size] = xr[m, 2]
                 cand[3, size] = xr[m, 3]
                 cand_id[size] = order[m]
+                cand_at[size] = m
                 size += 1
+            last = max(last, a1 - 1)
+        # every candidate lies after the cell's first particle: unless the split falls among them,
+        # all the cell's pairs go to the front, without a test per pair
+        mixed = c0 < split <= last
+        before = front
         for p in range(c1 - c0):
             xk0 = cand[0, p]
             xk1 = cand[1, p]
@@ -271,51 +309,79 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
                     low = bits & (~bits + np.uint64(1))  # lowest set bit
                     bits ^= low
                     q = q0 + bit_index(low)
-                    if found < cap:
+                    if mixed:
+                        front, back, low_half = _emit(pi, pj, out0, cap, front, back, low_half, a, cand_id[q],
+                                                      c0 + p, cand_at[q], split)
+                        continue
+                    if front + back < cap:
                         c = cand_id[q]
-                        pi[out0 + found] = min(a, c)
-                        pj[out0 + found] = max(a, c)
-                    found += 1
+                        pi[out0 + front] = min(a, c)
+                        pj[out0 + front] = max(a, c)
+                    front += 1
+        if not mixed and c0 < split:
+            low_half += front - before
         k = c1
-    return found
+    return front, back, low_half
 
 
 @njit
 def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell):  # pragma: no cover - compiled
+           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell, split):  # pragma: no cover - compiled
     if by_cell:
         return cell_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start, awake_upto,
-                           dims, rowmap, zrun, margin, lo, inv_h, far, pi, pj)
+                           dims, rowmap, zrun, margin, lo, inv_h, far, pi, pj, split)
     if dense:
         return particle_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
-                            awake_upto, dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj)
+                            awake_upto, dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj, split)
     return hashed_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
-                         awake_upto, dims, mask, margin, wake, stencil, pi, pj)
+                         awake_upto, dims, mask, margin, wake, stencil, pi, pj, split)
 
 
 @njit
 def pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-                  margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
+                  margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell, split):  # pragma: no cover
+    """The pairs of every chunk ``bounds[c] .. bounds[c + 1]`` of the sorted particles into its slice
+    ``c * cap ..`` of pi/pj; ``counts[c]`` = (front, back, low) as :func:`_emit` counts them."""
     for c in range(bounds.shape[0] - 1):
-        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
-                           zrun, margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
+        counts[c, 0], counts[c, 1], counts[c, 2] = _chunk(
+            c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun, margin, wake,
+            stencil, lo, inv_h, far, pi, pj, by_cell, split)
 
 
 @njit(parallel=True)
 def pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-                    margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell):  # pragma: no cover - compiled
+                    margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell, split):  # pragma: no cover
+    """:func:`pairs_serial` with the chunks spread over the threads."""
     for c in prange(bounds.shape[0] - 1):
-        counts[c] = _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap,
-                           zrun, margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell)
+        counts[c, 0], counts[c, 1], counts[c, 2] = _chunk(
+            c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun, margin, wake,
+            stencil, lo, inv_h, far, pi, pj, by_cell, split)
 
 
 @njit
 def compact(pi, pj, counts, cap, out_i, out_j):  # pragma: no cover - compiled
+    """Join the chunks' slices: every chunk's lower-half pairs, then every chunk's upper-half
+    pairs, then every chunk's straddling ones (read back from the slice's end), each in the order
+    found. Returns the number of lower-half and upper-half pairs."""
     w = 0
     for c in range(counts.shape[0]):
         base = c * cap
-        for t in range(counts[c]):
+        for t in range(counts[c, 2]):
             out_i[w] = pi[base + t]
             out_j[w] = pj[base + t]
             w += 1
-    return w
+    n0 = w
+    for c in range(counts.shape[0]):
+        base = c * cap
+        for t in range(counts[c, 2], counts[c, 0]):
+            out_i[w] = pi[base + t]
+            out_j[w] = pj[base + t]
+            w += 1
+    n1 = w - n0
+    for c in range(counts.shape[0]):
+        top = c * cap + cap - 1
+        for t in range(counts[c, 1]):
+            out_i[w] = pi[top - t]
+            out_j[w] = pj[top - t]
+            w += 1
+    return n0, n1

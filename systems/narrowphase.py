@@ -74,9 +74,10 @@ a sleeping deposit is held without disturbing it. An immovable sleeper is static
 scenery and never wakes. Pairs of two sleepers never reach the narrowphase.
 
 **Order, parallel and deterministic.** The broadphase splits the particles into
-two halves of its sorted order (row after row of cells: two slabs of space). The contacts are
-partitioned into three groups: both particles in half 0, both in half 1, straddling
-(each in the broadphase's order, which walks the grid cell by cell). Each group
+two halves of its sorted order (row after row of cells: two slabs of space). The contacts come
+in three groups: both particles in half 0, both in half 1, straddling (each in the order the
+broadphase found them, walking the grid cell by cell; the broadphase reports its pairs so
+grouped, ``Pairs.split``, and pairs from elsewhere are partitioned here). Each group
 is then coloured in runs of 4096 contacts (:mod:`systems.contact_sweeps`): inside a
 colour no particle appears twice, so a colour is updated in vector batches, which is
 Gauss-Seidel in colour order exactly. Groups 0 and 1 share no particle: with two
@@ -468,7 +469,10 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     oi, oj = scratch.get("oi", (m,), np.int32), scratch.get("oj", (m,), np.int32)
     split = np.array([0, m, m], dtype=np.int64)  # groups [0, s1), [s1, s2), [s2, m)
     halves = pairs.part is not None and pairs.part.shape[0] >= cs.count  # the broadphase split space in two
-    if halves:
+    if halves and pairs.split is not None:  # the broadphase found them in those groups already
+        oi, oj = pairs.i[:m], pairs.j[:m]
+        split[1], split[2] = pairs.split
+    elif halves:
         n0, n1 = _partition(pairs.i[:m], pairs.j[:m], pairs.part, oi, oj)
         split[1], split[2] = n0, n0 + n1
     else:

@@ -299,3 +299,27 @@ def test_every_grid_layout_finds_the_brute_force_pairs(layout, kind):
         np.testing.assert_array_equal(got, expect)
         assert grid.dense == (layout != "hashed")
     assert want.shape[0] > 100
+
+
+@pytest.mark.parametrize("layout", [None, "all", "x", "z", "hashed"])
+@pytest.mark.parametrize("sleepers", [0.0, 0.3, 0.9])
+def test_pairs_come_grouped_by_half_and_equal_brute_force(layout, sleepers):
+    # the narrowphase's three groups straight from the broadphase: both particles in half 0, both
+    # in half 1, straddling; every group a set of real pairs, all of them together brute force
+    rng = np.random.default_rng(21)
+    n = 3000
+    x = rng.uniform(0.0, 12.0, (n, 3))
+    r = rng.uniform(0.1, 0.45, n)
+    asleep = rng.random(n) < sleepers
+    grid = Grid(force_layout=layout)
+    grid.pairs_per_particle = 0.5  # too small: chunks overflow and are redone
+    i, j = grid.find(x, r, asleep, margin=0.01, wake_margin=0.05)
+    s0, s1 = grid.split
+    part = grid.part
+    assert (part[i[:s0]] == 0).all() and (part[j[:s0]] == 0).all()
+    assert (part[i[s0:s1]] == 1).all() and (part[j[s0:s1]] == 1).all()
+    assert (part[i[s1:]] != part[j[s1:]]).all()
+    assert s0 > 0 and s1 > s0 and i.shape[0] > s1  # all three groups are there
+    got = np.stack([i, j], 1).astype(np.int64)
+    want = brute_force_pairs(x, r, asleep, margin=0.01, wake_margin=0.05)
+    np.testing.assert_array_equal(got[np.lexsort((got[:, 1], got[:, 0]))], want)
