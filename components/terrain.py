@@ -54,7 +54,7 @@ import numpy as np
 
 from engine.jit import njit
 
-__all__ = ["Terrain", "surface_at"]
+__all__ = ["Terrain", "clear_above", "clearance_table", "surface_at"]
 
 
 @njit
@@ -94,6 +94,59 @@ def surface_at(heights, x0, z0, cell, x, z):  # pragma: no cover - compiled
     return True, h, ax * inv, inv, az * inv
 
 
+def clearance_table(heights: np.ndarray, cell: float) -> np.ndarray:
+    """Per cell ``(j, i)``: an upper bound on the surface height over it and on ``1 / n_y`` of its
+    two triangles, both padded a little above the rounding of :func:`surface_at`.
+
+    With them :func:`clear_above` tells in a few operations that a sphere is clear of the surface,
+    exactly when ``surface_at``'s gap ``(y - s) n_y - r`` would be positive: the surface over a
+    triangle lies between its corner heights, and ``n_y = 1 / sqrt(1 + (dh/dx)^2 + (dh/dz)^2)``.
+    Shape ``(nz - 1, nx - 1, 2)``.
+    """
+    h = heights
+    h00, h10, h01, h11 = h[:-1, :-1], h[:-1, 1:], h[1:, :-1], h[1:, 1:]
+    top = np.maximum(np.maximum(h00, h10), np.maximum(h01, h11))
+    # |gradient|^2 of triangle A (corners 00, 01, 11) and B (00, 11, 10), as surface_at computes them
+    slope_a = ((h11 - h01) / cell) ** 2 + ((h01 - h00) / cell) ** 2
+    slope_b = ((h10 - h00) / cell) ** 2 + ((h11 - h10) / cell) ** 2
+    k = np.sqrt(1.0 + np.maximum(slope_a, slope_b))
+    size = np.maximum(np.maximum(np.abs(h00), np.abs(h10)), np.maximum(np.abs(h01), np.abs(h11)))
+    table = np.empty((*top.shape, 2))
+    table[..., 0] = top + 1e-12 * (1.0 + size)  # far above the few ulps surface_at's sums can round up
+    table[..., 1] = k * (1.0 + 1e-12)
+    return table
+
+
+@njit(inline="always")
+def clear_above(table, heights, x0, z0, cell, x, y, z, r):  # pragma: no cover - compiled
+    """True when the sphere at (x, y, z) of radius r is inside the extent and surely clear of the
+    surface: :func:`surface_at` would give a gap ``(y - s) n_y - r > 0``. False says nothing (look
+    the surface up).
+
+    With the :func:`clearance_table` of the cell under it: first ``y - r K > max(s)`` (``K`` the
+    bound on ``1/n_y``), then ``y - s > r K`` with the height ``s`` computed exactly as
+    :func:`surface_at` computes it, but no normal (no square root, no division)."""
+    nrow = heights.shape[0]
+    ncol = heights.shape[1]
+    u = (x - x0) / cell
+    w = (z - z0) / cell
+    if not (u >= 0.0 and w >= 0.0 and u <= ncol - 1 and w <= nrow - 1):
+        return False
+    i = min(int(u), ncol - 2)
+    j = min(int(w), nrow - 2)
+    reach = r * table[j, i, 1]
+    if y - reach > table[j, i, 0]:
+        return True
+    fu = u - i
+    fw = w - j
+    h00 = heights[j, i]
+    if fw >= fu:
+        s = h00 + fu * (heights[j + 1, i + 1] - heights[j + 1, i]) + fw * (heights[j + 1, i] - h00)
+    else:
+        s = h00 + fu * (heights[j, i + 1] - h00) + fw * (heights[j + 1, i + 1] - heights[j, i + 1])
+    return y - s > reach
+
+
 @njit
 def _sample(heights, x0, z0, cell, xs, zs, h_out, n_out):  # pragma: no cover - compiled
     for k in range(xs.shape[0]):
@@ -113,7 +166,7 @@ def _sample(heights, x0, z0, cell, xs, zs, h_out, n_out):  # pragma: no cover - 
 class Terrain:
     """A heightfield terrain component; see the module docstring for the exact surface."""
 
-    __slots__ = ("cell", "friction", "georef", "heights", "name", "restitution", "source", "x0", "z0")
+    __slots__ = ("_clearance", "cell", "friction", "georef", "heights", "name", "restitution", "source", "x0", "z0")
 
     def __init__(
         self,
@@ -148,6 +201,7 @@ class Terrain:
         self.name = name
         #: where the heights came from (file path or procedural function), for messages
         self.source = source
+        self._clearance: np.ndarray | None = None
         #: map coordinates of the world origin, m: easting = georef[0] + x, northing = georef[1] - z
         #: (north is -z). (0, 0) for terrains without a map (procedural, OBJ).
         self.georef = (float(georef[0]), float(georef[1]))
@@ -177,6 +231,13 @@ class Terrain:
             self.z0,
             self.z0 + (self.nz - 1) * self.cell,
         )
+
+    def clearance(self) -> np.ndarray:
+        """:func:`clearance_table` of the heights, made on first use and kept (a terrain's heights
+        do not change once a scene runs: the renderer's mesh is made once as well)."""
+        if self._clearance is None:
+            self._clearance = clearance_table(self.heights, self.cell)
+        return self._clearance
 
     def inside(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         """True where (x, z) lies over the terrain (edges included)."""

@@ -96,7 +96,7 @@ import math
 import numpy as np
 
 from components.particles import Collider, Transform
-from components.terrain import Terrain, surface_at
+from components.terrain import Terrain, clear_above, surface_at
 from engine.jit import njit, prange
 from engine.schema import Bool, Field, Float, Int
 from engine.system import System
@@ -277,7 +277,7 @@ def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, i
 
 
 @njit
-def _ground_rows(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshold,
+def _ground_rows(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fac, threshold,
                  rows, gnormal, gref, gmu, gpn, gpt):  # pragma: no cover - compiled
     """Resting particle-terrain contacts: rows of particles touching the surface and not impacting.
 
@@ -286,11 +286,15 @@ def _ground_rows(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshol
     which bounces them exactly). Each row keeps the surface's plane under the particle: its unit
     normal ``gnormal`` and the point ``gref = (x, s(x, z), z)`` on it (the surface is planar over
     each triangle, so ``(p - gref) . n`` is the gap d + r of any point p over that triangle).
-    Returns the number of rows.
+    Returns the number of rows. (A particle surely clear of the surface by its cell's bounds,
+    :func:`components.terrain.clear_above` with the terrain's ``clearance`` table, is passed over
+    without looking the surface up.)
     """
     k = 0
     for i in range(x.shape[0]):
         if asleep[i] or w[i] == 0.0:
+            continue
+        if clear_above(clearance, heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], r[i]):
             continue
         inside, s, n0, n1, n2 = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if not inside:
@@ -314,7 +318,7 @@ def _ground_rows(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshol
 
 
 @njit(parallel=True)
-def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac, threshold,
+def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fac, threshold,
                           rows, gnormal, gref, gmu, gpn, gpt, found):  # pragma: no cover - compiled
     """:func:`_ground_rows` over threads, same rows in the same order: chunk c of the particles
     writes its rows into its own slice of the outputs (a chunk has at most as many rows as
@@ -325,7 +329,7 @@ def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, x0, z0, cell, mu_fac,
         lo = c * n // CHUNKS
         hi = (c + 1) * n // CHUNKS
         found[c] = _ground_rows(x[lo:hi], v[lo:hi], r[lo:hi], w[lo:hi], asleep[lo:hi], mu[lo:hi], heights,
-                                x0, z0, cell, mu_fac, threshold, rows[lo:hi], gnormal[lo:hi], gref[lo:hi],
+                                clearance, x0, z0, cell, mu_fac, threshold, rows[lo:hi], gnormal[lo:hi], gref[lo:hi],
                                 gmu[lo:hi], gpn[lo:hi], gpt[lo:hi])
     k = 0
     for c in range(CHUNKS):  # pack (k <= lo always: moving rows down never overwrites unread ones)
@@ -514,8 +518,9 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     gnormal, gref, gpt = scratch.get("gnormal", (n, 3)), scratch.get("gref", (n, 3)), scratch.get("gpt", (n, 3))
     gmu, gpn = scratch.get("gmu", (n,)), scratch.get("gpn", (n,))
     if terrain is not None:
-        ground_args = (x, v, r, w, asleep, cs.friction, terrain.heights, terrain.x0, terrain.z0, terrain.cell,
-                       terrain.friction, restitution_threshold, rows, gnormal, gref, gmu, gpn, gpt)
+        ground_args = (x, v, r, w, asleep, cs.friction, terrain.heights, terrain.clearance(), terrain.x0,
+                       terrain.z0, terrain.cell, terrain.friction, restitution_threshold, rows, gnormal, gref, gmu,
+                       gpn, gpt)
         if parallel:
             k = _ground_rows_parallel(*ground_args, scratch.get("ground_found", (CHUNKS,), np.int64))
         else:

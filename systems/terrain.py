@@ -96,7 +96,7 @@ import math
 import numpy as np
 
 from components.particles import Collider, Elasticity, Transform, Velocity
-from components.terrain import Terrain, surface_at
+from components.terrain import Terrain, clear_above, surface_at
 from engine.jit import njit, prange
 from engine.schema import Choice, Field, Float
 from engine.system import System
@@ -278,17 +278,36 @@ def _untouched(y, s, ny, r, vx, vy, vz, h, cell):  # pragma: no cover - compiled
     return (y - s) * ny - r >= 0.0
 
 
+@njit(inline="always")
+def _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):  # pragma: no cover - compiled
+    """Particle i surely untouched (:func:`_untouched` would say so): clear of the surface
+    (:func:`components.terrain.clear_above`) and a chord too short to sweep. (In this order: with
+    the chord test first the loop ran several times slower, measured.)"""
+    if not clear_above(clearance, heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], r[i]):
+        return False
+    cx = v[i, 0] * h
+    cy = v[i, 1] * h
+    cz = v[i, 2] * h
+    return math.sqrt(cx * cx + cy * cy + cz * cz) <= 0.5 * cell
+
+
 @njit
 def collide_terrain(
     x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
-    ballistic=True,
+    ballistic=True, clearance=None,
 ):  # pragma: no cover - compiled
-    """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill."""
+    """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill.
+
+    With the terrain's ``clearance`` table (:meth:`components.terrain.Terrain.clearance`), a
+    particle surely clear of the surface and too slow to sweep is passed over before the surface
+    is looked up (:func:`_clear`): the same particles are left alone, for less arithmetic."""
     n = x.shape[0]
     outside = np.zeros(n, dtype=np.bool_)
     for i in range(n):
         if asleep[i]:
             continue  # (collide engineer) skip sleepers before the call: a settled deposit costs ~0
+        if clearance is not None and _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
+            continue
         inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
             continue
@@ -310,13 +329,15 @@ def collide_terrain(
 @njit(parallel=True)
 def collide_terrain_parallel(
     x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
-    ballistic=True,
+    ballistic=True, clearance=None,
 ):  # pragma: no cover - compiled
     """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
     n = x.shape[0]
     outside = np.zeros(n, dtype=np.bool_)
     for i in prange(n):
         if asleep[i]:
+            continue
+        if clearance is not None and _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
             continue
         inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
@@ -411,6 +432,7 @@ class TerrainCollision(System):
                     b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], b.asleep[:n],
                     t.heights, t.x0, t.z0, t.cell, t.restitution, t.friction,
                     g[0], g[1], g[2], dt, self.rest_speed, kill and len(self.terrains) == 1, self.ballistic,
+                    t.clearance(),
                 )
                 if kill and len(self.terrains) == 1 and outside.any():
                     b.kill(outside, "left terrain")

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from components.particles import ParticleBlock
 from components.terrain import Terrain
@@ -396,3 +398,33 @@ friction = 0.0
     s.step(120)  # 1 s: reaches the ground after 0.5 s, flies back up
     v = s.snapshot()["velocity"][0]
     assert v[1] == pytest.approx(0.1, rel=1e-9) and v[0] == v[2] == 0.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31), steep=st.sampled_from([0.1, 1.0, 10.0]))
+def test_clear_above_never_passes_over_a_particle_the_surface_touches(seed, steep):
+    # clear_above lets the terrain kernels skip the surface lookup: it must only say "clear" where
+    # surface_at's own gap (y - s) n_y - r is positive, and say it for most particles well above
+    from components.terrain import clear_above, clearance_table, surface_at
+
+    rng = np.random.default_rng(seed)
+    heights = rng.normal(0.0, steep, (9, 7)) + 1e5 * (seed % 2)  # also far from the origin
+    cell = 0.7
+    table = clearance_table(heights, cell)
+    n = 4000
+    x = rng.uniform(-0.5, 6 * cell + 0.5, n)
+    z = rng.uniform(-0.5, 8 * cell + 0.5, n)
+    r = rng.uniform(0.0, 0.6, n)
+    gaps = []
+    for k in range(n):
+        inside, s, _, ny, _ = surface_at(heights, 0.0, 0.0, cell, x[k], z[k])
+        # heights near the touching one: a few ulps either side, and farther up
+        y = s + r[k] / ny if inside else 0.0
+        for y_k in (y, np.nextafter(y, np.inf), y * (1 + 1e-15) + 1e-15, y + rng.exponential(0.3 * steep)):
+            clear = clear_above(table, heights, 0.0, 0.0, cell, x[k], y_k, z[k], r[k])
+            if clear:
+                assert inside and (y_k - s) * ny - r[k] > 0.0
+            if inside:
+                gaps.append((clear, (y_k - s) * ny - r[k]))
+    far = [c for c, d in gaps if d > 1e-6 * (1.0 + abs(heights).max())]
+    assert far and np.mean(far) > 0.5  # and it does pass over most particles clear of the ground
