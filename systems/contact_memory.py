@@ -72,7 +72,8 @@ def old_rows(row_id: np.ndarray, ids: np.ndarray) -> np.ndarray:
 def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start, entry_part,
                   entry_imp):  # pragma: no cover - compiled
     """Start the active contacts c0..c1-1 from the impulses they ended last substep with (C's PN and
-    T rows; zeros, as prepared, for a contact that is new).
+    T rows; zeros for a contact that is new: the preparation, told a recall follows, leaves the
+    active contacts' impulse rows unwritten, one pass of writes less over C).
 
     Contact (i, j), i < j, scans row i of the table for j. The stored tangential impulse is
     projected onto the current tangent plane and both are scaled by ``fraction``. With
@@ -86,40 +87,49 @@ def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start
     """
     for c in range(c0, c1):
         if C[ME, c] == 0.0:
-            continue
+            continue  # inactive: the preparation zeroed its impulses
         i = pi[c]
         j = pj[c]
         # T is the impulse on the pair's second particle (and -T on its first): stored for the pair
         # in its old row order, so it changes sign when the rows swapped the two (a re-sort)
         sign = 1.0
+        e0 = e1 = 0  # the entries to scan (none: a new contact)
         if moved:
             a = old_row[i]
             b = old_row[j]
-            if a < 0 or b < 0:
-                continue
             if a > b:
                 a, b = b, a
                 sign = -1.0
+            if a >= 0:
+                e0 = row_start[a]
+                e1 = row_start[a + 1]
         else:
             a = i
             b = j
-            if b >= prev_n:
-                continue
-        for e in range(row_start[a], row_start[a + 1]):
+            if b < prev_n:
+                e0 = row_start[a]
+                e1 = row_start[a + 1]
+        pn = t0 = t1 = t2 = 0.0
+        for e in range(e0, e1):
             if entry_part[e] != b:
                 continue
             n0 = C[N0, c]
             n1 = C[N1, c]
             n2 = C[N2, c]
-            t0 = sign * entry_imp[e, 1]
-            t1 = sign * entry_imp[e, 2]
-            t2 = sign * entry_imp[e, 3]
-            tn = t0 * n0 + t1 * n1 + t2 * n2
-            C[PN, c] = fraction * entry_imp[e, 0]
-            C[T0, c] = fraction * (t0 - tn * n0)
-            C[T1, c] = fraction * (t1 - tn * n1)
-            C[T2, c] = fraction * (t2 - tn * n2)
+            o0 = sign * entry_imp[e, 1]
+            o1 = sign * entry_imp[e, 2]
+            o2 = sign * entry_imp[e, 3]
+            tn = o0 * n0 + o1 * n1 + o2 * n2
+            pn = fraction * entry_imp[e, 0]
+            t0 = fraction * (o0 - tn * n0)
+            t1 = fraction * (o1 - tn * n1)
+            t2 = fraction * (o2 - tn * n2)
             break
+        # every active contact's impulses are written here (the preparation leaves them to this pass)
+        C[PN, c] = pn
+        C[T0, c] = t0
+        C[T1, c] = t1
+        C[T2, c] = t2
 
 
 @njit

@@ -200,9 +200,11 @@ def h_of(inv_h):  # pragma: no cover - compiled
 
 
 @njit
-def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact):  # pragma: no cover
+def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
+                zero_impulses):  # pragma: no cover
     """Contact frames for contacts c0..c1-1 (independent rows: safe in parallel), with zero impulses
-    (:func:`systems.contact_memory.recall_serial` sets the warm start afterwards).
+    when ``zero_impulses`` (else the active contacts' impulse rows are left for
+    :func:`systems.contact_memory.recall_serial`, which writes them all; inactive ones are zeroed here).
 
     A pair is a contact when its gap ``|x_j - x_i| - (r_i + r_j)`` is below ``spec`` (the
     broadphase margin). With a positive gap it is *speculative*: it may still close at up to
@@ -256,24 +258,27 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
         C[WI, c] = wi
         C[WJ, c] = wj
         C[RS, c] = cut
-        C[PN, c] = 0.0
-        C[T0, c] = 0.0
-        C[T1, c] = 0.0
-        C[T2, c] = 0.0
+        if zero_impulses:
+            C[PN, c] = 0.0
+            C[T0, c] = 0.0
+            C[T1, c] = 0.0
+            C[T2, c] = 0.0
 
 
 @njit
-def _prep_serial(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact):  # pragma: no cover
+def _prep_serial(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
+                 zero_impulses):  # pragma: no cover
     for k in range(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact)
+                    impact, zero_impulses)
 
 
 @njit(parallel=True)
-def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact):  # pragma: no cover
+def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
+                   zero_impulses):  # pragma: no cover
     for k in prange(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact)
+                    impact, zero_impulses)
 
 
 @njit
@@ -510,7 +515,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     moved = warm and not (prev_n == n and np.array_equal(row_id[:n], ids))  # killed or spawned since
     old_row = old_rows(row_id[:prev_n], ids) if moved else _NO_ROWS
     prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
-         spec, 1.0 / h if h > 0.0 else 0.0, C, impact)
+         spec, 1.0 / h if h > 0.0 else 0.0, C, impact, not warm)  # (with a warm start, recall writes them)
     if warm:
         recall = recall_parallel if parallel else recall_serial
         recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp)
