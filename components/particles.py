@@ -213,13 +213,16 @@ class ParticleBlock:
         # rows (x, y, z, r) of the killed particles
         self._vanished.append(np.concatenate([self.position[:n][mask], self.radius[:n][mask, None]], axis=1))
         self._vanished_rows += dead
+        if len(self._vanished) > 64:  # many small kills and nobody taking them: keep one array
+            self._vanished = [np.concatenate(self._vanished)]
 
     def take_vanished(self) -> tuple[np.ndarray, bool]:
         """The particles killed since the last call, and forget them.
 
         Returns ``(rows, overflow)``: ``rows[k] = (x, y, z, r)`` of each killed particle (m), in the
         order they were killed; ``overflow`` is True when more than :data:`VANISHED_CAP` were
-        killed (``rows`` is then empty: the caller must assume any particle may have lost a support).
+        killed since the last call (``rows`` is then empty: the caller must assume any particle may
+        have lost a support).
         """
         rows = np.concatenate(self._vanished) if self._vanished else np.zeros((0, 4))
         overflow = self._vanished_overflow

@@ -27,9 +27,11 @@ and this system, each substep before anything falls asleep, wakes every sleeper
 within ``r_s + r_k + support_margin`` of a particle k killed since
 (:func:`wake_near_vanished`: the killed particles hashed by cell, one probe per
 sleeper, then an exact distance test against those in the 27 cells around it).
+Awake particles that near restart their rest timer too (one whose
+window ends in the substep its support is killed must not fall asleep in the air).
 Immovable sleepers (inv_mass 0) stay asleep, as in the narrowphase. A block that
-killed more than :data:`components.particles.VANISHED_CAP` particles at once
-remembers only that, and then every sleeper wakes.
+killed more than :data:`components.particles.VANISHED_CAP` particles since the
+last substep remembers only that, and then every movable particle is woken.
 
 The rest timer (``rest_time`` column, s) restarts whenever the speed exceeds
 the threshold, and when a particle is woken. Slow is not the same as at rest:
@@ -61,8 +63,9 @@ CELL_CLAMP = 2.0**40
 
 @njit(inline="always")
 def _cell(v, inv_h):  # pragma: no cover - compiled
-    """floor(v / h) as an integer, clamped (a non-finite v never gets here)."""
-    return np.int64(min(max(math.floor(v * inv_h), -CELL_CLAMP), CELL_CLAMP))
+    """floor(v / h) as an integer, clamped to +-CELL_CLAMP before the conversion (a non-finite v
+    never gets here)."""
+    return np.int64(math.floor(min(max(v * inv_h, -CELL_CLAMP), CELL_CLAMP)))
 
 
 @njit(inline="always")
@@ -73,22 +76,23 @@ def _hash(cx, cy, cz, mask):  # pragma: no cover - compiled
 
 @njit
 def wake_near_vanished(x, r, inv_mass, asleep, rest_time, dead, margin):  # pragma: no cover - compiled
-    """Wake every movable sleeper i with ``|x_i - c_k| < r_i + r_k + margin`` for some killed
-    particle ``dead[k] = (c_k, r_k)``; return how many woke.
+    """For every movable particle i with ``|x_i - c_k| < r_i + r_k + margin`` for some killed
+    particle ``dead[k] = (c_k, r_k)``: wake it if it sleeps, and restart its rest timer either way
+    (an awake one at rest must not fall asleep over a support that is gone); return how many woke.
 
-    Cells of size h = (largest sleeper radius) + (largest killed radius) + margin: a sleeper
-    within reach of a killed particle lies in one of the 27 cells around that particle's cell.
+    Cells of size h = (largest movable radius) + (largest killed radius) + margin: a particle
+    within reach of a killed one lies in one of the 27 cells around that one's cell.
     The killed particles are chained by the hash of their cell; the 27 cells around each are set
-    in a bit table, so a sleeper far from every kill costs one probe. A hash collision only adds
+    in a bit table, so a particle far from every kill costs one probe. A hash collision only adds
     a distance test, never misses one. Non-finite positions (the guard's business) are skipped.
     """
     n = x.shape[0]
     rmax_s = -1.0
     for i in range(n):
-        if asleep[i] and inv_mass[i] > 0.0 and r[i] > rmax_s:
+        if inv_mass[i] > 0.0 and r[i] > rmax_s:
             rmax_s = r[i]
     if rmax_s < 0.0 or dead.shape[0] == 0:
-        return 0  # nobody movable sleeps, or nothing was killed
+        return 0  # nobody can move, or nothing was killed
     rmax_d = 0.0
     for k in range(dead.shape[0]):
         rmax_d = max(rmax_d, dead[k, 3])
@@ -118,8 +122,8 @@ def wake_near_vanished(x, r, inv_mass, asleep, rest_time, dead, margin):  # prag
                     marks[_hash(cx + dx, cy + dy, cz + dz, marks_size - 1)] = True
     woken = 0
     for i in range(n):
-        if not asleep[i] or inv_mass[i] == 0.0:
-            continue
+        if inv_mass[i] == 0.0 or (rest_time[i] == 0.0 and not asleep[i]):
+            continue  # immovable, or awake with its rest timer not running
         if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1]) and math.isfinite(x[i, 2])):
             continue
         cx = _cell(x[i, 0], inv_h)
@@ -140,9 +144,10 @@ def wake_near_vanished(x, r, inv_mass, asleep, rest_time, dead, margin):  # prag
                         hit = d0 * d0 + d1 * d1 + d2 * d2 < cut * cut
                         k = chain[k]
         if hit:
-            asleep[i] = False
+            if asleep[i]:
+                asleep[i] = False
+                woken += 1
             rest_time[i] = 0.0
-            woken += 1
     return woken
 
 
@@ -221,13 +226,11 @@ class Sleep(System):
             for b in blocks:
                 n = b.count
                 asleep = b.asleep[:n]
-                if not asleep.any():
-                    continue
-                if overflow:  # too many kills to remember: any sleeper may have lost its support
-                    wake = asleep & (b.inv_mass[:n] > 0.0)
-                    asleep[wake] = False
-                    b.rest_time[:n][wake] = 0.0
-                    woken += int(wake.sum())
+                if overflow:  # too many kills to remember: any particle may have lost its support
+                    movable = b.inv_mass[:n] > 0.0
+                    woken += int((asleep & movable).sum())
+                    asleep[movable] = False
+                    b.rest_time[:n][movable] = 0.0
                 else:
                     woken += wake_near_vanished(b.position[:n], b.radius[:n], b.inv_mass[:n], asleep,
                                                 b.rest_time[:n], rows, self.support_margin)

@@ -113,12 +113,36 @@ def test_sleeper_whose_support_is_killed_wakes_and_falls(make_scene):
     assert b.position[0, 1] == pytest.approx(0.2, abs=0.01) and b.position[0, 1] < top - 0.3
 
 
-def _brute_force_woken(x, r, w, asleep, dead, margin):
+def test_a_particle_whose_support_is_killed_as_its_rest_window_ends_does_not_fall_asleep(make_scene):
+    # the support vanishes after the contacts were solved (here inside the terrain system, as its
+    # outside = "kill" would), in the very substep the particle on it would fall asleep
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0], [0.0, 0.6, 0.0]], time=0.1)
+    b = scene.blocks()[0]
+    terrain = scene.schedule.by_name["terrain"].system
+    while b.rest_time[1] + scene.dt < 0.1:  # until the top ball's window ends next substep (as update_sleep adds)
+        scene.step(1)
+    assert not b.asleep[:2].any()
+    solve = terrain.process
+
+    def process_then_kill(dt):
+        solve(dt)
+        b.kill(np.array([True, False]), "sink")
+
+    terrain.process = process_then_kill
+    scene.step(1)
+    terrain.process = solve
+    assert b.count == 1 and not b.asleep[0]  # its rest window started again instead of ending
+    scene.step(60)
+    assert b.position[0, 1] == pytest.approx(0.2, abs=0.01)  # and it fell onto the ground
+
+
+def _brute_force_near(x, r, w, dead, margin):
+    """Movable particles within r + r_k + margin of a killed particle k."""
     if dead.shape[0] == 0:
         return np.zeros(x.shape[0], dtype=bool)
     d = np.linalg.norm(x[:, None, :] - dead[None, :, :3], axis=2)
     near = (d < r[:, None] + dead[None, :, 3] + margin).any(axis=1)
-    return asleep & (w > 0.0) & near
+    return (w > 0.0) & near
 
 
 @settings(max_examples=60, deadline=None)
@@ -133,13 +157,13 @@ def test_wake_near_vanished_equals_brute_force(seed, n, k, spread, margin):
     dead = np.concatenate([rng.uniform(-spread, spread, (k, 3)), rng.uniform(0.01, 0.5, (k, 1))], axis=1)
     if k:
         dead[: k // 2, :3] = x[rng.integers(0, n, k // 2), :3] + rng.normal(0.0, 0.3, (k // 2, 3))  # near some
-    want = _brute_force_woken(x, r, w, asleep, dead, margin)
-    rest = np.ones(n)
-    before = asleep.copy()
+    near = _brute_force_near(x, r, w, dead, margin)
+    rest = np.where(rng.random(n) < 0.2, 0.0, 1.0)  # awake ones with and without a running rest timer
+    before, rest_before = asleep.copy(), rest.copy()
     woken = wake_near_vanished(x, r, w, asleep, rest, dead, margin)
-    assert woken == int(want.sum())
-    np.testing.assert_array_equal(asleep, before & ~want)
-    np.testing.assert_array_equal(rest, np.where(want, 0.0, 1.0))
+    assert woken == int((before & near).sum())  # sleepers near a kill wake
+    np.testing.assert_array_equal(asleep, before & ~near)
+    np.testing.assert_array_equal(rest, np.where(near, 0.0, rest_before))  # and every rest timer near one restarts
 
 
 def test_wake_near_vanished_skips_non_finite_positions():
