@@ -270,8 +270,8 @@ class Grid:
         #: half (0 or 1) of every particle in the last grid's sorted order (int8, per index)
         self.part = np.zeros(0, dtype=np.int8)
         #: the last pairs come as three groups: [0, split[0]) both in half 0, [split[0], split[1])
-        #: both in half 1, the rest straddling
-        self.split = (0, 0)
+        #: both in half 1, the rest straddling (None: in the order found, ``grouped=False``)
+        self.split: tuple[int, int] | None = (0, 0)
         self.pairs_per_particle = 4.0
         #: last grid: cell size (m), lowest corner (m), cells per axis, dense or hashed, buckets
         self.h = 0.0
@@ -292,7 +292,8 @@ class Grid:
 
     def find(self, x: np.ndarray, r: np.ndarray, asleep: np.ndarray, margin: float = 0.0,
              parallel: bool = False, wake_margin: float = 0.0,
-             sort_rows: Callable[[np.ndarray], np.ndarray | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+             sort_rows: Callable[[np.ndarray], np.ndarray | None] | None = None,
+             grouped: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """All pairs (i < j) with |x_j - x_i| < r_i + r_j + margin, except sleeper-sleeper pairs;
         pairs of one sleeper and one awake particle within r_i + r_j + margin + wake_margin.
 
@@ -301,11 +302,14 @@ class Grid:
         is built, before any pair is looked for (not when only the awake part is gridded). When it
         has moved the particles (towards that order) it returns their new indices (old index ->
         new index), and the pairs are reported in the new indices; None: nothing moved.
+        ``grouped``: the pairs come in the narrowphase's three groups (``split``); else in the
+        order the grid walk finds them, cell by cell (``split`` is None), e.g. for a system that
+        picks pairs greedily and must not favour one half of space.
         """
         n = x.shape[0]
         empty = self._scratch("out_i", (0,), np.int32), self._scratch("out_j", (0,), np.int32)
         self.part = self._scratch("part", (0,), np.int8)
-        self.split = (0, 0)
+        self.split = (0, 0) if grouped else None
         if n < 2:
             return empty
         x = np.ascontiguousarray(x, dtype=np.float64)
@@ -322,7 +326,8 @@ class Grid:
         dims = (np.floor(extent * inv_h).astype(np.int64) + 1).clip(1, AXIS_CELLS)
         self.h, self.lo, self.dims = h, lo, dims
         if 4 * awake < n and not self._subset:
-            return self._find_near_awake(x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake)
+            return self._find_near_awake(x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake,
+                                         grouped)
         dense, rowmap, zrun, nbuckets = self._layout(x, lo, inv_h, dims)
         mask = 0 if dense else nbuckets - 1
         self.dense, self.nbuckets, self.rows_along = dense, nbuckets, "z" if zrun else "x"
@@ -365,7 +370,8 @@ class Grid:
             pi = self._scratch("pi", (chunks * cap,), np.int32)
             pj = self._scratch("pj", (chunks * cap,), np.int32)
             kernel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-                   float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts, by_cell, n // 2)
+                   float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts, by_cell,
+                   n // 2 if grouped else 0)  # (a split at 0: every pair on one side, in the order found)
             worst = int((counts[:, 0] + counts[:, 1]).max())
             if worst <= cap:
                 break
@@ -375,7 +381,7 @@ class Grid:
         out_i = self._scratch("out_i", (total,), np.int32)
         out_j = self._scratch("out_j", (total,), np.int32)
         n0, n1 = compact(pi, pj, counts, cap, out_i, out_j)
-        self.split = (int(n0), int(n0 + n1))
+        self.split = (int(n0), int(n0 + n1)) if grouped else None
         # Two halves of the sorted order (buckets go row after row, rows in (z, y) or, with rows
         # along z, in (x, y) order: so the halves are two slabs of space): every
         # particle gets its half in `part`; the narrowphase solves contacts inside each half
@@ -420,7 +426,7 @@ class Grid:
             return True, self._scratch(name, (rows, 3), np.int64), best[1], best[0]
         return False, NO_ROWS, False, 1 << max(10, math.ceil(math.log2(2 * n)))
 
-    def _find_near_awake(self, x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake):
+    def _find_near_awake(self, x, r, asleep, margin, parallel, wake_margin, lo, inv_h, dims, awake, grouped):
         """Mostly asleep: grid only the awake particles and the sleepers next to them.
 
         A sleeper more than one cell away from every awake particle can only pair with sleepers,
@@ -434,7 +440,7 @@ class Grid:
         sub = np.flatnonzero(include)
         if self._child is None:
             self._child = Grid(subset=True, force_layout=self.force_layout)
-        i, j = self._child.find(x[sub], r[sub], asleep[sub], margin, parallel, wake_margin)
+        i, j = self._child.find(x[sub], r[sub], asleep[sub], margin, parallel, wake_margin, grouped=grouped)
         self.subset_size = sub.shape[0]
         # describe the grid that was built
         self.dense, self.nbuckets, self.rows_along = self._child.dense, self._child.nbuckets, self._child.rows_along

@@ -164,7 +164,8 @@ class Merge(System):
         cs.gather([comps[0].block for _, comps in self.matches()])
         if cs.count < 2:
             return
-        i, j = self.grid.find(cs.position, cs.radius, cs.asleep, 0.0, self.scene.threads > 1)
+        # in the order the grid walk finds them (cell by cell): the greedy choice favours no half of space
+        i, j = self.grid.find(cs.position, cs.radius, cs.asleep, 0.0, self.scene.threads > 1, grouped=False)
         if self._used.shape[0] < cs.count:
             self._used = np.zeros(max(cs.count, 2 * self._used.shape[0]), dtype=np.bool_)
         self.merged += merge_particles(cs, i, j, speed=self.speed, max_radius=self.limit, used=self._used)

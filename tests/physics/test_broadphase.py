@@ -323,3 +323,24 @@ def test_pairs_come_grouped_by_half_and_equal_brute_force(layout, sleepers):
     got = np.stack([i, j], 1).astype(np.int64)
     want = brute_force_pairs(x, r, asleep, margin=0.01, wake_margin=0.05)
     np.testing.assert_array_equal(got[np.lexsort((got[:, 1], got[:, 0]))], want)
+
+
+def test_ungrouped_pairs_come_in_the_grid_walk_order_and_group_into_the_grouped_ones():
+    # grouped=False (the merge system's greedy choice must favour no half of space): the pairs in
+    # the order found; partitioning those stably by half gives exactly the grouped answer
+    rng = np.random.default_rng(22)
+    x = rng.uniform(0.0, 10.0, (2500, 3))
+    r = rng.uniform(0.1, 0.4, 2500)
+    asleep = np.zeros(2500, bool)
+    grid = Grid()
+    i, j = (a.copy() for a in grid.find(x, r, asleep, margin=0.01))
+    s0, s1 = grid.split
+    ui, uj = (a.copy() for a in grid.find(x, r, asleep, margin=0.01, grouped=False))
+    assert grid.split is None
+    part = grid.part
+    key = np.where(part[ui] != part[uj], 2, part[ui])  # 0, 1: both in that half; 2: straddling
+    by_group = np.argsort(key, kind="stable")
+    np.testing.assert_array_equal(ui[by_group], i)
+    np.testing.assert_array_equal(uj[by_group], j)
+    assert (key[by_group][:s0] == 0).all() and (key[by_group][s1:] == 2).all()
+    assert (np.diff(key) != 0).sum() > 2  # the walk order really interleaves the groups
