@@ -164,8 +164,12 @@ def solve_traffic(n: int, threads: int, steps: int = 5, warmup: int = 3) -> dict
 
 
 def study(n: int, thread_counts: list[int], mib: int = 512, steps: int = 5) -> list[dict[str, Any]]:
+    import numba
+
     rows = []
     for threads in thread_counts:
+        if threads > numba.config.NUMBA_NUM_THREADS:
+            raise ValueError(f"{threads} threads asked for, numba has {numba.config.NUMBA_NUM_THREADS}")
         gbps = stream_read_gbps(threads, mib)
         row = solve_traffic(n, threads, steps)
         row.update(stream_gbps=gbps, floor_ms=row["mb_per_step"] / gbps,
@@ -188,7 +192,10 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--threads: not a comma-separated list of integers: {a.threads!r}")
     if a.n < 1000 or a.mib < 1 or a.steps < 1 or not counts or min(counts) < 1:
         p.error("need --n >= 1000, --mib >= 1, --steps >= 1 and thread counts >= 1")
-    rows = study(a.n, counts, a.mib, a.steps)
+    try:
+        rows = study(a.n, counts, a.mib, a.steps)
+    except ValueError as err:
+        p.error(str(err))
     if a.json:
         json.dump(rows, sys.stdout, indent=2)
         print()

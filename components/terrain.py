@@ -94,26 +94,35 @@ def surface_at(heights, x0, z0, cell, x, z):  # pragma: no cover - compiled
     return True, h, ax * inv, inv, az * inv
 
 
-def clearance_table(heights: np.ndarray, cell: float) -> np.ndarray:
+def _round_up32(a: np.ndarray) -> np.ndarray:
+    """float32 values no smaller than ``a`` (float64)."""
+    b = a.astype(np.float32)
+    return np.where(b.astype(np.float64) < a, np.nextafter(b, np.float32(np.inf)), b)
+
+
+def clearance_table(heights: np.ndarray, cell: float, rows_per_block: int = 512) -> np.ndarray:
     """Per cell ``(j, i)``: an upper bound on the surface height over it and on ``1 / n_y`` of its
     two triangles, both padded a little above the rounding of :func:`surface_at`.
 
     With them :func:`clear_above` tells in a few operations that a sphere is clear of the surface,
     exactly when ``surface_at``'s gap ``(y - s) n_y - r`` would be positive: the surface over a
     triangle lies between its corner heights, and ``n_y = 1 / sqrt(1 + (dh/dx)^2 + (dh/dz)^2)``.
-    Shape ``(nz - 1, nx - 1, 2)``.
+    Shape ``(nz - 1, nx - 1, 2)``, float32 rounded up (bounds stay bounds; half the memory of the
+    heights), made ``rows_per_block`` rows of cells at a time (little scratch for a large DEM).
     """
-    h = heights
-    h00, h10, h01, h11 = h[:-1, :-1], h[:-1, 1:], h[1:, :-1], h[1:, 1:]
-    top = np.maximum(np.maximum(h00, h10), np.maximum(h01, h11))
-    # |gradient|^2 of triangle A (corners 00, 01, 11) and B (00, 11, 10), as surface_at computes them
-    slope_a = ((h11 - h01) / cell) ** 2 + ((h01 - h00) / cell) ** 2
-    slope_b = ((h10 - h00) / cell) ** 2 + ((h11 - h10) / cell) ** 2
-    k = np.sqrt(1.0 + np.maximum(slope_a, slope_b))
-    size = np.maximum(np.maximum(np.abs(h00), np.abs(h10)), np.maximum(np.abs(h01), np.abs(h11)))
-    table = np.empty((*top.shape, 2))
-    table[..., 0] = top + 1e-12 * (1.0 + size)  # far above the few ulps surface_at's sums can round up
-    table[..., 1] = k * (1.0 + 1e-12)
+    nz, nx = heights.shape
+    table = np.empty((nz - 1, nx - 1, 2), dtype=np.float32)
+    for j0 in range(0, nz - 1, rows_per_block):
+        h = heights[j0 : min(j0 + rows_per_block, nz - 1) + 1]
+        h00, h10, h01, h11 = h[:-1, :-1], h[:-1, 1:], h[1:, :-1], h[1:, 1:]
+        top = np.maximum(np.maximum(h00, h10), np.maximum(h01, h11))
+        size = np.maximum(np.maximum(np.abs(h00), np.abs(h10)), np.maximum(np.abs(h01), np.abs(h11)))
+        # far above the few ulps surface_at's sums can round up
+        table[j0 : j0 + top.shape[0], :, 0] = _round_up32(top + 1e-12 * (1.0 + size))
+        # |gradient|^2 of triangle A (corners 00, 01, 11) and B (00, 11, 10), as surface_at computes them
+        slope_a = ((h11 - h01) / cell) ** 2 + ((h01 - h00) / cell) ** 2
+        slope_b = ((h10 - h00) / cell) ** 2 + ((h11 - h10) / cell) ** 2
+        table[j0 : j0 + top.shape[0], :, 1] = _round_up32(np.sqrt(1.0 + np.maximum(slope_a, slope_b)) * (1.0 + 1e-12))
     return table
 
 
@@ -201,7 +210,7 @@ class Terrain:
         self.name = name
         #: where the heights came from (file path or procedural function), for messages
         self.source = source
-        self._clearance: np.ndarray | None = None
+        self._clearance: tuple[tuple, np.ndarray] | None = None
         #: map coordinates of the world origin, m: easting = georef[0] + x, northing = georef[1] - z
         #: (north is -z). (0, 0) for terrains without a map (procedural, OBJ).
         self.georef = (float(georef[0]), float(georef[1]))
@@ -233,11 +242,13 @@ class Terrain:
         )
 
     def clearance(self) -> np.ndarray:
-        """:func:`clearance_table` of the heights, made on first use and kept (a terrain's heights
-        do not change once a scene runs: the renderer's mesh is made once as well)."""
-        if self._clearance is None:
-            self._clearance = clearance_table(self.heights, self.cell)
-        return self._clearance
+        """:func:`clearance_table` of the heights, made on first use and kept: a terrain's heights
+        must not change in place once a scene runs (the renderer's mesh is made once as well);
+        assigning new ``heights`` or a new ``cell`` makes a new table."""
+        key = (id(self.heights), self.heights.shape, self.cell)
+        if self._clearance is None or self._clearance[0] != key:
+            self._clearance = (key, clearance_table(self.heights, self.cell))
+        return self._clearance[1]
 
     def inside(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         """True where (x, z) lies over the terrain (edges included)."""

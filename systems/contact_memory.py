@@ -86,8 +86,9 @@ def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start
     inlined costs reference counting on every array argument, several times the lookup.)
     """
     for c in range(c0, c1):
-        if C[ME, c] == 0.0:
-            continue  # inactive: the preparation zeroed its impulses
+        if C[ME, c] == 0.0:  # inactive (or an infinite inverse mass): no warm start
+            C[PN, c] = C[T0, c] = C[T1, c] = C[T2, c] = 0.0
+            continue
         i = pi[c]
         j = pj[c]
         # T is the impulse on the pair's second particle (and -T on its first): stored for the pair

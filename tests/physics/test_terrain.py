@@ -428,3 +428,15 @@ def test_clear_above_never_passes_over_a_particle_the_surface_touches(seed, stee
                 gaps.append((clear, (y_k - s) * ny - r[k]))
     far = [c for c, d in gaps if d > 1e-6 * (1.0 + abs(heights).max())]
     assert far and np.mean(far) > 0.5  # and it does pass over most particles clear of the ground
+
+
+def test_clearance_table_bounds_every_cell_whatever_the_block_size():
+    from components.terrain import clearance_table
+
+    rng = np.random.default_rng(3)
+    heights = rng.normal(0.0, 2.0, (40, 31)) + 2e4
+    whole = clearance_table(heights, 0.5)
+    np.testing.assert_array_equal(clearance_table(heights, 0.5, rows_per_block=7), whole)
+    corners = np.stack([heights[:-1, :-1], heights[:-1, 1:], heights[1:, :-1], heights[1:, 1:]])
+    assert (whole[..., 0].astype(np.float64) >= corners.max(axis=0)).all()  # float32, rounded up
+    assert (whole[..., 1] >= 1.0).all()
