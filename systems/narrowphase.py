@@ -383,15 +383,10 @@ def _split_by_half(rows, gnormal, gref, gmu, part, trows, tnormal, tref, tmu):  
         tref[d, 1] = gref[q, 1]
         tref[d, 2] = gref[q, 2]
         tmu[d] = gmu[q]
-    for q in range(k):
-        rows[q] = trows[q]
-        gnormal[q, 0] = tnormal[q, 0]
-        gnormal[q, 1] = tnormal[q, 1]
-        gnormal[q, 2] = tnormal[q, 2]
-        gref[q, 0] = tref[q, 0]
-        gref[q, 1] = tref[q, 1]
-        gref[q, 2] = tref[q, 2]
-        gmu[q] = tmu[q]
+    rows[:] = trows[:k]
+    gnormal[:] = tnormal[:k]
+    gref[:] = tref[:k]
+    gmu[:] = tmu[:k]
     return k0
 
 
