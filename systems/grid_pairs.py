@@ -67,7 +67,7 @@ def _emit(pi, pj, out0, cap, front, back, low, a, b, ka, kb, split):  # pragma: 
 
 @njit
 def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun,
-                 margin, wake, lo, inv_h, far, pi, pj, split, front=0, back=0, low=0):  # pragma: no cover
+                 margin, wake, lo, inv_h, far, pi, pj, split, front, back, low):  # pragma: no cover
     """Dense grid: pairs found from sorted particles k0..k1-1, written to pi/pj[out0 : out0 + cap]
     (:func:`_emit`, starting from the counts ``front``, ``back``, ``low`` already there).
 
@@ -331,8 +331,10 @@ def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, 
         return cell_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start, awake_upto,
                            dims, rowmap, zrun, margin, lo, inv_h, far, pi, pj, split)
     if dense:
+        # (the counts passed as cell_chunk passes them: one compiled signature for both callers)
         return particle_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
-                            awake_upto, dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj, split)
+                            awake_upto, dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj, split,
+                            np.int64(0), np.int64(0), np.int64(0))
     return hashed_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
                          awake_upto, dims, mask, margin, wake, stencil, pi, pj, split)
 

@@ -376,17 +376,16 @@ def _split_by_half(rows, gnormal, gref, gmu, part, trows, tnormal, tref, tmu):  
             d = b
             b += 1
         trows[d] = rows[q]
-        tnormal[d, 0] = gnormal[q, 0]
-        tnormal[d, 1] = gnormal[q, 1]
-        tnormal[d, 2] = gnormal[q, 2]
-        tref[d, 0] = gref[q, 0]
-        tref[d, 1] = gref[q, 1]
-        tref[d, 2] = gref[q, 2]
         tmu[d] = gmu[q]
-    rows[:] = trows[:k]
-    gnormal[:] = tnormal[:k]
-    gref[:] = tref[:k]
-    gmu[:] = tmu[:k]
+        for e in range(3):
+            tnormal[d, e] = gnormal[q, e]
+            tref[d, e] = gref[q, e]
+    for q in range(k):  # (loops, not slice assignments: those cost seconds of compile time)
+        rows[q] = trows[q]
+        gmu[q] = tmu[q]
+        for e in range(3):
+            gnormal[q, e] = tnormal[q, e]
+            gref[q, e] = tref[q, e]
     return k0
 
 
