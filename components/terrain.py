@@ -57,25 +57,27 @@ from engine.jit import njit
 __all__ = ["Terrain", "clear_above", "clearance_table", "surface_at"]
 
 
-@njit
-def surface_at(heights, x0, z0, cell, x, z):  # pragma: no cover - compiled
-    """Height and unit normal of the surface above (x, z).
-
-    Returns ``(inside, h, nx, ny, nz)``; ``inside`` is False (and the rest 0)
-    outside the grid's extent. ``heights`` is ``(rows along z, columns along x)``.
-    """
+@njit(inline="always")
+def _locate(heights, x0, z0, cell, x, z):  # pragma: no cover - compiled
+    """``(inside, i, j, fu, fw)``: the cell ``(i, j)`` under (x, z) and the offsets in it (in cells);
+    ``inside`` is False (and the rest 0) outside the grid's extent."""
     nrow = heights.shape[0]
     ncol = heights.shape[1]
     u = (x - x0) / cell
     w = (z - z0) / cell
     # NaN compares False everywhere, so a NaN coordinate is "outside" too.
     if not (u >= 0.0 and w >= 0.0 and u <= ncol - 1 and w <= nrow - 1):
-        return False, 0.0, 0.0, 0.0, 0.0
+        return False, 0, 0, 0.0, 0.0
     # u, w >= 0 here, so int() truncation is floor()
     i = min(int(u), ncol - 2)
     j = min(int(w), nrow - 2)
-    fu = u - i
-    fw = w - j
+    return True, i, j, u - i, w - j
+
+
+@njit(inline="always")
+def _triangle(heights, i, j, fu, fw):  # pragma: no cover - compiled
+    """``(h, gx, gz)``: the height at offsets (fu, fw) of cell (i, j), and the height steps along x
+    and z (per cell) of the triangle there."""
     h00 = heights[j, i]
     h10 = heights[j, i + 1]
     h01 = heights[j + 1, i]
@@ -86,7 +88,20 @@ def surface_at(heights, x0, z0, cell, x, z):  # pragma: no cover - compiled
     else:  # triangle B: corners 00, 11, 10
         gx = h10 - h00
         gz = h11 - h10
-    h = h00 + fu * gx + fw * gz
+    return h00 + fu * gx + fw * gz, gx, gz
+
+
+@njit
+def surface_at(heights, x0, z0, cell, x, z):  # pragma: no cover - compiled
+    """Height and unit normal of the surface above (x, z).
+
+    Returns ``(inside, h, nx, ny, nz)``; ``inside`` is False (and the rest 0)
+    outside the grid's extent. ``heights`` is ``(rows along z, columns along x)``.
+    """
+    inside, i, j, fu, fw = _locate(heights, x0, z0, cell, x, z)
+    if not inside:
+        return False, 0.0, 0.0, 0.0, 0.0
+    h, gx, gz = _triangle(heights, i, j, fu, fw)
     # gradient in m/m is g/cell; normal = (-dh/dx, 1, -dh/dz) / |.|
     ax = -gx / cell
     az = -gz / cell
@@ -134,25 +149,15 @@ def clear_above(table, heights, x0, z0, cell, x, y, z, r):  # pragma: no cover -
 
     With the :func:`clearance_table` of the cell under it: first ``y - r K > max(s)`` (``K`` the
     bound on ``1/n_y``), then ``y - s > r K`` with the height ``s`` computed exactly as
-    :func:`surface_at` computes it, but no normal (no square root, no division)."""
-    nrow = heights.shape[0]
-    ncol = heights.shape[1]
-    u = (x - x0) / cell
-    w = (z - z0) / cell
-    if not (u >= 0.0 and w >= 0.0 and u <= ncol - 1 and w <= nrow - 1):
+    :func:`surface_at` computes it (the same :func:`_locate` and :func:`_triangle`), but no normal (no
+    square root, no division)."""
+    inside, i, j, fu, fw = _locate(heights, x0, z0, cell, x, z)
+    if not inside:
         return False
-    i = min(int(u), ncol - 2)
-    j = min(int(w), nrow - 2)
     reach = r * table[j, i, 1]
     if y - reach > table[j, i, 0]:
         return True
-    fu = u - i
-    fw = w - j
-    h00 = heights[j, i]
-    if fw >= fu:
-        s = h00 + fu * (heights[j + 1, i + 1] - heights[j + 1, i]) + fw * (heights[j + 1, i] - h00)
-    else:
-        s = h00 + fu * (heights[j, i + 1] - h00) + fw * (heights[j + 1, i + 1] - heights[j, i + 1])
+    s, _, _ = _triangle(heights, i, j, fu, fw)
     return y - s > reach
 
 

@@ -270,12 +270,19 @@ def _untouched(y, s, ny, r, vx, vy, vz, h, cell):  # pragma: no cover - compiled
     that passes arrays, like the one to :func:`resolve_contact`, costs reference counting per
     call, more than this whole test.)
     """
+    if _swept(vx, vy, vz, h, cell):
+        return False
+    return (y - s) * ny - r >= 0.0
+
+
+@njit(inline="always")
+def _swept(vx, vy, vz, h, cell):  # pragma: no cover - compiled
+    """Whether the substep's chord ``v h`` is longer than half a cell: then :func:`_resolve`
+    sweeps it for tunnelling (the same test as there)."""
     cx = vx * h
     cy = vy * h
     cz = vz * h
-    if math.sqrt(cx * cx + cy * cy + cz * cz) > 0.5 * cell:
-        return False
-    return (y - s) * ny - r >= 0.0
+    return math.sqrt(cx * cx + cy * cy + cz * cz) > 0.5 * cell
 
 
 @njit(inline="always")
@@ -285,28 +292,26 @@ def _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):  # pragma: no cover
     the chord test first the loop ran several times slower, measured.)"""
     if not clear_above(clearance, heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], r[i]):
         return False
-    cx = v[i, 0] * h
-    cy = v[i, 1] * h
-    cz = v[i, 2] * h
-    return math.sqrt(cx * cx + cy * cy + cz * cz) <= 0.5 * cell
+    return not _swept(v[i, 0], v[i, 1], v[i, 2], h, cell)
 
 
 @njit
 def collide_terrain(
-    x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
-    ballistic=True, clearance=None,
+    x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
+    kill_outside, ballistic=True,
 ):  # pragma: no cover - compiled
     """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill.
 
     With the terrain's ``clearance`` table (:meth:`components.terrain.Terrain.clearance`), a
     particle surely clear of the surface and too slow to sweep is passed over before the surface
-    is looked up (:func:`_clear`): the same particles are left alone, for less arithmetic."""
+    is looked up (:func:`_clear`): the same particles are left alone as by :func:`_untouched`,
+    for less arithmetic."""
     n = x.shape[0]
     outside = np.zeros(n, dtype=np.bool_)
     for i in range(n):
         if asleep[i]:
             continue  # (collide engineer) skip sleepers before the call: a settled deposit costs ~0
-        if clearance is not None and _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
+        if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
             continue
         inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
@@ -328,8 +333,8 @@ def collide_terrain(
 
 @njit(parallel=True)
 def collide_terrain_parallel(
-    x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
-    ballistic=True, clearance=None,
+    x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
+    kill_outside, ballistic=True,
 ):  # pragma: no cover - compiled
     """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
     n = x.shape[0]
@@ -337,7 +342,7 @@ def collide_terrain_parallel(
     for i in prange(n):
         if asleep[i]:
             continue
-        if clearance is not None and _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
+        if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
             continue
         inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
@@ -430,9 +435,8 @@ class TerrainCollision(System):
                     break
                 outside = kernel(
                     b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], b.asleep[:n],
-                    t.heights, t.x0, t.z0, t.cell, t.restitution, t.friction,
+                    t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
                     g[0], g[1], g[2], dt, self.rest_speed, kill and len(self.terrains) == 1, self.ballistic,
-                    t.clearance(),
                 )
                 if kill and len(self.terrains) == 1 and outside.any():
                     b.kill(outside, "left terrain")

@@ -337,7 +337,8 @@ def test_kernel_on_random_particles_over_bumpy_terrain():
     touching = gap0 < 0  # brute force: which spheres cut the triangle plane under them
     e = rng.uniform(0, 1, n)
     mu = rng.uniform(0, 1, n)
-    args = (r, e, mu, np.zeros(n, bool), t.heights, t.x0, t.z0, t.cell, 1.0, 1.0, 0.0, -9.81, 0.0, 1 / 120, 0.01, True)
+    args = (r, e, mu, np.zeros(n, bool), t.heights, t.clearance(), t.x0, t.z0, t.cell, 1.0, 1.0, 0.0, -9.81, 0.0,
+            1 / 120, 0.01, True)
     xp, vp = x.copy(), v.copy()
     out = collide_terrain(x, v, *args)
     assert not out.any()
