@@ -36,6 +36,7 @@ __all__ = [
     "near_awake",
     "row_span",
     "snap_to_cells",
+    "spatial_hash",
 ]
 
 
@@ -70,30 +71,16 @@ def box_bounds(x, r, asleep):  # pragma: no cover - compiled
 
     A non-finite centre (NaN/inf, for the guard to report) is left out of the box: it is clamped
     into an edge cell later and its distance tests are all false, so it pairs with nothing.
-    (The usual case, every centre finite, takes one vectorised pass; otherwise a second pass skips
-    the non-finite ones.)
+    (The usual case, every centre finite, takes one vectorised pass; otherwise the same pass runs
+    again over the finite rows only.)
     """
     lo, hi, rmax, awake, bad = _box_bounds_finite(x, r, asleep)
     if bad == 0.0:
         return lo, hi, rmax, awake
-    n = x.shape[0]
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
-    rmax = 0.0
-    awake = 0
-    for i in range(n):
-        if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1]) and math.isfinite(x[i, 2])):
-            continue
-        for d in range(3):
-            v = x[i, d]
-            if v < lo[d]:
-                lo[d] = v
-            if v > hi[d]:
-                hi[d] = v
-        if r[i] > rmax:
-            rmax = r[i]
-        if not asleep[i]:
-            awake += 1
+    ok = np.empty(x.shape[0], dtype=np.bool_)
+    for i in range(x.shape[0]):
+        ok[i] = math.isfinite(x[i, 0]) and math.isfinite(x[i, 1]) and math.isfinite(x[i, 2])
+    lo, hi, rmax, awake, _ = _box_bounds_finite(x[ok], r[ok], asleep[ok])
     return lo, hi, rmax, awake
 
 
@@ -140,9 +127,14 @@ def bucket_of(cx, cy, cz, nx, ny, dense, mask, rowmap, zrun=False, nz=1):  # pra
         if zrun:
             return rowmap[cy + ny * cx, 0] + cz
         return rowmap[cy + ny * cz, 0] + cx
-    # Spatial hash of the cell (Teschner et al. 2003 primes), folded into the table.
-    h = (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)
-    return h & mask
+    return spatial_hash(cx, cy, cz, mask)
+
+
+@njit(inline="always")
+def spatial_hash(cx, cy, cz, mask):  # pragma: no cover - compiled
+    """Spatial hash of cell (cx, cy, cz) (Teschner et al. 2003 primes), folded into a power-of-two
+    table (``mask`` = its size - 1)."""
+    return ((cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)) & mask
 
 
 #: the row table of a hashed grid (never read)

@@ -52,6 +52,7 @@ from components.particles import Collider, Velocity
 from engine.jit import njit
 from engine.schema import Field, Float
 from engine.system import System
+from systems.grid_sort import spatial_hash
 
 __all__ = ["Sleep", "update_sleep", "wake_near_vanished"]
 
@@ -66,12 +67,6 @@ def _cell(v, inv_h):  # pragma: no cover - compiled
     """floor(v / h) as an integer, clamped to +-CELL_CLAMP before the conversion (a non-finite v
     never gets here)."""
     return np.int64(math.floor(min(max(v * inv_h, -CELL_CLAMP), CELL_CLAMP)))
-
-
-@njit(inline="always")
-def _hash(cx, cy, cz, mask):  # pragma: no cover - compiled
-    """Spatial hash of a cell (Teschner et al. 2003 primes), folded into a power-of-two table."""
-    return ((cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791)) & mask
 
 
 @njit
@@ -113,13 +108,13 @@ def wake_near_vanished(x, r, inv_mass, asleep, rest_time, dead, margin):  # prag
         cx = _cell(dead[k, 0], inv_h)
         cy = _cell(dead[k, 1], inv_h)
         cz = _cell(dead[k, 2], inv_h)
-        b = _hash(cx, cy, cz, size - 1)
+        b = spatial_hash(cx, cy, cz, size - 1)
         chain[k] = head[b]
         head[b] = k
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 for dx in range(-1, 2):
-                    marks[_hash(cx + dx, cy + dy, cz + dz, marks_size - 1)] = True
+                    marks[spatial_hash(cx + dx, cy + dy, cz + dz, marks_size - 1)] = True
     woken = 0
     for i in range(n):
         if inv_mass[i] == 0.0 or (rest_time[i] == 0.0 and not asleep[i]):
@@ -129,13 +124,13 @@ def wake_near_vanished(x, r, inv_mass, asleep, rest_time, dead, margin):  # prag
         cx = _cell(x[i, 0], inv_h)
         cy = _cell(x[i, 1], inv_h)
         cz = _cell(x[i, 2], inv_h)
-        if not marks[_hash(cx, cy, cz, marks_size - 1)]:
+        if not marks[spatial_hash(cx, cy, cz, marks_size - 1)]:
             continue  # no killed particle in the 27 cells around
         hit = False
         for dz in range(-1, 2):
             for dy in range(-1, 2):
                 for dx in range(-1, 2):
-                    k = head[_hash(cx + dx, cy + dy, cz + dz, size - 1)]
+                    k = head[spatial_hash(cx + dx, cy + dy, cz + dz, size - 1)]
                     while k >= 0 and not hit:
                         d0 = x[i, 0] - dead[k, 0]
                         d1 = x[i, 1] - dead[k, 1]
