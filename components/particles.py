@@ -193,7 +193,7 @@ class ParticleBlock:
         dead = int(mask.sum())
         if dead == 0:
             return 0
-        self._remember_vanished(mask)
+        self._remember_vanished(mask, dead)
         keep = np.flatnonzero(~mask)
         k = keep.size
         for column_name in COLUMNS:
@@ -204,8 +204,8 @@ class ParticleBlock:
         self.killed[reason] = self.killed.get(reason, 0) + dead
         return dead
 
-    def _remember_vanished(self, mask: np.ndarray) -> None:
-        dead = int(mask.sum())
+    def _remember_vanished(self, mask: np.ndarray, dead: int) -> None:
+        """Keep (x, y, z, r) of the ``dead`` live particles where ``mask`` is True, for take_vanished."""
         if self._vanished_overflow or self._vanished_rows + dead > VANISHED_CAP:
             self._vanished, self._vanished_rows, self._vanished_overflow = [], 0, True
             return

@@ -469,18 +469,20 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     # the contacts in solve order, in scratch (the pair list is left as it is): partitioned into
     # three groups (both in half 0 of space, both in half 1, straddling), each coloured
     pi, pj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
-    oi, oj = scratch.get("oi", (m,), np.int32), scratch.get("oj", (m,), np.int32)
     split = np.array([0, m, m], dtype=np.int64)  # groups [0, s1), [s1, s2), [s2, m)
     halves = pairs.part is not None and pairs.part.shape[0] >= cs.count  # the broadphase split space in two
+    # the colouring reads (oi, oj) and writes its order into (pi, pj)
     if halves and pairs.split is not None:  # the broadphase found them in those groups already
         oi, oj = pairs.i[:m], pairs.j[:m]
         split[1], split[2] = pairs.split
-    elif halves:
-        n0, n1 = _partition(pairs.i[:m], pairs.j[:m], pairs.part, oi, oj)
-        split[1], split[2] = n0, n0 + n1
     else:
-        oi[:] = pairs.i[:m]
-        oj[:] = pairs.j[:m]
+        oi, oj = scratch.get("oi", (m,), np.int32), scratch.get("oj", (m,), np.int32)
+        if halves:
+            n0, n1 = _partition(pairs.i[:m], pairs.j[:m], pairs.part, oi, oj)
+            split[1], split[2] = n0, n0 + n1
+        else:
+            oi[:] = pairs.i[:m]
+            oj[:] = pairs.j[:m]
     bins = scratch.get("bins", (3 * bins_needed(m, CHUNK), 3), np.int64)
     gbins = np.zeros((3, 2), dtype=np.int64)
     colour = colour_groups_parallel if parallel else colour_groups
