@@ -2,7 +2,7 @@
 
 An :class:`Emitter` is built by the ``emitter`` entity table
 (:mod:`engine.emitter_table`). Everything about its particles -- positions,
-velocities, radii, masses, restitution, friction -- is drawn *once*, when the
+velocities, radii, masses, restitution, friction, drag factors -- is drawn *once*, when the
 scene is built, from the scene's seeded RNG, so a run is reproducible
 bit for bit and the emission itself is a copy of rows. ``rate`` decides when
 they appear: ``None`` means all at once (at build time), otherwise
@@ -45,6 +45,8 @@ class Emitter:
     restitution: np.ndarray
     #: (count,) Coulomb friction coefficient
     friction: np.ndarray
+    #: (count,) factor on the drag system's coefficients (None: 1 for every particle)
+    drag: np.ndarray | None = None
     #: particles per second, or None for all at once
     rate: float | None = None
     #: "random" or "lattice"
@@ -92,6 +94,7 @@ class Emitter:
             mass=self.mass[rows],
             restitution=self.restitution[rows],
             friction=self.friction[rows],
+            drag=1.0 if self.drag is None else self.drag[rows],
         )
         self.emitted += k
         return ids

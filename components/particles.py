@@ -72,6 +72,11 @@ COLUMNS: dict[str, Column] = {
     "radius": Column(np.float64, (), 0.1, "collision sphere radius, m"),
     "restitution": Column(np.float64, (), 0.5, "coefficient of restitution e in [0, 1]"),
     "friction": Column(np.float64, (), 0.3, "Coulomb friction coefficient mu >= 0"),
+    "drag": Column(
+        np.float64, (), 1.0,
+        "factor >= 0 on the drag system's coefficients for this particle (its shape: a flake with "
+        "2 feels twice the drag of a sphere of its radius, 0 none)",
+    ),
     "rest_time": Column(np.float64, (), 0.0, "seconds spent below the sleep threshold, s"),
     "rest_speed": Column(np.float64, (), 0.0, "speed when the current rest window began, m/s"),
     "asleep": Column(np.bool_, (), False, "True while the particle sleeps"),
@@ -136,6 +141,7 @@ class ParticleBlock:
     radius: np.ndarray
     restitution: np.ndarray
     friction: np.ndarray
+    drag: np.ndarray
     rest_time: np.ndarray
     rest_speed: np.ndarray
     asleep: np.ndarray
@@ -303,6 +309,11 @@ class Velocity(_BlockView):
     @property
     def drag_rate(self) -> np.ndarray:
         return self.block.drag_rate[: self.block.count]
+
+    @property
+    def drag(self) -> np.ndarray:
+        """Each particle's factor on the drag system's coefficients (its shape), dimensionless."""
+        return self.block.drag[: self.block.count]
 
 
 class Mass(_BlockView):

@@ -21,6 +21,7 @@
     velocity_jitter = 0.0          # m/s, plus uniform noise in [-j, j] per component
     restitution = 0.2              # e in [0, 1]
     friction = 0.6                 # Coulomb mu >= 0
+    drag = 1.0                     # factor >= 0 on the drag system's coefficients (the flakes' shape)
     collide = true                 # give the block a Collider
     followers = 0                  # render-only flakes drawn around each particle
     follower_jitter = 0.3          # m, how far followers scatter (default 3 mean radii)
@@ -120,7 +121,7 @@ def _dist_kind(what: str, upper: float = math.inf) -> Custom:
 
 
 def _coefficient_kind(what: str, upper: float = math.inf) -> Custom:
-    """A coefficient >= 0 (restitution, friction): a number in [0, upper], or a distribution as above."""
+    """A coefficient >= 0 (restitution, friction, drag): a number in [0, upper], or a distribution as above."""
     positive = _dist_kind(what, upper)
 
     def convert(value: Any, ctx: Context, key: str) -> Any:
@@ -190,6 +191,8 @@ SCHEMA = {
                          doc="coefficient of restitution in [0, 1], or a distribution"),
     "friction": Field(_coefficient_kind("friction"), default=("const", 0.3, 0.0),
                       doc="Coulomb friction coefficient >= 0, or a distribution"),
+    "drag": Field(_coefficient_kind("drag factor", upper=1e6), default=("const", 1.0, 0.0),
+                  doc="factor >= 0 on the drag system's coefficients (shape), or a distribution"),
     "collide": Field(Bool(), default=True, doc="give the block a Collider"),
     "followers": Field(Int(ge=0, le=64), default=0, doc="render-only flakes per particle"),
     "follower_jitter": Field(Float(ge=0.0), default=None, doc="follower scatter (default 3 mean radii)", unit="m"),
@@ -369,6 +372,7 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         # drawn last, so adding a distribution here leaves every other draw of the scene unchanged
         restitution=sample(values["restitution"], count, rng),
         friction=sample(values["friction"], count, rng),
+        drag=sample(values["drag"], count, rng),
         rate=values["rate"],
         layout=values["layout"],
         followers=values["followers"],

@@ -11,6 +11,7 @@
     density = 400.0       # kg/m^3 (mass = density * 4/3 pi r^3), or give mass in kg
     restitution = 0.5     # e in [0, 1]
     friction = 0.3        # Coulomb mu >= 0
+    drag = 1.0            # factor >= 0 on the drag system's coefficients (shape), scalar or per particle
     collide = true        # false: no Collider component, collision systems skip the block
     capacity = 0          # rows to reserve beyond the given particles (for emitters/merging)
 
@@ -48,6 +49,8 @@ SCHEMA = {
     ),
     "restitution": Field(PerParticle(Float(ge=0.0, le=1.0)), default=0.5, doc="coefficient of restitution"),
     "friction": Field(PerParticle(Float(ge=0.0)), default=0.3, doc="Coulomb friction coefficient"),
+    "drag": Field(PerParticle(Float(ge=0.0, le=1e6)), default=1.0,
+                  doc="factor on the drag system's coefficients (shape; 0: no drag)"),
     "collide": Field(Bool(), default=True, doc="give the block a Collider"),
     "capacity": Field(Int(ge=0, le=50_000_000), default=0, doc="extra rows reserved beyond the given particles"),
 }
@@ -117,7 +120,9 @@ def build_particles(values: dict[str, Any], ctx: Context, key: str, scene: Scene
             mass = check_mass(sphere_mass(density, radius), ctx, f"{key}.density")
     restitution = per_particle(values["restitution"], n, ctx, f"{key}.restitution")
     friction = per_particle(values["friction"], n, ctx, f"{key}.friction")
-    columns = dict(position=pos, velocity=vel, radius=radius, mass=mass, restitution=restitution, friction=friction)
+    drag = per_particle(values["drag"], n, ctx, f"{key}.drag")
+    columns = dict(position=pos, velocity=vel, radius=radius, mass=mass, restitution=restitution, friction=friction,
+                   drag=drag)
     if any(v is INVALID for v in columns.values()):
         return
     block = ParticleBlock(n + values["capacity"], name=build.name, ids=scene.ids)

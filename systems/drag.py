@@ -6,6 +6,12 @@ the air velocity ``w`` (``wind``, m/s), with ``u = v - w``:
     linear     F1 = -c1 u            c1 = ``linear`` (N s/m), or Stokes 6 pi mu_air r from ``viscosity``
     quadratic  F2 = -c2 |u| u        c2 = ``quadratic`` (kg/m), or 1/2 rho_air Cd pi r^2 from ``cd``
 
+both times the particle's own ``drag`` factor f (a column, default 1, set per
+particle by the ``particles`` and ``emitter`` tables): the coefficients are per
+particle, ``f (linear + 6 pi mu_air r)`` and ``f (quadratic + 1/2 rho_air Cd pi r^2)``,
+so flakes of one radius but another shape (a flat flake: f > 1) or a particle
+the air does not move (f = 0) share one scene.
+
 How it is integrated
 --------------------
 *Linear drag alone* becomes a linear drag rate ``k1 = c1/m`` (1/s) added to the
@@ -46,8 +52,10 @@ from engine.system import System
 
 
 @njit
-def apply_drag(v, a, k, mass, radius, asleep, c1, visc, c2, cd_half_rho_pi, wx, wy, wz, h):  # pragma: no cover
-    """Linear drag into ``k`` and ``a`` (exact in integrate); quadratic as a backward-Euler velocity update."""
+def apply_drag(v, a, k, mass, radius, factor, asleep, c1, visc, c2, cd_half_rho_pi, wx, wy, wz,
+               h):  # pragma: no cover - compiled
+    """Linear drag into ``k`` and ``a`` (exact in integrate); quadratic as a backward-Euler velocity update.
+    ``factor``: each particle's ``drag`` column, times both coefficients."""
     for i in range(v.shape[0]):
         if asleep[i]:
             continue
@@ -55,8 +63,9 @@ def apply_drag(v, a, k, mass, radius, asleep, c1, visc, c2, cd_half_rho_pi, wx, 
         if not (m > 0.0) or math.isinf(m):
             continue  # immovable
         r = radius[i]
-        lin = (c1 + 6.0 * math.pi * visc * r) / m  # k1, 1/s
-        quad = (c2 + cd_half_rho_pi * r * r) / m  # c2/m, 1/m
+        f = factor[i]
+        lin = f * (c1 + 6.0 * math.pi * visc * r) / m  # k1, 1/s
+        quad = f * (c2 + cd_half_rho_pi * r * r) / m  # c2/m, 1/m
         if quad > 0.0:
             # backward Euler over the substep: u' (1 + k1 h + quad h |u'|) = u + a h
             px = v[i, 0] - wx + a[i, 0] * h
@@ -85,13 +94,14 @@ CHUNKS = 16
 
 
 @njit(parallel=True)
-def apply_drag_parallel(v, a, k, mass, radius, asleep, c1, visc, c2, cd_half_rho_pi, wx, wy, wz, h):  # pragma: no cover
+def apply_drag_parallel(v, a, k, mass, radius, factor, asleep, c1, visc, c2, cd_half_rho_pi, wx, wy, wz,
+                        h):  # pragma: no cover - compiled
     """:func:`apply_drag` over threads: rows are independent, so the result is bit-identical."""
     n = v.shape[0]
     for c in prange(CHUNKS):
         lo = c * n // CHUNKS
         hi = (c + 1) * n // CHUNKS
-        apply_drag(v[lo:hi], a[lo:hi], k[lo:hi], mass[lo:hi], radius[lo:hi], asleep[lo:hi],
+        apply_drag(v[lo:hi], a[lo:hi], k[lo:hi], mass[lo:hi], radius[lo:hi], factor[lo:hi], asleep[lo:hi],
                    c1, visc, c2, cd_half_rho_pi, wx, wy, wz, h)
 
 
@@ -133,6 +143,6 @@ class Drag(System):
             n = b.count
             kernel = apply_drag_parallel if threads > 1 and n >= PARALLEL_MIN else apply_drag
             kernel(
-                b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.mass[:n], b.radius[:n], b.asleep[:n],
+                b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.mass[:n], b.radius[:n], b.drag[:n], b.asleep[:n],
                 self.linear, self.viscosity, self.quadratic, self._cd_term, w[0], w[1], w[2], dt,
             )

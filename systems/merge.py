@@ -8,7 +8,7 @@ one survives (the lower collision index on a tie) and becomes
     v   = (m_1 v_1 + m_2 v_2) / m                     m/s   (momentum conserved)
     x   = (m_1 x_1 + m_2 x_2) / m                     m     (at the centre of mass)
     r   = (r_1^3 + r_2^3)^(1/3)                       m     (volume conserved)
-    e, mu: mass-weighted means; inv_mass = 1/m; awake, rest timer 0
+    e, mu, drag factor: mass-weighted means; inv_mass = 1/m; awake, rest timer 0
 
 and keeps its id; the other is removed with ``block.kill(mask, reason="merged")``.
 A particle takes part in at most one merge per substep (pairs are taken in the
@@ -83,6 +83,7 @@ def merge_particles(cs: CollisionSet, i: np.ndarray, j: np.ndarray, *, speed: fl
         return 0
     blocks = cs.blocks
     m = _column(blocks, "mass")
+    drag = _column(blocks, "drag")
     v, w, r = cs.velocity, cs.inv_mass, cs.radius
     if used is None or used.shape[0] < cs.count:
         used = np.zeros(cs.count, dtype=np.bool_)
@@ -106,6 +107,7 @@ def merge_particles(cs: CollisionSet, i: np.ndarray, j: np.ndarray, *, speed: fl
         "radius": np.cbrt(r[s] ** 3 + r[a] ** 3),
         "restitution": f1[:, 0] * cs.restitution[s] + f2[:, 0] * cs.restitution[a],
         "friction": f1[:, 0] * cs.friction[s] + f2[:, 0] * cs.friction[a],
+        "drag": f1[:, 0] * drag[s] + f2[:, 0] * drag[a],
         "asleep": np.zeros(k, dtype=np.bool_),
         "rest_time": np.zeros(k),
     }

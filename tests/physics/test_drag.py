@@ -4,7 +4,8 @@
   x = x0 + (g/k) t + (v0 - g/k)(1 - e^{-kt})/k  -- exact at any dt (1e-9 relative);
 * quadratic drag: terminal speed v_t = sqrt(2 m g / (rho Cd A)) (the fixed point is exact at any dt),
   and from rest v = v_t tanh(g t / v_t) (first order in dt);
-* huge dt: no overshoot past terminal velocity, no sign flip.
+* huge dt: no overshoot past terminal velocity, no sign flip;
+* a particle's ``drag`` factor f scales both coefficients: k = f c1 / m, v_t / sqrt(f).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from components.particles import ParticleBlock
+from engine import SceneError
 
 G = np.array([0.0, -9.81, 0.0])
 
@@ -172,3 +174,43 @@ particles = { position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], velocity = [[1.0, 0
     s.step(10)
     assert b.velocity[1, 0] == 1.0
     assert b.velocity[0, 0] < 1.0
+
+
+def test_per_particle_drag_factor_scales_each_particles_coefficients(make_scene):
+    """Three particles, one scene: factor f multiplies both coefficients. Linear drag then has
+    k = f c1 / m (closed form, to 1e-9); quadratic drag the terminal speed v_t / sqrt(f); f = 0 is
+    free flight."""
+    c, m, dt = 0.3, 2.0, 0.05
+    factors = [1.0, 2.5, 0.0]
+    s = _scene(make_scene, f"linear = {c}",
+               "position = [[0.0, 10.0, 0.0], [3.0, 10.0, 0.0], [6.0, 10.0, 0.0]], "
+               f"velocity = [[5.0, 12.0, -3.0]], mass = {m}, drag = {factors}", dt)
+    b = s.component("p", ParticleBlock)
+    np.testing.assert_array_equal(b.drag[:3], factors)
+    s.step(60)
+    v0 = np.array([5.0, 12.0, -3.0])
+    for row, f in enumerate(factors[:2]):
+        x0 = np.array([3.0 * row, 10.0, 0.0])
+        x, v = _linear_closed_form(x0, v0, f * c / m, s.time)
+        np.testing.assert_allclose(b.position[row], x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(b.velocity[row], v, rtol=1e-9, atol=1e-9)
+    t = s.time
+    np.testing.assert_allclose(b.velocity[2], v0 + G * t, rtol=1e-9)
+
+    mq, r, cd, rho = 0.01, 0.05, 0.47, 1.2
+    vt = _terminal(mq, r, cd, rho)
+    q = _scene(make_scene, f"cd = {cd}\nair_density = {rho}",
+               f"position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], radius = {r}, mass = {mq}, drag = [1.0, 4.0]", 0.1)
+    q.step(300)
+    w = q.component("p", ParticleBlock).velocity
+    assert -w[0, 1] == pytest.approx(vt, rel=1e-9)
+    assert -w[1, 1] == pytest.approx(vt / 2.0, rel=1e-9)  # v_t = sqrt(2 m g / (f rho Cd A)), f = 4
+
+
+@pytest.mark.parametrize(("value", "message"), [
+    ("-1.0", r"entities\[0\]\.particles\.drag: expected a number >= 0"),
+    ("[1.0, 2.0]", r"entities\[0\]\.particles\.drag: expected one value per particle"),
+])
+def test_bad_drag_factor_is_an_error_naming_the_key(make_scene, value, message):
+    with pytest.raises(SceneError, match=message):
+        _scene(make_scene, "cd = 0.5", f"position = [[0.0, 0.0, 0.0]], drag = {value}", 0.01)

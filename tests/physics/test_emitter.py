@@ -172,6 +172,15 @@ def test_friction_and_restitution_distributions(make_scene):
     # a zero coefficient is a valid number (frictionless, perfectly inelastic)
     z = _emitter_scene(make_scene, f"count = 3, {BOX}, friction = 0.0, restitution = 0.0", seed=2)
     assert (z.component("e", ParticleBlock).friction[:3] == 0).all()
+    assert (z.component("e", ParticleBlock).drag[:3] == 1.0).all()  # the default drag factor
+
+
+def test_drag_factor_distribution(make_scene):
+    n = 20000
+    s = _emitter_scene(make_scene, f"count = {n}, {BOX}, drag = {{ uniform = [1.0, 3.0] }}, radius = 0.01")
+    f = s.component("e", ParticleBlock).drag[:n]
+    assert f.min() >= 1.0 and f.max() <= 3.0
+    assert f.mean() == pytest.approx(2.0, abs=4 * 2.0 / math.sqrt(12 * n))
 
 
 def test_same_seed_same_particles(make_scene):
@@ -229,6 +238,7 @@ def test_followers_are_stored(make_scene):
          r"emitter\.restitution: expected a number >= 0 and <= 1"),
         (f"count = 5, restitution = {{ uniform = [0.5, 1.2] }}, {BOX}", r"emitter\.restitution: values reach 1\.2"),
         (f"count = 5, friction = -0.1, {BOX}", r"emitter\.friction: expected a number >= 0"),
+        (f"count = 5, drag = -2.0, {BOX}", r"emitter\.drag: expected a number >= 0"),
     ],
 )
 def test_bad_emitter_tables(make_scene, table, message):

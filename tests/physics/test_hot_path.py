@@ -67,10 +67,11 @@ def test_parallel_drag_is_bit_identical(quadratic):
     _, v0, a0, k0, asleep, inv_mass = _particles(1005, seed=2)
     mass = np.where(inv_mass > 0.0, 1.0 / np.where(inv_mass > 0.0, inv_mass, 1.0), np.inf)
     radius = np.random.default_rng(3).uniform(0.1, 0.5, 1005)
+    factor = np.random.default_rng(4).uniform(0.0, 3.0, 1005)
     runs = []
     for kernel in (apply_drag, apply_drag_parallel):
         v, a, k = v0.copy(), a0.copy(), k0.copy()
-        kernel(v, a, k, mass, radius, asleep, 0.2, 1.8e-5, quadratic, 0.3, 1.0, 0.0, -0.5, 0.01)
+        kernel(v, a, k, mass, radius, factor, asleep, 0.2, 1.8e-5, quadratic, 0.3, 1.0, 0.0, -0.5, 0.01)
         runs.append(np.concatenate([v.ravel(), a.ravel(), k]))
     np.testing.assert_array_equal(runs[0], runs[1])
 

@@ -46,6 +46,18 @@ def test_two_slow_touching_particles_become_one(make_scene):
     assert b.radius[0] == pytest.approx((0.15**3 + 0.12**3) ** (1 / 3), rel=1e-15)
 
 
+def test_merged_coefficients_are_mass_weighted_means(make_scene):
+    scene = _scene(make_scene, [[0.0, 0.0, 0.0], [0.25, 0.0, 0.0]], [[0.0, 0.0, 0.0]], [0.15, 0.12], [2.0, 1.0],
+                   more="restitution = [0.2, 0.5]\nfriction = [0.3, 0.9]\ndrag = [1.0, 4.0]")
+    scene.step()
+    b = scene.blocks()[0]
+    assert b.count == 1
+    # (m1 c1 + m2 c2) / (m1 + m2) with m = (2, 1)
+    assert b.restitution[0] == pytest.approx((2 * 0.2 + 0.5) / 3, rel=1e-15)
+    assert b.friction[0] == pytest.approx((2 * 0.3 + 0.9) / 3, rel=1e-15)
+    assert b.drag[0] == pytest.approx((2 * 1.0 + 4.0) / 3, rel=1e-15)
+
+
 def test_fast_or_separated_particles_do_not_merge(make_scene):
     scene = _scene(make_scene, [[0.0, 0.0, 0.0], [0.25, 0.0, 0.0], [5.0, 0.0, 0.0], [5.35, 0.0, 0.0]],
                    [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
