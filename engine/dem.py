@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.errors import LawineError
+from engine.paths import unreadable
 
 __all__ = ["Dem", "DemError", "fill_nodata", "read_dem", "write_dem"]
 
@@ -75,10 +76,9 @@ class Dem:
 def read_dem(path: str | Path) -> Dem:
     """Read an ESRI ASCII grid; raise :class:`DemError` naming the file and line on any problem."""
     path = Path(path)
-    if not path.exists():
-        raise DemError(f"{path}: DEM file not found")
-    if path.is_dir():
-        raise DemError(f"{path}: is a folder, not a DEM file")
+    problem = unreadable(path, "a DEM file")
+    if problem:
+        raise DemError(f"{path}: {problem}")
     try:
         lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
     except (OSError, UnicodeDecodeError) as err:

@@ -50,6 +50,7 @@ order, when the scene is built.
 from __future__ import annotations
 
 import math
+import re
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -133,6 +134,11 @@ def _coefficient_kind(what: str, upper: float = math.inf) -> Custom:
         return positive.func(value, ctx, key)
 
     return Custom(func=convert, expects=f"a number or a distribution ({what})")
+
+
+def _terrain_failed(ctx: Context) -> bool:
+    """Whether a terrain table of this file has reported a problem (so it built no terrain)."""
+    return any(re.match(r"entities\[\d+\]\.terrain\b", p.key) for p in ctx.problems if p.file == ctx.file)
 
 
 def dist_max(dist: tuple[str, float, float]) -> float:
@@ -296,7 +302,9 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         ctx.problem(f"{key}.mass", "give mass or density, not both")
     terrain = scene.resources.get("terrain")
     if values["on_terrain"] and terrain is None:
-        ctx.problem(f"{key}.on_terrain", "needs a terrain entity listed before this emitter in [[entities]]")
+        if not _terrain_failed(ctx):  # (a terrain that failed to build has said so already)
+            ctx.problem(f"{key}.on_terrain", "needs a terrain entity listed before this emitter in [[entities]]")
+        return
     if len(ctx.problems) > before or "radius" not in values:
         return
 

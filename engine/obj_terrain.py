@@ -28,6 +28,7 @@ import numpy as np
 from engine.dem import fill_nodata
 from engine.errors import LawineError
 from engine.jit import njit
+from engine.paths import unreadable
 
 __all__ = ["ObjTerrainError", "load_obj_mesh", "obj_heightfield", "rasterize"]
 
@@ -39,10 +40,9 @@ class ObjTerrainError(LawineError):
 def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (n, 3) float64, triangles (k, 3) int64) of an OBJ file, checked."""
     path = Path(path)
-    if not path.exists():
-        raise ObjTerrainError(f"{path}: OBJ file not found")
-    if path.is_dir():
-        raise ObjTerrainError(f"{path}: is a folder, not an OBJ file")
+    problem = unreadable(path, "an OBJ file")
+    if problem:
+        raise ObjTerrainError(f"{path}: {problem}")
     import pywavefront
 
     # pywavefront logs every unknown statement as a warning; we check the result ourselves.

@@ -68,13 +68,23 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, make_folder: bool = Fal
     """Write ``data`` to ``path`` atomically; with ``make_folder``, create the folder first."""
     path = Path(path)
     if make_folder:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
     return atomic_write(path, lambda f: f.write(data))
 
 
 def check_writable(path: str | Path) -> None:
     """Refuse, before any work is done, an output path that cannot be written as a file."""
     path = Path(path)
+    try:
+        _check_writable(path)
+    except OSError as err:  # the system will not even look the name up (too long, ...)
+        raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+
+
+def _check_writable(path: Path) -> None:
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise LawineError(f"{path}: cannot write: folder {folder} does not exist")
@@ -87,6 +97,13 @@ def check_writable(path: str | Path) -> None:
 def check_writable_folder(folder: str | Path) -> None:
     """Refuse an output folder that exists as a file or cannot be created or written."""
     folder = Path(folder)
+    try:
+        _check_writable_folder(folder)
+    except OSError as err:
+        raise LawineError(f"{folder}: cannot write maps: {err.strerror or err}") from None
+
+
+def _check_writable_folder(folder: Path) -> None:
     if folder.exists() and not folder.is_dir():
         raise LawineError(f"{folder}: cannot write maps: exists and is not a folder")
     parent = folder

@@ -32,6 +32,7 @@ from typing import Any
 
 from engine.entities import entity_tables
 from engine.errors import SceneError
+from engine.paths import unreadable
 from engine.plugins import PluginError, load_system
 from engine.schema import Bool, Context, Field, Float, Int, Str, StrList, Vec, parse_table
 from engine.system import System
@@ -110,10 +111,9 @@ class SceneSpec:
 def read_scene(path: str | Path) -> SceneSpec:
     """Read and validate a scene file; raise SceneError with every problem found."""
     path = Path(path)
-    if not path.exists():
-        raise SceneError.single(path, "", "scene file not found")
-    if path.is_dir():
-        raise SceneError.single(path, "", "is a folder, not a scene file")
+    problem = unreadable(path, "a scene file")
+    if problem:
+        raise SceneError.single(path, "", problem)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:

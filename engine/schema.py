@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from engine.errors import Problem, SceneError
+from engine.paths import exists
 
 __all__ = [
     "INVALID",
@@ -90,10 +91,11 @@ class Context:
         if p.is_absolute():
             return p
         here = self.base_dir / p
-        if here.exists():
+        if exists(here):
             return here
         shipped = data_root() / p
-        return shipped if shipped.exists() else here
+        return shipped if exists(shipped) else here
+
 
 
 def _show(value: Any) -> str:

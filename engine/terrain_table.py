@@ -67,6 +67,13 @@ SCHEMA = {
 def _from_function(values: dict[str, Any], ctx: Context, key: str) -> tuple[np.ndarray, float, float, float] | None:
     size = values["size"] if values["size"] is not None else np.array([64.0, 64.0])
     cell = values["cell"] if values["cell"] is not None else 0.5
+    # nodes along x and z as Python floats first (inf past the float range, no warning): a tiny
+    # cell must not become a 300-digit integer
+    ax, az = float(size[0]) / float(cell) + 1.0, float(size[1]) / float(cell) + 1.0
+    if ax * az > 2.0 * MAX_NODES:
+        ctx.problem(f"{key}.cell", f"cell {cell:g} m over the size {size.tolist()} m makes "
+                    f"{ax:.3g} x {az:.3g} nodes, more than {MAX_NODES:,}: choose a larger cell")
+        return None
     nx = round(size[0] / cell) + 1
     nz = round(size[1] / cell) + 1
     if nx < 2 or nz < 2:

@@ -451,6 +451,12 @@ class _Scratch:
 _NO_ROWS = np.zeros(0, dtype=np.int64)
 
 
+def _speeds(v: np.ndarray) -> np.ndarray:
+    """|v| per row (m/s) without overflowing in v . v: finite up to the float range, inf past it, no warning."""
+    with np.errstate(over="ignore"):
+        return np.hypot.reduce(v, axis=1)
+
+
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
                    restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
                    max_correction: float = 0.2, wake_speed: float = 0.5, wake_approach: float = np.inf,
@@ -624,7 +630,7 @@ class Narrowphase(System):
             b = tr.block
             if b.count == 0:
                 continue
-            speed = np.sqrt((b.live("velocity") ** 2).sum(axis=1))
+            speed = _speeds(b.live("velocity"))
             k = int(np.argmax(speed))
             rmin = float(col.radius.min())
             if speed[k] * h > rmin:
@@ -641,7 +647,7 @@ class Narrowphase(System):
             if em.pending == 0:
                 continue
             rows = slice(em.emitted, em.count)
-            speed = np.sqrt((em.velocity[rows] ** 2).sum(axis=1))
+            speed = _speeds(em.velocity[rows])
             rmin = float(em.radius[rows].min())
             if speed.max() * h > rmin:
                 self.scene.report_problem(

@@ -156,6 +156,9 @@ RESOURCE_CASES = {
                                     "NODATA_value -9999\n-9999 -9999\n-9999 -9999\n"),
     "OBJ not a surface": ("wall.obj", "v 0 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\n"),
     "OBJ garbage": ("junk.obj", "this is not an obj file\n"),
+    # a name the file system will not even look up (longer than NAME_MAX): Path.exists() raises
+    "DEM name too long": ("d" * 300 + ".asc", None),
+    "OBJ name too long": ("o" * 300 + ".obj", None),
 }
 
 
@@ -186,6 +189,8 @@ ABSURD = {
     "count beyond the limit": ('[[entities]]\nname = "e"\nemitter = { count = 1000000000, '
                                "box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] } }\n",
                                "entities[0].emitter.count"),
+    "terrain cell far too small": ('[[entities]]\nname = "t"\nterrain = { function = "flat", cell = 1e-300 }\n',
+                                   "entities[0].terrain.cell"),
 }
 
 
@@ -210,6 +215,20 @@ def test_outputs_that_cannot_be_written_are_refused_before_running(tmp_path):
                    str(tmp_path / "afile"))
     assert r.returncode == 2 and "not a folder" in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()  # refused before the run: nothing half-written
+
+
+def test_paths_too_long_to_look_up_are_one_line_errors(tmp_path):
+    long = "y" * 300  # beyond NAME_MAX: the system refuses to look the name up at all
+    r = run_lawine("run", str(tmp_path / f"{long}.toml"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    expected = f"lawine: error: {tmp_path / long}.toml: cannot look it up: File name too long"
+    assert r.stderr.strip().splitlines() == [expected]
+    for flag, target in (("--out", f"{long}.npz"), ("--out", f"{long}/x.npz"), ("--maps", long)):
+        r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", flag, str(tmp_path / target))
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith(f"lawine: error: {flag} {tmp_path / target}: cannot write") and "too long" in line
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_output_files_get_the_usual_permissions(tmp_path):

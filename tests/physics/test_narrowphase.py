@@ -464,6 +464,28 @@ box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }
 """)
 
 
+@pytest.mark.parametrize("speed", ["1e300", "1.7e308"])
+def test_substep_check_says_an_absurd_speed_without_numpy_warnings(make_scene, speed):
+    """|v| of 1e300 m/s overflows v . v: the check still names the speed, and prints no RuntimeWarning."""
+    import warnings
+
+    from engine import SceneError
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(SceneError, match=r"scene\.dt: particle 0 of block 'p' moves (1\.4\d*e\+298|inf) m"):
+            make_scene(f"""
+[scene]
+dt = 0.01
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[[entities]]
+name = "p"
+particles = {{ position = [[0.0, 0.0, 0.0]], velocity = [[{speed}, {speed}, 0.0]] }}
+""")
+
+
 def test_a_contact_that_does_not_act_passes_no_nan_on():
     # a pair a hair apart (inside the broadphase margin, but not speculative without a substep):
     # the contact row is inactive, so the NaN velocity of one must not reach the other (the guard

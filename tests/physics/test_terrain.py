@@ -282,11 +282,24 @@ def test_terrain_system_without_terrain_is_an_error(make_scene):
         ('angle = 10.0', r"give exactly one of file and function"),
         ('function = "flat", size = [1.0, 1.0], cell = 2.0', r"terrain.cell: cell 2 m is larger than the size"),
         ('function = "bowl"', r"terrain.function: expected one of 'flat', 'incline', 'slope'"),
+        # a tiny cell: the node count is said in a few digits, not as a 300-digit integer
+        ('function = "flat", size = [200.0, 20.0], cell = 1e-300',
+         r"terrain.cell: cell 1e-300 m over the size \[200.0, 20.0\] m makes 2e\+302 x 2e\+301 nodes, more than"),
     ],
 )
 def test_bad_terrain_tables(make_scene, table, message):
     with pytest.raises(SceneError, match=message):
         make_scene(f"[[entities]]\nname = 'g'\nterrain = {{ {table} }}\n")
+
+
+def test_a_broken_terrain_is_reported_once_not_again_by_the_emitters_on_it(make_scene):
+    """An emitter on a terrain whose table failed says nothing more: the terrain's problem is the cause."""
+    with pytest.raises(SceneError) as err:
+        make_scene("[[entities]]\nname = 'g'\nterrain = { function = 'flat', file = 'x.asc' }\n"
+                   "[[entities]]\nname = 'e'\nemitter = { count = 5, on_terrain = true, "
+                   "box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] } }\n")
+    assert len(err.value.problems) == 1
+    assert "give exactly one of file and function" in str(err.value)
 
 
 def test_bad_particle_coefficients(make_scene):
