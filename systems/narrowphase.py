@@ -43,6 +43,8 @@ Gauss-Seidel only corrects them, so tall stacks are stiff with few sweeps.
 touches it (the terrain system's gap ``(y - s) n_y - r < 0``) and approaches
 slower than the restitution threshold becomes a *ground row* in the same sweeps:
 an immovable plane with normal and Coulomb friction (``mu_p * terrain.friction``).
+With several terrains every one of them gives rows, in the order the scene lists
+them, at most one row per particle (where two overlap, the first it touches).
 So a pile's weight reaches the ground within the substep instead of being passed
 down one layer per substep. Faster impacts are left to the terrain system (it runs
 after this one and bounces them exactly); it finds the resting rows already
@@ -92,6 +94,7 @@ its own rows).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -283,7 +286,7 @@ def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, i
 
 @njit
 def _ground_rows(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fac, threshold,
-                 rows, gnormal, gref, gmu, gpn, gpt):  # pragma: no cover - compiled
+                 rows, gnormal, gref, gmu, gpn, gpt, taken):  # pragma: no cover - compiled
     """Resting particle-terrain contacts: rows of particles touching the surface and not impacting.
 
     Gap d = (y - s(x, z)) n_y - r as in :mod:`systems.terrain`; a row is made for d < 0 when the
@@ -293,11 +296,16 @@ def _ground_rows(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fa
     each triangle, so ``(p - gref) . n`` is the gap d + r of any point p over that triangle).
     Returns the number of rows. (A particle surely clear of the surface by its cell's bounds,
     :func:`components.terrain.clear_above` with the terrain's ``clearance`` table, is passed over
-    without looking the surface up.)
+    without looking the surface up.) ``taken`` (bool per particle, or empty: one terrain): a
+    particle already holding a row of an earlier terrain gets none; one that gets a row here is
+    marked.
     """
     k = 0
+    several = taken.shape[0] > 0
     for i in range(x.shape[0]):
         if asleep[i] or w[i] == 0.0:
+            continue
+        if several and taken[i]:
             continue
         if clear_above(clearance, heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], r[i]):
             continue
@@ -318,24 +326,27 @@ def _ground_rows(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fa
         gmu[k] = mu[i] * mu_fac
         gpn[k] = 0.0
         gpt[k, 0] = gpt[k, 1] = gpt[k, 2] = 0.0
+        if several:
+            taken[i] = True
         k += 1
     return k
 
 
 @njit(parallel=True)
 def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fac, threshold,
-                          rows, gnormal, gref, gmu, gpn, gpt, found):  # pragma: no cover - compiled
+                          rows, gnormal, gref, gmu, gpn, gpt, taken, found):  # pragma: no cover - compiled
     """:func:`_ground_rows` over threads, same rows in the same order: chunk c of the particles
     writes its rows into its own slice of the outputs (a chunk has at most as many rows as
     particles), then the slices are packed in chunk order. ``found`` is scratch of CHUNKS int64.
     """
     n = x.shape[0]
+    several = taken.shape[0] > 0
     for c in prange(CHUNKS):
         lo = c * n // CHUNKS
         hi = (c + 1) * n // CHUNKS
         found[c] = _ground_rows(x[lo:hi], v[lo:hi], r[lo:hi], w[lo:hi], asleep[lo:hi], mu[lo:hi], heights,
                                 clearance, x0, z0, cell, mu_fac, threshold, rows[lo:hi], gnormal[lo:hi], gref[lo:hi],
-                                gmu[lo:hi], gpn[lo:hi], gpt[lo:hi])
+                                gmu[lo:hi], gpn[lo:hi], gpt[lo:hi], taken[lo:hi] if several else taken)
     k = 0
     for c in range(CHUNKS):  # pack (k <= lo always: moving rows down never overwrites unread ones)
         lo = c * n // CHUNKS
@@ -449,6 +460,7 @@ class _Scratch:
 
 
 _NO_ROWS = np.zeros(0, dtype=np.int64)
+_ONE_TERRAIN = np.zeros(0, dtype=np.bool_)  # ground rows' ``taken`` when one terrain gives rows
 
 
 def _speeds(v: np.ndarray) -> np.ndarray:
@@ -461,10 +473,11 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
                    restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
                    max_correction: float = 0.2, wake_speed: float = 0.5, wake_approach: float = np.inf,
                    warm_start: float = 1.0,
-                   parallel: bool = False, terrain: Terrain | None = None, scratch: _Scratch | None = None) -> int:
+                   parallel: bool = False, terrains: Sequence[Terrain] = (),
+                   scratch: _Scratch | None = None) -> int:
     """Resolve the contacts among ``pairs`` in place on the arrays of ``cs``; return the contact count.
 
-    ``h`` is the substep (s) the contacts end; with a ``terrain``, resting particle-ground contacts
+    ``h`` is the substep (s) the contacts end; with ``terrains``, resting particle-ground contacts
     join the sweeps (see the module docstring).
     """
     m = pairs.count
@@ -524,16 +537,27 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     rows = scratch.get("rows", (n,), np.int64)
     gnormal, gref, gpt = scratch.get("gnormal", (n, 3)), scratch.get("gref", (n, 3)), scratch.get("gpt", (n, 3))
     gmu, gpn = scratch.get("gmu", (n,)), scratch.get("gpn", (n,))
-    if terrain is not None:
+    k = 0
+    taken = _ONE_TERRAIN
+    if len(terrains) > 1:
+        taken = scratch.get("ground_taken", (n,), np.bool_)
+        taken[:] = False
+    for t, terrain in enumerate(terrains):
+        # the first terrain's rows go straight into place; a later one's into scratch, then after them
+        out = (rows, gnormal, gref, gmu, gpn, gpt) if t == 0 else (
+            scratch.get("more_rows", (n,), np.int64), scratch.get("more_gnormal", (n, 3)),
+            scratch.get("more_gref", (n, 3)), scratch.get("more_gmu", (n,)), scratch.get("more_gpn", (n,)),
+            scratch.get("more_gpt", (n, 3)))
         ground_args = (x, v, r, w, asleep, cs.friction, terrain.heights, terrain.clearance(), terrain.x0,
-                       terrain.z0, terrain.cell, terrain.friction, restitution_threshold, rows, gnormal, gref, gmu,
-                       gpn, gpt)
+                       terrain.z0, terrain.cell, terrain.friction, restitution_threshold, *out, taken)
         if parallel:
-            k = _ground_rows_parallel(*ground_args, scratch.get("ground_found", (CHUNKS,), np.int64))
+            found = _ground_rows_parallel(*ground_args, scratch.get("ground_found", (CHUNKS,), np.int64))
         else:
-            k = _ground_rows(*ground_args)
-    else:
-        k = 0
+            found = _ground_rows(*ground_args)
+        if t > 0:
+            for into, made in zip((rows, gnormal, gref, gmu, gpn, gpt), out, strict=True):
+                into[k : k + found] = made[:found]
+        k += found
     rows, gnormal, gref, gmu, gpn, gpt = rows[:k], gnormal[:k], gref[:k], gmu[:k], gpn[:k], gpt[:k]
     # ground rows of half 0 first, then half 1 (each solved with its half's contacts), stable
     kg = np.array([0, k, k], dtype=np.int64)
@@ -609,9 +633,8 @@ class Narrowphase(System):
     def setup(self) -> None:
         self._scratch = _Scratch()
         self.contacts = 0
-        terrains = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
-        #: the terrain whose resting contacts join the solve (the first one; others are left to the terrain system)
-        self.terrain: Terrain | None = terrains[0] if terrains else None
+        #: the terrains whose resting contacts join the solve (every one, in scene order)
+        self.terrains: list[Terrain] = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
         if not any(isinstance(e.system, Broadphase) for e in self.scene.schedule.entries):
             self.problem("", "needs the broadphase: add [systems.broadphase] to the scene")
         self._check_step()
@@ -672,6 +695,6 @@ class Narrowphase(System):
             # resting on a sleeper means approaching it by ~|g| h per substep; a push is faster than 2 |g| h
             wake_approach=2.0 * float(np.linalg.norm(acting_gravity(self.scene))) * dt + 1e-9,
             warm_start=self.warm_start, parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
-            terrain=self.terrain, scratch=self._scratch,
+            terrains=self.terrains, scratch=self._scratch,
         )
         cs.scatter()

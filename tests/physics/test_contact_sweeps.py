@@ -205,10 +205,12 @@ def test_parallel_solve_equals_the_serial_one_bit_for_bit():
     assert not np.array_equal(out[0][: 3 * n], x0.ravel())
 
 
-def test_parallel_contact_solve_equals_the_serial_one_over_substeps_with_kills():
+@pytest.mark.parametrize("terrain_count", [1, 2])
+def test_parallel_contact_solve_equals_the_serial_one_over_substeps_with_kills(terrain_count):
     """The whole narrowphase solve (partition, colouring, preparation, warm start recalled and
     stored, ground rows, sweeps) with parallel kernels gives the serial bits, substep after
-    substep, also when a kill shifts the rows in between."""
+    substep, also when a kill shifts the rows in between; with two overlapping terrains too
+    (ground rows from both, one per particle)."""
     from components.particles import ParticleBlock
     from components.terrain import Terrain
     from systems.broadphase import CollisionSet, Grid, Pairs
@@ -216,7 +218,8 @@ def test_parallel_contact_solve_equals_the_serial_one_over_substeps_with_kills()
 
     rng = np.random.default_rng(9)
     n = 3000
-    terrain = Terrain(rng.uniform(0.0, 0.3, (24, 24)), cell=0.5, x0=-6.0, z0=-6.0, friction=1.0)
+    terrains = [Terrain(rng.uniform(0.0, 0.3, (24, 24)), cell=0.5, x0=-6.0, z0=-6.0, friction=1.0),
+                Terrain(rng.uniform(0.0, 0.5, (24, 24)), cell=0.5, x0=2.0, z0=-6.0, friction=0.5)][:terrain_count]
     x = rng.uniform([-5.0, 0.2, -5.0], [5.0, 2.5, 5.0], (n, 3))
     runs = []
     for parallel in (False, True):
@@ -235,7 +238,7 @@ def test_parallel_contact_solve_equals_the_serial_one_over_substeps_with_kills()
             cs.position += cs.velocity * 0.01
             i, j = grid.find(cs.position, cs.radius, cs.asleep, 0.005, parallel)
             contacts.append(solve_contacts(cs, Pairs(i.copy(), j.copy(), 0.005, 0.0, grid.part.copy()), h=0.01,
-                                           parallel=parallel, terrain=terrain, scratch=scratch))
+                                           parallel=parallel, terrains=terrains, scratch=scratch))
             out.append(np.concatenate([block.live("position").ravel(), block.live("velocity").ravel()]))
         runs.append(out)
         assert min(contacts) > 500  # a crowded cloud: contacts every substep

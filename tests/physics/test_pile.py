@@ -47,17 +47,28 @@ radius = 0.2
 """
 
 
-@pytest.mark.parametrize("ground", ["terrain", "immovable particle"])
+#: a terrain listed before the one the stack stands on, either far away or right under it as well
+OTHER_TERRAIN = """
+[[entities]]
+name = "other"
+[entities.terrain]
+function = "flat"
+size = [6.0, 6.0]
+cell = 0.5
+offset = {offset}
+"""
+
+
+@pytest.mark.parametrize("ground", ["terrain", "second terrain", "two terrains overlapping", "immovable particle"])
 def test_ten_high_stack_stays_put(make_scene, ground):
-    base = 0.2 if ground == "terrain" else 0.2 + 1e-9
+    base = 0.2 if "terrain" in ground else 0.2 + 1e-9
     stack = [[0.0, base + 0.4 * k, 0.0] for k in range(10)]
-    text = STACK.format(
-        terrain_system="[systems.terrain]" if ground == "terrain" else "",
-        floor=FLAT_GROUND if ground == "terrain" else FLOOR_PARTICLES,
-        stack=stack,
-    )
+    floor = {"terrain": FLAT_GROUND, "immovable particle": FLOOR_PARTICLES,
+             "second terrain": OTHER_TERRAIN.format(offset=[40.0, -3.0, 0.0]) + FLAT_GROUND,
+             "two terrains overlapping": OTHER_TERRAIN.format(offset=[1.0, 0.0, 0.0]) + FLAT_GROUND}[ground]
+    text = STACK.format(terrain_system="[systems.terrain]" if "terrain" in ground else "", floor=floor, stack=stack)
     scene = make_scene(text)
-    if ground != "terrain":
+    if ground == "immovable particle":
         floor = scene.blocks()[0]
         # static scenery: immovable (inv_mass 0) and asleep (not integrated, never woken)
         floor.inv_mass[:1] = 0.0
