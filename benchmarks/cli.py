@@ -59,6 +59,14 @@ def main(args: argparse.Namespace) -> int:
         print(__doc__.strip().split("\n\n")[1], file=sys.stderr)
         return 2
     out = Path(args.out)
+    if part != "readme":  # (readme only reads the folder) refuse an unwritable one before any work
+        from engine.errors import LawineError
+        from engine.output import check_writable_folder
+
+        try:
+            check_writable_folder(out, "results")
+        except LawineError as err:
+            raise LawineError(f"--out {err}") from None
     if args.repeats < 5:
         print(f"lawine bench: --repeats {args.repeats} raised to 5 (medians are of at least 5 runs)",
               file=sys.stderr)

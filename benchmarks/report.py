@@ -86,8 +86,10 @@ def write_json(path: str | Path, data: Mapping[str, Any]) -> Path:
 
 
 def load_json(path: str | Path) -> dict[str, Any] | None:
+    from engine.paths import exists
+
     path = Path(path)
-    if not path.exists():
+    if not exists(path):
         return None
     return json.loads(path.read_text())
 
@@ -310,8 +312,16 @@ def _render_markdown(data: Mapping[str, Any], links: Mapping[str, str]) -> str:
 
 
 def write_readme(out_dir: str | Path = "bench-out", root: str | Path = ".") -> list[Path]:
-    """Regenerate docs/performance.md and the README block; return the files written."""
+    """Regenerate docs/performance.md and the README block; return the files written.
+
+    A folder holding none of the parts' results (a mistyped ``--out``) is refused, so the published
+    tables are never replaced by "not run yet"."""
+    from engine.errors import LawineError
+
     out_dir, root = Path(out_dir), Path(root)
+    if all(load_json(out_dir / f"{name}.json") is None for name in ("accuracy", "scaling", "stress", "render")):
+        raise LawineError(f"--out {out_dir}: no benchmark results (accuracy.json, scaling.json, stress.json, "
+                          "render.json) in it: run `lawine bench all` first; nothing written")
     docs = root / "docs"
     fragment = performance_markdown(out_dir, docs / "img")
     # docs/performance.md lives in docs/, so its image links are relative to docs/.

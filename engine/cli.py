@@ -19,7 +19,7 @@ import importlib
 import sys
 from collections.abc import Callable, Sequence
 
-from engine.errors import LawineError
+from engine.errors import LawineError, printable
 
 __all__ = ["main"]
 
@@ -42,7 +42,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _fail(message: str) -> int:
     for line in message.splitlines() or [message]:
-        print(f"lawine: error: {line}", file=sys.stderr)
+        print(f"lawine: error: {printable(line)}", file=sys.stderr)
     return 2
 
 

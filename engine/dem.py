@@ -211,7 +211,10 @@ def write_dem(
     nodata: float = -9999.0,
     decimals: int = 3,
 ) -> None:
-    """Write ``heights`` (row 0 = north) as an ESRI ASCII grid."""
+    """Write ``heights`` (row 0 = north) as an ESRI ASCII grid, atomically (a temporary file beside
+    ``path``, renamed when complete: :func:`engine.output.atomic_write`, whose errors say the path)."""
+    from engine.output import atomic_write
+
     heights = np.asarray(heights, dtype=np.float64)
     nrows, ncols = heights.shape
     out = [
@@ -224,4 +227,5 @@ def write_dem(
     ]
     fmt = f"{{:.{decimals}f}}"
     out += [" ".join(fmt.format(v) for v in row) for row in heights]
-    Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
+    text = ("\n".join(out) + "\n").encode("utf-8")
+    atomic_write(path, lambda f: f.write(text))

@@ -131,6 +131,9 @@ def _coefficient_kind(what: str, upper: float = math.inf) -> Custom:
                 bound = f" and <= {upper:g}" if math.isfinite(upper) else ""
                 return ctx.expected(key, f"a number >= 0{bound} ({what})", value)
             return ("const", float(value), 0.0)
+        if not isinstance(value, dict):
+            return ctx.expected(key, f"a number >= 0 or a table with one of uniform, normal, lognormal ({what})",
+                                value)
         return positive.func(value, ctx, key)
 
     return Custom(func=convert, expects=f"a number or a distribution ({what})")

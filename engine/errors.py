@@ -13,7 +13,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["LawineError", "NonFiniteStateError", "Problem", "SceneError"]
+__all__ = ["LawineError", "NonFiniteStateError", "Problem", "SceneError", "printable"]
+
+
+def printable(text: str) -> str:
+    """``text`` with control characters (a NUL in a file name, an escape sequence) written as
+    Python escapes: an error line must not move the terminal's cursor or hide part of itself."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class LawineError(Exception):

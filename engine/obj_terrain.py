@@ -37,6 +37,17 @@ class ObjTerrainError(LawineError):
     """An OBJ file that cannot be used as terrain; the message names the file."""
 
 
+class ObjCellError(ObjTerrainError):
+    """The grid cell does not suit the mesh (too coarse to sample it, or too fine for memory)."""
+
+
+#: most nodes a terrain resampled from a mesh (or made by a height function) may have: 128 MB of heights
+MAX_NODES = 16_000_000
+#: largest vertex coordinate an OBJ terrain may have, m (a million km: beyond is not a terrain,
+#: and spans near the float range overflow)
+MAX_COORDINATE = 1e9
+
+
 def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (n, 3) float64, triangles (k, 3) int64) of an OBJ file, checked."""
     path = Path(path)
@@ -71,6 +82,9 @@ def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise ObjTerrainError(f"{path}: a face references a vertex that does not exist")
     if not np.isfinite(verts).all():
         raise ObjTerrainError(f"{path}: a vertex coordinate is not finite")
+    if np.abs(verts).max() > MAX_COORDINATE:
+        raise ObjTerrainError(f"{path}: a vertex coordinate is {float(np.abs(verts).max()):.3g} m, beyond "
+                              f"{MAX_COORDINATE:g} m: not a terrain (check the file's units)")
     return verts, tris
 
 
@@ -120,17 +134,25 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
         edges = edges[edges > 0]
         cell = float(np.median(edges))
     x0, z0 = float(verts[:, 0].min()), float(verts[:, 2].min())
+    # nodes along x and z as Python floats first (inf past the float range, no warning): a tiny
+    # cell must not become a 300-digit integer
+    ax = (float(verts[:, 0].max()) - x0) / float(cell) + 1.0
+    az = (float(verts[:, 2].max()) - z0) / float(cell) + 1.0
+    if ax * az > 2 * MAX_NODES:
+        raise ObjCellError(f"{path}: cell {cell:g} m makes {ax:.3g} x {az:.3g} nodes, more than {MAX_NODES:,}: "
+                           "choose a larger cell")
     nx = int(np.floor((verts[:, 0].max() - x0) / cell + 1e-9)) + 1
     nz = int(np.floor((verts[:, 2].max() - z0) / cell + 1e-9)) + 1
     if nx < 2 or nz < 2:
-        raise ObjTerrainError(f"{path}: the surface is narrower than two cells of {cell:g} m: choose a smaller cell")
-    if nx * nz > 16_000_000:
-        raise ObjTerrainError(f"{path}: {nx}x{nz} nodes at cell {cell:g} m is too many: choose a larger cell")
+        raise ObjCellError(f"{path}: the surface is narrower than two cells of {cell:g} m: choose a smaller cell")
+    if nx * nz > MAX_NODES:
+        raise ObjCellError(f"{path}: {nx}x{nz} nodes at cell {cell:g} m is more than {MAX_NODES:,}: "
+                           "choose a larger cell")
     out = np.zeros((nz, nx))
     covered = np.zeros((nz, nx), dtype=np.bool_)
     rasterize(verts, np.ascontiguousarray(tris), x0, z0, float(cell), nx, nz, out, covered)
     if not covered.any():
-        raise ObjTerrainError(f"{path}: no grid node lies under a face at cell {cell:g} m: choose a smaller cell")
+        raise ObjCellError(f"{path}: no grid node lies under a face at cell {cell:g} m: choose a smaller cell")
     if not covered.all():
         out = fill_nodata(out, covered)
     return out, float(cell), x0, z0

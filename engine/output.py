@@ -68,6 +68,7 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, make_folder: bool = Fal
     """Write ``data`` to ``path`` atomically; with ``make_folder``, create the folder first."""
     path = Path(path)
     if make_folder:
+        check_writable_folder(path.parent)  # (a file where a folder should be: said so, not "File exists")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as err:
@@ -94,23 +95,24 @@ def _check_writable(path: Path) -> None:
         raise LawineError(f"{path}: cannot write: folder {folder} is not writable")
 
 
-def check_writable_folder(folder: str | Path) -> None:
-    """Refuse an output folder that exists as a file or cannot be created or written."""
+def check_writable_folder(folder: str | Path, what: str = "files") -> None:
+    """Refuse an output folder that exists as a file or cannot be created or written; the message
+    says "cannot write ``what``"."""
     folder = Path(folder)
     try:
-        _check_writable_folder(folder)
+        _check_writable_folder(folder, what)
     except OSError as err:
-        raise LawineError(f"{folder}: cannot write maps: {err.strerror or err}") from None
+        raise LawineError(f"{folder}: cannot write {what}: {err.strerror or err}") from None
 
 
-def _check_writable_folder(folder: Path) -> None:
+def _check_writable_folder(folder: Path, what: str) -> None:
     if folder.exists() and not folder.is_dir():
-        raise LawineError(f"{folder}: cannot write maps: exists and is not a folder")
+        raise LawineError(f"{folder}: cannot write {what}: exists and is not a folder")
     parent = folder
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise LawineError(f"{folder}: cannot write maps: {parent} is not a writable folder")
+        raise LawineError(f"{folder}: cannot write {what}: {parent} is not a writable folder")
 
 
 def write_npz(path: str | Path, arrays: dict[str, Any]) -> Path:

@@ -143,6 +143,17 @@ def main(args: argparse.Namespace) -> int:
         raise LawineError(f"--frames must be >= 1, got {args.frames}")
     headless = args.headless
     screenshot = args.screenshot
+    if screenshot is not None:  # refused before any frame is drawn, as --out is by lawine run
+        from engine.output import check_writable_folder
+
+        try:
+            check_writable_folder(screenshot.parent, "the screenshot")
+            if screenshot.is_dir():
+                raise LawineError(f"{screenshot}: cannot write the screenshot: is a folder")
+        except OSError as err:
+            raise LawineError(f"--screenshot {screenshot}: cannot write: {err.strerror or err}") from None
+        except LawineError as err:
+            raise LawineError(f"--screenshot {err}") from None
     if not headless and not has_display():
         headless = True
         if screenshot is None:

@@ -154,7 +154,7 @@ def main(args: argparse.Namespace) -> int:
             raise LawineError(f"--out {err}") from None
     if args.maps is not None:
         try:
-            check_writable_folder(args.maps)
+            check_writable_folder(args.maps, "maps")
         except LawineError as err:
             raise LawineError(f"--maps {err}") from None
     spec = read_scene(args.scene)
@@ -171,7 +171,10 @@ def main(args: argparse.Namespace) -> int:
             write_npz(args.out, result.arrays())
         if args.maps is not None:
             maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
-            written = maps.write(args.maps)
+            try:
+                written = maps.write(args.maps)
+            except LawineError as err:
+                raise LawineError(f"--maps {err}") from None
             if not args.quiet:
                 print(f"maps: {', '.join(str(p) for p in written)}")
         if not args.quiet:

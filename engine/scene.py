@@ -265,8 +265,13 @@ class Scene:
     def energy(self) -> tuple[float, float]:
         """(kinetic, potential) energy in J of every particle with finite mass.
 
-        K = sum 1/2 m |v|^2;  U = -sum m (g . x), zero at the origin.
+        K = sum 1/2 m |v|^2;  U = -sum m (g . x), zero at the origin. (inf, not a warning, past the
+        float range.)
         """
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._energy()
+
+    def _energy(self) -> tuple[float, float]:
         kinetic = potential = 0.0
         for _, (vel, mass) in self.components(Velocity, Mass):
             m = mass.mass
@@ -279,11 +284,12 @@ class Scene:
         return kinetic, potential
 
     def momentum(self) -> np.ndarray:
-        """Total linear momentum sum m v, kg m/s (finite masses only)."""
+        """Total linear momentum sum m v, kg m/s (finite masses only; inf past the float range)."""
         total = np.zeros(3)
-        for _, (vel, mass) in self.components(Velocity, Mass):
-            m = np.where(np.isfinite(mass.mass), mass.mass, 0.0)
-            total += m @ vel.linear
+        with np.errstate(over="ignore", invalid="ignore"):
+            for _, (vel, mass) in self.components(Velocity, Mass):
+                m = np.where(np.isfinite(mass.mass), mass.mass, 0.0)
+                total += m @ vel.linear
         return total
 
     def state_hash(self) -> str:

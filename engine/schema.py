@@ -87,7 +87,10 @@ class Context:
         """A resource path: absolute, or relative to the scene file's folder, else to lawine's data root."""
         from engine.data import data_root
 
-        p = Path(raw).expanduser()
+        try:
+            p = Path(raw).expanduser()
+        except RuntimeError:  # "~nobody/x.asc": no such user; left as written, the reader says "not found"
+            p = Path(raw)
         if p.is_absolute():
             return p
         here = self.base_dir / p
@@ -95,7 +98,6 @@ class Context:
             return here
         shipped = data_root() / p
         return shipped if exists(shipped) else here
-
 
 
 def _show(value: Any) -> str:

@@ -37,13 +37,11 @@ import numpy as np
 from engine.entities import EntityBuild, entity_table
 from engine.errors import LawineError
 from engine.heightfields import FUNCTIONS
+from engine.obj_terrain import MAX_NODES
 from engine.schema import Choice, Context, Field, Float, Int, Str, Vec
 
 if TYPE_CHECKING:
     from engine.scene import Scene
-
-#: most nodes a procedural terrain may have (16M nodes = 128 MB of heights)
-MAX_NODES = 16_000_000
 
 SCHEMA = {
     "file": Field(Str(), default=None, doc="ESRI ASCII grid (.asc) or OBJ mesh (.obj), relative to the scene"),
@@ -112,9 +110,13 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
                 x0, z0 = -0.5 * (ncols - 1) * dem.cellsize, -0.5 * (nrows - 1) * dem.cellsize
             return dem.heights, dem.cellsize, x0, z0, (dem.east0, dem.north0)
         if suffix == ".obj":
-            from engine.obj_terrain import obj_heightfield
+            from engine.obj_terrain import ObjCellError, obj_heightfield
 
-            return obj_heightfield(path, values["cell"])
+            try:
+                return obj_heightfield(path, values["cell"])
+            except ObjCellError as err:  # the cell given does not suit the mesh: say so at .cell
+                ctx.problem(f"{key}.cell" if values["cell"] is not None else f"{key}.file", str(err))
+                return None
     except LawineError as err:
         ctx.problem(f"{key}.file", str(err))
         return None

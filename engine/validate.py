@@ -16,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from engine.errors import SceneError
+from engine.errors import SceneError, printable
 
 __all__ = ["configure", "main"]
 
@@ -34,7 +34,7 @@ def main(args: argparse.Namespace) -> int:
             scene = Scene.load(path)
         except SceneError as err:
             for problem in err.problems:
-                print(f"lawine: error: {problem}", file=sys.stderr)
+                print(f"lawine: error: {printable(str(problem))}", file=sys.stderr)
             status = 2
             continue
         with scene:

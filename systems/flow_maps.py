@@ -205,10 +205,14 @@ class FlowMaps(System):
         from pathlib import Path
 
         from engine.dem import write_dem
+        from engine.errors import LawineError
         from engine.output import atomic_write
 
         folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise LawineError(f"{folder}: cannot write maps: {err.strerror or err}") from None
         t = self.terrain
         east_ref, north_ref = getattr(t, "georef", (0.0, 0.0))
         nz = t.heights.shape[0]
@@ -218,9 +222,7 @@ class FlowMaps(System):
         written = []
         for name, grid in self.maps().items():
             path = folder / f"{name}.asc"
-            tmp = folder / f".{name}.asc.tmp"  # write_dem writes in place: rename when complete
-            write_dem(tmp, grid, t.cell, xllcorner=xll, yllcorner=yll, decimals=4)
-            tmp.replace(path)
+            write_dem(path, grid, t.cell, xllcorner=xll, yllcorner=yll, decimals=4)  # (atomically)
             written.append(path)
         summary = self.runout()
         summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing)

@@ -159,6 +159,8 @@ RESOURCE_CASES = {
     # a name the file system will not even look up (longer than NAME_MAX): Path.exists() raises
     "DEM name too long": ("d" * 300 + ".asc", None),
     "OBJ name too long": ("o" * 300 + ".obj", None),
+    "home of a user that does not exist": ("~nosuchuser_lawine/x.asc", None),
+    "OBJ coordinates absurd": ("far.obj", "v 0 0 0\nv 1e10 0 0\nv 0 0 1e10\nf 1 2 3\n"),
 }
 
 
@@ -215,6 +217,39 @@ def test_outputs_that_cannot_be_written_are_refused_before_running(tmp_path):
                    str(tmp_path / "afile"))
     assert r.returncode == 2 and "not a folder" in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()  # refused before the run: nothing half-written
+    # a map file's name taken by a folder: found only when writing; one line, no temporary left
+    maps = tmp_path / "maps"
+    (maps / "deposit_depth.asc").mkdir(parents=True)
+    r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", "--quiet", "--maps", str(maps))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line == f"lawine: error: --maps {maps / 'deposit_depth.asc'}: cannot write: is a folder"
+    assert sorted(p.name for p in maps.iterdir()) == ["deposit_depth.asc"]
+
+
+def test_an_obj_terrain_cell_far_too_small_is_said_at_the_cell_key_in_a_short_line(tmp_path):
+    (tmp_path / "hill.obj").write_text("v 0 0 0\nv 10 0 0\nv 0 0 10\nf 1 2 3\n")
+    scene = tmp_path / "bad.toml"
+    scene.write_text('[[entities]]\nname = "t"\nterrain = { file = "hill.obj", cell = 1e-300 }\n')
+    r = run_lawine("validate", str(scene))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"lawine: error: {scene}: entities[0].terrain.cell: ") and len(line) < 300, line
+    assert "1e+301 x 1e+301 nodes" in line
+
+
+def test_control_characters_in_an_error_are_escaped():
+    r = run_lawine("validate", "/tmp/a\x1b[2Jb.toml")
+    assert r.returncode == 2 and "\x1b" not in r.stderr and "a\\x1b[2Jb.toml" in r.stderr, r.stderr
+
+
+def test_speeds_near_the_float_range_print_no_numpy_warning(tmp_path):
+    scene = tmp_path / "fast.toml"
+    scene.write_text("[systems.gravity]\n[systems.integrate]\n[[entities]]\nname = 'p'\n"
+                     "particles = { position = [[0.0, 0.0, 0.0]], velocity = [[1.7e308, 1.7e308, 0.0]] }\n")
+    r = run_lawine("run", str(scene), "--steps", "3", "--out", str(tmp_path / "o.npz"),
+                   env={"PYTHONWARNINGS": "error"})
+    assert r.returncode == 0 and "Warning" not in r.stderr + r.stdout and "E = inf J" in r.stdout, (r.stdout, r.stderr)
 
 
 def test_paths_too_long_to_look_up_are_one_line_errors(tmp_path):

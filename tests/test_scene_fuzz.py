@@ -4,8 +4,9 @@ The independent answer is the contract itself: ``lawine validate`` on a scene
 with one leaf replaced (by a negative, zero, huge, NaN or infinite number, a
 string, a list, a table, a 5000-character string) or removed either accepts it
 (exit 0) or exits 2 with lines that each start ``lawine: error: <file>``, and
-prints nothing else: no traceback, no numpy warning. Hypothesis picks the
-scene, the leaf and the value (derandomized, so CI runs the same cases).
+prints nothing else: no traceback, no numpy warning, no line blown up by an
+absurd number. It tries every leaf of every scene with every value; the scenes
+small enough also run two steps of each variant that validates.
 """
 
 from __future__ import annotations
@@ -19,9 +20,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import pytest
 from conftest import SCENES
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from engine.cli import main
 
@@ -78,24 +78,37 @@ def test_the_fuzzer_writes_the_shipped_scenes_faithfully(tmp_path):
         assert tomllib.loads(path.read_text()) == DOCS[name]
 
 
-@settings(max_examples=400, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(case=st.sampled_from(CASES), value=st.sampled_from(BROKEN))
-def test_one_broken_value_gives_clear_errors_and_no_traceback(tmp_path: Path, case, value):
-    name, leaf = case
-    path = tmp_path / name
-    path.write_text(_broken(name, leaf, value))
+def _lawine(*argv: str) -> tuple[int, list[str]]:
+    """Run the command line in this process: (exit status, stderr lines); a warning fails the test."""
     err, out = io.StringIO(), io.StringIO()
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a numpy RuntimeWarning reaching the user is a failure too
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
             try:
-                rc = main(["validate", str(path)])
+                rc = main(list(argv))
             except SystemExit as stop:
                 rc = stop.code
-    lines = err.getvalue().strip().splitlines()
-    assert rc in (0, 2), (leaf, value, err.getvalue())
-    if rc == 2:
-        assert lines and all(line.startswith(f"lawine: error: {path}") for line in lines), (leaf, value, lines)
-    else:
-        assert lines == [], (leaf, value, lines)
+    return rc, err.getvalue().strip().splitlines()
+
+
+#: scenes small enough to also run two steps of every variant that validates
+RUN_TOO = {"billiards.toml", "bounce.toml", "freefall.toml", "incline.toml", "pile.toml", "snowfall.toml"}
+
+
+@pytest.mark.parametrize(("name", "leaf"), CASES, ids=[f"{n}:{'.'.join(map(str, leaf))}" for n, leaf in CASES])
+def test_one_broken_value_gives_clear_errors_and_no_traceback(tmp_path: Path, name, leaf):
+    path = tmp_path / name
+    for value in BROKEN:
+        path.write_text(_broken(name, leaf, value))
+        shown = "removed" if value is REMOVE else repr(value)[:40]
+        rc, lines = _lawine("validate", str(path))
+        assert rc in (0, 2), (shown, lines)
+        if rc == 2:
+            assert lines and all(line.startswith(f"lawine: error: {path}") for line in lines), (shown, lines)
+            if not isinstance(value, str):  # (a long string value may be quoted back whole)
+                assert all(len(line) < len(str(path)) + 400 for line in lines), (shown, lines)
+            continue
+        assert lines == [], (shown, lines)
+        if name in RUN_TOO:
+            rc, lines = _lawine("run", str(path), "--steps", "2", "--quiet", "--out", str(tmp_path / "out.npz"))
+            assert rc in (0, 2) and all(line.startswith("lawine: error: ") for line in lines), (shown, lines)

@@ -29,7 +29,26 @@ def test_bench_without_a_part_is_an_input_error():
 
 
 def test_bench_readme_writes_the_fragment(tmp_path):
-    done = run_lawine("bench", "readme", "--out", str(tmp_path / "none"), cwd=tmp_path)
+    from benchmarks.report import write_json
+
+    # a folder without any results (a mistyped --out) is refused: the published tables stay
+    (tmp_path / "README.md").write_text("published\n")
+    refused = run_lawine("bench", "readme", "--out", str(tmp_path / "none"), cwd=tmp_path)
+    assert refused.returncode == 2 and "no benchmark results" in refused.stderr, refused.stderr
+    assert not (tmp_path / "docs").exists() and (tmp_path / "README.md").read_text() == "published\n"
+    write_json(tmp_path / "some" / "stress.json", {
+        "command": "lawine bench stress", "machine": {"cpu": "TestCPU", "cores": 2},
+        "cases": [{"case": "clock-spikes", "steps": 10, "result": "pass", "worst": "max 5 steps per frame"}],
+    })
+    done = run_lawine("bench", "readme", "--out", str(tmp_path / "some"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     text = (tmp_path / "docs" / "performance.md").read_text()
-    assert text.startswith("# Performance and accuracy") and "Not run yet" in text
+    assert text.startswith("# Performance and accuracy") and "Not run yet" in text and "clock-spikes" in text
+
+
+def test_bench_refuses_an_unwritable_out_folder_before_running(tmp_path):
+    (tmp_path / "afile").write_text("")
+    r = run_lawine("bench", "stress", "--out", str(tmp_path / "afile"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line == f"lawine: error: --out {tmp_path / 'afile'}: cannot write results: exists and is not a folder"

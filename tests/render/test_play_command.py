@@ -56,6 +56,14 @@ def test_bad_play_arguments_are_one_line_errors(tmp_path):
     assert r.returncode == 2 and "--keys" in r.stderr and "Traceback" not in r.stderr
     r = run_lawine("play", str(SCENES / "freefall.toml"), "--headless", "--size", "big")
     assert r.returncode == 2 and "--size" in r.stderr
+    # a screenshot that cannot be written is refused before the first frame, naming the flag
+    (tmp_path / "afile").write_text("")
+    for shot, why in ((tmp_path / "afile" / "x.png", "exists and is not a folder"), (tmp_path, "is a folder"),
+                      (tmp_path / ("y" * 300 + ".png"), "File name too long")):
+        r = run_lawine("play", str(SCENES / "freefall.toml"), "--headless", "--frames", "1", "--screenshot", str(shot))
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith("lawine: error: --screenshot ") and why in line, line
 
 
 def test_broken_and_missing_shader_files_name_the_file(tmp_path):
