@@ -27,6 +27,8 @@ from engine.gl.camera import look_at, perspective
 
 __all__ = ["Camera"]
 
+#: Largest coordinate (m) of the box :meth:`Camera.fit` frames (its corners are clipped to it).
+FIT_LIMIT = 1e9
 #: Largest |pitch|, rad (just short of straight down / up, where look-at degenerates).
 MAX_PITCH = math.radians(89.0)
 
@@ -108,8 +110,10 @@ class Camera:
         self.target, self.distance, self.yaw, self.pitch = g.target.copy(), g.distance, g.yaw, g.pitch
 
     def fit(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        """Aim at the box [lo, hi] (m) from far enough to see all of it; snaps."""
-        lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        """Aim at the box [lo, hi] (m) from far enough to see all of it; snaps. (A box reaching past
+        +-``FIT_LIMIT`` is cut there: a particle 1e300 m away must not turn the view into NaN.)"""
+        lo = np.clip(np.asarray(lo, dtype=np.float64), -FIT_LIMIT, FIT_LIMIT)
+        hi = np.clip(np.asarray(hi, dtype=np.float64), -FIT_LIMIT, FIT_LIMIT)
         centre = (lo + hi) / 2.0
         radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 0.5)
         # The bounding sphere fills the vertical field of view: d = r / sin(fov/2), plus a margin.

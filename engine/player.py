@@ -276,7 +276,8 @@ class Player:
         self.rc.camera = cam
         if v["sun"] is not None:
             if not np.linalg.norm(v["sun"]) > 0:
-                raise LawineError(f"{self.path}: view.sun: expected a non-zero direction, found {list(v['sun'])}")
+                raise LawineError(f"{self.path}: view.sun: expected a non-zero direction, "
+                                  f"found {[float(c) for c in v['sun']]}")
             self.rc.light = DirectionalLight(direction=v["sun"])
 
     def _install_handlers(self) -> None:

@@ -21,14 +21,18 @@ too; it imports nothing heavy.
 
 from __future__ import annotations
 
+from components.camera import Camera
 from engine.scenefile import register_section
 from engine.schema import Field, Float, Int, Vec
 
 __all__ = ["VIEW_SCHEMA"]
 
 VIEW_SCHEMA = {
-    "target": Field(Vec(3), default=None, doc="point the camera orbits (default: the scene's centre)", unit="m"),
-    "distance": Field(Float(gt=0.0, le=1e6), default=None, doc="camera distance from the target", unit="m"),
+    "target": Field(Vec(3, Float(ge=-1e9, le=1e9)), default=None,
+                    doc="point the camera orbits (default: the scene's centre)", unit="m"),
+    # (the camera's own zoom limits: a distance outside them makes a degenerate view matrix)
+    "distance": Field(Float(ge=Camera.min_distance, le=Camera.max_distance), default=None,
+                      doc="camera distance from the target", unit="m"),
     "yaw": Field(Float(ge=-3600.0, le=3600.0), default=35.0, doc="camera angle about +y", unit="deg"),
     "pitch": Field(Float(ge=-89.0, le=89.0), default=25.0, doc="camera elevation", unit="deg"),
     "fov": Field(Float(ge=5.0, le=150.0), default=50.0, doc="vertical field of view", unit="deg"),

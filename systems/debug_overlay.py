@@ -69,7 +69,9 @@ class DebugOverlay(System):
             gl.glDepthMask(gl.GL_FALSE)
             gl.glEnable(gl.GL_BLEND)
             gl.glBlendFunc(gl.GL_SRC_ALPHA, gl.GL_ONE_MINUS_SRC_ALPHA)
-            self.draw(rc, rc.projection() @ rc.view())
+            # (float32 vertex data: a particle beyond its range, 1e300 m away, is drawn nowhere, not warned about)
+            with np.errstate(over="ignore", invalid="ignore"):
+                self.draw(rc, rc.projection() @ rc.view())
             gl.glDepthMask(gl.GL_TRUE)
             gl.glDepthFunc(gl.GL_LESS)
             gl.glDisable(gl.GL_BLEND)

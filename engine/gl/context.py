@@ -213,13 +213,17 @@ class RenderContext:
         return self.camera.projection(self.aspect)
 
     def scene_box(self) -> tuple[np.ndarray, np.ndarray]:
-        """Union of the terrain's and the flakes' boxes (m); a unit box around the origin if empty."""
+        """Union of the terrain's and the flakes' boxes (m); a unit box around the origin if empty.
+        Cut at +-:data:`components.camera.FIT_LIMIT`: the shadow camera framing a particle 1e300 m away
+        would otherwise overflow into NaN."""
+        from components.camera import FIT_LIMIT
+
         boxes = [b for b in (self.terrain_box, self.particle_box) if b is not None]
         if not boxes:
             return np.full(3, -1.0), np.full(3, 1.0)
         lo = np.min([b[0] for b in boxes], axis=0)
         hi = np.max([b[1] for b in boxes], axis=0)
-        return lo, hi
+        return np.clip(lo, -FIT_LIMIT, FIT_LIMIT), np.clip(hi, -FIT_LIMIT, FIT_LIMIT)
 
     # -- GL objects that outlive a scene reset ----------------------------------------------------
     def resource(self, key: str, factory: Callable[[], Any]) -> Any:

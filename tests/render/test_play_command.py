@@ -66,6 +66,23 @@ def test_bad_play_arguments_are_one_line_errors(tmp_path):
         assert line.startswith("lawine: error: --screenshot ") and why in line, line
 
 
+def test_a_particle_far_beyond_float32_is_drawn_nowhere_without_warnings(tmp_path):
+    """A particle 1e300 m away (valid input: finite) must not turn the camera, the shadow camera or
+    an overlay's float32 vertices into NaN or numpy warnings; the view limits are checked."""
+    scene = tmp_path / "far.toml"
+    scene.write_text("[systems.gravity]\n[systems.integrate]\n[systems.broadphase]\n[systems.narrowphase]\n"
+                     "[systems.sleep]\n[[entities]]\nname = 'p'\nparticles = { position = [[1e300, 0.0, 0.0], "
+                     "[0.0, 0.0, 0.0], [1e15, 1e15, 0.0]], velocity = [[1.0, 0.0, 0.0]] }\n")
+    keys = ",".join(f"F{k}@1" for k in range(1, 9)) + ",H@1"
+    r = run_lawine("play", str(scene), "--headless", "--frames", "3", "--size", "64x48", "--keys", keys,
+                   "--screenshot", str(tmp_path / "far.png"), env={"PYTHONWARNINGS": "error"})
+    assert r.returncode == 0 and "Warning" not in r.stderr, r.stderr
+    for bad, key in (("distance = 1e-300", "view.distance"), ("target = [1e300, 0.0, 0.0]", "view.target")):
+        scene.write_text(f"[view]\n{bad}\n")
+        r = run_lawine("play", str(scene), "--headless", "--frames", "1")
+        assert r.returncode == 2 and f"{key}: expected" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
 def test_broken_and_missing_shader_files_name_the_file(tmp_path):
     import pyglet
 
