@@ -180,7 +180,7 @@ def _sample(heights, x0, z0, cell, xs, zs, h_out, n_out):  # pragma: no cover - 
 class Terrain:
     """A heightfield terrain component; see the module docstring for the exact surface."""
 
-    __slots__ = ("_clearance", "cell", "friction", "georef", "heights", "name", "restitution", "source", "x0", "z0")
+    __slots__ = ("_clearance", "_heights", "cell", "friction", "georef", "name", "restitution", "source", "x0", "z0")
 
     def __init__(
         self,
@@ -195,15 +195,10 @@ class Terrain:
         source: str = "",
         georef: tuple[float, float] = (0.0, 0.0),
     ) -> None:
-        heights = np.ascontiguousarray(heights, dtype=np.float64)
-        if heights.ndim != 2 or heights.shape[0] < 2 or heights.shape[1] < 2:
-            raise ValueError(f"terrain heights must be a 2-d grid of at least 2x2 nodes, got shape {heights.shape}")
-        if not np.isfinite(heights).all():
-            raise ValueError("terrain heights must all be finite")
         if not (cell > 0.0 and math.isfinite(cell)):
             raise ValueError(f"terrain cell size must be > 0, got {cell}")
-        #: (nz, nx) node heights, m; row j is the line z = z0 + j cell
-        self.heights = heights
+        self._clearance: tuple[tuple, np.ndarray] | None = None
+        self.heights = heights  # (checked and frozen by the setter)
         #: grid spacing, m (square cells)
         self.cell = float(cell)
         #: world x and z of node (0, 0), m
@@ -215,10 +210,28 @@ class Terrain:
         self.name = name
         #: where the heights came from (file path or procedural function), for messages
         self.source = source
-        self._clearance: tuple[tuple, np.ndarray] | None = None
         #: map coordinates of the world origin, m: easting = georef[0] + x, northing = georef[1] - z
         #: (north is -z). (0, 0) for terrains without a map (procedural, OBJ).
         self.georef = (float(georef[0]), float(georef[1]))
+
+    # -- the heights ----------------------------------------------------------------------------
+    @property
+    def heights(self) -> np.ndarray:
+        """(nz, nx) node heights, m; row j is the line z = z0 + j cell. Read-only: the contact
+        kernels skip particles by bounds made from these heights (:meth:`clearance`), and the
+        renderer's mesh is made from them once, so a change in place would go unseen. To change
+        the terrain, assign a new array: ``terrain.heights = new`` (a copy is kept, frozen)."""
+        return self._heights
+
+    @heights.setter
+    def heights(self, value: np.ndarray) -> None:
+        heights = np.array(value, dtype=np.float64, order="C", copy=True)
+        if heights.ndim != 2 or heights.shape[0] < 2 or heights.shape[1] < 2:
+            raise ValueError(f"terrain heights must be a 2-d grid of at least 2x2 nodes, got shape {heights.shape}")
+        if not np.isfinite(heights).all():
+            raise ValueError("terrain heights must all be finite")
+        heights.flags.writeable = False
+        self._heights = heights
 
     # -- shape ----------------------------------------------------------------------------------
     @property
@@ -247,9 +260,8 @@ class Terrain:
         )
 
     def clearance(self) -> np.ndarray:
-        """:func:`clearance_table` of the heights, made on first use and kept: a terrain's heights
-        must not change in place once a scene runs (the renderer's mesh is made once as well);
-        assigning new ``heights`` or a new ``cell`` makes a new table."""
+        """:func:`clearance_table` of the heights, made on first use and kept: the heights are
+        read-only, and assigning new ``heights`` or a new ``cell`` makes a new table."""
         key = (id(self.heights), self.heights.shape, self.cell)
         if self._clearance is None or self._clearance[0] != key:
             self._clearance = (key, clearance_table(self.heights, self.cell))

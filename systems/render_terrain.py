@@ -7,8 +7,9 @@ heightfield before physics sees it), with smooth vertex normals for shading.
 
 The GPU copies live in the render context's cache, keyed by the terrain
 object, so the shadow pass, the main pass and the overlays share one upload,
-and a terrain replaced by :meth:`Scene.reset` is uploaded afresh (the old
-copy is freed). Each vertex also carries how much sky it sees
+and a terrain replaced by :meth:`Scene.reset`, or given new ``heights``, ``cell``
+or origin (the heights are read-only, so a change is an assignment), is uploaded
+afresh (the old copy is freed). Each vertex also carries how much sky it sees
 (:func:`sky_visibility`), which darkens gullies and lifts ridges so a smooth
 snow field still shows its relief.
 """
@@ -36,20 +37,25 @@ def terrain_meshes(scene: Any, rc: Any) -> list[Any]:
     """GPU meshes of the scene's terrains (made on first use); sets ``rc.terrain_box``."""
     from engine.gl.draw import Mesh
 
-    cache: dict[int, tuple[Any, Any]] = rc.resource("terrain-meshes", dict)
+    cache: dict[int, tuple[Any, tuple, Any]] = rc.resource("terrain-meshes", dict)
     terrains = terrain_components(scene)
     live = {id(t) for t in terrains}
     for key in [k for k in cache if k not in live]:
-        _, mesh = cache.pop(key)
-        mesh.delete()
+        cache.pop(key)[2].delete()
     meshes = []
     for t in terrains:
+        # what the mesh was made from (holding the heights array keeps its id from being reused)
+        made_from = (getattr(t, "heights", None), getattr(t, "cell", None), getattr(t, "x0", None),
+                     getattr(t, "z0", None))
         entry = cache.get(id(t))
+        if entry is not None and (entry[1][0] is not made_from[0] or entry[1][1:] != made_from[1:]):
+            cache.pop(id(t))[2].delete()  # new heights, cell or origin: upload afresh
+            entry = None
         if entry is None:
             v, vn, tri = t.mesh()
             occlusion = sky_visibility(t.heights, t.cell) if hasattr(t, "heights") else None
-            entry = cache[id(t)] = (t, Mesh(v, vn, tri, occlusion))  # holding t keeps its id from being reused
-        meshes.append(entry[1])
+            entry = cache[id(t)] = (t, made_from, Mesh(v, vn, tri, occlusion))  # (t held: its id stays unique)
+        meshes.append(entry[2])
     if meshes:
         rc.terrain_box = (np.min([m.lo for m in meshes], axis=0), np.max([m.hi for m in meshes], axis=0))
     else:

@@ -454,3 +454,26 @@ def test_clearance_table_bounds_every_cell_whatever_the_block_size():
     corners = np.stack([heights[:-1, :-1], heights[:-1, 1:], heights[1:, :-1], heights[1:, 1:]])
     assert (whole[..., 0].astype(np.float64) >= corners.max(axis=0)).all()  # float32, rounded up
     assert (whole[..., 1] >= 1.0).all()
+
+
+def test_terrain_heights_are_read_only_and_a_new_array_makes_new_bounds():
+    """The contact kernels skip particles by per-cell bounds made from the heights: a change in
+    place would go unseen, so it is refused; a new array is taken (copied) and gets new bounds."""
+    from components.terrain import Terrain
+
+    source = np.zeros((4, 4))
+    t = Terrain(source, cell=1.0)
+    source[1, 1] = 9.0  # the caller's array is copied, not frozen nor shared
+    assert t.heights[1, 1] == 0.0
+    with pytest.raises(ValueError, match="read-only"):
+        t.heights[1, 1] = 5.0
+    flat = t.clearance().copy()
+    raised = np.zeros((4, 4))
+    raised[1:3, 1:3] = 2.0
+    t.heights = raised
+    assert not np.array_equal(t.clearance(), flat)
+    # a ball resting 1 m above the old flat ground is inside the new bump: it must not be skipped
+    from components.terrain import clear_above
+
+    assert clear_above(flat, np.zeros((4, 4)), 0.0, 0.0, 1.0, 1.5, 1.5, 1.5, 0.25)
+    assert not clear_above(t.clearance(), t.heights, 0.0, 0.0, 1.0, 1.5, 1.5, 1.5, 0.25)

@@ -344,6 +344,25 @@ def test_a_flake_under_another_along_the_sun_is_shadowed(player):
     assert shadowed < lit - 15
 
 
+def test_new_terrain_heights_are_drawn(player):
+    """Heights are read-only; assigning new ones is how a terrain changes, and the renderer then
+    uploads the new mesh (its box moves with it) instead of drawing the old one."""
+    from components.terrain import Terrain
+
+    terrain = player.scene.component("ground", Terrain)
+    old = terrain.heights
+    frame(player)
+    top = player.rc.terrain_box[1][1]
+    try:
+        terrain.heights = old + 3.0
+        frame(player)
+        assert player.rc.terrain_box[1][1] == pytest.approx(top + 3.0)
+    finally:
+        terrain.heights = old
+    frame(player)
+    assert player.rc.terrain_box[1][1] == pytest.approx(top)
+
+
 def test_mesh_flakes_keep_their_orientation_when_rows_move(tmp_path):
     """Each mesh flake turns by a rotation hashed from its particle id, not from its row: swapping the
     two particles' rows (as a kill or the broadphase's re-sort moves rows) leaves the picture as it was.
@@ -370,3 +389,4 @@ def test_mesh_flakes_keep_their_orientation_when_rows_move(tmp_path):
         assert (np.abs(swapped - before).max(axis=2) > 8).sum() > 40
     finally:
         p.close()
+
