@@ -29,14 +29,17 @@ restitution = 0.3
 friction = 0.5
 """
 
-FLAT_GROUND = """
+#: a flat 6 m x 6 m terrain entity
+FLAT_TERRAIN = """
 [[entities]]
-name = "ground"
+name = "{name}"
 [entities.terrain]
 function = "flat"
 size = [6.0, 6.0]
 cell = 0.5
+offset = {offset}
 """
+FLAT_GROUND = FLAT_TERRAIN.format(name="ground", offset=[0.0, 0.0, 0.0])
 
 FLOOR_PARTICLES = """
 [[entities]]
@@ -47,25 +50,15 @@ radius = 0.2
 """
 
 
-#: a terrain listed before the one the stack stands on, either far away or right under it as well
-OTHER_TERRAIN = """
-[[entities]]
-name = "other"
-[entities.terrain]
-function = "flat"
-size = [6.0, 6.0]
-cell = 0.5
-offset = {offset}
-"""
-
-
 @pytest.mark.parametrize("ground", ["terrain", "second terrain", "two terrains overlapping", "immovable particle"])
 def test_ten_high_stack_stays_put(make_scene, ground):
     base = 0.2 if "terrain" in ground else 0.2 + 1e-9
     stack = [[0.0, base + 0.4 * k, 0.0] for k in range(10)]
     floor = {"terrain": FLAT_GROUND, "immovable particle": FLOOR_PARTICLES,
-             "second terrain": OTHER_TERRAIN.format(offset=[40.0, -3.0, 0.0]) + FLAT_GROUND,
-             "two terrains overlapping": OTHER_TERRAIN.format(offset=[1.0, 0.0, 0.0]) + FLAT_GROUND}[ground]
+             # a terrain listed before the one the stack stands on: far away, or right under it as well
+             "second terrain": FLAT_TERRAIN.format(name="other", offset=[40.0, -3.0, 0.0]) + FLAT_GROUND,
+             "two terrains overlapping": FLAT_TERRAIN.format(name="other", offset=[1.0, 0.0, 0.0]) + FLAT_GROUND,
+             }[ground]
     text = STACK.format(terrain_system="[systems.terrain]" if "terrain" in ground else "", floor=floor, stack=stack)
     scene = make_scene(text)
     if ground == "immovable particle":
