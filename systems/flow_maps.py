@@ -1,7 +1,8 @@
 """Flow maps: what an avalanche modeller wants from a run -- deposit, peak depth, speed, pressure, runout.
 
 On the terrain's own grid (one map cell per heightfield node, ``cell`` metres
-square, centred on the node, like the cells of the DEM it came from) the system
+square, centred on the node, like the cells of the DEM it came from; with several
+terrains, the first the scene lists: the others are not mapped) the system
 records, every ``every`` steps:
 
 ``max_flow_depth`` (m)
