@@ -55,7 +55,7 @@ class Camera:
     fov: float = 50.0            # vertical field of view, degrees
     smoothing: float = 0.08      # s, time constant of the exponential smoothing
     min_distance: float = 0.2    # m
-    max_distance: float = 1e5    # m
+    max_distance: float = 1e7    # m (a DEM of a whole mountain range is framed from a few 100 km)
     #: radians of orbit per pixel of mouse drag
     orbit_speed: float = 0.006
     #: factor on distance per wheel click (< 1 zooms in)
@@ -118,6 +118,8 @@ class Camera:
         radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 0.5)
         # The bounding sphere fills the vertical field of view: d = r / sin(fov/2), plus a margin.
         d = 0.9 * radius / math.sin(math.radians(self.fov) / 2.0)
+        # within the zoom's limits, so the first wheel click moves from where the framing put it
+        d = min(max(d, self.min_distance), self.max_distance)
         self.goal.target, self.goal.distance = centre, d
         self.scene_radius = radius
         self.snap()

@@ -197,7 +197,7 @@ class Terrain:
     ) -> None:
         if not (cell > 0.0 and math.isfinite(cell)):
             raise ValueError(f"terrain cell size must be > 0, got {cell}")
-        self._clearance: tuple[tuple, np.ndarray] | None = None
+        self._clearance: tuple[tuple[np.ndarray, float], np.ndarray] | None = None
         self.heights = heights  # (checked and frozen by the setter)
         #: grid spacing, m (square cells)
         self.cell = float(cell)
@@ -232,6 +232,18 @@ class Terrain:
             raise ValueError("terrain heights must all be finite")
         heights.flags.writeable = False
         self._heights = heights
+        self._clearance = None  # (made anew from these heights when first asked for)
+
+    def __setstate__(self, state: tuple) -> None:
+        """Unpickling and ``copy`` restore the slots; the heights go through the setter, so a copy's
+        heights are read-only too."""
+        _, slots = state
+        for name, value in slots.items():
+            if name == "_heights":
+                self.heights = value
+            elif name != "_clearance":
+                setattr(self, name, value)
+        self._clearance = None
 
     # -- shape ----------------------------------------------------------------------------------
     @property
@@ -262,10 +274,11 @@ class Terrain:
     def clearance(self) -> np.ndarray:
         """:func:`clearance_table` of the heights, made on first use and kept: the heights are
         read-only, and assigning new ``heights`` or a new ``cell`` makes a new table."""
-        key = (id(self.heights), self.heights.shape, self.cell)
-        if self._clearance is None or self._clearance[0] != key:
-            self._clearance = (key, clearance_table(self.heights, self.cell))
-        return self._clearance[1]
+        # keyed by the heights array itself (held, so its id cannot be reused) and the cell
+        cached = self._clearance
+        if cached is None or cached[0][0] is not self._heights or cached[0][1] != self.cell:
+            cached = self._clearance = ((self._heights, self.cell), clearance_table(self._heights, self.cell))
+        return cached[1]
 
     def inside(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         """True where (x, z) lies over the terrain (edges included)."""

@@ -19,7 +19,7 @@ import importlib
 import sys
 from collections.abc import Callable, Sequence
 
-from engine.errors import LawineError, printable
+from engine.errors import LawineError, SceneError, printable
 
 __all__ = ["main"]
 
@@ -40,8 +40,12 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(_fail(f"{self.prog}: {message}"))
 
 
-def _fail(message: str) -> int:
-    for line in message.splitlines() or [message]:
+def _fail(message: str | LawineError) -> int:
+    """Print an error as ``lawine: error: ...`` lines, status 2: one line per problem of a
+    :class:`SceneError`, else one line (a newline inside, say in a file name, is escaped like every
+    control character, so a line always starts with the file it is about)."""
+    lines = [str(p) for p in message.problems] if isinstance(message, SceneError) else [str(message)]
+    for line in lines:
         print(f"lawine: error: {printable(line)}", file=sys.stderr)
     return 2
 
@@ -82,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(runners[args.command](args) or 0)
     except LawineError as err:
-        return _fail(str(err))
+        return _fail(err)
     except KeyboardInterrupt:
         print("lawine: interrupted", file=sys.stderr)
         return 130

@@ -143,22 +143,13 @@ def main(args: argparse.Namespace) -> int:
         raise LawineError(f"--frames must be >= 1, got {args.frames}")
     headless = args.headless
     screenshot = args.screenshot
-    if screenshot is not None:  # refused before any frame is drawn, as --out is by lawine run
-        from engine.output import check_writable_folder
-
-        try:
-            check_writable_folder(screenshot.parent, "the screenshot")
-            if screenshot.is_dir():
-                raise LawineError(f"{screenshot}: cannot write the screenshot: is a folder")
-        except OSError as err:
-            raise LawineError(f"--screenshot {screenshot}: cannot write: {err.strerror or err}") from None
-        except LawineError as err:
-            raise LawineError(f"--screenshot {err}") from None
     if not headless and not has_display():
         headless = True
         if screenshot is None:
             screenshot = Path.cwd() / f"lawine-{path.stem}.png"
         print(f"lawine: no display found (DISPLAY is not set); rendering {path.name} headless to {screenshot}")
+    if screenshot is not None:  # refused before any frame is drawn, as --out is by lawine run
+        _check_screenshot(screenshot, "--screenshot" if args.screenshot is not None else "the screenshot")
     player = Player(path, size=size, headless=headless, samples=args.samples)
     try:
         if headless:
@@ -171,6 +162,21 @@ def main(args: argparse.Namespace) -> int:
     finally:
         player.close()
     return 0
+
+
+def _check_screenshot(screenshot: Path, label: str) -> None:
+    """Refuse a screenshot path that cannot be written (the folder is made if missing); the error
+    starts with ``label`` (the flag that gave the path, or what it is)."""
+    from engine.output import check_writable_folder
+
+    try:
+        check_writable_folder(screenshot.parent, "the screenshot")
+        if screenshot.is_dir():
+            raise LawineError(f"{screenshot}: cannot write the screenshot: is a folder")
+    except OSError as err:
+        raise LawineError(f"{label} {screenshot}: cannot write: {err.strerror or err}") from None
+    except LawineError as err:
+        raise LawineError(f"{label} {err}") from None
 
 
 def _parse_size(text: str) -> tuple[int, int]:

@@ -3,8 +3,8 @@
 ::
 
     [view]
-    target = [0.0, 5.0, 0.0]   # m, the point the camera orbits (default: centre of the scene)
-    distance = 60.0            # m, from the target (default: far enough to see everything)
+    target = [0.0, 5.0, 0.0]   # m, the point the camera orbits (default: centre of the scene), |x| <= 1e9
+    distance = 60.0            # m, from the target, 0.2 to 1e7 (default: far enough to see everything)
     yaw = 35.0                 # degrees about +y; 0 looks along -z
     pitch = 25.0               # degrees above the horizon
     fov = 50.0                 # degrees, vertical field of view
@@ -16,7 +16,8 @@
 
 Every key is optional; the player works on a scene without ``[view]``.
 Imported by :mod:`engine.sections`, so ``lawine validate`` checks the table
-too; it imports nothing heavy.
+too; it imports nothing heavy (the camera's limits come from :class:`components.camera.Camera`,
+which needs only numpy).
 """
 
 from __future__ import annotations

@@ -238,9 +238,17 @@ def test_an_obj_terrain_cell_far_too_small_is_said_at_the_cell_key_in_a_short_li
     assert "1e+301 x 1e+301 nodes" in line
 
 
-def test_control_characters_in_an_error_are_escaped():
+def test_control_characters_in_an_error_are_escaped(tmp_path):
     r = run_lawine("validate", "/tmp/a\x1b[2Jb.toml")
     assert r.returncode == 2 and "\x1b" not in r.stderr and "a\\x1b[2Jb.toml" in r.stderr, r.stderr
+    # a newline in a file name: still one line per problem, starting with the (escaped) file
+    scene = tmp_path / "x\nb.toml"
+    scene.write_text("[systems.gravity]\nbogus = 1\n")
+    for command in ("run", "validate"):
+        r = run_lawine(command, str(scene))
+        assert r.returncode == 2, r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith(f"lawine: error: {tmp_path}/x\\nb.toml: systems.gravity.bogus: "), line
 
 
 def test_speeds_near_the_float_range_print_no_numpy_warning(tmp_path):

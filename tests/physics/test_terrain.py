@@ -477,3 +477,17 @@ def test_terrain_heights_are_read_only_and_a_new_array_makes_new_bounds():
 
     assert clear_above(flat, np.zeros((4, 4)), 0.0, 0.0, 1.0, 1.5, 1.5, 1.5, 0.25)
     assert not clear_above(t.clearance(), t.heights, 0.0, 0.0, 1.0, 1.5, 1.5, 1.5, 0.25)
+    # two assignments with no lookup between (the first copy is freed, its id may come back)
+    for _ in range(50):
+        t.heights = np.zeros((4, 4))
+        t.clearance()
+        t.heights = np.zeros((4, 4))
+        t.heights = raised
+        assert not clear_above(t.clearance(), t.heights, 0.0, 0.0, 1.0, 1.5, 1.5, 1.5, 0.25)
+    # a copy (pickle, copy.deepcopy) keeps the heights read-only
+    import copy
+    import pickle
+
+    for other in (pickle.loads(pickle.dumps(t)), copy.deepcopy(t)):
+        np.testing.assert_array_equal(other.heights, raised)
+        assert not other.heights.flags.writeable

@@ -94,6 +94,20 @@ def test_fit_shows_the_whole_box():
     assert np.all(np.abs(ndc[:, :2]) <= 1.0) and np.all(np.abs(ndc[:, 2]) < 1.0)
 
 
+def test_fit_of_a_mountain_range_shows_it_and_stays_within_the_zoom_limits():
+    cam = Camera(fov=50.0)
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([6e5, 3e3, 6e5])  # 600 km of DEM
+    cam.fit(lo, hi)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    ndc = transform_points(cam.projection(16 / 9) @ cam.view(), corners)
+    assert np.all(np.abs(ndc[:, :2]) <= 1.0) and np.all(np.abs(ndc[:, 2]) < 1.0)
+    fitted = cam.goal.distance
+    cam.zoom(-1)  # one click out moves out, not back in to a limit below the framing
+    assert cam.goal.distance > fitted
+    cam.fit(np.full(3, -1e300), np.full(3, 1e300))  # absurd: cut at the limits, never NaN
+    assert cam.goal.distance == cam.max_distance and np.isfinite(cam.view()).all()
+
+
 @pytest.mark.parametrize("direction", [[0.45, 0.6, -0.65], [0.0, 1.0, 0.0], [-1.0, 0.2, 0.3]])
 def test_shadow_frustum_contains_the_box_and_looks_along_the_light(direction):
     light = DirectionalLight(direction=np.array(direction))

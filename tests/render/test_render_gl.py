@@ -353,12 +353,22 @@ def test_new_terrain_heights_are_drawn(player):
     old = terrain.heights
     frame(player)
     top = player.rc.terrain_box[1][1]
+    schedule = player.scene.schedule
+    entry = schedule.by_name["debug_heightmap"]
+    was = (entry.enabled, dict(schedule.set_enabled_flags))
+    schedule.set_enabled("debug_heightmap", True)  # the F4 overlay (heightmap points) must follow too
+    for name in entry.sets:
+        schedule.set_enabled(name, True)
+    overlay = entry.system
     try:
         terrain.heights = old + 3.0
         frame(player)
         assert player.rc.terrain_box[1][1] == pytest.approx(top + 3.0)
+        assert overlay.__dict__["heightmap-0"][1] is terrain.heights  # its points were uploaded anew
     finally:
         terrain.heights = old
+        entry.enabled = was[0]
+        schedule.set_enabled_flags.update(was[1])
     frame(player)
     assert player.rc.terrain_box[1][1] == pytest.approx(top)
 
