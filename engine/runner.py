@@ -69,8 +69,9 @@ def _steps_for(scene, duration: float | None, steps: int | None) -> int:
         raise LawineError(f"--duration: expected a finite number >= 0, found {d}")
     steps_needed = d / scene.dt
     if steps_needed > 100_000_000:
+        where = "--duration" if duration is not None else f"{scene.spec.file}: scene.duration"
         raise LawineError(
-            f"--duration: {d:g} s at dt = {scene.dt:g} s is {steps_needed:.3g} steps; that is surely a mistake"
+            f"{where}: {d:g} s at dt = {scene.dt:g} s is {steps_needed:.3g} steps; that is surely a mistake"
         )
     n = round(steps_needed)
     return n
