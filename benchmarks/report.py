@@ -316,12 +316,13 @@ def write_readme(out_dir: str | Path = "bench-out", root: str | Path = ".") -> l
 
     A folder holding none of the parts' results (a mistyped ``--out``) is refused, so the published
     tables are never replaced by "not run yet"."""
+    from benchmarks.cli import PARTS
     from engine.errors import LawineError
 
     out_dir, root = Path(out_dir), Path(root)
-    if all(load_json(out_dir / f"{name}.json") is None for name in ("accuracy", "scaling", "stress", "render")):
-        raise LawineError(f"--out {out_dir}: no benchmark results (accuracy.json, scaling.json, stress.json, "
-                          "render.json) in it: run `lawine bench all` first; nothing written")
+    if all(load_json(out_dir / f"{name}.json") is None for name in PARTS):
+        raise LawineError(f"--out {out_dir}: no benchmark results ({', '.join(f'{p}.json' for p in PARTS)}) in it: "
+                          "run `lawine bench all` first; nothing written")
     docs = root / "docs"
     fragment = performance_markdown(out_dir, docs / "img")
     # docs/performance.md lives in docs/, so its image links are relative to docs/.

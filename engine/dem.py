@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.errors import LawineError
+from engine.output import atomic_write
 from engine.paths import unreadable
 
 __all__ = ["Dem", "DemError", "fill_nodata", "read_dem", "write_dem"]
@@ -213,8 +214,6 @@ def write_dem(
 ) -> None:
     """Write ``heights`` (row 0 = north) as an ESRI ASCII grid, atomically (a temporary file beside
     ``path``, renamed when complete: :func:`engine.output.atomic_write`, whose errors say the path)."""
-    from engine.output import atomic_write
-
     heights = np.asarray(heights, dtype=np.float64)
     nrows, ncols = heights.shape
     out = [

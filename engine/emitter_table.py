@@ -140,8 +140,8 @@ def _coefficient_kind(what: str, upper: float = math.inf) -> Custom:
 
 
 def _terrain_failed(ctx: Context) -> bool:
-    """Whether a terrain table of this file has reported a problem (so it built no terrain)."""
-    return any(re.match(r"entities\[\d+\]\.terrain\b", p.key) for p in ctx.problems if p.file == ctx.file)
+    """Whether a terrain table has reported a problem (so it built no terrain)."""
+    return any(re.match(r"entities\[\d+\]\.terrain\b", p.key) for p in ctx.problems)
 
 
 def dist_max(dist: tuple[str, float, float]) -> float:

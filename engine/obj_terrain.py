@@ -30,7 +30,8 @@ from engine.errors import LawineError
 from engine.jit import njit
 from engine.paths import unreadable
 
-__all__ = ["ObjTerrainError", "load_obj_mesh", "obj_heightfield", "rasterize"]
+__all__ = ["MAX_NODES", "ObjCellError", "ObjTerrainError", "load_obj_mesh", "obj_heightfield", "rasterize",
+           "too_many_nodes"]
 
 
 class ObjTerrainError(LawineError):
@@ -43,6 +44,18 @@ class ObjCellError(ObjTerrainError):
 
 #: most nodes a terrain resampled from a mesh (or made by a height function) may have: 128 MB of heights
 MAX_NODES = 16_000_000
+
+
+def too_many_nodes(span_x: float, span_z: float, cell: float) -> tuple[float, float] | None:
+    """The nodes along x and z (``span / cell + 1``) when a grid of ``cell`` over the spans would
+    clearly pass :data:`MAX_NODES`, else None. Counted in Python floats (inf past the float range,
+    no warning), so a tiny cell is refused before it becomes a 300-digit integer; the exact integer
+    count is checked afterwards by the caller, against MAX_NODES itself."""
+    ax = float(span_x) / float(cell) + 1.0
+    az = float(span_z) / float(cell) + 1.0
+    return (ax, az) if ax * az > 2.0 * MAX_NODES else None
+
+
 #: largest vertex coordinate an OBJ terrain may have, m (a million km: beyond is not a terrain,
 #: and spans near the float range overflow)
 MAX_COORDINATE = 1e9
@@ -134,11 +147,9 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
         edges = edges[edges > 0]
         cell = float(np.median(edges))
     x0, z0 = float(verts[:, 0].min()), float(verts[:, 2].min())
-    # nodes along x and z as Python floats first (inf past the float range, no warning): a tiny
-    # cell must not become a 300-digit integer
-    ax = (float(verts[:, 0].max()) - x0) / float(cell) + 1.0
-    az = (float(verts[:, 2].max()) - z0) / float(cell) + 1.0
-    if ax * az > 2 * MAX_NODES:
+    far_too_many = too_many_nodes(float(verts[:, 0].max()) - x0, float(verts[:, 2].max()) - z0, cell)
+    if far_too_many:
+        ax, az = far_too_many
         raise ObjCellError(f"{path}: cell {cell:g} m makes {ax:.3g} x {az:.3g} nodes, more than {MAX_NODES:,}: "
                            "choose a larger cell")
     nx = int(np.floor((verts[:, 0].max() - x0) / cell + 1e-9)) + 1

@@ -37,7 +37,7 @@ import numpy as np
 from engine.entities import EntityBuild, entity_table
 from engine.errors import LawineError
 from engine.heightfields import FUNCTIONS
-from engine.obj_terrain import MAX_NODES
+from engine.obj_terrain import MAX_NODES, too_many_nodes
 from engine.schema import Choice, Context, Field, Float, Int, Str, Vec
 
 if TYPE_CHECKING:
@@ -65,10 +65,9 @@ SCHEMA = {
 def _from_function(values: dict[str, Any], ctx: Context, key: str) -> tuple[np.ndarray, float, float, float] | None:
     size = values["size"] if values["size"] is not None else np.array([64.0, 64.0])
     cell = values["cell"] if values["cell"] is not None else 0.5
-    # nodes along x and z as Python floats first (inf past the float range, no warning): a tiny
-    # cell must not become a 300-digit integer
-    ax, az = float(size[0]) / float(cell) + 1.0, float(size[1]) / float(cell) + 1.0
-    if ax * az > 2.0 * MAX_NODES:
+    far_too_many = too_many_nodes(size[0], size[1], cell)
+    if far_too_many:
+        ax, az = far_too_many
         ctx.problem(f"{key}.cell", f"cell {cell:g} m over the size {size.tolist()} m makes "
                     f"{ax:.3g} x {az:.3g} nodes, more than {MAX_NODES:,}: choose a larger cell")
         return None

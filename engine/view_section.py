@@ -22,14 +22,14 @@ which needs only numpy).
 
 from __future__ import annotations
 
-from components.camera import Camera
+from components.camera import FIT_LIMIT, Camera
 from engine.scenefile import register_section
 from engine.schema import Field, Float, Int, Vec
 
 __all__ = ["VIEW_SCHEMA"]
 
 VIEW_SCHEMA = {
-    "target": Field(Vec(3, Float(ge=-1e9, le=1e9)), default=None,
+    "target": Field(Vec(3, Float(ge=-FIT_LIMIT, le=FIT_LIMIT)), default=None,
                     doc="point the camera orbits (default: the scene's centre)", unit="m"),
     # (the camera's own zoom limits: a distance outside them makes a degenerate view matrix)
     "distance": Field(Float(ge=Camera.min_distance, le=Camera.max_distance), default=None,

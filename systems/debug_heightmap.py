@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from systems.debug_overlay import DebugOverlay
-from systems.render_terrain import terrain_components
+from systems.render_terrain import mesh_source, same_source, terrain_components
 
 
 class DebugHeightmap(DebugOverlay):
@@ -28,11 +28,10 @@ class DebugHeightmap(DebugOverlay):
         for k, t in enumerate(terrain_components(self.scene)):
             key = f"heightmap-{k}"
             rows = None
-            made_from = (t, getattr(t, "heights", None), getattr(t, "cell", None), getattr(t, "x0", None),
-                         getattr(t, "z0", None))
+            made_from = mesh_source(t)
             seen = self.__dict__.get(key)
-            if seen is None or seen[0] is not t or seen[1] is not made_from[1] or seen[2:] != made_from[2:]:
-                self.__dict__[key] = made_from  # a new terrain, or new heights, cell or origin: upload again
+            if seen is None or seen[0] is not t or not same_source(seen[1:], made_from):
+                self.__dict__[key] = (t, *made_from)  # a new terrain, or new heights, cell or origin: upload again
                 v = t.vertices().astype(np.float32)
                 rows = np.hstack([v, v])
             size = 3.0 if t.nx * t.nz < 40_000 else 1.5

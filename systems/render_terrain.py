@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["sky_visibility", "terrain_components", "terrain_meshes"]
+__all__ = ["mesh_source", "same_source", "sky_visibility", "terrain_components", "terrain_meshes"]
 
 
 def terrain_components(scene: Any) -> list[Any]:
@@ -31,6 +31,17 @@ def terrain_components(scene: Any) -> list[Any]:
 
     scene.activate()
     return [t for _, t in esper.get_component(Terrain)]
+
+
+def mesh_source(t: Any) -> tuple:
+    """What a terrain's drawn vertices are made from: its heights array (held, so its id cannot be
+    reused), cell and origin. The heights are read-only, so a new terrain shape is a new array."""
+    return (getattr(t, "heights", None), getattr(t, "cell", None), getattr(t, "x0", None), getattr(t, "z0", None))
+
+
+def same_source(a: tuple, b: tuple) -> bool:
+    """Whether two :func:`mesh_source` values describe the same vertices (the same heights array)."""
+    return a[0] is b[0] and a[1:] == b[1:]
 
 
 def terrain_meshes(scene: Any, rc: Any) -> list[Any]:
@@ -44,11 +55,9 @@ def terrain_meshes(scene: Any, rc: Any) -> list[Any]:
         cache.pop(key)[2].delete()
     meshes = []
     for t in terrains:
-        # what the mesh was made from (holding the heights array keeps its id from being reused)
-        made_from = (getattr(t, "heights", None), getattr(t, "cell", None), getattr(t, "x0", None),
-                     getattr(t, "z0", None))
+        made_from = mesh_source(t)
         entry = cache.get(id(t))
-        if entry is not None and (entry[1][0] is not made_from[0] or entry[1][1:] != made_from[1:]):
+        if entry is not None and not same_source(entry[1], made_from):
             cache.pop(id(t))[2].delete()  # new heights, cell or origin: upload afresh
             entry = None
         if entry is None:

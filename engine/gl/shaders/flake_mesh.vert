@@ -4,8 +4,8 @@
 #include "rotation.glsl"
 layout(location = 0) in vec3 a_position;   // mesh vertex, unit radius
 layout(location = 1) in vec3 a_normal;
-layout(location = 2) in vec4 a_instance;
-layout(location = 3) in float a_seed;     // orientation seed in [0, 1) (from the particle id)   // xyz centre (m), w radius (m)
+layout(location = 2) in vec4 a_instance;   // xyz centre (m), w radius (m)
+layout(location = 3) in float a_seed;      // orientation seed in [0, 1) (from the particle id)
 uniform mat4 u_view_proj;
 uniform float u_radius_scale;
 out vec3 v_world;
