@@ -27,9 +27,14 @@ the drag, with the acceleration ``a`` accumulated so far, i.e. gravity):
 
 whose speed ``s = |u'|`` solves ``(c2/m) h s^2 + (1 + k1 h) s = |u + a h|``, so
 ``s = 2 |u + a h| / ((1 + k1 h) + sqrt((1 + k1 h)^2 + 4 (c2/m) h |u + a h|))``.
-Drag sets the velocity to ``u' + w - a h``, so that integrate's ``v += a h``
-lands exactly on ``u' + w``. Backward Euler never steps past the equilibrium
-(no overshoot of terminal velocity, no sign flip) at any h, and its fixed point
+Drag replaces the accumulated acceleration by ``a' = (u' + w - v) / h``, the constant
+acceleration that takes v to ``u' + w`` over the substep: integrate's ``v += a' h`` lands on
+``u' + w`` and its ``x += v h + a' h^2 / 2`` moves the particle by the mean of the old and new
+velocities, so a particle at terminal speed falls exactly ``v_t h`` per substep. (Setting the
+velocity instead and leaving ``a`` to integrate would make the position lag ``a h / 2`` behind
+the velocity: a flake at terminal speed would fall ``g h / 2`` too slowly.) Backward Euler
+never steps past the equilibrium (no overshoot of terminal velocity, no sign flip) at any h,
+and its fixed point
 is exact: ``g = k1 v + (c2/m) v^2``, so with quadratic drag alone
 ``v_t = sqrt(m g / c2) = sqrt(2 m g / (rho Cd A))`` whatever dt. It is first
 order in h on the way there (``v = v_t tanh(g t / v_t)`` from rest, error O(h)).
@@ -75,10 +80,11 @@ def apply_drag(v, a, k, mass, radius, factor, asleep, c1, visc, c2, cd_half_rho_
             b = 1.0 + lin * h
             s = 2.0 * w / (b + math.sqrt(b * b + 4.0 * quad * h * w))  # stable form of the root, m/s
             scale = 1.0 / (b + quad * h * s)
-            # leave v such that integrate's v += a h gives u' + w
-            v[i, 0] = px * scale + wx - a[i, 0] * h
-            v[i, 1] = py * scale + wy - a[i, 1] * h
-            v[i, 2] = pz * scale + wz - a[i, 2] * h
+            # the substep's whole acceleration is the one that takes v to u' + w in h: integrate then
+            # gives v' = v + a h = u' + w and x' = x + (v + v') h / 2 (at terminal speed: x' = x + v_t h)
+            a[i, 0] = (px * scale + wx - v[i, 0]) / h
+            a[i, 1] = (py * scale + wy - v[i, 1]) / h
+            a[i, 2] = (pz * scale + wz - v[i, 2]) / h
         elif lin > 0.0:
             k[i] += lin
             # -k1 (v - w) = -k1 v + k1 w: the wind part is a constant acceleration

@@ -3,7 +3,8 @@
 * linear drag, dv/dt = g - k v with k = c/m: v = g/k + (v0 - g/k) e^{-kt},
   x = x0 + (g/k) t + (v0 - g/k)(1 - e^{-kt})/k  -- exact at any dt (1e-9 relative);
 * quadratic drag: terminal speed v_t = sqrt(2 m g / (rho Cd A)) (the fixed point is exact at any dt),
-  and from rest v = v_t tanh(g t / v_t) (first order in dt);
+  and from rest v = v_t tanh(g t / v_t), x = (v_t^2 / g) ln cosh(g t / v_t) (first order in dt);
+  a particle at terminal speed falls v_t t (1e-9) at any dt;
 * huge dt: no overshoot past terminal velocity, no sign flip;
 * a particle's ``drag`` factor f scales both coefficients: k = f c1 / m, v_t / sqrt(f).
 """
@@ -100,21 +101,39 @@ def test_quadratic_drag_reaches_exact_terminal_velocity(make_scene, dt):
     assert (np.diff(speeds) >= -1e-12).all(), "and speeds up monotonically"
 
 
+@pytest.mark.parametrize("dt", [1 / 120, 0.1, 1.0])
+def test_at_terminal_speed_the_position_moves_at_terminal_speed(make_scene, dt):
+    # at the fixed point v = v_t of backward Euler the particle must fall v_t t, not (v_t - g dt/2) t
+    m, r, cd, rho = 0.01, 0.05, 0.47, 1.2
+    vt = _terminal(m, r, cd, rho)
+    s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}",
+               f"position = [[0.0, 0.0, 0.0]], velocity = [[0.0, {-vt!r}, 0.0]], radius = {r}, mass = {m}", dt)
+    b = s.component("p", ParticleBlock)
+    s.step(round(10.0 / dt))
+    assert -b.velocity[0, 1] == pytest.approx(vt, rel=1e-9)
+    assert -b.position[0, 1] == pytest.approx(vt * s.time, rel=1e-9)
+
+
 def test_quadratic_drag_follows_tanh_with_first_order_error(make_scene):
     m, r, cd, rho = 0.01, 0.05, 0.47, 1.2
     vt = _terminal(m, r, cd, rho)
-    errors = []
+    errors, position_errors = [], []
     for dt in (0.004, 0.002):
         s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}",
                f"position = [[0.0, 0.0, 0.0]], radius = {r}, mass = {m}", dt)
         b = s.component("p", ParticleBlock)
-        worst = 0.0
+        worst = worst_x = 0.0
         for _ in range(round(1.5 / dt)):
             s.step(1)
             worst = max(worst, abs(-b.velocity[0, 1] - vt * math.tanh(9.81 * s.time / vt)))
+            # fallen distance from rest: (v_t^2 / g) ln cosh(g t / v_t)
+            worst_x = max(worst_x, abs(-b.position[0, 1] - vt * vt / 9.81 * math.log(math.cosh(9.81 * s.time / vt))))
         errors.append(worst / vt)
+        position_errors.append(worst_x / (vt * s.time))
     assert errors[0] < 2e-3
     assert errors[1] == pytest.approx(errors[0] / 2, rel=0.2), "first order: half the dt, half the error"
+    assert position_errors[0] < 2e-3
+    assert position_errors[1] == pytest.approx(position_errors[0] / 2, rel=0.2), "the position too"
 
 
 def test_huge_dt_from_above_terminal_no_overshoot_no_sign_flip(make_scene):
