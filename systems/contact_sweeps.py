@@ -603,6 +603,26 @@ def _finish_substep(x, v, v_before, half_h, impact):  # pragma: no cover - compi
         x[i, 2] += (v[i, 2] - v_before[i, 2]) * half_h
 
 
+@njit
+def _separate_impacts(pi, pj, x, C, shift):  # pragma: no cover - compiled
+    """Move each impact pair apart by ``shift[c]`` (m) along its normal, shared by inverse masses
+    (the centre of mass stays): from where the substep left them overlapping to where their
+    rebound from the moment of touch puts them (narrowphase docstring, "Impacts"). In contact
+    order, one thread: a particle in two impacts gets both."""
+    for c in range(shift.shape[0]):
+        d = shift[c]
+        if d == 0.0:
+            continue
+        wi = C[WI, c]
+        wj = C[WJ, c]
+        s = d / (wi + wj)
+        i = pi[c]
+        j = pj[c]
+        for k in range(3):
+            x[i, k] -= wi * s * C[N0 + k, c]
+            x[j, k] += wj * s * C[N0 + k, c]
+
+
 # ---------------------------------------------------------------------------------------------
 # The whole solve
 # ---------------------------------------------------------------------------------------------
@@ -639,14 +659,15 @@ def all_finite(a):  # pragma: no cover - compiled
 @njit
 def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gmu, gpn, gpt, iterations,
                  position_iterations, beta, slop, max_corr, v_before, half_h, impact, warm,
-                 careful=False):  # pragma: no cover - compiled
+                 careful, shift):  # pragma: no cover - compiled
     """The whole contact solve of a substep, in this order:
 
     1. with ``warm``, the straddling group's warm start (:func:`sweep_warm`);
     2. ``iterations`` velocity sweeps, each: group 0 (its warm start before the first sweep),
        the ground rows of half 0 (``rows[kg[0]:kg[1]]``), group 1 and the ground rows of half 1
        likewise, then the straddling group;
-    3. the impulses' share of the substep's motion (:func:`_finish_substep`);
+    3. the impulses' share of the substep's motion (:func:`_finish_substep`), and the impact
+       pairs' separation (:func:`_separate_impacts`, with a non-empty ``shift``: m per contact);
     4. ``position_iterations`` position sweeps in the same order.
 
     Group g and half g's ground rows touch only half g's particles (and the straddling group
@@ -666,6 +687,8 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gm
                              careful)
         sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], u, careful)
     _finish_substep(x, v, v_before, half_h, impact)
+    if shift.shape[0]:
+        _separate_impacts(pi, pj, x, C, shift)
     for _ in range(position_iterations):
         for g in range(2):
             _half_positions(pi, pj, x, r, C, bins, gbins, u, g, rows, kg, gnormal, gref, beta, slop, max_corr)
@@ -675,7 +698,7 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gm
 @njit(parallel=True)
 def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gmu, gpn, gpt, iterations,
                    position_iterations, beta, slop, max_corr, v_before, half_h, impact, warm,
-                   careful=False):  # pragma: no cover - compiled
+                   careful, shift):  # pragma: no cover - compiled
     """:func:`solve_serial` with the two halves (groups 0 and 1 and their ground rows) swept at the
     same time: one parallel region per sweep, plus one for the substep's motion."""
     n = x.shape[0]
@@ -692,6 +715,8 @@ def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, 
     for hf in prange(2):
         a, b = hf * n // 2, (hf + 1) * n // 2
         _finish_substep(x[a:b], v[a:b], v_before[a:b], half_h, impact[a:b])
+    if shift.shape[0]:
+        _separate_impacts(pi, pj, x, C, shift)
     for _ in range(position_iterations):
         for g in prange(2):
             _half_positions(pi, pj, x, r, C, bins, gbins, U[g], g, rows, kg, gnormal, gref, beta, slop, max_corr)

@@ -37,6 +37,15 @@ from engine.system import System
 SCHEMES = ("exact", "symplectic-euler", "euler")
 
 
+def integration_scheme(scene) -> str:
+    """The scheme of the scene's integrate system ("exact" without one). Contact models that
+    reconstruct a time of impact (terrain, narrowphase) assume exact free flight."""
+    for entry in scene.schedule.entries:
+        if isinstance(entry.system, Integrate):
+            return entry.system.scheme
+    return "exact"
+
+
 @njit
 def integrate_exact(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - compiled
     n = x.shape[0]

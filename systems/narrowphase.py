@@ -14,7 +14,8 @@ sweeps; Catto 2005, Box2D). With the relative velocity ``u = v_j - v_i`` and its
 normal part ``u_n = u . n`` (negative when approaching) *before* the solve,
 
     target = -e u_n    if -u_n > restitution_threshold and the gap closes in this substep
-                       (g <= 0, or -u_n h > g), m/s
+                       (g <= 0, or -u_n h > g), m/s: an impact (reconstructed from the moment
+                       of touch, "Impacts" below)
     target = -g / h    else, for a speculative contact (g > 0): it may approach until it touches
     target = 0         else (a resting contact: no bounce)
 
@@ -33,6 +34,28 @@ Resting contacts (approach below the threshold) get target 0: they do not bounce
 A speculative contact (a hair apart, within the margin) may still close at up to
 g/h: it keeps a resting contact alive when rounding lifts it off its support.
 
+**Impacts.** Contacts are found at the end of the substep, so an impact is usually seen
+overlapping by ``delta = -g``, with the approach speed ``s = -u_n`` it has *now*. Bouncing at
+``e s`` from there, and then pushing the overlap apart, would gain energy: under gravity ``s``
+is more than the speed at touch, and the push lifts the particle. So, as the terrain does, the
+rebound is reconstructed from the moment of touch (when the substep integrated free flight
+exactly, and ``h`` is known). With the closing acceleration along n from gravity,
+``A = max(0, (a_i - a_j) g . n)`` (``a_k = 1`` for a particle that integrates, 0 for an
+immovable or sleeping one: A = |g . n| for a ball on an immovable sphere, 0 for two free ones):
+
+    vc = sqrt(s^2 - 2 A delta)               approach speed at first touch, m/s
+    tau = (s - vc) / A   (delta / s if A = 0)   time since, s (at most h)
+    target = max(e vc - A tau, 0)            the rebound, advanced ballistically for tau
+    shift = delta + max(e vc tau - A tau^2 / 2, 0)   separation to add along n, m
+
+The shift is applied after the velocity sweeps, shared by inverse masses (the centre of mass
+stays), so the position sweeps find nothing left to push. A speculative impact (gap g > 0 that
+closes within the substep) turns g above the point of touch; it leaves with the speed a rebound
+at touch would have up there, ``sqrt(e^2 (s^2 + 2 A g) - 2 A g)``. So a ball bouncing on a
+sphere follows ``h_n = e^(2n) h_0`` and never rises above it
+(tests/physics/test_narrowphase.py). In a pile the reconstruction is per contact, from the
+pre-solve velocities: exact for one impact at a time, an estimate when several meet.
+
 **Warm start.** Each contact starts from the impulses (P_n, T) it ended the
 previous substep with (the same two particles: rows, checked against the ids when
 particles were killed or spawned since; :mod:`systems.contact_memory`; ``warm_start``
@@ -40,15 +63,16 @@ is the fraction used, 1 by default): a stack's support forces carry over and
 Gauss-Seidel only corrects them, so tall stacks are stiff with few sweeps.
 
 **Ground.** With a terrain in the scene (``ground = true``), each particle that
-touches it (the terrain system's gap ``(y - s) n_y - r < 0``) and approaches
-slower than the restitution threshold becomes a *ground row* in the same sweeps:
+touches it (the terrain system's gap ``(y - s) n_y - r < 0``) and that the terrain
+system would not bounce (its own test, :func:`_ground_rows`) becomes a *ground row* in the same sweeps:
 an immovable plane with normal and Coulomb friction (``mu_p * terrain.friction``).
 With several terrains every one of them gives rows, in the order the scene lists
 them, at most one row per particle (where two overlap, the first it touches).
 So a pile's weight reaches the ground within the substep instead of being passed
-down one layer per substep. Faster impacts are left to the terrain system (it runs
-after this one and bounces them exactly); it finds the resting rows already
-resolved. A row keeps the plane of the surface triangle under its particle (normal and a
+down one layer per substep. Impacts are left to the terrain system (it runs
+after this one and bounces them exactly), so a particle bounces on the ground exactly
+when it would without any other particle near; the terrain system finds the resting
+rows already resolved. A row keeps the plane of the surface triangle under its particle (normal and a
 point), and its position sweeps push out of that plane: the same surface over that triangle,
 without a lookup per sweep.
 
@@ -68,7 +92,11 @@ adds no kinetic energy (unlike a Baumgarte velocity bias). The centre of mass
 does not move (m_i w_i = m_j w_j = 1).
 
 **Sleep.** Before solving, a sleeping particle touching an awake one that moves
-faster than ``wake_speed`` wakes up (its rest timer restarts). "Touching" here
+faster than ``wake_speed`` (0.05 m/s, the sleep system's own speed: an awake particle that
+slow is at rest) wakes up (its rest timer restarts). The awake particle's speed is the one the
+last substep left it with (this substep's gravity kick g h taken off), so resting on a sleeper
+does not wake it, and any real motion against it does: a hit, a push however slow, a support
+sliding or falling away. "Touching" here
 includes the broadphase's ``wake_margin`` (0.05 m by default): a support that
 moves away has usually left the contact by the end of its first substep. Remaining
 sleepers act as immovable (w = 0) for their awake neighbours: a body resting on
@@ -138,6 +166,7 @@ from systems.contact_sweeps import (
     solve_serial,
 )
 from systems.gravity import acting_gravity
+from systems.integrate import integration_scheme
 
 __all__ = ["Narrowphase", "solve_contacts"]
 
@@ -150,14 +179,15 @@ PARALLEL_MIN = 50_000
 
 
 @njit
-def _wake(pi, pj, x, v, w, r, asleep, rest_time, wake_speed, wake_margin, flag,
-          wake_approach=np.inf):  # pragma: no cover - compiled
-    """Wake sleepers touching an awake particle faster than wake_speed, or approaching them faster
-    than wake_approach along the contact normal; return how many woke.
+def _wake(pi, pj, x, v, w, r, asleep, rest_time, wake_speed, wake_margin, flag, kick):  # pragma: no cover
+    """Wake sleepers touching an awake particle that moves faster than wake_speed; return how many woke.
 
     "Touching" includes the broadphase's wake margin: |x_j - x_i| < r_i + r_j + wake_margin. The
-    approach test lets a slow push move a sleeper instead of meeting a wall (a particle resting on
-    a sleeper approaches it by about g h per substep, so wake_approach must be above that).
+    awake particle's speed is taken without ``kick`` (m/s: this substep's gravity, g h, which
+    integrate has just added to every awake movable particle and the solve is about to take off
+    again for one that rests): |v - kick| is its speed as the last substep left it. So a particle
+    resting on a sleeper (|v - kick| ~ 0) leaves it asleep, while any real motion against it, a
+    push however slow, a hit, or a support sliding or falling away, wakes it.
 
     An immovable sleeper (inv_mass 0) is static scenery and is never woken.
     """
@@ -179,11 +209,11 @@ def _wake(pi, pj, x, v, w, r, asleep, rest_time, wake_speed, wake_margin, flag,
         cut = r[i] + r[j] + wake_margin
         if d0 * d0 + d1 * d1 + d2 * d2 >= cut * cut:
             continue
-        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        # approach speed of the awake particle towards the sleeper (which is at rest), m/s
-        sign = 1.0 if a == i else -1.0  # d points from i to j
-        approach = sign * (v[a, 0] * d0 + v[a, 1] * d1 + v[a, 2] * d2) / dist if dist > 0.0 else 0.0
-        if v[a, 0] * v[a, 0] + v[a, 1] * v[a, 1] + v[a, 2] * v[a, 2] > w2 or approach > wake_approach:
+        k = 1.0 if w[a] > 0.0 else 0.0  # an immovable awake particle did not integrate
+        u0 = v[a, 0] - k * kick[0]
+        u1 = v[a, 1] - k * kick[1]
+        u2 = v[a, 2] - k * kick[2]
+        if u0 * u0 + u1 * u1 + u2 * u2 > w2:
             flag[s] = True
             any_woken += 1
     if any_woken:
@@ -204,7 +234,7 @@ def h_of(inv_h):  # pragma: no cover - compiled
 
 @njit
 def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                zero_impulses):  # pragma: no cover
+                zero_impulses, gravity, shift):  # pragma: no cover
     """Contact frames for contacts c0..c1-1 (independent rows: safe in parallel), with zero impulses
     when ``zero_impulses`` (else the active contacts' impulse rows are left for
     :func:`systems.contact_memory.recall_serial`, which writes them all; inactive ones are zeroed here).
@@ -213,8 +243,20 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
     broadphase margin). With a positive gap it is *speculative*: it may still close at up to
     gap/h (target normal velocity -gap/h), so a resting contact that rounding lifts a hair off
     its support keeps its impulse instead of dropping out for a substep.
+
+    An overlapping impact gets its time-of-impact rebound (module docstring, "Impacts") when
+    ``gravity`` (the acting gravity, m/s^2) has three entries: its target and its ``shift[c]``
+    (m, the separation to add along n after the velocity sweeps; 0 for every other contact).
+    With an empty ``gravity`` (no substep known, or integration that is not exact free flight)
+    an impact leaves at ``-e u_n`` from where it is.
     """
+    toi = gravity.shape[0] == 3
+    gx = gravity[0] if toi else 0.0
+    gy = gravity[1] if toi else 0.0
+    gz = gravity[2] if toi else 0.0
+    h = h_of(inv_h)
     for c in range(c0, c1):
+        shift[c] = 0.0
         i = pi[c]
         j = pj[c]
         d0 = x[j, 0] - x[i, 0]
@@ -247,9 +289,32 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
         # u_n = (v_j - v_i) . n before the solve; negative = approaching
         un = (v[j, 0] - v[i, 0]) * n0 + (v[j, 1] - v[i, 1]) * n1 + (v[j, 2] - v[i, 2]) * n2
         gap = math.sqrt(dist2) - cut  # m; < 0 when overlapping
-        if -un > threshold and (gap <= 0.0 or -un * h_of(inv_h) > gap):
+        if -un > threshold and (gap <= 0.0 or -un * h > gap):
             # an impact (touching, or a speculative contact that closes within this substep): bounce
-            C[TG, c] = -max(e[i], e[j]) * un
+            rebound = -max(e[i], e[j]) * un  # m/s, the leaving speed of an impact seen where it is
+            if toi:
+                # closing acceleration along n, m/s^2: gravity moves the particles that integrate
+                pull = ((1.0 if wi > 0.0 else 0.0) - (1.0 if wj > 0.0 else 0.0)) * (gx * n0 + gy * n1 + gz * n2)
+                if pull < 0.0:
+                    pull = 0.0
+                approach = -un
+                if gap < 0.0:
+                    # overlapping: rebound from the moment of first touch (module docstring, "Impacts")
+                    delta = -gap
+                    vc2 = approach * approach - 2.0 * pull * delta
+                    vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0  # approach speed at first touch, m/s
+                    tau = (approach - vc) / pull if pull > 1e-12 else delta / approach  # s since then
+                    tau = min(max(tau, 0.0), h)
+                    out = max(e[i], e[j]) * vc
+                    rebound = max(out - pull * tau, 0.0)
+                    shift[c] = delta + max(out * tau - 0.5 * pull * tau * tau, 0.0)
+                else:
+                    # about to touch: it turns here, gap above the point of touch, so it leaves with the
+                    # speed the rebound there would have up here: out^2 = e^2 (u_n^2 + 2 A gap) - 2 A gap
+                    ee = max(e[i], e[j])
+                    out2 = ee * ee * (approach * approach + 2.0 * pull * gap) - 2.0 * pull * gap
+                    rebound = math.sqrt(out2) if out2 > 0.0 else 0.0
+            C[TG, c] = rebound
             # (parallel chunks may both write True here: the same value, so the race is harmless)
             impact[i] = True
             impact[j] = True
@@ -270,38 +335,46 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
 
 @njit
 def _prep_serial(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                 zero_impulses):  # pragma: no cover
+                 zero_impulses, gravity, shift):  # pragma: no cover
     for k in range(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact, zero_impulses)
+                    impact, zero_impulses, gravity, shift)
 
 
 @njit(parallel=True)
 def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                   zero_impulses):  # pragma: no cover
+                   zero_impulses, gravity, shift):  # pragma: no cover
     for k in prange(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact, zero_impulses)
+                    impact, zero_impulses, gravity, shift)
 
 
 @njit
-def _ground_rows(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fac, threshold,
+def _ground_rows(x, v, r, w, asleep, mu, e, heights, clearance, x0, z0, cell, mu_fac, rule,
                  rows, gnormal, gref, gmu, gpn, gpt, taken):  # pragma: no cover - compiled
     """Resting particle-terrain contacts: rows of particles touching the surface and not impacting.
 
-    Gap d = (y - s(x, z)) n_y - r as in :mod:`systems.terrain`; a row is made for d < 0 when the
-    approach speed -v.n is at most ``threshold`` (faster impacts are left to the terrain system,
-    which bounces them exactly). Each row keeps the surface's plane under the particle: its unit
-    normal ``gnormal`` and the point ``gref = (x, s(x, z), z)`` on it (the surface is planar over
-    each triangle, so ``(p - gref) . n`` is the gap d + r of any point p over that triangle).
-    Returns the number of rows. (A particle surely clear of the surface by its cell's bounds,
-    :func:`components.terrain.clear_above` with the terrain's ``clearance`` table, is passed over
-    without looking the surface up.) ``taken`` (bool per particle, or empty: one terrain): a
-    particle already holding a row of an earlier terrain gets none; one that gets a row here is
-    marked.
+    Gap d = (y - s(x, z)) n_y - r as in :mod:`systems.terrain`; a row is made for d < 0 unless
+    the terrain system would bounce the particle: ``rule`` = (e_fac, g_x, g_y, g_z, h,
+    rest_speed, ballistic), the terrain's restitution factor, the acting gravity, the substep,
+    the terrain system's ``rest_speed`` and whether free flight is exact. It bounces when the
+    leaving speed ``e vc`` (``vc = sqrt(v_n^2 - 2 A delta)``, the speed at touch, or ``|v_n|``
+    without exact free flight; A = max(0, -g.n)) is above ``rest_speed + 2 A h``, exactly its
+    own test: those impacts are left to it (it runs after this one and bounces them exactly), so
+    whether a particle bounces does not depend on whether it also touches another one. Each row
+    keeps the surface's plane under the particle: its unit normal ``gnormal`` and the point
+    ``gref = (x, s(x, z), z)`` on it (the surface is planar over each triangle, so ``(p - gref)
+    . n`` is the gap d + r of any point p over that triangle). Returns the number of rows. (A
+    particle surely clear of the surface by its cell's bounds,
+    :func:`components.terrain.clear_above` with the terrain's ``clearance`` table, is passed
+    over without looking the surface up.) ``taken`` (bool per particle, or empty: one terrain):
+    a particle already holding a row of an earlier terrain gets none; one that gets a row here
+    is marked.
     """
     k = 0
     several = taken.shape[0] > 0
+    e_fac, gx, gy, gz, h, rest_speed = rule[0], rule[1], rule[2], rule[3], rule[4], rule[5]
+    ballistic = rule[6] != 0.0
     for i in range(x.shape[0]):
         if asleep[i] or w[i] == 0.0:
             continue
@@ -312,10 +385,16 @@ def _ground_rows(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fa
         inside, s, n0, n1, n2 = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if not inside:
             continue
-        if (x[i, 1] - s) * n1 - r[i] >= 0.0:
+        d = (x[i, 1] - s) * n1 - r[i]
+        if d >= 0.0:
             continue
-        if -(v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2) > threshold:
-            continue
+        vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
+        if vn < 0.0:  # approaching: the terrain system's impact test (systems.terrain)
+            pull = max(-(gx * n0 + gy * n1 + gz * n2), 0.0)
+            vc2 = vn * vn + 2.0 * pull * d if ballistic else vn * vn  # (d = -delta)
+            vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0
+            if e[i] * e_fac * vc > rest_speed + 2.0 * pull * h:
+                continue  # it bounces: the terrain system's
         rows[k] = i
         gnormal[k, 0] = n0
         gnormal[k, 1] = n1
@@ -333,7 +412,7 @@ def _ground_rows(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fa
 
 
 @njit(parallel=True)
-def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, clearance, x0, z0, cell, mu_fac, threshold,
+def _ground_rows_parallel(x, v, r, w, asleep, mu, e, heights, clearance, x0, z0, cell, mu_fac, rule,
                           rows, gnormal, gref, gmu, gpn, gpt, taken, found):  # pragma: no cover - compiled
     """:func:`_ground_rows` over threads, same rows in the same order: chunk c of the particles
     writes its rows into its own slice of the outputs (a chunk has at most as many rows as
@@ -344,8 +423,8 @@ def _ground_rows_parallel(x, v, r, w, asleep, mu, heights, clearance, x0, z0, ce
     for c in prange(CHUNKS):
         lo = c * n // CHUNKS
         hi = (c + 1) * n // CHUNKS
-        found[c] = _ground_rows(x[lo:hi], v[lo:hi], r[lo:hi], w[lo:hi], asleep[lo:hi], mu[lo:hi], heights,
-                                clearance, x0, z0, cell, mu_fac, threshold, rows[lo:hi], gnormal[lo:hi], gref[lo:hi],
+        found[c] = _ground_rows(x[lo:hi], v[lo:hi], r[lo:hi], w[lo:hi], asleep[lo:hi], mu[lo:hi], e[lo:hi], heights,
+                                clearance, x0, z0, cell, mu_fac, rule, rows[lo:hi], gnormal[lo:hi], gref[lo:hi],
                                 gmu[lo:hi], gpn[lo:hi], gpt[lo:hi], taken[lo:hi] if several else taken)
     k = 0
     for c in range(CHUNKS):  # pack (k <= lo always: moving rows down never overwrites unread ones)
@@ -461,6 +540,8 @@ class _Scratch:
 
 _NO_ROWS = np.zeros(0, dtype=np.int64)
 _ONE_TERRAIN = np.zeros(0, dtype=np.bool_)  # ground rows' ``taken`` when one terrain gives rows
+_NO_GRAVITY = np.zeros(0)  # the preparation's ``gravity`` when impacts are not reconstructed
+_NO_SHIFT = np.zeros(0)  # the solve's ``shift`` when no impact pair is moved apart
 
 
 def _speeds(v: np.ndarray) -> np.ndarray:
@@ -471,14 +552,19 @@ def _speeds(v: np.ndarray) -> np.ndarray:
 
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
                    restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
-                   max_correction: float = 0.2, wake_speed: float = 0.5, wake_approach: float = np.inf,
+                   max_correction: float = 0.2, wake_speed: float = 0.05,
                    warm_start: float = 1.0,
                    parallel: bool = False, terrains: Sequence[Terrain] = (),
+                   gravity: np.ndarray | None = None, ballistic: bool = False, ground_rest_speed: float = 0.01,
                    scratch: _Scratch | None = None) -> int:
     """Resolve the contacts among ``pairs`` in place on the arrays of ``cs``; return the contact count.
 
     ``h`` is the substep (s) the contacts end; with ``terrains``, resting particle-ground contacts
-    join the sweeps (see the module docstring).
+    join the sweeps (see the module docstring). ``gravity``: the acceleration the substep
+    integrated (m/s^2; None: none); with ``ballistic`` (it integrated free flight exactly) and
+    h > 0, impacts rebound from their moment of touch ("Impacts"), else from where they are.
+    ``ground_rest_speed``: the terrain system's ``rest_speed`` (m/s): particles it would bounce
+    get no ground row.
     """
     m = pairs.count
     scratch = scratch or _Scratch()
@@ -510,9 +596,10 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     x, v, w, r = cs.position, cs.velocity, cs.inv_mass, cs.radius
     n = cs.count
     asleep = cs.asleep
+    ground_gravity = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=np.float64).reshape(3)
     if asleep.any():  # (nobody asleep: nobody to wake, and no pass over the contacts)
         _wake(pi, pj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin,
-              scratch.get("flags", (n,), np.bool_), wake_approach)
+              scratch.get("flags", (n,), np.bool_), ground_gravity * h)
     C = scratch.get("contacts", (NCOL * m,))[: NCOL * m].reshape(NCOL, m)  # rows: contact_sweeps' columns
     bounds = np.linspace(0, m, min(CHUNKS, m) + 1).astype(np.int64)
     prep = _prep_parallel if parallel else _prep_serial
@@ -529,8 +616,11 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     warm = warm_start > 0.0 and prev_n > 0
     moved = warm and not (prev_n == n and np.array_equal(row_id[:n], ids))  # killed or spawned since
     old_row = old_rows(row_id[:prev_n], ids) if moved else _NO_ROWS
+    toi = ballistic and h > 0.0
+    g = ground_gravity if toi else _NO_GRAVITY
+    shift = scratch.get("shift", (m,))  # impact pairs' separation after the velocity sweeps, m
     prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
-         spec, 1.0 / h if h > 0.0 else 0.0, C, impact, not warm)  # (with a warm start, recall writes them)
+         spec, 1.0 / h if h > 0.0 else 0.0, C, impact, not warm, g, shift)  # (with a warm start, recall writes them)
     if warm:
         recall = recall_parallel if parallel else recall_serial
         recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp)
@@ -548,8 +638,9 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
             scratch.get("more_rows", (n,), np.int64), scratch.get("more_gnormal", (n, 3)),
             scratch.get("more_gref", (n, 3)), scratch.get("more_gmu", (n,)), scratch.get("more_gpn", (n,)),
             scratch.get("more_gpt", (n, 3)))
-        ground_args = (x, v, r, w, asleep, cs.friction, terrain.heights, terrain.clearance(), terrain.x0,
-                       terrain.z0, terrain.cell, terrain.friction, restitution_threshold, *out, taken)
+        rule = np.array([terrain.restitution, *ground_gravity, h, ground_rest_speed, 1.0 if ballistic else 0.0])
+        ground_args = (x, v, r, w, asleep, cs.friction, cs.restitution, terrain.heights, terrain.clearance(),
+                       terrain.x0, terrain.z0, terrain.cell, terrain.friction, rule, *out, taken)
         if parallel:
             found = _ground_rows_parallel(*ground_args, scratch.get("ground_found", (CHUNKS,), np.int64))
         else:
@@ -573,7 +664,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     solve = solve_parallel if parallel else solve_serial
     solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("stage", (2, STAGE)), rows, kg, gnormal, gref, gmu, gpn,
           gpt, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h, impact, warm,
-          not all_finite(v))
+          not all_finite(v), shift if toi and impact.any() else _NO_SHIFT)
     if parallel:
         store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
                                 prev_gpn, prev_gpt, split)
@@ -607,8 +698,9 @@ class Narrowphase(System):
             Float(gt=0.0), default=0.2, unit="m", doc="largest position push per contact per sweep",
         ),
         "wake_speed": Field(
-            Float(gt=0.0), default=0.5, unit="m/s",
-            doc="an awake particle faster than this wakes the sleepers it touches",
+            Float(gt=0.0), default=0.05, unit="m/s",
+            doc="an awake particle faster than this (as the last substep left it, before this substep's gravity) "
+                "wakes the sleepers it touches",
         ),
         "warm_start": Field(
             Float(ge=0.0, le=1.0), default=1.0,
@@ -635,6 +727,8 @@ class Narrowphase(System):
         self.contacts = 0
         #: the terrains whose resting contacts join the solve (every one, in scene order)
         self.terrains: list[Terrain] = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
+        #: free flight is integrated exactly, so an impact's moment of touch can be reconstructed
+        self._ballistic = integration_scheme(self.scene) == "exact"
         if not any(isinstance(e.system, Broadphase) for e in self.scene.schedule.entries):
             self.problem("", "needs the broadphase: add [systems.broadphase] to the scene")
         self._check_step()
@@ -642,13 +736,6 @@ class Narrowphase(System):
     def _check_step(self) -> None:
         """Reject a substep so long that the initial speeds carry particles through each other."""
         h = self.scene.dt / self.scene.substeps
-        g = float(np.linalg.norm(self.scene.gravity))
-        if self.wake_speed <= g * h:
-            self.problem(
-                "wake_speed",
-                f"must exceed |g| dt/substeps = {g * h:.4g} m/s, or resting particles keep waking their sleeping "
-                f"supports (raise wake_speed or lower dt)",
-            )
         for _, (tr, col) in self.matches():
             b = tr.block
             if b.count == 0:
@@ -680,6 +767,16 @@ class Narrowphase(System):
                     f"contacts would be missed; lower dt or raise substeps",
                 )
 
+    def _terrain_rest_speed(self) -> float:
+        """The terrain system's ``rest_speed`` (m/s; its default without one): the ground rows leave
+        it the particles it would bounce."""
+        from systems.terrain import TerrainCollision
+
+        for entry in self.scene.schedule.entries:
+            if isinstance(entry.system, TerrainCollision):
+                return float(entry.system.rest_speed)
+        return float(TerrainCollision.params["rest_speed"].default)
+
     def process(self, dt: float) -> None:
         pairs: Pairs | None = self.scene.resources.get("pairs")
         cs: CollisionSet | None = self.scene.resources.get("collision")
@@ -692,9 +789,8 @@ class Narrowphase(System):
             iterations=self.iterations, position_iterations=self.position_iterations,
             restitution_threshold=self.restitution_threshold, beta=self.position_fraction, slop=self.slop,
             max_correction=self.max_correction, wake_speed=self.wake_speed,
-            # resting on a sleeper means approaching it by ~|g| h per substep; a push is faster than 2 |g| h
-            wake_approach=2.0 * float(np.linalg.norm(acting_gravity(self.scene))) * dt + 1e-9,
             warm_start=self.warm_start, parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
-            terrains=self.terrains, scratch=self._scratch,
+            terrains=self.terrains, gravity=acting_gravity(self.scene), ballistic=self._ballistic,
+            ground_rest_speed=self._terrain_rest_speed(), scratch=self._scratch,
         )
         cs.scatter()

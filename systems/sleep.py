@@ -14,11 +14,17 @@ What sleeping saves:
 
 What wakes a sleeper (in :mod:`systems.narrowphase`, before contacts are solved):
 touching an awake particle that moves faster than the narrowphase's
-``wake_speed``. That covers being hit, and having a support move away: a
+``wake_speed`` (its speed as the last substep left it: this substep's gravity kick
+does not count, so resting on a sleeper does not wake it). That covers being hit,
+being pushed, and having a support move away: a
 support that starts to fall or slide wakes what rests on it while they still
 touch, and the woken particles then wake their own neighbours a substep later,
 so a disturbance spreads through the contact graph (island by island, one
 contact layer per substep).
+
+What sleep costs: a particle moving steadily slower than ``speed`` for ``time`` (a
+frictionless glide, a slow push by wind) is put to sleep and stops, like under any
+sleep threshold; lower ``speed`` where such slow motion matters.
 
 A support can also vanish without moving: killed by another system (the
 terrain's ``outside = "kill"``, a merge, a plugin's sink). Every kill is

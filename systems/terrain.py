@@ -101,6 +101,7 @@ from engine.jit import njit, prange
 from engine.schema import Choice, Field, Float
 from engine.system import System
 from systems.gravity import acting_gravity
+from systems.integrate import integration_scheme
 
 #: most chord samples for the anti-tunnelling sweep per particle and substep
 MAX_SWEEP_SAMPLES = 256
@@ -387,7 +388,7 @@ class TerrainCollision(System):
         if not self.terrains:
             self.problem("", "the scene has no terrain entity (add an [entities.terrain] table)")
             return
-        self.ballistic = self._integrator_scheme() == "exact"
+        self.ballistic = integration_scheme(self.scene) == "exact"
         smallest = min(t.cell for t in self.terrains)
         largest = self._largest_radius()
         if largest > smallest:
@@ -395,15 +396,6 @@ class TerrainCollision(System):
                 "", f"particle radius {largest:g} m is larger than the terrain cell {smallest:g} m; "
                 "the single-triangle contact needs radius <= cell (use a finer terrain or smaller particles)",
             )
-
-    def _integrator_scheme(self) -> str:
-        """The scene's integration scheme: the time-of-impact rebound assumes exact free flight."""
-        from systems.integrate import Integrate
-
-        for entry in self.scene.schedule.entries:
-            if isinstance(entry.system, Integrate):
-                return entry.system.scheme
-        return "exact"
 
     def _largest_radius(self) -> float:
         largest = 0.0

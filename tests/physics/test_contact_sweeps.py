@@ -193,13 +193,15 @@ def test_parallel_solve_equals_the_serial_one_bit_for_bit():
     kg = np.array([0, np.searchsorted(rows, 400), k])
     gnormal = np.tile([0.0, 1.0, 0.0], (k, 1))
     gref = np.zeros((k, 3))  # the ground plane y = 0
+    # some impact pairs moved apart (active rows only: an impact has a positive inverse mass)
+    shift = np.where((rng.uniform(size=pi.shape[0]) < 0.05) & (C0[S.WI] + C0[S.WJ] > 0.0), 0.01, 0.0)
     out = []
     for kernel in (S.solve_serial, S.solve_parallel):
         x, v, C = x0.copy(), v0.copy(), C0.copy()
         gpn, gpt = np.zeros(k), np.zeros((k, 3))
         kernel(pi, pj, x, v, np.full(n, 0.3), C, bins, gbins, np.zeros((2, S.STAGE)), rows, kg, gnormal,
                gref, np.full(k, 0.4), gpn, gpt, 4, 2, 0.5, 0.002, 0.2, v0.copy(), 0.004, np.zeros(n, np.bool_),
-               True)
+               True, False, shift)
         out.append(np.concatenate([x.ravel(), v.ravel(), C.ravel(), gpn, gpt.ravel()]))
     np.testing.assert_array_equal(out[0], out[1])
     assert not np.array_equal(out[0][: 3 * n], x0.ravel())

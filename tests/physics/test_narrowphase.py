@@ -11,7 +11,7 @@ contact impulse acts along the normal only.
 
 from __future__ import annotations
 
-import itertools
+import math
 
 import numpy as np
 import pytest
@@ -412,34 +412,39 @@ particles = {{ position = [[0.0, 2.0, 0.0]], radius = 0.1, mass = 1.0, restituti
 """
 
 
-@pytest.mark.parametrize("e", [1.0, 0.5])
-def test_bouncing_on_a_sphere_follows_the_restitution_law_and_never_gains_energy(make_scene, e):
-    """A ball dropped on an immovable sphere: the apex above the contact follows h_1 = e^2 h_0.
+@pytest.mark.parametrize("e", [1.0, 0.8, 0.5])
+@pytest.mark.parametrize("dt", [1 / 120, 0.01, 0.002])
+def test_bouncing_on_a_sphere_follows_the_restitution_law_and_never_gains_energy(make_scene, e, dt):
+    """A ball dropped on an immovable sphere: the apexes above the contact follow h_n = e^(2n) h_0.
 
     The contact point is at y = 0.6 (anvil radius 0.5 + ball radius 0.1), the drop h_0 = 1.4 m.
+    The rebound is reconstructed from the moment of touch, so ballistic flight between impacts
+    follows the law to within the sampling of the apex (the highest sampled position lies at most
+    g dt^2 / 8 below the true apex), never above it.
     """
     from components.particles import ParticleBlock
 
-    s = make_scene(BOUNCE_ON_ANVIL.format(e=e))
+    s = make_scene(BOUNCE_ON_ANVIL.format(e=e).replace("dt = 0.008333333333333333", f"dt = {dt!r}"))
     anvil, ball = s.component("anvil", ParticleBlock), s.component("ball", ParticleBlock)
     anvil.inv_mass[0], anvil.mass[0] = 0.0, np.inf
     e0 = 0.5 * float(ball.velocity[0] @ ball.velocity[0]) + 9.81 * ball.position[0, 1]
-    peaks, rising, e_max = [], False, e0
-    for _ in range(1200):
+    peaks, rising, e_max, last_y = [], False, e0, 0.0
+    for _ in range(round(10.0 / dt)):
         s.step()
         y, vy = ball.position[0, 1], ball.velocity[0, 1]
         e_max = max(e_max, 0.5 * float(ball.velocity[0] @ ball.velocity[0]) + 9.81 * y)
         if rising and vy <= 0:
-            peaks.append(y - 0.6)
-        rising = vy > 0
+            peaks.append(max(y, last_y) - 0.6)  # the higher of the two samples around the apex
+        rising, last_y = vy > 0, y
+        if len(peaks) == 5:
+            break
     assert e_max <= e0 * (1 + 1e-9)  # never above the energy it started with
-    # the first rebound within 1 % of the law (the contact is resolved at the substep, without
-    # a time-of-impact reconstruction, so later, lower bounces drift by about v h relative)
-    assert peaks[0] == pytest.approx(1.4 * e**2, rel=0.01), peaks
-    if e == 1.0:
-        assert all(h == pytest.approx(1.4, rel=0.005) for h in peaks), peaks  # elastic: no gain, no loss
-    else:
-        assert all(b < a for a, b in itertools.pairwise(peaks)), peaks  # every bounce lower than the last
+    # the first five bounces, those of them that hit faster than the restitution threshold (0.5 m/s)
+    law = [1.4 * e ** (2 * k) for k in range(1, 6) if math.sqrt(2 * 9.81 * 1.4) * e ** (k - 1) > 0.5]
+    assert len(peaks) == len(law)
+    for k, (got, want) in enumerate(zip(peaks, law, strict=True)):
+        assert got <= want * (1 + 1e-9), (k, peaks, law)  # never higher than the law allows
+        assert got == pytest.approx(want, rel=0.005, abs=9.81 * dt * dt / 8), (k, peaks, law)
 
 
 def test_substep_check_covers_particles_an_emitter_releases_later(make_scene):
@@ -498,3 +503,53 @@ def test_a_contact_that_does_not_act_passes_no_nan_on():
     solve_contacts(cs, Pairs(i.copy(), j.copy(), margin=0.005), h=0.0)
     np.testing.assert_array_equal(b.live("velocity")[1], [0.3, -0.2, 0.1])
     np.testing.assert_array_equal(b.live("position")[1], [0.401, 0.0, 0.0])
+
+
+SLOW_BOUNCE = """
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "flat"
+size = [6.0, 6.0]
+cell = 0.5
+[[entities]]
+name = "ball"
+particles = {{ position = [[1.0, 0.21, 1.0]], radius = 0.2, restitution = 0.8, friction = 0.0 }}
+{stack}
+"""
+STACK_ELSEWHERE = """
+[[entities]]
+name = "stack"
+particles = { position = [[-2.0, 0.2, -2.0], [-2.0, 0.6, -2.0]], radius = 0.2 }
+"""
+
+
+@pytest.mark.parametrize("stack", ["", STACK_ELSEWHERE])
+def test_a_slow_bounce_on_the_ground_does_not_depend_on_contacts_elsewhere(make_scene, stack):
+    """A ball dropped 1 cm (0.44 m/s at touch, below the narrowphase's restitution threshold but a
+    bounce for the terrain system) rebounds to e^2 h_0 whether or not a resting stack elsewhere
+    gives the narrowphase contacts (and so ground rows) to solve."""
+    from components.particles import ParticleBlock
+
+    s = make_scene(SLOW_BOUNCE.format(stack=stack))
+    ball = s.component("ball", ParticleBlock)
+    peak, rising, last_y, bounced = None, False, 0.0, False
+    for _ in range(60):
+        s.step()
+        y, vy = ball.position[0, 1] - 0.2, ball.velocity[0, 1]
+        bounced = bounced or vy > 0
+        if rising and vy <= 0:
+            peak = max(y, last_y)
+            break
+        rising, last_y = vy > 0, y
+    assert bounced and peak is not None
+    dt = 1 / 120
+    assert peak == pytest.approx(0.8**2 * 0.01, rel=0.005, abs=9.81 * dt * dt / 8)
+    assert peak <= 0.8**2 * 0.01 * (1 + 1e-9)

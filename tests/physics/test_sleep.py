@@ -220,12 +220,38 @@ def test_bad_sleep_parameters_are_rejected(make_scene):
     assert "systems.sleep.time" in str(err.value)
 
 
-def test_wake_speed_below_a_substep_of_gravity_is_reported(make_scene):
-    text = GROUND.format(position=[[0.0, 0.2, 0.0]], velocity=[[0.0, 0.0, 0.0]], time=0.5)
-    text = text.replace("[systems.narrowphase]", "[systems.narrowphase]\nwake_speed = 0.05")
-    with pytest.raises(SceneError) as err:
-        make_scene(text)
-    assert "systems.narrowphase.wake_speed" in str(err.value)
+def test_a_ball_resting_on_a_sleeper_leaves_it_asleep(make_scene):
+    """The awake top ball of a stack presses on its sleeping support every substep (gravity's kick
+    g h, which the contact takes off again): that is no motion against it, so the support sleeps
+    on, holds the top ball still, and the top ball falls asleep again."""
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0], [0.0, 0.6, 0.0]], time=0.1)
+    b = scene.blocks()[0]
+    scene.step(30)
+    assert b.asleep[:2].all()
+    top = b.position[1].copy()
+    b.asleep[1], b.rest_time[1] = False, 0.0
+    for _ in range(30):
+        scene.step()
+        assert b.asleep[0]
+    assert b.asleep[1]
+    np.testing.assert_allclose(b.position[1], top, atol=1e-6)
+
+
+@pytest.mark.parametrize("speed", [0.3, 0.1])
+def test_a_support_sliding_away_slowly_wakes_what_rests_on_it(make_scene, speed):
+    """A frictionless sleeping stack; the bottom ball slides away at a walking pace or slower: the
+    top one wakes while they still touch and falls to the ground (it must not float asleep)."""
+    text = GROUND.format(position=[[0.0, 0.2, 0.0], [0.0, 0.6, 0.0]], velocity=[[0.0, 0.0, 0.0]], time=0.1)
+    scene = make_scene(text.replace("friction = 0.5", "friction = 0.0"))
+    b = scene.blocks()[0]
+    scene.step(30)
+    assert b.asleep[:2].all()
+    b.asleep[0], b.rest_time[0] = False, 0.0
+    b.velocity[0] = [speed, 0.0, 0.0]
+    scene.step(1)
+    assert not b.asleep[1]
+    scene.step(round(0.45 / speed / 0.01))  # the support is well out from under it by then
+    assert b.position[1, 1] == pytest.approx(0.2, abs=0.01)  # on the ground
 
 
 def test_a_particle_creeping_off_a_slope_is_not_put_to_sleep(make_scene):
@@ -260,9 +286,11 @@ restitution = 0.0
     assert not s.snapshot()["asleep"][0]
 
 
-def test_a_slow_push_moves_a_sleeper_and_keeps_momentum(make_scene):
-    """A frictionless slider at 0.4 m/s (below wake_speed) runs into a sleeping ball of equal mass with
-    e = 0: momentum is conserved, so they carry on together at 0.2 m/s (not a wall that stops it)."""
+@pytest.mark.parametrize("push", [0.4, 0.15])
+def test_a_slow_push_moves_a_sleeper_and_keeps_momentum(make_scene, push):
+    """A frictionless slider at walking pace or slower (0.15 m/s: less than 2 g h, gravity's pull over
+    two substeps) runs into a sleeping ball of equal mass with e = 0: momentum is conserved, so they
+    carry on together at half the speed (not a wall that stops it)."""
     from components.particles import ParticleBlock
 
     s = make_scene("""
@@ -283,8 +311,8 @@ particles = { position = [[0.0, 0.1, 0.0], [-1.0, 0.1, 0.0]], radius = 0.1, rest
     s.step(90)
     assert b.asleep[:2].all()
     b.asleep[1], b.rest_time[1] = False, 0.0
-    b.velocity[1] = [0.4, 0.0, 0.0]
+    b.velocity[1] = [push, 0.0, 0.0]
     p0 = float(b.mass[:2] @ b.velocity[:2, 0])
-    s.step(300)  # contact after 2 s
+    s.step(round(0.8 / push / s.dt) + 30)  # contact after 0.8 m
     assert float(b.mass[:2] @ b.velocity[:2, 0]) == pytest.approx(p0, rel=1e-9)
-    np.testing.assert_allclose(b.velocity[:2, 0], [0.2, 0.2], rtol=1e-6)
+    np.testing.assert_allclose(b.velocity[:2, 0], [push / 2, push / 2], rtol=1e-6)
