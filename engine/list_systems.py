@@ -3,14 +3,15 @@
 Lists each entry point of the ``lawine.systems`` group with its stage, the
 distribution that provides it and the first line of its docstring;
 ``--verbose`` adds every parameter with its type, default and unit. A
-system that fails to load is listed with the reason instead of hiding it.
+system that fails to load is listed with the reason instead of hiding it, and so is a
+name registered more than once (:func:`engine.plugins.conflicts`).
 """
 
 from __future__ import annotations
 
 import argparse
 
-from engine.plugins import PluginError, available_systems, load_system
+from engine.plugins import PluginError, available_systems, conflicts, load_system
 from engine.schema import describe
 
 __all__ = ["configure", "main"]
@@ -39,6 +40,9 @@ def main(args: argparse.Namespace) -> int:
         if args.verbose:
             for key, expects, default, doc in describe(cls.params):
                 print(f"{'':<{width}}      {key} = {default}  ({expects}) {doc}")
+    for name, lines in sorted(conflicts().items()):
+        for line in lines:
+            print(f"{name:<{width}}  {'!':<11}  {line}")
     return 0
 
 

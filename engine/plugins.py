@@ -15,6 +15,10 @@ A scene may also name a class directly, without an entry point::
 
 Either way what is named must be a :class:`~engine.system.System` subclass
 with a valid stage, or the scene is refused with a clear message.
+
+A name registered twice: a built-in name stays the built-in system (a plugin that
+registers it too is ignored, and ``lawine systems`` says so); a name two plugins
+register is ambiguous, and a scene using it is refused naming both.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from functools import cache
 from engine.errors import LawineError
 from engine.system import System, is_system_class
 
-__all__ = ["GROUP", "PluginError", "available_systems", "load_system", "resolve_dotted"]
+__all__ = ["BUILT_IN", "GROUP", "PluginError", "available_systems", "conflicts", "load_system", "resolve_dotted"]
 
 GROUP = "lawine.systems"
 
@@ -35,18 +39,61 @@ class PluginError(LawineError):
     """A system that cannot be found, imported, or is not a system class."""
 
 
+#: The distribution whose registrations are the built-in systems.
+BUILT_IN = "lawine"
+
+
+def _distribution(ep: importlib.metadata.EntryPoint) -> str:
+    return ep.dist.name if ep.dist is not None else "?"
+
+
 @cache
-def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
-    found: dict[str, importlib.metadata.EntryPoint] = {}
+def _registrations() -> tuple[dict[str, importlib.metadata.EntryPoint], dict[str, list[str]]]:
+    """(the entry point each name resolves to, the conflicts: name -> one line per registration
+    that was not taken, or that makes the name ambiguous).
+
+    A built-in name stays the built-in system: a plugin registering it as well is ignored (and
+    reported). Two plugins registering one name leave it ambiguous: neither is taken, so which
+    one a scene gets never depends on the order in which packages happen to be found.
+    """
+    claims: dict[str, list[importlib.metadata.EntryPoint]] = {}
     for ep in importlib.metadata.entry_points(group=GROUP):
-        # First registration wins; a duplicate from another distribution is ignored.
-        found.setdefault(ep.name, ep)
-    return found
+        same = claims.setdefault(ep.name, [])
+        if not any(o.value == ep.value and _distribution(o) == _distribution(ep) for o in same):
+            same.append(ep)  # (one distribution seen twice on the path is one registration)
+    found: dict[str, importlib.metadata.EntryPoint] = {}
+    conflicts: dict[str, list[str]] = {}
+    for name, eps in claims.items():
+        built_in = [ep for ep in eps if _distribution(ep) == BUILT_IN]
+        if len(eps) == 1 or len(built_in) == 1:
+            chosen = built_in[0] if built_in else eps[0]
+            found[name] = chosen
+            ignored = [ep for ep in eps if ep is not chosen]
+            if ignored:
+                conflicts[name] = [
+                    f"{_distribution(ep)} also registers {name!r} ({ep.value}): ignored, a built-in system "
+                    "keeps its name (register the plugin under another name)" for ep in ignored
+                ]
+        else:
+            found[name] = eps[0]
+            who = ", ".join(f"{_distribution(ep)} ({ep.value})" for ep in eps)
+            conflicts[name] = [f"{name!r} is registered by several packages: {who}; rename one, or name the "
+                               "class in the scene (system = \"module:Class\")"]
+    return found, conflicts
+
+
+def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+    return _registrations()[0]
+
+
+def conflicts() -> dict[str, list[str]]:
+    """System names registered more than once: name -> what was done about each extra registration."""
+    return dict(_registrations()[1])
 
 
 def refresh() -> None:
     """Forget the cached entry points (after installing a plugin at run time, e.g. in tests)."""
-    _entry_points.cache_clear()
+    _registrations.cache_clear()
     importlib.invalidate_caches()
 
 
@@ -88,6 +135,9 @@ def load_system(name: str) -> type[System]:
             )
         raise PluginError(f"unknown system {name!r} (known: {', '.join(sorted(eps))})")
     ep = eps[name]
+    clash = _registrations()[1].get(name)
+    if clash and _distribution(ep) != BUILT_IN:  # several plugins, no built-in: ambiguous
+        raise PluginError(clash[0])
     try:
         obj = ep.load()
     except Exception as err:

@@ -48,18 +48,60 @@ particles = { position = [[0.0, 0.0, 0.0]] }
 """
 
 
+def _install(site, package: str, entry_points: str) -> None:
+    """Write package ``package`` (the wind plugin's code) and its dist-info into the folder ``site``."""
+    pkg = site / package
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(PLUGIN_CODE)
+    dist = site / f"{package}-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {package.replace('_', '-')}\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(f"[lawine.systems]\n{entry_points}\n")
+    (dist / "RECORD").write_text("")
+
+
 @pytest.fixture
 def plugin_dir(tmp_path):
     site = tmp_path / "site"
-    pkg = site / "lawine_wind"
-    pkg.mkdir(parents=True)
-    (pkg / "__init__.py").write_text(PLUGIN_CODE)
-    dist = site / "lawine_wind-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: lawine-wind\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text("[lawine.systems]\nwind = lawine_wind:Wind\n")
-    (dist / "RECORD").write_text("")
+    _install(site, "lawine_wind", "wind = lawine_wind:Wind")
     return site
+
+
+def test_a_plugin_cannot_take_over_a_built_in_name(tmp_path, make_scene, monkeypatch):
+    """A plugin that registers ``gravity`` too: the scene still gets the built-in gravity (whatever
+    order the packages are found in), and ``lawine systems`` names the ignored registration."""
+    site = tmp_path / "site"
+    _install(site, "lawine_wind", "gravity = lawine_wind:Wind")
+    r = run_lawine("systems", env={"PYTHONPATH": str(site)})
+    assert r.returncode == 0, r.stderr
+    gravity = [line for line in r.stdout.splitlines() if line.startswith("gravity")]
+    assert len(gravity) == 2 and "[lawine]" in gravity[0]
+    assert "lawine-wind also registers 'gravity' (lawine_wind:Wind): ignored" in gravity[1]
+    monkeypatch.syspath_prepend(str(site))
+    refresh()
+    try:
+        from systems.gravity import Gravity
+
+        assert load_system("gravity") is Gravity
+        s = make_scene("[systems.gravity]\n[systems.integrate]\n[[entities]]\nname = \"p\"\n"
+                       "particles = { position = [[0.0, 0.0, 0.0]] }\n")
+        assert type(s.schedule.by_name["gravity"].system) is Gravity
+    finally:
+        monkeypatch.undo()
+        sys.modules.pop("lawine_wind", None)
+        refresh()
+
+
+def test_a_name_two_plugins_register_is_refused_naming_both(tmp_path):
+    site = tmp_path / "site"
+    _install(site, "lawine_wind", "wind = lawine_wind:Wind")
+    _install(site, "other_wind", "wind = other_wind:Wind")
+    scene = tmp_path / "wind.toml"
+    scene.write_text(SCENE)
+    r = run_lawine("run", str(scene), env={"PYTHONPATH": str(site)})
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "systems.wind" in r.stderr and "lawine-wind (lawine_wind:Wind)" in r.stderr
+    assert "other-wind (other_wind:Wind)" in r.stderr
 
 
 def test_installed_plugin_runs_from_a_scene(plugin_dir, tmp_path):
