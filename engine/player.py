@@ -40,8 +40,9 @@ from typing import Any
 import numpy as np
 
 from engine.errors import LawineError
+from engine.keys import key_name, unknown_key
 
-__all__ = ["BINDINGS", "FRAME_SYSTEMS", "Binding", "Player", "configure", "main", "parse_events"]
+__all__ = ["BINDINGS", "FRAME_SYSTEMS", "Binding", "Player", "configure", "key_name", "main", "parse_events"]
 
 
 @dataclass(frozen=True)
@@ -94,16 +95,9 @@ FRAME_SYSTEMS: tuple[tuple[str, bool], ...] = (
     ("hud", True),
 )
 
-_KEY_ALIASES = {".": "PERIOD", "ESC": "ESCAPE", " ": "SPACE", "RETURN": "ENTER", ",": "COMMA"}
 
 #: Seconds of wall time one headless frame stands for.
 HEADLESS_FRAME = 1.0 / 60.0
-
-
-def key_name(name: str) -> str:
-    """Normalise a key name the way pyglet's ``key.symbol_string`` spells it ("tab" -> "TAB", "." -> "PERIOD")."""
-    n = name.strip()
-    return _KEY_ALIASES.get(n.upper(), _KEY_ALIASES.get(n, n.upper()))
 
 
 def bindings_help() -> str:
@@ -154,6 +148,10 @@ def main(args: argparse.Namespace) -> int:
     try:
         if headless:
             frames = args.frames or player.view["frames"]
+            late = [e for e in events if e.frame >= frames]
+            if late:  # (frames count from 0: event N acts before frame N is drawn)
+                raise LawineError(f"--keys: an event at frame {late[0].frame} comes after the last frame "
+                                  f"({frames - 1}): raise --frames or move the event")
             player.run_headless(frames, events, screenshot)
             if screenshot is not None:
                 print(screenshot)
@@ -173,6 +171,8 @@ def _check_screenshot(screenshot: Path, label: str) -> None:
         check_writable_folder(screenshot.parent, "the screenshot")
         if screenshot.is_dir():
             raise LawineError(f"{screenshot}: cannot write the screenshot: is a folder")
+        if screenshot.suffix.lower() != ".png":
+            raise LawineError(f"{screenshot}: the screenshot is a PNG image: name it .png")
     except OSError as err:
         raise LawineError(f"{label} {screenshot}: cannot write: {err.strerror or err}") from None
     except LawineError as err:
@@ -223,6 +223,9 @@ def parse_events(text: str) -> list[Event]:
             raise LawineError(f"--keys: {raw!r} has a number that is not a number") from None
         if len(parts) != 1:
             raise LawineError(f"--keys: {raw!r}: use KEY@N, drag:DX:DY@N, rdrag:DX:DY@N or scroll:CLICKS@N")
+        why = unknown_key(what)
+        if why is not None:
+            raise LawineError(f"--keys: {why}")
         events.append(Event(n, "key", key=key_name(what)))
     return sorted(events, key=lambda e: e.frame)
 
@@ -323,7 +326,7 @@ class Player:
         name = key_name(name)
         action = self.bindings.get(name)
         if action is None:
-            target = {key_name(k): v for k, v in self.scene.key_bindings.items()}.get(name)
+            target = self.scene.key_bindings.get(name)
             if target is None:
                 return None
             action = f"toggle {target}"

@@ -34,6 +34,7 @@ from components.particles import IdCounter, Mass, ParticleBlock, Velocity
 from engine.clock import FixedClock
 from engine.entities import EntityBuild, build_order, entity_tables
 from engine.errors import LawineError, Problem, SceneError
+from engine.keys import key_name
 from engine.scenefile import SceneSpec, parse_scene, read_scene
 from engine.schedule import Schedule, ScheduleError, SystemEntry
 from engine.schema import Context
@@ -145,8 +146,9 @@ class Scene:
         except ScheduleError as err:
             self._problems.append(Problem(self.spec.file, "systems", str(err)))
             self._raise_problems()
-        #: key name (pyglet's, e.g. "W", "F9") -> system or set name, from the scene's ``key`` settings
-        self.key_bindings: dict[str, str] = {sp.key: sp.name for sp in self.spec.systems if sp.key}
+        #: key name (pyglet's spelling, e.g. "W", "F9", "_1") -> system or set name, from the scene's ``key``
+        #: settings (checked by the scene file: known names, none of the player's, none twice)
+        self.key_bindings: dict[str, str] = {key_name(sp.key): sp.name for sp in self.spec.systems if sp.key}
         for entry in self.schedule.entries:
             try:
                 entry.system.setup()

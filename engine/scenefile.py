@@ -193,7 +193,33 @@ def _parse_systems(table: Any, ctx: Context) -> list[SystemSpec]:
                 key=common.get("key"),
             )
         )
+    _check_keys(out, ctx)
     return out
+
+
+def _check_keys(systems: list[SystemSpec], ctx: Context) -> None:
+    """Each ``key`` must be a key name, not one of the player's own keys, and not taken by another
+    system (compared as the player compares them: :func:`engine.keys.key_name`)."""
+    from engine.keys import key_name, unknown_key
+    from engine.player import BINDINGS
+
+    player_keys = {b.key: b.help for b in BINDINGS}
+    taken: dict[str, str] = {}
+    for sp in systems:
+        if sp.key is None:
+            continue
+        where = f"systems.{sp.name}.key"
+        why = unknown_key(sp.key)
+        if why is not None:
+            ctx.problem(where, why)
+            continue
+        name = key_name(sp.key)
+        if name in player_keys:
+            ctx.problem(where, f"{sp.key!r} is the player's own key ({player_keys[name]}): choose another")
+        elif name in taken:
+            ctx.problem(where, f"{sp.key!r} already toggles systems.{taken[name]}: choose another")
+        else:
+            taken[name] = sp.name
 
 
 def _parse_entities(items: Any, ctx: Context) -> list[EntitySpec]:

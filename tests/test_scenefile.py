@@ -132,6 +132,32 @@ def test_system_common_keys_are_checked():
     assert "systems.gravity.after: expected a list of strings" in text
 
 
+@pytest.mark.parametrize(
+    ("keys", "where", "expected"),
+    [
+        ({"gravity": "F1"}, "systems.gravity.key", "'F1' is the player's own key (particle bounding boxes)"),
+        ({"gravity": "space"}, "systems.gravity.key", "'space' is the player's own key"),
+        ({"gravity": "w", "integrate": "W"}, "systems.integrate.key", "'W' already toggles systems.gravity"),
+        ({"gravity": "NOSUCHKEY"}, "systems.gravity.key", "'NOSUCHKEY' is not a key name"),
+        ({"gravity": "ctrl+w"}, "systems.gravity.key", "'ctrl+w' is not a key name"),
+    ],
+)
+def test_bad_system_keys(keys, where, expected):
+    text = GOOD
+    for name, key in keys.items():
+        text = text.replace(f"[systems.{name}]", f"[systems.{name}]\nkey = {key!r}".replace("'", '"'))
+    msgs = problems(text)
+    assert len(msgs) == 1 and msgs[0].startswith(f"bad.toml: {where}: {expected}"), msgs
+
+
+def test_system_keys_are_spelt_as_the_player_receives_them():
+    text = GOOD.replace("[systems.gravity]", '[systems.gravity]\nkey = "g"').replace(
+        "[systems.integrate]", '[systems.integrate]\nkey = "1"')
+    s = Scene(parse_scene(text, "keys.toml"))
+    assert s.key_bindings == {"G": "gravity", "_1": "integrate"}  # pyglet's symbol_string spelling
+    s.close()
+
+
 def test_missing_scene_file(tmp_path):
     with pytest.raises(SceneError, match="scene file not found"):
         Scene.load(tmp_path / "nope.toml")

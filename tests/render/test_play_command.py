@@ -66,6 +66,23 @@ def test_bad_play_arguments_are_one_line_errors(tmp_path):
         assert line.startswith("lawine: error: --screenshot ") and why in line, line
 
 
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (("--keys", "F1@5", "--frames", "5"), "--keys: an event at frame 5 comes after the last frame (4)"),
+        (("--keys", "F1@1,NOSUCH@900", "--frames", "2"), "--keys: 'NOSUCH' is not a key name"),
+        (("--screenshot", "shot.jpg", "--frames", "1"), "the screenshot is a PNG image: name it .png"),
+    ],
+)
+def test_play_refuses_events_it_would_never_send_and_non_png_screenshots(tmp_path, args, expected):
+    args = tuple(str(tmp_path / a) if a.endswith(".jpg") else a for a in args)
+    r = run_lawine("play", str(SCENES / "freefall.toml"), "--headless", "--size", "32x32", *args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert expected in line, line
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
 def test_a_particle_far_beyond_float32_is_drawn_nowhere_without_warnings(tmp_path):
     """A particle 1e300 m away (valid input: finite) must not turn the camera, the shadow camera or
     an overlay's float32 vertices into NaN or numpy warnings; the view limits are checked."""

@@ -30,6 +30,7 @@ def test_key_names_normalise_to_pyglet_spelling():
     assert key_name(".") == "PERIOD"
     assert key_name("Esc") == "ESCAPE"
     assert key_name("f3") == "F3"
+    assert key_name("1") == "_1"  # pyglet's digit keys
 
 
 def test_parse_events():
