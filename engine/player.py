@@ -283,10 +283,7 @@ class Player:
             cam.goal.distance = float(v["distance"])
         cam.snap()
         self.rc.camera = cam
-        if v["sun"] is not None:
-            if not np.linalg.norm(v["sun"]) > 0:
-                raise LawineError(f"{self.path}: view.sun: expected a non-zero direction, "
-                                  f"found {[float(c) for c in v['sun']]}")
+        if v["sun"] is not None:  # (a direction: the [view] table checked it)
             self.rc.light = DirectionalLight(direction=v["sun"])
 
     def _install_handlers(self) -> None:

@@ -243,10 +243,14 @@ class Vec(Kind):
 
     length: int = 3
     element: Float = Float()
+    #: a direction: its length must be at least this (0: any vector, the zero vector too)
+    min_norm: float = 0.0
 
     @property
     def expects(self) -> str:  # type: ignore[override]
         what = self.element.expects.replace("a number", "numbers", 1)
+        if self.min_norm > 0.0:
+            return f"a direction: a list of {self.length} {what}, of length at least {self.min_norm:g}"
         return f"a list of {self.length} {what}"
 
     def convert(self, value: Any, ctx: Context, key: str) -> Any:
@@ -256,7 +260,10 @@ class Vec(Kind):
             or not all(_is_number(v) and self.element.check(_as_float(v)) for v in value)
         ):
             return ctx.expected(key, self.expects, value)
-        return np.asarray(value, dtype=np.float64)
+        vec = np.asarray(value, dtype=np.float64)
+        if self.min_norm > 0.0 and not float(np.hypot.reduce(vec)) >= self.min_norm:
+            return ctx.expected(key, self.expects, value)
+        return vec
 
 
 @dataclass(frozen=True)

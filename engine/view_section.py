@@ -37,7 +37,8 @@ VIEW_SCHEMA = {
     "yaw": Field(Float(ge=-3600.0, le=3600.0), default=35.0, doc="camera angle about +y", unit="deg"),
     "pitch": Field(Float(ge=-89.0, le=89.0), default=25.0, doc="camera elevation", unit="deg"),
     "fov": Field(Float(ge=5.0, le=150.0), default=50.0, doc="vertical field of view", unit="deg"),
-    "sun": Field(Vec(3), default=None, doc="direction towards the sun (default [-0.3, 0.45, -0.85])"),
+    "sun": Field(Vec(3, Float(ge=-1e6, le=1e6), min_norm=1e-6), default=None,
+                 doc="direction towards the sun (default [-0.3, 0.45, -0.85])"),
     "width": Field(Int(ge=16, le=8192), default=1280, doc="window / screenshot width", unit="px"),
     "height": Field(Int(ge=16, le=8192), default=720, doc="window / screenshot height", unit="px"),
     "samples": Field(

@@ -58,3 +58,10 @@ def test_view_table_is_validated_with_file_and_key(make_scene):
         )
     text = str(err.value)
     assert "view.pitch" in text and "view.zoom" in text and "scene.toml" in text
+
+
+@pytest.mark.parametrize("sun", ["[0.0, 0.0, 0.0]", "[1e-320, 0.0, 0.0]", "[1e300, 1.0, 0.0]"])
+def test_a_sun_that_is_no_direction_is_refused_by_the_scene_not_by_the_player(make_scene, sun):
+    with pytest.raises(SceneError, match=r"view\.sun: expected a direction"):
+        make_scene(f"[view]\nsun = {sun}\n[systems.gravity]\n[[entities]]\n"
+                   "particles = { position = [[0.0, 0.0, 0.0]] }\n")
