@@ -146,6 +146,7 @@ class Scene:
         except ScheduleError as err:
             self._problems.append(Problem(self.spec.file, "systems", str(err)))
             self._raise_problems()
+        self._check_emitters_run()
         #: key name (pyglet's spelling, e.g. "W", "F9", "_1") -> system or set name, from the scene's ``key``
         #: settings (checked by the scene file: known names, none of the player's, none twice)
         self.key_bindings: dict[str, str] = {key_name(sp.key): sp.name for sp in self.spec.systems if sp.key}
@@ -157,6 +158,24 @@ class Scene:
             except Exception as err:  # a plugin's setup: report it, do not crash
                 self.report_problem(f"systems.{entry.name}", f"setup failed: {type(err).__name__}: {err}")
         self._raise_problems()
+
+    def _check_emitters_run(self) -> None:
+        """An emitter with a rate needs a system that releases its particles (the emitter system);
+        without one it would silently release nothing."""
+        from components.emitter import Emitter
+
+        if any(Emitter in getattr(e.system, "query", ()) for e in self.schedule.entries):
+            return
+        for entity in self.spec.entities:
+            if "emitter" not in entity.tables or entity.name not in self.entities:
+                continue
+            em = esper.try_component(self.entities[entity.name], Emitter)
+            if em is not None and em.pending > 0:
+                self.report_problem(
+                    f"entities[{entity.index}].emitter.rate",
+                    f"releases {em.rate:g} particles per second, but no system of the scene releases them: "
+                    "add [systems.emitter]",
+                )
 
     def report_problem(self, key: str, message: str) -> None:
         """Record a problem found while building (systems call this from ``setup``)."""

@@ -83,8 +83,24 @@ def test_lattice_has_no_overlap_and_stays_in_the_box(make_scene):
     np.fill_diagonal(d, np.inf)
     assert (d >= (r[:, None] + r[None, :]) - 1e-12).all(), "no two spheres overlap"
     assert (p >= 0).all() and (p <= [2, 1, 2]).all()
-    # bottom layer first: the lowest layer is full before the next begins
+    # bottom layer first: layers are filled in order (heights never decrease along the rows), each
+    # full (as many sites as the lowest one) before the next begins, and the lowest on the box floor
     assert p[:, 1].min() == 0.0
+    assert (np.diff(p[:, 1]) >= 0.0).all()
+    _, per_layer = np.unique(p[:, 1], return_counts=True)
+    assert (per_layer[:-1] == per_layer[0]).all() and per_layer[-1] <= per_layer[0] and len(per_layer) > 1
+
+
+def test_a_rate_without_the_emitter_system_is_an_error_naming_the_key(make_scene):
+    with pytest.raises(SceneError, match=r"entities\[0\]\.emitter\.rate: releases 5 particles per second, but no "
+                                         r"system of the scene releases them: add \[systems\.emitter\]"):
+        make_scene("""
+[systems.gravity]
+[systems.integrate]
+[[entities]]
+name = "e"
+emitter = { count = 10, rate = 5.0, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] } }
+""")
 
 
 def test_lattice_on_terrain_rests_on_the_surface(make_scene):
