@@ -83,8 +83,9 @@ CLIP_SD = 4.0
 
 
 # -- distributions ------------------------------------------------------------------------------
-def _dist_kind(what: str, upper: float = math.inf) -> Custom:
-    """A positive quantity: a number, or {uniform = [lo, hi]}, {normal = [mean, sd]}, {lognormal = [median, sigma]}."""
+def _dist_kind(what: str, upper: float = math.inf, zero: bool = False) -> Custom:
+    """A positive quantity: a number, or {uniform = [lo, hi]}, {normal = [mean, sd]}, {lognormal = [median, sigma]}.
+    ``zero``: the distribution may reach 0 (a coefficient: uniform from 0, a normal clipped at 0)."""
 
     def convert(value: Any, ctx: Context, key: str) -> Any:
         expects = f"a number > 0 or a table with one of uniform, normal, lognormal ({what})"
@@ -104,12 +105,13 @@ def _dist_kind(what: str, upper: float = math.inf) -> Custom:
         if not ok:
             return ctx.expected(f"{key}.{name}", "a list of two finite numbers", pair)
         a, b = float(pair[0]), float(pair[1])
-        if name == "uniform" and not (0 < a <= b):
-            return ctx.problem(f"{key}.uniform", f"expected [lo, hi] with 0 < lo <= hi, found {pair}")
-        if name == "normal" and not (b >= 0 and a - CLIP_SD * b > 0):
+        low = "<=" if zero else "<"
+        if name == "uniform" and not ((0 <= a if zero else 0 < a) and a <= b):
+            return ctx.problem(f"{key}.uniform", f"expected [lo, hi] with 0 {low} lo <= hi, found {pair}")
+        if name == "normal" and not (b >= 0 and (a - CLIP_SD * b >= 0 if zero else a - CLIP_SD * b > 0)):
             return ctx.problem(
-                f"{key}.normal", f"[mean, sd] must have sd >= 0 and mean - {CLIP_SD:g} sd > 0 "
-                f"(the clipped distribution must stay positive), found {pair}",
+                f"{key}.normal", f"[mean, sd] must have sd >= 0 and mean - {CLIP_SD:g} sd {'>=' if zero else '>'} 0 "
+                f"(the clipped distribution must stay {'>= 0' if zero else 'positive'}), found {pair}",
             )
         if name == "lognormal" and not (a > 0 and b >= 0):
             return ctx.problem(f"{key}.lognormal", f"expected [median > 0, sigma >= 0], found {pair}")
@@ -122,8 +124,9 @@ def _dist_kind(what: str, upper: float = math.inf) -> Custom:
 
 
 def _coefficient_kind(what: str, upper: float = math.inf) -> Custom:
-    """A coefficient >= 0 (restitution, friction, drag): a number in [0, upper], or a distribution as above."""
-    positive = _dist_kind(what, upper)
+    """A coefficient >= 0 (restitution, friction, drag): a number in [0, upper], or a distribution as above
+    that may reach 0 (``{uniform = [0.0, 0.5]}``)."""
+    positive = _dist_kind(what, upper, zero=True)
 
     def convert(value: Any, ctx: Context, key: str) -> Any:
         if isinstance(value, (int, float)) and not isinstance(value, bool):

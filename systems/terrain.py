@@ -394,7 +394,7 @@ class TerrainCollision(System):
         if largest > smallest:
             self.problem(
                 "", f"particle radius {largest:g} m is larger than the terrain cell {smallest:g} m; "
-                "the single-triangle contact needs radius <= cell (use a finer terrain or smaller particles)",
+                "the single-triangle contact needs radius <= cell (use a coarser terrain cell or smaller particles)",
             )
 
     def _largest_radius(self) -> float:

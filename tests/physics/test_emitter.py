@@ -189,6 +189,14 @@ def test_friction_and_restitution_distributions(make_scene):
     z = _emitter_scene(make_scene, f"count = 3, {BOX}, friction = 0.0, restitution = 0.0", seed=2)
     assert (z.component("e", ParticleBlock).friction[:3] == 0).all()
     assert (z.component("e", ParticleBlock).drag[:3] == 1.0).all()  # the default drag factor
+    # so a coefficient's distribution may reach zero too (a radius's may not: see the bad tables)
+    w = _emitter_scene(make_scene, f"count = {n}, {BOX}, friction = {{ uniform = [0.0, 0.5] }}, "
+                                   "restitution = { normal = [0.2, 0.05] }, drag = { uniform = [0.0, 1.0] }, "
+                                   "radius = 0.01", seed=3)
+    wb = w.component("e", ParticleBlock)
+    for column, hi in ((wb.friction[:n], 0.5), (wb.restitution[:n], 0.4), (wb.drag[:n], 1.0)):
+        assert column.min() >= 0.0 and column.max() <= hi
+        assert column.min() < 0.05 * hi  # the low end near zero is drawn
 
 
 def test_drag_factor_distribution(make_scene):
@@ -240,6 +248,10 @@ def test_followers_are_stored(make_scene):
          r"emitter\.radius\.normal: .* must stay positive"),
         ("count = 5, radius = { uniform = [0.2, 0.1] }, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
          r"emitter\.radius\.uniform: expected \[lo, hi\]"),
+        (f"count = 5, radius = {{ uniform = [0.0, 0.1] }}, {BOX}",
+         r"emitter\.radius\.uniform: expected \[lo, hi\] with 0 < lo"),
+        (f"count = 5, friction = {{ uniform = [-0.1, 0.1] }}, {BOX}",
+         r"emitter\.friction\.uniform: expected \[lo, hi\] with 0 <= lo"),
         (f"count = 5, radius = -1.0, {BOX}", r"emitter\.radius: expected"),
         ("count = 5, on_terrain = true, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
          r"emitter\.on_terrain: needs a terrain entity"),
