@@ -180,7 +180,8 @@ def _sample(heights, x0, z0, cell, xs, zs, h_out, n_out):  # pragma: no cover - 
 class Terrain:
     """A heightfield terrain component; see the module docstring for the exact surface."""
 
-    __slots__ = ("_clearance", "_heights", "cell", "friction", "georef", "name", "restitution", "source", "x0", "z0")
+    __slots__ = ("_clearance", "_heights", "cell", "friction", "georef", "name", "nodata", "restitution", "source",
+                 "x0", "z0")
 
     def __init__(
         self,
@@ -194,6 +195,7 @@ class Terrain:
         name: str = "terrain",
         source: str = "",
         georef: tuple[float, float] = (0.0, 0.0),
+        nodata: np.ndarray | None = None,
     ) -> None:
         if not (cell > 0.0 and math.isfinite(cell)):
             raise ValueError(f"terrain cell size must be > 0, got {cell}")
@@ -213,6 +215,9 @@ class Terrain:
         #: map coordinates of the world origin, m: easting = georef[0] + x, northing = georef[1] - z
         #: (north is -z). (0, 0) for terrains without a map (procedural, OBJ).
         self.georef = (float(georef[0]), float(georef[1]))
+        #: (nz, nx) bool, True at nodes the DEM had as NODATA (their heights were filled in, for a
+        #: continuous surface); maps written on this grid mark them NODATA. None: every node is data.
+        self.nodata = None if nodata is None else np.asarray(nodata, dtype=np.bool_).copy()
 
     # -- the heights ----------------------------------------------------------------------------
     @property

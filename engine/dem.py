@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.errors import LawineError
+from engine.jit import njit
 from engine.output import atomic_write
 from engine.paths import unreadable
 
@@ -68,6 +69,8 @@ class Dem:
     north0: float
     #: how many NODATA cells were filled
     filled: int = 0
+    #: (nrows, ncols) bool, True where the file had NODATA (the heights there are filled in); None: none
+    nodata: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -140,7 +143,8 @@ def read_dem(path: str | Path) -> Dem:
     east_ll = header["xllcenter"] if "xllcenter" in header else header["xllcorner"] + half
     north_ll = header["yllcenter"] if "yllcenter" in header else header["yllcorner"] + half
     # The lower-left centre is the south-west cell (last row); row 0 lies (nrows-1) cells further north.
-    return Dem(heights=heights, cellsize=cell, east0=east_ll, north0=north_ll + (nrows - 1) * cell, filled=filled)
+    return Dem(heights=heights, cellsize=cell, east0=east_ll, north0=north_ll + (nrows - 1) * cell, filled=filled,
+               nodata=~valid if filled else None)
 
 
 def _read_values(path: Path, lines: list[str], first: int, nrows: int, ncols: int) -> np.ndarray:
@@ -181,26 +185,60 @@ def _is_float(token: str) -> bool:
 
 
 def fill_nodata(heights: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Fill invalid cells with the mean of their valid 4-neighbours, repeated until none is left."""
+    """Fill invalid cells with the mean of their valid 4-neighbours, layer by layer inwards from the
+    valid cells: each layer is the invalid cells with a valid neighbour, filled from the cells valid
+    before it (neighbours summed in the order north, south, west, east). One pass over the cells
+    and then over each layer (:func:`_fill_layers`): a DEM clipped to a polygon, with a wide NODATA
+    rim, costs about as much as its cell count."""
     h = np.where(valid, heights, 0.0).astype(np.float64)
-    ok = valid.copy()
-    while not ok.all():
-        total = np.zeros_like(h)
-        count = np.zeros_like(h)
-        for axis in (0, 1):
-            for shift in (1, -1):
-                # neighbour values and validity, not wrapping around the edges
-                nb_h = np.roll(h, shift, axis=axis)
-                nb_ok = np.roll(ok, shift, axis=axis)
-                edge = [slice(None), slice(None)]
-                edge[axis] = 0 if shift == 1 else -1
-                nb_ok[tuple(edge)] = False
-                total += np.where(nb_ok, nb_h, 0.0)
-                count += nb_ok
-        grow = ~ok & (count > 0)
-        h[grow] = total[grow] / count[grow]
-        ok |= grow
+    _fill_layers(h, valid.copy())
     return h
+
+
+@njit
+def _fill_layers(h, ok):  # pragma: no cover - compiled
+    """:func:`fill_nodata` in place: ``h`` (heights, 0 where not ``ok``), ``ok`` (valid cells, updated)."""
+    nr, nc = h.shape
+    front = np.empty(nr * nc, dtype=np.int64)  # this layer's cells
+    nxt = np.empty(nr * nc, dtype=np.int64)
+    mark = np.zeros((nr, nc), dtype=np.bool_)  # queued for a layer
+    k = 0
+    for i in range(nr):  # the first layer: invalid cells next to a valid one
+        for j in range(nc):
+            if not ok[i, j] and ((i > 0 and ok[i - 1, j]) or (i < nr - 1 and ok[i + 1, j])
+                                 or (j > 0 and ok[i, j - 1]) or (j < nc - 1 and ok[i, j + 1])):
+                front[k] = i * nc + j
+                mark[i, j] = True
+                k += 1
+    value = np.empty(nr * nc)
+    while k > 0:
+        for q in range(k):  # every value of the layer from the cells valid before it
+            i, j = divmod(front[q], nc)
+            total = 0.0
+            count = 0
+            for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                a = i + di
+                b = j + dj
+                if 0 <= a < nr and 0 <= b < nc and ok[a, b]:
+                    total += h[a, b]
+                    count += 1
+            value[q] = total / count
+        for q in range(k):
+            i, j = divmod(front[q], nc)
+            h[i, j] = value[q]
+            ok[i, j] = True
+        m = 0
+        for q in range(k):  # the next layer: unmarked invalid neighbours of this one
+            i, j = divmod(front[q], nc)
+            for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                a = i + di
+                b = j + dj
+                if 0 <= a < nr and 0 <= b < nc and not ok[a, b] and not mark[a, b]:
+                    mark[a, b] = True
+                    nxt[m] = a * nc + b
+                    m += 1
+        front, nxt = nxt, front
+        k = m
 
 
 def write_dem(

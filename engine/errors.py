@@ -55,3 +55,10 @@ class SceneError(LawineError):
 
 class NonFiniteStateError(LawineError):
     """The simulation produced NaN or inf: which system, which step, how many particles."""
+
+
+class SystemFailedError(LawineError):
+    """A system raised while it ran (a bug in it, usually a plugin's): which system, when, what.
+
+    The original exception is kept as ``__cause__`` (and so in a traceback, for whoever debugs
+    it from Python); ``lawine`` prints the one line and keeps the results computed so far."""

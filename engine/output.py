@@ -12,7 +12,8 @@ time series (one row per recorded step)
     system names in ``system_names`` (s,)
 metadata
     ``scene`` (the scene's name), ``scene_file``, ``seed``, ``dt``, ``substeps``,
-    ``steps``, ``t``, ``interrupted`` (True when Ctrl-C stopped the run early)
+    ``steps``, ``t``, ``interrupted`` (True when Ctrl-C stopped the run early), ``failed`` (the
+    error line when an error stopped it early, the guard's or a system's; "" when none)
 
 "Atomically" means the file appears complete or not at all: it is written to a
 temporary file in the same folder and renamed over the target, so a crash or

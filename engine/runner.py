@@ -8,7 +8,10 @@ runs the scene's fixed stages (no window, no frame stages) for ``--duration``
 seconds of simulated time (default: the scene's ``duration``) or ``--steps``
 steps, and writes the final state and time series to ``--out`` (see
 :mod:`engine.output` for the keys). Ctrl-C stops cleanly: what was computed is
-still written, marked ``interrupted``, and the exit status is 130.
+still written, marked ``interrupted``, and the exit status is 130. So does an
+error while stepping (the guard finding NaN, a system that raises): the results
+so far are written, marked ``failed`` with the error's line, which is printed,
+and the exit status is 2.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.errors import LawineError
+from engine.errors import LawineError, printable
 
 __all__ = ["RunResult", "configure", "main", "run_scene"]
 
@@ -41,11 +44,14 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 class RunResult:
-    def __init__(self, scene, recorder, interrupted: bool, wall_s: float) -> None:
+    def __init__(self, scene, recorder, interrupted: bool, wall_s: float, failed: str = "") -> None:
         self.scene = scene
         self.recorder = recorder
         self.interrupted = interrupted
         self.wall_s = wall_s
+        #: why the run stopped early with an error (the guard's non-finite state, a system that
+        #: raised), "" when it did not: the state is then the one the failing step left
+        self.failed = failed
 
     def arrays(self) -> dict[str, np.ndarray]:
         s = self.scene
@@ -54,7 +60,7 @@ class RunResult:
         out.update(
             scene=np.asarray(s.name), scene_file=np.asarray(str(s.spec.path)), seed=np.asarray(s.seed),
             dt=np.asarray(s.dt), substeps=np.asarray(s.substeps), steps=np.asarray(s.steps),
-            interrupted=np.asarray(self.interrupted),
+            interrupted=np.asarray(self.interrupted), failed=np.asarray(self.failed),
         )
         return out
 
@@ -78,7 +84,9 @@ def _steps_for(scene, duration: float | None, steps: int | None) -> int:
 
 
 def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = False) -> RunResult:
-    """Step ``scene`` ``n_steps`` times recording the time series; Ctrl-C ends early, keeping what was done."""
+    """Step ``scene`` ``n_steps`` times recording the time series; Ctrl-C ends early, keeping what was done,
+    and so does an error while stepping (the guard's, a system's: ``RunResult.failed``), the time series
+    then ending at the last step recorded before it."""
     from engine.output import Recorder
     from engine.progress import Progress
 
@@ -87,11 +95,16 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
     recorder.record()
     bar = Progress(n_steps, scene.name, enabled=None if progress else False)
     t0 = time.perf_counter()
+    failed = ""
     # Ctrl-C sets a flag that is read between steps, so the state written is never half a step.
     with _InterruptFlag() as stop:
         try:
             for i in range(1, n_steps + 1):
-                scene.step(1)
+                try:
+                    scene.step(1)
+                except LawineError as err:  # NonFiniteStateError, SystemFailedError
+                    failed = str(err)
+                    break
                 if i % every == 0 or i == n_steps:
                     recorder.record()
                     bar.update(i)
@@ -99,9 +112,9 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
                     break
         finally:
             bar.close()
-    if stop.raised and (not recorder.t or recorder.t[-1] != scene.time):
+    if stop.raised and not failed and (not recorder.t or recorder.t[-1] != scene.time):
         recorder.record()
-    return RunResult(scene, recorder, stop.raised, time.perf_counter() - t0)
+    return RunResult(scene, recorder, stop.raised, time.perf_counter() - t0, failed)
 
 
 class _InterruptFlag:
@@ -173,11 +186,18 @@ def main(args: argparse.Namespace) -> int:
         if args.maps is not None:
             maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
             try:
-                written = maps.write(args.maps)
+                written = maps.write(args.maps, interrupted=result.interrupted, failed=result.failed)
             except LawineError as err:
                 raise LawineError(f"--maps {err}") from None
             if not args.quiet:
                 print(f"maps: {', '.join(str(p) for p in written)}")
+        if result.failed:
+            kept = [str(p) for p in (args.out, args.maps) if p is not None]
+            print(f"lawine: error: {printable(result.failed)}", file=sys.stderr)
+            print(f"lawine: stopped at t = {scene.time:.4g} s"
+                  + (f"; the results so far were written ({', '.join(kept)}, marked failed)" if kept else ""),
+                  file=sys.stderr)
+            return 2
         if not args.quiet:
             k, u = scene.energy()
             rate = scene.steps / result.wall_s if result.wall_s > 0 else float("inf")

@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-from engine.errors import LawineError
+from engine.errors import LawineError, SystemFailedError
 from engine.system import FIXED_STAGES, FRAME_STAGES, STAGES, System
 
 __all__ = ["Schedule", "ScheduleError", "SystemEntry"]
@@ -178,7 +178,12 @@ class Schedule:
                 e.skipped += 1
                 continue
             t0 = clock()
-            system.process(dt)
+            try:
+                system.process(dt)
+            except LawineError:
+                raise
+            except Exception as err:  # a system's bug (a plugin's, say): one line naming it
+                raise SystemFailedError(f"systems.{e.name}: failed while running: {_where(err)}") from err
             ms = (clock() - t0) * 1e-6
             e.last_ms += ms
             e.total_ms += ms
@@ -217,3 +222,12 @@ def _stable_topological(names: list[str], graph: dict[str, set[str]], position: 
     for n in sorted(names, key=position.__getitem__):
         place(n)
     return out
+
+
+def _where(err: BaseException) -> str:
+    """``Type: message (file:line)``, the line being the innermost frame the error came from."""
+    import traceback
+
+    frames = traceback.extract_tb(err.__traceback__)
+    at = f" ({frames[-1].filename}:{frames[-1].lineno})" if frames else ""
+    return f"{type(err).__name__}: {err}{at}"

@@ -107,7 +107,7 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
                 x0, z0 = dem.east0, -dem.north0
             else:
                 x0, z0 = -0.5 * (ncols - 1) * dem.cellsize, -0.5 * (nrows - 1) * dem.cellsize
-            return dem.heights, dem.cellsize, x0, z0, (dem.east0, dem.north0)
+            return dem.heights, dem.cellsize, x0, z0, (dem.east0, dem.north0), dem.nodata
         if suffix == ".obj":
             from engine.obj_terrain import ObjCellError, obj_heightfield
 
@@ -138,12 +138,13 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     grid = _from_file(values, ctx, key) if has_file else _from_function(values, ctx, key)
     if grid is None:
         return
-    heights, cell, x0, z0, *map_node0 = grid
+    heights, cell, x0, z0, *from_map = grid
+    map_node0, nodata = (from_map[0], from_map[1]) if from_map else (None, None)
     offset = values["offset"] if values["offset"] is not None else np.zeros(3)
     x0, z0 = x0 + offset[0], z0 + offset[2]
     # georef: map coordinates of the world origin, so that node 0 at world (x0, z0) lies at the
     # file's (east0, north0): easting = E + x, northing = N - z.
-    georef = (map_node0[0][0] - x0, map_node0[0][1] + z0) if map_node0 else (0.0, 0.0)
+    georef = (map_node0[0] - x0, map_node0[1] + z0) if map_node0 else (0.0, 0.0)
     terrain = Terrain(
         heights + offset[1],
         cell,
@@ -154,6 +155,7 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         name=build.name,
         source=values["file"] if has_file else f"function {values['function']}",
         georef=georef,
+        nodata=nodata,
     )
     build.components.append(terrain)
     scene.resources.setdefault("terrain", terrain)

@@ -23,10 +23,23 @@ and at the end (:meth:`FlowMaps.maps`):
     same volume formula.
 
 A particle counts as moving when |v| > ``moving_speed``. The *runout* summary
-(:meth:`FlowMaps.runout`) takes the highest point of the released snow as the
-start and the affected cell (peak flow depth above ``min_depth``) farthest from
-it horizontally as the tip; the travel angle ("alpha angle" of avalanche
-statistics) is ``atan(drop / horizontal distance)`` between the two.
+(:meth:`FlowMaps.runout`) takes the ground under the highest particle of the released
+snow as the start and the affected cell (peak flow depth above ``min_depth``) farthest
+from it horizontally as the tip; the travel angle ("alpha angle" of avalanche
+statistics) is ``atan(drop / horizontal distance)`` between the two, ground to ground.
+
+``runout.json`` holds: ``start``, ``tip`` ([x, y, z] in the scene's coordinates, m:
+x east, y up, z south, after the terrain's ``anchor`` and ``offset``; the map's
+easting is georef_east + x and northing georef_north - z, see
+:attr:`components.terrain.Terrain.georef`), ``reach_m`` (horizontal start-tip
+distance), ``drop_m``, ``alpha_deg`` (null when nothing was affected),
+``affected_area_m2`` (cells whose peak flow depth passed ``min_depth``),
+``deposit_volume_m3`` (deposit depth summed over the cells: the particles' volume
+over the packing), ``max_speed_m_s``, ``max_flow_depth_m``, ``max_pressure_kpa``,
+``scene``, ``t`` (s, the time the run reached), ``cell_m``, ``packing``, and
+``interrupted`` / ``failed`` (true / the error line, when the run stopped early:
+the maps then show part of the run). In the grids, nodes the DEM had as NODATA are
+NODATA (-9999).
 
 Binning is a numba kernel over the particle arrays: no per-particle Python.
 ``lawine run --maps DIR`` writes the maps as ESRI ASCII grids with the
@@ -47,7 +60,10 @@ from engine.jit import njit
 from engine.schema import Field, Float, Int
 from engine.system import System
 
-__all__ = ["FlowMaps", "bin_particles"]
+__all__ = ["NODATA", "FlowMaps", "bin_particles"]
+
+#: The maps' NODATA value, at nodes the DEM had none (every map value is >= 0).
+NODATA = -9999.0
 
 
 @njit
@@ -189,10 +205,14 @@ class FlowMaps(System):
         dist = np.hypot(xs - self.start[0], zs - self.start[2])
         k = int(np.argmax(dist))
         tip = np.array([xs[k], t.heights[j[k], i[k]], zs[k]])
-        drop = float(self.start[1] - tip[1])
+        # ground to ground, as the alpha angle is defined: the surface under the highest particle
+        # (not its centre, which stands the slab's depth above it)
+        ground = float(t.height_at(self.start[0], self.start[2]))
+        start = np.array([self.start[0], ground if math.isfinite(ground) else self.start[1], self.start[2]])
+        drop = float(start[1] - tip[1])
         reach = float(dist[k])
         out.update(
-            start=[float(v) for v in self.start],
+            start=[float(v) for v in start],
             tip=[float(v) for v in tip],
             reach_m=reach,
             drop_m=drop,
@@ -200,8 +220,13 @@ class FlowMaps(System):
         )
         return out
 
-    def write(self, folder) -> list:
-        """Write the maps as ESRI ASCII grids and runout.json into ``folder`` (atomically, each file)."""
+    def write(self, folder, *, interrupted: bool = False, failed: str = "") -> list:
+        """Write the maps as ESRI ASCII grids and runout.json into ``folder`` (atomically, each file).
+
+        Nodes the DEM had as NODATA are NODATA (-9999) in the maps too. Each map has enough decimals
+        for four significant digits of its largest value (at least 4). ``interrupted`` / ``failed``
+        (the run stopped early by Ctrl-C / an error, and which): recorded in runout.json, since maps
+        of part of a run look like those of a whole one."""
         import json
         from pathlib import Path
 
@@ -221,12 +246,19 @@ class FlowMaps(System):
         xll = east_ref + t.x0 - 0.5 * t.cell
         yll = north_ref - (t.z0 + (nz - 1) * t.cell) - 0.5 * t.cell
         written = []
+        nodata = t.nodata if t.nodata is not None and t.nodata.shape == t.heights.shape else None
         for name, grid in self.maps().items():
             path = folder / f"{name}.asc"
-            write_dem(path, grid, t.cell, xllcorner=xll, yllcorner=yll, decimals=4)  # (atomically)
+            top = float(np.max(grid)) if grid.size else 0.0
+            decimals = 4 if not top > 0.0 else min(12, max(4, 3 - math.floor(math.log10(top))))
+            if nodata is not None:
+                grid = np.where(nodata, NODATA, grid)
+            write_dem(path, grid, t.cell, xllcorner=xll, yllcorner=yll, nodata=NODATA,
+                      decimals=decimals)  # (atomically)
             written.append(path)
         summary = self.runout()
-        summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing)
+        summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing,
+                       interrupted=bool(interrupted), failed=failed or None)
         path = folder / "runout.json"
         atomic_write(path, lambda f: f.write(json.dumps(summary, indent=2).encode()))
         written.append(path)

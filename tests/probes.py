@@ -93,3 +93,15 @@ class BrokenSetup(System):
 
     def setup(self):
         raise KeyError("missing thing")
+
+
+class RaisesAt(System):
+    """Raises in ``process`` at step ``at`` (a buggy plugin, mid-run)."""
+
+    name = "raises_at"
+    stage = "post"
+    params = {"at": Field(Int(ge=0), default=3)}
+
+    def process(self, dt):
+        if self.scene.steps == self.at:
+            raise ValueError("bad plugin state")

@@ -131,6 +131,43 @@ particles = { position = [[0.0, 0.0, 0.0]] }
     assert d["position"][0, 1] == pytest.approx(0.5 * G * float(d["t"]) ** 2, rel=1e-9)
 
 
+@pytest.mark.parametrize(
+    ("system", "expected"),
+    [
+        ('system = "probes:RaisesAt"\nat = 3', r"systems.boom: failed while running: ValueError: bad plugin state ("),
+        ('system = "physics.test_guard:Poison"\nat_step = 3\nrow = 1\n[systems.guard]', "non-finite"),
+    ],
+)
+def test_an_error_mid_run_keeps_the_results_so_far(tmp_path, system, expected):
+    """A plugin that raises at step 4, or NaN the guard catches there: one error line (no traceback),
+    exit 2, and the run's first three steps are still written, marked failed."""
+    scene = tmp_path / "fails.toml"
+    scene.write_text(f"""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.boom]
+{system}
+[[entities]]
+name = "flakes"
+particles = {{ position = [[0.0, 1.0, 0.0], [1.0, 1.0, 0.0]] }}
+""")
+    out = tmp_path / "partial.npz"
+    r = run_lawine("run", str(scene), "--steps", "10", "--out", str(out), "--record-every", "1",
+                   env={"PYTHONPATH": str(ROOT / "tests")})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    lines = [line for line in r.stderr.splitlines() if line.startswith("lawine:")]
+    assert len(lines) == 2 and lines[0].startswith("lawine: error: ") and expected in lines[0], lines
+    assert "results so far were written" in lines[1] and "marked failed" in lines[1]
+    d = np.load(out)
+    assert str(d["failed"]) == lines[0].removeprefix("lawine: error: ")
+    assert not bool(d["interrupted"])
+    # the time series ends at the last whole step, which free fall checks: y = 1 + g t^2 / 2
+    np.testing.assert_allclose(d["series_t"], [0.0, 0.01, 0.02, 0.03])
+    assert float(d["series_t"][-1]) == pytest.approx(0.03)
+
+
 def test_no_progress_bar_when_not_a_tty(tmp_path):
     r = run_lawine("run", str(SCENES / "freefall.toml"))
     assert "\r" not in r.stderr and "%" not in r.stderr

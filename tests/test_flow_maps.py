@@ -82,12 +82,53 @@ def test_deposit_volume_and_runout_of_a_known_state(make_scene):
     # dynamic pressure rho_flow v^2 with rho_flow = phi * 400 kg/m^3, in kPa
     assert maps["max_pressure"].max() == pytest.approx(0.5 * 400 * 4.0**2 / 1000, rel=1e-12)
     r = maps_system.runout()
-    # start: the highest released point (-8, 5, 0); tip: the affected node farthest away, (6, 0, 1)
-    assert r["start"] == [-8.0, 5.0, 0.0]
+    # start: the ground (y = 0) under the highest released particle (-8, 5, 0), as the alpha angle
+    # is measured ground to ground; tip: the affected node farthest away, (6, 0, 1)
+    assert r["start"] == [-8.0, 0.0, 0.0]
     assert r["tip"] == [6.0, 0.0, 1.0]
     reach = math.hypot(14.0, 1.0)
     assert r["reach_m"] == pytest.approx(reach)
-    assert r["alpha_deg"] == pytest.approx(math.degrees(math.atan2(5.0, reach)))
+    assert r["drop_m"] == 0.0 and r["alpha_deg"] == 0.0  # flat ground: no drop, whatever the slab's height
+
+
+def test_the_travel_angle_is_measured_ground_to_ground_on_a_slope(make_scene):
+    """On a plane falling towards +x at 20 degrees, a slab released 5 m above the ground at x = -8 and
+    stopping at x = 6: the drop is the ground's, 14 tan 20 m, not the slab's 5 m more."""
+    text = SCENE.format(positions=[[-8.0, 0.0, 0.0], [-8.0, 0.0, 0.0]]).replace(
+        'function = "flat"', 'function = "incline", angle = 20.0')
+    s = make_scene(text)
+    t = s.resources["terrain"]
+    block = s.blocks()[0]
+    ground = float(t.height_at(-8.0, 0.0))
+    block.position[:2] = [[-8.0, ground + 5.0, 0.0], [-8.0, ground + 4.0, 0.0]]
+    maps_system = s.schedule.by_name["flow_maps"].system
+    maps_system.start = maps_system._highest_point()
+    block.position[:2] = [[6.0, float(t.height_at(6.0, 0.0)) + 0.2, 0.0],
+                          [6.0, float(t.height_at(6.0, 1.0)) + 0.2, 1.0]]
+    block.velocity[:2] = [[3.0, 0.0, 0.0], [0.0, 0.0, 4.0]]
+    s.step(1)
+    r = maps_system.runout()
+    drop = 14.0 * math.tan(math.radians(20.0))
+    assert r["drop_m"] == pytest.approx(drop, rel=1e-9)
+    assert r["alpha_deg"] == pytest.approx(math.degrees(math.atan2(drop, math.hypot(14.0, 1.0))), rel=1e-9)
+
+
+def test_maps_of_a_millimetre_scale_run_keep_their_digits(make_scene, tmp_path):
+    """A laboratory chute: 2 mm grains on 1 cm cells give flow depths of 0.7 mm; the grids must
+    not round them to 0.0000 or 0.0007."""
+    text = SCENE.format(positions=[[0.0, 0.002, 0.0]]).replace("size = [20.0, 10.0], cell = 1.0",
+                                                              "size = [0.2, 0.1], cell = 0.01")
+    s = make_scene(text.replace("radius = 0.2", "radius = 0.002"))
+    s.blocks()[0].velocity[0] = [1.0, 0.0, 0.0]
+    s.step(1)
+    depth = 4 / 3 * math.pi * 0.002**3 / (0.01**2 * 0.5)  # V / (cell^2 phi), m
+    maps = s.schedule.by_name["flow_maps"].system
+    written = maps.write(tmp_path / "maps", interrupted=True)
+    grid = read_dem(tmp_path / "maps" / "max_flow_depth.asc").heights
+    assert grid.max() == pytest.approx(depth, rel=1e-3)
+    summary = json.loads((tmp_path / "maps" / "runout.json").read_text())
+    assert summary["interrupted"] is True and summary["failed"] is None
+    assert len(written) >= 5
 
 
 def test_run_writes_maps_as_esri_grids(tmp_path):

@@ -75,6 +75,58 @@ def test_nodata_holes_are_filled_from_neighbours(tmp_path):
     assert dem.heights[0, 0] == pytest.approx(0.5 * (plane[0, 1] + plane[1, 0]), abs=1e-12)
 
 
+def _fill_by_rounds(heights, valid):
+    """Reference for fill_nodata: round after round over the whole grid, every invalid cell with a
+    valid 4-neighbour takes the mean of those neighbours (valid as the round began)."""
+    h = np.where(valid, heights, 0.0)
+    ok = valid.copy()
+    while not ok.all():
+        new_h, new_ok = h.copy(), ok.copy()
+        for i, j in zip(*np.nonzero(~ok), strict=True):
+            near = [(a, b) for a, b in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1))
+                    if 0 <= a < h.shape[0] and 0 <= b < h.shape[1] and ok[a, b]]
+            if near:
+                total = 0.0
+                for a, b in near:
+                    total += h[a, b]
+                new_h[i, j], new_ok[i, j] = total / len(near), True
+        h, ok = new_h, new_ok
+    return h
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_nodata_filling_equals_the_round_by_round_reference(seed):
+    from engine.dem import fill_nodata
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(rng.integers(2, 30, size=2))
+    heights = rng.normal(size=shape) * 100.0
+    valid = rng.uniform(size=shape) < rng.uniform(0.05, 0.9)
+    if seed == 0:  # a wide rim of NODATA around a small island, as a DEM clipped to a polygon
+        valid[:] = False
+        valid[shape[0] // 2, shape[1] // 2] = True
+    valid[0, 0] |= not valid.any()
+    np.testing.assert_array_equal(fill_nodata(heights, valid), _fill_by_rounds(heights, valid))
+
+
+def test_nodata_cells_are_remembered_and_mapped_as_nodata(make_scene, tmp_path):
+    holey = np.full((5, 6), 100.0)
+    holey[:, 0] = -9999  # an edge column clipped away
+    header = "ncols 6\nnrows 5\nxllcorner 0\nyllcorner 0\ncellsize 1\nNODATA_value -9999"
+    dem = read_dem(_write(tmp_path / "h.asc", header, holey))
+    assert dem.filled == 5 and dem.nodata is not None and dem.nodata[:, 0].all() and dem.nodata.sum() == 5
+    s = make_scene(f"""
+[systems.flow_maps]
+[[entities]]
+name = "ground"
+terrain = {{ file = "{tmp_path / 'h.asc'}" }}
+""")
+    maps = s.schedule.by_name["flow_maps"].system
+    written = maps.write(tmp_path / "maps")
+    out = read_dem(next(p for p in written if p.name == "deposit_depth.asc"))
+    assert out.filled == 5 and out.nodata[:, 0].all()  # NODATA where the input had none
+
+
 @pytest.mark.parametrize(
     ("header", "rows", "message"),
     [
