@@ -13,6 +13,9 @@ A scene may also name a class directly, without an entry point::
     [systems.wind]
     system = "mypkg.wind:Wind"    # resolved with pkgutil.resolve_name
 
+(a module found nowhere on the import path is looked for in the scene file's folder too,
+so ``system = "mywind:Wind"`` finds ``mywind.py`` next to the scene).
+
 Either way what is named must be a :class:`~engine.system.System` subclass
 with a valid stage, or the scene is refused with a clear message.
 
@@ -25,10 +28,12 @@ from __future__ import annotations
 
 import importlib.metadata
 import pkgutil
+import sys
 from functools import cache
+from pathlib import Path
 
 from engine.errors import LawineError
-from engine.system import System, is_system_class
+from engine.system import STAGES, System, is_system_class
 
 __all__ = ["BUILT_IN", "GROUP", "PluginError", "available_systems", "conflicts", "load_system", "resolve_dotted"]
 
@@ -104,6 +109,9 @@ def available_systems() -> dict[str, importlib.metadata.EntryPoint]:
 
 def _check(obj: object, what: str) -> type[System]:
     if not is_system_class(obj):
+        if isinstance(obj, type) and issubclass(obj, System) and obj is not System:
+            raise PluginError(f"{what}: its stage {getattr(obj, 'stage', None)!r} is not one of lawine's "
+                              f"({', '.join(STAGES)})")
         raise PluginError(
             f"{what} is {obj!r}, not a lawine system class "
             "(a subclass of engine.System with a stage)"
@@ -111,10 +119,13 @@ def _check(obj: object, what: str) -> type[System]:
     return obj  # type: ignore[return-value]
 
 
-def resolve_dotted(path: str) -> type[System]:
-    """Import ``"pkg.mod:Class"`` (or ``"pkg.mod.Class"``) and check it is a system class."""
+def resolve_dotted(path: str, beside: Path | None = None) -> type[System]:
+    """Import ``"pkg.mod:Class"`` (or ``"pkg.mod.Class"``) and check it is a system class.
+
+    ``beside`` (a scene's folder): a module found nowhere on the import path is looked for there
+    too, so ``system = "mywind:Wind"`` finds ``mywind.py`` next to the scene file."""
     try:
-        obj = pkgutil.resolve_name(path)
+        obj = _resolve(path, beside)
     except (ImportError, AttributeError, ValueError) as err:
         raise PluginError(f"cannot import system {path!r}: {err}") from None
     except Exception as err:  # a plugin module that raises on import
@@ -122,10 +133,26 @@ def resolve_dotted(path: str) -> type[System]:
     return _check(obj, repr(path))
 
 
-def load_system(name: str) -> type[System]:
-    """The system class registered as ``name``, or the class a dotted path names."""
+def _resolve(path: str, beside: Path | None) -> object:
+    try:
+        return pkgutil.resolve_name(path)
+    except ModuleNotFoundError as err:
+        top = path.split(":", 1)[0].split(".", 1)[0]
+        there = beside is not None and ((beside / f"{top}.py").exists() or (beside / top / "__init__.py").exists())
+        if err.name != top or not there:
+            raise
+    sys.path.insert(0, str(beside))
+    try:
+        return pkgutil.resolve_name(path)
+    finally:
+        sys.path.remove(str(beside))
+
+
+def load_system(name: str, beside: Path | None = None) -> type[System]:
+    """The system class registered as ``name``, or the class a dotted path names (looked for beside
+    the scene file too: :func:`resolve_dotted`)."""
     if ":" in name or ("." in name and name not in _entry_points()):
-        return resolve_dotted(name)
+        return resolve_dotted(name, beside)
     eps = _entry_points()
     if name not in eps:
         if not eps:

@@ -173,7 +173,7 @@ def _parse_systems(table: Any, ctx: Context) -> list[SystemSpec]:
         common = parse_table(common_values, COMMON_SYSTEM_KEYS, ctx, key)
         target = common.get("system") or name
         try:
-            cls = load_system(target)
+            cls = load_system(target, ctx.base_dir)
         except PluginError as err:
             ctx.problem(f"{key}.system" if "system" in body else key, str(err))
             continue

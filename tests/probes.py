@@ -105,3 +105,10 @@ class RaisesAt(System):
     def process(self, dt):
         if self.scene.steps == self.at:
             raise ValueError("bad plugin state")
+
+
+class BadStage(System):
+    """A system whose stage is not one of lawine's."""
+
+    name = "bad_stage"
+    stage = "physics"

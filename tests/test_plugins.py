@@ -154,6 +154,7 @@ particles = { position = [[0.0, 0.0, 0.0]] }
         ("probes:NotASystem", "not a lawine system class"),
         ("no_such_module_xyz:Thing", "cannot import system"),
         ("probes:Missing", "cannot import system"),
+        ("probes:BadStage", "'probes:BadStage': its stage 'physics' is not one of lawine's (spawn, forces,"),
     ],
 )
 def test_bad_plugin_paths_are_refused(make_scene, target, message):
@@ -161,6 +162,17 @@ def test_bad_plugin_paths_are_refused(make_scene, target, message):
         make_scene(f'[systems.x]\nsystem = "{target}"\n')
     (problem,) = err.value.problems
     assert problem.key == "systems.x.system" and message in problem.message
+
+
+def test_a_module_next_to_the_scene_can_be_named_without_packaging(tmp_path):
+    """``system = "mywind:Wind"`` with mywind.py beside the scene file, run from another folder."""
+    (tmp_path / "mywind.py").write_text(PLUGIN_CODE)
+    scene = tmp_path / "wind.toml"
+    scene.write_text(SCENE.replace("[systems.wind]", '[systems.wind]\nsystem = "mywind:Wind"'))
+    out = tmp_path / "run.npz"
+    r = run_lawine("run", str(scene), "--out", str(out), cwd=tmp_path.parent)
+    assert r.returncode == 0, r.stderr
+    assert np.load(out)["position"][0, 0] == pytest.approx(1.0, rel=1e-12)  # x = a t^2 / 2, a = 2, t = 1
 
 
 def test_unknown_registered_name_lists_known_ones():
