@@ -84,7 +84,7 @@ def read_dem(path: str | Path) -> Dem:
     if problem:
         raise DemError(f"{path}: {problem}")
     try:
-        lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
+        lines = path.read_text(encoding="utf-8-sig", errors="strict").splitlines()  # (a byte-order mark is skipped)
     except (OSError, UnicodeDecodeError) as err:
         raise DemError(f"{path}: cannot read: {err}") from None
 
@@ -103,6 +103,8 @@ def read_dem(path: str | Path) -> Dem:
             raise DemError(f"{path}: line {line_no + 1}: unknown header key {parts[0]!r} (known: {known})")
         if len(parts) != 2:
             raise DemError(f"{path}: line {line_no + 1}: header line {parts[0]!r} needs exactly one value")
+        if key in header:
+            raise DemError(f"{path}: line {line_no + 1}: header key {parts[0]!r} is given twice")
         try:
             header[key] = float(parts[1])
         except ValueError:

@@ -38,8 +38,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--maps", type=Path, metavar="DIR",
                    help="write deposit, peak flow depth, speed and pressure maps (ESRI ASCII) and runout.json "
                         "into DIR; adds the flow_maps system if the scene lacks it (needs a terrain)")
-    p.add_argument("--record-every", type=int, default=0, metavar="N",
-                   help="record the time series every N steps (default: about 1000 samples per run)")
+    p.add_argument("--record-every", type=int, default=None, metavar="N",
+                   help="record the time series every N >= 1 steps (default: about 1000 samples per run)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
 
 
@@ -171,6 +171,8 @@ def main(args: argparse.Namespace) -> int:
             check_writable_folder(args.maps, "maps")
         except LawineError as err:
             raise LawineError(f"--maps {err}") from None
+    if args.record_every is not None and not 1 <= args.record_every <= 100_000_000:
+        raise LawineError(f"--record-every: expected a number of steps from 1 to 100000000, found {args.record_every}")
     spec = read_scene(args.scene)
     if args.maps is not None:
         maps_class = _ensure_flow_maps(spec)
@@ -180,7 +182,7 @@ def main(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"{scene.name}: running {n} steps of {scene.dt:g} s ({scene.particle_count} particles)",
                   file=sys.stderr, flush=True)
-        result = run_scene(scene, n, record_every=args.record_every, progress=not args.quiet)
+        result = run_scene(scene, n, record_every=args.record_every or 0, progress=not args.quiet)
         if args.out is not None:
             write_npz(args.out, result.arrays())
         if args.maps is not None:

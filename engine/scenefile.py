@@ -48,7 +48,9 @@ SCENE_SCHEMA: dict[str, Field] = {
     "dt": Field(Float(gt=0.0, le=1.0), default=1.0 / 120.0, doc="fixed step", unit="s"),
     "substeps": Field(Int(ge=1, le=1000), default=1, doc="fixed-stage runs per step, each dt/substeps long"),
     "duration": Field(Float(gt=0.0, le=1e7), default=10.0, doc="default length of a headless run", unit="s"),
-    "gravity": Field(Vec(3), default=None, doc="gravitational acceleration (default [0, -9.81, 0])", unit="m/s^2"),
+    # (bounded: beyond 1e6 m/s^2, 100,000 g, positions and energies overflow within a run)
+    "gravity": Field(Vec(3, Float(ge=-1e6, le=1e6)), default=None,
+                     doc="gravitational acceleration (default [0, -9.81, 0])", unit="m/s^2"),
     "threads": Field(Int(ge=1, le=256), default=1, doc="threads for parallel kernels (1 = serial)"),
 }
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from components.particles import Transform, Velocity
 from engine.jit import njit, prange
-from engine.schema import Field, Vec
+from engine.schema import Field, Float, Vec
 from engine.system import System
 
 #: Fewest particles for which the parallel kernel pays for starting the threads (measured here).
@@ -46,7 +46,8 @@ class Gravity(System):
     stage = "forces"
     query = (Transform, Velocity)
     params = {
-        "acceleration": Field(Vec(3), default=None, doc="override of the scene's gravity", unit="m/s^2"),
+        "acceleration": Field(Vec(3, Float(ge=-1e6, le=1e6)), default=None, doc="override of the scene's gravity",
+                              unit="m/s^2"),
     }
 
     acceleration: object

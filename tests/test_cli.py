@@ -99,6 +99,10 @@ def test_missing_scene_file_and_bad_flags(tmp_path):
     assert r.returncode == 2 and "does not exist" in r.stderr
     r = run_lawine("run", str(SCENES / "freefall.toml"), "--steps", "ten")
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("lawine: error:")
+    for every in ("0", "-1"):
+        r = run_lawine("run", str(SCENES / "freefall.toml"), "--record-every", every)
+        assert r.returncode == 2 and r.stderr.strip() == (
+            f"lawine: error: --record-every: expected a number of steps from 1 to 100000000, found {every}")
 
 
 def test_ctrl_c_stops_cleanly_and_still_writes(tmp_path):

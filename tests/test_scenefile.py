@@ -72,6 +72,7 @@ spaceship = { warp = 9 }
         ('dt = "fast"', "scene.dt", "found 'fast'"),
         ("gravity = [0.0, nan, 0.0]", "scene.gravity", "list of 3"),
         ("gravity = [0.0, -9.81]", "scene.gravity", "list of 3"),
+        ("gravity = [0.0, -1e300, 0.0]", "scene.gravity", "list of 3 numbers >= -1e+06 and <= 1e+06"),
         ("seed = -1", "scene.seed", ">= 0"),
         ("duration = 1e6\ndt = 0.000001", "scene.duration", "steps"),
         ("substeps = 1.5", "scene.substeps", "an integer"),

@@ -52,3 +52,14 @@ def test_bench_refuses_an_unwritable_out_folder_before_running(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     (line,) = r.stderr.strip().splitlines()
     assert line == f"lawine: error: --out {tmp_path / 'afile'}: cannot write results: exists and is not a folder"
+
+
+def test_bench_refuses_absurd_sizes_and_budgets_before_running(tmp_path):
+    for flags, message in ((("--max-n", "0"), "--max-n: expected at least 1000 particles, found 0"),
+                           (("--ref-budget", "nan"), "--ref-budget: expected a number of seconds > 0, found nan"),
+                           (("--threads", "0"), "--threads: expected 1 to 1024")):
+        r = run_lawine("bench", "scaling", "--out", str(tmp_path / "out"), *flags)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith(f"lawine: error: {message}"), line
+        assert not (tmp_path / "out").exists()

@@ -139,6 +139,7 @@ terrain = {{ file = "{tmp_path / 'h.asc'}" }}
         (HEADER, GRID[:2], r"expected 3 data rows \(nrows\), found 2"),
         (HEADER.replace("nrows 3", "nrows 1"), GRID[:1], r"ncols and nrows must be integers >= 2"),
         (HEADER.replace("cellsize 10.0", "cellsize -1"), GRID, r"cellsize must be > 0"),
+        (HEADER.replace("nrows 3", "nrows 3\nnrows 4"), GRID, r"line 3: header key 'nrows' is given twice"),
     ],
 )
 def test_bad_dem_is_reported_with_file_and_key(make_scene, tmp_path, header, rows, message):
@@ -267,3 +268,10 @@ def test_a_nan_first_value_is_data_filled_like_nodata(tmp_path):
     assert dem.filled == 1 and np.isfinite(dem.heights).all()
     # the hole is filled from its valid 4-neighbours, 2 (east) and 3 (south)
     assert dem.heights[0, 0] == pytest.approx(2.5)
+
+
+def test_a_byte_order_mark_before_the_header_is_skipped(tmp_path):
+    path = _write(tmp_path / "bom.asc", HEADER, GRID)
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())  # as Windows editors save UTF-8
+    plain = _write(tmp_path / "plain.asc", HEADER, GRID)
+    np.testing.assert_array_equal(read_dem(path).heights, read_dem(plain).heights)
