@@ -27,9 +27,12 @@ the north-west cell; world ``x = easting - E_ref``, ``z = -(northing - N_ref)``
 for a reference chosen by the terrain table's ``anchor``.
 
 NODATA cells are filled from their valid neighbours (repeated 4-neighbour
-means, so a hole is closed from its rim inwards); a grid with no valid cell is
-an error. Every error is a :class:`DemError` naming the file and, where there is
-one, the line.
+means, so a hole is closed from its rim inwards, one pass over the cells); a grid
+with no valid cell is an error. The filling gives the physics a continuous surface,
+not real terrain: a clipped-away edge becomes a gentle shelf continuing the last
+valid cells, where particles can run on. ``Dem.nodata`` keeps which cells they were,
+and the flow maps write NODATA there. Every error is a :class:`DemError` naming the
+file and, where there is one, the line; a byte-order mark before the header is skipped.
 """
 
 from __future__ import annotations

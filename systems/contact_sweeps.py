@@ -590,17 +590,31 @@ def _ground_positions(rows, x, r, gnormal, gref, beta, slop, max_corr):  # pragm
 
 
 @njit
-def _finish_substep(x, v, v_before, half_h, impact):  # pragma: no cover - compiled
-    # The impulses stand for contact forces acting over the substep just integrated: a constant
-    # force changing the velocity by dv over h moves the particle by dv h / 2 as well. Not so for a
-    # particle that bounced this substep: its impulse is a collision at one instant, and shifting
-    # it by (1 + e) |u_n| h / 2 would lift it higher with every bounce (energy from nowhere).
+def _finish_substep(x, v, v_before, half_h, impact, touching, kick):  # pragma: no cover - compiled
+    """The contacts' share of the substep's motion (narrowphase docstring, "The substep's motion").
+
+    A resting contact's impulse stands for a force over the substep just integrated: a constant
+    force changing the velocity by dv over h moves the particle by dv h / 2 as well. That force
+    holds up the particle against this substep's pull, ``kick`` = |g| h (m/s): the share is the
+    part of dv up to that size (a resting particle's dv is the kick, taken off again). What goes
+    beyond it stopped motion the particle had before the substep, at one instant, as does the
+    impulse of a particle that bounced, or of one whose contacts are all speculative (it arrives
+    with the velocity its contact allows): no share for those, or every slow arrival would be
+    pulled back by half of its last substep's travel and stop short of its support.
+    """
     for i in range(v.shape[0]):
-        if impact[i]:
+        if impact[i] or not touching[i]:
             continue
-        x[i, 0] += (v[i, 0] - v_before[i, 0]) * half_h
-        x[i, 1] += (v[i, 1] - v_before[i, 1]) * half_h
-        x[i, 2] += (v[i, 2] - v_before[i, 2]) * half_h
+        d0 = v[i, 0] - v_before[i, 0]
+        d1 = v[i, 1] - v_before[i, 1]
+        d2 = v[i, 2] - v_before[i, 2]
+        size2 = d0 * d0 + d1 * d1 + d2 * d2
+        f = half_h
+        if size2 > kick * kick:
+            f = half_h * kick / math.sqrt(size2)
+        x[i, 0] += d0 * f
+        x[i, 1] += d1 * f
+        x[i, 2] += d2 * f
 
 
 @njit
@@ -659,7 +673,7 @@ def all_finite(a):  # pragma: no cover - compiled
 @njit
 def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gmu, gpn, gpt, iterations,
                  position_iterations, beta, slop, max_corr, v_before, half_h, impact, warm,
-                 careful, shift):  # pragma: no cover - compiled
+                 careful, shift, touching, kick):  # pragma: no cover - compiled
     """The whole contact solve of a substep, in this order:
 
     1. with ``warm``, the straddling group's warm start (:func:`sweep_warm`);
@@ -686,7 +700,7 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gm
             _half_velocities(pi, pj, v, C, bins, gbins, u, g, sweep == 0, warm, rows, kg, gnormal, gmu, gpn, gpt,
                              careful)
         sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], u, careful)
-    _finish_substep(x, v, v_before, half_h, impact)
+    _finish_substep(x, v, v_before, half_h, impact, touching, kick)
     if shift.shape[0]:
         _separate_impacts(pi, pj, x, C, shift)
     for _ in range(position_iterations):
@@ -698,7 +712,7 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gm
 @njit(parallel=True)
 def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gmu, gpn, gpt, iterations,
                    position_iterations, beta, slop, max_corr, v_before, half_h, impact, warm,
-                   careful, shift):  # pragma: no cover - compiled
+                   careful, shift, touching, kick):  # pragma: no cover - compiled
     """:func:`solve_serial` with the two halves (groups 0 and 1 and their ground rows) swept at the
     same time: one parallel region per sweep, plus one for the substep's motion."""
     n = x.shape[0]
@@ -714,7 +728,7 @@ def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, 
         sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], U[0], careful)
     for hf in prange(2):
         a, b = hf * n // 2, (hf + 1) * n // 2
-        _finish_substep(x[a:b], v[a:b], v_before[a:b], half_h, impact[a:b])
+        _finish_substep(x[a:b], v[a:b], v_before[a:b], half_h, impact[a:b], touching[a:b], kick)
     if shift.shape[0]:
         _separate_impacts(pi, pj, x, C, shift)
     for _ in range(position_iterations):

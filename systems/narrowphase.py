@@ -77,8 +77,14 @@ point), and its position sweeps push out of that plane: the same surface over th
 without a lookup per sweep.
 
 **The substep's motion.** Integration already moved the particles with the
-velocities before the contacts. The impulses stand for contact forces over that
-substep, so positions move by ``dv h / 2`` too: a particle resting on a support
+velocities before the contacts. The impulses of resting contacts (touching, a ground row) stand
+for contact forces over that substep, holding the particle up against the substep's pull of
+gravity ``|g| h``, so positions move by ``dv h / 2`` too, for the part of dv up to ``|g| h``
+(:func:`systems.contact_sweeps._finish_substep`). The rest of an impulse stopped motion the
+particle had before (a slow arrival), at one instant, as for a particle that bounced or one
+whose contacts are all speculative: no share, so a slow arrival ends at its support instead of
+half a substep's travel short of it. (Forces other than gravity, a plugin's push or wind, get no
+share: a particle they press against a wall settles into it by up to the slop.) A particle resting on a support
 ends where it started (no sinking by ``g h^2 / 2`` per substep, no creep).
 
 **Positions** (projection, ``position_iterations`` Gauss-Seidel sweeps after the
@@ -172,6 +178,11 @@ __all__ = ["Narrowphase", "solve_contacts"]
 
 #: Chunks of the (parallel) contact preparation.
 CHUNKS = 32
+#: A speculative contact (gap > 0) this close, relative to r_i + r_j, is a resting contact that
+#: rounding lifted a hair off its support: its impulse is a force over the substep (the dv h / 2
+#: share, "The substep's motion"); one farther apart is still closing, and its impulse only
+#: shapes the velocity it arrives with.
+TOUCH = 1e-6
 #: Fewest candidate pairs for which ``threads > 1`` uses the parallel kernels: below, the start of
 #: each parallel loop costs more than it saves (dense slope with 2 threads: slower at 7k pairs,
 #: faster at 107k; ``python -m benchmarks.dense_slope --n N --threads 1|2``). Same bits either way.
@@ -234,7 +245,7 @@ def h_of(inv_h):  # pragma: no cover - compiled
 
 @njit
 def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                zero_impulses, gravity, shift):  # pragma: no cover
+                zero_impulses, gravity, shift, touching):  # pragma: no cover
     """Contact frames for contacts c0..c1-1 (independent rows: safe in parallel), with zero impulses
     when ``zero_impulses`` (else the active contacts' impulse rows are left for
     :func:`systems.contact_memory.recall_serial`, which writes them all; inactive ones are zeroed here).
@@ -320,8 +331,13 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
             impact[j] = True
         elif gap > 0.0:
             C[TG, c] = -gap * inv_h  # speculative: may approach until it touches
+            if gap <= TOUCH * cut:  # (a resting contact that rounding lifted a hair)
+                touching[i] = True
+                touching[j] = True
         else:
             C[TG, c] = 0.0  # resting contact: no bounce
+            touching[i] = True
+            touching[j] = True
         C[FR, c] = math.sqrt(mu[i] * mu[j])
         C[WI, c] = wi
         C[WJ, c] = wj
@@ -335,18 +351,18 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
 
 @njit
 def _prep_serial(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                 zero_impulses, gravity, shift):  # pragma: no cover
+                 zero_impulses, gravity, shift, touching):  # pragma: no cover
     for k in range(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact, zero_impulses, gravity, shift)
+                    impact, zero_impulses, gravity, shift, touching)
 
 
 @njit(parallel=True)
 def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                   zero_impulses, gravity, shift):  # pragma: no cover
+                   zero_impulses, gravity, shift, touching):  # pragma: no cover
     for k in prange(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact, zero_impulses, gravity, shift)
+                    impact, zero_impulses, gravity, shift, touching)
 
 
 @njit
@@ -606,6 +622,8 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     spec = pairs.margin if h > 0.0 else 0.0
     impact = scratch.get("impact", (n,), np.bool_)  # particles that bounced this substep
     impact[:] = False
+    touching = scratch.get("touching", (n,), np.bool_)  # particles in a resting contact (or ground row)
+    touching[:] = False
     # the impulses of the previous substep (stored on the scratch): recalled after preparing
     ids = cs.id
     prev_n = scratch.prev_n
@@ -620,7 +638,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     g = ground_gravity if toi else _NO_GRAVITY
     shift = scratch.get("shift", (m,))  # impact pairs' separation after the velocity sweeps, m
     prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
-         spec, 1.0 / h if h > 0.0 else 0.0, C, impact, not warm, g, shift)  # (with a warm start, recall writes them)
+         spec, 1.0 / h if h > 0.0 else 0.0, C, impact, not warm, g, shift, touching)  # (recall: the impulses)
     if warm:
         recall = recall_parallel if parallel else recall_serial
         recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp)
@@ -650,6 +668,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
                 into[k : k + found] = made[:found]
         k += found
     rows, gnormal, gref, gmu, gpn, gpt = rows[:k], gnormal[:k], gref[:k], gmu[:k], gpn[:k], gpt[:k]
+    touching[rows] = True  # (a ground row is a resting contact)
     # ground rows of half 0 first, then half 1 (each solved with its half's contacts), stable
     kg = np.array([0, k, k], dtype=np.int64)
     if k and halves:
@@ -664,7 +683,8 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     solve = solve_parallel if parallel else solve_serial
     solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("stage", (2, STAGE)), rows, kg, gnormal, gref, gmu, gpn,
           gpt, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h, impact, warm,
-          not all_finite(v), shift if toi and impact.any() else _NO_SHIFT)
+          not all_finite(v), shift if toi and impact.any() else _NO_SHIFT, touching,
+          float(np.hypot.reduce(ground_gravity)) * h)
     if parallel:
         store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
                                 prev_gpn, prev_gpt, split)

@@ -201,7 +201,7 @@ def test_parallel_solve_equals_the_serial_one_bit_for_bit():
         gpn, gpt = np.zeros(k), np.zeros((k, 3))
         kernel(pi, pj, x, v, np.full(n, 0.3), C, bins, gbins, np.zeros((2, S.STAGE)), rows, kg, gnormal,
                gref, np.full(k, 0.4), gpn, gpt, 4, 2, 0.5, 0.002, 0.2, v0.copy(), 0.004, np.zeros(n, np.bool_),
-               True, False, shift)
+               True, False, shift, np.ones(n, np.bool_), 9.81 * 0.008)
         out.append(np.concatenate([x.ravel(), v.ravel(), C.ravel(), gpn, gpt.ravel()]))
     np.testing.assert_array_equal(out[0], out[1])
     assert not np.array_equal(out[0][: 3 * n], x0.ravel())

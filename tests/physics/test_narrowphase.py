@@ -11,6 +11,7 @@ contact impulse acts along the normal only.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -553,3 +554,35 @@ def test_a_slow_bounce_on_the_ground_does_not_depend_on_contacts_elsewhere(make_
     dt = 1 / 120
     assert peak == pytest.approx(0.8**2 * 0.01, rel=0.005, abs=9.81 * dt * dt / 8)
     assert peak <= 0.8**2 * 0.01 * (1 + 1e-9)
+
+
+def test_a_slow_arrival_ends_at_its_support_not_short_of_it(make_scene):
+    """Without gravity, a ball at 0.4 m/s (below the restitution threshold: no bounce, e = 0) heads for
+    an immovable sphere 1 cm away: ballistically it touches at t = 25 ms. It must end touching it,
+    at rest, within a substep or two of that, its gap never growing on the way (a speculative
+    contact shapes the arrival; it must not pull the ball back half a substep's travel each time)."""
+    from components.particles import ParticleBlock
+
+    s = make_scene("""
+[scene]
+dt = 0.01
+gravity = [0.0, 0.0, 0.0]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[[entities]]
+name = "wall"
+particles = { position = [[0.0, 0.0, 0.0]], radius = 0.2 }
+[[entities]]
+name = "ball"
+particles = { position = [[-0.41, 0.0, 0.0]], velocity = [[0.4, 0.0, 0.0]], radius = 0.2, restitution = 0.0 }
+""")
+    wall, ball = s.component("wall", ParticleBlock), s.component("ball", ParticleBlock)
+    wall.inv_mass[0], wall.mass[0] = 0.0, np.inf
+    gaps = []
+    for _ in range(6):
+        s.step()
+        gaps.append(-ball.position[0, 0] - 0.4)
+    assert all(b <= a for a, b in itertools.pairwise(gaps)), gaps
+    assert abs(gaps[3]) < 1e-12 and abs(ball.velocity[0, 0]) < 1e-12, gaps  # touching, at rest, by 40 ms
+    assert min(gaps) > -0.002  # never deeper than the slop
