@@ -71,7 +71,7 @@ def apply_drag(v, a, k, mass, radius, factor, asleep, c1, visc, c2, cd_half_rho_
         f = factor[i]
         lin = f * (c1 + 6.0 * math.pi * visc * r) / m  # k1, 1/s
         quad = f * (c2 + cd_half_rho_pi * r * r) / m  # c2/m, 1/m
-        if quad > 0.0:
+        if quad > 0.0 and h > 0.0:
             # backward Euler over the substep: u' (1 + k1 h + quad h |u'|) = u + a h
             px = v[i, 0] - wx + a[i, 0] * h
             py = v[i, 1] - wy + a[i, 1] * h

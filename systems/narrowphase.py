@@ -40,8 +40,11 @@ overlapping by ``delta = -g``, with the approach speed ``s = -u_n`` it has *now*
 is more than the speed at touch, and the push lifts the particle. So, as the terrain does, the
 rebound is reconstructed from the moment of touch (when the substep integrated free flight
 exactly, and ``h`` is known). With the closing acceleration along n from gravity,
-``A = max(0, (a_i - a_j) g . n)`` (``a_k = 1`` for a particle that integrates, 0 for an
-immovable or sleeping one: A = |g . n| for a ball on an immovable sphere, 0 for two free ones):
+``A = max(0, (a_i - a_j) g . n)`` (``a_k = 1`` for a particle that fell this substep, 0 for
+an immovable one, a sleeper, one the wake test has just woken, or one resting on the ground
+in a ground row: A = |g . n| for a ball on an immovable sphere or on a boulder lying on the
+ground, 0 for two free ones; the approach speed ``s`` leaves out the gravity kick integration
+gave a particle its ground row holds):
 
     vc = sqrt(s^2 - 2 A delta)               approach speed at first touch, m/s
     tau = (s - vc) / A   (delta / s if A = 0)   time since, s (at most h)
@@ -54,7 +57,8 @@ closes within the substep) turns g above the point of touch; it leaves with the 
 at touch would have up there, ``sqrt(e^2 (s^2 + 2 A g) - 2 A g)``. So a ball bouncing on a
 sphere follows ``h_n = e^(2n) h_0`` and never rises above it
 (tests/physics/test_narrowphase.py). In a pile the reconstruction is per contact, from the
-pre-solve velocities: exact for one impact at a time, an estimate when several meet.
+pre-solve velocities: exact for one impact at a time, an estimate when several meet, and a
+particle resting on other particles (not on the ground) counts as falling.
 
 **Warm start.** Each contact starts from the impulses (P_n, T) it ended the
 previous substep with (the same two particles: rows, checked against the ids when
@@ -245,7 +249,7 @@ def h_of(inv_h):  # pragma: no cover - compiled
 
 @njit
 def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                zero_impulses, gravity, shift, touching):  # pragma: no cover
+                zero_impulses, gravity, shift, touching, still):  # pragma: no cover
     """Contact frames for contacts c0..c1-1 (independent rows: safe in parallel), with zero impulses
     when ``zero_impulses`` (else the active contacts' impulse rows are left for
     :func:`systems.contact_memory.recall_serial`, which writes them all; inactive ones are zeroed here).
@@ -258,10 +262,14 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
     An overlapping impact gets its time-of-impact rebound (module docstring, "Impacts") when
     ``gravity`` (the acting gravity, m/s^2) has three entries: its target and its ``shift[c]``
     (m, the separation to add along n after the velocity sweeps; 0 for every other contact).
+    ``still`` (uint8 per particle, or empty): particles that did not fall this substep, which
+    gravity does not pull: 1 slept through integration (woken ones too), 2 rest on the ground
+    (a ground row; the approach leaves out the gravity kick integration gave them).
     With an empty ``gravity`` (no substep known, or integration that is not exact free flight)
     an impact leaves at ``-e u_n`` from where it is.
     """
     toi = gravity.shape[0] == 3
+    held = still.shape[0] > 0  # (``still``: who did not fall this substep; empty when everyone did)
     gx = gravity[0] if toi else 0.0
     gy = gravity[1] if toi else 0.0
     gz = gravity[2] if toi else 0.0
@@ -304,17 +312,27 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
             # an impact (touching, or a speculative contact that closes within this substep): bounce
             rebound = -max(e[i], e[j]) * un  # m/s, the leaving speed of an impact seen where it is
             if toi:
-                # closing acceleration along n, m/s^2: gravity moves the particles that integrate
-                pull = ((1.0 if wi > 0.0 else 0.0) - (1.0 if wj > 0.0 else 0.0)) * (gx * n0 + gy * n1 + gz * n2)
+                # closing acceleration along n, m/s^2: gravity accelerated the particles that fell (not
+                # an immovable one, a sleeper, even one the wake test has just woken, nor one held up
+                # by the ground)
+                si = still[i] if held else 0
+                sj = still[j] if held else 0
+                ai = 1.0 if wi > 0.0 and si == 0 else 0.0
+                aj = 1.0 if wj > 0.0 and sj == 0 else 0.0
+                gn = gx * n0 + gy * n1 + gz * n2
+                pull = (ai - aj) * gn
                 if pull < 0.0:
                     pull = 0.0
-                approach = -un
+                # the approach without the kick g h a held particle got from integration (its ground
+                # row takes it off again): it did not fall towards or away from the other one
+                approach = -un + ((1.0 if sj == 2 else 0.0) - (1.0 if si == 2 else 0.0)) * gn * h
                 if gap < 0.0:
                     # overlapping: rebound from the moment of first touch (module docstring, "Impacts")
                     delta = -gap
                     vc2 = approach * approach - 2.0 * pull * delta
                     vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0  # approach speed at first touch, m/s
-                    tau = (approach - vc) / pull if pull > 1e-12 else delta / approach  # s since then
+                    # s since then: (s - vc) / A, written without the cancellation (and for A = 0 too)
+                    tau = 2.0 * delta / (approach + vc)
                     tau = min(max(tau, 0.0), h)
                     out = max(e[i], e[j]) * vc
                     rebound = max(out - pull * tau, 0.0)
@@ -351,18 +369,18 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
 
 @njit
 def _prep_serial(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                 zero_impulses, gravity, shift, touching):  # pragma: no cover
+                 zero_impulses, gravity, shift, touching, still):  # pragma: no cover
     for k in range(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact, zero_impulses, gravity, shift, touching)
+                    impact, zero_impulses, gravity, shift, touching, still)
 
 
 @njit(parallel=True)
 def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                   zero_impulses, gravity, shift, touching):  # pragma: no cover
+                   zero_impulses, gravity, shift, touching, still):  # pragma: no cover
     for k in prange(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact, zero_impulses, gravity, shift, touching)
+                    impact, zero_impulses, gravity, shift, touching, still)
 
 
 @njit
@@ -404,6 +422,8 @@ def _ground_rows(x, v, r, w, asleep, mu, e, heights, clearance, x0, z0, cell, mu
         d = (x[i, 1] - s) * n1 - r[i]
         if d >= 0.0:
             continue
+        if several:
+            taken[i] = True  # its first terrain decides, row or bounce: a later one must not hold it
         vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
         if vn < 0.0:  # approaching: the terrain system's impact test (systems.terrain)
             pull = max(-(gx * n0 + gy * n1 + gz * n2), 0.0)
@@ -421,8 +441,6 @@ def _ground_rows(x, v, r, w, asleep, mu, e, heights, clearance, x0, z0, cell, mu
         gmu[k] = mu[i] * mu_fac
         gpn[k] = 0.0
         gpt[k, 0] = gpt[k, 1] = gpt[k, 2] = 0.0
-        if several:
-            taken[i] = True
         k += 1
     return k
 
@@ -558,6 +576,8 @@ _NO_ROWS = np.zeros(0, dtype=np.int64)
 _ONE_TERRAIN = np.zeros(0, dtype=np.bool_)  # ground rows' ``taken`` when one terrain gives rows
 _NO_GRAVITY = np.zeros(0)  # the preparation's ``gravity`` when impacts are not reconstructed
 _NO_SHIFT = np.zeros(0)  # the solve's ``shift`` when no impact pair is moved apart
+_NONE_STILL = np.zeros(0, dtype=np.uint8)  # the preparation's ``still`` when everyone fell
+_NO_SLEEPER = np.zeros(0, dtype=np.bool_)
 
 
 def _speeds(v: np.ndarray) -> np.ndarray:
@@ -613,7 +633,10 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     n = cs.count
     asleep = cs.asleep
     ground_gravity = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=np.float64).reshape(3)
+    slept = _NO_SLEEPER  # who slept through this substep's integration (woken ones too)
     if asleep.any():  # (nobody asleep: nobody to wake, and no pass over the contacts)
+        slept = scratch.get("slept", (n,), np.bool_)
+        slept[:] = asleep
         _wake(pi, pj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin,
               scratch.get("flags", (n,), np.bool_), ground_gravity * h)
     C = scratch.get("contacts", (NCOL * m,))[: NCOL * m].reshape(NCOL, m)  # rows: contact_sweeps' columns
@@ -636,12 +659,6 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     old_row = old_rows(row_id[:prev_n], ids) if moved else _NO_ROWS
     toi = ballistic and h > 0.0
     g = ground_gravity if toi else _NO_GRAVITY
-    shift = scratch.get("shift", (m,))  # impact pairs' separation after the velocity sweeps, m
-    prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
-         spec, 1.0 / h if h > 0.0 else 0.0, C, impact, not warm, g, shift, touching)  # (recall: the impulses)
-    if warm:
-        recall = recall_parallel if parallel else recall_serial
-        recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp)
     rows = scratch.get("rows", (n,), np.int64)
     gnormal, gref, gpt = scratch.get("gnormal", (n, 3)), scratch.get("gref", (n, 3)), scratch.get("gpt", (n, 3))
     gmu, gpn = scratch.get("gmu", (n,)), scratch.get("gpn", (n,))
@@ -669,6 +686,22 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
         k += found
     rows, gnormal, gref, gmu, gpn, gpt = rows[:k], gnormal[:k], gref[:k], gmu[:k], gpn[:k], gpt[:k]
     touching[rows] = True  # (a ground row is a resting contact)
+    # who did not fall this substep, for the impacts' closing acceleration: those resting on the
+    # ground (2: held by a ground row; their velocity has the gravity kick the row takes off again)
+    # and the sleepers (1, woken ones too: they sat out integration, no kick)
+    still = _NONE_STILL
+    if toi and (slept.shape[0] or k):
+        still = scratch.get("still", (n,), np.uint8)
+        still[:] = 0
+        still[rows] = 2
+        if slept.shape[0]:
+            still[slept] = 1
+    shift = scratch.get("shift", (m,))  # impact pairs' separation after the velocity sweeps, m
+    prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
+         spec, 1.0 / h if h > 0.0 else 0.0, C, impact, not warm, g, shift, touching, still)  # (recall: impulses)
+    if warm:
+        recall = recall_parallel if parallel else recall_serial
+        recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp)
     # ground rows of half 0 first, then half 1 (each solved with its half's contacts), stable
     kg = np.array([0, k, k], dtype=np.int64)
     if k and halves:
@@ -788,14 +821,16 @@ class Narrowphase(System):
                 )
 
     def _terrain_rest_speed(self) -> float:
-        """The terrain system's ``rest_speed`` (m/s; its default without one): the ground rows leave
-        it the particles it would bounce."""
+        """The terrain system's ``rest_speed`` (m/s): the ground rows leave it the particles it would
+        bounce. Without an enabled terrain system nothing would bounce them, so every particle
+        touching the ground gets a row (infinity)."""
         from systems.terrain import TerrainCollision
 
-        for entry in self.scene.schedule.entries:
-            if isinstance(entry.system, TerrainCollision):
+        schedule = self.scene.schedule
+        for entry in schedule.entries:
+            if isinstance(entry.system, TerrainCollision) and schedule.is_enabled(entry):
                 return float(entry.system.rest_speed)
-        return float(TerrainCollision.params["rest_speed"].default)
+        return math.inf
 
     def process(self, dt: float) -> None:
         pairs: Pairs | None = self.scene.resources.get("pairs")

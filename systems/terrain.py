@@ -177,10 +177,7 @@ def _resolve(
         if out_speed > rest_speed + 2.0 * pull * h:
             # impact: leave at e*vc, advanced ballistically for the time since first touch
             resting = False
-            if pull > 1e-12:
-                tau = (-vn - vc) / pull
-            else:
-                tau = delta / -vn
+            tau = 2.0 * delta / (-vn + vc)  # (-vn - vc) / A without the cancellation, and for A = 0
             if tau > h:
                 tau = h
             elif tau < 0.0:

@@ -212,7 +212,7 @@ def test_parallel_contact_solve_equals_the_serial_one_over_substeps_with_kills(t
     """The whole narrowphase solve (partition, colouring, preparation, warm start recalled and
     stored, ground rows, sweeps) with parallel kernels gives the serial bits, substep after
     substep, also when a kill shifts the rows in between; with two overlapping terrains too
-    (ground rows from both, one per particle)."""
+    (ground rows from both, one per particle), impacts under gravity and sleepers waking."""
     from components.particles import ParticleBlock
     from components.terrain import Terrain
     from systems.broadphase import CollisionSet, Grid, Pairs
@@ -223,12 +223,16 @@ def test_parallel_contact_solve_equals_the_serial_one_over_substeps_with_kills(t
     terrains = [Terrain(rng.uniform(0.0, 0.3, (24, 24)), cell=0.5, x0=-6.0, z0=-6.0, friction=1.0),
                 Terrain(rng.uniform(0.0, 0.5, (24, 24)), cell=0.5, x0=2.0, z0=-6.0, friction=0.5)][:terrain_count]
     x = rng.uniform([-5.0, 0.2, -5.0], [5.0, 2.5, 5.0], (n, 3))
+    v0 = rng.normal(0.0, 1.0, (n, 3))  # fast enough for impacts (time of impact, separation shifts)
+    sleepers = rng.uniform(size=n) < 0.1  # and some sleepers, which the wake test may wake
     runs = []
     for parallel in (False, True):
         block = ParticleBlock(n)
-        block.spawn(position=x.copy(), velocity=np.full((n, 3), 0.1), radius=0.25, mass=1.0,
-                    restitution=0.2, friction=0.4)
-        scratch, grid, out, contacts = _Scratch(), Grid(), [], []
+        block.spawn(position=x.copy(), velocity=v0.copy(), radius=0.25, mass=1.0,
+                    restitution=0.6, friction=0.4)
+        block.live("asleep")[:] = sleepers
+        block.live("velocity")[sleepers] = 0.0
+        scratch, grid, out, contacts, impacts = _Scratch(), Grid(), [], [], 0
         for step in range(6):
             if step == 3:
                 mask = np.zeros(block.count, dtype=bool)
@@ -239,11 +243,15 @@ def test_parallel_contact_solve_equals_the_serial_one_over_substeps_with_kills(t
             cs.velocity[:, 1] -= 9.81 * 0.01
             cs.position += cs.velocity * 0.01
             i, j = grid.find(cs.position, cs.radius, cs.asleep, 0.005, parallel)
-            contacts.append(solve_contacts(cs, Pairs(i.copy(), j.copy(), 0.005, 0.0, grid.part.copy()), h=0.01,
-                                           parallel=parallel, terrains=terrains, scratch=scratch))
-            out.append(np.concatenate([block.live("position").ravel(), block.live("velocity").ravel()]))
+            contacts.append(solve_contacts(cs, Pairs(i.copy(), j.copy(), 0.005, 0.05, grid.part.copy()), h=0.01,
+                                           parallel=parallel, terrains=terrains, gravity=np.array([0.0, -9.81, 0.0]),
+                                           ballistic=True, scratch=scratch))
+            impacts += int(scratch._arrays["impact"][: cs.count].sum())
+            out.append(np.concatenate([block.live("position").ravel(), block.live("velocity").ravel(),
+                                       block.live("asleep").ravel()]))
         runs.append(out)
         assert min(contacts) > 500  # a crowded cloud: contacts every substep
+        assert impacts > 100  # and impacts, reconstructed from their moment of touch
     for serial, threaded in zip(*runs):
         np.testing.assert_array_equal(serial, threaded)
 

@@ -586,3 +586,45 @@ particles = { position = [[-0.41, 0.0, 0.0]], velocity = [[0.4, 0.0, 0.0]], radi
     assert all(b <= a for a, b in itertools.pairwise(gaps)), gaps
     assert abs(gaps[3]) < 1e-12 and abs(ball.velocity[0, 0]) < 1e-12, gaps  # touching, at rest, by 40 ms
     assert min(gaps) > -0.002  # never deeper than the slop
+
+
+def test_a_bounce_on_a_sleeper_it_wakes_follows_the_restitution_law(make_scene):
+    """A ball dropped 1.4 m onto a sleeping boulder (10^9 times heavier, resting on the ground): the hit
+    wakes the boulder, which did not fall during that substep, so the rebound is reconstructed with
+    gravity pulling the ball alone, and the apex is e^2 h_0, not above it."""
+    from components.particles import ParticleBlock
+
+    e, dt = 0.8, 1 / 120
+    s = make_scene(f"""
+[scene]
+dt = {dt!r}
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [6.0, 6.0], cell = 0.5 }}
+[[entities]]
+name = "boulder"
+particles = {{ position = [[0.0, 0.5, 0.0]], radius = 0.5, mass = 1e9, restitution = {e}, friction = 0.0 }}
+[[entities]]
+name = "ball"
+particles = {{ position = [[0.0, 2.0, 0.0]], radius = 0.1, mass = 1.0, restitution = {e}, friction = 0.0 }}
+""")
+    boulder, ball = s.component("boulder", ParticleBlock), s.component("ball", ParticleBlock)
+    boulder.asleep[0] = True
+    peak, rising, last_y, woke = None, False, 0.0, False
+    for _ in range(400):
+        s.step()
+        woke = woke or not boulder.asleep[0]
+        y, vy = ball.position[0, 1] - 1.1, ball.velocity[0, 1]  # above the contact point (1.0 + 0.1)
+        if rising and vy <= 0:
+            peak = max(y, last_y)
+            break
+        rising, last_y = vy > 0, y
+    assert woke and peak is not None
+    law = 0.9 * e**2  # dropped from 0.9 m above the contact point
+    assert peak <= law * (1 + 1e-6)
+    assert peak == pytest.approx(law, rel=0.005, abs=9.81 * dt * dt / 8)
