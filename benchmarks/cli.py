@@ -63,8 +63,10 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if getattr(args, "max_n", 1_000) < 1_000:  # (the smallest size the scaling run has)
         raise LawineError(f"--max-n: expected at least 1000 particles, found {args.max_n}")
-    if not 1 <= getattr(args, "threads", 1) <= 1024 or not 0 <= getattr(args, "parallel_threads", 0) <= 1024:
-        raise LawineError("--threads: expected 1 to 1024, --parallel-threads 0 to 1024")
+    if not 1 <= getattr(args, "threads", 1) <= 1024:
+        raise LawineError(f"--threads: expected 1 to 1024, found {args.threads}")
+    if not 0 <= getattr(args, "parallel_threads", 0) <= 1024:
+        raise LawineError(f"--parallel-threads: expected 0 to 1024, found {args.parallel_threads}")
     if not getattr(args, "ref_budget", 1.0) > 0.0:
         raise LawineError(f"--ref-budget: expected a number of seconds > 0, found {args.ref_budget}")
     if part != "readme":  # (readme only reads the folder) refuse an unwritable one before any work

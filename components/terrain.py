@@ -236,8 +236,11 @@ class Terrain:
         if not np.isfinite(heights).all():
             raise ValueError("terrain heights must all be finite")
         heights.flags.writeable = False
+        old = getattr(self, "_heights", None)
         self._heights = heights
         self._clearance = None  # (made anew from these heights when first asked for)
+        if old is not None and old.shape != heights.shape:
+            self.nodata = None  # (the NODATA nodes were those of the old grid)
 
     def __setstate__(self, state: tuple) -> None:
         """Unpickling and ``copy`` restore the slots; the heights go through the setter, so a copy's

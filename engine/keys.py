@@ -22,27 +22,43 @@ _ALIASES = {".": "PERIOD", "ESC": "ESCAPE", " ": "SPACE", "RETURN": "ENTER", ","
 
 
 def key_name(name: str) -> str:
-    """Normalise a key name the way pyglet's ``key.symbol_string`` spells it ("tab" -> "TAB", "." -> "PERIOD")."""
+    """Normalise a key name the way pyglet's ``key.symbol_string`` spells it ("tab" -> "TAB", "." -> "PERIOD",
+    "1" -> "_1", "HASH" -> "POUND": a synonym becomes the name pyglet reports for that key)."""
     n = name.strip()
     if len(n) == 1 and n.isdigit():
-        return f"_{n}"  # pyglet's digit keys are _0 .. _9
-    return _ALIASES.get(n.upper(), _ALIASES.get(n, n.upper()))
+        n = f"_{n}"  # pyglet's digit keys are _0 .. _9
+    n = _ALIASES.get(n.upper(), _ALIASES.get(n, n.upper()))
+    return _key_table().get(n, n)
 
 
 @cache
-def known_key_names() -> frozenset[str]:
-    """Every key name pyglet has (its ``pyglet/window/key.py`` constants, modifiers left out);
-    empty when pyglet cannot be found (then no name is refused)."""
+def _key_table() -> dict[str, str]:
+    """Every key name pyglet has -> the name ``symbol_string`` gives its key (synonyms such as HASH
+    and POUND are one key, named as pyglet names it: the last one its table defines). Read from
+    pyglet's ``pyglet/window/key.py`` constants, modifiers and text motions left out; empty when
+    pyglet cannot be found (then no name is refused)."""
     spec = importlib.util.find_spec("pyglet")
     if spec is None or spec.origin is None:
-        return frozenset()
+        return {}
     table = Path(spec.origin).parent / "window" / "key.py"
     try:
         text = table.read_text()
     except OSError:
-        return frozenset()
-    names = re.findall(r"^([A-Z_][A-Z0-9_]*)\s*=\s*0x", text, re.MULTILINE)
-    return frozenset(n for n in names if not n.startswith("MOD_"))
+        return {}
+    pairs = re.findall(r"^([A-Z_][A-Z0-9_]*)\s*=\s*(0x[0-9a-fA-F]+|\d+)\b", text, re.MULTILINE)
+    by_value: dict[int, str] = {}
+    names: dict[str, int] = {}
+    for name, value in pairs:
+        if name.startswith(("MOD_", "MOTION_")):
+            continue
+        names[name] = int(value, 0)
+        by_value[int(value, 0)] = name  # (the last name wins, as in pyglet's own table)
+    return {name: by_value[value] for name, value in names.items()}
+
+
+def known_key_names() -> frozenset[str]:
+    """Every key name pyglet has (synonyms included); empty when pyglet cannot be found."""
+    return frozenset(_key_table())
 
 
 def unknown_key(name: str) -> str | None:

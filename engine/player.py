@@ -168,11 +168,11 @@ def _check_screenshot(screenshot: Path, label: str) -> None:
     from engine.output import check_writable_folder
 
     try:
-        check_writable_folder(screenshot.parent, "the screenshot")
         if screenshot.is_dir():
             raise LawineError(f"{screenshot}: cannot write the screenshot: is a folder")
-        if screenshot.suffix.lower() != ".png":
+        if screenshot.suffix.lower() != ".png":  # (before its folder is made)
             raise LawineError(f"{screenshot}: the screenshot is a PNG image: name it .png")
+        check_writable_folder(screenshot.parent, "the screenshot")
     except OSError as err:
         raise LawineError(f"{label} {screenshot}: cannot write: {err.strerror or err}") from None
     except LawineError as err:

@@ -134,18 +134,35 @@ def resolve_dotted(path: str, beside: Path | None = None) -> type[System]:
 
 
 def _resolve(path: str, beside: Path | None) -> object:
+    top = path.split(":", 1)[0].split(".", 1)[0]
+    here = beside is not None and ((beside / f"{top}.py").exists() or (beside / top / "__init__.py").exists())
     try:
-        return pkgutil.resolve_name(path)
+        obj = pkgutil.resolve_name(path)
     except ModuleNotFoundError as err:
-        top = path.split(":", 1)[0].split(".", 1)[0]
-        there = beside is not None and ((beside / f"{top}.py").exists() or (beside / top / "__init__.py").exists())
-        if err.name != top or not there:
+        if err.name != top or not here:
             raise
-    sys.path.insert(0, str(beside))
-    try:
-        return pkgutil.resolve_name(path)
-    finally:
-        sys.path.remove(str(beside))
+        sys.path.insert(0, str(beside))
+        try:
+            obj = pkgutil.resolve_name(path)
+        finally:
+            sys.path.remove(str(beside))
+    except AttributeError:
+        if here:
+            _not_shadowed(top, beside)
+        raise
+    if here:
+        _not_shadowed(top, beside)
+    return obj
+
+
+def _not_shadowed(top: str, beside: Path) -> None:
+    """Refuse when the module ``top`` that was imported is not the one next to the scene (a module
+    of that name elsewhere on the import path, or loaded before from another scene's folder)."""
+    where = Path(getattr(sys.modules.get(top), "__file__", None) or "")
+    folder = where.parent if where.name != "__init__.py" else where.parent.parent
+    if folder.resolve() != beside.resolve():
+        raise ImportError(f"the {top!r} next to the scene is shadowed by the module {top!r} from {where}: "
+                          "rename one")
 
 
 def load_system(name: str, beside: Path | None = None) -> type[System]:

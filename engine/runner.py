@@ -50,8 +50,10 @@ class RunResult:
         self.interrupted = interrupted
         self.wall_s = wall_s
         #: why the run stopped early with an error (the guard's non-finite state, a system that
-        #: raised), "" when it did not: the state is then the one the failing step left
+        #: raised), "" when it did not. The state is then as the failing step left it: the systems of
+        #: that step before the failure ran (``failed_step`` is its number, ``t`` the time before it)
         self.failed = failed
+        self.failed_step = scene.steps + 1 if failed else 0
 
     def arrays(self) -> dict[str, np.ndarray]:
         s = self.scene
@@ -61,6 +63,7 @@ class RunResult:
             scene=np.asarray(s.name), scene_file=np.asarray(str(s.spec.path)), seed=np.asarray(s.seed),
             dt=np.asarray(s.dt), substeps=np.asarray(s.substeps), steps=np.asarray(s.steps),
             interrupted=np.asarray(self.interrupted), failed=np.asarray(self.failed),
+            failed_step=np.asarray(self.failed_step),
         )
         return out
 

@@ -174,11 +174,12 @@ class Schedule:
             if not self.is_enabled(e):
                 continue
             system = e.system
-            if not system.has_work():
-                e.skipped += 1
-                continue
             t0 = clock()
             try:
+                if not system.has_work():
+                    e.skipped += 1
+                    continue
+                t0 = clock()
                 system.process(dt)
             except LawineError:
                 raise
@@ -190,7 +191,12 @@ class Schedule:
             e.runs += 1
             e.ran_last = True
             for hook in self.after_system:
-                hook(e)
+                try:
+                    hook(e)
+                except LawineError:
+                    raise
+                except Exception as err:
+                    raise SystemFailedError(f"a hook after systems.{e.name} failed: {_where(err)}") from err
 
     def step_ms(self) -> dict[str, float]:
         """ms per fixed system in the last step."""

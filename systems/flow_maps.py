@@ -38,8 +38,9 @@ distance), ``drop_m``, ``alpha_deg`` (null when nothing was affected),
 over the packing), ``max_speed_m_s``, ``max_flow_depth_m``, ``max_pressure_kpa``,
 ``scene``, ``t`` (s, the time the run reached), ``cell_m``, ``packing``, and
 ``interrupted`` / ``failed`` (true / the error line, when the run stopped early:
-the maps then show part of the run). In the grids, nodes the DEM had as NODATA are
-NODATA (-9999).
+the maps then show part of the run), ``start_on_ground`` (false when the start lies off
+the mapped terrain: then its y is the particle's centre). Nodes the DEM had as NODATA
+are NODATA (-9999) in the grids and count for none of the summary's figures.
 
 Binning is a numba kernel over the particle arrays: no per-particle Python.
 ``lawine run --maps DIR`` writes the maps as ESRI ASCII grids with the
@@ -72,10 +73,13 @@ def bin_particles(pos, vel, radius, mass, x0, z0, cell, moving_speed, volume, mo
     """Add each particle's volume (m^3) and mass (kg) to the map cell of its nearest node.
 
     volume: all particles; moving_volume / moving_mass: particles with |v| > moving_speed;
-    speed_max: running maximum of |v| per cell. Particles outside the grid are skipped.
+    speed_max: running maximum of |v| per cell. Particles outside the grid, or not finite (a run
+    the guard stopped), are skipped.
     """
     nz, nx = volume.shape
     for p in range(pos.shape[0]):
+        if not (math.isfinite(pos[p, 0]) and math.isfinite(pos[p, 2])):
+            continue  # (a NaN node index would be whatever the processor makes of it)
         i = math.floor((pos[p, 0] - x0) / cell + 0.5)
         j = math.floor((pos[p, 2] - z0) / cell + 0.5)
         if i < 0 or j < 0 or i >= nx or j >= nz:
@@ -188,16 +192,17 @@ class FlowMaps(System):
         """Runout summary: start, tip, horizontal reach, drop, travel (alpha) angle, areas and volumes."""
         t = self.terrain
         maps = self.maps()
-        affected = maps["max_flow_depth"] > self.min_depth
+        data = self._data_nodes(maps["deposit_depth"].shape)  # (not the DEM's NODATA nodes)
+        affected = (maps["max_flow_depth"] > self.min_depth) & data
         out: dict[str, Any] = {
             "affected_area_m2": float(affected.sum() * t.cell**2),
-            "deposit_volume_m3": float(maps["deposit_depth"].sum() * t.cell**2),
-            "max_speed_m_s": float(maps["max_speed"].max()),
-            "max_flow_depth_m": float(maps["max_flow_depth"].max()),
-            "max_pressure_kpa": float(maps["max_pressure"].max()),
+            "deposit_volume_m3": float(maps["deposit_depth"][data].sum() * t.cell**2),
+            "max_speed_m_s": float(maps["max_speed"][data].max(initial=0.0)),
+            "max_flow_depth_m": float(maps["max_flow_depth"][data].max(initial=0.0)),
+            "max_pressure_kpa": float(maps["max_pressure"][data].max(initial=0.0)),
         }
         if self.start is None or not affected.any():
-            out.update(reach_m=0.0, drop_m=0.0, alpha_deg=None, start=None, tip=None)
+            out.update(reach_m=0.0, drop_m=0.0, alpha_deg=None, start=None, start_on_ground=None, tip=None)
             return out
         j, i = np.nonzero(affected)
         xs = t.x0 + i * t.cell
@@ -208,10 +213,12 @@ class FlowMaps(System):
         # ground to ground, as the alpha angle is defined: the surface under the highest particle
         # (not its centre, which stands the slab's depth above it)
         ground = float(t.height_at(self.start[0], self.start[2]))
-        start = np.array([self.start[0], ground if math.isfinite(ground) else self.start[1], self.start[2]])
+        on_ground = math.isfinite(ground)  # (a start off the mapped terrain: its particle's centre)
+        start = np.array([self.start[0], ground if on_ground else self.start[1], self.start[2]])
         drop = float(start[1] - tip[1])
         reach = float(dist[k])
         out.update(
+            start_on_ground=on_ground,
             start=[float(v) for v in start],
             tip=[float(v) for v in tip],
             reach_m=reach,
@@ -219,6 +226,13 @@ class FlowMaps(System):
             alpha_deg=float(math.degrees(math.atan2(drop, reach))) if reach > 0 else None,
         )
         return out
+
+    def _data_nodes(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Bool per map node: True where the terrain has data (False at the DEM's NODATA nodes)."""
+        nodata = self.terrain.nodata
+        if nodata is None or nodata.shape != shape:
+            return np.ones(shape, dtype=np.bool_)
+        return ~nodata
 
     def write(self, folder, *, interrupted: bool = False, failed: str = "") -> list:
         """Write the maps as ESRI ASCII grids and runout.json into ``folder`` (atomically, each file).
@@ -246,13 +260,12 @@ class FlowMaps(System):
         xll = east_ref + t.x0 - 0.5 * t.cell
         yll = north_ref - (t.z0 + (nz - 1) * t.cell) - 0.5 * t.cell
         written = []
-        nodata = t.nodata if t.nodata is not None and t.nodata.shape == t.heights.shape else None
         for name, grid in self.maps().items():
             path = folder / f"{name}.asc"
-            top = float(np.max(grid)) if grid.size else 0.0
+            data = self._data_nodes(grid.shape)
+            top = float(grid[data].max(initial=0.0))
             decimals = 4 if not top > 0.0 else min(12, max(4, 3 - math.floor(math.log10(top))))
-            if nodata is not None:
-                grid = np.where(nodata, NODATA, grid)
+            grid = np.where(data, grid, NODATA)
             write_dem(path, grid, t.cell, xllcorner=xll, yllcorner=yll, nodata=NODATA,
                       decimals=decimals)  # (atomically)
             written.append(path)

@@ -166,10 +166,11 @@ particles = {{ position = [[0.0, 1.0, 0.0], [1.0, 1.0, 0.0]] }}
     assert "results so far were written" in lines[1] and "marked failed" in lines[1]
     d = np.load(out)
     assert str(d["failed"]) == lines[0].removeprefix("lawine: error: ")
-    assert not bool(d["interrupted"])
-    # the time series ends at the last whole step, which free fall checks: y = 1 + g t^2 / 2
+    assert not bool(d["interrupted"]) and int(d["failed_step"]) == 4 and float(d["t"]) == pytest.approx(0.03)
+    # the time series ends at the last whole step; the state is as step 4 left it
     np.testing.assert_allclose(d["series_t"], [0.0, 0.01, 0.02, 0.03])
-    assert float(d["series_t"][-1]) == pytest.approx(0.03)
+    if "RaisesAt" in system:  # (it raises in the post stage: step 4's integration ran, exactly)
+        np.testing.assert_allclose(d["position"][:, 1], 1.0 + 0.5 * G * 0.04**2, rtol=1e-12)
 
 
 def test_no_progress_bar_when_not_a_tty(tmp_path):

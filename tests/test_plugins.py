@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import run_lawine
+from conftest import ROOT, run_lawine
 
 from engine import SceneError
 from engine.plugins import PluginError, load_system, refresh
@@ -173,6 +173,15 @@ def test_a_module_next_to_the_scene_can_be_named_without_packaging(tmp_path):
     r = run_lawine("run", str(scene), "--out", str(out), cwd=tmp_path.parent)
     assert r.returncode == 0, r.stderr
     assert np.load(out)["position"][0, 0] == pytest.approx(1.0, rel=1e-12)  # x = a t^2 / 2, a = 2, t = 1
+
+
+def test_a_module_next_to_the_scene_shadowed_by_another_of_its_name_is_refused(tmp_path):
+    (tmp_path / "probes.py").write_text(PLUGIN_CODE)  # tests/probes.py is on the import path too
+    scene = tmp_path / "wind.toml"
+    scene.write_text(SCENE.replace("[systems.wind]", '[systems.wind]\nsystem = "probes:Wind"'))
+    r = run_lawine("run", str(scene), env={"PYTHONPATH": str(ROOT / "tests")})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "the 'probes' next to the scene is shadowed by the module 'probes' from" in r.stderr
 
 
 def test_unknown_registered_name_lists_known_ones():

@@ -275,3 +275,32 @@ def test_a_byte_order_mark_before_the_header_is_skipped(tmp_path):
     path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())  # as Windows editors save UTF-8
     plain = _write(tmp_path / "plain.asc", HEADER, GRID)
     np.testing.assert_array_equal(read_dem(path).heights, read_dem(plain).heights)
+
+
+def test_nodata_nodes_count_for_none_of_the_runout_figures(make_scene, tmp_path):
+    holey = np.full((5, 6), 100.0)
+    holey[:, 0] = -9999
+    header = "ncols 6\nnrows 5\nxllcorner 0\nyllcorner 0\ncellsize 1\nNODATA_value -9999"
+    _write(tmp_path / "h.asc", header, holey)
+    s = make_scene(f"""
+[systems.flow_maps]
+every = 1
+min_depth = 0.001
+[[entities]]
+name = "ground"
+terrain = {{ file = "{tmp_path / 'h.asc'}" }}
+[[entities]]
+name = "snow"
+[entities.particles]
+position = [[0.0, 100.2, 0.0], [0.0, 100.2, 0.0]]
+velocity = [[5.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+radius = 0.2
+""")
+    t = s.resources["terrain"]
+    assert t.nodata[:, 0].all()  # node column 0 is the NODATA one: put the fast particle over it
+    s.blocks()[0].position[:2, 0] = [t.x0, t.x0 + 3.0]
+    s.blocks()[0].position[:2, 2] = t.z0 + 2.0
+    s.step(1)
+    r = s.schedule.by_name["flow_maps"].system.runout()
+    assert r["max_speed_m_s"] == 1.0  # the 5 m/s over the NODATA node does not count
+    assert r["affected_area_m2"] == 1.0

@@ -31,6 +31,21 @@ def test_key_names_normalise_to_pyglet_spelling():
     assert key_name("Esc") == "ESCAPE"
     assert key_name("f3") == "F3"
     assert key_name("1") == "_1"  # pyglet's digit keys
+    assert key_name("hash") == "POUND"  # a synonym: the name pyglet reports for that key
+
+
+def test_every_key_name_is_spelt_as_pyglet_reports_its_key():
+    import pyglet
+
+    pyglet.options["headless"] = True
+    from pyglet.window import key
+
+    from engine.keys import known_key_names
+
+    names = known_key_names()
+    assert "F1" in names and "_1" in names and "SPACE" in names and not any(n.startswith("MOD_") for n in names)
+    for name in names:
+        assert key_name(name) == key.symbol_string(getattr(key, name)), name
 
 
 def test_parse_events():
