@@ -595,8 +595,9 @@ def _finish_substep(x, v, v_before, half_h, impact, touching, kick):  # pragma: 
 
     A resting contact's impulse stands for a force over the substep just integrated: a constant
     force changing the velocity by dv over h moves the particle by dv h / 2 as well. That force
-    holds up the particle against this substep's pull, ``kick`` = |g| h (m/s): the share is the
-    part of dv up to that size (a resting particle's dv is the kick, taken off again). What goes
+    holds up the particle against this substep's pull, and friction adds at most mu times as much
+    across: the share is the part of dv up to ``kick`` = |g| h sqrt(1 + mu^2) (m/s, mu the largest
+    friction of any contact; a resting or sliding particle's dv stays within it). What goes
     beyond it stopped motion the particle had before the substep, at one instant, as does the
     impulse of a particle that bounced, or of one whose contacts are all speculative (it arrives
     with the velocity its contact allows): no share for those, or every slow arrival would be
@@ -619,22 +620,20 @@ def _finish_substep(x, v, v_before, half_h, impact, touching, kick):  # pragma: 
 
 @njit
 def _separate_impacts(pi, pj, x, C, shift):  # pragma: no cover - compiled
-    """Move each impact pair apart by ``shift[c]`` (m) along its normal, shared by inverse masses
-    (the centre of mass stays): from where the substep left them overlapping to where their
-    rebound from the moment of touch puts them (narrowphase docstring, "Impacts"). In contact
-    order, one thread: a particle in two impacts gets both."""
-    for c in range(shift.shape[0]):
-        d = shift[c]
-        if d == 0.0:
+    """Move each impact pair apart along its normal, i by ``shift[0, c]`` and j by ``shift[1, c]`` (m):
+    from where the substep left them overlapping to where their rebound from the moment of touch puts
+    them (narrowphase docstring, "Impacts"; the preparation shares it out). In contact order, one
+    thread: a particle in two impacts gets both."""
+    for c in range(shift.shape[1]):
+        a = shift[0, c]
+        b = shift[1, c]
+        if a == 0.0 and b == 0.0:
             continue
-        wi = C[WI, c]
-        wj = C[WJ, c]
-        s = d / (wi + wj)
         i = pi[c]
         j = pj[c]
         for k in range(3):
-            x[i, k] -= wi * s * C[N0 + k, c]
-            x[j, k] += wj * s * C[N0 + k, c]
+            x[i, k] -= a * C[N0 + k, c]
+            x[j, k] += b * C[N0 + k, c]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -681,7 +680,7 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gm
        the ground rows of half 0 (``rows[kg[0]:kg[1]]``), group 1 and the ground rows of half 1
        likewise, then the straddling group;
     3. the impulses' share of the substep's motion (:func:`_finish_substep`), and the impact
-       pairs' separation (:func:`_separate_impacts`, with a non-empty ``shift``: m per contact);
+       pairs' separation (:func:`_separate_impacts`, with a non-empty ``shift``: (2, m), m);
     4. ``position_iterations`` position sweeps in the same order.
 
     Group g and half g's ground rows touch only half g's particles (and the straddling group
@@ -701,7 +700,7 @@ def solve_serial(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, gm
                              careful)
         sweep_velocities(pi, pj, v, C, bins, gbins[2, 0], gbins[2, 1], u, careful)
     _finish_substep(x, v, v_before, half_h, impact, touching, kick)
-    if shift.shape[0]:
+    if shift.shape[1]:
         _separate_impacts(pi, pj, x, C, shift)
     for _ in range(position_iterations):
         for g in range(2):
@@ -729,7 +728,7 @@ def solve_parallel(pi, pj, x, v, r, C, bins, gbins, U, rows, kg, gnormal, gref, 
     for hf in prange(2):
         a, b = hf * n // 2, (hf + 1) * n // 2
         _finish_substep(x[a:b], v[a:b], v_before[a:b], half_h, impact[a:b], touching[a:b], kick)
-    if shift.shape[0]:
+    if shift.shape[1]:
         _separate_impacts(pi, pj, x, C, shift)
     for _ in range(position_iterations):
         for g in prange(2):

@@ -54,9 +54,12 @@ gave a particle its ground row holds):
 The shift is applied after the velocity sweeps, shared by inverse masses (the centre of mass
 stays), so the position sweeps find nothing left to push. A speculative impact (gap g > 0 that
 closes within the substep) turns g above the point of touch; it leaves with the speed a rebound
-at touch would have up there, ``sqrt(e^2 (s^2 + 2 A g) - 2 A g)``. So a ball bouncing on a
-sphere follows ``h_n = e^(2n) h_0`` and never rises above it
-(tests/physics/test_narrowphase.py). In a pile the reconstruction is per contact, from the
+at touch would have up there, ``sqrt(e^2 (s^2 + 2 A g) - 2 A g)``. The shift goes to the
+particles free to move (one asleep or resting on the ground is held), shared by inverse masses.
+So a ball bouncing on an immovable sphere, or on a heavy one lying on the ground, follows
+``h_n = e^(2n) h_0`` and never rises above it (tests/physics/test_narrowphase.py); on a ball of
+its own mass resting on the ground, Gauss-Seidel's few sweeps through the ground row leave the
+first rebound some 7 % low. In a pile the reconstruction is per contact, from the
 pre-solve velocities: exact for one impact at a time, an estimate when several meet, and a
 particle resting on other particles (not on the ground) counts as falling.
 
@@ -74,8 +77,8 @@ With several terrains every one of them gives rows, in the order the scene lists
 them, at most one row per particle (where two overlap, the first it touches).
 So a pile's weight reaches the ground within the substep instead of being passed
 down one layer per substep. Impacts are left to the terrain system (it runs
-after this one and bounces them exactly), so a particle bounces on the ground exactly
-when it would without any other particle near; the terrain system finds the resting
+after this one and bounces them exactly), so whether a particle bounces on the ground does
+not depend on contacts elsewhere in the scene; the terrain system finds the resting
 rows already resolved. A row keeps the plane of the surface triangle under its particle (normal and a
 point), and its position sweeps push out of that plane: the same surface over that triangle,
 without a lookup per sweep.
@@ -83,8 +86,9 @@ without a lookup per sweep.
 **The substep's motion.** Integration already moved the particles with the
 velocities before the contacts. The impulses of resting contacts (touching, a ground row) stand
 for contact forces over that substep, holding the particle up against the substep's pull of
-gravity ``|g| h``, so positions move by ``dv h / 2`` too, for the part of dv up to ``|g| h``
-(:func:`systems.contact_sweeps._finish_substep`). The rest of an impulse stopped motion the
+gravity ``|g| h`` (and friction, at most mu times that across), so positions move by
+``dv h / 2`` too, for the part of dv up to ``|g| h sqrt(1 + mu^2)`` (mu the largest friction of
+any contact; :func:`systems.contact_sweeps._finish_substep`). The rest of an impulse stopped motion the
 particle had before (a slow arrival), at one instant, as for a particle that bounced or one
 whose contacts are all speculative: no share, so a slow arrival ends at its support instead of
 half a substep's travel short of it. (Forces other than gravity, a plugin's push or wind, get no
@@ -124,7 +128,8 @@ Gauss-Seidel in colour order exactly. Groups 0 and 1 share no particle: with two
 threads they are swept side by side, then the straddling group; with one thread one
 after the other. The result is bit-identical for any thread count. Contact
 preparation, the colouring and the ground rows are parallel too (each writes only
-its own rows).
+its own rows, and the preparation sets per-particle flags, ``impact`` and ``touching``, to
+True only: chunks that meet on a particle write the same value).
 
 **Cost**: ``python -m benchmarks.kernel_profile`` prints ms per kernel on the dense slope.
 """
@@ -247,10 +252,34 @@ def h_of(inv_h):  # pragma: no cover - compiled
     return 1.0 / inv_h if inv_h > 0.0 else 0.0
 
 
+@njit(inline="always")
+def _fell(k, wk, gx, gy, gz, h, slept, row_of, gnormal):  # pragma: no cover - compiled
+    """What gravity did to particle k over the substep: (a_k, kick_k, free_k).
+
+    a_k (m/s^2): g for a particle that fell; 0 for an immovable one or one that slept through
+    integration (``slept``; woken ones too); for one a ground row holds (``row_of[k] >= 0``, the
+    plane's normal N in ``gnormal``), g less its part along N, which the ground takes up: it slides
+    along the ground. kick_k (m/s): the part of the velocity kick g h integration gave it that its
+    ground row takes off again, (g . N) N h (0 for the others). free_k: 1 for a particle nothing
+    holds (it fell), else 0.
+    """
+    if wk == 0.0 or (slept.shape[0] > 0 and slept[k]):
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    r = row_of[k] if row_of.shape[0] > 0 else -1
+    if r < 0:
+        return gx, gy, gz, 0.0, 0.0, 0.0, 1.0
+    m0 = gnormal[r, 0]
+    m1 = gnormal[r, 1]
+    m2 = gnormal[r, 2]
+    gn = gx * m0 + gy * m1 + gz * m2
+    return gx - gn * m0, gy - gn * m1, gz - gn * m2, gn * m0 * h, gn * m1 * h, gn * m2 * h, 0.0
+
+
 @njit
 def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                zero_impulses, gravity, shift, touching, still):  # pragma: no cover
-    """Contact frames for contacts c0..c1-1 (independent rows: safe in parallel), with zero impulses
+                zero_impulses, gravity, shift, touching, slept, row_of, gnormal):  # pragma: no cover
+    """Contact frames for contacts c0..c1-1 (independent rows, flags set to True only: safe in
+    parallel), with zero impulses
     when ``zero_impulses`` (else the active contacts' impulse rows are left for
     :func:`systems.contact_memory.recall_serial`, which writes them all; inactive ones are zeroed here).
 
@@ -262,20 +291,20 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
     An overlapping impact gets its time-of-impact rebound (module docstring, "Impacts") when
     ``gravity`` (the acting gravity, m/s^2) has three entries: its target and its ``shift[c]``
     (m, the separation to add along n after the velocity sweeps; 0 for every other contact).
-    ``still`` (uint8 per particle, or empty): particles that did not fall this substep, which
-    gravity does not pull: 1 slept through integration (woken ones too), 2 rest on the ground
-    (a ground row; the approach leaves out the gravity kick integration gave them).
+    ``slept`` (bool per particle, or empty: nobody slept) marks those that sat out integration
+    (woken ones too); ``row_of`` (int32 per particle, -1 for none, or empty) the ground row of a
+    particle resting on the ground, whose plane normal is ``gnormal[row]`` (:func:`_fell`).
     With an empty ``gravity`` (no substep known, or integration that is not exact free flight)
     an impact leaves at ``-e u_n`` from where it is.
     """
     toi = gravity.shape[0] == 3
-    held = still.shape[0] > 0  # (``still``: who did not fall this substep; empty when everyone did)
     gx = gravity[0] if toi else 0.0
     gy = gravity[1] if toi else 0.0
     gz = gravity[2] if toi else 0.0
     h = h_of(inv_h)
     for c in range(c0, c1):
-        shift[c] = 0.0
+        shift[0, c] = 0.0
+        shift[1, c] = 0.0
         i = pi[c]
         j = pj[c]
         d0 = x[j, 0] - x[i, 0]
@@ -308,39 +337,41 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
         # u_n = (v_j - v_i) . n before the solve; negative = approaching
         un = (v[j, 0] - v[i, 0]) * n0 + (v[j, 1] - v[i, 1]) * n1 + (v[j, 2] - v[i, 2]) * n2
         gap = math.sqrt(dist2) - cut  # m; < 0 when overlapping
-        if -un > threshold and (gap <= 0.0 or -un * h > gap):
+        approach = -un  # m/s
+        if toi:
+            # what gravity did to each this substep (module docstring, "Impacts"): a_k its acceleration,
+            # k_k the part of its velocity kick that its ground row takes off again
+            ai0, ai1, ai2, ki0, ki1, ki2, free_i = _fell(i, wi, gx, gy, gz, h, slept, row_of, gnormal)
+            aj0, aj1, aj2, kj0, kj1, kj2, free_j = _fell(j, wj, gx, gy, gz, h, slept, row_of, gnormal)
+            pull = max((ai0 - aj0) * n0 + (ai1 - aj1) * n1 + (ai2 - aj2) * n2, 0.0)  # closing, m/s^2
+            approach += (kj0 - ki0) * n0 + (kj1 - ki1) * n1 + (kj2 - ki2) * n2
+        if approach > threshold and (gap <= 0.0 or approach * h > gap):
             # an impact (touching, or a speculative contact that closes within this substep): bounce
-            rebound = -max(e[i], e[j]) * un  # m/s, the leaving speed of an impact seen where it is
+            ee = max(e[i], e[j])
+            rebound = ee * approach  # m/s, the leaving speed of an impact seen where it is
             if toi:
-                # closing acceleration along n, m/s^2: gravity accelerated the particles that fell (not
-                # an immovable one, a sleeper, even one the wake test has just woken, nor one held up
-                # by the ground)
-                si = still[i] if held else 0
-                sj = still[j] if held else 0
-                ai = 1.0 if wi > 0.0 and si == 0 else 0.0
-                aj = 1.0 if wj > 0.0 and sj == 0 else 0.0
-                gn = gx * n0 + gy * n1 + gz * n2
-                pull = (ai - aj) * gn
-                if pull < 0.0:
-                    pull = 0.0
-                # the approach without the kick g h a held particle got from integration (its ground
-                # row takes it off again): it did not fall towards or away from the other one
-                approach = -un + ((1.0 if sj == 2 else 0.0) - (1.0 if si == 2 else 0.0)) * gn * h
                 if gap < 0.0:
                     # overlapping: rebound from the moment of first touch (module docstring, "Impacts")
                     delta = -gap
                     vc2 = approach * approach - 2.0 * pull * delta
                     vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0  # approach speed at first touch, m/s
                     # s since then: (s - vc) / A, written without the cancellation (and for A = 0 too)
-                    tau = 2.0 * delta / (approach + vc)
-                    tau = min(max(tau, 0.0), h)
-                    out = max(e[i], e[j]) * vc
+                    tau = min(2.0 * delta / (approach + vc), h)  # (approach > threshold >= 0)
+                    out = ee * vc
                     rebound = max(out - pull * tau, 0.0)
-                    shift[c] = delta + max(out * tau - 0.5 * pull * tau * tau, 0.0)
+                    total = delta + max(out * tau - 0.5 * pull * tau * tau, 0.0)
+                    # shared by inverse masses among the particles that are free to move: one resting
+                    # on the ground or asleep is held (the whole separation goes to the other)
+                    fi = wi * free_i
+                    fj = wj * free_j
+                    if fi + fj == 0.0:
+                        fi = wi
+                        fj = wj
+                    shift[0, c] = total * fi / (fi + fj)
+                    shift[1, c] = total * fj / (fi + fj)
                 else:
                     # about to touch: it turns here, gap above the point of touch, so it leaves with the
                     # speed the rebound there would have up here: out^2 = e^2 (u_n^2 + 2 A gap) - 2 A gap
-                    ee = max(e[i], e[j])
                     out2 = ee * ee * (approach * approach + 2.0 * pull * gap) - 2.0 * pull * gap
                     rebound = math.sqrt(out2) if out2 > 0.0 else 0.0
             C[TG, c] = rebound
@@ -369,18 +400,18 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
 
 @njit
 def _prep_serial(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                 zero_impulses, gravity, shift, touching, still):  # pragma: no cover
+                 zero_impulses, gravity, shift, touching, slept, row_of, gnormal):  # pragma: no cover
     for k in range(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact, zero_impulses, gravity, shift, touching, still)
+                    impact, zero_impulses, gravity, shift, touching, slept, row_of, gnormal)
 
 
 @njit(parallel=True)
 def _prep_parallel(bounds, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
-                   zero_impulses, gravity, shift, touching, still):  # pragma: no cover
+                   zero_impulses, gravity, shift, touching, slept, row_of, gnormal):  # pragma: no cover
     for k in prange(bounds.shape[0] - 1):
         _prep_range(bounds[k], bounds[k + 1], pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C,
-                    impact, zero_impulses, gravity, shift, touching, still)
+                    impact, zero_impulses, gravity, shift, touching, slept, row_of, gnormal)
 
 
 @njit
@@ -575,15 +606,25 @@ class _Scratch:
 _NO_ROWS = np.zeros(0, dtype=np.int64)
 _ONE_TERRAIN = np.zeros(0, dtype=np.bool_)  # ground rows' ``taken`` when one terrain gives rows
 _NO_GRAVITY = np.zeros(0)  # the preparation's ``gravity`` when impacts are not reconstructed
-_NO_SHIFT = np.zeros(0)  # the solve's ``shift`` when no impact pair is moved apart
-_NONE_STILL = np.zeros(0, dtype=np.uint8)  # the preparation's ``still`` when everyone fell
-_NO_SLEEPER = np.zeros(0, dtype=np.bool_)
+_NO_SHIFT = np.zeros((2, 0))  # the solve's ``shift`` when no impact pair is moved apart
+_NO_SLEEPER = np.zeros(0, dtype=np.bool_)  # the preparation's ``slept`` when nobody slept
+_NO_ROW_OF = np.zeros(0, dtype=np.int32)  # its ``row_of`` when nobody rests on the ground
 
 
 def _speeds(v: np.ndarray) -> np.ndarray:
     """|v| per row (m/s) without overflowing in v . v: finite up to the float range, inf past it, no warning."""
     with np.errstate(over="ignore"):
         return np.hypot.reduce(v, axis=1)
+
+
+def _share_bound(cs: CollisionSet, terrains: Sequence[Terrain], gravity: np.ndarray, h: float) -> float:
+    """The largest velocity change (m/s) a resting contact's force makes over a substep, for the dv h/2
+    share: the support's normal force cancels at most the pull |g| h, and friction adds at most mu
+    times that across, so |g| h sqrt(1 + mu^2) with the largest friction any contact can have."""
+    if cs.count == 0:
+        return 0.0
+    mu = float(cs.friction.max()) * max([1.0, *(t.friction for t in terrains)])
+    return float(np.hypot.reduce(gravity)) * h * math.sqrt(1.0 + mu * mu)
 
 
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
@@ -686,19 +727,16 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
         k += found
     rows, gnormal, gref, gmu, gpn, gpt = rows[:k], gnormal[:k], gref[:k], gmu[:k], gpn[:k], gpt[:k]
     touching[rows] = True  # (a ground row is a resting contact)
-    # who did not fall this substep, for the impacts' closing acceleration: those resting on the
-    # ground (2: held by a ground row; their velocity has the gravity kick the row takes off again)
-    # and the sleepers (1, woken ones too: they sat out integration, no kick)
-    still = _NONE_STILL
-    if toi and (slept.shape[0] or k):
-        still = scratch.get("still", (n,), np.uint8)
-        still[:] = 0
-        still[rows] = 2
-        if slept.shape[0]:
-            still[slept] = 1
-    shift = scratch.get("shift", (m,))  # impact pairs' separation after the velocity sweeps, m
+    # for the impacts' closing acceleration: who rests on the ground, and on which plane (ground rows)
+    row_of = _NO_ROW_OF
+    if toi and k:
+        row_of = scratch.get("row_of", (n,), np.int32)
+        row_of[:] = -1
+        row_of[rows] = np.arange(k, dtype=np.int32)
+    shift = scratch.get("shift", (2 * m,))[: 2 * m].reshape(2, m)  # impact pairs' separation, m (i, j)
     prep(bounds, pi, pj, x, v, w, asleep, r, cs.restitution, cs.friction, restitution_threshold,
-         spec, 1.0 / h if h > 0.0 else 0.0, C, impact, not warm, g, shift, touching, still)  # (recall: impulses)
+         spec, 1.0 / h if h > 0.0 else 0.0, C, impact, not warm, g, shift, touching,
+         slept if toi else _NO_SLEEPER, row_of, gnormal)  # (with a warm start, recall writes the impulses)
     if warm:
         recall = recall_parallel if parallel else recall_serial
         recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp)
@@ -716,8 +754,8 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     solve = solve_parallel if parallel else solve_serial
     solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("stage", (2, STAGE)), rows, kg, gnormal, gref, gmu, gpn,
           gpt, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h, impact, warm,
-          not all_finite(v), shift if toi and impact.any() else _NO_SHIFT, touching,
-          float(np.hypot.reduce(ground_gravity)) * h)
+          not all_finite(v), shift if toi and impact.any() else _NO_SHIFT, touching, _share_bound(cs, terrains,
+                                                                                                   ground_gravity, h))
     if parallel:
         store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
                                 prev_gpn, prev_gpt, split)

@@ -194,7 +194,8 @@ def test_parallel_solve_equals_the_serial_one_bit_for_bit():
     gnormal = np.tile([0.0, 1.0, 0.0], (k, 1))
     gref = np.zeros((k, 3))  # the ground plane y = 0
     # some impact pairs moved apart (active rows only: an impact has a positive inverse mass)
-    shift = np.where((rng.uniform(size=pi.shape[0]) < 0.05) & (C0[S.WI] + C0[S.WJ] > 0.0), 0.01, 0.0)
+    moved = (rng.uniform(size=pi.shape[0]) < 0.05) & (C0[S.WI] + C0[S.WJ] > 0.0)
+    shift = np.stack([np.where(moved, 0.006, 0.0), np.where(moved, 0.004, 0.0)])
     out = []
     for kernel in (S.solve_serial, S.solve_parallel):
         x, v, C = x0.copy(), v0.copy(), C0.copy()

@@ -11,6 +11,9 @@ import numpy as np
 import pytest
 from tests_support import SCENES
 
+from components.particles import ParticleBlock
+from engine.scene import Scene
+
 STACK = """
 [scene]
 dt = 0.008333333333333333
@@ -118,3 +121,47 @@ def test_shipped_pile_scene_loads_and_steps():
         scene.step(3)
         snap = scene.snapshot()
         assert snap["position"].shape == (600, 3) and np.isfinite(snap["position"]).all()
+
+
+def test_the_pile_runs_with_no_restitution_threshold():
+    """restitution_threshold = 0 (every approach may bounce) is a valid setting: a ball drifting into
+    one held by the ground from below must not divide by zero in the time-of-impact rebuild."""
+    text = (SCENES / "pile.toml").read_text().replace("restitution_threshold = 0.5 ", "restitution_threshold = 0.0 ")
+    assert "restitution_threshold = 0.0" in text
+    s = Scene.from_toml(text.replace("count = 600", "count = 200"), path="pile-threshold-0.toml")
+    s.step(400)
+    assert np.isfinite(s.snapshot()["position"]).all()
+    s.close()
+
+
+@pytest.mark.parametrize("elsewhere", ["", "[[entities]]\nname = 'pair'\nparticles = { position = [[-2.0, 0.2, -2.0], "
+                                           "[-2.0, 0.6, -2.0]], radius = 0.2 }\n"])
+def test_a_ball_sliding_to_rest_on_the_ground_runs_out_v0_squared_over_2_mu_g(make_scene, elsewhere):
+    """A ball at 3 m/s with mu = 0.5 on flat ground stops after v0^2 / (2 mu g) = 0.917 m, whether the
+    narrowphase holds it by a ground row (another pair in the scene) or the terrain system alone."""
+    mu, v0 = 0.5, 3.0
+    s = make_scene(f"""
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [8.0, 8.0], cell = 0.5 }}
+[[entities]]
+name = "ball"
+[entities.particles]
+position = [[-1.0, 0.2, 1.0]]
+velocity = [[{v0}, 0.0, 0.0]]
+radius = 0.2
+restitution = 0.0
+friction = {mu}
+{elsewhere}""")
+    ball = s.component("ball", ParticleBlock)
+    s.step(120)
+    assert ball.position[0, 0] + 1.0 == pytest.approx(v0**2 / (2 * mu * 9.81), rel=2e-4)  # (first order in dt)
+    assert ball.position[0, 1] == pytest.approx(0.2, abs=1e-9)  # it stays on the ground, not sunk
+    np.testing.assert_array_equal(ball.velocity[0], 0.0)
