@@ -298,6 +298,7 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
     an impact leaves at ``-e u_n`` from where it is.
     """
     toi = gravity.shape[0] == 3
+    kick = math.sqrt(gravity[0] ** 2 + gravity[1] ** 2 + gravity[2] ** 2) * h_of(inv_h) if toi else 0.0  # m/s
     gx = gravity[0] if toi else 0.0
     gy = gravity[1] if toi else 0.0
     gz = gravity[2] if toi else 0.0
@@ -338,7 +339,9 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
         un = (v[j, 0] - v[i, 0]) * n0 + (v[j, 1] - v[i, 1]) * n1 + (v[j, 2] - v[i, 2]) * n2
         gap = math.sqrt(dist2) - cut  # m; < 0 when overlapping
         approach = -un  # m/s
-        if toi:
+        pull = 0.0
+        free_i = free_j = 1.0
+        if toi and -un + 2.0 * kick > threshold:  # (the kicks' correction, at most 2 |g| h, makes no other impact)
             # what gravity did to each this substep (module docstring, "Impacts"): a_k its acceleration,
             # k_k the part of its velocity kick that its ground row takes off again
             ai0, ai1, ai2, ki0, ki1, ki2, free_i = _fell(i, wi, gx, gy, gz, h, slept, row_of, gnormal)
