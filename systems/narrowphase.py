@@ -51,17 +51,17 @@ gave a particle its ground row holds):
     target = max(e vc - A tau, 0)            the rebound, advanced ballistically for tau
     shift = delta + max(e vc tau - A tau^2 / 2, 0)   separation to add along n, m
 
-The shift is applied after the velocity sweeps, shared by inverse masses (the centre of mass
-stays), so the position sweeps find nothing left to push. A speculative impact (gap g > 0 that
-closes within the substep) turns g above the point of touch; it leaves with the speed a rebound
-at touch would have up there, ``sqrt(e^2 (s^2 + 2 A g) - 2 A g)``. The shift goes to the
-particles free to move (one asleep or resting on the ground is held), shared by inverse masses.
-So a ball bouncing on an immovable sphere, or on a heavy one lying on the ground, follows
-``h_n = e^(2n) h_0`` and never rises above it (tests/physics/test_narrowphase.py); on a ball of
-its own mass resting on the ground, Gauss-Seidel's few sweeps through the ground row leave the
-first rebound some 7 % low. In a pile the reconstruction is per contact, from the
-pre-solve velocities: exact for one impact at a time, an estimate when several meet, and a
-particle resting on other particles (not on the ground) counts as falling.
+The shift is applied after the velocity sweeps, so the position sweeps find nothing left to
+push; it goes to the particles free to move (one asleep or resting on the ground is held),
+shared by inverse masses. A speculative impact (gap g > 0 that closes within the substep) turns
+g above the point of touch; it leaves with the speed a rebound at touch would have up there,
+``sqrt(e^2 (s^2 + 2 A g) - 2 A g)``. So a ball bouncing on an immovable sphere, or on a heavy
+one lying on the ground, follows ``h_n = e^(2n) h_0`` and never rises above it
+(tests/physics/test_narrowphase.py); on a ball of its own mass resting on the ground,
+Gauss-Seidel's few sweeps through the ground row leave the first rebound some 7 % low. In a
+pile the reconstruction is per contact, from the pre-solve velocities: exact for one impact at
+a time, an estimate when several meet, and a particle resting on other particles (not on the
+ground) counts as falling.
 
 **Warm start.** Each contact starts from the impulses (P_n, T) it ended the
 previous substep with (the same two particles: rows, checked against the ids when
@@ -182,6 +182,7 @@ from systems.contact_sweeps import (
 )
 from systems.gravity import acting_gravity
 from systems.integrate import integration_scheme
+from systems.terrain import bounces, rebound_from_touch, touch_speed
 
 __all__ = ["Narrowphase", "solve_contacts"]
 
@@ -279,9 +280,9 @@ def _fell(k, wk, gx, gy, gz, h, slept, row_of, gnormal):  # pragma: no cover - c
 def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_h, C, impact,
                 zero_impulses, gravity, shift, touching, slept, row_of, gnormal):  # pragma: no cover
     """Contact frames for contacts c0..c1-1 (independent rows, flags set to True only: safe in
-    parallel), with zero impulses
-    when ``zero_impulses`` (else the active contacts' impulse rows are left for
-    :func:`systems.contact_memory.recall_serial`, which writes them all; inactive ones are zeroed here).
+    parallel), with zero impulses when ``zero_impulses`` (else the active contacts' impulse rows
+    are left for :func:`systems.contact_memory.recall_serial`, which writes them all; inactive ones
+    are zeroed here).
 
     A pair is a contact when its gap ``|x_j - x_i| - (r_i + r_j)`` is below ``spec`` (the
     broadphase margin). With a positive gap it is *speculative*: it may still close at up to
@@ -289,8 +290,8 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
     its support keeps its impulse instead of dropping out for a substep.
 
     An overlapping impact gets its time-of-impact rebound (module docstring, "Impacts") when
-    ``gravity`` (the acting gravity, m/s^2) has three entries: its target and its ``shift[c]``
-    (m, the separation to add along n after the velocity sweeps; 0 for every other contact).
+    ``gravity`` (the acting gravity, m/s^2) has three entries: its target and its ``shift[:, c]``
+    (m, how far i and j move apart along n after the velocity sweeps; 0 for every other contact).
     ``slept`` (bool per particle, or empty: nobody slept) marks those that sat out integration
     (woken ones too); ``row_of`` (int32 per particle, -1 for none, or empty) the ground row of a
     particle resting on the ground, whose plane normal is ``gnormal[row]`` (:func:`_fell`).
@@ -298,11 +299,11 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
     an impact leaves at ``-e u_n`` from where it is.
     """
     toi = gravity.shape[0] == 3
-    kick = math.sqrt(gravity[0] ** 2 + gravity[1] ** 2 + gravity[2] ** 2) * h_of(inv_h) if toi else 0.0  # m/s
+    h = h_of(inv_h)
     gx = gravity[0] if toi else 0.0
     gy = gravity[1] if toi else 0.0
     gz = gravity[2] if toi else 0.0
-    h = h_of(inv_h)
+    kick = math.sqrt(gx * gx + gy * gy + gz * gz) * h  # |g| h, m/s
     for c in range(c0, c1):
         shift[0, c] = 0.0
         shift[1, c] = 0.0
@@ -356,13 +357,10 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
                 if gap < 0.0:
                     # overlapping: rebound from the moment of first touch (module docstring, "Impacts")
                     delta = -gap
-                    vc2 = approach * approach - 2.0 * pull * delta
-                    vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0  # approach speed at first touch, m/s
-                    # s since then: (s - vc) / A, written without the cancellation (and for A = 0 too)
-                    tau = min(2.0 * delta / (approach + vc), h)  # (approach > threshold >= 0)
-                    out = ee * vc
-                    rebound = max(out - pull * tau, 0.0)
-                    total = delta + max(out * tau - 0.5 * pull * tau * tau, 0.0)
+                    vc = touch_speed(approach, delta, pull)  # (approach > threshold >= 0)
+                    leaving, beyond = rebound_from_touch(approach, vc, delta, pull, ee, h)
+                    rebound = max(leaving, 0.0)
+                    total = delta + beyond
                     # shared by inverse masses among the particles that are free to move: one resting
                     # on the ground or asleep is held (the whole separation goes to the other)
                     fi = wi * free_i
@@ -461,9 +459,8 @@ def _ground_rows(x, v, r, w, asleep, mu, e, heights, clearance, x0, z0, cell, mu
         vn = v[i, 0] * n0 + v[i, 1] * n1 + v[i, 2] * n2
         if vn < 0.0:  # approaching: the terrain system's impact test (systems.terrain)
             pull = max(-(gx * n0 + gy * n1 + gz * n2), 0.0)
-            vc2 = vn * vn + 2.0 * pull * d if ballistic else vn * vn  # (d = -delta)
-            vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0
-            if e[i] * e_fac * vc > rest_speed + 2.0 * pull * h:
+            vc = touch_speed(-vn, -d, pull) if ballistic else -vn
+            if bounces(e[i] * e_fac, vc, pull, h, rest_speed):
                 continue  # it bounces: the terrain system's
         rows[k] = i
         gnormal[k, 0] = n0

@@ -162,7 +162,7 @@ def _resolve(
         # 1/2 v^2 + A y - 1/2 h A v_n exactly over the bounce (the ballistic reconstruction below
         # would lose about 3 % per bounce with that integrator).
         e = e_i * e_fac
-        if e * -vn > rest_speed + 2.0 * pull * h:
+        if bounces(e, -vn, pull, h, rest_speed):
             resting = False
             travel = -vn * h
             push = delta + e * (travel - delta) if travel > delta else delta
@@ -171,21 +171,11 @@ def _resolve(
             jn = -vn
     elif vn < 0.0:
         e = e_i * e_fac
-        vc2 = vn * vn - 2.0 * pull * delta
-        vc = math.sqrt(vc2) if vc2 > 0.0 else 0.0
-        out_speed = e * vc
-        if out_speed > rest_speed + 2.0 * pull * h:
+        vc = touch_speed(-vn, delta, pull)
+        if bounces(e, vc, pull, h, rest_speed):
             # impact: leave at e*vc, advanced ballistically for the time since first touch
             resting = False
-            tau = 2.0 * delta / (-vn + vc)  # (-vn - vc) / A without the cancellation, and for A = 0
-            if tau > h:
-                tau = h
-            elif tau < 0.0:
-                tau = 0.0
-            un = out_speed - pull * tau
-            off = out_speed * tau - 0.5 * pull * tau * tau
-            if off < 0.0:
-                off = 0.0
+            un, off = rebound_from_touch(-vn, vc, delta, pull, e, h)
             push = delta + off
             jn = un - vn
         else:
@@ -271,6 +261,36 @@ def _untouched(y, s, ny, r, vx, vy, vz, h, cell):  # pragma: no cover - compiled
     if _swept(vx, vy, vz, h, cell):
         return False
     return (y - s) * ny - r >= 0.0
+
+
+@njit(inline="always")
+def touch_speed(approach, delta, pull):  # pragma: no cover - compiled
+    """The approach speed at first touch (m/s) of a particle seen ``delta`` (m) into what it hit,
+    approaching it at ``approach`` (m/s) and pulled towards it at ``pull`` (m/s^2, gravity's part
+    along the normal): ``sqrt(s^2 - 2 A delta)``, 0 when the overlap is deeper than free flight
+    since the touch explains. (The narrowphase's impacts use it too.)"""
+    vc2 = approach * approach - 2.0 * pull * delta
+    return math.sqrt(vc2) if vc2 > 0.0 else 0.0
+
+
+@njit(inline="always")
+def bounces(e, vc, pull, h, rest_speed):  # pragma: no cover - compiled
+    """The terrain's impact test: a particle touching at ``vc`` (m/s) with restitution ``e`` bounces
+    when it would leave faster than ``rest_speed`` plus what the pull takes off over two substeps
+    (``2 A h``); slower, it comes to rest. (The narrowphase's ground rows use the same test.)"""
+    return e * vc > rest_speed + 2.0 * pull * h
+
+
+@njit(inline="always")
+def rebound_from_touch(approach, vc, delta, pull, e, h):  # pragma: no cover - compiled
+    """The rebound from the moment of touch (:func:`touch_speed`), of a particle seen ``delta`` (m)
+    deep at ``approach`` (m/s): it left at ``e vc`` ``tau = (s - vc) / A`` ago (written
+    ``2 delta / (s + vc)``, without the cancellation, and for A = 0 too; at most h) and flew
+    ballistically since. Returns (its normal speed now, m/s; how far beyond the point of touch it
+    is now, m, at least 0)."""
+    tau = min(2.0 * delta / (approach + vc), h)
+    out = e * vc
+    return out - pull * tau, max(out * tau - 0.5 * pull * tau * tau, 0.0)
 
 
 @njit(inline="always")
