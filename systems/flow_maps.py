@@ -188,10 +188,11 @@ class FlowMaps(System):
             "max_pressure": self.max_pressure.copy(),
         }
 
-    def runout(self) -> dict[str, Any]:
-        """Runout summary: start, tip, horizontal reach, drop, travel (alpha) angle, areas and volumes."""
+    def runout(self, maps: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
+        """Runout summary: start, tip, horizontal reach, drop, travel (alpha) angle, areas and volumes
+        (of ``maps``, :meth:`maps` now by default)."""
         t = self.terrain
-        maps = self.maps()
+        maps = self.maps() if maps is None else maps
         data = self._data_nodes(maps["deposit_depth"].shape)  # (not the DEM's NODATA nodes)
         affected = (maps["max_flow_depth"] > self.min_depth) & data
         out: dict[str, Any] = {
@@ -260,16 +261,17 @@ class FlowMaps(System):
         xll = east_ref + t.x0 - 0.5 * t.cell
         yll = north_ref - (t.z0 + (nz - 1) * t.cell) - 0.5 * t.cell
         written = []
-        for name, grid in self.maps().items():
+        maps = self.maps()  # (binned once: the grids, the summary and the picture show the same state)
+        data = self._data_nodes(maps["deposit_depth"].shape)
+        for name, grid in maps.items():
             path = folder / f"{name}.asc"
-            data = self._data_nodes(grid.shape)
             top = float(grid[data].max(initial=0.0))
             decimals = 4 if not top > 0.0 else min(12, max(4, 3 - math.floor(math.log10(top))))
             grid = np.where(data, grid, NODATA)
             write_dem(path, grid, t.cell, xllcorner=xll, yllcorner=yll, nodata=NODATA,
                       decimals=decimals)  # (atomically)
             written.append(path)
-        summary = self.runout()
+        summary = self.runout(maps)
         summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing,
                        interrupted=bool(interrupted), failed=failed or None)
         path = folder / "runout.json"
@@ -281,5 +283,5 @@ class FlowMaps(System):
             return written
         from engine.maps_plot import plot_maps
 
-        written.append(plot_maps(folder / "maps.png", t, self.maps(), summary, self.scene.name))
+        written.append(plot_maps(folder / "maps.png", t, maps, summary, self.scene.name))
         return written
