@@ -56,6 +56,7 @@ def _key_table() -> dict[str, str]:
     return {name: by_value[value] for name, value in names.items()}
 
 
+@cache
 def known_key_names() -> frozenset[str]:
     """Every key name pyglet has (synonyms included); empty when pyglet cannot be found."""
     return frozenset(_key_table())
