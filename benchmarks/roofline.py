@@ -130,36 +130,47 @@ def solve_traffic(n: int, threads: int, steps: int = 5, warmup: int = 3) -> dict
     from benchmarks.dense_slope import build_dense_slope
 
     scene = build_dense_slope(n, threads)
-    name = "solve_parallel" if threads > 1 else "solve_serial"
-    kernel = getattr(narrowphase, name)
+    # with threads > 1 the narrowphase still solves serially below its parallel minimum of pairs:
+    # both kernels are timed, and the row names the one that ran
+    names = ("solve_serial", "solve_parallel")
+    kernels = {name: getattr(narrowphase, name) for name in names}
     times: list[float] = []
+    used: set[str] = set()
 
-    def timed(*args: Any) -> Any:
-        t0 = time.perf_counter()
-        out = kernel(*args)
-        times.append(time.perf_counter() - t0)
-        return out
+    def timed(name: str) -> Any:
+        kernel = kernels[name]
+
+        def run(*args: Any) -> Any:
+            t0 = time.perf_counter()
+            out = kernel(*args)
+            times.append(time.perf_counter() - t0)
+            used.add(name)
+            return out
+
+        return run
 
     try:
         scene.step(warmup)  # compile or load, and start the warm start
         entry = next(e for e in scene.schedule.fixed if e.name == "narrowphase")
         system = entry.system
-        setattr(narrowphase, name, timed)
+        for name in names:
+            setattr(narrowphase, name, timed(name))
         contacts = []
         for _ in range(steps):
             scene.step(1)
             contacts.append(system.contacts)
     finally:
-        setattr(narrowphase, name, kernel)
+        for name, kernel in kernels.items():
+            setattr(narrowphase, name, kernel)
         scene.close()
-    if len(times) != steps:
-        # the narrowphase used the other kernel (threads > 1 but fewer pairs than its parallel minimum)
-        raise RuntimeError(f"{name} ran {len(times)} times in {steps} steps")
+    if not times:
+        raise ValueError(f"the dense slope at N = {n} has no contacts to solve")
     m = int(statistics.median(contacts))
     per_contact = bytes_per_contact(system.iterations, system.position_iterations, system.warm_start > 0.0)
     solve_ms = statistics.median(times) * 1e3
     mb = m * per_contact / 1e6
-    return {"n": n, "threads": threads, "contacts": m, "bytes_per_contact": per_contact, "mb_per_step": mb,
+    return {"n": n, "threads": threads, "kernel": "+".join(sorted(used)), "contacts": m,
+            "bytes_per_contact": per_contact, "mb_per_step": mb,
             "solve_ms": solve_ms, "achieved_gbps": mb / solve_ms}
 
 
@@ -204,10 +215,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"dense slope, N = {a.n:,}: {r0['contacts']:,} contacts, {r0['bytes_per_contact']} bytes of C per contact "
           f"per step = {r0['mb_per_step']:.0f} MB")
     print(f"{'threads':>7} {'stream GB/s':>12} {'compute speed-up':>17} {'floor ms':>9} {'solve ms':>9} "
-          f"{'achieved GB/s':>14}")
+          f"{'achieved GB/s':>14}  kernel")
     for r in rows:
         print(f"{r['threads']:>7} {r['stream_gbps']:>12.1f} {r['compute_speedup']:>17.2f} {r['floor_ms']:>9.1f} "
-              f"{r['solve_ms']:>9.1f} {r['achieved_gbps']:>14.1f}")
+              f"{r['solve_ms']:>9.1f} {r['achieved_gbps']:>14.1f}  {r['kernel']}")
     return 0
 
 

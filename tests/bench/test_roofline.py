@@ -30,3 +30,15 @@ def test_the_command_line_refuses_bad_thread_counts(capsys):
         R.main(["--threads", "1,x"])
     assert exc.value.code == 2
     assert "--threads" in capsys.readouterr().err
+
+
+def test_two_threads_below_the_parallel_minimum_time_the_serial_solve():
+    # 2000 particles have far fewer pairs than the narrowphase's parallel minimum: with threads = 2
+    # it still solves serially, and the study says so instead of failing
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread on this machine")
+    (row,) = R.study(2000, [2], mib=8, steps=2)
+    assert row["kernel"] == "solve_serial"
+    assert row["solve_ms"] > 0.0
