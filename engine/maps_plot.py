@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["hillshade", "plot_maps"]
+__all__ = ["draw_contours", "hillshade", "plot_maps"]
 
 
 def hillshade(heights: np.ndarray, cell: float, azimuth_deg: float = 315.0, altitude_deg: float = 45.0) -> np.ndarray:
@@ -28,6 +28,15 @@ def hillshade(heights: np.ndarray, cell: float, azimuth_deg: float = 315.0, alti
     norm = np.sqrt(nx**2 + ny**2 + nz**2)
     lx, ly, lz = np.sin(az) * np.cos(alt), np.cos(az) * np.cos(alt), np.sin(alt)
     return np.clip((nx * lx + ny * ly + nz * lz) / norm, 0.0, 1.0)
+
+
+def draw_contours(ax: Any, terrain: Any, levels: int = 15) -> Any:
+    """Height contours of the terrain on ``ax``, at the nodes' own coordinates (node (row k, column
+    i) at x = x0 + i cell, z = z0 + k cell), whichever way the axes run; returns the contour set."""
+    nz, nx = terrain.heights.shape
+    xs = terrain.x0 + terrain.cell * np.arange(nx)
+    zs = terrain.z0 + terrain.cell * np.arange(nz)
+    return ax.contour(xs, zs, terrain.heights, levels=levels, colors="k", linewidths=0.3, alpha=0.5)
 
 
 def plot_maps(path: str | Path, terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any], title: str) -> Path:
@@ -54,8 +63,7 @@ def plot_maps(path: str | Path, terrain: Any, maps: dict[str, np.ndarray], runou
         ax.imshow(shade, cmap="gray", extent=extent, vmin=0, vmax=1)
         data = np.ma.masked_less_equal(maps[key], 0.0)
         im = ax.imshow(data, cmap=cmap, extent=extent, alpha=0.85)
-        ax.contour(terrain.heights, levels=15, colors="k", linewidths=0.3, alpha=0.5,
-                   extent=(extent[0], extent[1], extent[3], extent[2]), origin="upper")
+        draw_contours(ax, terrain)
         fig.colorbar(im, ax=ax, shrink=0.85, label=label)
         if runout.get("start") and runout.get("tip"):
             ax.plot(runout["start"][0], runout["start"][2], "w^", ms=7, mec="k")

@@ -183,3 +183,28 @@ particles = {{ position = [[0.0, 2000.0, 0.0]] }}
     assert written.heights.shape == source.heights.shape
     assert (written.east0, written.north0, written.cellsize) == pytest.approx(
         (source.east0, source.north0, source.cellsize), abs=1e-6)
+
+
+def test_the_picture_draws_the_contours_where_the_terrain_is():
+    # a hill at node (row 5, column 8) of an asymmetric grid: the innermost contour ring of the
+    # picture's contour lines surrounds x = x0 + 8 cell, z = z0 + 5 cell (rows run south, +z)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from components.terrain import Terrain
+    from engine.maps_plot import draw_contours
+
+    rows, cols, cell, x0, z0 = 30, 24, 2.0, -10.0, 40.0
+    zz, xx = np.mgrid[0:rows, 0:cols]
+    heights = 50.0 * np.exp(-((zz - 5) ** 2 + (xx - 8) ** 2) / 8.0)
+    terrain = Terrain(heights=heights, cell=cell, x0=x0, z0=z0)
+    fig, ax = plt.subplots()
+    ax.set_ylim(z0 + rows * cell, z0)  # the maps' axes: z grows downwards, as in the image panels
+    contours = draw_contours(ax, terrain)
+    drawn = [np.concatenate(level) for level in contours.allsegs if sum(len(seg) for seg in level)]
+    plt.close(fig)
+    ring = drawn[-1]  # the highest level drawn
+    assert np.mean(ring[:, 0]) == pytest.approx(x0 + 8 * cell, abs=cell)
+    assert np.mean(ring[:, 1]) == pytest.approx(z0 + 5 * cell, abs=cell)
