@@ -78,7 +78,7 @@ COLUMNS: dict[str, Column] = {
         "2 feels twice the drag of a sphere of its radius, 0 none)",
     ),
     "rest_time": Column(np.float64, (), 0.0, "seconds spent below the sleep threshold, s"),
-    "rest_speed": Column(np.float64, (), 0.0, "speed when the current rest window began, m/s"),
+    "rest_velocity": Column(np.float64, (3,), 0.0, "velocity when the current rest window began, m/s"),
     "asleep": Column(np.bool_, (), False, "True while the particle sleeps"),
     "id": Column(np.int64, (), -1, "stable particle id, unique within a scene"),
 }
@@ -143,7 +143,7 @@ class ParticleBlock:
     friction: np.ndarray
     drag: np.ndarray
     rest_time: np.ndarray
-    rest_speed: np.ndarray
+    rest_velocity: np.ndarray
     asleep: np.ndarray
     id: np.ndarray
 

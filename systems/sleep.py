@@ -42,10 +42,14 @@ last substep remembers only that, and then every movable particle is woken.
 The rest timer (``rest_time`` column, s) restarts whenever the speed exceeds
 the threshold, and when a particle is woken. Slow is not the same as at rest:
 a particle on a slope just steeper than its friction angle creeps off at a tiny
-acceleration and stays below ``speed`` for a while. So when the window ends,
-its speed is compared with the speed it began with (``rest_speed``); if it
-gained more than ``acceleration`` x ``time``, it is still accelerating and the
-window starts again instead of ending in sleep.
+acceleration and stays below ``speed`` for a while, and one sent up a slope it
+will slide back down passes through speed 0 as it turns round. So when the
+window ends, its velocity is compared with the velocity it began with
+(``rest_velocity``): if it changed by more than ``acceleration`` x ``time``
+(mean acceleration over the window above ``acceleration``, in any direction),
+the particle is still under way and the window starts again instead of ending
+in sleep. (Comparing speeds would miss the turn: the speed at the end of the
+window may well be below the speed at its start.)
 """
 
 from __future__ import annotations
@@ -153,11 +157,12 @@ def wake_near_vanished(x, r, inv_mass, asleep, rest_time, dead, margin):  # prag
 
 
 @njit
-def update_sleep(v, asleep, rest_time, rest_speed, speed, time, acceleration, dt):  # pragma: no cover - compiled
+def update_sleep(v, asleep, rest_time, rest_velocity, speed, time, acceleration, dt):  # pragma: no cover
     """Advance rest timers by dt; put particles at rest for `time` seconds to sleep. Returns how many sleep.
 
-    A particle still gaining speed at more than `acceleration` (m/s^2) over its rest window is not
-    at rest, only slow: its window starts again instead of ending in sleep.
+    A particle whose velocity changed by more than ``acceleration * rest_time`` (m/s) over its rest
+    window (from ``rest_velocity``, stored when the window began) is not at rest, only slow: still
+    gaining speed, or turning round; its window starts again instead of ending in sleep.
     """
     n = v.shape[0]
     s2 = speed * speed
@@ -168,13 +173,18 @@ def update_sleep(v, asleep, rest_time, rest_speed, speed, time, acceleration, dt
             continue
         v2 = v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2]
         if v2 < s2:
-            now = math.sqrt(v2)
-            if rest_time[i] == 0.0:
-                rest_speed[i] = now  # a rest window begins
+            if rest_time[i] == 0.0:  # a rest window begins
+                rest_velocity[i, 0] = v[i, 0]
+                rest_velocity[i, 1] = v[i, 1]
+                rest_velocity[i, 2] = v[i, 2]
             rest_time[i] += dt
             if rest_time[i] >= time:
-                if now - rest_speed[i] > acceleration * rest_time[i]:
-                    rest_time[i] = 0.0  # accelerating (e.g. sliding off slowly): not at rest
+                d0 = v[i, 0] - rest_velocity[i, 0]
+                d1 = v[i, 1] - rest_velocity[i, 1]
+                d2 = v[i, 2] - rest_velocity[i, 2]
+                change = acceleration * rest_time[i]  # m/s
+                if d0 * d0 + d1 * d1 + d2 * d2 > change * change:
+                    rest_time[i] = 0.0  # under way (sliding off slowly, turning round): not at rest
                 else:
                     asleep[i] = True
                     v[i, 0] = v[i, 1] = v[i, 2] = 0.0
@@ -196,7 +206,8 @@ class Sleep(System):
         "time": Field(Float(ge=0.0), default=0.5, unit="s", doc="how long it must stay at rest to fall asleep"),
         "acceleration": Field(
             Float(ge=0.0), default=0.02, unit="m/s^2",
-            doc="a particle gaining speed faster than this over its rest window is not at rest",
+            doc="a particle whose velocity changes faster than this over its rest window (gaining speed, "
+                "turning round) is not at rest",
         ),
         "support_margin": Field(
             Float(ge=0.0), default=0.05, unit="m",
@@ -243,6 +254,6 @@ class Sleep(System):
         for _, (vel, _) in self.matches():
             b = vel.block
             n = b.count
-            total += update_sleep(b.velocity[:n], b.asleep[:n], b.rest_time[:n], b.rest_speed[:n], self.speed,
+            total += update_sleep(b.velocity[:n], b.asleep[:n], b.rest_time[:n], b.rest_velocity[:n], self.speed,
                                   self.time, self.acceleration, dt)
         self.sleeping = total

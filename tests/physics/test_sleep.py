@@ -286,6 +286,46 @@ restitution = 0.0
     assert not s.snapshot()["asleep"][0]
 
 
+def test_a_particle_turning_round_on_a_slope_is_not_put_to_sleep(make_scene):
+    """Sent up a 2 degree slope at 0.5 m/s with mu = 0.03, it stops after v0 / a_up and slides back
+    down at a_down = g (sin t - mu cos t) = 0.048 m/s^2 (above the 0.02 m/s^2 of ``acceleration``):
+    its speed passes through 0 and stays below the sleep speed for about a second, yet it is
+    turning round, not at rest. Closed form of where it is along the slope after 10 s."""
+    import math
+
+    angle, mu, v0, g, t = math.radians(2.0), 0.03, 0.5, 9.81, 10.0
+    s = make_scene(f"""
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+[systems.sleep]
+[[entities]]
+name = "slope"
+terrain = {{ function = "incline", angle = 2.0, size = [40.0, 10.0], cell = 1.0 }}
+[[entities]]
+name = "ball"
+[entities.emitter]
+count = 1
+on_terrain = true
+box = {{ min = [0.0, 0.0, 0.0], max = [0.0, 0.0, 0.0] }}
+radius = 0.2
+friction = {mu}
+restitution = 0.0
+velocity = [{-v0 * math.cos(angle)!r}, {v0 * math.sin(angle)!r}, 0.0]
+""")
+    x0 = s.snapshot()["position"][0].copy()
+    s.step(round(t / s.dt))
+    a_up = g * (math.sin(angle) + mu * math.cos(angle))
+    a_down = g * (math.sin(angle) - mu * math.cos(angle))
+    t_up = v0 / a_up
+    downhill = -v0**2 / (2.0 * a_up) + 0.5 * a_down * (t - t_up) ** 2  # m along the slope, downhill +
+    moved = (s.snapshot()["position"][0] - x0) @ np.array([math.cos(angle), -math.sin(angle), 0.0])
+    # the turn falls inside a substep, which friction ends at rest (it never reverses the slide):
+    # the descent may start up to one substep late, a_down dt (t - t_up) metres short
+    assert moved == pytest.approx(downhill, abs=a_down * s.dt * (t - t_up))
+    assert not s.snapshot()["asleep"][0]
+
+
 @pytest.mark.parametrize("push", [0.4, 0.15])
 def test_a_slow_push_moves_a_sleeper_and_keeps_momentum(make_scene, push):
     """A frictionless slider at walking pace or slower (0.15 m/s: less than 2 g h, gravity's pull over
