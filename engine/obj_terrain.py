@@ -3,10 +3,12 @@
 The mesh is read with ``pywavefront.Wavefront(path, collect_faces=True,
 create_materials=True)`` (a missing ``.mtl`` is tolerated). Its triangles are
 projected straight down onto the x-z plane and *rasterised* onto a regular grid
-of spacing ``cell`` covering the mesh's x-z bounding box: the height of each
-grid node is the highest triangle above it (the top surface, the one a falling
-particle meets), by barycentric interpolation. Nodes no triangle covers are
-filled from their neighbours like NODATA cells of a DEM.
+of spacing ``cell`` covering the mesh's x-z bounding box (from its smallest x and
+z; where the spans are not whole cells, the last row and column of nodes lie up
+to a cell beyond the mesh): the height of each grid node is the highest triangle
+above it (the top surface, the one a falling particle meets), by barycentric
+interpolation. Nodes no triangle covers are filled from their neighbours like
+NODATA cells of a DEM.
 
 The result is an ordinary :class:`components.terrain.Terrain`, and *that*
 heightfield is what both the collision and the renderer use, so the drawn
@@ -15,7 +17,8 @@ near the mesh's edge length to keep its detail).
 
 A file that is not a surface -- no faces, faces that reference missing
 vertices, or faces whose x-z projection has no area (a wall, a line) -- is an
-:class:`ObjTerrainError` naming the file.
+:class:`ObjTerrainError` naming the file; so is a vertex with fewer than three
+coordinates or a face with fewer than three corners (naming the line).
 """
 
 from __future__ import annotations
@@ -61,12 +64,29 @@ def too_many_nodes(span_x: float, span_z: float, cell: float) -> tuple[float, fl
 MAX_COORDINATE = 1e9
 
 
+def _check_statements(path: Path) -> None:
+    """Refuse ``v`` lines with fewer than three coordinates and ``f`` lines with fewer than three
+    corners, naming the line: pywavefront's lenient parser drops such faces silently (a hole in
+    the surface, filled flat) or misreads such vertices."""
+    with open(path, "rb") as f:
+        for number, raw in enumerate(f, 1):
+            words = raw.split(b"#", 1)[0].split()
+            if not words or words[0] not in (b"v", b"f"):
+                continue
+            given = len(words) - 1
+            if words[0] == b"v" and given < 3:
+                raise ObjTerrainError(f"{path}: line {number}: a vertex needs x y z, found {given} value(s)")
+            if words[0] == b"f" and given < 3:
+                raise ObjTerrainError(f"{path}: line {number}: a face needs at least 3 corners, found {given}")
+
+
 def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (n, 3) float64, triangles (k, 3) int64) of an OBJ file, checked."""
     path = Path(path)
     problem = unreadable(path, "an OBJ file")
     if problem:
         raise ObjTerrainError(f"{path}: {problem}")
+    _check_statements(path)
     import pywavefront
 
     # pywavefront logs every unknown statement as a warning; we check the result ourselves.
@@ -81,10 +101,10 @@ def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise ObjTerrainError(f"{path}: not a readable OBJ file: {type(err).__name__}: {err}") from None
     finally:
         logger.setLevel(level)
-    verts = np.asarray(scene.vertices, dtype=np.float64)
-    if verts.ndim != 2 or verts.shape[0] == 0:
+    # x y z of each vertex (a vertex may carry a colour or a weight after them, some and not others)
+    verts = np.asarray([v[:3] for v in scene.vertices], dtype=np.float64).reshape(-1, 3)
+    if verts.shape[0] == 0:
         raise ObjTerrainError(f"{path}: no vertices ('v' lines): not a surface")
-    verts = verts[:, :3]
     faces = [f for mesh in scene.mesh_list for f in mesh.faces]
     if not faces:
         raise ObjTerrainError(f"{path}: no faces ('f' lines): not a surface")
@@ -152,8 +172,10 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
         ax, az = far_too_many
         raise ObjCellError(f"{path}: cell {cell:g} m makes {ax:.3g} x {az:.3g} nodes, more than {MAX_NODES:,}: "
                            "choose a larger cell")
-    nx = int(np.floor((verts[:, 0].max() - x0) / cell + 1e-9)) + 1
-    nz = int(np.floor((verts[:, 2].max() - z0) / cell + 1e-9)) + 1
+    # enough nodes to reach the far edges: the last row and column may lie up to a cell beyond the
+    # mesh (those nodes, under no face, are filled from their neighbours like the mesh's holes)
+    nx = int(np.ceil((verts[:, 0].max() - x0) / cell - 1e-9)) + 1
+    nz = int(np.ceil((verts[:, 2].max() - z0) / cell - 1e-9)) + 1
     if nx < 2 or nz < 2:
         raise ObjCellError(f"{path}: the surface is narrower than two cells of {cell:g} m: choose a smaller cell")
     if nx * nz > MAX_NODES:

@@ -198,10 +198,33 @@ def test_obj_plane_resampled_at_any_cell_is_the_plane(make_scene, tmp_path):
     assert (t.nx, t.nz) == (17, 13)
 
 
+def test_obj_grid_reaches_the_far_edges_when_the_cell_does_not_divide_the_mesh(make_scene, tmp_path):
+    # a 10 m x 7 m plane at cell 3: nodes up to x = 12, z = 9 (the last ones beyond the mesh), so
+    # every point of the mesh lies on the terrain; the nodes under the mesh carry the plane's height
+    path = tmp_path / "plane.obj"
+    corners = [(0, 0), (10, 0), (10, 7), (0, 7)]
+    path.write_text("\n".join(f"v {x} {2 + 0.1 * x + 0.05 * z} {z}" for x, z in corners) + "\nf 1 4 3\nf 1 3 2\n")
+    t = _terrain(make_scene, path, "cell = 3.0")
+    assert (t.nx, t.nz) == (5, 4)
+    assert t.x0 + 3.0 * (t.nx - 1) >= 10.0 and t.z0 + 3.0 * (t.nz - 1) >= 7.0
+    x, z = np.meshgrid(3.0 * np.arange(4), 3.0 * np.arange(3))  # the nodes over the mesh
+    np.testing.assert_allclose(t.heights[:3, :4], 2 + 0.1 * x + 0.05 * z, atol=1e-12)
+    assert np.isfinite(t.heights).all()
+
+
+def test_obj_vertices_may_carry_colours_on_some_lines(make_scene, tmp_path):
+    path = tmp_path / "coloured.obj"
+    path.write_text("v 0 1 0 1 0 0\nv 4 1 0\nv 4 1 3\nv 0 1 3 0 0 1\nf 1 4 3\nf 1 3 2\n")
+    t = _terrain(make_scene, path, "cell = 1.0")
+    np.testing.assert_allclose(t.heights, 1.0)
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
         ("v 0 0 0\nv 1 0 0\nv 1 1 0\n", r"no faces \('f' lines\): not a surface"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nf 1 2 3\nf 1 3\n", r"line 6: a face needs at least 3 corners, found 2"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 5 5\nf 1 2 3\n", r"line 4: a vertex needs x y z, found 2 value\(s\)"),
         ("# empty\n", r"no vertices"),
         ("v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\n",
          r"every face is vertical or degenerate seen from above: not a terrain surface"),
