@@ -54,7 +54,8 @@ SCHEMA = {
     "height": Field(Float(), default=0.0, doc="function height at x = 0", unit="m"),
     "seed": Field(Int(ge=0), default=0, doc="seed of the slope's bumps"),
     "anchor": Field(
-        Choice(("center", "file")), default="center", doc="DEM placement: grid centre at 0, or map coordinates",
+        Choice(("center", "file")), default=None,
+        doc="DEM placement: grid centre at 0 (center, the default), or map coordinates (file); .asc only",
     ),
     "offset": Field(Vec(3), default=None, doc="translation added to the terrain", unit="m"),
     "restitution": Field(Float(ge=0.0, le=1.0), default=1.0, doc="factor on particle restitution"),
@@ -102,7 +103,7 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
                 return None
             dem = read_dem(path)
             nrows, ncols = dem.shape
-            if values["anchor"] == "file":
+            if values["anchor"] == "file":  # (None: the default, "center")
                 # world x = easting, z = -northing (north is -z)
                 x0, z0 = dem.east0, -dem.north0
             else:
@@ -110,6 +111,11 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
             return dem.heights, dem.cellsize, x0, z0, (dem.east0, dem.north0), dem.nodata
         if suffix == ".obj":
             from engine.obj_terrain import ObjCellError, obj_heightfield
+
+            if values["anchor"] is not None:
+                ctx.problem(f"{key}.anchor", "anchor is for DEMs (.asc); an OBJ mesh keeps its own coordinates "
+                            "(move it with offset)")
+                return None
 
             try:
                 return obj_heightfield(path, values["cell"])
@@ -134,6 +140,10 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         return
     if has_file and values["size"] is not None:
         ctx.problem(f"{key}.size", "size is for functions; a file has its own extent")
+        return
+    if has_function and values["anchor"] is not None:
+        ctx.problem(f"{key}.anchor", "anchor is for DEMs (.asc); a function terrain is centred at x = z = 0 "
+                    "(move it with offset)")
         return
     grid = _from_file(values, ctx, key) if has_file else _from_function(values, ctx, key)
     if grid is None:

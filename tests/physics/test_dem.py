@@ -327,3 +327,17 @@ radius = 0.2
     r = s.schedule.by_name["flow_maps"].system.runout()
     assert r["max_speed_m_s"] == 1.0  # the 5 m/s over the NODATA node does not count
     assert r["affected_area_m2"] == 1.0
+
+
+@pytest.mark.parametrize("terrain", ['function = "flat", size = [4.0, 4.0], cell = 1.0', "OBJ"])
+def test_anchor_is_refused_where_it_would_do_nothing(make_scene, tmp_path, terrain):
+    if terrain == "OBJ":
+        path = tmp_path / "plane.obj"
+        path.write_text("v 0 0 0\nv 4 0 0\nv 4 0 3\nv 0 0 3\nf 1 4 3\nf 1 3 2\n")
+        terrain = f'file = "{path}"'
+    with pytest.raises(SceneError, match=r"entities\[0\]\.terrain\.anchor: anchor is for DEMs \(\.asc\)"):
+        make_scene(f"""
+[[entities]]
+name = "ground"
+terrain = {{ {terrain}, anchor = "center" }}
+""")
