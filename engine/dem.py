@@ -51,6 +51,11 @@ __all__ = ["Dem", "DemError", "fill_nodata", "read_dem", "write_dem"]
 
 #: the most cells a DEM may have (a 10k x 10k grid: 0.8 GB of float64 heights)
 MAX_CELLS = 100_000_000
+#: the largest cellsize, m (a terrain table's ``cell`` has the same bound)
+MAX_CELLSIZE = 1e5
+#: the largest height, corner coordinate or offset of a DEM, m (as an OBJ terrain's vertices: beyond
+#: is not a terrain, and areas and volumes near the float range overflow)
+MAX_COORDINATE = 1e9
 
 _HEADER_KEYS = ("ncols", "nrows", "xllcorner", "xllcenter", "yllcorner", "yllcenter", "cellsize", "nodata_value")
 
@@ -129,6 +134,13 @@ def read_dem(path: str | Path) -> Dem:
         raise DemError(f"{path}: header: ncols and nrows must be integers >= 2, found {ncols:g} and {nrows:g}")
     if not (cell > 0 and np.isfinite(cell)):
         raise DemError(f"{path}: header: cellsize must be > 0, found {cell:g}")
+    if cell > MAX_CELLSIZE:
+        raise DemError(f"{path}: header: cellsize {cell:g} m is more than {MAX_CELLSIZE:g} m: not a terrain "
+                       "(check the file's units)")
+    for key in ("xllcorner", "yllcorner", "xllcenter", "yllcenter"):
+        if key in header and abs(header[key]) > MAX_COORDINATE:
+            raise DemError(f"{path}: header: {key} {header[key]:g} m is beyond {MAX_COORDINATE:g} m: not a terrain "
+                           "(check the file's units)")
     ncols, nrows = int(ncols), int(nrows)
     if ncols * nrows > MAX_CELLS:
         raise DemError(f"{path}: header: {ncols} x {nrows} cells is more than {MAX_CELLS:,}; resample the DEM")
@@ -140,6 +152,10 @@ def read_dem(path: str | Path) -> Dem:
         valid &= heights != header["nodata_value"]
     if not valid.any():
         raise DemError(f"{path}: every cell is NODATA (or not finite): there is no terrain")
+    highest = float(np.abs(heights[valid]).max())
+    if highest > MAX_COORDINATE:
+        raise DemError(f"{path}: a height is {highest:.3g} m, beyond {MAX_COORDINATE:g} m: not a terrain "
+                       "(check the file's units and NODATA_value)")
     filled = int((~valid).sum())
     if filled:
         heights = fill_nodata(heights, valid)
@@ -262,9 +278,9 @@ def write_dem(
     out = [
         f"ncols {ncols}",
         f"nrows {nrows}",
-        f"xllcorner {xllcorner!r}",
-        f"yllcorner {yllcorner!r}",
-        f"cellsize {cellsize!r}",
+        f"xllcorner {float(xllcorner)!r}",  # (float: a numpy number's repr is not a number)
+        f"yllcorner {float(yllcorner)!r}",
+        f"cellsize {float(cellsize)!r}",
         f"NODATA_value {nodata:g}",
     ]
     fmt = f"{{:.{decimals}f}}"

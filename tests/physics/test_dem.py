@@ -140,6 +140,8 @@ terrain = {{ file = "{tmp_path / 'h.asc'}" }}
         (HEADER.replace("nrows 3", "nrows 1"), GRID[:1], r"ncols and nrows must be integers >= 2"),
         (HEADER.replace("cellsize 10.0", "cellsize -1"), GRID, r"cellsize must be > 0"),
         (HEADER.replace("nrows 3", "nrows 3\nnrows 4"), GRID, r"line 3: header key 'nrows' is given twice"),
+        (HEADER.replace("cellsize 10.0", "cellsize 1e307"), GRID, r"cellsize 1e\+307 m is more than 100000 m"),
+        (HEADER, GRID * 1e300, r"a height is 1\.2e\+301 m, beyond 1e\+09 m"),
     ],
 )
 def test_bad_dem_is_reported_with_file_and_key(make_scene, tmp_path, header, rows, message):
@@ -341,3 +343,12 @@ def test_anchor_is_refused_where_it_would_do_nothing(make_scene, tmp_path, terra
 name = "ground"
 terrain = {{ {terrain}, anchor = "center" }}
 """)
+
+
+def test_write_dem_takes_numpy_numbers(tmp_path):
+    from engine.dem import write_dem
+
+    path = tmp_path / "np.asc"
+    write_dem(path, np.ones((2, 2)), np.float64(2.0), xllcorner=np.float64(10.0), yllcorner=np.float32(4.5))
+    dem = read_dem(path)
+    assert (dem.cellsize, dem.east0, dem.north0) == (2.0, 11.0, 4.5 + 1.0 + 2.0)
