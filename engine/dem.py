@@ -47,7 +47,7 @@ from engine.jit import njit
 from engine.output import atomic_write
 from engine.paths import unreadable
 
-__all__ = ["Dem", "DemError", "fill_nodata", "read_dem", "write_dem"]
+__all__ = ["Dem", "DemError", "dem_bytes", "fill_nodata", "read_dem", "write_dem"]
 
 #: the most cells a DEM may have (a 10k x 10k grid: 0.8 GB of float64 heights)
 MAX_CELLS = 100_000_000
@@ -262,17 +262,15 @@ def _fill_layers(h, ok):  # pragma: no cover - compiled
         k = m
 
 
-def write_dem(
-    path: str | Path,
+def dem_bytes(
     heights: np.ndarray,
     cellsize: float,
     xllcorner: float = 0.0,
     yllcorner: float = 0.0,
     nodata: float = -9999.0,
     decimals: int = 3,
-) -> None:
-    """Write ``heights`` (row 0 = north) as an ESRI ASCII grid, atomically (a temporary file beside
-    ``path``, renamed when complete: :func:`engine.output.atomic_write`, whose errors say the path)."""
+) -> bytes:
+    """``heights`` (row 0 = north) as the text of an ESRI ASCII grid, UTF-8 encoded."""
     heights = np.asarray(heights, dtype=np.float64)
     nrows, ncols = heights.shape
     out = [
@@ -285,5 +283,19 @@ def write_dem(
     ]
     fmt = f"{{:.{decimals}f}}"
     out += [" ".join(fmt.format(v) for v in row) for row in heights]
-    text = ("\n".join(out) + "\n").encode("utf-8")
+    return ("\n".join(out) + "\n").encode("utf-8")
+
+
+def write_dem(
+    path: str | Path,
+    heights: np.ndarray,
+    cellsize: float,
+    xllcorner: float = 0.0,
+    yllcorner: float = 0.0,
+    nodata: float = -9999.0,
+    decimals: int = 3,
+) -> None:
+    """Write ``heights`` (row 0 = north) as an ESRI ASCII grid, atomically (a temporary file beside
+    ``path``, renamed when complete: :func:`engine.output.atomic_write`, whose errors say the path)."""
+    text = dem_bytes(heights, cellsize, xllcorner, yllcorner, nodata, decimals)
     atomic_write(path, lambda f: f.write(text))

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["draw_contours", "hillshade", "plot_maps"]
+__all__ = ["draw_contours", "hillshade", "plot_maps", "render_maps"]
 
 
 def hillshade(heights: np.ndarray, cell: float, azimuth_deg: float = 315.0, altitude_deg: float = 45.0) -> np.ndarray:
@@ -41,12 +41,18 @@ def draw_contours(ax: Any, terrain: Any, levels: int = 15) -> Any:
 
 def plot_maps(path: str | Path, terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any], title: str) -> Path:
     """Write the four maps as one PNG (atomically) and return its path."""
+    from engine.output import atomic_write
+
+    png = render_maps(terrain, maps, runout, title)
+    return atomic_write(path, lambda f: f.write(png))
+
+
+def render_maps(terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any], title: str) -> bytes:
+    """The four maps as one PNG image, its bytes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from engine.output import atomic_write
 
     nz, nx = terrain.heights.shape
     extent = (terrain.x0 - terrain.cell / 2, terrain.x0 + (nx - 0.5) * terrain.cell,
@@ -77,4 +83,4 @@ def plot_maps(path: str | Path, terrain: Any, maps: dict[str, np.ndarray], runou
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=80)
     plt.close(fig)
-    return atomic_write(path, lambda f: f.write(buf.getvalue()))
+    return buf.getvalue()

@@ -34,7 +34,8 @@ import numpy as np
 
 from engine.errors import LawineError
 
-__all__ = ["Recorder", "atomic_write", "atomic_write_bytes", "check_writable", "check_writable_folder", "write_npz"]
+__all__ = ["Recorder", "atomic_write", "atomic_write_all", "atomic_write_bytes", "check_writable",
+           "check_writable_folder", "write_npz"]
 
 
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
@@ -65,6 +66,44 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
             raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
         raise
     return path
+
+
+def atomic_write_all(files: dict[Path, bytes]) -> list[Path]:
+    """Write a set of files that belong together (``{path: contents}``): every one to a temporary
+    file beside it first, and only when all are complete, rename them into place one after the
+    other. A failure while writing (a path that cannot be written, a full disk) leaves every target
+    as it was: no mix of old and new files. (The renames themselves are not one atomic step.)"""
+    for path in files:
+        check_writable(path)
+    staged: list[tuple[str, Path]] = []
+    try:
+        for path, data in files.items():
+            folder = path.parent if str(path.parent) else Path(".")
+            try:
+                fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+            except OSError as err:
+                raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+            staged.append((tmp, path))
+            umask = os.umask(0)
+            os.umask(umask)
+            os.fchmod(fd, 0o666 & ~umask)
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    f.write(data)
+                    f.flush()
+                    os.fsync(f.fileno())
+            except OSError as err:
+                raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+        for tmp, path in staged:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in staged:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+        raise
+    return list(files)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes, *, make_folder: bool = False) -> Path:

@@ -179,6 +179,12 @@ def main(args: argparse.Namespace) -> int:
     spec = read_scene(args.scene)
     if args.maps is not None:
         maps_class = _ensure_flow_maps(spec)
+        if args.maps.is_dir():  # every file the maps will take must be writable, before the run
+            for name in maps_class.file_names():
+                try:
+                    check_writable(args.maps / name)
+                except LawineError as err:
+                    raise LawineError(f"--maps {err}") from None
     scene = Scene(spec)
     try:
         n = _steps_for(scene, args.duration, args.steps)
@@ -198,7 +204,7 @@ def main(args: argparse.Namespace) -> int:
                 print(f"maps: {', '.join(str(p) for p in written)}")
         if result.failed:
             kept = [str(p) for p in (args.out, args.maps) if p is not None]
-            print(f"lawine: error: {printable(result.failed)}", file=sys.stderr)
+            print(f"lawine: error: {printable(str(args.scene))}: {printable(result.failed)}", file=sys.stderr)
             print(f"lawine: stopped at t = {scene.time:.4g} s"
                   + (f"; the results so far were written ({', '.join(kept)}, marked failed)" if kept else ""),
                   file=sys.stderr)

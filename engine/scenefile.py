@@ -126,6 +126,7 @@ def read_scene(path: str | Path) -> SceneSpec:
 def parse_scene(text: str, path: str | Path = "<scene>") -> SceneSpec:
     """Validate scene TOML text. ``path`` is used in messages and to resolve relative resource paths."""
     path = Path(path)
+    text = text.removeprefix("\ufeff")  # a byte-order mark some editors write: not part of the TOML
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:

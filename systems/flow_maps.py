@@ -61,10 +61,12 @@ from engine.jit import njit
 from engine.schema import Field, Float, Int
 from engine.system import System
 
-__all__ = ["NODATA", "FlowMaps", "bin_particles"]
+__all__ = ["MAP_NAMES", "NODATA", "FlowMaps", "bin_particles"]
 
 #: The maps' NODATA value, at nodes the DEM had none (every map value is >= 0).
 NODATA = -9999.0
+#: the maps, in the order :meth:`FlowMaps.maps` gives them (each written as NAME.asc)
+MAP_NAMES = ("deposit_depth", "max_flow_depth", "max_speed", "max_pressure")
 
 
 @njit
@@ -181,12 +183,13 @@ class FlowMaps(System):
         self.scene.activate()
         self._bin()
         deposit = self._volume / (self.terrain.cell**2 * self.packing)
-        return {
+        maps = {
             "deposit_depth": deposit,
             "max_flow_depth": self.max_flow_depth.copy(),
             "max_speed": self.max_speed.copy(),
             "max_pressure": self.max_pressure.copy(),
         }
+        return maps
 
     def runout(self, maps: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
         """Runout summary: start, tip, horizontal reach, drop, travel (alpha) angle, areas and volumes
@@ -235,8 +238,19 @@ class FlowMaps(System):
             return np.ones(shape, dtype=np.bool_)
         return ~nodata
 
+    @classmethod
+    def file_names(cls) -> tuple[str, ...]:
+        """The names of the files :meth:`write` writes into its folder (maps.png only with matplotlib)."""
+        import importlib.util
+
+        picture = ("maps.png",) if importlib.util.find_spec("matplotlib") else ()
+        return (*(f"{name}.asc" for name in MAP_NAMES), "runout.json", *picture)
+
     def write(self, folder, *, interrupted: bool = False, failed: str = "") -> list:
-        """Write the maps as ESRI ASCII grids and runout.json into ``folder`` (atomically, each file).
+        """Write the maps as ESRI ASCII grids, runout.json and (with matplotlib) maps.png into ``folder``,
+        as one set: every file is made first, then all are written to temporary files and renamed into
+        place (:func:`engine.output.atomic_write_all`), so a failure leaves the folder as it was.
+        :meth:`file_names` lists them.
 
         Nodes the DEM had as NODATA are NODATA (-9999) in the maps too. Each map has enough decimals
         for four significant digits of its largest value (at least 4). ``interrupted`` / ``failed``
@@ -245,9 +259,9 @@ class FlowMaps(System):
         import json
         from pathlib import Path
 
-        from engine.dem import write_dem
+        from engine.dem import dem_bytes
         from engine.errors import LawineError
-        from engine.output import atomic_write
+        from engine.output import atomic_write_all
 
         folder = Path(folder)
         try:
@@ -260,28 +274,25 @@ class FlowMaps(System):
         # node (i, j): easting = E_ref + x0 + i cell, northing = N_ref - (z0 + j cell); row 0 (j = 0) is north.
         xll = east_ref + t.x0 - 0.5 * t.cell
         yll = north_ref - (t.z0 + (nz - 1) * t.cell) - 0.5 * t.cell
-        written = []
+        # every file is made in memory first, then they are written as one set (engine.output.atomic_write_all)
+        files: dict[Path, bytes] = {}
         maps = self.maps()  # (binned once: the grids, the summary and the picture show the same state)
         data = self._data_nodes(maps["deposit_depth"].shape)
         for name, grid in maps.items():
-            path = folder / f"{name}.asc"
             top = float(grid[data].max(initial=0.0))
             decimals = 4 if not top > 0.0 else min(12, max(4, 3 - math.floor(math.log10(top))))
-            grid = np.where(data, grid, NODATA)
-            write_dem(path, grid, t.cell, xllcorner=xll, yllcorner=yll, nodata=NODATA,
-                      decimals=decimals)  # (atomically)
-            written.append(path)
+            files[folder / f"{name}.asc"] = dem_bytes(np.where(data, grid, NODATA), t.cell, xllcorner=xll,
+                                                      yllcorner=yll, nodata=NODATA, decimals=decimals)
         summary = self.runout(maps)
         summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing,
                        interrupted=bool(interrupted), failed=failed or None)
-        path = folder / "runout.json"
-        atomic_write(path, lambda f: f.write(json.dumps(summary, indent=2).encode()))
-        written.append(path)
+        files[folder / "runout.json"] = json.dumps(summary, indent=2).encode()
         try:
             import matplotlib  # noqa: F401  (optional: the picture needs it, the grids do not)
         except ImportError:
-            return written
-        from engine.maps_plot import plot_maps
+            pass
+        else:
+            from engine.maps_plot import render_maps
 
-        written.append(plot_maps(folder / "maps.png", t, maps, summary, self.scene.name))
-        return written
+            files[folder / "maps.png"] = render_maps(t, maps, summary, self.scene.name)
+        return atomic_write_all(files)

@@ -162,10 +162,10 @@ particles = {{ position = [[0.0, 1.0, 0.0], [1.0, 1.0, 0.0]] }}
                    env={"PYTHONPATH": str(ROOT / "tests")})
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     lines = [line for line in r.stderr.splitlines() if line.startswith("lawine:")]
-    assert len(lines) == 2 and lines[0].startswith("lawine: error: ") and expected in lines[0], lines
+    assert len(lines) == 2 and lines[0].startswith(f"lawine: error: {scene}: ") and expected in lines[0], lines
     assert "results so far were written" in lines[1] and "marked failed" in lines[1]
     d = np.load(out)
-    assert str(d["failed"]) == lines[0].removeprefix("lawine: error: ")
+    assert str(d["failed"]) == lines[0].removeprefix(f"lawine: error: {scene}: ")
     assert not bool(d["interrupted"]) and int(d["failed_step"]) == 4 and float(d["t"]) == pytest.approx(0.03)
     # the time series ends at the last whole step; the state is as step 4 left it
     np.testing.assert_allclose(d["series_t"], [0.0, 0.01, 0.02, 0.03])

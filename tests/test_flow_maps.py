@@ -8,6 +8,7 @@ import pytest
 from conftest import run_lawine
 
 from engine.dem import read_dem
+from engine.errors import LawineError
 from systems.flow_maps import bin_particles
 
 SCENE = """
@@ -150,6 +151,55 @@ def test_run_writes_maps_as_esri_grids(tmp_path):
     assert grid.heights.max() == pytest.approx(9.81 * 0.2, abs=1e-3)
     summary = json.loads((out / "runout.json").read_text())
     assert summary["max_speed_m_s"] == pytest.approx(9.81 * 0.2, rel=1e-9)
+
+
+def _falling_scene(tmp_path):
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE.format(positions=[[0.0, 1.0, 0.0], [2.0, 1.0, 0.0]]).replace(
+        "[systems.flow_maps]\n", "[systems.gravity]\n[systems.integrate]\n[systems.flow_maps]\n"))
+    return scene
+
+
+def test_a_map_file_that_cannot_be_written_is_refused_before_the_run(tmp_path):
+    out = tmp_path / "maps"
+    (out / "runout.json").mkdir(parents=True)  # a folder where a map file goes
+    npz = tmp_path / "run.npz"
+    r = run_lawine("run", str(_falling_scene(tmp_path)), "--steps", "20", "--maps", str(out), "--out", str(npz))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "--maps" in r.stderr and "runout.json: cannot write: is a folder" in r.stderr
+    assert not npz.exists() and sorted(p.name for p in out.iterdir()) == ["runout.json"]  # nothing ran
+
+
+def test_maps_are_written_as_one_set_or_not_at_all(make_scene, tmp_path, monkeypatch):
+    """A failure while the files are being written (here: the disk is full at the third file) leaves
+    the folder with the previous run's files, none of the new ones, and no temporary files."""
+    import os
+
+    from systems.flow_maps import FlowMaps
+
+    s = make_scene(SCENE.format(positions=[[0.0, 1.0, 0.0]]).replace("[systems.flow_maps]\n",
+                   "[systems.gravity]\n[systems.integrate]\n[systems.flow_maps]\n"))
+    maps = s.schedule.by_name["flow_maps"].system
+    out = tmp_path / "maps"
+    first = maps.write(out)
+    assert sorted(p.name for p in first) == sorted(FlowMaps.file_names())
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    s.step(30)
+    real_fsync, calls = os.fsync, []
+
+    def full_disk(fd):
+        calls.append(fd)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", full_disk)
+    with pytest.raises(LawineError, match=r"max_speed\.asc: cannot write: No space left on device"):
+        maps.write(out)
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    maps.write(out)  # and once the disk has room, the new set replaces the old one
+    assert (out / "runout.json").read_bytes() != before["runout.json"]
 
 
 def test_maps_flag_adds_the_system_and_needs_a_terrain(tmp_path):

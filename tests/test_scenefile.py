@@ -170,3 +170,11 @@ def test_gravity_vector_and_defaults():
     spec = parse_scene("[scene]\ngravity = [0.0, -1.62, 0.0]\n", "moon.toml")
     assert list(spec.settings["gravity"]) == [0.0, -1.62, 0.0]
     assert spec.settings["substeps"] == 1 and spec.settings["seed"] == 0
+
+
+def test_a_byte_order_mark_before_the_scene_is_skipped(tmp_path):
+    from engine.scenefile import read_scene
+
+    path = tmp_path / "bom.toml"
+    path.write_bytes("\ufeff[scene]\nname = \"bom\"\ndt = 0.01\n".encode())
+    assert read_scene(path).settings["name"] == "bom"
