@@ -56,7 +56,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from components.emitter import Emitter
-from components.particles import ParticleBlock
+from components.particles import Collider, ParticleBlock
 from engine.entities import EntityBuild, entity_table
 from engine.particles_table import DEFAULT_DENSITY, add_block_components, check_mass, sphere_mass
 from engine.schema import (
@@ -116,6 +116,9 @@ def _dist_kind(what: str, upper: float = math.inf, zero: bool = False) -> Custom
         if name == "lognormal" and not (a > 0 and b >= 0):
             return ctx.problem(f"{key}.lognormal", f"expected [median > 0, sigma >= 0], found {pair}")
         dist = (name, a, b)
+        if not math.isfinite(dist_max(dist)):
+            return ctx.problem(f"{key}.{name}", f"{pair}: its largest values (at {CLIP_SD:g} standard deviations) "
+                               "are beyond the float range")
         if dist_max(dist) > upper:
             return ctx.problem(key, f"values reach {dist_max(dist):g}, above the limit {upper:g} ({what})")
         return dist
@@ -156,7 +159,10 @@ def dist_max(dist: tuple[str, float, float]) -> float:
         return b
     if name == "normal":
         return a + CLIP_SD * b
-    return a * math.exp(CLIP_SD * b)
+    try:
+        return a * math.exp(CLIP_SD * b)
+    except OverflowError:  # (a sigma in the hundreds: past the float range)
+        return math.inf
 
 
 def dist_mean(dist: tuple[str, float, float]) -> float:
@@ -164,7 +170,10 @@ def dist_mean(dist: tuple[str, float, float]) -> float:
     if name == "uniform":
         return 0.5 * (a + b)
     if name == "lognormal":
-        return a * math.exp(0.5 * b * b)
+        try:
+            return a * math.exp(0.5 * b * b)
+        except OverflowError:
+            return math.inf
     return a
 
 
@@ -198,14 +207,16 @@ SCHEMA = {
                      unit="kg/m^3"),
     "mass": Field(_dist_kind("mass, kg"), default=None, doc="mass, instead of density", unit="kg"),
     "velocity": Field(Vec(3), default=None, doc="initial velocity", unit="m/s"),
-    "velocity_jitter": Field(Float(ge=0.0), default=0.0, doc="uniform noise per velocity component", unit="m/s"),
+    "velocity_jitter": Field(Float(ge=0.0, le=1e5), default=0.0, doc="uniform noise per velocity component",
+                             unit="m/s"),
     "restitution": Field(_coefficient_kind("restitution", upper=1.0), default=("const", 0.5, 0.0),
                          doc="coefficient of restitution in [0, 1], or a distribution"),
     "friction": Field(_coefficient_kind("friction"), default=("const", 0.3, 0.0),
                       doc="Coulomb friction coefficient >= 0, or a distribution"),
     "drag": Field(_coefficient_kind("drag factor", upper=1e6), default=("const", 1.0, 0.0),
                   doc="factor >= 0 on the drag system's coefficients (shape), or a distribution"),
-    "collide": Field(Bool(), default=True, doc="give the block a Collider"),
+    "collide": Field(Bool(), default=None,
+                     doc="give the block a Collider (default true; with a particles table, as that says)"),
     "followers": Field(Int(ge=0, le=64), default=0, doc="render-only flakes per particle"),
     "follower_jitter": Field(Float(ge=0.0), default=None, doc="follower scatter (default 3 mean radii)", unit="m"),
 }
@@ -225,18 +236,48 @@ def in_polygon(px: np.ndarray, pz: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return inside
 
 
+def on_boundary(px: np.ndarray, pz: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Points on an edge of the polygon (within 1e-9 of its size, for rounding), vectorised over points."""
+    tol = 1e-9 * max(float(np.ptp(poly[:, 0])), float(np.ptp(poly[:, 1])), 1e-300)
+    near = np.zeros(px.shape, dtype=bool)
+    m = poly.shape[0]
+    for k in range(m):
+        (x1, z1), (x2, z2) = poly[k], poly[(k + 1) % m]
+        ex, ez = x2 - x1, z2 - z1
+        length2 = ex * ex + ez * ez
+        t = np.clip(((px - x1) * ex + (pz - z1) * ez) / length2, 0.0, 1.0) if length2 > 0 else np.zeros(px.shape)
+        near |= np.hypot(px - (x1 + t * ex), pz - (z1 + t * ez)) <= tol
+    return near
+
+
+def in_region(px: np.ndarray, pz: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Points inside the polygon (even-odd rule) or on its edges: the region, edges included."""
+    return in_polygon(px, pz, poly) | on_boundary(px, pz, poly)
+
+
 def _polygon_area(poly: np.ndarray) -> float:
     x, z = poly[:, 0], poly[:, 1]
     return 0.5 * abs(float(np.dot(x, np.roll(z, -1)) - np.dot(z, np.roll(x, -1))))
 
 
+#: a polygon region is sampled by rejection from its bounding box; one that keeps less than this
+#: fraction of the draws (after at least :data:`REJECTION_TRIES` of them) is refused as too thin
+REJECTION_FLOOR = 1e-4
+REJECTION_TRIES = 1_000_000
+
+
 def _place_random(n, lo, hi, poly, rng):
-    """n uniform points: x, z in the box (or polygon), t in [lo.y, hi.y]."""
+    """n uniform points: x, z in the box (or polygon), t in [lo.y, hi.y]; None when the polygon is
+    too thin for its bounding box to be sampled by rejection (:data:`REJECTION_FLOOR`)."""
     if poly is None:
         return rng.uniform(lo, hi, (n, 3))
     out = np.empty((0, 3))
+    drawn = 0
     while out.shape[0] < n:
+        if drawn >= REJECTION_TRIES and out.shape[0] < REJECTION_FLOOR * drawn:
+            return None
         batch = rng.uniform(lo, hi, (max(2 * (n - out.shape[0]), 64), 3))
+        drawn += batch.shape[0]
         out = np.vstack([out, batch[in_polygon(batch[:, 0], batch[:, 2], poly)]])
     return out[:n]
 
@@ -264,7 +305,7 @@ def _place_lattice(lo, hi, poly, spacing, count):
     zs, xs = np.meshgrid(z0 + spacing * np.arange(kz), x0 + spacing * np.arange(kx), indexing="ij")
     layer = np.stack([xs.ravel(), zs.ravel()], axis=1)
     if poly is not None:
-        layer = layer[in_polygon(layer[:, 0], layer[:, 1], poly)]
+        layer = layer[in_region(layer[:, 0], layer[:, 1], poly)]  # (sites on an edge belong to it)
     if layer.shape[0] == 0:
         return np.zeros((0, 3))
     layers = min(ky, -(-count // layer.shape[0]))  # ceil(count / sites per layer), at most ky
@@ -307,6 +348,10 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     if values["mass"] is not None and values["density"] is not None:
         ctx.problem(f"{key}.mass", "give mass or density, not both")
     terrain = scene.resources.get("terrain")
+    if values["on_terrain"] and lo[1] < 0.0:
+        where = f"{key}.box" if has_box else f"{key}.y"
+        ctx.problem(where, f"with on_terrain the heights are above the surface (0: resting on it); {lo[1]:g} m "
+                    "would bury particles in the terrain")
     if values["on_terrain"] and terrain is None:
         if not _terrain_failed(ctx):  # (a terrain that failed to build has said so already)
             ctx.problem(f"{key}.on_terrain", "needs a terrain entity listed before this emitter in [[entities]]")
@@ -342,6 +387,10 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         pos = sites[:count].copy()
     else:
         pos = _place_random(count, lo, hi, poly, rng)
+        if pos is None:
+            ctx.problem(f"{key}.polygon", f"the polygon covers less than {REJECTION_FLOOR:g} of its bounding box: "
+                        "too thin to place particles in (give a wider region)")
+            return
     radius = sample(radius_dist, count, rng)
     if values["on_terrain"]:
         s, n = terrain.sample(pos[:, 0], pos[:, 2])
@@ -356,6 +405,8 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         pos[:, 1] = s + r_max / n[:, 1] + pos[:, 1]
     if values["mass"] is not None:
         mass = sample(values["mass"], count, rng)
+        if check_mass(mass, ctx, f"{key}.mass", derived=False) is INVALID:
+            return
     else:
         density = values["density"] if values["density"] is not None else ("const", DEFAULT_DENSITY, 0.0)
         mass = sphere_mass(sample(density, count, rng), radius)
@@ -369,7 +420,11 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     block = build.find(ParticleBlock)
     if block is None:
         block = ParticleBlock(count, name=build.name, ids=scene.ids)
-        add_block_components(build, block, values["collide"])
+        add_block_components(build, block, values["collide"] is not False)
+    elif values["collide"] is not None and values["collide"] != any(isinstance(c, Collider) for c in build.components):
+        ctx.problem(f"{key}.collide", f"collide = {str(values['collide']).lower()}, but the entity's particles table "
+                    "(whose block the emitter fills) says otherwise: give collide once, in the particles table")
+        return
     elif block.free < count:
         ctx.problem(
             f"{key}.count", f"the entity's particle block has {block.free} free rows, fewer than count = {count} "

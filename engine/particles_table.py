@@ -62,13 +62,22 @@ def sphere_mass(density: np.ndarray, radius: np.ndarray) -> np.ndarray:
         return density * (4.0 / 3.0) * math.pi * radius**3
 
 
-def check_mass(mass: np.ndarray, ctx: Context, key: str) -> Any:
-    """A mass derived from density and radius must still be a finite number > 0 (no overflow, no underflow)."""
-    bad = ~(np.isfinite(mass) & (mass > 0.0))
+#: the smallest mass a particle may have, kg (about a million water molecules: far below any flake or
+#: ice crystal; below it 1/m heads for the float range, and sums of inverse masses overflow)
+MIN_MASS = 1e-20
+
+
+def check_mass(mass: np.ndarray, ctx: Context, key: str, derived: bool = True) -> Any:
+    """A mass (``derived``: from density and radius, else given) must be a finite number of at least
+    :data:`MIN_MASS` kg (no overflow, no underflow)."""
+    mass = np.asarray(mass, dtype=np.float64)
+    bad = ~(np.isfinite(mass) & (mass >= MIN_MASS))
     if bad.any():
+        first = float(mass[bad][0])
+        given = "density and radius give a mass of" if derived else "mass"
         return ctx.problem(
-            key, f"density and radius give a mass of {float(mass[bad][0]):g} kg for {int(bad.sum())} particle(s); "
-            "expected a finite mass > 0",
+            key, f"{given} {first:g} kg for {int(bad.sum())} particle(s); expected a finite mass of at least "
+            f"{MIN_MASS:g} kg",
         )
     return mass
 
@@ -110,6 +119,8 @@ def build_particles(values: dict[str, Any], ctx: Context, key: str, scene: Scene
         mass = INVALID
     elif values["mass"] is not None:
         mass = per_particle(values["mass"], n, ctx, f"{key}.mass")
+        if mass is not INVALID:
+            mass = check_mass(mass, ctx, f"{key}.mass", derived=False)
     else:
         density = per_particle(
             values["density"] if values["density"] is not None else DEFAULT_DENSITY, n, ctx, f"{key}.density"

@@ -90,6 +90,9 @@ def test_bad_scene_settings(snippet, key, expected):
         ("position = [[0.0, 1.0]]", "position[0]", "row of 3"),
         ("position = []", "position", "list of"),
         ("position = [[0.0, 0.0, 0.0]], mass = -2.0", "mass", "> 0"),
+        # 1/m of a subnormal mass is infinite: refused, not NaN in the first contact
+        ("position = [[0.0, 0.0, 0.0]], mass = 1e-320", "mass", "expected a finite mass of at least 1e-20 kg"),
+        ("position = [[0.0, 0.0, 0.0]], density = 1e-320", "density", "density and radius give a mass of"),
         ("position = [[0.0, 0.0, 0.0]], radius = 0.0", "radius", "> 0"),
         ("position = [[0.0, 0.0, 0.0]], radius = inf", "radius", "found inf"),
         ("position = [[0.0, 0.0, 0.0]], friction = -0.1", "friction", ">= 0"),

@@ -267,6 +267,16 @@ def test_followers_are_stored(make_scene):
         (f"count = 5, restitution = {{ uniform = [0.5, 1.2] }}, {BOX}", r"emitter\.restitution: values reach 1\.2"),
         (f"count = 5, friction = -0.1, {BOX}", r"emitter\.friction: expected a number >= 0"),
         (f"count = 5, drag = -2.0, {BOX}", r"emitter\.drag: expected a number >= 0"),
+        (f"count = 5, mass = 1e-320, {BOX}", r"emitter\.mass: mass .* kg for 5 particle\(s\); expected a finite "
+                                             r"mass of at least 1e-20 kg"),
+        (f"count = 5, mass = {{ lognormal = [1.0, 200.0] }}, {BOX}",
+         r"emitter\.mass\.lognormal: \[1\.0, 200\.0\]: its largest values .* are beyond the float range"),
+        (f"count = 5, radius = {{ lognormal = [0.1, 300.0] }}, {BOX}", r"emitter\.radius\.lognormal: .* float range"),
+        (f"count = 5, velocity_jitter = 1e308, {BOX}", r"emitter\.velocity_jitter: expected a number >= 0 and <= "),
+        ("count = 5, polygon = [[0.0, 0.0], [1000.0, 1000.0], [1000.0, 1000.000001]]",
+         r"emitter\.polygon: the polygon covers less than 0\.0001 of its bounding box: too thin"),
+        ("count = 5, on_terrain = true, box = { min = [0.0, -1.0, 0.0], max = [1.0, -0.5, 1.0] }",
+         r"emitter\.box: with on_terrain the heights are above the surface .* -1 m would bury particles"),
     ],
 )
 def test_bad_emitter_tables(make_scene, table, message):
@@ -284,3 +294,30 @@ terrain = { function = "flat", size = [2.0, 2.0], cell = 0.5 }
 name = "e"
 emitter = { count = 5, on_terrain = true, box = { min = [0.0, 0.0, 0.0], max = [5.0, 1.0, 1.0] } }
 """)
+
+
+def test_a_polygon_lattice_keeps_the_sites_on_its_edges(make_scene):
+    # the unit square as a box and as a polygon: the same 3 x 3 sites at spacing 0.5 (edges included)
+    box = _emitter_scene(make_scene, "count = 9, layout = 'lattice', spacing = 0.5, radius = 0.1, "
+                                     "box = { min = [0.0, 0.0, 0.0], max = [1.0, 0.0, 1.0] }")
+    poly = _emitter_scene(make_scene, "count = 9, layout = 'lattice', spacing = 0.5, radius = 0.1, "
+                                      "polygon = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]")
+    a = box.component("e", ParticleBlock).position[:9]
+    b = poly.component("e", ParticleBlock).position[:9]
+    expected = sorted((x, z) for x in (0.0, 0.5, 1.0) for z in (0.0, 0.5, 1.0))
+    assert sorted(map(tuple, a[:, [0, 2]].tolist())) == expected
+    assert sorted(map(tuple, b[:, [0, 2]].tolist())) == expected
+
+
+def test_an_emitter_filling_a_particles_block_cannot_contradict_its_collide(make_scene):
+    table = """
+[[entities]]
+name = "e"
+particles = {{ position = [[5.0, 5.0, 5.0]], collide = true, capacity = 5 }}
+emitter = {{ count = 5, box = {{ min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }}{extra} }}
+"""
+    with pytest.raises(SceneError, match=r"entities\[0\]\.emitter\.collide: collide = false, but the entity's "
+                                         r"particles table"):
+        make_scene(table.format(extra=", collide = false"))
+    s = make_scene(table.format(extra=""))  # said once: the block collides
+    assert s.component("e", Collider) is not None
