@@ -18,7 +18,7 @@ gives one every other substep, never zero).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -56,8 +56,12 @@ class Emitter:
     follower_jitter: float = 0.0
     #: particles released so far
     emitted: int = 0
-    #: seconds of emission so far (the sum of the substeps), s
+    #: seconds of emission so far, s: (substeps of one length so far) x (that length), plus the
+    #: seconds before the length last changed; a product, not a running sum, so it does not drift
     elapsed: float = 0.0
+    _before: float = field(default=0.0, repr=False)
+    _substep: float = field(default=0.0, repr=False)
+    _substeps: int = field(default=0, repr=False)
 
     @property
     def count(self) -> int:
@@ -106,9 +110,12 @@ class Emitter:
         if self.rate is None:
             k = self.pending
         else:
-            self.elapsed += dt
-            # floor(R t) are owed by time t; the tolerance keeps rounding in the sum of substeps
-            # (ten 0.01 s substeps sum to 0.09999999999999999 s) from withholding one at exact boundaries
+            if dt != self._substep:  # (a new substep length: the time so far is kept as it is)
+                self._before, self._substep, self._substeps = self.elapsed, dt, 0
+            self._substeps += 1
+            self.elapsed = self._before + self._substeps * dt
+            # floor(R t) are owed by time t; the tolerance keeps the rounding of t = k h (a few ulp,
+            # whatever k) from withholding one at exact boundaries (10 x 0.01 s is 0.1 s to an ulp)
             owed = math.floor(self.rate * self.elapsed * (1.0 + 1e-12) + 1e-9)
             k = min(max(owed - self.emitted, 0), self.pending)
         self.release(k)

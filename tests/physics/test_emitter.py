@@ -321,3 +321,21 @@ emitter = {{ count = 5, box = {{ min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }}
         make_scene(table.format(extra=", collide = false"))
     s = make_scene(table.format(extra=""))  # said once: the block collides
     assert s.component("e", Collider) is not None
+
+
+def test_a_long_emission_stays_exactly_on_floor_rate_times_t():
+    """120 per second at substeps of 1/480 s for 800 s (384,000 substeps): the old running sum of
+    substeps drifted below floor(R t) from t = 776.8 s; the count must equal the exact rational
+    floor(R k h) after every substep."""
+    from fractions import Fraction
+
+    rate, h, substeps = 120.0, 1.0 / 480.0, 384_000
+    n = int(rate * substeps * h) + 1
+    block = ParticleBlock(n, name="e")
+    em = Emitter(block=block, position=np.zeros((n, 3)), velocity=np.zeros((n, 3)), radius=np.full(n, 0.1),
+                 mass=np.ones(n), restitution=np.zeros(n), friction=np.zeros(n), rate=rate)
+    exact_h = Fraction(1, 480)
+    for k in range(1, substeps + 1):
+        em.emit(h)
+        if k % 997 == 0 or k > substeps - 2000:  # (checked along the way, and at every substep near the end)
+            assert em.emitted == math.floor(120 * k * exact_h), k
