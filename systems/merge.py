@@ -23,6 +23,19 @@ Merge runs in the collide stage *before* the broadphase (it removes rows, which
 would invalidate the broadphase's pair list) and finds its pairs with the same
 grid (:class:`systems.broadphase.Grid`). Kinetic energy is not conserved: the
 merge is a perfectly inelastic collision, losing ``1/2 m_1 m_2/(m_1+m_2) |v_1 - v_2|^2``.
+
+**Geometry, and the energy it moves.** Mass, momentum, volume and the centre of mass are
+conserved, so the merged sphere, larger than either, does not fit where the two were: it sits
+at their centre of mass and may reach into the ground or into neighbours, which the contacts
+then push apart (positions only, but upwards against gravity: potential energy is *gained*),
+or leave a gap under it, into which it falls. Two equal spheres side by side on flat ground
+merge into one whose centre, at their height r, is ``(2^(1/3) - 1) r`` too low: the terrain
+lifts it by that much, a gain of ``m g (2^(1/3) - 1) r`` (tested); two stacked ones merge into
+one floating ``(2 - 2^(1/3)) r`` above the ground. In a pile that merges throughout, these
+shifts add up: the pile gains potential energy and collapses, at speeds of metres per second,
+before it settles again. Merge suits flakes that
+meet in the air or on the move; for a deposit at rest, turn it off or raise ``speed`` no
+further than the collisions it is meant to join.
 """
 
 from __future__ import annotations

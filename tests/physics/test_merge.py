@@ -172,3 +172,38 @@ particles = {{ position = [{rows}], radius = 0.1, restitution = 0.0 }}
     snap = s.snapshot()
     assert snap["radius"].max() <= 0.25
     assert s.blocks()[0].killed.get("merged", 0) > 0  # merging did happen
+
+
+def test_a_merge_on_the_ground_lifts_the_merged_sphere_by_its_growth(make_scene):
+    """Two equal spheres side by side on flat ground (centres at height r) merge into one of radius
+    2^(1/3) r at their centre of mass, which the terrain lifts onto the ground: potential energy rises
+    by exactly m g (2^(1/3) - 1) r, no more (no kinetic energy is made), as the docstring says."""
+    import math
+
+    r, density, g = 0.1, 400.0, 9.81
+    s = make_scene(f"""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.merge]
+speed = 0.3
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [10.0, 10.0], cell = 0.5 }}
+[[entities]]
+name = "pair"
+particles = {{ position = [[0.0, {r}, 0.0], [0.199, {r}, 0.0]], radius = {r}, density = {density}, restitution = 0.0 }}
+""")
+    k0, u0 = s.energy()
+    s.step(20)
+    snap = s.snapshot()
+    assert snap["id"].shape == (1,)
+    m = 2 * density * 4 / 3 * math.pi * r**3
+    k, u = s.energy()
+    assert snap["position"][0, 1] == pytest.approx(2 ** (1 / 3) * r, abs=1e-3)  # resting on the ground
+    assert k == pytest.approx(0.0, abs=1e-9)
+    assert (k + u) - (k0 + u0) == pytest.approx(m * g * (2 ** (1 / 3) - 1) * r, rel=2e-2)
