@@ -403,6 +403,15 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
             return
         # rest on the surface: normal distance r_max from the triangle's plane, plus the height t
         pos[:, 1] = s + r_max / n[:, 1] + pos[:, 1]
+    elif terrain is not None:
+        ground = terrain.height_at(pos[:, 0], pos[:, 2])  # (NaN off the terrain: not below it)
+        buried = pos[:, 1] < ground
+        if buried.any():
+            ctx.problem(f"{key}.box" if has_box else f"{key}.y",
+                        f"{int(buried.sum())} particles would start with their centre below the surface of "
+                        f"terrain {terrain.name!r}: raise the region, or use on_terrain = true for heights above "
+                        "the surface")
+            return
     if values["mass"] is not None:
         mass = sample(values["mass"], count, rng)
         if check_mass(mass, ctx, f"{key}.mass", derived=False) is INVALID:

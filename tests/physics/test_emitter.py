@@ -339,3 +339,16 @@ def test_a_long_emission_stays_exactly_on_floor_rate_times_t():
         em.emit(h)
         if k % 997 == 0 or k > substeps - 2000:  # (checked along the way, and at every substep near the end)
             assert em.emitted == math.floor(120 * k * exact_h), k
+
+
+def test_an_emitter_box_below_the_terrain_surface_is_an_error(make_scene):
+    with pytest.raises(SceneError, match=r"entities\[1\]\.emitter\.box: 5 particles would start with their centre "
+                                         r"below the surface of terrain 'ground'"):
+        make_scene("""
+[[entities]]
+name = "ground"
+terrain = { function = "flat", size = [10.0, 10.0], cell = 0.5 }
+[[entities]]
+name = "e"
+emitter = { count = 5, box = { min = [0.0, -3.0, 0.0], max = [1.0, -1.0, 1.0] } }
+""")
