@@ -59,13 +59,30 @@ ends inside the ground is caught and put back whatever its speed (a particle
 hitting at 100 m/s ends above the surface, on the rebound of step 2). To stop
 a fast particle flying *through* a ridge within one substep (ending above the
 ground on the far side, or inside it past the crest, where the end point's
-normal would push it out on the wrong side), the chord of a substep
-``x - v h -> x`` longer than cell/2 is sampled at spacing <= cell/2 (at most
-256 samples); if the centre was below the surface at an earlier sample, the
-particle is moved back to the first such sample and the contact is resolved
-there, against the face it actually met. (Particles sliding in contact keep
-their centre a radius above the surface, so the sweep leaves them alone.) After the contact the position is
-re-projected up to twice against the triangle now under it.
+normal would push it out on the wrong side), the substep's path longer than
+cell/2 (``|v| h``) is sampled at spacing <= cell/2 (at most 256 samples: the
+spacing holds for paths up to 128 cells). The path is the one integration
+followed: the free-flight parabola ``x - v s + g s^2 / 2`` at time s before the
+end (the straight chord ``x - v s`` for the textbook schemes). If the centre was
+below the surface at an earlier sample, on another plane than the end point's,
+the particle is moved back to the first such sample, *with the velocity it had
+there* (``v - g s``: moved back with its end velocity it would touch too fast
+and rebound higher than it fell), and the contact is resolved there, against the
+face it actually met. When that first plane is the end point's own (a flat or
+planar stretch), the end point's contact is the same contact and is resolved
+where it is, with no time lost; a path that began with the centre under the
+surface already crossed nothing and is not swept. A path that ends outside the
+extent is swept too, along its part inside (a wall at the edge of a DEM stops
+it). After the contact the position is re-projected up to twice against the
+triangle now under it.
+
+**The sides of the extent.** A particle whose substep began outside the terrain's
+x-z extent and ended inside it below the surface came in through the terrain's
+side (a plateau next to lower ground, a terrain flown round and re-entered): the
+side is a vertical wall at the edge. The particle is put back a radius outside it
+and its velocity into the wall reversed with restitution (no friction on the
+wall), instead of being lifted onto the surface (which would gain ``m g`` times
+the height of the step).
 
 Threads
 -------
@@ -110,6 +127,60 @@ MAX_SWEEP_SAMPLES = 256
 PARALLEL_MIN = 20_000
 
 
+@njit(inline="always")
+def _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, ballistic):  # pragma: no cover - compiled
+    """Where the particle was ``sigma`` seconds before the end of the substep, and how fast: on the
+    free-flight parabola integration followed (``ballistic``: x - v s + g s^2 / 2, v - g s), or on
+    the straight chord x - v s at the end velocity (the textbook schemes)."""
+    if ballistic:
+        half = 0.5 * sigma * sigma
+        return (px - vx * sigma + gx * half, py - vy * sigma + gy * half, pz - vz * sigma + gz * half,
+                vx - gx * sigma, vy - gy * sigma, vz - gz * sigma)
+    return px - vx * sigma, py - vy * sigma, pz - vz * sigma, vx, vy, vz
+
+
+@njit(inline="always")
+def _same_plane(ax, ay, az, an0, an1, an2, bx, by, bz, bn0, bn1, bn2, cell):  # pragma: no cover - compiled
+    """Whether the surface points a and b (with their triangles' unit normals) lie on one plane."""
+    scale = 1e-9 * (cell + abs(ay) + abs(by))
+    return (abs(an0 - bn0) <= 1e-12 and abs(an1 - bn1) <= 1e-12 and abs(an2 - bn2) <= 1e-12
+            and abs((bx - ax) * an0 + (by - ay) * an1 + (bz - az) * an2) <= scale)
+
+
+@njit(inline="always")
+def _side_hit(sx, sy, sz, px, py, pz, heights, x0, z0, cell):  # pragma: no cover - compiled
+    """A particle whose substep began outside the extent (x-z) at (sx, sy, sz) and ended inside it at
+    p: did it enter below the surface, through the terrain's side? Returns (hit, axis, sign): the
+    side it crossed last (axis 0 for x, 2 for z; sign -1 for the low edge, +1 for the high one).
+    Straight-line crossing between the two points; the surface is taken just inside the edge."""
+    nz, nx = heights.shape
+    x1 = x0 + (nx - 1) * cell
+    z1 = z0 + (nz - 1) * cell
+    t = -1.0
+    axis = 0
+    sign = 0.0
+    if sx < x0 and px != sx:
+        t, axis, sign = (x0 - sx) / (px - sx), 0, -1.0
+    elif sx > x1 and px != sx:
+        t, axis, sign = (sx - x1) / (sx - px), 0, 1.0
+    if sz < z0 and pz != sz:
+        tz = (z0 - sz) / (pz - sz)
+        if tz > t:
+            t, axis, sign = tz, 2, -1.0
+    elif sz > z1 and pz != sz:
+        tz = (sz - z1) / (sz - pz)
+        if tz > t:
+            t, axis, sign = tz, 2, 1.0
+    if t < 0.0:
+        return False, 0, 0.0
+    inset = 1e-9 * cell
+    ex = min(max(sx + t * (px - sx), x0 + inset), x1 - inset)
+    ez = min(max(sz + t * (pz - sz), z0 + inset), z1 - inset)
+    ey = sy + t * (py - sy)
+    ok, es, _, _, _ = surface_at(heights, x0, z0, cell, ex, ez)
+    return ok and ey < es, axis, sign
+
+
 @njit
 def _resolve(
     px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
@@ -122,29 +193,52 @@ def _resolve(
     with the heightfield the only array: a numba call passing several arrays costs far more than
     a resting contact's arithmetic.)
     """
+    if not (math.isfinite(px) and math.isfinite(pz)):
+        return False, False, px, py, pz, vx, vy, vz  # NaN: the guard's to report, not killed
     inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
-    if not inside:
-        # a NaN coordinate is "not inside" too: leave it for the guard to report, do not kill it
-        return kill_outside and math.isfinite(px) and math.isfinite(pz), False, px, py, pz, vx, vy, vz
-    d = (py - s) * ny - ri
-    # -- sweep: a fast particle's centre may have entered the solid earlier along its chord ----
+    # where the substep began (on its path)
+    sx, sy, sz, _, _, _ = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, h, ballistic)
+    began_inside, s0, _, _, _ = surface_at(heights, x0, z0, cell, sx, sz)
+    # -- side: entering the extent below the surface is hitting the terrain's side, a wall -------
+    if inside and not began_inside and (py - s) * ny - ri < 0.0:
+        hit, axis, sign = _side_hit(sx, sy, sz, px, py, pz, heights, x0, z0, cell)
+        if hit:
+            # back against the wall (the centre a radius out), the velocity into it reflected with e
+            e = e_i * e_fac
+            nrows, ncols = heights.shape
+            if axis == 0:
+                px = (x0 - ri) if sign < 0.0 else (x0 + (ncols - 1) * cell + ri)
+                if vx * sign < 0.0:
+                    vx = -e * vx
+            else:
+                pz = (z0 - ri) if sign < 0.0 else (z0 + (nrows - 1) * cell + ri)
+                if vz * sign < 0.0:
+                    vz = -e * vz
+            return kill_outside, True, px, py, pz, vx, vy, vz
+    # -- sweep: a fast particle's centre may have entered the solid earlier on its path, over a
+    # ridge, or in the part of the path inside the extent when it ends outside (not when it began
+    # under the surface already: then nothing was crossed)
     cx = vx * h
     cy = vy * h
     cz = vz * h
     length = math.sqrt(cx * cx + cy * cy + cz * cz)
-    if length > 0.5 * cell:
+    if length > 0.5 * cell and not (began_inside and sy < s0):
         k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
         for q in range(1, k):
-            back = 1.0 - q / k  # fraction of the chord still ahead of the sample
-            qx = px - back * cx
-            qy = py - back * cy
-            qz = pz - back * cz
+            sigma = (1.0 - q / k) * h  # time still ahead of the sample, s
+            qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, ballistic)
             ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
-            if ok and qy < qs:  # centre inside the solid: it tunnelled through here
-                px, py, pz = qx, qy, qz
+            if ok and qy < qs:  # centre inside the solid: it went in here
+                if inside and _same_plane(px, s, pz, nx, ny, nz, qx, qs, qz, qnx, qny, qnz, cell):
+                    break  # the plane the end point is in: the same contact, resolved there
+                # back to that point of its path, with the velocity it had there
+                px, py, pz, vx, vy, vz = qx, qy, qz, ux, uy, uz
                 s, nx, ny, nz = qs, qnx, qny, qnz
-                d = (py - s) * ny - ri
+                inside = True
                 break
+    if not inside:
+        return kill_outside, False, px, py, pz, vx, vy, vz
+    d = (py - s) * ny - ri
     if d >= 0.0:
         return False, True, px, py, pz, vx, vy, vz
     delta = -d

@@ -123,8 +123,11 @@ def _apexes(scene, block, r, n_bounces, max_steps=20000):
     return np.array(apex)
 
 
-@pytest.mark.parametrize(("dt", "substeps", "e"), [(DT, 1, 0.8), (1 / 60, 1, 0.6), (1 / 60, 4, 0.9), (0.05, 1, 0.7)])
+@pytest.mark.parametrize(("dt", "substeps", "e"), [(DT, 1, 0.8), (1 / 60, 1, 0.6), (1 / 60, 4, 0.9), (0.05, 1, 0.7),
+                                              (0.05, 1, 1.0), (0.1, 1, 0.9)])
 def test_bounce_heights_follow_e_squared(make_scene, dt, substeps, e):
+    # (at dt = 0.05 and 0.1 the fall's chord is longer than half a cell, so the anti-tunnelling sweep
+    # looks along it: it must not change an impact on the plane the particle ends in)
     s = _scene(make_scene, 'function = "flat", size = [4.0, 4.0], cell = 0.5',
                f"position = [[0.0, 3.1, 0.0]], radius = 0.1, restitution = {e}", dt, substeps)
     b = s.component("p", ParticleBlock)
@@ -174,9 +177,11 @@ def test_sliding_block_accelerates_at_g_sin_minus_mu_cos(make_scene, angle, mu, 
 
 
 @pytest.mark.parametrize(
-    ("angle", "mu", "dt"), [(30.0, 0.6, DT), (20.0, 0.5, 1 / 60), (10.0, 0.2, 0.02), (30.0, 0.8, DT)]
+    ("angle", "mu", "dt"), [(30.0, 0.6, DT), (20.0, 0.5, 1 / 60), (10.0, 0.2, 0.02), (30.0, 0.8, DT), (30.0, 0.8, 0.5)]
 )
 def test_no_creep_when_flatter_than_friction_angle(make_scene, angle, mu, dt):
+    # (at dt = 0.5 a substep's gravity, g h^2 / 2 = 1.2 m, takes the centre far below the plane before
+    # the contact: the sweep must leave a resting contact on its own plane alone)
     assert math.tan(math.radians(angle)) < mu
     s, b, p0, _ = _on_incline(make_scene, angle, mu, dt)
     s.step(round(10.0 / dt))
@@ -390,6 +395,65 @@ particles = { position = [[0.0, 2.0, 0.0], [10.0, 2.0, 0.0], [5.0, 2.0, 0.0]], r
     s.step(240)
     assert b.count == 2 and b.killed == {"left terrain": 1}
     np.testing.assert_allclose(b.position[:2, 1], [0.1, 1.1], atol=1e-9)
+
+
+@pytest.mark.parametrize("outside", ["kill", "ignore"])
+def test_a_terrain_entered_from_the_side_below_its_surface_is_a_wall(make_scene, outside):
+    """A ball sliding on a low terrain towards a plateau 3 m higher (its extent starting where the
+    low one ends) meets the plateau's side, a vertical wall: it comes back at e times its speed and
+    never climbs onto the plateau (which would gain m g 3 m of energy)."""
+    e, v0 = 0.5, 2.0
+    s = make_scene(f"""
+[scene]
+dt = {DT!r}
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+outside = "{outside}"
+[[entities]]
+name = "low"
+terrain = {{ function = "flat", size = [20.0, 4.0], cell = 0.5 }}
+[[entities]]
+name = "plateau"
+terrain = {{ function = "flat", size = [20.0, 4.0], cell = 0.5, offset = [20.0, 3.0, 0.0] }}
+[[entities]]
+name = "p"
+[entities.particles]
+position = [[8.0, 0.1, 0.0]]
+velocity = [[{v0}, 0.0, 0.0]]
+radius = 0.1
+restitution = {e}
+friction = 0.0
+""")
+    b = s.component("p", ParticleBlock)
+    k0, u0 = s.energy()
+    ys = []
+    for _ in range(240):
+        s.step(1)
+        ys.append(b.position[0, 1])
+    assert b.count == 1 and max(ys) == pytest.approx(0.1, abs=1e-9), "it stays on the low terrain"
+    assert b.velocity[0, 0] == pytest.approx(-e * v0, rel=1e-12)
+    assert b.position[0, 0] < 10.0 - 0.1 + 1e-9
+    k, u = s.energy()
+    assert (k + u) == pytest.approx(e * e * k0 + u0, rel=1e-9)  # the wall's restitution, nothing gained
+
+
+def test_a_wall_at_the_edge_of_the_extent_stops_a_fast_particle_leaving_through_it(make_scene, tmp_path):
+    """The last column of the DEM is a wall 5 m high; a ball at 100 m/s whose substep would end past
+    the edge must meet the wall (the part of its path inside the extent is swept), not fly through."""
+    from engine.dem import write_dem
+
+    heights = np.zeros((5, 11))
+    heights[:, 10] = 5.0
+    write_dem(tmp_path / "wall.asc", heights, 1.0)
+    s = _scene(make_scene, f'file = "{tmp_path / "wall.asc"}"',
+               "position = [[3.8, 1.0, 0.0]], velocity = [[100.0, 0.0, 0.0]], radius = 0.1, restitution = 0.5",
+               dt=1 / 60, terrain_system='outside = "ignore"')
+    b = s.component("p", ParticleBlock)
+    edge = s.component("ground", Terrain).x0 + 10 * 1.0
+    assert 3.8 + 100.0 / 60 > edge  # the substep's end lies past the edge
+    s.step(1)
+    assert b.position[0, 0] < edge and b.velocity[0, 0] < 0.0, "it came back off the wall"
 
 
 def test_without_gravity_a_slow_elastic_ball_rebounds(make_scene):
