@@ -9,12 +9,15 @@ Euler method in the sense of Macklin et al. 2019):
 
     k = 0:   v' = v + a h
              x' = x + v h + a h^2 / 2
-    k > 0:   v_inf = a / k                 (terminal velocity)
-             v' = v_inf + (v - v_inf) e^{-k h}
-             x' = x + v_inf h + (v - v_inf) (1 - e^{-k h}) / k
+    k > 0:   v' = v e^{-k h} + a G             G = (1 - e^{-k h}) / k, s
+             x' = x + v G + a h^2 phi(k h)     phi(z) = (z - 1 + e^{-z}) / z^2
 
-``(1 - e^{-kh})/k`` is computed as ``-expm1(-kh)/k`` so it stays accurate
-when kh is tiny. Sleeping particles and immovable ones (``inv_mass = 0``,
+(the same as ``v_inf + (v - v_inf) e^{-kh}`` with the terminal velocity
+``v_inf = a / k``, written without it: that form subtracts two terms of size
+``a h / k`` and loses every digit when k is small, a Stokes drag on a heavy
+particle.) ``G`` is computed as ``-expm1(-kh)/k`` and ``phi`` by its series
+``1/2 - z/6 + z^2/24 - ...`` below z = 0.1, so both stay accurate when kh is
+tiny (``phi(0) = 1/2``: the drag-free formulas). Sleeping particles and immovable ones (``inv_mass = 0``,
 infinite mass) do not move: an immovable particle is a fixed obstacle that
 contacts push against.
 
@@ -46,6 +49,22 @@ def integration_scheme(scene) -> str:
     return "exact"
 
 
+@njit(inline="always")
+def phi_drag(z):  # pragma: no cover - compiled
+    """phi(z) = (z - 1 + e^{-z}) / z^2 for z = k h >= 0: the position's share of a constant
+    acceleration under linear drag (x' = x + v G + a h^2 phi(kh)); 1/2 at z = 0. Below z = 0.1 by its
+    series sum_n (-z)^n / (n + 2)! (ten terms: the rest is below 1e-18), else directly (a relative
+    rounding error of a few 1e-15 there)."""
+    if z < 0.1:
+        term = 0.5  # (-z)^0 / 2!
+        total = 0.5
+        for n in range(1, 10):
+            term *= -z / (n + 2)
+            total += term
+        return total
+    return (z + math.expm1(-z)) / (z * z)
+
+
 @njit
 def integrate_exact(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - compiled
     n = x.shape[0]
@@ -60,13 +79,13 @@ def integrate_exact(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - comp
                 x[i, d] += v[i, d] * h + 0.5 * a[i, d] * h * h
                 v[i, d] += a[i, d] * h
         else:
-            decay = math.exp(-ki * h)
-            growth = -math.expm1(-ki * h) / ki  # (1 - e^{-kh}) / k, s
+            z = ki * h
+            decay = math.exp(-z)
+            growth = -math.expm1(-z) / ki  # G = (1 - e^{-kh}) / k, s
+            pos = h * h * phi_drag(z)  # integral of G over the substep, s^2
             for d in range(3):
-                vinf = a[i, d] / ki
-                dv = v[i, d] - vinf
-                x[i, d] += vinf * h + dv * growth
-                v[i, d] = vinf + dv * decay
+                x[i, d] += v[i, d] * growth + a[i, d] * pos
+                v[i, d] = v[i, d] * decay + a[i, d] * growth
         a[i, 0] = a[i, 1] = a[i, 2] = 0.0
         k[i] = 0.0
 

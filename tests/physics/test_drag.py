@@ -55,6 +55,28 @@ def test_linear_drag_matches_closed_form_at_any_dt(make_scene, dt, substeps):
     np.testing.assert_allclose(b.velocity[0], v, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize(("c", "m"), [(1e-6, 1000.0), (4.3e-6, 1.0), (0.3, 2.0)])
+def test_weak_linear_drag_is_exact_too(make_scene, c, m):
+    """k = c/m from 1e-9 to 0.15 per second (Stokes drag on a boulder to a light flake), 10 s at dt =
+    1/120: the closed form in 50-digit decimal arithmetic (no float cancellation in the reference,
+    where g/k and the terms it cancels against are 1e10 times the answer)."""
+    from decimal import Decimal, getcontext
+
+    getcontext().prec = 50
+    s = _scene(make_scene, f"linear = {c}",
+               f"position = [[0.0, 10.0, 0.0]], velocity = [[5.0, 12.0, -3.0]], mass = {m}", 1 / 120)
+    b = s.component("p", ParticleBlock)
+    s.step(1200)
+    k, t = Decimal(c) / Decimal(m), Decimal(s.time)
+    grow = (1 - (-k * t).exp()) / k  # (1 - e^{-kt}) / k
+    for d, (x0, v0) in enumerate([(0.0, 5.0), (10.0, 12.0), (0.0, -3.0)]):
+        g = Decimal(G[d])
+        x = Decimal(x0) + Decimal(v0) * grow + g * (t - grow) / k
+        v = Decimal(v0) * (-k * t).exp() + g * grow
+        assert b.position[0, d] == pytest.approx(float(x), rel=1e-9, abs=1e-9)
+        assert b.velocity[0, d] == pytest.approx(float(v), rel=1e-9, abs=1e-9)
+
+
 @pytest.mark.parametrize("dt", [0.5, 1 / 120])
 def test_without_drag_coefficients_free_flight_is_untouched(make_scene, dt):
     s = _scene(make_scene, "linear = 0.0", "position = [[0.0, 10.0, 0.0]], velocity = [[5.0, 12.0, -3.0]]", dt)
