@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from engine.errors import LawineError
+from engine.errors import LawineError, NonFiniteStateError, SystemFailedError
 from engine.keys import key_name, unknown_key
 
 __all__ = ["BINDINGS", "FRAME_SYSTEMS", "Binding", "Player", "configure", "key_name", "main", "parse_events"]
@@ -68,7 +68,7 @@ BINDINGS: tuple[Binding, ...] = (
     Binding("F6", "toggle debug_velocity", "velocity vectors"),
     Binding("F7", "toggle debug_sleep", "sleeping particles tinted"),
     Binding("F8", "toggle debug_emitters", "emitter regions"),
-    Binding("TAB", "toggle debug", "all debug overlays on / off"),
+    Binding("TAB", "toggle debug", "hide / show the debug overlays switched on"),
     Binding("ESCAPE", "quit", "quit"),
 )
 
@@ -146,20 +146,28 @@ def main(args: argparse.Namespace) -> int:
         _check_screenshot(screenshot, "--screenshot" if args.screenshot is not None else "the screenshot")
     player = Player(path, size=size, headless=headless, samples=args.samples)
     try:
-        if headless:
-            frames = args.frames or player.view["frames"]
-            late = [e for e in events if e.frame >= frames]
-            if late:  # (frames count from 0: event N acts before frame N is drawn)
-                raise LawineError(f"--keys: an event at frame {late[0].frame} comes after the last frame "
-                                  f"({frames - 1}): raise --frames or move the event")
-            player.run_headless(frames, events, screenshot)
-            if screenshot is not None:
-                print(screenshot)
-        else:
-            player.run_window()
+        _play(player, args, headless, events, screenshot)
+    except (NonFiniteStateError, SystemFailedError) as err:  # while playing: say which scene, as lawine run does
+        raise LawineError(f"{path}: {err}") from None
     finally:
         player.close()
     return 0
+
+
+def _play(player: Player, args: argparse.Namespace, headless: bool, events: list[Event],
+          screenshot: Path | None) -> None:
+    """Run the player: headless for its frames (with the events and the screenshot), or in its window."""
+    if not headless:
+        player.run_window()
+        return
+    frames = args.frames or player.view["frames"]
+    late = [e for e in events if e.frame >= frames]
+    if late:  # (frames count from 0: event N acts before frame N is drawn)
+        raise LawineError(f"--keys: an event at frame {late[0].frame} comes after the last frame "
+                          f"({frames - 1}): raise --frames or move the event")
+    player.run_headless(frames, events, screenshot)
+    if screenshot is not None:
+        print(screenshot)
 
 
 def _check_screenshot(screenshot: Path, label: str) -> None:
@@ -200,6 +208,21 @@ class Event:
     dy: float = 0.0
 
 
+#: the largest drag (pixels) or scroll (clicks) a ``--keys`` event may give
+MAX_EVENT_VALUE = 1e6
+
+
+class _OutOfRange(Exception):
+    """An event's number that is not finite or beyond :data:`MAX_EVENT_VALUE`."""
+
+
+def _event_value(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and abs(value) <= MAX_EVENT_VALUE):
+        raise _OutOfRange
+    return value
+
+
 def parse_events(text: str) -> list[Event]:
     """Parse ``--keys``: comma-separated ``KEY@N``, ``drag:DX:DY@N``, ``rdrag:DX:DY@N``, ``scroll:C@N``."""
     events = []
@@ -214,13 +237,16 @@ def parse_events(text: str) -> list[Event]:
         kind = parts[0].lower()
         try:
             if kind in ("drag", "rdrag") and len(parts) == 3:
-                events.append(Event(n, kind, dx=float(parts[1]), dy=float(parts[2])))
+                events.append(Event(n, kind, dx=_event_value(parts[1]), dy=_event_value(parts[2])))
                 continue
             if kind == "scroll" and len(parts) == 2:
-                events.append(Event(n, "scroll", dy=float(parts[1])))
+                events.append(Event(n, "scroll", dy=_event_value(parts[1])))
                 continue
         except ValueError:
             raise LawineError(f"--keys: {raw!r} has a number that is not a number") from None
+        except _OutOfRange:
+            raise LawineError(f"--keys: {raw!r}: each number must be finite and at most {MAX_EVENT_VALUE:g} "
+                              "(pixels, or scroll clicks)") from None
         if len(parts) != 1:
             raise LawineError(f"--keys: {raw!r}: use KEY@N, drag:DX:DY@N, rdrag:DX:DY@N or scroll:CLICKS@N")
         why = unknown_key(what)
@@ -429,6 +455,12 @@ class Player:
             while pending and pending[0].frame <= i:
                 self.dispatch(pending.pop(0))
             if not self.running:
+                # Esc ended the run before this frame: the screenshot shows the state it ended in (drawn
+                # without a step)
+                if screenshot is not None:
+                    self.rc.force_hud = True
+                    self.frame(0.0)
+                    self.screenshot(screenshot)
                 break
             last = i == frames - 1
             self.rc.force_hud = self.rc.force_hud or last  # the screenshot shows the HUD up to date
@@ -490,7 +522,8 @@ def _view_defaults() -> dict[str, Any]:
 
 
 def scene_bounds(scene: Any) -> tuple[np.ndarray, np.ndarray]:
-    """World box (m) of the terrain and the particles, without OpenGL (for the camera's first framing)."""
+    """World box (m) of the terrain, the particles and what emitters will still release, without OpenGL
+    (for the camera's first framing)."""
     los, his = [], []
     try:
         from systems.render_terrain import terrain_components
@@ -506,6 +539,13 @@ def scene_bounds(scene: Any) -> tuple[np.ndarray, np.ndarray]:
             p, r = b.live("position"), b.live("radius")
             los.append((p - r[:, None]).min(axis=0))
             his.append((p + r[:, None]).max(axis=0))
+    from components.emitter import Emitter
+
+    for _, (em,) in scene.components(Emitter):  # where particles are still to come
+        if em.pending:
+            lo, hi = em.box()
+            los.append(lo)
+            his.append(hi)
     if not los:
         return np.full(3, -5.0), np.full(3, 5.0)
     return np.min(los, axis=0), np.max(his, axis=0)

@@ -10,7 +10,8 @@ at x over the triangle with unit normal n and surface height s,
 
 and it touches when ``d < tolerance`` (``0.05 r``). The contact point is the
 centre's foot on that plane, ``x - n (y - s) n_y``. Points are drawn as dots,
-normals as segments of ``length`` metres. No terrain, no contacts: no work.
+normals as segments of ``length`` metres, both over everything else (a contact lies under its own
+sphere, which would hide it). No terrain, no contacts: no work.
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ class DebugContacts(DebugOverlay):
 
     name = "debug_contacts"
     color = (1.0, 0.1, 0.5, 1.0)
+    depth_test = False  # a contact lies under its own sphere: drawn over it
     params = {"length": Field(Float(gt=0.0, le=100.0), default=0.5, doc="drawn normal length", unit="m")}
 
     length: float

@@ -2,7 +2,8 @@
 
 The spacing is a "nice" number (1, 2 or 5 times a power of ten) giving about
 20 lines across the scene; x axis red, z axis blue, drawn at the lowest point
-of the scene (or y = 0 when that is lower). Rebuilt only when the scene's box
+of the scene (or y = 0 when that is lower), lifted 1e-4 of the scene's size so
+that flat ground at that height does not hide every other pixel of it. Rebuilt only when the scene's box
 changes noticeably.
 """
 
@@ -45,7 +46,10 @@ class DebugGrid(DebugOverlay):
 
     def draw(self, rc: Any, view_proj: np.ndarray) -> None:
         lo, hi = rc.scene_box()
-        y = min(float(lo[1]), 0.0)
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+            return  # nothing finite to lay a grid under
+        # a hair above the lowest point, so flat ground there does not fight the lines for the same depth
+        y = min(float(lo[1]), 0.0) + 1e-4 * float(max(hi - lo))
         step = nice_spacing(float(max(hi[0] - lo[0], hi[2] - lo[2])))
         key = (round(lo[0] / step), round(lo[2] / step), round(hi[0] / step), round(hi[2] / step), y, step)
         fresh = getattr(self, "_key", None) != key

@@ -47,6 +47,9 @@ class DebugOverlay(System):
     sets = ("debug",)
     #: linear RGBA the overlay draws in
     color: ClassVar[tuple[float, float, float, float]] = (1.0, 1.0, 0.0, 0.8)
+    #: hidden behind what is nearer (the depth test); False: drawn over everything (what lies inside
+    #: or under the spheres, such as contact points)
+    depth_test: ClassVar[bool] = True
 
     def has_work(self) -> bool:
         rc = self.scene.resources.get("render")
@@ -64,7 +67,10 @@ class DebugOverlay(System):
             gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, 0)
             w, h = rc.size
             gl.glViewport(0, 0, w, h)
-            gl.glEnable(gl.GL_DEPTH_TEST)
+            if self.depth_test:
+                gl.glEnable(gl.GL_DEPTH_TEST)
+            else:
+                gl.glDisable(gl.GL_DEPTH_TEST)
             gl.glDepthFunc(gl.GL_LEQUAL)
             gl.glDepthMask(gl.GL_FALSE)
             gl.glEnable(gl.GL_BLEND)
@@ -73,6 +79,7 @@ class DebugOverlay(System):
             with np.errstate(over="ignore", invalid="ignore"):
                 self.draw(rc, rc.projection() @ rc.view())
             gl.glDepthMask(gl.GL_TRUE)
+            gl.glEnable(gl.GL_DEPTH_TEST)
             gl.glDepthFunc(gl.GL_LESS)
             gl.glDisable(gl.GL_BLEND)
 

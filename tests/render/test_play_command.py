@@ -207,3 +207,32 @@ def test_no_display_and_no_egl_says_what_to_install(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr
     errors = [line for line in r.stderr.splitlines() if line.startswith("lawine: error:")]
     assert len(errors) == 1 and "libegl1" in errors[0] and "libegl-mesa0" in errors[0]
+
+
+def test_escape_in_the_events_still_writes_the_screenshot_it_prints(tmp_path):
+    shot = tmp_path / "esc.png"
+    r = run_lawine("play", str(SCENES / "bounce.toml"), "--headless", "--frames", "30", "--size", "96x64",
+                   "--screenshot", str(shot), "--keys", "Escape@3")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == str(shot) and shot.is_file()
+    assert _read_png(shot).shape == (64, 96, 3)
+
+
+def test_a_system_failing_while_playing_names_the_scene_file(tmp_path):
+    scene = tmp_path / "fails.toml"
+    scene.write_text("""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.boom]
+system = "probes:RaisesAt"
+at = 2
+[[entities]]
+name = "flakes"
+particles = { position = [[0.0, 1.0, 0.0]] }
+""")
+    r = run_lawine("play", str(scene), "--headless", "--frames", "10", "--size", "64x48",
+                   env={"PYTHONPATH": str(ROOT / "tests")})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith(f"lawine: error: {scene}: systems.boom: failed while running")

@@ -59,7 +59,8 @@ def test_parse_events():
     assert parse_events("") == []
 
 
-@pytest.mark.parametrize("bad", ["F1", "F1@x", "drag:1@3", "drag:a:b@3", "@4", "scroll:1:2@3"])
+@pytest.mark.parametrize("bad", ["F1", "F1@x", "drag:1@3", "drag:a:b@3", "@4", "scroll:1:2@3", "drag:nan:0@1",
+                                 "rdrag:inf:0@1", "scroll:nan@1", "drag:1e9:0@1"])
 def test_bad_events_are_one_clear_error(bad):
     with pytest.raises(LawineError, match="--keys"):
         parse_events(bad)
@@ -80,3 +81,22 @@ def test_a_sun_that_is_no_direction_is_refused_by_the_scene_not_by_the_player(ma
     with pytest.raises(SceneError, match=r"view\.sun: expected a direction"):
         make_scene(f"[view]\nsun = {sun}\n[systems.gravity]\n[[entities]]\n"
                    "particles = { position = [[0.0, 0.0, 0.0]] }\n")
+
+
+def test_the_first_framing_includes_what_emitters_will_still_release(make_scene):
+    # a rate emitter far from the origin has released nothing yet: the camera's box must hold its region
+    from engine.player import scene_bounds
+
+    s = make_scene("""
+[systems.emitter]
+[[entities]]
+name = "far"
+emitter = { count = 100, rate = 10.0, box = { min = [100.0, 50.0, -1.0], max = [102.0, 52.0, 1.0] }, radius = 0.1 }
+""")
+    from components.emitter import Emitter
+
+    lo, hi = scene_bounds(s)
+    em = s.component("far", Emitter)
+    assert em.emitted == 0
+    assert (em.position - 0.1 >= lo).all() and (em.position + 0.1 <= hi).all()  # every sphere still to come
+    assert lo[0] > 99.0  # (and nothing else: no default box about the origin)
