@@ -135,6 +135,13 @@ def _check_writable(path: Path) -> None:
         raise LawineError(f"{path}: cannot write: is a folder")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise LawineError(f"{path}: cannot write: folder {folder} is not writable")
+    # os.access says yes to root everywhere (and knows nothing of read-only or special file systems):
+    # make and drop a file there, as the write will
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
 
 
 def check_writable_folder(folder: str | Path, what: str = "files") -> None:

@@ -173,7 +173,7 @@ def _play(player: Player, args: argparse.Namespace, headless: bool, events: list
 def _check_screenshot(screenshot: Path, label: str) -> None:
     """Refuse a screenshot path that cannot be written (the folder is made if missing); the error
     starts with ``label`` (the flag that gave the path, or what it is)."""
-    from engine.output import check_writable_folder
+    from engine.output import check_writable, check_writable_folder
 
     try:
         if screenshot.is_dir():
@@ -181,6 +181,8 @@ def _check_screenshot(screenshot: Path, label: str) -> None:
         if screenshot.suffix.lower() != ".png":  # (before its folder is made)
             raise LawineError(f"{screenshot}: the screenshot is a PNG image: name it .png")
         check_writable_folder(screenshot.parent, "the screenshot")
+        if screenshot.parent.is_dir():
+            check_writable(screenshot)  # (a file made and dropped there: os.access alone trusts root)
     except OSError as err:
         raise LawineError(f"{label} {screenshot}: cannot write: {err.strerror or err}") from None
     except LawineError as err:

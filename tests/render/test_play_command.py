@@ -236,3 +236,12 @@ particles = { position = [[0.0, 1.0, 0.0]] }
                    env={"PYTHONPATH": str(ROOT / "tests")})
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith(f"lawine: error: {scene}: systems.boom: failed while running")
+
+
+@pytest.mark.skipif(not os.path.isdir("/sys/kernel"), reason="needs Linux's /sys, a folder no one can write files in")
+def test_a_screenshot_folder_that_refuses_files_is_refused_before_the_first_frame():
+    # (os.access says yes to root even there: the check makes a file, as the write will)
+    r = run_lawine("play", str(SCENES / "freefall.toml"), "--headless", "--frames", "2", "--size", "64x48",
+                   "--screenshot", "/sys/x.png")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == "lawine: error: --screenshot /sys/x.png: cannot write: Permission denied"
