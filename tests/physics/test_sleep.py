@@ -254,30 +254,36 @@ def test_a_support_sliding_away_slowly_wakes_what_rests_on_it(make_scene, speed)
     assert b.position[1, 1] == pytest.approx(0.2, abs=0.01)  # on the ground
 
 
-def test_a_particle_creeping_off_a_slope_is_not_put_to_sleep(make_scene):
-    """10 degrees, mu = 0.17: a = g (sin t - mu cos t) = 0.061 m/s^2 stays below the sleep speed for
-    almost a second, yet the particle is sliding, not resting: it must cover s = a t^2 / 2."""
-    import math
-
-    angle, mu = math.radians(10.0), 0.17
-    s = make_scene(f"""
+def _ball_on_incline(make_scene, angle_deg, mu, radius, cell, velocity=(0.0, 0.0, 0.0)):
+    """One ball resting on an incline (falling towards +x), sleep on; returns the scene."""
+    return make_scene(f"""
 [systems.gravity]
 [systems.integrate]
 [systems.terrain]
 [systems.sleep]
 [[entities]]
 name = "slope"
-terrain = {{ function = "incline", angle = 10.0, size = [40.0, 10.0], cell = 0.5 }}
+terrain = {{ function = "incline", angle = {angle_deg}, size = [40.0, 10.0], cell = {cell} }}
 [[entities]]
-name = "block"
+name = "ball"
 [entities.emitter]
 count = 1
 on_terrain = true
 box = {{ min = [0.0, 0.0, 0.0], max = [0.0, 0.0, 0.0] }}
-radius = 0.1
+radius = {radius}
 friction = {mu}
 restitution = 0.0
+velocity = [{velocity[0]!r}, {velocity[1]!r}, {velocity[2]!r}]
 """)
+
+
+def test_a_particle_creeping_off_a_slope_is_not_put_to_sleep(make_scene):
+    """10 degrees, mu = 0.17: a = g (sin t - mu cos t) = 0.061 m/s^2 stays below the sleep speed for
+    almost a second, yet the particle is sliding, not resting: it must cover s = a t^2 / 2."""
+    import math
+
+    angle, mu = math.radians(10.0), 0.17
+    s = _ball_on_incline(make_scene, 10.0, mu, 0.1, 0.5)
     x0 = s.snapshot()["position"][0].copy()
     s.step(1200)  # 10 s
     moved = float(np.linalg.norm(s.snapshot()["position"][0] - x0))
@@ -294,25 +300,7 @@ def test_a_particle_turning_round_on_a_slope_is_not_put_to_sleep(make_scene):
     import math
 
     angle, mu, v0, g, t = math.radians(2.0), 0.03, 0.5, 9.81, 10.0
-    s = make_scene(f"""
-[systems.gravity]
-[systems.integrate]
-[systems.terrain]
-[systems.sleep]
-[[entities]]
-name = "slope"
-terrain = {{ function = "incline", angle = 2.0, size = [40.0, 10.0], cell = 1.0 }}
-[[entities]]
-name = "ball"
-[entities.emitter]
-count = 1
-on_terrain = true
-box = {{ min = [0.0, 0.0, 0.0], max = [0.0, 0.0, 0.0] }}
-radius = 0.2
-friction = {mu}
-restitution = 0.0
-velocity = [{-v0 * math.cos(angle)!r}, {v0 * math.sin(angle)!r}, 0.0]
-""")
+    s = _ball_on_incline(make_scene, 2.0, mu, 0.2, 1.0, (-v0 * math.cos(angle), v0 * math.sin(angle), 0.0))
     x0 = s.snapshot()["position"][0].copy()
     s.step(round(t / s.dt))
     a_up = g * (math.sin(angle) + mu * math.cos(angle))
