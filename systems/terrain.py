@@ -64,22 +64,28 @@ cell/2 (``|v| h``) is sampled at spacing <= cell/2 (at most 256 samples: the
 spacing holds for paths up to 128 cells). The path is the one integration
 followed: the free-flight parabola ``x - v s + g s^2 / 2`` at time s before the
 end (the straight chord ``x - v s`` for the textbook schemes). If the centre was
-below the surface at an earlier sample, on another plane than the end point's,
-the particle is moved back to the first such sample, *with the velocity it had
-there* (``v - g s``: moved back with its end velocity it would touch too fast
-and rebound higher than it fell), and the contact is resolved there, against the
-face it actually met. When that first plane is the end point's own (a flat or
-planar stretch), the end point's contact is the same contact and is resolved
-where it is, with no time lost; a path that began with the centre under the
-surface already crossed nothing and is not swept. A path that ends outside the
+below the surface at an earlier sample, the particle is moved back to the first
+such sample, *with the velocity it had there* (``v - g s``: moved back with its
+end velocity it would touch too fast and rebound higher than it fell), and the
+contact is resolved there, against the face it actually met. Unless that face is
+the end point's own, give or take a DEM's rounding (unit normals within
+:data:`SAME_FACE` in each component, the point within a tenth of the radius of
+the end point's plane), and the surface at every later sample stays under that
+plane (no ridge rising in between): then the end point's contact is the same
+contact and is resolved where it is, with no time lost (a small ball sliding at
+a long substep dips under a planar stretch every substep). A path that began
+with the centre under the surface already crossed nothing and is not swept. A path that ends outside the
 extent is swept too, along its part inside (a wall at the edge of a DEM stops
 it). After the contact the position is re-projected up to twice against the
 triangle now under it.
 
 **The sides of the extent.** A particle whose substep began outside the terrain's
-x-z extent and ended inside it below the surface came in through the terrain's
+x-z extent, lower than the surface where its path crosses into the extent, and
+crossed in below it (to stay, or flying through) came in through the terrain's
 side (a plateau next to lower ground, a terrain flown round and re-entered): the
-side is a vertical wall at the edge. The particle is put back a radius outside it
+side is a vertical wall at the edge. (One that began above the edge's surface
+came in over the top, even when its path dipped under the surface on the way: a
+ball sliding across a flush seam between two terrains.) The particle is put back a radius outside it
 and its velocity into the wall reversed with restitution (no friction on the
 wall), instead of being lifted onto the surface (which would gain ``m g`` times
 the height of the step).
@@ -122,6 +128,9 @@ from systems.integrate import integration_scheme
 
 #: most chord samples for the anti-tunnelling sweep per particle and substep
 MAX_SWEEP_SAMPLES = 256
+#: unit normals of two triangles closer than this in every component (about 0.6 degrees) count as
+#: one face for the sweep: a planar stretch read from a DEM (rounded heights) is one plane
+SAME_FACE = 1e-2
 #: Fewest particles in a block for which ``threads > 1`` uses the parallel kernel (dense slope with
 #: 2 threads: slower at 10k, faster at 20k; ``lawine bench scaling``). Same bits either way.
 PARALLEL_MIN = 20_000
@@ -140,37 +149,51 @@ def _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, ballistic):  # pragma
 
 
 @njit(inline="always")
-def _same_plane(ax, ay, az, an0, an1, an2, bx, by, bz, bn0, bn1, bn2, cell):  # pragma: no cover - compiled
-    """Whether the surface points a and b (with their triangles' unit normals) lie on one plane."""
-    scale = 1e-9 * (cell + abs(ay) + abs(by))
-    return (abs(an0 - bn0) <= 1e-12 and abs(an1 - bn1) <= 1e-12 and abs(an2 - bn2) <= 1e-12
-            and abs((bx - ax) * an0 + (by - ay) * an1 + (bz - az) * an2) <= scale)
+def _entry(sx, sz, px, pz, x0, z0, x1, z1):  # pragma: no cover - compiled
+    """Where the straight segment from (sx, sz) to (px, pz) enters the rectangle [x0, x1] x [z0, z1]
+    (Liang-Barsky): (t, axis, sign) with t in [0, 1] the fraction along it, axis 0 (x) or 2 (z) the
+    side it crosses, sign -1 for the low side, +1 for the high one; t = -1 when it does not enter."""
+    t_in = 0.0
+    t_out = 1.0
+    axis = -1
+    sign = 0.0
+    for ax in (0, 2):
+        a = sx if ax == 0 else sz
+        b = px if ax == 0 else pz
+        lo = x0 if ax == 0 else z0
+        hi = x1 if ax == 0 else z1
+        d = b - a
+        if d == 0.0:
+            if a < lo or a > hi:
+                return -1.0, 0, 0.0
+            continue
+        t_lo = (lo - a) / d
+        t_hi = (hi - a) / d
+        side = -1.0
+        if t_lo > t_hi:
+            t_lo, t_hi = t_hi, t_lo
+            side = 1.0
+        if t_lo > t_in:
+            t_in, axis, sign = t_lo, ax, side
+        t_out = min(t_out, t_hi)
+    if axis < 0 or t_in > t_out:
+        return -1.0, 0, 0.0  # (axis < 0: it began inside)
+    return t_in, axis, sign
 
 
 @njit(inline="always")
 def _side_hit(sx, sy, sz, px, py, pz, heights, x0, z0, cell):  # pragma: no cover - compiled
-    """A particle whose substep began outside the extent (x-z) at (sx, sy, sz) and ended inside it at
-    p: did it enter below the surface, through the terrain's side? Returns (hit, axis, sign): the
-    side it crossed last (axis 0 for x, 2 for z; sign -1 for the low edge, +1 for the high one).
-    Straight-line crossing between the two points; the surface is taken just inside the edge."""
+    """A particle whose substep began outside the extent (x-z) at (sx, sy, sz), below the height of
+    the surface where its path crosses into the extent, and ended at p (inside, or beyond it having
+    flown through): did it enter through the terrain's side, below the surface? Returns (hit, axis,
+    sign): the side it came through (axis 0 for x, 2 for z; sign -1 for the low edge, +1 for the high
+    one). The straight segment between the two points; the surface is taken just inside the edge.
+    (A start above the edge's surface came in over the top, whatever the path did in between: a ball
+    sliding across a flush seam dips under it within a substep when g h^2 / 2 > r.)"""
     nz, nx = heights.shape
     x1 = x0 + (nx - 1) * cell
     z1 = z0 + (nz - 1) * cell
-    t = -1.0
-    axis = 0
-    sign = 0.0
-    if sx < x0 and px != sx:
-        t, axis, sign = (x0 - sx) / (px - sx), 0, -1.0
-    elif sx > x1 and px != sx:
-        t, axis, sign = (sx - x1) / (sx - px), 0, 1.0
-    if sz < z0 and pz != sz:
-        tz = (z0 - sz) / (pz - sz)
-        if tz > t:
-            t, axis, sign = tz, 2, -1.0
-    elif sz > z1 and pz != sz:
-        tz = (sz - z1) / (sz - pz)
-        if tz > t:
-            t, axis, sign = tz, 2, 1.0
+    t, axis, sign = _entry(sx, sz, px, pz, x0, z0, x1, z1)
     if t < 0.0:
         return False, 0, 0.0
     inset = 1e-9 * cell
@@ -178,7 +201,14 @@ def _side_hit(sx, sy, sz, px, py, pz, heights, x0, z0, cell):  # pragma: no cove
     ez = min(max(sz + t * (pz - sz), z0 + inset), z1 - inset)
     ey = sy + t * (py - sy)
     ok, es, _, _, _ = surface_at(heights, x0, z0, cell, ex, ez)
-    return ok and ey < es, axis, sign
+    return ok and sy < es and ey < es, axis, sign
+
+
+@njit(inline="always")
+def _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, tol):  # pragma: no cover - compiled
+    """Whether the surface point (qx, qs, qz) lies no more than ``tol`` (m) above the plane through
+    (px, s, pz) with unit normal n (the end point's triangle), measured vertically."""
+    return qs <= s - (nx * (qx - px) + nz * (qz - pz)) / ny + tol
 
 
 @njit
@@ -199,8 +229,8 @@ def _resolve(
     # where the substep began (on its path)
     sx, sy, sz, _, _, _ = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, h, ballistic)
     began_inside, s0, _, _, _ = surface_at(heights, x0, z0, cell, sx, sz)
-    # -- side: entering the extent below the surface is hitting the terrain's side, a wall -------
-    if inside and not began_inside and (py - s) * ny - ri < 0.0:
+    # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
+    if not began_inside and math.isfinite(sx) and math.isfinite(sz):
         hit, axis, sign = _side_hit(sx, sy, sz, px, py, pz, heights, x0, z0, cell)
         if hit:
             # back against the wall (the centre a radius out), the velocity into it reflected with e
@@ -224,18 +254,37 @@ def _resolve(
     length = math.sqrt(cx * cx + cy * cy + cz * cz)
     if length > 0.5 * cell and not (began_inside and sy < s0):
         k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
+        first = -1  # the first sample inside the solid
+        fx = fy = fz = fvx = fvy = fvz = fs = fnx = fny = fnz = 0.0
+        # the end point's own contact stands for the first one when the face it went in through lies on
+        # the end point's plane (normals within SAME_FACE, the point within a tenth of the radius: a
+        # DEM's rounding) and the surface from there to the end stays under that plane: no ridge,
+        # convex (faces turning away) or rising in between, was to be met first
+        same = inside
+        tol = 0.1 * ri
         for q in range(1, k):
             sigma = (1.0 - q / k) * h  # time still ahead of the sample, s
             qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, ballistic)
             ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
-            if ok and qy < qs:  # centre inside the solid: it went in here
-                if inside and _same_plane(px, s, pz, nx, ny, nz, qx, qs, qz, qnx, qny, qnz, cell):
-                    break  # the plane the end point is in: the same contact, resolved there
-                # back to that point of its path, with the velocity it had there
-                px, py, pz, vx, vy, vz = qx, qy, qz, ux, uy, uz
-                s, nx, ny, nz = qs, qnx, qny, qnz
-                inside = True
+            if first < 0:
+                if ok and qy < qs:  # centre inside the solid: it went in here
+                    first = q
+                    fx, fy, fz, fvx, fvy, fvz = qx, qy, qz, ux, uy, uz
+                    fs, fnx, fny, fnz = qs, qnx, qny, qnz
+                    if abs(qnx - nx) > SAME_FACE or abs(qny - ny) > SAME_FACE or abs(qnz - nz) > SAME_FACE:
+                        same = False
+                else:
+                    continue
+            if not same:
                 break
+            if not ok or not _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, tol):
+                same = False
+                break
+        if first >= 0 and not same:
+            # back to where it went in, with the velocity it had there
+            px, py, pz, vx, vy, vz = fx, fy, fz, fvx, fvy, fvz
+            s, nx, ny, nz = fs, fnx, fny, fnz
+            inside = True
     if not inside:
         return kill_outside, False, px, py, pz, vx, vy, vz
     d = (py - s) * ny - ri

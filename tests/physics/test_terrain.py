@@ -456,6 +456,129 @@ def test_a_wall_at_the_edge_of_the_extent_stops_a_fast_particle_leaving_through_
     assert b.position[0, 0] < edge and b.velocity[0, 0] < 0.0, "it came back off the wall"
 
 
+def _two_terrains(make_scene, low, high, particle, dt=DT):
+    return make_scene(f"""
+[scene]
+dt = {dt!r}
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+outside = "ignore"
+[[entities]]
+name = "low"
+terrain = {{ {low} }}
+[[entities]]
+name = "high"
+terrain = {{ {high} }}
+[[entities]]
+name = "p"
+particles = {{ {particle} }}
+""")
+
+
+def test_a_plateau_flown_through_in_one_substep_is_a_wall_too(make_scene):
+    # 160 m/s at dt = 0.05: the substep's path crosses the 2 m plateau from one side to the other;
+    # its side is a wall (it used to be lifted onto the top, gaining m g 3 m, or to pass through)
+    s = _two_terrains(make_scene, 'function = "flat", size = [60.0, 4.0], cell = 0.5',
+                      'function = "flat", size = [2.0, 4.0], cell = 0.5, offset = [11.0, 3.0, 0.0]',
+                      "position = [[5.0, 0.1, 0.0]], velocity = [[160.0, 0.0, 0.0]], radius = 0.1, "
+                      "restitution = 0.5, friction = 0.0", dt=0.05)
+    b = s.component("p", ParticleBlock)
+    s.step(1)
+    assert b.position[0, 0] <= 10.0 - 0.1 + 1e-9 and b.velocity[0, 0] == pytest.approx(-80.0, rel=1e-12)
+    assert b.position[0, 1] < 1.0
+
+
+@pytest.mark.parametrize(("dt", "r"), [(0.1, 0.02), (1 / 60, 0.001), (0.05, 0.01)])
+def test_a_flush_seam_between_two_terrains_is_no_wall(make_scene, dt, r):
+    # two flat terrains at the same height side by side; the path of a ball sliding across the seam
+    # dips g h^2 / 2 (more than r) under it within a substep, yet it came over the top: it slides on
+    v0 = 2.0
+    for x0 in (float(x) for x in np.linspace(9.0, 9.0 + v0 * dt, 6)[:-1]):
+        s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
+                          'function = "flat", size = [20.0, 4.0], cell = 0.5, offset = [20.0, 0.0, 0.0]',
+                          f"position = [[{x0!r}, {r!r}, 0.0]], velocity = [[{v0}, 0.0, 0.0]], radius = {r!r}, "
+                          "restitution = 0.0, friction = 0.0", dt=dt)
+        b = s.component("p", ParticleBlock)
+        steps = round(1.0 / dt)
+        s.step(steps)
+        assert b.velocity[0, 0] == pytest.approx(v0, rel=1e-9)
+        assert b.position[0, 0] == pytest.approx(x0 + v0 * steps * dt, rel=1e-9)
+
+
+def test_no_tunnelling_through_a_ridge_between_two_flat_stretches(make_scene, tmp_path):
+    # the path goes under the flat at x ~ 20 and would end under the flat again at x = 30, past a 3 m
+    # ridge at x = 25: the first flat's contact is the one it met (the end point's plane is the same
+    # plane, but the ridge rises above it in between)
+    from engine.dem import write_dem
+
+    heights = np.zeros((5, 41))
+    heights[:, 25] = 3.0
+    write_dem(tmp_path / "ridge.asc", heights, 1.0)
+    s = _scene(make_scene, f'file = "{tmp_path / "ridge.asc"}", anchor = "file"',
+               "position = [[10.0, 1.0, -2.0]], velocity = [[200.0, -19.51, 0.0]], radius = 0.1, restitution = 0.5",
+               dt=0.1, terrain_system='outside = "ignore"')
+    b = s.component("p", ParticleBlock)
+    s.step(1)
+    assert b.position[0, 0] < 24.5  # stopped on the near side of the ridge
+
+
+@pytest.mark.parametrize("speed", [30.0, 100.0, 200.0])
+def test_a_wall_at_the_edge_of_the_extent_stops_a_fast_particle_coming_in(make_scene, tmp_path, speed):
+    # the west column of the DEM is a 5 m wall; a ball at y = 1 comes in from outside: whether its
+    # substep would end at the wall, past it or across the low interior, it comes back off the wall
+    from engine.dem import write_dem
+
+    heights = np.zeros((5, 11))
+    heights[:, 0] = 5.0
+    write_dem(tmp_path / "wall.asc", heights, 1.0)
+    s = _scene(make_scene, f'file = "{tmp_path / "wall.asc"}", anchor = "file"',
+               f"position = [[-1.0, 1.0, -2.5]], velocity = [[{speed}, 0.0, 0.0]], radius = 0.1, "
+               "restitution = 0.5", dt=1 / 60, terrain_system='outside = "ignore"')
+    b = s.component("p", ParticleBlock)
+    s.step(4)
+    assert b.velocity[0, 0] < 0.0 and b.position[0, 0] <= 0.5
+
+
+@pytest.mark.parametrize("decimals", [3, 12])
+def test_a_planar_dem_at_a_long_substep_slides_as_the_closed_form(make_scene, tmp_path, decimals):
+    # a 30 degree incline read from a DEM (its rounded heights tilt each triangle a little); a small
+    # frictionless ball at dt = 0.1, whose path dips g h^2 / 2 = 0.05 m (> r) under the surface each
+    # substep: it slides s = g sin(t) t^2 / 2 (the end point's contact stands for the one on the way)
+    from engine.dem import write_dem
+
+    angle, c = math.radians(30.0), 0.5
+    x = np.arange(161) * c
+    write_dem(tmp_path / "incline.asc", np.tile(-math.tan(angle) * x, (21, 1)), c, decimals=decimals)
+    s = make_scene(f"""
+[scene]
+dt = 0.1
+[systems.emitter]
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = {{ file = "{tmp_path / "incline.asc"}", anchor = "file" }}
+[[entities]]
+name = "p"
+[entities.emitter]
+count = 1
+on_terrain = true
+box = {{ min = [10.0, 0.0, -5.0], max = [10.0, 0.0, -5.0] }}
+radius = 0.02
+restitution = 0.0
+friction = 0.0
+""")
+    b = s.component("p", ParticleBlock)
+    s.step(1)  # (resting on the surface, it starts to slide)
+    x0, v0 = b.position[0].copy(), float(np.linalg.norm(b.velocity[0]))
+    s.step(30)
+    a = G * math.sin(angle)
+    travelled = float(np.linalg.norm(b.position[0] - x0))
+    assert travelled == pytest.approx(v0 * 3.0 + 0.5 * a * 3.0**2, rel=2e-3)
+
+
 def test_without_gravity_a_slow_elastic_ball_rebounds(make_scene):
     """No gravity system: the contact model must not assume g (a 0.1 m/s elastic hit comes back at 0.1 m/s)."""
     s = make_scene("""
