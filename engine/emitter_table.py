@@ -57,6 +57,7 @@ import numpy as np
 
 from components.emitter import Emitter
 from components.particles import Collider, ParticleBlock
+from components.terrain import Terrain
 from engine.entities import EntityBuild, entity_table
 from engine.particles_table import DEFAULT_DENSITY, add_block_components, check_mass, sphere_mass
 from engine.schema import (
@@ -143,6 +144,13 @@ def _coefficient_kind(what: str, upper: float = math.inf) -> Custom:
         return positive.func(value, ctx, key)
 
     return Custom(func=convert, expects=f"a number or a distribution ({what})")
+
+
+def _terrain_collides(scene: Scene) -> bool:
+    """Whether the scene lists a terrain collision system (then particles under a surface are pushed out)."""
+    from systems.terrain import TerrainCollision
+
+    return any(issubclass(spec.cls, TerrainCollision) for spec in scene.spec.systems)
 
 
 def _terrain_failed(ctx: Context) -> bool:
@@ -403,15 +411,16 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
             return
         # rest on the surface: normal distance r_max from the triangle's plane, plus the height t
         pos[:, 1] = s + r_max / n[:, 1] + pos[:, 1]
-    elif terrain is not None:
-        ground = terrain.height_at(pos[:, 0], pos[:, 2])  # (NaN off the terrain: not below it)
-        buried = pos[:, 1] < ground
-        if buried.any():
-            ctx.problem(f"{key}.box" if has_box else f"{key}.y",
-                        f"{int(buried.sum())} particles would start with their centre below the surface of "
-                        f"terrain {terrain.name!r}: raise the region, or use on_terrain = true for heights above "
-                        "the surface")
-            return
+    elif values["collide"] is not False and _terrain_collides(scene):
+        for ground_terrain in (t for _, (t,) in scene.components(Terrain)):  # (every terrain listed before)
+            ground = ground_terrain.height_at(pos[:, 0], pos[:, 2])  # (NaN off the terrain: not below it)
+            buried = pos[:, 1] < ground
+            if buried.any():
+                ctx.problem(f"{key}.box" if has_box else f"{key}.y",
+                            f"{int(buried.sum())} particles would start with their centre below the surface of "
+                            f"terrain {ground_terrain.name!r}: raise the region, or use on_terrain = true for "
+                            "heights above the surface")
+                return
     if values["mass"] is not None:
         mass = sample(values["mass"], count, rng)
         if check_mass(mass, ctx, f"{key}.mass", derived=False) is INVALID:

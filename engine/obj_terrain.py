@@ -5,7 +5,8 @@ create_materials=True)`` (a missing ``.mtl`` is tolerated). Its triangles are
 projected straight down onto the x-z plane and *rasterised* onto a regular grid
 of spacing ``cell`` covering the mesh's x-z bounding box (from its smallest x and
 z; where the spans are not whole cells, the last row and column of nodes lie up
-to a cell beyond the mesh): the height of each grid node is the highest triangle
+to a cell beyond the mesh, and continue its slope from the two nodes before
+them): the height of each grid node is the highest triangle
 above it (the top surface, the one a falling particle meets), by barycentric
 interpolation. Nodes no triangle covers are filled from their neighbours like
 NODATA cells of a DEM.
@@ -152,6 +153,14 @@ def rasterize(verts, tris, x0, z0, cell, nx, nz, out, covered):  # pragma: no co
                         covered[j, i] = True
 
 
+def _continue_slope(out: np.ndarray, covered: np.ndarray) -> None:
+    """Fill the uncovered nodes of the last row of ``out`` (rows along its first axis) whose two rows
+    before are covered: h[-1] = 2 h[-2] - h[-3], in place (views: the last column with ``.T``)."""
+    fill = ~covered[-1] & covered[-2] & covered[-3]
+    out[-1, fill] = 2.0 * out[-2, fill] - out[-3, fill]
+    covered[-1, fill] = True
+
+
 def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.ndarray, float, float, float]:
     """Resample an OBJ surface: (heights (nz, nx), cell, x0, z0).
 
@@ -184,6 +193,12 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
     out = np.zeros((nz, nx))
     covered = np.zeros((nz, nx), dtype=np.bool_)
     rasterize(verts, np.ascontiguousarray(tris), x0, z0, float(cell), nx, nz, out, covered)
+    # the last column and row, where they lie beyond the mesh, continue its slope from the two nodes
+    # before them (exact for a plane), so the strip of mesh before them is not drawn flat
+    if x0 + (nx - 1) * cell > float(verts[:, 0].max()) and nx >= 3:
+        _continue_slope(out.T, covered.T)
+    if z0 + (nz - 1) * cell > float(verts[:, 2].max()) and nz >= 3:
+        _continue_slope(out, covered)
     if not covered.any():
         raise ObjCellError(f"{path}: no grid node lies under a face at cell {cell:g} m: choose a smaller cell")
     if not covered.all():

@@ -72,7 +72,8 @@ def atomic_write_all(files: dict[Path, bytes]) -> list[Path]:
     """Write a set of files that belong together (``{path: contents}``): every one to a temporary
     file beside it first, and only when all are complete, rename them into place one after the
     other. A failure while writing (a path that cannot be written, a full disk) leaves every target
-    as it was: no mix of old and new files. (The renames themselves are not one atomic step.)"""
+    as it was: no mix of old and new files. (The renames themselves are not one atomic step: should
+    one fail, which a writable folder all but rules out, the files renamed before it are new.)"""
     for path in files:
         check_writable(path)
     staged: list[tuple[str, Path]] = []
@@ -95,7 +96,10 @@ def atomic_write_all(files: dict[Path, bytes]) -> list[Path]:
             except OSError as err:
                 raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
         for tmp, path in staged:
-            os.replace(tmp, path)
+            try:
+                os.replace(tmp, path)
+            except OSError as err:
+                raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
     except BaseException:
         for tmp, _ in staged:
             try:

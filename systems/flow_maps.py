@@ -249,7 +249,8 @@ class FlowMaps(System):
     def write(self, folder, *, interrupted: bool = False, failed: str = "") -> list:
         """Write the maps as ESRI ASCII grids, runout.json and (with matplotlib) maps.png into ``folder``,
         as one set: every file is made first, then all are written to temporary files and renamed into
-        place (:func:`engine.output.atomic_write_all`), so a failure leaves the folder as it was.
+        place (:func:`engine.output.atomic_write_all`), so a failure while writing leaves the folder as
+        it was (the renames at the end are one after the other, not one atomic step).
         :meth:`file_names` lists them.
 
         Nodes the DEM had as NODATA are NODATA (-9999) in the maps too. Each map has enough decimals

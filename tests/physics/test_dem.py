@@ -209,9 +209,11 @@ def test_obj_grid_reaches_the_far_edges_when_the_cell_does_not_divide_the_mesh(m
     t = _terrain(make_scene, path, "cell = 3.0")
     assert (t.nx, t.nz) == (5, 4)
     assert t.x0 + 3.0 * (t.nx - 1) >= 10.0 and t.z0 + 3.0 * (t.nz - 1) >= 7.0
-    x, z = np.meshgrid(3.0 * np.arange(4), 3.0 * np.arange(3))  # the nodes over the mesh
-    np.testing.assert_allclose(t.heights[:3, :4], 2 + 0.1 * x + 0.05 * z, atol=1e-12)
-    assert np.isfinite(t.heights).all()
+    x, z = np.meshgrid(3.0 * np.arange(5), 3.0 * np.arange(4))  # every node: beyond the mesh the plane goes on
+    np.testing.assert_allclose(t.heights, 2 + 0.1 * x + 0.05 * z, atol=1e-12)
+    # and so the surface is the mesh's plane up to its far edges
+    xs, zs = np.array([10.0, 10.0, 5.0, 9.99]), np.array([3.0, 7.0, 7.0, 6.99])
+    np.testing.assert_allclose(t.height_at(xs, zs), 2 + 0.1 * xs + 0.05 * zs, atol=1e-12)
 
 
 def test_obj_vertices_may_carry_colours_on_some_lines(make_scene, tmp_path):

@@ -341,14 +341,29 @@ def test_a_long_emission_stays_exactly_on_floor_rate_times_t():
             assert em.emitted == math.floor(120 * k * exact_h), k
 
 
-def test_an_emitter_box_below_the_terrain_surface_is_an_error(make_scene):
-    with pytest.raises(SceneError, match=r"entities\[1\]\.emitter\.box: 5 particles would start with their centre "
-                                         r"below the surface of terrain 'ground'"):
-        make_scene("""
+BURIED = """
+{systems}
 [[entities]]
 name = "ground"
-terrain = { function = "flat", size = [10.0, 10.0], cell = 0.5 }
+terrain = {{ function = "flat", size = [10.0, 10.0], cell = 0.5 }}
+[[entities]]
+name = "high"
+terrain = {{ function = "flat", size = [10.0, 10.0], cell = 0.5, offset = [20.0, 5.0, 0.0] }}
 [[entities]]
 name = "e"
-emitter = { count = 5, box = { min = [0.0, -3.0, 0.0], max = [1.0, -1.0, 1.0] } }
-""")
+emitter = {{ count = 5, box = {{ min = [{x}, -3.0, 0.0], max = [{x1}, -1.0, 1.0] }}{extra} }}
+"""
+
+
+@pytest.mark.parametrize(("x", "terrain"), [(0.0, "ground"), (20.0, "high")])
+def test_an_emitter_box_below_a_terrain_surface_is_an_error(make_scene, x, terrain):
+    with pytest.raises(SceneError, match=rf"entities\[2\]\.emitter\.box: 5 particles would start with their "
+                                         rf"centre below the surface of terrain '{terrain}'"):
+        make_scene(BURIED.format(systems="[systems.terrain]", x=x, x1=x + 1.0, extra=""))
+
+
+@pytest.mark.parametrize(("systems", "extra"), [("[systems.gravity]", ""), ("[systems.terrain]", ", collide = false")])
+def test_under_a_surface_is_allowed_where_nothing_collides_with_it(make_scene, systems, extra):
+    # without a terrain system, or for a block that does not collide, the terrain pushes nothing out
+    s = make_scene(BURIED.format(systems=systems, x=0.0, x1=1.0, extra=extra))
+    assert s.component("e", ParticleBlock).count == 5
