@@ -25,7 +25,7 @@ from typing import Any
 
 from engine.system import System
 
-__all__ = ["Hud", "hud_lines"]
+__all__ = ["Hud", "help_top", "hud_lines"]
 
 
 def _si(x: float, unit: str) -> str:
@@ -75,6 +75,15 @@ def help_lines(scene: Any) -> list[str]:
     lines = ["keys"] + [f"  {k.ljust(width)}  {h}" for k, h in keys] + ["mouse"]
     return lines + [f"  {h.ljust(6)}  {m}" for m, h in MOUSE]
 
+
+
+def help_top(width: int, height: int, hud_w: float, hud_h: float, help_w: float) -> float:
+    """Top (px from the bottom) of the help text: at the top right, or below the HUD's panel when the
+    window is too narrow for the two panels side by side (the HUD's panel spans x 4 .. hud_w + 22,
+    the help's from width - help_w - 30; 8 px apart at least)."""
+    if width - help_w - 30 > 4 + hud_w + 18 + 8:
+        return height - 10
+    return height - hud_h - 18 - 18
 
 class Hud(System):
     """On-screen statistics: fps, time and slowdown, counts, timings, energy, overlays; help on H."""
@@ -133,8 +142,9 @@ class Hud(System):
                 if rc.show_help:
                     ui.help.text = "\n".join(help_lines(self.scene))
                     hw, hh = ui.help.content_width, ui.help.content_height
-                    ui.help.x, ui.help.y = w - hw - 20, h - 10
-                    ui.help_panel.x, ui.help_panel.y = w - hw - 30, h - hh - 18
+                    top = help_top(w, h, lw, lh, hw)
+                    ui.help.x, ui.help.y = w - hw - 20, top
+                    ui.help_panel.x, ui.help_panel.y = w - hw - 30, top - hh - 8
                     ui.help_panel.width, ui.help_panel.height = hw + 24, hh + 14
                 ui.help.visible = ui.help_panel.visible = rc.show_help
             gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, 0)

@@ -100,3 +100,11 @@ emitter = { count = 100, rate = 10.0, box = { min = [100.0, 50.0, -1.0], max = [
     assert em.emitted == 0
     assert (em.position - 0.1 >= lo).all() and (em.position + 0.1 <= hi).all()  # every sphere still to come
     assert lo[0] > 99.0  # (and nothing else: no default box about the origin)
+
+
+def test_the_help_panel_goes_below_the_hud_when_the_window_is_too_narrow_for_both():
+    from systems.hud import help_top
+
+    assert help_top(1920, 1080, 600, 120, 400) == 1070  # side by side: both at the top
+    top = help_top(960, 540, 640, 110, 390)  # 960 - 390 - 30 = 540 < 4 + 640 + 26: they would overlap
+    assert top == 540 - 110 - 36  # under the HUD's panel, which ends 18 px below its text
