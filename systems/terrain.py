@@ -73,19 +73,23 @@ the end point's own, give or take a DEM's rounding (unit normals within
 the end point's plane), and the surface at every later sample stays under that
 plane (no ridge rising in between): then the end point's contact is the same
 contact and is resolved where it is, with no time lost (a small ball sliding at
-a long substep dips under a planar stretch every substep). A path that began
+a long substep dips under a planar stretch every substep); should that leave the
+centre under the surface (pushed along its face across a crease, under the next
+one), the first contact is resolved instead. A path that began
 with the centre under the surface already crossed nothing and is not swept. A path that ends outside the
 extent is swept too, along its part inside (a wall at the edge of a DEM stops
 it). After the contact the position is re-projected up to twice against the
 triangle now under it.
 
 **The sides of the extent.** A particle whose substep began outside the terrain's
-x-z extent, lower than the surface where its path crosses into the extent, and
-crossed in below it (to stay, or flying through) came in through the terrain's
-side (a plateau next to lower ground, a terrain flown round and re-entered): the
-side is a vertical wall at the edge. (One that began above the edge's surface
-came in over the top, even when its path dipped under the surface on the way: a
-ball sliding across a flush seam between two terrains.) The particle is put back a radius outside it
+x-z extent and whose path crosses into it lower than the surface there, by more
+than its radius plus the substep's free fall so far (``r + |g| t_c^2 / 2``), came
+in through the terrain's side (a plateau next to lower ground, a terrain flown
+round and re-entered, to stay or flying through): the side is a vertical wall at
+the edge. (The allowance lets a ball sliding across a flush seam between two
+terrains come in over the top, though its path dips under the seam in mid-substep
+when g h^2 / 2 > r. The path's start is the one the integration scheme followed:
+explicit Euler moved with the substep's start velocity.) The particle is put back a radius outside it
 and its velocity into the wall reversed with restitution (no friction on the
 wall), instead of being lifted onto the surface (which would gain ``m g`` times
 the height of the step).
@@ -137,13 +141,17 @@ PARALLEL_MIN = 20_000
 
 
 @njit(inline="always")
-def _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, ballistic):  # pragma: no cover - compiled
-    """Where the particle was ``sigma`` seconds before the end of the substep, and how fast: on the
-    free-flight parabola integration followed (``ballistic``: x - v s + g s^2 / 2, v - g s), or on
-    the straight chord x - v s at the end velocity (the textbook schemes)."""
-    if ballistic:
+def _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, h, scheme):  # pragma: no cover - compiled
+    """Where the particle was ``sigma`` seconds before the end of the substep ``h``, and how fast, on the
+    path integration followed: ``scheme`` 0 (exact) the free-flight parabola, x - v s + g s^2 / 2 and
+    v - g s; 1 (symplectic Euler) the straight chord at the end velocity, x - v s; 2 (explicit Euler)
+    the straight chord at the start velocity v - g h, x - (v - g h) s, and v - g s."""
+    if scheme == 0:
         half = 0.5 * sigma * sigma
         return (px - vx * sigma + gx * half, py - vy * sigma + gy * half, pz - vz * sigma + gz * half,
+                vx - gx * sigma, vy - gy * sigma, vz - gz * sigma)
+    if scheme == 2:
+        return (px - (vx - gx * h) * sigma, py - (vy - gy * h) * sigma, pz - (vz - gz * h) * sigma,
                 vx - gx * sigma, vy - gy * sigma, vz - gz * sigma)
     return px - vx * sigma, py - vy * sigma, pz - vz * sigma, vx, vy, vz
 
@@ -182,14 +190,18 @@ def _entry(sx, sz, px, pz, x0, z0, x1, z1):  # pragma: no cover - compiled
 
 
 @njit(inline="always")
-def _side_hit(sx, sy, sz, px, py, pz, heights, x0, z0, cell):  # pragma: no cover - compiled
-    """A particle whose substep began outside the extent (x-z) at (sx, sy, sz), below the height of
-    the surface where its path crosses into the extent, and ended at p (inside, or beyond it having
-    flown through): did it enter through the terrain's side, below the surface? Returns (hit, axis,
-    sign): the side it came through (axis 0 for x, 2 for z; sign -1 for the low edge, +1 for the high
-    one). The straight segment between the two points; the surface is taken just inside the edge.
-    (A start above the edge's surface came in over the top, whatever the path did in between: a ball
-    sliding across a flush seam dips under it within a substep when g h^2 / 2 > r.)"""
+def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme, py):  # pragma: no cover
+    """A particle whose substep began outside the extent (x-z) at (sx, sy, sz), moving up at ``svy``
+    then, and ended at (px, py, pz) (inside, or beyond it having flown through): did it come in
+    through the terrain's side, below the surface? Returns (hit, axis, sign): the side it came
+    through (axis 0 for x, 2 for z; sign -1 for the low edge, +1 for the high one).
+
+    Where its x-z path (straight in a substep) crosses the edge, at time t_c into the substep, it
+    was at the height of its path there (the parabola, or the chord of the textbook schemes); it came
+    through the side when that is lower than the surface just inside the edge by more than r +
+    |g_y| t_c^2 / 2: the radius, and what the substep's free fall took it down before the contact
+    it was in could hold it up (a ball sliding across a flush seam between two terrains dips under
+    it in mid-substep when g h^2 / 2 > r, and came in over the top)."""
     nz, nx = heights.shape
     x1 = x0 + (nx - 1) * cell
     z1 = z0 + (nz - 1) * cell
@@ -199,9 +211,10 @@ def _side_hit(sx, sy, sz, px, py, pz, heights, x0, z0, cell):  # pragma: no cove
     inset = 1e-9 * cell
     ex = min(max(sx + t * (px - sx), x0 + inset), x1 - inset)
     ez = min(max(sz + t * (pz - sz), z0 + inset), z1 - inset)
-    ey = sy + t * (py - sy)
+    tc = t * h
+    ey = sy + svy * tc + 0.5 * gy * tc * tc if scheme == 0 else sy + t * (py - sy)
     ok, es, _, _, _ = surface_at(heights, x0, z0, cell, ex, ez)
-    return ok and sy < es and ey < es, axis, sign
+    return ok and ey < es - (ri + 0.5 * abs(gy) * tc * tc), axis, sign
 
 
 @njit(inline="always")
@@ -211,85 +224,14 @@ def _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, tol):  # pragma: no cover - 
     return qs <= s - (nx * (qx - px) + nz * (qz - pz)) / ny + tol
 
 
-@njit
-def _resolve(
-    px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True,
-):  # pragma: no cover - compiled
-    """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
-
-    Returns ``(kill, write, px, py, pz, vx, vy, vz)``: ``kill`` when it left the extent (and is to
-    be killed), ``write`` when the new position and velocity are to be stored. (Scalars in and out,
-    with the heightfield the only array: a numba call passing several arrays costs far more than
-    a resting contact's arithmetic.)
-    """
-    if not (math.isfinite(px) and math.isfinite(pz)):
-        return False, False, px, py, pz, vx, vy, vz  # NaN: the guard's to report, not killed
-    inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
-    # where the substep began (on its path)
-    sx, sy, sz, _, _, _ = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, h, ballistic)
-    began_inside, s0, _, _, _ = surface_at(heights, x0, z0, cell, sx, sz)
-    # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
-    if not began_inside and math.isfinite(sx) and math.isfinite(sz):
-        hit, axis, sign = _side_hit(sx, sy, sz, px, py, pz, heights, x0, z0, cell)
-        if hit:
-            # back against the wall (the centre a radius out), the velocity into it reflected with e
-            e = e_i * e_fac
-            nrows, ncols = heights.shape
-            if axis == 0:
-                px = (x0 - ri) if sign < 0.0 else (x0 + (ncols - 1) * cell + ri)
-                if vx * sign < 0.0:
-                    vx = -e * vx
-            else:
-                pz = (z0 - ri) if sign < 0.0 else (z0 + (nrows - 1) * cell + ri)
-                if vz * sign < 0.0:
-                    vz = -e * vz
-            return kill_outside, True, px, py, pz, vx, vy, vz
-    # -- sweep: a fast particle's centre may have entered the solid earlier on its path, over a
-    # ridge, or in the part of the path inside the extent when it ends outside (not when it began
-    # under the surface already: then nothing was crossed)
-    cx = vx * h
-    cy = vy * h
-    cz = vz * h
-    length = math.sqrt(cx * cx + cy * cy + cz * cz)
-    if length > 0.5 * cell and not (began_inside and sy < s0):
-        k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
-        first = -1  # the first sample inside the solid
-        fx = fy = fz = fvx = fvy = fvz = fs = fnx = fny = fnz = 0.0
-        # the end point's own contact stands for the first one when the face it went in through lies on
-        # the end point's plane (normals within SAME_FACE, the point within a tenth of the radius: a
-        # DEM's rounding) and the surface from there to the end stays under that plane: no ridge,
-        # convex (faces turning away) or rising in between, was to be met first
-        same = inside
-        tol = 0.1 * ri
-        for q in range(1, k):
-            sigma = (1.0 - q / k) * h  # time still ahead of the sample, s
-            qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, ballistic)
-            ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
-            if first < 0:
-                if ok and qy < qs:  # centre inside the solid: it went in here
-                    first = q
-                    fx, fy, fz, fvx, fvy, fvz = qx, qy, qz, ux, uy, uz
-                    fs, fnx, fny, fnz = qs, qnx, qny, qnz
-                    if abs(qnx - nx) > SAME_FACE or abs(qny - ny) > SAME_FACE or abs(qnz - nz) > SAME_FACE:
-                        same = False
-                else:
-                    continue
-            if not same:
-                break
-            if not ok or not _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, tol):
-                same = False
-                break
-        if first >= 0 and not same:
-            # back to where it went in, with the velocity it had there
-            px, py, pz, vx, vy, vz = fx, fy, fz, fvx, fvy, fvz
-            s, nx, ny, nz = fs, fnx, fny, fnz
-            inside = True
-    if not inside:
-        return kill_outside, False, px, py, pz, vx, vy, vz
+@njit(inline="always")
+def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac,
+             gx, gy, gz, h, rest_speed, ballistic):  # pragma: no cover - compiled
+    """The contact of a particle at p (inside the extent) with the triangle under it (height s,
+    unit normal n): impact or rest, friction, and the re-projection. Returns (p, v)."""
     d = (py - s) * ny - ri
     if d >= 0.0:
-        return False, True, px, py, pz, vx, vy, vz
+        return px, py, pz, vx, vy, vz
     delta = -d
     vn = vx * nx + vy * ny + vz * nz
     pull = -(gx * nx + gy * ny + gz * nz)  # A, m/s^2 into the surface
@@ -366,20 +308,113 @@ def _resolve(
             vx -= wn * nx
             vy -= wn * ny
             vz -= wn * nz
-    return False, True, px, py, pz, vx, vy, vz
+    return px, py, pz, vx, vy, vz
+
+
+@njit
+def _resolve(
+    px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
+    kill_outside, ballistic=True, euler=False,
+):  # pragma: no cover - compiled
+    """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
+
+    Returns ``(kill, write, px, py, pz, vx, vy, vz)``: ``kill`` when it left the extent (and is to
+    be killed), ``write`` when the new position and velocity are to be stored. (Scalars in and out,
+    with the heightfield the only array: a numba call passing several arrays costs far more than
+    a resting contact's arithmetic.)
+    """
+    if not (math.isfinite(px) and math.isfinite(pz)):
+        return False, False, px, py, pz, vx, vy, vz  # NaN: the guard's to report, not killed
+    inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
+    # where the substep began (on its path)
+    scheme = 0 if ballistic else (2 if euler else 1)
+    sx, sy, sz, _, svy, _ = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, h, h, scheme)
+    began_inside, s0, _, _, _ = surface_at(heights, x0, z0, cell, sx, sz)
+    # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
+    if not began_inside and math.isfinite(sx) and math.isfinite(sz):
+        hit, axis, sign = _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme, py)
+        if hit:
+            # back against the wall (the centre a radius out), the velocity into it reflected with e
+            e = e_i * e_fac
+            nrows, ncols = heights.shape
+            if axis == 0:
+                px = (x0 - ri) if sign < 0.0 else (x0 + (ncols - 1) * cell + ri)
+                if vx * sign < 0.0:
+                    vx = -e * vx
+            else:
+                pz = (z0 - ri) if sign < 0.0 else (z0 + (nrows - 1) * cell + ri)
+                if vz * sign < 0.0:
+                    vz = -e * vz
+            return kill_outside, True, px, py, pz, vx, vy, vz
+    # -- sweep: a fast particle's centre may have entered the solid earlier on its path, over a
+    # ridge, or in the part of the path inside the extent when it ends outside (not when it began
+    # under the surface already: then nothing was crossed)
+    cx = vx * h
+    cy = vy * h
+    cz = vz * h
+    length = math.sqrt(cx * cx + cy * cy + cz * cz)
+    shortcut = False  # the end point's contact stands for the first one met on the way
+    fx = fy = fz = fvx = fvy = fvz = fs = fnx = fny = fnz = 0.0
+    if length > 0.5 * cell and not (began_inside and sy < s0):
+        k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
+        first = -1  # the first sample inside the solid
+        # the end point's own contact stands for the first one when the face it went in through lies on
+        # the end point's plane (normals within SAME_FACE, the point within a tenth of the radius: a
+        # DEM's rounding) and the surface from there to the end stays under that plane: no ridge,
+        # convex (faces turning away) or rising in between, was to be met first
+        same = inside
+        tol = 0.1 * ri
+        for q in range(1, k):
+            sigma = (1.0 - q / k) * h  # time still ahead of the sample, s
+            qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, h, scheme)
+            ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
+            if first < 0:
+                if ok and qy < qs:  # centre inside the solid: it went in here
+                    first = q
+                    fx, fy, fz, fvx, fvy, fvz = qx, qy, qz, ux, uy, uz
+                    fs, fnx, fny, fnz = qs, qnx, qny, qnz
+                    if (abs(qnx - nx) > SAME_FACE or abs(qny - ny) > SAME_FACE or abs(qnz - nz) > SAME_FACE
+                            or _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, -tol)):
+                        same = False  # another face, or a parallel one lower down (a step or a cliff below)
+                else:
+                    continue
+            if not same:
+                break
+            if not ok or not _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, tol):
+                same = False
+                break
+        if first >= 0 and not same:
+            # back to where it went in, with the velocity it had there
+            px, py, pz, vx, vy, vz = fx, fy, fz, fvx, fvy, fvz
+            s, nx, ny, nz = fs, fnx, fny, fnz
+            inside = True
+        shortcut = first >= 0 and same
+    if not inside:
+        return kill_outside, False, px, py, pz, vx, vy, vz
+    px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,
+                                            cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, ballistic)
+    if shortcut:
+        # the end point's contact stood for the first one: unless it left the centre under the surface
+        # (pushed along its face across a crease, deep under the next one), then the first one after all
+        ok, s1, _, _, _ = surface_at(heights, x0, z0, cell, px1, pz1)
+        if ok and py1 < s1:
+            px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i, mu_i,
+                                                    heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
+                                                    rest_speed, ballistic)
+    return False, True, px1, py1, pz1, vx1, vy1, vz1
 
 
 @njit
 def resolve_contact(
     i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
-    ballistic=True,
+    ballistic=True, euler=False,
 ):  # pragma: no cover - compiled
     """Resolve particle i's terrain contact in place; True if it is to be killed for leaving the extent."""
     if asleep[i]:
         return False
     kill, write, px, py, pz, vx, vy, vz = _resolve(
         x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-        e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic,
+        e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler,
     )
     if write:
         x[i, 0] = px
@@ -459,7 +494,7 @@ def _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):  # pragma: no cover
 @njit
 def collide_terrain(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True,
+    kill_outside, ballistic=True, euler=False,
 ):  # pragma: no cover - compiled
     """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill.
 
@@ -479,7 +514,7 @@ def collide_terrain(
             continue
         kill, write, px, py, pz, vx, vy, vz = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler,
         )
         if write:
             x[i, 0] = px
@@ -495,7 +530,7 @@ def collide_terrain(
 @njit(parallel=True)
 def collide_terrain_parallel(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True,
+    kill_outside, ballistic=True, euler=False,
 ):  # pragma: no cover - compiled
     """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
     n = x.shape[0]
@@ -510,7 +545,7 @@ def collide_terrain_parallel(
             continue
         kill, write, px, py, pz, vx, vy, vz = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler,
         )
         if write:
             x[i, 0] = px
@@ -549,6 +584,7 @@ class TerrainCollision(System):
             self.problem("", "the scene has no terrain entity (add an [entities.terrain] table)")
             return
         self.ballistic = integration_scheme(self.scene) == "exact"
+        self.euler = integration_scheme(self.scene) == "euler"  # (its path: the start velocity's chord)
         smallest = min(t.cell for t in self.terrains)
         largest = self._largest_radius()
         if largest > smallest:
@@ -589,6 +625,7 @@ class TerrainCollision(System):
                     b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], b.asleep[:n],
                     t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
                     g[0], g[1], g[2], dt, self.rest_speed, kill and len(self.terrains) == 1, self.ballistic,
+                    self.euler,
                 )
                 if kill and len(self.terrains) == 1 and outside.any():
                     b.kill(outside, "left terrain")

@@ -579,6 +579,97 @@ friction = 0.0
     assert travelled == pytest.approx(v0 * 3.0 + 0.5 * a * 3.0**2, rel=2e-3)
 
 
+def test_a_deep_contact_in_a_v_shaped_valley_ends_above_the_surface(make_scene, tmp_path):
+    # a steep V (walls at 69 degrees) hit at 40 m/s with dt = 0.2: the end point lies metres under the
+    # far wall; pushed out along that face the centre would land under the near one
+    from engine.dem import write_dem
+
+    cell = 0.5
+    xs = np.arange(31) * cell
+    write_dem(tmp_path / "vee.asc", np.tile(np.abs(xs - 7.5) * 2.6, (31, 1)), cell)
+    s = _scene(make_scene, f'file = "{tmp_path / "vee.asc"}", anchor = "file"',
+               "position = [[7.55, 1.0, -7.0]], velocity = [[15.0, -40.0, 0.0]], radius = 0.1, restitution = 0.0, "
+               "friction = 0.0", dt=0.2, terrain_system='outside = "ignore"')
+    b = s.component("p", ParticleBlock)
+    t = s.component("ground", Terrain)
+    for _ in range(3):
+        s.step(1)
+        x = b.position[0]
+        assert x[1] >= t.height_at(x[0], x[2]), "the centre ends above the surface"
+
+
+@pytest.mark.parametrize("scheme", ["exact", "symplectic-euler"])
+def test_a_cliff_up_from_a_flat_stretch_stops_a_small_fast_ball(make_scene, tmp_path, scheme):
+    # flat ground, then a one-cell ramp up a 10 m cliff to a plateau parallel to the ground: a 1 cm ball
+    # at 30 m/s and dt = 0.1 (its path dips under the ground every substep) must not end on the plateau
+    from engine.dem import write_dem
+
+    heights = np.zeros((5, 41))
+    heights[:, 21:] = 10.0
+    write_dem(tmp_path / "step.asc", heights, 1.0)
+    for x0 in np.linspace(5.0, 8.0, 7):
+        s = make_scene(f"""
+[scene]
+dt = 0.1
+[systems.gravity]
+[systems.integrate]
+scheme = "{scheme}"
+[systems.terrain]
+outside = "ignore"
+[[entities]]
+name = "ground"
+terrain = {{ file = "{tmp_path / "step.asc"}", anchor = "file" }}
+[[entities]]
+name = "p"
+particles = {{ position = [[{float(x0)!r}, 0.01, -2.0]], velocity = [[30.0, 0.0, 0.0]], radius = 0.01 }}
+""")
+        k0, u0 = s.energy()
+        s.step(10)
+        k, u = s.energy()
+        assert s.component("p", ParticleBlock).position[0, 1] < 5.0 and k + u <= (k0 + u0) * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("scheme", ["exact", "symplectic-euler", "euler"])
+@pytest.mark.parametrize("dt", [0.1, 0.5])
+def test_a_plateau_side_is_a_wall_whatever_the_scheme(make_scene, scheme, dt):
+    # (explicit Euler moved with the substep's start velocity: its path begins lower than the chord at
+    # the end velocity says; read as starting above the edge, the ball climbed the plateau)
+    s = make_scene(f"""
+[scene]
+dt = {dt}
+[systems.gravity]
+[systems.integrate]
+scheme = "{scheme}"
+[systems.terrain]
+outside = "ignore"
+[[entities]]
+name = "low"
+terrain = {{ function = "flat", size = [200.0, 4.0], cell = 0.5, offset = [-90.0, 0.0, 0.0] }}
+[[entities]]
+name = "plateau"
+terrain = {{ function = "flat", size = [200.0, 4.0], cell = 0.5, offset = [110.0, 2.0, 0.0] }}
+[[entities]]
+name = "p"
+particles = {{ position = [[8.0, 0.1, 0.0]], velocity = [[30.0, 0.0, 0.0]], radius = 0.1, restitution = 0.5 }}
+""")
+    b = s.component("p", ParticleBlock)
+    for _ in range(round(4.0 / dt)):
+        s.step(1)
+        assert b.position[0, 1] < 1.0, "it never climbs onto the plateau"
+
+
+def test_a_dive_into_a_side_from_above_its_edge_meets_the_wall(make_scene):
+    # starting 1 cm above the plateau's top edge, 1 m outside it, diving at (20, -100) m/s: the path
+    # crosses the side 5 m down, so it hits the side, not the top
+    s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5, offset = [-12.0, 0.0, 0.0]',
+                      'function = "flat", size = [20.0, 4.0], cell = 0.5, offset = [8.0, 10.0, 0.0]',
+                      "position = [[-3.0, 10.01, 0.0]], velocity = [[20.0, -100.0, 0.0]], radius = 0.1, "
+                      "restitution = 0.5", dt=0.1)
+    b = s.component("p", ParticleBlock)
+    s.step(1)
+    assert b.position[0, 0] < -2.0 and b.velocity[0, 0] < 0.0 and b.position[0, 1] < 10.0
+
+
 def test_without_gravity_a_slow_elastic_ball_rebounds(make_scene):
     """No gravity system: the contact model must not assume g (a 0.1 m/s elastic hit comes back at 0.1 m/s)."""
     s = make_scene("""
