@@ -397,34 +397,38 @@ particles = { position = [[0.0, 2.0, 0.0], [10.0, 2.0, 0.0], [5.0, 2.0, 0.0]], r
     np.testing.assert_allclose(b.position[:2, 1], [0.1, 1.1], atol=1e-9)
 
 
+def _two_terrains(make_scene, low, high, particle, dt=DT, scheme="exact", outside="ignore"):
+    """Terrains "low" and "high" (inline tables) and one particle block "p"."""
+    return make_scene(f"""
+[scene]
+dt = {dt!r}
+[systems.gravity]
+[systems.integrate]
+scheme = "{scheme}"
+[systems.terrain]
+outside = "{outside}"
+[[entities]]
+name = "low"
+terrain = {{ {low} }}
+[[entities]]
+name = "high"
+terrain = {{ {high} }}
+[[entities]]
+name = "p"
+particles = {{ {particle} }}
+""")
+
+
 @pytest.mark.parametrize("outside", ["kill", "ignore"])
 def test_a_terrain_entered_from_the_side_below_its_surface_is_a_wall(make_scene, outside):
     """A ball sliding on a low terrain towards a plateau 3 m higher (its extent starting where the
     low one ends) meets the plateau's side, a vertical wall: it comes back at e times its speed and
     never climbs onto the plateau (which would gain m g 3 m of energy)."""
     e, v0 = 0.5, 2.0
-    s = make_scene(f"""
-[scene]
-dt = {DT!r}
-[systems.gravity]
-[systems.integrate]
-[systems.terrain]
-outside = "{outside}"
-[[entities]]
-name = "low"
-terrain = {{ function = "flat", size = [20.0, 4.0], cell = 0.5 }}
-[[entities]]
-name = "plateau"
-terrain = {{ function = "flat", size = [20.0, 4.0], cell = 0.5, offset = [20.0, 3.0, 0.0] }}
-[[entities]]
-name = "p"
-[entities.particles]
-position = [[8.0, 0.1, 0.0]]
-velocity = [[{v0}, 0.0, 0.0]]
-radius = 0.1
-restitution = {e}
-friction = 0.0
-""")
+    s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
+                      'function = "flat", size = [20.0, 4.0], cell = 0.5, offset = [20.0, 3.0, 0.0]',
+                      f"position = [[8.0, 0.1, 0.0]], velocity = [[{v0}, 0.0, 0.0]], radius = 0.1, "
+                      f"restitution = {e}, friction = 0.0", outside=outside)
     b = s.component("p", ParticleBlock)
     k0, u0 = s.energy()
     ys = []
@@ -454,26 +458,6 @@ def test_a_wall_at_the_edge_of_the_extent_stops_a_fast_particle_leaving_through_
     assert 3.8 + 100.0 / 60 > edge  # the substep's end lies past the edge
     s.step(1)
     assert b.position[0, 0] < edge and b.velocity[0, 0] < 0.0, "it came back off the wall"
-
-
-def _two_terrains(make_scene, low, high, particle, dt=DT):
-    return make_scene(f"""
-[scene]
-dt = {dt!r}
-[systems.gravity]
-[systems.integrate]
-[systems.terrain]
-outside = "ignore"
-[[entities]]
-name = "low"
-terrain = {{ {low} }}
-[[entities]]
-name = "high"
-terrain = {{ {high} }}
-[[entities]]
-name = "p"
-particles = {{ {particle} }}
-""")
 
 
 def test_a_plateau_flown_through_in_one_substep_is_a_wall_too(make_scene):
@@ -634,24 +618,10 @@ particles = {{ position = [[{float(x0)!r}, 0.01, -2.0]], velocity = [[30.0, 0.0,
 def test_a_plateau_side_is_a_wall_whatever_the_scheme(make_scene, scheme, dt):
     # (explicit Euler moved with the substep's start velocity: its path begins lower than the chord at
     # the end velocity says; read as starting above the edge, the ball climbed the plateau)
-    s = make_scene(f"""
-[scene]
-dt = {dt}
-[systems.gravity]
-[systems.integrate]
-scheme = "{scheme}"
-[systems.terrain]
-outside = "ignore"
-[[entities]]
-name = "low"
-terrain = {{ function = "flat", size = [200.0, 4.0], cell = 0.5, offset = [-90.0, 0.0, 0.0] }}
-[[entities]]
-name = "plateau"
-terrain = {{ function = "flat", size = [200.0, 4.0], cell = 0.5, offset = [110.0, 2.0, 0.0] }}
-[[entities]]
-name = "p"
-particles = {{ position = [[8.0, 0.1, 0.0]], velocity = [[30.0, 0.0, 0.0]], radius = 0.1, restitution = 0.5 }}
-""")
+    s = _two_terrains(make_scene, 'function = "flat", size = [200.0, 4.0], cell = 0.5, offset = [-90.0, 0.0, 0.0]',
+                      'function = "flat", size = [200.0, 4.0], cell = 0.5, offset = [110.0, 2.0, 0.0]',
+                      "position = [[8.0, 0.1, 0.0]], velocity = [[30.0, 0.0, 0.0]], radius = 0.1, restitution = 0.5",
+                      dt=dt, scheme=scheme)
     b = s.component("p", ParticleBlock)
     for _ in range(round(4.0 / dt)):
         s.step(1)
