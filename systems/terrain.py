@@ -64,8 +64,11 @@ cell/2 (``|v| h``) is sampled at spacing <= cell/2 (at most 256 samples: the
 spacing holds for paths up to 128 cells). The path is the one integration
 followed: the free-flight parabola ``x - v s + g s^2 / 2`` at time s before the
 end (the straight chord ``x - v s`` for the textbook schemes). If the centre was
-below the surface at an earlier sample, the particle is moved back to the first
-such sample, *with the velocity it had there* (``v - g s``: moved back with its
+below the surface at a sample (the end point counts as the last one), where it
+went in between that sample and the one before is found by bisection, and the
+face there is the face it met (at a cliff one cell wide the sample may already
+lie on the plateau above); the particle is moved back to that point, *with the
+velocity it had there* (``v - g s``: moved back with its
 end velocity it would touch too fast and rebound higher than it fell), and the
 contact is resolved there, against the face it actually met. Unless that face is
 the end point's own, give or take a DEM's rounding (unit normals within
@@ -86,7 +89,12 @@ x-z extent and whose path crosses into it lower than the surface there, by more
 than its radius plus the substep's free fall so far (``r + |g| t_c^2 / 2``), came
 in through the terrain's side (a plateau next to lower ground, a terrain flown
 round and re-entered, to stay or flying through): the side is a vertical wall at
-the edge. (The allowance lets a ball sliding across a flush seam between two
+the edge, unless other terrains continue the ground beyond that edge, flush or
+higher (:func:`edge_walls`: tiles of one ground meet at seams, not walls). The
+path is the one integration made, even when an earlier terrain of the substep
+has moved the particle since; a terrain after one that moved or turned it
+resolves only its end point's contact (the path is no longer the particle's).
+(The allowance lets a ball sliding across a flush seam between two
 terrains come in over the top, though its path dips under the seam in mid-substep
 when g h^2 / 2 > r. The path's start is the one the integration scheme followed:
 explicit Euler moved with the substep's start velocity.) The particle is put back a radius outside it
@@ -314,26 +322,32 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
 @njit
 def _resolve(
     px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True, euler=False,
+    kill_outside, ballistic, euler, fresh, walls, ox, oy, oz, ovx, ovy, ovz,
 ):  # pragma: no cover - compiled
     """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
 
     Returns ``(kill, write, px, py, pz, vx, vy, vz)``: ``kill`` when it left the extent (and is to
-    be killed), ``write`` when the new position and velocity are to be stored. (Scalars in and out,
+    be killed), ``write`` when the new position and velocity are to be stored. ``fresh``: the
+    position and velocity are still the ones integration gave (no earlier terrain of the substep
+    changed them), so the substep's path can be rebuilt from them (for the side walls and the
+    sweep; otherwise only the end point's contact). ``walls``: which sides of the extent are walls,
+    bits 1, 2, 4, 8 for the low-x, high-x, low-z and high-z edges (:func:`edge_walls`). ``o``, ``ov``:
+    the position and velocity integration gave (the same as p and v for the first terrain): the
+    side walls judge the substep's path from them, whatever an earlier terrain did since. (Scalars in and out,
     with the heightfield the only array: a numba call passing several arrays costs far more than
     a resting contact's arithmetic.)
     """
     if not (math.isfinite(px) and math.isfinite(pz)):
         return False, False, px, py, pz, vx, vy, vz  # NaN: the guard's to report, not killed
     inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
-    # where the substep began (on its path)
+    # where the substep began (on its path as integration made it)
     scheme = 0 if ballistic else (2 if euler else 1)
-    sx, sy, sz, _, svy, _ = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, h, h, scheme)
+    sx, sy, sz, _, svy, _ = _back_along(ox, oy, oz, ovx, ovy, ovz, gx, gy, gz, h, h, scheme)
     began_inside, s0, _, _, _ = surface_at(heights, x0, z0, cell, sx, sz)
     # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
     if not began_inside and math.isfinite(sx) and math.isfinite(sz):
-        hit, axis, sign = _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme, py)
-        if hit:
+        hit, axis, sign = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy)
+        if hit and (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1:
             # back against the wall (the centre a radius out), the velocity into it reflected with e
             e = e_i * e_fac
             nrows, ncols = heights.shape
@@ -355,7 +369,7 @@ def _resolve(
     length = math.sqrt(cx * cx + cy * cy + cz * cz)
     shortcut = False  # the end point's contact stands for the first one met on the way
     fx = fy = fz = fvx = fvy = fvz = fs = fnx = fny = fnz = 0.0
-    if length > 0.5 * cell and not (began_inside and sy < s0):
+    if fresh and length > 0.5 * cell and not (began_inside and sy < s0):
         k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
         first = -1  # the first sample inside the solid
         # the end point's own contact stands for the first one when the face it went in through lies on
@@ -364,13 +378,31 @@ def _resolve(
         # convex (faces turning away) or rising in between, was to be met first
         same = inside
         tol = 0.1 * ri
-        for q in range(1, k):
+        for q in range(1, k + 1):  # (q = k: the end point itself, when nothing before it was inside)
             sigma = (1.0 - q / k) * h  # time still ahead of the sample, s
             qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, h, scheme)
             ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
             if first < 0:
-                if ok and qy < qs:  # centre inside the solid: it went in here
+                if ok and qy < qs:  # centre inside the solid: it went in between this sample and the last
+                    if q == k and (s - py) * ny + ri <= ri + math.sqrt(gx * gx + gy * gy + gz * gz) * h * h:
+                        # only the end point is inside, no deeper than a substep's pull explains (a resting
+                        # or sliding contact, over a kink or a bump): its own contact
+                        break
                     first = q
+                    # where, to a thousandth of the spacing (bisection): the face it went in through is the
+                    # one there (at a cliff one cell wide the sample may already lie on the plateau above)
+                    lo_s = (1.0 - (q - 1) / k) * h  # outside the solid (the previous sample)
+                    hi_s = sigma  # inside
+                    for _ in range(10):
+                        mid = 0.5 * (lo_s + hi_s)
+                        mx, my, mz, _, _, _ = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, mid, h, scheme)
+                        m_ok, ms, _, _, _ = surface_at(heights, x0, z0, cell, mx, mz)
+                        if m_ok and my < ms:
+                            hi_s = mid
+                        else:
+                            lo_s = mid
+                    qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, hi_s, h, scheme)
+                    ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
                     fx, fy, fz, fvx, fvy, fvz = qx, qy, qz, ux, uy, uz
                     fs, fnx, fny, fnz = qs, qnx, qny, qnz
                     if (abs(qnx - nx) > SAME_FACE or abs(qny - ny) > SAME_FACE or abs(qnz - nz) > SAME_FACE
@@ -414,7 +446,8 @@ def resolve_contact(
         return False
     kill, write, px, py, pz, vx, vy, vz = _resolve(
         x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-        e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler,
+        e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, True, 15,
+        x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2],
     )
     if write:
         x[i, 0] = px
@@ -494,9 +527,15 @@ def _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):  # pragma: no cover
 @njit
 def collide_terrain(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True, euler=False,
+    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None,
 ):  # pragma: no cover - compiled
     """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill.
+
+    ``walls``: the sides of the extent that are walls (:func:`_resolve`). With several terrains:
+    ``touched`` (bool per particle) is set for a particle this terrain moved or turned, read as
+    "not fresh" (:func:`_resolve`) by the terrains after it in the substep, and ``path`` ((n, 6):
+    position and velocity as integration left them) is what the side walls judge; None for one
+    terrain (the particle's own state is both).
 
     With the terrain's ``clearance`` table (:meth:`components.terrain.Terrain.clearance`), a
     particle surely clear of the surface and too slow to sweep is passed over before the surface
@@ -512,11 +551,20 @@ def collide_terrain(
         inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
             continue
+        fresh = True if touched is None else not touched[i]
+        if path is None:
+            o0, o1, o2, o3, o4, o5 = x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2]
+        else:
+            o0, o1, o2, o3, o4, o5 = path[i, 0], path[i, 1], path[i, 2], path[i, 3], path[i, 4], path[i, 5]
         kill, write, px, py, pz, vx, vy, vz = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, fresh, walls,
+            o0, o1, o2, o3, o4, o5,
         )
         if write:
+            if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]
+                                        or vy != v[i, 1] or vz != v[i, 2]):
+                touched[i] = True
             x[i, 0] = px
             x[i, 1] = py
             x[i, 2] = pz
@@ -530,7 +578,7 @@ def collide_terrain(
 @njit(parallel=True)
 def collide_terrain_parallel(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True, euler=False,
+    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None,
 ):  # pragma: no cover - compiled
     """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
     n = x.shape[0]
@@ -543,11 +591,20 @@ def collide_terrain_parallel(
         inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
             continue
+        fresh = True if touched is None else not touched[i]
+        if path is None:
+            o0, o1, o2, o3, o4, o5 = x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2]
+        else:
+            o0, o1, o2, o3, o4, o5 = path[i, 0], path[i, 1], path[i, 2], path[i, 3], path[i, 4], path[i, 5]
         kill, write, px, py, pz, vx, vy, vz = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, fresh, walls,
+            o0, o1, o2, o3, o4, o5,
         )
         if write:
+            if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]
+                                        or vy != v[i, 1] or vz != v[i, 2]):
+                touched[i] = True
             x[i, 0] = px
             x[i, 1] = py
             x[i, 2] = pz
@@ -556,6 +613,34 @@ def collide_terrain_parallel(
             v[i, 2] = vz
         outside[i] = kill
     return outside
+
+
+def edge_walls(terrain: Terrain, others: list[Terrain], samples: int = 33) -> int:
+    """Which sides of ``terrain``'s extent are walls: bits 1, 2, 4, 8 for the low-x, high-x, low-z and
+    high-z edges. A side is no wall where other terrains continue the ground beyond it, flush or
+    higher (at ``samples`` points along the edge, just beyond it, some other terrain's surface is at
+    least this edge's height, less a thousandth of a cell): two DEM tiles side by side meet at a
+    seam, not a wall; a plateau beside lower ground keeps its cliff."""
+    xmin, xmax, zmin, zmax = terrain.extent
+    eps = 1e-6 * terrain.cell
+    tol = 1e-3 * terrain.cell
+    ts = np.linspace(0.0, 1.0, samples)
+    mask = 0
+    edges = (
+        (np.full(samples, xmin), zmin + ts * (zmax - zmin), -eps, 0.0),
+        (np.full(samples, xmax), zmin + ts * (zmax - zmin), eps, 0.0),
+        (xmin + ts * (xmax - xmin), np.full(samples, zmin), 0.0, -eps),
+        (xmin + ts * (xmax - xmin), np.full(samples, zmax), 0.0, eps),
+    )
+    for bit, (ex, ez, dx, dz) in enumerate(edges):
+        own = terrain.height_at(np.clip(ex, xmin, xmax), np.clip(ez, zmin, zmax))
+        continued = np.zeros(samples, dtype=bool)
+        for other in others:
+            beyond = other.height_at(ex + dx, ez + dz)  # (NaN outside the other terrain)
+            continued |= np.isfinite(beyond) & (beyond >= own - tol)
+        if not continued.all():
+            mask |= 1 << bit
+    return mask
 
 
 class TerrainCollision(System):
@@ -584,6 +669,8 @@ class TerrainCollision(System):
             self.problem("", "the scene has no terrain entity (add an [entities.terrain] table)")
             return
         self.ballistic = integration_scheme(self.scene) == "exact"
+        #: per terrain, which sides are walls (not continued, flush or higher, by another terrain)
+        self.walls = [edge_walls(t, [o for o in self.terrains if o is not t]) for t in self.terrains]
         self.euler = integration_scheme(self.scene) == "euler"  # (its path: the start velocity's chord)
         smallest = min(t.cell for t in self.terrains)
         largest = self._largest_radius()
@@ -617,7 +704,10 @@ class TerrainCollision(System):
             b = vel.block
             parallel = self.scene.threads > 1 and b.count >= PARALLEL_MIN
             kernel = collide_terrain_parallel if parallel else collide_terrain
-            for t in self.terrains:
+            # with several terrains, who an earlier one moved (its path is no longer integration's)
+            touched = np.zeros(b.count, dtype=np.bool_) if len(self.terrains) > 1 else None
+            path = np.hstack([b.position[: b.count], b.velocity[: b.count]]) if touched is not None else None
+            for t, walls in zip(self.terrains, self.walls, strict=True):
                 n = b.count
                 if n == 0:
                     break
@@ -625,7 +715,7 @@ class TerrainCollision(System):
                     b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], b.asleep[:n],
                     t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
                     g[0], g[1], g[2], dt, self.rest_speed, kill and len(self.terrains) == 1, self.ballistic,
-                    self.euler,
+                    self.euler, walls, touched, path,
                 )
                 if kill and len(self.terrains) == 1 and outside.any():
                     b.kill(outside, "left terrain")

@@ -640,6 +640,73 @@ def test_a_dive_into_a_side_from_above_its_edge_meets_the_wall(make_scene):
     assert b.position[0, 0] < -2.0 and b.velocity[0, 0] < 0.0 and b.position[0, 1] < 10.0
 
 
+def _bounce_on(make_scene, terrains, position, velocity, dt):
+    """One ball (r = 0.05, e = 0.5, mu = 0.3) over the given terrains (name, inline table); 3 steps."""
+    entities = "".join(f'[[entities]]\nname = "{n}"\nterrain = {{ {t} }}\n' for n, t in terrains)
+    s = make_scene(f"""
+[scene]
+dt = {dt!r}
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+outside = "ignore"
+{entities}
+[[entities]]
+name = "p"
+particles = {{ position = [{position}], velocity = [{velocity}], radius = 0.05, restitution = 0.5, friction = 0.3 }}
+""")
+    b = s.component("p", ParticleBlock)
+    out = []
+    for _ in range(3):
+        s.step(1)
+        out.append(np.concatenate([b.position[0], b.velocity[0]]))
+    return np.array(out)
+
+
+def test_flat_ground_cut_into_two_flush_terrains_is_the_same_ground(make_scene):
+    # a ball hits the ground 0.5 m before the seam, and its substep's path crosses the seam below the
+    # ground: the first terrain listed (the one it ends over) must not read that as its side (it used
+    # to: a wall, then a second from the other terrain, and the centre a metre under the ground)
+    whole = ("whole", 'function = "flat", size = [20.0, 20.0], cell = 1.0, offset = [10.0, 0.0, 10.0]')
+    left = ("left", 'function = "flat", size = [10.0, 20.0], cell = 1.0, offset = [5.0, 0.0, 10.0]')
+    right = ("right", 'function = "flat", size = [10.0, 20.0], cell = 1.0, offset = [15.0, 0.0, 10.0]')
+    args = ("[11.5, 1.0, 10.0]", "[-20.0, -20.0, 0.0]", 0.1)
+    one = _bounce_on(make_scene, [whole], *args)
+    np.testing.assert_allclose(_bounce_on(make_scene, [left, right], *args), one, rtol=1e-12, atol=1e-12)
+    other_order = _bounce_on(make_scene, [right, left], *args)  # (met on the right one first: its own contact)
+    assert (other_order[:, 1] > 0.0).all() and (other_order[:, 3] < 0.0).all()  # above ground, still going left
+
+
+def test_two_copies_of_one_terrain_act_as_one(make_scene):
+    # the same ground listed twice acts as one: the second judges its sides on the path integration
+    # made, not on one rebuilt from the state the first terrain left (a rebound)
+    ground = 'function = "flat", size = [20.0, 20.0], cell = 1.0'
+    args = ("[3.0, 2.0, 5.0]", "[2.0, -12.0, 4.0]", 0.5)
+    one = _bounce_on(make_scene, [("a", ground)], *args)
+    twice = _bounce_on(make_scene, [("a", ground), ("b", ground)], *args)
+    np.testing.assert_allclose(twice, one, rtol=1e-12, atol=1e-12)
+
+
+def test_a_one_cell_cliff_face_flown_into_between_samples_is_met(make_scene, tmp_path):
+    # a 20 m cliff rising within one 1 m cell (x 10.5 to 11.5: the DEM's nodes are its cells' centres);
+    # the path's samples (0.46 m apart) step from the air
+    # straight onto the plateau's ground: the face it went in through is found between them, so the
+    # ball comes back off it instead of being lifted 7 m onto the plateau at full speed
+    from engine.dem import write_dem
+
+    heights = np.zeros((21, 21))
+    heights[:, 11:] = 20.0
+    write_dem(tmp_path / "cliff.asc", heights, 1.0)
+    for y0 in (12.0, 13.0, 15.0, 18.0):
+        s = _scene(make_scene, f'file = "{tmp_path / "cliff.asc"}", anchor = "file"',
+                   f"position = [[5.6, {y0}, -10.0]], velocity = [[30.0, 0.0, 0.0]], radius = 0.05, "
+                   "restitution = 0.5", dt=0.2, terrain_system='outside = "ignore"')
+        k0, u0 = s.energy()
+        s.step(1)
+        k, u = s.energy()
+        assert k + u <= k0 + u0 and s.component("p", ParticleBlock).position[0, 1] < 20.0
+
+
 def test_without_gravity_a_slow_elastic_ball_rebounds(make_scene):
     """No gravity system: the contact model must not assume g (a 0.1 m/s elastic hit comes back at 0.1 m/s)."""
     s = make_scene("""
