@@ -618,25 +618,30 @@ def collide_terrain_parallel(
 def edge_walls(terrain: Terrain, others: list[Terrain], samples: int = 33) -> int:
     """Which sides of ``terrain``'s extent are walls: bits 1, 2, 4, 8 for the low-x, high-x, low-z and
     high-z edges. A side is no wall where other terrains continue the ground beyond it, flush or
-    higher (at ``samples`` points along the edge, just beyond it, some other terrain's surface is at
-    least this edge's height, less a thousandth of a cell): two DEM tiles side by side meet at a
-    seam, not a wall; a plateau beside lower ground keeps its cliff."""
+    higher: at ``samples`` points along the edge (short of its ends), some other terrain's surface
+    just beyond the edge is at least this terrain's surface just inside it, less a thousandth of a
+    cell (two DEM tiles side by side meet at a seam, not a wall; a plateau beside lower ground keeps
+    its cliff). Heights are read a millionth of a cell inside and beyond the edge, clear of the
+    rounding of the extent's own bounds."""
     xmin, xmax, zmin, zmax = terrain.extent
     eps = 1e-6 * terrain.cell
     tol = 1e-3 * terrain.cell
     ts = np.linspace(0.0, 1.0, samples)
+    ts = np.clip(ts, 1e-6, 1.0 - 1e-6)
+    along_z = zmin + ts * (zmax - zmin)
+    along_x = xmin + ts * (xmax - xmin)
     mask = 0
-    edges = (
-        (np.full(samples, xmin), zmin + ts * (zmax - zmin), -eps, 0.0),
-        (np.full(samples, xmax), zmin + ts * (zmax - zmin), eps, 0.0),
-        (xmin + ts * (xmax - xmin), np.full(samples, zmin), 0.0, -eps),
-        (xmin + ts * (xmax - xmin), np.full(samples, zmax), 0.0, eps),
+    edges = (  # (x, z on the edge, outward direction)
+        (np.full(samples, xmin), along_z, -1.0, 0.0),
+        (np.full(samples, xmax), along_z, 1.0, 0.0),
+        (along_x, np.full(samples, zmin), 0.0, -1.0),
+        (along_x, np.full(samples, zmax), 0.0, 1.0),
     )
     for bit, (ex, ez, dx, dz) in enumerate(edges):
-        own = terrain.height_at(np.clip(ex, xmin, xmax), np.clip(ez, zmin, zmax))
-        continued = np.zeros(samples, dtype=bool)
+        own = terrain.height_at(ex - dx * eps, ez - dz * eps)
+        continued = ~np.isfinite(own)  # (cannot be read: no wall, as without one)
         for other in others:
-            beyond = other.height_at(ex + dx, ez + dz)  # (NaN outside the other terrain)
+            beyond = other.height_at(ex + dx * eps, ez + dz * eps)  # (NaN outside the other terrain)
             continued |= np.isfinite(beyond) & (beyond >= own - tol)
         if not continued.all():
             mask |= 1 << bit

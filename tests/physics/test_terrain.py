@@ -677,6 +677,45 @@ def test_flat_ground_cut_into_two_flush_terrains_is_the_same_ground(make_scene):
     assert (other_order[:, 1] > 0.0).all() and (other_order[:, 3] < 0.0).all()  # above ground, still going left
 
 
+@pytest.mark.parametrize(("scheme", "dt", "position", "velocity"), [
+    ("exact", 0.05, "[1.5, 0.06, -0.4]", "[-10.0, -10.0, 0.0]"),
+    ("euler", 0.25, "[1.3643, 0.0, -0.4]", "[-2.0, -1.5, 0.0]"),
+])
+def test_dem_tiles_in_map_coordinates_meet_at_seams_not_walls(make_scene, tmp_path, scheme, dt, position, velocity):
+    # flat ground at cell 0.1 as two DEM tiles sharing their seam nodes (x = 1.25, a bound the extent
+    # and the inside test round a few ulps apart): the ball crosses the seam as over one DEM
+    from engine.dem import write_dem
+
+    write_dem(tmp_path / "sw.asc", np.zeros((8, 13)), 0.1, 0.0, 0.0)
+    write_dem(tmp_path / "se.asc", np.zeros((8, 13)), 0.1, 1.2, 0.0)
+    write_dem(tmp_path / "whole.asc", np.zeros((8, 25)), 0.1, 0.0, 0.0)
+
+    def run(files):
+        entities = "".join(f'[[entities]]\nname = "{f}"\nterrain = {{ file = "{tmp_path / f}.asc", anchor = "file" }}\n'
+                           for f in files)
+        s = make_scene(f"""
+[scene]
+dt = {dt}
+[systems.gravity]
+[systems.integrate]
+scheme = "{scheme}"
+[systems.terrain]
+outside = "ignore"
+{entities}
+[[entities]]
+name = "p"
+particles = {{ position = [{position}], velocity = [{velocity}], radius = 0.05, restitution = 0.5, friction = 0.0 }}
+""")
+        b = s.component("p", ParticleBlock)
+        out = []
+        for _ in range(3):
+            s.step(1)
+            out.append(np.concatenate([b.position[0], b.velocity[0]]))
+        return np.array(out)
+
+    np.testing.assert_allclose(run(["sw", "se"]), run(["whole"]), rtol=1e-12, atol=1e-12)
+
+
 def test_two_copies_of_one_terrain_act_as_one(make_scene):
     # the same ground listed twice acts as one: the second judges its sides on the path integration
     # made, not on one rebuilt from the state the first terrain left (a rebound)
