@@ -78,7 +78,10 @@ plane (no ridge rising in between): then the end point's contact is the same
 contact and is resolved where it is, with no time lost (a small ball sliding at
 a long substep dips under a planar stretch every substep); should that leave the
 centre under the surface (pushed along its face across a crease, under the next
-one), the first contact is resolved instead. A path that began
+one), the first contact is resolved instead. A particle that began resting on a
+face dips under that face's plane on a long substep's path: that dip is its
+resting contact, and only other faces count as going in (else a ball sliding
+over a kink was held there substep after substep while gravity sped it up). A path that began
 with the centre under the surface already crossed nothing and is not swept. A path that ends outside the
 extent is swept too, along its part inside (a wall at the edge of a DEM stops
 it). After the contact the position is re-projected up to twice against the
@@ -226,6 +229,21 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
 
 
 @njit(inline="always")
+def _went_in(ok, qx, qy, qz, qs, qnx, qny, qnz, rests, sx, s0, sz, n0x, n0y, n0z, tol):  # pragma: no cover
+    """Whether a point q of the substep's path (surface height qs and unit normal qn there, ``ok``:
+    inside the extent) is inside the solid, and in a face the particle did not begin resting on
+    (``rests``: it began touching the face through (sx, s0, sz) with normal n0; a point under that
+    face's plane, within ``tol``, is its resting contact's dip)."""
+    if not (ok and qy < qs):
+        return False
+    if not rests:
+        return True
+    same = (abs(qnx - n0x) <= SAME_FACE and abs(qny - n0y) <= SAME_FACE and abs(qnz - n0z) <= SAME_FACE
+            and abs(qs - (s0 - (n0x * (qx - sx) + n0z * (qz - sz)) / n0y)) <= tol)
+    return not same
+
+
+@njit(inline="always")
 def _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, tol):  # pragma: no cover - compiled
     """Whether the surface point (qx, qs, qz) lies no more than ``tol`` (m) above the plane through
     (px, s, pz) with unit normal n (the end point's triangle), measured vertically."""
@@ -343,7 +361,7 @@ def _resolve(
     # where the substep began (on its path as integration made it)
     scheme = 0 if ballistic else (2 if euler else 1)
     sx, sy, sz, _, svy, _ = _back_along(ox, oy, oz, ovx, ovy, ovz, gx, gy, gz, h, h, scheme)
-    began_inside, s0, _, _, _ = surface_at(heights, x0, z0, cell, sx, sz)
+    began_inside, s0, n0x, n0y, n0z = surface_at(heights, x0, z0, cell, sx, sz)
     # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
     if not began_inside and math.isfinite(sx) and math.isfinite(sz):
         hit, axis, sign = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy)
@@ -369,6 +387,8 @@ def _resolve(
     length = math.sqrt(cx * cx + cy * cy + cz * cz)
     shortcut = False  # the end point's contact stands for the first one met on the way
     fx = fy = fz = fvx = fvy = fvz = fs = fnx = fny = fnz = 0.0
+    dipped = False  # a sample under its resting face's plane was passed over (``rests``)
+    dx_ = dy_ = dz_ = dvx_ = dvy_ = dvz_ = ds_ = dnx_ = dny_ = dnz_ = 0.0
     if fresh and length > 0.5 * cell and not (began_inside and sy < s0):
         k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
         first = -1  # the first sample inside the solid
@@ -378,13 +398,25 @@ def _resolve(
         # convex (faces turning away) or rising in between, was to be met first
         same = inside
         tol = 0.1 * ri
+        # a particle that began resting on a face (touching it, give or take a tenth of its radius) and
+        # ends no deeper than a substep's pull explains dips under that face's plane on a long substep's
+        # free-flight path: that is its resting contact, not something it went into; only other faces
+        # count as going in (should the end point's contact then leave the centre under the surface, the
+        # first point under any face is resolved instead, below)
+        pull_depth = ri + math.sqrt(gx * gx + gy * gy + gz * gz) * h * h
+        rests = began_inside and (sy - s0) * n0y - ri <= tol
         for q in range(1, k + 1):  # (q = k: the end point itself, when nothing before it was inside)
             sigma = (1.0 - q / k) * h  # time still ahead of the sample, s
             qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, h, scheme)
             ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
             if first < 0:
-                if ok and qy < qs:  # centre inside the solid: it went in between this sample and the last
-                    if q == k and (s - py) * ny + ri <= ri + math.sqrt(gx * gx + gy * gy + gz * gz) * h * h:
+                if not dipped and rests and q < k and ok and qy < qs:
+                    dipped = True  # (kept: the fallback below)
+                    dx_, dy_, dz_, dvx_, dvy_, dvz_ = qx, qy, qz, ux, uy, uz
+                    ds_, dnx_, dny_, dnz_ = qs, qnx, qny, qnz
+                if _went_in(ok, qx, qy, qz, qs, qnx, qny, qnz, rests, sx, s0, sz, n0x, n0y, n0z, tol):
+                    # centre inside the solid: it went in between this sample and the last
+                    if q == k and (s - py) * ny + ri <= pull_depth:
                         # only the end point is inside, no deeper than a substep's pull explains (a resting
                         # or sliding contact, over a kink or a bump): its own contact
                         break
@@ -396,8 +428,8 @@ def _resolve(
                     for _ in range(10):
                         mid = 0.5 * (lo_s + hi_s)
                         mx, my, mz, _, _, _ = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, mid, h, scheme)
-                        m_ok, ms, _, _, _ = surface_at(heights, x0, z0, cell, mx, mz)
-                        if m_ok and my < ms:
+                        m_ok, ms, mnx, mny, mnz = surface_at(heights, x0, z0, cell, mx, mz)
+                        if _went_in(m_ok, mx, my, mz, ms, mnx, mny, mnz, rests, sx, s0, sz, n0x, n0y, n0z, tol):
                             hi_s = mid
                         else:
                             lo_s = mid
@@ -425,14 +457,20 @@ def _resolve(
         return kill_outside, False, px, py, pz, vx, vy, vz
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,
                                             cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, ballistic)
-    if shortcut:
-        # the end point's contact stood for the first one: unless it left the centre under the surface
-        # (pushed along its face across a crease, deep under the next one), then the first one after all
+    if shortcut or dipped:
+        # the end point's contact stood for the first one met (or for the resting face's dip): unless it
+        # left the centre under the surface (pushed along its face across a crease, deep under the next
+        # one), then the first one after all
         ok, s1, _, _, _ = surface_at(heights, x0, z0, cell, px1, pz1)
         if ok and py1 < s1:
-            px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i, mu_i,
-                                                    heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
-                                                    rest_speed, ballistic)
+            if shortcut:
+                px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i,
+                                                        mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz,
+                                                        h, rest_speed, ballistic)
+            else:
+                px1, py1, pz1, vx1, vy1, vz1 = _contact(dx_, dy_, dz_, dvx_, dvy_, dvz_, ds_, dnx_, dny_, dnz_, ri,
+                                                        e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy,
+                                                        gz, h, rest_speed, ballistic)
     return False, True, px1, py1, pz1, vx1, vy1, vz1
 
 

@@ -102,6 +102,16 @@ def test_first_order_methods_converge_with_order_one(case, method):
     assert A.convergence_order(rows) == pytest.approx(1.0, abs=0.05)
 
 
+@pytest.mark.parametrize("method", [EXACT, SYMPLECTIC, EULER])
+def test_a_runout_at_a_long_substep_stays_first_order(method):
+    # at dt = 0.1 s a 2 mm ball's path dips under the slope it slides on every substep (g h^2 >> r):
+    # that dip is its resting contact, not a face it went into; counted as one, the ball was held at
+    # the kink substep after substep while gravity sped it up, and ran out twice too far (error 1.05).
+    # First order: doubling dt from 0.05 s may double the error, not multiply it
+    coarse, fine = _errors("runout", method, (0.1, 0.05))
+    assert coarse["error"] < 3.0 * fine["error"]
+
+
 def test_runout_converges_to_the_sharp_kink_closed_form():
     # (fitted where the error falls with dt: at dt = 0.04 s the terrain sweep finds the kink inside the
     # substep's path, and the error there, 8e-3, is below the one at 0.01 s)
