@@ -397,8 +397,9 @@ particles = { position = [[0.0, 2.0, 0.0], [10.0, 2.0, 0.0], [5.0, 2.0, 0.0]], r
     np.testing.assert_allclose(b.position[:2, 1], [0.1, 1.1], atol=1e-9)
 
 
-def _two_terrains(make_scene, low, high, particle, dt=DT, scheme="exact", outside="ignore"):
-    """Terrains "low" and "high" (inline tables) and one particle block "p"."""
+def _terrains_scene(make_scene, terrains, particle, dt=DT, scheme="exact", outside="ignore"):
+    """Terrains (name, inline table), in that order, and one particle block "p" (an inline table's body)."""
+    entities = "".join(f'[[entities]]\nname = "{n}"\nterrain = {{ {t} }}\n' for n, t in terrains)
     return make_scene(f"""
 [scene]
 dt = {dt!r}
@@ -407,16 +408,16 @@ dt = {dt!r}
 scheme = "{scheme}"
 [systems.terrain]
 outside = "{outside}"
-[[entities]]
-name = "low"
-terrain = {{ {low} }}
-[[entities]]
-name = "high"
-terrain = {{ {high} }}
+{entities}
 [[entities]]
 name = "p"
 particles = {{ {particle} }}
 """)
+
+
+def _two_terrains(make_scene, low, high, particle, dt=DT, scheme="exact", outside="ignore"):
+    """Terrains "low" and "high" (inline tables) and one particle block "p"."""
+    return _terrains_scene(make_scene, [("low", low), ("high", high)], particle, dt, scheme, outside)
 
 
 @pytest.mark.parametrize("outside", ["kill", "ignore"])
@@ -640,21 +641,11 @@ def test_a_dive_into_a_side_from_above_its_edge_meets_the_wall(make_scene):
     assert b.position[0, 0] < -2.0 and b.velocity[0, 0] < 0.0 and b.position[0, 1] < 10.0
 
 
-def _bounce_on(make_scene, terrains, position, velocity, dt):
-    """One ball (r = 0.05, e = 0.5, mu = 0.3) over the given terrains (name, inline table); 3 steps."""
-    entities = "".join(f'[[entities]]\nname = "{n}"\nterrain = {{ {t} }}\n' for n, t in terrains)
-    s = make_scene(f"""
-[scene]
-dt = {dt!r}
-[systems.gravity]
-[systems.integrate]
-[systems.terrain]
-outside = "ignore"
-{entities}
-[[entities]]
-name = "p"
-particles = {{ position = [{position}], velocity = [{velocity}], radius = 0.05, restitution = 0.5, friction = 0.3 }}
-""")
+def _bounce_on(make_scene, terrains, position, velocity, dt, scheme="exact", friction=0.3):
+    """One ball (r = 0.05, e = 0.5) over the given terrains (name, inline table); its position and
+    velocity after each of 3 steps."""
+    s = _terrains_scene(make_scene, terrains, f"position = [{position}], velocity = [{velocity}], radius = 0.05, "
+                        f"restitution = 0.5, friction = {friction}", dt, scheme)
     b = s.component("p", ParticleBlock)
     out = []
     for _ in range(3):
@@ -691,27 +682,8 @@ def test_dem_tiles_in_map_coordinates_meet_at_seams_not_walls(make_scene, tmp_pa
     write_dem(tmp_path / "whole.asc", np.zeros((8, 25)), 0.1, 0.0, 0.0)
 
     def run(files):
-        entities = "".join(f'[[entities]]\nname = "{f}"\nterrain = {{ file = "{tmp_path / f}.asc", anchor = "file" }}\n'
-                           for f in files)
-        s = make_scene(f"""
-[scene]
-dt = {dt}
-[systems.gravity]
-[systems.integrate]
-scheme = "{scheme}"
-[systems.terrain]
-outside = "ignore"
-{entities}
-[[entities]]
-name = "p"
-particles = {{ position = [{position}], velocity = [{velocity}], radius = 0.05, restitution = 0.5, friction = 0.0 }}
-""")
-        b = s.component("p", ParticleBlock)
-        out = []
-        for _ in range(3):
-            s.step(1)
-            out.append(np.concatenate([b.position[0], b.velocity[0]]))
-        return np.array(out)
+        terrains = [(f, f'file = "{tmp_path / f}.asc", anchor = "file"') for f in files]
+        return _bounce_on(make_scene, terrains, position, velocity, dt, scheme=scheme, friction=0.0)
 
     np.testing.assert_allclose(run(["sw", "se"]), run(["whole"]), rtol=1e-12, atol=1e-12)
 
