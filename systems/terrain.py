@@ -347,8 +347,8 @@ def _resolve(
     Returns ``(kill, write, px, py, pz, vx, vy, vz)``: ``kill`` when it left the extent (and is to
     be killed), ``write`` when the new position and velocity are to be stored. ``fresh``: the
     position and velocity are still the ones integration gave (no earlier terrain of the substep
-    changed them), so the substep's path can be rebuilt from them (for the side walls and the
-    sweep; otherwise only the end point's contact). ``walls``: which sides of the extent are walls,
+    changed them), so the substep's path can be rebuilt from them for the sweep (otherwise only the
+    end point's contact). ``walls``: which sides of the extent are walls,
     bits 1, 2, 4, 8 for the low-x, high-x, low-z and high-z edges (:func:`edge_walls`). ``o``, ``ov``:
     the position and velocity integration gave (the same as p and v for the first terrain): the
     side walls judge the substep's path from them, whatever an earlier terrain did since. (Scalars in and out,
@@ -386,8 +386,8 @@ def _resolve(
     cz = vz * h
     length = math.sqrt(cx * cx + cy * cy + cz * cz)
     shortcut = False  # the end point's contact stands for the first one met on the way
-    fx = fy = fz = fvx = fvy = fvz = fs = fnx = fny = fnz = 0.0
-    dipped = False  # a sample under its resting face's plane was passed over (``rests``)
+    fx = fy = fz = fvx = fvy = fvz = fs = fnx = fny = fnz = 0.0  # that first point of the path inside
+    dipped = False  # a sample under its resting face's plane was passed over (``rests``): the first such
     dx_ = dy_ = dz_ = dvx_ = dvy_ = dvz_ = ds_ = dnx_ = dny_ = dnz_ = 0.0
     if fresh and length > 0.5 * cell and not (began_inside and sy < s0):
         k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
@@ -398,11 +398,10 @@ def _resolve(
         # convex (faces turning away) or rising in between, was to be met first
         same = inside
         tol = 0.1 * ri
-        # a particle that began resting on a face (touching it, give or take a tenth of its radius) and
-        # ends no deeper than a substep's pull explains dips under that face's plane on a long substep's
-        # free-flight path: that is its resting contact, not something it went into; only other faces
-        # count as going in (should the end point's contact then leave the centre under the surface, the
-        # first point under any face is resolved instead, below)
+        # a particle that began resting on a face (touching it, give or take a tenth of its radius) dips
+        # under that face's plane on a long substep's free-flight path: that is its resting contact, not
+        # something it went into; only other faces count as going in (should the end point's contact
+        # then leave the centre under the surface, the first point under any face is resolved instead)
         pull_depth = ri + math.sqrt(gx * gx + gy * gy + gz * gz) * h * h
         rests = began_inside and (sy - s0) * n0y - ri <= tol
         for q in range(1, k + 1):  # (q = k: the end point itself, when nothing before it was inside)
@@ -463,48 +462,23 @@ def _resolve(
         # one), then the first one after all
         ok, s1, _, _, _ = surface_at(heights, x0, z0, cell, px1, pz1)
         if ok and py1 < s1:
-            if shortcut:
-                px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i,
-                                                        mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz,
-                                                        h, rest_speed, ballistic)
-            else:
-                px1, py1, pz1, vx1, vy1, vz1 = _contact(dx_, dy_, dz_, dvx_, dvy_, dvz_, ds_, dnx_, dny_, dnz_, ri,
-                                                        e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy,
-                                                        gz, h, rest_speed, ballistic)
+            if not shortcut:  # (the dip)
+                fx, fy, fz, fvx, fvy, fvz = dx_, dy_, dz_, dvx_, dvy_, dvz_
+                fs, fnx, fny, fnz = ds_, dnx_, dny_, dnz_
+            px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i, mu_i,
+                                                    heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
+                                                    rest_speed, ballistic)
     return False, True, px1, py1, pz1, vx1, vy1, vz1
 
 
 @njit
-def resolve_contact(
-    i, x, v, r, e_p, mu_p, asleep, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside,
-    ballistic=True, euler=False,
-):  # pragma: no cover - compiled
-    """Resolve particle i's terrain contact in place; True if it is to be killed for leaving the extent."""
-    if asleep[i]:
-        return False
-    kill, write, px, py, pz, vx, vy, vz = _resolve(
-        x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-        e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, True, 15,
-        x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2],
-    )
-    if write:
-        x[i, 0] = px
-        x[i, 1] = py
-        x[i, 2] = pz
-        v[i, 0] = vx
-        v[i, 1] = vy
-        v[i, 2] = vz
-    return kill
-
-
-@njit
 def _untouched(y, s, ny, r, vx, vy, vz, h, cell):  # pragma: no cover - compiled
-    """True when :func:`resolve_contact` would leave a particle inside the extent exactly as it is:
+    """True when :func:`_resolve` would leave a particle inside the extent exactly as it is:
     a chord too short to sweep (``|v| h <= cell / 2``) and a gap ``d = (y - s) n_y - r >= 0``.
 
     Most particles of a pile do not touch the ground, so the kernels below test this first, in
-    the loop, with the same arithmetic as :func:`resolve_contact`. (Scalars only: a numba call
-    that passes arrays, like the one to :func:`resolve_contact`, costs reference counting per
+    the loop, with the same arithmetic as :func:`_resolve`. (Scalars only: a numba call that
+    passes arrays, unless inlined, costs reference counting per
     call, more than this whole test.)
     """
     if _swept(vx, vy, vz, h, cell):
@@ -711,10 +685,11 @@ class TerrainCollision(System):
         if not self.terrains:
             self.problem("", "the scene has no terrain entity (add an [entities.terrain] table)")
             return
-        self.ballistic = integration_scheme(self.scene) == "exact"
+        scheme = integration_scheme(self.scene)
+        self.ballistic = scheme == "exact"
+        self.euler = scheme == "euler"  # (its path: the start velocity's chord)
         #: per terrain, which sides are walls (not continued, flush or higher, by another terrain)
         self.walls = [edge_walls(t, [o for o in self.terrains if o is not t]) for t in self.terrains]
-        self.euler = integration_scheme(self.scene) == "euler"  # (its path: the start velocity's chord)
         smallest = min(t.cell for t in self.terrains)
         largest = self._largest_radius()
         if largest > smallest:
