@@ -38,10 +38,10 @@ __all__ = ["Recorder", "atomic_write", "atomic_write_all", "atomic_write_bytes",
            "check_writable_folder", "write_npz"]
 
 
-def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Call ``write(file)`` on a temporary file beside ``path``, then rename it to ``path``."""
-    path = Path(path)
-    check_writable(path)
+def _stage(path: Path, write: Callable[[IO[bytes]], None]) -> str:
+    """Call ``write(file)`` on a new temporary file beside ``path`` (given the mode a plain open()
+    would, flushed to disk) and return its name; on failure it is removed, and an OSError is one
+    error line naming ``path``."""
     folder = path.parent if str(path.parent) else Path(".")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
@@ -56,14 +56,39 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
             write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
     except BaseException as err:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+        _discard(tmp)
         if isinstance(err, OSError):
             raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+        raise
+    return tmp
+
+
+def _discard(tmp: str) -> None:
+    """Remove a staged temporary file (gone already when it was renamed into place)."""
+    try:
+        os.unlink(tmp)
+    except FileNotFoundError:
+        pass
+
+
+def _put_in_place(tmp: str, path: Path) -> None:
+    """Rename a staged file over ``path``; an OSError is one error line naming ``path``."""
+    try:
+        os.replace(tmp, path)
+    except OSError as err:
+        raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+
+
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
+    """Call ``write(file)`` on a temporary file beside ``path``, then rename it to ``path``."""
+    path = Path(path)
+    check_writable(path)
+    tmp = _stage(path, write)
+    try:
+        _put_in_place(tmp, path)
+    except BaseException:
+        _discard(tmp)
         raise
     return path
 
@@ -79,33 +104,12 @@ def atomic_write_all(files: dict[Path, bytes]) -> list[Path]:
     staged: list[tuple[str, Path]] = []
     try:
         for path, data in files.items():
-            folder = path.parent if str(path.parent) else Path(".")
-            try:
-                fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-            except OSError as err:
-                raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
-            staged.append((tmp, path))
-            umask = os.umask(0)
-            os.umask(umask)
-            os.fchmod(fd, 0o666 & ~umask)
-            try:
-                with os.fdopen(fd, "wb") as f:
-                    f.write(data)
-                    f.flush()
-                    os.fsync(f.fileno())
-            except OSError as err:
-                raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+            staged.append((_stage(path, lambda f, data=data: f.write(data)), path))
         for tmp, path in staged:
-            try:
-                os.replace(tmp, path)
-            except OSError as err:
-                raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+            _put_in_place(tmp, path)
     except BaseException:
         for tmp, _ in staged:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
+            _discard(tmp)
         raise
     return list(files)
 
