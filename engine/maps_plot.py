@@ -1,19 +1,19 @@
 """A picture of the flow maps: four panels over a hillshade of the terrain.
 
-``lawine run --maps DIR`` calls :func:`plot_maps` when matplotlib is installed
-(the optional ``bench`` extra) and writes ``DIR/maps.png``; without matplotlib
+``lawine run --maps DIR`` calls :func:`render_maps` when matplotlib is installed
+(the optional ``bench`` extra) and writes ``DIR/maps.png`` with the grids (one set,
+:meth:`systems.flow_maps.FlowMaps.write`); without matplotlib
 the ESRI grids and ``runout.json`` are written all the same.
 """
 
 from __future__ import annotations
 
 import io
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["draw_contours", "hillshade", "plot_maps", "render_maps"]
+__all__ = ["draw_contours", "hillshade", "render_maps"]
 
 
 def hillshade(heights: np.ndarray, cell: float, azimuth_deg: float = 315.0, altitude_deg: float = 45.0) -> np.ndarray:
@@ -37,14 +37,6 @@ def draw_contours(ax: Any, terrain: Any, levels: int = 15) -> Any:
     xs = terrain.x0 + terrain.cell * np.arange(nx)
     zs = terrain.z0 + terrain.cell * np.arange(nz)
     return ax.contour(xs, zs, terrain.heights, levels=levels, colors="k", linewidths=0.3, alpha=0.5)
-
-
-def plot_maps(path: str | Path, terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any], title: str) -> Path:
-    """Write the four maps as one PNG (atomically) and return its path."""
-    from engine.output import atomic_write
-
-    png = render_maps(terrain, maps, runout, title)
-    return atomic_write(path, lambda f: f.write(png))
 
 
 def render_maps(terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any], title: str) -> bytes:

@@ -183,13 +183,8 @@ class FlowMaps(System):
         self.scene.activate()
         self._bin()
         deposit = self._volume / (self.terrain.cell**2 * self.packing)
-        maps = {
-            "deposit_depth": deposit,
-            "max_flow_depth": self.max_flow_depth.copy(),
-            "max_speed": self.max_speed.copy(),
-            "max_pressure": self.max_pressure.copy(),
-        }
-        return maps
+        return dict(zip(MAP_NAMES, (deposit, self.max_flow_depth.copy(), self.max_speed.copy(),
+                                    self.max_pressure.copy()), strict=True))
 
     def runout(self, maps: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
         """Runout summary: start, tip, horizontal reach, drop, travel (alpha) angle, areas and volumes
@@ -288,11 +283,7 @@ class FlowMaps(System):
         summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing,
                        interrupted=bool(interrupted), failed=failed or None)
         files[folder / "runout.json"] = json.dumps(summary, indent=2).encode()
-        try:
-            import matplotlib  # noqa: F401  (optional: the picture needs it, the grids do not)
-        except ImportError:
-            pass
-        else:
+        if "maps.png" in self.file_names():  # (matplotlib is optional: the picture needs it, the grids do not)
             from engine.maps_plot import render_maps
 
             files[folder / "maps.png"] = render_maps(t, maps, summary, self.scene.name)
