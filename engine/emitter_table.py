@@ -356,9 +356,9 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     if values["mass"] is not None and values["density"] is not None:
         ctx.problem(f"{key}.mass", "give mass or density, not both")
     terrain = scene.resources.get("terrain")
+    region_key = f"{key}.box" if has_box else f"{key}.y"  # (where the heights were given)
     if values["on_terrain"] and lo[1] < 0.0:
-        where = f"{key}.box" if has_box else f"{key}.y"
-        ctx.problem(where, f"with on_terrain the heights are above the surface (0: resting on it); {lo[1]:g} m "
+        ctx.problem(region_key, f"with on_terrain the heights are above the surface (0: resting on it); {lo[1]:g} m "
                     "would bury particles in the terrain")
     if values["on_terrain"] and terrain is None:
         if not _terrain_failed(ctx):  # (a terrain that failed to build has said so already)
@@ -416,10 +416,9 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
             ground = ground_terrain.height_at(pos[:, 0], pos[:, 2])  # (NaN off the terrain: not below it)
             buried = pos[:, 1] < ground
             if buried.any():
-                ctx.problem(f"{key}.box" if has_box else f"{key}.y",
-                            f"{int(buried.sum())} particles would start with their centre below the surface of "
-                            f"terrain {ground_terrain.name!r}: raise the region, or use on_terrain = true for "
-                            "heights above the surface")
+                ctx.problem(region_key, f"{int(buried.sum())} particles would start with their centre below the "
+                            f"surface of terrain {ground_terrain.name!r}: raise the region, or use on_terrain = "
+                            "true for heights above the surface")
                 return
     if values["mass"] is not None:
         mass = sample(values["mass"], count, rng)
