@@ -101,9 +101,10 @@ resolves only its end point's contact (the path is no longer the particle's).
 terrains come in over the top, though its path dips under the seam in mid-substep
 when g h^2 / 2 > r. The path's start is the one the integration scheme followed:
 explicit Euler moved with the substep's start velocity.) The particle is put back a radius outside it
-and its velocity into the wall reversed with restitution (no friction on the
-wall), instead of being lifted onto the surface (which would gain ``m g`` times
-the height of the step).
+and its velocity into the wall reversed with restitution, instead of being lifted onto the
+surface (which would gain ``m g`` times the height of the step). The wall has the terrain's
+Coulomb friction: the normal impulse per unit mass ``(1 + e) |v_n|`` takes up to ``mu`` times
+itself off the speed along the wall (stopping it, never reversing it).
 
 Threads
 -------
@@ -366,17 +367,33 @@ def _resolve(
     if not began_inside and math.isfinite(sx) and math.isfinite(sz):
         hit, axis, sign = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy)
         if hit and (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1:
-            # back against the wall (the centre a radius out), the velocity into it reflected with e
+            # back against the wall (the centre a radius out), the velocity into it reflected with e;
+            # Coulomb friction takes mu times the normal impulse per unit mass, (1 + e) |v_n|, off the
+            # speed along the wall, clamped at zero (it stops the sliding, never reverses it)
             e = e_i * e_fac
             nrows, ncols = heights.shape
+            jn = 0.0  # normal impulse per unit mass, m/s
             if axis == 0:
                 px = (x0 - ri) if sign < 0.0 else (x0 + (ncols - 1) * cell + ri)
                 if vx * sign < 0.0:
+                    jn = (1.0 + e) * abs(vx)
                     vx = -e * vx
+                ta, tb = vy, vz
             else:
                 pz = (z0 - ri) if sign < 0.0 else (z0 + (nrows - 1) * cell + ri)
                 if vz * sign < 0.0:
+                    jn = (1.0 + e) * abs(vz)
                     vz = -e * vz
+                ta, tb = vx, vy
+            slide = math.sqrt(ta * ta + tb * tb)
+            if jn > 0.0 and slide > 0.0:
+                keep = max(0.0, 1.0 - mu_i * mu_fac * jn / slide)
+                if axis == 0:
+                    vy *= keep
+                    vz *= keep
+                else:
+                    vx *= keep
+                    vy *= keep
             return kill_outside, True, px, py, pz, vx, vy, vz
     # -- sweep: a fast particle's centre may have entered the solid earlier on its path, over a
     # ridge, or in the part of the path inside the extent when it ends outside (not when it began

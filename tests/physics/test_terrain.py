@@ -443,6 +443,32 @@ def test_a_terrain_entered_from_the_side_below_its_surface_is_a_wall(make_scene,
     assert (k + u) == pytest.approx(e * e * k0 + u0, rel=1e-9)  # the wall's restitution, nothing gained
 
 
+@pytest.mark.parametrize("mu", [0.02, 1.0])
+def test_a_side_wall_has_the_terrains_coulomb_friction(make_scene, mu):
+    """A ball flying obliquely into a plateau's side: the wall's normal impulse per unit mass is
+    (1 + e) v_n, and Coulomb friction takes mu times that off the speed along the wall, in its own
+    direction, clamped at zero (mu = 1: it stops sliding along the wall, never turns back)."""
+    e, vx0, vz0 = 0.5, 10.0, 1.0
+    g = 9.81
+    s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
+                      'function = "flat", size = [20.0, 4.0], cell = 0.5, offset = [20.0, 3.0, 0.0]',
+                      f"position = [[9.0, 1.5, 0.0]], velocity = [[{vx0}, 0.0, {vz0}]], radius = 0.1, "
+                      f"restitution = {e}, friction = {mu}")
+    b = s.component("p", ParticleBlock)
+    steps = 0
+    while b.velocity[0, 0] > 0.0 and steps < 60:
+        s.step(1)
+        steps += 1
+    # free flight up to the end of the substep that met the wall: vy = -g t (exact integration)
+    vy = -g * steps * DT
+    jn = (1.0 + e) * vx0
+    keep = max(0.0, 1.0 - mu * jn / math.hypot(vy, vz0))
+    assert b.velocity[0, 0] == pytest.approx(-e * vx0, rel=1e-12)
+    assert b.velocity[0, 1] == pytest.approx(keep * vy, rel=1e-9, abs=1e-12)
+    assert b.velocity[0, 2] == pytest.approx(keep * vz0, rel=1e-9, abs=1e-12)
+    assert b.velocity[0, 2] >= 0.0, "friction never reverses the sliding"
+
+
 def test_a_wall_at_the_edge_of_the_extent_stops_a_fast_particle_leaving_through_it(make_scene, tmp_path):
     """The last column of the DEM is a wall 5 m high; a ball at 100 m/s whose substep would end past
     the edge must meet the wall (the part of its path inside the extent is swept), not fly through."""
