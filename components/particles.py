@@ -222,6 +222,15 @@ class ParticleBlock:
         if len(self._vanished) > 64:  # many small kills and nobody taking them: keep one array
             self._vanished = [np.concatenate(self._vanished)]
 
+    def remember_moved(self, mask: np.ndarray) -> None:
+        """Remember where the live particles in ``mask`` are now, as if they vanished from there: for a
+        system about to move them off their place (a merge puts its survivor at the pair's centre of
+        mass), so that the sleepers they held up wake (:meth:`take_vanished`) like those of a killed one."""
+        mask = np.asarray(mask, dtype=bool)
+        moved = int(mask.sum())
+        if moved:
+            self._remember_vanished(mask, moved)
+
     def take_vanished(self) -> tuple[np.ndarray, bool]:
         """The particles killed since the last call, and forget them.
 

@@ -1,7 +1,11 @@
 """Merge: slow, touching particles stick together and become one.
 
-Two collidable particles that overlap (``|x_j - x_i| < r_i + r_j``) and whose
-relative speed ``|v_j - v_i|`` is below ``speed`` (m/s) combine. The heavier
+Two collidable particles that touch and whose relative speed ``|v_j - v_i|`` is below
+``speed`` (m/s) combine. Touching is in the contacts' sense: overlapping
+(``|x_j - x_i| < r_i + r_j``), or closer than that plus the broadphase's ``margin`` and not
+moving apart. (The narrowphase holds a slow approach a hair short of touching, within that
+margin, with a speculative contact: two flakes meeting slowly would otherwise never merge.
+Without a broadphase in the scene only overlaps count.) The heavier
 one survives (the lower collision index on a tie) and becomes
 
     m   = m_1 + m_2                                   kg    (mass conserved)
@@ -10,7 +14,9 @@ one survives (the lower collision index on a tie) and becomes
     r   = (r_1^3 + r_2^3)^(1/3)                       m     (volume conserved)
     e, mu, drag factor: mass-weighted means; inv_mass = 1/m; awake, rest timer 0
 
-and keeps its id; the other is removed with ``block.kill(mask, reason="merged")``.
+and keeps its id; the other is removed with ``block.kill(mask, reason="merged")``. Both leave
+their places, so the sleep system wakes what rested on either
+(:meth:`components.particles.ParticleBlock.remember_moved` for the survivor).
 A particle takes part in at most one merge per substep (pairs are taken in the
 broadphase's deterministic order), so a cluster grows by pair-wise steps.
 Immovable particles (inv_mass 0) and pairs of sleepers never merge, and a merge
@@ -52,8 +58,11 @@ __all__ = ["Merge", "choose_merges", "merge_particles"]
 
 
 @njit
-def choose_merges(pi, pj, v, m, w, r, speed, max_radius, used, survivor, absorbed):  # pragma: no cover
-    """Pick disjoint merging pairs in pair order; return how many (written to survivor/absorbed)."""
+def choose_merges(pi, pj, x, v, m, w, r, speed, max_radius, used, survivor, absorbed):  # pragma: no cover
+    """Pick disjoint merging pairs in pair order; return how many (written to survivor/absorbed).
+
+    A pair within the contact margin but not overlapping (``|x_j - x_i| >= r_i + r_j``) merges only
+    while it is not moving apart (``(v_j - v_i) . (x_j - x_i) <= 0``)."""
     s2 = speed * speed
     k = 0
     max_r3 = max_radius * max_radius * max_radius
@@ -67,6 +76,12 @@ def choose_merges(pi, pj, v, m, w, r, speed, max_radius, used, survivor, absorbe
         u2 = v[j, 2] - v[i, 2]
         if u0 * u0 + u1 * u1 + u2 * u2 >= s2:
             continue
+        d0 = x[j, 0] - x[i, 0]
+        d1 = x[j, 1] - x[i, 1]
+        d2 = x[j, 2] - x[i, 2]
+        rs = r[i] + r[j]
+        if d0 * d0 + d1 * d1 + d2 * d2 >= rs * rs and u0 * d0 + u1 * d1 + u2 * d2 > 0.0:
+            continue  # apart, and parting
         if r[i] ** 3 + r[j] ** 3 > max_r3:
             continue
         used[i] = True
@@ -102,7 +117,7 @@ def merge_particles(cs: CollisionSet, i: np.ndarray, j: np.ndarray, *, speed: fl
         used = np.zeros(cs.count, dtype=np.bool_)
     survivor = np.empty(i.shape[0], dtype=np.int64)
     absorbed = np.empty(i.shape[0], dtype=np.int64)
-    k = choose_merges(i, j, v, m, w, r, float(speed), float(max_radius), used, survivor, absorbed)
+    k = choose_merges(i, j, cs.position, v, m, w, r, float(speed), float(max_radius), used, survivor, absorbed)
     if k == 0:
         return 0
     s, a = survivor[:k], absorbed[:k]
@@ -134,6 +149,11 @@ def merge_particles(cs: CollisionSet, i: np.ndarray, j: np.ndarray, *, speed: fl
         mine = sb == b_index
         if mine.any():
             rows = sr[mine]
+            # the survivor leaves its place for the centre of mass: what rested on it must wake, as on
+            # the absorbed one (killed below)
+            moved = np.zeros(block.count, dtype=np.bool_)
+            moved[rows] = True
+            block.remember_moved(moved)
             for name, values in new.items():
                 getattr(block, name)[rows] = values[mine]
     for b_index, block in enumerate(blocks):
@@ -173,6 +193,10 @@ class Merge(System):
 
         cells = [t.cell for _, (t,) in self.scene.components(Terrain)]
         self.limit = min([self.max_radius, *cells])
+        # how far apart two particles may be and still touch: the broadphase's margin, within which the
+        # narrowphase holds a slow approach (a speculative contact) a hair short of touching
+        broadphase = next((e.system for e in self.scene.schedule.fixed if e.name == "broadphase"), None)
+        self.reach = float(getattr(broadphase, "margin", 0.0))
 
     def process(self, dt: float) -> None:
         cs = self.collision
@@ -180,7 +204,8 @@ class Merge(System):
         if cs.count < 2:
             return
         # in the order the grid walk finds them (cell by cell): the greedy choice favours no half of space
-        i, j = self.grid.find(cs.position, cs.radius, cs.asleep, 0.0, self.scene.threads > 1, grouped=False)
+        i, j = self.grid.find(cs.position, cs.radius, cs.asleep, self.reach, self.scene.threads > 1,
+                              grouped=False)
         if self._used.shape[0] < cs.count:
             self._used = np.zeros(max(cs.count, 2 * self._used.shape[0]), dtype=np.bool_)
         self.merged += merge_particles(cs, i, j, speed=self.speed, max_radius=self.limit, used=self._used)

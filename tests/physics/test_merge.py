@@ -207,3 +207,81 @@ particles = {{ position = [[0.0, {r}, 0.0], [0.199, {r}, 0.0]], radius = {r}, de
     assert snap["position"][0, 1] == pytest.approx(2 ** (1 / 3) * r, abs=1e-3)  # resting on the ground
     assert k == pytest.approx(0.0, abs=1e-9)
     assert (k + u) - (k0 + u0) == pytest.approx(m * g * (2 ** (1 / 3) - 1) * r, rel=2e-2)
+
+
+def _meeting(make_scene, closing, gap=0.01, speed=0.5):
+    """Two flakes in the air (no gravity) approaching head-on at ``closing`` m/s, ``gap`` m apart, with the
+    contacts on (broadphase and narrowphase: a slow approach is held a hair short of touching)."""
+    return make_scene(f"""
+[scene]
+dt = 0.01
+gravity = [0.0, 0.0, 0.0]
+[systems.integrate]
+[systems.merge]
+speed = {speed}
+[systems.broadphase]
+[systems.narrowphase]
+[[entities]]
+name = "f"
+[entities.particles]
+position = [[0.0, 5.0, 0.0], [{0.2 + gap}, 5.0, 0.0]]
+velocity = [[{closing / 2}, 0.0, 0.0], [{-closing / 2}, 0.0, 0.0]]
+radius = 0.1
+mass = 1.0
+restitution = 0.0
+""")
+
+
+@pytest.mark.parametrize("closing", [0.05, 0.2, 0.45])
+def test_flakes_meeting_slower_than_the_threshold_merge_with_the_contacts_on(make_scene, closing):
+    """Below the narrowphase's restitution threshold a speculative contact stops the approach just short
+    of touching; the flakes still met, slower than ``speed``, so they become one, at rest (momentum 0)."""
+    s = _meeting(make_scene, closing)
+    s.step(int(0.01 / closing / 0.01) + 20)
+    b = s.blocks()[0]
+    assert b.count == 1 and b.killed == {"merged": 1}
+    np.testing.assert_allclose(b.velocity[0], 0.0, atol=1e-15)
+    assert b.mass[0] == 2.0 and b.radius[0] == pytest.approx(2 ** (1 / 3) * 0.1, rel=1e-15)
+
+
+def test_flakes_parting_within_the_margin_do_not_merge(make_scene):
+    """A pair a millimetre apart (inside the broadphase's 5 mm margin) moving apart slowly did not meet."""
+    s = _meeting(make_scene, -0.1, gap=0.001)
+    s.step(10)
+    assert s.blocks()[0].count == 2
+
+
+def test_a_merge_wakes_the_sleepers_its_survivor_held_up(make_scene):
+    """A (1 kg) on the ground, B (1.1 kg) on A, C asleep on B. B absorbs A and moves to their centre of
+    mass, 0.15 m under C: C, held up by B before, must wake and fall onto it (not hang where B used to
+    be), and, meeting it at rest, merge too: one sphere of radius 3^(1/3) r resting on the ground."""
+    r = 0.1
+    s = make_scene(f"""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.merge]
+speed = 0.3
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[systems.sleep]
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [10.0, 10.0], cell = 0.5 }}
+[[entities]]
+name = "stack"
+[entities.particles]
+position = [[0.0, 0.0999, 0.0], [0.0, 0.2998, 0.0], [0.0, 0.4997, 0.0]]
+radius = {r}
+mass = [1.0, 1.1, 1.0]
+restitution = 0.0
+""")
+    b = s.blocks()[0]
+    b.asleep[2] = True  # C asleep from the start (an awake stack would merge before it slept)
+    s.step(300)
+    assert b.count == 1 and b.killed == {"merged": 2}, "C came down onto the merged sphere"
+    assert b.radius[0] == pytest.approx(3 ** (1 / 3) * r, rel=1e-12)
+    assert b.position[0, 1] == pytest.approx(3 ** (1 / 3) * r, abs=1e-3)  # on the ground
+    assert b.mass[0] == pytest.approx(3.1, rel=1e-15)
