@@ -3,8 +3,10 @@
 A non-finite number in a particle's state spreads: one NaN position becomes a
 NaN pair distance, a NaN impulse, and a few steps later the whole pile is NaN
 and nothing says where it started. The guard checks every particle block's
-``position``, ``velocity``, ``acceleration`` and ``drag_rate`` columns and
-stops the run with :class:`engine.errors.NonFiniteStateError` naming
+``position``, ``velocity``, ``acceleration`` and ``drag_rate`` columns, and the ``mass``,
+``inv_mass`` and ``radius`` they are computed with (a mass must be positive, +inf for an
+immovable particle; an inverse mass and a radius finite), and stops the run with
+:class:`engine.errors.NonFiniteStateError` naming
 
 * the system that produced it (with ``every_system = true``, the default, the
   check runs after *each* fixed-stage system through the schedule's
@@ -18,8 +20,7 @@ With ``every_system = false`` it checks once per substep in the ``post`` stage
 "kill"`` removes the offending particles instead (counted in
 ``block.killed["non-finite"]``) and records each event in :attr:`Guard.events`.
 
-Cost: one pass over 8 floats per particle per check, early exit; about 0.02 ms
-per check for 30k particles (``benchmarks``-style measurement in the report).
+Cost: one pass over 13 floats per particle per check.
 """
 
 from __future__ import annotations
@@ -36,18 +37,20 @@ from engine.schedule import SystemEntry
 from engine.schema import Bool, Choice, Field
 from engine.system import FIXED_STAGES, System
 
-CHECKED = ("position", "velocity", "acceleration", "drag_rate")
+CHECKED = ("position", "velocity", "acceleration", "drag_rate", "mass", "inv_mass", "radius")
 
 
 @njit
-def count_nonfinite(x, v, a, k):  # pragma: no cover - compiled
-    """How many rows have a non-finite value in any of the four columns."""
+def count_nonfinite(x, v, a, k, m, w, r):  # pragma: no cover - compiled
+    """How many rows have a non-finite value in any of the columns, or a mass that is not positive
+    (NaN, or <= 0: +inf, an immovable particle's, passes)."""
     bad = 0
     for i in range(x.shape[0]):
-        s = x[i, 0] + x[i, 1] + x[i, 2] + v[i, 0] + v[i, 1] + v[i, 2] + a[i, 0] + a[i, 1] + a[i, 2] + k[i]
+        s = (x[i, 0] + x[i, 1] + x[i, 2] + v[i, 0] + v[i, 1] + v[i, 2] + a[i, 0] + a[i, 1] + a[i, 2] + k[i]
+             + w[i] + r[i])
         # a sum of finite numbers can overflow to inf; only then look closer
-        if not math.isfinite(s):
-            ok = math.isfinite(k[i])
+        if not math.isfinite(s) or not m[i] > 0.0:
+            ok = math.isfinite(k[i]) and math.isfinite(w[i]) and math.isfinite(r[i]) and m[i] > 0.0
             for d in range(3):
                 ok = ok and math.isfinite(x[i, d]) and math.isfinite(v[i, d]) and math.isfinite(a[i, d])
             if not ok:
@@ -55,11 +58,19 @@ def count_nonfinite(x, v, a, k):  # pragma: no cover - compiled
     return bad
 
 
+def _bad_rows(block: ParticleBlock, column: str) -> np.ndarray:
+    """Bool per live particle: its value in ``column`` is broken (see :func:`count_nonfinite`)."""
+    values = getattr(block, column)[: block.count]
+    if column == "mass":
+        return ~(values > 0.0)
+    ok = np.isfinite(values)
+    return ~ok.all(axis=1) if ok.ndim == 2 else ~ok
+
+
 def nonfinite_mask(block: ParticleBlock) -> np.ndarray:
-    n = block.count
-    mask = ~np.isfinite(block.drag_rate[:n])
-    for column in ("position", "velocity", "acceleration"):
-        mask |= ~np.isfinite(getattr(block, column)[:n]).all(axis=1)
+    mask = np.zeros(block.count, dtype=np.bool_)
+    for column in CHECKED:
+        mask |= _bad_rows(block, column)
     return mask
 
 
@@ -110,7 +121,8 @@ class Guard(System):
             n = block.count
             if n == 0:
                 continue
-            bad = count_nonfinite(block.position[:n], block.velocity[:n], block.acceleration[:n], block.drag_rate[:n])
+            bad = count_nonfinite(block.position[:n], block.velocity[:n], block.acceleration[:n],
+                                  block.drag_rate[:n], block.mass[:n], block.inv_mass[:n], block.radius[:n])
             if bad == 0:
                 continue
             mask = nonfinite_mask(block)
@@ -118,7 +130,7 @@ class Guard(System):
                 block.kill(mask, "non-finite")
                 self.events.append((culprit, block.name, bad))
                 continue
-            columns = [c for c in CHECKED if not np.isfinite(getattr(block, c)[:n][mask]).all()]
+            columns = [c for c in CHECKED if _bad_rows(block, c)[mask].any()]
             ids = block.id[:n][mask][:5].tolist()
             raise NonFiniteStateError(
                 f"non-finite state after {culprit} in step {self.scene.steps + 1} (t = {self.scene.time:.6g} s): "

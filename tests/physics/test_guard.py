@@ -23,14 +23,16 @@ class Poison(System):
     params = {
         "at_step": Field(Int(ge=0), default=3),
         "row": Field(Int(ge=0), default=2),
-        "column": Field(Choice(("velocity", "acceleration", "position")), default="velocity"),
+        "column": Field(Choice(("velocity", "acceleration", "position", "mass", "inv_mass", "radius")),
+                        default="velocity"),
         "value": Field(Choice(("nan", "inf")), default="nan"),
     }
 
     def process(self, dt):
         if self.scene.steps == self.at_step:
             for _, (vel,) in self.matches():
-                getattr(vel.block, self.column)[self.row, 1] = float(self.value)
+                column = getattr(vel.block, self.column)
+                column[(self.row, 1) if column.ndim == 2 else self.row] = float(self.value)
 
 
 SCENE = """
@@ -71,6 +73,23 @@ def test_inf_acceleration_is_blamed_on_the_force_system_not_integrate(make_scene
     s = _scene(make_scene, 'at_step = 0\ncolumn = "acceleration"\nvalue = "inf"')
     with pytest.raises(NonFiniteStateError, match=r"after system 'poison' .* in acceleration"):
         s.step(1)
+
+
+@pytest.mark.parametrize("column", ["mass", "inv_mass", "radius"])
+def test_nan_in_what_the_state_is_computed_with_is_blamed_on_its_system(make_scene, column):
+    """A NaN mass, inverse mass or radius is caught in its step too (drag would take a NaN mass for an
+    immovable particle, the contacts a NaN radius for a NaN position), and named."""
+    s = _scene(make_scene, f'at_step = 0\ncolumn = "{column}"')
+    with pytest.raises(NonFiniteStateError, match=rf"after system 'poison' .* 1 of 4 particles .* in {column} "):
+        s.step(1)
+
+
+def test_an_immovable_particles_infinite_mass_is_no_error(make_scene):
+    s = _scene(make_scene, "at_step = 99")
+    b = s.component("flakes", ParticleBlock)
+    b.mass[0], b.inv_mass[0] = np.inf, 0.0  # (what ParticleBlock.add makes of mass = inf)
+    s.step(3)
+    assert s.steps == 3
 
 
 def test_once_per_substep_mode_catches_it_in_the_same_step(make_scene):
