@@ -49,7 +49,8 @@ window ends, its velocity is compared with the velocity it began with
 (mean acceleration over the window above ``acceleration``, in any direction),
 the particle is still under way and the window starts again instead of ending
 in sleep. (Comparing speeds would miss the turn: the speed at the end of the
-window may well be below the speed at its start.)
+window may well be below the speed at its start.) A window spans two substeps at least,
+whatever ``time`` says: one that began in this substep has no earlier velocity to compare.
 """
 
 from __future__ import annotations
@@ -178,7 +179,8 @@ def update_sleep(v, asleep, rest_time, rest_velocity, speed, time, acceleration,
                 rest_velocity[i, 1] = v[i, 1]
                 rest_velocity[i, 2] = v[i, 2]
             rest_time[i] += dt
-            if rest_time[i] >= time:
+            # (over two substeps at least: a window that began this substep has nothing to compare)
+            if rest_time[i] >= time and rest_time[i] > dt:
                 d0 = v[i, 0] - rest_velocity[i, 0]
                 d1 = v[i, 1] - rest_velocity[i, 1]
                 d2 = v[i, 2] - rest_velocity[i, 2]

@@ -64,6 +64,18 @@ def test_resting_particle_falls_asleep_after_the_rest_time(make_scene):
     np.testing.assert_array_equal(b.velocity[:1], 0.0)
 
 
+@pytest.mark.parametrize("time", [0.0, 0.01])
+def test_a_rest_window_of_one_substep_does_not_stop_a_ball_at_its_apex(make_scene, time):
+    """A ball thrown up at 0.98 m/s passes under the sleep speed (0.05 m/s) for a substep or two at its
+    apex; with ``time`` of a substep or less that window must not end in sleep (its velocity changes by
+    g dt per substep there): the ball falls (landing after (v0 + sqrt(v0^2 + 2 g (y0 - r))) / g = 0.51 s)
+    and rests on the ground within 2 s."""
+    scene = _ground_scene(make_scene, [[0.0, 1.0, 0.0]], velocity=[[0.0, 0.98, 0.0]], time=time)
+    scene.step(200)
+    b = scene.blocks()[0]
+    assert b.position[0, 1] == pytest.approx(0.2, abs=1e-6), "it came down to rest on the ground"
+
+
 def test_moving_particle_stays_awake(make_scene):
     scene = _ground_scene(make_scene, [[0.0, 1.0, 0.0]], velocity=[[1.0, 0.0, 0.0]])
     scene.step(40)
