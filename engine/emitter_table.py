@@ -41,7 +41,8 @@ whose centre is at height ``t`` above the surface sits at
 ``y = s(x, z) + r_max / n_y + t`` (s the surface height, n_y the normal's y
 part), so the bottom layer rests on the surface without overlapping it and
 the lattice columns never overlap each other (their horizontal separation is
-already the spacing).
+already the spacing). With several terrains (listed before the emitter) it rests on the
+highest of those under it.
 
 All random draws use ``scene.rng`` (seeded by ``[scene] seed``), in entity
 order, when the scene is built.
@@ -401,16 +402,20 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
             return
     radius = sample(radius_dist, count, rng)
     if values["on_terrain"]:
-        s, n = terrain.sample(pos[:, 0], pos[:, 2])
-        if np.isnan(s).any():
-            xmin, xmax, zmin, zmax = terrain.extent
-            ctx.problem(
-                key, f"{int(np.isnan(s).sum())} particles lie outside the terrain's extent "
-                f"x in [{xmin:g}, {xmax:g}], z in [{zmin:g}, {zmax:g}]",
-            )
+        # rest on the surface: normal distance r_max from the triangle's plane, plus the height t; where
+        # several terrains (listed before) cover the point, on the highest of them
+        terrains = [t for _, (t,) in scene.components(Terrain)] or [terrain]
+        rest = np.full(count, -np.inf)
+        for ground_terrain in terrains:
+            s, n = ground_terrain.sample(pos[:, 0], pos[:, 2])
+            rest = np.fmax(rest, s + r_max / n[:, 1])  # (NaN off this terrain: the others decide)
+        off = ~np.isfinite(rest)
+        if off.any():
+            extents = "; ".join("x in [{:g}, {:g}], z in [{:g}, {:g}]".format(*t.extent) for t in terrains)
+            where = "the terrain's extent" if len(terrains) == 1 else "every terrain's extent"
+            ctx.problem(key, f"{int(off.sum())} particles lie outside {where} {extents}")
             return
-        # rest on the surface: normal distance r_max from the triangle's plane, plus the height t
-        pos[:, 1] = s + r_max / n[:, 1] + pos[:, 1]
+        pos[:, 1] = rest + pos[:, 1]
     elif values["collide"] is not False and _terrain_collides(scene):
         for ground_terrain in (t for _, (t,) in scene.components(Terrain)):  # (every terrain listed before)
             ground = ground_terrain.height_at(pos[:, 0], pos[:, 2])  # (NaN off the terrain: not below it)

@@ -331,6 +331,34 @@ emitter = { count = 5, on_terrain = true, box = { min = [0.0, 0.0, 0.0], max = [
 """)
 
 
+@pytest.mark.parametrize("layout", ["tiles", "plateau"])
+def test_on_terrain_rests_on_the_highest_terrain_under_each_particle(make_scene, layout):
+    """Two terrains: side by side (y = 0 west of x = 0, y = 2 east), or a plateau (y = 1) inside a wider
+    ground (y = 0). Particles on the terrain rest a radius above whichever surface is highest under
+    them: y = s + r, nowhere inside the higher one."""
+    flat = '{{ function = "flat", size = {}, cell = 0.5, offset = {} }}'
+    first, second = {"tiles": (flat.format([10.0, 4.0], [-5.0, 0.0, 0.0]), flat.format([10.0, 4.0], [5.0, 2.0, 0.0])),
+                     "plateau": (flat.format([10.0, 10.0], [0.0, 0.0, 0.0]),
+                                 flat.format([2.0, 2.0], [0.0, 1.0, 0.0]))}[layout]
+    s = make_scene(f"""
+[[entities]]
+name = "g"
+terrain = {first}
+[[entities]]
+name = "h"
+terrain = {second}
+[[entities]]
+name = "e"
+emitter = {{ count = 400, on_terrain = true, radius = 0.1, box = {{ min = [-3.0, 0.0, -1.5], max = [3.0, 0.0, 1.5] }} }}
+""")
+    p = s.component("e", ParticleBlock).position[:400]
+    if layout == "tiles":
+        surface = np.where(p[:, 0] >= 0.0, 2.0, 0.0)  # (at x = 0 both cover it: the higher, 2)
+    else:
+        surface = np.where((np.abs(p[:, 0]) <= 1.0) & (np.abs(p[:, 2]) <= 1.0), 1.0, 0.0)
+    np.testing.assert_allclose(p[:, 1], surface + 0.1, rtol=0, atol=1e-12)
+
+
 def test_a_polygon_lattice_keeps_the_sites_on_its_edges(make_scene):
     # the unit square as a box and as a polygon: the same 3 x 3 sites at spacing 0.5 (edges included)
     box = _emitter_scene(make_scene, "count = 9, layout = 'lattice', spacing = 0.5, radius = 0.1, "
