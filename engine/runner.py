@@ -44,16 +44,19 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 class RunResult:
-    def __init__(self, scene, recorder, interrupted: bool, wall_s: float, failed: str = "") -> None:
+    def __init__(self, scene, recorder, interrupted: bool, wall_s: float, failed: str = "",
+                 failed_step: int | None = None) -> None:
         self.scene = scene
         self.recorder = recorder
         self.interrupted = interrupted
         self.wall_s = wall_s
         #: why the run stopped early with an error (the guard's non-finite state, a system that
         #: raised), "" when it did not. The state is then as the failing step left it: the systems of
-        #: that step before the failure ran (``failed_step`` is its number, ``t`` the time before it)
+        #: that step before the failure ran (``failed_step`` is its number, ``t`` the time before it);
+        #: or, for a non-finite state found between steps (no guard in the scene), the step after which
+        #: it was found (``failed_step``: that step, ``t`` the time after it)
         self.failed = failed
-        self.failed_step = scene.steps + 1 if failed else 0
+        self.failed_step = (scene.steps + 1 if failed_step is None else failed_step) if failed else 0
 
     def arrays(self) -> dict[str, np.ndarray]:
         s = self.scene
@@ -99,6 +102,7 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
     bar = Progress(n_steps, scene.name, enabled=None if progress else False)
     t0 = time.perf_counter()
     failed = ""
+    failed_step = None
     # Ctrl-C sets a flag that is read between steps, so the state written is never half a step.
     with _InterruptFlag() as stop:
         try:
@@ -111,13 +115,35 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
                 if i % every == 0 or i == n_steps:
                     recorder.record()
                     bar.update(i)
+                    failed = _nonfinite_report(scene)  # (without a guard in the scene, nothing else looks)
+                    if failed:
+                        failed_step = scene.steps
+                        break
                 if stop.raised:
                     break
         finally:
             bar.close()
     if stop.raised and not failed and (not recorder.t or recorder.t[-1] != scene.time):
         recorder.record()
-    return RunResult(scene, recorder, stop.raised, time.perf_counter() - t0, failed)
+    return RunResult(scene, recorder, stop.raised, time.perf_counter() - t0, failed, failed_step)
+
+
+def _nonfinite_report(scene) -> str:
+    """"" when every particle's position and velocity are finite, else the error line saying how many
+    are not (the guard, when the scene has one, has stopped the run in the step it appeared already)."""
+    from components.particles import ParticleBlock
+
+    bad = total = 0
+    for _, (block,) in scene.components(ParticleBlock):
+        n = block.count
+        total += n
+        bad += int(n - np.count_nonzero(np.isfinite(block.position[:n]).all(axis=1)
+                                        & np.isfinite(block.velocity[:n]).all(axis=1)))
+    if not bad:
+        return ""
+    return (f"non-finite state: {bad} of {total} particles have NaN or inf in position or velocity by step "
+            f"{scene.steps} (t = {scene.time:.6g} s); add [systems.guard] to stop in the step it appears and "
+            "name the system that made it")
 
 
 class _InterruptFlag:

@@ -326,3 +326,31 @@ def test_output_files_get_the_usual_permissions(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~umask
+
+
+def test_a_run_that_goes_non_finite_without_a_guard_fails(tmp_path):
+    """Explicit Euler under strong linear drag (k h = 5 > 2: the scheme is unstable) without a guard in
+    the scene: the velocity grows by |1 - k h| = 4 per step until it overflows. The run must not end
+    with exit 0 and NaN written as a result: one error line, exit 2, the file marked failed."""
+    scene = tmp_path / "blowup.toml"
+    scene.write_text("""
+[scene]
+dt = 0.05
+[systems.gravity]
+[systems.drag]
+linear = 100.0
+[systems.integrate]
+scheme = "euler"
+[[entities]]
+name = "a"
+particles = { position = [[0.0, 10.0, 0.0]], mass = 1.0 }
+""")
+    out = tmp_path / "o.npz"
+    r = run_lawine("run", str(scene), "--steps", "1200", "--out", str(out), "--record-every", "10")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    lines = [line for line in r.stderr.splitlines() if line.startswith("lawine:")]
+    assert lines[0].startswith(f"lawine: error: {scene}: non-finite state: 1 of 1 particles"), lines
+    assert "[systems.guard]" in lines[0]
+    d = np.load(out)
+    assert str(d["failed"]).startswith("non-finite state") and int(d["failed_step"]) < 1200
+    assert int(d["failed_step"]) % 10 == 0 and int(d["steps"]) == int(d["failed_step"])
