@@ -121,7 +121,16 @@ class Scene:
         self._raise_problems()
 
         entries = []
+        first_of: dict[type, str] = {}  # unique system class -> the scene name of its system
         for sys_spec in self.spec.systems:
+            if getattr(sys_spec.cls, "unique", False):
+                if sys_spec.cls in first_of:
+                    self.report_problem(f"systems.{sys_spec.name}",
+                                        f"a second {sys_spec.cls.name} system (the first is "
+                                        f"systems.{first_of[sys_spec.cls]}): a scene runs one, else it would do "
+                                        "that work twice")
+                    continue
+                first_of[sys_spec.cls] = sys_spec.name
             try:
                 system = sys_spec.cls(self, **sys_spec.params)
             except Exception as err:  # a plugin's constructor: report it, do not crash

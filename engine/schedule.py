@@ -77,9 +77,11 @@ class Schedule:
 
     # -- ordering ---------------------------------------------------------------------------
     def _members(self, name: str) -> list[SystemEntry]:
-        """The systems a constraint name stands for: one system, or every member of a set."""
-        if name in self.by_name:
-            return [self.by_name[name]]
+        """The systems a constraint name stands for: the system of that name and every system of that
+        class name (``[systems.g] system = "gravity"`` is a gravity), or else every member of a set."""
+        found = [e for e in self.entries if e.name == name or type(e.system).name == name]
+        if found:
+            return found
         return [e for e in self.entries if name in e.sets]
 
     def _sort_stage(self, stage: str) -> list[SystemEntry]:

@@ -14,8 +14,14 @@ A system is an esper :class:`~esper.Processor` with a little metadata that the
     them and :meth:`System.has_work` agrees (by default: a matched particle
     block has live particles). An empty query means "always has work".
 ``after`` / ``before``
-    Names of systems (or sets) it must run after / before inside its stage.
+    Names of systems (or sets) it must run after / before inside its stage: a name stands
+    for the system of that scene name and for every system of that class ``name`` (so
+    ``after = ("gravity",)`` also orders it after ``[systems.g] system = "gravity"``).
     Class-level constraints are soft: a name absent from the scene is ignored.
+``unique``
+    True: a scene may run one system of this class only (a second integration, terrain or
+    gravity would do the physics twice). The built-in systems are; a plugin is not unless
+    it says so.
 ``sets``
     Named sets it belongs to (``debug``); a set can be switched off as a whole.
 ``params``
@@ -71,6 +77,7 @@ class System(esper.Processor):
     before: ClassVar[tuple[str, ...]] = ()
     sets: ClassVar[tuple[str, ...]] = ()
     params: ClassVar[Mapping[str, Field]] = {}
+    unique: ClassVar[bool] = False
 
     def __init__(self, scene: Scene, **params: Any) -> None:
         super().__init__()

@@ -490,6 +490,7 @@ class Broadphase(System):
 
     name = "broadphase"
     stage = "collide"
+    unique = True
     query = (Transform, Collider)
     before = ("narrowphase",)
     params = {

@@ -116,6 +116,7 @@ class Drag(System):
 
     name = "drag"
     stage = "forces"
+    unique = True
     query = (Velocity, Mass)
     after = ("gravity",)
     params = {

@@ -24,6 +24,7 @@ class EmitterSystem(System):
 
     name = "emitter"
     stage = "spawn"
+    unique = True
     query = (Emitter,)
 
     def has_work(self) -> bool:

@@ -102,6 +102,7 @@ class FlowMaps(System):
 
     name = "flow_maps"
     stage = "post"
+    unique = True
     query = (Transform, Collider)
     params = {
         "every": Field(Int(ge=1, le=100_000), default=5, doc="record every N steps"),

@@ -44,6 +44,7 @@ class Gravity(System):
 
     name = "gravity"
     stage = "forces"
+    unique = True
     query = (Transform, Velocity)
     params = {
         "acceleration": Field(Vec(3, Float(ge=-1e6, le=1e6)), default=None, doc="override of the scene's gravity",

@@ -79,6 +79,7 @@ class Guard(System):
 
     name = "guard"
     stage = "post"
+    unique = True
     query = (ParticleBlock,)
     params = {
         "every_system": Field(Bool(), default=True, doc="check after every fixed system (names the culprit)"),

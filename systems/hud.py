@@ -90,6 +90,7 @@ class Hud(System):
 
     name = "hud"
     stage = "hud"
+    unique = True
     params = {}
 
     def has_work(self) -> bool:

@@ -138,6 +138,7 @@ class Integrate(System):
 
     name = "integrate"
     stage = "integrate"
+    unique = True
     query = (Transform, Velocity)
     params = {
         "scheme": Field(Choice(SCHEMES), default="exact", doc="exact, symplectic-euler or euler"),

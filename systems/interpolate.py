@@ -136,6 +136,7 @@ class Interpolate(System):
 
     name = "interpolate"
     stage = "interpolate"
+    unique = True
     query = (Transform,)
     params = {
         "followers": Field(

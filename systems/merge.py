@@ -52,7 +52,7 @@ from components.particles import Collider, Transform
 from engine.jit import njit
 from engine.schema import Field, Float
 from engine.system import System
-from systems.broadphase import CollisionSet, Grid
+from systems.broadphase import Broadphase, CollisionSet, Grid
 
 __all__ = ["Merge", "choose_merges", "merge_particles"]
 
@@ -170,6 +170,7 @@ class Merge(System):
 
     name = "merge"
     stage = "collide"
+    unique = True
     query = (Transform, Collider)
     before = ("broadphase", "narrowphase")
     params = {
@@ -195,7 +196,7 @@ class Merge(System):
         self.limit = min([self.max_radius, *cells])
         # how far apart two particles may be and still touch: the broadphase's margin, within which the
         # narrowphase holds a slow approach (a speculative contact) a hair short of touching
-        broadphase = next((e.system for e in self.scene.schedule.fixed if e.name == "broadphase"), None)
+        broadphase = next((e.system for e in self.scene.schedule.fixed if isinstance(e.system, Broadphase)), None)
         self.reach = float(getattr(broadphase, "margin", 0.0))
 
     def process(self, dt: float) -> None:

@@ -771,6 +771,7 @@ class Narrowphase(System):
 
     name = "narrowphase"
     stage = "collide"
+    unique = True
     query = (Transform, Collider)
     after = ("broadphase", "merge")
     before = ("terrain",)

@@ -69,6 +69,7 @@ class Render(System):
 
     name = "render"
     stage = "render"
+    unique = True
     params = {
         "flake_color": Field(Vec(3, Float(ge=0.0, le=1.0)), default=None, doc="flake albedo, linear RGB"),
         "snow_color": Field(Vec(3, Float(ge=0.0, le=1.0)), default=None, doc="terrain snow albedo, linear RGB"),

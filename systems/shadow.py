@@ -86,6 +86,7 @@ class Shadow(System):
 
     name = "shadow"
     stage = "shadow"
+    unique = True
     params = {
         "size": Field(Int(ge=256, le=8192), default=2048, doc="shadow map edge", unit="texels"),
         "pcf": Field(Int(ge=0, le=4), default=2, doc="PCF radius: (2 pcf + 1)^2 compares per lookup", unit="texels"),

@@ -201,6 +201,7 @@ class Sleep(System):
 
     name = "sleep"
     stage = "post"
+    unique = True
     query = (Velocity, Collider)
     after = ("terrain", "narrowphase")
     params = {

@@ -682,6 +682,7 @@ class TerrainCollision(System):
 
     name = "terrain"
     stage = "collide"
+    unique = True
     query = (Transform, Velocity, Elasticity, Collider)
     after = ("narrowphase",)
     params = {

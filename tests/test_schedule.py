@@ -184,3 +184,49 @@ def test_setup_problems_are_reported_as_scene_errors(make_scene):
 [systems.picky]
 system = "probes:RejectsLargeDt"
 """)
+
+
+def test_a_class_constraint_finds_a_system_listed_under_another_name(make_scene):
+    """Drag runs after gravity (its velocity-dependent force is solved with the gravity of the substep):
+    with gravity listed after drag and named "g", quadratic drag still reaches the closed-form terminal
+    speed sqrt(m g / c2), not above it."""
+    import math
+
+    s = make_scene("""
+[scene]
+dt = 0.01
+[systems.drag]
+quadratic = 0.1
+[systems.g]
+system = "gravity"
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 1000.0, 0.0]], mass = 1.0 }
+""")
+    order = [e.name for e in s.schedule.fixed]
+    assert order.index("g") < order.index("drag")
+    s.step(2000)
+    assert -s.snapshot()["velocity"][0, 1] == pytest.approx(math.sqrt(9.81 / 0.1), rel=1e-9)
+
+
+@pytest.mark.parametrize("system", ["integrate", "gravity", "terrain", "narrowphase", "debug_bounds"])
+def test_a_second_system_of_a_built_in_kind_is_an_error_naming_its_key(make_scene, system):
+    with pytest.raises(SceneError, match=rf"systems\.again: a second {system} system \(the first is "
+                                         rf"systems\.{system}\): a scene runs one"):
+        make_scene(HEADER + f"""
+[systems.{system}]
+[systems.again]
+system = "{system}"
+""" + ONE_PARTICLE)
+
+
+def test_plugins_may_run_twice(make_scene):
+    s = make_scene(HEADER + """
+[systems.a]
+system = "probes:Probe"
+[systems.b]
+system = "probes:Probe"
+""" + ONE_PARTICLE)
+    s.step()
+    assert probes.LOG == ["a", "b"]
