@@ -62,7 +62,9 @@ from components.terrain import Terrain
 from engine.entities import EntityBuild, entity_table
 from engine.particles_table import DEFAULT_DENSITY, add_block_components, check_mass, sphere_mass
 from engine.schema import (
+    COORDINATE,
     INVALID,
+    VELOCITY,
     Array,
     Bool,
     Choice,
@@ -73,6 +75,7 @@ from engine.schema import (
     Int,
     Table,
     Vec,
+    _as_float,
 )
 
 if TYPE_CHECKING:
@@ -92,9 +95,10 @@ def _dist_kind(what: str, upper: float = math.inf, zero: bool = False) -> Custom
     def convert(value: Any, ctx: Context, key: str) -> Any:
         expects = f"a number > 0 or a table with one of uniform, normal, lognormal ({what})"
         if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = _as_float(value)  # (an integer past the float range: inf, refused below)
             if not (math.isfinite(value) and 0 < value <= upper):
                 return ctx.expected(key, f"a number > 0 and <= {upper:g} ({what})", value)
-            return ("const", float(value), 0.0)
+            return ("const", value, 0.0)
         if not isinstance(value, dict) or len(value) != 1:
             return ctx.expected(key, expects, value)
         (name, pair), = value.items()
@@ -102,7 +106,8 @@ def _dist_kind(what: str, upper: float = math.inf, zero: bool = False) -> Custom
             return ctx.expected(key, expects, value)
         ok = (
             isinstance(pair, list) and len(pair) == 2
-            and all(isinstance(p, (int, float)) and not isinstance(p, bool) and math.isfinite(p) for p in pair)
+            and all(isinstance(p, (int, float)) and not isinstance(p, bool) and math.isfinite(_as_float(p))
+                    for p in pair)
         )
         if not ok:
             return ctx.expected(f"{key}.{name}", "a list of two finite numbers", pair)
@@ -135,10 +140,11 @@ def _coefficient_kind(what: str, upper: float = math.inf) -> Custom:
 
     def convert(value: Any, ctx: Context, key: str) -> Any:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = _as_float(value)
             if not (math.isfinite(value) and 0 <= value <= upper):
                 bound = f" and <= {upper:g}" if math.isfinite(upper) else ""
                 return ctx.expected(key, f"a number >= 0{bound} ({what})", value)
-            return ("const", float(value), 0.0)
+            return ("const", value, 0.0)
         if not isinstance(value, dict):
             return ctx.expected(key, f"a number >= 0 or a table with one of uniform, normal, lognormal ({what})",
                                 value)
@@ -203,11 +209,12 @@ SCHEMA = {
     "count": Field(Int(ge=1, le=MAX_COUNT), doc="particles in total"),
     "rate": Field(Float(gt=0.0), default=None, doc="particles per second (default: all at once)", unit="1/s"),
     "box": Field(
-        Table({"min": Field(Vec(3), doc="corner", unit="m"), "max": Field(Vec(3), doc="corner", unit="m")}),
+        Table({"min": Field(Vec(3, COORDINATE), doc="corner", unit="m"),
+               "max": Field(Vec(3, COORDINATE), doc="corner", unit="m")}),
         default=None, doc="axis-aligned region {min, max}",
     ),
-    "polygon": Field(Array(2), default=None, doc="region in x-z, [[x, z], ...]", unit="m"),
-    "y": Field(Vec(2), default=None, doc="height range of a polygon region", unit="m"),
+    "polygon": Field(Array(2, COORDINATE), default=None, doc="region in x-z, [[x, z], ...]", unit="m"),
+    "y": Field(Vec(2, COORDINATE), default=None, doc="height range of a polygon region", unit="m"),
     "on_terrain": Field(Bool(), default=False, doc="heights are above the terrain surface"),
     "layout": Field(Choice(("random", "lattice")), default="random", doc="random or lattice (no overlap)"),
     "spacing": Field(Float(gt=0.0), default=None, doc="lattice spacing (default 2.04 x largest radius)", unit="m"),
@@ -215,7 +222,7 @@ SCHEMA = {
     "density": Field(_dist_kind("density, kg/m^3"), default=None, doc=f"density (default {DEFAULT_DENSITY:g})",
                      unit="kg/m^3"),
     "mass": Field(_dist_kind("mass, kg"), default=None, doc="mass, instead of density", unit="kg"),
-    "velocity": Field(Vec(3), default=None, doc="initial velocity", unit="m/s"),
+    "velocity": Field(Vec(3, VELOCITY), default=None, doc="initial velocity", unit="m/s"),
     "velocity_jitter": Field(Float(ge=0.0, le=1e5), default=0.0, doc="uniform noise per velocity component",
                              unit="m/s"),
     "restitution": Field(_coefficient_kind("restitution", upper=1.0), default=("const", 0.5, 0.0),

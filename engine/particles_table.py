@@ -29,7 +29,7 @@ import numpy as np
 
 from components.particles import Collider, Elasticity, Mass, ParticleBlock, Transform, Velocity
 from engine.entities import EntityBuild, entity_table
-from engine.schema import INVALID, Array, Bool, Context, Field, Float, Int, PerParticle
+from engine.schema import COORDINATE, INVALID, VELOCITY, Array, Bool, Context, Field, Float, Int, PerParticle
 
 if TYPE_CHECKING:
     from engine.scene import Scene
@@ -38,9 +38,9 @@ if TYPE_CHECKING:
 DEFAULT_DENSITY = 400.0
 
 SCHEMA = {
-    "position": Field(Array(3), doc="particle centres, one [x, y, z] row each", unit="m"),
+    "position": Field(Array(3, COORDINATE), doc="particle centres, one [x, y, z] row each", unit="m"),
     "velocity": Field(
-        Array(3), default=None, doc="initial velocities, one row each or a single row for all", unit="m/s"
+        Array(3, VELOCITY), default=None, doc="initial velocities, one row each or a single row for all", unit="m/s"
     ),
     "radius": Field(PerParticle(Float(gt=0.0, le=1e4)), default=0.1, doc="sphere radius", unit="m"),
     "mass": Field(PerParticle(Float(gt=0.0)), default=None, doc="mass (instead of density)", unit="kg"),

@@ -29,6 +29,7 @@ from __future__ import annotations
 import importlib.metadata
 import pkgutil
 import sys
+from collections.abc import Mapping
 from functools import cache
 from pathlib import Path
 
@@ -116,6 +117,13 @@ def _check(obj: object, what: str) -> type[System]:
             f"{what} is {obj!r}, not a lawine system class "
             "(a subclass of engine.System with a stage)"
         )
+    from engine.schema import Field
+
+    params = getattr(obj, "params", {})
+    if not isinstance(params, Mapping) or not all(isinstance(k, str) and isinstance(f, Field)
+                                                  for k, f in params.items()):
+        raise PluginError(f"{what}: its params must map names to engine.Field (Field(Float(), default=...)), "
+                          f"found {params!r}")
     return obj  # type: ignore[return-value]
 
 
@@ -128,7 +136,7 @@ def resolve_dotted(path: str, beside: Path | None = None) -> type[System]:
         obj = _resolve(path, beside)
     except (ImportError, AttributeError, ValueError) as err:
         raise PluginError(f"cannot import system {path!r}: {err}") from None
-    except Exception as err:  # a plugin module that raises on import
+    except (Exception, SystemExit) as err:  # a plugin module that raises (or exits) on import
         raise PluginError(f"importing system {path!r} failed: {type(err).__name__}: {err}") from None
     return _check(obj, repr(path))
 
@@ -184,6 +192,6 @@ def load_system(name: str, beside: Path | None = None) -> type[System]:
         raise PluginError(clash[0])
     try:
         obj = ep.load()
-    except Exception as err:
+    except (Exception, SystemExit) as err:  # (a plugin that exits on import must not end the listing)
         raise PluginError(f"system {name!r} ({ep.value}) failed to load: {type(err).__name__}: {err}") from None
     return _check(obj, f"system {name!r} ({ep.value})")

@@ -30,8 +30,12 @@ from engine.errors import Problem, SceneError
 from engine.paths import exists
 
 __all__ = [
+    "COORDINATE",
     "INVALID",
+    "MAX_COORDINATE",
+    "MAX_VELOCITY",
     "REQUIRED",
+    "VELOCITY",
     "Array",
     "Bool",
     "Choice",
@@ -237,6 +241,17 @@ class StrList(Kind):
         return tuple(value)
 
 
+#: The largest coordinate a scene may give, m (as for a DEM's corner, :data:`engine.dem.MAX_COORDINATE`):
+#: map coordinates fit many times over; beyond it squares and float32 vertices overflow.
+MAX_COORDINATE = 1e9
+#: A coordinate in a scene, m.
+COORDINATE = Float(ge=-MAX_COORDINATE, le=MAX_COORDINATE)
+#: The largest velocity component a scene may give, m/s (far past any avalanche, 100 m/s at most).
+MAX_VELOCITY = 1e5
+#: A velocity component in a scene, m/s.
+VELOCITY = Float(ge=-MAX_VELOCITY, le=MAX_VELOCITY)
+
+
 @dataclass(frozen=True)
 class Vec(Kind):
     """A fixed-length list of finite numbers, returned as a float64 array."""
@@ -276,7 +291,12 @@ class Array(Kind):
 
     @property
     def expects(self) -> str:  # type: ignore[override]
-        return f"a list of [x, y, z] rows of {self.width} finite numbers"
+        return f"a list of [x, y, z] rows of {self._row}"
+
+    @property
+    def _row(self) -> str:
+        what = self.element.expects.replace("a number", "numbers", 1)
+        return f"{self.width} finite {what}"
 
     def convert(self, value: Any, ctx: Context, key: str) -> Any:
         if not isinstance(value, list) or not value or len(value) > self.max_rows:
@@ -287,7 +307,7 @@ class Array(Kind):
                 or len(row) != self.width
                 or not all(_is_number(v) and self.element.check(_as_float(v)) for v in row)
             ):
-                return ctx.expected(f"{key}[{i}]", f"a row of {self.width} finite numbers", row)
+                return ctx.expected(f"{key}[{i}]", f"a row of {self._row}", row)
         return np.asarray(value, dtype=np.float64).reshape(-1, self.width)
 
 

@@ -38,7 +38,7 @@ from engine.entities import EntityBuild, entity_table
 from engine.errors import LawineError
 from engine.heightfields import FUNCTIONS
 from engine.obj_terrain import MAX_NODES, too_many_nodes
-from engine.schema import Choice, Context, Field, Float, Int, Str, Vec
+from engine.schema import COORDINATE, Choice, Context, Field, Float, Int, Str, Vec
 
 if TYPE_CHECKING:
     from engine.scene import Scene
@@ -49,15 +49,15 @@ SCHEMA = {
     "size": Field(Vec(2, Float(gt=0.0, le=1e6)), default=None, doc="extent in x and z (functions)", unit="m"),
     "cell": Field(Float(gt=0.0, le=1e5), default=None, doc="grid spacing (functions, OBJ)", unit="m"),
     "angle": Field(Float(gt=-89.0, lt=89.0), default=30.0, doc="incline/slope angle, falling towards +x", unit="deg"),
-    "bumpiness": Field(Float(ge=0.0), default=0.0, doc="slope bump amplitude", unit="m"),
-    "wavelength": Field(Float(gt=0.0), default=8.0, doc="slope bump wavelength", unit="m"),
-    "height": Field(Float(), default=0.0, doc="function height at x = 0", unit="m"),
+    "bumpiness": Field(Float(ge=0.0, le=1e6), default=0.0, doc="slope bump amplitude", unit="m"),
+    "wavelength": Field(Float(gt=0.0, le=1e9), default=8.0, doc="slope bump wavelength", unit="m"),
+    "height": Field(COORDINATE, default=0.0, doc="function height at x = 0", unit="m"),
     "seed": Field(Int(ge=0), default=0, doc="seed of the slope's bumps"),
     "anchor": Field(
         Choice(("center", "file")), default=None,
         doc="DEM placement: grid centre at 0 (center, the default), or map coordinates (file); .asc only",
     ),
-    "offset": Field(Vec(3), default=None, doc="translation added to the terrain", unit="m"),
+    "offset": Field(Vec(3, COORDINATE), default=None, doc="translation added to the terrain", unit="m"),
     "restitution": Field(Float(ge=0.0, le=1.0), default=1.0, doc="factor on particle restitution"),
     "friction": Field(Float(ge=0.0), default=1.0, doc="factor on particle friction"),
 }
@@ -155,8 +155,14 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     # georef: map coordinates of the world origin, so that node 0 at world (x0, z0) lies at the
     # file's (east0, north0): easting = E + x, northing = N - z.
     georef = (map_node0[0] - x0, map_node0[1] + z0) if map_node0 else (0.0, 0.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        lifted = heights + offset[1]
+    if not np.isfinite(lifted).all():  # (heights near the float range: bumps or an offset pushed them past)
+        ctx.problem(f"{key}.offset" if values["offset"] is not None else key,
+                    "the terrain's heights leave the float range")
+        return
     terrain = Terrain(
-        heights + offset[1],
+        lifted,
         cell,
         x0,
         z0,

@@ -52,7 +52,7 @@ import numpy as np
 
 from components.particles import Mass, Velocity
 from engine.jit import njit, prange
-from engine.schema import Field, Float, Vec
+from engine.schema import VELOCITY, Field, Float, Vec
 from engine.system import System
 
 
@@ -120,16 +120,16 @@ class Drag(System):
     query = (Velocity, Mass)
     after = ("gravity",)
     params = {
-        "linear": Field(Float(ge=0.0), default=0.0, unit="N s/m",
+        "linear": Field(Float(ge=0.0, le=1e12), default=0.0, unit="N s/m",
                         doc="linear drag coefficient c1, F = -f c1 v (f: the particle's drag factor)"),
         "viscosity": Field(
             Float(ge=0.0), default=0.0, doc="air viscosity for Stokes drag c1 = 6 pi mu r (air: 1.8e-5)", unit="Pa s"
         ),
-        "quadratic": Field(Float(ge=0.0), default=0.0, unit="kg/m",
+        "quadratic": Field(Float(ge=0.0, le=1e12), default=0.0, unit="kg/m",
                            doc="quadratic coefficient c2, F = -f c2 |v| v (f: the particle's drag factor)"),
         "cd": Field(Float(ge=0.0), default=0.0, doc="drag coefficient Cd: c2 = 1/2 rho Cd pi r^2 (sphere ~0.47)"),
         "air_density": Field(Float(ge=0.0), default=1.2, doc="air density rho for cd", unit="kg/m^3"),
-        "wind": Field(Vec(3), default=None, doc="air velocity", unit="m/s"),
+        "wind": Field(Vec(3, VELOCITY), default=None, doc="air velocity", unit="m/s"),
     }
 
     linear: float

@@ -51,6 +51,20 @@ class Kick(System):
             vel.linear[:] += self.strength * self.scene.rng.standard_normal(vel.linear.shape) * dt
 
 
+class Teleport(System):
+    """Moves particle ``row`` of every block to ``x`` m along x, every substep (a plugin far out of bounds)."""
+
+    name = "teleport"
+    stage = "post"
+    query = (Transform,)
+    params = {"x": Field(Float(), default=1e300, unit="m"), "row": Field(Int(ge=0), default=0)}
+
+    def process(self, dt):
+        for _, (tr,) in self.matches():
+            if tr.block.count > self.row:
+                tr.block.position[self.row, 0] = self.x
+
+
 class RejectsLargeDt(System):
     """Reports a problem from setup when dt exceeds a limit."""
 

@@ -293,13 +293,17 @@ def test_control_characters_in_an_error_are_escaped(tmp_path):
         assert line.startswith(f"lawine: error: {tmp_path}/x\\nb.toml: systems.gravity.bogus: "), line
 
 
-def test_speeds_near_the_float_range_print_no_numpy_warning(tmp_path):
+def test_speeds_near_the_float_range_are_refused_where_given_with_no_numpy_warning(tmp_path):
     scene = tmp_path / "fast.toml"
     scene.write_text("[systems.gravity]\n[systems.integrate]\n[[entities]]\nname = 'p'\n"
                      "particles = { position = [[0.0, 0.0, 0.0]], velocity = [[1.7e308, 1.7e308, 0.0]] }\n")
     r = run_lawine("run", str(scene), "--steps", "3", "--out", str(tmp_path / "o.npz"),
                    env={"PYTHONWARNINGS": "error"})
-    assert r.returncode == 0 and "Warning" not in r.stderr + r.stdout and "E = inf J" in r.stdout, (r.stdout, r.stderr)
+    assert r.returncode == 2 and "Warning" not in r.stderr + r.stdout, (r.stdout, r.stderr)
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"lawine: error: {scene}: entities[0].particles.velocity[0]: expected a row of 3 finite "
+                           "numbers")
+    assert not (tmp_path / "o.npz").exists()
 
 
 def test_paths_too_long_to_look_up_are_one_line_errors(tmp_path):

@@ -181,3 +181,52 @@ def test_a_byte_order_mark_before_the_scene_is_skipped(tmp_path):
     path = tmp_path / "bom.toml"
     path.write_bytes("\ufeff[scene]\nname = \"bom\"\ndt = 0.01\n".encode())
     assert read_scene(path).settings["name"] == "bom"
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "expected"),
+    [
+        # an emitter region near the float range (its random and lattice placement overflowed)
+        ('[[entities]]\nname = "e"\nemitter = { count = 5, box = { min = [-1e308, 1.0, -1e308], '
+         'max = [1e308, 2.0, 1e308] } }\n', "entities[0].emitter.box.min", "numbers >= -1e+09 and <= 1e+09"),
+        ('[[entities]]\nname = "e"\nemitter = { count = 5, layout = "lattice", box = { min = [0.0, 1.0, 0.0], '
+         'max = [1e300, 2.0, 1.0] } }\n', "entities[0].emitter.box.max", "numbers >= -1e+09 and <= 1e+09"),
+        # terrain heights that would overflow
+        ('[[entities]]\nname = "g"\nterrain = { function = "slope", bumpiness = 1e308 }\n',
+         "entities[0].terrain.bumpiness", "a number >= 0 and <= 1e+06"),
+        ('[[entities]]\nname = "g"\nterrain = { function = "flat", height = 1e308 }\n',
+         "entities[0].terrain.height", "a number >= -1e+09 and <= 1e+09"),
+        ('[[entities]]\nname = "g"\nterrain = { function = "flat", height = 9e8, offset = [0.0, 9e8, 0.0] }\n',
+         None, None),  # (within the bounds: fine)
+        # integers too large for a float in the emitter's own kinds
+        ('[[entities]]\nname = "e"\nemitter = { count = 5, radius = 1' + "0" * 400 + ', box = { min = [0.0, 0.0, 0.0], '
+         'max = [1.0, 1.0, 1.0] } }\n', "entities[0].emitter.radius", "a number > 0 and <= 10000"),
+        ('[[entities]]\nname = "e"\nemitter = { count = 5, friction = 1' + "0" * 400 + ', box = { min = [0.0, 0.0, '
+         '0.0], max = [1.0, 1.0, 1.0] } }\n', "entities[0].emitter.friction", "a number >= 0"),
+        ('[[entities]]\nname = "e"\nemitter = { count = 5, radius = { uniform = [1, 1' + "0" * 400 + '] }, '
+         'box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] } }\n', "entities[0].emitter.radius.uniform",
+         "a list of two finite numbers"),
+        # drag past the float range, wind faster than anything
+        ('[systems.drag]\nquadratic = 1e289\n', "systems.drag.quadratic", "a number >= 0 and <= 1e+12"),
+        ('[systems.drag]\nwind = [1e308, 0.0, 0.0]\n', "systems.drag.wind", "numbers >= -100000 and <= 100000"),
+    ],
+)
+def test_values_near_the_float_range_are_one_error_naming_the_key(text, key, expected):
+    if key is None:
+        Scene(parse_scene(text, "bad.toml")).close()
+        return
+    msgs = problems(text)
+    assert any(m.startswith(f"bad.toml: {key}: ") and expected in m for m in msgs), msgs
+
+
+def test_a_plugin_whose_params_are_not_fields_is_one_error(tmp_path):
+    (tmp_path / "badparams.py").write_text(
+        "from engine import System\n\nclass Wind(System):\n    name = 'wind'\n    stage = 'forces'\n"
+        "    params = {'x': 3}\n")
+    scene = tmp_path / "s.toml"
+    scene.write_text('[systems.wind]\nsystem = "badparams:Wind"\n')
+    from conftest import run_lawine
+
+    r = run_lawine("validate", str(scene))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "its params must map names to engine.Field" in r.stderr

@@ -472,14 +472,15 @@ box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }
 
 @pytest.mark.parametrize("speed", ["1e300", "1.7e308"])
 def test_substep_check_says_an_absurd_speed_without_numpy_warnings(make_scene, speed):
-    """|v| of 1e300 m/s overflows v . v: the check still names the speed, and prints no RuntimeWarning."""
+    """|v| of 1e300 m/s (which would overflow v . v) is refused where it is given, with no RuntimeWarning."""
     import warnings
 
     from engine import SceneError
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        with pytest.raises(SceneError, match=r"scene\.dt: particle 0 of block 'p' moves (1\.4\d*e\+298|inf) m"):
+        with pytest.raises(SceneError, match=r"entities\[0\]\.particles\.velocity\[0\]: expected a row of 3 "
+                                             r"finite numbers >= -100000 and <= 100000"):
             make_scene(f"""
 [scene]
 dt = 0.01

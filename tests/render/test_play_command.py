@@ -84,15 +84,18 @@ def test_play_refuses_events_it_would_never_send_and_non_png_screenshots(tmp_pat
 
 
 def test_a_particle_far_beyond_float32_is_drawn_nowhere_without_warnings(tmp_path):
-    """A particle 1e300 m away (valid input: finite) must not turn the camera, the shadow camera or
-    an overlay's float32 vertices into NaN or numpy warnings; the view limits are checked."""
+    """A particle 1e300 m away (finite; a scene file may not place it there, but a plugin may move it
+    there) must not turn the camera, the shadow camera or an overlay's float32 vertices into NaN or
+    numpy warnings; the view limits are checked."""
     scene = tmp_path / "far.toml"
     scene.write_text("[systems.gravity]\n[systems.integrate]\n[systems.broadphase]\n[systems.narrowphase]\n"
-                     "[systems.sleep]\n[[entities]]\nname = 'p'\nparticles = { position = [[1e300, 0.0, 0.0], "
-                     "[0.0, 0.0, 0.0], [1e15, 1e15, 0.0]], velocity = [[1.0, 0.0, 0.0]] }\n")
+                     "[systems.sleep]\n[systems.far]\nsystem = 'probes:Teleport'\n[[entities]]\nname = 'p'\n"
+                     "particles = { position = [[1e9, 0.0, 0.0], [0.0, 0.0, 0.0], [1e8, 1e8, 0.0]], "
+                     "velocity = [[1.0, 0.0, 0.0]] }\n")
     keys = ",".join(f"F{k}@1" for k in range(1, 9)) + ",H@1"
     r = run_lawine("play", str(scene), "--headless", "--frames", "3", "--size", "64x48", "--keys", keys,
-                   "--screenshot", str(tmp_path / "far.png"), env={"PYTHONWARNINGS": "error"})
+                   "--screenshot", str(tmp_path / "far.png"),
+                   env={"PYTHONWARNINGS": "error", "PYTHONPATH": str(ROOT / "tests")})
     assert r.returncode == 0 and "Warning" not in r.stderr, r.stderr
     for bad, key in (("distance = 1e-300", "view.distance"), ("target = [1e300, 0.0, 0.0]", "view.target")):
         scene.write_text(f"[view]\n{bad}\n")
