@@ -53,6 +53,9 @@ __all__ = ["Dem", "DemError", "dem_bytes", "fill_nodata", "read_dem", "write_dem
 MAX_CELLS = 100_000_000
 #: the largest cellsize, m (a terrain table's ``cell`` has the same bound)
 MAX_CELLSIZE = 1e5
+#: the smallest cellsize, m (a micrometre; a terrain table's ``cell`` has the same bound): a cell's area
+#: must stay far from the float range's bottom, as the flow maps divide by it
+MIN_CELLSIZE = 1e-6
 #: the largest height, corner coordinate or offset of a DEM, m (as an OBJ terrain's vertices: beyond
 #: is not a terrain, and areas and volumes near the float range overflow)
 MAX_COORDINATE = 1e9
@@ -134,6 +137,8 @@ def read_dem(path: str | Path) -> Dem:
         raise DemError(f"{path}: header: ncols and nrows must be integers >= 2, found {ncols:g} and {nrows:g}")
     if not (cell > 0 and np.isfinite(cell)):
         raise DemError(f"{path}: header: cellsize must be > 0, found {cell:g}")
+    if cell < MIN_CELLSIZE:
+        raise DemError(f"{path}: header: cellsize {cell:g} m is less than {MIN_CELLSIZE:g} m (check the file's units)")
     if cell > MAX_CELLSIZE:
         raise DemError(f"{path}: header: cellsize {cell:g} m is more than {MAX_CELLSIZE:g} m: not a terrain "
                        "(check the file's units)")

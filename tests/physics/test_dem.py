@@ -141,6 +141,7 @@ terrain = {{ file = "{tmp_path / 'h.asc'}" }}
         (HEADER.replace("cellsize 10.0", "cellsize -1"), GRID, r"cellsize must be > 0"),
         (HEADER.replace("nrows 3", "nrows 3\nnrows 4"), GRID, r"line 3: header key 'nrows' is given twice"),
         (HEADER.replace("cellsize 10.0", "cellsize 1e307"), GRID, r"cellsize 1e\+307 m is more than 100000 m"),
+        (HEADER.replace("cellsize 10.0", "cellsize 1e-200"), GRID, r"cellsize 1e-200 m is less than 1e-06 m"),
         (HEADER, GRID * 1e300, r"a height is 1\.2e\+301 m, beyond 1e\+09 m"),
     ],
 )
