@@ -117,6 +117,8 @@ def read_dem(path: str | Path) -> Dem:
         if key in header:
             raise DemError(f"{path}: line {line_no + 1}: header key {parts[0]!r} is given twice")
         try:
+            if not _is_float(parts[1]):
+                raise ValueError
             header[key] = float(parts[1])
         except ValueError:
             raise DemError(f"{path}: line {line_no + 1}: {parts[0]} value {parts[1]!r} is not a number") from None
@@ -176,9 +178,11 @@ def read_dem(path: str | Path) -> Dem:
 def _read_values(path: Path, lines: list[str], first: int, nrows: int, ncols: int) -> np.ndarray:
     """The (nrows, ncols) data block. Fast path: all tokens at once (rows may wrap over lines);
     on any mismatch, go line by line to name the line that is wrong."""
+    block = " ".join(lines[first:])
     try:
-        values = np.array(" ".join(lines[first:]).split(), dtype=np.float64)
-        if values.size == nrows * ncols:
+        # (Python's float() reads "1_0" as 10: a DEM's number has no underscores, so those go the slow way)
+        values = np.array(block.split(), dtype=np.float64)
+        if values.size == nrows * ncols and "_" not in block:
             return values.reshape(nrows, ncols)
     except ValueError:
         pass
@@ -188,6 +192,8 @@ def _read_values(path: Path, lines: list[str], first: int, nrows: int, ncols: in
         if not text:
             continue
         try:
+            if "_" in lines[k]:
+                raise ValueError
             row = np.array(text, dtype=np.float64)
         except ValueError:
             bad = next(t for t in text if not _is_float(t))
@@ -203,6 +209,8 @@ def _read_values(path: Path, lines: list[str], first: int, nrows: int, ncols: in
 
 
 def _is_float(token: str) -> bool:
+    if "_" in token:
+        return False
     try:
         float(token)
         return True

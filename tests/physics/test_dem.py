@@ -161,6 +161,19 @@ def test_bad_number_in_data_names_the_line(tmp_path):
         read_dem(path)
 
 
+@pytest.mark.parametrize(("text", "message"), [
+    (HEADER.strip() + "\n1 2 3 4\n5 6 1_0 8\n9 10 11 12\n", r"line 8: '1_0' is not a number"),
+    (HEADER.replace("cellsize 10.0", "cellsize 1_0").strip() + "\n1 2 3 4\n5 6 7 8\n9 10 11 12\n",
+     r"cellsize value '1_0' is not a number"),
+])
+def test_a_number_with_an_underscore_is_not_a_number(tmp_path, text, message):
+    """Python's float() reads "1_0" as 10; no DEM writes it, so it is a broken file, not a ten."""
+    path = tmp_path / "n.asc"
+    path.write_text(text)
+    with pytest.raises(DemError, match=message):
+        read_dem(path)
+
+
 def test_missing_files_name_the_file(make_scene, tmp_path):
     for name in ("nope.asc", "nope.obj"):
         with pytest.raises(SceneError, match=rf"terrain\.file: .*{name}: (DEM|OBJ) file not found"):
