@@ -272,12 +272,13 @@ def test_outputs_that_cannot_be_written_are_refused_before_running(tmp_path):
 def test_an_obj_terrain_cell_far_too_small_is_said_at_the_cell_key_in_a_short_line(tmp_path):
     (tmp_path / "hill.obj").write_text("v 0 0 0\nv 10 0 0\nv 0 0 10\nf 1 2 3\n")
     scene = tmp_path / "bad.toml"
-    scene.write_text('[[entities]]\nname = "t"\nterrain = { file = "hill.obj", cell = 1e-300 }\n')
-    r = run_lawine("validate", str(scene))
-    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-    (line,) = r.stderr.strip().splitlines()
-    assert line.startswith(f"lawine: error: {scene}: entities[0].terrain.cell: ") and len(line) < 300, line
-    assert "1e+301 x 1e+301 nodes" in line
+    for cell, said in (("1e-5", "1e+06 x 1e+06 nodes"), ("1e-300", "expected a number >= 1e-06")):
+        scene.write_text(f'[[entities]]\nname = "t"\nterrain = {{ file = "hill.obj", cell = {cell} }}\n')
+        r = run_lawine("validate", str(scene))
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith(f"lawine: error: {scene}: entities[0].terrain.cell: ") and len(line) < 300, line
+        assert said in line, line
 
 
 def test_control_characters_in_an_error_are_escaped(tmp_path):

@@ -287,9 +287,10 @@ def test_terrain_system_without_terrain_is_an_error(make_scene):
         ('angle = 10.0', r"give exactly one of file and function"),
         ('function = "flat", size = [1.0, 1.0], cell = 2.0', r"terrain.cell: cell 2 m is larger than the size"),
         ('function = "bowl"', r"terrain.function: expected one of 'flat', 'incline', 'slope'"),
-        # a tiny cell: the node count is said in a few digits, not as a 300-digit integer
-        ('function = "flat", size = [200.0, 20.0], cell = 1e-300',
-         r"terrain.cell: cell 1e-300 m over the size \[200.0, 20.0\] m makes 2e\+302 x 2e\+301 nodes, more than"),
+        # a tiny cell: the node count is said in a few digits, not as a long integer
+        ('function = "flat", size = [200.0, 20.0], cell = 1e-6',
+         r"terrain.cell: cell 1e-06 m over the size \[200.0, 20.0\] m makes 2e\+08 x 2e\+07 nodes, more than"),
+        ('function = "flat", size = [200.0, 20.0], cell = 1e-300', r"terrain.cell: expected a number >= 1e-06"),
     ],
 )
 def test_bad_terrain_tables(make_scene, table, message):
