@@ -163,6 +163,8 @@ def check_writable_folder(folder: str | Path, what: str = "files") -> None:
 
 
 def _check_writable_folder(folder: Path, what: str) -> None:
+    if folder.is_symlink() and not folder.exists():
+        raise LawineError(f"{folder}: cannot write {what}: a symbolic link to nothing ({os.readlink(folder)})")
     if folder.exists() and not folder.is_dir():
         raise LawineError(f"{folder}: cannot write {what}: exists and is not a folder")
     parent = folder

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.errors import LawineError, printable
+from engine.errors import LawineError, Problem, SceneError, printable
 
 __all__ = ["RunResult", "configure", "main", "run_scene"]
 
@@ -171,16 +171,23 @@ class _InterruptFlag:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def _ensure_flow_maps(spec) -> type:
-    """Append the flow_maps system (default parameters) to a scene spec that lacks it; return its class."""
+def _ensure_flow_maps(spec) -> tuple[type, bool]:
+    """Append the flow_maps system (default parameters) to a scene spec that lacks it, or switch on the
+    scene's own if it is off; return its class and whether it was added."""
     from engine.plugins import load_system
     from engine.scenefile import SystemSpec
 
     cls = load_system("flow_maps")
-    if not any(issubclass(s.cls, cls) for s in spec.systems):
+    own = [s for s in spec.systems if issubclass(s.cls, cls)]
+    for system in own:
+        if not system.enabled:
+            print(f"lawine: note: --maps switches on systems.{system.name} (enabled = false in the scene)",
+                  file=sys.stderr)
+            system.enabled = True
+    if not own:
         params = {k: f.default for k, f in cls.params.items()}
         spec.systems.append(SystemSpec(name="flow_maps", cls=cls, params=params))
-    return cls
+    return cls, not own
 
 
 def main(args: argparse.Namespace) -> int:
@@ -196,6 +203,8 @@ def main(args: argparse.Namespace) -> int:
         except LawineError as err:
             raise LawineError(f"--out {err}") from None
     if args.maps is not None:
+        if args.out is not None and args.maps.resolve() == args.out.resolve():
+            raise LawineError(f"--maps {args.maps}: is the file --out writes; give the maps a folder of their own")
         try:
             check_writable_folder(args.maps, "maps")
         except LawineError as err:
@@ -203,37 +212,58 @@ def main(args: argparse.Namespace) -> int:
     if args.record_every is not None and not 1 <= args.record_every <= 100_000_000:
         raise LawineError(f"--record-every: expected a number of steps from 1 to 100000000, found {args.record_every}")
     spec = read_scene(args.scene)
+    added = False
     if args.maps is not None:
-        maps_class = _ensure_flow_maps(spec)
+        maps_class, added = _ensure_flow_maps(spec)
         if args.maps.is_dir():  # every file the maps will take must be writable, before the run
             for name in maps_class.file_names():
                 try:
                     check_writable(args.maps / name)
                 except LawineError as err:
                     raise LawineError(f"--maps {err}") from None
-    scene = Scene(spec)
+    try:
+        scene = Scene(spec)
+    except SceneError as err:
+        if not added:
+            raise
+        # problems of the flow_maps system --maps added are --maps's, not a key the file has
+        raise SceneError([Problem(p.file, "--maps", p.message) if p.key.startswith("systems.flow_maps") else p
+                          for p in err.problems]) from None
     try:
         n = _steps_for(scene, args.duration, args.steps)
         if not args.quiet:
             print(f"{scene.name}: running {n} steps of {scene.dt:g} s ({scene.particle_count} particles)",
                   file=sys.stderr, flush=True)
         result = run_scene(scene, n, record_every=args.record_every or 0, progress=not args.quiet)
-        if args.out is not None:
-            write_npz(args.out, result.arrays())
-        if args.maps is not None:
-            maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
-            try:
-                written = maps.write(args.maps, interrupted=result.interrupted, failed=result.failed)
-            except LawineError as err:
-                raise LawineError(f"--maps {err}") from None
-            if not args.quiet:
-                print(f"maps: {', '.join(str(p) for p in written)}")
+        maps_error = ""
+        # (a Ctrl-C while the results are written waits for them: the run stops after, as interrupted)
+        with _InterruptFlag() as late:
+            if args.out is not None:
+                write_npz(args.out, result.arrays())
+            if args.maps is not None:
+                maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
+                try:
+                    written = maps.write(args.maps, interrupted=result.interrupted, failed=result.failed)
+                except LawineError as err:
+                    maps_error = f"--maps {err}"
+                else:
+                    if not args.quiet:
+                        print(f"maps: {', '.join(str(p) for p in written)}")
+                    lost = maps.runout_written.get("left_extent", 0)
+                    if lost:
+                        print(f"lawine: warning: {lost} particles left the terrain's extent: the flow was cut off "
+                              "at its edge, so the runout reaches at least as far as the maps show", file=sys.stderr)
+        result.interrupted = result.interrupted or late.raised
+        if maps_error and not result.failed:
+            raise LawineError(maps_error)
         if result.failed:
-            kept = [str(p) for p in (args.out, args.maps) if p is not None]
+            kept = [str(p) for p in (args.out, None if maps_error else args.maps) if p is not None]
             print(f"lawine: error: {printable(str(args.scene))}: {printable(result.failed)}", file=sys.stderr)
             print(f"lawine: stopped at t = {scene.time:.4g} s"
                   + (f"; the results so far were written ({', '.join(kept)}, marked failed)" if kept else ""),
                   file=sys.stderr)
+            if maps_error:
+                print(f"lawine: error: {maps_error}", file=sys.stderr)
             return 2
         if not args.quiet:
             k, u = scene.energy()

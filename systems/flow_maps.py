@@ -10,11 +10,15 @@ records, every ``every`` steps:
     moving particles in it, spread over the cell and divided by the packing
     fraction phi of granular snow:  d = sum(4/3 pi r^3) / (cell^2 phi).
 ``max_speed`` (m/s)
-    the largest particle speed |v| seen in the cell.
+    the largest flow speed seen in the cell: the speed of the moving snow's centre of
+    mass there, U = |sum m v| / sum m (the bulk velocity, as depth-averaged models
+    report it: one stray fast particle among slow ones does not make the cell fast).
 ``max_pressure`` (kPa)
-    the largest dynamic pressure p = rho_flow v^2 / 1000, with the flow's bulk
+    the largest dynamic pressure p = rho_flow U^2 / 1000, with the flow's bulk
     density rho_flow = phi * (particle density): the quantity hazard zoning
-    uses (e.g. the Swiss 30 kPa limit of the red zone).
+    uses (e.g. the Swiss 30 kPa limit of the red zone). A particle's density is
+    that of the snow it is made of (a clump: 300-500 kg/m^3 for dense avalanche
+    snow); a packing of them has phi times that.
 
 and at the end (:meth:`FlowMaps.maps`):
 
@@ -22,7 +26,8 @@ and at the end (:meth:`FlowMaps.maps`):
     the depth of all snow in the cell at that moment, moving or not, by the
     same volume formula.
 
-A particle counts as moving when |v| > ``moving_speed``. The *runout* summary
+The peaks take in the state at the end of the run too (not only every ``every``
+steps). A particle counts as moving when |v| > ``moving_speed``. The *runout* summary
 (:meth:`FlowMaps.runout`) takes the ground under the highest particle of the released
 snow as the start and the affected cell (peak flow depth above ``min_depth``) farthest
 from it horizontally as the tip; the travel angle ("alpha angle" of avalanche
@@ -36,7 +41,10 @@ distance), ``drop_m``, ``alpha_deg`` (null when nothing was affected),
 ``affected_area_m2`` (cells whose peak flow depth passed ``min_depth``),
 ``deposit_volume_m3`` (deposit depth summed over the cells: the particles' volume
 over the packing), ``max_speed_m_s``, ``max_flow_depth_m``, ``max_pressure_kpa``,
-``scene``, ``t`` (s, the time the run reached), ``cell_m``, ``packing``, and
+``scene``, ``t`` (s, the time the run reached), ``cell_m``, ``packing``,
+``left_extent`` (particles the terrain killed for leaving its extent: when not 0, the flow
+was cut off at the edge, so the reach is at least, and the alpha angle at most, what is
+given), and
 ``interrupted`` / ``failed`` (true / the error line, when the run stopped early:
 the maps then show part of the run), ``start_on_ground`` (false when the start lies off
 the mapped terrain: then its y is the particle's centre). Nodes the DEM had as NODATA
@@ -60,6 +68,7 @@ from components.particles import Collider, Transform
 from engine.jit import njit
 from engine.schema import Field, Float, Int
 from engine.system import System
+from systems.terrain import LEFT_TERRAIN
 
 __all__ = ["MAP_NAMES", "NODATA", "FlowMaps", "bin_particles"]
 
@@ -71,12 +80,12 @@ MAP_NAMES = ("deposit_depth", "max_flow_depth", "max_speed", "max_pressure")
 
 @njit
 def bin_particles(pos, vel, radius, mass, x0, z0, cell, moving_speed, volume, moving_volume, moving_mass,
-                  speed_max):  # pragma: no cover - compiled
+                  moving_momentum):  # pragma: no cover - compiled
     """Add each particle's volume (m^3) and mass (kg) to the map cell of its nearest node.
 
-    volume: all particles; moving_volume / moving_mass: particles with |v| > moving_speed;
-    speed_max: running maximum of |v| per cell. Particles outside the grid, or not finite (a run
-    the guard stopped), are skipped.
+    volume: all particles; moving_volume / moving_mass / moving_momentum (kg m/s, (nz, nx, 3)): particles
+    with |v| > moving_speed. Particles outside the grid, or not finite (a run the guard stopped), are
+    skipped.
     """
     nz, nx = volume.shape
     for p in range(pos.shape[0]):
@@ -93,8 +102,8 @@ def bin_particles(pos, vel, radius, mass, x0, z0, cell, moving_speed, volume, mo
         if speed > moving_speed:
             moving_volume[j, i] += v
             moving_mass[j, i] += mass[p]
-        if speed > speed_max[j, i]:
-            speed_max[j, i] = speed
+            for d in range(3):
+                moving_momentum[j, i, d] += mass[p] * vel[p, d]
 
 
 class FlowMaps(System):
@@ -133,7 +142,11 @@ class FlowMaps(System):
         self._volume = np.zeros(shape)
         self._moving_volume = np.zeros(shape)
         self._moving_mass = np.zeros(shape)
+        self._moving_momentum = np.zeros((*shape, 3))
         self._substep = 0
+        self._recorded_at = -1  # the substep of the last record
+        #: the runout summary :meth:`write` wrote last ({} before)
+        self.runout_written: dict[str, Any] = {}
         self.start = self._highest_point()
 
     def _highest_point(self) -> np.ndarray | None:
@@ -151,6 +164,11 @@ class FlowMaps(System):
         self._substep += 1
         if self._substep % (self.every * self.scene.substeps):
             return
+        self._record()
+
+    def _record(self) -> None:
+        """Fold the present state into the peaks."""
+        self._recorded_at = self._substep
         # the start is the highest point snow was released from: with a rate emitter, particles
         # released later may start higher than the first ones
         top = self._highest_point()
@@ -160,29 +178,35 @@ class FlowMaps(System):
         cell_area = self.terrain.cell**2
         depth = self._moving_volume / (cell_area * self.packing)
         np.maximum(self.max_flow_depth, depth, out=self.max_flow_depth)
-        # bulk density of the flow in the cell: rho_flow = phi * m / V of the moving particles
+        moving = self._moving_mass > 0
         with np.errstate(invalid="ignore", divide="ignore"):
-            rho = np.where(self._moving_volume > 0, self.packing * self._moving_mass / self._moving_volume, 0.0)
-        speed_sq = self._speed_now**2
-        np.maximum(self.max_pressure, rho * speed_sq * 1e-3, out=self.max_pressure)
+            # bulk density of the flow in the cell: rho_flow = phi * m / V of the moving particles, kg/m^3
+            rho = np.where(moving, self.packing * self._moving_mass / self._moving_volume, 0.0)
+            # bulk flow speed: |sum m v| / sum m of the moving particles, m/s
+            speed = np.where(moving, np.linalg.norm(self._moving_momentum, axis=2) / self._moving_mass, 0.0)
+        np.maximum(self.max_speed, speed, out=self.max_speed)
+        np.maximum(self.max_pressure, rho * speed**2 * 1e-3, out=self.max_pressure)
 
     def _bin(self) -> None:
-        for arr in (self._volume, self._moving_volume, self._moving_mass):
+        for arr in (self._volume, self._moving_volume, self._moving_mass, self._moving_momentum):
             arr[:] = 0.0
-        self._speed_now = np.zeros_like(self._volume)
         t = self.terrain
         for _, (tr, _col) in self.matches():
             b = tr.block
             n = b.count
             bin_particles(b.position[:n], b.velocity[:n], b.radius[:n], b.mass[:n], t.x0, t.z0, t.cell,
-                          self.moving_speed, self._volume, self._moving_volume, self._moving_mass, self._speed_now)
-        np.maximum(self.max_speed, self._speed_now, out=self.max_speed)
+                          self.moving_speed, self._volume, self._moving_volume, self._moving_mass,
+                          self._moving_momentum)
 
     # -- results --------------------------------------------------------------------------------
     def maps(self) -> dict[str, np.ndarray]:
-        """The maps as (nz, nx) arrays on the terrain grid (row j is the line z = z0 + j cell)."""
+        """The maps as (nz, nx) arrays on the terrain grid (row j is the line z = z0 + j cell); the peaks
+        take in the present state (recorded now unless it was at this substep already)."""
         self.scene.activate()
-        self._bin()
+        if self._recorded_at != self._substep:
+            self._record()
+        else:
+            self._bin()  # (the same state as recorded: the deposit's volumes)
         deposit = self._volume / (self.terrain.cell**2 * self.packing)
         return dict(zip(MAP_NAMES, (deposit, self.max_flow_depth.copy(), self.max_speed.copy(),
                                     self.max_pressure.copy()), strict=True))
@@ -200,6 +224,7 @@ class FlowMaps(System):
             "max_speed_m_s": float(maps["max_speed"][data].max(initial=0.0)),
             "max_flow_depth_m": float(maps["max_flow_depth"][data].max(initial=0.0)),
             "max_pressure_kpa": float(maps["max_pressure"][data].max(initial=0.0)),
+            "left_extent": sum(b.killed.get(LEFT_TERRAIN, 0) for b in self.scene.blocks()),
         }
         if self.start is None or not affected.any():
             out.update(reach_m=0.0, drop_m=0.0, alpha_deg=None, start=None, start_on_ground=None, tip=None)
@@ -284,6 +309,7 @@ class FlowMaps(System):
         summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing,
                        interrupted=bool(interrupted), failed=failed or None)
         files[folder / "runout.json"] = json.dumps(summary, indent=2).encode()
+        self.runout_written = summary
         if "maps.png" in self.file_names():  # (matplotlib is optional: the picture needs it, the grids do not)
             from engine.maps_plot import render_maps
 

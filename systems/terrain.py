@@ -150,6 +150,8 @@ SAME_FACE = 1e-2
 #: Fewest particles in a block for which ``threads > 1`` uses the parallel kernel (dense slope with
 #: 2 threads: slower at 10k, faster at 20k; ``lawine bench scaling``). Same bits either way.
 PARALLEL_MIN = 20_000
+#: the reason (``block.killed``) a particle that left the terrain's extent is counted under
+LEFT_TERRAIN = "left terrain"
 
 
 @njit(inline="always")
@@ -754,7 +756,7 @@ class TerrainCollision(System):
                     self.euler, walls, touched, path,
                 )
                 if kill and len(self.terrains) == 1 and outside.any():
-                    b.kill(outside, "left terrain")
+                    b.kill(outside, LEFT_TERRAIN)
             if kill and len(self.terrains) > 1 and b.count:
                 # with several terrains a particle is outside when it is outside all of them
                 n = b.count
@@ -764,4 +766,4 @@ class TerrainCollision(System):
                     out &= ~t.inside(pos[:, 0], pos[:, 2])
                 out &= np.isfinite(pos).all(axis=1)  # NaN is the guard's to report, not "left terrain"
                 if out.any():
-                    b.kill(out, "left terrain")
+                    b.kill(out, LEFT_TERRAIN)

@@ -31,19 +31,20 @@ density = 400.0
 """
 
 
-def reference_bins(pos, vel, radius, x0, z0, cell, shape, moving_speed):
-    """np.add.at reference for bin_particles: nearest node, volume sums and max speed."""
+def reference_bins(pos, vel, radius, mass, x0, z0, cell, shape, moving_speed):
+    """np.add.at reference for bin_particles: nearest node; volume sums, moving volume, mass, momentum."""
     i = np.floor((pos[:, 0] - x0) / cell + 0.5).astype(int)
     j = np.floor((pos[:, 2] - z0) / cell + 0.5).astype(int)
     inside = (i >= 0) & (j >= 0) & (i < shape[1]) & (j < shape[0])
     vol = 4 / 3 * np.pi * radius**3
     speed = np.linalg.norm(vel, axis=1)
-    total, moving, smax = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    total, moving, moving_mass, momentum = np.zeros(shape), np.zeros(shape), np.zeros(shape), np.zeros((*shape, 3))
     np.add.at(total, (j[inside], i[inside]), vol[inside])
     m = inside & (speed > moving_speed)
     np.add.at(moving, (j[m], i[m]), vol[m])
-    np.maximum.at(smax, (j[inside], i[inside]), speed[inside])
-    return total, moving, smax
+    np.add.at(moving_mass, (j[m], i[m]), mass[m])
+    np.add.at(momentum, (j[m], i[m]), mass[m, None] * vel[m])
+    return total, moving, moving_mass, momentum
 
 
 def test_binning_matches_brute_force():
@@ -53,12 +54,14 @@ def test_binning_matches_brute_force():
     vel = rng.normal(0, 1, (n, 3))
     radius = rng.uniform(0.05, 0.3, n)
     mass = rng.uniform(1, 2, n)
-    vol, mv, mm, smax = (np.zeros(shape) for _ in range(4))
-    bin_particles(pos, vel, radius, mass, -1.0, -2.0, 1.25, 0.5, vol, mv, mm, smax)
-    ref = reference_bins(pos, vel, radius, -1.0, -2.0, 1.25, shape, 0.5)
+    vol, mv, mm = (np.zeros(shape) for _ in range(3))
+    momentum = np.zeros((*shape, 3))
+    bin_particles(pos, vel, radius, mass, -1.0, -2.0, 1.25, 0.5, vol, mv, mm, momentum)
+    ref = reference_bins(pos, vel, radius, mass, -1.0, -2.0, 1.25, shape, 0.5)
     np.testing.assert_allclose(vol, ref[0], rtol=1e-12)
     np.testing.assert_allclose(mv, ref[1], rtol=1e-12)
-    np.testing.assert_array_equal(smax, ref[2])
+    np.testing.assert_allclose(mm, ref[2], rtol=1e-12)
+    np.testing.assert_allclose(momentum, ref[3], rtol=1e-12, atol=1e-12)
 
 
 def test_deposit_volume_and_runout_of_a_known_state(make_scene):
@@ -206,8 +209,86 @@ def test_maps_flag_adds_the_system_and_needs_a_terrain(tmp_path):
     from tests_support import SCENES
 
     r = run_lawine("run", str(SCENES / "freefall.toml"), "--steps", "2", "--maps", str(tmp_path / "m"))
-    assert r.returncode == 2 and "flow maps need a terrain" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    # (the file has no systems.flow_maps: the flag added it, and the error is the flag's)
+    assert r.stderr.strip() == f"lawine: error: {SCENES / 'freefall.toml'}: --maps: flow maps need a terrain entity " \
+                               "to map onto"
     assert not (tmp_path / "m").exists()
+
+
+def test_the_peaks_take_in_the_last_steps(make_scene):
+    """Recorded every 5 steps, a run of 4: the state it ends in is in every peak map (speed, depth and
+    pressure alike), not in none of them, nor in the speed map only."""
+    s = make_scene(SCENE.format(positions=[[0.0, 0.2, 0.0]]).replace("every = 1", "every = 5"))
+    s.blocks()[0].velocity[0] = [2.0, 0.0, 0.0]
+    s.step(4)
+    maps = s.schedule.by_name["flow_maps"].system.maps()
+    v = 4 / 3 * math.pi * 0.2**3
+    assert maps["max_speed"].max() == pytest.approx(2.0, rel=1e-12)
+    assert maps["max_flow_depth"].max() == pytest.approx(v / 0.5, rel=1e-12)
+    assert maps["max_pressure"].max() == pytest.approx(0.5 * 400 * 2.0**2 / 1000, rel=1e-12)
+
+
+def test_speed_and_pressure_are_the_bulk_flows_not_the_fastest_particles(make_scene):
+    """Ten equal particles in one cell, one at 20 m/s and nine at 0.5 m/s, all along +x: the flow moves
+    at its centre of mass's speed U = (20 + 9 x 0.5) / 10 = 2.45 m/s, and its pressure is rho_flow U^2
+    (rho_flow = phi rho_particle), not rho_flow 20^2 from one stray particle."""
+    positions = [[0.1 * k - 0.45, 0.2 + 0.5 * k, 0.0] for k in range(10)]  # (all within the node at x = 0)
+    s = make_scene(SCENE.format(positions=positions))
+    b = s.blocks()[0]
+    b.velocity[:10] = [[20.0, 0.0, 0.0]] + [[0.5, 0.0, 0.0]] * 9
+    maps_system = s.schedule.by_name["flow_maps"].system
+    maps_system._record()
+    u = (20.0 + 9 * 0.5) / 10
+    assert maps_system.max_speed.max() == pytest.approx(u, rel=1e-12)
+    assert maps_system.max_pressure.max() == pytest.approx(0.5 * 400 * u**2 / 1000, rel=1e-12)
+
+
+def test_snow_leaving_the_terrain_is_counted_and_said(tmp_path):
+    """Particles that fly off the DEM's extent are killed there: runout.json says how many, and the run
+    warns that the runout is cut off at the edge."""
+    scene = tmp_path / "off.toml"
+    scene.write_text("""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = { function = "flat", size = [50.0, 10.0], cell = 1.0 }
+[[entities]]
+name = "snow"
+particles = { position = [[-20.0, 0.2, 0.0], [-20.0, 0.2, 1.0], [-20.0, 0.2, -1.0]], velocity = [[100.0, 0.0, 0.0]] }
+""")
+    r = run_lawine("run", str(scene), "--steps", "100", "--quiet", "--maps", str(tmp_path / "m"))
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "m" / "runout.json").read_text())
+    assert summary["left_extent"] == 3
+    assert "lawine: warning: 3 particles left the terrain's extent" in r.stderr
+
+
+def test_maps_switch_on_a_flow_maps_system_the_scene_switched_off(tmp_path):
+    scene = tmp_path / "off.toml"
+    scene.write_text(SCENE.format(positions=[[0.0, 0.2, 0.0]]).replace("[systems.flow_maps]",
+                                                                        "[systems.flow_maps]\nenabled = false")
+                     + "velocity = [[2.0, 0.0, 0.0]]\n")
+    r = run_lawine("run", str(scene), "--steps", "3", "--quiet", "--maps", str(tmp_path / "m"))
+    assert r.returncode == 0, r.stderr
+    assert "--maps switches on systems.flow_maps" in r.stderr
+    assert json.loads((tmp_path / "m" / "runout.json").read_text())["max_speed_m_s"] == pytest.approx(2.0)
+
+
+def test_maps_where_the_npz_goes_or_at_a_dangling_link_are_refused_before_the_run(tmp_path):
+    from tests_support import SCENES
+
+    same = tmp_path / "o.npz"
+    r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", "--maps", str(same), "--out", str(same))
+    assert r.returncode == 2 and "is the file --out writes" in r.stderr and not same.exists(), r.stderr
+    link = tmp_path / "broken"
+    link.symlink_to(tmp_path / "nowhere")
+    r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", "--maps", str(link))
+    assert r.returncode == 2 and "a symbolic link to nothing" in r.stderr and "running" not in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize(("anchor", "offset"), [("center", [0.0, -1400.0, 0.0]), ("file", [5.0, 0.0, -3.0])])
