@@ -34,6 +34,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     common.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
     common.add_argument("--quick", action="store_true", help="small sizes, a few seconds per part")
     common.add_argument("--repeats", type=int, default=5, help="timed runs per point, at least 5 (default 5)")
+    common.add_argument("--root", default=None,
+                        help="the checkout whose README.md and docs/ readme rewrites (default: the one holding "
+                             "this benchmarks/ folder, wherever the command runs from)")
     scaling = argparse.ArgumentParser(add_help=False)
     scaling.add_argument("--max-n", type=int, default=1_000_000,
                          help="largest particle count for the scaling run (default 1000000)")
@@ -56,7 +59,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     part = getattr(args, "bench_part", None)
     if not part:
-        print(__doc__.strip().split("\n\n")[1], file=sys.stderr)
+        print("lawine bench: name a part:\n" + __doc__.split("::\n\n", 1)[1].split("\n\n", 1)[0], file=sys.stderr)
         return 2
     from engine.errors import LawineError
 
@@ -94,8 +97,14 @@ def main(args: argparse.Namespace) -> int:
 def _run_part(name: str, args: argparse.Namespace, out: Path) -> int:
     if name == "readme":
         from benchmarks.report import write_readme
+        from engine.errors import LawineError
 
-        for path in write_readme(out, Path(".")):
+        # the checkout's README and docs/, wherever the command is run from (benchmarks/ sits beside them)
+        root = Path(__file__).resolve().parent.parent if args.root is None else Path(args.root)
+        if not (root / "README.md").is_file():
+            raise LawineError(f"lawine bench readme: no README.md in {root}: it rewrites a checkout's README "
+                              "and docs/ (give --root)")
+        for path in write_readme(out, root):
             print(f"wrote {path}")
         return 0
     if name == "render":

@@ -23,9 +23,11 @@ def test_bench_help_lists_every_part():
         assert part in done.stdout
 
 
-def test_bench_without_a_part_is_an_input_error():
+def test_bench_without_a_part_is_an_input_error_listing_the_parts():
     done = run_lawine("bench")
     assert done.returncode == 2
+    for part in ("accuracy", "scaling", "stress", "render", "readme", "all"):
+        assert f"lawine bench {part}" in done.stderr, done.stderr
 
 
 def test_bench_readme_writes_the_fragment(tmp_path):
@@ -33,17 +35,27 @@ def test_bench_readme_writes_the_fragment(tmp_path):
 
     # a folder without any results (a mistyped --out) is refused: the published tables stay
     (tmp_path / "README.md").write_text("published\n")
-    refused = run_lawine("bench", "readme", "--out", str(tmp_path / "none"), cwd=tmp_path)
+    refused = run_lawine("bench", "readme", "--out", str(tmp_path / "none"), "--root", str(tmp_path))
     assert refused.returncode == 2 and "no benchmark results" in refused.stderr, refused.stderr
     assert not (tmp_path / "docs").exists() and (tmp_path / "README.md").read_text() == "published\n"
     write_json(tmp_path / "some" / "stress.json", {
         "command": "lawine bench stress", "machine": {"cpu": "TestCPU", "cores": 2},
         "cases": [{"case": "clock-spikes", "steps": 10, "result": "pass", "worst": "max 5 steps per frame"}],
     })
-    done = run_lawine("bench", "readme", "--out", str(tmp_path / "some"), cwd=tmp_path)
+    done = run_lawine("bench", "readme", "--out", str(tmp_path / "some"), "--root", str(tmp_path))
     assert done.returncode == 0, done.stderr
     text = (tmp_path / "docs" / "performance.md").read_text()
     assert text.startswith("# Performance and accuracy") and "Not run yet" in text and "clock-spikes" in text
+
+
+def test_bench_readme_rewrites_the_checkout_not_the_folder_it_runs_in(tmp_path):
+    """Run from another folder without --root, it goes for the checkout beside benchmarks/ (refused
+    here: that folder has no results) and writes nothing where it was run."""
+    done = run_lawine("bench", "readme", "--out", str(tmp_path / "none"), cwd=tmp_path)
+    assert done.returncode == 2 and "no benchmark results" in done.stderr, done.stderr
+    assert not list(tmp_path.iterdir())
+    done = run_lawine("bench", "readme", "--out", str(tmp_path), "--root", str(tmp_path / "elsewhere"))
+    assert done.returncode == 2 and "no README.md in" in done.stderr, done.stderr
 
 
 def test_bench_refuses_an_unwritable_out_folder_before_running(tmp_path):
