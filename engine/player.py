@@ -145,12 +145,18 @@ def main(args: argparse.Namespace) -> int:
     if screenshot is not None:  # refused before any frame is drawn, as --out is by lawine run
         _check_screenshot(screenshot, "--screenshot" if args.screenshot is not None else "the screenshot")
     player = Player(path, size=size, headless=headless, samples=args.samples)
+    played = False
     try:
         _play(player, args, headless, events, screenshot)
+        played = True
     except (NonFiniteStateError, SystemFailedError) as err:  # while playing: say which scene, as lawine run does
         raise LawineError(f"{path}: {err}") from None
     finally:
-        player.close()
+        try:
+            player.close()
+        except SystemFailedError as err:  # (a system's close; an error already on its way goes first)
+            if played:
+                raise LawineError(f"{path}: {err}") from None
     return 0
 
 

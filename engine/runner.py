@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.errors import LawineError, Problem, SceneError, printable
+from engine.errors import LawineError, Problem, SceneError, SystemFailedError, printable
 
 __all__ = ["RunResult", "configure", "main", "run_scene"]
 
@@ -279,4 +279,9 @@ def main(args: argparse.Namespace) -> int:
             return 130
         return 0
     finally:
-        scene.close()
+        pending = sys.exc_info()[0]  # an error on its way out (it goes first)
+        try:
+            scene.close()
+        except SystemFailedError as err:  # a system's close: said with the scene
+            if pending is None:
+                raise LawineError(f"{printable(str(args.scene))}: {err}") from None

@@ -33,10 +33,10 @@ import numpy as np
 from components.particles import IdCounter, Mass, ParticleBlock, Velocity
 from engine.clock import FixedClock
 from engine.entities import EntityBuild, build_order, entity_tables
-from engine.errors import LawineError, Problem, SceneError
+from engine.errors import LawineError, Problem, SceneError, SystemFailedError
 from engine.keys import key_name
 from engine.scenefile import SceneSpec, parse_scene, read_scene
-from engine.schedule import Schedule, ScheduleError, SystemEntry
+from engine.schedule import Schedule, ScheduleError, SystemEntry, _where
 from engine.schema import Context
 
 __all__ = ["DEFAULT_GRAVITY", "Scene"]
@@ -202,7 +202,12 @@ class Scene:
         sets = dict(self.schedule.set_enabled_flags)
         keep_previous = self.keep_previous
         for entry in self.schedule.entries:
-            entry.system.reset()
+            try:
+                entry.system.reset()
+            except LawineError:
+                raise
+            except Exception as err:  # a plugin's reset: one error line, not a traceback
+                raise SystemFailedError(f"systems.{entry.name}: reset failed: {_where(err)}") from err
         self._build()
         self.keep_previous = keep_previous
         for name, on in switches.items():
@@ -351,12 +356,20 @@ class Scene:
     def close(self) -> None:
         """Delete the scene's esper world. The scene cannot run afterwards."""
         if not self._closed:
+            failure: SystemFailedError | None = None
             for entry in getattr(self, "schedule", Schedule([])).entries:
                 close = getattr(entry.system, "close", None)
                 if callable(close):
-                    close()
+                    try:
+                        close()
+                    except Exception as err:  # (every system is closed all the same; the first failure is said)
+                        if failure is None:
+                            failure = SystemFailedError(f"systems.{entry.name}: close failed: {_where(err)}")
+                            failure.__cause__ = err
             self._closed = True
             self._drop_world()
+            if failure is not None:
+                raise failure
 
     def __enter__(self) -> Scene:
         return self

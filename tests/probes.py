@@ -121,6 +121,32 @@ class RaisesAt(System):
             raise ValueError("bad plugin state")
 
 
+class RaisesOnReset(System):
+    """Raises when the scene is reset (a buggy plugin's reset)."""
+
+    name = "raises_on_reset"
+    stage = "post"
+
+    def process(self, dt):
+        pass
+
+    def reset(self):
+        raise RuntimeError("reset broke")
+
+
+class RaisesOnClose(System):
+    """Raises when the scene is closed (a buggy plugin's close)."""
+
+    name = "raises_on_close"
+    stage = "post"
+
+    def process(self, dt):
+        pass
+
+    def close(self):
+        raise RuntimeError("close broke")
+
+
 class BadStage(System):
     """A system whose stage is not one of lawine's."""
 

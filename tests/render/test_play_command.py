@@ -241,6 +241,26 @@ particles = { position = [[0.0, 1.0, 0.0]] }
     assert r.stderr.strip().splitlines()[-1].startswith(f"lawine: error: {scene}: systems.boom: failed while running")
 
 
+@pytest.mark.parametrize(("plugin", "said"), [("RaisesOnReset", "reset failed: RuntimeError: reset broke"),
+                                              ("RaisesOnClose", "close failed: RuntimeError: close broke")])
+@pytest.mark.parametrize("command", ["play", "run"])
+def test_a_plugin_that_raises_in_reset_or_close_is_one_error_line(tmp_path, plugin, said, command):
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'[systems.w]\nsystem = "probes:{plugin}"\n[[entities]]\nname = "p"\n'
+                     'particles = { position = [[0.0, 0.0, 0.0]] }\n')
+    if command == "play":
+        args = ("play", str(scene), "--headless", "--frames", "5", "--size", "64x48", "--keys", "R@2",
+                "--screenshot", str(tmp_path / "s.png"))
+    else:
+        if plugin == "RaisesOnReset":
+            return  # (lawine run never resets)
+        args = ("run", str(scene), "--steps", "3", "--quiet")
+    r = run_lawine(*args, env={"PYTHONPATH": str(ROOT / "tests")})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"lawine: error: {scene}: systems.w: {said} ("), r.stderr  # (then where it was raised)
+
+
 @pytest.mark.skipif(not os.path.isdir("/sys/kernel"), reason="needs Linux's /sys, a folder no one can write files in")
 def test_a_screenshot_folder_that_refuses_files_is_refused_before_the_first_frame():
     # (os.access says yes to root even there: the check makes a file, as the write will)
