@@ -74,6 +74,9 @@ class Schedule:
         self.frame: list[SystemEntry] = [e for stage in FRAME_STAGES for e in self.order[stage]]
         #: callbacks run after every system that ran, with its entry (the guard's per-system check)
         self.after_system: list[Callable[[SystemEntry], None]] = []
+        #: callbacks run when a switch turns fixed-stage systems on or off, with those entries (the sleep
+        #: system wakes its sleepers: their rest was judged under the physics before the switch)
+        self.on_switch: list[Callable[[list[SystemEntry]], None]] = []
 
     # -- ordering ---------------------------------------------------------------------------
     def _members(self, name: str) -> list[SystemEntry]:
@@ -131,13 +134,19 @@ class Schedule:
         return entry.enabled and all(self.set_enabled_flags.get(s, True) for s in entry.sets)
 
     def set_enabled(self, name: str, enabled: bool) -> None:
-        """Switch a system or a whole set on or off."""
+        """Switch a system or a whole set on or off (then tell :attr:`on_switch` of the fixed-stage
+        systems that went on or off)."""
+        before = [self.is_enabled(e) for e in self.fixed]
         if name in self.by_name:
             self.by_name[name].enabled = enabled
         elif name in self.set_enabled_flags:
             self.set_enabled_flags[name] = enabled
         else:
             raise KeyError(f"no system or set named {name!r}")
+        changed = [e for e, was in zip(self.fixed, before, strict=True) if self.is_enabled(e) != was]
+        if changed:
+            for callback in list(self.on_switch):
+                callback(changed)
 
     def toggle(self, name: str) -> bool:
         """Flip a system or set; return its new state."""

@@ -26,6 +26,10 @@ What sleep costs: a particle moving steadily slower than ``speed`` for ``time`` 
 frictionless glide, a slow push by wind) is put to sleep and stops, like under any
 sleep threshold; lower ``speed`` where such slow motion matters.
 
+Switching a physics system on or off while the scene runs (sleep itself, the terrain, a
+plugin's force: any fixed-stage system, by a key in the player) wakes every movable sleeper:
+their rest was judged under the physics before the switch.
+
 A support can also vanish without moving: killed by another system (the
 terrain's ``outside = "kill"``, a merge, a plugin's sink). Every kill is
 remembered by its block (:meth:`components.particles.ParticleBlock.take_vanished`),
@@ -228,6 +232,23 @@ class Sleep(System):
         self.sleeping = 0
         #: sleepers woken in the last substep because a particle near them was killed
         self.woken_by_kills = 0
+        self.scene.schedule.on_switch.append(self._switched)
+
+    def reset(self) -> None:
+        if self._switched in self.scene.schedule.on_switch:
+            self.scene.schedule.on_switch.remove(self._switched)
+
+    def _switched(self, entries: list) -> None:
+        """A physics system (this one too) went on or off while the scene runs: every rest was judged
+        under the physics before, so every movable sleeper wakes (switching sleep off, or the terrain
+        away from under a deposit, sets it moving again). Immovable sleepers stay: static scenery."""
+        for _, (_, col) in self.matches():
+            b = col.block
+            n = b.count
+            movable = b.asleep[:n] & (b.inv_mass[:n] > 0.0)
+            b.asleep[:n][movable] = False
+            b.rest_time[:n][movable] = 0.0
+        self.sleeping = sum(int(col.block.asleep[: col.block.count].sum()) for _, (_, col) in self.matches())
 
     def _wake_supported(self) -> None:
         """Wake the sleepers near particles killed since the last substep (any colliding block's)."""

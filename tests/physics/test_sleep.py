@@ -356,3 +356,18 @@ particles = { position = [[0.0, 0.1, 0.0], [-1.0, 0.1, 0.0]], radius = 0.1, rest
     s.step(round(0.8 / push / s.dt) + 30)  # contact after 0.8 m
     assert float(b.mass[:2] @ b.velocity[:2, 0]) == pytest.approx(p0, rel=1e-9)
     np.testing.assert_allclose(b.velocity[:2, 0], [push / 2, push / 2], rtol=1e-6)
+
+
+@pytest.mark.parametrize("switch", ["sleep", "terrain"])
+def test_switching_a_physics_system_off_wakes_the_sleepers(make_scene, switch):
+    """A ball asleep on the ground: switching sleep off sets it under simulation again, and switching
+    the terrain off lets it fall freely (y = y0 - g t^2 / 2, the closed form, once it is awake)."""
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0]], time=0.1)
+    b = scene.blocks()[0]
+    scene.step(20)
+    assert b.asleep[0]
+    scene.schedule.set_enabled(switch, False)
+    assert not b.asleep[0] and b.rest_time[0] == 0.0
+    if switch == "terrain":
+        scene.step(10)
+        assert b.position[0, 1] == pytest.approx(0.2 - 0.5 * 9.81 * 0.1**2, rel=1e-9)
