@@ -86,7 +86,10 @@ class Camera:
     def zoom(self, clicks: float) -> None:
         """Wheel clicks (positive = towards the target): distance *= zoom_step ** clicks."""
         g = self.goal
-        g.distance = float(np.clip(g.distance * self.zoom_step**clicks, self.min_distance, self.max_distance))
+        # in logarithms: zoom_step ** clicks overflows past a few thousand clicks out
+        log_d = math.log(g.distance) + clicks * math.log(self.zoom_step)
+        log_d = min(max(log_d, math.log(self.min_distance)), math.log(self.max_distance))
+        g.distance = float(math.exp(log_d))
 
     # -- time ---------------------------------------------------------------------------------------
     def update(self, dt: float) -> None:

@@ -238,7 +238,7 @@ def parse_events(text: str) -> list[Event]:
         if not raw:
             continue
         what, at, frame = raw.rpartition("@")
-        if not at or not what or not frame.strip().isdigit():
+        if not at or not what or not (frame.strip().isascii() and frame.strip().isdigit()):
             raise LawineError(f"--keys: {raw!r} is not EVENT@FRAME (e.g. F1@10, drag:50:0@20)")
         n = int(frame)
         parts = what.split(":")

@@ -85,6 +85,15 @@ def test_zoom_pan_and_pitch_clamp():
     assert cam.pitch == pytest.approx(math.radians(89.0))
 
 
+@pytest.mark.parametrize(("clicks", "limit"), [(-1e6, "max_distance"), (1e6, "min_distance")])
+def test_a_huge_zoom_stops_at_the_distance_limits(clicks, limit):
+    """zoom_step ** clicks overflows a float past ~5,500 clicks out: the distance is clamped instead."""
+    cam = Camera(distance=10.0, smoothing=0.0)
+    cam.zoom(clicks)
+    cam.update(0.016)
+    assert cam.distance == pytest.approx(getattr(cam, limit), rel=1e-12)
+
+
 def test_fit_shows_the_whole_box():
     cam = Camera(fov=50.0)
     lo, hi = np.array([-20.0, 0.0, -5.0]), np.array([20.0, 8.0, 5.0])

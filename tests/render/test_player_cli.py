@@ -60,7 +60,7 @@ def test_parse_events():
 
 
 @pytest.mark.parametrize("bad", ["F1", "F1@x", "drag:1@3", "drag:a:b@3", "@4", "scroll:1:2@3", "drag:nan:0@1",
-                                 "rdrag:inf:0@1", "scroll:nan@1", "drag:1e9:0@1"])
+                                 "rdrag:inf:0@1", "scroll:nan@1", "drag:1e9:0@1", "F1@\u00b2", "F1@\u0663"])
 def test_bad_events_are_one_clear_error(bad):
     with pytest.raises(LawineError, match="--keys"):
         parse_events(bad)
