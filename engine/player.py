@@ -387,12 +387,16 @@ class Player:
             name = action.split(" ", 1)[1]
             sched = scene.schedule
             if name in sched.by_name or name in sched.set_enabled_flags:
-                on = sched.toggle(name)
-                # Switching an overlay on while the whole debug set is hidden shows the set again.
                 entry = sched.by_name.get(name)
-                if on and entry is not None:
-                    for s in entry.sets:
+                hidden = [] if entry is None else [s for s in entry.sets if not sched.set_enabled_flags.get(s, True)]
+                if hidden:
+                    # the whole debug set is hidden (Tab): the key shows the set again with this overlay on,
+                    # instead of switching off an overlay the user cannot see
+                    sched.set_enabled(name, True)
+                    for s in hidden:
                         sched.set_enabled(s, True)
+                else:
+                    sched.toggle(name)
         self.rc.paused = clock.paused
 
     def reset(self) -> None:

@@ -124,7 +124,10 @@ def test_overlay_key_changes_picture_and_enabled_set(player):
     assert "debug_bounds" not in [e.name for e in sched.entries if sched.is_enabled(e)]
     hidden = frame(player)
     assert np.abs(hidden - before).max() < 2
-    player.dispatch(_key("TAB"))
+    # an F-key while Tab hides the set shows the set again with that overlay on (not off, unseen)
+    player.dispatch(_key("F1"))
+    assert sched.set_enabled_flags["debug"] is True and "debug_bounds" in sched.enabled_names()
+    assert np.abs(frame(player) - on).max() < 2
     player.dispatch(_key("F1"))
     assert "debug_bounds" not in sched.enabled_names()
     assert np.abs(frame(player) - before).max() < 2
