@@ -447,7 +447,8 @@ class Player:
         rc.paused = scene.clock.paused
         # Paused, the latest state is shown as it is; running, one step behind, interpolated.
         rc.alpha = 1.0 if scene.clock.paused else scene.clock.alpha
-        rc.begin_frame(elapsed if elapsed is not None else wall, wall)
+        # (the fps counts whole frames: before the first there is none, only the set-up since the player began)
+        rc.begin_frame(elapsed if elapsed is not None else wall, wall if rc.frames else 0.0)
         rc.pass_ms["simulation"] = sim_ms
         rc.sim_steps = steps
         scene.render(elapsed if elapsed is not None else wall)
