@@ -1,10 +1,10 @@
 """Debug overlay F3: a world grid on the horizontal plane under the scene, with the axes.
 
 The spacing is a "nice" number (1, 2 or 5 times a power of ten) giving about
-20 lines across the scene; x axis red, z axis blue, drawn at the lowest point
-of the scene (or y = 0 when that is lower), lifted 1e-4 of the scene's size so
-that flat ground at that height does not hide every other pixel of it. Rebuilt only when the scene's box
-changes noticeably.
+20 lines across the scene; x axis red, z axis blue (the lines x = 0 and z = 0), at the lowest
+point of the scene, and drawn through whatever stands above it (no depth test, faint): a
+terrain above y = 0, or rising from its lowest corner, hid it almost wholly. Rebuilt only when
+the scene's box changes noticeably.
 """
 
 from __future__ import annotations
@@ -43,13 +43,13 @@ class DebugGrid(DebugOverlay):
 
     name = "debug_grid"
     color = (0.15, 0.15, 0.2, 0.45)
+    depth_test = False  # the plane under the scene: seen through the terrain and the flakes
 
     def draw(self, rc: Any, view_proj: np.ndarray) -> None:
         lo, hi = rc.scene_box()
         if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
             return  # nothing finite to lay a grid under
-        # a hair above the lowest point, so flat ground there does not fight the lines for the same depth
-        y = min(float(lo[1]), 0.0) + 1e-4 * float(max(hi - lo))
+        y = float(lo[1])
         step = nice_spacing(float(max(hi[0] - lo[0], hi[2] - lo[2])))
         key = (round(lo[0] / step), round(lo[2] / step), round(hi[0] / step), round(hi[2] / step), y, step)
         fresh = getattr(self, "_key", None) != key

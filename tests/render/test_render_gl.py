@@ -417,3 +417,25 @@ def test_the_fps_counts_whole_frames_from_the_first(player):
         player.frame()
         time.sleep(0.05)
     assert 0.0 < rc.fps <= 20.0
+
+
+def test_the_world_grid_shows_over_a_terrain_that_rises_from_its_lowest_corner(tmp_path):
+    """F3 on an incline (24 m falling 14 m across): the grid lies at the lowest point of the scene,
+    which the terrain stands above almost everywhere; it is drawn through it, so it changes the
+    picture across the terrain, not only at its low edge."""
+    from engine.player import Player
+
+    path = tmp_path / "incline.toml"
+    path.write_text(SCENE.replace('function = "flat"', 'function = "incline"\nangle = 30.0'))
+    p = Player(path, headless=True)
+    try:
+        p.dispatch(_key("SPACE"))
+        before = frame(p, 2)
+        p.dispatch(_key("F3"))
+        after = frame(p)
+    finally:
+        p.close()
+    changed = np.abs(after.astype(int) - before.astype(int)).max(axis=2) > 8
+    h = changed.shape[0]
+    assert changed[: h // 2].sum() > 200 and changed[h // 2 :].sum() > 200, (changed[: h // 2].sum(),
+                                                                              changed[h // 2 :].sum())
