@@ -405,18 +405,23 @@ def test_mesh_flakes_keep_their_orientation_when_rows_move(tmp_path):
 
 
 
-def test_the_fps_counts_whole_frames_from_the_first(player):
+def test_the_fps_counts_whole_frames_from_the_first(tmp_path):
     """Frames 50 ms apart run at most at 20 fps: the first frame's gap (the set-up since the player
     began, often a fraction of a millisecond) must not seed the average with thousands."""
     import time
 
-    rc = player.rc
-    rc.fps, rc.frames = 0.0, 0  # (as a fresh player's)
-    player._last = time.perf_counter()
-    for _ in range(3):
-        player.frame()
-        time.sleep(0.05)
-    assert 0.0 < rc.fps <= 20.0
+    from engine.player import Player
+
+    path = tmp_path / "fps.toml"
+    path.write_text(SCENE)
+    p = Player(path, headless=True)
+    try:
+        for _ in range(3):
+            p.frame()
+            time.sleep(0.05)
+        assert 0.0 < p.rc.fps <= 20.0
+    finally:
+        p.close()
 
 
 def test_the_world_grid_shows_over_a_terrain_that_rises_from_its_lowest_corner(tmp_path):
