@@ -128,7 +128,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from engine.data import default_scene
-    from engine.gl.context import has_display
+    from engine.gl.context import display_status, has_display
 
     path = Path(args.scene) if args.scene else default_scene()
     size = _parse_size(args.size) if args.size else None
@@ -141,7 +141,12 @@ def main(args: argparse.Namespace) -> int:
         headless = True
         if screenshot is None:
             screenshot = Path.cwd() / f"lawine-{path.stem}.png"
-        print(f"lawine: no display found (DISPLAY is not set); rendering {path.name} headless to {screenshot}")
+        print(f"lawine: no display found ({display_status()}); rendering {path.name} headless to {screenshot}")
+    if not headless:  # (a window is played by hand, until Esc: frames, events and a last frame are headless's)
+        given = [flag for flag, value in (("--frames", args.frames), ("--screenshot", args.screenshot),
+                                          ("--keys", args.keys)) if value]
+        if given:
+            raise LawineError(f"{', '.join(given)}: for headless runs (add --headless); a window is played by hand")
     if screenshot is not None:  # refused before any frame is drawn, as --out is by lawine run
         _check_screenshot(screenshot, "--screenshot" if args.screenshot is not None else "the screenshot")
     player = Player(path, size=size, headless=headless, samples=args.samples)

@@ -40,11 +40,44 @@ class GLContextError(LawineError):
     """No usable OpenGL context: no display and no EGL, or a version older than 3.3."""
 
 
+def _local_socket(display: str, wayland: bool) -> str | None:
+    """The socket a local display named ``display`` listens on, or None when it cannot be told (a remote
+    X display, ``host:0``, or an absolute Wayland path is taken as it is)."""
+    if wayland:
+        if display.startswith("/"):
+            return display
+        runtime = os.environ.get("XDG_RUNTIME_DIR")
+        return os.path.join(runtime, display) if runtime else None
+    host, _, number = display.rpartition(":")
+    number = number.split(".", 1)[0]
+    if host not in ("", "unix") or not number.isdigit():
+        return None
+    return f"/tmp/.X11-unix/X{number}"
+
+
+def _reachable(display: str, wayland: bool) -> bool:
+    socket = _local_socket(display, wayland)
+    return socket is None or os.path.exists(socket)
+
+
 def has_display() -> bool:
-    """True when a window can be opened: on Linux/BSD an X11 or Wayland display must be named."""
+    """True when a window can be opened: on Linux/BSD an X11 or Wayland display must be named, and a
+    local one must have its socket (a stale ``DISPLAY=:77`` of a display that is gone is no display:
+    pyglet, once it has tried one, cannot fall back to headless in the same process)."""
     if sys.platform.startswith(("linux", "freebsd", "openbsd", "netbsd")):
-        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+        x11, wayland = os.environ.get("DISPLAY"), os.environ.get("WAYLAND_DISPLAY")
+        return bool((x11 and _reachable(x11, False)) or (wayland and _reachable(wayland, True)))
     return True
+
+
+def display_status() -> str:
+    """Why :func:`has_display` says no, in a few words (for the one line ``lawine play`` prints)."""
+    x11, wayland = os.environ.get("DISPLAY"), os.environ.get("WAYLAND_DISPLAY")
+    if not x11 and not wayland:
+        return "DISPLAY is not set"
+    named = [f"{var}={value} has no socket {_local_socket(value, var == 'WAYLAND_DISPLAY')}"
+             for var, value in (("DISPLAY", x11), ("WAYLAND_DISPLAY", wayland)) if value]
+    return "; ".join(named)
 
 
 def _gl_config(gl, samples: int = 0):

@@ -1,5 +1,7 @@
 """The player's command line: key table, --keys syntax, [view] validation (no OpenGL needed)."""
 
+import os
+
 import pytest
 
 from engine.cli import build_parser
@@ -108,3 +110,31 @@ def test_the_help_panel_goes_below_the_hud_when_the_window_is_too_narrow_for_bot
     assert help_top(1920, 1080, 600, 120, 400) == 1070  # side by side: both at the top
     top = help_top(960, 540, 640, 110, 390)  # 960 - 390 - 30 = 540 < 4 + 640 + 26: they would overlap
     assert top == 540 - 110 - 36  # under the HUD's panel, which ends 18 px below its text
+
+
+def test_a_display_is_one_whose_socket_is_there(monkeypatch, tmp_path):
+    from engine.gl.context import display_status, has_display
+
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    assert not has_display() and display_status() == "DISPLAY is not set"
+    monkeypatch.setenv("DISPLAY", ":77")  # a display that is gone: no /tmp/.X11-unix/X77
+    if not os.path.exists("/tmp/.X11-unix/X77"):
+        assert not has_display() and "DISPLAY=:77 has no socket /tmp/.X11-unix/X77" in display_status()
+    monkeypatch.setenv("DISPLAY", "farhost:0")  # remote: cannot be told from here, so taken as it is
+    assert has_display()
+    monkeypatch.delenv("DISPLAY")
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    monkeypatch.setenv("WAYLAND_DISPLAY", "wayland-9")
+    assert not has_display()
+    (tmp_path / "wayland-9").write_text("")
+    assert has_display()
+
+
+def test_headless_flags_in_a_window_are_refused(tmp_path):
+    from conftest import SCENES, run_lawine
+
+    r = run_lawine("play", str(SCENES / "pile.toml"), "--frames", "3", "--keys", "F1@1", env={"DISPLAY": "farhost:0"})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip() == ("lawine: error: --frames, --keys: for headless runs (add --headless); a window is "
+                                "played by hand")
