@@ -118,6 +118,8 @@ Leaving the extent
 x-z extent is removed and counted in ``block.killed["left terrain"]``.
 ``outside = "ignore"``: it flies on without terrain contact. Never NaN. (A particle
 whose position is already NaN is left alone, for :mod:`systems.guard` to report.)
+Movable particles that would *start* under a surface, or off every terrain with ``"kill"``,
+are a scene error (:meth:`TerrainCollision._check_starts`).
 
 Limits
 ------
@@ -710,6 +712,7 @@ class TerrainCollision(System):
         self.euler = scheme == "euler"  # (its path: the start velocity's chord)
         #: per terrain, which sides are walls (not continued, flush or higher, by another terrain)
         self.walls = [edge_walls(t, [o for o in self.terrains if o is not t]) for t in self.terrains]
+        self._check_starts()
         smallest = min(t.cell for t in self.terrains)
         largest = self._largest_radius()
         if largest > smallest:
@@ -717,6 +720,47 @@ class TerrainCollision(System):
                 "", f"particle radius {largest:g} m is larger than the terrain cell {smallest:g} m; "
                 "the single-triangle contact needs radius <= cell (use a coarser terrain cell or smaller particles)",
             )
+
+    def _check_starts(self) -> None:
+        """Refuse particles (placed, or an emitter's still to come) that start with their centre under a
+        terrain's surface (the contact would throw them up onto it: energy from nowhere) or, with
+        ``outside = "kill"``, outside every terrain's extent (killed in the first substep, unseen).
+        Immovable particles may stand in the ground (a half-buried boulder)."""
+        from components.emitter import Emitter
+
+        names = [e.name for e in self.scene.spec.entities]
+        pending = {id(em.block): em for _, (em,) in self.scene.components(Emitter)}
+        for _, (tr, _col) in self.scene.components(Transform, Collider):
+            block = tr.block
+            em = pending.get(id(block))
+            x = block.position[: block.count]
+            movable = block.inv_mass[: block.count] > 0.0
+            if em is not None and em.pending:
+                x = np.concatenate([x, em.position[em.emitted :]])
+                movable = np.concatenate([movable, np.ones(em.pending, dtype=np.bool_)])
+            if not x.shape[0]:
+                continue
+            table = "emitter" if em is not None else "particles"
+            k = names.index(block.name) if block.name in names else None
+            key = f"entities[{k}].{table}" + (".position" if table == "particles" else "") if k is not None \
+                else f"entities.{block.name}"
+            covered = np.zeros(x.shape[0], dtype=np.bool_)
+            for t in self.terrains:
+                ground = t.height_at(x[:, 0], x[:, 2])  # (NaN off the terrain)
+                covered |= np.isfinite(ground)
+                buried = movable & (x[:, 1] < ground)
+                if buried.any():
+                    self.scene.report_problem(
+                        key, f"{int(buried.sum())} particles start with their centre below the surface of terrain "
+                        f"{t.name!r}: the terrain would throw them up onto it (raise them"
+                        + (", or give the region on_terrain = true" if table == "emitter" else "") + ")")
+                    return
+            if self.outside == "kill" and not covered.all():
+                self.scene.report_problem(
+                    key, f"{int((~covered).sum())} particles start outside every terrain's extent: the terrain "
+                    'system (outside = "kill") would remove them in the first substep (move them over a terrain, '
+                    'or set [systems.terrain] outside = "ignore")')
+                return
 
     def _largest_radius(self) -> float:
         largest = 0.0

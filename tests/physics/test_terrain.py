@@ -245,13 +245,47 @@ def test_no_tunnelling_through_a_thin_ridge(make_scene, tmp_path, start):
 
 def test_particles_leaving_the_extent_are_killed_and_counted(make_scene):
     s = _scene(make_scene, 'function = "incline", angle = 40.0, size = [4.0, 4.0], cell = 0.5',
-               "position = [[0.0, 0.2, 0.0], [-1.0, 1.0, 0.0], [0.0, 5.0, 9.0]], radius = 0.1, friction = 0.1")
+               "position = [[0.0, 0.2, 0.0], [-1.0, 1.0, 0.0], [0.0, 5.0, 1.95]], "
+               "velocity = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 10.0]], radius = 0.1, friction = 0.1")
     b = s.component("p", ParticleBlock)
     s.step(1)
-    assert b.count == 2 and b.killed == {"left terrain": 1}  # the one not over the terrain at all
+    assert b.count == 2 and b.killed == {"left terrain": 1}  # the one that flew over the edge
     s.step(240)
     assert b.count == 0 and b.killed["left terrain"] == 3
     assert s.particle_count == 0
+
+
+@pytest.mark.parametrize(("particles", "outside", "said"), [
+    ("position = [[0.0, -0.5, 0.0]]", "kill", "1 particles start with their centre below the surface of terrain"),
+    ("position = [[9.0, 1.0, 0.0], [0.0, 1.0, 0.0]]", "kill", "1 particles start outside every terrain's extent"),
+])
+def test_particles_starting_in_the_ground_or_off_every_terrain_are_refused(make_scene, particles, outside, said):
+    """Buried, the contact would throw a particle up onto the surface (energy from nowhere); off every
+    terrain with outside = "kill", it would vanish in the first substep, unseen: both are scene errors."""
+    with pytest.raises(SceneError, match=rf"entities\[1\]\.particles\.position: {said}"):
+        _scene(make_scene, 'function = "flat", size = [4.0, 4.0], cell = 0.5', particles + ", radius = 0.1",
+               terrain_system=f'outside = "{outside}"')
+
+
+def test_an_emitter_listed_before_the_terrain_is_checked_for_buried_particles_too(make_scene):
+    with pytest.raises(SceneError, match=r"entities\[0\]\.emitter: 10 particles start with their centre below"):
+        make_scene("""
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+[[entities]]
+name = "e"
+emitter = { count = 10, box = { min = [-1.0, -2.0, -1.0], max = [1.0, -1.0, 1.0] } }
+[[entities]]
+name = "g"
+terrain = { function = "flat", size = [4.0, 4.0], cell = 0.5 }
+""")
+
+
+def test_particles_off_every_terrain_are_fine_with_outside_ignore(make_scene):
+    s = _scene(make_scene, 'function = "flat", size = [4.0, 4.0], cell = 0.5',
+               "position = [[9.0, 1.0, 0.0], [0.0, 1.0, 0.0]], radius = 0.1", terrain_system='outside = "ignore"')
+    assert s.component("p", ParticleBlock).count == 2
 
 
 def test_outside_ignore_keeps_particles_finite(make_scene):
@@ -390,7 +424,12 @@ name = "high"
 terrain = { function = "flat", size = [4.0, 4.0], cell = 0.5, height = 1.0, offset = [10.0, 0.0, 0.0] }
 [[entities]]
 name = "p"
-particles = { position = [[0.0, 2.0, 0.0], [10.0, 2.0, 0.0], [5.0, 2.0, 0.0]], radius = 0.1, restitution = 0.0 }
+[entities.particles]
+# the third flies off the low terrain into the gap between the two
+position = [[0.0, 2.0, 0.0], [10.0, 2.0, 0.0], [1.9, 2.0, 0.0]]
+velocity = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [5.0, 0.0, 0.0]]
+radius = 0.1
+restitution = 0.0
 """)
     b = s.component("p", ParticleBlock)
     s.step(240)
