@@ -363,6 +363,8 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         hi = np.array([poly[:, 0].max(), yr[1], poly[:, 1].max()])
     if values["mass"] is not None and values["density"] is not None:
         ctx.problem(f"{key}.mass", "give mass or density, not both")
+    if values["spacing"] is not None and values["layout"] != "lattice":
+        ctx.problem(f"{key}.spacing", 'spacing is for layout = "lattice"; a random layout has none')
     terrain = scene.resources.get("terrain")
     region_key = f"{key}.box" if has_box else f"{key}.y"  # (where the heights were given)
     if values["on_terrain"] and lo[1] < 0.0:

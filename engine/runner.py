@@ -86,6 +86,9 @@ def _steps_for(scene, duration: float | None, steps: int | None) -> int:
             f"{where}: {d:g} s at dt = {scene.dt:g} s is {steps_needed:.3g} steps; that is surely a mistake"
         )
     n = round(steps_needed)
+    if n == 0 and d > 0:
+        where = "--duration" if duration is not None else f"{scene.spec.file}: scene.duration"
+        raise LawineError(f"{where}: {d:g} s is less than half a step (dt = {scene.dt:g} s): no step would run")
     return n
 
 

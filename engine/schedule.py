@@ -105,6 +105,8 @@ class Schedule:
                         continue
                     for m in members:
                         if m is e:
+                            if other in e.strict and other == e.name:
+                                raise ScheduleError(f"system {e.name!r} cannot run {relation} itself")
                             continue
                         if m.stage != stage:
                             # Across stages the stage order decides; contradicting it is an error.

@@ -74,6 +74,12 @@ def _from_function(values: dict[str, Any], ctx: Context, key: str) -> tuple[np.n
         return None
     nx = round(size[0] / cell) + 1
     nz = round(size[1] / cell) + 1
+    cells = size / cell
+    if nx >= 2 and nz >= 2 and not np.allclose(cells, np.round(cells), rtol=1e-9, atol=1e-6):
+        # (rounded, the extent would not be the size asked for: 1 m at cell 0.3 m is 0.9 m)
+        ctx.problem(f"{key}.size", f"the size {size.tolist()} m is not a whole number of cells of {cell:g} m "
+                    f"({cells[0]:.4g} x {cells[1]:.4g}): give a cell that divides it")
+        return None
     if nx < 2 or nz < 2:
         ctx.problem(f"{key}.cell", f"cell {cell:g} m is larger than the size {size.tolist()}: need at least 2x2 nodes")
         return None

@@ -230,3 +230,25 @@ def test_a_plugin_whose_params_are_not_fields_is_one_error(tmp_path):
     r = run_lawine("validate", str(scene))
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert "its params must map names to engine.Field" in r.stderr
+
+
+@pytest.mark.parametrize(("text", "key", "expected"), [
+    ('[[entities]]\nname = "g"\nterrain = { function = "flat", size = [1.0, 1.0], cell = 0.3 }\n',
+     "entities[0].terrain.size", "is not a whole number of cells of 0.3 m (3.333 x 3.333)"),
+    ('[[entities]]\nname = "e"\nemitter = { count = 5, spacing = 0.5, box = { min = [0.0, 0.0, 0.0], '
+     'max = [1.0, 1.0, 1.0] } }\n', "entities[0].emitter.spacing", 'spacing is for layout = "lattice"'),
+    ('[systems.integrate]\nafter = ["integrate"]\n', "systems", "system 'integrate' cannot run after itself"),
+])
+def test_settings_that_contradict_or_do_nothing_are_refused(text, key, expected):
+    msgs = problems(text)
+    assert any(m.startswith(f"bad.toml: {key}: ") and expected in m for m in msgs), msgs
+
+
+def test_a_duration_shorter_than_half_a_step_is_refused(tmp_path):
+    from conftest import run_lawine
+
+    scene = tmp_path / "s.toml"
+    scene.write_text("[scene]\ndt = 0.01\nduration = 0.004\n")
+    r = run_lawine("run", str(scene))
+    assert r.returncode == 2 and r.stderr.strip() == (
+        f"lawine: error: {scene}: scene.duration: 0.004 s is less than half a step (dt = 0.01 s): no step would run")
