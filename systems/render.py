@@ -191,9 +191,14 @@ def load_flake_mesh(scene: Any, raw: str) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def flake_mesh_gpu(rc: Any, mesh: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Any:
+    import hashlib
+
     from engine.gl.draw import InstancedMesh
 
-    return rc.resource(f"flake-mesh-{id(mesh[0])}", lambda: InstancedMesh(*mesh, rc.instance_buffer, rc.seed_buffer))
+    # keyed by the mesh's contents: a reset loads the same file again into new arrays (an id would make a new
+    # GPU mesh every time, and could be reused by an unrelated array)
+    digest = hashlib.sha1(b"".join(np.ascontiguousarray(a).tobytes() for a in mesh)).hexdigest()
+    return rc.resource(f"flake-mesh-{digest}", lambda: InstancedMesh(*mesh, rc.instance_buffer, rc.seed_buffer))
 
 
 class _EmptyVao:

@@ -400,9 +400,14 @@ def test_mesh_flakes_keep_their_orientation_when_rows_move(tmp_path):
         block.prev_position[:2] = block.position[:2]
         swapped = frame(p)
         assert (np.abs(swapped - before).max(axis=2) > 8).sum() > 40
+        # a reset loads the mesh file again: the GPU mesh made for it is reused, not made anew each time
+        meshes = [k for k in p.rc._cache if k.startswith("flake-mesh-")]
+        for _ in range(3):
+            p.dispatch(_key("R"))
+            frame(p)
+        assert [k for k in p.rc._cache if k.startswith("flake-mesh-")] == meshes and len(meshes) == 1
     finally:
         p.close()
-
 
 
 def test_the_fps_counts_whole_frames_from_the_first(tmp_path):
