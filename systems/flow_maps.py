@@ -31,7 +31,10 @@ steps). A particle counts as moving when |v| > ``moving_speed``. The *runout* su
 (:meth:`FlowMaps.runout`) takes the ground under the highest particle of the released
 snow as the start and the affected cell (peak flow depth above ``min_depth``) farthest
 from it horizontally as the tip; the travel angle ("alpha angle" of avalanche
-statistics) is ``atan(drop / horizontal distance)`` between the two, ground to ground.
+statistics) is ``atan(drop / horizontal distance)`` between the two, ground to ground. The reach is
+that straight line, not the length along a curved path, and it takes spreading sideways as much
+as running out: before the snow has left its release zone, it is the zone's diagonal from its
+highest corner.
 
 ``runout.json`` holds: ``start``, ``tip`` ([x, y, z] in the scene's coordinates, m:
 x east, y up, z south, after the terrain's ``anchor`` and ``offset``; the map's
