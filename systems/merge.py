@@ -1,11 +1,12 @@
 """Merge: slow, touching particles stick together and become one.
 
 Two collidable particles that touch and whose relative speed ``|v_j - v_i|`` is below
-``speed`` (m/s) combine. Touching is in the contacts' sense: overlapping
-(``|x_j - x_i| < r_i + r_j``), or closer than that plus the broadphase's ``margin`` and not
-moving apart. (The narrowphase holds a slow approach a hair short of touching, within that
-margin, with a speculative contact: two flakes meeting slowly would otherwise never merge.
-Without a broadphase in the scene only overlaps count.) The heavier
+``speed`` (m/s) combine. Touching is overlapping (``|x_j - x_i| < r_i + r_j``), or, within
+the broadphase's ``margin``, closing the gap in this substep (approaching at ``-u_n`` with
+``-u_n h >= gap``). (The narrowphase lets a slow approach close exactly its gap and no more,
+with a speculative contact: two flakes meeting slowly would otherwise never overlap, so never
+merge. Side by side at one velocity, or a hair apart in a lattice, they do not touch. Without
+a broadphase in the scene only overlaps count.) The heavier
 one survives (the lower collision index on a tie) and becomes
 
     m   = m_1 + m_2                                   kg    (mass conserved)
@@ -46,6 +47,8 @@ further than the collisions it is meant to join.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from components.particles import Collider, Transform
@@ -58,11 +61,12 @@ __all__ = ["Merge", "choose_merges", "merge_particles"]
 
 
 @njit
-def choose_merges(pi, pj, x, v, m, w, r, speed, max_radius, used, survivor, absorbed):  # pragma: no cover
+def choose_merges(pi, pj, x, v, m, w, r, speed, max_radius, used, survivor, absorbed, h):  # pragma: no cover
     """Pick disjoint merging pairs in pair order; return how many (written to survivor/absorbed).
 
-    A pair within the contact margin but not overlapping (``|x_j - x_i| >= r_i + r_j``) merges only
-    while it is not moving apart (``(v_j - v_i) . (x_j - x_i) <= 0``)."""
+    A pair that does not overlap merges only when it closes its gap within this substep of ``h`` s:
+    approaching at ``u_n = (v_j - v_i) . n < 0`` with ``-u_n h >= gap`` (side by side at the same
+    velocity, or a hair apart in a lattice, it does not touch and does not merge)."""
     s2 = speed * speed
     k = 0
     max_r3 = max_radius * max_radius * max_radius
@@ -80,8 +84,12 @@ def choose_merges(pi, pj, x, v, m, w, r, speed, max_radius, used, survivor, abso
         d1 = x[j, 1] - x[i, 1]
         d2 = x[j, 2] - x[i, 2]
         rs = r[i] + r[j]
-        if d0 * d0 + d1 * d1 + d2 * d2 >= rs * rs and u0 * d0 + u1 * d1 + u2 * d2 > 0.0:
-            continue  # apart, and parting
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        if dd >= rs * rs:  # apart: only if it closes the gap within the substep (a hair of rounding spared)
+            dist = math.sqrt(dd)
+            closing = -(u0 * d0 + u1 * d1 + u2 * d2) / dist  # m/s, > 0 approaching
+            if not closing * h * (1.0 + 1e-9) + 1e-12 >= dist - rs:
+                continue
         if r[i] ** 3 + r[j] ** 3 > max_r3:
             continue
         used[i] = True
@@ -105,7 +113,7 @@ def _column(blocks: list, name: str) -> np.ndarray:
 
 
 def merge_particles(cs: CollisionSet, i: np.ndarray, j: np.ndarray, *, speed: float,
-                    max_radius: float = np.inf, used: np.ndarray | None = None) -> int:
+                    max_radius: float = np.inf, used: np.ndarray | None = None, h: float = 0.0) -> int:
     """Merge the qualifying pairs among (i, j) of the collision set's blocks; return how many merged."""
     if i.shape[0] == 0:
         return 0
@@ -117,7 +125,8 @@ def merge_particles(cs: CollisionSet, i: np.ndarray, j: np.ndarray, *, speed: fl
         used = np.zeros(cs.count, dtype=np.bool_)
     survivor = np.empty(i.shape[0], dtype=np.int64)
     absorbed = np.empty(i.shape[0], dtype=np.int64)
-    k = choose_merges(i, j, cs.position, v, m, w, r, float(speed), float(max_radius), used, survivor, absorbed)
+    k = choose_merges(i, j, cs.position, v, m, w, r, float(speed), float(max_radius), used, survivor, absorbed,
+                      float(h))
     if k == 0:
         return 0
     s, a = survivor[:k], absorbed[:k]
@@ -209,4 +218,4 @@ class Merge(System):
                               grouped=False)
         if self._used.shape[0] < cs.count:
             self._used = np.zeros(max(cs.count, 2 * self._used.shape[0]), dtype=np.bool_)
-        self.merged += merge_particles(cs, i, j, speed=self.speed, max_radius=self.limit, used=self._used)
+        self.merged += merge_particles(cs, i, j, speed=self.speed, max_radius=self.limit, used=self._used, h=dt)

@@ -285,3 +285,23 @@ restitution = 0.0
     assert b.radius[0] == pytest.approx(3 ** (1 / 3) * r, rel=1e-12)
     assert b.position[0, 1] == pytest.approx(3 ** (1 / 3) * r, abs=1e-3)  # on the ground
     assert b.mass[0] == pytest.approx(3.1, rel=1e-15)
+
+
+def test_flakes_side_by_side_or_in_a_lattice_do_not_touch_and_do_not_merge(make_scene):
+    """A 4 x 4 x 4 lattice at the default spacing (2.04 r: gaps of 0.04 r, inside the broadphase's margin)
+    falling freely: nothing approaches anything, so nothing touches and nothing merges."""
+    s = make_scene("""
+[scene]
+dt = 0.01
+[systems.emitter]
+[systems.gravity]
+[systems.integrate]
+[systems.merge]
+[systems.broadphase]
+[systems.narrowphase]
+[[entities]]
+name = "e"
+emitter = { count = 64, layout = "lattice", radius = 0.1, box = { min = [0.0, 50.0, 0.0], max = [1.0, 51.0, 1.0] } }
+""")
+    s.step(10)
+    assert s.blocks()[0].count == 64
