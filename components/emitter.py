@@ -10,13 +10,6 @@ they appear: ``None`` means all at once (at build time), otherwise
 by time t exactly floor(rate t) have been released (so 0.5 particles per substep
 gives one every other substep, never zero).
 
-Particle n (counting from 1) is due at ``t_n = n / rate``, usually inside a substep. It is
-spawned at the substep's start ``t_0`` (where the integration picks it up) as it *would have
-been* there on the free flight from its drawn state at ``t_n``: age ``a = t_0 - t_n`` (between
-``-h`` and 0), ``x = x_n + v_n a + g a^2 / 2`` and ``v = v_n + g a`` with the acting gravity g.
-The substep's integration then brings it to its state at age ``t_0 + h - t_n``: a stream comes
-out evenly spaced, at any dt (exactly so in free flight without drag).
-
 ``followers`` is for the renderer only: each simulated particle is drawn with
 ``followers`` extra flakes scattered within ``follower_jitter`` metres of it
 (no physics). The emitter just carries the numbers.
@@ -92,25 +85,15 @@ class Emitter:
         r = self.max_radius
         return self.position.min(axis=0) - r, self.position.max(axis=0) + r
 
-    def release(self, k: int, age: np.ndarray | None = None, gravity: np.ndarray | None = None) -> np.ndarray:
-        """Spawn the next ``k`` pending particles into the block; return their ids.
-
-        ``age`` (s, per particle, <= 0 for one not yet due) moves each along its free flight under
-        ``gravity`` (m/s^2) from its drawn position and velocity: ``x + v a + g a^2 / 2``, ``v + g a``.
-        """
+    def release(self, k: int) -> np.ndarray:
+        """Spawn the next ``k`` pending particles into the block; return their ids."""
         k = min(int(k), self.pending)
         if k <= 0:
             return np.zeros(0, dtype=np.int64)
         rows = slice(self.emitted, self.emitted + k)
-        position, velocity = self.position[rows], self.velocity[rows]
-        if age is not None:
-            a = np.asarray(age, dtype=np.float64)[:k, None]
-            g = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=np.float64).reshape(3)
-            position = position + velocity * a + 0.5 * g * a * a
-            velocity = velocity + g * a
         ids = self.block.spawn(
-            position=position,
-            velocity=velocity,
+            position=self.position[rows],
+            velocity=self.velocity[rows],
             radius=self.radius[rows],
             mass=self.mass[rows],
             restitution=self.restitution[rows],
@@ -120,10 +103,8 @@ class Emitter:
         self.emitted += k
         return ids
 
-    def emit(self, dt: float, gravity: np.ndarray | None = None) -> int:
-        """Release what ``rate`` owes after ``dt`` more seconds; return how many.
-
-        Each is placed at its age at the substep's start (module docstring), under ``gravity``."""
+    def emit(self, dt: float) -> int:
+        """Release what ``rate`` owes after ``dt`` more seconds; return how many."""
         if self.pending == 0:
             return 0
         if self.rate is None:
@@ -137,11 +118,5 @@ class Emitter:
             # whatever k) from withholding one at exact boundaries (10 x 0.01 s is 0.1 s to an ulp)
             owed = math.floor(self.rate * self.elapsed * (1.0 + 1e-12) + 1e-9)
             k = min(max(owed - self.emitted, 0), self.pending)
-            if k > 0:
-                # particle n is due at n / rate; its age at the substep's start, in [-dt, 0]
-                due = np.arange(self.emitted + 1, self.emitted + k + 1, dtype=np.float64) / self.rate
-                age = np.clip((self.elapsed - dt) - due, -dt, 0.0)
-                self.release(k, age, gravity)
-                return k
         self.release(k)
         return k

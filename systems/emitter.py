@@ -2,8 +2,7 @@
 
 Runs first in every substep (stage ``spawn``). An :class:`~components.emitter.Emitter`
 with ``rate`` R particles per second has released exactly ``floor(R T)``
-particles (up to ``count``) by time T, whatever the substep, each placed where its free flight
-since it was due has taken it (:mod:`components.emitter`). Particles and
+particles (up to ``count``) by time T, whatever the substep. Particles and
 their properties were drawn when the scene was built (:mod:`engine.emitter_table`),
 so emission is a copy of rows into the block (no Python loop per particle) and
 runs are reproducible.
@@ -16,7 +15,6 @@ from __future__ import annotations
 
 from components.emitter import Emitter
 from engine.system import System
-from systems.gravity import acting_gravity
 
 
 class EmitterSystem(System):
@@ -31,6 +29,5 @@ class EmitterSystem(System):
         return any(em.pending > 0 for _, (em,) in self.matches())
 
     def process(self, dt: float) -> None:
-        gravity = acting_gravity(self.scene)  # (each particle is placed at its age on its free flight)
         for _, (em,) in self.matches():
-            em.emit(dt, gravity)
+            em.emit(dt)

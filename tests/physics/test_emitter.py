@@ -63,41 +63,6 @@ def test_rate_releases_floor_rate_times_t(make_scene, rate, dt):
         assert b.count == math.floor(Fraction(rate) * steps_done * exact_dt), (rate, dt, steps_done)
 
 
-@pytest.mark.parametrize(("dt", "substeps"), [(0.1, 1), (0.05, 2), (0.03, 1), (0.01, 1), (1 / 120, 3)])
-@pytest.mark.parametrize("gravity", [False, True])
-def test_a_stream_comes_out_evenly_spaced_at_any_dt(make_scene, dt, substeps, gravity):
-    """10 per second from one point at v0 = (10, 0, 0), in free flight: particle n (due at t_n = n / 10)
-    is at x0 + v0 (t - t_n) + g (t - t_n)^2 / 2 at time t, whatever the substep (closed form; spawning
-    every particle at the substep's start put each up to a substep ahead, unevenly spaced)."""
-    g = 9.81 if gravity else 0.0
-    s = make_scene(f"""
-[scene]
-dt = {dt!r}
-substeps = {substeps}
-gravity = [0.0, {-g}, 0.0]
-[systems.emitter]
-{"[systems.gravity]" if gravity else ""}
-[systems.integrate]
-[[entities]]
-name = "e"
-[entities.emitter]
-count = 100
-rate = 10.0
-box = {{ min = [0.0, 100.0, 0.0], max = [0.0, 100.0, 0.0] }}
-velocity = [10.0, 0.0, 0.0]
-""")
-    steps = round(1.0 / dt)
-    s.step(steps)
-    b = s.component("e", ParticleBlock)
-    t = steps * dt
-    n = np.arange(1, b.count + 1)
-    age = t - n / 10.0
-    assert b.count == math.floor(10 * t + 1e-9)
-    np.testing.assert_allclose(b.position[: b.count, 0], 10.0 * age, rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(b.position[: b.count, 1], 100.0 - 0.5 * g * age**2, rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(b.velocity[: b.count, 1], -g * age, rtol=1e-12, atol=1e-9)
-
-
 def test_rate_stops_at_count_and_system_goes_idle(make_scene):
     s = _emitter_scene(make_scene, "count = 10, rate = 100.0, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }")
     s.step(60)
