@@ -8,7 +8,11 @@ bit for bit and the emission itself is a copy of rows. ``rate`` decides when
 they appear: ``None`` means all at once (at build time), otherwise
 ``rate`` particles per second, paid out by :class:`systems.emitter.EmitterSystem`:
 by time t exactly floor(rate t) have been released (so 0.5 particles per substep
-gives one every other substep, never zero).
+gives one every other substep, never zero). A particle due inside a substep is released at
+the substep's start and flies the whole substep: up to one substep early, so a stream's
+positions lead the exact ones by up to ``v h`` (and are spaced unevenly when ``1 / rate`` is not a
+whole number of substeps; a smaller dt narrows both). Placing each at its true age would need the
+integration to fly it for part of the substep (its drag and the contacts' time of impact too).
 
 ``followers`` is for the renderer only: each simulated particle is drawn with
 ``followers`` extra flakes scattered within ``follower_jitter`` metres of it

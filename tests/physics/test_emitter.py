@@ -63,6 +63,34 @@ def test_rate_releases_floor_rate_times_t(make_scene, rate, dt):
         assert b.count == math.floor(Fraction(rate) * steps_done * exact_dt), (rate, dt, steps_done)
 
 
+@pytest.mark.parametrize(("dt", "substeps"), [(0.1, 1), (0.05, 2), (0.03, 1), (0.01, 1), (1 / 120, 3)])
+def test_a_stream_leads_the_exact_positions_by_at_most_one_substep(make_scene, dt, substeps):
+    """10 per second from one point at v0 = (10, 0, 0), no gravity: particle n is due at t_n = n / 10 and
+    released at the start of the substep it falls in, so at time t it is ahead of the closed form
+    10 (t - t_n) by between 0 and one substep's travel, 10 h (the documented bound, components/emitter.py)."""
+    s = make_scene(f"""
+[scene]
+dt = {dt!r}
+substeps = {substeps}
+gravity = [0.0, 0.0, 0.0]
+[systems.emitter]
+[systems.integrate]
+[[entities]]
+name = "e"
+[entities.emitter]
+count = 100
+rate = 10.0
+box = {{ min = [0.0, 100.0, 0.0], max = [0.0, 100.0, 0.0] }}
+velocity = [10.0, 0.0, 0.0]
+""")
+    steps = round(1.0 / dt)
+    s.step(steps)
+    b = s.component("e", ParticleBlock)
+    lead = b.position[: b.count, 0] - 10.0 * (steps * dt - np.arange(1, b.count + 1) / 10.0)
+    h = dt / substeps
+    assert b.count == 10 and (lead >= -1e-9).all() and (lead <= 10.0 * h + 1e-9).all(), lead
+
+
 def test_rate_stops_at_count_and_system_goes_idle(make_scene):
     s = _emitter_scene(make_scene, "count = 10, rate = 100.0, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }")
     s.step(60)
