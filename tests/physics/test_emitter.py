@@ -88,7 +88,8 @@ velocity = [10.0, 0.0, 0.0]
     b = s.component("e", ParticleBlock)
     lead = b.position[: b.count, 0] - 10.0 * (steps * dt - np.arange(1, b.count + 1) / 10.0)
     h = dt / substeps
-    assert b.count == 10 and (lead >= -1e-9).all() and (lead <= 10.0 * h + 1e-9).all(), lead
+    assert b.count == math.floor(10 * steps * dt + 1e-9)
+    assert (lead >= -1e-9).all() and (lead <= 10.0 * h + 1e-9).all(), lead
 
 
 def test_rate_stops_at_count_and_system_goes_idle(make_scene):
