@@ -27,8 +27,8 @@ frictionless glide, a slow push by wind) is put to sleep and stops, like under a
 sleep threshold; lower ``speed`` where such slow motion matters.
 
 Switching a physics system on or off while the scene runs (sleep itself, the terrain, a
-plugin's force: any fixed-stage system, by a key in the player) wakes every movable sleeper:
-their rest was judged under the physics before the switch.
+plugin's force: any system of the forces, integrate or collide stage, by a key in the player)
+wakes every movable sleeper: their rest was judged under the physics before the switch.
 
 A support can also vanish without moving: killed by another system (the
 terrain's ``outside = "kill"``, a merge, a plugin's sink). Every kill is
@@ -49,7 +49,8 @@ a particle on a slope just steeper than its friction angle creeps off at a tiny
 acceleration and stays below ``speed`` for a while, and one sent up a slope it
 will slide back down passes through speed 0 as it turns round. So when the
 window ends, its velocity is compared with the velocity it began with
-(``rest_velocity``): if it changed by more than ``acceleration`` x ``time``
+(``rest_velocity``, taken at the end of the window's first substep): if it changed by more
+than ``acceleration`` times the time since (``time`` less one substep)
 (mean acceleration over the window above ``acceleration``, in any direction),
 the particle is still under way and the window starts again instead of ending
 in sleep. (Comparing speeds would miss the turn: the speed at the end of the
@@ -68,6 +69,9 @@ from engine.jit import njit
 from engine.schema import Field, Float
 from engine.system import System
 from systems.grid_sort import spatial_hash
+
+#: the stages whose systems decide whether a particle rests: switching one wakes the sleepers
+PHYSICS_STAGES = ("forces", "integrate", "collide")
 
 __all__ = ["Sleep", "update_sleep", "wake_near_vanished"]
 
@@ -165,7 +169,7 @@ def wake_near_vanished(x, r, inv_mass, asleep, rest_time, dead, margin):  # prag
 def update_sleep(v, asleep, rest_time, rest_velocity, speed, time, acceleration, dt):  # pragma: no cover
     """Advance rest timers by dt; put particles at rest for `time` seconds to sleep. Returns how many sleep.
 
-    A particle whose velocity changed by more than ``acceleration * rest_time`` (m/s) over its rest
+    A particle whose velocity changed by more than ``acceleration * (rest_time - dt)`` (m/s) over its rest
     window (from ``rest_velocity``, stored when the window began) is not at rest, only slow: still
     gaining speed, or turning round; its window starts again instead of ending in sleep.
     """
@@ -188,7 +192,8 @@ def update_sleep(v, asleep, rest_time, rest_velocity, speed, time, acceleration,
                 d0 = v[i, 0] - rest_velocity[i, 0]
                 d1 = v[i, 1] - rest_velocity[i, 1]
                 d2 = v[i, 2] - rest_velocity[i, 2]
-                change = acceleration * rest_time[i]  # m/s
+                # (over the window since its first substep ended, when rest_velocity was taken)
+                change = acceleration * (rest_time[i] - dt)  # m/s
                 if d0 * d0 + d1 * d1 + d2 * d2 > change * change:
                     rest_time[i] = 0.0  # under way (sliding off slowly, turning round): not at rest
                 else:
@@ -239,9 +244,12 @@ class Sleep(System):
             self.scene.schedule.on_switch.remove(self._switched)
 
     def _switched(self, entries: list) -> None:
-        """A physics system (this one too) went on or off while the scene runs: every rest was judged
-        under the physics before, so every movable sleeper wakes (switching sleep off, or the terrain
-        away from under a deposit, sets it moving again). Immovable sleepers stay: static scenery."""
+        """A physics system (forces, integration, contacts; or this one) went on or off while the scene
+        runs: every rest was judged under the physics before, so every movable sleeper wakes (switching
+        sleep off, or the terrain away from under a deposit, sets it moving again). Immovable sleepers
+        stay: static scenery. Switching an emitter, the guard or the flow maps changes no rest."""
+        if not any(e.stage in PHYSICS_STAGES or e.system is self for e in entries):
+            return
         for _, (_, col) in self.matches():
             b = col.block
             n = b.count

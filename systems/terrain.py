@@ -728,15 +728,22 @@ class TerrainCollision(System):
         Immovable particles may stand in the ground (a half-buried boulder)."""
         from components.emitter import Emitter
 
+        own = self.scene.schedule.by_name.get(self.instance_name)
+        if own is not None and not own.enabled:
+            return  # (switched off in the scene: nothing collides with the terrain until it is switched on)
+        h = self.scene.dt / self.scene.substeps
+        g = acting_gravity(self.scene)
         names = [e.name for e in self.scene.spec.entities]
         pending = {id(em.block): em for _, (em,) in self.scene.components(Emitter)}
         for _, (tr, _col) in self.scene.components(Transform, Collider):
             block = tr.block
             em = pending.get(id(block))
             x = block.position[: block.count]
+            v = block.velocity[: block.count]
             movable = block.inv_mass[: block.count] > 0.0
             if em is not None and em.pending:
                 x = np.concatenate([x, em.position[em.emitted :]])
+                v = np.concatenate([v, em.velocity[em.emitted :]])
                 movable = np.concatenate([movable, np.ones(em.pending, dtype=np.bool_)])
             if not x.shape[0]:
                 continue
@@ -744,22 +751,25 @@ class TerrainCollision(System):
             k = names.index(block.name) if block.name in names else None
             key = f"entities[{k}].{table}" + (".position" if table == "particles" else "") if k is not None \
                 else f"entities.{block.name}"
+            # where the first substep's free flight ends: what the kill judges
+            end = x + v * h + 0.5 * g * h * h
             covered = np.zeros(x.shape[0], dtype=np.bool_)
             for t in self.terrains:
                 ground = t.height_at(x[:, 0], x[:, 2])  # (NaN off the terrain)
-                covered |= np.isfinite(ground)
+                covered |= np.isfinite(ground) | np.isfinite(t.height_at(end[:, 0], end[:, 2]))
                 buried = movable & (x[:, 1] < ground)
                 if buried.any():
                     self.scene.report_problem(
                         key, f"{int(buried.sum())} particles start with their centre below the surface of terrain "
                         f"{t.name!r}: the terrain would throw them up onto it (raise them"
-                        + (", or give the region on_terrain = true" if table == "emitter" else "") + ")")
+                        + (", or list the terrain before the emitter and give the region on_terrain = true"
+                           if table == "emitter" else "") + ")")
                     return
             if self.outside == "kill" and not covered.all():
                 self.scene.report_problem(
-                    key, f"{int((~covered).sum())} particles start outside every terrain's extent: the terrain "
-                    'system (outside = "kill") would remove them in the first substep (move them over a terrain, '
-                    'or set [systems.terrain] outside = "ignore")')
+                    key, f"{int((~covered).sum())} particles start outside every terrain's extent, and their first "
+                    'substep ends there too: the terrain system (outside = "kill") would remove them in it (move '
+                    'them over a terrain, or set [systems.terrain] outside = "ignore")')
                 return
 
     def _largest_radius(self) -> float:

@@ -371,3 +371,36 @@ def test_switching_a_physics_system_off_wakes_the_sleepers(make_scene, switch):
     if switch == "terrain":
         scene.step(10)
         assert b.position[0, 1] == pytest.approx(0.2 - 0.5 * 9.81 * 0.1**2, rel=1e-9)
+
+
+@pytest.mark.parametrize("switch", ["guard", "emitter"])
+def test_switching_a_system_that_decides_no_rest_leaves_the_sleepers_asleep(make_scene, switch):
+    scene = make_scene(GROUND.format(position=[[0.0, 0.2, 0.0]], velocity=[[0.0, 0.0, 0.0]], time=0.1)
+                       + "\n[systems.guard]\n[systems.emitter]\n")
+    b = scene.component("balls", ParticleBlock)
+    scene.step(20)
+    assert b.asleep[0]
+    scene.schedule.set_enabled(switch, False)
+    assert b.asleep[0]
+
+
+@pytest.mark.parametrize("time", [0.0, 0.02])
+def test_the_shortest_rest_window_keeps_the_acceleration_threshold(make_scene, time):
+    """A push of 0.03 m/s^2 (above the 0.02 m/s^2 threshold) from rest: over a window of two substeps
+    the velocity changes by 0.03 h, against an allowance of 0.02 h (the window since its first substep
+    ended), so it stays awake, as with a long window."""
+    scene = make_scene(f"""
+[scene]
+dt = 0.01
+gravity = [0.03, 0.0, 0.0]
+[systems.gravity]
+[systems.integrate]
+[systems.sleep]
+speed = 0.05
+time = {time}
+[[entities]]
+name = "b"
+particles = {{ position = [[0.0, 0.0, 0.0]] }}
+""")
+    scene.step(10)
+    assert not scene.blocks()[0].asleep[0]

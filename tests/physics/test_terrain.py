@@ -883,3 +883,13 @@ def test_terrain_heights_are_read_only_and_a_new_array_makes_new_bounds():
     for other in (pickle.loads(pickle.dumps(t)), copy.deepcopy(t)):
         np.testing.assert_array_equal(other.heights, raised)
         assert not other.heights.flags.writeable
+
+
+def test_a_particle_starting_off_the_terrain_and_flying_onto_it_is_accepted(make_scene):
+    """0.1 m west of the extent at 50 m/s east: its first substep ends over the terrain, so outside =
+    "kill" does not remove it, and the scene is valid."""
+    s = _scene(make_scene, 'function = "flat", size = [10.0, 10.0], cell = 0.5',
+               "position = [[-5.1, 1.0, 0.0]], velocity = [[50.0, 0.0, 0.0]], radius = 0.1", dt=0.01)
+    s.step(5)
+    b = s.component("p", ParticleBlock)
+    assert b.count == 1 and b.killed == {}
