@@ -94,6 +94,8 @@ def bin_particles(pos, vel, radius, mass, x0, z0, cell, moving_speed, volume, mo
     for p in range(pos.shape[0]):
         if not (math.isfinite(pos[p, 0]) and math.isfinite(pos[p, 2])):
             continue  # (a NaN node index would be whatever the processor makes of it)
+        if not (math.isfinite(vel[p, 0]) and math.isfinite(vel[p, 1]) and math.isfinite(vel[p, 2])):
+            continue  # (a run that failed: its last state is the guard's to report, not a peak)
         i = math.floor((pos[p, 0] - x0) / cell + 0.5)
         j = math.floor((pos[p, 2] - z0) / cell + 0.5)
         if i < 0 or j < 0 or i >= nx or j >= nz:
@@ -107,6 +109,32 @@ def bin_particles(pos, vel, radius, mass, x0, z0, cell, moving_speed, volume, mo
             moving_mass[j, i] += mass[p]
             for d in range(3):
                 moving_momentum[j, i, d] += mass[p] * vel[p, d]
+
+
+@njit
+def fold_peaks(moving_volume, moving_mass, moving_momentum, cell_area, packing, max_flow_depth, max_speed,
+               max_pressure):  # pragma: no cover - compiled
+    """Fold one record into the peak maps, cell by cell (only cells with moving snow change):
+    depth = V / (cell^2 phi); U = |sum m v| / sum m; p = (phi m / V) U^2 / 1000, kPa."""
+    nz, nx = moving_mass.shape
+    for j in range(nz):
+        for i in range(nx):
+            m = moving_mass[j, i]
+            if m <= 0.0:
+                continue
+            vol = moving_volume[j, i]
+            depth = vol / (cell_area * packing)
+            p0 = moving_momentum[j, i, 0]
+            p1 = moving_momentum[j, i, 1]
+            p2 = moving_momentum[j, i, 2]
+            u = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2) / m
+            pressure = packing * m / vol * u * u * 1e-3
+            if depth > max_flow_depth[j, i]:
+                max_flow_depth[j, i] = depth
+            if u > max_speed[j, i]:
+                max_speed[j, i] = u
+            if pressure > max_pressure[j, i]:
+                max_pressure[j, i] = pressure
 
 
 class FlowMaps(System):
@@ -178,17 +206,10 @@ class FlowMaps(System):
         if top is not None and (self.start is None or top[1] > self.start[1]):
             self.start = top
         self._bin()
-        cell_area = self.terrain.cell**2
-        depth = self._moving_volume / (cell_area * self.packing)
-        np.maximum(self.max_flow_depth, depth, out=self.max_flow_depth)
-        moving = self._moving_mass > 0
-        with np.errstate(invalid="ignore", divide="ignore"):
-            # bulk density of the flow in the cell: rho_flow = phi * m / V of the moving particles, kg/m^3
-            rho = np.where(moving, self.packing * self._moving_mass / self._moving_volume, 0.0)
-            # bulk flow speed: |sum m v| / sum m of the moving particles, m/s
-            speed = np.where(moving, np.linalg.norm(self._moving_momentum, axis=2) / self._moving_mass, 0.0)
-        np.maximum(self.max_speed, speed, out=self.max_speed)
-        np.maximum(self.max_pressure, rho * speed**2 * 1e-3, out=self.max_pressure)
+        # peak depth, bulk speed and pressure: rho_flow = phi m / V of the moving particles (kg/m^3),
+        # U = |sum m v| / sum m (m/s)
+        fold_peaks(self._moving_volume, self._moving_mass, self._moving_momentum, self.terrain.cell**2,
+                   self.packing, self.max_flow_depth, self.max_speed, self.max_pressure)
 
     def _bin(self) -> None:
         for arr in (self._volume, self._moving_volume, self._moving_mass, self._moving_momentum):
@@ -202,11 +223,12 @@ class FlowMaps(System):
                           self._moving_momentum)
 
     # -- results --------------------------------------------------------------------------------
-    def maps(self) -> dict[str, np.ndarray]:
-        """The maps as (nz, nx) arrays on the terrain grid (row j is the line z = z0 + j cell); the peaks
-        take in the present state (recorded now unless it was at this substep already)."""
+    def maps(self, final: bool = True) -> dict[str, np.ndarray]:
+        """The maps as (nz, nx) arrays on the terrain grid (row j is the line z = z0 + j cell); with
+        ``final`` the peaks take in the present state (recorded now unless it was at this substep
+        already; not for a run that failed, whose state may be a half-done step)."""
         self.scene.activate()
-        if self._recorded_at != self._substep:
+        if final and self._recorded_at != self._substep:
             self._record()
         else:
             self._bin()  # (the same state as recorded: the deposit's volumes)
@@ -301,11 +323,11 @@ class FlowMaps(System):
         yll = north_ref - (t.z0 + (nz - 1) * t.cell) - 0.5 * t.cell
         # every file is made in memory first, then they are written as one set (engine.output.atomic_write_all)
         files: dict[Path, bytes] = {}
-        maps = self.maps()  # (binned once: the grids, the summary and the picture show the same state)
+        maps = self.maps(final=not failed)  # (binned once: the grids, the summary and the picture agree)
         data = self._data_nodes(maps["deposit_depth"].shape)
         for name, grid in maps.items():
             top = float(grid[data].max(initial=0.0))
-            decimals = 4 if not top > 0.0 else min(12, max(4, 3 - math.floor(math.log10(top))))
+            decimals = 4 if not 0.0 < top < math.inf else min(12, max(4, 3 - math.floor(math.log10(top))))
             files[folder / f"{name}.asc"] = dem_bytes(np.where(data, grid, NODATA), t.cell, xllcorner=xll,
                                                       yllcorner=yll, nodata=NODATA, decimals=decimals)
         summary = self.runout(maps)

@@ -339,3 +339,20 @@ def test_the_picture_draws_the_contours_where_the_terrain_is():
     ring = drawn[-1]  # the highest level drawn
     assert np.mean(ring[:, 0]) == pytest.approx(x0 + 8 * cell, abs=cell)
     assert np.mean(ring[:, 1]) == pytest.approx(z0 + 5 * cell, abs=cell)
+
+
+def test_a_run_the_guard_stops_still_writes_finite_maps_marked_failed(tmp_path):
+    """A plugin writes inf into a velocity at step 7 (of 60), the guard stops the run there: the guard's
+    error line comes out, exit 2, and the maps hold the records before it (finite, marked failed)."""
+    from tests_support import ROOT
+
+    scene = tmp_path / "boom.toml"
+    scene.write_text(SCENE.format(positions=[[0.0, 0.2, 0.0], [1.0, 0.2, 0.0]]).replace("every = 1", "every = 5")
+                     + 'velocity = [[2.0, 0.0, 0.0]]\n[systems.integrate]\n[systems.poison]\n'
+                     'system = "physics.test_guard:Poison"\nat_step = 7\nrow = 0\nvalue = "inf"\n[systems.guard]\n')
+    r = run_lawine("run", str(scene), "--steps", "60", "--quiet", "--maps", str(tmp_path / "m"),
+                   env={"PYTHONPATH": str(ROOT / "tests")})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "non-finite state after system 'poison'" in r.stderr.splitlines()[0]
+    summary = json.loads((tmp_path / "m" / "runout.json").read_text())
+    assert summary["failed"] and summary["max_speed_m_s"] == pytest.approx(2.0)
