@@ -152,19 +152,27 @@ def _check_writable(path: Path) -> None:
         raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
 
 
-def check_writable_folder(folder: str | Path, what: str = "files") -> None:
+def check_writable_folder(folder: str | Path, what: str = "files", files_to_come: tuple[Path, ...] = ()) -> None:
     """Refuse an output folder that exists as a file or cannot be created or written; the message
-    says "cannot write ``what``"."""
+    says "cannot write ``what``". ``files_to_come``: files the command will write first (``--out``),
+    which the folder must not be, nor lie inside."""
     folder = Path(folder)
     try:
-        _check_writable_folder(folder, what)
-    except OSError as err:
-        raise LawineError(f"{folder}: cannot write {what}: {err.strerror or err}") from None
+        _check_writable_folder(folder, what, files_to_come)
+    except (OSError, RuntimeError) as err:  # (RuntimeError: a symbolic link loop, on Python 3.11)
+        raise LawineError(f"{folder}: cannot write {what}: {getattr(err, 'strerror', None) or err}") from None
 
 
-def _check_writable_folder(folder: Path, what: str) -> None:
-    if folder.is_symlink() and not folder.exists():
-        raise LawineError(f"{folder}: cannot write {what}: a symbolic link to nothing ({os.readlink(folder)})")
+def _check_writable_folder(folder: Path, what: str, files_to_come: tuple[Path, ...] = ()) -> None:
+    coming = {os.path.realpath(f) for f in files_to_come}
+    for place in (folder, *folder.parents):
+        if place.is_symlink() and not place.exists():
+            raise LawineError(f"{folder}: cannot write {what}: {place} is a symbolic link to nothing "
+                              f"({os.readlink(place)})")
+        if os.path.realpath(place) in coming:
+            raise LawineError(f"{folder}: cannot write {what}: {place} is the file --out writes")
+        if place.exists():
+            break
     if folder.exists() and not folder.is_dir():
         raise LawineError(f"{folder}: cannot write {what}: exists and is not a folder")
     parent = folder

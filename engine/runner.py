@@ -128,6 +128,9 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
             bar.close()
     if stop.raised and not failed and (not recorder.t or recorder.t[-1] != scene.time):
         recorder.record()
+    if not failed:  # (the last state, whether or not the last step was a recorded one)
+        failed = _nonfinite_report(scene)
+        failed_step = scene.steps
     return RunResult(scene, recorder, stop.raised, time.perf_counter() - t0, failed, failed_step)
 
 
@@ -174,9 +177,9 @@ class _InterruptFlag:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def _ensure_flow_maps(spec) -> tuple[type, bool]:
+def _ensure_flow_maps(spec) -> tuple[type, str | None]:
     """Append the flow_maps system (default parameters) to a scene spec that lacks it, or switch on the
-    scene's own if it is off; return its class and whether it was added."""
+    scene's own if it is off; return its class and the name it was added under (None: the scene's)."""
     from engine.plugins import load_system
     from engine.scenefile import SystemSpec
 
@@ -187,10 +190,13 @@ def _ensure_flow_maps(spec) -> tuple[type, bool]:
             print(f"lawine: note: --maps switches on systems.{system.name} (enabled = false in the scene)",
                   file=sys.stderr)
             system.enabled = True
-    if not own:
-        params = {k: f.default for k, f in cls.params.items()}
-        spec.systems.append(SystemSpec(name="flow_maps", cls=cls, params=params))
-    return cls, not own
+    if own:
+        return cls, None
+    taken = {s.name for s in spec.systems}
+    name = next(n for n in ("flow_maps", *(f"flow_maps_{k}" for k in range(2, 10_000))) if n not in taken)
+    params = {k: f.default for k, f in cls.params.items()}
+    spec.systems.append(SystemSpec(name=name, cls=cls, params=params))
+    return cls, name
 
 
 def main(args: argparse.Namespace) -> int:
@@ -206,16 +212,14 @@ def main(args: argparse.Namespace) -> int:
         except LawineError as err:
             raise LawineError(f"--out {err}") from None
     if args.maps is not None:
-        if args.out is not None and args.maps.resolve() == args.out.resolve():
-            raise LawineError(f"--maps {args.maps}: is the file --out writes; give the maps a folder of their own")
         try:
-            check_writable_folder(args.maps, "maps")
+            check_writable_folder(args.maps, "maps", () if args.out is None else (args.out,))
         except LawineError as err:
             raise LawineError(f"--maps {err}") from None
     if args.record_every is not None and not 1 <= args.record_every <= 100_000_000:
         raise LawineError(f"--record-every: expected a number of steps from 1 to 100000000, found {args.record_every}")
     spec = read_scene(args.scene)
-    added = False
+    added: str | None = None
     if args.maps is not None:
         maps_class, added = _ensure_flow_maps(spec)
         if args.maps.is_dir():  # every file the maps will take must be writable, before the run
@@ -227,11 +231,12 @@ def main(args: argparse.Namespace) -> int:
     try:
         scene = Scene(spec)
     except SceneError as err:
-        if not added:
+        if added is None:
             raise
         # problems of the flow_maps system --maps added are --maps's, not a key the file has
-        raise SceneError([Problem(p.file, "--maps", p.message) if p.key.startswith("systems.flow_maps") else p
-                          for p in err.problems]) from None
+        mine = f"systems.{added}"
+        raise SceneError([Problem(p.file, "--maps", p.message) if p.key == mine or p.key.startswith(mine + ".")
+                          else p for p in err.problems]) from None
     try:
         n = _steps_for(scene, args.duration, args.steps)
         if not args.quiet:
@@ -256,7 +261,9 @@ def main(args: argparse.Namespace) -> int:
                     if lost:
                         print(f"lawine: warning: {lost} particles left the terrain's extent: the flow was cut off "
                               "at its edge, so the runout reaches at least as far as the maps show", file=sys.stderr)
-        result.interrupted = result.interrupted or late.raised
+        if late.raised and not result.interrupted:
+            print("lawine: note: Ctrl-C while the results were written: the run had ended; they were written "
+                  "in full", file=sys.stderr)
         if maps_error and not result.failed:
             raise LawineError(maps_error)
         if result.failed:

@@ -16,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from engine.errors import SceneError, printable
+from engine.errors import SceneError, SystemFailedError, printable
 
 __all__ = ["configure", "main"]
 
@@ -37,13 +37,18 @@ def main(args: argparse.Namespace) -> int:
                 print(f"lawine: error: {printable(str(problem))}", file=sys.stderr)
             status = 2
             continue
-        with scene:
-            counts = (
-                _plural(len(scene.schedule.entries), "system"),
-                _plural(len(scene.entities), "entity", "entities"),
-                _plural(scene.particle_count, "particle"),
-            )
-            print(f"{path}: ok ({', '.join(counts)})")
+        counts = (
+            _plural(len(scene.schedule.entries), "system"),
+            _plural(len(scene.entities), "entity", "entities"),
+            _plural(scene.particle_count, "particle"),
+        )
+        try:
+            scene.close()
+        except SystemFailedError as err:  # a system's close (a plugin's): the file is not ok; go on
+            print(f"lawine: error: {printable(str(path))}: {printable(str(err))}", file=sys.stderr)
+            status = 2
+            continue
+        print(f"{path}: ok ({', '.join(counts)})")
     return status
 
 

@@ -359,3 +359,13 @@ particles = { position = [[0.0, 10.0, 0.0]], mass = 1.0 }
     d = np.load(out)
     assert str(d["failed"]).startswith("non-finite state") and int(d["failed_step"]) < 1200
     assert int(d["failed_step"]) % 10 == 0 and int(d["steps"]) == int(d["failed_step"])
+
+
+def test_validate_says_a_failing_close_with_the_file_and_goes_on(tmp_path):
+    bad = tmp_path / "bc.toml"
+    bad.write_text('[systems.w]\nsystem = "probes:RaisesOnClose"\n')
+    r = run_lawine("validate", str(bad), str(SCENES / "freefall.toml"), env={"PYTHONPATH": str(ROOT / "tests")})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"lawine: error: {bad}: systems.w: close failed: RuntimeError: close broke")
+    assert f"{SCENES / 'freefall.toml'}: ok" in r.stdout and f"{bad}: ok" not in r.stdout

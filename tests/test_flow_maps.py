@@ -279,6 +279,18 @@ def test_maps_switch_on_a_flow_maps_system_the_scene_switched_off(tmp_path):
     assert json.loads((tmp_path / "m" / "runout.json").read_text())["max_speed_m_s"] == pytest.approx(2.0)
 
 
+def test_maps_beside_a_system_named_flow_maps_of_another_kind(tmp_path):
+    """The scene's own [systems.flow_maps] is a gravity: --maps adds its flow maps under another name, and
+    only their problems are said as --maps's."""
+    scene = tmp_path / "named.toml"
+    scene.write_text('[systems.flow_maps]\nsystem = "gravity"\n[systems.integrate]\n[[entities]]\nname = "g"\n'
+                     'terrain = { function = "flat", size = [4.0, 4.0], cell = 0.5 }\n[[entities]]\nname = "p"\n'
+                     "particles = { position = [[0.0, 1.0, 0.0]] }\n")
+    r = run_lawine("run", str(scene), "--steps", "3", "--quiet", "--maps", str(tmp_path / "m"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "m" / "runout.json").exists()
+
+
 def test_maps_where_the_npz_goes_or_at_a_dangling_link_are_refused_before_the_run(tmp_path):
     from tests_support import SCENES
 
@@ -287,8 +299,20 @@ def test_maps_where_the_npz_goes_or_at_a_dangling_link_are_refused_before_the_ru
     assert r.returncode == 2 and "is the file --out writes" in r.stderr and not same.exists(), r.stderr
     link = tmp_path / "broken"
     link.symlink_to(tmp_path / "nowhere")
-    r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", "--maps", str(link))
-    assert r.returncode == 2 and "a symbolic link to nothing" in r.stderr and "running" not in r.stderr, r.stderr
+    loop = tmp_path / "loop"
+    loop.symlink_to(loop)
+    # the --out file, a folder inside it, a dangling link or one above the folder, a link loop
+    for maps, out, said in ((same, same, "is the file --out writes"),
+                            (tmp_path / "x.npz" / "m", tmp_path / "x.npz", "x.npz is the file --out writes"),
+                            (link, None, "a symbolic link to nothing"),
+                            (link / "sub", None, "broken is a symbolic link to nothing"),
+                            (loop, tmp_path / "y.npz", "cannot write maps")):
+        args = ("--out", str(out)) if out is not None else ()
+        r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", "--maps", str(maps), *args)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and "running" not in r.stderr, r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith(f"lawine: error: --maps {maps}: ") and said in line, line
+        assert out is None or not out.exists()
 
 
 @pytest.mark.parametrize(("anchor", "offset"), [("center", [0.0, -1400.0, 0.0]), ("file", [5.0, 0.0, -3.0])])
