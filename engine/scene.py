@@ -38,6 +38,7 @@ from engine.keys import key_name
 from engine.scenefile import SceneSpec, parse_scene, read_scene
 from engine.schedule import Schedule, ScheduleError, SystemEntry, _where
 from engine.schema import Context
+from engine.system import unique_root
 
 __all__ = ["DEFAULT_GRAVITY", "Scene"]
 
@@ -123,14 +124,15 @@ class Scene:
         entries = []
         first_of: dict[type, str] = {}  # unique system class -> the scene name of its system
         for sys_spec in self.spec.systems:
-            if getattr(sys_spec.cls, "unique", False):
-                if sys_spec.cls in first_of:
+            root = unique_root(sys_spec.cls)
+            if root is not None:
+                if root in first_of:
                     self.report_problem(f"systems.{sys_spec.name}",
-                                        f"a second {sys_spec.cls.name} system (the first is "
-                                        f"systems.{first_of[sys_spec.cls]}): a scene runs one, else it would do "
+                                        f"a second {root.name} system (the first is "
+                                        f"systems.{first_of[root]}): a scene runs one, else it would do "
                                         "that work twice")
                     continue
-                first_of[sys_spec.cls] = sys_spec.name
+                first_of[root] = sys_spec.name
             try:
                 system = sys_spec.cls(self, **sys_spec.params)
             except Exception as err:  # a plugin's constructor: report it, do not crash

@@ -19,9 +19,9 @@ A system is an esper :class:`~esper.Processor` with a little metadata that the
     ``after = ("gravity",)`` also orders it after ``[systems.g] system = "gravity"``).
     Class-level constraints are soft: a name absent from the scene is ignored.
 ``unique``
-    True: a scene may run one system of this class only (a second integration, terrain or
-    gravity would do the physics twice). The built-in systems are; a plugin is not unless
-    it says so.
+    True, set on the class itself: a scene may run one system of this class (or of a subclass
+    of it) only: a second integration, terrain or gravity would do the physics twice. The
+    built-in systems are; a plugin is not unless it says so (:func:`unique_root`).
 ``sets``
     Named sets it belongs to (``debug``); a set can be switched off as a whole.
 ``params``
@@ -58,7 +58,7 @@ from engine.schema import Field
 if TYPE_CHECKING:
     from engine.scene import Scene
 
-__all__ = ["FIXED_STAGES", "FRAME_STAGES", "STAGES", "System", "is_system_class"]
+__all__ = ["FIXED_STAGES", "FRAME_STAGES", "STAGES", "System", "is_system_class", "unique_root"]
 
 #: Stages run every fixed (sub)step, in this order.
 FIXED_STAGES: tuple[str, ...] = ("spawn", "forces", "integrate", "collide", "post")
@@ -135,3 +135,12 @@ def is_system_class(obj: object) -> bool:
         and isinstance(getattr(obj, "stage", None), str)
         and obj.stage in STAGES
     )
+
+
+def unique_root(cls: type) -> type | None:
+    """The class whose ``unique = True`` (set in its own body) makes ``cls`` one-per-scene: ``cls`` or its
+    nearest base that says so; None when none does (a plugin on a shared base, e.g. a debug overlay)."""
+    for klass in cls.__mro__:
+        if klass.__dict__.get("unique", False):
+            return klass
+    return None

@@ -18,6 +18,7 @@ class DebugBounds(DebugOverlay):
     """Particle bounding boxes (F1)."""
 
     name = "debug_bounds"
+    unique = True
     color = (1.0, 0.85, 0.1, 0.9)
 
     def available(self, rc: Any) -> bool:

@@ -29,6 +29,7 @@ class DebugCells(DebugOverlay):
     """Occupied broadphase cells (F2)."""
 
     name = "debug_cells"
+    unique = True
     color = (0.2, 0.9, 1.0, 0.55)
 
     def _grid(self) -> Any:

@@ -65,6 +65,7 @@ class DebugContacts(DebugOverlay):
     """Terrain contact points and normals (F5)."""
 
     name = "debug_contacts"
+    unique = True
     color = (1.0, 0.1, 0.5, 1.0)
     depth_test = False  # a contact lies under its own sphere: drawn over it
     params = {"length": Field(Float(gt=0.0, le=100.0), default=0.5, doc="drawn normal length", unit="m")}

@@ -50,6 +50,7 @@ class DebugEmitters(DebugOverlay):
     """Emitter regions (F8)."""
 
     name = "debug_emitters"
+    unique = True
     color = (0.3, 1.0, 0.3, 0.9)
 
     def available(self, rc: Any) -> bool:

@@ -42,6 +42,7 @@ class DebugGrid(DebugOverlay):
     """World grid and axes (F3)."""
 
     name = "debug_grid"
+    unique = True
     color = (0.15, 0.15, 0.2, 0.45)
     depth_test = False  # the plane under the scene: seen through the terrain and the flakes
 

@@ -19,6 +19,7 @@ class DebugHeightmap(DebugOverlay):
     """Terrain heightmap points (F4)."""
 
     name = "debug_heightmap"
+    unique = True
     color = (1.0, 0.45, 0.05, 0.9)
 
     def available(self, rc: Any) -> bool:

@@ -44,7 +44,6 @@ class DebugOverlay(System):
     """A debug overlay; subclasses implement :meth:`available` and :meth:`draw`."""
 
     stage = "overlay"
-    unique = True
     sets = ("debug",)
     #: linear RGBA the overlay draws in
     color: ClassVar[tuple[float, float, float, float]] = (1.0, 1.0, 0.0, 0.8)

@@ -19,6 +19,7 @@ class DebugSleep(DebugOverlay):
     """Sleeping particles tinted (F7)."""
 
     name = "debug_sleep"
+    unique = True
     color = (0.15, 0.35, 1.0, 0.75)
 
     def available(self, rc: Any) -> bool:

@@ -19,6 +19,7 @@ class DebugVelocity(DebugOverlay):
     """Velocity vectors (F6)."""
 
     name = "debug_velocity"
+    unique = True
     color = (1.0, 0.2, 0.1, 0.9)
     params = {"scale": Field(Float(gt=0.0, le=100.0), default=0.1, doc="segment length per m/s", unit="s")}
 

@@ -197,7 +197,11 @@ def flake_mesh_gpu(rc: Any, mesh: tuple[np.ndarray, np.ndarray, np.ndarray]) -> 
 
     # keyed by the mesh's contents: a reset loads the same file again into new arrays (an id would make a new
     # GPU mesh every time, and could be reused by an unrelated array)
-    digest = hashlib.sha1(b"".join(np.ascontiguousarray(a).tobytes() for a in mesh)).hexdigest()
+    known = getattr(rc, "_flake_mesh_digest", None)  # (mesh arrays, digest): hashed once per loaded mesh
+    if known is None or known[0] is not mesh[0]:
+        known = (mesh[0], hashlib.sha1(b"".join(np.ascontiguousarray(a).tobytes() for a in mesh)).hexdigest())
+        rc._flake_mesh_digest = known
+    digest = known[1]
     return rc.resource(f"flake-mesh-{digest}", lambda: InstancedMesh(*mesh, rc.instance_buffer, rc.seed_buffer))
 
 

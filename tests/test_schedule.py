@@ -221,6 +221,33 @@ system = "{system}"
 """ + ONE_PARTICLE)
 
 
+def test_a_plugin_on_a_unique_base_is_unique_with_it_and_one_on_a_shared_base_is_not(make_scene, tmp_path):
+    """A subclass of Gravity next to [systems.gravity] would pull twice; two plugin overlays on the shared
+    DebugOverlay base are two overlays."""
+    (tmp_path / "kinds.py").write_text(
+        "from systems.gravity import Gravity\nfrom systems.debug_overlay import DebugOverlay\n\n"
+        "class MoreGravity(Gravity):\n    name = 'more_gravity'\n\n"
+        "class Marker(DebugOverlay):\n    name = 'marker'\n\n    def draw(self, rc, view_proj):\n        pass\n")
+    import sys
+
+    sys.path.insert(0, str(tmp_path))
+    try:
+        with pytest.raises(SceneError, match=r"systems\.more: a second gravity system \(the first is "
+                                             r"systems\.gravity\)"):
+            make_scene(HEADER + '[systems.gravity]\n[systems.more]\nsystem = "kinds:MoreGravity"\n' + ONE_PARTICLE)
+        s = make_scene(HEADER + '[systems.m1]\nsystem = "kinds:Marker"\n[systems.m2]\nsystem = "kinds:Marker"\n'
+                       + ONE_PARTICLE)
+        assert {"m1", "m2"} <= set(s.schedule.by_name)
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("kinds", None)
+
+
+def test_a_system_ordered_after_its_own_kind_alone_is_an_error(make_scene):
+    with pytest.raises(SceneError, match=r"system 'a' cannot run after itself"):
+        make_scene(HEADER + '[systems.a]\nsystem = "probes:Probe"\nafter = ["probe"]\n' + ONE_PARTICLE)
+
+
 def test_plugins_may_run_twice(make_scene):
     s = make_scene(HEADER + """
 [systems.a]
