@@ -56,8 +56,25 @@ def _local_socket(display: str, wayland: bool) -> str | None:
 
 
 def _reachable(display: str, wayland: bool) -> bool:
-    socket = _local_socket(display, wayland)
-    return socket is None or os.path.exists(socket)
+    """Whether a local display answers: a connect to its socket (an X server may listen on the abstract
+    one only, as in containers without /tmp/.X11-unix, and a crashed one may leave a dead file behind)."""
+    import socket
+
+    path = _local_socket(display, wayland)
+    if path is None:
+        return True  # (remote: cannot be told from here; pyglet will say)
+    candidates = [path] if wayland else ["\0" + path, path]  # (Linux's abstract namespace first)
+    for address in candidates:
+        if address.startswith("\0") and not sys.platform.startswith("linux"):
+            continue
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
+            probe.settimeout(0.5)
+            try:
+                probe.connect(address)
+                return True
+            except OSError:
+                continue
+    return False
 
 
 def has_display() -> bool:
@@ -75,7 +92,7 @@ def display_status() -> str:
     x11, wayland = os.environ.get("DISPLAY"), os.environ.get("WAYLAND_DISPLAY")
     if not x11 and not wayland:
         return "DISPLAY is not set"
-    named = [f"{var}={value} has no socket {_local_socket(value, var == 'WAYLAND_DISPLAY')}"
+    named = [f"{var}={value}: nothing answers at {_local_socket(value, var == 'WAYLAND_DISPLAY')}"
              for var, value in (("DISPLAY", x11), ("WAYLAND_DISPLAY", wayland)) if value]
     return "; ".join(named)
 

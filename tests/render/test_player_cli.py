@@ -120,15 +120,25 @@ def test_a_display_is_one_whose_socket_is_there(monkeypatch, tmp_path):
     assert not has_display() and display_status() == "DISPLAY is not set"
     monkeypatch.setenv("DISPLAY", ":77")  # a display that is gone: no /tmp/.X11-unix/X77
     if not os.path.exists("/tmp/.X11-unix/X77"):
-        assert not has_display() and "DISPLAY=:77 has no socket /tmp/.X11-unix/X77" in display_status()
+        assert not has_display() and "DISPLAY=:77: nothing answers at /tmp/.X11-unix/X77" in display_status()
     monkeypatch.setenv("DISPLAY", "farhost:0")  # remote: cannot be told from here, so taken as it is
     assert has_display()
     monkeypatch.delenv("DISPLAY")
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
     monkeypatch.setenv("WAYLAND_DISPLAY", "wayland-9")
     assert not has_display()
-    (tmp_path / "wayland-9").write_text("")
-    assert has_display()
+    (tmp_path / "wayland-9").write_text("")  # a dead file a crashed compositor left: nothing answers
+    assert not has_display()
+    import socket
+
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    (tmp_path / "wayland-9").unlink()
+    server.bind(str(tmp_path / "wayland-9"))
+    server.listen(1)
+    try:
+        assert has_display()
+    finally:
+        server.close()
 
 
 def test_headless_flags_in_a_window_are_refused(tmp_path):
@@ -138,3 +148,22 @@ def test_headless_flags_in_a_window_are_refused(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.strip() == ("lawine: error: --frames, --keys: for headless runs (add --headless); a window is "
                                 "played by hand")
+
+
+@pytest.mark.skipif(not os.sys.platform.startswith("linux"), reason="Linux's abstract socket namespace")
+def test_an_x_display_on_the_abstract_socket_only_is_a_display(monkeypatch):
+    """An X server that listens on the abstract socket only (a container without /tmp/.X11-unix) answers."""
+    import socket
+
+    from engine.gl.context import has_display
+
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setenv("DISPLAY", ":91")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind("\0/tmp/.X11-unix/X91")
+    server.listen(1)
+    try:
+        assert has_display()
+    finally:
+        server.close()
+    assert not has_display()
