@@ -89,7 +89,7 @@ class Camera:
         # in logarithms: zoom_step ** clicks overflows past a few thousand clicks out
         log_d = math.log(g.distance) + clicks * math.log(self.zoom_step)
         log_d = min(max(log_d, math.log(self.min_distance)), math.log(self.max_distance))
-        g.distance = float(math.exp(log_d))
+        g.distance = float(min(max(math.exp(log_d), self.min_distance), self.max_distance))  # (exp rounds)
 
     # -- time ---------------------------------------------------------------------------------------
     def update(self, dt: float) -> None:
