@@ -391,6 +391,8 @@ class Player:
         elif action.startswith("toggle "):
             name = action.split(" ", 1)[1]
             sched = scene.schedule
+            if name not in sched.by_name:  # the scene runs that kind under a name of its own
+                name = next((e.name for e in sched.entries if type(e.system).name == name), name)
             if name in sched.by_name or name in sched.set_enabled_flags:
                 entry = sched.by_name.get(name)
                 hidden = [] if entry is None else [s for s in entry.sets if not sched.set_enabled_flags.get(s, True)]

@@ -105,7 +105,7 @@ class Schedule:
                         continue
                     for m in members:
                         if m is e:
-                            if other in e.strict and len(members) == 1:  # (by its name or its class's)
+                            if other in e.strict and other in (e.name, type(e.system).name):
                                 raise ScheduleError(f"system {e.name!r} cannot run {relation} itself")
                             continue
                         if m.stage != stage:

@@ -138,9 +138,10 @@ def is_system_class(obj: object) -> bool:
 
 
 def unique_root(cls: type) -> type | None:
-    """The class whose ``unique = True`` (set in its own body) makes ``cls`` one-per-scene: ``cls`` or its
-    nearest base that says so; None when none does (a plugin on a shared base, e.g. a debug overlay)."""
-    for klass in cls.__mro__:
+    """The class whose ``unique = True`` (set in its own body) makes ``cls`` one-per-scene: the farthest
+    base of ``cls`` (or ``cls``) that says so, so that a subclass of Gravity is a gravity even when it
+    says ``unique = True`` itself; None when none does (a plugin on a shared base, e.g. a debug overlay)."""
+    for klass in reversed(cls.__mro__):
         if klass.__dict__.get("unique", False):
             return klass
     return None

@@ -756,7 +756,11 @@ class TerrainCollision(System):
             covered = np.zeros(x.shape[0], dtype=np.bool_)
             for t in self.terrains:
                 ground = t.height_at(x[:, 0], x[:, 2])  # (NaN off the terrain)
-                covered |= np.isfinite(ground) | np.isfinite(t.height_at(end[:, 0], end[:, 2]))
+                # (coming in from off the terrain, it must come in over the surface: through the side it
+                # meets the wall and, with "kill", is removed as having started outside)
+                with np.errstate(invalid="ignore"):
+                    over = end[:, 1] >= t.height_at(end[:, 0], end[:, 2])
+                covered |= np.isfinite(ground) | over
                 buried = movable & (x[:, 1] < ground)
                 if buried.any():
                     self.scene.report_problem(
@@ -768,8 +772,8 @@ class TerrainCollision(System):
             if self.outside == "kill" and not covered.all():
                 self.scene.report_problem(
                     key, f"{int((~covered).sum())} particles start outside every terrain's extent, and their first "
-                    'substep ends there too: the terrain system (outside = "kill") would remove them in it (move '
-                    'them over a terrain, or set [systems.terrain] outside = "ignore")')
+                    'substep does not end over a terrain\'s surface: the terrain system (outside = "kill") would '
+                    'remove them in it (move them over a terrain, or set [systems.terrain] outside = "ignore")')
                 return
 
     def _largest_radius(self) -> float:

@@ -257,3 +257,22 @@ system = "probes:Probe"
 """ + ONE_PARTICLE)
     s.step()
     assert probes.LOG == ["a", "b"]
+
+
+def test_a_system_ordered_after_a_set_it_alone_is_in_is_accepted(make_scene):
+    s = make_scene(HEADER + '[systems.debug_grid]\nafter = ["debug"]\n' + ONE_PARTICLE)
+    assert "debug_grid" in s.schedule.by_name
+
+
+def test_a_subclass_saying_unique_is_still_of_its_bases_kind(make_scene, tmp_path):
+    (tmp_path / "kinds2.py").write_text("from systems.gravity import Gravity\n\nclass MoreGravity(Gravity):\n"
+                                        "    name = 'more_gravity'\n    unique = True\n")
+    import sys
+
+    sys.path.insert(0, str(tmp_path))
+    try:
+        with pytest.raises(SceneError, match=r"systems\.more: a second gravity system"):
+            make_scene(HEADER + '[systems.gravity]\n[systems.more]\nsystem = "kinds2:MoreGravity"\n' + ONE_PARTICLE)
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("kinds2", None)

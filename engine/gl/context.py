@@ -50,9 +50,9 @@ def _local_socket(display: str, wayland: bool) -> str | None:
         return os.path.join(runtime, display) if runtime else None
     host, _, number = display.rpartition(":")
     number = number.split(".", 1)[0]
-    if host not in ("", "unix") or not number.isdigit():
+    if host not in ("", "unix"):
         return None
-    return f"/tmp/.X11-unix/X{number}"
+    return f"/tmp/.X11-unix/X{number}"  # (":abc" names no display: nothing answers there)
 
 
 def _reachable(display: str, wayland: bool) -> bool:

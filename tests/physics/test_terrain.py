@@ -893,3 +893,11 @@ def test_a_particle_starting_off_the_terrain_and_flying_onto_it_is_accepted(make
     s.step(5)
     b = s.component("p", ParticleBlock)
     assert b.count == 1 and b.killed == {}
+
+
+def test_a_particle_flying_into_a_terrains_side_from_off_it_is_refused(make_scene):
+    """As above, but the terrain stands 5 m high: the first substep crosses the edge below the surface,
+    meets the side wall and, with outside = "kill", is removed as having started outside: refused."""
+    with pytest.raises(SceneError, match=r"1 particles start outside every terrain's extent, and their first "):
+        _scene(make_scene, 'function = "flat", size = [10.0, 10.0], cell = 0.5, height = 5.0',
+               "position = [[-5.1, 1.0, 0.0]], velocity = [[50.0, 0.0, 0.0]], radius = 0.1", dt=0.01)

@@ -121,6 +121,8 @@ def test_a_display_is_one_whose_socket_is_there(monkeypatch, tmp_path):
     monkeypatch.setenv("DISPLAY", ":77")  # a display that is gone: no /tmp/.X11-unix/X77
     if not os.path.exists("/tmp/.X11-unix/X77"):
         assert not has_display() and "DISPLAY=:77: nothing answers at /tmp/.X11-unix/X77" in display_status()
+    monkeypatch.setenv("DISPLAY", ":abc")  # names no display
+    assert not has_display()
     monkeypatch.setenv("DISPLAY", "farhost:0")  # remote: cannot be told from here, so taken as it is
     assert has_display()
     monkeypatch.delenv("DISPLAY")

@@ -449,3 +449,20 @@ def test_the_world_grid_shows_over_a_terrain_that_rises_from_its_lowest_corner(t
     h = changed.shape[0]
     assert changed[: h // 2].sum() > 200 and changed[h // 2 :].sum() > 200, (changed[: h // 2].sum(),
                                                                               changed[h // 2 :].sum())
+
+
+def test_an_f_key_switches_its_overlay_under_the_scenes_own_name(tmp_path):
+    """[systems.bb] system = "debug_bounds": the player adds no second one, and F1 switches bb."""
+    from engine.player import Player
+
+    path = tmp_path / "bb.toml"
+    path.write_text(SCENE.replace("[systems.integrate]", '[systems.integrate]\n[systems.bb]\nsystem = "debug_bounds"\n'
+                                                         "enabled = false"))
+    p = Player(path, headless=True)
+    try:
+        sched = p.scene.schedule
+        assert "debug_bounds" not in sched.by_name and not sched.by_name["bb"].enabled
+        p.dispatch(_key("F1"))
+        assert sched.by_name["bb"].enabled
+    finally:
+        p.close()
