@@ -64,6 +64,7 @@ from engine.particles_table import DEFAULT_DENSITY, add_block_components, check_
 from engine.schema import (
     COORDINATE,
     INVALID,
+    MAX_VELOCITY,
     VELOCITY,
     Array,
     Bool,
@@ -444,6 +445,11 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         if check_mass(mass, ctx, f"{key}.density") is INVALID:
             return
     vel = np.zeros((count, 3)) if values["velocity"] is None else np.tile(values["velocity"], (count, 1))
+    reach = float(np.abs(vel[0]).max(initial=0.0)) + values["velocity_jitter"]
+    if reach > MAX_VELOCITY:  # (each alone is within the bound; together they may not be)
+        ctx.problem(f"{key}.velocity_jitter", f"velocity plus velocity_jitter reach {reach:g} m/s, more than "
+                    f"{MAX_VELOCITY:g} m/s")
+        return
     if values["velocity_jitter"] > 0:
         j = values["velocity_jitter"]
         vel = vel + rng.uniform(-j, j, (count, 3))

@@ -209,6 +209,9 @@ def test_a_byte_order_mark_before_the_scene_is_skipped(tmp_path):
         # drag past the float range, wind faster than anything
         ('[systems.drag]\nquadratic = 1e289\n', "systems.drag.quadratic", "a number >= 0 and <= 1e+12"),
         ('[systems.drag]\nwind = [1e308, 0.0, 0.0]\n', "systems.drag.wind", "numbers >= -100000 and <= 100000"),
+        ('[[entities]]\nname = "e"\nemitter = { count = 5, velocity = [9e4, 0.0, 0.0], velocity_jitter = 2e4, '
+         'box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] } }\n', "entities[0].emitter.velocity_jitter",
+         "velocity plus velocity_jitter reach 110000 m/s, more than 100000 m/s"),
     ],
 )
 def test_values_near_the_float_range_are_one_error_naming_the_key(text, key, expected):
