@@ -47,6 +47,10 @@ from engine.jit import njit
 from engine.output import atomic_write
 from engine.paths import unreadable
 
+# the largest height, corner coordinate or offset of a DEM, m: the bound of every coordinate in a scene
+# (an OBJ terrain's vertices too: beyond is not a terrain, and areas and volumes near the float range overflow)
+from engine.schema import MAX_COORDINATE
+
 __all__ = ["Dem", "DemError", "dem_bytes", "fill_nodata", "read_dem", "write_dem"]
 
 #: the most cells a DEM may have (a 10k x 10k grid: 0.8 GB of float64 heights)
@@ -56,9 +60,6 @@ MAX_CELLSIZE = 1e5
 #: the smallest cellsize, m (a micrometre; a terrain table's ``cell`` has the same bound): a cell's area
 #: must stay far from the float range's bottom, as the flow maps divide by it
 MIN_CELLSIZE = 1e-6
-#: the largest height, corner coordinate or offset of a DEM, m (as an OBJ terrain's vertices: beyond
-#: is not a terrain, and areas and volumes near the float range overflow)
-MAX_COORDINATE = 1e9
 
 _HEADER_KEYS = ("ncols", "nrows", "xllcorner", "xllcenter", "yllcorner", "yllcenter", "cellsize", "nodata_value")
 

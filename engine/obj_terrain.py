@@ -34,6 +34,10 @@ from engine.errors import LawineError
 from engine.jit import njit
 from engine.paths import unreadable
 
+# the largest vertex coordinate an OBJ terrain may have, m (a million km: beyond is not a terrain, and spans
+# near the float range overflow): the bound of every coordinate in a scene
+from engine.schema import MAX_COORDINATE
+
 __all__ = ["MAX_NODES", "ObjCellError", "ObjTerrainError", "load_obj_mesh", "obj_heightfield", "rasterize",
            "too_many_nodes"]
 
@@ -59,10 +63,6 @@ def too_many_nodes(span_x: float, span_z: float, cell: float) -> tuple[float, fl
     az = float(span_z) / float(cell) + 1.0
     return (ax, az) if ax * az > 2.0 * MAX_NODES else None
 
-
-#: largest vertex coordinate an OBJ terrain may have, m (a million km: beyond is not a terrain,
-#: and spans near the float range overflow)
-MAX_COORDINATE = 1e9
 
 
 def _check_statements(path: Path) -> None:

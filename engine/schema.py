@@ -241,8 +241,9 @@ class StrList(Kind):
         return tuple(value)
 
 
-#: The largest coordinate a scene may give, m (as for a DEM's corner, :data:`engine.dem.MAX_COORDINATE`):
-#: map coordinates fit many times over; beyond it squares and float32 vertices overflow.
+#: The largest coordinate a scene may give, m (also a DEM's corner, height or offset, and an OBJ terrain's
+#: vertex, :mod:`engine.dem`, :mod:`engine.obj_terrain`): map coordinates fit many times over; beyond it
+#: squares and float32 vertices overflow.
 MAX_COORDINATE = 1e9
 #: A coordinate in a scene, m.
 COORDINATE = Float(ge=-MAX_COORDINATE, le=MAX_COORDINATE)

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from engine.dem import MAX_CELLSIZE, MIN_CELLSIZE
 from engine.entities import EntityBuild, entity_table
 from engine.errors import LawineError
 from engine.heightfields import FUNCTIONS
@@ -47,7 +48,7 @@ SCHEMA = {
     "file": Field(Str(), default=None, doc="ESRI ASCII grid (.asc) or OBJ mesh (.obj), relative to the scene"),
     "function": Field(Choice(tuple(FUNCTIONS)), default=None, doc="procedural height function"),
     "size": Field(Vec(2, Float(gt=0.0, le=1e6)), default=None, doc="extent in x and z (functions)", unit="m"),
-    "cell": Field(Float(ge=1e-6, le=1e5), default=None, doc="grid spacing (functions, OBJ)", unit="m"),
+    "cell": Field(Float(ge=MIN_CELLSIZE, le=MAX_CELLSIZE), default=None, doc="grid spacing (functions, OBJ)", unit="m"),
     "angle": Field(Float(gt=-89.0, lt=89.0), default=30.0, doc="incline/slope angle, falling towards +x", unit="deg"),
     "bumpiness": Field(Float(ge=0.0, le=1e6), default=0.0, doc="slope bump amplitude", unit="m"),
     "wavelength": Field(Float(gt=0.0, le=1e9), default=8.0, doc="slope bump wavelength", unit="m"),
