@@ -414,7 +414,7 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     if values["on_terrain"]:
         # rest on the surface: normal distance r_max from the triangle's plane, plus the height t; where
         # several terrains (listed before) cover the point, on the highest of them
-        terrains = [t for _, (t,) in scene.components(Terrain)] or [terrain]
+        terrains = [t for _, (t,) in scene.components(Terrain)]  # (the first of them is ``terrain``)
         rest = np.full(count, -np.inf)
         for ground_terrain in terrains:
             s, n = ground_terrain.sample(pos[:, 0], pos[:, 2])

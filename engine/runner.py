@@ -244,7 +244,7 @@ def main(args: argparse.Namespace) -> int:
                   file=sys.stderr, flush=True)
         result = run_scene(scene, n, record_every=args.record_every or 0, progress=not args.quiet)
         maps_error = ""
-        # (a Ctrl-C while the results are written waits for them: the run stops after, as interrupted)
+        # (a Ctrl-C while the results are written waits for them; a run that had ended stays ended)
         with _InterruptFlag() as late:
             if args.out is not None:
                 write_npz(args.out, result.arrays())

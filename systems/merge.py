@@ -203,8 +203,8 @@ class Merge(System):
 
         cells = [t.cell for _, (t,) in self.scene.components(Terrain)]
         self.limit = min([self.max_radius, *cells])
-        # how far apart two particles may be and still touch: the broadphase's margin, within which the
-        # narrowphase holds a slow approach (a speculative contact) a hair short of touching
+        # candidates: pairs within the broadphase's margin, where the narrowphase lets a slow approach close
+        # its gap (a speculative contact); choose_merges keeps those that overlap or close it this substep
         broadphase = next((e.system for e in self.scene.schedule.fixed if isinstance(e.system, Broadphase)), None)
         self.reach = float(getattr(broadphase, "margin", 0.0))
 

@@ -758,8 +758,7 @@ class TerrainCollision(System):
                 ground = t.height_at(x[:, 0], x[:, 2])  # (NaN off the terrain)
                 # (coming in from off the terrain, it must come in over the surface: through the side it
                 # meets the wall and, with "kill", is removed as having started outside)
-                with np.errstate(invalid="ignore"):
-                    over = end[:, 1] >= t.height_at(end[:, 0], end[:, 2])
+                over = end[:, 1] >= t.height_at(end[:, 0], end[:, 2])  # (False off the terrain: NaN)
                 covered |= np.isfinite(ground) | over
                 buried = movable & (x[:, 1] < ground)
                 if buried.any():
