@@ -421,9 +421,10 @@ def test_the_fps_counts_whole_frames_from_the_first(tmp_path):
     path.write_text(SCENE)
     p = Player(path, headless=True)
     try:
-        for _ in range(3):
+        p.frame()  # (its gap: the set-up since the player began)
+        for _ in range(2):
+            p._last = time.perf_counter() - 0.05  # the frame before began 50 ms ago (no waiting on the clock)
             p.frame()
-            time.sleep(0.05)
         assert 0.0 < p.rc.fps <= 20.0
     finally:
         p.close()
