@@ -78,12 +78,14 @@ def _import_command(module_name: str):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser, runners = build_parser()
-    args = parser.parse_args(argv)
-    if not args.command:
-        parser.print_help()
-        return 2
     try:
+        # building the parser imports every command's module (numpy, numba, pyglet: seconds), so a
+        # Ctrl-C often lands here, before the command runs: it is an interrupt like any other
+        parser, runners = build_parser()
+        args = parser.parse_args(argv)
+        if not args.command:
+            parser.print_help()
+            return 2
         return int(runners[args.command](args) or 0)
     except LawineError as err:
         return _fail(err)

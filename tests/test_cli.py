@@ -369,3 +369,16 @@ def test_validate_says_a_failing_close_with_the_file_and_goes_on(tmp_path):
     (line,) = r.stderr.strip().splitlines()
     assert line.startswith(f"lawine: error: {bad}: systems.w: close failed: RuntimeError: close broke")
     assert f"{SCENES / 'freefall.toml'}: ok" in r.stdout and f"{bad}: ok" not in r.stdout
+
+
+def test_ctrl_c_while_the_commands_are_imported_is_an_interrupt_not_a_traceback(monkeypatch, capsys):
+    """Building the parser imports the command modules (seconds on a cold start); a Ctrl-C then is
+    reported like one during a run: one line, status 130."""
+    import engine.cli
+
+    def interrupted(module_name):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(engine.cli, "_import_command", interrupted)
+    assert engine.cli.main(["systems"]) == 130
+    assert capsys.readouterr().err == "lawine: interrupted\n"
