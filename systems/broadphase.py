@@ -17,7 +17,7 @@ space far away:
 
 1. **Cells.** ``c = floor((x - lo) / h)`` per axis, packed into one int64 key
    (21 bits per axis). If the box is so large that an axis would need more
-   than 2^21 cells, ``h`` grows to ``extent / (2^21 - 1)``: still exact, only
+   than 2^21 - 3 cells, ``h`` grows to ``extent / (2^21 - 3)``: still exact, only
    slower for dense clusters in a world hundreds of kilometres wide.
 2. **Buckets.** When the box holds at most ``16 N + 65536`` cells, each cell is
    its own bucket (a dense grid, ``bucket = cx + nx (cy + ny cz)``). When it holds

@@ -33,11 +33,16 @@ __all__ = ["CELL_CANDIDATES", "cell_chunk", "compact", "hashed_chunk", "pairs_pa
 
 
 @njit(inline="always")
-def _prober(k, xr, ss, skey, margin):  # pragma: no cover - compiled
+def _prober(k, xr, ss, skey):  # pragma: no cover - compiled
     """Sorted particle k as the one looking for partners: its cell (cx, cy, cz), its centre, its
-    radius plus ``margin`` (m) and its sleep flag."""
+    radius (m) and its sleep flag.
+
+    Every pair test below reaches ``(r_k + r_m) + margin``, summed in that order: the radius sum is
+    the same bits whichever of the two is k, so the answer does not depend on the particles' row
+    order, and it is the brute force's and the narrowphase's sum (``r_i + r_j + margin``) to the
+    last bit. ``(r_k + margin) + r_m`` can round the other way at the cutoff."""
     cx, cy, cz = decode(skey[k])
-    return cx, cy, cz, xr[k, 0], xr[k, 1], xr[k, 2], xr[k, 3] + margin, ss[k]
+    return cx, cy, cz, xr[k, 0], xr[k, 1], xr[k, 2], xr[k, 3], ss[k]
 
 
 @njit(inline="always")
@@ -90,7 +95,7 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
     if zrun:
         nx, nz = nz, nx
     for k in range(k0, k1):
-        cx, cy, cz, xk0, xk1, xk2, rk, sk = _prober(k, xr, ss, skey, margin)
+        cx, cy, cz, xk0, xk1, xk2, rk, sk = _prober(k, xr, ss, skey)
         # reach in cells, and the offsets in the cell (a non-finite centre pairs with nothing anyway)
         lim = (xr[k, 3] + far) * inv_h
         fx = (xk0 - lo[0]) * inv_h - cx
@@ -140,7 +145,7 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
                     d0 = xr[m, 0] - xk0
                     d1 = xr[m, 1] - xk1
                     d2 = xr[m, 2] - xk2
-                    cut = rk + xr[m, 3]
+                    cut = (rk + xr[m, 3]) + margin
                     if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
                         if front + back < cap:  # (i, j) with i < j in the collision index space
                             pi[out0 + front] = min(order[k], order[m])
@@ -152,7 +157,7 @@ def particle_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, di
                 d0 = xr[m, 0] - xk0
                 d1 = xr[m, 1] - xk1
                 d2 = xr[m, 2] - xk2
-                cut = rk + xr[m, 3]
+                cut = (rk + xr[m, 3]) + margin
                 if wake > 0.0 and sk != ss[m]:
                     cut += wake  # sleeper-awake pairs are reported a little early (see wake_margin)
                 if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
@@ -172,7 +177,7 @@ def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
     nx, ny, nz = dims[0], dims[1], dims[2]
     front = back = low = 0
     for k in range(k0, k1):
-        cx, cy, cz, xk0, xk1, xk2, rk, sk = _prober(k, xr, ss, skey, margin)
+        cx, cy, cz, xk0, xk1, xk2, rk, sk = _prober(k, xr, ss, skey)
         for s in range(stencil.shape[0]):
             ax = cx + stencil[s, 0]
             ay = cy + stencil[s, 1]
@@ -191,7 +196,7 @@ def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
                 d0 = xr[m, 0] - xk0
                 d1 = xr[m, 1] - xk1
                 d2 = xr[m, 2] - xk2
-                cut = rk + xr[m, 3]
+                cut = (rk + xr[m, 3]) + margin
                 if wake > 0.0 and sk != ss[m]:
                     cut += wake
                 if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
@@ -206,7 +211,7 @@ CELL_CANDIDATES = 1024
 
 
 @njit(error_model="numpy")
-def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk):  # pragma: no cover - compiled
+def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk, margin):  # pragma: no cover - compiled
     """Bit t set when candidate q0 + t (t < count <= 64) is within reach of particle k.
 
     The same test, in the same float64 arithmetic, as the pair loop of :func:`particle_chunk`; no
@@ -217,7 +222,7 @@ def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk):  # pragma: no cover - compile
         d0 = cand[0, q] - xk0
         d1 = cand[1, q] - xk1
         d2 = cand[2, q] - xk2
-        cut = rk + cand[3, q]
+        cut = (rk + cand[3, q]) + margin
         bits |= np.uint64(d0 * d0 + d1 * d1 + d2 * d2 < cut * cut) << np.uint64(t)
     return bits
 
@@ -301,10 +306,10 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
             xk0 = cand[0, p]
             xk1 = cand[1, p]
             xk2 = cand[2, p]
-            rk = cand[3, p] + margin
+            rk = cand[3, p]
             a = cand_id[p]
             for q0 in range(p + 1, size, 64):
-                bits = _hit_bits(cand, q0, min(64, size - q0), xk0, xk1, xk2, rk)
+                bits = _hit_bits(cand, q0, min(64, size - q0), xk0, xk1, xk2, rk, margin)
                 while bits != np.uint64(0):
                     low = bits & (~bits + np.uint64(1))  # lowest set bit
                     bits ^= low

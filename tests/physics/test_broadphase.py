@@ -72,6 +72,39 @@ def test_particles_exactly_on_cell_boundaries():
     assert len(_same(x, r)) > 26
 
 
+@pytest.mark.parametrize("layout", [None, "x", "z", "hashed"])
+def test_pairs_at_the_rounded_cutoff_match_brute_force_in_either_row_order(layout):
+    # With a margin, r_i + r_j + margin rounds differently summed as (r_i + margin) + r_j: one ulp
+    # at the cutoff decides the pair. Pairs set exactly at each of the sums, along x (so the
+    # distance is the sum, to the bit), and isolated 8 m apart along z; brute force sums
+    # (r_i + r_j) + margin. The grid's answer must be the same in both row orders.
+    rng = np.random.default_rng(5)
+    ra, rb = rng.uniform(0.05, 0.5, 4000), rng.uniform(0.05, 0.5, 4000)
+    margin, wake = 0.01, 0.05
+    sums = [(ra + rb) + margin, (ra + margin) + rb, (rb + margin) + ra]
+    differ = (sums[0] != sums[1]) | (sums[0] != sums[2])
+    assert differ.sum() > 100  # the test means something
+    ra, rb = ra[differ][:300], rb[differ][:300]
+    d = np.concatenate([s[differ][:300] for s in sums])
+    ra, rb = np.tile(ra, 3), np.tile(rb, 3)
+    z = 8.0 * np.arange(d.shape[0])
+    a = np.stack([np.zeros_like(d), np.zeros_like(d), z], 1)
+    b = np.stack([d, np.zeros_like(d), z], 1)
+    for first, second, r1, r2 in ((a, b, ra, rb), (b, a, rb, ra)):
+        x = np.concatenate([first, second])
+        r = np.concatenate([r1, r2])
+        asleep = np.zeros(x.shape[0], bool)
+        asleep[: d.shape[0] // 2] = True  # half of the pairs are sleeper-awake ones, cut (sum) + wake
+        for sleeping, wake_margin in ((np.zeros_like(asleep), 0.0), (asleep, wake)):
+            want = brute_force_pairs(x, r, sleeping, margin, wake_margin)
+            assert 0 < want.shape[0] < d.shape[0]  # some pairs at the cutoff are in, some out
+            for parallel in (False, True):
+                i, j = Grid(force_layout=layout).find(x, r, sleeping, margin, parallel, wake_margin)
+                got = np.stack([i, j], axis=1).astype(np.int64)
+                np.testing.assert_array_equal(got[np.lexsort((got[:, 1], got[:, 0]))],
+                                              want[np.lexsort((want[:, 1], want[:, 0]))])
+
+
 def test_negative_coordinates_and_mixed_radii():
     rng = np.random.default_rng(3)
     x = rng.uniform(-1e3 - 4, -1e3 + 4, (800, 3))
