@@ -163,7 +163,8 @@ class ParticleBlock:
         broadcast to all). The number of new particles is the length of the
         first array given (``position`` is the usual one). ``inv_mass`` is
         derived from ``mass`` unless given. Columns not given get their fill
-        value. Raises ``ValueError`` when the block has no room.
+        value. An immovable particle (``inv_mass`` 0) gets velocity zero, whatever
+        was given. Raises ``ValueError`` when the block has no room.
         """
         n = _spawn_count(columns)
         if n > self.free:
@@ -182,6 +183,8 @@ class ParticleBlock:
             m = self.mass[rows]
             # inv_mass = 1/m; a mass of +inf means immovable (inv_mass 0).
             self.inv_mass[rows] = np.where(np.isinf(m), 0.0, 1.0 / m)
+        # an immovable particle is a fixed obstacle: it has no velocity for contacts to see
+        self.velocity[rows][self.inv_mass[rows] == 0.0] = 0.0
         if "prev_position" not in columns:
             self.prev_position[rows] = self.position[rows]
         self.id[rows] = self.ids.take(n) if ids is None else ids

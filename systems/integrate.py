@@ -19,7 +19,7 @@ particle.) ``G`` is computed as ``-expm1(-kh)/k`` and ``phi`` by its series
 ``1/2 - z/6 + z^2/24 - ...`` below z = 0.1, so both stay accurate when kh is
 tiny (``phi(0) = 1/2``: the drag-free formulas). Sleeping particles and immovable ones (``inv_mass = 0``,
 infinite mass) do not move: an immovable particle is a fixed obstacle that
-contacts push against.
+contacts push against, and its velocity is kept zero (one made immovable while moving stops).
 
 For the work-precision benchmarks two textbook schemes are selectable too:
 ``symplectic-euler`` (v' = v + (a - k v) h, x' = x + v' h) and ``euler``
@@ -70,6 +70,8 @@ def integrate_exact(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - comp
     n = x.shape[0]
     for i in range(n):
         if asleep[i] or inv_mass[i] == 0.0:
+            if inv_mass[i] == 0.0:  # a fixed obstacle (also one made immovable while moving)
+                v[i, 0] = v[i, 1] = v[i, 2] = 0.0
             a[i, 0] = a[i, 1] = a[i, 2] = 0.0
             k[i] = 0.0
             continue
@@ -94,7 +96,9 @@ def integrate_exact(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - comp
 def integrate_euler(x, v, a, k, asleep, inv_mass, h, symplectic):  # pragma: no cover - compiled
     n = x.shape[0]
     for i in range(n):
-        if not asleep[i] and inv_mass[i] != 0.0:
+        if inv_mass[i] == 0.0:  # a fixed obstacle: no velocity
+            v[i, 0] = v[i, 1] = v[i, 2] = 0.0
+        elif not asleep[i]:
             for d in range(3):
                 acc = a[i, d] - k[i] * v[i, d]
                 if symplectic:

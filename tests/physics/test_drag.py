@@ -204,7 +204,6 @@ gravity = [0.0, 0.0, 0.0]
 [systems.drag]
 linear = 1.0
 cd = 0.5
-[systems.integrate]
 [[entities]]
 name = "p"
 particles = { position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], velocity = [[1.0, 0.0, 0.0]], mass = [1.0, 1.0] }
@@ -212,9 +211,9 @@ particles = { position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], velocity = [[1.0, 0
     b = s.component("p", ParticleBlock)
     b.mass[1] = np.inf
     b.inv_mass[1] = 0.0
-    s.step(10)
-    assert b.velocity[1, 0] == 1.0
-    assert b.velocity[0, 0] < 1.0
+    s.step(1)  # drag alone (no integrate clears what it accumulates): a force on the moving one only
+    assert b.acceleration[0, 0] < 0.0
+    assert b.drag_rate[1] == 0.0 and (b.acceleration[1] == 0.0).all()  # an infinite mass: no acceleration
 
 
 def test_per_particle_drag_factor_scales_each_particles_coefficients(make_scene):

@@ -131,6 +131,41 @@ def test_immovable_particle_reflects_and_stays():
     assert p[1, 1] > 0.39
 
 
+def test_an_immovable_particle_given_a_velocity_is_still_a_fixed_obstacle():
+    # spawned with a velocity (mass inf, or inv_mass 0): it has none, so a ball at rest against it
+    # (e = 1) stays at rest instead of being launched at 2 v by an obstacle that never moves
+    for extra in (dict(inv_mass=[1.0, 0.0]), {}):
+        masses = [1.0, np.inf] if not extra else [1.0, 1.0]
+        blk = _block([[0, 0, 0], [0.395, 0, 0]], [[0, 0, 0], [-2.0, 0, 0]], masses, 0.2, e=1.0, **extra)
+        np.testing.assert_array_equal(blk.live("velocity"), 0.0)
+        _solve(blk)
+        np.testing.assert_array_equal(blk.live("velocity"), 0.0)
+
+
+def test_a_particle_made_immovable_while_moving_stops():
+    from engine.scene import Scene
+
+    scene = Scene.from_toml("""
+[scene]
+dt = 0.01
+[systems.integrate]
+[[entities]]
+name = "p"
+[entities.particles]
+position = [[0.0, 0.0, 0.0]]
+velocity = [[3.0, 0.0, 0.0]]
+radius = 0.1
+""", path="<immovable>")
+    block = scene.blocks()[0]
+    scene.step(1)
+    assert block.live("position")[0, 0] == pytest.approx(0.03)
+    block.inv_mass[0] = 0.0  # frozen by a plugin or a script: a fixed obstacle from now on
+    scene.step(2)
+    np.testing.assert_array_equal(block.live("velocity")[0], 0.0)
+    assert block.live("position")[0, 0] == pytest.approx(0.03)
+    scene.close()
+
+
 def test_position_projection_adds_no_velocity_and_keeps_the_centre_of_mass():
     from systems.broadphase import brute_force_pairs
 
