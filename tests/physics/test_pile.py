@@ -80,6 +80,23 @@ def test_ten_high_stack_stays_put(make_scene, ground):
     assert np.abs(block.live("velocity")).max() < 1e-9
 
 
+def test_a_heavy_top_on_a_stack_needs_more_sweeps_and_is_held_with_them(make_scene):
+    # the documented limit (docs/physics.md, Limits): Gauss-Seidel converges slowly across a large
+    # mass ratio; a top ball 100 times heavier than the nine under it, with 30 sweeps, comes to rest
+    # within the slop of each contact, a vertical column
+    stack = [[0.0, 0.2 + 0.4 * k, 0.0] for k in range(10)]
+    text = STACK.format(terrain_system="[systems.terrain]", floor=FLAT_GROUND, stack=stack)
+    text = text.replace("[systems.narrowphase]", "[systems.narrowphase]\niterations = 30")
+    text = text.replace("friction = 0.5", "friction = 0.5\nmass = " + str([1.0] * 9 + [100.0]))
+    scene = make_scene(text)
+    block = scene.blocks()[-1]
+    scene.step(600)  # 5 s
+    p = block.live("position")
+    assert np.abs(block.live("velocity")).max() < 1e-3
+    assert stack[-1][1] - p[-1, 1] < 9 * 0.0025  # sunk by less than the slop per contact
+    np.testing.assert_array_equal(p[:, [0, 2]], 0.0)
+
+
 def _heap(make_scene, sleep: bool):
     text = (SCENES / "pile.toml").read_text()
     text = text.replace("count = 600", "count = 250")  # smaller for test speed
