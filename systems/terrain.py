@@ -79,9 +79,11 @@ contact and is resolved where it is, with no time lost (a small ball sliding at
 a long substep dips under a planar stretch every substep); should that leave the
 centre under the surface (pushed along its face across a crease, under the next
 one), the first contact is resolved instead. A particle that began resting on a
-face dips under that face's plane on a long substep's path: that dip is its
-resting contact, and only other faces count as going in (else a ball sliding
-over a kink was held there substep after substep while gravity sped it up). A path that began
+face (touching it, and moving into it no faster than gravity's pull along the normal makes in a
+substep, plus the bounce threshold ``rest_speed``) dips under that face's plane on a long
+substep's path: that dip is its resting contact, and only other faces count as going in (else a
+ball sliding over a kink was held there substep after substep while gravity sped it up); one a
+hair off a face but driving into it is swept like any other. A path that began
 with the centre under the surface already crossed nothing and is not swept. A path that ends outside the
 extent is swept too, along its part inside (a wall at the edge of a DEM stops
 it). After the contact the position is re-projected up to twice against the
@@ -424,7 +426,13 @@ def _resolve(
         # something it went into; only other faces count as going in (should the end point's contact
         # then leave the centre under the surface, the first point under any face is resolved instead)
         pull_depth = ri + math.sqrt(gx * gx + gy * gy + gz * gz) * h * h
-        rests = began_inside and (sy - s0) * n0y - ri <= tol
+        # resting means touching the face and not driving into it: the path's velocity into the face at
+        # its start no more than gravity's pull along the face normal makes in a substep (plus the
+        # bounce threshold); a particle a hair off a face moving into it fast is swept like any other
+        _, _, _, bvx, bvy, bvz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, h, h, scheme)
+        into = -(bvx * n0x + bvy * n0y + bvz * n0z)
+        pull0 = max(0.0, -(gx * n0x + gy * n0y + gz * n0z))
+        rests = began_inside and (sy - s0) * n0y - ri <= tol and into <= pull0 * h + rest_speed
         for q in range(1, k + 1):  # (q = k: the end point itself, when nothing before it was inside)
             sigma = (1.0 - q / k) * h  # time still ahead of the sample, s
             qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, h, scheme)

@@ -243,6 +243,30 @@ def test_no_tunnelling_through_a_thin_ridge(make_scene, tmp_path, start):
         assert b.position[0, 0] < crest, "stopped on the near side of the ridge"
 
 
+def test_no_tunnelling_through_a_thin_ridge_from_any_start_phase():
+    # the same ridge, 2000 particles starting at every phase of a substep's travel (100 m/s, dt
+    # 1/120): some end a substep a hair off the ridge's face, still driving into it at 100 m/s (not
+    # resting on it: that dip is swept as going in); none may come out past the crest
+    from systems.terrain import collide_terrain
+
+    heights = np.zeros((5, 21))
+    heights[:, 10] = 5.0
+    terrain = Terrain(heights, 0.5, -5.0, -1.0)  # crest at x = 0
+    g = np.array([0.0, -9.81, 0.0])
+    h, r, n = 1.0 / 120.0, 0.05, 2000
+    x = np.column_stack([-3.0 - np.linspace(0.0, 100.0 * h, n, endpoint=False), np.ones(n), np.zeros(n)])
+    v = np.tile([100.0, 0.0, 0.0], (n, 1))
+    crossed = np.zeros(n, bool)
+    for _ in range(30):
+        x += v * h + 0.5 * g * h * h  # free flight, exactly
+        v += g * h
+        collide_terrain(x, v, np.full(n, r), np.zeros(n), np.full(n, 0.3), np.zeros(n, bool), terrain.heights,
+                        terrain.clearance(), terrain.x0, terrain.z0, terrain.cell, 1.0, 1.0, *g, h, 0.01, False)
+        crossed |= x[:, 0] > 0.0
+    assert not crossed.any(), f"{crossed.sum()} of {n} start phases came out past the crest"
+    assert (x[:, 0] > -1.0).all()  # every one reached the ridge's foot (its face spans x in [-0.5, 0])
+
+
 def test_particles_leaving_the_extent_are_killed_and_counted(make_scene):
     s = _scene(make_scene, 'function = "incline", angle = 40.0, size = [4.0, 4.0], cell = 0.5',
                "position = [[0.0, 0.2, 0.0], [-1.0, 1.0, 0.0], [0.0, 5.0, 1.95]], "
