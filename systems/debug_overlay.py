@@ -117,3 +117,22 @@ def concat_live(scene: Any, column: str) -> np.ndarray:
     if not parts:
         return np.zeros(0)
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def drawn_flakes(scene: Any, rc: Any) -> np.ndarray:
+    """The simulated flakes as drawn, rows ``x, y, z, r`` (float32), one per live particle in block order.
+
+    The interpolated instances of this frame when they are current; when they are not (the
+    interpolate system switched off, so they hold an older frame, perhaps with another count of
+    particles), the particles' own positions: an overlay then still matches the live columns row
+    for row.
+    """
+    n = rc.particle_count
+    live = concat_live(scene, "position")
+    if live.shape[0] == n:
+        return rc.instances[:n]
+    rows = np.empty((live.shape[0], 4), np.float32)
+    rows[:, :3] = live
+    rows[:, 3] = concat_live(scene, "radius")
+    return rows
+

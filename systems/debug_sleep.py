@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from systems.debug_overlay import DebugOverlay, concat_live
+from systems.debug_overlay import DebugOverlay, concat_live, drawn_flakes
 
 
 class DebugSleep(DebugOverlay):
@@ -32,9 +32,8 @@ class DebugSleep(DebugOverlay):
         from engine.gl.draw import Impostors
         from systems.render import lit_program, set_lighting
 
-        n = rc.particle_count
-        asleep = concat_live(self.scene, "asleep")[:n].astype(bool)
-        rows = np.ascontiguousarray(rc.instances[:n][asleep])
+        asleep = concat_live(self.scene, "asleep").astype(bool)
+        rows = np.ascontiguousarray(drawn_flakes(self.scene, rc)[asleep])
         buf = rc.resource("sleep-instances", Buffer)
         buf.upload(rows)
         imp = rc.resource("sleep-impostors", lambda: Impostors(buf))

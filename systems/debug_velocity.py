@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from engine.schema import Field, Float
-from systems.debug_overlay import DebugOverlay, concat_live
+from systems.debug_overlay import DebugOverlay, concat_live, drawn_flakes
 
 
 class DebugVelocity(DebugOverlay):
@@ -29,9 +29,9 @@ class DebugVelocity(DebugOverlay):
         return rc.particle_count > 0
 
     def draw(self, rc: Any, view_proj: np.ndarray) -> None:
-        n = rc.particle_count
-        v = concat_live(self.scene, "velocity")[:n]
-        rows = np.empty((n, 6), np.float32)
-        rows[:, :3] = rc.instances[:n, :3]
-        rows[:, 3:] = rc.instances[:n, :3] + self.scale * v
+        centres = drawn_flakes(self.scene, rc)[:, :3]
+        v = concat_live(self.scene, "velocity")
+        rows = np.empty((centres.shape[0], 6), np.float32)
+        rows[:, :3] = centres
+        rows[:, 3:] = centres + self.scale * v
         self.draw_segments(rc, "velocity", rows, view_proj)

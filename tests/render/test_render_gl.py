@@ -467,3 +467,30 @@ def test_an_f_key_switches_its_overlay_under_the_scenes_own_name(tmp_path):
         assert sched.by_name["bb"].enabled
     finally:
         p.close()
+
+
+def test_overlays_follow_the_live_particles_while_interpolate_is_off(tmp_path):
+    """Interpolate switched off keeps an older frame's instances; a particle killed since must not break
+    F6 (velocities) or F7 (sleepers): they draw the live rows, one per particle."""
+    from engine.player import Player
+    from systems.debug_overlay import drawn_flakes
+
+    path = tmp_path / "off.toml"
+    path.write_text(SCENE.replace("[systems.hud]", "[systems.debug_sleep]\nenabled = false\n[systems.hud]"))
+    p = Player(path, headless=True)
+    try:
+        sched = p.scene.schedule
+        frame(p)
+        sched.set_enabled("interpolate", False)
+        block = p.scene.blocks()[-1]
+        block.kill(np.array([True, False]))
+        block.asleep[:1] = True
+        sched.set_enabled("debug_velocity", True)
+        sched.set_enabled("debug_sleep", True)
+        frame(p)
+        assert {"debug_velocity", "debug_sleep"} <= {e.name for e in sched.entries if e.ran_last}
+        rows = drawn_flakes(p.scene, p.rc)
+        assert rows.shape == (1, 4)  # the survivor, where it is now
+        np.testing.assert_allclose(rows[0], [*block.live("position")[0], 0.6], rtol=1e-6)
+    finally:
+        p.close()
