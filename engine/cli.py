@@ -36,8 +36,7 @@ EXTERNAL_COMMANDS: dict[str, tuple[str, str]] = {
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, status 2, like every other input error
-        self.print_usage(sys.stderr)
-        raise SystemExit(_fail(f"{self.prog}: {message}"))
+        raise SystemExit(_fail(f"{self.prog}: {message} (see {self.prog} --help)"))
 
 
 def _fail(message: str | LawineError) -> int:

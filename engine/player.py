@@ -133,15 +133,18 @@ def main(args: argparse.Namespace) -> int:
     path = Path(args.scene) if args.scene else default_scene()
     size = _parse_size(args.size) if args.size else None
     events = parse_events(args.keys)
-    if args.frames is not None and args.frames < 1:
-        raise LawineError(f"--frames must be >= 1, got {args.frames}")
+    from engine.view_section import VIEW_SCHEMA
+
+    top = VIEW_SCHEMA["frames"].kind.le  # (the bound of a scene's [view] frames)
+    if args.frames is not None and not 1 <= args.frames <= top:
+        raise LawineError(f"--frames must be >= 1 and <= {top}, got {args.frames}")
     headless = args.headless
     screenshot = args.screenshot
-    if not headless and not has_display():
+    no_display = not headless and not has_display()
+    if no_display:
         headless = True
         if screenshot is None:
             screenshot = Path.cwd() / f"lawine-{path.stem}.png"
-        print(f"lawine: no display found ({display_status()}); rendering {path.name} headless to {screenshot}")
     if not headless:  # (a window is played by hand, until Esc: frames, events and a last frame are headless's)
         given = [flag for flag, value in (("--frames", args.frames), ("--screenshot", args.screenshot),
                                           ("--keys", args.keys)) if value]
@@ -152,6 +155,10 @@ def main(args: argparse.Namespace) -> int:
     player = Player(path, size=size, headless=headless, samples=args.samples)
     played = False
     try:
+        if headless:
+            _check_events(player, args, events)
+        if no_display:  # (said once the scene, the flags and the screenshot's path are known to be good)
+            print(f"lawine: no display found ({display_status()}); rendering {path.name} headless to {screenshot}")
         _play(player, args, headless, events, screenshot)
         played = True
     except (NonFiniteStateError, SystemFailedError) as err:  # while playing: say which scene, as lawine run does
@@ -171,14 +178,18 @@ def _play(player: Player, args: argparse.Namespace, headless: bool, events: list
     if not headless:
         player.run_window()
         return
+    player.run_headless(args.frames or player.view["frames"], events, screenshot)
+    if screenshot is not None:
+        print(screenshot)
+
+
+def _check_events(player: Player, args: argparse.Namespace, events: list[Event]) -> None:
+    """Refuse ``--keys`` events that come after the last headless frame."""
     frames = args.frames or player.view["frames"]
     late = [e for e in events if e.frame >= frames]
     if late:  # (frames count from 0: event N acts before frame N is drawn)
         raise LawineError(f"--keys: an event at frame {late[0].frame} comes after the last frame "
                           f"({frames - 1}): raise --frames or move the event")
-    player.run_headless(frames, events, screenshot)
-    if screenshot is not None:
-        print(screenshot)
 
 
 def _check_screenshot(screenshot: Path, label: str) -> None:

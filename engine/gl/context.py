@@ -40,14 +40,9 @@ class GLContextError(LawineError):
     """No usable OpenGL context: no display and no EGL, or a version older than 3.3."""
 
 
-def _local_socket(display: str, wayland: bool) -> str | None:
-    """The socket a local display named ``display`` listens on, or None when it cannot be told (a remote
-    X display, ``host:0``, or an absolute Wayland path is taken as it is)."""
-    if wayland:
-        if display.startswith("/"):
-            return display
-        runtime = os.environ.get("XDG_RUNTIME_DIR")
-        return os.path.join(runtime, display) if runtime else None
+def _local_socket(display: str) -> str | None:
+    """The socket a local X display named ``display`` listens on, or None when it cannot be told (a
+    remote display, ``host:0``)."""
     host, _, number = display.rpartition(":")
     number = number.split(".", 1)[0]
     if host not in ("", "unix"):
@@ -55,16 +50,15 @@ def _local_socket(display: str, wayland: bool) -> str | None:
     return f"/tmp/.X11-unix/X{number}"  # (":abc" names no display: nothing answers there)
 
 
-def _reachable(display: str, wayland: bool) -> bool:
-    """Whether a local display answers: a connect to its socket (an X server may listen on the abstract
+def _reachable(display: str) -> bool:
+    """Whether a local X display answers: a connect to its socket (an X server may listen on the abstract
     one only, as in containers without /tmp/.X11-unix, and a crashed one may leave a dead file behind)."""
     import socket
 
-    path = _local_socket(display, wayland)
+    path = _local_socket(display)
     if path is None:
         return True  # (remote: cannot be told from here; pyglet will say)
-    candidates = [path] if wayland else ["\0" + path, path]  # (Linux's abstract namespace first)
-    for address in candidates:
+    for address in ("\0" + path, path):  # (Linux's abstract namespace first)
         if address.startswith("\0") and not sys.platform.startswith("linux"):
             continue
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
@@ -78,23 +72,24 @@ def _reachable(display: str, wayland: bool) -> bool:
 
 
 def has_display() -> bool:
-    """True when a window can be opened: on Linux/BSD an X11 or Wayland display must be named, and a
-    local one must have its socket (a stale ``DISPLAY=:77`` of a display that is gone is no display:
-    pyglet, once it has tried one, cannot fall back to headless in the same process)."""
+    """True when a window can be opened: on Linux/BSD an X11 display must be named (pyglet opens its
+    windows through Xlib; a Wayland session has XWayland's ``DISPLAY``), and a local one must have
+    its socket (a stale ``DISPLAY=:77`` of a display that is gone is no display: pyglet, once it has
+    tried one, cannot fall back to headless in the same process)."""
     if sys.platform.startswith(("linux", "freebsd", "openbsd", "netbsd")):
-        x11, wayland = os.environ.get("DISPLAY"), os.environ.get("WAYLAND_DISPLAY")
-        return bool((x11 and _reachable(x11, False)) or (wayland and _reachable(wayland, True)))
+        x11 = os.environ.get("DISPLAY")
+        return bool(x11 and _reachable(x11))
     return True
 
 
 def display_status() -> str:
     """Why :func:`has_display` says no, in a few words (for the one line ``lawine play`` prints)."""
-    x11, wayland = os.environ.get("DISPLAY"), os.environ.get("WAYLAND_DISPLAY")
-    if not x11 and not wayland:
+    x11 = os.environ.get("DISPLAY")
+    if not x11:
+        if os.environ.get("WAYLAND_DISPLAY"):
+            return "DISPLAY is not set; pyglet draws through X11, so a Wayland session needs XWayland"
         return "DISPLAY is not set"
-    named = [f"{var}={value}: nothing answers at {_local_socket(value, var == 'WAYLAND_DISPLAY')}"
-             for var, value in (("DISPLAY", x11), ("WAYLAND_DISPLAY", wayland)) if value]
-    return "; ".join(named)
+    return f"DISPLAY={x11}: nothing answers at {_local_socket(x11)}"
 
 
 def _gl_config(gl, samples: int = 0):

@@ -66,6 +66,26 @@ def test_bad_play_arguments_are_one_line_errors(tmp_path):
         assert line.startswith("lawine: error: --screenshot ") and why in line, line
 
 
+def test_without_a_display_bad_input_is_refused_before_any_png_is_promised(tmp_path):
+    # the no-display line names a PNG: it comes only once the scene, the flags and the path are good
+    for args, expected in (((str(tmp_path / "missing.toml"),), "missing.toml: scene file not found"),
+                           ((str(SCENES / "freefall.toml"), "--keys", "F1@500", "--frames", "2"),
+                            "--keys: an event at frame 500 comes after the last frame (1)"),
+                           ((str(SCENES / "freefall.toml"), "--frames", "100000000"),
+                            "--frames must be >= 1 and <= 100000")):
+        r = run_lawine("play", *args, cwd=tmp_path, env=_no_display_env())
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert r.stdout == "" and expected in r.stderr, (r.stdout, r.stderr)
+        assert not list(tmp_path.iterdir())
+
+
+def test_a_bad_flag_value_is_one_error_line(tmp_path):
+    r = run_lawine("play", "--frames", "abc")
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.splitlines() == ["lawine: error: lawine play: argument --frames: invalid int value: 'abc' "
+                                     "(see lawine play --help)"]
+
+
 @pytest.mark.parametrize(
     ("args", "expected"),
     [

@@ -126,19 +126,16 @@ def test_a_display_is_one_whose_socket_is_there(monkeypatch, tmp_path):
     monkeypatch.setenv("DISPLAY", "farhost:0")  # remote: cannot be told from here, so taken as it is
     assert has_display()
     monkeypatch.delenv("DISPLAY")
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
-    monkeypatch.setenv("WAYLAND_DISPLAY", "wayland-9")
-    assert not has_display()
-    (tmp_path / "wayland-9").write_text("")  # a dead file a crashed compositor left: nothing answers
-    assert not has_display()
+    # a Wayland compositor answering, but no X display: pyglet has no Wayland backend, so no display
     import socket
 
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    monkeypatch.setenv("WAYLAND_DISPLAY", "wayland-9")
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    (tmp_path / "wayland-9").unlink()
     server.bind(str(tmp_path / "wayland-9"))
     server.listen(1)
     try:
-        assert has_display()
+        assert not has_display() and "a Wayland session needs XWayland" in display_status()
     finally:
         server.close()
 
