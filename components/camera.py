@@ -10,7 +10,9 @@ Mouse input changes the *goal* state; :meth:`Camera.update` moves the current
 state towards the goal by the exponential smoothing factor
 ``k = 1 - exp(-dt / smoothing)`` each frame, which is frame-rate independent
 (two half frames move exactly as far as one whole frame). ``snap()`` jumps to
-the goal (used for headless screenshots and at start).
+the goal (the player snaps at start; a headless run's ``--keys`` drags and
+scrolls are smoothed as in a window, so a screenshot taken a few frames after
+one shows the camera still on its way).
 
 The camera is plain data plus numpy math; it does not touch OpenGL, so it is
 tested without a window.

@@ -73,7 +73,10 @@ def help_lines(scene: Any) -> list[str]:
     keys += [(k, f"toggle {name}") for k, name in scene.key_bindings.items() if k not in {b.key for b in BINDINGS}]
     width = max(len(k) for k, _ in keys)
     lines = ["keys"] + [f"  {k.ljust(width)}  {h}" for k, h in keys] + ["mouse"]
-    return lines + [f"  {h.ljust(6)}  {m}" for m, h in MOUSE]
+    # the input first, as in the key rows (a row per input: "right drag, shift + left drag" is two)
+    mouse = [(m.strip(), action) for inputs, action in MOUSE for m in inputs.split(",")]
+    width = max(len(m) for m, _ in mouse)
+    return lines + [f"  {m.ljust(width)}  {action}" for m, action in mouse]
 
 
 

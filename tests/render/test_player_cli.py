@@ -166,3 +166,17 @@ def test_an_x_display_on_the_abstract_socket_only_is_a_display(monkeypatch):
     finally:
         server.close()
     assert not has_display()
+
+
+def test_the_help_overlay_puts_the_input_first_in_every_row():
+    from engine.player import BINDINGS
+    from systems.hud import help_lines
+
+    class Scene:
+        key_bindings = {"W": "wind"}
+
+    lines = help_lines(Scene())
+    mouse = lines[lines.index("mouse") + 1:]
+    assert [row.split()[0] for row in mouse] == ["left", "right", "shift", "wheel"]
+    assert [row.split()[-1] for row in mouse] == ["orbit", "pan", "pan", "zoom"]
+    assert lines[1].split()[0] == BINDINGS[0].key and lines[-len(mouse) - 2].split() == ["W", "toggle", "wind"]
