@@ -9,13 +9,17 @@ STAMP  := $(VENV)/.installed
 SYSSTAMP := $(VENV)/.system-packages
 
 # Debian packages for offscreen OpenGL (pyglet headless EGL on Mesa llvmpipe) and text.
-DEB_PACKAGES := libgomp1 libgl1 libglx-mesa0 libgl1-mesa-dri libegl1 libegl-mesa0 libgbm1 xvfb xauth fonts-dejavu-core
+# (fontconfig and freetype: pyglet's text, the HUD and the help overlay)
+DEB_PACKAGES := libgomp1 libgl1 libglx-mesa0 libgl1-mesa-dri libegl1 libegl-mesa0 libgbm1 xvfb xauth \
+                fonts-dejavu-core libfontconfig1 libfreetype6
 
 .PHONY: play test bench lint install system-packages clean
 
 install: $(STAMP)
 
 $(SYSSTAMP):
+	@# Debian's python3 makes no venv without python3-venv (ensurepip)
+	@$(PYTHON) -c "import ensurepip, venv" 2>/dev/null || sh tools/install-system-packages.sh python3-venv
 	@$(PYTHON) -m venv $(VENV)
 	@sh tools/install-system-packages.sh $(DEB_PACKAGES)
 	@touch $@

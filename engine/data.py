@@ -20,7 +20,12 @@ def data_root() -> Path:
     checkout = Path(__file__).resolve().parent.parent
     if (checkout / "scenes").is_dir():
         return checkout
-    for base in (sysconfig.get_path("data"), sys.prefix):
+    # the install's data folder: the running scheme's, the user scheme's (pip install --user), the
+    # prefix; else the nearest share/lawine above the installed package (site-packages sits in
+    # <base>/lib/pythonX.Y/ under every POSIX scheme)
+    bases = [sysconfig.get_path("data"), sysconfig.get_path("data", sysconfig.get_preferred_scheme("user")),
+             sys.prefix, *map(str, checkout.parents)]
+    for base in bases:
         shared = Path(base) / "share" / "lawine"
         if (shared / "scenes").is_dir():
             return shared

@@ -49,3 +49,23 @@ def test_wheel_registers_console_script_and_every_builtin_system(wheel):
     for target in declared.values():
         module = target.split(":")[0]
         assert module.replace(".", "/") + ".py" in names or module.replace(".", "/") + "/__init__.py" in names, target
+
+
+@pytest.mark.parametrize("layout", ["prefix", "user"])
+def test_an_installed_package_finds_the_data_beside_its_install(tmp_path, layout):
+    """A wheel puts the scenes and resources in <base>/share/lawine and the packages in
+    <base>/lib/pythonX.Y/site-packages; with ``pip install --user`` the base is the user's
+    (~/.local), which is neither sys.prefix nor the running scheme's data folder."""
+    import importlib.util
+    import shutil
+
+    base = tmp_path / ("home/.local" if layout == "user" else "env")
+    package = base / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages" / "engine"
+    package.mkdir(parents=True)
+    shutil.copy(ROOT / "engine" / "data.py", package / "data.py")
+    (base / "share" / "lawine" / "scenes").mkdir(parents=True)
+    spec = importlib.util.spec_from_file_location("installed_data", package / "data.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.data_root() == base / "share" / "lawine"
+    assert module.default_scene() == base / "share" / "lawine" / "scenes" / "avalanche.toml"
