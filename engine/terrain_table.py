@@ -51,7 +51,7 @@ SCHEMA = {
     "cell": Field(Float(ge=MIN_CELLSIZE, le=MAX_CELLSIZE), default=None, doc="grid spacing (functions, OBJ)", unit="m"),
     "angle": Field(Float(gt=-89.0, lt=89.0), default=30.0, doc="incline/slope angle, falling towards +x", unit="deg"),
     "bumpiness": Field(Float(ge=0.0, le=1e6), default=0.0, doc="slope bump amplitude", unit="m"),
-    "wavelength": Field(Float(gt=0.0, le=1e9), default=8.0, doc="slope bump wavelength", unit="m"),
+    "wavelength": Field(Float(ge=MIN_CELLSIZE, le=1e9), default=8.0, doc="slope bump wavelength", unit="m"),
     "height": Field(COORDINATE, default=0.0, doc="function height at x = 0", unit="m"),
     "seed": Field(Int(ge=0), default=0, doc="seed of the slope's bumps"),
     "anchor": Field(

@@ -123,12 +123,14 @@ class Drag(System):
         "linear": Field(Float(ge=0.0, le=1e12), default=0.0, unit="N s/m",
                         doc="linear drag coefficient c1, F = -f c1 v (f: the particle's drag factor)"),
         "viscosity": Field(
-            Float(ge=0.0), default=0.0, doc="air viscosity for Stokes drag c1 = 6 pi mu r (air: 1.8e-5)", unit="Pa s"
+            Float(ge=0.0, le=1e6), default=0.0, doc="air viscosity for Stokes drag c1 = 6 pi mu r (air: 1.8e-5)",
+            unit="Pa s",
         ),
         "quadratic": Field(Float(ge=0.0, le=1e12), default=0.0, unit="kg/m",
                            doc="quadratic coefficient c2, F = -f c2 |v| v (f: the particle's drag factor)"),
-        "cd": Field(Float(ge=0.0), default=0.0, doc="drag coefficient Cd: c2 = 1/2 rho Cd pi r^2 (sphere ~0.47)"),
-        "air_density": Field(Float(ge=0.0), default=1.2, doc="air density rho for cd", unit="kg/m^3"),
+        "cd": Field(Float(ge=0.0, le=1e3), default=0.0,
+                    doc="drag coefficient Cd: c2 = 1/2 rho Cd pi r^2 (sphere ~0.47)"),
+        "air_density": Field(Float(ge=0.0, le=1e5), default=1.2, doc="air density rho for cd", unit="kg/m^3"),
         "wind": Field(Vec(3, VELOCITY), default=None, doc="air velocity", unit="m/s"),
     }
 

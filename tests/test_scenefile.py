@@ -209,6 +209,14 @@ def test_a_byte_order_mark_before_the_scene_is_skipped(tmp_path):
         # drag past the float range, wind faster than anything
         ('[systems.drag]\nquadratic = 1e289\n', "systems.drag.quadratic", "a number >= 0 and <= 1e+12"),
         ('[systems.drag]\nwind = [1e308, 0.0, 0.0]\n', "systems.drag.wind", "numbers >= -100000 and <= 100000"),
+        # the coefficients drag derives (c2 = rho Cd pi r^2 / 2, c1 = 6 pi mu r): NaN in step 1 before
+        ('[systems.drag]\ncd = 1e300\nair_density = 1e300\n', "systems.drag.cd", "a number >= 0 and <= 1000"),
+        ('[systems.drag]\ncd = 0.47\nair_density = 1e300\n', "systems.drag.air_density",
+         "a number >= 0 and <= 100000"),
+        ('[systems.drag]\nviscosity = 1e300\n', "systems.drag.viscosity", "a number >= 0 and <= 1e+06"),
+        # bumps of a wavelength near zero: x / wavelength overflows, the heights are NaN
+        ('[[entities]]\nname = "g"\nterrain = { function = "slope", bumpiness = 1.0, wavelength = 1e-310 }\n',
+         "entities[0].terrain.wavelength", "a number >= 1e-06 and <= 1e+09"),
         ('[[entities]]\nname = "e"\nemitter = { count = 5, velocity = [9e4, 0.0, 0.0], velocity_jitter = 2e4, '
          'box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] } }\n', "entities[0].emitter.velocity_jitter",
          "velocity plus velocity_jitter reach 110000 m/s, more than 100000 m/s"),
