@@ -146,9 +146,13 @@ class Camera:
         """Camera position, m."""
         return self.target + self._offset(_Pose(self.target, self.distance, self.yaw, self.pitch))
 
-    def view(self) -> np.ndarray:
-        """World -> view matrix (4x4)."""
-        return look_at(self.eye, self.target, np.array([0.0, 1.0, 0.0]))
+    def view(self, origin: np.ndarray | None = None) -> np.ndarray:
+        """World -> view matrix (4x4); with ``origin`` (m), from coordinates relative to it (the
+        render origin: eye and target are shifted in float64 before the matrix is made)."""
+        eye, target = self.eye, self.target
+        if origin is not None:
+            eye, target = eye - origin, target - origin
+        return look_at(eye, target, np.array([0.0, 1.0, 0.0]))
 
     def clip_planes(self) -> tuple[float, float]:
         """(near, far) in m: far reaches past the whole scene, near as far out as that allows."""

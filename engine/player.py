@@ -333,6 +333,7 @@ class Player:
             cam.goal.distance = float(v["distance"])
         cam.snap()
         self.rc.camera = cam
+        self.rc.origin = render_origin(self.scene)
         if v["sun"] is not None:  # (a direction: the [view] table checked it)
             self.rc.light = DirectionalLight(direction=v["sun"])
 
@@ -582,6 +583,27 @@ def scene_bounds(scene: Any) -> tuple[np.ndarray, np.ndarray]:
     if not los:
         return np.full(3, -5.0), np.full(3, 5.0)
     return np.min(los, axis=0), np.max(his, axis=0)
+
+
+def render_origin(scene: Any) -> np.ndarray:
+    """The render origin (m, float64; see :class:`engine.gl.context.RenderContext`): the centre of the
+    terrains' box in x and z (of the scene's box without a terrain), at y = 0, in whole metres. What
+    is drawn lies around it, so float32 vertices relative to it keep millimetres however far from
+    the world's origin a georeferenced DEM lies."""
+    from components.camera import FIT_LIMIT
+
+    lo, hi = scene_bounds(scene)
+    try:
+        from systems.render_terrain import terrain_components
+
+        boxes = [t.vertices() for t in terrain_components(scene)]
+    except ImportError:  # pragma: no cover
+        boxes = []
+    if boxes:
+        lo = np.min([v.min(axis=0) for v in boxes], axis=0)
+        hi = np.max([v.max(axis=0) for v in boxes], axis=0)
+    centre = np.clip(np.round((np.asarray(lo, np.float64) + hi) / 2.0), -FIT_LIMIT, FIT_LIMIT)
+    return np.array([centre[0], 0.0, centre[2]])
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -53,7 +53,7 @@ class DebugCells(DebugOverlay):
         h = float(grid.h)
         cells = occupied_cells(x, lo, h)
         rows = np.empty((cells.shape[0], 4), np.float32)
-        rows[:, :3] = lo + (cells + 0.5) * h
+        rows[:, :3] = rc.to_gpu(lo + (cells + 0.5) * h)
         rows[:, 3] = 0.5 * h
         boxes = rc.resource("cell-boxes", WireBoxes)
         boxes.instances.upload(rows)

@@ -61,7 +61,7 @@ class DebugEmitters(DebugOverlay):
         from engine.gl.draw import WireBoxes
 
         boxes = [b for b in (emitter_box(e) for e in emitter_components(self.scene)) if b is not None]
-        centres = np.array([(lo + hi) / 2 for lo, hi in boxes], np.float32)
+        centres = rc.to_gpu(np.array([(lo + hi) / 2 for lo, hi in boxes]).reshape(-1, 3))
         halves = np.array([np.maximum((hi - lo) / 2, 1e-3) for lo, hi in boxes], np.float32)
         # Instance rows (centre, half = 1) scaled per axis by the half extents.
         rows = np.ascontiguousarray(np.column_stack([centres, np.ones(len(boxes), np.float32)]))

@@ -35,7 +35,7 @@ def grid_segments(lo: np.ndarray, hi: np.ndarray, y: float, step: float) -> np.n
     a = np.column_stack([xs, fy, fz0, xs, fy, fz1])  # lines of constant x
     gy, gx0, gx1 = np.full_like(zs, y), np.full_like(zs, xs[0]), np.full_like(zs, xs[-1])
     b = np.column_stack([gx0, gy, zs, gx1, gy, zs])  # lines of constant z
-    return np.vstack([a, b]).astype(np.float32)
+    return np.vstack([a, b])
 
 
 class DebugGrid(DebugOverlay):
@@ -58,6 +58,6 @@ class DebugGrid(DebugOverlay):
             self._key = key
             self._segments = grid_segments(lo, hi, y, step)
         self.draw_segments(rc, "grid-lines", self._segments if fresh else None, view_proj)
-        axes = np.array([[lo[0], y, 0, hi[0], y, 0], [0, y, lo[2], 0, y, hi[2]]], np.float32)
+        axes = np.array([[lo[0], y, 0, hi[0], y, 0], [0, y, lo[2], 0, y, hi[2]]])
         self.draw_segments(rc, "grid-x", axes[:1], view_proj, (0.9, 0.1, 0.1, 0.9))
         self.draw_segments(rc, "grid-z", axes[1:], view_proj, (0.1, 0.3, 1.0, 0.9))

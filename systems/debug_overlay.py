@@ -89,7 +89,8 @@ class DebugOverlay(System):
     # helpers
     def draw_segments(self, rc: Any, key: str, rows: np.ndarray | None, view_proj: np.ndarray,
                       color: tuple[float, ...] | None = None, points: float = 0.0) -> None:
-        """Draw (n, 6) float32 rows (from, to) as lines, or as points of ``points`` px when > 0.
+        """Draw (n, 6) rows (from, to) of world points (m, float64) as lines, or as points of ``points``
+        px when > 0; they are uploaded relative to the render origin.
 
         ``rows`` None reuses what was uploaded last under ``key`` (static data).
         """
@@ -99,7 +100,7 @@ class DebugOverlay(System):
 
         seg = rc.resource(key, Segments)
         if rows is not None:
-            seg.upload(np.ascontiguousarray(rows, dtype=np.float32))
+            seg.upload(np.ascontiguousarray(rc.to_gpu(rows)))
         prog = segment_program(rc).use()
         prog.mat4("u_view_proj", view_proj)
         prog.vec4("u_color", color or self.color)
@@ -120,18 +121,21 @@ def concat_live(scene: Any, column: str) -> np.ndarray:
 
 
 def drawn_flakes(scene: Any, rc: Any) -> np.ndarray:
-    """The simulated flakes as drawn, rows ``x, y, z, r`` (float32), one per live particle in block order.
+    """The simulated flakes as drawn, rows ``x, y, z, r`` in the world (m, float64), one per live
+    particle in block order.
 
-    The interpolated instances of this frame when they are current; when they are not (the
-    interpolate system switched off, so they hold an older frame, perhaps with another count of
-    particles), the particles' own positions: an overlay then still matches the live columns row
-    for row.
+    The interpolated instances of this frame when they are current (stored relative to the render
+    origin: it is added back); when they are not (the interpolate system switched off, so they hold
+    an older frame, perhaps with another count of particles), the particles' own positions: an
+    overlay then still matches the live columns row for row.
     """
     n = rc.particle_count
     live = concat_live(scene, "position")
+    rows = np.empty((live.shape[0], 4))
     if live.shape[0] == n:
-        return rc.instances[:n]
-    rows = np.empty((live.shape[0], 4), np.float32)
+        rows[:] = rc.instances[:n]
+        rows[:, :3] += rc.origin
+        return rows
     rows[:, :3] = live
     rows[:, 3] = concat_live(scene, "radius")
     return rows

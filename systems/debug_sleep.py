@@ -33,7 +33,10 @@ class DebugSleep(DebugOverlay):
         from systems.render import lit_program, set_lighting
 
         asleep = concat_live(self.scene, "asleep").astype(bool)
-        rows = np.ascontiguousarray(drawn_flakes(self.scene, rc)[asleep])
+        world = drawn_flakes(self.scene, rc)[asleep]
+        rows = np.empty(world.shape, np.float32)
+        rows[:, :3] = rc.to_gpu(world[:, :3])
+        rows[:, 3] = world[:, 3]
         buf = rc.resource("sleep-instances", Buffer)
         buf.upload(rows)
         imp = rc.resource("sleep-impostors", lambda: Impostors(buf))

@@ -31,7 +31,7 @@ class DebugVelocity(DebugOverlay):
     def draw(self, rc: Any, view_proj: np.ndarray) -> None:
         centres = drawn_flakes(self.scene, rc)[:, :3]
         v = concat_live(self.scene, "velocity")
-        rows = np.empty((centres.shape[0], 6), np.float32)
+        rows = np.empty((centres.shape[0], 6))
         rows[:, :3] = centres
         rows[:, 3:] = centres + self.scale * v
         self.draw_segments(rc, "velocity", rows, view_proj)

@@ -23,7 +23,8 @@ so each follower keeps its place relative to its particle from frame to frame
 (no shimmer) even when particles are killed and rows compacted.
 
 Output (``scene.resources["render"]``): ``instances`` rows ``x, y, z, r``
-float32, simulated flakes first (all blocks, in block order), then all
+float32, centres relative to the render origin ``rc.origin`` (world minus origin, subtracted in
+float64: :class:`engine.gl.context.RenderContext`), simulated flakes first (all blocks, in block order), then all
 followers; ``instance_count``, ``particle_count``; the drawn box; and the rows
 uploaded to ``instance_buffer`` with one ``glBufferSubData`` by pointer. When
 flakes are drawn as a mesh, also one orientation seed per row (``seeds``,
@@ -98,11 +99,12 @@ def orientation_seeds(seeds, row, frow, ids, followers):  # pragma: no cover - c
 
 @njit
 def interpolate_block(
-    out, row, frow, prev, pos, radius, ids, alpha, followers, jitter_m, jitter_r, box
+    out, row, frow, prev, pos, radius, ids, alpha, followers, jitter_m, jitter_r, box, origin
 ):  # pragma: no cover - compiled
     """Write block rows: simulated flakes from ``row``, their followers from ``frow``; grow ``box``.
 
-    ``out`` (m, 4) float32; ``box`` (2, 3) float64 [lo, hi], updated in place.
+    ``out`` (m, 4) float32, centres relative to ``origin`` (the render origin, m; subtracted in
+    float64); ``box`` (2, 3) float64 [lo, hi] in the world, updated in place.
     """
     n = pos.shape[0]
     for i in range(n):
@@ -110,7 +112,7 @@ def interpolate_block(
         o = row + i
         for d in range(3):
             x = prev[i, d] + alpha * (pos[i, d] - prev[i, d])
-            out[o, d] = x
+            out[o, d] = x - origin[d]
             if x - r < box[0, d]:
                 box[0, d] = x - r
             if x + r > box[1, d]:
@@ -125,10 +127,11 @@ def interpolate_block(
         if followers > 0:
             reach = r + jitter_m + jitter_r * r
             for d in range(3):
-                if out[o, d] - reach < box[0, d]:
-                    box[0, d] = out[o, d] - reach
-                if out[o, d] + reach > box[1, d]:
-                    box[1, d] = out[o, d] + reach
+                c = prev[i, d] + alpha * (pos[i, d] - prev[i, d])
+                if c - reach < box[0, d]:
+                    box[0, d] = c - reach
+                if c + reach > box[1, d]:
+                    box[1, d] = c + reach
 
 
 class Interpolate(System):
@@ -187,7 +190,7 @@ class Interpolate(System):
                 if n:
                     interpolate_block(
                         rc.instances, row, frow, b.prev_position[:n], b.position[:n], b.radius[:n], b.id[:n],
-                        alpha, k, jitter_m, jitter_r, box,
+                        alpha, k, jitter_m, jitter_r, box, np.asarray(rc.origin, dtype=np.float64),
                     )
                     if meshed:
                         orientation_seeds(rc.seeds, row, frow, b.id[:n], k)

@@ -42,7 +42,7 @@ def set_lighting(prog: Any, rc: Any) -> None:
     prog.vec3("u_light_color", light.color * light.intensity)
     prog.float("u_exposure", rc.exposure)
     prog.vec3("u_ambient", light.ambient)
-    prog.vec3("u_eye", rc.camera.eye)
+    prog.vec3("u_eye", rc.eye())
     prog.vec3("u_fog_color", rc.fog_color)
     prog.float("u_fog_density", rc.fog_density)
     prog.int("u_use_shadow", 1 if rc.shadow_valid else 0)

@@ -63,7 +63,8 @@ def terrain_meshes(scene: Any, rc: Any) -> list[Any]:
         if entry is None:
             v, vn, tri = t.mesh()
             occlusion = sky_visibility(t.heights, t.cell) if hasattr(t, "heights") else None
-            entry = cache[id(t)] = (t, made_from, Mesh(v, vn, tri, occlusion))  # (t held: its id stays unique)
+            entry = cache[id(t)] = (t, made_from, Mesh(v, vn, tri, occlusion, rc.origin))  # (t held: its id stays
+            # unique)
         meshes.append(entry[2])
     if meshes:
         rc.terrain_box = (np.min([m.lo for m in meshes], axis=0), np.max([m.hi for m in meshes], axis=0))

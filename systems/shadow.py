@@ -111,7 +111,7 @@ class Shadow(System):
             smap: ShadowMap = rc.resource(f"shadow-map-{self.size}", lambda: ShadowMap(self.size))
             meshes = terrain_meshes(self.scene, rc)
             lo, hi = rc.scene_box()
-            view, proj = rc.light.matrices(lo, hi)
+            view, proj = rc.light.matrices(lo - rc.origin, hi - rc.origin)  # (render coordinates)
             light_vp = proj @ view
             gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, smap.fbo)
             gl.glViewport(0, 0, smap.size, smap.size)

@@ -211,6 +211,12 @@ class RenderContext:
         #: linear exposure before the filmic tone curve
         self.exposure = 0.5
         # Flake instances, written by the interpolate system: (capacity, 4) float32 rows of x, y, z, radius (m).
+        #: The render origin, m (float64): every vertex sent to OpenGL is ``world - origin`` in float32, and
+        #: the view and light matrices map from those coordinates. float32 keeps 24 bits, so world
+        #: coordinates of a georeferenced DEM (a UTM northing of 5e6 m: 0.5 m steps) drawn as they
+        #: are would tear the terrain apart; relative to an origin in the scene they keep millimetres
+        #: within tens of kilometres. The player sets it to the scene's centre (:func:`render_origin`).
+        self.origin = np.zeros(3)
         self.instances = np.zeros((0, 4), np.float32)
         self.instance_count = 0      # rows drawn (simulated flakes and render-only followers)
         self.particle_count = 0      # of which simulated
@@ -252,7 +258,18 @@ class RenderContext:
         return w / h
 
     def view(self) -> np.ndarray:
-        return self.camera.view()
+        """World-minus-origin -> view matrix: the camera's, with eye and target taken relative to
+        :attr:`origin` in float64 (so the matrix holds no large translation)."""
+        return self.camera.view(self.origin)
+
+    def eye(self) -> np.ndarray:
+        """The camera position relative to :attr:`origin`, m (what the shaders' ``u_eye`` is)."""
+        return self.camera.eye - self.origin
+
+    def to_gpu(self, points: np.ndarray) -> np.ndarray:
+        """World points (..., 3k) (m, float64) as float32 relative to :attr:`origin`, k points per row."""
+        points = np.asarray(points, dtype=np.float64)
+        return (points - np.tile(self.origin, points.shape[-1] // 3)).astype(np.float32)
 
     def projection(self) -> np.ndarray:
         return self.camera.projection(self.aspect)

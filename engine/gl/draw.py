@@ -163,11 +163,15 @@ class Mesh:
     """An indexed triangle mesh: float32 positions, normals and occlusion (1 = open sky), uint32 indices."""
 
     def __init__(
-        self, vertices: np.ndarray, normals: np.ndarray, triangles: np.ndarray, occlusion: np.ndarray | None = None
+        self, vertices: np.ndarray, normals: np.ndarray, triangles: np.ndarray, occlusion: np.ndarray | None = None,
+        origin: np.ndarray | None = None,
     ) -> None:
+        """``vertices`` in the world (m, float64), uploaded relative to ``origin`` (the render origin);
+        ``lo``, ``hi`` are the world box."""
         gl.glBindVertexArray(0)  # so binding the index buffer below changes no other vertex array
         ao = np.ones(len(vertices)) if occlusion is None else np.asarray(occlusion, dtype=np.float64)
-        data = np.ascontiguousarray(np.hstack([vertices, normals, ao[:, None]]), dtype=np.float32)
+        local = np.asarray(vertices, dtype=np.float64) - (np.zeros(3) if origin is None else origin)
+        data = np.ascontiguousarray(np.hstack([local, normals, ao[:, None]]), dtype=np.float32)
         self.vbo = static_buffer(data)
         self.ibo = static_buffer(np.ascontiguousarray(triangles, dtype=np.uint32).ravel(), gl.GL_ELEMENT_ARRAY_BUFFER)
         self.count = int(triangles.size)

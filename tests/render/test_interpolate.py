@@ -10,7 +10,7 @@ def _run(prev, pos, radius, ids, alpha, k, jitter):
     n = pos.shape[0]
     out = np.zeros((n * (k + 1), 4), np.float32)
     box = np.array([[np.inf] * 3, [-np.inf] * 3])
-    interpolate_block(out, 0, n, prev, pos, radius, ids, alpha, k, 0.0, jitter, box)
+    interpolate_block(out, 0, n, prev, pos, radius, ids, alpha, k, 0.0, jitter, box, np.zeros(3))
     return out, box
 
 

@@ -494,3 +494,32 @@ def test_overlays_follow_the_live_particles_while_interpolate_is_off(tmp_path):
         np.testing.assert_allclose(rows[0], [*block.live("position")[0], 0.6], rtol=1e-6)
     finally:
         p.close()
+
+
+def test_a_scene_far_from_the_world_origin_draws_as_it_does_at_the_origin(tmp_path):
+    """A georeferenced DEM lies millions of metres out (a UTM northing of 5.2e6 m, anchor = "file"):
+    float32 vertices there are 0.5 m apart, which tore the terrain, its shadows and the overlays
+    apart (or hid them). Relative to the render origin the same scene, moved by 5.2 million metres,
+    must give the same picture (translation invariance)."""
+    from engine.player import Player
+
+    shift = -5_200_000.0
+    far = (SCENE.replace("target = [0.0, 0.0, 0.0]", f"target = [0.0, 0.0, {shift}]")
+           .replace('cell = 1.0\n', f'cell = 1.0\noffset = [0.0, 0.0, {shift}]\n')
+           .replace("[[0.0, 3.0, 0.0], [4.0, 1.5, -3.0]]", f"[[0.0, 3.0, {shift}], [4.0, 1.5, {shift - 3.0}]]"))
+    assert far.count(str(shift)) == 3 and str(shift - 3.0) in far
+    images = []
+    for name, text in (("near", SCENE), ("far", far)):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(text)
+        p = Player(path, headless=True)
+        try:
+            for overlay in ("debug_heightmap", "debug_bounds", "debug_velocity"):
+                p.scene.schedule.set_enabled(overlay, True)
+            images.append(frame(p, 2))
+        finally:
+            p.close()
+    near, moved = images
+    assert near.std() > 10
+    differ = (np.abs(near - moved).max(axis=2) > 8).mean()
+    assert differ < 0.002, f"{differ:.1%} of the pixels differ"
