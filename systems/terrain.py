@@ -97,8 +97,13 @@ round and re-entered, to stay or flying through): the side is a vertical wall at
 the edge, unless other terrains continue the ground beyond that edge, flush or
 higher (:func:`edge_walls`: tiles of one ground meet at seams, not walls). The
 path is the one integration made, even when an earlier terrain of the substep
-has moved the particle since; a terrain after one that moved or turned it
-resolves only its end point's contact (the path is no longer the particle's).
+has moved the particle since. So is the sweep above: a terrain after one that moved or turned
+the particle sweeps the path integration made, and when that path went into it before the end
+(through another face than the end point's: a ridge of an overlapping terrain) resolves the contact
+there, dropping the earlier terrain's correction (unless that correction already left the centre a
+radius or more in front of the face it went in through: one ground at a flush seam); otherwise it
+resolves its contact at the position the particle has now. (A ball sliding fast on a valley
+terrain meets a dam laid over it in either order of the two.)
 (The allowance lets a ball sliding across a flush seam between two
 terrains come in over the top, though its path dips under the seam in mid-substep
 when g h^2 / 2 > r. The path's start is the one the integration scheme followed:
@@ -404,6 +409,15 @@ def _resolve(
     # -- sweep: a fast particle's centre may have entered the solid earlier on its path, over a
     # ridge, or in the part of the path inside the extent when it ends outside (not when it began
     # under the surface already: then nothing was crossed)
+    # A particle an earlier terrain of the substep moved (not ``fresh``) is swept along the path
+    # integration made (o, ov), and only a point where that path went into this terrain before its end
+    # (through another face than the end point's) is resolved here: else its contact with this terrain
+    # is the one at the position it has now. (So a ball sliding fast on one terrain meets the ridge of
+    # an overlapping one in either order of the two.)
+    cp = (px, py, pz, vx, vy, vz, inside, s, nx, ny, nz)  # the particle as it is now
+    if not fresh:
+        px, py, pz, vx, vy, vz = ox, oy, oz, ovx, ovy, ovz
+        inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
     cx = vx * h
     cy = vy * h
     cz = vz * h
@@ -412,7 +426,8 @@ def _resolve(
     fx = fy = fz = fvx = fvy = fvz = fs = fnx = fny = fnz = 0.0  # that first point of the path inside
     dipped = False  # a sample under its resting face's plane was passed over (``rests``): the first such
     dx_ = dy_ = dz_ = dvx_ = dvy_ = dvz_ = ds_ = dnx_ = dny_ = dnz_ = 0.0
-    if fresh and length > 0.5 * cell and not (began_inside and sy < s0):
+    went_in = False  # the path went in before its end, through another face: resolved where it did
+    if length > 0.5 * cell and not (began_inside and sy < s0) and math.isfinite(px) and math.isfinite(pz):
         k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
         first = -1  # the first sample inside the solid
         # the end point's own contact stands for the first one when the face it went in through lies on
@@ -480,7 +495,17 @@ def _resolve(
             px, py, pz, vx, vy, vz = fx, fy, fz, fvx, fvy, fvz
             s, nx, ny, nz = fs, fnx, fny, fnz
             inside = True
+            went_in = True
         shortcut = first >= 0 and same
+    if not fresh and went_in:
+        # ... unless the earlier terrain's contact already keeps the particle out of the face the path
+        # went in through (its centre a radius or more in front of that face's plane): the two surfaces
+        # are one ground there (a flush seam), and that contact stands
+        if (cp[0] - fx) * fnx + (cp[1] - fs) * fny + (cp[2] - fz) * fnz >= ri:
+            went_in = False
+    if not fresh and not went_in:  # this terrain's contact at the particle's present position
+        px, py, pz, vx, vy, vz, inside, s, nx, ny, nz = cp
+        shortcut = dipped = False
     if not inside:
         return kill_outside, False, px, py, pz, vx, vy, vz
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,

@@ -267,6 +267,45 @@ def test_no_tunnelling_through_a_thin_ridge_from_any_start_phase():
     assert (x[:, 0] > -1.0).all()  # every one reached the ridge's foot (its face spans x in [-0.5, 0])
 
 
+@pytest.mark.parametrize("dam_first", [False, True])
+def test_no_tunnelling_through_the_ridge_of_an_overlapping_terrain_in_either_order(make_scene, tmp_path, dam_first):
+    # a flat valley and a DEM laid over it, flush, with a 3 m ridge one node wide at x = 0; balls slide
+    # along the valley at 100 m/s (six start phases of a substep's travel). Touching the valley every
+    # substep, they were not swept against the dam when the valley came first, and went through it
+    from engine.dem import write_dem
+
+    heights = np.zeros((41, 81))
+    heights[:, 40] = 3.0
+    write_dem(tmp_path / "dam.asc", heights, 0.5)  # 40 m x 20 m, centred: the ridge at x = 0
+    valley = '[[entities]]\nname = "valley"\nterrain = { function = "flat", size = [100.0, 20.0], cell = 0.5 }\n'
+    dam = f'[[entities]]\nname = "dam"\nterrain = {{ file = "{tmp_path / "dam.asc"}" }}\n'
+    starts = [[float(-30.0 - f), 0.2, float(z)] for f, z in zip(np.linspace(0.0, 100.0 * DT, 6, endpoint=False),
+                                                                 np.linspace(-7.5, 7.5, 6))]
+    s = make_scene(f"""
+[scene]
+dt = {DT}
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+outside = "ignore"
+{dam + valley if dam_first else valley + dam}
+[[entities]]
+name = "p"
+[entities.particles]
+position = {starts}
+velocity = [[100.0, 0.0, 0.0]]
+radius = 0.2
+density = 500.0
+restitution = 0.2
+friction = 0.0
+""")
+    b = s.component("p", ParticleBlock)
+    for _ in range(180):  # 1.5 s
+        s.step(1)
+        through = (b.live("position")[:, 0] > 0.75) & (b.live("position")[:, 1] < 3.0)
+        assert not through.any(), f"{through.sum()} of 6 went through the ridge"
+
+
 def test_particles_leaving_the_extent_are_killed_and_counted(make_scene):
     s = _scene(make_scene, 'function = "incline", angle = 40.0, size = [4.0, 4.0], cell = 0.5',
                "position = [[0.0, 0.2, 0.0], [-1.0, 1.0, 0.0], [0.0, 5.0, 1.95]], "
