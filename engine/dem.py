@@ -37,8 +37,10 @@ file and, where there is one, the line; a byte-order mark before the header is s
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -53,7 +55,8 @@ from engine.schema import MAX_COORDINATE
 
 __all__ = ["Dem", "DemError", "dem_bytes", "fill_nodata", "read_dem", "write_dem"]
 
-#: the most cells a DEM may have (a 10k x 10k grid: 0.8 GB of float64 heights)
+#: the most cells a DEM may have (a 10k x 10k grid: 0.8 GB of float64 heights; reading it needs about 1 GB,
+#: the heights, two masks and a chunk of text at a time: :func:`_read_values`)
 MAX_CELLS = 100_000_000
 #: the largest cellsize, m (a terrain table's ``cell`` has the same bound)
 MAX_CELLSIZE = 1e5
@@ -96,19 +99,29 @@ def read_dem(path: str | Path) -> Dem:
     if problem:
         raise DemError(f"{path}: {problem}")
     try:
-        lines = path.read_text(encoding="utf-8-sig", errors="strict").splitlines()  # (a byte-order mark is skipped)
+        # (text mode: a byte-order mark is skipped, and \r\n and a bare \r end lines as \n does)
+        with path.open(encoding="utf-8-sig", errors="strict") as fh:
+            return _read(path, fh)
     except (OSError, UnicodeDecodeError) as err:
         raise DemError(f"{path}: cannot read: {err}") from None
 
+
+def _read(path: Path, fh: TextIO) -> Dem:
+    """:func:`read_dem` on the open file: the header line by line, then the data block."""
     header: dict[str, float] = {}
-    line_no = 0
-    while line_no < len(lines):
-        parts = lines[line_no].split()
+    line_no = 0  # lines read so far (the next line's number is line_no + 1)
+    first_data = ""  # the first data line, read with the header
+    while True:
+        line = fh.readline()
+        if not line:
+            break
+        parts = line.split()
         if not parts:
             line_no += 1
             continue
         key = parts[0].lower()
         if not key[0].isalpha() or key in ("nan", "inf", "infinity"):
+            first_data = line
             break  # first data line (a number, or a non-finite value the NODATA filling handles)
         if key not in _HEADER_KEYS:
             known = ", ".join(_HEADER_KEYS)
@@ -151,16 +164,19 @@ def read_dem(path: str | Path) -> Dem:
                            "(check the file's units)")
     ncols, nrows = int(ncols), int(nrows)
     if ncols * nrows > MAX_CELLS:
-        raise DemError(f"{path}: header: {ncols} x {nrows} cells is more than {MAX_CELLS:,}; resample the DEM")
+        raise DemError(f"{path}: header: {float(ncols):.6g} x {float(nrows):.6g} cells is more than {MAX_CELLS:,}; "
+                       "resample the DEM")
 
-    heights = _read_values(path, lines, line_no, nrows, ncols)
+    heights = _read_values(path, fh, first_data, line_no, nrows, ncols)
 
     valid = np.isfinite(heights)
     if "nodata_value" in header:
         valid &= heights != header["nodata_value"]
     if not valid.any():
         raise DemError(f"{path}: every cell is NODATA (or not finite): there is no terrain")
-    highest = float(np.abs(heights[valid]).max())
+    # (no copy of the valid heights: a DEM of 1e8 cells would need another 0.8 GB for it, and its abs)
+    highest = max(-float(np.min(heights, where=valid, initial=np.inf)),
+                  float(np.max(heights, where=valid, initial=-np.inf)))
     if highest > MAX_COORDINATE:
         raise DemError(f"{path}: a height is {highest:.3g} m, beyond {MAX_COORDINATE:g} m: not a terrain "
                        "(check the file's units and NODATA_value)")
@@ -176,34 +192,96 @@ def read_dem(path: str | Path) -> Dem:
                nodata=~valid if filled else None)
 
 
-def _read_values(path: Path, lines: list[str], first: int, nrows: int, ncols: int) -> np.ndarray:
-    """The (nrows, ncols) data block. Fast path: all tokens at once (rows may wrap over lines);
-    on any mismatch, go line by line to name the line that is wrong."""
-    block = " ".join(lines[first:])
-    try:
-        # (Python's float() reads "1_0" as 10: a DEM's number has no underscores, so those go the slow way)
-        values = np.array(block.split(), dtype=np.float64)
-        if values.size == nrows * ncols and "_" not in block:
-            return values.reshape(nrows, ncols)
-    except ValueError:
-        pass
+#: characters of the data block parsed at a time (the text of one chunk lives at once, beside the heights)
+CHUNK_CHARS = 1 << 22
+
+
+def _read_values(path: Path, fh: TextIO, first_data: str, first: int, nrows: int, ncols: int) -> np.ndarray:
+    """The (nrows, ncols) data block: ``first_data`` (line ``first + 1``) and the rest of ``fh``.
+
+    Fast path: the text parsed to float64 a chunk at a time, straight into the heights (8 bytes per
+    cell, plus one chunk of text: a DEM of 1e8 cells needs its 0.8 GB of heights, not gigabytes of
+    tokens); rows may wrap over lines. On any mismatch, the file is read again line by line to name
+    the line that is wrong."""
+    total = nrows * ncols
+    out = np.empty(total)
+    filled = 0
+    carry = first_data
+    ok = bool(first_data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # (a token that is no number ends a parse: the slow way)
+        while ok:
+            chunk = fh.read(CHUNK_CHARS)
+            text = carry + chunk
+            cut = len(text)
+            if chunk:  # keep a token cut in two for the next chunk
+                cut = max(text.rfind(" "), text.rfind("\n"), text.rfind("\t")) + 1
+            head, carry = text[:cut], text[cut:]
+            # (Python's float() reads "1_0" as 10: a DEM's number has no underscores, so those go the slow way)
+            try:
+                values = np.fromstring(head, dtype=np.float64, sep=" ") if head.strip() and "_" not in head else None
+            except (ValueError, DeprecationWarning):
+                values = None
+            if values is None and head.strip():
+                ok = False
+            elif values is not None:
+                if filled + values.size > total:
+                    ok = False
+                else:
+                    out[filled:filled + values.size] = values
+                    filled += values.size
+            if not chunk:
+                break
+    if ok and filled == total:
+        _check_wrapping(path, first_data, first, nrows, ncols)
+        return out.reshape(nrows, ncols)
+    return _read_rows(path, first, nrows, ncols)
+
+
+def _check_wrapping(path: Path, first_data: str, first: int, nrows: int, ncols: int) -> None:
+    """Refuse a block with the right number of values in lines that cannot be rows of ``ncols``: when
+    the first two data lines hold the same count, not ``ncols``, that count must split a row
+    (``ncols`` a multiple of it) or hold whole rows (a multiple of ``ncols``); rows wrapped over lines
+    of several lengths are fine. A header with ncols and nrows swapped is the usual cause (``ncols``
+    lines of ``nrows`` values)."""
+    count = len(first_data.split())
+    if count == ncols or not (ncols % count and count % ncols):
+        return
+    seen = []
+    with path.open(encoding="utf-8-sig", errors="strict") as again:
+        for k, line in enumerate(again):
+            if k >= first and line.split():
+                seen.append(len(line.split()))
+                if len(seen) == 2:
+                    break
+    if len(seen) == 2 and seen[0] == seen[1] == count:
+        hint = " (are ncols and nrows swapped?)" if count == nrows else ""
+        raise DemError(f"{path}: line {first + 1}: every data line holds {count} values, which neither "
+                       f"split nor fill rows of ncols = {ncols}{hint}")
+
+
+def _read_rows(path: Path, first: int, nrows: int, ncols: int) -> np.ndarray:
+    """The data block read line by line (a row per line), naming the first line that is wrong."""
     rows: list[np.ndarray] = []
-    for k in range(first, len(lines)):
-        text = lines[k].split()
-        if not text:
-            continue
-        try:
-            if "_" in lines[k]:
-                raise ValueError
-            row = np.array(text, dtype=np.float64)
-        except ValueError:
-            bad = next(t for t in text if not _is_float(t))
-            raise DemError(f"{path}: line {k + 1}: {bad!r} is not a number") from None
-        if row.size != ncols:
-            raise DemError(f"{path}: line {k + 1}: expected {ncols} values (ncols), found {row.size}")
-        rows.append(row)
-        if len(rows) > nrows:
-            raise DemError(f"{path}: line {k + 1}: more data rows than nrows = {nrows}")
+    with path.open(encoding="utf-8-sig", errors="strict") as fh:
+        for k, line in enumerate(fh):
+            if k < first:
+                continue  # the header
+            text = line.split()
+            if not text:
+                continue
+            try:
+                if "_" in line:
+                    raise ValueError
+                row = np.array(text, dtype=np.float64)
+            except ValueError:
+                bad = next(t for t in text if not _is_float(t))
+                raise DemError(f"{path}: line {k + 1}: {bad!r} is not a number") from None
+            if row.size != ncols:
+                raise DemError(f"{path}: line {k + 1}: expected {ncols} values (ncols), found {row.size}")
+            rows.append(row)
+            if len(rows) > nrows:
+                raise DemError(f"{path}: line {k + 1}: more data rows than nrows = {nrows}")
     if len(rows) != nrows:
         raise DemError(f"{path}: expected {nrows} data rows (nrows), found {len(rows)}")
     return np.vstack(rows)

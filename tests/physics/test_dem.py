@@ -9,6 +9,7 @@ their generator writes.
 from __future__ import annotations
 
 import math
+import re
 import sys
 
 import numpy as np
@@ -368,3 +369,36 @@ def test_write_dem_takes_numpy_numbers(tmp_path):
     write_dem(path, np.ones((2, 2)), np.float64(2.0), xllcorner=np.float64(10.0), yllcorner=np.float32(4.5))
     dem = read_dem(path)
     assert (dem.cellsize, dem.east0, dem.north0) == (2.0, 11.0, 4.5 + 1.0 + 2.0)
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 7, 64])
+def test_the_data_is_read_a_chunk_at_a_time_with_numbers_cut_between_chunks(tmp_path, monkeypatch, chunk):
+    # the fast path parses a chunk of text at a time (so a big DEM costs its heights, not its tokens):
+    # a number cut in two by a chunk boundary, CRLF and bare-CR line ends, tabs, a wrapped row, all
+    # read as the grid written by hand
+    import engine.dem
+
+    monkeypatch.setattr(engine.dem, "CHUNK_CHARS", chunk)
+    body = "1 2 3 4\r\n5\t6 7 8\r9 10\n11.5 12\n"
+    path = tmp_path / "g.asc"
+    path.write_text(HEADER.strip() + "\n" + body, newline="")
+    np.testing.assert_array_equal(read_dem(path).heights, GRID)
+
+
+@pytest.mark.parametrize(("lines", "message"), [
+    # ncols and nrows swapped: four lines of three values, each line no row and no part of one
+    (["1 5 9", "2 6 10", "3 7 11.5", "4 8 12"], "line 7: every data line holds 3 values, which neither split nor "
+                                                "fill rows of ncols = 4 (are ncols and nrows swapped?)"),
+])
+def test_lines_that_cannot_be_rows_of_ncols_are_refused(tmp_path, lines, message):
+    path = tmp_path / "t.asc"
+    path.write_text(HEADER.strip() + "\n" + "\n".join(lines) + "\n")
+    with pytest.raises(DemError, match=re.escape(message)):
+        read_dem(path)
+
+
+def test_rows_may_wrap_over_lines_of_several_lengths(tmp_path):
+    # ncols 4 written as lines of three values, then one: a wrap, not a swapped header
+    path = tmp_path / "w.asc"
+    path.write_text(HEADER.strip() + "\n" + "\n".join(f"{a:g} {b:g} {c:g}\n{d:g}" for a, b, c, d in GRID) + "\n")
+    np.testing.assert_array_equal(read_dem(path).heights, GRID)
