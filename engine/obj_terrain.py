@@ -185,8 +185,12 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
     # mesh (those nodes, under no face, are filled from their neighbours like the mesh's holes)
     nx = int(np.ceil((verts[:, 0].max() - x0) / cell - 1e-9)) + 1
     nz = int(np.ceil((verts[:, 2].max() - z0) / cell - 1e-9)) + 1
-    if nx < 2 or nz < 2:
-        raise ObjCellError(f"{path}: the surface is narrower than two cells of {cell:g} m: choose a smaller cell")
+    width, depth = float(verts[:, 0].max()) - x0, float(verts[:, 2].max()) - z0
+    if nx < 2 or nz < 2 or width < cell or depth < cell:
+        # (the grid's last row and column may reach up to a cell past the mesh, filled from inside it:
+        # with a cell wider than the mesh that fill would be most of the terrain)
+        raise ObjCellError(f"{path}: the surface ({width:g} x {depth:g} m) is narrower than one cell of {cell:g} m: "
+                           "choose a smaller cell")
     if nx * nz > MAX_NODES:
         raise ObjCellError(f"{path}: {nx}x{nz} nodes at cell {cell:g} m is more than {MAX_NODES:,}: "
                            "choose a larger cell")

@@ -269,10 +269,12 @@ def test_outputs_that_cannot_be_written_are_refused_before_running(tmp_path):
     assert sorted(p.name for p in maps.iterdir()) == ["deposit_depth.asc"]
 
 
-def test_an_obj_terrain_cell_far_too_small_is_said_at_the_cell_key_in_a_short_line(tmp_path):
+def test_an_obj_terrain_cell_far_too_small_or_too_large_is_said_at_the_cell_key_in_a_short_line(tmp_path):
     (tmp_path / "hill.obj").write_text("v 0 0 0\nv 10 0 0\nv 0 0 10\nf 1 2 3\n")
     scene = tmp_path / "bad.toml"
-    for cell, said in (("1e-5", "1e+06 x 1e+06 nodes"), ("1e-300", "expected a number >= 1e-06")):
+    for cell, said in (("1e-5", "1e+06 x 1e+06 nodes"), ("1e-300", "expected a number >= 1e-06"),
+                       # wider than the 10 m mesh: the grid would be mostly filled past it (a plateau 10 times the mesh)
+                       ("100.0", "the surface (10 x 10 m) is narrower than one cell of 100 m: choose a smaller cell")):
         scene.write_text(f'[[entities]]\nname = "t"\nterrain = {{ file = "hill.obj", cell = {cell} }}\n')
         r = run_lawine("validate", str(scene))
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
