@@ -80,13 +80,22 @@ def help_lines(scene: Any) -> list[str]:
 
 
 
-def help_top(width: int, height: int, hud_w: float, hud_h: float, help_w: float) -> float:
+def help_top(width: int, height: int, hud_w: float, hud_h: float, help_w: float, help_h: float = 0.0) -> float:
     """Top (px from the bottom) of the help text: at the top right, or below the HUD's panel when the
     window is too narrow for the two panels side by side (the HUD's panel spans x 4 .. hud_w + 22,
-    the help's from width - help_w - 30; 8 px apart at least)."""
+    the help's from width - help_w - 30; 8 px apart at least); when the help (``help_h`` px high)
+    does not fit below the HUD either, at the top, in the HUD's place (:func:`help_covers_hud`)."""
     if width - help_w - 30 > 4 + hud_w + 18 + 8:
         return height - 10
-    return height - hud_h - 18 - 18
+    below = height - hud_h - 18 - 18
+    return below if below - help_h - 8 >= 0 else height - 10
+
+
+def help_covers_hud(width: int, height: int, hud_w: float, hud_h: float, help_w: float, help_h: float) -> bool:
+    """Whether the help, placed by :func:`help_top`, takes the HUD's place (a small window: the HUD
+    hides while the help shows, instead of the help running off the bottom)."""
+    return width - help_w - 30 <= 4 + hud_w + 18 + 8 and help_top(width, height, hud_w, hud_h, help_w, help_h) \
+        == height - 10
 
 class Hud(System):
     """On-screen statistics: fps, time and slowdown, counts, timings, energy, overlays; help on H."""
@@ -143,14 +152,17 @@ class Hud(System):
                 lw, lh = ui.label.content_width, ui.label.content_height
                 ui.panel.x, ui.panel.y = 4, h - lh - 18
                 ui.panel.width, ui.panel.height = lw + 18, lh + 14
+                covered = False
                 if rc.show_help:
                     ui.help.text = "\n".join(help_lines(self.scene))
                     hw, hh = ui.help.content_width, ui.help.content_height
-                    top = help_top(w, h, lw, lh, hw)
-                    ui.help.x, ui.help.y = w - hw - 20, top
-                    ui.help_panel.x, ui.help_panel.y = w - hw - 30, top - hh - 8
+                    top = help_top(w, h, lw, lh, hw, hh)
+                    covered = help_covers_hud(w, h, lw, lh, hw, hh)
+                    ui.help.x, ui.help.y = (12, top) if covered else (w - hw - 20, top)
+                    ui.help_panel.x, ui.help_panel.y = ui.help.x - 10, top - hh - 8
                     ui.help_panel.width, ui.help_panel.height = hw + 24, hh + 14
                 ui.help.visible = ui.help_panel.visible = rc.show_help
+                ui.label.visible = ui.panel.visible = not covered
             gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, 0)
             gl.glViewport(0, 0, w, h)
             gl.glDisable(gl.GL_DEPTH_TEST)

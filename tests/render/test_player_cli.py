@@ -105,11 +105,21 @@ emitter = { count = 100, rate = 10.0, box = { min = [100.0, 50.0, -1.0], max = [
 
 
 def test_the_help_panel_goes_below_the_hud_when_the_window_is_too_narrow_for_both():
-    from systems.hud import help_top
+    from systems.hud import help_covers_hud, help_top
 
     assert help_top(1920, 1080, 600, 120, 400) == 1070  # side by side: both at the top
     top = help_top(960, 540, 640, 110, 390)  # 960 - 390 - 30 = 540 < 4 + 640 + 26: they would overlap
     assert top == 540 - 110 - 36  # under the HUD's panel, which ends 18 px below its text
+    assert not help_covers_hud(960, 540, 640, 110, 390, 300)  # 394 - 300 - 8 >= 0: it fits below
+
+
+def test_in_a_small_window_the_help_takes_the_huds_place_instead_of_running_off_the_bottom():
+    from systems.hud import help_covers_hud, help_top
+
+    # 400 x 300: below the HUD (text 110 px) the help (250 px) would end at 300 - 146 - 250 - 8 < 0
+    assert help_top(400, 300, 380, 110, 330, 250) == 290
+    assert help_covers_hud(400, 300, 380, 110, 330, 250)
+    assert not help_covers_hud(1920, 1080, 600, 120, 400, 250)  # side by side: both shown
 
 
 def test_a_display_is_one_whose_socket_is_there(monkeypatch, tmp_path):
