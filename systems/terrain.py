@@ -126,7 +126,9 @@ x-z extent is removed and counted in ``block.killed["left terrain"]``.
 ``outside = "ignore"``: it flies on without terrain contact. Never NaN. (A particle
 whose position is already NaN is left alone, for :mod:`systems.guard` to report.)
 Movable particles that would *start* under a surface, or off every terrain with ``"kill"``,
-are a scene error (:meth:`TerrainCollision._check_starts`).
+are a scene error (:meth:`TerrainCollision._check_starts`). Sleeping and immovable particles
+(``inv_mass`` 0: fixed obstacles, a boulder half in the ground) are left alone: the terrain
+neither lifts nor kills them.
 
 Limits
 ------
@@ -839,8 +841,12 @@ class TerrainCollision(System):
                 n = b.count
                 if n == 0:
                     break
+                # the kernel leaves sleepers alone, and immovable particles (inv_mass 0: fixed obstacles,
+                # a boulder half in the ground) too
+                immovable = b.inv_mass[:n] == 0.0
+                skip = b.asleep[:n] | immovable if immovable.any() else b.asleep[:n]
                 outside = kernel(
-                    b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], b.asleep[:n],
+                    b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], skip,
                     t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
                     g[0], g[1], g[2], dt, self.rest_speed, kill and len(self.terrains) == 1, self.ballistic,
                     self.euler, walls, touched, path,

@@ -306,6 +306,21 @@ friction = 0.0
         assert not through.any(), f"{through.sum()} of 6 went through the ridge"
 
 
+def test_an_immovable_particle_half_in_the_ground_stays_where_it_is(make_scene):
+    # a fixed obstacle (inv_mass 0) may stand in the ground, as the start check allows; the terrain
+    # threw it up onto the surface in the first substep
+    s = _scene(make_scene, 'function = "flat", size = [8.0, 8.0], cell = 0.5',
+               "position = [[0.0, 0.1, 0.0], [2.0, 0.5, 0.0], [3.0, 0.5, 0.0]], radius = 0.5")
+    b = s.component("p", ParticleBlock)
+    b.mass[:3], b.inv_mass[:3] = np.inf, 0.0  # boulders (a plugin's, or the API's: a scene makes no such thing)
+    b.position[2, 0] = 9.0  # and one off the terrain's extent (outside = "kill")
+    start = b.live("position").copy()
+    s.step(5)
+    assert b.count == 3  # the one off the terrain's extent is no particle to kill either
+    np.testing.assert_array_equal(b.live("position"), start)
+    np.testing.assert_array_equal(b.live("velocity"), 0.0)
+
+
 def test_particles_leaving_the_extent_are_killed_and_counted(make_scene):
     s = _scene(make_scene, 'function = "incline", angle = 40.0, size = [4.0, 4.0], cell = 0.5',
                "position = [[0.0, 0.2, 0.0], [-1.0, 1.0, 0.0], [0.0, 5.0, 1.95]], "
