@@ -80,20 +80,27 @@ def test_ten_high_stack_stays_put(make_scene, ground):
     assert np.abs(block.live("velocity")).max() < 1e-9
 
 
-def test_a_heavy_top_on_a_stack_needs_more_sweeps_and_is_held_with_them(make_scene):
+@pytest.mark.parametrize("iterations", [6, 30])
+def test_a_heavy_top_on_a_stack_needs_more_sweeps_and_is_held_with_them(make_scene, iterations):
     # the documented limit (docs/physics.md, Limits): Gauss-Seidel converges slowly across a large
-    # mass ratio; a top ball 100 times heavier than the nine under it, with 30 sweeps, comes to rest
-    # within the slop of each contact, a vertical column
+    # mass ratio. A top ball 100 times heavier than the nine under it: with the default 6 sweeps it
+    # sinks into them and still rattles after 10 s; with 30 it comes to rest, every contact within
+    # 1.5 times the slop (2 mm), a vertical column
     stack = [[0.0, 0.2 + 0.4 * k, 0.0] for k in range(10)]
     text = STACK.format(terrain_system="[systems.terrain]", floor=FLAT_GROUND, stack=stack)
-    text = text.replace("[systems.narrowphase]", "[systems.narrowphase]\niterations = 30")
+    text = text.replace("[systems.narrowphase]", f"[systems.narrowphase]\niterations = {iterations}")
     text = text.replace("friction = 0.5", "friction = 0.5\nmass = " + str([1.0] * 9 + [100.0]))
     scene = make_scene(text)
     block = scene.blocks()[-1]
-    scene.step(600)  # 5 s
+    scene.step(1200)  # 10 s
     p = block.live("position")
-    assert np.abs(block.live("velocity")).max() < 1e-3
-    assert stack[-1][1] - p[-1, 1] < 9 * 0.0025  # sunk by less than the slop per contact
+    penetration = 2 * 0.2 - np.diff(p[:, 1])  # of each ball into the one under it, m
+    speed = np.abs(block.live("velocity")).max()
+    if iterations == 6:
+        assert speed > 1e-3 and penetration.max() > 3 * 0.002  # the limit: not held
+        return
+    assert speed < 1e-6
+    assert penetration.max() < 1.5 * 0.002
     np.testing.assert_array_equal(p[:, [0, 2]], 0.0)
 
 
