@@ -354,23 +354,26 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
 @njit
 def _resolve(
     px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic, euler, fresh, walls, ox, oy, oz, ovx, ovy, ovz,
+    kill_outside, ballistic, euler, prior, walls, ox, oy, oz, ovx, ovy, ovz,
 ):  # pragma: no cover - compiled
     """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
 
-    Returns ``(kill, write, px, py, pz, vx, vy, vz)``: ``kill`` when it left the extent (and is to
-    be killed), ``write`` when the new position and velocity are to be stored. ``fresh``: the
-    position and velocity are still the ones integration gave (no earlier terrain of the substep
-    changed them), so the substep's path can be rebuilt from them for the sweep (otherwise only the
-    end point's contact). ``walls``: which sides of the extent are walls,
+    Returns ``(kill, write, px, py, pz, vx, vy, vz, when)``: ``kill`` when it left the extent (and is
+    to be killed), ``write`` when the new position and velocity are to be stored, ``when`` the time
+    before the substep's end at which the contact resolved here happened on the path (s: 0 for the
+    end point's own, ``inf`` for a side wall, which is final). ``prior``: that time of the contact an
+    earlier terrain of the substep resolved, or -1 when none changed the particle (it is *fresh*: the
+    position and velocity are still the ones integration gave, so the substep's path can be rebuilt
+    from them for the sweep). ``walls``: which sides of the extent are walls,
     bits 1, 2, 4, 8 for the low-x, high-x, low-z and high-z edges (:func:`edge_walls`). ``o``, ``ov``:
     the position and velocity integration gave (the same as p and v for the first terrain): the
     side walls judge the substep's path from them, whatever an earlier terrain did since. (Scalars in and out,
     with the heightfield the only array: a numba call passing several arrays costs far more than
     a resting contact's arithmetic.)
     """
+    fresh = prior < 0.0
     if not (math.isfinite(px) and math.isfinite(pz)):
-        return False, False, px, py, pz, vx, vy, vz  # NaN: the guard's to report, not killed
+        return False, False, px, py, pz, vx, vy, vz, 0.0  # NaN: the guard's to report, not killed
     inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
     # where the substep began (on its path as integration made it)
     scheme = 0 if ballistic else (2 if euler else 1)
@@ -407,7 +410,7 @@ def _resolve(
                 else:
                     vx *= keep
                     vy *= keep
-            return kill_outside, True, px, py, pz, vx, vy, vz
+            return kill_outside, True, px, py, pz, vx, vy, vz, math.inf
     # -- sweep: a fast particle's centre may have entered the solid earlier on its path, over a
     # ridge, or in the part of the path inside the extent when it ends outside (not when it began
     # under the surface already: then nothing was crossed)
@@ -426,6 +429,7 @@ def _resolve(
     length = math.sqrt(cx * cx + cy * cy + cz * cz)
     shortcut = False  # the end point's contact stands for the first one met on the way
     fx = fy = fz = fvx = fvy = fvz = fs = fnx = fny = fnz = 0.0  # that first point of the path inside
+    f_sigma = 0.0  # and its time before the end, s
     dipped = False  # a sample under its resting face's plane was passed over (``rests``): the first such
     dx_ = dy_ = dz_ = dvx_ = dvy_ = dvz_ = ds_ = dnx_ = dny_ = dnz_ = 0.0
     went_in = False  # the path went in before its end, through another face: resolved where it did
@@ -482,6 +486,7 @@ def _resolve(
                     ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
                     fx, fy, fz, fvx, fvy, fvz = qx, qy, qz, ux, uy, uz
                     fs, fnx, fny, fnz = qs, qnx, qny, qnz
+                    f_sigma = hi_s
                     if (abs(qnx - nx) > SAME_FACE or abs(qny - ny) > SAME_FACE or abs(qnz - nz) > SAME_FACE
                             or _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, -tol)):
                         same = False  # another face, or a parallel one lower down (a step or a cliff below)
@@ -500,16 +505,20 @@ def _resolve(
             went_in = True
         shortcut = first >= 0 and same
     if not fresh and went_in:
-        # ... unless the earlier terrain's contact already keeps the particle out of the face the path
-        # went in through (its centre a radius or more in front of that face's plane): the two surfaces
-        # are one ground there (a flush seam), and that contact stands
-        if (cp[0] - fx) * fnx + (cp[1] - fs) * fny + (cp[2] - fz) * fnz >= ri:
+        # ... only when the path went in here before the earlier terrain's contact happened (a wall it
+        # hit is final), and unless that contact already keeps the particle out of the face the path
+        # went in through (its centre a radius or more in front of that face's plane: the two surfaces
+        # are one ground there, a flush seam)
+        if f_sigma <= prior or (cp[0] - fx) * fnx + (cp[1] - fs) * fny + (cp[2] - fz) * fnz >= ri:
             went_in = False
     if not fresh and not went_in:  # this terrain's contact at the particle's present position
         px, py, pz, vx, vy, vz, inside, s, nx, ny, nz = cp
         shortcut = dipped = False
+    # when the contact resolved here happened: where the path went in (or the first point the end
+    # point's contact stands for), else at the end
+    when = f_sigma if went_in or shortcut else 0.0
     if not inside:
-        return kill_outside, False, px, py, pz, vx, vy, vz
+        return kill_outside, False, px, py, pz, vx, vy, vz, 0.0
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,
                                             cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, ballistic)
     if shortcut or dipped:
@@ -524,7 +533,7 @@ def _resolve(
             px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i, mu_i,
                                                     heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
                                                     rest_speed, ballistic)
-    return False, True, px1, py1, pz1, vx1, vy1, vz1
+    return False, True, px1, py1, pz1, vx1, vy1, vz1, when
 
 
 @njit
@@ -600,8 +609,10 @@ def collide_terrain(
     """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill.
 
     ``walls``: the sides of the extent that are walls (:func:`_resolve`). With several terrains:
-    ``touched`` (bool per particle) is set for a particle this terrain moved or turned, read as
-    "not fresh" (:func:`_resolve`) by the terrains after it in the substep, and ``path`` ((n, 6):
+    ``touched`` (float64 per particle, -1 for none) is set, for a particle this terrain moved or
+    turned, to the time before the substep's end at which the contact happened on its path (the
+    earliest of the terrains' so far; :func:`_resolve`'s ``when``), read as its ``prior`` by the
+    terrains after it in the substep, and ``path`` ((n, 6):
     position and velocity as integration left them) is what the side walls judge; None for one
     terrain (the particle's own state is both).
 
@@ -619,20 +630,20 @@ def collide_terrain(
         inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
             continue
-        fresh = True if touched is None else not touched[i]
+        prior = -1.0 if touched is None else touched[i]
         if path is None:
             o0, o1, o2, o3, o4, o5 = x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2]
         else:
             o0, o1, o2, o3, o4, o5 = path[i, 0], path[i, 1], path[i, 2], path[i, 3], path[i, 4], path[i, 5]
-        kill, write, px, py, pz, vx, vy, vz = _resolve(
+        kill, write, px, py, pz, vx, vy, vz, when = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, fresh, walls,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, prior, walls,
             o0, o1, o2, o3, o4, o5,
         )
         if write:
             if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]
                                         or vy != v[i, 1] or vz != v[i, 2]):
-                touched[i] = True
+                touched[i] = max(prior, when)  # the earliest contact on the path so far
             x[i, 0] = px
             x[i, 1] = py
             x[i, 2] = pz
@@ -659,20 +670,20 @@ def collide_terrain_parallel(
         inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
         if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
             continue
-        fresh = True if touched is None else not touched[i]
+        prior = -1.0 if touched is None else touched[i]
         if path is None:
             o0, o1, o2, o3, o4, o5 = x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2]
         else:
             o0, o1, o2, o3, o4, o5 = path[i, 0], path[i, 1], path[i, 2], path[i, 3], path[i, 4], path[i, 5]
-        kill, write, px, py, pz, vx, vy, vz = _resolve(
+        kill, write, px, py, pz, vx, vy, vz, when = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
-            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, fresh, walls,
+            e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, prior, walls,
             o0, o1, o2, o3, o4, o5,
         )
         if write:
             if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]
                                         or vy != v[i, 1] or vz != v[i, 2]):
-                touched[i] = True
+                touched[i] = max(prior, when)  # the earliest contact on the path so far
             x[i, 0] = px
             x[i, 1] = py
             x[i, 2] = pz
@@ -835,7 +846,7 @@ class TerrainCollision(System):
             parallel = self.scene.threads > 1 and b.count >= PARALLEL_MIN
             kernel = collide_terrain_parallel if parallel else collide_terrain
             # with several terrains, who an earlier one moved (its path is no longer integration's)
-            touched = np.zeros(b.count, dtype=np.bool_) if len(self.terrains) > 1 else None
+            touched = np.full(b.count, -1.0) if len(self.terrains) > 1 else None
             path = np.hstack([b.position[: b.count], b.velocity[: b.count]]) if touched is not None else None
             for t, walls in zip(self.terrains, self.walls, strict=True):
                 n = b.count

@@ -321,6 +321,79 @@ def test_an_immovable_particle_half_in_the_ground_stays_where_it_is(make_scene):
     np.testing.assert_array_equal(b.live("velocity"), 0.0)
 
 
+@pytest.mark.parametrize("plateau_first", [True, False])
+def test_a_side_wall_an_earlier_terrain_met_stands_for_the_terrains_after_it(make_scene, tmp_path, plateau_first):
+    # a plateau (top at y = 8) over ground that kinks up under it; a ball flies into the plateau's side
+    # low down. Listed first, the plateau's wall turned it back, and the ground, sweeping integration's
+    # path on past the wall, resolved the ball beyond it, inside the plateau, which then lifted it onto
+    # its top (energy from nowhere). The wall is final whatever the order.
+    from engine.dem import write_dem
+
+    xs = -10.0 + 0.5 * np.arange(61)
+    write_dem(tmp_path / "b.asc", np.tile(np.where(xs < 1.0, 0.0, 0.5 * (xs - 1.0)), (21, 1)), 0.5, -10.25, -5.25)
+    ground = f'[[entities]]\nname = "ground"\nterrain = {{ file = "{tmp_path / "b.asc"}", anchor = "file" }}\n'
+    plateau = ('[[entities]]\nname = "plateau"\nterrain = { function = "flat", size = [10.0, 10.0], cell = 0.5, '
+               'offset = [5.0, 8.0, 0.0] }\n')
+    s = make_scene(f"""
+[scene]
+dt = {1 / 30}
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+outside = "ignore"
+{plateau + ground if plateau_first else ground + plateau}
+[[entities]]
+name = "p"
+particles = {{ position = [[-0.5, 0.5, 0.3]], velocity = [[60.0, -30.0, 0.0]], radius = 0.1, restitution = 0.5 }}
+""")
+    b = s.component("p", ParticleBlock)
+    energy = sum(s.energy())
+    s.step(1)
+    assert b.position[0, 0] < 0.0 and b.velocity[0, 0] < 0.0  # turned back at the wall (x = 0)
+    for _ in range(5):
+        s.step(1)
+        assert b.position[0, 1] < 1.0  # never lifted onto the plateau
+        assert sum(s.energy()) <= energy + 1e-9
+
+
+def test_two_overlapping_terrains_leave_no_centre_under_either_surface_in_either_order():
+    # two bumpy terrains overlapping (one with a ridge), random particles of every speed and direction
+    # after a free-flight substep: whichever order the terrains are resolved in, no centre ends under
+    # a surface (a later terrain's contact replaced an earlier one that happened first on the path)
+    from systems.terrain import collide_terrain, edge_walls
+
+    c = 0.5
+    xs = np.arange(41) * c
+    a = Terrain(0.4 * np.sin(xs[None, :] * 0.9) * np.cos(xs[:, None] * 0.7) - 0.1 * xs[None, :], cell=c)
+    xb = np.arange(21) * c
+    hb = 0.3 * np.cos(xb[None, :] * 1.3) * np.sin(xb[:, None] * 0.8) - 0.1 * (xb[None, :] + 5.0) + 0.2
+    hb[:, 10] += 1.5  # a ridge
+    b = Terrain(hb, cell=c, x0=5.0, z0=5.0)
+    walls = {id(a): edge_walls(a, [b]), id(b): edge_walls(b, [a])}
+    g = np.array([0.0, -9.81, 0.0])
+    rng = np.random.default_rng(3)
+    # (at dt = 0.1 s one of them ends under the ridge terrain listed first, as before the several-terrain
+    # sweep: the end point's triangle is the only one tested, Limits in systems/terrain.py)
+    for h, speed in ((1 / 120, 40.0), (1 / 30, 20.0)):
+        n = 3000
+        r = rng.uniform(0.05, 0.2, n)
+        x = np.column_stack([rng.uniform(5.5, 14.5, n), np.zeros(n), rng.uniform(5.5, 14.5, n)])
+        x[:, 1] = np.fmax(a.height_at(x[:, 0], x[:, 2]), b.height_at(x[:, 0], x[:, 2])) + r + rng.uniform(0, 0.4, n)
+        v = rng.normal(0.0, speed, (n, 3))
+        e, mu = rng.uniform(0, 1, n), rng.uniform(0, 1, n)
+        x += v * h + 0.5 * g * h * h
+        v += g * h
+        for order in ((a, b), (b, a)):
+            xo, vo = x.copy(), v.copy()
+            touched, path = np.full(n, -1.0), np.hstack([xo, vo])
+            for t in order:
+                collide_terrain(xo, vo, r, e, mu, np.zeros(n, bool), t.heights, t.clearance(), t.x0, t.z0, t.cell,
+                                1.0, 1.0, *g, h, 0.01, False, True, False, walls[id(t)], touched, path)
+            for t in (a, b):
+                s = t.height_at(xo[:, 0], xo[:, 2])
+                assert not (np.isfinite(s) & (xo[:, 1] < s)).any(), (h, [id(o) == id(a) for o in order])
+
+
 def test_particles_leaving_the_extent_are_killed_and_counted(make_scene):
     s = _scene(make_scene, 'function = "incline", angle = 40.0, size = [4.0, 4.0], cell = 0.5',
                "position = [[0.0, 0.2, 0.0], [-1.0, 1.0, 0.0], [0.0, 5.0, 1.95]], "
