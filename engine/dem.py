@@ -14,7 +14,9 @@ of ``ncols`` heights, the first line being the *northern* edge::
 
 Each value is the height of a cell centre; lawine uses the centres as the
 heightfield's nodes. Rows may wrap over several lines as long as the total is
-``nrows * ncols``; otherwise the first line that does not fit is named.
+``nrows * ncols``; otherwise the first line that does not fit is named. (Not in ``ncols``
+lines of ``nrows`` values each: that is what a header with the two swapped looks like, and it
+is refused.)
 Header keys are case-insensitive; ``dx``/``dy`` (non-square cells) are not
 supported.
 
@@ -37,6 +39,7 @@ file and, where there is one, the line; a byte-order mark before the header is s
 
 from __future__ import annotations
 
+import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -194,6 +197,8 @@ def _read(path: Path, fh: TextIO) -> Dem:
 
 #: characters of the data block parsed at a time (the text of one chunk lives at once, beside the heights)
 CHUNK_CHARS = 1 << 22
+#: ASCII characters str.split() takes for spaces and numpy's parser does not
+_ODD_SPACE = re.compile("[\x1c-\x1f]")
 
 
 def _read_values(path: Path, fh: TextIO, first_data: str, first: int, nrows: int, ncols: int) -> np.ndarray:
@@ -217,9 +222,13 @@ def _read_values(path: Path, fh: TextIO, first_data: str, first: int, nrows: int
             if chunk:  # keep a token cut in two for the next chunk
                 cut = max(text.rfind(" "), text.rfind("\n"), text.rfind("\t")) + 1
             head, carry = text[:cut], text[cut:]
-            # (Python's float() reads "1_0" as 10: a DEM's number has no underscores, so those go the slow way)
+            if not head.isascii() or _ODD_SPACE.search(head):
+                head = " ".join(head.split())  # (Unicode and \x1c-\x1f spaces separate numbers as in str.split)
+            # (Python's float() reads "1_0" as 10, C's strtod "nan(1)" as NaN: a DEM's number has neither
+            # underscores nor brackets, so those go the slow way, which names them)
             try:
-                values = np.fromstring(head, dtype=np.float64, sep=" ") if head.strip() and "_" not in head else None
+                values = (np.fromstring(head, dtype=np.float64, sep=" ")
+                          if head.strip() and "_" not in head and "(" not in head else None)
             except (ValueError, DeprecationWarning):
                 values = None
             if values is None and head.strip():
@@ -239,32 +248,32 @@ def _read_values(path: Path, fh: TextIO, first_data: str, first: int, nrows: int
 
 
 def _check_wrapping(path: Path, first_data: str, first: int, nrows: int, ncols: int) -> None:
-    """Refuse a block with the right number of values in lines that cannot be rows of ``ncols``: when
-    the first two data lines hold the same count, not ``ncols``, that count must split a row
-    (``ncols`` a multiple of it) or hold whole rows (a multiple of ``ncols``); rows wrapped over lines
-    of several lengths are fine. A header with ncols and nrows swapped is the usual cause (``ncols``
-    lines of ``nrows`` values)."""
-    count = len(first_data.split())
-    if count == ncols or not (ncols % count and count % ncols):
+    """Refuse the signature of a header with ncols and nrows swapped: the right number of values, but
+    in ``ncols`` data lines of ``nrows`` values each (nrows != ncols). Rows may wrap over lines in
+    any other way (a wrap at exactly nrows values a line looks the same, and is refused with it).
+    (Only a first line of ``nrows`` values makes it read the file's lines again.)"""
+    if nrows == ncols or len(first_data.split()) != nrows:
         return
-    seen = []
+    lines = 0
     with path.open(encoding="utf-8-sig", errors="strict") as again:
         for k, line in enumerate(again):
-            if k >= first and line.split():
-                seen.append(len(line.split()))
-                if len(seen) == 2:
-                    break
-    if len(seen) == 2 and seen[0] == seen[1] == count:
-        hint = " (are ncols and nrows swapped?)" if count == nrows else ""
-        raise DemError(f"{path}: line {first + 1}: every data line holds {count} values, which neither "
-                       f"split nor fill rows of ncols = {ncols}{hint}")
+            if k < first or not line.split():
+                continue
+            if len(line.split()) != nrows:
+                return
+            lines += 1
+    if lines == ncols:
+        raise DemError(f"{path}: line {first + 1}: every data line holds {nrows} values (nrows), in {ncols} "
+                       f"lines (ncols): ncols and nrows look swapped in the header (a file wrapping its rows "
+                       f"at exactly nrows values a line reads the same: write one row a line)")
 
 
 def _read_rows(path: Path, first: int, nrows: int, ncols: int) -> np.ndarray:
     """The data block read line by line (a row per line), naming the first line that is wrong."""
     rows: list[np.ndarray] = []
     with path.open(encoding="utf-8-sig", errors="strict") as fh:
-        for k, line in enumerate(fh):
+        # (line numbers as str.splitlines counts them: \f, \v and the Unicode separators end a line too)
+        for k, line in enumerate(part for raw in fh for part in raw.splitlines()):
             if k < first:
                 continue  # the header
             text = line.split()

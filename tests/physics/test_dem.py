@@ -385,14 +385,35 @@ def test_the_data_is_read_a_chunk_at_a_time_with_numbers_cut_between_chunks(tmp_
     np.testing.assert_array_equal(read_dem(path).heights, GRID)
 
 
-@pytest.mark.parametrize(("lines", "message"), [
-    # ncols and nrows swapped: four lines of three values, each line no row and no part of one
-    (["1 5 9", "2 6 10", "3 7 11.5", "4 8 12"], "line 7: every data line holds 3 values, which neither split nor "
-                                                "fill rows of ncols = 4 (are ncols and nrows swapped?)"),
-])
-def test_lines_that_cannot_be_rows_of_ncols_are_refused(tmp_path, lines, message):
+def test_a_header_with_ncols_and_nrows_swapped_is_refused(tmp_path):
+    # four lines of three values under ncols 4, nrows 3: the grid's columns as lines, read as rows
+    # they would scramble it
     path = tmp_path / "t.asc"
-    path.write_text(HEADER.strip() + "\n" + "\n".join(lines) + "\n")
+    path.write_text(HEADER.strip() + "\n" + "\n".join(["1 5 9", "2 6 10", "3 7 11.5", "4 8 12"]) + "\n")
+    with pytest.raises(DemError, match=re.escape("line 7: every data line holds 3 values (nrows), in 4 lines "
+                                                 "(ncols): ncols and nrows look swapped in the header")):
+        read_dem(path)
+
+
+@pytest.mark.parametrize("body", [
+    "1 2\n3 4\n5 6\n7 8\n9 10\n11.5 12\n",     # lines of 2 under ncols 4: a wrap
+    "1 2 3 4 5\n6 7 8 9 10\n11.5 12\n",           # lines of 5 and one of 2: a wrap across rows
+    "1 2 3 4 5 6\n7 8 9 10 11.5 12\n",             # two rows a line
+    "1\xa02 3 4\n5\u20036 7 8\n9 10\x1c11.5 12\n",  # Unicode and \x1c spaces, as str.split() takes them
+])
+def test_rows_may_wrap_in_any_way_that_is_not_a_swapped_header(tmp_path, body):
+    path = tmp_path / "w.asc"
+    path.write_text(HEADER.strip() + "\n" + body)
+    np.testing.assert_array_equal(read_dem(path).heights, GRID)
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    ("1 2 3 4\n5 nan(1) 7 8\n9 10 11.5 12\n", "line 8: 'nan(1)' is not a number"),
+    ("1 2 3 4\f5 6 7 8\nx 10 11.5 12\n", "line 9: 'x' is not a number"),  # (\f ends a line, as splitlines has it)
+])
+def test_a_bad_token_is_named_at_its_line(tmp_path, body, message):
+    path = tmp_path / "b.asc"
+    path.write_text(HEADER.strip() + "\n" + body)
     with pytest.raises(DemError, match=re.escape(message)):
         read_dem(path)
 
