@@ -587,9 +587,9 @@ def scene_bounds(scene: Any) -> tuple[np.ndarray, np.ndarray]:
 
 def render_origin(scene: Any) -> np.ndarray:
     """The render origin (m, float64; see :class:`engine.gl.context.RenderContext`): the centre of the
-    terrains' box in x and z (of the scene's box without a terrain), at y = 0, in whole metres. What
-    is drawn lies around it, so float32 vertices relative to it keep millimetres however far from
-    the world's origin a georeferenced DEM lies."""
+    terrains' box (of the scene's box without a terrain), in whole metres. What is drawn lies around
+    it, so float32 vertices relative to it keep millimetres however far from the world's origin a
+    georeferenced DEM (or a scene's offset, up or sideways) puts it."""
     from components.camera import FIT_LIMIT
 
     lo, hi = scene_bounds(scene)
@@ -602,8 +602,7 @@ def render_origin(scene: Any) -> np.ndarray:
     if boxes:
         lo = np.min([v.min(axis=0) for v in boxes], axis=0)
         hi = np.max([v.max(axis=0) for v in boxes], axis=0)
-    centre = np.clip(np.round((np.asarray(lo, np.float64) + hi) / 2.0), -FIT_LIMIT, FIT_LIMIT)
-    return np.array([centre[0], 0.0, centre[2]])
+    return np.clip(np.round((np.asarray(lo, np.float64) + hi) / 2.0), -FIT_LIMIT, FIT_LIMIT)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -34,6 +34,8 @@ class DebugHeightmap(DebugOverlay):
             if seen is None or seen[0] is not t or not same_source(seen[1:], made_from):
                 self.__dict__[key] = (t, *made_from)  # a new terrain, or new heights, cell or origin: upload again
                 v = t.vertices()
+                v -= rc.origin  # (in place, then float32: a big DEM's nodes cost 24 bytes each once)
+                v = v.astype(np.float32)
                 rows = np.hstack([v, v])
             size = 3.0 if t.nx * t.nz < 40_000 else 1.5
-            self.draw_segments(rc, key, rows, view_proj, points=size)
+            self.draw_segments(rc, key, rows, view_proj, points=size, local=True)

@@ -88,11 +88,12 @@ class DebugOverlay(System):
 
     # helpers
     def draw_segments(self, rc: Any, key: str, rows: np.ndarray | None, view_proj: np.ndarray,
-                      color: tuple[float, ...] | None = None, points: float = 0.0) -> None:
+                      color: tuple[float, ...] | None = None, points: float = 0.0, local: bool = False) -> None:
         """Draw (n, 6) rows (from, to) of world points (m, float64) as lines, or as points of ``points``
         px when > 0; they are uploaded relative to the render origin.
 
-        ``rows`` None reuses what was uploaded last under ``key`` (static data).
+        ``rows`` None reuses what was uploaded last under ``key`` (static data); ``local``: the rows are
+        float32 relative to the render origin already (``rc.to_gpu``), uploaded as they are.
         """
         from pyglet import gl
 
@@ -100,7 +101,7 @@ class DebugOverlay(System):
 
         seg = rc.resource(key, Segments)
         if rows is not None:
-            seg.upload(np.ascontiguousarray(rc.to_gpu(rows)))
+            seg.upload(np.ascontiguousarray(rows if local else rc.to_gpu(rows), dtype=np.float32))
         prog = segment_program(rc).use()
         prog.mat4("u_view_proj", view_proj)
         prog.vec4("u_color", color or self.color)

@@ -215,7 +215,8 @@ class RenderContext:
         #: the view and light matrices map from those coordinates. float32 keeps 24 bits, so world
         #: coordinates of a georeferenced DEM (a UTM northing of 5e6 m: 0.5 m steps) drawn as they
         #: are would tear the terrain apart; relative to an origin in the scene they keep millimetres
-        #: within tens of kilometres. The player sets it to the scene's centre (:func:`render_origin`).
+        #: within tens of kilometres. The player sets it to the scene's centre
+        #: (:func:`engine.player.render_origin`).
         self.origin = np.zeros(3)
         self.instances = np.zeros((0, 4), np.float32)
         self.instance_count = 0      # rows drawn (simulated flakes and render-only followers)

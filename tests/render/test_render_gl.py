@@ -69,7 +69,7 @@ def frame(player, n=1):
 def pixel_of(player, point):
     """Screen pixel (column, row from the top) where the world point lands, by the camera's matrices."""
     rc = player.rc
-    ndc = transform_points(rc.projection() @ rc.view(), np.asarray(point, float)[None])[0]
+    ndc = transform_points(rc.projection() @ rc.view(), np.asarray(point, float)[None] - rc.origin)[0]
     w, h = rc.size
     return int((ndc[0] + 1) / 2 * w), int((1 - ndc[1]) / 2 * h)
 
@@ -496,27 +496,84 @@ def test_overlays_follow_the_live_particles_while_interpolate_is_off(tmp_path):
         p.close()
 
 
-def test_a_scene_far_from_the_world_origin_draws_as_it_does_at_the_origin(tmp_path):
-    """A georeferenced DEM lies millions of metres out (a UTM northing of 5.2e6 m, anchor = "file"):
-    float32 vertices there are 0.5 m apart, which tore the terrain, its shadows and the overlays
-    apart (or hid them). Relative to the render origin the same scene, moved by 5.2 million metres,
-    must give the same picture (translation invariance)."""
+#: The far-origin scene: terrain, two flakes (one asleep), an emitter still releasing, moved by ``{d}``.
+FAR_SCENE = """
+[scene]
+name = "far"
+dt = 0.01
+[systems.emitter]
+[systems.integrate]
+[systems.broadphase]
+[systems.shadow]
+size = 512
+[systems.hud]
+enabled = false
+[view]
+target = {target}
+distance = 16.0
+yaw = 20.0
+pitch = 40.0
+sun = [0.3, 0.8, 0.2]
+width = 320
+height = 180
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "slope"
+angle = 10.0
+bumpiness = 0.5
+size = [24.0, 24.0]
+cell = 1.0
+offset = {offset}
+[[entities]]
+name = "flakes"
+[entities.particles]
+position = {flakes}
+velocity = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+radius = [1.0, 0.6]
+[[entities]]
+name = "snow"
+[entities.emitter]
+count = 40
+rate = 100.0
+box = {{ min = {lo}, max = {hi} }}
+radius = 0.2
+"""
+
+
+@pytest.mark.parametrize("axis", [1, 2])
+def test_a_scene_far_from_the_world_origin_draws_as_it_does_at_the_origin(tmp_path, axis):
+    """A georeferenced DEM lies millions of metres out (a UTM northing of 5.2e6 m, anchor = "file"), or a
+    scene's offset lifts it: float32 vertices there are 0.5 m apart, which tore the terrain, its
+    shadows and the overlays apart (or hid them). Relative to the render origin the same scene, moved
+    by 5.2 million metres (south, or up), must give the same picture with every overlay but the world
+    grid on (its axes are the world's x = 0 and z = 0, off the picture far away): translation
+    invariance."""
     from engine.player import Player
 
-    shift = -5_200_000.0
-    far = (SCENE.replace("target = [0.0, 0.0, 0.0]", f"target = [0.0, 0.0, {shift}]")
-           .replace('cell = 1.0\n', f'cell = 1.0\noffset = [0.0, 0.0, {shift}]\n')
-           .replace("[[0.0, 3.0, 0.0], [4.0, 1.5, -3.0]]", f"[[0.0, 3.0, {shift}], [4.0, 1.5, {shift - 3.0}]]"))
-    assert far.count(str(shift)) == 3 and str(shift - 3.0) in far
+    def scene(d):
+        def at(*p):
+            return str([float(a + b) for a, b in zip(p, d, strict=True)])
+        return FAR_SCENE.format(target=at(0, 0, 0), offset=at(0, 0, 0), flakes=f"[{at(0, 3, 0)}, {at(4, 1.5, -3)}]",
+                                lo=at(-2, 4, -2), hi=at(2, 6, 2), d=d)
+
+    shift = [0.0, 0.0, 0.0]
+    shift[axis] = 5_200_000.0 * (1 if axis == 1 else -1)
     images = []
-    for name, text in (("near", SCENE), ("far", far)):
+    for name, text in (("near", scene([0.0, 0.0, 0.0])), ("far", scene(shift))):
         path = tmp_path / f"{name}.toml"
         path.write_text(text)
         p = Player(path, headless=True)
         try:
-            for overlay in ("debug_heightmap", "debug_bounds", "debug_velocity"):
-                p.scene.schedule.set_enabled(overlay, True)
-            images.append(frame(p, 2))
+            from components.particles import ParticleBlock
+
+            p.scene.component("flakes", ParticleBlock).asleep[0] = True  # a sleeper for F7
+            for e in p.scene.schedule.entries:
+                if "debug" in e.sets and e.name != "debug_grid":
+                    p.scene.schedule.set_enabled(e.name, True)
+            images.append(frame(p, 3))
+            ran = {e.name for e in p.scene.schedule.entries if e.ran_last}
+            assert {"debug_sleep", "debug_emitters", "debug_cells", "debug_heightmap", "debug_bounds"} <= ran
         finally:
             p.close()
     near, moved = images
