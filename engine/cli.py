@@ -76,12 +76,24 @@ def _import_command(module_name: str):
         raise
 
 
+def _innermost(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.ArgumentParser:
+    """The parser of the deepest (sub)command named in ``argv`` (``lawine bench render``: render's)."""
+    for token in argv:
+        commands = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if commands and token in commands[0].choices:
+            parser = commands[0].choices[token]
+    return parser
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         # building the parser imports every command's module (numpy, numba, pyglet: seconds), so a
         # Ctrl-C often lands here, before the command runs: it is an interrupt like any other
         parser, runners = build_parser()
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # said by the (sub)command's own parser, whose --help lists what it takes
+            _innermost(parser, sys.argv[1:] if argv is None else list(argv)).error(
+                f"unrecognized arguments: {' '.join(extra)}")
         if not args.command:
             parser.print_help()
             return 2

@@ -384,3 +384,14 @@ def test_ctrl_c_while_the_commands_are_imported_is_an_interrupt_not_a_traceback(
     monkeypatch.setattr(engine.cli, "_import_command", interrupted)
     assert engine.cli.main(["systems"]) == 130
     assert capsys.readouterr().err == "lawine: interrupted\n"
+
+
+@pytest.mark.parametrize(("args", "command"), [(["play", "--bogus"], "lawine play"),
+                                               (["bench", "render", "--bogus"], "lawine bench render"),
+                                               (["--bogus"], "lawine")])
+def test_an_unknown_flag_points_at_the_help_of_the_command_it_was_given_to(args, command):
+    r = run_lawine(*args)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.splitlines() == [f"lawine: error: {command}: unrecognized arguments: --bogus "
+                                     f"(see {command} --help)"]
+
