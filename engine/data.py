@@ -20,11 +20,12 @@ def data_root() -> Path:
     checkout = Path(__file__).resolve().parent.parent
     if (checkout / "scenes").is_dir():
         return checkout
-    # the install's data folder: the running scheme's, the user scheme's (pip install --user), the
-    # prefix; else the nearest share/lawine above the installed package (site-packages sits in
-    # <base>/lib/pythonX.Y/ under every POSIX scheme)
-    bases = [sysconfig.get_path("data"), sysconfig.get_path("data", sysconfig.get_preferred_scheme("user")),
-             sys.prefix, *map(str, checkout.parents)]
+    # the install's own data folder first: the nearest share/lawine above the installed package
+    # (site-packages sits in <base>/lib/pythonX.Y/ under every POSIX scheme: a venv, pip install
+    # --user, a prefix), so another install's older data is never picked; then the running
+    # scheme's, the user scheme's and the prefix's (Windows layouts)
+    bases = [*map(str, checkout.parents), sysconfig.get_path("data"),
+             sysconfig.get_path("data", sysconfig.get_preferred_scheme("user")), sys.prefix]
     for base in bases:
         shared = Path(base) / "share" / "lawine"
         if (shared / "scenes").is_dir():

@@ -52,7 +52,7 @@ def test_wheel_registers_console_script_and_every_builtin_system(wheel):
 
 
 @pytest.mark.parametrize("layout", ["prefix", "user"])
-def test_an_installed_package_finds_the_data_beside_its_install(tmp_path, layout):
+def test_an_installed_package_finds_the_data_beside_its_install(tmp_path, monkeypatch, layout):
     """A wheel puts the scenes and resources in <base>/share/lawine and the packages in
     <base>/lib/pythonX.Y/site-packages; with ``pip install --user`` the base is the user's
     (~/.local), which is neither sys.prefix nor the running scheme's data folder."""
@@ -64,6 +64,14 @@ def test_an_installed_package_finds_the_data_beside_its_install(tmp_path, layout
     package.mkdir(parents=True)
     shutil.copy(ROOT / "engine" / "data.py", package / "data.py")
     (base / "share" / "lawine" / "scenes").mkdir(parents=True)
+    # another install's (older) data where the running scheme points: never picked over the package's own
+    other = tmp_path / "usr" / "local"
+    (other / "share" / "lawine" / "scenes").mkdir(parents=True)
+    import sysconfig
+
+    real = sysconfig.get_path
+    monkeypatch.setattr(sysconfig, "get_path",
+                        lambda name, *a, **k: str(other) if name == "data" else real(name, *a, **k))
     spec = importlib.util.spec_from_file_location("installed_data", package / "data.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
