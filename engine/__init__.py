@@ -12,8 +12,15 @@ needs them is used.
 """
 
 from engine.errors import LawineError, Problem, SceneError
-from engine.schema import Array, Bool, Choice, Field, Float, Int, PerParticle, Str, StrList, Vec
-from engine.system import FIXED_STAGES, FRAME_STAGES, STAGES, System
+
+#: where each lazily loaded name lives: importing ``engine`` (the ``lawine`` command does, before it
+#: can catch a Ctrl-C) loads no numpy; the first use of a name loads its module
+_LAZY = {
+    **dict.fromkeys(("Array", "Bool", "Choice", "Field", "Float", "Int", "PerParticle", "Str", "StrList", "Vec"),
+                    "engine.schema"),
+    **dict.fromkeys(("FIXED_STAGES", "FRAME_STAGES", "STAGES", "System"), "engine.system"),
+    "Scene": "engine.scene",
+}
 
 __all__ = [
     "FIXED_STAGES",
@@ -38,9 +45,15 @@ __all__ = [
 
 
 def __getattr__(name: str):
-    # Scene pulls in esper and the entity tables; load it on first use.
-    if name == "Scene":
-        from engine.scene import Scene
+    # (Scene pulls in esper and the entity tables; the schema and System, numpy)
+    if name in _LAZY:
+        import importlib
 
-        return Scene
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'engine' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

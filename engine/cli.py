@@ -87,8 +87,9 @@ def _innermost(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Arg
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        # building the parser imports every command's module (numpy, numba, pyglet: seconds), so a
-        # Ctrl-C often lands here, before the command runs: it is an interrupt like any other
+        # building the parser imports every command's module (numpy and the engine; numba and pyglet
+        # as a command needs them), so a Ctrl-C may land here, before the command runs: an interrupt
+        # like any other (importing this module loads no numpy: the engine package is lazy)
         parser, runners = build_parser()
         args, extra = parser.parse_known_args(argv)
         if extra:  # said by the (sub)command's own parser, whose --help lists what it takes

@@ -395,3 +395,15 @@ def test_an_unknown_flag_points_at_the_help_of_the_command_it_was_given_to(args,
     assert r.stderr.splitlines() == [f"lawine: error: {command}: unrecognized arguments: --bogus "
                                      f"(see {command} --help)"]
 
+
+
+def test_the_command_line_module_loads_no_numpy_before_it_can_catch_a_ctrl_c():
+    """The console script imports engine.cli outside main()'s handlers: a Ctrl-C during that import is a
+    traceback, so it must be quick. numpy, numba and pyglet load inside main (the engine package
+    loads its names lazily)."""
+    import subprocess
+    import sys
+
+    code = "import sys, engine.cli; print(sorted(m for m in ('numpy', 'numba', 'pyglet', 'esper') if m in sys.modules))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", (r.stdout, r.stderr)
