@@ -171,6 +171,7 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
     area2 = np.abs((b[:, 0] - a[:, 0]) * (c[:, 2] - a[:, 2]) - (c[:, 0] - a[:, 0]) * (b[:, 2] - a[:, 2]))
     if not (area2 > 0).any():
         raise ObjTerrainError(f"{path}: every face is vertical or degenerate seen from above: not a terrain surface")
+    given = cell is not None
     if cell is None:
         edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
         edges = edges[edges > 0]
@@ -189,8 +190,9 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
     if nx < 2 or nz < 2 or width < cell or depth < cell:
         # (the grid's last row and column may reach up to a cell past the mesh, filled from inside it:
         # with a cell wider than the mesh that fill would be most of the terrain)
-        raise ObjCellError(f"{path}: the surface ({width:g} x {depth:g} m) is narrower than one cell of {cell:g} m: "
-                           "choose a smaller cell")
+        which = f"cell {cell:.10g} m" if given else f"the default cell (the median edge) {cell:.10g} m"
+        raise ObjCellError(f"{path}: the surface ({width:.10g} x {depth:.10g} m) is narrower than {which}: "
+                           "set a smaller cell")
     if nx * nz > MAX_NODES:
         raise ObjCellError(f"{path}: {nx}x{nz} nodes at cell {cell:g} m is more than {MAX_NODES:,}: "
                            "choose a larger cell")

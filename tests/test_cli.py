@@ -274,7 +274,7 @@ def test_an_obj_terrain_cell_far_too_small_or_too_large_is_said_at_the_cell_key_
     scene = tmp_path / "bad.toml"
     for cell, said in (("1e-5", "1e+06 x 1e+06 nodes"), ("1e-300", "expected a number >= 1e-06"),
                        # wider than the 10 m mesh: the grid would be mostly filled past it (a plateau 10 times the mesh)
-                       ("100.0", "the surface (10 x 10 m) is narrower than one cell of 100 m: choose a smaller cell")):
+                       ("100.0", "the surface (10 x 10 m) is narrower than cell 100 m: set a smaller cell")):
         scene.write_text(f'[[entities]]\nname = "t"\nterrain = {{ file = "hill.obj", cell = {cell} }}\n')
         r = run_lawine("validate", str(scene))
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
