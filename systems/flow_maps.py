@@ -2,7 +2,8 @@
 
 On the terrain's own grid (one map cell per heightfield node, ``cell`` metres
 square, centred on the node, like the cells of the DEM it came from; with several
-terrains, the first the scene lists: the others are not mapped) the system
+terrains, the one ``terrain`` names, by default the first the scene lists: the others
+are not mapped, and snow on them counts in none of the maps) the system
 records, every ``every`` steps:
 
 ``max_flow_depth`` (m)
@@ -69,7 +70,7 @@ import numpy as np
 
 from components.particles import Collider, Transform
 from engine.jit import njit
-from engine.schema import Field, Float, Int
+from engine.schema import Field, Float, Int, Str
 from engine.system import System
 from systems.terrain import LEFT_TERRAIN
 
@@ -151,12 +152,14 @@ class FlowMaps(System):
                               unit="m/s"),
         "min_depth": Field(Float(ge=0.0), default=0.01, doc="peak flow depth that marks a cell as affected",
                            unit="m"),
+        "terrain": Field(Str(), default=None, doc="the terrain entity to map (default: the first terrain listed)"),
     }
 
     every: int
     packing: float
     moving_speed: float
     min_depth: float
+    terrain: Any  # the entity's name as given (None: the first), then the Terrain mapped
 
     def setup(self) -> None:
         from components.terrain import Terrain
@@ -165,7 +168,16 @@ class FlowMaps(System):
         if not terrains:
             self.problem("", "flow maps need a terrain entity to map onto")
             return
-        self.terrain = terrains[0][1]
+        if self.terrain is None:
+            self.terrain = terrains[0][1]
+        else:
+            named = self.scene.entities.get(self.terrain)
+            found = esper.try_component(named, Terrain) if named is not None else None
+            if found is None:
+                listed = [n for n, e in self.scene.entities.items() if esper.has_component(e, Terrain)]
+                self.problem("terrain", f"no terrain entity named {self.terrain!r} (the terrains: {', '.join(listed)})")
+                return
+            self.terrain = found
         shape = self.terrain.heights.shape
         self.max_flow_depth = np.zeros(shape)
         self.max_speed = np.zeros(shape)

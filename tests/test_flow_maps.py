@@ -8,7 +8,7 @@ import pytest
 from conftest import run_lawine
 
 from engine.dem import read_dem
-from engine.errors import LawineError
+from engine.errors import LawineError, SceneError
 from systems.flow_maps import bin_particles
 
 SCENE = """
@@ -380,3 +380,27 @@ def test_a_run_the_guard_stops_still_writes_finite_maps_marked_failed(tmp_path):
     assert "non-finite state after system 'poison'" in r.stderr.splitlines()[0]
     summary = json.loads((tmp_path / "m" / "runout.json").read_text())
     assert summary["failed"] and summary["max_speed_m_s"] == pytest.approx(2.0)
+
+
+def test_the_terrain_key_names_the_terrain_mapped(make_scene):
+    """With two terrains, flow_maps.terrain picks the one mapped: its grid, and only the snow over it
+    (a particle moving at 2 m/s over each terrain: the map of each holds one particle's depth)."""
+    two = SCENE.replace('terrain = {{ function = "flat", size = [20.0, 10.0], cell = 1.0 }}',
+                        'terrain = {{ function = "flat", size = [20.0, 10.0], cell = 1.0 }}\n[[entities]]\n'
+                        'name = "far"\nterrain = {{ function = "flat", size = [6.0, 4.0], cell = 0.5, '
+                        'offset = [100.0, 0.0, 0.0] }}')
+    v = 4 / 3 * math.pi * 0.2**3
+    for name, shape, cell in ((None, (11, 21), 1.0), ("far", (9, 13), 0.5)):
+        text = two.format(positions=[[0.0, 0.2, 0.0], [100.0, 0.2, 0.0]])
+        if name:
+            text = text.replace("min_depth = 0.001", f'min_depth = 0.001\nterrain = "{name}"')
+        s = make_scene(text)
+        s.blocks()[0].velocity[:2] = [2.0, 0.0, 0.0]
+        s.step(1)
+        maps = s.schedule.by_name["flow_maps"].system.maps()
+        assert maps["max_flow_depth"].shape == shape
+        assert maps["max_flow_depth"].sum() == pytest.approx(v / (cell**2 * 0.5), rel=1e-12)
+    with pytest.raises(SceneError, match=r"systems\.flow_maps\.terrain: no terrain entity named 'snow' "
+                                         r"\(the terrains: ground, far\)"):
+        make_scene(two.format(positions=[[0.0, 0.2, 0.0]]).replace("min_depth = 0.001",
+                                                                  'min_depth = 0.001\nterrain = "snow"'))
