@@ -46,12 +46,17 @@ __all__ = [
 
 def __getattr__(name: str):
     # (Scene pulls in esper and the entity tables; the schema and System, numpy)
-    if name in _LAZY:
-        import importlib
+    import importlib
 
+    if name in _LAZY:
         value = getattr(importlib.import_module(_LAZY[name]), name)
         globals()[name] = value
         return value
+    try:  # a submodule, as `import engine; engine.schema.Float` found it bound before the names were lazy
+        return importlib.import_module(f"engine.{name}")
+    except ModuleNotFoundError as err:
+        if err.name != f"engine.{name}":
+            raise
     raise AttributeError(f"module 'engine' has no attribute {name!r}")
 
 

@@ -76,9 +76,11 @@ def _import_command(module_name: str):
         raise
 
 
-def _innermost(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.ArgumentParser:
-    """The parser of the deepest (sub)command named in ``argv`` (``lawine bench render``: render's)."""
-    for token in argv:
+def _innermost(parser: argparse.ArgumentParser, argv: list[str], stray: str) -> argparse.ArgumentParser:
+    """The parser of the deepest (sub)command named in ``argv`` before the argument ``stray`` (the first
+    one nobody took): the command it was given to (``lawine bench render --x``: render's;
+    ``lawine bench --x all``: bench's)."""
+    for token in argv[: argv.index(stray)] if stray in argv else argv:
         commands = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
         if commands and token in commands[0].choices:
             parser = commands[0].choices[token]
@@ -93,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser, runners = build_parser()
         args, extra = parser.parse_known_args(argv)
         if extra:  # said by the (sub)command's own parser, whose --help lists what it takes
-            _innermost(parser, sys.argv[1:] if argv is None else list(argv)).error(
+            _innermost(parser, sys.argv[1:] if argv is None else list(argv), extra[0]).error(
                 f"unrecognized arguments: {' '.join(extra)}")
         if not args.command:
             parser.print_help()

@@ -388,7 +388,9 @@ def test_ctrl_c_while_the_commands_are_imported_is_an_interrupt_not_a_traceback(
 
 @pytest.mark.parametrize(("args", "command"), [(["play", "--bogus"], "lawine play"),
                                                (["bench", "render", "--bogus"], "lawine bench render"),
-                                               (["--bogus"], "lawine")])
+                                               (["--bogus"], "lawine"),
+                                               (["--bogus", "play"], "lawine"),  # given to lawine, before play
+                                               (["bench", "--bogus", "all"], "lawine bench")])
 def test_an_unknown_flag_points_at_the_help_of_the_command_it_was_given_to(args, command):
     r = run_lawine(*args)
     assert r.returncode == 2 and r.stdout == ""
@@ -407,3 +409,16 @@ def test_the_command_line_module_loads_no_numpy_before_it_can_catch_a_ctrl_c():
     code = "import sys, engine.cli; print(sorted(m for m in ('numpy', 'numba', 'pyglet', 'esper') if m in sys.modules))"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == "[]", (r.stdout, r.stderr)
+
+
+def test_the_lazy_engine_package_gives_every_public_name_and_its_submodules():
+    import subprocess
+    import sys
+
+    # (a fresh interpreter: here the submodules are imported already, and bound on the package)
+    code = ("import engine; schema, system = engine.schema, engine.system; "
+            "names = [getattr(engine, n) for n in engine.__all__]; "
+            "assert schema.Float is engine.Float and system.System is engine.System; "
+            "assert not hasattr(engine, 'no_such_name'); print(len(names))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 0 and int(r.stdout) == len(__import__("engine").__all__), (r.stdout, r.stderr)
