@@ -496,18 +496,25 @@ def test_overlays_follow_the_live_particles_while_interpolate_is_off(tmp_path):
         p.close()
 
 
-#: The far-origin scene: terrain, two flakes (one asleep), an emitter still releasing, moved by ``{d}``.
+#: The far-origin scene: a terrain, flakes resting and sliding on it (one asleep), an emitter still
+#: releasing, all moved by ``{d}``.
 FAR_SCENE = """
 [scene]
 name = "far"
 dt = 0.01
 [systems.emitter]
+[systems.gravity]
 [systems.integrate]
 [systems.broadphase]
+[systems.terrain]
+outside = "ignore"
 [systems.shadow]
 size = 512
 [systems.hud]
 enabled = false
+[systems.debug_velocity]
+enabled = false
+scale = 1.0
 [view]
 target = {target}
 distance = 16.0
@@ -519,9 +526,7 @@ height = 180
 [[entities]]
 name = "ground"
 [entities.terrain]
-function = "slope"
-angle = 10.0
-bumpiness = 0.5
+function = "flat"
 size = [24.0, 24.0]
 cell = 1.0
 offset = {offset}
@@ -529,14 +534,16 @@ offset = {offset}
 name = "flakes"
 [entities.particles]
 position = {flakes}
-velocity = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
-radius = [1.0, 0.6]
+velocity = [[0.0, 0.0, 0.0], [3.0, 0.0, 2.0], [-2.0, 0.0, 3.0]]
+radius = [1.0, 0.6, 0.6]
+friction = 0.0
 [[entities]]
 name = "snow"
 [entities.emitter]
 count = 40
 rate = 100.0
 box = {{ min = {lo}, max = {hi} }}
+velocity = [0.0, -2.0, 4.0]
 radius = 0.2
 """
 
@@ -546,37 +553,44 @@ def test_a_scene_far_from_the_world_origin_draws_as_it_does_at_the_origin(tmp_pa
     """A georeferenced DEM lies millions of metres out (a UTM northing of 5.2e6 m, anchor = "file"), or a
     scene's offset lifts it: float32 vertices there are 0.5 m apart, which tore the terrain, its
     shadows and the overlays apart (or hid them). Relative to the render origin the same scene, moved
-    by 5.2 million metres (south, or up), must give the same picture with every overlay but the world
-    grid on (its axes are the world's x = 0 and z = 0, off the picture far away): translation
-    invariance."""
+    by 5.2 million metres (south, or up), must give the same picture (translation invariance): the
+    scene itself, and each overlay but the world grid (its axes are the world's x = 0 and z = 0, off
+    the picture far away) where it draws: its own pixels, those it changes from the scene without it."""
+    from components.particles import ParticleBlock
     from engine.player import Player
 
     def scene(d):
         def at(*p):
             return str([float(a + b) for a, b in zip(p, d, strict=True)])
-        return FAR_SCENE.format(target=at(0, 0, 0), offset=at(0, 0, 0), flakes=f"[{at(0, 3, 0)}, {at(4, 1.5, -3)}]",
-                                lo=at(-2, 4, -2), hi=at(2, 6, 2), d=d)
+        return FAR_SCENE.format(target=at(0, 0, 0), offset=at(0, 0, 0), lo=at(-2, 4, -2), hi=at(2, 6, 2), d=d,
+                                flakes=f"[{at(0, 1, 0)}, {at(4, 0.6, -3)}, {at(-3, 0.6, 2)}]")
 
     shift = [0.0, 0.0, 0.0]
     shift[axis] = 5_200_000.0 * (1 if axis == 1 else -1)
-    images = []
+    shots = {}
     for name, text in (("near", scene([0.0, 0.0, 0.0])), ("far", scene(shift))):
         path = tmp_path / f"{name}.toml"
         path.write_text(text)
         p = Player(path, headless=True)
         try:
-            from components.particles import ParticleBlock
-
+            frame(p, 4)  # flakes sliding, contacts with the ground, particles emitted
             p.scene.component("flakes", ParticleBlock).asleep[0] = True  # a sleeper for F7
-            for e in p.scene.schedule.entries:
-                if "debug" in e.sets and e.name != "debug_grid":
-                    p.scene.schedule.set_enabled(e.name, True)
-            images.append(frame(p, 3))
-            ran = {e.name for e in p.scene.schedule.entries if e.ran_last}
-            assert {"debug_sleep", "debug_emitters", "debug_cells", "debug_heightmap", "debug_bounds"} <= ran
+            p.scene.clock.paused = True  # the same state for every picture below
+            sched = p.scene.schedule
+            overlays = [e.name for e in sched.entries if "debug" in e.sets and e.name != "debug_grid"]
+            shots[name, None] = frame(p)
+            for overlay in overlays:
+                sched.set_enabled(overlay, True)
+                shots[name, overlay] = frame(p)
+                assert sched.by_name[overlay].ran_last, overlay
+                sched.set_enabled(overlay, False)
         finally:
             p.close()
-    near, moved = images
+    near = shots["near", None]
     assert near.std() > 10
-    differ = (np.abs(near - moved).max(axis=2) > 8).mean()
-    assert differ < 0.002, f"{differ:.1%} of the pixels differ"
+    assert (np.abs(near - shots["far", None]).max(axis=2) > 8).mean() < 0.002  # the scene itself
+    for overlay in overlays:
+        own = np.abs(shots["near", overlay] - near).max(axis=2) > 8  # the overlay's pixels
+        assert own.sum() > 20, overlay
+        differ = (np.abs(shots["near", overlay] - shots["far", overlay]).max(axis=2) > 8)[own].mean()
+        assert differ < 0.1, f"{overlay}: {differ:.0%} of its pixels differ"
