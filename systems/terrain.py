@@ -505,18 +505,27 @@ def _resolve(
             went_in = True
         shortcut = first >= 0 and same
     if not fresh and went_in:
-        # ... only when the path went in here before the earlier terrain's contact happened (a wall it
-        # hit is final), and unless that contact already keeps the particle out of the face the path
-        # went in through (its centre a radius or more in front of that face's plane: the two surfaces
-        # are one ground there, a flush seam)
-        if f_sigma <= prior or (cp[0] - fx) * fnx + (cp[1] - fs) * fny + (cp[2] - fz) * fnz >= ri:
+        # ... only when the path went in here no later than the earlier terrain's contact happened (a
+        # wall it hit is final; ``1e-3 h``: the two bisections' resolution, for a flush surface met at
+        # the same moment), and then when that contact left the centre under this terrain's surface
+        # (it went on into this one: a dam's ridge beyond a bounce on the valley it is laid over) or
+        # not a radius or more in front of the face the path went in through (else the two surfaces
+        # are one ground there, a flush seam, and that contact stands)
+        under = cp[6] and cp[1] < cp[7]
+        kept_out = (cp[0] - fx) * fnx + (cp[1] - fs) * fny + (cp[2] - fz) * fnz >= ri
+        if f_sigma < prior - 1e-3 * h or (kept_out and not under):
             went_in = False
     if not fresh and not went_in:  # this terrain's contact at the particle's present position
         px, py, pz, vx, vy, vz, inside, s, nx, ny, nz = cp
         shortcut = dipped = False
     # when the contact resolved here happened: where the path went in (or the first point the end
-    # point's contact stands for), else at the end
-    when = f_sigma if went_in or shortcut else 0.0
+    # point's contact stands for); for the end point's own, an impact's time since touch (a resting
+    # or sliding contact is no moment: 0)
+    if went_in or shortcut:
+        when = f_sigma
+    else:
+        when = _impact_age(py, vx, vy, vz, s, nx, ny, nz, ri, e_i * e_fac, gx, gy, gz, h, rest_speed, ballistic) \
+            if inside else 0.0
     if not inside:
         return kill_outside, False, px, py, pz, vx, vy, vz, 0.0
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,
@@ -582,6 +591,23 @@ def rebound_from_touch(approach, vc, delta, pull, e, h):  # pragma: no cover - c
 
 
 @njit(inline="always")
+def _impact_age(py, vx, vy, vz, s, nx, ny, nz, ri, e, gx, gy, gz, h, rest_speed, ballistic):  # pragma: no cover
+    """How long before the substep's end (s) a particle at the end point (height y, velocity v) over
+    the face (height s, unit normal n) touched it, when the contact will be an impact (the test of
+    :func:`_contact`): ``tau`` of :func:`rebound_from_touch` (``delta / |v_n|`` for the textbook
+    schemes); 0 when it does not touch, or rests or slides."""
+    d = (py - s) * ny - ri
+    vn = vx * nx + vy * ny + vz * nz
+    if d >= 0.0 or vn >= 0.0:
+        return 0.0
+    pull = max(0.0, -(gx * nx + gy * ny + gz * nz))
+    if not ballistic:
+        return min(-d / -vn, h) if bounces(e, -vn, pull, h, rest_speed) else 0.0
+    vc = touch_speed(-vn, -d, pull)
+    return min(2.0 * -d / (-vn + vc), h) if bounces(e, vc, pull, h, rest_speed) else 0.0
+
+
+@njit(inline="always")
 def _swept(vx, vy, vz, h, cell):  # pragma: no cover - compiled
     """Whether the substep's chord ``v h`` is longer than half a cell: then :func:`_resolve`
     sweeps it for tunnelling (the same test as there)."""
@@ -625,11 +651,14 @@ def collide_terrain(
     for i in range(n):
         if asleep[i]:
             continue  # (collide engineer) skip sleepers before the call: a settled deposit costs ~0
-        if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
-            continue
-        inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
-        if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
-            continue
+        # (a particle an earlier terrain moved is always resolved: its path, not its present velocity,
+        # says whether it is swept)
+        if touched is None or touched[i] < 0.0:
+            if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
+                continue
+            inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
+            if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
+                continue
         prior = -1.0 if touched is None else touched[i]
         if path is None:
             o0, o1, o2, o3, o4, o5 = x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2]
@@ -654,6 +683,31 @@ def collide_terrain(
     return outside
 
 
+def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed, ballistic=True, euler=False,
+                     parallel=False) -> None:
+    """Resolve every particle's contacts with several terrains (in place; leaving the extent is the
+    caller's to judge: outside all of them).
+
+    The terrains in the scene's order (:func:`collide_terrain`, each with its side ``walls``), sharing
+    ``touched`` (when each particle's contact happened on its path: a later terrain replaces it only
+    with one met earlier, :func:`_resolve`) and the path integration made. Then a settling pass: a
+    particle some terrain moved gets each terrain's contact at the position it has now, without sweeps
+    or side walls (``prior`` = inf), so a contact that replaced an earlier one cannot leave the centre
+    under the earlier terrain's surface."""
+    kernel = collide_terrain_parallel if parallel else collide_terrain
+    n = x.shape[0]
+    touched = np.full(n, -1.0)
+    path = np.hstack([x, v])
+    for t, w in zip(terrains, walls, strict=True):
+        kernel(x, v, r, e_p, mu_p, skip, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
+               g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, w, touched, path)
+    settle = np.where(touched >= 0.0, np.inf, -1.0)
+    if (settle > 0.0).any():
+        for t in terrains:
+            kernel(x, v, r, e_p, mu_p, skip, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution,
+                   t.friction, g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, 0, settle, path)
+
+
 @njit(parallel=True)
 def collide_terrain_parallel(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
@@ -665,11 +719,14 @@ def collide_terrain_parallel(
     for i in prange(n):
         if asleep[i]:
             continue
-        if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
-            continue
-        inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
-        if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
-            continue
+        # (a particle an earlier terrain moved is always resolved: its path, not its present velocity,
+        # says whether it is swept)
+        if touched is None or touched[i] < 0.0:
+            if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
+                continue
+            inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
+            if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
+                continue
         prior = -1.0 if touched is None else touched[i]
         if path is None:
             o0, o1, o2, o3, o4, o5 = x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2]
@@ -845,24 +902,23 @@ class TerrainCollision(System):
             b = vel.block
             parallel = self.scene.threads > 1 and b.count >= PARALLEL_MIN
             kernel = collide_terrain_parallel if parallel else collide_terrain
-            # with several terrains, who an earlier one moved (its path is no longer integration's)
-            touched = np.full(b.count, -1.0) if len(self.terrains) > 1 else None
-            path = np.hstack([b.position[: b.count], b.velocity[: b.count]]) if touched is not None else None
-            for t, walls in zip(self.terrains, self.walls, strict=True):
-                n = b.count
-                if n == 0:
-                    break
-                # the kernel leaves sleepers alone, and immovable particles (inv_mass 0: fixed obstacles,
-                # a boulder half in the ground) too
-                immovable = b.inv_mass[:n] == 0.0
-                skip = b.asleep[:n] | immovable if immovable.any() else b.asleep[:n]
-                outside = kernel(
-                    b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], skip,
-                    t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
-                    g[0], g[1], g[2], dt, self.rest_speed, kill and len(self.terrains) == 1, self.ballistic,
-                    self.euler, walls, touched, path,
-                )
-                if kill and len(self.terrains) == 1 and outside.any():
+            n = b.count
+            if n == 0:
+                continue
+            # the kernel leaves sleepers alone, and immovable particles (inv_mass 0: fixed obstacles, a
+            # boulder half in the ground) too
+            immovable = b.inv_mass[:n] == 0.0
+            skip = b.asleep[:n] | immovable if immovable.any() else b.asleep[:n]
+            columns = (b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], skip)
+            if len(self.terrains) > 1:
+                collide_terrains(*columns, self.terrains, self.walls, g, dt, self.rest_speed, self.ballistic,
+                                 self.euler, parallel)
+            else:
+                t = self.terrains[0]
+                outside = kernel(*columns, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
+                                 g[0], g[1], g[2], dt, self.rest_speed, kill, self.ballistic, self.euler,
+                                 self.walls[0])
+                if kill and outside.any():
                     b.kill(outside, LEFT_TERRAIN)
             if kill and len(self.terrains) > 1 and b.count:
                 # with several terrains a particle is outside when it is outside all of them

@@ -356,11 +356,13 @@ particles = {{ position = [[-0.5, 0.5, 0.3]], velocity = [[60.0, -30.0, 0.0]], r
         assert sum(s.energy()) <= energy + 1e-9
 
 
-def test_two_overlapping_terrains_leave_no_centre_under_either_surface_in_either_order():
-    # two bumpy terrains overlapping (one with a ridge), random particles of every speed and direction
-    # after a free-flight substep: whichever order the terrains are resolved in, no centre ends under
-    # a surface (a later terrain's contact replaced an earlier one that happened first on the path)
-    from systems.terrain import collide_terrain, edge_walls
+@pytest.mark.parametrize("scheme", ["exact", "symplectic-euler", "euler"])
+def test_two_overlapping_terrains_leave_no_centre_under_either_surface_in_either_order(scheme):
+    # two bumpy terrains overlapping (one with a ridge), and a coarse flat one over a fine one; random
+    # particles of every speed and direction after a free-flight substep: whichever order the terrains
+    # are resolved in, no centre ends under a surface (a later terrain's contact replaced an earlier one
+    # that happened first on the path, or one the coarse terrain resolved at its end point only)
+    from systems.terrain import collide_terrains, edge_walls
 
     c = 0.5
     xs = np.arange(41) * c
@@ -369,29 +371,65 @@ def test_two_overlapping_terrains_leave_no_centre_under_either_surface_in_either
     hb = 0.3 * np.cos(xb[None, :] * 1.3) * np.sin(xb[:, None] * 0.8) - 0.1 * (xb[None, :] + 5.0) + 0.2
     hb[:, 10] += 1.5  # a ridge
     b = Terrain(hb, cell=c, x0=5.0, z0=5.0)
-    walls = {id(a): edge_walls(a, [b]), id(b): edge_walls(b, [a])}
+    coarse = Terrain(np.zeros((6, 6)), cell=2.0, x0=5.0, z0=5.0)  # flat at y = 0, cell 2 m
+    xf = np.arange(41) * 0.25
+    fine = Terrain(-0.05 - 0.05 * np.abs(np.sin(3.0 * xf[None, :] + xf[:, None])), cell=0.25, x0=5.0, z0=5.0)
     g = np.array([0.0, -9.81, 0.0])
-    rng = np.random.default_rng(3)
-    # (at dt = 0.1 s one of them ends under the ridge terrain listed first, as before the several-terrain
-    # sweep: the end point's triangle is the only one tested, Limits in systems/terrain.py)
-    for h, speed in ((1 / 120, 40.0), (1 / 30, 20.0)):
-        n = 3000
-        r = rng.uniform(0.05, 0.2, n)
-        x = np.column_stack([rng.uniform(5.5, 14.5, n), np.zeros(n), rng.uniform(5.5, 14.5, n)])
-        x[:, 1] = np.fmax(a.height_at(x[:, 0], x[:, 2]), b.height_at(x[:, 0], x[:, 2])) + r + rng.uniform(0, 0.4, n)
-        v = rng.normal(0.0, speed, (n, 3))
-        e, mu = rng.uniform(0, 1, n), rng.uniform(0, 1, n)
-        x += v * h + 0.5 * g * h * h
-        v += g * h
-        for order in ((a, b), (b, a)):
-            xo, vo = x.copy(), v.copy()
-            touched, path = np.full(n, -1.0), np.hstack([xo, vo])
-            for t in order:
-                collide_terrain(xo, vo, r, e, mu, np.zeros(n, bool), t.heights, t.clearance(), t.x0, t.z0, t.cell,
-                                1.0, 1.0, *g, h, 0.01, False, True, False, walls[id(t)], touched, path)
-            for t in (a, b):
-                s = t.height_at(xo[:, 0], xo[:, 2])
-                assert not (np.isfinite(s) & (xo[:, 1] < s)).any(), (h, [id(o) == id(a) for o in order])
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        for pair, speed_scale in (((a, b), 1.0), ((coarse, fine), 2.5)):
+            walls = {id(t): edge_walls(t, [o for o in pair if o is not t]) for t in pair}
+            for h, speed in ((1 / 120, 40.0), (1 / 30, 20.0)):
+                n = 2000
+                r = rng.uniform(0.05, 0.2, n)
+                x = np.column_stack([rng.uniform(5.5, 14.5, n), np.zeros(n), rng.uniform(5.5, 14.5, n)])
+                top = np.fmax(*(t.height_at(x[:, 0], x[:, 2]) for t in pair))
+                x[:, 1] = top + r + rng.uniform(0, 0.4, n)
+                v = rng.normal(0.0, speed * speed_scale, (n, 3))
+                e, mu = rng.uniform(0, 1, n), rng.uniform(0, 1, n)
+                if scheme == "exact":  # free flight as each scheme integrates it
+                    x, v = x + v * h + 0.5 * g * h * h, v + g * h
+                elif scheme == "symplectic-euler":
+                    v = v + g * h
+                    x = x + v * h
+                else:
+                    x, v = x + v * h, v + g * h
+                for order in (pair, pair[::-1]):
+                    xo, vo = x.copy(), v.copy()
+                    collide_terrains(xo, vo, r, e, mu, np.zeros(n, bool), order, [walls[id(t)] for t in order], g,
+                                     h, 0.01, scheme == "exact", scheme == "euler")
+                    for t in pair:
+                        s = t.height_at(xo[:, 0], xo[:, 2])
+                        under = np.isfinite(s) & (xo[:, 1] < s)
+                        assert not under.any(), (seed, h, under.sum())
+
+
+def test_an_impact_on_a_coarse_terrain_is_timed_for_the_terrains_after_it():
+    # a flat ground with a 2 m cell (a substep's chord under a metre is not swept: its contact is the
+    # end point's) over a fine sawtooth DEM lying wholly under it; fast balls hit the ground. The
+    # ground's impact happened before the path met the sawtooth below it, so the sawtooth's later entry
+    # must not replace it (it did when an end-point contact counted as happening at the end: centres
+    # were left under the ground). The kernels in turn, without the settling pass of collide_terrains.
+    from systems.terrain import collide_terrain
+
+    ground = Terrain(np.zeros((11, 11)), cell=2.0)
+    saw = Terrain(np.tile(np.where(np.arange(41) % 2 == 0, -0.6, -0.05), (41, 1)), cell=0.25, x0=5.0, z0=5.0)
+    g = np.array([0.0, -9.81, 0.0])
+    h = 1.0 / 120.0
+    for angle in (10.0, 20.0, 30.0, 40.0):
+        for speed in (70.0, 90.0, 110.0):
+            n = 400
+            a = math.radians(angle)
+            x = np.column_stack([np.linspace(8.0, 10.0, n), np.full(n, 0.1 + speed * math.sin(a) * h * 0.5),
+                                 np.full(n, 10.0)])
+            v = np.tile([speed * math.cos(a), -speed * math.sin(a), 0.0], (n, 1))
+            x, v = x + v * h + 0.5 * g * h * h, v + g * h
+            touched, path = np.full(n, -1.0), np.hstack([x, v])
+            for t in (ground, saw):
+                collide_terrain(x, v, np.full(n, 0.1), np.full(n, 0.3), np.full(n, 0.3), np.zeros(n, bool), t.heights,
+                                t.clearance(), t.x0, t.z0, t.cell, 1.0, 1.0, *g, h, 0.01, False, True, False, 15,
+                                touched, path)
+            assert (x[:, 1] >= 0.0).all(), (angle, speed, int((x[:, 1] < 0.0).sum()))
 
 
 def test_particles_leaving_the_extent_are_killed_and_counted(make_scene):
@@ -855,7 +893,10 @@ def test_a_dive_into_a_side_from_above_its_edge_meets_the_wall(make_scene):
                       "restitution = 0.5", dt=0.1)
     b = s.component("p", ParticleBlock)
     s.step(1)
-    assert b.position[0, 0] < -2.0 and b.velocity[0, 0] < 0.0 and b.position[0, 1] < 10.0
+    assert b.position[0, 0] < -2.0 and b.velocity[0, 0] <= 0.0 and b.position[0, 1] < 10.0
+    # the wall turned it back at ground level, where it meets the ground too: not left under it (the
+    # ground's impact, mu times 150 m/s of normal impulse, also takes its 10 m/s along the ground)
+    assert b.position[0, 1] >= 0.0
 
 
 def _bounce_on(make_scene, terrains, position, velocity, dt, scheme="exact", friction=0.3):
