@@ -113,18 +113,23 @@ def _read(path: Path, fh: TextIO) -> Dem:
     """:func:`read_dem` on the open file: the header line by line, then the data block."""
     header: dict[str, float] = {}
     line_no = 0  # lines read so far (the next line's number is line_no + 1)
-    first_data = ""  # the first data line, read with the header
+    first_data = ""  # the first data line (and the rest of its file line), read with the header
+    # lines as str.splitlines counts them everywhere (\f, \v and the Unicode separators end one too)
+    pending: list[str] = []  # the rest of the file line last read
     while True:
-        line = fh.readline()
-        if not line:
-            break
+        if not pending:
+            raw = fh.readline()
+            if not raw:
+                break
+            pending = raw.splitlines() or [""]
+        line = pending.pop(0)
         parts = line.split()
         if not parts:
             line_no += 1
             continue
         key = parts[0].lower()
         if not key[0].isalpha() or key in ("nan", "inf", "infinity"):
-            first_data = line
+            first_data = "\n".join([line, *pending]) + "\n"
             break  # first data line (a number, or a non-finite value the NODATA filling handles)
         if key not in _HEADER_KEYS:
             known = ", ".join(_HEADER_KEYS)
@@ -222,13 +227,16 @@ def _read_values(path: Path, fh: TextIO, first_data: str, first: int, nrows: int
             if chunk:  # keep a token cut in two for the next chunk
                 cut = max(text.rfind(" "), text.rfind("\n"), text.rfind("\t")) + 1
             head, carry = text[:cut], text[cut:]
-            if not head.isascii() or _ODD_SPACE.search(head):
-                head = " ".join(head.split())  # (Unicode and \x1c-\x1f spaces separate numbers as in str.split)
             # (Python's float() reads "1_0" as 10, C's strtod "nan(1)" as NaN: a DEM's number has neither
             # underscores nor brackets, so those go the slow way, which names them)
             try:
-                values = (np.fromstring(head, dtype=np.float64, sep=" ")
-                          if head.strip() and "_" not in head and "(" not in head else None)
+                if not head.strip() or "_" in head or "(" in head:
+                    values = None
+                elif not head.isascii() or _ODD_SPACE.search(head):
+                    # Unicode (and \x1c-\x1f) spaces and digits: read as str.split() and float() read them
+                    values = np.array(head.split(), dtype=np.float64)
+                else:
+                    values = np.fromstring(head, dtype=np.float64, sep=" ")
             except (ValueError, DeprecationWarning):
                 values = None
             if values is None and head.strip():
@@ -252,11 +260,11 @@ def _check_wrapping(path: Path, first_data: str, first: int, nrows: int, ncols: 
     in ``ncols`` data lines of ``nrows`` values each (nrows != ncols). Rows may wrap over lines in
     any other way (a wrap at exactly nrows values a line looks the same, and is refused with it).
     (Only a first line of ``nrows`` values makes it read the file's lines again.)"""
-    if nrows == ncols or len(first_data.split()) != nrows:
+    if nrows == ncols or len(first_data.splitlines()[0].split()) != nrows:
         return
     lines = 0
     with path.open(encoding="utf-8-sig", errors="strict") as again:
-        for k, line in enumerate(again):
+        for k, line in enumerate(part for raw in again for part in raw.splitlines()):
             if k < first or not line.split():
                 continue
             if len(line.split()) != nrows:

@@ -416,6 +416,17 @@ def test_a_bad_token_is_named_at_its_line(tmp_path, body, message):
     path.write_text(HEADER.strip() + "\n" + body)
     with pytest.raises(DemError, match=re.escape(message)):
         read_dem(path)
+    # a \f in the header ends a line there too: every line after it counts one more
+    path.write_text(HEADER.strip().replace("yllcorner 200.0", "yllcorner 200.0\f") + "\n" + body)
+    line = int(re.search(r"line (\d+)", message).group(1))
+    with pytest.raises(DemError, match=re.escape(message.replace(f"line {line}", f"line {line + 1}"))):
+        read_dem(path)
+
+
+def test_unicode_digits_read_as_float_reads_them_in_wrapped_rows(tmp_path):
+    path = tmp_path / "u.asc"
+    path.write_text(HEADER.strip() + "\n" + "1 2 3\n4 5 6 7 8\n9 10 11.5 \u0661\u0662\n")  # (١٢ = 12)
+    np.testing.assert_array_equal(read_dem(path).heights, GRID)
 
 
 def test_rows_may_wrap_over_lines_of_several_lengths(tmp_path):
