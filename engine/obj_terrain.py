@@ -177,10 +177,12 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
         edges = edges[edges > 0]
         cell = float(np.median(edges))
     x0, z0 = float(verts[:, 0].min()), float(verts[:, 2].min())
+    # (what the errors call the cell: the user's, or the default they never wrote)
+    which = f"cell {cell:.10g} m" if given else f"the default cell (the median edge) {cell:.10g} m"
     far_too_many = too_many_nodes(float(verts[:, 0].max()) - x0, float(verts[:, 2].max()) - z0, cell)
     if far_too_many:
         ax, az = far_too_many
-        raise ObjCellError(f"{path}: cell {cell:g} m makes {ax:.3g} x {az:.3g} nodes, more than {MAX_NODES:,}: "
+        raise ObjCellError(f"{path}: {which} makes {ax:.3g} x {az:.3g} nodes, more than {MAX_NODES:,}: "
                            "choose a larger cell")
     # enough nodes to reach the far edges: the last row and column may lie up to a cell beyond the
     # mesh (those nodes, under no face, are filled from their neighbours like the mesh's holes)
@@ -190,11 +192,10 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
     if nx < 2 or nz < 2 or width < cell or depth < cell:
         # (the grid's last row and column may reach up to a cell past the mesh, filled from inside it:
         # with a cell wider than the mesh that fill would be most of the terrain)
-        which = f"cell {cell:.10g} m" if given else f"the default cell (the median edge) {cell:.10g} m"
         raise ObjCellError(f"{path}: the surface ({width:.10g} x {depth:.10g} m) is narrower than {which}: "
                            "set a smaller cell")
     if nx * nz > MAX_NODES:
-        raise ObjCellError(f"{path}: {nx}x{nz} nodes at cell {cell:g} m is more than {MAX_NODES:,}: "
+        raise ObjCellError(f"{path}: {nx}x{nz} nodes at {which} is more than {MAX_NODES:,}: "
                            "choose a larger cell")
     out = np.zeros((nz, nx))
     covered = np.zeros((nz, nx), dtype=np.bool_)
@@ -206,7 +207,7 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
     if z0 + (nz - 1) * cell > float(verts[:, 2].max()) and nz >= 3:
         _continue_slope(out, covered)
     if not covered.any():
-        raise ObjCellError(f"{path}: no grid node lies under a face at cell {cell:g} m: choose a smaller cell")
+        raise ObjCellError(f"{path}: no grid node lies under a face at {which}: choose a smaller cell")
     if not covered.all():
         out = fill_nodata(out, covered)
     return out, float(cell), x0, z0

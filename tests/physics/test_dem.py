@@ -434,3 +434,17 @@ def test_rows_may_wrap_over_lines_of_several_lengths(tmp_path):
     path = tmp_path / "w.asc"
     path.write_text(HEADER.strip() + "\n" + "\n".join(f"{a:g} {b:g} {c:g}\n{d:g}" for a, b, c, d in GRID) + "\n")
     np.testing.assert_array_equal(read_dem(path).heights, GRID)
+
+
+def test_an_obj_cell_error_says_when_the_cell_was_the_default(make_scene, tmp_path):
+    # thirty tiny faces and one 50 km one: the default cell (the median edge, 1 cm) would make 5e6 x 5e6
+    # nodes; the error names it as the default, which the scene never wrote
+    lines = []
+    for k in range(30):
+        lines += [f"v {k} 0 0", f"v {k + 0.01} 0 0", f"v {k} 0 0.01"]
+    lines += ["v 0 0 0", "v 50000 0 0", "v 0 0 50000"]
+    lines += [f"f {3 * k + 1} {3 * k + 2} {3 * k + 3}" for k in range(31)]
+    (tmp_path / "dense.obj").write_text("\n".join(lines) + "\n")
+    with pytest.raises(SceneError, match=r"dense\.obj: the default cell \(the median edge\) 0\.01 m makes 5e\+06 "
+                                         r"x 5e\+06 nodes"):
+        _terrain(make_scene, tmp_path / "dense.obj")
