@@ -377,6 +377,7 @@ def _resolve(
     a resting contact's arithmetic.)
     """
     fresh = prior < 0.0
+    settling = prior == math.inf  # (collide_terrains' last pass: the contact at the present position only)
     if not (math.isfinite(px) and math.isfinite(pz)):
         return False, False, px, py, pz, vx, vy, vz, 0.0  # NaN: the guard's to report, not killed
     inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
@@ -385,7 +386,7 @@ def _resolve(
     sx, sy, sz, _, svy, _ = _back_along(ox, oy, oz, ovx, ovy, ovz, gx, gy, gz, h, h, scheme)
     began_inside, s0, n0x, n0y, n0z = surface_at(heights, x0, z0, cell, sx, sz)
     # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
-    if not began_inside and math.isfinite(sx) and math.isfinite(sz):
+    if not settling and not began_inside and math.isfinite(sx) and math.isfinite(sz):
         hit, axis, sign = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy)
         if hit and (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1:
             # back against the wall (the centre a radius out), the velocity into it reflected with e;
@@ -438,7 +439,8 @@ def _resolve(
     dipped = False  # a sample under its resting face's plane was passed over (``rests``): the first such
     dx_ = dy_ = dz_ = dvx_ = dvy_ = dvz_ = ds_ = dnx_ = dny_ = dnz_ = 0.0
     went_in = False  # the path went in before its end, through another face: resolved where it did
-    if length > 0.5 * cell and not (began_inside and sy < s0) and math.isfinite(px) and math.isfinite(pz):
+    if (not settling and length > 0.5 * cell and not (began_inside and sy < s0) and math.isfinite(px)
+            and math.isfinite(pz)):
         k = min(int(length / (0.5 * cell)) + 1, MAX_SWEEP_SAMPLES)
         first = -1  # the first sample inside the solid
         # the end point's own contact stands for the first one when the face it went in through lies on
@@ -523,14 +525,10 @@ def _resolve(
     if not fresh and not went_in:  # this terrain's contact at the particle's present position
         px, py, pz, vx, vy, vz, inside, s, nx, ny, nz = cp
         shortcut = dipped = False
-    # when the contact resolved here happened: where the path went in (or the first point the end
-    # point's contact stands for); for the end point's own, an impact's time since touch (a resting
-    # or sliding contact is no moment: 0)
-    if went_in or shortcut:
-        when = f_sigma
-    else:
-        when = _impact_age(py, vx, vy, vz, s, nx, ny, nz, ri, e_i * e_fac, gx, gy, gz, h, rest_speed, ballistic) \
-            if inside else 0.0
+    # when the contact resolved here happened on the path: where the centre went in (or the first point
+    # the end point's contact stands for), else at the end, 0 (the same measure for every terrain: an
+    # impact's time since its sphere touched is another, earlier moment than its centre's entry)
+    when = f_sigma if went_in or shortcut else 0.0
     if not inside:
         return kill_outside, False, px, py, pz, vx, vy, vz, 0.0
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,
@@ -596,23 +594,6 @@ def rebound_from_touch(approach, vc, delta, pull, e, h):  # pragma: no cover - c
 
 
 @njit(inline="always")
-def _impact_age(py, vx, vy, vz, s, nx, ny, nz, ri, e, gx, gy, gz, h, rest_speed, ballistic):  # pragma: no cover
-    """How long before the substep's end (s) a particle at the end point (height y, velocity v) over
-    the face (height s, unit normal n) touched it, when the contact will be an impact (the test of
-    :func:`_contact`): ``tau`` of :func:`rebound_from_touch` (``delta / |v_n|`` for the textbook
-    schemes); 0 when it does not touch, or rests or slides."""
-    d = (py - s) * ny - ri
-    vn = vx * nx + vy * ny + vz * nz
-    if d >= 0.0 or vn >= 0.0:
-        return 0.0
-    pull = max(0.0, -(gx * nx + gy * ny + gz * nz))
-    if not ballistic:
-        return min(-d / -vn, h) if bounces(e, -vn, pull, h, rest_speed) else 0.0
-    vc = touch_speed(-vn, -d, pull)
-    return min(2.0 * -d / (-vn + vc), h) if bounces(e, vc, pull, h, rest_speed) else 0.0
-
-
-@njit(inline="always")
 def _swept(vx, vy, vz, h, cell):  # pragma: no cover - compiled
     """Whether the substep's chord ``v h`` is longer than half a cell: then :func:`_resolve`
     sweeps it for tunnelling (the same test as there)."""
@@ -620,6 +601,21 @@ def _swept(vx, vy, vz, h, cell):  # pragma: no cover - compiled
     cy = vy * h
     cz = vz * h
     return math.sqrt(cx * cx + cy * cy + cz * cz) > 0.5 * cell
+
+
+@njit(inline="always")
+def _untouched_at(heights, x0, z0, cell, px, py, pz, vx, vy, vz, ri, h):  # pragma: no cover - compiled
+    """:func:`_untouched` for a particle at p with velocity v, when it is inside the extent."""
+    inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, px, pz)
+    return inside and _untouched(py, s, ny, ri, vx, vy, vz, h, cell)
+
+
+@njit(inline="always")
+def _clear_path(clearance, heights, x0, z0, cell, path, r, i, h):  # pragma: no cover - compiled
+    """Whether particle i, as integration left it (``path`` row: position, velocity), would be left alone
+    (:func:`_clear`, :func:`_untouched`): its path is clear of this terrain too."""
+    return _clear(clearance, heights, x0, z0, cell, path[:, :3], path[:, 3:], r, i, h) or _untouched_at(
+        heights, x0, z0, cell, path[i, 0], path[i, 1], path[i, 2], path[i, 3], path[i, 4], path[i, 5], r[i], h)
 
 
 @njit(inline="always")
@@ -656,13 +652,13 @@ def collide_terrain(
     for i in range(n):
         if asleep[i]:
             continue  # (collide engineer) skip sleepers before the call: a settled deposit costs ~0
-        # (a particle an earlier terrain moved is always resolved: its path, not its present velocity,
-        # says whether it is swept)
-        if touched is None or touched[i] < 0.0:
-            if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
-                continue
-            inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
-            if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
+        # left alone when clear of this terrain as it is now, and, for a particle an earlier terrain
+        # moved (its path, not its present velocity, says whether it is swept here), as integration
+        # left it too
+        if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h) or _untouched_at(
+                heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], h):
+            if touched is None or not 0.0 <= touched[i] < math.inf or _clear_path(
+                    clearance, heights, x0, z0, cell, path, r, i, h):
                 continue
         prior = -1.0 if touched is None else touched[i]
         if path is None:
@@ -696,9 +692,11 @@ def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed
     The terrains in the scene's order (:func:`collide_terrain`, each with its side ``walls``), sharing
     ``touched`` (when each particle's contact happened on its path: a later terrain replaces it only
     with one met earlier, :func:`_resolve`) and the path integration made. Then a settling pass: a
-    particle some terrain moved gets each terrain's contact at the position it has now, without sweeps
-    or side walls (``prior`` = inf), so a contact that replaced an earlier one cannot leave the centre
-    under the earlier terrain's surface."""
+    particle some terrain moved, over two terrains' extents or over one it was not over before, gets
+    each terrain's contact at the position it has now, without sweeps
+    or side walls (``prior`` = inf), so a contact that replaced an earlier one does not leave the centre
+    under the earlier terrain's surface. (One pass, in the scene's order: in a crease between two
+    terrains the last one's push can still leave a centre under the first, at long substeps.)"""
     kernel = collide_terrain_parallel if parallel else collide_terrain
     n = x.shape[0]
     touched = np.full(n, -1.0)
@@ -706,10 +704,22 @@ def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed
     for t, w in zip(terrains, walls, strict=True):
         kernel(x, v, r, e_p, mu_p, skip, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
                g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, w, touched, path)
-    settle = np.where(touched >= 0.0, np.inf, -1.0)
-    if (settle > 0.0).any():
+    # (a particle can only be left under a terrain other than the one that moved it where two extents
+    # hold it, the overlaps and seams, or where a terrain now holds it that did not when its turn came:
+    # a side wall put it back over the ground beside; not inside a tile)
+    moved = touched >= 0.0
+    if moved.any():
+        held = np.zeros(n, dtype=np.int64)
+        entered = np.zeros(n, dtype=bool)
         for t in terrains:
-            kernel(x, v, r, e_p, mu_p, skip, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution,
+            now = t.inside(x[:, 0], x[:, 2])
+            held += now
+            entered |= now & ~t.inside(path[:, 0], path[:, 2])
+        moved &= (held >= 2) | entered
+    if moved.any():
+        settle = np.full(n, np.inf)
+        for t in terrains:  # (only the moved particles: the others are as every terrain left them)
+            kernel(x, v, r, e_p, mu_p, skip | ~moved, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution,
                    t.friction, g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, 0, settle, path)
 
 
@@ -724,13 +734,13 @@ def collide_terrain_parallel(
     for i in prange(n):
         if asleep[i]:
             continue
-        # (a particle an earlier terrain moved is always resolved: its path, not its present velocity,
-        # says whether it is swept)
-        if touched is None or touched[i] < 0.0:
-            if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):
-                continue
-            inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
-            if inside and _untouched(x[i, 1], s, ny, r[i], v[i, 0], v[i, 1], v[i, 2], h, cell):
+        # left alone when clear of this terrain as it is now, and, for a particle an earlier terrain
+        # moved (its path, not its present velocity, says whether it is swept here), as integration
+        # left it too
+        if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h) or _untouched_at(
+                heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], h):
+            if touched is None or not 0.0 <= touched[i] < math.inf or _clear_path(
+                    clearance, heights, x0, z0, cell, path, r, i, h):
                 continue
         prior = -1.0 if touched is None else touched[i]
         if path is None:

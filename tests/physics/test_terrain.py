@@ -404,32 +404,43 @@ def test_two_overlapping_terrains_leave_no_centre_under_either_surface_in_either
                         assert not under.any(), (seed, h, under.sum())
 
 
-def test_an_impact_on_a_coarse_terrain_is_timed_for_the_terrains_after_it():
-    # a flat ground with a 2 m cell (a substep's chord under a metre is not swept: its contact is the
-    # end point's) over a fine sawtooth DEM lying wholly under it; fast balls hit the ground. The
-    # ground's impact happened before the path met the sawtooth below it, so the sawtooth's later entry
-    # must not replace it (it did when an end-point contact counted as happening at the end: centres
-    # were left under the ground). The kernels in turn, without the settling pass of collide_terrains.
-    from systems.terrain import collide_terrain
+def test_fast_balls_hitting_a_ground_meet_what_lies_on_it_or_under_it_in_either_order():
+    # a flat ground with a 2 m cell (a substep's chord under a metre is not swept: its contact is the end
+    # point's) over a fine sawtooth DEM lying wholly under it, and the same ground with a 2 m ridge DEM
+    # laid on it; fast balls graze or hit the ground. In either order of the two terrains, no centre
+    # ends under the ground (the sawtooth's entry, later than the ground's impact, replaced it) and none
+    # gets through the ridge (an impact timed by its sphere's touch blocked the ridge's entry)
+    from systems.terrain import collide_terrains, edge_walls
 
     ground = Terrain(np.zeros((11, 11)), cell=2.0)
     saw = Terrain(np.tile(np.where(np.arange(41) % 2 == 0, -0.6, -0.05), (41, 1)), cell=0.25, x0=5.0, z0=5.0)
+    hr = np.zeros((41, 41))
+    hr[:, 20] = 2.0  # the crest at x = 10
+    ridge = Terrain(hr, cell=0.25, x0=5.0, z0=5.0)
     g = np.array([0.0, -9.81, 0.0])
     h = 1.0 / 120.0
-    for angle in (10.0, 20.0, 30.0, 40.0):
-        for speed in (70.0, 90.0, 110.0):
-            n = 400
-            a = math.radians(angle)
-            x = np.column_stack([np.linspace(8.0, 10.0, n), np.full(n, 0.1 + speed * math.sin(a) * h * 0.5),
-                                 np.full(n, 10.0)])
-            v = np.tile([speed * math.cos(a), -speed * math.sin(a), 0.0], (n, 1))
-            x, v = x + v * h + 0.5 * g * h * h, v + g * h
-            touched, path = np.full(n, -1.0), np.hstack([x, v])
-            for t in (ground, saw):
-                collide_terrain(x, v, np.full(n, 0.1), np.full(n, 0.3), np.full(n, 0.3), np.zeros(n, bool), t.heights,
-                                t.clearance(), t.x0, t.z0, t.cell, 1.0, 1.0, *g, h, 0.01, False, True, False, 15,
-                                touched, path)
-            assert (x[:, 1] >= 0.0).all(), (angle, speed, int((x[:, 1] < 0.0).sum()))
+    rng = np.random.default_rng(1)
+    for other in (saw, ridge):
+        n = 3000
+        speed = rng.uniform(40.0, 110.0, n)
+        down = rng.uniform(0.5, 8.0, n)
+        x = np.column_stack([rng.uniform(8.0, 9.6, n), 0.1 + down * h * rng.uniform(0.2, 1.0, n),
+                             rng.uniform(6.0, 14.0, n)])
+        v = np.column_stack([speed, -down, np.zeros(n)])
+        x, v = x + v * h + 0.5 * g * h * h, v + g * h
+        for order in ((ground, other), (other, ground)):
+            walls = [edge_walls(t, [o for o in order if o is not t]) for t in order]
+            results = []
+            for parallel in (False, True):
+                xo, vo = x.copy(), v.copy()
+                collide_terrains(xo, vo, np.full(n, 0.1), np.full(n, 0.3), np.full(n, 0.3), np.zeros(n, bool),
+                                 order, walls, g, h, 0.01, parallel=parallel)
+                results.append(np.hstack([xo, vo]))
+            np.testing.assert_array_equal(results[0], results[1])  # threads change no bit
+            assert (xo[:, 1] >= 0.0).all(), int((xo[:, 1] < 0.0).sum())
+            if other is ridge:
+                through = xo[:, 0] > 10.0
+                assert not through.any(), f"{through.sum()} of {n} went through the ridge"
 
 
 def test_particles_leaving_the_extent_are_killed_and_counted(make_scene):
