@@ -100,13 +100,15 @@ path is the one integration made, even when an earlier terrain of the substep
 has moved the particle since. So is the sweep above: a terrain after one that moved or turned
 the particle sweeps the path integration made, and when that path went into it before the end
 (through another face than the end point's: a ridge of an overlapping terrain) and no later than
-the earlier terrain's contact happened (each terrain records when on the path its contact was: the
-entry, an impact's time since touch, 0 for resting, a side wall final) resolves the contact there,
+the earlier terrain's contact happened (each terrain records when on the path its contact was: where
+the centre went in, 0 for the end point's own contact, a side wall final) resolves the contact there,
 dropping the earlier terrain's correction, unless that correction already left the centre a radius
 or more in front of the face it went in through and not under this terrain (one ground at a flush
 seam); otherwise it resolves its contact at the position the particle has now. A last pass then
 resolves every terrain's contact at the present position again, without sweeps or walls, for the
-particles any terrain moved (:func:`collide_terrains`). (A ball sliding fast on a valley terrain
+particles a terrain moved that lie over two extents, or over one they were not over before
+(:func:`collide_terrains`; in a crease between two terrains, at long substeps, a centre can still
+end under one). (A ball sliding fast on a valley terrain
 meets a dam laid over it in either order of the two; at long substeps, bouncing into such a ridge
 still gets through it more often with the valley listed first than on one merged terrain.)
 (The allowance lets a ball sliding across a flush seam between two
