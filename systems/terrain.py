@@ -97,16 +97,18 @@ round and re-entered, to stay or flying through): the side is a vertical wall at
 the edge, unless other terrains continue the ground beyond that edge, flush or
 higher (:func:`edge_walls`: tiles of one ground meet at seams, not walls). The
 path is the one integration made, even when an earlier terrain of the substep
-has moved the particle since. So is the sweep above: a terrain after one that moved or turned
-the particle sweeps the path integration made, and when that path went into it before the end
-(through another face than the end point's: a ridge of an overlapping terrain) and no later than
-the earlier terrain's contact happened (each terrain records when on the path its contact was: where
-the centre went in, 0 for the end point's own contact, a side wall final) resolves the contact there,
-dropping the earlier terrain's correction, unless that correction already left the centre a radius
-or more in front of the face it went in through and not under this terrain (one ground at a flush
-seam); otherwise it resolves its contact at the position the particle has now. A last pass then
-resolves every terrain's contact at the present position again, without sweeps or walls, for the
-particles a terrain moved that lie over two extents, or over one they were not over before
+has moved the particle since, and a wall counts only when the path met it before the earlier
+terrain's contact (it then replaces that contact). So is the sweep above: a terrain after one that
+moved or turned the particle sweeps the path integration made, and when that path went into it
+before the end (through another face than the end point's: a ridge of an overlapping terrain) and
+no later than the earlier terrain's contact happened (each terrain records when on the path its
+contact was: where the centre went in or crossed a side wall, 0 for the end point's own contact)
+resolves the contact there, dropping the earlier terrain's correction, unless that correction
+already left the centre a radius or more in front of the face it went in through and not under
+this terrain (one ground at a flush seam); otherwise it resolves its contact at the position the
+particle has now. A last pass then resolves every terrain's contact at the present position
+again, without sweeps or walls, for the particles a terrain moved that lie over two extents (now
+or where integration left them), or over one they were not over before
 (:func:`collide_terrains`; in a crease between two terrains, at long substeps, a centre can still
 end under one). (A ball sliding fast on a valley terrain
 meets a dam laid over it in either order of the two; at long substeps, bouncing into such a ridge
@@ -225,7 +227,7 @@ def _entry(sx, sz, px, pz, x0, z0, x1, z1):  # pragma: no cover - compiled
 def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme, py):  # pragma: no cover
     """A particle whose substep began outside the extent (x-z) at (sx, sy, sz), moving up at ``svy``
     then, and ended at (px, py, pz) (inside, or beyond it having flown through): did it come in
-    through the terrain's side, below the surface? Returns (hit, axis, sign): the side it came
+    through the terrain's side, below the surface? Returns (hit, axis, sign, t_c): the side it came
     through (axis 0 for x, 2 for z; sign -1 for the low edge, +1 for the high one).
 
     Where its x-z path (straight in a substep) crosses the edge, at time t_c into the substep, it
@@ -233,20 +235,20 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
     through the side when that is lower than the surface just inside the edge by more than r +
     |g_y| t_c^2 / 2: the radius, and what the substep's free fall took it down before the contact
     it was in could hold it up (a ball sliding across a flush seam between two terrains dips under
-    it in mid-substep when g h^2 / 2 > r, and came in over the top)."""
+    it in mid-substep when g h^2 / 2 > r, and came in over the top). Also returns ``t_c``, s."""
     nz, nx = heights.shape
     x1 = x0 + (nx - 1) * cell
     z1 = z0 + (nz - 1) * cell
     t, axis, sign = _entry(sx, sz, px, pz, x0, z0, x1, z1)
     if t < 0.0:
-        return False, 0, 0.0
+        return False, 0, 0.0, 0.0
     inset = 1e-9 * cell
     ex = min(max(sx + t * (px - sx), x0 + inset), x1 - inset)
     ez = min(max(sz + t * (pz - sz), z0 + inset), z1 - inset)
     tc = t * h
     ey = sy + svy * tc + 0.5 * gy * tc * tc if scheme == 0 else sy + t * (py - sy)
     ok, es, _, _, _ = surface_at(heights, x0, z0, cell, ex, ez)
-    return ok and ey < es - (ri + 0.5 * abs(gy) * tc * tc), axis, sign
+    return ok and ey < es - (ri + 0.5 * abs(gy) * tc * tc), axis, sign, tc
 
 
 @njit(inline="always")
@@ -361,17 +363,18 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
 @njit
 def _resolve(
     px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic, euler, prior, walls, ox, oy, oz, ovx, ovy, ovz,
+    kill_outside, ballistic, euler, prior, walls, ox, oy, oz, ovx, ovy, ovz, settling=False,
 ):  # pragma: no cover - compiled
     """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
 
     Returns ``(kill, write, px, py, pz, vx, vy, vz, when)``: ``kill`` when it left the extent (and is
     to be killed), ``write`` when the new position and velocity are to be stored, ``when`` the time
     before the substep's end at which the contact resolved here happened on the path (s: 0 for the
-    end point's own, ``inf`` for a side wall, which is final). ``prior``: that time of the contact an
-    earlier terrain of the substep resolved, or -1 when none changed the particle (it is *fresh*: the
+    end point's own; for a side wall, when the path crossed the side). ``prior``: that time of the
+    contact an earlier terrain of the substep resolved, or -1 when none changed the particle (it is *fresh*: the
     position and velocity are still the ones integration gave, so the substep's path can be rebuilt
-    from them for the sweep). ``walls``: which sides of the extent are walls,
+    from them for the sweep). ``settling``: :func:`collide_terrains`' last pass, the contact at the
+    present position only (no side walls, no sweep). ``walls``: which sides of the extent are walls,
     bits 1, 2, 4, 8 for the low-x, high-x, low-z and high-z edges (:func:`edge_walls`). ``o``, ``ov``:
     the position and velocity integration gave (the same as p and v for the first terrain): the
     side walls judge the substep's path from them, whatever an earlier terrain did since. (Scalars in and out,
@@ -379,7 +382,6 @@ def _resolve(
     a resting contact's arithmetic.)
     """
     fresh = prior < 0.0
-    settling = prior == math.inf  # (collide_terrains' last pass: the contact at the present position only)
     if not (math.isfinite(px) and math.isfinite(pz)):
         return False, False, px, py, pz, vx, vy, vz, 0.0  # NaN: the guard's to report, not killed
     inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
@@ -389,8 +391,13 @@ def _resolve(
     began_inside, s0, n0x, n0y, n0z = surface_at(heights, x0, z0, cell, sx, sz)
     # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
     if not settling and not began_inside and math.isfinite(sx) and math.isfinite(sz):
-        hit, axis, sign = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy)
-        if hit and (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1:
+        hit, axis, sign, tc = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy)
+        # (after an earlier terrain's contact, only a wall met before it on the path counts: then it
+        # replaces that contact, from the state integration left)
+        if (hit and (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1
+                and (fresh or h - tc > prior)):
+            if not fresh:
+                px, py, pz, vx, vy, vz = ox, oy, oz, ovx, ovy, ovz
             # back against the wall (the centre a radius out), the velocity into it reflected with e;
             # Coulomb friction takes mu times the normal impulse per unit mass, (1 + e) |v_n|, off the
             # speed along the wall, clamped at zero (it stops the sliding, never reverses it)
@@ -418,7 +425,7 @@ def _resolve(
                 else:
                     vx *= keep
                     vy *= keep
-            return kill_outside, True, px, py, pz, vx, vy, vz, math.inf
+            return kill_outside, True, px, py, pz, vx, vy, vz, h - tc  # (met h - tc before the end)
     # -- sweep: a fast particle's centre may have entered the solid earlier on its path, over a
     # ridge, or in the part of the path inside the extent when it ends outside (not when it began
     # under the surface already: then nothing was crossed)
@@ -515,8 +522,8 @@ def _resolve(
         shortcut = first >= 0 and same
     if not fresh and went_in:
         # ... only when the path went in here no later than the earlier terrain's contact happened (a
-        # wall it hit is final; ``1e-3 h``: the two bisections' resolution, for a flush surface met at
-        # the same moment), and then when that contact left the centre under this terrain's surface
+        # wall: when the path crossed it; ``1e-3 h``: the two bisections' resolution, for a flush
+        # surface met at the same moment), and then when that contact left the centre under this terrain's surface
         # (it went on into this one: a dam's ridge beyond a bounce on the valley it is laid over) or
         # not a radius or more in front of the face the path went in through (else the two surfaces
         # are one ground there, a flush seam, and that contact stands)
@@ -633,7 +640,7 @@ def _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):  # pragma: no cover
 @njit
 def collide_terrain(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None,
+    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None, settle=False,
 ):  # pragma: no cover - compiled
     """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill.
 
@@ -659,7 +666,7 @@ def collide_terrain(
         # left it too
         if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h) or _untouched_at(
                 heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], h):
-            if touched is None or not 0.0 <= touched[i] < math.inf or _clear_path(
+            if touched is None or settle or not 0.0 <= touched[i] < math.inf or _clear_path(
                     clearance, heights, x0, z0, cell, path, r, i, h):
                 continue
         prior = -1.0 if touched is None else touched[i]
@@ -670,7 +677,7 @@ def collide_terrain(
         kill, write, px, py, pz, vx, vy, vz, when = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
             e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, prior, walls,
-            o0, o1, o2, o3, o4, o5,
+            o0, o1, o2, o3, o4, o5, settle,
         )
         if write:
             if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]
@@ -694,9 +701,9 @@ def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed
     The terrains in the scene's order (:func:`collide_terrain`, each with its side ``walls``), sharing
     ``touched`` (when each particle's contact happened on its path: a later terrain replaces it only
     with one met earlier, :func:`_resolve`) and the path integration made. Then a settling pass: a
-    particle some terrain moved, over two terrains' extents or over one it was not over before, gets
-    each terrain's contact at the position it has now, without sweeps
-    or side walls (``prior`` = inf), so a contact that replaced an earlier one does not leave the centre
+    particle some terrain moved, over two terrains' extents (now or where integration left it) or over
+    one it was not over before, gets each terrain's contact at the position it has now, without sweeps
+    or side walls (``settle``), so a contact that replaced an earlier one does not leave the centre
     under the earlier terrain's surface. (One pass, in the scene's order: in a crease between two
     terrains the last one's push can still leave a centre under the first, at long substeps.)"""
     kernel = collide_terrain_parallel if parallel else collide_terrain
@@ -707,28 +714,31 @@ def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed
         kernel(x, v, r, e_p, mu_p, skip, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
                g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, w, touched, path)
     # (a particle can only be left under a terrain other than the one that moved it where two extents
-    # hold it, the overlaps and seams, or where a terrain now holds it that did not when its turn came:
-    # a side wall put it back over the ground beside; not inside a tile)
+    # hold it, now or at the integration's end (the overlaps and seams; a side wall put it back over
+    # the ground beside), or where a terrain now holds it that did not when its turn came; not inside
+    # a tile)
     moved = touched >= 0.0
     if moved.any():
         held = np.zeros(n, dtype=np.int64)
+        held_end = np.zeros(n, dtype=np.int64)
         entered = np.zeros(n, dtype=bool)
         for t in terrains:
             now = t.inside(x[:, 0], x[:, 2])
+            then = t.inside(path[:, 0], path[:, 2])
             held += now
-            entered |= now & ~t.inside(path[:, 0], path[:, 2])
-        moved &= (held >= 2) | entered
+            held_end += then
+            entered |= now & ~then
+        moved &= (held >= 2) | (held_end >= 2) | entered
     if moved.any():
-        settle = np.full(n, np.inf)
         for t in terrains:  # (only the moved particles: the others are as every terrain left them)
             kernel(x, v, r, e_p, mu_p, skip | ~moved, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution,
-                   t.friction, g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, 0, settle, path)
+                   t.friction, g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, 0, touched, path, True)
 
 
 @njit(parallel=True)
 def collide_terrain_parallel(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None,
+    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None, settle=False,
 ):  # pragma: no cover - compiled
     """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
     n = x.shape[0]
@@ -741,7 +751,7 @@ def collide_terrain_parallel(
         # left it too
         if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h) or _untouched_at(
                 heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], h):
-            if touched is None or not 0.0 <= touched[i] < math.inf or _clear_path(
+            if touched is None or settle or not 0.0 <= touched[i] < math.inf or _clear_path(
                     clearance, heights, x0, z0, cell, path, r, i, h):
                 continue
         prior = -1.0 if touched is None else touched[i]
@@ -752,7 +762,7 @@ def collide_terrain_parallel(
         kill, write, px, py, pz, vx, vy, vz, when = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
             e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, prior, walls,
-            o0, o1, o2, o3, o4, o5,
+            o0, o1, o2, o3, o4, o5, settle,
         )
         if write:
             if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]

@@ -443,6 +443,69 @@ def test_fast_balls_hitting_a_ground_meet_what_lies_on_it_or_under_it_in_either_
                 assert not through.any(), f"{through.sum()} of {n} went through the ridge"
 
 
+def test_the_first_side_wall_on_the_path_stops_a_ball_in_any_order_of_the_terrains():
+    # terraces: a valley floor (y = -2) under everything, a terrace (y = 0, x from 0) on it, and a plateau
+    # (y = 1) whose side lies 0.25 m inside the terrace's; fast low balls cross the terrace's side and,
+    # in the same substep, the plateau's. The terrace's wall, met first, turns them back (e = 1: no
+    # energy gained) whatever the order: a wall listed first used to be final even when a later
+    # terrain's wall came first on the path, and a later wall was applied after the first had
+    # turned the ball (it was put back inside the terrace, and lifted onto it)
+    from systems.terrain import collide_terrains, edge_walls
+
+    floor = Terrain(np.full((41, 41), -2.0), cell=1.0, x0=-10.0, z0=-10.0)
+    terrace = Terrain(np.zeros((41, 41)), cell=0.5)
+    plateau = Terrain(np.full((33, 33), 1.0), cell=0.25, x0=0.25, z0=6.0)
+    g = np.array([0.0, -9.81, 0.0])
+    h = 1.0 / 120.0
+    rng = np.random.default_rng(0)
+    n = 200
+    x = np.column_stack([rng.uniform(-0.2, -0.1, n), rng.uniform(-0.6, -0.2, n), rng.uniform(7, 13, n)])
+    v = np.column_stack([rng.uniform(50, 80, n), rng.uniform(-2, 2, n), np.zeros(n)])
+    x, v = x + v * h + 0.5 * g * h * h, v + g * h
+    crossing = x[:, 0] > 0.30  # paths through both sides
+
+    def energy(p, u):
+        return 0.5 * (u**2).sum(1) - g[1] * p[:, 1]
+
+    for order in ((plateau, terrace, floor), (terrace, plateau, floor), (floor, plateau, terrace)):
+        walls = [15] * 3  # every edge a wall
+        xo, vo = x.copy(), v.copy()
+        collide_terrains(xo, vo, np.full(n, 0.05), np.ones(n), np.zeros(n), np.zeros(n, bool), order, walls, g, h,
+                         0.01)
+        assert crossing.sum() > 100
+        assert (xo[crossing, 0] < 0.0).all() and (vo[crossing, 0] < 0.0).all()
+        assert (energy(xo, vo) - energy(x, v) < 1e-9).all()
+    assert edge_walls(terrace, [floor, plateau]) != 0  # (the terrace's low-x side is a wall anyway)
+
+
+def test_a_ball_a_wall_sends_back_over_a_terrain_is_settled_out_of_it():
+    # a 45 degree slope and a plateau whose low-x side is a wall where the slope meets it: balls sliding
+    # down into the cliff are put back at x = 9.9 at the height they had, under the slope; with the
+    # slope listed first, the settling pass left them there (over one extent now, two at the end)
+    from systems.terrain import collide_terrains
+
+    xs = np.arange(121) * 0.25
+    slope = Terrain(np.tile(10.0 - xs, (81, 1)), cell=0.25, x0=0.0, z0=0.0)  # y = 10 - x
+    plateau = Terrain(np.full((21, 21), 2.0), cell=0.25, x0=10.0, z0=7.5)
+    g = np.array([0.0, -9.81, 0.0])
+    h = 1.0 / 120.0
+    rng = np.random.default_rng(2)
+    n = 400
+    speed = rng.uniform(10.0, 30.0, n)
+    x0 = rng.uniform(9.0, 9.95, n)
+    x = np.column_stack([x0, 10.0 - x0 + 0.1 * math.sqrt(2.0), rng.uniform(8.0, 12.0, n)])
+    v = np.column_stack([speed / math.sqrt(2.0), -speed / math.sqrt(2.0), np.zeros(n)])
+    x, v = x + v * h + 0.5 * g * h * h, v + g * h
+    for order in ((slope, plateau), (plateau, slope)):
+        xo, vo = x.copy(), v.copy()
+        collide_terrains(xo, vo, np.full(n, 0.1), np.full(n, 0.5), np.full(n, 0.2), np.zeros(n, bool), order,
+                         [15, 15], g, h, 0.01)
+        for t in order:
+            s = t.height_at(xo[:, 0], xo[:, 2])
+            under = np.isfinite(s) & (xo[:, 1] < s)
+            assert not under.any(), int(under.sum())
+
+
 def test_particles_leaving_the_extent_are_killed_and_counted(make_scene):
     s = _scene(make_scene, 'function = "incline", angle = 40.0, size = [4.0, 4.0], cell = 0.5',
                "position = [[0.0, 0.2, 0.0], [-1.0, 1.0, 0.0], [0.0, 5.0, 1.95]], "
