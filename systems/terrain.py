@@ -534,10 +534,11 @@ def _resolve(
     if not fresh and not went_in:  # this terrain's contact at the particle's present position
         px, py, pz, vx, vy, vz, inside, s, nx, ny, nz = cp
         shortcut = dipped = False
-    # when the contact resolved here happened on the path: where the centre went in (or the first point
-    # the end point's contact stands for), else at the end, 0 (the same measure for every terrain: an
-    # impact's time since its sphere touched is another, earlier moment than its centre's entry)
-    when = f_sigma if went_in or shortcut else 0.0
+    # when the contact resolved here happened on the path: where the centre went in, when it is resolved
+    # there; else at the end, 0, where it is resolved (also when the end point's contact stands for the
+    # first one met: the particle is placed at the end, beyond what the path crossed since), and the
+    # same measure for every terrain (an impact's time since its sphere touched is another moment)
+    when = f_sigma if went_in else 0.0
     if not inside:
         return kill_outside, False, px, py, pz, vx, vy, vz, 0.0
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,
