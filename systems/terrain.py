@@ -392,12 +392,21 @@ def _resolve(
     # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
     if not settling and not began_inside and math.isfinite(sx) and math.isfinite(sz):
         hit, axis, sign, tc = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy)
-        # (after an earlier terrain's contact, only a wall met before it on the path counts: then it
-        # replaces that contact, from the state integration left)
-        if (hit and (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1
-                and (fresh or h - tc > prior)):
-            if not fresh:
+        # after an earlier terrain's contact, a wall met before it on the path replaces it, from the state
+        # integration left; one met after it acts on the state that contact left, when that still lies
+        # past the wall (a bounce on the floor, then the terrace's side), and not at all when that
+        # contact put the particle back short of it (an earlier wall)
+        apply = hit and (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1
+        if apply and not fresh:
+            if h - tc > prior:
                 px, py, pz, vx, vy, vz = ox, oy, oz, ovx, ovy, ovz
+            else:
+                nr_, nc_ = heights.shape
+                if axis == 0:
+                    apply = px > x0 - ri if sign < 0.0 else px < x0 + (nc_ - 1) * cell + ri
+                else:
+                    apply = pz > z0 - ri if sign < 0.0 else pz < z0 + (nr_ - 1) * cell + ri
+        if apply:
             # back against the wall (the centre a radius out), the velocity into it reflected with e;
             # Coulomb friction takes mu times the normal impulse per unit mass, (1 + e) |v_n|, off the
             # speed along the wall, clamped at zero (it stops the sliding, never reverses it)
@@ -534,11 +543,11 @@ def _resolve(
     if not fresh and not went_in:  # this terrain's contact at the particle's present position
         px, py, pz, vx, vy, vz, inside, s, nx, ny, nz = cp
         shortcut = dipped = False
-    # when the contact resolved here happened on the path: where the centre went in, when it is resolved
-    # there; else at the end, 0, where it is resolved (also when the end point's contact stands for the
-    # first one met: the particle is placed at the end, beyond what the path crossed since), and the
-    # same measure for every terrain (an impact's time since its sphere touched is another moment)
-    when = f_sigma if went_in else 0.0
+    # when the contact resolved here happened on the path: where the centre went in (or the first point
+    # the end point's contact stands for: it is placed at the end, so a side the path crossed after
+    # that acts on it there, see above), else at the end, 0; the same measure for every terrain (an
+    # impact's time since its sphere touched is another moment)
+    when = f_sigma if went_in or shortcut else 0.0
     if not inside:
         return kill_outside, False, px, py, pz, vx, vy, vz, 0.0
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,

@@ -478,7 +478,8 @@ def test_the_first_side_wall_on_the_path_stops_a_ball_in_any_order_of_the_terrai
     assert edge_walls(terrace, [floor, plateau]) != 0  # (the terrace's low-x side is a wall anyway)
 
 
-def test_a_bounce_on_the_floor_then_a_terrace_side_in_one_substep_meets_the_side():
+@pytest.mark.parametrize(("h", "fastest"), [(1.0 / 60.0, -30.0), (1.0 / 30.0, -80.0)])
+def test_a_bounce_on_the_floor_then_a_terrace_side_in_one_substep_meets_the_side(h, fastest):
     # a floor and a terrace (2 m higher) laid on it; fast falling balls go into the floor and, later on
     # the same path, cross the terrace's side below its top. The floor's bounce is placed at the path's
     # end (its end-point contact stands for the first): it counted as happening at the floor entry,
@@ -488,10 +489,9 @@ def test_a_bounce_on_the_floor_then_a_terrace_side_in_one_substep_meets_the_side
     floor = Terrain(np.zeros((41, 41)), cell=1.0, x0=-10.0, z0=-10.0)
     terrace = Terrain(np.full((21, 21), 2.0), cell=0.5, x0=10.0, z0=0.0)
     g = np.array([0.0, -9.81, 0.0])
-    h = 1.0 / 60.0
     rng = np.random.default_rng(1)
     n = 400
-    vx0, vy0 = rng.uniform(20, 60, n), rng.uniform(-30, -5, n)
+    vx0, vy0 = rng.uniform(20, 60, n), rng.uniform(fastest, -5, n)
     tf = rng.uniform(0.1, 0.5, n) * h  # when the centre reaches y = 0
     x0 = np.column_stack([10 - vx0 * rng.uniform(0.6, 0.95, n) * h, -(vy0 * tf - 0.5 * 9.81 * tf**2),
                           rng.uniform(2, 8, n)])
@@ -501,12 +501,16 @@ def test_a_bounce_on_the_floor_then_a_terrace_side_in_one_substep_meets_the_side
     def energy(p, u):
         return 0.5 * (u**2).sum(1) - g[1] * p[:, 1]
 
-    for order in ((floor, terrace), (terrace, floor)):
+    # and with a third terrain under the floor (a DEM's base at y = -1): the wall, crossed after the
+    # floor's bounce, acts on the bounced ball, not on the state before the bounce
+    base = Terrain(np.full((41, 41), -1.0), cell=0.25, x0=5.0, z0=0.0)
+    for order in ((floor, terrace), (terrace, floor), (floor, terrace, base), (floor, base, terrace),
+                  (terrace, floor, base)):
         walls = [edge_walls(t, [o for o in order if o is not t]) for t in order]
         xo, vo = x.copy(), v.copy()
         collide_terrains(xo, vo, np.full(n, 0.1), np.ones(n), np.zeros(n), np.zeros(n, bool), order, walls, g, h,
                          0.01)
-        assert (xo[:, 0] <= 10.0).all() and (xo[:, 1] < 1.5).all()  # turned back at the side
+        assert (xo[:, 0] <= 10.0).all() and (vo[:, 0] < 0.0).all()  # turned back at the side, not on top
         assert (energy(xo, vo) - energy(x0, v0) < 1e-6).all()  # e = 1: nothing gained
 
 
