@@ -363,7 +363,7 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
 @njit
 def _resolve(
     px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic, euler, prior, walls, ox, oy, oz, ovx, ovy, ovz, settling=False,
+    kill_outside, ballistic, euler, prior, walls, ox, oy, oz, ovx, ovy, ovz, settling=False, prior_end=-1.0,
 ):  # pragma: no cover - compiled
     """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
 
@@ -383,7 +383,7 @@ def _resolve(
     """
     fresh = prior < 0.0
     if not (math.isfinite(px) and math.isfinite(pz)):
-        return False, False, px, py, pz, vx, vy, vz, 0.0  # NaN: the guard's to report, not killed
+        return False, False, px, py, pz, vx, vy, vz, 0.0, 0.0  # NaN: the guard's to report, not killed
     inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
     # where the substep began (on its path as integration made it)
     scheme = 0 if ballistic else (2 if euler else 1)
@@ -434,7 +434,7 @@ def _resolve(
                 else:
                     vx *= keep
                     vy *= keep
-            return kill_outside, True, px, py, pz, vx, vy, vz, h - tc  # (met h - tc before the end)
+            return kill_outside, True, px, py, pz, vx, vy, vz, h - tc, h - tc  # (met h - tc before the end)
     # -- sweep: a fast particle's centre may have entered the solid earlier on its path, over a
     # ridge, or in the part of the path inside the extent when it ends outside (not when it began
     # under the surface already: then nothing was crossed)
@@ -538,7 +538,7 @@ def _resolve(
         # are one ground there, a flush seam, and that contact stands)
         under = cp[6] and cp[1] < cp[7]
         kept_out = (cp[0] - fx) * fnx + (cp[1] - fs) * fny + (cp[2] - fz) * fnz >= ri
-        if f_sigma < prior - 1e-3 * h or (kept_out and not under):
+        if f_sigma < prior_end - 1e-3 * h or (kept_out and not under):
             went_in = False
     if not fresh and not went_in:  # this terrain's contact at the particle's present position
         px, py, pz, vx, vy, vz, inside, s, nx, ny, nz = cp
@@ -549,7 +549,7 @@ def _resolve(
     # impact's time since its sphere touched is another moment)
     when = f_sigma if went_in or shortcut else 0.0
     if not inside:
-        return kill_outside, False, px, py, pz, vx, vy, vz, 0.0
+        return kill_outside, False, px, py, pz, vx, vy, vz, 0.0, 0.0
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,
                                             cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, ballistic)
     if shortcut or dipped:
@@ -564,7 +564,7 @@ def _resolve(
             px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i, mu_i,
                                                     heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
                                                     rest_speed, ballistic)
-    return False, True, px1, py1, pz1, vx1, vy1, vz1, when
+    return False, True, px1, py1, pz1, vx1, vy1, vz1, when, f_sigma if went_in else 0.0
 
 
 @njit
@@ -650,7 +650,7 @@ def _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):  # pragma: no cover
 @njit
 def collide_terrain(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None, settle=False,
+    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None, settle=False, ends=None,
 ):  # pragma: no cover - compiled
     """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill.
 
@@ -680,19 +680,22 @@ def collide_terrain(
                     clearance, heights, x0, z0, cell, path, r, i, h):
                 continue
         prior = -1.0 if touched is None else touched[i]
+        prior_end = -1.0 if ends is None else ends[i]
         if path is None:
             o0, o1, o2, o3, o4, o5 = x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2]
         else:
             o0, o1, o2, o3, o4, o5 = path[i, 0], path[i, 1], path[i, 2], path[i, 3], path[i, 4], path[i, 5]
-        kill, write, px, py, pz, vx, vy, vz, when = _resolve(
+        kill, write, px, py, pz, vx, vy, vz, when, when_end = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
             e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, prior, walls,
-            o0, o1, o2, o3, o4, o5, settle,
+            o0, o1, o2, o3, o4, o5, settle, prior_end,
         )
         if write:
             if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]
                                         or vy != v[i, 1] or vz != v[i, 2]):
                 touched[i] = max(prior, when)  # the earliest contact on the path so far
+                if ends is not None:
+                    ends[i] = max(prior_end, when_end)
             x[i, 0] = px
             x[i, 1] = py
             x[i, 2] = pz
@@ -719,10 +722,11 @@ def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed
     kernel = collide_terrain_parallel if parallel else collide_terrain
     n = x.shape[0]
     touched = np.full(n, -1.0)
+    ends = np.full(n, -1.0)  # (when the contact is where it placed the particle: the end, for a shortcut)
     path = np.hstack([x, v])
     for t, w in zip(terrains, walls, strict=True):
         kernel(x, v, r, e_p, mu_p, skip, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
-               g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, w, touched, path)
+               g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, w, touched, path, False, ends)
     # (a particle can only be left under a terrain other than the one that moved it where two extents
     # hold it, now or at the integration's end (the overlaps and seams; a side wall put it back over
     # the ground beside), or where a terrain now holds it that did not when its turn came; not inside
@@ -748,7 +752,7 @@ def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed
 @njit(parallel=True)
 def collide_terrain_parallel(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None, settle=False,
+    kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None, settle=False, ends=None,
 ):  # pragma: no cover - compiled
     """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
     n = x.shape[0]
@@ -765,19 +769,22 @@ def collide_terrain_parallel(
                     clearance, heights, x0, z0, cell, path, r, i, h):
                 continue
         prior = -1.0 if touched is None else touched[i]
+        prior_end = -1.0 if ends is None else ends[i]
         if path is None:
             o0, o1, o2, o3, o4, o5 = x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2]
         else:
             o0, o1, o2, o3, o4, o5 = path[i, 0], path[i, 1], path[i, 2], path[i, 3], path[i, 4], path[i, 5]
-        kill, write, px, py, pz, vx, vy, vz, when = _resolve(
+        kill, write, px, py, pz, vx, vy, vz, when, when_end = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
             e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, prior, walls,
-            o0, o1, o2, o3, o4, o5, settle,
+            o0, o1, o2, o3, o4, o5, settle, prior_end,
         )
         if write:
             if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]
                                         or vy != v[i, 1] or vz != v[i, 2]):
                 touched[i] = max(prior, when)  # the earliest contact on the path so far
+                if ends is not None:
+                    ends[i] = max(prior_end, when_end)
             x[i, 0] = px
             x[i, 1] = py
             x[i, 2] = pz

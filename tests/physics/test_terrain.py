@@ -514,6 +514,38 @@ def test_a_bounce_on_the_floor_then_a_terrace_side_in_one_substep_meets_the_side
         assert (energy(xo, vo) - energy(x0, v0) < 1e-6).all()  # e = 1: nothing gained
 
 
+def test_a_ridge_met_after_a_bounce_on_the_floor_it_rises_through_turns_the_ball_back():
+    # a floor (cell 1 m: its bounce is the end point's contact standing for the first entry, so the ball
+    # is placed at the path's end) and a DEM lying 1 m under it whose 2 m ridge crest at x = 22 rises
+    # through it; fast balls fall onto the floor just before the ridge and their path, bounced or not,
+    # crosses the crest low. The floor's bounce happened first, but it placed the ball past the ridge:
+    # the ridge's entry, later on the path, must still be resolved (it was dropped, and the balls went
+    # through)
+    from systems.terrain import collide_terrains, edge_walls
+
+    floor = Terrain(np.zeros((41, 41)), cell=1.0, x0=-10.0, z0=-10.0)
+    hr = np.full((41, 41), -1.0)
+    hr[:, 8] = 1.0  # the crest at x = 22
+    ridge = Terrain(hr, cell=0.25, x0=20.0, z0=0.0)
+    g = np.array([0.0, -9.81, 0.0])
+    h = 1.0 / 30.0
+    rng = np.random.default_rng(4)
+    n = 2000
+    vx0, vy0 = rng.uniform(30.0, 80.0, n), rng.uniform(-60.0, -10.0, n)
+    x0 = np.column_stack([22.0 - vx0 * rng.uniform(0.5, 0.9, n) * h, rng.uniform(0.15, 0.6, n),
+                          rng.uniform(2.0, 8.0, n)])
+    v0 = np.column_stack([vx0, vy0, np.zeros(n)])
+    x, v = x0 + v0 * h + 0.5 * g * h * h, v0 + g * h
+    low = x[:, 0] > 22.3  # paths that end past the crest
+    for order in ((floor, ridge), (ridge, floor)):
+        walls = [edge_walls(t, [o for o in order if o is not t]) for t in order]
+        xo, vo = x.copy(), v.copy()
+        collide_terrains(xo, vo, np.full(n, 0.1), np.full(n, 0.5), np.zeros(n), np.zeros(n, bool), order, walls, g,
+                         h, 0.01)
+        through = low & (xo[:, 0] > 22.0) & (xo[:, 1] < 0.8)
+        assert low.sum() > 300 and through.sum() <= 0.02 * low.sum(), (through.sum(), low.sum())
+
+
 def test_a_ball_a_wall_sends_back_over_a_terrain_is_settled_out_of_it():
     # a 45 degree slope and a plateau whose low-x side is a wall where the slope meets it: balls sliding
     # down into the cliff are put back at x = 9.9 at the height they had, under the slope; with the
