@@ -712,8 +712,10 @@ def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed
     caller's to judge: outside all of them).
 
     The terrains in the scene's order (:func:`collide_terrain`, each with its side ``walls``), sharing
-    ``touched`` (when each particle's contact happened on its path: a later terrain replaces it only
-    with one met earlier, :func:`_resolve`) and the path integration made. Then a settling pass: a
+    ``touched`` (when each particle's contact happened on its path: a later terrain's side wall
+    replaces it only when met earlier, :func:`_resolve`), ``ends`` (where on the path that contact
+    placed it: a contact standing for the first entry places it at the end, so a later terrain's
+    entry is compared with this) and the path integration made. Then a settling pass: a
     particle some terrain moved, over two terrains' extents (now or where integration left it) or over
     one it was not over before, gets each terrain's contact at the position it has now, without sweeps
     or side walls (``settle``), so a contact that replaced an earlier one does not leave the centre
