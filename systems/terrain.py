@@ -367,19 +367,21 @@ def _resolve(
 ):  # pragma: no cover - compiled
     """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
 
-    Returns ``(kill, write, px, py, pz, vx, vy, vz, when)``: ``kill`` when it left the extent (and is
-    to be killed), ``write`` when the new position and velocity are to be stored, ``when`` the time
-    before the substep's end at which the contact resolved here happened on the path (s: 0 for the
-    end point's own; for a side wall, when the path crossed the side). ``prior``: that time of the
-    contact an earlier terrain of the substep resolved, or -1 when none changed the particle (it is *fresh*: the
-    position and velocity are still the ones integration gave, so the substep's path can be rebuilt
-    from them for the sweep). ``settling``: :func:`collide_terrains`' last pass, the contact at the
-    present position only (no side walls, no sweep). ``walls``: which sides of the extent are walls,
-    bits 1, 2, 4, 8 for the low-x, high-x, low-z and high-z edges (:func:`edge_walls`). ``o``, ``ov``:
-    the position and velocity integration gave (the same as p and v for the first terrain): the
-    side walls judge the substep's path from them, whatever an earlier terrain did since. (Scalars in and out,
-    with the heightfield the only array: a numba call passing several arrays costs far more than
-    a resting contact's arithmetic.)
+    Returns ``(kill, write, px, py, pz, vx, vy, vz, when, when_end)``: ``kill`` when it left the
+    extent (and is to be killed), ``write`` when the new position and velocity are to be stored,
+    ``when`` the time before the substep's end at which the contact resolved here happened on the
+    path (s: where the centre went in, also for the end point's contact standing for that first
+    entry; where the path crossed a side wall; else 0), ``when_end`` where on the path it placed
+    the particle (the same, but 0 for the end point's contact). ``prior``, ``prior_end``: those
+    times of the contact an earlier terrain of the substep resolved, or -1 when none changed the
+    particle (it is *fresh*: the position and velocity are still the ones integration gave, so the
+    substep's path can be rebuilt from them for the sweep). ``settling``: :func:`collide_terrains`'
+    last pass, the contact at the present position only (no side walls, no sweep). ``walls``:
+    which sides of the extent are walls, bits 1, 2, 4, 8 for the low-x, high-x, low-z and high-z
+    edges (:func:`edge_walls`). ``o``, ``ov``: the position and velocity integration gave (the same
+    as p and v for the first terrain): the side walls judge the substep's path from them, whatever
+    an earlier terrain did since. (Scalars in and out, with the heightfield the only array: a numba
+    call passing several arrays costs far more than a resting contact's arithmetic.)
     """
     fresh = prior < 0.0
     if not (math.isfinite(px) and math.isfinite(pz)):
@@ -397,30 +399,31 @@ def _resolve(
         # past the wall (a bounce on the floor, then the terrace's side), and not at all when that
         # contact put the particle back short of it (an earlier wall)
         apply = hit and (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1
+        # where the centre goes: a radius outside the side it came through
+        nrows, ncols = heights.shape
+        if axis == 0:
+            line = (x0 - ri) if sign < 0.0 else (x0 + (ncols - 1) * cell + ri)
+        else:
+            line = (z0 - ri) if sign < 0.0 else (z0 + (nrows - 1) * cell + ri)
         if apply and not fresh:
             if h - tc > prior:
                 px, py, pz, vx, vy, vz = ox, oy, oz, ovx, ovy, ovz
             else:
-                nr_, nc_ = heights.shape
-                if axis == 0:
-                    apply = px > x0 - ri if sign < 0.0 else px < x0 + (nc_ - 1) * cell + ri
-                else:
-                    apply = pz > z0 - ri if sign < 0.0 else pz < z0 + (nr_ - 1) * cell + ri
+                apply = ((px if axis == 0 else pz) - line) * sign < 0.0  # still past the wall's line
         if apply:
             # back against the wall (the centre a radius out), the velocity into it reflected with e;
             # Coulomb friction takes mu times the normal impulse per unit mass, (1 + e) |v_n|, off the
             # speed along the wall, clamped at zero (it stops the sliding, never reverses it)
             e = e_i * e_fac
-            nrows, ncols = heights.shape
             jn = 0.0  # normal impulse per unit mass, m/s
             if axis == 0:
-                px = (x0 - ri) if sign < 0.0 else (x0 + (ncols - 1) * cell + ri)
+                px = line
                 if vx * sign < 0.0:
                     jn = (1.0 + e) * abs(vx)
                     vx = -e * vx
                 ta, tb = vy, vz
             else:
-                pz = (z0 - ri) if sign < 0.0 else (z0 + (nrows - 1) * cell + ri)
+                pz = line
                 if vz * sign < 0.0:
                     jn = (1.0 + e) * abs(vz)
                     vz = -e * vz
@@ -530,9 +533,10 @@ def _resolve(
             went_in = True
         shortcut = first >= 0 and same
     if not fresh and went_in:
-        # ... only when the path went in here no later than the earlier terrain's contact happened (a
-        # wall: when the path crossed it; ``1e-3 h``: the two bisections' resolution, for a flush
-        # surface met at the same moment), and then when that contact left the centre under this terrain's surface
+        # ... only when the path went in here no earlier than where the earlier terrain's contact put the
+        # particle on it (``prior_end``: its entry, the crossing of a wall, or the end for a contact
+        # at the end point; ``1e-3 h``: the two bisections' resolution, for a flush surface met at the
+        # same moment), and then when that contact left the centre under this terrain's surface
         # (it went on into this one: a dam's ridge beyond a bounce on the valley it is laid over) or
         # not a radius or more in front of the face the path went in through (else the two surfaces
         # are one ground there, a flush seam, and that contact stands)
@@ -658,9 +662,10 @@ def collide_terrain(
     ``touched`` (float64 per particle, -1 for none) is set, for a particle this terrain moved or
     turned, to the time before the substep's end at which the contact happened on its path (the
     earliest of the terrains' so far; :func:`_resolve`'s ``when``), read as its ``prior`` by the
-    terrains after it in the substep, and ``path`` ((n, 6):
-    position and velocity as integration left them) is what the side walls judge; None for one
-    terrain (the particle's own state is both).
+    terrains after it in the substep, ``ends`` likewise where on the path that contact placed it
+    (``when_end``), and ``path`` ((n, 6): position and velocity as integration left them) is what the
+    side walls and the sweep judge; None for one terrain (the particle's own state is both).
+    ``settle``: :func:`collide_terrains`' settling pass (contacts at the present position only).
 
     With the terrain's ``clearance`` table (:meth:`components.terrain.Terrain.clearance`), a
     particle surely clear of the surface and too slow to sweep is passed over before the surface
@@ -676,7 +681,7 @@ def collide_terrain(
         # left it too
         if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h) or _untouched_at(
                 heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], h):
-            if touched is None or settle or not 0.0 <= touched[i] < math.inf or _clear_path(
+            if touched is None or settle or touched[i] < 0.0 or _clear_path(
                     clearance, heights, x0, z0, cell, path, r, i, h):
                 continue
         prior = -1.0 if touched is None else touched[i]
@@ -767,7 +772,7 @@ def collide_terrain_parallel(
         # left it too
         if _clear(clearance, heights, x0, z0, cell, x, v, r, i, h) or _untouched_at(
                 heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], h):
-            if touched is None or settle or not 0.0 <= touched[i] < math.inf or _clear_path(
+            if touched is None or settle or touched[i] < 0.0 or _clear_path(
                     clearance, heights, x0, z0, cell, path, r, i, h):
                 continue
         prior = -1.0 if touched is None else touched[i]
