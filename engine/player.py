@@ -555,19 +555,31 @@ def _view_defaults() -> dict[str, Any]:
     return parse_table({}, VIEW_SCHEMA, Context("<defaults>"), "view")
 
 
+def terrain_box(scene: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """World box (m) of the scene's terrains, from their extents and heights (no vertex arrays: a big
+    DEM's nodes are never built for it); None without a terrain."""
+    try:
+        from systems.render_terrain import terrain_components
+    except ImportError:  # pragma: no cover
+        return None
+    los, his = [], []
+    for t in terrain_components(scene):
+        xmin, xmax, zmin, zmax = t.extent
+        los.append((xmin, float(t.heights.min()), zmin))
+        his.append((xmax, float(t.heights.max()), zmax))
+    if not los:
+        return None
+    return np.min(los, axis=0), np.max(his, axis=0)
+
+
 def scene_bounds(scene: Any) -> tuple[np.ndarray, np.ndarray]:
     """World box (m) of the terrain, the particles and what emitters will still release, without OpenGL
     (for the camera's first framing)."""
     los, his = [], []
-    try:
-        from systems.render_terrain import terrain_components
-
-        for t in terrain_components(scene):
-            v = t.vertices()
-            los.append(v.min(axis=0))
-            his.append(v.max(axis=0))
-    except ImportError:  # pragma: no cover
-        pass
+    terrains = terrain_box(scene)
+    if terrains is not None:
+        los.append(terrains[0])
+        his.append(terrains[1])
     for b in scene.blocks():
         if b.count:
             p, r = b.live("position"), b.live("radius")
@@ -592,16 +604,8 @@ def render_origin(scene: Any) -> np.ndarray:
     georeferenced DEM (or a scene's offset, up or sideways) puts it."""
     from components.camera import FIT_LIMIT
 
-    lo, hi = scene_bounds(scene)
-    try:
-        from systems.render_terrain import terrain_components
-
-        boxes = [t.vertices() for t in terrain_components(scene)]
-    except ImportError:  # pragma: no cover
-        boxes = []
-    if boxes:
-        lo = np.min([v.min(axis=0) for v in boxes], axis=0)
-        hi = np.max([v.max(axis=0) for v in boxes], axis=0)
+    box = terrain_box(scene)
+    lo, hi = box if box is not None else scene_bounds(scene)
     return np.clip(np.round((np.asarray(lo, np.float64) + hi) / 2.0), -FIT_LIMIT, FIT_LIMIT)
 
 
