@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import re
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
@@ -255,6 +256,13 @@ def _read_values(path: Path, fh: TextIO, first_data: str, first: int, nrows: int
     return _read_rows(path, first, nrows, ncols)
 
 
+def _file_lines(fh: TextIO) -> Iterator[str]:
+    """The lines of an open text file as str.splitlines counts them (\f, \v and the Unicode
+    separators end a line too), one file line at a time: what every line number here counts."""
+    for raw in fh:
+        yield from raw.splitlines()
+
+
 def _check_wrapping(path: Path, first_data: str, first: int, nrows: int, ncols: int) -> None:
     """Refuse the signature of a header with ncols and nrows swapped: the right number of values, but
     in ``ncols`` data lines of ``nrows`` values each (nrows != ncols). Rows may wrap over lines in
@@ -264,7 +272,7 @@ def _check_wrapping(path: Path, first_data: str, first: int, nrows: int, ncols: 
         return
     lines = 0
     with path.open(encoding="utf-8-sig", errors="strict") as again:
-        for k, line in enumerate(part for raw in again for part in raw.splitlines()):
+        for k, line in enumerate(_file_lines(again)):
             if k < first or not line.split():
                 continue
             if len(line.split()) != nrows:
@@ -280,8 +288,7 @@ def _read_rows(path: Path, first: int, nrows: int, ncols: int) -> np.ndarray:
     """The data block read line by line (a row per line), naming the first line that is wrong."""
     rows: list[np.ndarray] = []
     with path.open(encoding="utf-8-sig", errors="strict") as fh:
-        # (line numbers as str.splitlines counts them: \f, \v and the Unicode separators end a line too)
-        for k, line in enumerate(part for raw in fh for part in raw.splitlines()):
+        for k, line in enumerate(_file_lines(fh)):
             if k < first:
                 continue  # the header
             text = line.split()
