@@ -179,16 +179,16 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
     x0, z0 = float(verts[:, 0].min()), float(verts[:, 2].min())
     # (what the errors call the cell: the user's, or the default they never wrote)
     which = f"cell {cell:.10g} m" if given else f"the default cell (the median edge) {cell:.10g} m"
-    far_too_many = too_many_nodes(float(verts[:, 0].max()) - x0, float(verts[:, 2].max()) - z0, cell)
+    width, depth = float(verts[:, 0].max()) - x0, float(verts[:, 2].max()) - z0  # the mesh's extent, m
+    far_too_many = too_many_nodes(width, depth, cell)
     if far_too_many:
         ax, az = far_too_many
         raise ObjCellError(f"{path}: {which} makes {ax:.3g} x {az:.3g} nodes, more than {MAX_NODES:,}: "
                            "choose a larger cell")
     # enough nodes to reach the far edges: the last row and column may lie up to a cell beyond the
     # mesh (those nodes, under no face, are filled from their neighbours like the mesh's holes)
-    nx = int(np.ceil((verts[:, 0].max() - x0) / cell - 1e-9)) + 1
-    nz = int(np.ceil((verts[:, 2].max() - z0) / cell - 1e-9)) + 1
-    width, depth = float(verts[:, 0].max()) - x0, float(verts[:, 2].max()) - z0
+    nx = int(np.ceil(width / cell - 1e-9)) + 1
+    nz = int(np.ceil(depth / cell - 1e-9)) + 1
     if nx < 2 or nz < 2 or width < cell or depth < cell:
         # (the grid's last row and column may reach up to a cell past the mesh, filled from inside it:
         # with a cell wider than the mesh that fill would be most of the terrain)

@@ -140,4 +140,3 @@ def drawn_flakes(scene: Any, rc: Any) -> np.ndarray:
     rows[:, :3] = live
     rows[:, 3] = concat_live(scene, "radius")
     return rows
-
