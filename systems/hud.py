@@ -80,12 +80,18 @@ def help_lines(scene: Any) -> list[str]:
 
 
 
+def _side_by_side(width: int, hud_w: float, help_w: float) -> bool:
+    """Whether the window is wide enough for the HUD's panel (x 4 .. hud_w + 22) and the help's (from
+    width - help_w - 30) side by side, 8 px apart at least."""
+    return width - help_w - 30 > 4 + hud_w + 18 + 8
+
+
 def help_top(width: int, height: int, hud_w: float, hud_h: float, help_w: float, help_h: float = 0.0) -> float:
     """Top (px from the bottom) of the help text: at the top right, or below the HUD's panel when the
-    window is too narrow for the two panels side by side (the HUD's panel spans x 4 .. hud_w + 22,
-    the help's from width - help_w - 30; 8 px apart at least); when the help (``help_h`` px high)
-    does not fit below the HUD either, at the top, in the HUD's place (:func:`help_covers_hud`)."""
-    if width - help_w - 30 > 4 + hud_w + 18 + 8:
+    window is too narrow for the two panels side by side (:func:`_side_by_side`); when the help
+    (``help_h`` px high) does not fit below the HUD either, at the top, in the HUD's place
+    (:func:`help_covers_hud`)."""
+    if _side_by_side(width, hud_w, help_w):
         return height - 10
     below = height - hud_h - 18 - 18
     return below if below - help_h - 8 >= 0 else height - 10
@@ -94,8 +100,8 @@ def help_top(width: int, height: int, hud_w: float, hud_h: float, help_w: float,
 def help_covers_hud(width: int, height: int, hud_w: float, hud_h: float, help_w: float, help_h: float) -> bool:
     """Whether the help, placed by :func:`help_top`, takes the HUD's place (a small window: the HUD
     hides while the help shows, instead of the help running off the bottom)."""
-    return width - help_w - 30 <= 4 + hud_w + 18 + 8 and help_top(width, height, hud_w, hud_h, help_w, help_h) \
-        == height - 10
+    return not _side_by_side(width, hud_w, help_w) and height - hud_h - 36 - help_h - 8 < 0
+
 
 class Hud(System):
     """On-screen statistics: fps, time and slowdown, counts, timings, energy, overlays; help on H."""
