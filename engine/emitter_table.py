@@ -39,13 +39,21 @@ the region's lowest y; filled bottom layer first; too few lattice sites for
 ``count`` is an error. On the terrain a particle
 whose centre is at height ``t`` above the surface sits at
 ``y = s(x, z) + r_max / n_y + t`` (s the surface height, n_y the normal's y
-part), so the bottom layer rests on the surface without overlapping it and
-the lattice columns never overlap each other (their horizontal separation is
-already the spacing). With several terrains (listed before the emitter) it rests on the
-highest of those under it.
+part): the bottom layer rests on the plane of the surface triangle under each
+centre, which is the plane the terrain contact resolves against, and the lattice
+columns never overlap each other (their horizontal separation is already the
+spacing). In a concave cell a neighbouring triangle can cut into a sphere by a
+few per cent of its radius; the terrain contact, which looks only at the
+triangle under the centre, does not see it, so nothing moves at the start.
+With several terrains (listed before the emitter) it rests on the highest of
+those under it.
 
-All random draws use ``scene.rng`` (seeded by ``[scene] seed``), in entity
-order, when the scene is built.
+Random draws are made when the scene is built. Each emitter draws from a
+generator of its own, seeded by ``[scene] seed`` and the entity's place in
+``[[entities]]`` (numpy's ``SeedSequence(seed, spawn_key=(index,))``): the
+same scene gives the same particles, and changing one emitter (its count,
+a distribution, its region) leaves every other emitter's particles as they
+were. (``scene.rng`` is left to plugins.)
 """
 
 from __future__ import annotations
@@ -240,6 +248,11 @@ SCHEMA = {
 
 
 # -- regions ------------------------------------------------------------------------------------
+def emitter_rng(seed: int, index: int) -> np.random.Generator:
+    """The random generator of the emitter on entity ``index``: one stream per entity, from the scene's seed."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+
+
 def in_polygon(px: np.ndarray, pz: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Even-odd rule point-in-polygon test, vectorised over points (loop over the few edges)."""
     inside = np.zeros(px.shape, dtype=bool)
@@ -273,30 +286,77 @@ def in_region(px: np.ndarray, pz: np.ndarray, poly: np.ndarray) -> np.ndarray:
 
 
 def _polygon_area(poly: np.ndarray) -> float:
+    """The shoelace area, m^2: the enclosed area of a simple polygon (either winding)."""
     x, z = poly[:, 0], poly[:, 1]
     return 0.5 * abs(float(np.dot(x, np.roll(z, -1)) - np.dot(z, np.roll(x, -1))))
 
 
-#: a polygon region is sampled by rejection from its bounding box; one that keeps less than this
-#: fraction of the draws (after at least :data:`REJECTION_TRIES` of them) is refused as too thin
+def without_repeats(poly: np.ndarray) -> np.ndarray:
+    """The corners without consecutive repeats (a closing corner equal to the first included, as GIS
+    files write them): a zero-length edge encloses nothing and would look like two edges touching."""
+    keep = np.any(poly != np.roll(poly, 1, axis=0), axis=1)
+    return poly[keep] if keep.any() else poly[:1]
+
+
+def crossing_edges(poly: np.ndarray) -> tuple[int, int] | None:
+    """The first two edges (k, l), edge k from corner k to k + 1, that are not neighbours and meet
+    (cross, touch or overlap), or None for a simple polygon.
+
+    Segments p1 p2 and q1 q2 meet when each one's ends are not strictly on the same side of the
+    other (orientation signs of the 2-D cross products), or, for collinear ends, when the
+    bounding boxes overlap. Exact in floating point for the signs that are not 0.
+    """
+    m = poly.shape[0]
+    a, b = poly, np.roll(poly, -1, axis=0)  # edge k: a[k] -> b[k]
+
+    def orient(p, q, r):  # sign of (q - p) x (r - p)
+        return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
+                       - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
+
+    def between(p, q, r):  # r inside the bounding box of p q (for collinear r)
+        return ((np.minimum(p[..., 0], q[..., 0]) <= r[..., 0]) & (r[..., 0] <= np.maximum(p[..., 0], q[..., 0]))
+                & (np.minimum(p[..., 1], q[..., 1]) <= r[..., 1]) & (r[..., 1] <= np.maximum(p[..., 1], q[..., 1])))
+
+    for k in range(m - 2):
+        others = np.arange(k + 2, m if k > 0 else m - 1)  # not k's neighbours k - 1 and k + 1
+        if others.size == 0:
+            continue
+        p1, p2 = a[k], b[k]
+        q1, q2 = a[others], b[others]
+        o1, o2 = orient(p1, p2, q1), orient(p1, p2, q2)
+        o3, o4 = orient(q1, q2, p1), orient(q1, q2, p2)
+        meet = (o1 * o2 < 0) & (o3 * o4 < 0)
+        meet |= (o1 == 0) & between(p1, p2, q1)
+        meet |= (o2 == 0) & between(p1, p2, q2)
+        meet |= (o3 == 0) & between(q1, q2, p1)
+        meet |= (o4 == 0) & between(q1, q2, p2)
+        if meet.any():
+            return k, int(others[np.argmax(meet)])
+    return None
+
+
+#: a random layout samples a polygon region by rejection from its bounding box: a polygon covering
+#: less than this fraction of its box (area / box area) is refused as too thin
 REJECTION_FLOOR = 1e-4
-REJECTION_TRIES = 1_000_000
+#: the most points drawn at once while sampling by rejection
+REJECTION_BATCH = 4_000_000
 
 
 def _place_random(n, lo, hi, poly, rng):
-    """n uniform points: x, z in the box (or polygon), t in [lo.y, hi.y]; None when the polygon is
-    too thin for its bounding box to be sampled by rejection (:data:`REJECTION_FLOOR`)."""
+    """n uniform points: x, z in the box (or polygon), t in [lo.y, hi.y]. A polygon is sampled by
+    rejection from its bounding box, in batches sized by the share of the box it covers."""
     if poly is None:
         return rng.uniform(lo, hi, (n, 3))
-    out = np.empty((0, 3))
-    drawn = 0
-    while out.shape[0] < n:
-        if drawn >= REJECTION_TRIES and out.shape[0] < REJECTION_FLOOR * drawn:
-            return None
-        batch = rng.uniform(lo, hi, (max(2 * (n - out.shape[0]), 64), 3))
-        drawn += batch.shape[0]
-        out = np.vstack([out, batch[in_polygon(batch[:, 0], batch[:, 2], poly)]])
-    return out[:n]
+    box_area = float((hi[0] - lo[0]) * (hi[2] - lo[2]))
+    coverage = _polygon_area(poly) / box_area  # (checked >= REJECTION_FLOOR)
+    parts, found = [], 0
+    while found < n:
+        size = min(REJECTION_BATCH, math.ceil(1.2 * (n - found) / coverage) + 64)
+        batch = rng.uniform(lo, hi, (size, 3))
+        batch = batch[in_polygon(batch[:, 0], batch[:, 2], poly)]
+        parts.append(batch)
+        found += batch.shape[0]
+    return np.concatenate(parts)[:n]
 
 
 #: the most lattice sites one layer of an emitter's region may have before it is refused
@@ -313,7 +373,10 @@ def _place_lattice(lo, hi, poly, spacing, count):
     axes = []
     for d in range(3):
         span = hi[d] - lo[d]
-        k = math.floor(span / spacing + 1e-9) + 1
+        steps = float(span) / spacing  # (Python floats: inf on overflow, no warning)
+        if not math.isfinite(steps):  # (a spacing so small the count overflows: far too many sites)
+            return None
+        k = math.floor(steps + 1e-9) + 1
         start = lo[d] if d == 1 else lo[d] + 0.5 * (span - (k - 1) * spacing)
         axes.append((start, k))
     (x0, kx), (y0, ky), (z0, kz) = axes
@@ -353,9 +416,17 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         if values["y"] is not None:
             ctx.problem(f"{key}.y", "y is for polygon regions; a box has its own min/max")
     else:
-        poly = values["polygon"]
+        poly = without_repeats(values["polygon"])
+        crossing = crossing_edges(poly) if poly.shape[0] >= 3 else None
+        if crossing is not None:
+            first, second = crossing
+            ctx.problem(f"{key}.polygon", f"its edges {first} and {second} (from corner {first} and from corner "
+                        f"{second}, counted from "
+                        "0 without repeated corners) cross or touch: give a simple polygon, one outline that does "
+                        "not meet itself")
+            return
         if poly.shape[0] < 3 or _polygon_area(poly) <= 0.0:
-            ctx.problem(f"{key}.polygon", "a polygon needs at least 3 corners enclosing some area")
+            ctx.problem(f"{key}.polygon", "a polygon needs at least 3 distinct corners enclosing some area")
             return
         yr = values["y"] if values["y"] is not None else np.zeros(2)
         if yr[1] < yr[0]:
@@ -378,7 +449,7 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     if len(ctx.problems) > before or "radius" not in values:
         return
 
-    rng = scene.rng
+    rng = emitter_rng(scene.seed, build.index)
     radius_dist = values["radius"]
     r_max = dist_max(radius_dist)
     # positions: t = height above the surface when on terrain
@@ -405,11 +476,14 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
             return
         pos = sites[:count].copy()
     else:
+        if poly is not None:
+            coverage = _polygon_area(poly) / float((hi[0] - lo[0]) * (hi[2] - lo[2]))
+            if coverage < REJECTION_FLOOR:
+                ctx.problem(f"{key}.polygon", f"the polygon covers {coverage:.3g} of its bounding box, less than "
+                            f"{REJECTION_FLOOR:g}: too thin to place particles in at random (give a wider region, "
+                            'or layout = "lattice")')
+                return
         pos = _place_random(count, lo, hi, poly, rng)
-        if pos is None:
-            ctx.problem(f"{key}.polygon", f"the polygon covers less than {REJECTION_FLOOR:g} of its bounding box: "
-                        "too thin to place particles in (give a wider region)")
-            return
     radius = sample(radius_dist, count, rng)
     if values["on_terrain"]:
         # rest on the surface: normal distance r_max from the triangle's plane, plus the height t; where
@@ -475,7 +549,7 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         velocity=vel,
         radius=radius,
         mass=mass,
-        # drawn last, so adding a distribution here leaves every other draw of the scene unchanged
+        # drawn last, so adding a distribution here leaves this emitter's other draws unchanged
         restitution=sample(values["restitution"], count, rng),
         friction=sample(values["friction"], count, rng),
         drag=sample(values["drag"], count, rng),

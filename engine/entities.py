@@ -35,6 +35,8 @@ class EntityBuild:
     name: str
     tables: dict[str, dict[str, Any]]
     components: list[object] = field(default_factory=list)
+    #: the entity's place in the scene's ``[[entities]]`` list (0 first)
+    index: int = 0
 
     def find(self, component_type: type) -> Any:
         """The component of this type added so far, or None."""

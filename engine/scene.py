@@ -108,7 +108,7 @@ class Scene:
         ctx = Context(self.spec.file, base_dir=self.spec.path.parent)
         tables = entity_tables()
         for entity in self.spec.entities:
-            build = EntityBuild(entity.name, entity.tables)
+            build = EntityBuild(entity.name, entity.tables, index=entity.index)
             for table_name in build_order(list(entity.tables)):
                 key = f"entities[{entity.index}].{table_name}"
                 try:

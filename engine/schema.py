@@ -292,7 +292,8 @@ class Array(Kind):
 
     @property
     def expects(self) -> str:  # type: ignore[override]
-        return f"a list of [x, y, z] rows of {self._row}"
+        row = {2: "[x, z]", 3: "[x, y, z]"}.get(self.width, "[...]")
+        return f"a list of {row} rows of {self._row}"
 
     @property
     def _row(self) -> str:

@@ -290,7 +290,8 @@ def test_followers_are_stored(make_scene):
         ("count = 5", r"give exactly one region"),
         (f"count = 5, layout = 'lattice', spacing = 0.1, radius = 0.1, {BOX}",
          r"emitter\.spacing: lattice spacing 0\.1 m is less than the largest diameter"),
-        ("count = 5, polygon = [[0.0, 0.0], [1.0, 1.0]]", r"emitter\.polygon: a polygon needs at least 3 corners"),
+        ("count = 5, polygon = [[0.0, 0.0], [1.0, 1.0]]",
+         r"emitter\.polygon: a polygon needs at least 3 distinct corners"),
         ("count = 5, restitution = 2.0, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
          r"emitter\.restitution: expected a number >= 0 and <= 1"),
         (f"count = 5, restitution = {{ uniform = [0.5, 1.2] }}, {BOX}", r"emitter\.restitution: values reach 1\.2"),
@@ -303,7 +304,20 @@ def test_followers_are_stored(make_scene):
         (f"count = 5, radius = {{ lognormal = [0.1, 300.0] }}, {BOX}", r"emitter\.radius\.lognormal: .* float range"),
         (f"count = 5, velocity_jitter = 1e308, {BOX}", r"emitter\.velocity_jitter: expected a number >= 0 and <= "),
         ("count = 5, polygon = [[0.0, 0.0], [1000.0, 1000.0], [1000.0, 1000.000001]]",
-         r"emitter\.polygon: the polygon covers less than 0\.0001 of its bounding box: too thin"),
+         r"emitter\.polygon: the polygon covers 5e-10 of its bounding box, less than 0\.0001: too thin"),
+        # a bow-tie: its two lobes cancel in the shoelace sum, and its outline meets itself
+        ("count = 5, polygon = [[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0]]",
+         r"emitter\.polygon: its edges 0 and 2 .* cross or touch: give a simple polygon"),
+        # unequal lobes (shoelace area > 0): refused the same way
+        ("count = 5, polygon = [[0.0, 0.0], [3.0, 1.0], [3.0, 0.0], [0.0, 1.0]]",
+         r"emitter\.polygon: its edges 0 and 2 .* cross or touch"),
+        # an outline touching itself at a corner (a figure of eight through (1, 1))
+        ("count = 5, polygon = [[0.0, 0.0], [1.0, 1.0], [2.0, 0.0], [2.0, 2.0], [1.0, 1.0], [0.0, 2.0]]",
+         r"emitter\.polygon: its edges .* cross or touch"),
+        ("count = 5, polygon = 7", r"emitter\.polygon: expected a list of \[x, z\] rows of 2 finite numbers"),
+        # a spacing so small that the site count overflows a float: refused, not a crash
+        ("count = 5, layout = 'lattice', radius = 1e-323, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
+         r"emitter\.spacing: lattice spacing .* is far too small for the region"),
         ("count = 5, on_terrain = true, box = { min = [0.0, -1.0, 0.0], max = [1.0, -0.5, 1.0] }",
          r"emitter\.box: with on_terrain the heights are above the surface .* -1 m would bury particles"),
     ],
@@ -424,3 +438,57 @@ def test_under_a_surface_is_allowed_where_nothing_collides_with_it(make_scene, s
     # without a terrain system, or for a block that does not collide, the terrain pushes nothing out
     s = make_scene(BURIED.format(systems=systems, x=0.0, x1=1.0, extra=extra))
     assert s.component("e", ParticleBlock).count == 5
+
+
+def test_a_thin_polygon_is_refused_whatever_the_count_and_seed(make_scene):
+    """Coverage 5e-5 of its box (area 50 m^2 in a 1000 m square): refused for every count and seed
+    (the rule is the area ratio, not how a run of draws went); a fifth as thin as the floor, 5e-4, is
+    placed, all inside."""
+    thin = "polygon = [[0.0, 0.0], [1000.0, 1000.0], [1000.0, 1000.1]]"
+    for count in (5, 45, 50):
+        for seed in (1, 2, 5, 7):
+            with pytest.raises(SceneError, match="covers 5e-05 of its bounding box"):
+                _emitter_scene(make_scene, f"count = {count}, {thin}", seed=seed)
+    wider = [[0.0, 0.0], [1000.0, 1000.0], [1000.0, 1001.0]]  # area 500 m^2: 5e-4 of the box
+    s = _emitter_scene(make_scene, f"count = 200, polygon = {wider}")
+    p = s.component("e", ParticleBlock).position[:200]
+    # inside the triangle: above the diagonal z = x, below z = x + x / 1000, x in [0, 1000]
+    assert (p[:, 2] >= p[:, 0] - 1e-9).all() and (p[:, 2] <= 1.001 * p[:, 0] + 1e-9).all()
+
+
+def test_a_closing_corner_repeated_as_gis_files_write_it_is_the_same_polygon(make_scene):
+    square = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
+    a = _emitter_scene(make_scene, f"count = 50, polygon = {square}")
+    b = _emitter_scene(make_scene, f"count = 50, polygon = {[*square, square[0]]}")
+    np.testing.assert_array_equal(a.component("e", ParticleBlock).position[:50],
+                                  b.component("e", ParticleBlock).position[:50])
+
+
+def test_each_emitter_draws_from_its_own_stream(make_scene):
+    """Changing emitter a (a distribution, its count) leaves emitter b's particles bit for bit as they
+    were; another seed moves both."""
+    def b_state(a_table: str, seed: int = 9) -> np.ndarray:
+        s = make_scene(f"""
+[scene]
+seed = {seed}
+[systems.emitter]
+[[entities]]
+name = "a"
+emitter = {{ {a_table}, {BOX} }}
+[[entities]]
+name = "b"
+[entities.emitter]
+count = 20
+radius = {{ uniform = [0.05, 0.1] }}
+velocity_jitter = 0.5
+box = {{ min = [2.0, 0.0, 0.0], max = [3.0, 1.0, 1.0] }}
+""")
+        blk = s.component("b", ParticleBlock)
+        return np.concatenate([blk.position[:20].ravel(), blk.velocity[:20].ravel(), blk.radius[:20]])
+
+    base = b_state("count = 30")
+    for a_table in ("count = 30, restitution = { uniform = [0.1, 0.2] }",
+                    "count = 30, friction = { uniform = [0.1, 0.9] }", "count = 30, velocity_jitter = 0.1",
+                    "count = 30, radius = { uniform = [0.05, 0.1] }", "count = 31"):
+        np.testing.assert_array_equal(b_state(a_table), base, err_msg=a_table)
+    assert not np.array_equal(b_state("count = 30", seed=10), base)
