@@ -105,17 +105,26 @@ This moves positions only; velocities are not touched, so separating overlaps
 adds no kinetic energy (unlike a Baumgarte velocity bias). The centre of mass
 does not move (m_i w_i = m_j w_j = 1).
 
-**Sleep.** Before solving, a sleeping particle touching an awake one that moves
-faster than ``wake_speed`` (0.05 m/s, the sleep system's own speed: an awake particle that
-slow is at rest) wakes up (its rest timer restarts). The awake particle's speed is the one the
-last substep left it with (this substep's gravity kick g h taken off), so resting on a sleeper
-does not wake it, and any real motion against it does: a hit, a push however slow, a support
-sliding or falling away. "Touching" here
-includes the broadphase's ``wake_margin`` (0.05 m by default): a support that
-moves away has usually left the contact by the end of its first substep. Remaining
-sleepers act as immovable (w = 0) for their awake neighbours: a body resting on
-a sleeping deposit is held without disturbing it. An immovable sleeper is static
-scenery and never wakes. Pairs of two sleepers never reach the narrowphase.
+**Sleep.** Before solving, a sleeping particle touching an awake one that moves faster than
+``wake_speed`` (a parameter of this system, 0.05 m/s by default, the sleep system's default
+``speed``, but not tied to that setting) wakes up (its rest timer restarts). The awake particle's
+speed is the one the last substep left it with (this substep's gravity kick g h taken off), so
+resting on a sleeper does not wake it, and motion against it faster than ``wake_speed`` does: a hit,
+a push, a support sliding or falling away. Slower motion does not: a particle pressing on a sleeper
+at less than ``wake_speed`` (a slow glide, or one starting from rest against it) is held as by a
+wall, and stays so. "Touching" here includes the broadphase's ``wake_margin`` (0.05 m by default): a
+support that moves away has usually left the contact by the end of its first substep. Remaining
+sleepers act as immovable (w = 0) for their awake neighbours: a body resting on a sleeping deposit
+is held without disturbing it. An immovable sleeper is static scenery and never wakes. Pairs of two
+sleepers never reach the narrowphase.
+
+Waking does not spread within the substep: the sleepers beyond the first layer stay immovable
+while it is solved, so a hit on a sleeping row or deposit rebounds as from a wall that substep
+(a ball at 2 m/s into four touching sleepers on the ground: they stay, it bounces back), and the
+woken layer, left nearly at rest, wakes no further. A pile woken as a whole (sleep switched off,
+a kill overflow) starts its contacts cold: the impulses of contacts between two sleepers are not
+kept, so it sags by up to a few centimetres before it rests again. Both are limits of this sleep
+model (a solve over whole islands of touching sleepers would lift them).
 
 **Order, parallel and deterministic.** The broadphase splits the particles into
 two halves of its sorted order (row after row of cells: two slabs of space). The contacts come
@@ -207,8 +216,8 @@ def _wake(pi, pj, x, v, w, r, asleep, rest_time, wake_speed, wake_margin, flag, 
     awake particle's speed is taken without ``kick`` (m/s: this substep's gravity, g h, which
     integrate has just added to every awake movable particle and the solve is about to take off
     again for one that rests): |v - kick| is its speed as the last substep left it. So a particle
-    resting on a sleeper (|v - kick| ~ 0) leaves it asleep, while any real motion against it, a
-    push however slow, a hit, or a support sliding or falling away, wakes it.
+    resting on a sleeper (|v - kick| ~ 0) leaves it asleep, while motion against it faster than
+    wake_speed, a push, a hit, or a support sliding or falling away, wakes it (a slower push does not).
 
     An immovable sleeper (inv_mass 0) is static scenery and is never woken.
     """

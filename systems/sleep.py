@@ -18,17 +18,22 @@ touching an awake particle that moves faster than the narrowphase's
 does not count, so resting on a sleeper does not wake it). That covers being hit,
 being pushed, and having a support move away: a
 support that starts to fall or slide wakes what rests on it while they still
-touch, and the woken particles then wake their own neighbours a substep later,
-so a disturbance spreads through the contact graph (island by island, one
-contact layer per substep).
+touch, and the woken particles then wake their own neighbours a substep later
+if they move faster than ``wake_speed`` against them, so a disturbance spreads through
+the contact graph at most one contact layer per substep.
 
 What sleep costs: a particle moving steadily slower than ``speed`` for ``time`` (a
 frictionless glide, a slow push by wind) is put to sleep and stops, like under any
-sleep threshold; lower ``speed`` where such slow motion matters.
+sleep threshold; a push slower than the narrowphase's ``wake_speed`` meets a sleeper as a wall;
+waking does not spread within a substep, and a deposit woken as a whole starts its contacts cold
+(the narrowphase's docstring, "Sleep"). Lower ``speed`` and ``wake_speed`` where slow motion matters.
 
 Switching a physics system on or off while the scene runs (sleep itself, the terrain, a
 plugin's force: any system of the forces, integrate or collide stage, by a key in the player)
-wakes every movable sleeper: their rest was judged under the physics before the switch.
+wakes every movable sleeper: their rest was judged under the physics before the switch. So does
+a change of the ground: a terrain given new heights (``terrain.heights = new``), a new cell size,
+or a terrain added or removed; this system sees it at its next substep (sleepers hold still for
+the substep in which the ground changed, then move).
 
 A support can also vanish without moving: killed by another system (the
 terrain's ``outside = "kill"``, a merge, a plugin's sink). Every kill is
@@ -65,6 +70,7 @@ import math
 import numpy as np
 
 from components.particles import Collider, Velocity
+from components.terrain import Terrain
 from engine.jit import njit
 from engine.schema import Field, Float
 from engine.system import System
@@ -238,6 +244,9 @@ class Sleep(System):
         #: sleepers woken in the last substep because a particle near them was killed
         self.woken_by_kills = 0
         self.scene.schedule.on_switch.append(self._switched)
+        #: the ground the sleepers rest on: each terrain's heights array (replaced, never changed in
+        #: place) and cell, compared every substep
+        self._ground = self._ground_now()
 
     def reset(self) -> None:
         if self._switched in self.scene.schedule.on_switch:
@@ -250,6 +259,21 @@ class Sleep(System):
         stay: static scenery. Switching an emitter, the guard or the flow maps changes no rest."""
         if not any(e.stage in PHYSICS_STAGES or e.system is self for e in entries):
             return
+        self._wake_all_movable()
+
+    def _ground_now(self) -> list[tuple[Terrain, np.ndarray, float]]:
+        return [(t, t.heights, t.cell) for _, (t,) in self.scene.components(Terrain)]
+
+    def _ground_changed(self) -> bool:
+        """Whether a terrain got new heights or cell, or terrains came or went, since the last substep."""
+        now = self._ground_now()
+        changed = len(now) != len(self._ground) or any(
+            t is not t0 or h is not h0 or c != c0 for (t, h, c), (t0, h0, c0) in zip(now, self._ground, strict=True))
+        self._ground = now
+        return changed
+
+    def _wake_all_movable(self) -> None:
+        """Wake every sleeper but the immovable ones (static scenery)."""
         for _, (_, col) in self.matches():
             b = col.block
             n = b.count
@@ -281,6 +305,8 @@ class Sleep(System):
         self.woken_by_kills = woken
 
     def process(self, dt: float) -> None:
+        if self._ground_changed():
+            self._wake_all_movable()
         self._wake_supported()
         total = 0
         for _, (vel, _) in self.matches():
