@@ -171,7 +171,9 @@ def run_dense_slope(n: int, steps: int = 20, threads: int = 1, warmup: int = 3) 
 
 
 def run_settled(n: int, steps: int = 20, threads: int = 1, max_settle_steps: int = 3000) -> dict[str, Any]:
-    """Time a settled (asleep) deposit of ``n`` particles, and the same deposit just before it slept."""
+    """Time a settled (asleep) deposit of ``n`` particles: the dense slope at 10 degrees with mu 0.6 and
+    sleep on, stepped until 99.5 % of it sleeps (at most ``max_settle_steps``). ``main`` compares it
+    with :func:`run_dense_slope` (the same count in motion on the 30 degree slope, mu 0.3)."""
     scene = build_dense_slope(n, threads, angle=10.0, friction=0.6, sleep=True)
     settle_steps = 0
     asleep = 0.0
