@@ -93,12 +93,16 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
     return path
 
 
-def atomic_write_all(files: dict[Path, bytes]) -> list[Path]:
+def atomic_write_all(files: dict[Path, bytes], remove: tuple[Path, ...] = ()) -> list[Path]:
     """Write a set of files that belong together (``{path: contents}``): every one to a temporary
     file beside it first, and only when all are complete, rename them into place one after the
     other. A failure while writing (a path that cannot be written, a full disk) leaves every target
     as it was: no mix of old and new files. (The renames themselves are not one atomic step: should
-    one fail, which a writable folder all but rules out, the files renamed before it are new.)"""
+    one fail, which a writable folder all but rules out, the files renamed before it are new.)
+
+    ``remove``: files of an earlier set that this one has not (a picture not drawn this time), removed
+    after the renames, so that the folder holds the new set and nothing stale; one that is not there
+    is no error, and a folder of that name is left alone."""
     for path in files:
         check_writable(path)
     staged: list[tuple[str, Path]] = []
@@ -111,6 +115,15 @@ def atomic_write_all(files: dict[Path, bytes]) -> list[Path]:
         for tmp, _ in staged:
             _discard(tmp)
         raise
+    for path in remove:
+        if path.is_dir() and not path.is_symlink():
+            continue
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as err:
+            raise LawineError(f"{path}: cannot remove (left from an earlier run): {err.strerror or err}") from None
     return list(files)
 
 
@@ -176,10 +189,36 @@ def _check_writable_folder(folder: Path, what: str, files_to_come: tuple[Path, .
     if folder.exists() and not folder.is_dir():
         raise LawineError(f"{folder}: cannot write {what}: exists and is not a folder")
     parent = folder
+    new: list[str] = []  # the folders to be made, deepest first
     while not parent.exists():
+        new.append(parent.name)
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise LawineError(f"{folder}: cannot write {what}: {parent} is not a writable folder")
+    # a name to be made that is too long for the file system: found now, not when the run is over (the
+    # system says ENAMETOOLONG only for names it looks up, and it stops at the first folder missing)
+    longest = _name_max(parent)
+    for name in new:
+        size = len(os.fsencode(name))
+        if size > longest:
+            raise LawineError(f"{folder}: cannot write {what}: File name too long ({size} bytes, more than the "
+                              f"{longest} a name may have in {parent})")
+    # os.access says yes to root everywhere (and knows nothing of read-only or special file systems such as
+    # /sys): where folders are to be made, make and remove one there, as the write will (an existing folder
+    # is probed with a real file by check_writable, for each file to come, naming that file)
+    if new:
+        try:
+            os.rmdir(tempfile.mkdtemp(prefix=".lawine-", suffix=".probe", dir=parent))
+        except OSError as err:
+            raise LawineError(f"{folder}: cannot write {what}: {parent}: {err.strerror or err}") from None
+
+
+def _name_max(folder: Path) -> int:
+    """The longest name, in bytes, the file system of ``folder`` takes (255 where it does not say)."""
+    try:
+        return int(os.pathconf(folder, "PC_NAME_MAX"))
+    except (OSError, ValueError, AttributeError):  # (AttributeError: no os.pathconf, as on Windows)
+        return 255
 
 
 def write_npz(path: str | Path, arrays: dict[str, Any]) -> Path:

@@ -256,11 +256,20 @@ def main(args: argparse.Namespace) -> int:
                     maps_error = f"--maps {err}"
                 else:
                     if not args.quiet:
-                        print(f"maps: {', '.join(str(p) for p in written)}")
-                    lost = maps.runout_written.get("left_extent", 0)
+                        gone = "".join(f"; removed {p} of an earlier run (no matplotlib to draw it anew)"
+                                       for p in maps.removed)
+                        print(f"maps: {', '.join(str(p) for p in written)}{gone}")
+                    summary = maps.runout_written
+                    lost = summary.get("left_extent", 0)
                     if lost:
                         print(f"lawine: warning: {lost} particles left the terrain's extent: the flow was cut off "
                               "at its edge, so the runout reaches at least as far as the maps show", file=sys.stderr)
+                    off = summary.get("off_map_particles", 0)
+                    if off:
+                        print(f"lawine: warning: {off} particles ({summary['off_map_volume_m3']:.4g} m3 of deposit) "
+                              "ended off the mapped grid or over its NODATA nodes: they are in no map, so the runout "
+                              "reaches at least as far, and the deposit holds at least as much, as the maps show",
+                              file=sys.stderr)
         if late.raised and not result.interrupted:
             print("lawine: note: Ctrl-C while the results were written: the run had ended; they were written "
                   "in full", file=sys.stderr)

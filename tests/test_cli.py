@@ -422,3 +422,40 @@ def test_the_lazy_engine_package_gives_every_public_name_and_its_submodules():
             "assert not hasattr(engine, 'no_such_name'); print(len(names))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 0 and int(r.stdout) == len(__import__("engine").__all__), (r.stdout, r.stderr)
+
+
+@pytest.mark.skipif(not os.path.isdir("/sys/kernel"), reason="needs Linux's /sys")
+def test_a_maps_folder_that_cannot_be_made_is_refused_before_the_run(tmp_path):
+    """A new folder in /sys cannot be made, whoever runs lawine (root included, whom os.access says yes
+    to everywhere): refused in one line before the run, with no .npz written and nothing made in /sys."""
+    from engine.output import check_writable_folder
+
+    out = tmp_path / "o.npz"
+    maps = Path("/sys/lawine-test-maps")
+    before = set(os.listdir("/sys"))
+    r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", "--maps", str(maps), "--out", str(out))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"lawine: error: --maps {maps}: cannot write maps: /sys: "), line
+    assert not out.exists() and set(os.listdir("/sys")) == before
+    # a folder that can be made passes, and the probe leaves nothing behind
+    check_writable_folder(tmp_path / "new" / "maps", "maps")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_new_maps_folder_with_a_name_too_long_is_refused_before_the_run(tmp_path):
+    """'new/' + 300 bytes: the system says "File name too long" only once new/ exists (a name it looks up
+    under a missing folder is just missing), so the check measures the names against PC_NAME_MAX."""
+    limit = os.pathconf(tmp_path, "PC_NAME_MAX")
+    name = "y" * (limit + 1)
+    maps, out = tmp_path / "new" / name, tmp_path / "o.npz"
+    r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", "--maps", str(maps), "--out", str(out))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line == (f"lawine: error: --maps {maps}: cannot write maps: File name too long ({limit + 1} bytes, "
+                    f"more than the {limit} a name may have in {tmp_path})"), line
+    assert list(tmp_path.iterdir()) == []  # no o.npz, no new/
+    # a name of exactly the limit is fine
+    r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "1", "--quiet", "--maps",
+                   str(tmp_path / "new" / ("y" * limit)))
+    assert r.returncode == 0, r.stderr
