@@ -8,7 +8,7 @@ of ``ncols`` heights, the first line being the *northern* edge::
     xllcorner     600000.0      # or xllcenter: easting of the lower-left cell's corner (centre), m
     yllcorner     5200000.0     # or yllcenter: northing, m
     cellsize      2.0           # m, square cells
-    NODATA_value  -9999         # optional
+    NODATA_value  -9999         # optional: -9999 when the header has no such line
     1510.2 1509.8 1509.1 1508.0
     ...
 
@@ -27,6 +27,11 @@ unchanged. The easting of column ``c`` is ``E0 + c * cellsize`` and the
 northing of row ``r`` is ``N0 - r * cellsize`` with ``E0, N0`` the centre of
 the north-west cell; world ``x = easting - E_ref``, ``z = -(northing - N_ref)``
 for a reference chosen by the terrain table's ``anchor``.
+
+A cell is NODATA when it holds the header's ``NODATA_value`` or is not finite (``nan``,
+``inf``). Without a ``NODATA_value`` line the value is -9999, the default of ESRI's
+ASCII raster format (:data:`DEFAULT_NODATA`): a -9999 in such a file is a hole, not a
+pit 10 km deep.
 
 NODATA cells are filled from their valid neighbours (repeated 4-neighbour
 means, so a hole is closed from its rim inwards, one pass over the cells); a grid
@@ -57,7 +62,7 @@ from engine.paths import unreadable
 # (an OBJ terrain's vertices too: beyond is not a terrain, and areas and volumes near the float range overflow)
 from engine.schema import MAX_COORDINATE
 
-__all__ = ["Dem", "DemError", "dem_bytes", "fill_nodata", "read_dem", "write_dem"]
+__all__ = ["DEFAULT_NODATA", "Dem", "DemError", "dem_bytes", "fill_nodata", "read_dem", "write_dem"]
 
 #: the most cells a DEM may have (a 10k x 10k grid: 0.8 GB of float64 heights; reading it needs about 1 GB,
 #: the heights, two masks and a chunk of text at a time: :func:`_read_values`)
@@ -67,6 +72,9 @@ MAX_CELLSIZE = 1e5
 #: the smallest cellsize, m (a micrometre; a terrain table's ``cell`` has the same bound): a cell's area
 #: must stay far from the float range's bottom, as the flow maps divide by it
 MIN_CELLSIZE = 1e-6
+
+#: the NODATA value of a file whose header has no ``NODATA_value`` line (ESRI's ASCII raster default)
+DEFAULT_NODATA = -9999.0
 
 _HEADER_KEYS = ("ncols", "nrows", "xllcorner", "xllcenter", "yllcorner", "yllcenter", "cellsize", "nodata_value")
 
@@ -178,9 +186,8 @@ def _read(path: Path, fh: TextIO) -> Dem:
 
     heights = _read_values(path, fh, first_data, line_no, nrows, ncols)
 
-    valid = np.isfinite(heights)
-    if "nodata_value" in header:
-        valid &= heights != header["nodata_value"]
+    # (no NODATA_value line: ESRI's default, -9999, is NODATA all the same)
+    valid = np.isfinite(heights) & (heights != header.get("nodata_value", DEFAULT_NODATA))
     if not valid.any():
         raise DemError(f"{path}: every cell is NODATA (or not finite): there is no terrain")
     # (no copy of the valid heights: a DEM of 1e8 cells would need another 0.8 GB for it, and its abs)

@@ -448,3 +448,19 @@ def test_an_obj_cell_error_says_when_the_cell_was_the_default(make_scene, tmp_pa
     with pytest.raises(SceneError, match=r"dense\.obj: the default cell \(the median edge\) 0\.01 m makes 5e\+06 "
                                          r"x 5e\+06 nodes"):
         _terrain(make_scene, tmp_path / "dense.obj")
+
+
+def test_without_a_nodata_line_minus_9999_is_nodata(tmp_path):
+    """ESRI's ASCII raster format makes NODATA_value optional with -9999 its default: a -9999 in a file
+    without the line is a hole, filled from its 4-neighbours 2 (north), 10 (south), 5 (west) and 7
+    (east) to their mean 6; not a height 10 km below the rest."""
+    header = HEADER.replace("NODATA_value -9999\n", "")
+    assert "NODATA" not in header
+    holey = GRID.copy()
+    holey[1, 1] = -9999.0
+    dem = read_dem(_write(tmp_path / "d.asc", header, holey))
+    assert dem.filled == 1 and dem.nodata is not None and dem.nodata.sum() == 1 and dem.nodata[1, 1]
+    assert dem.heights[1, 1] == pytest.approx((2.0 + 10.0 + 5.0 + 7.0) / 4)
+    # a file that names another NODATA_value has -9999 as a height (the default is for files without the line)
+    named = read_dem(_write(tmp_path / "e.asc", HEADER.replace("-9999", "-1"), holey))
+    assert named.filled == 0 and named.heights[1, 1] == -9999.0
