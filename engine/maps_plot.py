@@ -4,6 +4,10 @@
 (the optional ``bench`` extra) and writes ``DIR/maps.png`` with the grids (one set,
 :meth:`systems.flow_maps.FlowMaps.write`); without matplotlib
 the ESRI grids and ``runout.json`` are written all the same.
+
+Nodes the DEM had as NODATA (``data`` False) are left blank in every panel: no map value, no
+hillshade, no contour lines, as the grids hold NODATA there (the heights the terrain filled in are
+for the physics, not terrain to show).
 """
 
 from __future__ import annotations
@@ -30,17 +34,21 @@ def hillshade(heights: np.ndarray, cell: float, azimuth_deg: float = 315.0, alti
     return np.clip((nx * lx + ny * ly + nz * lz) / norm, 0.0, 1.0)
 
 
-def draw_contours(ax: Any, terrain: Any, levels: int = 15) -> Any:
+def draw_contours(ax: Any, terrain: Any, levels: int = 15, blank: np.ndarray | None = None) -> Any:
     """Height contours of the terrain on ``ax``, at the nodes' own coordinates (node (row k, column
-    i) at x = x0 + i cell, z = z0 + k cell), whichever way the axes run; returns the contour set."""
+    i) at x = x0 + i cell, z = z0 + k cell), whichever way the axes run; returns the contour set.
+    ``blank``: (nz, nx) bool, True at nodes drawn without contours (NODATA)."""
     nz, nx = terrain.heights.shape
     xs = terrain.x0 + terrain.cell * np.arange(nx)
     zs = terrain.z0 + terrain.cell * np.arange(nz)
-    return ax.contour(xs, zs, terrain.heights, levels=levels, colors="k", linewidths=0.3, alpha=0.5)
+    heights = terrain.heights if blank is None else np.ma.masked_array(terrain.heights, mask=blank)
+    return ax.contour(xs, zs, heights, levels=levels, colors="k", linewidths=0.3, alpha=0.5)
 
 
-def render_maps(terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any], title: str) -> bytes:
-    """The four maps as one PNG image, its bytes."""
+def render_maps(terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any], title: str,
+                data: np.ndarray | None = None) -> bytes:
+    """The four maps as one PNG image, its bytes. ``data``: (nz, nx) bool, True at the nodes with data;
+    the others (the DEM's NODATA) are blank in every panel. None: every node has data."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -49,7 +57,10 @@ def render_maps(terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any
     nz, nx = terrain.heights.shape
     extent = (terrain.x0 - terrain.cell / 2, terrain.x0 + (nx - 0.5) * terrain.cell,
               terrain.z0 + (nz - 0.5) * terrain.cell, terrain.z0 - terrain.cell / 2)
+    blank = None if data is None or data.all() else ~np.asarray(data, dtype=np.bool_)
     shade = hillshade(terrain.heights, terrain.cell)
+    if blank is not None:
+        shade = np.ma.masked_array(shade, mask=blank)
     panels = [
         ("max_speed", "peak speed (m/s)", "viridis"),
         ("max_flow_depth", "peak flow depth (m)", "Blues"),
@@ -59,9 +70,11 @@ def render_maps(terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any
     fig, axes = plt.subplots(2, 2, figsize=(10, 8.4), constrained_layout=True)
     for ax, (key, label, cmap) in zip(axes.flat, panels):
         ax.imshow(shade, cmap="gray", extent=extent, vmin=0, vmax=1)
-        data = np.ma.masked_less_equal(maps[key], 0.0)
-        im = ax.imshow(data, cmap=cmap, extent=extent, alpha=0.85)
-        draw_contours(ax, terrain)
+        values = np.ma.masked_less_equal(maps[key], 0.0)  # (no snow: the hillshade shows through)
+        if blank is not None:
+            values = np.ma.masked_where(blank, values)
+        im = ax.imshow(values, cmap=cmap, extent=extent, alpha=0.85)
+        draw_contours(ax, terrain, blank=blank)
         fig.colorbar(im, ax=ax, shrink=0.85, label=label)
         if runout.get("start") and runout.get("tip"):
             ax.plot(runout["start"][0], runout["start"][2], "w^", ms=7, mec="k")

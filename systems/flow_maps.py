@@ -48,21 +48,31 @@ over the packing), ``max_speed_m_s``, ``max_flow_depth_m``, ``max_pressure_kpa``
 ``scene``, ``t`` (s, the time the run reached), ``cell_m``, ``packing``,
 ``left_extent`` (particles the terrain killed for leaving its extent: when not 0, the flow
 was cut off at the edge, so the reach is at least, and the alpha angle at most, what is
-given), and
+given), ``off_map_particles`` and ``off_map_volume_m3`` (the particles alive at the end whose
+cell is off the mapped grid, or a node the DEM had as NODATA, and their volume over the packing
+as in ``deposit_volume_m3``: snow in none of the maps, as with the terrain system's
+``outside = "ignore"``, which lets particles fly on past the extent, with a DEM clipped by
+NODATA, or on another terrain than the one mapped; when not 0, the reach and the deposit volume
+are lower bounds, and ``deposit_volume_m3 + off_map_volume_m3`` is all the snow still there;
+particles with a non-finite position, in a failed run, are in neither), and
 ``interrupted`` / ``failed`` (true / the error line, when the run stopped early:
 the maps then show part of the run), ``start_on_ground`` (false when the start lies off
 the mapped terrain: then its y is the particle's centre). Nodes the DEM had as NODATA
-are NODATA (-9999) in the grids and count for none of the summary's figures.
+are NODATA (-9999) in the grids, blank in the picture, and count for none of the summary's
+figures.
 
 Binning is a numba kernel over the particle arrays: no per-particle Python.
 ``lawine run --maps DIR`` writes the maps as ESRI ASCII grids with the
 terrain's georeference, the summary as ``runout.json`` and, with matplotlib, a
-picture of all four as ``maps.png``.
+picture of all four as ``maps.png``; without matplotlib, a ``maps.png`` an earlier run left in
+``DIR`` is removed with the writing of the new set (it would show another run), and the command
+says so. It warns, one line each, when ``left_extent`` or ``off_map_particles`` is not 0.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import esper
@@ -190,6 +200,8 @@ class FlowMaps(System):
         self._recorded_at = -1  # the substep of the last record
         #: the runout summary :meth:`write` wrote last ({} before)
         self.runout_written: dict[str, Any] = {}
+        #: files of an earlier run that :meth:`write` removed last (a maps.png it could not draw anew)
+        self.removed: list[Path] = []
         self.start = self._highest_point()
 
     def _highest_point(self) -> np.ndarray | None:
@@ -263,6 +275,8 @@ class FlowMaps(System):
             "max_pressure_kpa": float(maps["max_pressure"][data].max(initial=0.0)),
             "left_extent": sum(b.killed.get(LEFT_TERRAIN, 0) for b in self.scene.blocks()),
         }
+        off_count, off_volume = self._off_map(data)
+        out.update(off_map_particles=off_count, off_map_volume_m3=off_volume / self.packing)
         if self.start is None or not affected.any():
             out.update(reach_m=0.0, drop_m=0.0, alpha_deg=None, start=None, start_on_ground=None, tip=None)
             return out
@@ -289,6 +303,30 @@ class FlowMaps(System):
         )
         return out
 
+    def _off_map(self, data: np.ndarray) -> tuple[int, float]:
+        """(count, sum of 4/3 pi r^3 in m^3) of the live particles whose nearest node, as
+        :func:`bin_particles` finds it, is off the grid or not a ``data`` node: the snow the deposit
+        map does not hold. Particles with a non-finite position (a failed run) count in neither."""
+        t = self.terrain
+        nz, nx = data.shape
+        count, volume = 0, 0.0
+        for _, (tr, _col) in self.matches():
+            b = tr.block
+            n = b.count
+            pos, radius = b.position[:n], b.radius[:n]
+            finite = np.isfinite(pos[:, 0]) & np.isfinite(pos[:, 2])
+            # node index as bin_particles takes it, kept in floats (a far particle's index overflows int)
+            with np.errstate(invalid="ignore", over="ignore"):
+                fi = np.floor((pos[:, 0] - t.x0) / t.cell + 0.5)
+                fj = np.floor((pos[:, 2] - t.z0) / t.cell + 0.5)
+            on_grid = finite & (fi >= 0) & (fi < nx) & (fj >= 0) & (fj < nz)
+            mapped = on_grid.copy()
+            mapped[on_grid] = data[fj[on_grid].astype(np.int64), fi[on_grid].astype(np.int64)]
+            off = finite & ~mapped
+            count += int(off.sum())
+            volume += float((4.0 / 3.0 * math.pi * radius[off] ** 3).sum())
+        return count, volume
+
     def _data_nodes(self, shape: tuple[int, ...]) -> np.ndarray:
         """Bool per map node: True where the terrain has data (False at the DEM's NODATA nodes)."""
         nodata = self.terrain.nodata
@@ -309,14 +347,14 @@ class FlowMaps(System):
         as one set: every file is made first, then all are written to temporary files and renamed into
         place (:func:`engine.output.atomic_write_all`), so a failure while writing leaves the folder as
         it was (the renames at the end are one after the other, not one atomic step).
-        :meth:`file_names` lists them.
+        :meth:`file_names` lists them. Without matplotlib, a maps.png already in ``folder`` (an earlier
+        run's picture) is removed after the renames; :attr:`removed` lists what was.
 
         Nodes the DEM had as NODATA are NODATA (-9999) in the maps too. Each map has enough decimals
         for four significant digits of its largest value (at least 4). ``interrupted`` / ``failed``
         (the run stopped early by Ctrl-C / an error, and which): recorded in runout.json, since maps
         of part of a run look like those of a whole one."""
         import json
-        from pathlib import Path
 
         from engine.dem import dem_bytes
         from engine.errors import LawineError
@@ -347,8 +385,12 @@ class FlowMaps(System):
                        interrupted=bool(interrupted), failed=failed or None)
         files[folder / "runout.json"] = json.dumps(summary, indent=2).encode()
         self.runout_written = summary
-        if "maps.png" in self.file_names():  # (matplotlib is optional: the picture needs it, the grids do not)
+        picture = folder / "maps.png"
+        self.removed = []
+        if picture.name in self.file_names():  # (matplotlib is optional: the picture needs it, the grids do not)
             from engine.maps_plot import render_maps
 
-            files[folder / "maps.png"] = render_maps(t, maps, summary, self.scene.name)
-        return atomic_write_all(files)
+            files[picture] = render_maps(t, maps, summary, self.scene.name, data=data)
+        elif picture.is_symlink() or picture.is_file():
+            self.removed = [picture]  # (it would show another run beside these grids)
+        return atomic_write_all(files, remove=tuple(self.removed))

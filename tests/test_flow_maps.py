@@ -404,3 +404,139 @@ def test_the_terrain_key_names_the_terrain_mapped(make_scene):
                                          r"\(the terrains: ground, far\)"):
         make_scene(two.format(positions=[[0.0, 0.2, 0.0]]).replace("min_depth = 0.001",
                                                                   'min_depth = 0.001\nterrain = "snow"'))
+
+
+def test_snow_off_the_mapped_grid_is_counted_with_its_volume(make_scene):
+    """Flat ground 20 m x 10 m, 1 m cells: nodes x = -10..10, so the last column's cells reach x = 10.5.
+    Four equal particles at x = 0, 10.4 (in the last cell), 10.6 and 30 (past it): two are off the
+    grid, their volume 2 V / phi outside the deposit, which holds the other 2 V / phi."""
+    positions = [[0.0, 0.2, 0.0], [10.4, 0.2, 0.0], [10.6, 0.2, 0.0], [30.0, 0.2, 0.0]]
+    s = make_scene(SCENE.format(positions=positions))
+    r = s.schedule.by_name["flow_maps"].system.runout()
+    v = 4 / 3 * math.pi * 0.2**3
+    assert r["off_map_particles"] == 2
+    assert r["off_map_volume_m3"] == pytest.approx(2 * v / 0.5, rel=1e-12)
+    assert r["deposit_volume_m3"] == pytest.approx(2 * v / 0.5, rel=1e-12)
+    assert r["left_extent"] == 0  # (nothing was killed: the terrain system is not in this scene)
+
+
+def _holey_dem(tmp_path):
+    """A 6 x 5 DEM of 1 m cells at height 100 m whose western column is NODATA (anchor "center":
+    node columns at x = -2.5 .. 2.5, column 0 the NODATA one; rows at z = -2 .. 2)."""
+    rows = [" ".join(["-9999"] + ["100"] * 5)] * 5
+    path = tmp_path / "holey.asc"
+    path.write_text("ncols 6\nnrows 5\nxllcorner 0\nyllcorner 0\ncellsize 1\nNODATA_value -9999\n"
+                    + "\n".join(rows) + "\n")
+    return path
+
+
+HOLEY_SCENE = """
+[systems.flow_maps]
+every = 1
+packing = 0.5
+min_depth = 0.001
+[[entities]]
+name = "ground"
+terrain = {{ file = "{dem}" }}
+[[entities]]
+name = "snow"
+[entities.particles]
+position = {positions}
+velocity = {velocities}
+radius = 0.2
+"""
+
+
+def test_snow_over_nodata_nodes_is_counted_off_the_map(make_scene, tmp_path):
+    # one particle over the NODATA column (x = -2.5), one over data (x = 0.5): the first is off the map
+    s = make_scene(HOLEY_SCENE.format(dem=_holey_dem(tmp_path), positions=[[-2.5, 100.2, 0.0], [0.5, 100.2, 0.0]],
+                                      velocities=[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+    t = s.resources["terrain"]
+    assert t.x0 == -2.5 and t.nodata[:, 0].all() and not t.nodata[:, 1:].any()
+    r = s.schedule.by_name["flow_maps"].system.runout()
+    v = 4 / 3 * math.pi * 0.2**3
+    assert r["off_map_particles"] == 1
+    assert r["off_map_volume_m3"] == pytest.approx(v / 0.5, rel=1e-12)
+    assert r["deposit_volume_m3"] == pytest.approx(v / 0.5, rel=1e-12)
+
+
+def test_snow_flying_past_the_terrain_is_reported_and_warned_of(tmp_path):
+    """With outside = "ignore" nothing is killed: three particles at 100 m/s from x = -20 over a 50 m
+    terrain are at x = 80 after 1 s, off the map. runout.json counts them and their volume
+    (3 x 4/3 pi 0.1^3 / 0.6, the default radius and packing), and the run warns."""
+    scene = tmp_path / "fly.toml"
+    scene.write_text("""
+[scene]
+dt = 0.01
+[systems.integrate]
+[systems.terrain]
+outside = "ignore"
+[[entities]]
+name = "ground"
+terrain = { function = "flat", size = [50.0, 10.0], cell = 1.0 }
+[[entities]]
+name = "snow"
+particles = { position = [[-20.0, 0.2, 0.0], [-20.0, 0.2, 1.0], [-20.0, 0.2, -1.0]], velocity = [[100.0, 0.0, 0.0]] }
+""")
+    r = run_lawine("run", str(scene), "--steps", "100", "--quiet", "--maps", str(tmp_path / "m"))
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "m" / "runout.json").read_text())
+    assert summary["left_extent"] == 0 and summary["deposit_volume_m3"] == 0.0
+    assert summary["off_map_particles"] == 3
+    assert summary["off_map_volume_m3"] == pytest.approx(3 * 4 / 3 * math.pi * 0.1**3 / 0.6, rel=1e-12)
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("lawine: warning: 3 particles (0.02094 m3 of deposit) ended off the mapped grid")
+
+
+def test_the_picture_leaves_nodata_nodes_blank(make_scene, tmp_path):
+    """Snow moving fast over the NODATA column must not show in maps.png, as it does not in the grids:
+    the picture with it is the very picture without it (the same image, byte for byte)."""
+    pytest.importorskip("matplotlib")
+    dem = _holey_dem(tmp_path)
+    pictures = []
+    # the same snow on data (x = 0.5, at 1 m/s, the highest: the start), with and without a second particle
+    # at 5 m/s over the NODATA column (x = -2.5)
+    for positions, velocities in (([[0.5, 100.5, 0.0], [-2.5, 100.2, 0.0]], [[1.0, 0.0, 0.0], [5.0, 0.0, 0.0]]),
+                                  ([[0.5, 100.5, 0.0]], [[1.0, 0.0, 0.0]])):
+        s = make_scene(HOLEY_SCENE.format(dem=dem, positions=positions, velocities=velocities))
+        maps = s.schedule.by_name["flow_maps"].system
+        out = tmp_path / f"m{len(positions)}"
+        maps.write(out)
+        assert read_dem(out / "max_speed.asc").heights.max() == pytest.approx(1.0)  # (the grids: NODATA there)
+        pictures.append((out / "maps.png").read_bytes())
+    assert pictures[0] == pictures[1]
+
+
+def test_without_matplotlib_an_old_picture_is_removed_with_the_new_set(make_scene, tmp_path, monkeypatch):
+    """A maps.png from a run with matplotlib would show that run beside the new grids: a set written
+    without matplotlib removes it, and says so (``removed``)."""
+    import sys
+
+    pytest.importorskip("matplotlib")
+    s = make_scene(SCENE.format(positions=[[0.0, 0.2, 0.0]]))
+    maps = s.schedule.by_name["flow_maps"].system
+    out = tmp_path / "m"
+    maps.write(out)
+    assert (out / "maps.png").exists()
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # (importlib finds no matplotlib now)
+    written = maps.write(out)
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in written) == [
+        "deposit_depth.asc", "max_flow_depth.asc", "max_pressure.asc", "max_speed.asc", "runout.json"]
+    assert maps.removed == [out / "maps.png"]
+
+
+def test_the_run_says_it_removed_an_old_picture(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "m"
+    out.mkdir()
+    (out / "maps.png").write_bytes(b"an earlier run's picture")
+    code = ("import sys; sys.modules['matplotlib'] = None; from engine.cli import main; "
+            f"sys.argv = ['lawine', 'run', {str(_falling_scene(tmp_path))!r}, '--steps', '2', '--maps', {str(out)!r}]; "
+            "sys.exit(main())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert not (out / "maps.png").exists()
+    (line,) = [x for x in r.stdout.splitlines() if x.startswith("maps: ")]
+    assert line.endswith(f"; removed {out / 'maps.png'} of an earlier run (no matplotlib to draw it anew)")
