@@ -20,6 +20,16 @@ rows, keep every surviving contact's warm start. Ground rows keep their impulse
 per particle (``prev_gpn``, ``prev_gpt``, m/s: the ground is immovable, so per
 unit mass), found the same way.
 
+**Sleepers keep theirs.** The broadphase reports no pair of two sleepers, so their contacts are
+not solved, and a table made of the solved contacts alone would forget them: a deposit woken later
+(sleep switched off, a kill overflow, a layer under a disturbance) would start every contact cold
+and sag. So before the table is written anew, the stored contacts whose two particles both slept
+through this substep's broadphase are kept (:func:`kept_for_sleepers`), and so are the ground
+impulses of the particles asleep: neither particle of such a contact has moved since (sleepers do
+not), so when it is solved again it starts from the impulses it had when it fell asleep. A
+substep with no pair at all keeps the sleepers' entries the same way and drops the rest (contacts
+of awake particles that have parted).
+
 **Matching** (:func:`recall_serial`): contact (i, j) scans row i of the table for j, a
 few entries. The stored tangential impulse is projected onto the
 current tangent plane (the normal turned a little), and ``fraction`` of both
@@ -30,13 +40,16 @@ The contact array ``C`` has the layout of :mod:`systems.contact_sweeps`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import numpy as np
 
 from engine.jit import njit, prange
 from systems.contact_sweeps import ME, N0, N1, N2, PN, T0, T1, T2
 
-__all__ = ["ID_TABLE", "old_rows", "recall_parallel", "recall_serial", "store_impulses", "store_impulses_parallel",
-           "warm_ground"]
+__all__ = ["ID_TABLE", "NOTHING_KEPT", "Kept", "kept_for_sleepers", "old_rows", "recall_parallel", "recall_serial",
+           "sleeping_entries", "sleeping_ground", "store_impulses", "store_impulses_parallel", "warm_ground"]
 
 #: :func:`old_rows` looks ids up in a table indexed by id while the largest id is below this many
 #: times the particle count (plus 1024): a table of at most a few int64 per particle
@@ -66,6 +79,46 @@ def old_rows(row_id: np.ndarray, ids: np.ndarray) -> np.ndarray:
     pos = np.minimum(np.searchsorted(sorted_ids, ids), row_id.shape[0] - 1)
     rows = pos if by_id is None else by_id[pos]
     return np.where(sorted_ids[pos] == ids, rows, -1).astype(np.int64)
+
+
+class Kept(NamedTuple):
+    """Impulses kept for sleepers (:func:`kept_for_sleepers`): contacts (first, second: current rows,
+    first < second; imp: P_n, T) and ground impulses (ground_rows, ground_imp), the first ``count`` /
+    ``ground_count`` of each."""
+
+    first: np.ndarray
+    second: np.ndarray
+    imp: np.ndarray
+    count: int
+    ground_rows: np.ndarray
+    ground_imp: np.ndarray
+    ground_count: int
+
+
+#: nothing kept (nobody slept through the broadphase)
+NOTHING_KEPT = Kept(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros((0, 4)), 0, np.zeros(0, np.int64),
+                    np.zeros((0, 4)), 0)
+
+
+def kept_for_sleepers(get: Callable[..., np.ndarray], n: int, prev_n: int, row_start: np.ndarray,
+                      entry_part: np.ndarray, entry_imp: np.ndarray, prev_gpn: np.ndarray, prev_gpt: np.ndarray,
+                      moved: bool, old_row: np.ndarray, slept: np.ndarray, asleep: np.ndarray) -> Kept:
+    """The stored impulses to keep for the sleepers before the table is written anew: the contacts
+    between two particles that both slept through the broadphase (``slept``; it reported none of
+    them) and the ground impulses of the particles asleep now (``asleep``). ``get(name, shape,
+    dtype)`` hands out scratch buffers; ``old_row`` (with ``moved``): each particle's stored row."""
+    new_row = np.zeros(0, dtype=np.int64)
+    if moved:  # (old_row maps current rows to stored ones; the kept contacts need the other way)
+        new_row = np.full(prev_n, -1, dtype=np.int64)
+        known = old_row >= 0
+        new_row[old_row[known]] = np.flatnonzero(known)
+    stored = int(row_start[prev_n])
+    first, second = get("kept_first", (stored,), np.int32), get("kept_second", (stored,), np.int32)
+    imp = get("kept_imp", (stored, 4))
+    count = sleeping_entries(prev_n, row_start, entry_part, entry_imp, moved, new_row, slept, first, second, imp)
+    ground_rows, ground_imp = get("kept_ground_rows", (n,), np.int64), get("kept_ground_imp", (n, 4))
+    ground_count = sleeping_ground(n, prev_n, moved, old_row, asleep, prev_gpn, prev_gpt, ground_rows, ground_imp)
+    return Kept(first, second, imp, count, ground_rows, ground_imp, ground_count)
 
 
 @njit
@@ -203,12 +256,96 @@ def _file_entries(pi, pj, C, c0, c1, row_start, entry_part, entry_imp):  # pragm
 
 
 @njit
-def _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt):  # pragma: no cover - compiled
+def sleeping_entries(prev_n, row_start, entry_part, entry_imp, moved, new_row, slept, first, second,
+                     imp):  # pragma: no cover - compiled
+    """The stored contacts whose two particles both slept through this substep's broadphase, which
+    therefore did not report them: written to ``first``, ``second`` (current rows, first < second)
+    and ``imp`` (P_n, T_0, T_1, T_2); returns how many.
+
+    ``new_row`` (with ``moved``): each stored row's current row, -1 for a particle killed since; a
+    pair whose order the rows swapped has its tangential impulse (the one on the second particle)
+    negated, as :func:`_recall_range` does. Neither particle of such a pair has moved since it was
+    stored (sleepers do not), so the impulses are the contact's own when it wakes.
+    """
+    k = 0
+    for a in range(prev_n):
+        na = new_row[a] if moved else a
+        if na < 0 or not slept[na]:
+            continue
+        for e in range(row_start[a], row_start[a + 1]):
+            b = entry_part[e]
+            nb = new_row[b] if moved else b
+            if nb < 0 or not slept[nb]:
+                continue
+            sign = 1.0
+            if na < nb:
+                first[k] = na
+                second[k] = nb
+            else:
+                first[k] = nb
+                second[k] = na
+                sign = -1.0
+            imp[k, 0] = entry_imp[e, 0]
+            imp[k, 1] = sign * entry_imp[e, 1]
+            imp[k, 2] = sign * entry_imp[e, 2]
+            imp[k, 3] = sign * entry_imp[e, 3]
+            k += 1
+    return k
+
+
+@njit
+def sleeping_ground(n, prev_n, moved, old_row, asleep, prev_gpn, prev_gpt, rows, imp):  # pragma: no cover
+    """The stored ground impulses of the particles asleep now (they hold no ground row): their
+    current rows into ``rows`` and (P_n, T_0, T_1, T_2) per unit mass into ``imp``; returns how many."""
+    k = 0
+    for i in range(n):
+        if not asleep[i]:
+            continue
+        o = old_row[i] if moved else i
+        if o < 0 or o >= prev_n or prev_gpn[o] == 0.0:
+            continue
+        rows[k] = i
+        imp[k, 0] = prev_gpn[o]
+        imp[k, 1] = prev_gpt[o, 0]
+        imp[k, 2] = prev_gpt[o, 1]
+        imp[k, 3] = prev_gpt[o, 2]
+        k += 1
+    return k
+
+
+@njit
+def _count_kept(first, nkept, row_start):  # pragma: no cover - compiled
+    for k in range(nkept):
+        row_start[first[k] + 1] += 1
+
+
+@njit
+def _file_kept(first, second, imp, nkept, row_start, entry_part, entry_imp):  # pragma: no cover - compiled
+    """File the kept sleeping contacts after the solved ones (``row_start[i]``: row i's cursor)."""
+    for k in range(nkept):
+        i = first[k]
+        e = row_start[i]
+        row_start[i] = e + 1
+        entry_part[e] = second[k]
+        entry_imp[e, 0] = imp[k, 0]
+        entry_imp[e, 1] = imp[k, 1]
+        entry_imp[e, 2] = imp[k, 2]
+        entry_imp[e, 3] = imp[k, 3]
+
+
+@njit
+def _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt, grows, gimp, ngkept):  # pragma: no cover
     """After filing: every cursor stands at its row's end, so shifting by one restores the starts;
-    then keep the ground rows' impulses per particle row."""
+    then keep the sleepers' ground impulses and the ground rows' impulses per particle row."""
     for i in range(n, 0, -1):
         row_start[i] = row_start[i - 1]
     row_start[0] = 0
+    for k in range(ngkept):
+        i = grows[k]
+        prev_gpn[i] = gimp[k, 0]
+        prev_gpt[i, 0] = gimp[k, 1]
+        prev_gpt[i, 1] = gimp[k, 2]
+        prev_gpt[i, 2] = gimp[k, 3]
     for k in range(rows.shape[0]):
         i = rows[k]
         prev_gpn[i] = gpn[k]
@@ -218,33 +355,40 @@ def _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt):  # pragma: 
 
 
 @njit
-def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt,
-                   row_start, row_id, entry_part, entry_imp, prev_gpn, prev_gpt):  # pragma: no cover
+def store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp, prev_gpn,
+                   prev_gpt, kept_first, kept_second, kept_imp, nkept, grows, gimp, ngkept):  # pragma: no cover
     """Keep this substep's impulses for the next one: contacts grouped by their first particle (CSR),
-    the ground rows' impulses per particle."""
+    then the kept sleeping contacts (``kept_*``, :func:`sleeping_entries`: none of them is among the
+    solved ones), the ground rows' impulses per particle, and the sleepers' kept ground impulses
+    (:func:`sleeping_ground`)."""
     for i in range(n + 1):
         row_start[i] = 0
     _count_rows(pi, 0, pi.shape[0], row_start)
+    _count_kept(kept_first, nkept, row_start)
     for i in range(n):
         row_start[i + 1] += row_start[i]  # exclusive prefix sums: row i starts at row_start[i]
         row_id[i] = ids[i]
         prev_gpn[i] = 0.0
     _file_entries(pi, pj, C, 0, pi.shape[0], row_start, entry_part, entry_imp)
-    _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt)
+    _file_kept(kept_first, kept_second, kept_imp, nkept, row_start, entry_part, entry_imp)
+    _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt, grows, gimp, ngkept)
 
 
 @njit(parallel=True)
 def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
-                            prev_gpn, prev_gpt, split):  # pragma: no cover - compiled
+                            prev_gpn, prev_gpt, split, kept_first, kept_second, kept_imp, nkept, grows, gimp,
+                            ngkept):  # pragma: no cover - compiled
     """:func:`store_impulses` with the two halves' contacts counted and filed at the same time:
-    their first particles are disjoint, so they touch disjoint rows; the straddling contacts follow
-    serially, so every row holds the same entries in the same order as the serial kernel makes."""
+    their first particles are disjoint, so they touch disjoint rows; the straddling contacts and the
+    kept sleeping ones follow serially, so every row holds the same entries in the same order as the
+    serial kernel makes."""
     m = pi.shape[0]
     for i in prange(n + 1):
         row_start[i] = 0
     for part in prange(2):
         _count_rows(pi, split[part], split[part + 1], row_start)
     _count_rows(pi, split[2], m, row_start)
+    _count_kept(kept_first, nkept, row_start)
     for i in range(n):
         row_start[i + 1] += row_start[i]
     for i in prange(n):
@@ -253,4 +397,5 @@ def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id
     for part in prange(2):
         _file_entries(pi, pj, C, split[part], split[part + 1], row_start, entry_part, entry_imp)
     _file_entries(pi, pj, C, split[2], m, row_start, entry_part, entry_imp)
-    _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt)
+    _file_kept(kept_first, kept_second, kept_imp, nkept, row_start, entry_part, entry_imp)
+    _finish_table(n, row_start, rows, gpn, gpt, prev_gpn, prev_gpt, grows, gimp, ngkept)

@@ -121,10 +121,10 @@ sleepers never reach the narrowphase.
 Waking does not spread within the substep: the sleepers beyond the first layer stay immovable
 while it is solved, so a hit on a sleeping row or deposit rebounds as from a wall that substep
 (a ball at 2 m/s into four touching sleepers on the ground: they stay, it bounces back), and the
-woken layer, left nearly at rest, wakes no further. A pile woken as a whole (sleep switched off,
-a kill overflow) starts its contacts cold: the impulses of contacts between two sleepers are not
-kept, so it sags by up to a few centimetres before it rests again. Both are limits of this sleep
-model (a solve over whole islands of touching sleepers would lift them).
+woken layer, left nearly at rest, wakes no further: a limit of this sleep model (a solve over
+whole islands of touching sleepers would lift it). Woken sleepers start their contacts from the
+impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep theirs"), so a pile
+woken as a whole (sleep switched off, a kill overflow) stays where it rests.
 
 **Order, parallel and deterministic.** The broadphase splits the particles into
 two halves of its sorted order (row after row of cells: two slabs of space). The contacts come
@@ -157,6 +157,8 @@ from engine.schema import Bool, Field, Float, Int
 from engine.system import System
 from systems.broadphase import Broadphase, CollisionSet, Pairs
 from systems.contact_memory import (
+    NOTHING_KEPT,
+    kept_for_sleepers,
     old_rows,
     recall_parallel,
     recall_serial,
@@ -595,9 +597,17 @@ class _Scratch:
 
     def __init__(self) -> None:
         self._arrays: dict[str, np.ndarray] = {}
-        #: particles and contacts of the last solve (whose impulses are stored for warm starting)
+        #: particles and stored contacts of the last solve (whose impulses are kept for warm starting)
         self.prev_n = 0
         self.prev_m = 0
+        #: who slept when a substep without pairs last wrote the table (it then holds their contacts
+        #: alone); None after a solve
+        self.sleeping_only: np.ndarray | None = None
+
+    def forget(self) -> None:
+        """Drop every stored impulse (the next solve starts cold)."""
+        self.prev_n = self.prev_m = 0
+        self.sleeping_only = None
 
     def get(self, name: str, shape: tuple[int, ...], dtype=np.float64) -> np.ndarray:
         """The first ``shape[0]`` rows of a buffer; growing keeps the old contents (warm-start data)."""
@@ -655,7 +665,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     m = pairs.count
     scratch = scratch or _Scratch()
     if m == 0:
-        scratch.prev_n = scratch.prev_m = 0  # nothing to warm start from next time
+        keep_sleeping_contacts(cs, scratch, warm_start)  # (nothing else to warm start from next time)
         return 0
     # the contacts in solve order, in scratch (the pair list is left as it is): partitioned into
     # three groups (both in half 0 of space, both in half 1, straddling), each coloured
@@ -765,14 +775,52 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
           gpt, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h, impact, warm,
           not all_finite(v), shift if toi and impact.any() else _NO_SHIFT, touching, _share_bound(cs, terrains,
                                                                                                    ground_gravity, h))
+    kept = NOTHING_KEPT  # (the contacts of two particles that slept through the broadphase: not solved)
+    if warm and slept is not _NO_SLEEPER:
+        kept = kept_for_sleepers(scratch.get, n, prev_n, row_start, entry_part, entry_imp, prev_gpn, prev_gpt,
+                                 moved, old_row, slept, asleep)
+    entry_part = scratch.get("entry_part", (m + kept.count,), np.int32)  # (kept: copied out of the old table)
+    entry_imp = scratch.get("entry_imp", (m + kept.count, 4))
     if parallel:
         store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
-                                prev_gpn, prev_gpt, split)
+                                prev_gpn, prev_gpt, split, *kept)
     else:
         store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
-                       prev_gpn, prev_gpt)
-    scratch.prev_n, scratch.prev_m = n, m
+                       prev_gpn, prev_gpt, *kept)
+    scratch.prev_n, scratch.prev_m, scratch.sleeping_only = n, m + kept.count, None
     return m
+
+
+_EMPTY_C = np.zeros((NCOL, 0))
+
+
+def keep_sleeping_contacts(cs: CollisionSet, scratch: _Scratch, warm_start: float) -> None:
+    """A substep without pairs: keep the stored impulses of contacts between two sleepers (and the
+    sleepers' ground impulses), drop the rest (:mod:`systems.contact_memory`, "Sleepers keep
+    theirs"). Nothing to do when the table already holds only the contacts of these very sleepers."""
+    n, prev_n, asleep = cs.count, scratch.prev_n, cs.asleep
+    if warm_start <= 0.0 or prev_n == 0 or not asleep.any():
+        scratch.forget()
+        return
+    ids = cs.id
+    rows_n = max(n, prev_n)
+    row_start = scratch.get("row_start", (rows_n + 1,), np.int32)
+    row_id = scratch.get("row_id", (rows_n,), np.int64)
+    moved = not (prev_n == n and np.array_equal(row_id[:n], ids))
+    same = scratch.sleeping_only
+    if not moved and same is not None and same.shape[0] == n and np.array_equal(same, asleep):
+        return
+    old_row = old_rows(row_id[:prev_n], ids) if moved else _NO_ROWS
+    prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
+    kept = kept_for_sleepers(scratch.get, n, prev_n, row_start, scratch.get("entry_part", (scratch.prev_m,), np.int32),
+                             scratch.get("entry_imp", (scratch.prev_m, 4)), prev_gpn, prev_gpt, moved, old_row, asleep,
+                             asleep)
+    entry_part = scratch.get("entry_part", (kept.count,), np.int32)
+    entry_imp = scratch.get("entry_imp", (kept.count, 4))
+    no_contact = np.zeros(0, np.int32)
+    store_impulses(no_contact, no_contact, ids, n, _EMPTY_C, _NO_ROWS, np.zeros(0), np.zeros((0, 3)), row_start,
+                   row_id, entry_part, entry_imp, prev_gpn, prev_gpt, *kept)
+    scratch.prev_n, scratch.prev_m, scratch.sleeping_only = n, kept.count, asleep.copy()
 
 
 class Narrowphase(System):
@@ -883,9 +931,13 @@ class Narrowphase(System):
     def process(self, dt: float) -> None:
         pairs: Pairs | None = self.scene.resources.get("pairs")
         cs: CollisionSet | None = self.scene.resources.get("collision")
-        if pairs is None or cs is None or pairs.count == 0 or pairs.time != self.scene.time:
-            self.contacts = 0  # nothing touches, or the broadphase did not run this substep (switched off)
-            self._scratch.prev_n = self._scratch.prev_m = 0
+        if pairs is None or cs is None or pairs.time != self.scene.time:
+            self.contacts = 0  # the broadphase did not run this substep (switched off)
+            self._scratch.forget()
+            return
+        if pairs.count == 0:  # nothing touches (the sleepers' contacts are kept)
+            self.contacts = 0
+            keep_sleeping_contacts(cs, self._scratch, self.warm_start)
             return
         self.contacts = solve_contacts(
             cs, pairs, h=dt,

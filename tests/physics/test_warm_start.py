@@ -145,3 +145,89 @@ def test_old_rows_finds_every_particle_under_its_stored_row(stored):
         ids = np.concatenate([rng.permutation(row_id)[: n // 2], rng.integers(-3, int(row_id.max()) + 5, 8)])
         want = [int(np.flatnonzero(row_id == k)[0]) if (row_id == k).any() else -1 for k in ids]
         np.testing.assert_array_equal(old_rows(row_id, ids), want)
+
+
+def _sleeping(text: str, threads: int = 1) -> str:
+    """The scene with the sleep system (a short rest window) and ``threads``."""
+    return text.replace("[scene]", f"[scene]\nthreads = {threads}").replace(
+        "[systems.terrain]", "[systems.terrain]\n[systems.sleep]\ntime = 1.0")
+
+
+@pytest.mark.parametrize("change", ["none", "kill an earlier row", "spawn a particle", "reverse the rows"])
+def test_a_sleeping_column_woken_starts_from_the_impulses_it_fell_asleep_with(make_scene, change):
+    """Statics again: the column (two sweeps) rests, falls asleep, and is woken as a whole (sleep
+    switched off). The broadphase reported none of its contacts while it slept; they keep their
+    impulses all the same (also when rows shift while it sleeps), so it goes on at rest. Started
+    cold, every ball would drop by g h in the first substep and the column sag by centimetres. (Kept
+    is what each contact had when its particles fell asleep; a lower ball that slept first has since
+    taken a little more load from above, hence the small tolerance: 1 % of g h, 0.1 mm.)"""
+    spares = [[-3.0 + 0.6 * k, 0.2, -3.0] for k in range(SPARES)]
+    column = [[0.0, 0.2 + 0.4 * k, 0.0] for k in range(HEIGHT)]
+    scene = make_scene(_sleeping(COLUMN.format(warm=1.0, position=spares + column)))
+    ids = scene.blocks()[0].live("id")[SPARES:].copy()
+    scene.step(SETTLE)
+    block = scene.blocks()[0]
+    assert block.live("asleep").all()
+    scene.step(30)  # (substeps without any pair: the kept impulses stay kept)
+    x0 = _of_column(scene, ids, "position").copy()
+    if change == "kill an earlier row":
+        mask = np.zeros(block.count, dtype=bool)
+        mask[0] = True
+        block.kill(mask)
+    elif change == "spawn a particle":
+        block.spawn(position=np.array([[3.0, 0.2, 3.0]]), radius=0.2, mass=1.0)
+    elif change == "reverse the rows":
+        block.reorder(np.arange(block.count)[::-1])
+    scene.step(2)
+    scene.schedule.set_enabled("sleep", False)
+    g, h = 9.81, scene.dt
+    for steps in (1, 10, 60):
+        scene.step(steps)
+        assert np.abs(_of_column(scene, ids, "velocity")).max() < 0.01 * g * h
+        np.testing.assert_allclose(_of_column(scene, ids, "position"), x0, rtol=0, atol=1e-4)
+
+
+def test_a_sleeping_friction_stack_woken_after_its_rows_swap_is_still_held(make_scene):
+    """The off-centre stack held by friction falls asleep; its two rows are swapped while it sleeps
+    (the kept tangential impulse acts on the pair's second particle, so it must change sign); woken,
+    friction still holds the top ball where it was."""
+    top = [0.15, 0.2 + float(np.sqrt(0.4**2 - 0.15**2)), 0.0]
+    scene = make_scene(_sleeping(COLUMN.format(warm=1.0, position=[[0.0, 0.2, 0.0], top])))
+    scene.step(SETTLE)
+    block = scene.blocks()[0]
+    assert block.live("asleep").all()
+    x0 = block.live("position")[np.argsort(block.live("id"))].copy()
+    block.reorder(np.array([1, 0]))
+    scene.step(2)  # (asleep: the table is written anew for the swapped rows, the kept contacts too)
+    scene.schedule.set_enabled("sleep", False)
+    g, h = 9.81, scene.dt
+    for steps in (1, 10, 60):
+        scene.step(steps)
+        order = np.argsort(block.live("id"))
+        assert np.abs(block.live("velocity")).max() < 0.01 * g * h
+        np.testing.assert_allclose(block.live("position")[order], x0, rtol=0, atol=1e-4)
+
+
+def test_kept_sleeping_impulses_are_the_same_bits_with_threads(make_scene, monkeypatch):
+    """The threaded store files the kept contacts as the serial one does: a column that sleeps, loses
+    a spare row and is woken gives the same bits with the parallel kernels forced on."""
+    import systems.broadphase as bp
+    import systems.narrowphase as nph
+
+    monkeypatch.setattr(nph, "PARALLEL_MIN", 0)
+    monkeypatch.setattr(bp, "PARALLEL_MIN", 0)
+    spares = [[-3.0 + 0.6 * k, 0.2, -3.0] for k in range(SPARES)]
+    column = [[0.0, 0.2 + 0.4 * k, 0.05 * k] for k in range(HEIGHT)]  # (leaning: friction too)
+    states = []
+    for threads in (1, 2):
+        scene = make_scene(_sleeping(COLUMN.format(warm=1.0, position=spares + column), threads),
+                           name=f"threads{threads}.toml")
+        scene.step(SETTLE)
+        block = scene.blocks()[0]
+        mask = np.zeros(block.count, dtype=bool)
+        mask[0] = True
+        block.kill(mask)
+        scene.schedule.set_enabled("sleep", False)
+        scene.step(40)
+        states.append(np.concatenate([block.live("position").ravel(), block.live("velocity").ravel()]))
+    np.testing.assert_array_equal(states[0], states[1])
