@@ -3,7 +3,9 @@
 On the terrain's own grid (one map cell per heightfield node, ``cell`` metres
 square, centred on the node, like the cells of the DEM it came from; with several
 terrains, the one ``terrain`` names, by default the first the scene lists: the others
-are not mapped, and snow on them counts in none of the maps) the system
+are not mapped, and snow over them, outside the mapped grid, counts in none of the maps; only
+particle blocks with a Collider are mapped: a ``collide = false`` block, which the terrain does not
+hold either, counts nowhere) the system
 records, every ``every`` steps:
 
 ``max_flow_depth`` (m)
@@ -52,12 +54,12 @@ given), ``off_map_particles`` and ``off_map_volume_m3`` (the particles alive at 
 cell is off the mapped grid, or a node the DEM had as NODATA, and their volume over the packing
 as in ``deposit_volume_m3``: snow in none of the maps, as with the terrain system's
 ``outside = "ignore"``, which lets particles fly on past the extent, with a DEM clipped by
-NODATA, or on another terrain than the one mapped; when not 0, the reach and the deposit volume
-are lower bounds, and ``deposit_volume_m3 + off_map_volume_m3`` is all the snow still there;
-particles with a non-finite position, in a failed run, are in neither), and
+NODATA, or over another terrain, outside the mapped grid; when not 0, the reach and the deposit
+volume are lower bounds, and ``deposit_volume_m3 + off_map_volume_m3`` is all the colliding snow
+still there; particles with a non-finite position or velocity, in a failed run, are in neither), and
 ``interrupted`` / ``failed`` (true / the error line, when the run stopped early:
 the maps then show part of the run), ``start_on_ground`` (false when the start lies off
-the mapped terrain: then its y is the particle's centre). Nodes the DEM had as NODATA
+the mapped terrain or over one of its NODATA nodes: then its y is the particle's centre). Nodes the DEM had as NODATA
 are NODATA (-9999) in the grids, blank in the picture, and count for none of the summary's
 figures.
 
@@ -289,7 +291,9 @@ class FlowMaps(System):
         # ground to ground, as the alpha angle is defined: the surface under the highest particle
         # (not its centre, which stands the slab's depth above it)
         ground = float(t.height_at(self.start[0], self.start[2]))
-        on_ground = math.isfinite(ground)  # (a start off the mapped terrain: its particle's centre)
+        # (a start off the mapped terrain, or over a NODATA node, whose height was only filled in for
+        # the physics: its particle's centre)
+        on_ground = math.isfinite(ground) and bool(data[self._node(self.start[0], self.start[2])])
         start = np.array([self.start[0], ground if on_ground else self.start[1], self.start[2]])
         drop = float(start[1] - tip[1])
         reach = float(dist[k])
@@ -303,10 +307,17 @@ class FlowMaps(System):
         )
         return out
 
+    def _node(self, x: float, z: float) -> tuple[int, int]:
+        """(row, column) of the map node whose cell holds the point (x, z) on the grid, as
+        :func:`bin_particles` rounds."""
+        t = self.terrain
+        return math.floor((z - t.z0) / t.cell + 0.5), math.floor((x - t.x0) / t.cell + 0.5)
+
     def _off_map(self, data: np.ndarray) -> tuple[int, float]:
         """(count, sum of 4/3 pi r^3 in m^3) of the live particles whose nearest node, as
         :func:`bin_particles` finds it, is off the grid or not a ``data`` node: the snow the deposit
-        map does not hold. Particles with a non-finite position (a failed run) count in neither."""
+        map does not hold. Particles :func:`bin_particles` skips (a non-finite position or
+        velocity: a failed run) count in neither."""
         t = self.terrain
         nz, nx = data.shape
         count, volume = 0, 0.0
@@ -314,7 +325,7 @@ class FlowMaps(System):
             b = tr.block
             n = b.count
             pos, radius = b.position[:n], b.radius[:n]
-            finite = np.isfinite(pos[:, 0]) & np.isfinite(pos[:, 2])
+            finite = np.isfinite(pos[:, 0]) & np.isfinite(pos[:, 2]) & np.isfinite(b.velocity[:n]).all(axis=1)
             # node index as bin_particles takes it, kept in floats (a far particle's index overflows int)
             with np.errstate(invalid="ignore", over="ignore"):
                 fi = np.floor((pos[:, 0] - t.x0) / t.cell + 0.5)

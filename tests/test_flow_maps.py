@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from conftest import run_lawine
 
+from components.particles import ParticleBlock
 from engine.dem import read_dem
 from engine.errors import LawineError, SceneError
 from systems.flow_maps import bin_particles
@@ -458,6 +459,33 @@ def test_snow_over_nodata_nodes_is_counted_off_the_map(make_scene, tmp_path):
     assert r["off_map_particles"] == 1
     assert r["off_map_volume_m3"] == pytest.approx(v / 0.5, rel=1e-12)
     assert r["deposit_volume_m3"] == pytest.approx(v / 0.5, rel=1e-12)
+
+
+def test_a_start_over_nodata_is_not_on_the_ground(make_scene, tmp_path):
+    """The highest particle (the runout's start) lies over the NODATA column: the height there was
+    only filled in for the physics, so the start is the particle's centre (y = 101), not "ground",
+    and the drop to the tip (a data node at 100 m) is 1 m."""
+    s = make_scene(HOLEY_SCENE.format(dem=_holey_dem(tmp_path), positions=[[-2.5, 101.0, 0.0], [0.5, 100.2, 0.0]],
+                                      velocities=[[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]]))
+    r = s.schedule.by_name["flow_maps"].system.runout()
+    assert r["start_on_ground"] is False
+    assert r["start"] == [-2.5, 101.0, 0.0]
+    assert r["drop_m"] == pytest.approx(1.0, rel=1e-12)
+
+
+def test_particles_with_a_non_finite_velocity_count_in_no_sum(make_scene, tmp_path):
+    """A failed run's particle (finite position, NaN or inf velocity) is skipped by the binning, so it
+    is in neither the deposit nor the off-map count; the finite one over data is in the deposit."""
+    s = make_scene(HOLEY_SCENE.format(dem=_holey_dem(tmp_path),
+                                      positions=[[0.5, 100.2, 0.0], [1.5, 100.2, 0.0], [-2.5, 100.2, 0.0]],
+                                      velocities=[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+    block = s.component("snow", ParticleBlock)
+    block.velocity[1, 0] = math.nan
+    block.velocity[2, 1] = math.inf
+    r = s.schedule.by_name["flow_maps"].system.runout()
+    v = 4 / 3 * math.pi * 0.2**3
+    assert r["deposit_volume_m3"] == pytest.approx(v / 0.5, rel=1e-12)
+    assert r["off_map_particles"] == 0 and r["off_map_volume_m3"] == 0.0
 
 
 def test_snow_flying_past_the_terrain_is_reported_and_warned_of(tmp_path):
