@@ -31,9 +31,10 @@ where slow motion matters.
 Switching a physics system on or off while the scene runs (sleep itself, the terrain, a
 plugin's force: any system of the forces, integrate or collide stage, by a key in the player)
 wakes every movable sleeper: their rest was judged under the physics before the switch. So does
-a change of the ground: a terrain given new heights (``terrain.heights = new``), a new cell size,
-or a terrain added or removed; this system sees it at its next substep (sleepers hold still for
-the substep in which the ground changed, then move).
+a change of the ground: a terrain given new heights (``terrain.heights = new``), a new cell size
+or position (``x0``, ``z0``), friction or restitution; this system sees it at its next substep
+(sleepers hold still for the substep in which the ground changed, then move). (The list of
+terrains is the scene's from the start: the terrain system takes it when it is set up.)
 
 A support can also vanish without moving: killed by another system (the
 terrain's ``outside = "kill"``, a merge, a plugin's sink). Every kill is
@@ -261,14 +262,17 @@ class Sleep(System):
             return
         self._wake_all_movable()
 
-    def _ground_now(self) -> list[tuple[Terrain, np.ndarray, float]]:
-        return [(t, t.heights, t.cell) for _, (t,) in self.scene.components(Terrain)]
+    def _ground_now(self) -> list[tuple[Terrain, np.ndarray, tuple[float, ...]]]:
+        """Each terrain, its heights array (replaced, never changed in place) and what else the terrain
+        contact reads from it: cell, position, friction, restitution."""
+        return [(t, t.heights, (t.cell, t.x0, t.z0, t.friction, t.restitution))
+                for _, (t,) in self.scene.components(Terrain)]
 
     def _ground_changed(self) -> bool:
-        """Whether a terrain got new heights or cell, or terrains came or went, since the last substep."""
+        """Whether a terrain got new heights, cell, position, friction or restitution since the last substep."""
         now = self._ground_now()
         changed = len(now) != len(self._ground) or any(
-            t is not t0 or h is not h0 or c != c0 for (t, h, c), (t0, h0, c0) in zip(now, self._ground, strict=True))
+            t is not t0 or h is not h0 or p != p0 for (t, h, p), (t0, h0, p0) in zip(now, self._ground, strict=True))
         self._ground = now
         return changed
 

@@ -406,10 +406,12 @@ particles = {{ position = [[0.0, 0.0, 0.0]] }}
     assert not scene.blocks()[0].asleep[0]
 
 
-def test_new_terrain_heights_wake_the_sleepers(make_scene):
-    """A ball asleep on flat ground at y = 0 (centre 0.2): the ground is lowered by 1 m. The sleep
-    system sees the new heights at its next substep and wakes the ball, which then falls freely
-    (y = 0.2 - g t^2 / 2, the closed form) and comes to rest on the new ground (centre at -0.8)."""
+@pytest.mark.parametrize("change", ["heights", "position", "friction"])
+def test_a_changed_terrain_wakes_the_sleepers(make_scene, change):
+    """A ball asleep on flat ground at y = 0 (centre 0.2). The ground is lowered by 1 m, or moved
+    100 m away, or made frictionless: the sleep system sees the change at its next substep and wakes
+    the ball. Lowered, the ball then falls freely (y = 0.2 - g t^2 / 2, the closed form) and comes to
+    rest on the new ground (centre at -0.8)."""
     from components.terrain import Terrain
 
     scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0]], time=0.1)
@@ -417,9 +419,16 @@ def test_new_terrain_heights_wake_the_sleepers(make_scene):
     scene.step(20)
     assert b.asleep[0]
     ground = scene.component("ground", Terrain)
-    ground.heights = ground.heights - 1.0
+    if change == "heights":
+        ground.heights = ground.heights - 1.0
+    elif change == "position":
+        ground.x0 += 100.0
+    else:
+        ground.friction = 0.0
     scene.step(1)  # (held for the substep in which the ground changed)
     assert not b.asleep[0] and b.position[0, 1] == 0.2
+    if change != "heights":
+        return
     scene.step(10)
     assert b.position[0, 1] == pytest.approx(0.2 - 0.5 * 9.81 * 0.1**2, rel=1e-9)
     scene.step(100)
