@@ -50,7 +50,7 @@ those under it.
 
 Random draws are made when the scene is built. Each emitter draws from a
 generator of its own, seeded by ``[scene] seed`` and the entity's place in
-``[[entities]]`` (numpy's ``SeedSequence(seed, spawn_key=(index,))``): the
+``[[entities]]`` (numpy's ``SeedSequence(seed, spawn_key=(EMITTER_STREAMS, index))``): the
 same scene gives the same particles, and changing one emitter (its count,
 a distribution, its region) leaves every other emitter's particles as they
 were. (``scene.rng`` is left to plugins.)
@@ -248,9 +248,14 @@ SCHEMA = {
 
 
 # -- regions ------------------------------------------------------------------------------------
+#: the first word of every emitter's spawn key: ``scene.rng.spawn(k)`` hands out the keys ``(i,)``, so a
+#: plugin spawning streams from the scene's generator gets none an emitter uses (the bytes of "emit")
+EMITTER_STREAMS = 0x656D6974
+
+
 def emitter_rng(seed: int, index: int) -> np.random.Generator:
     """The random generator of the emitter on entity ``index``: one stream per entity, from the scene's seed."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(EMITTER_STREAMS, index)))
 
 
 def in_polygon(px: np.ndarray, pz: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -291,23 +296,36 @@ def _polygon_area(poly: np.ndarray) -> float:
     return 0.5 * abs(float(np.dot(x, np.roll(z, -1)) - np.dot(z, np.roll(x, -1))))
 
 
-def without_repeats(poly: np.ndarray) -> np.ndarray:
+def without_repeats(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The corners without consecutive repeats (a closing corner equal to the first included, as GIS
-    files write them): a zero-length edge encloses nothing and would look like two edges touching."""
-    keep = np.any(poly != np.roll(poly, 1, axis=0), axis=1)
-    return poly[keep] if keep.any() else poly[:1]
+    files write them: a zero-length edge encloses nothing and would look like two edges touching),
+    and each kept corner's row in ``poly`` (the first of a run of equal corners, so a closing repeat
+    is the one dropped)."""
+    keep = np.any(poly != np.roll(poly, -1, axis=0), axis=1)  # (unlike the next corner)
+    rows = np.flatnonzero(keep) if keep.any() else np.zeros(1, dtype=np.int64)
+    return poly[rows], rows
+
+
+#: the most corners a polygon region may have (a region, not a survey: simplify finer outlines)
+MAX_POLYGON_CORNERS = 10_000
 
 
 def crossing_edges(poly: np.ndarray) -> tuple[int, int] | None:
-    """The first two edges (k, l), edge k from corner k to k + 1, that are not neighbours and meet
+    """Two edges (k, l), k < l, edge k from corner k to k + 1, that are not neighbours and meet
     (cross, touch or overlap), or None for a simple polygon.
 
     Segments p1 p2 and q1 q2 meet when each one's ends are not strictly on the same side of the
     other (orientation signs of the 2-D cross products), or, for collinear ends, when the
-    bounding boxes overlap. Exact in floating point for the signs that are not 0.
+    bounding boxes overlap. The signs are those of floating-point products: a corner within
+    rounding of another edge's line (some 1e-13 of the coordinates) may be taken as touching it,
+    and the polygon refused. Only edges whose bounding boxes overlap are tested: with the edges
+    sorted by their lowest x, those an edge's box can reach in x follow it in one run (a sweep).
     """
     m = poly.shape[0]
     a, b = poly, np.roll(poly, -1, axis=0)  # edge k: a[k] -> b[k]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)  # each edge's bounding box
+    by_x = np.argsort(lo[:, 0], kind="stable")
+    lowest_x = lo[by_x, 0]
 
     def orient(p, q, r):  # sign of (q - p) x (r - p)
         return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
@@ -317,8 +335,12 @@ def crossing_edges(poly: np.ndarray) -> tuple[int, int] | None:
         return ((np.minimum(p[..., 0], q[..., 0]) <= r[..., 0]) & (r[..., 0] <= np.maximum(p[..., 0], q[..., 0]))
                 & (np.minimum(p[..., 1], q[..., 1]) <= r[..., 1]) & (r[..., 1] <= np.maximum(p[..., 1], q[..., 1])))
 
-    for k in range(m - 2):
-        others = np.arange(k + 2, m if k > 0 else m - 1)  # not k's neighbours k - 1 and k + 1
+    for place in range(m):
+        k = int(by_x[place])
+        reach = int(np.searchsorted(lowest_x, hi[k, 0], side="right"))  # later edges starting within k's x
+        others = by_x[place + 1 : reach]
+        others = others[(lo[others, 1] <= hi[k, 1]) & (hi[others, 1] >= lo[k, 1])]  # boxes meet in z too
+        others = others[(others != (k + 1) % m) & (others != (k - 1) % m)]  # not k's neighbours
         if others.size == 0:
             continue
         p1, p2 = a[k], b[k]
@@ -331,7 +353,8 @@ def crossing_edges(poly: np.ndarray) -> tuple[int, int] | None:
         meet |= (o3 == 0) & between(q1, q2, p1)
         meet |= (o4 == 0) & between(q1, q2, p2)
         if meet.any():
-            return k, int(others[np.argmax(meet)])
+            other = int(others[np.argmax(meet)])
+            return min(k, other), max(k, other)
     return None
 
 
@@ -374,8 +397,10 @@ def _place_lattice(lo, hi, poly, spacing, count):
     for d in range(3):
         span = hi[d] - lo[d]
         steps = float(span) / spacing  # (Python floats: inf on overflow, no warning)
-        if not math.isfinite(steps):  # (a spacing so small the count overflows: far too many sites)
-            return None
+        if not math.isfinite(steps):
+            if d != 1:  # (a spacing so small the count overflows: far too many sites in a layer)
+                return None
+            steps = float(count)  # (in height: at most count layers are made)
         k = math.floor(steps + 1e-9) + 1
         start = lo[d] if d == 1 else lo[d] + 0.5 * (span - (k - 1) * spacing)
         axes.append((start, k))
@@ -416,13 +441,16 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         if values["y"] is not None:
             ctx.problem(f"{key}.y", "y is for polygon regions; a box has its own min/max")
     else:
-        poly = without_repeats(values["polygon"])
+        if values["polygon"].shape[0] > MAX_POLYGON_CORNERS:
+            ctx.problem(f"{key}.polygon", f"{values['polygon'].shape[0]:,} corners, more than the "
+                        f"{MAX_POLYGON_CORNERS:,} a region may have: simplify the outline")
+            return
+        poly, corner_rows = without_repeats(values["polygon"])
         crossing = crossing_edges(poly) if poly.shape[0] >= 3 else None
         if crossing is not None:
-            first, second = crossing
-            ctx.problem(f"{key}.polygon", f"its edges {first} and {second} (from corner {first} and from corner "
-                        f"{second}, counted from "
-                        "0 without repeated corners) cross or touch: give a simple polygon, one outline that does "
+            first, second = (int(corner_rows[e]) for e in crossing)
+            ctx.problem(f"{key}.polygon", f"its edges from corner {first} and from corner {second} (counted from 0, "
+                        "each to the next corner) cross or touch: give a simple polygon, one outline that does "
                         "not meet itself")
             return
         if poly.shape[0] < 3 or _polygon_area(poly) <= 0.0:

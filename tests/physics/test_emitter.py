@@ -307,13 +307,19 @@ def test_followers_are_stored(make_scene):
          r"emitter\.polygon: the polygon covers 5e-10 of its bounding box, less than 0\.0001: too thin"),
         # a bow-tie: its two lobes cancel in the shoelace sum, and its outline meets itself
         ("count = 5, polygon = [[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0]]",
-         r"emitter\.polygon: its edges 0 and 2 .* cross or touch: give a simple polygon"),
+         r"emitter\.polygon: its edges from corner 0 and from corner 2 .* cross or touch: give a simple polygon"),
         # unequal lobes (shoelace area > 0): refused the same way
         ("count = 5, polygon = [[0.0, 0.0], [3.0, 1.0], [3.0, 0.0], [0.0, 1.0]]",
-         r"emitter\.polygon: its edges 0 and 2 .* cross or touch"),
+         r"emitter\.polygon: its edges from corner 0 and from corner 2 .* cross or touch"),
+        # the same bow-tie closed as GIS files write it: the corners named are the user's rows
+        ("count = 5, polygon = [[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]",
+         r"emitter\.polygon: its edges from corner 0 and from corner 2 .* cross or touch"),
+        # a repeated corner inside the outline: still the user's rows (edge 3 -> 4 crosses 0 -> 1 at x = 1.5)
+        ("count = 5, polygon = [[0.0, 0.0], [2.0, 0.0], [2.0, 0.0], [2.0, 1.0], [1.0, -1.0]]",
+         r"emitter\.polygon: its edges from corner 0 and from corner 3 .* cross or touch"),
         # an outline touching itself at a corner (a figure of eight through (1, 1))
         ("count = 5, polygon = [[0.0, 0.0], [1.0, 1.0], [2.0, 0.0], [2.0, 2.0], [1.0, 1.0], [0.0, 2.0]]",
-         r"emitter\.polygon: its edges .* cross or touch"),
+         r"emitter\.polygon: its edges from corner .* cross or touch"),
         ("count = 5, polygon = 7", r"emitter\.polygon: expected a list of \[x, z\] rows of 2 finite numbers"),
         # a spacing so small that the site count overflows a float: refused, not a crash
         ("count = 5, layout = 'lattice', radius = 1e-323, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
@@ -442,8 +448,8 @@ def test_under_a_surface_is_allowed_where_nothing_collides_with_it(make_scene, s
 
 def test_a_thin_polygon_is_refused_whatever_the_count_and_seed(make_scene):
     """Coverage 5e-5 of its box (area 50 m^2 in a 1000 m square): refused for every count and seed
-    (the rule is the area ratio, not how a run of draws went); a fifth as thin as the floor, 5e-4, is
-    placed, all inside."""
+    (the rule is the area ratio, not how a run of draws went); a polygon covering 5e-4, five times the
+    floor, is placed, all inside."""
     thin = "polygon = [[0.0, 0.0], [1000.0, 1000.0], [1000.0, 1000.1]]"
     for count in (5, 45, 50):
         for seed in (1, 2, 5, 7):
@@ -492,3 +498,23 @@ box = {{ min = [2.0, 0.0, 0.0], max = [3.0, 1.0, 1.0] }}
                     "count = 30, radius = { uniform = [0.05, 0.1] }", "count = 31"):
         np.testing.assert_array_equal(b_state(a_table), base, err_msg=a_table)
     assert not np.array_equal(b_state("count = 30", seed=10), base)
+
+
+def test_a_polygon_of_too_many_corners_is_refused(make_scene):
+    from engine.emitter_table import MAX_POLYGON_CORNERS
+
+    angles = np.linspace(0.0, 2 * math.pi, MAX_POLYGON_CORNERS + 1, endpoint=False)
+    circle = np.round(np.stack([np.cos(angles), np.sin(angles)], axis=1), 12).tolist()
+    with pytest.raises(SceneError, match=r"emitter\.polygon: 10,001 corners, more than the 10,000 a region may have"):
+        _emitter_scene(make_scene, f"count = 5, polygon = {circle}")
+
+
+def test_a_lattice_spacing_tiny_for_the_height_alone_is_not_called_too_many_sites_a_layer(make_scene):
+    """A region 1e9 m tall and a spacing of 2e-300 m: the layer count overflows a float, but one layer
+    holds a single site, so the lattice is made (at most count layers): the scene fails on the
+    particles' mass (some 1e-900 kg: 0 in floats), not on the layer size."""
+    with pytest.raises(SceneError) as err:
+        _emitter_scene(make_scene, "count = 5, layout = 'lattice', radius = 1e-300, "
+                                   "box = { min = [0.0, 0.0, 0.0], max = [0.0, 1e9, 0.0] }")
+    assert "far too small" not in str(err.value)
+    assert "emitter.density: density and radius give a mass of 0 kg" in str(err.value)
