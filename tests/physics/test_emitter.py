@@ -518,3 +518,14 @@ def test_a_lattice_spacing_tiny_for_the_height_alone_is_not_called_too_many_site
                                    "box = { min = [0.0, 0.0, 0.0], max = [0.0, 1e9, 0.0] }")
     assert "far too small" not in str(err.value)
     assert "emitter.density: density and radius give a mass of 0 kg" in str(err.value)
+
+
+def test_the_emitter_streams_are_not_those_a_plugin_spawns_from_the_scene_generator():
+    """numpy's Generator.spawn(k) hands out SeedSequence(seed, spawn_key=(i,)): the emitters' keys
+    have a first word of their own, so a plugin spawning streams from scene.rng shares none."""
+    from engine.emitter_table import emitter_rng
+
+    theirs = [g.random(8) for g in np.random.default_rng(9).spawn(3)]
+    for index in range(3):
+        mine = emitter_rng(9, index).random(8)
+        assert not any(np.array_equal(mine, other) for other in theirs)
