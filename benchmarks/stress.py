@@ -17,8 +17,10 @@ same functions at a small size. A case *passes* when its invariant holds:
     10k particles dropped into a bowl (broadphase, narrowphase, terrain and
     sleep, as a scene runs them) and left to settle for 8 s; over the next 2 s
     the kinetic energy per particle must stay below 1e-3 m g r (a pile that
-    "boils" fails). ``pile-awake``: the same without the sleep system, so the
-    contact solver alone has to hold the pile still.
+    "boils" fails). Sleepers have no velocity, so the pile is then woken (sleep
+    switched off) and watched 2 s more against the same bound: a pile put to
+    sleep before it was at rest falls on. ``pile-awake``: the same without the
+    sleep system, so the contact solver alone has to hold the pile still.
 ``fast-10x`` / ``fast-100x``
     particles at 10 and 100 times a typical avalanche speed (5 m/s) hitting the
     terrain and each other. At one substep the narrowphase must refuse the
@@ -228,18 +230,28 @@ def pile(n: int = 10_000, settle_s: float = 6.0, watch_s: float = 2.0, sleep: bo
         r = float(scene.snapshot()["radius"].mean())
         m = float(scene.snapshot()["mass"].mean())
         scale = m * G * r  # J: the energy to lift one particle by its radius
-        worst = 0.0
-        for _ in range(20):
-            scene.step(max(1, watch // 20))
-            k, _ = scene.energy()
-            worst = max(worst, k / (scene.particle_count * scale))
+        def watched() -> float:  # the largest KE per particle over the watch, in m g r
+            worst = 0.0
+            for _ in range(20):
+                scene.step(max(1, watch // 20))
+                k, _ = scene.energy()
+                worst = max(worst, k / (scene.particle_count * scale))
+            return worst
+
+        worst = watched()
+        woken = None
+        if sleep:  # a sleeper's velocity is zero by definition: wake the pile and watch it again, so a
+            # pile put to sleep before it was at rest (frozen mid-settle) moves, and fails
+            scene.schedule.set_enabled("sleep", False)
+            woken = watched()
         snap = scene.snapshot()
         finite = bool(np.isfinite(snap["position"]).all())
     finally:
         scene.close()
-    ok = finite and worst < 1e-3
-    return StressResult(case, settle + watch, "pass" if ok else "fail",
-                        f"KE/particle {worst:.2e} m g r", {"n": n, "ke_per_mgr": worst, "finite": finite})
+    ok = finite and max(worst, woken or 0.0) < 1e-3
+    figure = f"KE/particle {worst:.2e} m g r" + ("" if woken is None else f", {woken:.2e} once woken")
+    return StressResult(case, settle + watch * (2 if sleep else 1), "pass" if ok else "fail", figure,
+                        {"n": n, "ke_per_mgr": worst, "ke_per_mgr_woken": woken, "finite": finite})
 
 
 # -- fast particles -------------------------------------------------------------------------------

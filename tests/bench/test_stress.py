@@ -56,3 +56,14 @@ def test_stress_table_has_one_row_per_case():
     lines = S.table(rows).splitlines()
     assert lines[0].split() == ["case", "steps", "result", "worst", "figure"]
     assert lines[2].split()[:3] == ["a", "10", "pass"] and lines[3].split()[:3] == ["bb", "1,000", "fail"]
+
+
+def test_the_pile_case_fails_a_pile_put_to_sleep_before_it_rests(monkeypatch):
+    """Sleepers have no velocity, so the first watch alone would pass any pile that sleeps: with a
+    sleep threshold of 1000 m/s (and 1000 m/s^2) the pile is put to sleep in mid-fall, and woken it falls on."""
+    scene = S.pile_scene
+    monkeypatch.setattr(S, "pile_scene", lambda *a, **k: scene(*a, **k).replace(
+        "[systems.sleep]\n", "[systems.sleep]\nspeed = 1000.0\ntime = 0.0\nacceleration = 1000.0\n"))
+    result = S.pile(300, settle_s=0.1, watch_s=1.0)
+    assert result.details["ke_per_mgr"] == 0.0  # asleep: nothing moves
+    assert result.result == "fail" and result.details["ke_per_mgr_woken"] > 1e-3
