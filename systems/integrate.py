@@ -150,6 +150,24 @@ class Integrate(System):
 
     scheme: str
 
+    def setup(self) -> None:
+        self.scene.schedule.on_switch.append(self._switched)
+
+    def reset(self) -> None:
+        if self._switched in self.scene.schedule.on_switch:
+            self.scene.schedule.on_switch.remove(self._switched)
+
+    def _switched(self, entries: list) -> None:
+        """Switched on or off while the scene runs: drop the accelerations and drag rates the force
+        systems gathered meanwhile (this system clears them as it applies them; switched off, nothing
+        does), so switching back on applies one substep's forces, not all the substeps' since."""
+        if not any(e.system is self for e in entries):
+            return
+        for _, (_, vel) in self.matches():
+            b = vel.block
+            b.acceleration[: b.count] = 0.0
+            b.drag_rate[: b.count] = 0.0
+
     def process(self, dt: float) -> None:
         for _, (_, vel) in self.matches():
             b = vel.block

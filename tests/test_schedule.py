@@ -124,7 +124,24 @@ def test_disable_and_reenable_at_runtime_keeps_state(make_scene):
     assert s.snapshot()["position"][0, 1] < y
     assert s.schedule.toggle("gravity") is True
     s.step(1)
-    assert s.snapshot()["velocity"][0, 1] < v[1]
+    assert s.snapshot()["velocity"][0, 1] == pytest.approx(v[1] - 9.81 * s.dt, rel=1e-12)
+
+
+def test_integrate_switched_off_and_on_applies_one_substep_of_gravity_not_the_backlog(make_scene):
+    """Gravity adds g to the acceleration every substep, and integrate clears it as it applies it:
+    switched off for 100 steps, integrate must not apply 100 steps of gravity when switched back on
+    (dv = g dt in the next step, not 101 g dt)."""
+    s = make_scene(HEADER + ONE_PARTICLE + """
+[systems.gravity]
+[systems.integrate]
+""")
+    s.step(5)
+    s.schedule.set_enabled("integrate", False)
+    s.step(100)
+    v = s.snapshot()["velocity"][0].copy()
+    s.schedule.set_enabled("integrate", True)
+    s.step(1)
+    assert s.snapshot()["velocity"][0, 1] - v[1] == pytest.approx(-9.81 * s.dt, rel=1e-12)
 
 
 def test_scene_can_start_a_system_disabled(make_scene):
