@@ -3,9 +3,11 @@
 A non-finite number in a particle's state spreads: one NaN position becomes a
 NaN pair distance, a NaN impulse, and a few steps later the whole pile is NaN
 and nothing says where it started. The guard checks every particle block's
-``position``, ``velocity``, ``acceleration`` and ``drag_rate`` columns, and the ``mass``,
+``position``, ``velocity``, ``acceleration`` and ``drag_rate`` columns, the ``mass``,
 ``inv_mass`` and ``radius`` they are computed with (a mass must be positive, +inf for an
-immovable particle; an inverse mass and a radius finite), and stops the run with
+immovable particle; an inverse mass and a radius finite), and the coefficients the contacts
+and drag read (``restitution``, ``friction``, ``drag``: a NaN there gives no NaN state, only
+wrong physics, so it is caught where it is written), and stops the run with
 :class:`engine.errors.NonFiniteStateError` naming
 
 * the system that produced it (with ``every_system = true``, the default, the
@@ -20,7 +22,7 @@ With ``every_system = false`` it checks once per substep in the ``post`` stage
 "kill"`` removes the offending particles instead (counted in
 ``block.killed["non-finite"]``) and records each event in :attr:`Guard.events`.
 
-Cost: one pass over 13 floats per particle per check.
+Cost: one pass over 16 floats per particle per check.
 """
 
 from __future__ import annotations
@@ -37,20 +39,22 @@ from engine.schedule import SystemEntry
 from engine.schema import Bool, Choice, Field
 from engine.system import FIXED_STAGES, System
 
-CHECKED = ("position", "velocity", "acceleration", "drag_rate", "mass", "inv_mass", "radius")
+CHECKED = ("position", "velocity", "acceleration", "drag_rate", "mass", "inv_mass", "radius", "restitution",
+           "friction", "drag")
 
 
 @njit
-def count_nonfinite(x, v, a, k, m, w, r):  # pragma: no cover - compiled
+def count_nonfinite(x, v, a, k, m, w, r, e, mu, f):  # pragma: no cover - compiled
     """How many rows have a non-finite value in any of the columns, or a mass that is not positive
     (NaN, or <= 0: +inf, an immovable particle's, passes)."""
     bad = 0
     for i in range(x.shape[0]):
         s = (x[i, 0] + x[i, 1] + x[i, 2] + v[i, 0] + v[i, 1] + v[i, 2] + a[i, 0] + a[i, 1] + a[i, 2] + k[i]
-             + w[i] + r[i])
+             + w[i] + r[i] + e[i] + mu[i] + f[i])
         # a sum of finite numbers can overflow to inf; only then look closer
         if not math.isfinite(s) or not m[i] > 0.0:
-            ok = math.isfinite(k[i]) and math.isfinite(w[i]) and math.isfinite(r[i]) and m[i] > 0.0
+            ok = (math.isfinite(k[i]) and math.isfinite(w[i]) and math.isfinite(r[i]) and math.isfinite(e[i])
+                  and math.isfinite(mu[i]) and math.isfinite(f[i]) and m[i] > 0.0)
             for d in range(3):
                 ok = ok and math.isfinite(x[i, d]) and math.isfinite(v[i, d]) and math.isfinite(a[i, d])
             if not ok:
@@ -123,7 +127,8 @@ class Guard(System):
             if n == 0:
                 continue
             bad = count_nonfinite(block.position[:n], block.velocity[:n], block.acceleration[:n],
-                                  block.drag_rate[:n], block.mass[:n], block.inv_mass[:n], block.radius[:n])
+                                  block.drag_rate[:n], block.mass[:n], block.inv_mass[:n], block.radius[:n],
+                                  block.restitution[:n], block.friction[:n], block.drag[:n])
             if bad == 0:
                 continue
             mask = nonfinite_mask(block)

@@ -23,7 +23,8 @@ class Poison(System):
     params = {
         "at_step": Field(Int(ge=0), default=3),
         "row": Field(Int(ge=0), default=2),
-        "column": Field(Choice(("velocity", "acceleration", "position", "mass", "inv_mass", "radius")),
+        "column": Field(Choice(("velocity", "acceleration", "position", "mass", "inv_mass", "radius", "restitution",
+                                  "friction", "drag")),
                         default="velocity"),
         "value": Field(Choice(("nan", "inf")), default="nan"),
     }
@@ -75,10 +76,11 @@ def test_inf_acceleration_is_blamed_on_the_force_system_not_integrate(make_scene
         s.step(1)
 
 
-@pytest.mark.parametrize("column", ["mass", "inv_mass", "radius"])
+@pytest.mark.parametrize("column", ["mass", "inv_mass", "radius", "restitution", "friction", "drag"])
 def test_nan_in_what_the_state_is_computed_with_is_blamed_on_its_system(make_scene, column):
     """A NaN mass, inverse mass or radius is caught in its step too (drag would take a NaN mass for an
-    immovable particle, the contacts a NaN radius for a NaN position), and named."""
+    immovable particle, the contacts a NaN radius for a NaN position), and named; so is a NaN in the
+    coefficients the contacts and drag read (they make no NaN state, only wrong physics)."""
     s = _scene(make_scene, f'at_step = 0\ncolumn = "{column}"')
     with pytest.raises(NonFiniteStateError, match=rf"after system 'poison' .* 1 of 4 particles .* in {column} "):
         s.step(1)
