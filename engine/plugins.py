@@ -26,6 +26,7 @@ register is ambiguous, and a scene using it is refused naming both.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import pkgutil
 import sys
@@ -117,13 +118,44 @@ def _check(obj: object, what: str) -> type[System]:
             f"{what} is {obj!r}, not a lawine system class "
             "(a subclass of engine.System with a stage)"
         )
-    from engine.schema import Field
+    from engine.schema import REQUIRED, Context, Field, Kind
 
+    query = getattr(obj, "query", ())
+    if not isinstance(query, tuple) or not all(isinstance(c, type) for c in query):
+        raise PluginError(f"{what}: its query must be a tuple of component classes, e.g. (Velocity,), "
+                          f"found {query!r}")
+    for attribute in ("after", "before", "sets"):
+        names = getattr(obj, attribute, ())
+        if not isinstance(names, tuple) or not all(isinstance(n, str) for n in names):
+            raise PluginError(f"{what}: its {attribute} must be a tuple of system or set names, e.g. "
+                              f"(\"gravity\",), found {names!r}")
     params = getattr(obj, "params", {})
     if not isinstance(params, Mapping) or not all(isinstance(k, str) and isinstance(f, Field)
                                                   for k, f in params.items()):
         raise PluginError(f"{what}: its params must map names to engine.Field (Field(Float(), default=...)), "
                           f"found {params!r}")
+    if vars(obj).get("_checked_params") is params:  # (loaded before: its defaults are converted already)
+        return obj  # type: ignore[return-value]
+    taken = set(dir(System)) | {"scene", "instance_name", "_checked_params"}
+    converted = {}
+    for key, spec in params.items():
+        if key in taken:
+            raise PluginError(f"{what}: its param {key!r} would hide the System attribute of that name: rename it")
+        if not isinstance(spec.kind, Kind):
+            raise PluginError(f"{what}: its param {key!r} has kind {spec.kind!r}, not an engine kind "
+                              "(Float(), Int(), Bool(), Vec(3), ...)")
+        if spec.default is REQUIRED or spec.default is None:
+            continue
+        # a default is a value as a scene would write it: checked, and handed over as a written one would be
+        ctx = Context(what)
+        value = spec.kind.convert(spec.default, ctx, key)
+        if ctx.problems:
+            raise PluginError(f"{what}: the default of its param {key!r} is not valid: {ctx.problems[0].message}")
+        if value is not spec.default:
+            converted[key] = dataclasses.replace(spec, default=value)
+    if converted:
+        params = obj.params = {**params, **converted}  # type: ignore[attr-defined]
+    obj._checked_params = params  # type: ignore[attr-defined]
     return obj  # type: ignore[return-value]
 
 

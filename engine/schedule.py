@@ -103,16 +103,19 @@ class Schedule:
                                 f"but the scene has no system or set of that name"
                             )
                         continue
+                    if members == [e]:  # (a kind or set with other members orders e against those)
+                        if other in e.strict and other in (e.name, type(e.system).name):
+                            raise ScheduleError(f"system {e.name!r} cannot run {relation} itself")
+                        continue
                     for m in members:
                         if m is e:
-                            if other in e.strict and other in (e.name, type(e.system).name):
-                                raise ScheduleError(f"system {e.name!r} cannot run {relation} itself")
                             continue
                         if m.stage != stage:
-                            # Across stages the stage order decides; contradicting it is an error.
+                            # Across stages the stage order decides; contradicting it is an error, in
+                            # the scene's constraints and in the class's own alike
                             other_index = STAGES.index(m.stage)
                             ok = other_index < stage_index if relation == "after" else other_index > stage_index
-                            if not ok and other in e.strict:
+                            if not ok:
                                 raise ScheduleError(
                                     f"system {e.name!r} (stage {stage}) cannot run {relation} "
                                     f"{m.name!r} (stage {m.stage})"
@@ -194,9 +197,11 @@ class Schedule:
                     continue
                 t0 = clock()
                 system.process(dt)
-            except LawineError:
-                raise
-            except Exception as err:  # a system's bug (a plugin's, say): one line naming it
+            except LawineError as err:
+                if type(err) is not LawineError or "systems." in str(err):
+                    raise  # (lawine's own errors say where they come from)
+                raise SystemFailedError(f"systems.{e.name}: {err}") from err  # (a plugin raising the base class)
+            except (Exception, SystemExit) as err:  # a system's bug (a plugin's, say): one line naming it
                 raise SystemFailedError(f"systems.{e.name}: failed while running: {_where(err)}") from err
             ms = (clock() - t0) * 1e-6
             e.last_ms += ms

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from components import Collider, Transform, Velocity
-from engine import Field, Float, Int, Str, System
+from components.particles import ParticleBlock
+from engine import Field, Float, Int, Str, System, Vec
 
 #: (instance name, stage) of every probe run, in order, across all scenes of a test
 LOG: list[str] = []
@@ -152,3 +155,99 @@ class BadStage(System):
 
     name = "bad_stage"
     stage = "physics"
+
+
+class QueryNotATuple(System):
+    """A query of one class, not a tuple of them."""
+
+    name = "query_not_a_tuple"
+    stage = "forces"
+    query = Velocity
+
+
+class BeforeAString(System):
+    """``before = "gravity"`` (a string: it would be read as seven one-letter names)."""
+
+    name = "before_a_string"
+    stage = "forces"
+    before = "gravity"
+
+
+class KindNotAKind(System):
+    """A param whose kind is not an engine kind."""
+
+    name = "kind_not_a_kind"
+    stage = "forces"
+    params = {"k": Field(3, default=1)}
+
+
+class DefaultOutOfBounds(System):
+    """A param whose default its own kind refuses."""
+
+    name = "default_out_of_bounds"
+    stage = "forces"
+    params = {"k": Field(Float(ge=0.0), default=-1.0)}
+
+
+class ParamHidesProcess(System):
+    """A param named like a System method."""
+
+    name = "param_hides_process"
+    stage = "forces"
+    params = {"process": Field(Float(), default=1.0)}
+
+
+class VectorDefault(System):
+    """A vector param with a list default: handed over as a written one would be (a float64 array)."""
+
+    name = "vector_default"
+    stage = "forces"
+    params = {"v": Field(Vec(3), default=[0, 0, 1])}
+    seen: ClassVar[list] = []
+
+    def process(self, dt):
+        VectorDefault.seen.append(self.v)
+
+
+class AfterALaterStage(System):
+    """A forces system whose class asks to run after integrate (a later stage): impossible."""
+
+    name = "after_a_later_stage"
+    stage = "forces"
+    after = ("integrate",)
+
+    def process(self, dt):
+        pass
+
+
+class BlockProbe(System):
+    """Queries the ParticleBlock itself: runs only while the block has live particles."""
+
+    name = "block_probe"
+    stage = "forces"
+    query = (ParticleBlock,)
+
+    def process(self, dt):
+        LOG.append(self.instance_name)
+
+
+class Exits(System):
+    """Calls sys.exit while running."""
+
+    name = "exits"
+    stage = "forces"
+
+    def process(self, dt):
+        raise SystemExit("plugin quit")
+
+
+class RaisesLawineError(System):
+    """Raises lawine's base error class while running."""
+
+    name = "raises_lawine_error"
+    stage = "forces"
+
+    def process(self, dt):
+        from engine.errors import LawineError
+
+        raise LawineError("something wrong")

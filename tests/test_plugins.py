@@ -155,6 +155,11 @@ particles = { position = [[0.0, 0.0, 0.0]] }
         ("no_such_module_xyz:Thing", "cannot import system"),
         ("probes:Missing", "cannot import system"),
         ("probes:BadStage", "'probes:BadStage': its stage 'physics' is not one of lawine's (spawn, forces,"),
+        ("probes:QueryNotATuple", "its query must be a tuple of component classes"),
+        ("probes:BeforeAString", "its before must be a tuple of system or set names"),
+        ("probes:KindNotAKind", "its param 'k' has kind 3, not an engine kind"),
+        ("probes:DefaultOutOfBounds", "the default of its param 'k' is not valid: expected a number >= 0"),
+        ("probes:ParamHidesProcess", "its param 'process' would hide the System attribute of that name"),
     ],
 )
 def test_bad_plugin_paths_are_refused(make_scene, target, message):
@@ -225,3 +230,21 @@ def test_a_closed_scene_refuses_to_run(make_scene):
     s.close()
     with pytest.raises(RuntimeError, match="closed"):
         s.step()
+
+
+def test_a_list_default_is_handed_over_as_a_written_value_would_be(make_scene):
+    """Vec(3) gives a float64 array for a value written in the scene; its default must be one too."""
+    import probes
+
+    probes.VectorDefault.seen.clear()
+    s = make_scene('[systems.x]\nsystem = "probes:VectorDefault"\n[systems.y]\nsystem = "probes:VectorDefault"\n'
+                   'v = [0.0, 0.0, 2.0]\n')
+    s.step(1)
+    given, written = probes.VectorDefault.seen
+    assert isinstance(given, np.ndarray) and given.dtype == np.float64 and given.tolist() == [0.0, 0.0, 1.0]
+    assert isinstance(written, np.ndarray) and written.tolist() == [0.0, 0.0, 2.0]
+
+
+def test_a_class_ordering_that_contradicts_the_stages_is_refused(make_scene):
+    with pytest.raises(SceneError, match=r"'x' \(stage forces\) cannot run after 'integrate' \(stage integrate\)"):
+        make_scene('[systems.x]\nsystem = "probes:AfterALaterStage"\n[systems.integrate]\n')
