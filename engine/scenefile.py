@@ -207,6 +207,8 @@ def _check_keys(systems: list[SystemSpec], ctx: Context) -> None:
     from engine.player import BINDINGS
 
     player_keys = {b.key: b.help for b in BINDINGS}
+    # (held with the mouse, not bound: shift + left drag pans, so pressing shift would toggle too)
+    player_keys.update(dict.fromkeys(("LSHIFT", "RSHIFT"), "pan with the left mouse button"))
     taken: dict[str, str] = {}
     for sp in systems:
         if sp.key is None:

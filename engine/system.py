@@ -106,8 +106,11 @@ class System(esper.Processor):
         """Run condition. Default: the query matches and a matched block has live particles."""
         if not self.query:
             return True
+        from components.particles import ParticleBlock
+
         for _, comps in esper.get_components(*self.query):
-            block = getattr(comps[0], "block", None)
+            first = comps[0]
+            block = first if isinstance(first, ParticleBlock) else getattr(first, "block", None)
             if block is None or block.count > 0:
                 return True
         return False

@@ -142,6 +142,8 @@ def test_system_common_keys_are_checked():
         ({"gravity": "F1"}, "systems.gravity.key", "'F1' is the player's own key (particle bounding boxes)"),
         ({"gravity": "space"}, "systems.gravity.key", "'space' is the player's own key"),
         ({"gravity": "w", "integrate": "W"}, "systems.integrate.key", "'W' already toggles systems.gravity"),
+        ({"gravity": "LSHIFT"}, "systems.gravity.key", "'LSHIFT' is the player's own key (pan with the left mouse"),
+        ({"gravity": "rshift"}, "systems.gravity.key", "'rshift' is the player's own key"),
         ({"gravity": "HASH", "integrate": "pound"}, "systems.integrate.key",  # (pyglet: one key, two names)
          "'pound' already toggles systems.gravity"),
         ({"gravity": "NOSUCHKEY"}, "systems.gravity.key", "'NOSUCHKEY' is not a key name"),

@@ -1,5 +1,6 @@
 """Schedule: stage order, before/after constraints, cycles, run conditions, switches, timing."""
 
+import numpy as np
 import probes
 import pytest
 
@@ -168,6 +169,25 @@ substeps = 4
     assert set(s.schedule.step_ms()) == {"gravity", "integrate"}
 
 
+def test_a_systems_time_in_a_step_is_the_sum_over_its_substeps(make_scene, monkeypatch):
+    """With a clock that advances 1 ms at every reading, each run of a system reads 1 ms: a step of 4
+    substeps gives it 4 ms (not the last substep's 1 ms), three steps 12 ms in total."""
+    import time as clock_module
+
+    ticks = iter(range(0, 10**12, 1_000_000))
+    s = make_scene("""
+[scene]
+dt = 0.01
+substeps = 4
+[systems.gravity]
+[systems.integrate]
+""" + ONE_PARTICLE)
+    monkeypatch.setattr(clock_module, "perf_counter_ns", lambda: next(ticks))
+    s.step(3)
+    e = s.schedule.by_name["gravity"]
+    assert e.last_ms == pytest.approx(4.0) and e.total_ms == pytest.approx(12.0)
+
+
 def test_sets_switch_all_their_members():
     from engine.schedule import Schedule, SystemEntry
     from engine.system import System
@@ -293,3 +313,29 @@ def test_a_subclass_saying_unique_is_still_of_its_bases_kind(make_scene, tmp_pat
     finally:
         sys.path.remove(str(tmp_path))
         sys.modules.pop("kinds2", None)
+
+
+def test_a_system_querying_the_block_itself_does_not_run_while_it_is_empty(make_scene):
+    """The default run condition: a block with live particles. A query of (ParticleBlock,) counts the
+    block itself: with every particle killed, the system is skipped."""
+    probes.LOG.clear()
+    s = make_scene(HEADER + ONE_PARTICLE + '[systems.b]\nsystem = "probes:BlockProbe"\n')
+    s.step(2)
+    assert probes.LOG == ["b", "b"]
+    block = s.blocks()[0]
+    block.kill(np.ones(block.count, dtype=bool))
+    s.step(3)
+    assert probes.LOG == ["b", "b"] and s.schedule.by_name["b"].skipped == 3
+
+
+@pytest.mark.parametrize(("target", "message"), [
+    ("probes:Exits", "systems.x: failed while running: SystemExit: plugin quit"),
+    ("probes:RaisesLawineError", "systems.x: something wrong"),
+])
+def test_a_system_that_exits_or_raises_lawines_error_is_named(make_scene, target, message):
+    from engine.errors import SystemFailedError
+
+    s = make_scene(HEADER + ONE_PARTICLE + f'[systems.x]\nsystem = "{target}"\n')
+    with pytest.raises(SystemFailedError) as err:
+        s.step(1)
+    assert message in str(err.value)
