@@ -20,6 +20,7 @@ Bevy and flecs found a game loop needs:
 
 from __future__ import annotations
 
+import functools
 import graphlib
 import time
 from collections.abc import Callable, Iterable
@@ -33,6 +34,24 @@ __all__ = ["Schedule", "ScheduleError", "SystemEntry"]
 
 class ScheduleError(LawineError):
     """Ordering constraints that cannot be satisfied (a cycle, an unknown name)."""
+
+
+@functools.cache
+def player_frame_names() -> frozenset[str]:
+    """The frame systems ``lawine play`` adds to a scene that does not list them, and their sets
+    (``debug``): a scene may order its own frame systems against them, and validating or running it
+    headless, where they are absent, is no error (the order is kept where they run)."""
+    from engine.player import FRAME_SYSTEMS
+    from engine.plugins import PluginError, load_system
+
+    names = set()
+    for name, _ in FRAME_SYSTEMS:
+        names.add(name)
+        try:
+            names.update(load_system(name).sets)
+        except PluginError:  # (a frame system that cannot load: the player says so when it starts)
+            pass
+    return frozenset(names)
 
 
 @dataclass
@@ -97,7 +116,7 @@ class Schedule:
                 for other in names:
                     members = self._members(other)
                     if not members:
-                        if other in e.strict:
+                        if other in e.strict and other not in player_frame_names():
                             raise ScheduleError(
                                 f"system {e.name!r} wants to run {relation} {other!r}, "
                                 f"but the scene has no system or set of that name"

@@ -251,3 +251,13 @@ class RaisesLawineError(System):
         from engine.errors import LawineError
 
         raise LawineError("something wrong")
+
+
+class OverlayProbe(System):
+    """A frame-stage overlay (for ordering against the player's frame systems)."""
+
+    name = "overlay_probe"
+    stage = "overlay"
+
+    def process(self, dt):
+        LOG.append(self.instance_name)

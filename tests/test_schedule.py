@@ -339,3 +339,26 @@ def test_a_system_that_exits_or_raises_lawines_error_is_named(make_scene, target
     with pytest.raises(SystemFailedError) as err:
         s.step(1)
     assert message in str(err.value)
+
+
+@pytest.mark.parametrize("other", ["debug", "render", "hud"])
+def test_ordering_against_the_players_frame_systems_is_no_error_where_they_are_absent(make_scene, other):
+    """lawine play adds render, hud and the debug overlays; a scene ordering its overlay after them
+    validates and runs headless too (nothing to order there), while a name nobody has is refused."""
+    make_scene(HEADER + f'[systems.o]\nsystem = "probes:OverlayProbe"\nafter = ["{other}"]\n')
+    with pytest.raises(SceneError, match="the scene has no system or set of that name"):
+        make_scene(HEADER + '[systems.o]\nsystem = "probes:OverlayProbe"\nafter = ["nosuch"]\n')
+
+
+def test_the_player_orders_an_overlay_after_the_debug_set(tmp_path):
+    from engine.player import load_spec
+    from engine.scene import Scene
+
+    path = tmp_path / "o.toml"
+    path.write_text(HEADER + '[systems.o]\nsystem = "probes:OverlayProbe"\nafter = ["debug"]\n')
+    scene = Scene(load_spec(path))
+    try:
+        names = [e.name for e in scene.schedule.frame]
+        assert all(names.index("o") > names.index(n) for n in names if n.startswith("debug_"))
+    finally:
+        scene.close()
