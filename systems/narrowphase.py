@@ -124,7 +124,10 @@ while it is solved, so a hit on a sleeping row or deposit rebounds as from a wal
 woken layer, left nearly at rest, wakes no further: a limit of this sleep model (a solve over
 whole islands of touching sleepers would lift it). Woken sleepers start their contacts from the
 impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep theirs"), so a pile
-woken as a whole (sleep switched off, a kill overflow) stays where it rests.
+woken as a whole (sleep switched off, a kill overflow) goes on from its support forces instead of
+sagging. Those are the impulses each contact had when its particles fell asleep, not all from the
+same moment, so a woken pile is a little off balance: most balls move less than a millimetre, and
+one resting at its friction limit may slip.
 
 **Order, parallel and deterministic.** The broadphase splits the particles into
 two halves of its sorted order (row after row of cells: two slabs of space). The contacts come

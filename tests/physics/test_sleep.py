@@ -8,6 +8,8 @@ with brute force).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -442,3 +444,25 @@ def test_unchanged_terrain_leaves_the_sleepers_asleep(make_scene):
     assert b.asleep[0]
     scene.step(50)
     assert b.asleep[0]
+
+
+def test_the_shipped_pile_woken_after_it_slept_stays_put():
+    """scenes/pile.toml settles and sleeps; switched awake (sleep off), its contacts start from the
+    impulses they fell asleep with, so over the next second no ball moves by 1 mm (started cold, the
+    pile sagged: hundreds of balls moved)."""
+    from engine.scene import Scene
+
+    scene = Scene.load(Path(__file__).resolve().parents[2] / "scenes" / "pile.toml")
+    try:
+        for _ in range(20):
+            scene.step(60)
+            if scene.snapshot()["asleep"].all():
+                break
+        assert scene.snapshot()["asleep"].all()
+        x0 = scene.snapshot()["position"].copy()
+        scene.schedule.set_enabled("sleep", False)
+        scene.step(round(1.0 / scene.dt))
+        moved = np.linalg.norm(scene.snapshot()["position"] - x0, axis=1)
+        assert moved.max() < 1e-3
+    finally:
+        scene.close()

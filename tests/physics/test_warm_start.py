@@ -153,7 +153,8 @@ def _sleeping(text: str, threads: int = 1) -> str:
         "[systems.terrain]", "[systems.terrain]\n[systems.sleep]\ntime = 1.0")
 
 
-@pytest.mark.parametrize("change", ["none", "kill an earlier row", "spawn a particle", "reverse the rows"])
+@pytest.mark.parametrize("change", ["none", "kill an earlier row", "spawn a particle", "reverse the rows",
+                                    "kill a row, and a touching pair spawned awake"])
 def test_a_sleeping_column_woken_starts_from_the_impulses_it_fell_asleep_with(make_scene, change):
     """Statics again: the column (two sweeps) rests, falls asleep, and is woken as a whole (sleep
     switched off). The broadphase reported none of its contacts while it slept; they keep their
@@ -178,7 +179,15 @@ def test_a_sleeping_column_woken_starts_from_the_impulses_it_fell_asleep_with(ma
         block.spawn(position=np.array([[3.0, 0.2, 3.0]]), radius=0.2, mass=1.0)
     elif change == "reverse the rows":
         block.reorder(np.arange(block.count)[::-1])
+    elif change.startswith("kill a row"):  # (pairs exist while the rows have moved: the solve keeps them)
+        mask = np.zeros(block.count, dtype=bool)
+        mask[0] = True
+        block.kill(mask)
+        block.spawn(position=np.array([[3.0, 0.2, 3.0], [3.0, 0.2, 3.399]]), radius=0.2, mass=1.0)
     scene.step(2)
+    if change.startswith("kill a row"):
+        contacts = next(e.system for e in scene.schedule.fixed if e.name == "narrowphase").contacts
+        assert contacts == 1 and not block.live("asleep")[-2:].any()  # (the new pair, solved)
     scene.schedule.set_enabled("sleep", False)
     g, h = 9.81, scene.dt
     for steps in (1, 10, 60):
@@ -210,7 +219,8 @@ def test_a_sleeping_friction_stack_woken_after_its_rows_swap_is_still_held(make_
 
 def test_kept_sleeping_impulses_are_the_same_bits_with_threads(make_scene, monkeypatch):
     """The threaded store files the kept contacts as the serial one does: a column that sleeps, loses
-    a spare row and is woken gives the same bits with the parallel kernels forced on."""
+    a spare row while a touching pair spawned awake is solved (so the kept contacts are remapped in
+    the threaded solve), and is then woken gives the same bits with the parallel kernels forced on."""
     import systems.broadphase as bp
     import systems.narrowphase as nph
 
@@ -227,6 +237,8 @@ def test_kept_sleeping_impulses_are_the_same_bits_with_threads(make_scene, monke
         mask = np.zeros(block.count, dtype=bool)
         mask[0] = True
         block.kill(mask)
+        block.spawn(position=np.array([[3.0, 0.2, 3.0], [3.0, 0.2, 3.399]]), radius=0.2, mass=1.0)
+        scene.step(2)
         scene.schedule.set_enabled("sleep", False)
         scene.step(40)
         states.append(np.concatenate([block.live("position").ravel(), block.live("velocity").ravel()]))
