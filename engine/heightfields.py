@@ -13,8 +13,9 @@ exactly, any other function up to its sampling).
     gravity ``g sin t`` down-slope and the normal load ``g cos t``.
 ``slope``
     ``incline`` plus smooth bumps: a sum of six plane waves of wavelength about
-    ``wavelength`` (0.7 to 1.4 times it), random directions and phases from
-    ``seed``, scaled so the bumps stay within +-``bumpiness`` metres.
+    ``wavelength`` (wavenumbers 0.7 to 1.4 times its, so wavelengths 0.71 to 1.43
+    times it), random directions and phases from ``seed``, scaled so the bumps stay
+    within +-``bumpiness`` metres.
 """
 
 from __future__ import annotations

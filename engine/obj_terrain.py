@@ -9,7 +9,10 @@ to a cell beyond the mesh, and continue its slope from the two nodes before
 them): the height of each grid node is the highest triangle
 above it (the top surface, the one a falling particle meets), by barycentric
 interpolation. Nodes no triangle covers are filled from their neighbours like
-NODATA cells of a DEM.
+NODATA cells of a DEM, and are NODATA for the flow maps as those are. The grid spans
+the vertices the faces use (a loose vertex is no terrain). The mesh must be y-up
+(y the height, as everywhere in lawine): a z-up export (x, y on the ground, z the
+height) reads as a folded sheet; turn it y-up before loading.
 
 The result is an ordinary :class:`components.terrain.Terrain`, and *that*
 heightfield is what both the collision and the renderer use, so the drawn
@@ -161,12 +164,16 @@ def _continue_slope(out: np.ndarray, covered: np.ndarray) -> None:
     covered[-1, fill] = True
 
 
-def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.ndarray, float, float, float]:
-    """Resample an OBJ surface: (heights (nz, nx), cell, x0, z0).
+def obj_heightfield(path: str | Path,
+                    cell: float | None = None) -> tuple[np.ndarray, float, float, float, np.ndarray]:
+    """Resample an OBJ surface: (heights (nz, nx), cell, x0, z0, holes).
 
-    ``cell`` defaults to the median x-z edge length of the mesh.
+    ``cell`` defaults to the median x-z edge length of the mesh. ``holes`` (nz, nx) bool: the nodes
+    under no face (filled from their neighbours; the far row and column continuing the mesh's slope
+    are not holes). The grid spans the vertices the faces use (a vertex no face uses is no terrain).
     """
     verts, tris = load_obj_mesh(path)
+    used = verts[np.unique(tris)]  # (a loose vertex, a line's or a point's, would stretch the grid)
     a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
     area2 = np.abs((b[:, 0] - a[:, 0]) * (c[:, 2] - a[:, 2]) - (c[:, 0] - a[:, 0]) * (b[:, 2] - a[:, 2]))
     if not (area2 > 0).any():
@@ -176,10 +183,10 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
         edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
         edges = edges[edges > 0]
         cell = float(np.median(edges))
-    x0, z0 = float(verts[:, 0].min()), float(verts[:, 2].min())
+    x0, z0 = float(used[:, 0].min()), float(used[:, 2].min())
     # (what the errors call the cell: the user's, or the default they never wrote)
     which = f"cell {cell:.10g} m" if given else f"the default cell (the median edge) {cell:.10g} m"
-    width, depth = float(verts[:, 0].max()) - x0, float(verts[:, 2].max()) - z0  # the mesh's extent, m
+    width, depth = float(used[:, 0].max()) - x0, float(used[:, 2].max()) - z0  # the mesh's extent, m
     far_too_many = too_many_nodes(width, depth, cell)
     if far_too_many:
         ax, az = far_too_many
@@ -202,12 +209,12 @@ def obj_heightfield(path: str | Path, cell: float | None = None) -> tuple[np.nda
     rasterize(verts, np.ascontiguousarray(tris), x0, z0, float(cell), nx, nz, out, covered)
     # the last column and row, where they lie beyond the mesh, continue its slope from the two nodes
     # before them (exact for a plane), so the strip of mesh before them is not drawn flat
-    if x0 + (nx - 1) * cell > float(verts[:, 0].max()) and nx >= 3:
+    if x0 + (nx - 1) * cell > float(used[:, 0].max()) and nx >= 3:
         _continue_slope(out.T, covered.T)
-    if z0 + (nz - 1) * cell > float(verts[:, 2].max()) and nz >= 3:
+    if z0 + (nz - 1) * cell > float(used[:, 2].max()) and nz >= 3:
         _continue_slope(out, covered)
     if not covered.any():
         raise ObjCellError(f"{path}: no grid node lies under a face at {which}: choose a smaller cell")
     if not covered.all():
         out = fill_nodata(out, covered)
-    return out, float(cell), x0, z0
+    return out, float(cell), x0, z0, ~covered

@@ -49,11 +49,15 @@ SCHEMA = {
     "function": Field(Choice(tuple(FUNCTIONS)), default=None, doc="procedural height function"),
     "size": Field(Vec(2, Float(gt=0.0, le=1e6)), default=None, doc="extent in x and z (functions)", unit="m"),
     "cell": Field(Float(ge=MIN_CELLSIZE, le=MAX_CELLSIZE), default=None, doc="grid spacing (functions, OBJ)", unit="m"),
-    "angle": Field(Float(gt=-89.0, lt=89.0), default=30.0, doc="incline/slope angle, falling towards +x", unit="deg"),
-    "bumpiness": Field(Float(ge=0.0, le=1e6), default=0.0, doc="slope bump amplitude", unit="m"),
-    "wavelength": Field(Float(ge=MIN_CELLSIZE, le=1e9), default=8.0, doc="slope bump wavelength", unit="m"),
-    "height": Field(COORDINATE, default=0.0, doc="function height at x = 0", unit="m"),
-    "seed": Field(Int(ge=0), default=0, doc="seed of the slope's bumps"),
+    # (the function keys default to None here, so that a key given where it means nothing is found:
+    # their defaults are FUNCTION_DEFAULTS)
+    "angle": Field(Float(gt=-89.0, lt=89.0), default=None, doc="incline/slope angle, falling towards +x (30)",
+                   unit="deg"),
+    "bumpiness": Field(Float(ge=0.0, le=1e6), default=None, doc="slope bump amplitude (0)", unit="m"),
+    "wavelength": Field(Float(ge=MIN_CELLSIZE, le=1e9), default=None,
+                        doc="slope bump wavelength (8; at least 2.8 cells)", unit="m"),
+    "height": Field(COORDINATE, default=None, doc="function height at x = 0 (0)", unit="m"),
+    "seed": Field(Int(ge=0), default=None, doc="seed of the slope's bumps (0)"),
     "anchor": Field(
         Choice(("center", "file")), default=None,
         doc="DEM placement: grid centre at 0 (center, the default), or map coordinates (file); .asc only",
@@ -64,9 +68,43 @@ SCHEMA = {
 }
 
 
+#: the keys each height function reads, and their defaults
+FUNCTION_DEFAULTS: dict[str, dict[str, Any]] = {
+    "flat": {"height": 0.0},
+    "incline": {"angle": 30.0, "height": 0.0},
+    "slope": {"angle": 30.0, "bumpiness": 0.0, "wavelength": 8.0, "seed": 0, "height": 0.0},
+}
+FUNCTION_KEYS = ("angle", "bumpiness", "wavelength", "height", "seed")
+#: the shortest bump wavelength, in cells: the bumps' wavenumbers reach 1.4 times the nominal one, and
+#: a wave needs two cells at least to be drawn (and felt) as a wave on the grid rather than as noise
+MIN_WAVELENGTH_CELLS = 2.0 * 1.4
+
+
+def _function_keys(values: dict[str, Any], ctx: Context, key: str) -> dict[str, Any] | None:
+    """The function's own keys with their defaults filled in; a key it does not read is a problem."""
+    function = values["function"]
+    own = FUNCTION_DEFAULTS[function]
+    users = {k: [f for f, keys in FUNCTION_DEFAULTS.items() if k in keys] for k in FUNCTION_KEYS}
+    stray = [k for k in FUNCTION_KEYS if values[k] is not None and k not in own]
+    for k in stray:
+        ctx.problem(f"{key}.{k}", f"{k} is for function {' or '.join(map(repr, users[k]))}, not {function!r}: "
+                    "remove it")
+    if stray:
+        return None
+    return {k: values[k] if values[k] is not None else default for k, default in own.items()}
+
+
 def _from_function(values: dict[str, Any], ctx: Context, key: str) -> tuple[np.ndarray, float, float, float] | None:
     size = values["size"] if values["size"] is not None else np.array([64.0, 64.0])
     cell = values["cell"] if values["cell"] is not None else 0.5
+    shape = _function_keys(values, ctx, key)
+    if shape is None:
+        return None
+    if "wavelength" in shape and shape["bumpiness"] > 0.0 and shape["wavelength"] < MIN_WAVELENGTH_CELLS * cell:
+        shortest = MIN_WAVELENGTH_CELLS * cell
+        ctx.problem(f"{key}.wavelength", f"bumps of wavelength {shape['wavelength']:g} m on a grid of cell {cell:g} m "
+                    f"would be noise: give at least {MIN_WAVELENGTH_CELLS:g} cells ({shortest:g} m), or a smaller cell")
+        return None
     far_too_many = too_many_nodes(size[0], size[1], cell)
     if far_too_many:
         ax, az = far_too_many
@@ -91,10 +129,7 @@ def _from_function(values: dict[str, Any], ctx: Context, key: str) -> tuple[np.n
     z0 = -0.5 * (nz - 1) * cell
     xs, zs = np.meshgrid(x0 + cell * np.arange(nx), z0 + cell * np.arange(nz))
     func = FUNCTIONS[values["function"]]
-    heights = func(
-        xs, zs, angle=values["angle"], height=values["height"], bumpiness=values["bumpiness"],
-        wavelength=values["wavelength"], seed=values["seed"],
-    )
+    heights = func(xs, zs, **shape)
     return np.asarray(heights, dtype=np.float64), cell, x0, z0
 
 
@@ -125,7 +160,9 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
                 return None
 
             try:
-                return obj_heightfield(path, values["cell"])
+                heights, cell, x0, z0, holes = obj_heightfield(path, values["cell"])
+                # (nodes under no face are NODATA for the maps, as a DEM's are; no map coordinates)
+                return heights, cell, x0, z0, None, holes if holes.any() else None
             except ObjCellError as err:  # the cell given does not suit the mesh: say so at .cell
                 ctx.problem(f"{key}.cell" if values["cell"] is not None else f"{key}.file", str(err))
                 return None
@@ -148,6 +185,12 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     if has_file and values["size"] is not None:
         ctx.problem(f"{key}.size", "size is for functions; a file has its own extent")
         return
+    if has_file:
+        for k in FUNCTION_KEYS:
+            if values[k] is not None:
+                ctx.problem(f"{key}.{k}", f"{k} is for function terrains; a file has its own heights (move it "
+                            "with offset)")
+                return
     if has_function and values["anchor"] is not None:
         ctx.problem(f"{key}.anchor", "anchor is for DEMs (.asc); a function terrain is centred at x = z = 0 "
                     "(move it with offset)")

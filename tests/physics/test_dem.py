@@ -464,3 +464,51 @@ def test_without_a_nodata_line_minus_9999_is_nodata(tmp_path):
     # a file that names another NODATA_value has -9999 as a height (the default is for files without the line)
     named = read_dem(_write(tmp_path / "e.asc", HEADER.replace("-9999", "-1"), holey))
     assert named.filled == 0 and named.heights[1, 1] == -9999.0
+
+
+def test_obj_vertex_no_face_uses_does_not_stretch_the_terrain(make_scene, tmp_path):
+    """The 4 m x 3 m plane with one more vertex 500 m away that no face uses: the grid is the plane's
+    (17 x 13 nodes at cell 0.25, from x = z = 0), not a 500 m sheet of filled-in ground."""
+    path = tmp_path / "stray.obj"
+    corners = [(0, 0), (4, 0), (4, 3), (0, 3)]
+    path.write_text("\n".join(f"v {x} {1 + 0.2 * x - 0.1 * z} {z}" for x, z in corners)
+                    + "\nv 500 0 500\nf 1 4 3\nf 1 3 2\n")
+    t = _terrain(make_scene, path, "cell = 0.25")
+    assert (t.nx, t.nz) == (17, 13) and (t.x0, t.z0) == (0.0, 0.0)
+    assert t.nodata is None  # (every node under a face)
+
+
+def test_obj_nodes_under_no_face_are_nodata_for_the_maps(make_scene, tmp_path):
+    """An L of two unit squares (x in [0, 2], z in [0, 1], and x in [0, 1], z in [1, 2]) at cell 0.5:
+    the nodes strictly inside the missing square (x > 1, z > 1) are under no face: NODATA, filled."""
+    path = tmp_path / "ell.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 0 1\nv 1 0 1\nv 2 0 1\nv 0 0 2\nv 1 0 2\n"
+                    "f 1 2 5\nf 1 5 4\nf 2 3 6\nf 2 6 5\nf 4 5 8\nf 4 8 7\n")
+    t = _terrain(make_scene, path, "cell = 0.5")
+    x, z = np.meshgrid(t.x0 + 0.5 * np.arange(t.nx), t.z0 + 0.5 * np.arange(t.nz))
+    np.testing.assert_array_equal(t.nodata, (x > 1.0) & (z > 1.0))
+    np.testing.assert_allclose(t.heights, 0.0)
+
+
+@pytest.mark.parametrize(("table", "message"), [
+    ("file = 'FILE'\nangle = 45.0", r"terrain\.angle: angle is for function terrains; a file has its own heights"),
+    ("file = 'FILE'\nseed = 3", r"terrain\.seed: seed is for function terrains"),
+    ("function = 'incline'\nbumpiness = 2.0", r"terrain\.bumpiness: bumpiness is for function 'slope', not 'incline'"),
+    ("function = 'flat'\nangle = 45.0", r"terrain\.angle: angle is for function 'incline' or 'slope', not 'flat'"),
+    ("function = 'slope'\nbumpiness = 0.3\nwavelength = 1.0\ncell = 0.5",
+     r"terrain\.wavelength: bumps of wavelength 1 m on a grid of cell 0\.5 m would be noise: give at least 2\.8 cells"),
+])
+def test_terrain_keys_that_mean_nothing_there_are_refused(make_scene, tmp_path, table, message):
+    plane = tmp_path / "plane.asc"
+    plane.write_text("ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n0 0\n0 0\n")
+    with pytest.raises(SceneError, match=message):
+        make_scene(f"[[entities]]\nname = 'g'\n[entities.terrain]\n{table.replace('FILE', str(plane))}\n")
+
+
+def test_the_function_keys_keep_their_defaults(make_scene):
+    """incline without angle: 30 degrees (y = -tan 30 x); slope without bumps: the same plane."""
+    for function in ("incline", "slope"):
+        s = make_scene(f"[[entities]]\nname = 'g'\nterrain = {{ function = '{function}', size = [4.0, 4.0] }}\n")
+        t = s.component("g", Terrain)
+        x = t.x0 + t.cell * np.arange(t.nx)
+        np.testing.assert_allclose(t.heights[0], -np.tan(np.radians(30.0)) * x, atol=1e-12)
