@@ -68,20 +68,34 @@ def too_many_nodes(span_x: float, span_z: float, cell: float) -> tuple[float, fl
 
 
 
-def _check_statements(path: Path) -> None:
-    """Refuse ``v`` lines with fewer than three coordinates and ``f`` lines with fewer than three
-    corners, naming the line: pywavefront's lenient parser drops such faces silently (a hole in
-    the surface, filled flat) or misreads such vertices."""
+#: the fewest values pywavefront reads on each kind of line (it indexes them without a check)
+_FEWEST = {b"v": (3, "a vertex needs x y z"), b"vn": (3, "a normal needs x y z"),
+           b"vt": (2, "a texture coordinate needs u v (pywavefront, which reads the file, takes no 'vt u')"),
+           b"f": (3, "a face needs at least 3 corners")}
+
+
+def _check_statements(path: Path) -> str:
+    """Refuse lines with fewer values than pywavefront reads (``v``, ``vn`` and ``f`` with fewer than
+    three, ``vt`` with fewer than two), naming the line: its lenient parser drops such faces silently
+    (a hole in the surface, filled flat), misreads such vertices, or fails without saying where.
+    Returns the text encoding to read the file with: UTF-8, or Latin-1 where the file is not UTF-8
+    (a comment in another encoding; the statements themselves are ASCII)."""
+    encoding = "utf-8"
     with open(path, "rb") as f:
         for number, raw in enumerate(f, 1):
+            if encoding == "utf-8":
+                try:
+                    raw.decode("utf-8")
+                except UnicodeDecodeError:
+                    encoding = "latin-1"
             words = raw.split(b"#", 1)[0].split()
-            if not words or words[0] not in (b"v", b"f"):
+            if not words or words[0] not in _FEWEST:
                 continue
             given = len(words) - 1
-            if words[0] == b"v" and given < 3:
-                raise ObjTerrainError(f"{path}: line {number}: a vertex needs x y z, found {given} value(s)")
-            if words[0] == b"f" and given < 3:
-                raise ObjTerrainError(f"{path}: line {number}: a face needs at least 3 corners, found {given}")
+            fewest, what = _FEWEST[words[0]]
+            if given < fewest:
+                raise ObjTerrainError(f"{path}: line {number}: {what}, found {given} value(s)")
+    return encoding
 
 
 def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -90,7 +104,7 @@ def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     problem = unreadable(path, "an OBJ file")
     if problem:
         raise ObjTerrainError(f"{path}: {problem}")
-    _check_statements(path)
+    encoding = _check_statements(path)
     import pywavefront
 
     # pywavefront logs every unknown statement as a warning; we check the result ourselves.
@@ -98,9 +112,11 @@ def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     level = logger.level
     logger.setLevel(logging.ERROR)
     try:
-        scene = pywavefront.Wavefront(str(path), collect_faces=True, create_materials=True)
-    except IndexError:  # pywavefront's face parser indexes the vertex list directly
-        raise ObjTerrainError(f"{path}: a face references a vertex that does not exist") from None
+        scene = pywavefront.Wavefront(str(path), collect_faces=True, create_materials=True, encoding=encoding)
+    except IndexError:  # pywavefront's face parser indexes the vertex lists directly
+        raise ObjTerrainError(f"{path}: a face corner references a vertex, texture coordinate or normal that does "
+                              "not exist, or the faces mix corner forms (v, v/vt, v//vn, v/vt/vn) within one "
+                              "object") from None
     except Exception as err:  # pywavefront raises bare Exceptions, ValueError...
         raise ObjTerrainError(f"{path}: not a readable OBJ file: {type(err).__name__}: {err}") from None
     finally:

@@ -247,7 +247,11 @@ def test_obj_vertices_may_carry_colours_on_some_lines(make_scene, tmp_path):
         ("# empty\n", r"no vertices"),
         ("v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\n",
          r"every face is vertical or degenerate seen from above: not a terrain surface"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 7\n", r"a face references a vertex that does not exist"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 7\n", r"a face corner references a vertex, texture coordinate or normal "
+                                                 r"that does not exist"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvt 0.5\nf 1/1 2/1 3/1\n",
+         r"line 4: a texture coordinate needs u v \(pywavefront, which reads the file, takes no 'vt u'\), found 1"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvn 0 1\nf 1//1 2//1 3//1\n", r"line 4: a normal needs x y z, found 2 value"),
         ("v 0 0 zz\n", r"not a readable OBJ file: ValueError"),
     ],
 )
@@ -512,3 +516,11 @@ def test_the_function_keys_keep_their_defaults(make_scene):
         t = s.component("g", Terrain)
         x = t.x0 + t.cell * np.arange(t.nx)
         np.testing.assert_allclose(t.heights[0], -np.tan(np.radians(30.0)) * x, atol=1e-12)
+
+
+def test_obj_with_a_comment_in_another_encoding_than_utf8_is_read(make_scene, tmp_path):
+    """A Latin-1 comment (an exporter's German "Hoehe" with an o-umlaut) in an otherwise plain file."""
+    path = tmp_path / "latin1.obj"
+    path.write_bytes(b"# H\xf6he\nv 0 1 0\nv 2 1 0\nv 2 1 2\nv 0 1 2\nf 1 4 3\nf 1 3 2\n")
+    t = _terrain(make_scene, path, "cell = 1.0")
+    np.testing.assert_allclose(t.heights, 1.0)
