@@ -362,3 +362,15 @@ def test_the_player_orders_an_overlay_after_the_debug_set(tmp_path):
         assert all(names.index("o") > names.index(n) for n in names if n.startswith("debug_"))
     finally:
         scene.close()
+
+
+def test_a_kind_name_orders_a_system_after_the_others_of_its_kind(make_scene):
+    """w (a probe) after "probe", the kind: it runs after v, the other probe, and is not refused for
+    naming its own kind (only a name that stands for itself alone is)."""
+    probes.LOG.clear()
+    s = make_scene(HEADER + '[systems.w]\nsystem = "probes:Probe"\nafter = ["probe"]\n'
+                   '[systems.v]\nsystem = "probes:Probe"\n')
+    s.step(1)
+    assert probes.LOG == ["v", "w"]
+    with pytest.raises(SceneError, match="cannot run after itself"):
+        make_scene(HEADER + '[systems.w]\nsystem = "probes:Probe"\nafter = ["probe"]\n')
