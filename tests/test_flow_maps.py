@@ -245,23 +245,25 @@ def test_speed_and_pressure_are_the_bulk_flows_not_the_fastest_particles(make_sc
     assert maps_system.max_pressure.max() == pytest.approx(0.5 * 400 * u**2 / 1000, rel=1e-12)
 
 
+#: three particles at 100 m/s from x = -20 m over a flat 50 m x 10 m terrain (``systems``: the schedule)
+FLYING = """
+[scene]
+dt = 0.01
+{systems}
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [50.0, 10.0], cell = 1.0 }}
+[[entities]]
+name = "snow"
+particles = {{ position = [[-20.0, 0.2, 0.0], [-20.0, 0.2, 1.0], [-20.0, 0.2, -1.0]], velocity = [[100.0, 0.0, 0.0]] }}
+"""
+
+
 def test_snow_leaving_the_terrain_is_counted_and_said(tmp_path):
     """Particles that fly off the DEM's extent are killed there: runout.json says how many, and the run
     warns that the runout is cut off at the edge."""
     scene = tmp_path / "off.toml"
-    scene.write_text("""
-[scene]
-dt = 0.01
-[systems.gravity]
-[systems.integrate]
-[systems.terrain]
-[[entities]]
-name = "ground"
-terrain = { function = "flat", size = [50.0, 10.0], cell = 1.0 }
-[[entities]]
-name = "snow"
-particles = { position = [[-20.0, 0.2, 0.0], [-20.0, 0.2, 1.0], [-20.0, 0.2, -1.0]], velocity = [[100.0, 0.0, 0.0]] }
-""")
+    scene.write_text(FLYING.format(systems="[systems.gravity]\n[systems.integrate]\n[systems.terrain]"))
     r = run_lawine("run", str(scene), "--steps", "100", "--quiet", "--maps", str(tmp_path / "m"))
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "m" / "runout.json").read_text())
@@ -493,19 +495,8 @@ def test_snow_flying_past_the_terrain_is_reported_and_warned_of(tmp_path):
     terrain are at x = 80 after 1 s, off the map. runout.json counts them and their volume
     (3 x 4/3 pi 0.1^3 / 0.6, the default radius and packing), and the run warns."""
     scene = tmp_path / "fly.toml"
-    scene.write_text("""
-[scene]
-dt = 0.01
-[systems.integrate]
-[systems.terrain]
-outside = "ignore"
-[[entities]]
-name = "ground"
-terrain = { function = "flat", size = [50.0, 10.0], cell = 1.0 }
-[[entities]]
-name = "snow"
-particles = { position = [[-20.0, 0.2, 0.0], [-20.0, 0.2, 1.0], [-20.0, 0.2, -1.0]], velocity = [[100.0, 0.0, 0.0]] }
-""")
+    scene.write_text(FLYING.format(systems='[systems.integrate]\n[systems.terrain]\noutside = "ignore"'))
+
     r = run_lawine("run", str(scene), "--steps", "100", "--quiet", "--maps", str(tmp_path / "m"))
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "m" / "runout.json").read_text())

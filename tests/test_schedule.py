@@ -155,23 +155,9 @@ enabled = false
     assert probes.LOG == [] and "a" not in s.schedule.enabled_names()
 
 
-def test_timing_recorded_per_system_and_summed_over_substeps(make_scene):
-    s = make_scene("""
-[scene]
-dt = 0.01
-substeps = 4
-[systems.gravity]
-[systems.integrate]
-""" + ONE_PARTICLE)
-    s.step(3)
-    e = s.schedule.by_name["gravity"]
-    assert e.runs == 12 and e.last_ms > 0 and e.total_ms >= e.last_ms
-    assert set(s.schedule.step_ms()) == {"gravity", "integrate"}
-
-
-def test_a_systems_time_in_a_step_is_the_sum_over_its_substeps(make_scene, monkeypatch):
+def test_timing_recorded_per_system_and_summed_over_substeps(make_scene, monkeypatch):
     """With a clock that advances 1 ms at every reading, each run of a system reads 1 ms: a step of 4
-    substeps gives it 4 ms (not the last substep's 1 ms), three steps 12 ms in total."""
+    substeps gives it 4 ms (not the last substep's 1 ms), three steps 12 ms in total, 12 runs."""
     import time as clock_module
 
     ticks = iter(range(0, 10**12, 1_000_000))
@@ -185,7 +171,8 @@ substeps = 4
     monkeypatch.setattr(clock_module, "perf_counter_ns", lambda: next(ticks))
     s.step(3)
     e = s.schedule.by_name["gravity"]
-    assert e.last_ms == pytest.approx(4.0) and e.total_ms == pytest.approx(12.0)
+    assert e.runs == 12 and e.last_ms == pytest.approx(4.0) and e.total_ms == pytest.approx(12.0)
+    assert set(s.schedule.step_ms()) == {"gravity", "integrate"}
 
 
 def test_sets_switch_all_their_members():
