@@ -26,7 +26,6 @@ register is ambiguous, and a scene using it is refused naming both.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.metadata
 import pkgutil
 import sys
@@ -118,7 +117,7 @@ def _check(obj: object, what: str) -> type[System]:
             f"{what} is {obj!r}, not a lawine system class "
             "(a subclass of engine.System with a stage)"
         )
-    from engine.schema import REQUIRED, Context, Field, Kind
+    from engine.schema import Context, Field, Kind
 
     query = getattr(obj, "query", ())
     if not isinstance(query, tuple) or not all(isinstance(c, type) for c in query):
@@ -134,28 +133,21 @@ def _check(obj: object, what: str) -> type[System]:
                                                   for k, f in params.items()):
         raise PluginError(f"{what}: its params must map names to engine.Field (Field(Float(), default=...)), "
                           f"found {params!r}")
-    if vars(obj).get("_checked_params") is params:  # (loaded before: its defaults are converted already)
-        return obj  # type: ignore[return-value]
-    taken = set(dir(System)) | {"scene", "instance_name", "_checked_params"}
-    converted = {}
+    taken = set(dir(System)) | {"scene", "instance_name"}
     for key, spec in params.items():
         if key in taken:
             raise PluginError(f"{what}: its param {key!r} would hide the System attribute of that name: rename it")
         if not isinstance(spec.kind, Kind):
             raise PluginError(f"{what}: its param {key!r} has kind {spec.kind!r}, not an engine kind "
                               "(Float(), Int(), Bool(), Vec(3), ...)")
-        if spec.default is REQUIRED or spec.default is None:
-            continue
-        # a default is a value as a scene would write it: checked, and handed over as a written one would be
+        if not isinstance(spec.default, (bool, int, float, str, list, dict)):
+            continue  # (REQUIRED, None, or a value already in the converted form, a tuple say)
+        # a default written as a scene would write it is checked as one; engine.schema.parse_table hands a
+        # list or table default over converted, anew for each scene, as it does a written value
         ctx = Context(what)
-        value = spec.kind.convert(spec.default, ctx, key)
+        spec.kind.convert(spec.default, ctx, key)
         if ctx.problems:
             raise PluginError(f"{what}: the default of its param {key!r} is not valid: {ctx.problems[0].message}")
-        if value is not spec.default:
-            converted[key] = dataclasses.replace(spec, default=value)
-    if converted:
-        params = obj.params = {**params, **converted}  # type: ignore[attr-defined]
-    obj._checked_params = params  # type: ignore[attr-defined]
     return obj  # type: ignore[return-value]
 
 

@@ -391,6 +391,10 @@ def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Cont
                 out[key] = value
         elif spec.default is REQUIRED:
             ctx.problem(path, f"missing (expected {spec.kind.expects})")
+        elif isinstance(spec.default, (list, dict)):
+            # (written as a scene would write it: converted as a written value is, a fresh one each time,
+            # so a system changing its array in place changes no other's)
+            out[key] = spec.kind.convert(spec.default, ctx, path)
         else:
             out[key] = spec.default
     return out

@@ -6,7 +6,7 @@ from typing import ClassVar
 
 from components import Collider, Transform, Velocity
 from components.particles import ParticleBlock
-from engine import Field, Float, Int, Str, System, Vec
+from engine import Field, Float, Int, Str, StrList, System, Vec
 
 #: (instance name, stage) of every probe run, in order, across all scenes of a test
 LOG: list[str] = []
@@ -261,3 +261,30 @@ class OverlayProbe(System):
 
     def process(self, dt):
         LOG.append(self.instance_name)
+
+
+class Doubler(System):
+    """Doubles its vector param in place when set up (to see that defaults are not shared)."""
+
+    name = "doubler"
+    stage = "forces"
+    params = {"v": Field(Vec(3), default=[0, 0, 1])}
+    seen: ClassVar[list] = []
+
+    def setup(self):
+        self.v *= 2.0
+        Doubler.seen.append(self.v)
+
+
+class VectorChild(VectorDefault):
+    """A subclass sharing its parent's params."""
+
+    name = "vector_child"
+
+
+class TupleDefault(System):
+    """A default already in the converted form (a tuple for StrList), as the engine itself writes some."""
+
+    name = "tuple_default"
+    stage = "forces"
+    params = {"names": Field(StrList(), default=())}

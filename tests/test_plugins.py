@@ -246,5 +246,25 @@ def test_a_list_default_is_handed_over_as_a_written_value_would_be(make_scene):
 
 
 def test_a_class_ordering_that_contradicts_the_stages_is_refused(make_scene):
-    with pytest.raises(SceneError, match=r"'x' \(stage forces\) cannot run after 'integrate' \(stage integrate\)"):
+    """In a scene that has the system the class names (the class's constraints are about what is there)."""
+    make_scene('[systems.x]\nsystem = "probes:AfterALaterStage"\n')
+    with pytest.raises(SceneError, match=r"'x' \(stage forces\): its class AfterALaterStage asks to run after "
+                                         r"'integrate' \(stage integrate\), against the stage order"):
         make_scene('[systems.x]\nsystem = "probes:AfterALaterStage"\n[systems.integrate]\n')
+
+
+def test_a_converted_default_is_each_scenes_own(make_scene):
+    """A system doubling its Vec default in place: each instance, in each scene, starts from [0, 0, 1]."""
+    import probes
+
+    probes.Doubler.seen.clear()
+    for name in ("a.toml", "b.toml"):
+        make_scene('[systems.x]\nsystem = "probes:Doubler"\n[systems.y]\nsystem = "probes:Doubler"\n', name=name)
+    assert [v.tolist() for v in probes.Doubler.seen] == [[0.0, 0.0, 2.0]] * 4
+
+
+def test_a_subclass_of_a_loaded_plugin_loads_and_tuple_defaults_are_accepted(make_scene):
+    make_scene('[systems.x]\nsystem = "probes:VectorDefault"\n[systems.y]\nsystem = "probes:VectorChild"\n')
+    make_scene('[systems.y]\nsystem = "probes:VectorChild"\n[systems.x]\nsystem = "probes:VectorDefault"\n',
+               name="other.toml")
+    make_scene('[systems.t]\nsystem = "probes:TupleDefault"\n', name="tuple.toml")
