@@ -36,22 +36,30 @@ class ScheduleError(LawineError):
     """Ordering constraints that cannot be satisfied (a cycle, an unknown name)."""
 
 
+def _stage_allows(relation: str, other_index: int, stage_index: int) -> bool:
+    """Whether running ``relation`` ("after"/"before") a system of stage ``other_index`` agrees with
+    the stage order (a different stage, by index in STAGES)."""
+    return other_index < stage_index if relation == "after" else other_index > stage_index
+
+
 @functools.cache
-def player_frame_names() -> frozenset[str]:
+def player_frame_names() -> dict[str, frozenset[str]]:
     """The frame systems ``lawine play`` adds to a scene that does not list them, and their sets
-    (``debug``): a scene may order its own frame systems against them, and validating or running it
-    headless, where they are absent, is no error (the order is kept where they run)."""
+    (``debug``), each with the stages its systems run in: a scene may order its own frame systems
+    against them, and validating or running it headless, where they are absent, is no error as long
+    as the order would hold where they run (the stage order checked as if they were there)."""
     from engine.player import FRAME_SYSTEMS
     from engine.plugins import PluginError, load_system
 
-    names = set()
+    stages: dict[str, set[str]] = {}
     for name, _ in FRAME_SYSTEMS:
-        names.add(name)
         try:
-            names.update(load_system(name).sets)
+            cls = load_system(name)
         except PluginError:  # (a frame system that cannot load: the player says so when it starts)
-            pass
-    return frozenset(names)
+            continue
+        for key in (name, *cls.sets):
+            stages.setdefault(key, set()).add(cls.stage)
+    return {key: frozenset(found) for key, found in stages.items()}
 
 
 @dataclass
@@ -116,11 +124,19 @@ class Schedule:
                 for other in names:
                     members = self._members(other)
                     if not members:
-                        if other in e.strict and other not in player_frame_names():
+                        if other not in e.strict:
+                            continue
+                        frame_stages = player_frame_names().get(other)
+                        if frame_stages is None:
                             raise ScheduleError(
                                 f"system {e.name!r} wants to run {relation} {other!r}, "
                                 f"but the scene has no system or set of that name"
                             )
+                        for other_stage in sorted(frame_stages, key=STAGES.index):  # (as play would add it)
+                            if other_stage != stage and not _stage_allows(relation, STAGES.index(other_stage),
+                                                                          stage_index):
+                                raise ScheduleError(f"system {e.name!r} (stage {stage}) cannot run {relation} "
+                                                    f"{other!r} (stage {other_stage}, added by lawine play)")
                         continue
                     if members == [e]:  # (a kind or set with other members orders e against those)
                         if other in e.strict and other in (e.name, type(e.system).name):
@@ -132,9 +148,12 @@ class Schedule:
                         if m.stage != stage:
                             # Across stages the stage order decides; contradicting it is an error, in
                             # the scene's constraints and in the class's own alike
-                            other_index = STAGES.index(m.stage)
-                            ok = other_index < stage_index if relation == "after" else other_index > stage_index
-                            if not ok:
+                            if not _stage_allows(relation, STAGES.index(m.stage), stage_index):
+                                if other not in e.strict:
+                                    raise ScheduleError(
+                                        f"system {e.name!r} (stage {stage}): its class {type(e.system).__name__} "
+                                        f"asks to run {relation} {m.name!r} (stage {m.stage}), against the stage "
+                                        "order")
                                 raise ScheduleError(
                                     f"system {e.name!r} (stage {stage}) cannot run {relation} "
                                     f"{m.name!r} (stage {m.stage})"

@@ -328,13 +328,26 @@ def test_a_system_that_exits_or_raises_lawines_error_is_named(make_scene, target
     assert message in str(err.value)
 
 
-@pytest.mark.parametrize("other", ["debug", "render", "hud"])
+@pytest.mark.parametrize("other", ["debug", "render", "interpolate"])
 def test_ordering_against_the_players_frame_systems_is_no_error_where_they_are_absent(make_scene, other):
     """lawine play adds render, hud and the debug overlays; a scene ordering its overlay after them
     validates and runs headless too (nothing to order there), while a name nobody has is refused."""
     make_scene(HEADER + f'[systems.o]\nsystem = "probes:OverlayProbe"\nafter = ["{other}"]\n')
     with pytest.raises(SceneError, match="the scene has no system or set of that name"):
         make_scene(HEADER + '[systems.o]\nsystem = "probes:OverlayProbe"\nafter = ["nosuch"]\n')
+
+
+@pytest.mark.parametrize(("table", "message"), [
+    ('[systems.o]\nsystem = "probes:OverlayProbe"\nafter = ["hud"]\n',
+     r"'o' \(stage overlay\) cannot run after 'hud' \(stage hud, added by lawine play\)"),
+    ('[systems.gravity]\nafter = ["render"]\n',
+     r"'gravity' \(stage forces\) cannot run after 'render' \(stage render, added by lawine play\)"),
+])
+def test_ordering_against_the_players_frame_systems_keeps_the_stage_order(make_scene, table, message):
+    """Where play would refuse the order (an overlay after the HUD, a force after the renderer), so do
+    validate and run, though those systems are absent there."""
+    with pytest.raises(SceneError, match=message):
+        make_scene(HEADER + table)
 
 
 def test_the_player_orders_an_overlay_after_the_debug_set(tmp_path):
