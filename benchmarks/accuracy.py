@@ -15,9 +15,14 @@ bounce             apex heights after n ground bounces with restitution e: h_n =
 incline            sliding from rest with Coulomb friction: s(t) = g (sin a - mu cos a) t^2 / 2
 runout             point mass from rest down a slope onto flat ground, Coulomb mu on both:
                    the energy line (drop / travel = mu) less what the sharp foot takes,
-                   s = v_b^2 (cos a - mu sin a)^2 / (2 mu g)  (see :func:`runout_distance`)
+                   s = v_b^2 (cos a - mu sin a)^2 / (2 mu g)  (see :func:`runout_distance`);
+                   the foot is met at the end of the step that crosses it, so every scheme
+                   is first order here, with a constant that depends on where in a step the
+                   foot falls (another slope height gives other errors and fitted orders)
 two-spheres        head-on collision: momentum kept, kinetic energy lost = (1 - e^2) of
-                   the energy of relative motion, 1/2 m1 m2/(m1+m2) (u1-u2)^2
+                   the energy of relative motion, 1/2 m1 m2/(m1+m2) (u1-u2)^2 (the error
+                   is the velocities': the positions can end up to the broadphase margin off,
+                   a speculative contact turning the pair round before it touches)
 =================  =====================================================================
 
 For every case, every *method* (integrator scheme x substeps, and the contact
@@ -518,9 +523,12 @@ CASES: dict[str, Case] = {
         Case("incline", "sliding on a 30 deg incline, mu = 0.3", "s = g (sin a - mu cos a) t^2 / 2", 2.0,
              _incline_scene, _incline_eval, requires=("gravity", "integrate", "terrain")),
         Case("runout", "slope 25 deg onto flat ground, mu = 0.2",
-             "runout s = v_b^2 (cos a - mu sin a)^2 / (2 mu g) (energy line less the kink)", 7.0,
+             "runout s = v_b^2 (cos a - mu sin a)^2 / (2 mu g) (energy line less the kink; first order: "
+             "the error depends on where the foot falls in a step)", 7.0,
              _runout_scene, _runout_eval, requires=("gravity", "integrate", "terrain")),
-        Case("two-spheres", "head-on sphere collision, e = 0.7", "v1, v2 from momentum and e", 1.0,
+        Case("two-spheres", "head-on sphere collision, e = 0.7",
+             "v1, v2 from momentum and e (velocities only: a pair may turn round up to the 5 mm margin "
+             "before it touches)", 1.0,
              _two_spheres_scene, _two_spheres_eval, requires=("integrate", "broadphase", "narrowphase"),
              methods=CONTACTS, dts=(0.05, 0.02, DEFAULT_DT, 0.005, 0.002, 0.001)),
     )
@@ -585,8 +593,11 @@ def run_case(case: Case, *, repeats: int = 5, dts: Sequence[float] | None = None
 
 
 def convergence_order(rows: Sequence[dict[str, Any]]) -> float:
-    """Least-squares slope of log(error) against log(dt): the observed order of the method."""
-    pts = [(math.log(r["dt"]), math.log(max(r["error"], ERROR_FLOOR))) for r in rows if r["error"] > 0]
+    """Least-squares slope of log(error) against log(dt): the observed order of the method, over the
+    points above rounding (a point at 1e-15 says nothing about the order: rounding grows with the
+    step count, and fitted in, it would make a first-order method look eighth order)."""
+    pts = [(math.log(r["dt"]), math.log(r["error"])) for r in rows
+           if math.isfinite(r["error"]) and r["error"] >= ROUNDING]
     if len(pts) < 2:
         return math.nan
     x, y = np.array(pts).T
@@ -594,8 +605,14 @@ def convergence_order(rows: Sequence[dict[str, Any]]) -> float:
 
 
 def cheapest(rows: Sequence[dict[str, Any]], budget: float) -> dict[str, Any] | None:
-    """The fastest row whose error is within ``budget``, or None."""
-    ok = [r for r in rows if math.isfinite(r["error"]) and r["error"] <= budget]
+    """The fastest row whose error is within ``budget`` and stays within it at every finer dt of its
+    method (a coarse point that met the budget by luck, where the error is not monotone in dt, as at
+    a kink a step may straddle anywhere, does not count), or None."""
+    def holds(r: dict[str, Any]) -> bool:
+        finer = [q for q in rows if q["method"] == r["method"] and q["dt"] <= r["dt"]]
+        return all(math.isfinite(q["error"]) and q["error"] <= budget for q in finer)
+
+    ok = [r for r in rows if holds(r)]
     return min(ok, key=lambda r: r["time_ms"]) if ok else None
 
 

@@ -7,7 +7,7 @@ same functions at a small size. A case *passes* when its invariant holds:
 ``bounce-drift`` / ``bounce-drift-symplectic`` / ``rest-drift``
     100,000 steps of a perfectly elastic ball bouncing on flat ground (exact
     scheme, then symplectic Euler), and of a ball resting on it (both). Worst
-    figure: the largest relative energy drift ``|E - E0| / E0`` (1 % passes).
+    figure: the largest relative energy drift ``|E - E0| / E0`` (1e-9 passes: rounding is 1e-13).
     The energy compared is the one the integrator keeps: K + U for the exact
     scheme, and for semi-implicit (symplectic) Euler the
     *shadow energy* ``K + U + 1/2 h m (v . g)`` -- with v' = v + g h,
@@ -26,8 +26,8 @@ same functions at a small size. A case *passes* when its invariant holds:
     terrain and each other. At one substep the narrowphase must refuse the
     scene with a message asking for substeps (a particle would move more than
     its radius per substep); with the substeps that message asks for, count how
-    many end up below the surface (tunnelled) and how many are lost
-    (non-finite, or removed from the scene).
+    many end up in the ground (centre below 0.99 r: sunk into it, or tunnelled
+    through) and how many are lost (non-finite, or removed from the scene).
 ``clock-spikes``
     frame times 0, negative, 10 s, NaN and inf fed to
     :meth:`engine.clock.FixedClock.advance` of a running scene: never more than
@@ -138,7 +138,7 @@ def _ball_scene(height: float, scheme: str, dt: float, restitution: float = 1.0)
 
 
 def energy_drift(case: str, steps: int, height: float, schemes: tuple[str, ...] = ("exact", "symplectic-euler"),
-                 dt: float = 1.0 / 120.0, tolerance: float = 1e-2) -> StressResult:
+                 dt: float = 1.0 / 120.0, tolerance: float = 1e-9) -> StressResult:
     """Run ``steps`` steps per scheme sampling the conserved energy; worst relative drift."""
     na = _unavailable(case, ("gravity", "integrate", "terrain"))
     if na:
@@ -304,9 +304,11 @@ def fast(factor: float, n: int = 2000, seconds: float = 1.0) -> StressResult:
         for _ in range(steps):
             scene.step(1)
             x = scene.snapshot()["position"]
-            # flat ground at y = 0 over |x|, |z| <= 200 m: a centre below it has tunnelled through
+            # flat ground at y = 0 over |x|, |z| <= 200 m: a centre below it has tunnelled through, and
+            # one below r (1 % of it for rounding and the contacts' slop) is in the ground
             over = (np.abs(x[:, 0]) <= FAST_HALF) & (np.abs(x[:, 2]) <= FAST_HALF)
-            worst_below = max(worst_below, int(np.count_nonzero(over & (x[:, 1] < 0.0))))
+            sunk = x[:, 1] < 0.99 * scene.snapshot()["radius"]
+            worst_below = max(worst_below, int(np.count_nonzero(over & sunk)))
         snap = scene.snapshot()
         finite = np.isfinite(snap["position"]).all(axis=1) & np.isfinite(snap["velocity"]).all(axis=1)
         lost = (n - scene.particle_count) + int(np.count_nonzero(~finite))
@@ -406,14 +408,20 @@ def stiff_drag_check(scheme: str, dt: float, duration: float = 2.0) -> tuple[boo
     return stable, accurate
 
 
+def _resting_steps(dt: float, seconds: float = 5.0) -> tuple[int, int]:
+    """(samples, steps between them) of :func:`resting_check`: about ``seconds`` s in 50 samples."""
+    steps = max(1, math.ceil(seconds / dt))
+    return min(steps, 50), max(1, steps // 50)
+
+
 def resting_check(scheme: str, dt: float, seconds: float = 5.0) -> tuple[bool, bool]:
     """(stable, accurate) of a ball at rest on the ground: within r of rest / within r/10, never NaN."""
     scene = _scene(_ball_scene(0.0, scheme, dt, restitution=0.0), "dt-sweep")
     try:
-        steps = max(1, math.ceil(seconds / dt))
+        samples, every = _resting_steps(dt, seconds)
         worst = 0.0
-        for _ in range(min(steps, 50)):
-            scene.step(max(1, steps // 50))
+        for _ in range(samples):
+            scene.step(every)
             y = float(scene.snapshot()["position"][0, 1])
             worst = max(worst, abs(y - BALL_R) if math.isfinite(y) else math.inf)
     finally:
@@ -433,6 +441,11 @@ def dt_sweep(dts: tuple[float, ...] | None = None) -> StressResult:
         ("stiff-drag", ("gravity", "drag", "integrate"), stiff_drag_check),
         ("resting", ("gravity", "integrate", "terrain"), resting_check),
     ]
+    # the steps each check runs at dt (for the table's steps column)
+    ran: dict[str, Callable[[float], int]] = {
+        "stiff-drag": lambda dt: max(1, math.ceil(2.0 / dt)),
+        "resting": lambda dt: math.prod(_resting_steps(dt)),
+    }
     steps = 0
     for label, needs, check in checks:
         if _unavailable(case, needs):
@@ -444,7 +457,7 @@ def dt_sweep(dts: tuple[float, ...] | None = None) -> StressResult:
             inaccurate = unstable = None
             for dt in dts:
                 stable, accurate = check(scheme, dt)
-                steps += math.ceil(2.0 / dt)
+                steps += ran[label](dt)
                 if not accurate and inaccurate is None:
                     inaccurate = dt
                 if not stable and unstable is None:
