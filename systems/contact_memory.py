@@ -20,7 +20,8 @@ rows, keep every surviving contact's warm start. Ground rows keep their impulse
 per particle (``prev_gpn``, ``prev_gpt``, m/s: the ground is immovable, so per
 unit mass), found the same way.
 
-**Sleepers keep theirs.** The broadphase reports no pair of two sleepers, so their contacts are
+**Sleepers keep theirs** (with the narrowphase's ``keep_sleeping``). The broadphase reports no
+pair of two sleepers, so their contacts are
 not solved, and a table made of the solved contacts alone would forget them: a deposit woken later
 (sleep switched off, a kill overflow, a layer under a disturbance) would start every contact cold
 and sag. So before the table is written anew, the stored contacts whose two particles both slept
@@ -28,7 +29,9 @@ through this substep's broadphase are kept (:func:`kept_for_sleepers`), and so a
 impulses of the particles asleep: neither particle of such a contact has moved since (sleepers do
 not), so when it is solved again it starts from the impulses it had when it fell asleep. A
 substep with no pair at all keeps the sleepers' entries the same way and drops the rest (contacts
-of awake particles that have parted).
+of awake particles that have parted). The cost: the kept entries are copied into every new table,
+every substep (a settled deposit of 100k particles keeps some 265k; the copy about doubles its
+step), which is why it is an option.
 
 **Matching** (:func:`recall_serial`): contact (i, j) scans row i of the table for j, a
 few entries. The stored tangential impulse is projected onto the

@@ -118,16 +118,17 @@ sleepers act as immovable (w = 0) for their awake neighbours: a body resting on 
 is held without disturbing it. An immovable sleeper is static scenery and never wakes. Pairs of two
 sleepers never reach the narrowphase.
 
-Waking does not spread within the substep: the sleepers beyond the first layer stay immovable
-while it is solved, so a hit on a sleeping row or deposit rebounds as from a wall that substep
-(a ball at 2 m/s into four touching sleepers on the ground: they stay, it bounces back), and the
-woken layer, left nearly at rest, wakes no further: a limit of this sleep model (a solve over
-whole islands of touching sleepers would lift it). Woken sleepers start their contacts from the
-impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep theirs"), so a pile
-woken as a whole (sleep switched off, a kill overflow) goes on from its support forces instead of
-sagging. Those are the impulses each contact had when its particles fell asleep, not all from the
-same moment, so a woken pile is a little off balance: most balls move less than a millimetre, and
-one resting at its friction limit may slip.
+Waking does not spread within the substep: the sleepers beyond the first layer stay immovable while
+it is solved, so a hit on a sleeping row or deposit rebounds as from a wall that substep (a ball at
+2 m/s into four touching sleepers on the ground: they stay, it bounces back), and the woken layer,
+left nearly at rest, wakes no further: a limit of this sleep model (a solve over whole islands of
+touching sleepers would lift it). With ``keep_sleeping`` (off by default: it copies the sleepers'
+contacts every substep, which about doubles a settled deposit's step), woken sleepers start their
+contacts from the impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep
+theirs"), so a pile woken as a whole (sleep switched off, a kill overflow) goes on from its support
+forces instead of sagging; without it they start cold. Those are the impulses each contact had when
+its particles fell asleep, not all from the same moment, so a woken pile is a little off balance:
+most balls move less than a millimetre, and one resting at its friction limit may slip.
 
 **Order, parallel and deterministic.** The broadphase splits the particles into
 two halves of its sorted order (row after row of cells: two slabs of space). The contacts come
@@ -652,7 +653,7 @@ def _share_bound(cs: CollisionSet, terrains: Sequence[Terrain], gravity: np.ndar
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
                    restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
                    max_correction: float = 0.2, wake_speed: float = 0.05,
-                   warm_start: float = 1.0,
+                   warm_start: float = 1.0, keep_sleeping: bool = False,
                    parallel: bool = False, terrains: Sequence[Terrain] = (),
                    gravity: np.ndarray | None = None, ballistic: bool = False, ground_rest_speed: float = 0.01,
                    scratch: _Scratch | None = None) -> int:
@@ -667,8 +668,11 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     """
     m = pairs.count
     scratch = scratch or _Scratch()
-    if m == 0:
-        keep_sleeping_contacts(cs, scratch, warm_start)  # (nothing else to warm start from next time)
+    if m == 0:  # (nothing to warm start from next time, but the sleepers' contacts with keep_sleeping)
+        if keep_sleeping:
+            keep_sleeping_contacts(cs, scratch, warm_start)
+        else:
+            scratch.forget()
         return 0
     # the contacts in solve order, in scratch (the pair list is left as it is): partitioned into
     # three groups (both in half 0 of space, both in half 1, straddling), each coloured
@@ -779,7 +783,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
           not all_finite(v), shift if toi and impact.any() else _NO_SHIFT, touching, _share_bound(cs, terrains,
                                                                                                    ground_gravity, h))
     kept = NOTHING_KEPT  # (the contacts of two particles that slept through the broadphase: not solved)
-    if warm and slept is not _NO_SLEEPER:
+    if keep_sleeping and warm and slept is not _NO_SLEEPER:
         kept = kept_for_sleepers(scratch.get, n, prev_n, row_start, entry_part, entry_imp, prev_gpn, prev_gpt,
                                  moved, old_row, slept, asleep)
     entry_part = scratch.get("entry_part", (m + kept.count,), np.int32)  # (kept: copied out of the old table)
@@ -862,6 +866,12 @@ class Narrowphase(System):
             Bool(), default=True,
             doc="solve resting particle-terrain contacts together with the particle contacts",
         ),
+        "keep_sleeping": Field(
+            Bool(), default=False,
+            doc="keep the warm-start impulses of contacts between sleepers, so a pile woken later starts "
+                "from its support forces instead of sagging (costs a copy of them every substep: about "
+                "doubles a settled deposit's step)",
+        ),
     }
 
     iterations: int
@@ -872,6 +882,7 @@ class Narrowphase(System):
     max_correction: float
     wake_speed: float
     warm_start: float
+    keep_sleeping: bool
     ground: bool
 
     def setup(self) -> None:
@@ -940,14 +951,18 @@ class Narrowphase(System):
             return
         if pairs.count == 0:  # nothing touches (the sleepers' contacts are kept)
             self.contacts = 0
-            keep_sleeping_contacts(cs, self._scratch, self.warm_start)
+            if self.keep_sleeping:
+                keep_sleeping_contacts(cs, self._scratch, self.warm_start)
+            else:
+                self._scratch.forget()
             return
         self.contacts = solve_contacts(
             cs, pairs, h=dt,
             iterations=self.iterations, position_iterations=self.position_iterations,
             restitution_threshold=self.restitution_threshold, beta=self.position_fraction, slop=self.slop,
             max_correction=self.max_correction, wake_speed=self.wake_speed,
-            warm_start=self.warm_start, parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
+            warm_start=self.warm_start, keep_sleeping=self.keep_sleeping,
+            parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
             terrains=self.terrains, gravity=acting_gravity(self.scene), ballistic=self._ballistic,
             ground_rest_speed=self._terrain_rest_speed(), scratch=self._scratch,
         )

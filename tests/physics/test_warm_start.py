@@ -147,10 +147,12 @@ def test_old_rows_finds_every_particle_under_its_stored_row(stored):
         np.testing.assert_array_equal(old_rows(row_id, ids), want)
 
 
-def _sleeping(text: str, threads: int = 1) -> str:
-    """The scene with the sleep system (a short rest window) and ``threads``."""
+def _sleeping(text: str, threads: int = 1, keep: bool = True) -> str:
+    """The scene with the sleep system (a short rest window), the narrowphase keeping the sleepers'
+    impulses (``keep``) and ``threads``."""
     return text.replace("[scene]", f"[scene]\nthreads = {threads}").replace(
-        "[systems.terrain]", "[systems.terrain]\n[systems.sleep]\ntime = 1.0")
+        "[systems.terrain]", "[systems.terrain]\n[systems.sleep]\ntime = 1.0").replace(
+        "warm_start = ", f"keep_sleeping = {str(keep).lower()}\nwarm_start = ")
 
 
 @pytest.mark.parametrize("change", ["none", "kill an earlier row", "spawn a particle", "reverse the rows",
@@ -243,3 +245,17 @@ def test_kept_sleeping_impulses_are_the_same_bits_with_threads(make_scene, monke
         scene.step(40)
         states.append(np.concatenate([block.live("position").ravel(), block.live("velocity").ravel()]))
     np.testing.assert_array_equal(states[0], states[1])
+
+
+def test_without_keep_sleeping_a_woken_column_starts_cold(make_scene):
+    """keep_sleeping is off by default (it copies the sleepers' contacts every substep): the column
+    woken after sleeping then starts cold, and every ball drops by about g h in the first substep."""
+    spares = [[-3.0 + 0.6 * k, 0.2, -3.0] for k in range(SPARES)]
+    column = [[0.0, 0.2 + 0.4 * k, 0.0] for k in range(HEIGHT)]
+    scene = make_scene(_sleeping(COLUMN.format(warm=1.0, position=spares + column), keep=False))
+    ids = scene.blocks()[0].live("id")[SPARES:].copy()
+    scene.step(SETTLE)
+    assert scene.blocks()[0].live("asleep").all()
+    scene.schedule.set_enabled("sleep", False)
+    scene.step(1)
+    assert np.abs(_of_column(scene, ids, "velocity")).max() > 0.5 * 9.81 * scene.dt
