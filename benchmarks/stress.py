@@ -19,7 +19,9 @@ same functions at a small size. A case *passes* when its invariant holds:
     the kinetic energy per particle must stay below 1e-3 m g r (a pile that
     "boils" fails). Sleepers have no velocity, so the pile is then woken (sleep
     switched off) and watched 2 s more against the same bound: a pile put to
-    sleep before it was at rest falls on. ``pile-awake``: the same without the
+    sleep before it was at rest falls on. (The narrowphase keeps the sleepers'
+    impulses here, ``keep_sleeping``, so the woken pile starts from its support
+    forces: started cold, a 10k pile sags past the bound.) ``pile-awake``: the same without the
     sleep system, so the contact solver alone has to hold the pile still.
 ``fast-10x`` / ``fast-100x``
     particles at 10 and 100 times a typical avalanche speed (5 m/s) hitting the
@@ -206,7 +208,10 @@ def pile_scene(n: int, r: float = 0.1, seed: int = 3, sleep: bool = True) -> str
     return (
         f'[scene]\nname = "pile"\ndt = {1 / 120!r}\nsubsteps = 2\n'
         "[systems.gravity]\n[systems.integrate]\n[systems.broadphase]\n[systems.narrowphase]\n"
-        "[systems.terrain]\n" + ("[systems.sleep]\n" if sleep else "")
+        # (keep_sleeping: woken for the second watch, the pile starts from its support forces; cold, it
+        # would sag, which says nothing about whether it was at rest when it slept)
+        + ("keep_sleeping = true\n" if sleep else "")
+        + "[systems.terrain]\n" + ("[systems.sleep]\n" if sleep else "")
         + heightfield_entity(heights, cell, origin, origin)
         + f'[[entities]]\nname = "snow"\n[entities.particles]\nposition = [{rows}]\nradius = {r!r}\n'
         "restitution = 0.1\nfriction = 0.5\n"
