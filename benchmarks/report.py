@@ -320,9 +320,14 @@ def write_readme(out_dir: str | Path = "bench-out", root: str | Path = ".") -> l
     from engine.errors import LawineError
 
     out_dir, root = Path(out_dir), Path(root)
-    if all(load_json(out_dir / f"{name}.json") is None for name in PARTS):
+    results = {name: load_json(out_dir / f"{name}.json") for name in PARTS}
+    if all(data is None for data in results.values()):
         raise LawineError(f"--out {out_dir}: no benchmark results ({', '.join(f'{p}.json' for p in PARTS)}) in it: "
                           "run `lawine bench all` first; nothing written")
+    for name, data in results.items():  # quick numbers are for trying a command, never for the README
+        if isinstance(data, dict) and (data.get("quick") or "--quick" in str(data.get("command", "")).split()):
+            raise LawineError(f"--out {out_dir / (name + '.json')}: made with --quick ({data.get('command')}): "
+                              f"rerun `lawine bench {name}` without it; nothing written")
     docs = root / "docs"
     fragment = performance_markdown(out_dir, docs / "img")
     # docs/performance.md lives in docs/, so its image links are relative to docs/.

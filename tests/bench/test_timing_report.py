@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 import os
 
+import pytest
+
 from benchmarks.report import BEGIN, END, replace_block, write_csv, write_json, write_readme
 from benchmarks.timing import MIN_REPEATS, measure
+from engine.errors import LawineError
 
 
 class FakeClock:
@@ -85,3 +88,15 @@ def test_write_readme_fills_the_block_from_the_json_files(tmp_path):
     assert "TestCPU" in readme and "lawine bench stress" in readme
     assert "Not run yet: `lawine bench accuracy`" in readme
     assert (tmp_path / "docs" / "performance.md") in written
+
+
+@pytest.mark.parametrize("made", [{"command": "lawine bench accuracy --quick"},
+                                  {"command": "lawine bench stress", "quick": True}])
+def test_write_readme_refuses_quick_results(tmp_path, made):
+    """Quick numbers are for trying a command: a part run with --quick is never published."""
+    out = tmp_path / "bench-out"
+    write_json(out / "stress.json", {**made, "machine": {"cpu": "TestCPU", "cores": 2}, "cases": []})
+    (tmp_path / "README.md").write_text(f"# x\n{BEGIN}\nstale\n{END}\n")
+    with pytest.raises(LawineError, match="made with --quick"):
+        write_readme(out, tmp_path)
+    assert "stale" in (tmp_path / "README.md").read_text() and not (tmp_path / "docs").exists()
