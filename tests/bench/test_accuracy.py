@@ -112,12 +112,18 @@ def test_a_runout_at_a_long_substep_stays_first_order(method):
     assert coarse["error"] < 3.0 * fine["error"]
 
 
-def test_runout_converges_to_the_sharp_kink_closed_form():
-    # (fitted where the error falls with dt: at dt = 0.04 s the terrain sweep finds the kink inside the
-    # substep's path, and the error there, 8e-3, is below the one at 0.01 s)
-    rows = _errors("runout", EXACT, (0.01, 0.005, 0.0025))
-    assert 0.7 < A.convergence_order(rows) < 1.3
-    assert rows[-1]["error"] < 5e-3
+def test_runout_converges_to_the_sharp_kink_closed_form(monkeypatch):
+    """First order: the foot is met at the end of the step that crosses it, so one slope height's
+    error depends on where the foot falls in a step (its fitted order can be anything); the envelope
+    over slope heights, the worst error per dt, falls as dt."""
+    dts = (0.01, 0.005, 0.0025)
+    worst = {dt: 0.0 for dt in dts}
+    for height in (3.9, 3.95, 4.0, 4.05, 4.1):
+        monkeypatch.setattr(A, "RUNOUT_H", height)
+        for row in _errors("runout", EXACT, dts):
+            worst[row["dt"]] = max(worst[row["dt"]], row["error"])
+    assert 0.7 < A.convergence_order([{"dt": dt, "error": e} for dt, e in worst.items()]) < 1.3
+    assert worst[dts[-1]] < 1e-2
 
 
 @pytest.mark.parametrize("dt", [0.05, 0.01, 0.005, 0.002])
@@ -136,3 +142,20 @@ def test_cheapest_picks_the_fastest_point_within_budget():
     assert A.cheapest(rows, 1e-2)["method"] == "a"
     assert A.cheapest(rows, 1e-4)["method"] == "b"
     assert A.cheapest(rows, 1e-9) is None
+
+
+def test_cheapest_skips_a_coarse_point_that_met_the_budget_by_luck():
+    """A method whose coarse point is within the budget but whose finer one is not (an error not
+    monotone in dt) does not count at that coarse point."""
+    rows = [{"method": "lucky", "dt": 0.1, "error": 1e-5, "time_ms": 1.0},
+            {"method": "lucky", "dt": 0.01, "error": 1e-3, "time_ms": 10.0},
+            {"method": "steady", "dt": 0.05, "error": 5e-5, "time_ms": 4.0}]
+    assert A.cheapest(rows, 1e-4)["method"] == "steady"
+    assert A.cheapest(rows, 1e-2)["method"] == "lucky"
+
+
+def test_convergence_order_leaves_out_the_points_at_rounding():
+    """A first-order series whose two finest points reach rounding (1e-15) is first order, not eighth."""
+    rows = [{"dt": 0.1, "error": 1e-2}, {"dt": 0.05, "error": 5e-3}, {"dt": 0.025, "error": 2.5e-3},
+            {"dt": 0.0125, "error": 1e-15}, {"dt": 0.00625, "error": 1e-15}]
+    assert A.convergence_order(rows) == pytest.approx(1.0, abs=1e-9)
