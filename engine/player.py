@@ -542,7 +542,7 @@ def load_spec(path: Path) -> Any:
         cls = load_system(name)
         if any(issubclass(s.cls, cls) for s in spec.systems):
             continue  # (the scene runs one under a name of its own)
-        params = parse_table({}, cls.params, ctx, f"systems.{name}")
+        params = parse_table({}, cls.params, ctx, f"systems.{name}", convert_defaults=True)
         spec.systems.append(SystemSpec(name=name, cls=cls, params=params, enabled=enabled, key=keys.get(name)))
     ctx.raise_if_any()
     return spec

@@ -117,7 +117,7 @@ def _check(obj: object, what: str) -> type[System]:
             f"{what} is {obj!r}, not a lawine system class "
             "(a subclass of engine.System with a stage)"
         )
-    from engine.schema import Context, Field, Kind
+    from engine.schema import REQUIRED, Context, Field, Kind, as_written
 
     query = getattr(obj, "query", ())
     if not isinstance(query, tuple) or not all(isinstance(c, type) for c in query):
@@ -140,12 +140,12 @@ def _check(obj: object, what: str) -> type[System]:
         if not isinstance(spec.kind, Kind):
             raise PluginError(f"{what}: its param {key!r} has kind {spec.kind!r}, not an engine kind "
                               "(Float(), Int(), Bool(), Vec(3), ...)")
-        if not isinstance(spec.default, (bool, int, float, str, list, dict)):
-            continue  # (REQUIRED, None, or a value already in the converted form, a tuple say)
-        # a default written as a scene would write it is checked as one; engine.schema.parse_table hands a
-        # list or table default over converted, anew for each scene, as it does a written value
+        if spec.default is REQUIRED or spec.default is None:
+            continue
+        # a default is checked as the same value written in the scene (tuples and arrays as lists), and
+        # engine.schema.parse_table hands it over converted, anew for each scene, as it does a written one
         ctx = Context(what)
-        spec.kind.convert(spec.default, ctx, key)
+        spec.kind.convert(as_written(spec.default), ctx, key)
         if ctx.problems:
             raise PluginError(f"{what}: the default of its param {key!r} is not valid: {ctx.problems[0].message}")
     return obj  # type: ignore[return-value]

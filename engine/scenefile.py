@@ -184,7 +184,7 @@ def _parse_systems(table: Any, ctx: Context) -> list[SystemSpec]:
         reserved = set(cls.params) & set(COMMON_SYSTEM_KEYS)
         if reserved:
             ctx.problem(key, f"system class {cls.__name__} declares reserved parameter names {sorted(reserved)}")
-        params = parse_table(own, cls.params, ctx, key)
+        params = parse_table(own, cls.params, ctx, key, convert_defaults=True)
         out.append(
             SystemSpec(
                 name=name,

@@ -124,19 +124,22 @@ class Schedule:
                 for other in names:
                     members = self._members(other)
                     if not members:
-                        if other not in e.strict:
-                            continue
                         frame_stages = player_frame_names().get(other)
                         if frame_stages is None:
-                            raise ScheduleError(
-                                f"system {e.name!r} wants to run {relation} {other!r}, "
-                                f"but the scene has no system or set of that name"
-                            )
+                            if other in e.strict:
+                                raise ScheduleError(
+                                    f"system {e.name!r} wants to run {relation} {other!r}, "
+                                    f"but the scene has no system or set of that name"
+                                )
+                            continue  # (a class's constraint on a system the scene does not run)
                         for other_stage in sorted(frame_stages, key=STAGES.index):  # (as play would add it)
                             if other_stage != stage and not _stage_allows(relation, STAGES.index(other_stage),
                                                                           stage_index):
-                                raise ScheduleError(f"system {e.name!r} (stage {stage}) cannot run {relation} "
-                                                    f"{other!r} (stage {other_stage}, added by lawine play)")
+                                who = ("" if other in e.strict else
+                                       f": its class {type(e.system).__name__} asks to")
+                                raise ScheduleError(f"system {e.name!r} (stage {stage}){who} "
+                                                    f"{'cannot ' if not who else ''}run {relation} {other!r} "
+                                                    f"(stage {other_stage}, added by lawine play)")
                         continue
                     if members == [e]:  # (a kind or set with other members orders e against those)
                         if other in e.strict and other in (e.name, type(e.system).name):

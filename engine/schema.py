@@ -372,11 +372,27 @@ def join(prefix: str, key: str) -> str:
     return f"{prefix}.{key}" if prefix else key
 
 
-def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Context, prefix: str) -> dict[str, Any]:
+def as_written(value: Any) -> Any:
+    """A default as a TOML file would write it: tuples and arrays as lists (recursively)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [as_written(v) for v in value]
+    if isinstance(value, dict):
+        return {k: as_written(v) for k, v in value.items()}
+    return value
+
+
+def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Context, prefix: str,
+                convert_defaults: bool = False) -> dict[str, Any]:
     """Check ``table`` against ``schema``; return the valid values, defaults filled in.
 
     Unknown keys, missing required keys and wrong values are recorded in ``ctx``;
-    keys whose value is wrong are left out of the result.
+    keys whose value is wrong are left out of the result. With ``convert_defaults`` (a system's
+    params, which plugins write), a list, tuple, array or table default is converted as the same
+    value written in the scene would be (a ``Vec`` default arrives as a fresh float64 array each
+    time); otherwise defaults are taken as they are (the engine's own tables give theirs in the
+    converted form).
     """
     out: dict[str, Any] = {}
     for key in table:
@@ -391,10 +407,10 @@ def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Cont
                 out[key] = value
         elif spec.default is REQUIRED:
             ctx.problem(path, f"missing (expected {spec.kind.expects})")
-        elif isinstance(spec.default, (list, dict)):
-            # (written as a scene would write it: converted as a written value is, a fresh one each time,
-            # so a system changing its array in place changes no other's)
-            out[key] = spec.kind.convert(spec.default, ctx, path)
+        elif convert_defaults and isinstance(spec.default, (list, tuple, dict, np.ndarray)):
+            # (converted as a written value is, a fresh one each time: a system changing its array in
+            # place changes no other's)
+            out[key] = spec.kind.convert(as_written(spec.default), ctx, path)
         else:
             out[key] = spec.default
     return out

@@ -288,3 +288,34 @@ class TupleDefault(System):
     name = "tuple_default"
     stage = "forces"
     params = {"names": Field(StrList(), default=())}
+
+
+class AfterRender(System):
+    """A forces system whose class asks to run after the renderer (a frame stage): impossible."""
+
+    name = "after_render"
+    stage = "forces"
+    after = ("render",)
+
+    def process(self, dt):
+        pass
+
+
+class ShortTupleDefault(System):
+    """A Vec(3) param with a 2-tuple default."""
+
+    name = "short_tuple_default"
+    stage = "forces"
+    params = {"v": Field(Vec(3), default=(1.0, 2.0))}
+
+
+class TupleVector(System):
+    """A Vec(3) param with a tuple default: handed over as the float64 array a written list gives."""
+
+    name = "tuple_vector"
+    stage = "forces"
+    params = {"v": Field(Vec(3), default=(0.0, 1.0, 0.0))}
+    seen: ClassVar[list] = []
+
+    def process(self, dt):
+        TupleVector.seen.append(self.v)

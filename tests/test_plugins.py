@@ -268,3 +268,29 @@ def test_a_subclass_of_a_loaded_plugin_loads_and_tuple_defaults_are_accepted(mak
     make_scene('[systems.y]\nsystem = "probes:VectorChild"\n[systems.x]\nsystem = "probes:VectorDefault"\n',
                name="other.toml")
     make_scene('[systems.t]\nsystem = "probes:TupleDefault"\n', name="tuple.toml")
+
+
+def test_a_class_ordering_against_the_players_frame_systems_is_refused_as_play_refuses_it(make_scene):
+    """A forces class asking to run after render: validate and run refuse it as play does, though
+    render is absent there."""
+    with pytest.raises(SceneError, match=r"'x' \(stage forces\): its class AfterRender asks to run after 'render' "
+                                         r"\(stage render, added by lawine play\)"):
+        make_scene('[systems.x]\nsystem = "probes:AfterRender"\n')
+
+
+@pytest.mark.parametrize(("target", "message"), [
+    ("probes:ShortTupleDefault", "the default of its param 'v' is not valid: expected a list of 3 numbers"),
+])
+def test_a_tuple_default_is_checked_as_the_list_it_stands_for(make_scene, target, message):
+    with pytest.raises(SceneError, match=message):
+        make_scene(f'[systems.x]\nsystem = "{target}"\n')
+
+
+def test_a_tuple_default_arrives_as_an_array_like_a_written_value(make_scene):
+    import probes
+
+    probes.TupleVector.seen.clear()
+    s = make_scene('[systems.x]\nsystem = "probes:TupleVector"\n')
+    s.step(1)
+    (v,) = probes.TupleVector.seen
+    assert isinstance(v, np.ndarray) and v.dtype == np.float64 and v.tolist() == [0.0, 1.0, 0.0]
