@@ -290,15 +290,11 @@ class TupleDefault(System):
     params = {"names": Field(StrList(), default=())}
 
 
-class AfterRender(System):
+class AfterRender(AfterALaterStage):
     """A forces system whose class asks to run after the renderer (a frame stage): impossible."""
 
     name = "after_render"
-    stage = "forces"
     after = ("render",)
-
-    def process(self, dt):
-        pass
 
 
 class ShortTupleDefault(System):
