@@ -151,6 +151,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -596,6 +597,19 @@ def _partition(si, sj, part, oi, oj):  # pragma: no cover - compiled
     return n0, n1
 
 
+class _Stored(NamedTuple):
+    """The warm-start table's buffers (:meth:`_Scratch.stored`) and whether its rows moved."""
+
+    row_start: np.ndarray
+    row_id: np.ndarray
+    entry_part: np.ndarray
+    entry_imp: np.ndarray
+    prev_gpn: np.ndarray
+    prev_gpt: np.ndarray
+    moved: bool
+    old_row: np.ndarray
+
+
 class _Scratch:
     """Per-contact and per-ground-row arrays, grown when needed and kept between steps."""
 
@@ -612,6 +626,18 @@ class _Scratch:
         """Drop every stored impulse (the next solve starts cold)."""
         self.prev_n = self.prev_m = 0
         self.sleeping_only = None
+
+    def stored(self, n: int, m: int, ids: np.ndarray, warm: bool) -> _Stored:
+        """The warm-start table of the last solve (:mod:`systems.contact_memory`), its buffers sized for
+        ``n`` particles and ``m`` contacts now; with ``warm``, whether rows moved since (kills, spawns,
+        a re-sort: the rows no longer hold the stored ids) and then each particle's stored row."""
+        rows_n, rows_m = max(n, self.prev_n), max(m, self.prev_m)
+        row_id = self.get("row_id", (rows_n,), np.int64)
+        moved = warm and not (self.prev_n == n and np.array_equal(row_id[:n], ids))
+        return _Stored(self.get("row_start", (rows_n + 1,), np.int32), row_id,
+                       self.get("entry_part", (rows_m,), np.int32), self.get("entry_imp", (rows_m, 4)),
+                       self.get("prev_gpn", (rows_n,)), self.get("prev_gpt", (rows_n, 3)), moved,
+                       old_rows(row_id[: self.prev_n], ids) if moved else _NO_ROWS)
 
     def get(self, name: str, shape: tuple[int, ...], dtype=np.float64) -> np.ndarray:
         """The first ``shape[0]`` rows of a buffer; growing keeps the old contents (warm-start data)."""
@@ -717,13 +743,8 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     # the impulses of the previous substep (stored on the scratch): recalled after preparing
     ids = cs.id
     prev_n = scratch.prev_n
-    rows_n, rows_m = max(n, prev_n), max(m, scratch.prev_m)
-    row_start = scratch.get("row_start", (rows_n + 1,), np.int32)
-    row_id = scratch.get("row_id", (rows_n,), np.int64)
-    entry_part, entry_imp = scratch.get("entry_part", (rows_m,), np.int32), scratch.get("entry_imp", (rows_m, 4))
     warm = warm_start > 0.0 and prev_n > 0
-    moved = warm and not (prev_n == n and np.array_equal(row_id[:n], ids))  # killed or spawned since
-    old_row = old_rows(row_id[:prev_n], ids) if moved else _NO_ROWS
+    row_start, row_id, entry_part, entry_imp, prev_gpn, prev_gpt, moved, old_row = scratch.stored(n, m, ids, warm)
     toi = ballistic and h > 0.0
     g = ground_gravity if toi else _NO_GRAVITY
     rows = scratch.get("rows", (n,), np.int64)
@@ -772,7 +793,6 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
         kg[1] = _split_by_half(rows, gnormal, gref, gmu, pairs.part, scratch.get("rows_tmp", (k,), np.int64),
                                scratch.get("gnormal_tmp", (k, 3)), scratch.get("gref_tmp", (k, 3)),
                                scratch.get("gmu_tmp", (k,)))
-    prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
     v_before = scratch.get("v_before", (n, 3))
     v_before[:] = v
     if warm:
@@ -810,18 +830,13 @@ def keep_sleeping_contacts(cs: CollisionSet, scratch: _Scratch, warm_start: floa
         scratch.forget()
         return
     ids = cs.id
-    rows_n = max(n, prev_n)
-    row_start = scratch.get("row_start", (rows_n + 1,), np.int32)
-    row_id = scratch.get("row_id", (rows_n,), np.int64)
-    moved = not (prev_n == n and np.array_equal(row_id[:n], ids))
+    table = scratch.stored(n, 0, ids, True)
     same = scratch.sleeping_only
-    if not moved and same is not None and same.shape[0] == n and np.array_equal(same, asleep):
+    if not table.moved and same is not None and same.shape[0] == n and np.array_equal(same, asleep):
         return
-    old_row = old_rows(row_id[:prev_n], ids) if moved else _NO_ROWS
-    prev_gpn, prev_gpt = scratch.get("prev_gpn", (rows_n,)), scratch.get("prev_gpt", (rows_n, 3))
-    kept = kept_for_sleepers(scratch.get, n, prev_n, row_start, scratch.get("entry_part", (scratch.prev_m,), np.int32),
-                             scratch.get("entry_imp", (scratch.prev_m, 4)), prev_gpn, prev_gpt, moved, old_row, asleep,
-                             asleep)
+    row_start, row_id, _, _, prev_gpn, prev_gpt, moved, old_row = table
+    kept = kept_for_sleepers(scratch.get, n, prev_n, row_start, table.entry_part, table.entry_imp, prev_gpn, prev_gpt,
+                             moved, old_row, asleep, asleep)
     entry_part = scratch.get("entry_part", (kept.count,), np.int32)
     entry_imp = scratch.get("entry_imp", (kept.count, 4))
     no_contact = np.zeros(0, np.int32)
