@@ -53,6 +53,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import esper
 
+from components.particles import ParticleBlock
 from engine.schema import Field
 
 if TYPE_CHECKING:
@@ -106,8 +107,6 @@ class System(esper.Processor):
         """Run condition. Default: the query matches and a matched block has live particles."""
         if not self.query:
             return True
-        from components.particles import ParticleBlock
-
         for _, comps in esper.get_components(*self.query):
             first = comps[0]
             block = first if isinstance(first, ParticleBlock) else getattr(first, "block", None)
