@@ -293,7 +293,8 @@ class FlowMaps(System):
         ground = float(t.height_at(self.start[0], self.start[2]))
         # (a start off the mapped terrain, or over a NODATA node, whose height was only filled in for
         # the physics: its particle's centre)
-        on_ground = math.isfinite(ground) and bool(data[self._node(self.start[0], self.start[2])])
+        row, column = self._node(np.array([self.start[0]]), np.array([self.start[2]]))
+        on_ground = math.isfinite(ground) and bool(data[int(row[0]), int(column[0])])
         start = np.array([self.start[0], ground if on_ground else self.start[1], self.start[2]])
         drop = float(start[1] - tip[1])
         reach = float(dist[k])
@@ -307,18 +308,18 @@ class FlowMaps(System):
         )
         return out
 
-    def _node(self, x: float, z: float) -> tuple[int, int]:
-        """(row, column) of the map node whose cell holds the point (x, z) on the grid, as
-        :func:`bin_particles` rounds."""
+    def _node(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) of the map node whose cell holds each point (x, z), as :func:`bin_particles`
+        rounds, kept in floats (a far point's index overflows an integer; NaN for a NaN point)."""
         t = self.terrain
-        return math.floor((z - t.z0) / t.cell + 0.5), math.floor((x - t.x0) / t.cell + 0.5)
+        with np.errstate(invalid="ignore", over="ignore"):
+            return np.floor((z - t.z0) / t.cell + 0.5), np.floor((x - t.x0) / t.cell + 0.5)
 
     def _off_map(self, data: np.ndarray) -> tuple[int, float]:
         """(count, sum of 4/3 pi r^3 in m^3) of the live particles whose nearest node, as
         :func:`bin_particles` finds it, is off the grid or not a ``data`` node: the snow the deposit
         map does not hold. Particles :func:`bin_particles` skips (a non-finite position or
         velocity: a failed run) count in neither."""
-        t = self.terrain
         nz, nx = data.shape
         count, volume = 0, 0.0
         for _, (tr, _col) in self.matches():
@@ -326,10 +327,7 @@ class FlowMaps(System):
             n = b.count
             pos, radius = b.position[:n], b.radius[:n]
             finite = np.isfinite(pos[:, 0]) & np.isfinite(pos[:, 2]) & np.isfinite(b.velocity[:n]).all(axis=1)
-            # node index as bin_particles takes it, kept in floats (a far particle's index overflows int)
-            with np.errstate(invalid="ignore", over="ignore"):
-                fi = np.floor((pos[:, 0] - t.x0) / t.cell + 0.5)
-                fj = np.floor((pos[:, 2] - t.z0) / t.cell + 0.5)
+            fj, fi = self._node(pos[:, 0], pos[:, 2])
             on_grid = finite & (fi >= 0) & (fi < nx) & (fj >= 0) & (fj < nz)
             mapped = on_grid.copy()
             mapped[on_grid] = data[fj[on_grid].astype(np.int64), fi[on_grid].astype(np.int64)]
