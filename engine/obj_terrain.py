@@ -200,9 +200,10 @@ def obj_heightfield(path: str | Path,
         edges = edges[edges > 0]
         cell = float(np.median(edges))
     x0, z0 = float(used[:, 0].min()), float(used[:, 2].min())
+    x1, z1 = float(used[:, 0].max()), float(used[:, 2].max())
     # (what the errors call the cell: the user's, or the default they never wrote)
     which = f"cell {cell:.10g} m" if given else f"the default cell (the median edge) {cell:.10g} m"
-    width, depth = float(used[:, 0].max()) - x0, float(used[:, 2].max()) - z0  # the mesh's extent, m
+    width, depth = x1 - x0, z1 - z0  # the mesh's extent, m
     far_too_many = too_many_nodes(width, depth, cell)
     if far_too_many:
         ax, az = far_too_many
@@ -225,9 +226,9 @@ def obj_heightfield(path: str | Path,
     rasterize(verts, np.ascontiguousarray(tris), x0, z0, float(cell), nx, nz, out, covered)
     # the last column and row, where they lie beyond the mesh, continue its slope from the two nodes
     # before them (exact for a plane), so the strip of mesh before them is not drawn flat
-    if x0 + (nx - 1) * cell > float(used[:, 0].max()) and nx >= 3:
+    if x0 + (nx - 1) * cell > x1 and nx >= 3:
         _continue_slope(out.T, covered.T)
-    if z0 + (nz - 1) * cell > float(used[:, 2].max()) and nz >= 3:
+    if z0 + (nz - 1) * cell > z1 and nz >= 3:
         _continue_slope(out, covered)
     if not covered.any():
         raise ObjCellError(f"{path}: no grid node lies under a face at {which}: choose a smaller cell")

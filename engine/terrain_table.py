@@ -74,7 +74,7 @@ FUNCTION_DEFAULTS: dict[str, dict[str, Any]] = {
     "incline": {"angle": 30.0, "height": 0.0},
     "slope": {"angle": 30.0, "bumpiness": 0.0, "wavelength": 8.0, "seed": 0, "height": 0.0},
 }
-FUNCTION_KEYS = ("angle", "bumpiness", "wavelength", "height", "seed")
+FUNCTION_KEYS = tuple(dict.fromkeys(key for keys in FUNCTION_DEFAULTS.values() for key in keys))
 #: the shortest bump wavelength, in cells: the bumps' wavenumbers reach 1.4 times the nominal one, and
 #: a wave needs two cells at least to be drawn (and felt) as a wave on the grid rather than as noise
 MIN_WAVELENGTH_CELLS = 2.0 * 1.4
