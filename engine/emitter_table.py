@@ -365,13 +365,17 @@ REJECTION_FLOOR = 1e-4
 REJECTION_BATCH = 4_000_000
 
 
-def _place_random(n, lo, hi, poly, rng):
+def _coverage(poly: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The share of its x-z bounding box a simple polygon covers (area / box area)."""
+    return _polygon_area(poly) / float((hi[0] - lo[0]) * (hi[2] - lo[2]))
+
+
+def _place_random(n, lo, hi, poly, rng, coverage=1.0):
     """n uniform points: x, z in the box (or polygon), t in [lo.y, hi.y]. A polygon is sampled by
-    rejection from its bounding box, in batches sized by the share of the box it covers."""
+    rejection from its bounding box, in batches sized by the share of the box it covers
+    (``coverage``, :func:`_coverage`; checked >= :data:`REJECTION_FLOOR`)."""
     if poly is None:
         return rng.uniform(lo, hi, (n, 3))
-    box_area = float((hi[0] - lo[0]) * (hi[2] - lo[2]))
-    coverage = _polygon_area(poly) / box_area  # (checked >= REJECTION_FLOOR)
     parts, found = [], 0
     while found < n:
         size = min(REJECTION_BATCH, math.ceil(1.2 * (n - found) / coverage) + 64)
@@ -504,14 +508,13 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
             return
         pos = sites[:count].copy()
     else:
-        if poly is not None:
-            coverage = _polygon_area(poly) / float((hi[0] - lo[0]) * (hi[2] - lo[2]))
-            if coverage < REJECTION_FLOOR:
-                ctx.problem(f"{key}.polygon", f"the polygon covers {coverage:.3g} of its bounding box, less than "
-                            f"{REJECTION_FLOOR:g}: too thin to place particles in at random (give a wider region, "
-                            'or layout = "lattice")')
-                return
-        pos = _place_random(count, lo, hi, poly, rng)
+        coverage = 1.0 if poly is None else _coverage(poly, lo, hi)
+        if coverage < REJECTION_FLOOR:
+            ctx.problem(f"{key}.polygon", f"the polygon covers {coverage:.3g} of its bounding box, less than "
+                        f"{REJECTION_FLOOR:g}: too thin to place particles in at random (give a wider region, "
+                        'or layout = "lattice")')
+            return
+        pos = _place_random(count, lo, hi, poly, rng, coverage)
     radius = sample(radius_dist, count, rng)
     if values["on_terrain"]:
         # rest on the surface: normal distance r_max from the triangle's plane, plus the height t; where
