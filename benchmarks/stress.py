@@ -308,11 +308,12 @@ def fast(factor: float, n: int = 2000, seconds: float = 1.0) -> StressResult:
         worst_below = 0
         for _ in range(steps):
             scene.step(1)
-            x = scene.snapshot()["position"]
+            now = scene.snapshot()
+            x = now["position"]
             # flat ground at y = 0 over |x|, |z| <= 200 m: a centre below it has tunnelled through, and
             # one below r (1 % of it for rounding and the contacts' slop) is in the ground
             over = (np.abs(x[:, 0]) <= FAST_HALF) & (np.abs(x[:, 2]) <= FAST_HALF)
-            sunk = x[:, 1] < 0.99 * scene.snapshot()["radius"]
+            sunk = x[:, 1] < 0.99 * now["radius"]
             worst_below = max(worst_below, int(np.count_nonzero(over & sunk)))
         snap = scene.snapshot()
         finite = np.isfinite(snap["position"]).all(axis=1) & np.isfinite(snap["velocity"]).all(axis=1)
