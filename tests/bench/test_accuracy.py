@@ -123,7 +123,7 @@ def test_runout_converges_to_the_sharp_kink_closed_form(monkeypatch):
         for row in _errors("runout", EXACT, dts):
             worst[row["dt"]] = max(worst[row["dt"]], row["error"])
     assert 0.7 < A.convergence_order([{"dt": dt, "error": e} for dt, e in worst.items()]) < 1.3
-    assert worst[dts[-1]] < 1e-2
+    assert worst[dts[-1]] < 5e-3
 
 
 @pytest.mark.parametrize("dt", [0.05, 0.01, 0.005, 0.002])
