@@ -30,8 +30,8 @@ impulses of the particles asleep: neither particle of such a contact has moved s
 not), so when it is solved again it starts from the impulses it had when it fell asleep. A
 substep with no pair at all keeps the sleepers' entries the same way and drops the rest (contacts
 of awake particles that have parted). The cost: the kept entries are copied into every new table,
-every substep (a settled deposit of 100k particles keeps some 265k; the copy about doubles its
-step), which is why it is an option.
+every substep (in a settled deposit, every contact of it: the copy about doubles its step,
+docs/physics.md), which is why it is an option.
 
 **Matching** (:func:`recall_serial`): contact (i, j) scans row i of the table for j, a
 few entries. The stored tangential impulse is projected onto the
