@@ -25,9 +25,11 @@ pair of two sleepers, so their contacts are
 not solved, and a table made of the solved contacts alone would forget them: a deposit woken later
 (sleep switched off, a kill overflow, a layer under a disturbance) would start every contact cold
 and sag. So before the table is written anew, the stored contacts whose two particles both slept
-through this substep's broadphase are kept (:func:`kept_for_sleepers`), and so are the ground
-impulses of the particles asleep: neither particle of such a contact has moved since (sleepers do
-not), so when it is solved again it starts from the impulses it had when it fell asleep. A
+through this substep's broadphase and sleep still are kept (:func:`kept_for_sleepers`), and so are
+the ground impulses of the particles asleep: neither particle of such a contact has moved since
+(sleepers do not), so when it is solved again it starts from the impulses it had when it fell
+asleep. (The contacts of a sleeper woken in this substep with other sleepers are solved in it,
+:mod:`systems.wake_spread`, and stored as solved.) A
 substep with no pair at all keeps the sleepers' entries the same way and drops the rest (contacts
 of awake particles that have parted). The cost: the kept entries are copied into every new table,
 every substep (in a settled deposit, every contact of it: the copy about doubles its step,
@@ -105,10 +107,10 @@ NOTHING_KEPT = Kept(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros((0, 4
 
 def kept_for_sleepers(get: Callable[..., np.ndarray], n: int, prev_n: int, row_start: np.ndarray,
                       entry_part: np.ndarray, entry_imp: np.ndarray, prev_gpn: np.ndarray, prev_gpt: np.ndarray,
-                      moved: bool, old_row: np.ndarray, slept: np.ndarray, asleep: np.ndarray) -> Kept:
+                      moved: bool, old_row: np.ndarray, asleep: np.ndarray) -> Kept:
     """The stored impulses to keep for the sleepers before the table is written anew: the contacts
-    between two particles that both slept through the broadphase (``slept``; it reported none of
-    them) and the ground impulses of the particles asleep now (``asleep``). ``get(name, shape,
+    between two particles asleep now (``asleep``: they slept through the broadphase, which reported
+    none of their contacts, and were not woken) and their ground impulses. ``get(name, shape,
     dtype)`` hands out scratch buffers; ``old_row`` (with ``moved``): each particle's stored row."""
     new_row = np.zeros(0, dtype=np.int64)
     if moved:  # (old_row maps current rows to stored ones; the kept contacts need the other way)
@@ -118,7 +120,7 @@ def kept_for_sleepers(get: Callable[..., np.ndarray], n: int, prev_n: int, row_s
     stored = int(row_start[prev_n])
     first, second = get("kept_first", (stored,), np.int32), get("kept_second", (stored,), np.int32)
     imp = get("kept_imp", (stored, 4))
-    count = sleeping_entries(prev_n, row_start, entry_part, entry_imp, moved, new_row, slept, first, second, imp)
+    count = sleeping_entries(prev_n, row_start, entry_part, entry_imp, moved, new_row, asleep, first, second, imp)
     ground_rows, ground_imp = get("kept_ground_rows", (n,), np.int64), get("kept_ground_imp", (n, 4))
     ground_count = sleeping_ground(n, prev_n, moved, old_row, asleep, prev_gpn, prev_gpt, ground_rows, ground_imp)
     return Kept(first, second, imp, count, ground_rows, ground_imp, ground_count)
@@ -259,11 +261,11 @@ def _file_entries(pi, pj, C, c0, c1, row_start, entry_part, entry_imp):  # pragm
 
 
 @njit
-def sleeping_entries(prev_n, row_start, entry_part, entry_imp, moved, new_row, slept, first, second,
+def sleeping_entries(prev_n, row_start, entry_part, entry_imp, moved, new_row, asleep, first, second,
                      imp):  # pragma: no cover - compiled
-    """The stored contacts whose two particles both slept through this substep's broadphase, which
-    therefore did not report them: written to ``first``, ``second`` (current rows, first < second)
-    and ``imp`` (P_n, T_0, T_1, T_2); returns how many.
+    """The stored contacts whose two particles are both asleep (they slept through this substep's
+    broadphase, which therefore did not report them, and were not woken): written to ``first``,
+    ``second`` (current rows, first < second) and ``imp`` (P_n, T_0, T_1, T_2); returns how many.
 
     ``new_row`` (with ``moved``): each stored row's current row, -1 for a particle killed since; a
     pair whose order the rows swapped has its tangential impulse (the one on the second particle)
@@ -273,12 +275,12 @@ def sleeping_entries(prev_n, row_start, entry_part, entry_imp, moved, new_row, s
     k = 0
     for a in range(prev_n):
         na = new_row[a] if moved else a
-        if na < 0 or not slept[na]:
+        if na < 0 or not asleep[na]:
             continue
         for e in range(row_start[a], row_start[a + 1]):
             b = entry_part[e]
             nb = new_row[b] if moved else b
-            if nb < 0 or not slept[nb]:
+            if nb < 0 or not asleep[nb]:
                 continue
             sign = 1.0
             if na < nb:

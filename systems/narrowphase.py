@@ -118,11 +118,16 @@ sleepers act as immovable (w = 0) for their awake neighbours: a body resting on 
 is held without disturbing it. An immovable sleeper is static scenery and never wakes. Pairs of two
 sleepers never reach the narrowphase.
 
-Waking does not spread within the substep: the sleepers beyond the first layer stay immovable while
-it is solved, so a hit on a sleeping row or deposit rebounds as from a wall that substep (a ball at
-2 m/s into four touching sleepers on the ground: they stay, it bounces back), and the woken layer,
-left nearly at rest, wakes no further: a limit of this sleep model (a solve over whole islands of
-touching sleepers would lift it). With ``keep_sleeping`` (off by default: it copies the sleepers'
+The wake spreads within the substep (:mod:`systems.wake_spread`): a woken sleeper wakes the
+movable sleepers it touches, and those theirs, ``wake_depth`` contact layers deep (3 by default),
+and the pairs the broadphase could not report (of two particles that slept through it, one of
+them woken) join the contacts of the substep. So a hit on a row of four touching sleepers moves
+them as if they were awake, momentum conserved (without the spread the ones behind the first
+stayed immovable and the hitter came back as from a wall). Sleepers deeper in stay immovable for
+the substep; the woken ones wake them in later substeps if they move against them faster than
+``wake_speed``. ``wake_depth = 0`` spreads nothing (the woken ones still get their pairs with
+the sleepers they touch).
+With ``keep_sleeping`` (off by default: it copies the sleepers'
 contacts every substep, which about doubles a settled deposit's step), woken sleepers start their
 contacts from the impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep
 theirs"), so a pile woken as a whole (sleep switched off, a kill overflow) goes on from its support
@@ -199,6 +204,7 @@ from systems.contact_sweeps import (
 from systems.gravity import acting_gravity
 from systems.integrate import integration_scheme
 from systems.terrain import bounces, rebound_from_touch, touch_speed
+from systems.wake_spread import spread_wake
 
 __all__ = ["Narrowphase", "solve_contacts"]
 
@@ -679,7 +685,7 @@ def _share_bound(cs: CollisionSet, terrains: Sequence[Terrain], gravity: np.ndar
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
                    restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
                    max_correction: float = 0.2, wake_speed: float = 0.05,
-                   warm_start: float = 1.0, keep_sleeping: bool = False,
+                   warm_start: float = 1.0, keep_sleeping: bool = False, wake_depth: int = 3,
                    parallel: bool = False, terrains: Sequence[Terrain] = (),
                    gravity: np.ndarray | None = None, ballistic: bool = False, ground_rest_speed: float = 0.01,
                    scratch: _Scratch | None = None) -> int:
@@ -700,9 +706,12 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
         else:
             scratch.forget()
         return 0
+    x, v, w, r = cs.position, cs.velocity, cs.inv_mass, cs.radius
+    n = cs.count
+    asleep = cs.asleep
+    ground_gravity = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=np.float64).reshape(3)
     # the contacts in solve order, in scratch (the pair list is left as it is): partitioned into
     # three groups (both in half 0 of space, both in half 1, straddling), each coloured
-    pi, pj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
     split = np.array([0, m, m], dtype=np.int64)  # groups [0, s1), [s1, s2), [s2, m)
     halves = pairs.part is not None and pairs.part.shape[0] >= cs.count  # the broadphase split space in two
     # the colouring reads (oi, oj) and writes its order into (pi, pj)
@@ -717,21 +726,26 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
         else:
             oi[:] = pairs.i[:m]
             oj[:] = pairs.j[:m]
+    slept = _NO_SLEEPER  # who slept through this substep's integration (woken ones too)
+    if asleep.any():  # (nobody asleep: nobody to wake, and no pass over the contacts)
+        slept = scratch.get("slept", (n,), np.bool_)
+        slept[:] = asleep
+        if _wake(oi, oj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin,
+                 scratch.get("flags", (n,), np.bool_), ground_gravity * h):
+            # the wake spreads through the sleepers they touch; their pairs join the straddling group
+            si, sj, _ = spread_wake(x, r, w, asleep, cs.rest_time, slept, wake_depth, pairs.margin,
+                                    pairs.wake_margin)
+            if si.shape[0]:
+                more = m + si.shape[0]
+                ai, aj = scratch.get("oi_woken", (more,), np.int32), scratch.get("oj_woken", (more,), np.int32)
+                ai[:m], aj[:m], ai[m:], aj[m:] = oi, oj, si, sj
+                oi, oj, m = ai, aj, more
+    pi, pj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
     bins = scratch.get("bins", (3 * bins_needed(m, CHUNK), 3), np.int64)
     gbins = np.zeros((3, 2), dtype=np.int64)
     colour = colour_groups_parallel if parallel else colour_groups
     colour(oi, oj, split, CHUNK, scratch.get("mask", (cs.count,), np.int64), scratch.get("colour", (m,), np.int64),
            np.zeros((3, COLOURS + 2), np.int64), pi, pj, bins, gbins)  # from (oi, oj) into (pi, pj)
-    x, v, w, r = cs.position, cs.velocity, cs.inv_mass, cs.radius
-    n = cs.count
-    asleep = cs.asleep
-    ground_gravity = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=np.float64).reshape(3)
-    slept = _NO_SLEEPER  # who slept through this substep's integration (woken ones too)
-    if asleep.any():  # (nobody asleep: nobody to wake, and no pass over the contacts)
-        slept = scratch.get("slept", (n,), np.bool_)
-        slept[:] = asleep
-        _wake(pi, pj, x, v, w, r, asleep, cs.rest_time, wake_speed, pairs.wake_margin,
-              scratch.get("flags", (n,), np.bool_), ground_gravity * h)
     C = scratch.get("contacts", (NCOL * m,))[: NCOL * m].reshape(NCOL, m)  # rows: contact_sweeps' columns
     bounds = np.linspace(0, m, min(CHUNKS, m) + 1).astype(np.int64)
     prep = _prep_parallel if parallel else _prep_serial
@@ -802,10 +816,10 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
           gpt, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h, impact, warm,
           not all_finite(v), shift if toi and impact.any() else _NO_SHIFT, touching, _share_bound(cs, terrains,
                                                                                                    ground_gravity, h))
-    kept = NOTHING_KEPT  # (the contacts of two particles that slept through the broadphase: not solved)
+    kept = NOTHING_KEPT  # (the contacts of two particles still asleep: the broadphase reported none)
     if keep_sleeping and warm and slept is not _NO_SLEEPER:
         kept = kept_for_sleepers(scratch.get, n, prev_n, row_start, entry_part, entry_imp, prev_gpn, prev_gpt,
-                                 moved, old_row, slept, asleep)
+                                 moved, old_row, asleep)
     entry_part = scratch.get("entry_part", (m + kept.count,), np.int32)  # (kept: copied out of the old table)
     entry_imp = scratch.get("entry_imp", (m + kept.count, 4))
     if parallel:
@@ -836,7 +850,7 @@ def keep_sleeping_contacts(cs: CollisionSet, scratch: _Scratch, warm_start: floa
         return
     row_start, row_id, _, _, prev_gpn, prev_gpt, moved, old_row = table
     kept = kept_for_sleepers(scratch.get, n, prev_n, row_start, table.entry_part, table.entry_imp, prev_gpn, prev_gpt,
-                             moved, old_row, asleep, asleep)
+                             moved, old_row, asleep)
     entry_part = scratch.get("entry_part", (kept.count,), np.int32)
     entry_imp = scratch.get("entry_imp", (kept.count, 4))
     no_contact = np.zeros(0, np.int32)
@@ -873,6 +887,11 @@ class Narrowphase(System):
             doc="an awake particle faster than this (as the last substep left it, before this substep's gravity) "
                 "wakes the sleepers it touches",
         ),
+        "wake_depth": Field(
+            Int(ge=0, le=64), default=3,
+            doc="contact layers of sleepers a wake spreads through within its substep (0: only those the "
+                "mover touches wake, the ones behind them stay immovable for that substep)",
+        ),
         "warm_start": Field(
             Float(ge=0.0, le=1.0), default=1.0,
             doc="fraction of last substep's impulse each persisting contact starts from (0: cold start)",
@@ -896,6 +915,7 @@ class Narrowphase(System):
     slop: float
     max_correction: float
     wake_speed: float
+    wake_depth: int
     warm_start: float
     keep_sleeping: bool
     ground: bool
@@ -975,7 +995,7 @@ class Narrowphase(System):
             cs, pairs, h=dt,
             iterations=self.iterations, position_iterations=self.position_iterations,
             restitution_threshold=self.restitution_threshold, beta=self.position_fraction, slop=self.slop,
-            max_correction=self.max_correction, wake_speed=self.wake_speed,
+            max_correction=self.max_correction, wake_speed=self.wake_speed, wake_depth=self.wake_depth,
             warm_start=self.warm_start, keep_sleeping=self.keep_sleeping,
             parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
             terrains=self.terrains, gravity=acting_gravity(self.scene), ballistic=self._ballistic,

@@ -18,15 +18,15 @@ touching an awake particle that moves faster than the narrowphase's
 does not count, so resting on a sleeper does not wake it). That covers being hit,
 being pushed, and having a support move away: a
 support that starts to fall or slide wakes what rests on it while they still
-touch, and the woken particles then wake their own neighbours a substep later
-if they move faster than ``wake_speed`` against them, so a disturbance spreads through
-the contact graph at most one contact layer per substep.
+touch. The wake spreads at once, in the same substep, through the sleepers touching a woken
+one, the narrowphase's ``wake_depth`` contact layers deep (:mod:`systems.wake_spread`); beyond,
+the woken particles wake their own neighbours a substep later if they move faster than
+``wake_speed`` against them.
 
 What sleep costs: a particle moving steadily slower than ``speed`` for ``time`` (a frictionless
 glide, a slow push by wind) is put to sleep and stops, like under any sleep threshold; a push
-slower than the narrowphase's ``wake_speed`` meets a sleeper as a wall; waking does not spread
-within a substep (the narrowphase's docstring, "Sleep"). Lower ``speed`` and ``wake_speed``
-where slow motion matters.
+slower than the narrowphase's ``wake_speed`` meets a sleeper as a wall. Lower ``speed`` and
+``wake_speed`` where slow motion matters.
 
 Switching a physics system on or off while the scene runs (sleep itself, the terrain, a
 plugin's force: any system of the forces, integrate or collide stage, by a key in the player)

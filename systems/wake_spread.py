@@ -1,0 +1,225 @@
+"""Waking spreads through touching sleepers within the substep of the wake.
+
+The narrowphase wakes a sleeper that an awake particle hits, pushes or leaves
+(:func:`systems.narrowphase._wake`). Its sleeping neighbours are a problem in that very substep:
+the broadphase reports no pair of two sleepers, so the woken particle has no contact with them,
+and were it given one, they would be immovable (a sleeper's inverse mass counts as 0). A hit on a
+row of touching sleepers then rebounds as from a wall, and momentum is lost to it: a ball at 2 m/s
+into four touching equal sleepers (e = 0) came back at 0.03 m/s with the row still, where awake
+the five go on together at 0.4 m/s.
+
+So the wake spreads, within the same substep, through contacts among sleepers, ``depth``
+contact layers deep (:func:`spread_wake`):
+
+* layer 0: the sleepers the narrowphase woke;
+* layer k + 1: every movable sleeper touching a particle of layer k (centres closer than
+  ``r_a + r_b + margin``, the broadphase's contact cutoff), for k < ``depth``.
+
+Then it returns the contact pairs that the broadphase could not report: every pair of two
+particles that slept through the broadphase, at least one of them woken, closer than
+``r_a + r_b + margin`` (two woken) or ``r_a + r_b + margin + wake_margin`` (a woken one and
+one still asleep, the broadphase's sleeper-awake cutoff). The narrowphase solves them with the
+rest. A woken particle's pairs with awake ones were reported already (sleeper-awake pairs).
+Sleepers beyond ``depth`` layers stay immovable for this substep; the woken ones move against
+them and wake them in the next substeps if fast enough (the narrowphase's ``wake_speed``).
+Immovable sleepers (inverse mass 0, static scenery) never wake, but their pairs with woken
+particles are returned (they hold what rests on them).
+
+Every woken sleeper wakes its neighbours whatever its own speed: it has none yet (a sleeper's
+velocity is 0 until the solve), and a disturbance that reached it reaches what it rests on or
+against. The cost is that a deposit woken at one point is awake ``depth`` layers around it until it
+falls asleep again (its rest window, the sleep system's ``time``).
+
+**How the neighbours are found**, without a grid of all the sleepers: cells of edge
+``h = (2 r_max + margin + wake_margin)(1 + 1e-6)`` (``r_max`` the largest radius of a sleeper;
+two particles within a pair's cutoff lie in the same or adjacent cells). One pass marks, in a
+hashed bit table, every cell within ``depth + 1`` cells of a layer-0 particle (a particle of layer
+k is at most k cells from layer 0, its partners one cell farther); a pass over all particles keeps
+the sleepers in marked cells (a hash collision only keeps an extra one); those are sorted into a
+small hashed grid (counting sort), in which the layers are found breadth first and then the pairs,
+each pair found from both of its particles and kept from one (exact cell keys are compared, so
+collisions cost time only). When there are so many woken that their marks would outnumber the
+particles, every sleeper is kept instead. Cost: two passes over the particles in a substep that
+woke someone, nothing in one that did not. The order of everything is the index order, so the
+result is the same on every run and any thread count.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from engine.jit import njit
+from systems.grid_sort import spatial_hash
+
+__all__ = ["NO_PAIRS", "spread_wake"]
+
+#: Relative enlargement of the cell, so rounding never puts two particles within a cutoff two cells apart.
+CELL_GUARD = 1e-6
+#: Cell coordinates are clamped to +-2^40 (a far-away cell only shares a bucket with another: still exact).
+CELL_CLAMP = float(1 << 40)
+
+NO_PAIRS = (np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int32))
+
+
+@njit(inline="always")
+def _axis(value, inv_h):  # pragma: no cover - compiled
+    c = min(max(value * inv_h, -CELL_CLAMP), CELL_CLAMP)
+    return np.int64(math.floor(c))
+
+
+@njit
+def _pow2_at_least(k):  # pragma: no cover - compiled
+    size = 1024
+    while size < k:
+        size *= 2
+    return size
+
+
+@njit
+def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # pragma: no cover - compiled
+    """The kernel of :func:`spread_wake`: returns (pair i, pair j, newly woken count)."""
+    n = x.shape[0]
+    # the cell: the largest sleeper's radius, both cutoffs
+    rmax = 0.0
+    seeds = 0
+    for i in range(n):
+        if slept[i]:
+            if r[i] > rmax:
+                rmax = r[i]
+            if not asleep[i]:
+                seeds += 1
+    empty = np.zeros(0, dtype=np.int32)
+    if seeds == 0:
+        return empty, empty, 0
+    h = (2.0 * rmax + margin + wake_margin) * (1.0 + CELL_GUARD)
+    inv_h = 1.0 / h
+    reach = depth + 1  # cells around a seed in which its layers and their partners lie
+    side = 2 * reach + 1
+    # keep the sleepers near a seed (or all of them when the seeds' marks would outnumber them)
+    keep_all = seeds * side * side * side > n
+    marks = np.zeros(1 if keep_all else _pow2_at_least(2 * seeds * side * side * side), dtype=np.bool_)
+    mask = marks.shape[0] - 1
+    if not keep_all:
+        for i in range(n):
+            if slept[i] and not asleep[i] and math.isfinite(x[i, 0] + x[i, 1] + x[i, 2]):
+                cx, cy, cz = _axis(x[i, 0], inv_h), _axis(x[i, 1], inv_h), _axis(x[i, 2], inv_h)
+                for dz in range(-reach, reach + 1):
+                    for dy in range(-reach, reach + 1):
+                        for dx in range(-reach, reach + 1):
+                            marks[spatial_hash(cx + dx, cy + dy, cz + dz, mask)] = True
+    near = np.empty(n, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        if not slept[i] or not math.isfinite(x[i, 0] + x[i, 1] + x[i, 2]):
+            continue
+        if keep_all or marks[spatial_hash(_axis(x[i, 0], inv_h), _axis(x[i, 1], inv_h), _axis(x[i, 2], inv_h),
+                                          mask)]:
+            near[k] = i
+            k += 1
+    # a hashed grid over them: bucket b holds local rows start[b] .. start[b + 1] - 1
+    size = _pow2_at_least(2 * k)
+    gmask = size - 1
+    cell = np.empty((k, 3), dtype=np.int64)
+    bucket = np.empty(k, dtype=np.int64)
+    start = np.zeros(size + 1, dtype=np.int64)
+    for t in range(k):
+        i = near[t]
+        cell[t, 0], cell[t, 1], cell[t, 2] = _axis(x[i, 0], inv_h), _axis(x[i, 1], inv_h), _axis(x[i, 2], inv_h)
+        bucket[t] = spatial_hash(cell[t, 0], cell[t, 1], cell[t, 2], gmask)
+        start[bucket[t] + 1] += 1
+    for b in range(size):
+        start[b + 1] += start[b]
+    fill = start[:size].copy()
+    rows = np.empty(k, dtype=np.int64)  # local indices, bucket by bucket, index order inside a bucket
+    for t in range(k):
+        rows[fill[bucket[t]]] = t
+        fill[bucket[t]] += 1
+    # breadth first: layer 0 the woken seeds (index order), then outwards
+    layer = np.full(k, -1, dtype=np.int64)
+    queue = np.empty(k, dtype=np.int64)
+    head = tail = 0
+    for t in range(k):
+        if not asleep[near[t]]:
+            layer[t] = 0
+            queue[tail] = t
+            tail += 1
+    woken = 0
+    while head < tail:
+        q = queue[head]
+        head += 1
+        if layer[q] >= depth:
+            continue
+        a = near[q]
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    cx, cy, cz = cell[q, 0] + dx, cell[q, 1] + dy, cell[q, 2] + dz
+                    b = spatial_hash(cx, cy, cz, gmask)
+                    for s in range(start[b], start[b + 1]):
+                        t = rows[s]
+                        if layer[t] >= 0 or cell[t, 0] != cx or cell[t, 1] != cy or cell[t, 2] != cz:
+                            continue
+                        c = near[t]
+                        if w[c] == 0.0:
+                            continue  # static scenery: never woken
+                        d0 = x[c, 0] - x[a, 0]
+                        d1 = x[c, 1] - x[a, 1]
+                        d2 = x[c, 2] - x[a, 2]
+                        cut = r[a] + r[c] + margin
+                        if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                            layer[t] = layer[q] + 1
+                            asleep[c] = False
+                            rest_time[c] = 0.0
+                            queue[tail] = t
+                            tail += 1
+                            woken += 1
+    # the pairs: counted, then written (each from its woken end; two woken: from the lower index)
+    total = 0
+    pi = pj = empty
+    for sweep in range(2):
+        if sweep == 1:
+            pi = np.empty(total, dtype=np.int32)
+            pj = np.empty(total, dtype=np.int32)
+        m = 0
+        for e in range(tail):
+            p = queue[e]
+            a = near[p]
+            for dz in range(-1, 2):
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        cx, cy, cz = cell[p, 0] + dx, cell[p, 1] + dy, cell[p, 2] + dz
+                        b = spatial_hash(cx, cy, cz, gmask)
+                        for s in range(start[b], start[b + 1]):
+                            t = rows[s]
+                            c = near[t]
+                            if t == p or cell[t, 0] != cx or cell[t, 1] != cy or cell[t, 2] != cz:
+                                continue
+                            both = layer[t] >= 0
+                            if both and c < a:
+                                continue  # found from c's side
+                            d0 = x[c, 0] - x[a, 0]
+                            d1 = x[c, 1] - x[a, 1]
+                            d2 = x[c, 2] - x[a, 2]
+                            cut = r[a] + r[c] + margin + (0.0 if both else wake_margin)
+                            if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                                if sweep == 1:
+                                    pi[m] = min(a, c)
+                                    pj[m] = max(a, c)
+                                m += 1
+        total = m
+    return pi, pj, woken
+
+
+def spread_wake(x: np.ndarray, r: np.ndarray, w: np.ndarray, asleep: np.ndarray, rest_time: np.ndarray,
+                slept: np.ndarray, depth: int, margin: float, wake_margin: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Spread a wake ``depth`` contact layers through the sleepers; return their new pairs.
+
+    ``slept``: who slept through the broadphase (bool per particle); those of them no longer
+    ``asleep`` are the woken seeds. Sleepers woken here get ``asleep`` False and ``rest_time`` 0 (in
+    place). ``margin``, ``wake_margin`` (m): the broadphase's. Returns ``(i, j, woken)``: the pairs
+    (int32, ``i < j``) of two particles in ``slept``, at least one now awake, that the narrowphase
+    must solve (see the module docstring), and how many sleepers woke here.
+    """
+    return _spread(x, r, w, asleep, rest_time, slept, int(depth), float(margin), float(wake_margin))
