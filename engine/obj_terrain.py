@@ -21,13 +21,16 @@ near the mesh's edge length to keep its detail).
 
 A file that is not a surface -- no faces, faces that reference missing
 vertices, or faces whose x-z projection has no area (a wall, a line) -- is an
-:class:`ObjTerrainError` naming the file; so is a vertex with fewer than three
-coordinates or a face with fewer than three corners (naming the line).
+:class:`ObjTerrainError` naming the file; the lines pywavefront would misread or fail on without
+saying where (too few values, a face corner that is no vertex defined before it, corner forms
+that change within a run of faces: :mod:`engine.obj_lines`) are refused naming the line, and
+trailing ``#`` comments are cut off before pywavefront reads the file.
 """
 
 from __future__ import annotations
 
 import logging
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +38,7 @@ import numpy as np
 from engine.dem import fill_nodata
 from engine.errors import LawineError
 from engine.jit import njit
+from engine.obj_lines import check_obj_lines, without_comments
 from engine.paths import unreadable
 
 # the largest vertex coordinate an OBJ terrain may have, m (a million km: beyond is not a terrain, and spans
@@ -68,43 +72,13 @@ def too_many_nodes(span_x: float, span_z: float, cell: float) -> tuple[float, fl
 
 
 
-#: the fewest values pywavefront reads on each kind of line (it indexes them without a check)
-_FEWEST = {b"v": (3, "a vertex needs x y z"), b"vn": (3, "a normal needs x y z"),
-           b"vt": (2, "a texture coordinate needs u v (pywavefront, which reads the file, takes no 'vt u')"),
-           b"f": (3, "a face needs at least 3 corners")}
-
-
-def _check_statements(path: Path) -> str:
-    """Refuse lines with fewer values than pywavefront reads (``v``, ``vn`` and ``f`` with fewer than
-    three, ``vt`` with fewer than two), naming the line: its lenient parser drops such faces silently
-    (a hole in the surface, filled flat), misreads such vertices, or fails without saying where.
-    Returns the text encoding to read the file with: UTF-8, or Latin-1 where the file is not UTF-8
-    (a comment in another encoding; the statements themselves are ASCII)."""
-    encoding = "utf-8"
-    with open(path, "rb") as f:
-        for number, raw in enumerate(f, 1):
-            if encoding == "utf-8":
-                try:
-                    raw.decode("utf-8")
-                except UnicodeDecodeError:
-                    encoding = "latin-1"
-            words = raw.split(b"#", 1)[0].split()
-            if not words or words[0] not in _FEWEST:
-                continue
-            given = len(words) - 1
-            fewest, what = _FEWEST[words[0]]
-            if given < fewest:
-                raise ObjTerrainError(f"{path}: line {number}: {what}, found {given} value(s)")
-    return encoding
-
-
 def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (n, 3) float64, triangles (k, 3) int64) of an OBJ file, checked."""
     path = Path(path)
     problem = unreadable(path, "an OBJ file")
     if problem:
         raise ObjTerrainError(f"{path}: {problem}")
-    encoding = _check_statements(path)
+    lines = check_obj_lines(path, ObjTerrainError)
     import pywavefront
 
     # pywavefront logs every unknown statement as a warning; we check the result ourselves.
@@ -112,11 +86,16 @@ def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     level = logger.level
     logger.setLevel(logging.ERROR)
     try:
-        scene = pywavefront.Wavefront(str(path), collect_faces=True, create_materials=True, encoding=encoding)
+        with tempfile.TemporaryDirectory(prefix="lawine-obj-") as folder:
+            read = path
+            if lines.trailing_comments:  # (pywavefront would take the comment's words as values)
+                read = Path(folder) / path.name
+                without_comments(path, read)
+            scene = pywavefront.Wavefront(str(read), collect_faces=True, create_materials=True,
+                                          encoding=lines.encoding)
     except IndexError:  # pywavefront's face parser indexes the vertex lists directly
         raise ObjTerrainError(f"{path}: a face corner references a vertex, texture coordinate or normal that does "
-                              "not exist, or the faces mix corner forms (v, v/vt, v//vn, v/vt/vn) within one "
-                              "object") from None
+                              "not exist") from None
     except Exception as err:  # pywavefront raises bare Exceptions, ValueError...
         raise ObjTerrainError(f"{path}: not a readable OBJ file: {type(err).__name__}: {err}") from None
     finally:

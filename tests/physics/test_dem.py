@@ -247,8 +247,19 @@ def test_obj_vertices_may_carry_colours_on_some_lines(make_scene, tmp_path):
         ("# empty\n", r"no vertices"),
         ("v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\n",
          r"every face is vertical or degenerate seen from above: not a terrain surface"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 7\n", r"a face corner references a vertex, texture coordinate or normal "
-                                                 r"that does not exist"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 7\n", r"line 4: face corner '7' refers to vertex 7, but the 3 vertices "
+                                                 r"defined before this line are 1 \.\. 3 \(or -1 \.\. -3\)"),
+        ("v 0 0 0\nv 1 0 0\nf 1 2 3\nv 1 0 1\n", r"line 3: face corner '3' refers to vertex 3, but the 2 vertices"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf -1 -2 -5\n", r"line 4: face corner '-5' refers to vertex -5"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 0\n", r"line 4: face corner '0' refers to vertex 0"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 x3\n", r"line 4: face corner 'x3' does not start with a vertex number"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvt 0 0\nf 1/1 2/1 3/1\nf 1 3 4\n",
+         r"line 7: face corner '1' lacks the texture coordinates that the first corner of its run of faces has"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvn 0 1 0\nf 1//1 2//1 3//1\nf 1/1 3//1 4//1\n",
+         r"line 7: face corner '1/1' lacks the normals"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvt 0 0\nf 1 2 3\n# the other half\nf 1/1 3/1 4/1\n",
+         r"line 8: these faces have texture coordinates, but the faces of their material before them \(line 6\) "
+         r"have plain vertices: pywavefront cannot read them as one"),
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvt 0.5\nf 1/1 2/1 3/1\n",
          r"line 4: a texture coordinate needs u v \(pywavefront, which reads the file, takes no 'vt u'\), found 1"),
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvn 0 1\nf 1//1 2//1 3//1\n", r"line 4: a normal needs x y z, found 2 value"),
@@ -522,5 +533,25 @@ def test_obj_with_a_comment_in_another_encoding_than_utf8_is_read(make_scene, tm
     """A Latin-1 comment (an exporter's German "Hoehe" with an o-umlaut) in an otherwise plain file."""
     path = tmp_path / "latin1.obj"
     path.write_bytes(b"# H\xf6he\nv 0 1 0\nv 2 1 0\nv 2 1 2\nv 0 1 2\nf 1 4 3\nf 1 3 2\n")
+    t = _terrain(make_scene, path, "cell = 1.0")
+    np.testing.assert_allclose(t.heights, 1.0)
+
+
+def test_obj_with_trailing_comments_is_read_without_them(make_scene, tmp_path):
+    """Comments after a statement (legal OBJ; pywavefront took '#' for a value and failed), also after
+    a coloured vertex and in Latin-1: the plane at y = 1 as written."""
+    path = tmp_path / "commented.obj"
+    path.write_bytes(b"v 0 1 0 1 0 0 # red corner\nv 2 1 0  # H\xf6he 1 m\nv 2 1 2\nv 0 1 2\n"
+                     b"f 1 4 3 # first half\nf 1 3 2#second\n")
+    t = _terrain(make_scene, path, "cell = 1.0")
+    np.testing.assert_allclose(t.heights, 1.0)
+    assert path.read_bytes().count(b"#") == 4  # (the file itself is left as it is)
+
+
+def test_obj_faces_of_two_materials_may_have_different_corner_forms(make_scene, tmp_path):
+    """pywavefront keeps one vertex format per material, so a second material may use another: not
+    refused (only a format change within one material is)."""
+    path = tmp_path / "two.obj"
+    path.write_text("v 0 1 0\nv 2 1 0\nv 2 1 2\nv 0 1 2\nvt 0 0\nusemtl a\nf 1 4 3\nusemtl b\nf 1/1 3/1 2/1\n")
     t = _terrain(make_scene, path, "cell = 1.0")
     np.testing.assert_allclose(t.heights, 1.0)
