@@ -10,9 +10,10 @@ them): the height of each grid node is the highest triangle
 above it (the top surface, the one a falling particle meets), by barycentric
 interpolation. Nodes no triangle covers are filled from their neighbours like
 NODATA cells of a DEM, and are NODATA for the flow maps as those are. The grid spans
-the vertices the faces use (a loose vertex is no terrain). The mesh must be y-up
-(y the height, as everywhere in lawine): a z-up export (x, y on the ground, z the
-height) reads as a folded sheet; turn it y-up before loading.
+the vertices the faces use (a loose vertex is no terrain). The mesh is y-up (y the
+height, as everywhere in lawine) unless the terrain table says ``up = "z"`` (x east, y north,
+z the height, as GIS tools write meshes): read y-up, such a mesh is a folded sheet, so one that
+looks z-up (:data:`Z_UP_RATIO`) is refused unless ``up`` is given.
 
 The result is an ordinary :class:`components.terrain.Terrain`, and *that*
 heightfield is what both the collision and the renderer use, so the drawn
@@ -159,20 +160,41 @@ def _continue_slope(out: np.ndarray, covered: np.ndarray) -> None:
     covered[-1, fill] = True
 
 
-def obj_heightfield(path: str | Path,
-                    cell: float | None = None) -> tuple[np.ndarray, float, float, float, np.ndarray]:
+#: A mesh read y-up whose faces seen along z cover this many times their area seen from above is
+#: taken for a z-up one (its terrain would average steeper than 71.6 degrees, tan = 3, facing +-z)
+Z_UP_RATIO = 3.0
+
+
+def obj_heightfield(path: str | Path, cell: float | None = None,
+                    up: str | None = None) -> tuple[np.ndarray, float, float, float, np.ndarray]:
     """Resample an OBJ surface: (heights (nz, nx), cell, x0, z0, holes).
+
+    ``up``: the mesh's up axis. ``"y"``, lawine's own; ``"z"``, a z-up mesh (x east, y north, z
+    the height), turned y-up as ``(x, y, z) -> (x, z, -y)`` (north is -z in lawine, as for DEMs);
+    None (not said): y, but a mesh that looks z-up (its faces seen along z cover more than
+    :data:`Z_UP_RATIO` times their area seen from above) is refused, saying so.
 
     ``cell`` defaults to the median x-z edge length of the mesh. ``holes`` (nz, nx) bool: the nodes
     under no face (filled from their neighbours; the far row and column continuing the mesh's slope
     are not holes). The grid spans the vertices the faces use (a vertex no face uses is no terrain).
     """
     verts, tris = load_obj_mesh(path)
+    if up == "z":
+        verts = np.stack([verts[:, 0], verts[:, 2], -verts[:, 1]], axis=1)
     used = verts[np.unique(tris)]  # (a loose vertex, a line's or a point's, would stretch the grid)
     a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
     area2 = np.abs((b[:, 0] - a[:, 0]) * (c[:, 2] - a[:, 2]) - (c[:, 0] - a[:, 0]) * (b[:, 2] - a[:, 2]))
+    hint = " (a z-up mesh? give up = \"z\")" if up is None else ""
     if not (area2 > 0).any():
-        raise ObjTerrainError(f"{path}: every face is vertical or degenerate seen from above: not a terrain surface")
+        raise ObjTerrainError(f"{path}: every face is vertical or degenerate seen from above: not a terrain "
+                              f"surface{hint}")
+    if up is None:  # (twice the areas, m^2: seen from above, x-z; seen along z, x-y)
+        side2 = np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
+        above, side = 0.5 * float(area2.sum()), 0.5 * float(side2.sum())
+        if side > Z_UP_RATIO * above:
+            raise ObjTerrainError(f"{path}: the mesh looks z-up: its faces cover {side:.4g} m^2 seen along z but "
+                                  f"{above:.4g} m^2 seen from above (y up): give up = \"z\" (or up = \"y\" if it "
+                                  "is y-up)")
     given = cell is not None
     if cell is None:
         edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])

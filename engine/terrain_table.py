@@ -14,6 +14,7 @@
     # wavelength = 8.0             # m, slope: bump wavelength
     # height = 0.0                 # m, functions: height at x = 0
     # seed = 0                     # slope: seed of the bumps
+    # up = "z"                     # OBJ: a z-up mesh (x east, y north, z up); y-up by default
     anchor = "center"              # DEM: "center" puts the grid's centre at x = z = 0, "file" keeps map coordinates
     offset = [0.0, 0.0, 0.0]       # m, added to the whole terrain after anchoring
     restitution = 1.0              # factor on the particles' e (e = e_p * this), in [0, 1]
@@ -62,6 +63,8 @@ SCHEMA = {
         Choice(("center", "file")), default=None,
         doc="DEM placement: grid centre at 0 (center, the default), or map coordinates (file); .asc only",
     ),
+    "up": Field(Choice(("y", "z")), default=None,
+                doc="OBJ: the mesh's up axis, y (the default, as lawine) or z (x east, y north, z up); .obj only"),
     "offset": Field(Vec(3, COORDINATE), default=None, doc="translation added to the terrain", unit="m"),
     "restitution": Field(Float(ge=0.0, le=1.0), default=1.0, doc="factor on particle restitution"),
     "friction": Field(Float(ge=0.0), default=1.0, doc="factor on particle friction"),
@@ -143,6 +146,9 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
             if values["cell"] is not None:
                 ctx.problem(f"{key}.cell", "a DEM has its own cellsize; remove cell")
                 return None
+            if values["up"] is not None:
+                ctx.problem(f"{key}.up", "up is for OBJ meshes; a DEM's heights are its values")
+                return None
             dem = read_dem(path)
             nrows, ncols = dem.shape
             if values["anchor"] == "file":  # (None: the default, "center")
@@ -160,7 +166,7 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
                 return None
 
             try:
-                heights, cell, x0, z0, holes = obj_heightfield(path, values["cell"])
+                heights, cell, x0, z0, holes = obj_heightfield(path, values["cell"], values["up"])
                 # (nodes under no face are NODATA for the maps, as a DEM's are; no map coordinates)
                 return heights, cell, x0, z0, None, holes if holes.any() else None
             except ObjCellError as err:  # the cell given does not suit the mesh: say so at .cell
@@ -191,6 +197,9 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
                 ctx.problem(f"{key}.{k}", f"{k} is for function terrains; a file has its own heights (move it "
                             "with offset)")
                 return
+    if has_function and values["up"] is not None:
+        ctx.problem(f"{key}.up", "up is for OBJ meshes; a function's heights are y")
+        return
     if has_function and values["anchor"] is not None:
         ctx.problem(f"{key}.anchor", "anchor is for DEMs (.asc); a function terrain is centred at x = z = 0 "
                     "(move it with offset)")

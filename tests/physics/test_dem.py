@@ -555,3 +555,48 @@ def test_obj_faces_of_two_materials_may_have_different_corner_forms(make_scene, 
     path.write_text("v 0 1 0\nv 2 1 0\nv 2 1 2\nv 0 1 2\nvt 0 0\nusemtl a\nf 1 4 3\nusemtl b\nf 1/1 3/1 2/1\n")
     t = _terrain(make_scene, path, "cell = 1.0")
     np.testing.assert_allclose(t.heights, 1.0)
+
+
+def test_a_z_up_obj_with_up_z_is_the_same_terrain_as_its_y_up_twin(make_scene, tmp_path):
+    """The plane h = 1 + 0.5 x - 0.25 n over x in [0, 4], north n in [0, 4], written z-up (x, n, h)
+    and y-up (x, h, -n): with up = "z" the first is the second, heights and placement; read y-up it
+    stands on edge, refused with the hint."""
+    nodes = [(x, n) for n in range(5) for x in range(5)]
+    faces = [(5 * n + x + 1, 5 * n + x + 2, 5 * (n + 1) + x + 2, 5 * (n + 1) + x + 1)
+             for n in range(4) for x in range(4)]
+    f_lines = "".join(f"f {a} {b} {c} {d}\n" for a, b, c, d in faces)
+    z_up = "".join(f"v {x} {n} {1 + 0.5 * x - 0.25 * n}\n" for x, n in nodes) + f_lines
+    y_up = "".join(f"v {x} {1 + 0.5 * x - 0.25 * n} {-n}\n" for x, n in nodes) + f_lines
+    (tmp_path / "zup.obj").write_text(z_up)
+    (tmp_path / "yup.obj").write_text(y_up)
+    a = _terrain(make_scene, tmp_path / "zup.obj", 'cell = 1.0\nup = "z"')
+    b = _terrain(make_scene, tmp_path / "yup.obj", "cell = 1.0")
+    assert (a.x0, a.z0, a.cell) == (b.x0, b.z0, b.cell) == (0.0, -4.0, 1.0)
+    xs, zs = np.meshgrid(a.x0 + np.arange(5), a.z0 + np.arange(5))
+    np.testing.assert_allclose(a.heights, 1 + 0.5 * xs + 0.25 * zs, rtol=0, atol=1e-12)  # (n = -z)
+    np.testing.assert_array_equal(a.heights, b.heights)
+    # read y-up, its faces seen along z are its footprint, 4 x 4 m; seen from above (x, h), each face
+    # is its footprint times |dh/dn| = 0.25: 4 m^2 (ratio 4 > 3)
+    with pytest.raises(SceneError, match=r'zup\.obj: the mesh looks z-up: its faces cover 16 m\^2 seen along z '
+                                         r'but 4 m\^2 seen from above \(y up\): give up = "z" \(or up = "y"'):
+        _terrain(make_scene, tmp_path / "zup.obj", "cell = 1.0")
+    assert _terrain(make_scene, tmp_path / "zup.obj", 'cell = 1.0\nup = "y"').heights.shape  # (said y-up: read so)
+    flat = "".join(f"v {x} {n} {1 + 0.5 * x}\n" for x, n in nodes) + f_lines  # (read y-up: a wall)
+    (tmp_path / "wall.obj").write_text(flat)
+    with pytest.raises(SceneError, match=r'wall\.obj: every face is vertical .* \(a z-up mesh\? give up = "z"\)'):
+        _terrain(make_scene, tmp_path / "wall.obj", "cell = 1.0")
+    np.testing.assert_allclose(_terrain(make_scene, tmp_path / "wall.obj", 'cell = 1.0\nup = "z"').heights[0],
+                               1 + 0.5 * np.arange(5), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("terrain", ['file = "{dem}"', 'function = "flat"'])
+def test_up_is_refused_where_there_is_no_mesh(make_scene, tmp_path, terrain):
+    dem = _write(tmp_path / "a.asc", HEADER)
+    with pytest.raises(SceneError, match=r"terrain\.up: up is for OBJ meshes"):
+        make_scene(f"""
+[[entities]]
+name = "ground"
+[entities.terrain]
+{terrain.format(dem=dem)}
+up = "z"
+""")
