@@ -118,15 +118,17 @@ sleepers act as immovable (w = 0) for their awake neighbours: a body resting on 
 is held without disturbing it. An immovable sleeper is static scenery and never wakes. Pairs of two
 sleepers never reach the narrowphase.
 
-The wake spreads within the substep (:mod:`systems.wake_spread`): a woken sleeper wakes the
-movable sleepers it touches, and those theirs, ``wake_depth`` contact layers deep (3 by default),
-and the pairs the broadphase could not report (of two particles that slept through it, one of
-them woken) join the contacts of the substep. So a hit on a row of four touching sleepers moves
-them as if they were awake, momentum conserved (without the spread the ones behind the first
-stayed immovable and the hitter came back as from a wall). Sleepers deeper in stay immovable for
-the substep; the woken ones wake them in later substeps if they move against them faster than
-``wake_speed``. ``wake_depth = 0`` spreads nothing (the woken ones still get their pairs with
-the sleepers they touch).
+The pairs the broadphase could not report, of two particles that slept through it, one of them
+now woken, join the contacts of the substep (:mod:`systems.wake_spread`): a woken sleeper is held
+by the sleepers it touches. With ``keep_sleeping`` the wake also spreads within the substep: a
+woken sleeper wakes the movable sleepers it touches, and those theirs, ``wake_depth`` contact
+layers deep (3 by default), so a hit on a row of four touching sleepers moves them as if they
+were awake, momentum conserved. Without it (the default) only the touched sleepers wake, and the
+ones behind them stay immovable for the substep: a hit on a sleeping row or deposit rebounds as
+from a wall (a ball into four touching equal sleepers stops or comes back, the row stays); the
+spread would wake layers whose contacts start cold, which sag and wake the heap
+under them. Sleepers beyond the woken ones wake in later substeps if those move against them
+faster than ``wake_speed``.
 With ``keep_sleeping`` (off by default: it copies the sleepers'
 contacts every substep, which about doubles a settled deposit's step), woken sleepers start their
 contacts from the impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep
@@ -210,6 +212,9 @@ __all__ = ["Narrowphase", "solve_contacts"]
 
 #: Chunks of the (parallel) contact preparation.
 CHUNKS = 32
+#: Contact layers a wake spreads through in its substep by default, with ``keep_sleeping``
+#: (:mod:`systems.wake_spread`): a row of four touching sleepers hit end on moves as if awake.
+WAKE_DEPTH = 3
 #: A speculative contact (gap > 0) this close, relative to r_i + r_j, is a resting contact that
 #: rounding lifted a hair off its support: its impulse is a force over the substep (the dv h / 2
 #: share, "The substep's motion"); one farther apart is still closing, and its impulse only
@@ -685,7 +690,7 @@ def _share_bound(cs: CollisionSet, terrains: Sequence[Terrain], gravity: np.ndar
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
                    restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
                    max_correction: float = 0.2, wake_speed: float = 0.05,
-                   warm_start: float = 1.0, keep_sleeping: bool = False, wake_depth: int = 3,
+                   warm_start: float = 1.0, keep_sleeping: bool = False, wake_depth: int = 0,
                    parallel: bool = False, terrains: Sequence[Terrain] = (),
                    gravity: np.ndarray | None = None, ballistic: bool = False, ground_rest_speed: float = 0.01,
                    scratch: _Scratch | None = None) -> int:
@@ -888,9 +893,10 @@ class Narrowphase(System):
                 "wakes the sleepers it touches",
         ),
         "wake_depth": Field(
-            Int(ge=0, le=64), default=3,
-            doc="contact layers of sleepers a wake spreads through within its substep (0: only those the "
-                "mover touches wake, the ones behind them stay immovable for that substep)",
+            Int(ge=0, le=64), default=None,
+            doc="contact layers of sleepers a wake spreads through within its substep, with keep_sleeping "
+                "(default 3; without keep_sleeping 0, and more is refused: the woken layers would start their "
+                "contacts cold and sag; 0: only the sleepers the mover touches wake)",
         ),
         "warm_start": Field(
             Float(ge=0.0, le=1.0), default=1.0,
@@ -903,8 +909,8 @@ class Narrowphase(System):
         "keep_sleeping": Field(
             Bool(), default=False,
             doc="keep the warm-start impulses of contacts between sleepers, so a pile woken later starts "
-                "from its support forces instead of sagging (costs a copy of them every substep: about "
-                "doubles a settled deposit's step)",
+                "from its support forces instead of sagging, and a wake can spread through it (wake_depth); "
+                "costs a copy of them every substep: about doubles a settled deposit's step",
         ),
     }
 
@@ -915,7 +921,7 @@ class Narrowphase(System):
     slop: float
     max_correction: float
     wake_speed: float
-    wake_depth: int
+    wake_depth: int | None
     warm_start: float
     keep_sleeping: bool
     ground: bool
@@ -923,6 +929,8 @@ class Narrowphase(System):
     def setup(self) -> None:
         self._scratch = _Scratch()
         self.contacts = 0
+        #: contact layers a wake spreads through in its substep (systems.wake_spread)
+        self.spread_depth = self._spread_depth()
         #: the terrains whose resting contacts join the solve (every one, in scene order)
         self.terrains: list[Terrain] = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
         #: free flight is integrated exactly, so an impact's moment of touch can be reconstructed
@@ -930,6 +938,19 @@ class Narrowphase(System):
         if not any(isinstance(e.system, Broadphase) for e in self.scene.schedule.entries):
             self.problem("", "needs the broadphase: add [systems.broadphase] to the scene")
         self._check_step()
+
+    def _spread_depth(self) -> int:
+        """``wake_depth``, or its default: a wake spreads only where the woken sleepers' contacts
+        start from the impulses they slept with (``keep_sleeping``); started cold, a few layers of
+        a heap woken at once sag, faster than ``wake_speed`` against the sleepers under them, which
+        wake in turn: a nudge would collapse the heap."""
+        if self.wake_depth is None:
+            return WAKE_DEPTH if self.keep_sleeping else 0
+        if self.wake_depth > 0 and not self.keep_sleeping:
+            self.problem("wake_depth", f"wake_depth = {self.wake_depth} needs keep_sleeping = true: without the "
+                         "sleepers' kept impulses the layers a wake spreads through start their contacts cold and "
+                         "sag, and wake the heap under them (set keep_sleeping = true, or remove wake_depth)")
+        return self.wake_depth
 
     def _check_step(self) -> None:
         """Reject a substep so long that the initial speeds carry particles through each other."""
@@ -995,7 +1016,7 @@ class Narrowphase(System):
             cs, pairs, h=dt,
             iterations=self.iterations, position_iterations=self.position_iterations,
             restitution_threshold=self.restitution_threshold, beta=self.position_fraction, slop=self.slop,
-            max_correction=self.max_correction, wake_speed=self.wake_speed, wake_depth=self.wake_depth,
+            max_correction=self.max_correction, wake_speed=self.wake_speed, wake_depth=self.spread_depth,
             warm_start=self.warm_start, keep_sleeping=self.keep_sleeping,
             parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
             terrains=self.terrains, gravity=acting_gravity(self.scene), ballistic=self._ballistic,

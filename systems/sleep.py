@@ -18,8 +18,9 @@ touching an awake particle that moves faster than the narrowphase's
 does not count, so resting on a sleeper does not wake it). That covers being hit,
 being pushed, and having a support move away: a
 support that starts to fall or slide wakes what rests on it while they still
-touch. The wake spreads at once, in the same substep, through the sleepers touching a woken
-one, the narrowphase's ``wake_depth`` contact layers deep (:mod:`systems.wake_spread`); beyond,
+touch. With the narrowphase's ``keep_sleeping`` the wake spreads at once, in the same substep,
+through the sleepers touching a woken one, ``wake_depth`` contact layers deep
+(:mod:`systems.wake_spread`); beyond (and without ``keep_sleeping``, beyond the touched ones),
 the woken particles wake their own neighbours a substep later if they move faster than
 ``wake_speed`` against them.
 

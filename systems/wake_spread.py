@@ -4,9 +4,9 @@ The narrowphase wakes a sleeper that an awake particle hits, pushes or leaves
 (:func:`systems.narrowphase._wake`). Its sleeping neighbours are a problem in that very substep:
 the broadphase reports no pair of two sleepers, so the woken particle has no contact with them,
 and were it given one, they would be immovable (a sleeper's inverse mass counts as 0). A hit on a
-row of touching sleepers then rebounds as from a wall, and momentum is lost to it: a ball at 2 m/s
-into four touching equal sleepers (e = 0) came back at 0.03 m/s with the row still, where awake
-the five go on together at 0.4 m/s.
+row of touching sleepers then rebounds as from a wall, and momentum is lost to it: a ball into
+four touching equal sleepers (e = 0) stops or comes back with the row still, where awake the five
+go on together.
 
 So the wake spreads, within the same substep, through contacts among sleepers, ``depth``
 contact layers deep (:func:`spread_wake`):
@@ -30,18 +30,26 @@ velocity is 0 until the solve), and a disturbance that reached it reaches what i
 against. The cost is that a deposit woken at one point is awake ``depth`` layers around it until it
 falls asleep again (its rest window, the sleep system's ``time``).
 
+**Only with kept impulses.** The narrowphase spreads a wake only with ``keep_sleeping`` (its
+``wake_depth``; without, no spread): the woken layers' contacts with each other must start from
+the impulses they slept with. Started cold, a few layers of a heap woken at once sag under their
+weight, faster than ``wake_speed`` against the sleepers under them, which wake in turn, and a
+nudge on the top ball brought down much of the shipped heap (tests/physics/test_wake_spread.py).
+
 **How the neighbours are found**, without a grid of all the sleepers: cells of edge
 ``h = (2 r_max + margin + wake_margin)(1 + 1e-6)`` (``r_max`` the largest radius of a sleeper;
-two particles within a pair's cutoff lie in the same or adjacent cells). One pass marks, in a
-hashed bit table, every cell within ``depth + 1`` cells of a layer-0 particle (a particle of layer
-k is at most k cells from layer 0, its partners one cell farther); a pass over all particles keeps
-the sleepers in marked cells (a hash collision only keeps an extra one); those are sorted into a
-small hashed grid (counting sort), in which the layers are found breadth first and then the pairs,
-each pair found from both of its particles and kept from one (exact cell keys are compared, so
-collisions cost time only). When there are so many woken that their marks would outnumber the
-particles, every sleeper is kept instead. Cost: two passes over the particles in a substep that
-woke someone, nothing in one that did not. The order of everything is the index order, so the
-result is the same on every run and any thread count.
+two particles within a pair's cutoff lie in the same or adjacent cells). A pass over the particles
+finds ``r_max`` and the seeds; a second marks, in a hashed bit table of :data:`TABLE_PER_MARK`
+slots per mark, every cell within ``depth + 1`` cells of a seed (a particle of layer k is at most k
+cells from layer 0, its partners one cell farther); a third keeps the sleepers in marked cells
+(a hash collision keeps one out of reach: with at most 1/16 of the slots set, rarely). Those are
+sorted into a small hashed grid (counting sort), in which the layers are found breadth first and
+then the pairs, each pair found from both of its particles and kept from one (exact cell keys
+are compared, so collisions cost time only). When the seeds' marks would outnumber the particles
+(:data:`MARKS_PER_PARTICLE`), every sleeper is kept instead and gridded. Cost: nothing in
+a substep that woke nobody; else three passes over the particles plus the search among those kept,
+which reads its grid in breadth-first order, not in memory order. The order of everything is the
+index order, so the result is the same on every run and any thread count.
 """
 
 from __future__ import annotations
@@ -53,14 +61,19 @@ import numpy as np
 from engine.jit import njit
 from systems.grid_sort import spatial_hash
 
-__all__ = ["NO_PAIRS", "spread_wake"]
+__all__ = ["spread_wake"]
 
 #: Relative enlargement of the cell, so rounding never puts two particles within a cutoff two cells apart.
 CELL_GUARD = 1e-6
 #: Cell coordinates are clamped to +-2^40 (a far-away cell only shares a bucket with another: still exact).
 CELL_CLAMP = float(1 << 40)
 
-NO_PAIRS = (np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int32))
+#: The seeds' cell marks may number at most the particles over this; beyond, every sleeper is
+#: kept and gridded (the marks would cost more than the grid they save).
+MARKS_PER_PARTICLE = 1
+#: Slots of the hashed mark table per mark: at most 1/16 of them are set, so a sleeper out of reach
+#: is kept by chance with a probability of 1/16 at most.
+TABLE_PER_MARK = 16
 
 
 @njit(inline="always")
@@ -75,6 +88,14 @@ def _pow2_at_least(k):  # pragma: no cover - compiled
     while size < k:
         size *= 2
     return size
+
+
+@njit
+def _grown(a, size):  # pragma: no cover - compiled
+    """``a`` copied into a new array of ``size`` entries."""
+    out = np.empty(size, dtype=a.dtype)
+    out[: a.shape[0]] = a
+    return out
 
 
 @njit
@@ -97,9 +118,11 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
     inv_h = 1.0 / h
     reach = depth + 1  # cells around a seed in which its layers and their partners lie
     side = 2 * reach + 1
-    # keep the sleepers near a seed (or all of them when the seeds' marks would outnumber them)
-    keep_all = seeds * side * side * side > n
-    marks = np.zeros(1 if keep_all else _pow2_at_least(2 * seeds * side * side * side), dtype=np.bool_)
+    # keep the sleepers near a seed (or all of them when the seeds' marks would outnumber the
+    # particles); the table has 16 slots per mark, so a sleeper out of reach is kept by chance rarely
+    marked = seeds * side * side * side
+    keep_all = MARKS_PER_PARTICLE * marked > n
+    marks = np.zeros(1 if keep_all else _pow2_at_least(TABLE_PER_MARK * marked), dtype=np.bool_)
     mask = marks.shape[0] - 1
     if not keep_all:
         for i in range(n):
@@ -175,40 +198,41 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
                             queue[tail] = t
                             tail += 1
                             woken += 1
-    # the pairs: counted, then written (each from its woken end; two woken: from the lower index)
-    total = 0
-    pi = pj = empty
-    for sweep in range(2):
-        if sweep == 1:
-            pi = np.empty(total, dtype=np.int32)
-            pj = np.empty(total, dtype=np.int32)
-        m = 0
-        for e in range(tail):
-            p = queue[e]
-            a = near[p]
-            for dz in range(-1, 2):
-                for dy in range(-1, 2):
-                    for dx in range(-1, 2):
-                        cx, cy, cz = cell[p, 0] + dx, cell[p, 1] + dy, cell[p, 2] + dz
-                        b = spatial_hash(cx, cy, cz, gmask)
-                        for s in range(start[b], start[b + 1]):
-                            t = rows[s]
-                            c = near[t]
-                            if t == p or cell[t, 0] != cx or cell[t, 1] != cy or cell[t, 2] != cz:
-                                continue
-                            both = layer[t] >= 0
-                            if both and c < a:
-                                continue  # found from c's side
-                            d0 = x[c, 0] - x[a, 0]
-                            d1 = x[c, 1] - x[a, 1]
-                            d2 = x[c, 2] - x[a, 2]
-                            cut = r[a] + r[c] + margin + (0.0 if both else wake_margin)
-                            if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
-                                if sweep == 1:
-                                    pi[m] = min(a, c)
-                                    pj[m] = max(a, c)
-                                m += 1
-        total = m
+    # the pairs, each from its woken end (two woken: from the lower index), into buffers that grow
+    cap = 8 * tail + 64
+    pi = np.empty(cap, dtype=np.int32)
+    pj = np.empty(cap, dtype=np.int32)
+    m = 0
+    for e in range(tail):
+        p = queue[e]
+        a = near[p]
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    cx, cy, cz = cell[p, 0] + dx, cell[p, 1] + dy, cell[p, 2] + dz
+                    b = spatial_hash(cx, cy, cz, gmask)
+                    for s in range(start[b], start[b + 1]):
+                        t = rows[s]
+                        c = near[t]
+                        if t == p or cell[t, 0] != cx or cell[t, 1] != cy or cell[t, 2] != cz:
+                            continue
+                        both = layer[t] >= 0
+                        if both and c < a:
+                            continue  # found from c's side
+                        d0 = x[c, 0] - x[a, 0]
+                        d1 = x[c, 1] - x[a, 1]
+                        d2 = x[c, 2] - x[a, 2]
+                        cut = r[a] + r[c] + margin + (0.0 if both else wake_margin)
+                        if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                            if m == cap:
+                                cap *= 2
+                                pi = _grown(pi, cap)
+                                pj = _grown(pj, cap)
+                            pi[m] = min(a, c)
+                            pj[m] = max(a, c)
+                            m += 1
+    pi = pi[:m]
+    pj = pj[:m]
     return pi, pj, woken
 
 

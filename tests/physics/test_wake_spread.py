@@ -8,13 +8,18 @@ kernel's woken set and pairs equal a brute-force breadth-first search over every
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from components.particles import ParticleBlock
+from engine.errors import SceneError
 from systems.wake_spread import spread_wake
+
+PILE = Path(__file__).resolve().parents[2] / "scenes" / "pile.toml"
 
 ROW = """
 [scene]
@@ -23,6 +28,7 @@ threads = {threads}
 [systems.integrate]
 [systems.broadphase]
 [systems.narrowphase]
+keep_sleeping = true
 wake_depth = {depth}
 {sleep}
 [[entities]]
@@ -91,20 +97,39 @@ def test_the_wake_spreads_with_the_same_bits_for_any_thread_count(make_scene, mo
 
 
 def _reference(x, r, w, asleep, slept, depth, margin, wake_margin):
-    """Brute force: layers by distance in the graph of touching movable sleepers, then every pair."""
+    """Brute force: the distance of every pair in reach (sorted along x, a block of rows is compared
+    with every particle whose x is within the widest cutoff of the block's), layers by distance in the
+    graph of touching movable sleepers, then the pairs."""
     n = x.shape[0]
-    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(axis=2)
-    touch = d2 < (r[:, None] + r[None, :] + margin) ** 2
+    widest = 2.0 * r.max() + margin + wake_margin
+    order = np.argsort(x[:, 0], kind="stable")
+    xs = x[order, 0]
+    i_all, j_all, d2_all = [], [], []
+    for a in range(0, n, 256):
+        rows = order[a : a + 256]
+        lo, hi = np.searchsorted(xs, [xs[a] - widest, xs[min(a + 256, n) - 1] + widest], side="left")
+        cols = order[lo : hi + 1] if hi < n else order[lo:]
+        d2 = ((x[rows, None, :] - x[None, cols, :]) ** 2).sum(axis=2)
+        ri, ci = np.nonzero(d2 < widest * widest)
+        i, j = rows[ri], cols[ci]
+        upper = j > i
+        i_all.append(i[upper])
+        j_all.append(j[upper])
+        d2_all.append(d2[ri[upper], ci[upper]])
+    i, j, d2 = np.concatenate(i_all), np.concatenate(j_all), np.concatenate(d2_all)
+    sleepers = slept[i] & slept[j]
+    touch = sleepers & (d2 < (r[i] + r[j] + margin) ** 2)
     layer = np.where(slept & ~asleep, 0, -1)
     for k in range(depth):
-        frontier = layer == k
-        reached = touch[frontier].any(axis=0) & slept & (layer < 0) & (w > 0.0)
+        reached = np.zeros(n, dtype=bool)
+        reached[j[touch & (layer[i] == k)]] = True
+        reached[i[touch & (layer[j] == k)]] = True
+        reached &= slept & (layer < 0) & (w > 0.0)
         layer[reached] = k + 1
     woken = layer >= 0
-    i, j = np.triu_indices(n, k=1)
     both = woken[i] & woken[j]
     cut = r[i] + r[j] + margin + np.where(both, 0.0, wake_margin)
-    keep = slept[i] & slept[j] & (woken[i] | woken[j]) & (d2[i, j] < cut * cut)
+    keep = sleepers & (woken[i] | woken[j]) & (d2 < cut * cut)
     return woken, {(int(a), int(b)) for a, b in zip(i[keep], j[keep], strict=True)}
 
 
@@ -136,6 +161,32 @@ def test_spread_wake_equals_brute_force(seed, n, spread, depth, margin, wake_mar
     assert all(a < b for a, b in found)
 
 
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), depth=st.integers(1, 3), seeds=st.integers(1, 3),
+       gap=st.sampled_from([0.0, 0.004, 0.02]))
+def test_spread_wake_in_a_large_deposit_equals_brute_force(seed, depth, seeds, gap):
+    """A deposit of 9,216 sleepers in a jittered lattice (touching, or within the margin, or apart),
+    one to three of them woken: few enough marks that only the sleepers near the seeds are kept and
+    gridded (the path a real scene takes), and still the brute-force answer."""
+    from systems.wake_spread import MARKS_PER_PARTICLE
+
+    rng = np.random.default_rng(seed)
+    shape = (24, 16, 24)
+    n = int(np.prod(shape))
+    assert MARKS_PER_PARTICLE * seeds * (2 * depth + 3) ** 3 <= n  # (else every sleeper would be kept)
+    r = rng.uniform(0.18, 0.2, size=n)
+    grid = np.stack(np.unravel_index(np.arange(n), shape), axis=1).astype(np.float64)
+    x = grid * (0.4 + gap) + rng.uniform(-0.002, 0.002, size=(n, 3))
+    w = np.where(rng.random(n) < 0.05, 0.0, 1.0)
+    slept = np.ones(n, dtype=bool)
+    asleep = slept.copy()
+    asleep[rng.choice(np.flatnonzero(w > 0.0), size=seeds, replace=False)] = False
+    woken, pairs = _reference(x, r, w, asleep, slept, depth, 0.005, 0.05)
+    pi, pj, _ = spread_wake(x, r, w, asleep, np.zeros(n), slept, depth, 0.005, 0.05)
+    assert (~asleep).tolist() == woken.tolist()
+    assert set(zip(pi.tolist(), pj.tolist(), strict=True)) == pairs and len(pi) == len(pairs)
+
+
 def test_spread_wake_skips_non_finite_positions():
     """A sleeper with a NaN centre is neither woken nor paired (the guard reports it)."""
     x = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [np.nan, 0.0, 0.0]])
@@ -145,3 +196,34 @@ def test_spread_wake_skips_non_finite_positions():
     pi, pj, count = spread_wake(x, r, np.ones(3), asleep, np.zeros(3), slept, 3, 0.005, 0.05)
     assert count == 1 and asleep.tolist() == [False, False, True]
     assert list(zip(pi.tolist(), pj.tolist(), strict=True)) == [(0, 1)]
+
+
+@pytest.mark.parametrize("keep", [False, True])
+def test_a_nudge_on_a_sleeping_heap_does_not_bring_it_down(make_scene, keep):
+    """The shipped heap asleep, its top ball sent sideways at 0.3 m/s: with the sleepers' impulses
+    kept, the wake spreads and the woken layers hold (they start from their support forces); without
+    them (keep_sleeping off, the default) it does not spread, since layers woken cold would sag and
+    wake the heap under them (it did: 230 balls moved by more than 1 mm). Either way the heap does what
+    it does awake: in 2 s at most a few balls (besides the top one) move by 1 mm."""
+    text = PILE.read_text().replace("keep_sleeping = true", f"keep_sleeping = {str(keep).lower()}")
+    scene = make_scene(text, name=f"pile_{keep}.toml")
+    block = scene.blocks()[0]
+    for _ in range(12):
+        scene.step(60)
+        if block.live("asleep").all():
+            break
+    assert block.live("asleep").all()
+    top = int(np.argmax(block.live("position")[:, 1]))
+    block.asleep[top], block.rest_time[top] = False, 0.0
+    block.velocity[top] = [0.3, 0.0, 0.0]
+    x0 = block.live("position").copy()
+    scene.step(round(2.0 / scene.dt))
+    moved = np.linalg.norm(block.live("position") - x0, axis=1)
+    moved[top] = 0.0
+    assert (moved > 1e-3).sum() <= 3 and moved.max() < 0.01
+
+
+def test_wake_depth_without_keep_sleeping_is_refused(make_scene):
+    with pytest.raises(SceneError, match=r"narrowphase\.wake_depth: wake_depth = 2 needs keep_sleeping = true"):
+        make_scene("[systems.broadphase]\n[systems.narrowphase]\nwake_depth = 2\n")
+    make_scene("[systems.broadphase]\n[systems.narrowphase]\nwake_depth = 0\n", name="zero.toml")  # (0 is fine)
