@@ -90,6 +90,25 @@ def _pow2_at_least(k):  # pragma: no cover - compiled
     return size
 
 
+@njit(inline="always")
+def _neighbours(q, cell, start, rows, gmask, found):  # pragma: no cover - compiled
+    """Write into ``found`` the local indices of the particles in the 27 cells around (and in)
+    local particle q's cell, q itself included; returns how many (a bucket's other cells, hash
+    collisions, are left out by their exact cell)."""
+    k = 0
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            for dx in range(-1, 2):
+                cx, cy, cz = cell[q, 0] + dx, cell[q, 1] + dy, cell[q, 2] + dz
+                b = spatial_hash(cx, cy, cz, gmask)
+                for s in range(start[b], start[b + 1]):
+                    t = rows[s]
+                    if cell[t, 0] == cx and cell[t, 1] == cy and cell[t, 2] == cz:
+                        found[k] = t
+                        k += 1
+    return k
+
+
 @njit
 def _grown(a, size):  # pragma: no cover - compiled
     """``a`` copied into a new array of ``size`` entries."""
@@ -169,35 +188,29 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
             queue[tail] = t
             tail += 1
     woken = 0
+    found = np.empty(k, dtype=np.int64)  # a particle's neighbours: local indices in its 27 cells
     while head < tail:
         q = queue[head]
         head += 1
         if layer[q] >= depth:
             continue
         a = near[q]
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                for dx in range(-1, 2):
-                    cx, cy, cz = cell[q, 0] + dx, cell[q, 1] + dy, cell[q, 2] + dz
-                    b = spatial_hash(cx, cy, cz, gmask)
-                    for s in range(start[b], start[b + 1]):
-                        t = rows[s]
-                        if layer[t] >= 0 or cell[t, 0] != cx or cell[t, 1] != cy or cell[t, 2] != cz:
-                            continue
-                        c = near[t]
-                        if w[c] == 0.0:
-                            continue  # static scenery: never woken
-                        d0 = x[c, 0] - x[a, 0]
-                        d1 = x[c, 1] - x[a, 1]
-                        d2 = x[c, 2] - x[a, 2]
-                        cut = r[a] + r[c] + margin
-                        if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
-                            layer[t] = layer[q] + 1
-                            asleep[c] = False
-                            rest_time[c] = 0.0
-                            queue[tail] = t
-                            tail += 1
-                            woken += 1
+        for f in range(_neighbours(q, cell, start, rows, gmask, found)):
+            t = found[f]
+            c = near[t]
+            if layer[t] >= 0 or w[c] == 0.0:
+                continue  # woken already, or static scenery (never woken)
+            d0 = x[c, 0] - x[a, 0]
+            d1 = x[c, 1] - x[a, 1]
+            d2 = x[c, 2] - x[a, 2]
+            cut = r[a] + r[c] + margin
+            if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                layer[t] = layer[q] + 1
+                asleep[c] = False
+                rest_time[c] = 0.0
+                queue[tail] = t
+                tail += 1
+                woken += 1
     # the pairs, each from its woken end (two woken: from the lower index), into buffers that grow
     cap = 8 * tail + 64
     pi = np.empty(cap, dtype=np.int32)
@@ -206,31 +219,24 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
     for e in range(tail):
         p = queue[e]
         a = near[p]
-        for dz in range(-1, 2):
-            for dy in range(-1, 2):
-                for dx in range(-1, 2):
-                    cx, cy, cz = cell[p, 0] + dx, cell[p, 1] + dy, cell[p, 2] + dz
-                    b = spatial_hash(cx, cy, cz, gmask)
-                    for s in range(start[b], start[b + 1]):
-                        t = rows[s]
-                        c = near[t]
-                        if t == p or cell[t, 0] != cx or cell[t, 1] != cy or cell[t, 2] != cz:
-                            continue
-                        both = layer[t] >= 0
-                        if both and c < a:
-                            continue  # found from c's side
-                        d0 = x[c, 0] - x[a, 0]
-                        d1 = x[c, 1] - x[a, 1]
-                        d2 = x[c, 2] - x[a, 2]
-                        cut = r[a] + r[c] + margin + (0.0 if both else wake_margin)
-                        if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
-                            if m == cap:
-                                cap *= 2
-                                pi = _grown(pi, cap)
-                                pj = _grown(pj, cap)
-                            pi[m] = min(a, c)
-                            pj[m] = max(a, c)
-                            m += 1
+        for f in range(_neighbours(p, cell, start, rows, gmask, found)):
+            t = found[f]
+            c = near[t]
+            both = layer[t] >= 0
+            if t == p or (both and c < a):
+                continue  # itself, or a pair found from c's side
+            d0 = x[c, 0] - x[a, 0]
+            d1 = x[c, 1] - x[a, 1]
+            d2 = x[c, 2] - x[a, 2]
+            cut = r[a] + r[c] + margin + (0.0 if both else wake_margin)
+            if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                if m == cap:
+                    cap *= 2
+                    pi = _grown(pi, cap)
+                    pj = _grown(pj, cap)
+                pi[m] = min(a, c)
+                pj[m] = max(a, c)
+                m += 1
     pi = pi[:m]
     pj = pj[:m]
     return pi, pj, woken
