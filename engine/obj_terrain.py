@@ -1,7 +1,7 @@
 """Terrain from a Wavefront OBJ mesh, resampled onto a heightfield.
 
-The mesh is read with ``pywavefront.Wavefront(path, collect_faces=True,
-create_materials=True)`` (a missing ``.mtl`` is tolerated). Its triangles are
+The mesh is read with pywavefront, from the file's lines as :mod:`engine.obj_lines` checks and
+hands them over (comments cut off, no ``.mtl`` read: a terrain uses no material). Its triangles are
 projected straight down onto the x-z plane and *rasterised* onto a regular grid
 of spacing ``cell`` covering the mesh's x-z bounding box (from its smallest x and
 z; where the spans are not whole cells, the last row and column of nodes lie up
@@ -12,8 +12,12 @@ interpolation. Nodes no triangle covers are filled from their neighbours like
 NODATA cells of a DEM, and are NODATA for the flow maps as those are. The grid spans
 the vertices the faces use (a loose vertex is no terrain). The mesh is y-up (y the
 height, as everywhere in lawine) unless the terrain table says ``up = "z"`` (x east, y north,
-z the height, as GIS tools write meshes): read y-up, such a mesh is a folded sheet, so one that
-looks z-up (:data:`Z_UP_RATIO`) is refused unless ``up`` is given.
+z the height, as GIS tools write meshes). A landscape read the wrong side up stands on edge and
+folds over itself seen from above, so a mesh whose faces cover the ground under them more than
+:data:`FOLDED` times on the average is refused, saying which ``up`` to try, unless ``up = "y"``
+says to take its top surface as it stands (a closed solid, top and bottom, folds too). A mesh
+that is a single slope does not fold either way up: only ``up`` tells a z-up plane from a steep
+y-up one.
 
 The result is an ordinary :class:`components.terrain.Terrain`, and *that*
 heightfield is what both the collision and the renderer use, so the drawn
@@ -23,15 +27,14 @@ near the mesh's edge length to keep its detail).
 A file that is not a surface -- no faces, faces that reference missing
 vertices, or faces whose x-z projection has no area (a wall, a line) -- is an
 :class:`ObjTerrainError` naming the file; the lines pywavefront would misread or fail on without
-saying where (too few values, a face corner that is no vertex defined before it, corner forms
-that change within a run of faces: :mod:`engine.obj_lines`) are refused naming the line, and
-trailing ``#`` comments are cut off before pywavefront reads the file.
+saying where (too few values, values that are no numbers, a face corner that refers to no
+element defined before it, corner forms that change within a run of faces:
+:mod:`engine.obj_lines`) are refused naming the line.
 """
 
 from __future__ import annotations
 
 import logging
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +42,7 @@ import numpy as np
 from engine.dem import fill_nodata
 from engine.errors import LawineError
 from engine.jit import njit
-from engine.obj_lines import check_obj_lines, without_comments
+from engine.obj_lines import check_obj_lines, obj_statements
 from engine.paths import unreadable
 
 # the largest vertex coordinate an OBJ terrain may have, m (a million km: beyond is not a terrain, and spans
@@ -73,27 +76,35 @@ def too_many_nodes(span_x: float, span_z: float, cell: float) -> tuple[float, fl
 
 
 
+def _reader(path: Path, encoding: str) -> type:
+    """pywavefront's ``Wavefront`` reading :func:`engine.obj_lines.obj_statements` of ``path``
+    (comments cut, no ``.mtl`` read) instead of the file itself."""
+    import pywavefront
+    from pywavefront.obj import ObjParser
+
+    class Parser(ObjParser):
+        def create_line_generator(self):  # type: ignore[override]
+            yield from obj_statements(path, encoding)
+
+    class Reader(pywavefront.Wavefront):
+        parser_cls = Parser
+
+    return Reader
+
+
 def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (n, 3) float64, triangles (k, 3) int64) of an OBJ file, checked."""
     path = Path(path)
     problem = unreadable(path, "an OBJ file")
     if problem:
         raise ObjTerrainError(f"{path}: {problem}")
-    lines = check_obj_lines(path, ObjTerrainError)
-    import pywavefront
-
+    encoding = check_obj_lines(path, ObjTerrainError)
     # pywavefront logs every unknown statement as a warning; we check the result ourselves.
     logger = logging.getLogger("pywavefront")
     level = logger.level
     logger.setLevel(logging.ERROR)
     try:
-        with tempfile.TemporaryDirectory(prefix="lawine-obj-") as folder:
-            read = path
-            if lines.trailing_comments:  # (pywavefront would take the comment's words as values)
-                read = Path(folder) / path.name
-                without_comments(path, read)
-            scene = pywavefront.Wavefront(str(read), collect_faces=True, create_materials=True,
-                                          encoding=lines.encoding)
+        scene = _reader(path, encoding)(str(path), collect_faces=True, create_materials=True, encoding=encoding)
     except IndexError:  # pywavefront's face parser indexes the vertex lists directly
         raise ObjTerrainError(f"{path}: a face corner references a vertex, texture coordinate or normal that does "
                               "not exist") from None
@@ -160,9 +171,11 @@ def _continue_slope(out: np.ndarray, covered: np.ndarray) -> None:
     covered[-1, fill] = True
 
 
-#: A mesh read y-up whose faces seen along z cover this many times their area seen from above is
-#: taken for a z-up one (its terrain would average steeper than 71.6 degrees, tan = 3, facing +-z)
-Z_UP_RATIO = 3.0
+#: A mesh whose faces seen from above cover the area they lie over this many times over, on the
+#: average, folds over itself: no heightfield. (A heightfield covers it once, or a little less:
+#: the grid's nodes also lie a little beyond the faces' edges; tests/physics/test_dem.py turns
+#: the shipped terrain over, which folds, and keeps it right side up, which does not.)
+FOLDED = 1.25
 
 
 def obj_heightfield(path: str | Path, cell: float | None = None,
@@ -171,8 +184,10 @@ def obj_heightfield(path: str | Path, cell: float | None = None,
 
     ``up``: the mesh's up axis. ``"y"``, lawine's own; ``"z"``, a z-up mesh (x east, y north, z
     the height), turned y-up as ``(x, y, z) -> (x, z, -y)`` (north is -z in lawine, as for DEMs);
-    None (not said): y, but a mesh that looks z-up (its faces seen along z cover more than
-    :data:`Z_UP_RATIO` times their area seen from above) is refused, saying so.
+    None (not said): y. Unless ``up = "y"`` was said, a mesh that folds over itself seen from above
+    (its faces cover the area under them :data:`FOLDED` times on the average: read the wrong side
+    up) is refused, saying which ``up`` to try. (A mesh that is a single slope does not fold either
+    way up: a z-up plane read y-up is a steep plane, and only ``up`` tells them apart.)
 
     ``cell`` defaults to the median x-z edge length of the mesh. ``holes`` (nz, nx) bool: the nodes
     under no face (filled from their neighbours; the far row and column continuing the mesh's slope
@@ -184,17 +199,10 @@ def obj_heightfield(path: str | Path, cell: float | None = None,
     used = verts[np.unique(tris)]  # (a loose vertex, a line's or a point's, would stretch the grid)
     a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
     area2 = np.abs((b[:, 0] - a[:, 0]) * (c[:, 2] - a[:, 2]) - (c[:, 0] - a[:, 0]) * (b[:, 2] - a[:, 2]))
-    hint = " (a z-up mesh? give up = \"z\")" if up is None else ""
+    hint = {None: " (a z-up mesh? give up = \"z\")", "z": " (a y-up mesh? remove up = \"z\")"}.get(up, "")
     if not (area2 > 0).any():
         raise ObjTerrainError(f"{path}: every face is vertical or degenerate seen from above: not a terrain "
                               f"surface{hint}")
-    if up is None:  # (twice the areas, m^2: seen from above, x-z; seen along z, x-y)
-        side2 = np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
-        above, side = 0.5 * float(area2.sum()), 0.5 * float(side2.sum())
-        if side > Z_UP_RATIO * above:
-            raise ObjTerrainError(f"{path}: the mesh looks z-up: its faces cover {side:.4g} m^2 seen along z but "
-                                  f"{above:.4g} m^2 seen from above (y up): give up = \"z\" (or up = \"y\" if it "
-                                  "is y-up)")
     given = cell is not None
     if cell is None:
         edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
@@ -233,6 +241,13 @@ def obj_heightfield(path: str | Path, cell: float | None = None,
         _continue_slope(out, covered)
     if not covered.any():
         raise ObjCellError(f"{path}: no grid node lies under a face at {which}: choose a smaller cell")
+    # faces seen from above against the area they lie over (the covered nodes' cells), m^2
+    above, under = 0.5 * float(area2.sum()), float(covered.sum()) * cell * cell
+    if up != "y" and above > FOLDED * under:
+        other = "read it z-up with up = \"z\"" if up is None else "is it y-up? remove up = \"z\""
+        raise ObjTerrainError(f"{path}: the mesh folds over itself seen from above: its faces cover {above:.4g} "
+                              f"m^2 over {under:.4g} m^2 of ground ({above / under:.2f} times): no heightfield; "
+                              f"{other} (or up = \"y\" to take its top surface as it stands)")
     if not covered.all():
         out = fill_nodata(out, covered)
     return out, float(cell), x0, z0, ~covered

@@ -260,10 +260,20 @@ def test_obj_vertices_may_carry_colours_on_some_lines(make_scene, tmp_path):
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvt 0 0\nf 1 2 3\n# the other half\nf 1/1 3/1 4/1\n",
          r"line 8: these faces have texture coordinates, but the faces of their material before them \(line 6\) "
          r"have plain vertices: pywavefront cannot read them as one"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvt 0 0\nf 1 2 3\nusemtl default0\nf 1/1 3/1 4/1\n",
+         r"line 8: these faces have texture coordinates, but the faces of their material before them \(line 6\)"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvt 0 0\nf 1 2 3\nusemtl\nf 1/1 3/1 4/1\n",
+         r"line 8: these faces have texture coordinates, but the faces of their material before them \(line 6\)"),
+        ("v 0 0 0\nv 1,5 0 0\nv 1 0 1\nf 1 2 3\n", r"line 2: the x of this 'v' is not a number: '1,5'"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvn 0 a 0\nf 1//1 2//1 3//1\n", r"line 4: the y of this 'vn' is not a number"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvt 0 0\nf 1/1 2/1 3/5\n",
+         r"line 5: face corner '3/5' refers to texture coordinate 5, but 1 are defined before this line"),
+        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvn 0 1 0\nf 1//1 2//-9 3//1\n",
+         r"line 5: face corner '2//-9' refers to normal -9, but 1 are defined before this line"),
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvt 0.5\nf 1/1 2/1 3/1\n",
          r"line 4: a texture coordinate needs u v \(pywavefront, which reads the file, takes no 'vt u'\), found 1"),
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvn 0 1\nf 1//1 2//1 3//1\n", r"line 4: a normal needs x y z, found 2 value"),
-        ("v 0 0 zz\n", r"not a readable OBJ file: ValueError"),
+        ("v 0 0 zz\n", r"line 1: the z of this 'v' is not a number: 'zz'"),
     ],
 )
 def test_obj_that_is_not_a_surface(make_scene, tmp_path, text, message):
@@ -559,8 +569,9 @@ def test_obj_faces_of_two_materials_may_have_different_corner_forms(make_scene, 
 
 def test_a_z_up_obj_with_up_z_is_the_same_terrain_as_its_y_up_twin(make_scene, tmp_path):
     """The plane h = 1 + 0.5 x - 0.25 n over x in [0, 4], north n in [0, 4], written z-up (x, n, h)
-    and y-up (x, h, -n): with up = "z" the first is the second, heights and placement; read y-up it
-    stands on edge, refused with the hint."""
+    and y-up (x, h, -n): with up = "z" the first is the second, heights and placement. (Read y-up it
+    is a steep plane, which no check can tell from one meant so; one that stands on edge read y-up
+    is refused with the hint.)"""
     nodes = [(x, n) for n in range(5) for x in range(5)]
     faces = [(5 * n + x + 1, 5 * n + x + 2, 5 * (n + 1) + x + 2, 5 * (n + 1) + x + 1)
              for n in range(4) for x in range(4)]
@@ -575,18 +586,91 @@ def test_a_z_up_obj_with_up_z_is_the_same_terrain_as_its_y_up_twin(make_scene, t
     xs, zs = np.meshgrid(a.x0 + np.arange(5), a.z0 + np.arange(5))
     np.testing.assert_allclose(a.heights, 1 + 0.5 * xs + 0.25 * zs, rtol=0, atol=1e-12)  # (n = -z)
     np.testing.assert_array_equal(a.heights, b.heights)
-    # read y-up, its faces seen along z are its footprint, 4 x 4 m; seen from above (x, h), each face
-    # is its footprint times |dh/dn| = 0.25: 4 m^2 (ratio 4 > 3)
-    with pytest.raises(SceneError, match=r'zup\.obj: the mesh looks z-up: its faces cover 16 m\^2 seen along z '
-                                         r'but 4 m\^2 seen from above \(y up\): give up = "z" \(or up = "y"'):
-        _terrain(make_scene, tmp_path / "zup.obj", "cell = 1.0")
-    assert _terrain(make_scene, tmp_path / "zup.obj", 'cell = 1.0\nup = "y"').heights.shape  # (said y-up: read so)
     flat = "".join(f"v {x} {n} {1 + 0.5 * x}\n" for x, n in nodes) + f_lines  # (read y-up: a wall)
     (tmp_path / "wall.obj").write_text(flat)
     with pytest.raises(SceneError, match=r'wall\.obj: every face is vertical .* \(a z-up mesh\? give up = "z"\)'):
         _terrain(make_scene, tmp_path / "wall.obj", "cell = 1.0")
     np.testing.assert_allclose(_terrain(make_scene, tmp_path / "wall.obj", 'cell = 1.0\nup = "z"').heights[0],
                                1 + 0.5 * np.arange(5), rtol=0, atol=1e-12)
+
+
+def _write_obj(path, verts, tris):
+    path.write_text("".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in verts.tolist())
+                    + "".join(f"f {a} {b} {c}\n" for a, b, c in (tris + 1).tolist()))
+    return path
+
+
+def test_a_terrain_turned_over_folds_and_is_refused_until_up_says_which_way(make_scene, tmp_path):
+    """The shipped terrain written z-up, (x, y, z) -> (x, -z, y): read y-up it folds over itself seen
+    from above (a landscape standing on edge), refused with the hint; with up = "z" it is the shipped
+    terrain to the bit. The shipped one with up = "z" folds the same way, refused the other way round;
+    up = "y" takes the top surface whatever it looks like."""
+    from engine.obj_terrain import load_obj_mesh
+
+    shipped = ROOT / "resources" / "terrain.obj"
+    verts, tris = load_obj_mesh(shipped)
+    turned = _write_obj(tmp_path / "zup.obj", np.stack([verts[:, 0], -verts[:, 2], verts[:, 1]], axis=1), tris)
+    with pytest.raises(SceneError, match=r"zup\.obj: the mesh folds over itself seen from above: its faces cover "
+                                         r".* times\): no heightfield; read it z-up with up = \"z\""):
+        _terrain(make_scene, turned)
+    a = _terrain(make_scene, turned, 'up = "z"')
+    b = _terrain(make_scene, shipped)
+    assert (a.x0, a.z0, a.cell) == (b.x0, b.z0, b.cell)
+    np.testing.assert_array_equal(a.heights, b.heights)
+    with pytest.raises(SceneError, match=r"terrain\.obj: the mesh folds over itself .* is it y-up\? remove up"):
+        _terrain(make_scene, shipped, 'up = "z"')
+    assert _terrain(make_scene, turned, 'up = "y"').heights.shape  # (said y-up: read so)
+
+
+def test_a_closed_solid_folds_and_up_y_takes_its_top(make_scene, tmp_path):
+    """A terrain exported as a closed solid (the plane y = 1 over a bottom face at y = 0, seen from
+    above twice): refused as folded unless up = "y" says to take the top surface, which is the plane."""
+    verts = np.array([[0, 1, 0], [4, 1, 0], [4, 1, 4], [0, 1, 4], [0, 0, 0], [4, 0, 0], [4, 0, 4], [0, 0, 4]], float)
+    tris = np.array([[0, 3, 2], [0, 2, 1], [4, 5, 6], [4, 6, 7]])
+    path = _write_obj(tmp_path / "solid.obj", verts, tris)
+    with pytest.raises(SceneError, match=r"solid\.obj: the mesh folds over itself"):
+        _terrain(make_scene, path, "cell = 1.0")
+    np.testing.assert_array_equal(_terrain(make_scene, path, 'cell = 1.0\nup = "y"').heights, 1.0)
+
+
+@pytest.mark.parametrize("form", ["byte-order mark", "CR line ends", "CRLF line ends", "no-break space", "gzip"])
+def test_obj_read_as_pywavefront_reads_text(make_scene, tmp_path, form):
+    """The plane y = 1 written with a UTF-8 byte-order mark (it shifted every face index by one),
+    old Mac line ends (CR: a comment cut the rest of the file), Windows ones, a no-break space
+    between corners (whitespace to pywavefront), or gzipped: each read as the plane, comments and
+    all. (The gzipped one through load_obj_mesh: the terrain table takes .obj files only.)"""
+    import gzip
+
+    from engine.obj_terrain import load_obj_mesh
+
+    text = "v 0 1 0 # corner\nv 2 1 0\nv 2 1 2\nv 0 1 2\n# a stray vertex\nv 9 50 9\nf 1 4 3 # one\nf 1 3 2\n"
+    data = text.encode()
+    if form == "byte-order mark":
+        data = b"\xef\xbb\xbf" + data
+    elif form == "CR line ends":
+        data = text.replace("\n", "\r").encode()
+    elif form == "CRLF line ends":
+        data = text.replace("\n", "\r\n").encode()
+    elif form == "no-break space":
+        data = text.replace("f 1 3 2", "f 1\u00a03 2").encode()
+    if form == "gzip":
+        path = tmp_path / "plane.obj.gz"
+        path.write_bytes(gzip.compress(data))
+        verts, tris = load_obj_mesh(path)
+        assert verts.shape == (5, 3) and tris.tolist() == [[0, 3, 2], [0, 2, 1]]
+        return
+    path = tmp_path / "plane.obj"
+    path.write_bytes(data)
+    np.testing.assert_array_equal(_terrain(make_scene, path, "cell = 1.0").heights, 1.0)
+
+
+def test_an_obj_reads_no_mtl_file(make_scene, tmp_path):
+    """A terrain uses no material: an .mtl file named by mtllib is not read, so its faults (a comment
+    after a value, a Latin-1 name) cannot fail the terrain, with or without comments in the OBJ."""
+    (tmp_path / "rock.mtl").write_bytes(b"newmtl rock\nKd 0.5 0.5 0.5 # grey\nnewmtl Fr\xf6st\n")
+    path = tmp_path / "plane.obj"
+    path.write_text("mtllib rock.mtl\nv 0 1 0\nv 2 1 0\nv 2 1 2\nv 0 1 2\nusemtl rock\nf 1 4 3\nf 1 3 2\n")
+    np.testing.assert_array_equal(_terrain(make_scene, path, "cell = 1.0").heights, 1.0)
 
 
 @pytest.mark.parametrize("terrain", ['file = "{dem}"', 'function = "flat"'])
