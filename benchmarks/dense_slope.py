@@ -220,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.n < 1 or args.threads < 1:
         parser.error("--n and --threads must be >= 1")
+    if args.keep_sleeping and not args.settled:
+        parser.error("--keep-sleeping is for the settled deposit: give --settled too")
     results = {"motion": run_dense_slope(args.n, args.steps, args.threads)}
     if args.settled:
         results["settled"] = run_settled(args.n, args.steps, args.threads, keep_sleeping=args.keep_sleeping)

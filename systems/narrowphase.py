@@ -126,9 +126,10 @@ layers deep (3 by default), so a hit on a row of four touching sleepers moves th
 were awake, momentum conserved. Without it (the default) only the touched sleepers wake, and the
 ones behind them stay immovable for the substep: a hit on a sleeping row or deposit rebounds as
 from a wall (a ball into four touching equal sleepers stops or comes back, the row stays); the
-spread would wake layers whose contacts start cold, which sag and wake the heap
-under them. Sleepers beyond the woken ones wake in later substeps if those move against them
-faster than ``wake_speed``.
+spread would wake layers whose contacts start cold, which sag. Sleepers beyond the woken ones
+wake in later substeps if those move against them faster than ``wake_speed``. Every sleeper woken
+in a substep first falls from rest as integrate would have moved it (``rest_drift``; gravity
+only), so the impulses it slept with hold its weight in that very substep.
 With ``keep_sleeping`` (off by default: it copies the sleepers'
 contacts every substep, which about doubles a settled deposit's step), woken sleepers start their
 contacts from the impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep
@@ -212,6 +213,9 @@ __all__ = ["Narrowphase", "solve_contacts"]
 
 #: Chunks of the (parallel) contact preparation.
 CHUNKS = 32
+#: How far each integration scheme moves a particle starting at rest over a substep, in g h^2:
+#: exact x + g h^2 / 2, symplectic Euler x + (v + g h) h, explicit Euler x + v h.
+REST_DRIFT = {"exact": 0.5, "symplectic-euler": 1.0, "euler": 0.0}
 #: Contact layers a wake spreads through in its substep by default, with ``keep_sleeping``
 #: (:mod:`systems.wake_spread`): a row of four touching sleepers hit end on moves as if awake.
 WAKE_DEPTH = 3
@@ -690,7 +694,7 @@ def _share_bound(cs: CollisionSet, terrains: Sequence[Terrain], gravity: np.ndar
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
                    restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
                    max_correction: float = 0.2, wake_speed: float = 0.05,
-                   warm_start: float = 1.0, keep_sleeping: bool = False, wake_depth: int = 0,
+                   warm_start: float = 1.0, keep_sleeping: bool = False, wake_depth: int = 0, rest_drift: float = 0.5,
                    parallel: bool = False, terrains: Sequence[Terrain] = (),
                    gravity: np.ndarray | None = None, ballistic: bool = False, ground_rest_speed: float = 0.01,
                    scratch: _Scratch | None = None) -> int:
@@ -701,7 +705,9 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     integrated (m/s^2; None: none); with ``ballistic`` (it integrated free flight exactly) and
     h > 0, impacts rebound from their moment of touch ("Impacts"), else from where they are.
     ``ground_rest_speed``: the terrain system's ``rest_speed`` (m/s): particles it would bounce
-    get no ground row.
+    get no ground row. ``rest_drift``: how far the integration scheme moves a particle at rest over
+    the substep, in g h^2 (exact 1/2, symplectic Euler 1, explicit Euler 0): a sleeper woken here
+    is moved so, and kicked by g h, as integrate would have (gravity only; it discarded the rest).
     """
     m = pairs.count
     scratch = scratch or _Scratch()
@@ -731,7 +737,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
         else:
             oi[:] = pairs.i[:m]
             oj[:] = pairs.j[:m]
-    slept = _NO_SLEEPER  # who slept through this substep's integration (woken ones too)
+    slept = _NO_SLEEPER  # who slept through this substep's integration and sleeps still
     if asleep.any():  # (nobody asleep: nobody to wake, and no pass over the contacts)
         slept = scratch.get("slept", (n,), np.bool_)
         slept[:] = asleep
@@ -745,6 +751,12 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
                 ai, aj = scratch.get("oi_woken", (more,), np.int32), scratch.get("oj_woken", (more,), np.int32)
                 ai[:m], aj[:m], ai[m:], aj[m:] = oi, oj, si, sj
                 oi, oj, m = ai, aj, more
+            # the woken slept through this substep's integration: they fall from rest now as if they
+            # had not (their supports' impulses then hold their weight, and they get their ground rows)
+            woken = np.flatnonzero(slept & ~asleep)
+            v[woken] += ground_gravity * h
+            x[woken] += (rest_drift * h * h) * ground_gravity
+            slept[woken] = False
     pi, pj = scratch.get("pi", (m,), np.int32), scratch.get("pj", (m,), np.int32)
     bins = scratch.get("bins", (3 * bins_needed(m, CHUNK), 3), np.int64)
     gbins = np.zeros((3, 2), dtype=np.int64)
@@ -934,7 +946,10 @@ class Narrowphase(System):
         #: the terrains whose resting contacts join the solve (every one, in scene order)
         self.terrains: list[Terrain] = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
         #: free flight is integrated exactly, so an impact's moment of touch can be reconstructed
-        self._ballistic = integration_scheme(self.scene) == "exact"
+        scheme = integration_scheme(self.scene)
+        self._ballistic = scheme == "exact"
+        #: how far the scheme moves a particle at rest over a substep, in g h^2 (for the woken)
+        self._rest_drift = REST_DRIFT[scheme]
         if not any(isinstance(e.system, Broadphase) for e in self.scene.schedule.entries):
             self.problem("", "needs the broadphase: add [systems.broadphase] to the scene")
         self._check_step()
@@ -1017,6 +1032,7 @@ class Narrowphase(System):
             iterations=self.iterations, position_iterations=self.position_iterations,
             restitution_threshold=self.restitution_threshold, beta=self.position_fraction, slop=self.slop,
             max_correction=self.max_correction, wake_speed=self.wake_speed, wake_depth=self.spread_depth,
+            rest_drift=self._rest_drift,
             warm_start=self.warm_start, keep_sleeping=self.keep_sleeping,
             parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
             terrains=self.terrains, gravity=acting_gravity(self.scene), ballistic=self._ballistic,

@@ -30,11 +30,17 @@ velocity is 0 until the solve), and a disturbance that reached it reaches what i
 against. The cost is that a deposit woken at one point is awake ``depth`` layers around it until it
 falls asleep again (its rest window, the sleep system's ``time``).
 
+**Woken in the substep, they fall as if integrated.** The sleepers woken here (and the ones the
+narrowphase woke) sat out this substep's integration, so the narrowphase moves them as integrate
+would have from rest (v + g h, and the scheme's drift; gravity only) before it solves: their
+supports' impulses then hold their weight and they get their ground rows. (Without that fall the
+woken layers' impulses relaxed away in the substep of the wake, and they sagged after it, waking
+the heap under them.)
+
 **Only with kept impulses.** The narrowphase spreads a wake only with ``keep_sleeping`` (its
 ``wake_depth``; without, no spread): the woken layers' contacts with each other must start from
-the impulses they slept with. Started cold, a few layers of a heap woken at once sag under their
-weight, faster than ``wake_speed`` against the sleepers under them, which wake in turn, and a
-nudge on the top ball brought down much of the shipped heap (tests/physics/test_wake_spread.py).
+the impulses they slept with. Started cold, layers woken at once sag under their weight before
+their contacts take it up, and disturb the heap around them more than the wake itself would.
 
 **How the neighbours are found**, without a grid of all the sleepers: cells of edge
 ``h = (2 r_max + margin + wake_margin)(1 + 1e-6)`` (``r_max`` the largest radius of a sleeper;
@@ -134,6 +140,8 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
     if seeds == 0:
         return empty, empty, 0
     h = (2.0 * rmax + margin + wake_margin) * (1.0 + CELL_GUARD)
+    if not h > 0.0:
+        return empty, empty, 0  # (points with no margin: nothing is within a cutoff of 0)
     inv_h = 1.0 / h
     reach = depth + 1  # cells around a seed in which its layers and their partners lie
     side = 2 * reach + 1

@@ -446,13 +446,11 @@ def test_unchanged_terrain_leaves_the_sleepers_asleep(make_scene):
     assert b.asleep[0]
 
 
-def test_the_shipped_pile_woken_after_it_slept_barely_moves_unlike_a_cold_start():
+def test_the_shipped_pile_woken_after_it_slept_stays_put_unlike_a_cold_start():
     """scenes/pile.toml settles and sleeps; switched awake (sleep off), its contacts start from the
-    impulses they fell asleep with, so over the next second almost no ball moves by 1 mm. Started
-    cold (the same sleeping pile with its impulse table forgotten), it sags: a third of the balls
-    move more than 1 mm. (The kept impulses are not all from one moment: each contact's are from
-    when its particles last fell asleep, after wakes that spread a few layers into the sleeping
-    heap, so a few balls at their friction limit slip, by a centimetre or two.)"""
+    impulses they fell asleep with, so over the next second no ball moves by 1 mm. Started cold
+    (the same sleeping pile with its impulse table forgotten), it sags: a third of the balls move
+    more than 1 mm."""
     from engine.scene import Scene
 
     moved = {}
@@ -472,7 +470,5 @@ def test_the_shipped_pile_woken_after_it_slept_barely_moves_unlike_a_cold_start(
             moved[start] = np.linalg.norm(scene.snapshot()["position"] - x0, axis=1)
         finally:
             scene.close()
-    n = moved["kept"].shape[0]
-    assert (moved["kept"] > 1e-3).sum() < 0.05 * n and moved["kept"].max() < 0.05
-    assert np.median(moved["kept"]) < 1e-4
-    assert (moved["cold"] > 1e-3).sum() > 0.3 * n and np.median(moved["cold"]) > 1e-3
+    assert moved["kept"].max() < 1e-3
+    assert (moved["cold"] > 1e-3).sum() > 0.3 * moved["cold"].shape[0] and np.median(moved["cold"]) > 1e-3

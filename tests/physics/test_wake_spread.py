@@ -198,15 +198,18 @@ def test_spread_wake_skips_non_finite_positions():
     assert list(zip(pi.tolist(), pj.tolist(), strict=True)) == [(0, 1)]
 
 
-@pytest.mark.parametrize("keep", [False, True])
-def test_a_nudge_on_a_sleeping_heap_does_not_bring_it_down(make_scene, keep):
+@pytest.mark.parametrize(("keep", "depth"), [(False, None), (True, None), (True, 8), (True, 64)])
+def test_a_nudge_on_a_sleeping_heap_does_not_bring_it_down(make_scene, keep, depth):
     """The shipped heap asleep, its top ball sent sideways at 0.3 m/s: with the sleepers' impulses
-    kept, the wake spreads and the woken layers hold (they start from their support forces); without
-    them (keep_sleeping off, the default) it does not spread, since layers woken cold would sag and
-    wake the heap under them (it did: 230 balls moved by more than 1 mm). Either way the heap does what
-    it does awake: in 2 s at most a few balls (besides the top one) move by 1 mm."""
-    text = PILE.read_text().replace("keep_sleeping = true", f"keep_sleeping = {str(keep).lower()}")
-    scene = make_scene(text, name=f"pile_{keep}.toml")
+    kept, the wake spreads (3 layers, or 8, or 64) and the woken layers hold: they fall from rest in
+    the substep of the wake as if they had been integrated, so their kept impulses hold their weight
+    (woken without that fall, the impulses relaxed away in that substep and the layers sagged after
+    it, waking the heap under them: hundreds of balls moved). Without kept impulses (keep_sleeping
+    off, the default) the wake does not spread. Either way the heap does about what it does awake:
+    in 2 s fewer than 1 % of the balls (besides the top one) move by 1 mm, none by 1 cm."""
+    text = PILE.read_text().replace("keep_sleeping = true", f"keep_sleeping = {str(keep).lower()}"
+                                    + ("" if depth is None else f"\nwake_depth = {depth}"))
+    scene = make_scene(text, name=f"pile_{keep}_{depth}.toml")
     block = scene.blocks()[0]
     for _ in range(12):
         scene.step(60)
@@ -220,10 +223,66 @@ def test_a_nudge_on_a_sleeping_heap_does_not_bring_it_down(make_scene, keep):
     scene.step(round(2.0 / scene.dt))
     moved = np.linalg.norm(block.live("position") - x0, axis=1)
     moved[top] = 0.0
-    assert (moved > 1e-3).sum() <= 3 and moved.max() < 0.01
+    assert (moved > 1e-3).sum() < 0.01 * moved.shape[0] and moved.max() < 0.01
+
+
+COLUMN = """
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+keep_sleeping = true
+[systems.terrain]
+[systems.sleep]
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [4.0, 4.0], cell = 0.5 }}
+[[entities]]
+name = "b"
+particles = {{ position = {position}, radius = 0.1, restitution = 0.0, friction = 0.5 }}
+"""
+
+
+def test_sleepers_the_wake_reaches_in_a_substep_rest_as_if_woken_before_it(make_scene):
+    """Four balls stacked on the ground, asleep; the top one pressed down at 0.1 m/s. The wake spreads
+    down the column within the substep; the column then goes on as the same column woken by hand
+    before the substep (which integrates it as usual): every ball within 0.1 mm of it over the next
+    second. (Woken in the substep without falling from rest as integrate would have moved them, the
+    balls got no ground row and their kept impulses relaxed away: the column sagged by up to 0.8 mm
+    more.)"""
+    heights = []
+    for by_hand in (False, True):
+        scene = make_scene(COLUMN.format(position=[[0.0, 0.1 + 0.2 * k, 0.0] for k in range(4)]),
+                           name=f"column_{by_hand}.toml")
+        block = scene.component("b", ParticleBlock)
+        scene.step(240)
+        assert block.asleep.all()
+        if by_hand:
+            block.asleep[:], block.rest_time[:] = False, 0.0
+        block.asleep[3], block.rest_time[3] = False, 0.0
+        block.velocity[3] = [0.0, -0.1, 0.0]
+        scene.step(1)
+        assert not block.asleep.any()  # (the spread reached the bottom ball)
+        track = [block.position[:, 1].copy()]
+        for _ in range(4):
+            scene.step(30)
+            track.append(block.position[:, 1].copy())
+        heights.append(np.array(track))
+    np.testing.assert_allclose(heights[0], heights[1], rtol=0, atol=1e-4)
 
 
 def test_wake_depth_without_keep_sleeping_is_refused(make_scene):
     with pytest.raises(SceneError, match=r"narrowphase\.wake_depth: wake_depth = 2 needs keep_sleeping = true"):
         make_scene("[systems.broadphase]\n[systems.narrowphase]\nwake_depth = 2\n")
     make_scene("[systems.broadphase]\n[systems.narrowphase]\nwake_depth = 0\n", name="zero.toml")  # (0 is fine)
+
+
+def test_spread_wake_of_points_without_margins_finds_nothing():
+    """Radius 0 and both margins 0 (only through the API: scenes need radius > 0): no cell size, no
+    pair, no error."""
+    x = np.zeros((2, 3))
+    asleep = np.array([False, True])
+    pi, pj, count = spread_wake(x, np.zeros(2), np.ones(2), asleep, np.zeros(2), np.ones(2, dtype=bool), 3, 0.0, 0.0)
+    assert (len(pi), len(pj), count) == (0, 0, 0) and asleep.tolist() == [False, True]
