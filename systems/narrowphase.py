@@ -131,7 +131,7 @@ wake in later substeps if those move against them faster than ``wake_speed``. Ev
 in a substep first falls from rest as integrate would have moved it (``rest_drift``; gravity
 only), so the impulses it slept with hold its weight in that very substep.
 With ``keep_sleeping`` (off by default: it copies the sleepers'
-contacts every substep, which about doubles a settled deposit's step), woken sleepers start their
+contacts every substep, some 60 % more for a settled deposit's step), woken sleepers start their
 contacts from the impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep
 theirs"), so a pile woken as a whole (sleep switched off, a kill overflow) goes on from its support
 forces instead of sagging; without it they start cold. Those are the impulses each contact had when
@@ -922,7 +922,7 @@ class Narrowphase(System):
             Bool(), default=False,
             doc="keep the warm-start impulses of contacts between sleepers, so a pile woken later starts "
                 "from its support forces instead of sagging, and a wake can spread through it (wake_depth); "
-                "costs a copy of them every substep: about doubles a settled deposit's step",
+                "costs a copy of them every substep: a settled deposit's step some 60 % dearer",
         ),
     }
 
