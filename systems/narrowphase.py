@@ -40,9 +40,9 @@ overlapping by ``delta = -g``, with the approach speed ``s = -u_n`` it has *now*
 is more than the speed at touch, and the push lifts the particle. So, as the terrain does, the
 rebound is reconstructed from the moment of touch (when the substep integrated free flight
 exactly, and ``h`` is known). With the closing acceleration along n from gravity,
-``A = max(0, (a_i - a_j) g . n)`` (``a_k = 1`` for a particle that fell this substep, 0 for
-an immovable one, a sleeper, one the wake test has just woken, or one resting on the ground
-in a ground row: A = |g . n| for a ball on an immovable sphere or on a boulder lying on the
+``A = max(0, (a_i - a_j) g . n)`` (``a_k = 1`` for a particle that fell this substep, one the
+wake test has just woken too, which falls from rest first; 0 for an immovable one, a sleeper,
+or one resting on the ground in a ground row: A = |g . n| for a ball on an immovable sphere or on a boulder lying on the
 ground, 0 for two free ones; the approach speed ``s`` leaves out the gravity kick integration
 gave a particle its ground row holds):
 
@@ -205,7 +205,7 @@ from systems.contact_sweeps import (
     solve_serial,
 )
 from systems.gravity import acting_gravity
-from systems.integrate import integration_scheme
+from systems.integrate import Integrate, integration_scheme
 from systems.terrain import bounces, rebound_from_touch, touch_speed
 from systems.wake_spread import spread_wake
 
@@ -288,8 +288,8 @@ def h_of(inv_h):  # pragma: no cover - compiled
 def _fell(k, wk, gx, gy, gz, h, slept, row_of, gnormal):  # pragma: no cover - compiled
     """What gravity did to particle k over the substep: (a_k, kick_k, free_k).
 
-    a_k (m/s^2): g for a particle that fell; 0 for an immovable one or one that slept through
-    integration (``slept``; woken ones too); for one a ground row holds (``row_of[k] >= 0``, the
+    a_k (m/s^2): g for a particle that fell (a woken one too: it has fallen from rest by now); 0
+    for an immovable one or one asleep (``slept``); for one a ground row holds (``row_of[k] >= 0``, the
     plane's normal N in ``gnormal``), g less its part along N, which the ground takes up: it slides
     along the ground. kick_k (m/s): the part of the velocity kick g h integration gave it that its
     ground row takes off again, (g . N) N h (0 for the others). free_k: 1 for a particle nothing
@@ -324,8 +324,9 @@ def _prep_range(c0, c1, pi, pj, x, v, w, asleep, r, e, mu, threshold, spec, inv_
     ``gravity`` (the acting gravity, m/s^2) has three entries: its target and its ``shift[:, c]``
     (m, how far i and j move apart along n after the velocity sweeps; 0 for every other contact).
     ``slept`` (bool per particle, or empty: nobody slept) marks those that sat out integration
-    (woken ones too); ``row_of`` (int32 per particle, -1 for none, or empty) the ground row of a
-    particle resting on the ground, whose plane normal is ``gnormal[row]`` (:func:`_fell`).
+    and sleep still (a woken one has fallen from rest by now); ``row_of`` (int32 per particle, -1
+    for none, or empty) the ground row of a particle resting on the ground, whose plane normal is
+    ``gnormal[row]`` (:func:`_fell`).
     With an empty ``gravity`` (no substep known, or integration that is not exact free flight)
     an impact leaves at ``-e u_n`` from where it is.
     """
@@ -707,7 +708,8 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     ``ground_rest_speed``: the terrain system's ``rest_speed`` (m/s): particles it would bounce
     get no ground row. ``rest_drift``: how far the integration scheme moves a particle at rest over
     the substep, in g h^2 (exact 1/2, symplectic Euler 1, explicit Euler 0): a sleeper woken here
-    is moved so, and kicked by g h, as integrate would have (gravity only; it discarded the rest).
+    is moved so, and kicked by g h, as integrate would have (gravity alone: integrate discarded its
+    forces and drag rate; ``gravity`` None, as when integrate is off, moves nothing).
     """
     m = pairs.count
     scratch = scratch or _Scratch()
@@ -1001,6 +1003,13 @@ class Narrowphase(System):
                     f"contacts would be missed; lower dt or raise substeps",
                 )
 
+    def _integrating(self) -> bool:
+        """Whether an integrate system runs (enabled): switched off, this substep integrated
+        nothing, so there is no gravity kick for the wake test to leave out, nor one to give the
+        woken."""
+        schedule = self.scene.schedule
+        return any(isinstance(e.system, Integrate) and schedule.is_enabled(e) for e in schedule.entries)
+
     def _terrain_rest_speed(self) -> float:
         """The terrain system's ``rest_speed`` (m/s): the ground rows leave it the particles it would
         bounce. Without an enabled terrain system nothing would bounce them, so every particle
@@ -1035,7 +1044,8 @@ class Narrowphase(System):
             rest_drift=self._rest_drift,
             warm_start=self.warm_start, keep_sleeping=self.keep_sleeping,
             parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
-            terrains=self.terrains, gravity=acting_gravity(self.scene), ballistic=self._ballistic,
+            terrains=self.terrains, gravity=acting_gravity(self.scene) if self._integrating() else None,
+            ballistic=self._ballistic,
             ground_rest_speed=self._terrain_rest_speed(), scratch=self._scratch,
         )
         cs.scatter()

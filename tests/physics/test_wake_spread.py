@@ -205,8 +205,8 @@ def test_a_nudge_on_a_sleeping_heap_does_not_bring_it_down(make_scene, keep, dep
     the substep of the wake as if they had been integrated, so their kept impulses hold their weight
     (woken without that fall, the impulses relaxed away in that substep and the layers sagged after
     it, waking the heap under them: hundreds of balls moved). Without kept impulses (keep_sleeping
-    off, the default) the wake does not spread. Either way the heap does about what it does awake:
-    in 2 s fewer than 1 % of the balls (besides the top one) move by 1 mm, none by 1 cm."""
+    off, the default) the wake does not spread. Either way, in 2 s fewer than 1 % of the balls
+    (besides the top one) move by 1 mm, none by 1 cm."""
     text = PILE.read_text().replace("keep_sleeping = true", f"keep_sleeping = {str(keep).lower()}"
                                     + ("" if depth is None else f"\nwake_depth = {depth}"))
     scene = make_scene(text, name=f"pile_{keep}_{depth}.toml")
@@ -248,10 +248,10 @@ particles = {{ position = {position}, radius = 0.1, restitution = 0.0, friction 
 def test_sleepers_the_wake_reaches_in_a_substep_rest_as_if_woken_before_it(make_scene):
     """Four balls stacked on the ground, asleep; the top one pressed down at 0.1 m/s. The wake spreads
     down the column within the substep; the column then goes on as the same column woken by hand
-    before the substep (which integrates it as usual): every ball within 0.1 mm of it over the next
-    second. (Woken in the substep without falling from rest as integrate would have moved them, the
-    balls got no ground row and their kept impulses relaxed away: the column sagged by up to 0.8 mm
-    more.)"""
+    before the substep (which integrates it as usual): every ball within 0.2 mm of it over the next
+    second (the spread's pairs are solved in another order, after the broadphase's). (Woken in the
+    substep without falling from rest as integrate would have moved them, the balls got no ground
+    row and their kept impulses relaxed away: the column sagged by up to 0.8 mm more.)"""
     heights = []
     for by_hand in (False, True):
         scene = make_scene(COLUMN.format(position=[[0.0, 0.1 + 0.2 * k, 0.0] for k in range(4)]),
@@ -270,7 +270,7 @@ def test_sleepers_the_wake_reaches_in_a_substep_rest_as_if_woken_before_it(make_
             scene.step(30)
             track.append(block.position[:, 1].copy())
         heights.append(np.array(track))
-    np.testing.assert_allclose(heights[0], heights[1], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(heights[0], heights[1], rtol=0, atol=2e-4)
 
 
 def test_wake_depth_without_keep_sleeping_is_refused(make_scene):
@@ -286,3 +286,46 @@ def test_spread_wake_of_points_without_margins_finds_nothing():
     asleep = np.array([False, True])
     pi, pj, count = spread_wake(x, np.zeros(2), np.ones(2), asleep, np.zeros(2), np.ones(2, dtype=bool), 3, 0.0, 0.0)
     assert (len(pi), len(pj), count) == (0, 0, 0) and asleep.tolist() == [False, True]
+
+
+@pytest.mark.parametrize("scheme", ["exact", "symplectic-euler", "euler"])
+def test_the_fall_given_a_woken_sleeper_is_what_integrate_gives_a_particle_at_rest(scheme):
+    """REST_DRIFT (the drift a sleeper woken inside a substep gets, in g h^2) against the integration
+    kernels themselves: one substep of each scheme from rest under g moves a particle by it, and
+    changes its velocity by g h."""
+    from systems.integrate import integrate_euler, integrate_exact
+    from systems.narrowphase import REST_DRIFT
+
+    g, h = np.array([0.3, -9.81, 0.2]), 1.0 / 120.0
+    x, v, a = np.zeros((1, 3)), np.zeros((1, 3)), g[None, :].copy()
+    args = (x, v, a, np.zeros(1), np.zeros(1, dtype=bool), np.ones(1), h)
+    if scheme == "exact":
+        integrate_exact(*args)
+    else:
+        integrate_euler(*args, scheme == "symplectic-euler")
+    np.testing.assert_allclose(x[0], REST_DRIFT[scheme] * g * h * h, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(v[0], g * h, rtol=1e-12)
+
+
+def test_a_sleeper_woken_while_integrate_is_off_does_not_fall(make_scene):
+    """Integrate switched off (a key in the player): nothing integrates, so a sleeper woken by a
+    touch gets no fall either (it got g h and kept it: nothing held it up)."""
+    scene = make_scene("""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.sleep]
+[[entities]]
+name = "b"
+particles = { position = [[0.0, 0.0, 0.0], [-0.199, 0.0, 0.0]], radius = 0.1, friction = 0.0 }
+""")
+    block = scene.component("b", ParticleBlock)
+    scene.schedule.set_enabled("integrate", False)  # (which wakes every sleeper: put it to sleep after)
+    block.asleep[0] = True
+    block.velocity[1] = [0.3, 0.0, 0.0]  # (touching the sleeper, inside the wake margin)
+    scene.step(1)
+    assert not block.asleep[0]
+    assert block.velocity[0, 1] == 0.0 and block.position[0, 1] == 0.0
