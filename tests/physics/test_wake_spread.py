@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from tests_support import scene_toml
 
 from components.particles import ParticleBlock
 from engine.errors import SceneError
@@ -21,28 +22,20 @@ from systems.wake_spread import spread_wake
 
 PILE = Path(__file__).resolve().parents[2] / "scenes" / "pile.toml"
 
-ROW = """
-[scene]
-dt = 0.01
-threads = {threads}
-[systems.integrate]
-[systems.broadphase]
-[systems.narrowphase]
-keep_sleeping = true
-wake_depth = {depth}
-{sleep}
-[[entities]]
-name = "b"
-particles = {{ position = {position}, radius = 0.1, restitution = {e}, friction = 0.0 }}
-"""
+def _row_toml(threads: int, depth: int, sleep: bool, position: list, e: float) -> str:
+    """No gravity, no ground: the row and the ball, the narrowphase keeping the sleepers' impulses."""
+    systems = {"integrate": {}, "broadphase": {}, "narrowphase": {"keep_sleeping": True, "wake_depth": depth}}
+    if sleep:
+        systems["sleep"] = {}
+    return scene_toml(systems, f'name = "b"\nparticles = {{ position = {position}, radius = 0.1, restitution = {e}, '
+                      'friction = 0.0 }', dt=0.01, threads=threads)
 
 
 def _row(make_scene, length, *, e=0.0, depth=3, sleep=True, threads=1, name="row.toml"):
     """``length`` touching balls along x from 0 (no gravity, no ground) and a ball 0.5 m to their
     left; after 0.6 s at rest the row sleeps (with ``sleep``), and the ball is sent at 2 m/s."""
     position = [[0.2 * k, 0.0, 0.0] for k in range(length)] + [[-0.5, 0.0, 0.0]]
-    scene = make_scene(ROW.format(threads=threads, depth=depth, sleep="[systems.sleep]" if sleep else "",
-                                  position=position, e=e), name=name)
+    scene = make_scene(_row_toml(threads, depth, sleep, position, e), name=name)
     block = scene.component("b", ParticleBlock)
     scene.step(60)
     assert block.asleep[:length].all() == sleep
@@ -226,23 +219,13 @@ def test_a_nudge_on_a_sleeping_heap_does_not_bring_it_down(make_scene, keep, dep
     assert (moved > 1e-3).sum() < 0.01 * moved.shape[0] and moved.max() < 0.01
 
 
-COLUMN = """
-[scene]
-dt = 0.008333333333333333
-[systems.gravity]
-[systems.integrate]
-[systems.broadphase]
-[systems.narrowphase]
-keep_sleeping = true
-[systems.terrain]
-[systems.sleep]
-[[entities]]
-name = "ground"
-terrain = {{ function = "flat", size = [4.0, 4.0], cell = 0.5 }}
-[[entities]]
-name = "b"
-particles = {{ position = {position}, radius = 0.1, restitution = 0.0, friction = 0.5 }}
-"""
+def _column_toml(position: list) -> str:
+    """Balls of radius 0.1 on flat ground under gravity, sleep on, the sleepers' impulses kept."""
+    systems = {"gravity": {}, "integrate": {}, "broadphase": {}, "narrowphase": {"keep_sleeping": True},
+               "terrain": {}, "sleep": {}}
+    return scene_toml(systems, 'name = "ground"\nterrain = { function = "flat", size = [4.0, 4.0], cell = 0.5 }',
+                      f'name = "b"\nparticles = {{ position = {position}, radius = 0.1, restitution = 0.0, '
+                      'friction = 0.5 }', dt=1.0 / 120.0)
 
 
 def test_sleepers_the_wake_reaches_in_a_substep_rest_as_if_woken_before_it(make_scene):
@@ -254,8 +237,7 @@ def test_sleepers_the_wake_reaches_in_a_substep_rest_as_if_woken_before_it(make_
     row and their kept impulses relaxed away: the column sagged by up to 0.8 mm more.)"""
     heights = []
     for by_hand in (False, True):
-        scene = make_scene(COLUMN.format(position=[[0.0, 0.1 + 0.2 * k, 0.0] for k in range(4)]),
-                           name=f"column_{by_hand}.toml")
+        scene = make_scene(_column_toml([[0.0, 0.1 + 0.2 * k, 0.0] for k in range(4)]), name=f"column_{by_hand}.toml")
         block = scene.component("b", ParticleBlock)
         scene.step(240)
         assert block.asleep.all()
@@ -310,18 +292,9 @@ def test_the_fall_given_a_woken_sleeper_is_what_integrate_gives_a_particle_at_re
 def test_a_sleeper_woken_while_integrate_is_off_does_not_fall(make_scene):
     """Integrate switched off (a key in the player): nothing integrates, so a sleeper woken by a
     touch gets no fall either (it got g h and kept it: nothing held it up)."""
-    scene = make_scene("""
-[scene]
-dt = 0.01
-[systems.gravity]
-[systems.integrate]
-[systems.broadphase]
-[systems.narrowphase]
-[systems.sleep]
-[[entities]]
-name = "b"
-particles = { position = [[0.0, 0.0, 0.0], [-0.199, 0.0, 0.0]], radius = 0.1, friction = 0.0 }
-""")
+    systems = {"gravity": {}, "integrate": {}, "broadphase": {}, "narrowphase": {}, "sleep": {}}
+    balls = 'name = "b"\nparticles = { position = [[0.0, 0.0, 0.0], [-0.199, 0.0, 0.0]], radius = 0.1, friction = 0.0 }'
+    scene = make_scene(scene_toml(systems, balls, dt=0.01))
     block = scene.component("b", ParticleBlock)
     scene.schedule.set_enabled("integrate", False)  # (which wakes every sleeper: put it to sleep after)
     block.asleep[0] = True
