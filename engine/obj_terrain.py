@@ -1,7 +1,7 @@
 """Terrain from a Wavefront OBJ mesh, resampled onto a heightfield.
 
-The mesh is read with pywavefront, from the file's lines as :mod:`engine.obj_lines` checks and
-hands them over (comments cut off, no ``.mtl`` read: a terrain uses no material). Its triangles are
+The mesh is read with pywavefront, from the file's vertex and face lines as
+:mod:`engine.obj_lines` checks and hands them over. Its triangles are
 projected straight down onto the x-z plane and *rasterised* onto a regular grid
 of spacing ``cell`` covering the mesh's x-z bounding box (from its smallest x and
 z; where the spans are not whole cells, the last row and column of nodes lie up
@@ -12,12 +12,11 @@ interpolation. Nodes no triangle covers are filled from their neighbours like
 NODATA cells of a DEM, and are NODATA for the flow maps as those are. The grid spans
 the vertices the faces use (a loose vertex is no terrain). The mesh is y-up (y the
 height, as everywhere in lawine) unless the terrain table says ``up = "z"`` (x east, y north,
-z the height, as GIS tools write meshes). A landscape read the wrong side up stands on edge and
-folds over itself seen from above, so a mesh whose faces cover the ground under them more than
-:data:`FOLDED` times on the average is refused, saying which ``up`` to try, unless ``up = "y"``
-says to take its top surface as it stands (a closed solid, top and bottom, folds too). A mesh
-that is a single slope does not fold either way up: only ``up`` tells a z-up plane from a steep
-y-up one.
+z the height, as GIS tools write meshes). A landscape read the wrong side up stands on edge: it
+folds over itself seen from above, or (a slope that does not fold) its faces are steep on the
+average. So without ``up`` a mesh that does either (:func:`orientation_problem`) is refused,
+saying which ``up`` to give; a given ``up`` is taken as it is (``up = "y"`` reads any mesh y-up
+as it stands, its top surface: a closed solid, a cliff).
 
 The result is an ordinary :class:`components.terrain.Terrain`, and *that*
 heightfield is what both the collision and the renderer use, so the drawn
@@ -26,15 +25,16 @@ near the mesh's edge length to keep its detail).
 
 A file that is not a surface -- no faces, faces that reference missing
 vertices, or faces whose x-z projection has no area (a wall, a line) -- is an
-:class:`ObjTerrainError` naming the file; the lines pywavefront would misread or fail on without
-saying where (too few values, values that are no numbers, a face corner that refers to no
-element defined before it, corner forms that change within a run of faces:
-:mod:`engine.obj_lines`) are refused naming the line.
+:class:`ObjTerrainError` naming the file; the vertex and face lines pywavefront would misread or
+fail on without saying where (too few values, values that are no numbers or out of bounds, a face
+corner that refers to no vertex defined before it: :mod:`engine.obj_lines`) are refused naming
+the line. Only vertices and faces are read (no texture coordinates, normals or materials).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +42,7 @@ import numpy as np
 from engine.dem import fill_nodata
 from engine.errors import LawineError
 from engine.jit import njit
-from engine.obj_lines import check_obj_lines, obj_statements
+from engine.obj_lines import ObjText, check_obj_lines, obj_statements
 from engine.paths import unreadable
 
 # the largest vertex coordinate an OBJ terrain may have, m (a million km: beyond is not a terrain, and spans
@@ -76,15 +76,15 @@ def too_many_nodes(span_x: float, span_z: float, cell: float) -> tuple[float, fl
 
 
 
-def _reader(path: Path, encoding: str) -> type:
+def _reader(path: Path, text: ObjText) -> type:
     """pywavefront's ``Wavefront`` reading :func:`engine.obj_lines.obj_statements` of ``path``
-    (comments cut, no ``.mtl`` read) instead of the file itself."""
+    (its vertices and faces, nothing else) instead of the file itself."""
     import pywavefront
     from pywavefront.obj import ObjParser
 
     class Parser(ObjParser):
         def create_line_generator(self):  # type: ignore[override]
-            yield from obj_statements(path, encoding)
+            yield from obj_statements(path, text)
 
     class Reader(pywavefront.Wavefront):
         parser_cls = Parser
@@ -98,13 +98,13 @@ def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     problem = unreadable(path, "an OBJ file")
     if problem:
         raise ObjTerrainError(f"{path}: {problem}")
-    encoding = check_obj_lines(path, ObjTerrainError)
+    text = check_obj_lines(path, ObjTerrainError)
     # pywavefront logs every unknown statement as a warning; we check the result ourselves.
     logger = logging.getLogger("pywavefront")
     level = logger.level
     logger.setLevel(logging.ERROR)
     try:
-        scene = _reader(path, encoding)(str(path), collect_faces=True, create_materials=True, encoding=encoding)
+        scene = _reader(path, text)(str(path), collect_faces=True, create_materials=True, encoding=text.encoding)
     except IndexError:  # pywavefront's face parser indexes the vertex lists directly
         raise ObjTerrainError(f"{path}: a face corner references a vertex, texture coordinate or normal that does "
                               "not exist") from None
@@ -171,11 +171,51 @@ def _continue_slope(out: np.ndarray, covered: np.ndarray) -> None:
     covered[-1, fill] = True
 
 
-#: A mesh whose faces seen from above cover the area they lie over this many times over, on the
-#: average, folds over itself: no heightfield. (A heightfield covers it once, or a little less:
-#: the grid's nodes also lie a little beyond the faces' edges; tests/physics/test_dem.py turns
-#: the shipped terrain over, which folds, and keeps it right side up, which does not.)
+#: A mesh whose faces seen from above cover the ground under them this many times over, on the
+#: average, folds over itself: no heightfield. (A heightfield covers it once, a little less where
+#: the samples lie a little beyond the faces' edges; tests/physics/test_dem.py turns the shipped
+#: terrain over, which folds, and keeps it right side up, which does not.)
 FOLDED = 1.25
+#: A mesh whose faces, weighted by area, are on the average steeper than this (degrees from level)
+#: looks stood on edge: a z-up landscape read y-up is 90 degrees less its own slope
+STEEPEST_MEAN = 55.0
+#: Most samples of the fine grid the fold is measured on (its spacing a quarter of the median edge)
+FOLD_SAMPLES = 4_000_000
+
+
+def orientation_problem(verts: np.ndarray, tris: np.ndarray) -> str | None:
+    """Why a mesh read y-up does not look like a terrain the right side up, or None.
+
+    Faces listed twice (a double-sided export) count once. *Folded*: the faces' area seen from
+    above is more than :data:`FOLDED` times the ground they cover (sampled at a quarter of the
+    median edge, at most :data:`FOLD_SAMPLES` samples): a landscape on edge, or a closed solid.
+    *On edge*: the faces' area-weighted mean slope is steeper than :data:`STEEPEST_MEAN`: a z-up
+    slope read y-up, which need not fold.
+    """
+    tris = np.unique(np.sort(tris, axis=1), axis=0)
+    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    normal = np.cross(b - a, c - a)  # twice each face's area, along its normal
+    above, total = 0.5 * float(np.abs(normal[:, 1]).sum()), 0.5 * float(np.linalg.norm(normal, axis=1).sum())
+    mean_slope = math.degrees(math.acos(min(1.0, above / total))) if total > 0 else 90.0
+    if mean_slope > STEEPEST_MEAN:
+        return (f"its faces are {mean_slope:.0f} degrees from level on the average, seen y-up: a landscape "
+                "stood on edge")
+    edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
+    step = float(np.median(edges[edges > 0])) / 4.0
+    used = verts[np.unique(tris)]
+    x0, z0 = float(used[:, 0].min()), float(used[:, 2].min())
+    width, depth = float(used[:, 0].max()) - x0, float(used[:, 2].max()) - z0
+    samples = (width / step + 1.0) * (depth / step + 1.0)
+    if samples > FOLD_SAMPLES:
+        step *= math.sqrt(samples / FOLD_SAMPLES)
+    nx, nz = int(width / step) + 2, int(depth / step) + 2
+    covered = np.zeros((nz, nx), dtype=np.bool_)
+    rasterize(verts, np.ascontiguousarray(tris), x0, z0, step, nx, nz, np.zeros((nz, nx)), covered)
+    ground = float(covered.sum()) * step * step
+    if ground > 0.0 and above > FOLDED * ground:
+        return (f"it folds over itself seen from above: its faces cover {above:.4g} m^2 over {ground:.4g} m^2 "
+                f"of ground ({above / ground:.2f} times)")
+    return None
 
 
 def obj_heightfield(path: str | Path, cell: float | None = None,
@@ -184,10 +224,9 @@ def obj_heightfield(path: str | Path, cell: float | None = None,
 
     ``up``: the mesh's up axis. ``"y"``, lawine's own; ``"z"``, a z-up mesh (x east, y north, z
     the height), turned y-up as ``(x, y, z) -> (x, z, -y)`` (north is -z in lawine, as for DEMs);
-    None (not said): y. Unless ``up = "y"`` was said, a mesh that folds over itself seen from above
-    (its faces cover the area under them :data:`FOLDED` times on the average: read the wrong side
-    up) is refused, saying which ``up`` to try. (A mesh that is a single slope does not fold either
-    way up: a z-up plane read y-up is a steep plane, and only ``up`` tells them apart.)
+    None (not said): y, but a mesh that does not look y-up (:func:`orientation_problem`: it folds
+    over itself seen from above, or its faces average steeper than :data:`STEEPEST_MEAN`) is
+    refused, saying which ``up`` to give. A given ``up`` is taken as it is, unchecked.
 
     ``cell`` defaults to the median x-z edge length of the mesh. ``holes`` (nz, nx) bool: the nodes
     under no face (filled from their neighbours; the far row and column continuing the mesh's slope
@@ -199,10 +238,14 @@ def obj_heightfield(path: str | Path, cell: float | None = None,
     used = verts[np.unique(tris)]  # (a loose vertex, a line's or a point's, would stretch the grid)
     a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
     area2 = np.abs((b[:, 0] - a[:, 0]) * (c[:, 2] - a[:, 2]) - (c[:, 0] - a[:, 0]) * (b[:, 2] - a[:, 2]))
-    hint = {None: " (a z-up mesh? give up = \"z\")", "z": " (a y-up mesh? remove up = \"z\")"}.get(up, "")
+    hint = " (a z-up mesh? give up = \"z\")" if up is None else ""
     if not (area2 > 0).any():
         raise ObjTerrainError(f"{path}: every face is vertical or degenerate seen from above: not a terrain "
                               f"surface{hint}")
+    problem = orientation_problem(verts, tris) if up is None else None
+    if problem:
+        raise ObjTerrainError(f"{path}: the mesh does not look y-up: {problem}; give up = \"z\" if it is z-up, "
+                              "or up = \"y\" to read it y-up as it stands (its top surface)")
     given = cell is not None
     if cell is None:
         edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
@@ -241,13 +284,6 @@ def obj_heightfield(path: str | Path, cell: float | None = None,
         _continue_slope(out, covered)
     if not covered.any():
         raise ObjCellError(f"{path}: no grid node lies under a face at {which}: choose a smaller cell")
-    # faces seen from above against the area they lie over (the covered nodes' cells), m^2
-    above, under = 0.5 * float(area2.sum()), float(covered.sum()) * cell * cell
-    if up != "y" and above > FOLDED * under:
-        other = "read it z-up with up = \"z\"" if up is None else "is it y-up? remove up = \"z\""
-        raise ObjTerrainError(f"{path}: the mesh folds over itself seen from above: its faces cover {above:.4g} "
-                              f"m^2 over {under:.4g} m^2 of ground ({above / under:.2f} times): no heightfield; "
-                              f"{other} (or up = \"y\" to take its top surface as it stands)")
     if not covered.all():
         out = fill_nodata(out, covered)
     return out, float(cell), x0, z0, ~covered

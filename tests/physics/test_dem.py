@@ -244,6 +244,10 @@ def test_obj_vertices_may_carry_colours_on_some_lines(make_scene, tmp_path):
         ("v 0 0 0\nv 1 0 0\nv 1 1 0\n", r"no faces \('f' lines\): not a surface"),
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nf 1 2 3\nf 1 3\n", r"line 6: a face needs at least 3 corners, found 2"),
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 5 5\nf 1 2 3\n", r"line 4: a vertex needs x y z, found 2 value\(s\)"),
+        ("v 0 0 0\nv 1 0 0\nv\nv 1 0 1\nf 1 2 4\n", r"line 3: a vertex needs x y z, found 0 value\(s\)"),
+        ("v 0 0 0\nv 1 0 0\nv 1e999 0 1\nf 1 2 3\n", r"line 3: the x of this vertex is 1e999, not a finite number"),
+        ("f 1 2 3\nv 0 0 0\n", r"line 1: face corner '1' refers to vertex 1, but no vertex is defined before "
+                                r"this line"),
         ("# empty\n", r"no vertices"),
         ("v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\n",
          r"every face is vertical or degenerate seen from above: not a terrain surface"),
@@ -253,27 +257,8 @@ def test_obj_vertices_may_carry_colours_on_some_lines(make_scene, tmp_path):
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf -1 -2 -5\n", r"line 4: face corner '-5' refers to vertex -5"),
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 0\n", r"line 4: face corner '0' refers to vertex 0"),
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 x3\n", r"line 4: face corner 'x3' does not start with a vertex number"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvt 0 0\nf 1/1 2/1 3/1\nf 1 3 4\n",
-         r"line 7: face corner '1' lacks the texture coordinates that the first corner of its run of faces has"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvn 0 1 0\nf 1//1 2//1 3//1\nf 1/1 3//1 4//1\n",
-         r"line 7: face corner '1/1' lacks the normals"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvt 0 0\nf 1 2 3\n# the other half\nf 1/1 3/1 4/1\n",
-         r"line 8: these faces have texture coordinates, but the faces of their material before them \(line 6\) "
-         r"have plain vertices: pywavefront cannot read them as one"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvt 0 0\nf 1 2 3\nusemtl default0\nf 1/1 3/1 4/1\n",
-         r"line 8: these faces have texture coordinates, but the faces of their material before them \(line 6\)"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nvt 0 0\nf 1 2 3\nusemtl\nf 1/1 3/1 4/1\n",
-         r"line 8: these faces have texture coordinates, but the faces of their material before them \(line 6\)"),
-        ("v 0 0 0\nv 1,5 0 0\nv 1 0 1\nf 1 2 3\n", r"line 2: the x of this 'v' is not a number: '1,5'"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvn 0 a 0\nf 1//1 2//1 3//1\n", r"line 4: the y of this 'vn' is not a number"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvt 0 0\nf 1/1 2/1 3/5\n",
-         r"line 5: face corner '3/5' refers to texture coordinate 5, but 1 are defined before this line"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvn 0 1 0\nf 1//1 2//-9 3//1\n",
-         r"line 5: face corner '2//-9' refers to normal -9, but 1 are defined before this line"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvt 0.5\nf 1/1 2/1 3/1\n",
-         r"line 4: a texture coordinate needs u v \(pywavefront, which reads the file, takes no 'vt u'\), found 1"),
-        ("v 0 0 0\nv 1 0 0\nv 1 0 1\nvn 0 1\nf 1//1 2//1 3//1\n", r"line 4: a normal needs x y z, found 2 value"),
-        ("v 0 0 zz\n", r"line 1: the z of this 'v' is not a number: 'zz'"),
+        ("v 0 0 0\nv 1,5 0 0\nv 1 0 1\nf 1 2 3\n", r"line 2: the x of this vertex is not a number: '1,5'"),
+        ("v 0 0 zz\n", r"line 1: the z of this vertex is not a number: 'zz'"),
     ],
 )
 def test_obj_that_is_not_a_surface(make_scene, tmp_path, text, message):
@@ -558,13 +543,18 @@ def test_obj_with_trailing_comments_is_read_without_them(make_scene, tmp_path):
     assert path.read_bytes().count(b"#") == 4  # (the file itself is left as it is)
 
 
-def test_obj_faces_of_two_materials_may_have_different_corner_forms(make_scene, tmp_path):
-    """pywavefront keeps one vertex format per material, so a second material may use another: not
-    refused (only a format change within one material is)."""
-    path = tmp_path / "two.obj"
-    path.write_text("v 0 1 0\nv 2 1 0\nv 2 1 2\nv 0 1 2\nvt 0 0\nusemtl a\nf 1 4 3\nusemtl b\nf 1/1 3/1 2/1\n")
-    t = _terrain(make_scene, path, "cell = 1.0")
-    np.testing.assert_allclose(t.heights, 1.0)
+@pytest.mark.parametrize("lines", [
+    "vt 0 0\nusemtl a\nf 1 4 3\nusemtl b\nf 1/1 3/1 2/1\n",  # two materials, two corner forms
+    "vt 0 0\nf 1/1 4/1 3/1\n# the other half\nf 1 3 2\n",  # one material, two forms (pywavefront refuses it)
+    "vt 0.5\nvn 0 1\nf 1/1/9 4/1/9 3/1/9\nf 1/7 3/7 2/7\n",  # a 'vt u', a short normal, references to nothing
+    "usemtl a#1\nf 1 4 3\nusemtl a#2\nf 1//1 3//1 2//1\n",  # a '#' in a material's name
+])
+def test_obj_texture_coordinates_normals_and_materials_are_not_read(make_scene, tmp_path, lines):
+    """Only vertices and faces are read: texture coordinates, normals and materials, faulty or mixed
+    as they may be, leave the plane y = 1 as it is."""
+    path = tmp_path / "plane.obj"
+    path.write_text("v 0 1 0 1 0 0\nv 2 1 0\nv 2 1 2 1\nv 0 1 2\n" + lines)
+    np.testing.assert_allclose(_terrain(make_scene, path, "cell = 1.0").heights, 1.0)
 
 
 def test_a_z_up_obj_with_up_z_is_the_same_terrain_as_its_y_up_twin(make_scene, tmp_path):
@@ -600,26 +590,23 @@ def _write_obj(path, verts, tris):
     return path
 
 
-def test_a_terrain_turned_over_folds_and_is_refused_until_up_says_which_way(make_scene, tmp_path):
-    """The shipped terrain written z-up, (x, y, z) -> (x, -z, y): read y-up it folds over itself seen
-    from above (a landscape standing on edge), refused with the hint; with up = "z" it is the shipped
-    terrain to the bit. The shipped one with up = "z" folds the same way, refused the other way round;
-    up = "y" takes the top surface whatever it looks like."""
+def test_a_terrain_turned_over_is_refused_until_up_says_which_way(make_scene, tmp_path):
+    """The shipped terrain written z-up, (x, y, z) -> (x, -z, y): read y-up it stands on edge (its
+    faces steep on the average), refused with the hint; with up = "z" it is the shipped terrain to
+    the bit; up = "y" takes its top surface whatever it looks like."""
     from engine.obj_terrain import load_obj_mesh
 
     shipped = ROOT / "resources" / "terrain.obj"
     verts, tris = load_obj_mesh(shipped)
     turned = _write_obj(tmp_path / "zup.obj", np.stack([verts[:, 0], -verts[:, 2], verts[:, 1]], axis=1), tris)
-    with pytest.raises(SceneError, match=r"zup\.obj: the mesh folds over itself seen from above: its faces cover "
-                                         r".* times\): no heightfield; read it z-up with up = \"z\""):
+    with pytest.raises(SceneError, match=r'zup\.obj: the mesh does not look y-up: its faces are \d+ degrees from '
+                                         r'level on the average, seen y-up: a landscape stood on edge; give up = "z"'):
         _terrain(make_scene, turned)
     a = _terrain(make_scene, turned, 'up = "z"')
     b = _terrain(make_scene, shipped)
     assert (a.x0, a.z0, a.cell) == (b.x0, b.z0, b.cell)
     np.testing.assert_array_equal(a.heights, b.heights)
-    with pytest.raises(SceneError, match=r"terrain\.obj: the mesh folds over itself .* is it y-up\? remove up"):
-        _terrain(make_scene, shipped, 'up = "z"')
-    assert _terrain(make_scene, turned, 'up = "y"').heights.shape  # (said y-up: read so)
+    assert _terrain(make_scene, turned, 'up = "y"').heights.shape  # (said y-up: read so, unchecked)
 
 
 def test_a_closed_solid_folds_and_up_y_takes_its_top(make_scene, tmp_path):
@@ -628,12 +615,17 @@ def test_a_closed_solid_folds_and_up_y_takes_its_top(make_scene, tmp_path):
     verts = np.array([[0, 1, 0], [4, 1, 0], [4, 1, 4], [0, 1, 4], [0, 0, 0], [4, 0, 0], [4, 0, 4], [0, 0, 4]], float)
     tris = np.array([[0, 3, 2], [0, 2, 1], [4, 5, 6], [4, 6, 7]])
     path = _write_obj(tmp_path / "solid.obj", verts, tris)
-    with pytest.raises(SceneError, match=r"solid\.obj: the mesh folds over itself"):
+    with pytest.raises(SceneError, match=r"solid\.obj: the mesh does not look y-up: it folds over itself seen "
+                                         r"from above: its faces cover 32 m\^2 over .* of ground"):
         _terrain(make_scene, path, "cell = 1.0")
     np.testing.assert_array_equal(_terrain(make_scene, path, 'cell = 1.0\nup = "y"').heights, 1.0)
+    # the same plane listed twice, once per side (a double-sided export), is no fold
+    path = _write_obj(tmp_path / "double.obj", verts[:4], np.array([[0, 3, 2], [0, 2, 1], [2, 3, 0], [1, 2, 0]]))
+    np.testing.assert_array_equal(_terrain(make_scene, path, "cell = 1.0").heights, 1.0)
 
 
-@pytest.mark.parametrize("form", ["byte-order mark", "CR line ends", "CRLF line ends", "no-break space", "gzip"])
+@pytest.mark.parametrize("form", ["byte-order mark", "byte-order mark and Latin-1", "CR line ends", "CRLF line ends",
+                                  "no-break space", "gzip"])
 def test_obj_read_as_pywavefront_reads_text(make_scene, tmp_path, form):
     """The plane y = 1 written with a UTF-8 byte-order mark (it shifted every face index by one),
     old Mac line ends (CR: a comment cut the rest of the file), Windows ones, a no-break space
@@ -647,6 +639,8 @@ def test_obj_read_as_pywavefront_reads_text(make_scene, tmp_path, form):
     data = text.encode()
     if form == "byte-order mark":
         data = b"\xef\xbb\xbf" + data
+    elif form == "byte-order mark and Latin-1":  # (the file is not UTF-8, yet the mark is one)
+        data = b"\xef\xbb\xbf" + data.replace(b"# a stray vertex", b"# H\xf6he")
     elif form == "CR line ends":
         data = text.replace("\n", "\r").encode()
     elif form == "CRLF line ends":
@@ -684,3 +678,14 @@ name = "ground"
 {terrain.format(dem=dem)}
 up = "z"
 """)
+
+
+@pytest.mark.parametrize("data", [b"v 0 1 0\nv 2 1 0\nv 2 1 2\nf 1 2 3\n", b"\x1f\x8b\x08\x00broken"])
+def test_a_broken_gzip_mesh_is_one_error_naming_the_file(tmp_path, data):
+    """A .obj.gz that is not gzip, or ends early: one error naming the file (it was a bare gzip error)."""
+    from engine.obj_terrain import ObjTerrainError, load_obj_mesh
+
+    path = tmp_path / "flake.obj.gz"
+    path.write_bytes(data)
+    with pytest.raises(ObjTerrainError, match=rf"{tmp_path}/flake\.obj\.gz: not readable: "):
+        load_obj_mesh(path)
