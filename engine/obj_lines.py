@@ -30,6 +30,7 @@ import codecs
 import gzip
 import io
 import math
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, NamedTuple
@@ -95,7 +96,7 @@ def check_obj_lines(path: Path, error: type[LawineError]) -> ObjText:
                 vertices += 1
             else:
                 _check_face(where, words, vertices, error)
-    except (OSError, EOFError) as err:  # (a gzip stream that is not one, or ends early)
+    except (OSError, EOFError, zlib.error) as err:  # (a gzip stream that is not one, is broken, ends early)
         raise error(f"{path}: not readable: {err}") from None
     return text
 

@@ -13,10 +13,12 @@ NODATA cells of a DEM, and are NODATA for the flow maps as those are. The grid s
 the vertices the faces use (a loose vertex is no terrain). The mesh is y-up (y the
 height, as everywhere in lawine) unless the terrain table says ``up = "z"`` (x east, y north,
 z the height, as GIS tools write meshes). A landscape read the wrong side up stands on edge: it
-folds over itself seen from above, or (a slope that does not fold) its faces are steep on the
-average. So without ``up`` a mesh that does either (:func:`orientation_problem`) is refused,
+folds over itself seen from above, or its faces are steep on the average (90 degrees less its
+own slopes). So without ``up`` a mesh that does either (:func:`orientation_problem`) is refused,
 saying which ``up`` to give; a given ``up`` is taken as it is (``up = "y"`` reads any mesh y-up
-as it stands, its top surface: a closed solid, a cliff).
+as it stands, its top surface: a closed solid, a cliff). A z-up slope steeper than 35 degrees that
+does not fold reads y-up as a slope of 90 degrees less, which a y-up terrain may have: only ``up``
+tells them apart, so give ``up = "z"`` for a z-up mesh.
 
 The result is an ordinary :class:`components.terrain.Terrain`, and *that*
 heightfield is what both the collision and the renderer use, so the drawn
@@ -176,30 +178,48 @@ def _continue_slope(out: np.ndarray, covered: np.ndarray) -> None:
 #: the samples lie a little beyond the faces' edges; tests/physics/test_dem.py turns the shipped
 #: terrain over, which folds, and keeps it right side up, which does not.)
 FOLDED = 1.25
-#: A mesh whose faces, weighted by area, are on the average steeper than this (degrees from level)
-#: looks stood on edge: a z-up landscape read y-up is 90 degrees less its own slope
+#: A mesh whose faces' slopes, averaged weighted by their areas, are steeper than this (degrees
+#: from level) looks stood on edge: a z-up landscape read y-up is 90 degrees less its own slope
 STEEPEST_MEAN = 55.0
 #: Most samples of the fine grid the fold is measured on (its spacing a quarter of the median edge)
 FOLD_SAMPLES = 4_000_000
 
 
+def _unique_faces(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """The faces, each once whatever its winding and whichever copies of its corners it uses (a
+    double-sided export lists every face twice, sometimes on vertices of its own per side)."""
+    _, welded = np.unique(verts, axis=0, return_inverse=True)  # one id per position
+    corners = np.sort(welded.reshape(-1)[tris], axis=1).astype(np.int64)
+    if welded.max(initial=0) < (1 << 21):  # three ids of 21 bits in one key
+        keys = (corners[:, 0] << 42) | (corners[:, 1] << 21) | corners[:, 2]
+        _, first = np.unique(keys, return_index=True)
+    else:
+        _, first = np.unique(corners, axis=0, return_index=True)
+    return tris[np.sort(first)]
+
+
 def orientation_problem(verts: np.ndarray, tris: np.ndarray) -> str | None:
     """Why a mesh read y-up does not look like a terrain the right side up, or None.
 
-    Faces listed twice (a double-sided export) count once. *Folded*: the faces' area seen from
-    above is more than :data:`FOLDED` times the ground they cover (sampled at a quarter of the
-    median edge, at most :data:`FOLD_SAMPLES` samples): a landscape on edge, or a closed solid.
-    *On edge*: the faces' area-weighted mean slope is steeper than :data:`STEEPEST_MEAN`: a z-up
-    slope read y-up, which need not fold.
+    Faces listed twice (a double-sided export) count once. *On edge*: the faces' slopes (degrees
+    from level), averaged weighted by the faces' areas, are steeper than :data:`STEEPEST_MEAN`: a
+    z-up landscape read y-up, whose slopes are 90 degrees less its own. *Folded*: the faces' area
+    seen from above is more than :data:`FOLDED` times the ground they cover (sampled at a quarter of
+    the median edge, at most :data:`FOLD_SAMPLES` samples): a landscape on edge, or a closed solid.
+    A z-up slope steeper than 90 - STEEPEST_MEAN degrees that does not fold passes: read y-up it is
+    a slope a y-up terrain may have, and only ``up`` tells them apart.
     """
-    tris = np.unique(np.sort(tris, axis=1), axis=0)
+    tris = _unique_faces(verts, tris)
     a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
     normal = np.cross(b - a, c - a)  # twice each face's area, along its normal
-    above, total = 0.5 * float(np.abs(normal[:, 1]).sum()), 0.5 * float(np.linalg.norm(normal, axis=1).sum())
-    mean_slope = math.degrees(math.acos(min(1.0, above / total))) if total > 0 else 90.0
+    area2 = np.linalg.norm(normal, axis=1)
+    keep = area2 > 0.0
+    slope = np.degrees(np.arccos(np.clip(np.abs(normal[keep, 1]) / area2[keep], 0.0, 1.0)))
+    mean_slope = float(np.average(slope, weights=area2[keep])) if keep.any() else 90.0
     if mean_slope > STEEPEST_MEAN:
         return (f"its faces are {mean_slope:.0f} degrees from level on the average, seen y-up: a landscape "
                 "stood on edge")
+    above = 0.5 * float(np.abs(normal[:, 1]).sum())
     edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
     step = float(np.median(edges[edges > 0])) / 4.0
     used = verts[np.unique(tris)]

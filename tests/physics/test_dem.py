@@ -619,9 +619,34 @@ def test_a_closed_solid_folds_and_up_y_takes_its_top(make_scene, tmp_path):
                                          r"from above: its faces cover 32 m\^2 over .* of ground"):
         _terrain(make_scene, path, "cell = 1.0")
     np.testing.assert_array_equal(_terrain(make_scene, path, 'cell = 1.0\nup = "y"').heights, 1.0)
-    # the same plane listed twice, once per side (a double-sided export), is no fold
+    # the same plane listed twice, once per side (a double-sided export), is no fold: on the same
+    # vertices, or on vertices of its own per side
     path = _write_obj(tmp_path / "double.obj", verts[:4], np.array([[0, 3, 2], [0, 2, 1], [2, 3, 0], [1, 2, 0]]))
     np.testing.assert_array_equal(_terrain(make_scene, path, "cell = 1.0").heights, 1.0)
+    path = _write_obj(tmp_path / "double2.obj", np.concatenate([verts[:4], verts[:4]]),
+                      np.array([[0, 3, 2], [0, 2, 1], [6, 7, 4], [5, 6, 4]]))
+    np.testing.assert_array_equal(_terrain(make_scene, path, "cell = 1.0").heights, 1.0)
+
+
+def test_a_stepped_45_degree_terrain_is_y_up(make_scene, tmp_path):
+    """A DEM exported as flat cell tops joined by vertical risers, falling 1 m per 1 m cell (45
+    degrees): its faces' slopes average (by area: 32 m^2 of tops at 0, 28 m^2 of risers at 90) 42
+    degrees, not stood on edge, so it is read without up; each cell's top is its height. (The
+    mean cosine, 32 / 60, read as an angle is 58 degrees: refused before.)"""
+    n, rise = 8, 1.0
+    verts, tris = [], []
+    for i in range(n):  # cell i: the top at height -i rise over x in [i, i + 1], then a riser down
+        y = -i * rise
+        k = len(verts)
+        verts += [[i, y, 0.0], [i + 1, y, 0.0], [i + 1, y, 4.0], [i, y, 4.0]]
+        tris += [[k, k + 3, k + 2], [k, k + 2, k + 1]]
+        if i + 1 < n:
+            verts += [[i + 1, y, 0.0], [i + 1, y - rise, 0.0], [i + 1, y - rise, 4.0], [i + 1, y, 4.0]]
+            tris += [[k + 4, k + 5, k + 6], [k + 4, k + 6, k + 7]]
+    path = _write_obj(tmp_path / "stepped.obj", np.array(verts), np.array(tris))
+    t = _terrain(make_scene, path, "cell = 0.5")
+    np.testing.assert_allclose(t.heights[:, 1], 0.0, atol=1e-12)  # (x = 0.5, in the first cell's top)
+    np.testing.assert_allclose(t.heights[:, 3], -rise, atol=1e-12)  # (x = 1.5, the second's)
 
 
 @pytest.mark.parametrize("form", ["byte-order mark", "byte-order mark and Latin-1", "CR line ends", "CRLF line ends",
@@ -680,11 +705,17 @@ up = "z"
 """)
 
 
-@pytest.mark.parametrize("data", [b"v 0 1 0\nv 2 1 0\nv 2 1 2\nf 1 2 3\n", b"\x1f\x8b\x08\x00broken"])
-def test_a_broken_gzip_mesh_is_one_error_naming_the_file(tmp_path, data):
-    """A .obj.gz that is not gzip, or ends early: one error naming the file (it was a bare gzip error)."""
+@pytest.mark.parametrize("fault", ["not gzip", "ends early", "a broken block"])
+def test_a_broken_gzip_mesh_is_one_error_naming_the_file(tmp_path, fault):
+    """A .obj.gz that is not gzip, ends early, or has a broken compressed block: one error naming
+    the file (it was a bare gzip or zlib error)."""
+    import gzip
+
     from engine.obj_terrain import ObjTerrainError, load_obj_mesh
 
+    text = b"".join(b"v %d 1 %d\n" % (k, k * k) for k in range(200)) + b"f 1 2 3\n"
+    data = {"not gzip": text, "ends early": gzip.compress(text)[:40],
+            "a broken block": (lambda z: z[:10] + b"\xff\xff" + z[12:])(gzip.compress(text))}[fault]
     path = tmp_path / "flake.obj.gz"
     path.write_bytes(data)
     with pytest.raises(ObjTerrainError, match=rf"{tmp_path}/flake\.obj\.gz: not readable: "):
