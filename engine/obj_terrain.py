@@ -25,9 +25,8 @@ heightfield is what both the collision and the renderer use, so the drawn
 surface is the physics surface (not the original OBJ triangles; choose ``cell``
 near the mesh's edge length to keep its detail).
 
-A file that is not a surface -- no faces, faces that reference missing
-vertices, or faces whose x-z projection has no area (a wall, a line) -- is an
-:class:`ObjTerrainError` naming the file; the vertex and face lines pywavefront would misread or
+A file that is not a surface -- no faces, or faces whose x-z projection has no area (a wall, a
+line) -- is an :class:`ObjTerrainError` naming the file; the vertex and face lines pywavefront would misread or
 fail on without saying where (too few values, values that are no numbers or out of bounds, a face
 corner that refers to no vertex defined before it: :mod:`engine.obj_lines`) are refused naming
 the line. Only vertices and faces are read (no texture coordinates, normals or materials).
@@ -108,8 +107,7 @@ def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     try:
         scene = _reader(path, text)(str(path), collect_faces=True, create_materials=True, encoding=text.encoding)
     except IndexError:  # pywavefront's face parser indexes the vertex lists directly
-        raise ObjTerrainError(f"{path}: a face corner references a vertex, texture coordinate or normal that does "
-                              "not exist") from None
+        raise ObjTerrainError(f"{path}: a face corner references a vertex that does not exist") from None
     except Exception as err:  # pywavefront raises bare Exceptions, ValueError...
         raise ObjTerrainError(f"{path}: not a readable OBJ file: {type(err).__name__}: {err}") from None
     finally:
@@ -175,8 +173,8 @@ def _continue_slope(out: np.ndarray, covered: np.ndarray) -> None:
 
 #: A mesh whose faces seen from above cover the ground under them this many times over, on the
 #: average, folds over itself: no heightfield. (A heightfield covers it once, a little less where
-#: the samples lie a little beyond the faces' edges; tests/physics/test_dem.py turns the shipped
-#: terrain over, which folds, and keeps it right side up, which does not.)
+#: the samples lie a little beyond the faces' edges; tests/physics/test_dem.py refuses a closed
+#: solid, twice over its ground, and keeps double-sided planes and the shipped terrain.)
 FOLDED = 1.25
 #: A mesh whose faces' slopes, averaged weighted by their areas, are steeper than this (degrees
 #: from level) looks stood on edge: a z-up landscape read y-up is 90 degrees less its own slope

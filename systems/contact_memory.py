@@ -32,7 +32,7 @@ asleep. (The contacts of a sleeper woken in this substep with other sleepers are
 :mod:`systems.wake_spread`, and stored as solved.) A
 substep with no pair at all keeps the sleepers' entries the same way and drops the rest (contacts
 of awake particles that have parted). The cost: the kept entries are copied into every new table,
-every substep (in a settled deposit, every contact of it: the copy makes its step some 60 % dearer,
+every substep (in a settled deposit, every contact of it: with the wakes it spreads, its step is some 60 % dearer,
 docs/physics.md), which is why it is an option.
 
 **Matching** (:func:`recall_serial`): contact (i, j) scans row i of the table for j, a

@@ -130,8 +130,8 @@ spread would wake layers whose contacts start cold, which sag. Sleepers beyond t
 wake in later substeps if those move against them faster than ``wake_speed``. Every sleeper woken
 in a substep first falls from rest as integrate would have moved it (``rest_drift``; gravity
 only), so the impulses it slept with hold its weight in that very substep.
-With ``keep_sleeping`` (off by default: it copies the sleepers'
-contacts every substep, some 60 % more for a settled deposit's step), woken sleepers start their
+With ``keep_sleeping`` (off by default: it copies the sleepers' contacts every substep, and
+with the wakes it spreads a settled deposit's step costs some 60 % more), woken sleepers start their
 contacts from the impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep
 theirs"), so a pile woken as a whole (sleep switched off, a kill overflow) goes on from its support
 forces instead of sagging; without it they start cold. Those are the impulses each contact had when
@@ -924,7 +924,8 @@ class Narrowphase(System):
             Bool(), default=False,
             doc="keep the warm-start impulses of contacts between sleepers, so a pile woken later starts "
                 "from its support forces instead of sagging, and a wake can spread through it (wake_depth); "
-                "costs a copy of them every substep: a settled deposit's step some 60 % dearer",
+                "costs a copy of them every substep: with the wakes it spreads, a settled deposit's step some "
+                "60 % dearer",
         ),
     }
 

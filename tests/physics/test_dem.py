@@ -559,9 +559,8 @@ def test_obj_texture_coordinates_normals_and_materials_are_not_read(make_scene, 
 
 def test_a_z_up_obj_with_up_z_is_the_same_terrain_as_its_y_up_twin(make_scene, tmp_path):
     """The plane h = 1 + 0.5 x - 0.25 n over x in [0, 4], north n in [0, 4], written z-up (x, n, h)
-    and y-up (x, h, -n): with up = "z" the first is the second, heights and placement. (Read y-up it
-    is a steep plane, which no check can tell from one meant so; one that stands on edge read y-up
-    is refused with the hint.)"""
+    and y-up (x, h, -n): with up = "z" the first is the second, heights and placement. (One that
+    stands on edge read y-up, every face vertical, is refused with the hint.)"""
     nodes = [(x, n) for n in range(5) for x in range(5)]
     faces = [(5 * n + x + 1, 5 * n + x + 2, 5 * (n + 1) + x + 2, 5 * (n + 1) + x + 1)
              for n in range(4) for x in range(4)]
