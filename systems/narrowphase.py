@@ -205,7 +205,7 @@ from systems.contact_sweeps import (
     solve_serial,
 )
 from systems.gravity import acting_gravity
-from systems.integrate import Integrate, integration_scheme
+from systems.integrate import integration_scheme
 from systems.terrain import bounces, rebound_from_touch, touch_speed
 from systems.wake_spread import spread_wake
 
@@ -1005,11 +1005,11 @@ class Narrowphase(System):
                 )
 
     def _integrating(self) -> bool:
-        """Whether an integrate system runs (enabled): switched off, this substep integrated
-        nothing, so there is no gravity kick for the wake test to leave out, nor one to give the
-        woken."""
+        """Whether a system of the integrate stage runs (enabled; lawine's own or a plugin's):
+        with none, this substep integrated nothing, so there is no gravity kick for the wake test
+        to leave out, nor one to give the woken."""
         schedule = self.scene.schedule
-        return any(isinstance(e.system, Integrate) and schedule.is_enabled(e) for e in schedule.entries)
+        return any(e.system.stage == "integrate" and schedule.is_enabled(e) for e in schedule.entries)
 
     def _terrain_rest_speed(self) -> float:
         """The terrain system's ``rest_speed`` (m/s): the ground rows leave it the particles it would

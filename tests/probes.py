@@ -315,3 +315,20 @@ class TupleVector(System):
 
     def process(self, dt):
         TupleVector.seen.append(self.v)
+
+
+class PlainIntegrator(System):
+    """A plugin integrator: the exact scheme's kernel, not lawine's Integrate (nor a subclass)."""
+
+    name = "plain_integrator"
+    stage = "integrate"
+    unique = True
+    query = (Transform, Velocity)
+
+    def process(self, dt):
+        from systems.integrate import integrate_exact
+
+        for _, (_, vel) in self.matches():
+            b, n = vel.block, vel.block.count
+            integrate_exact(b.position[:n], b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.asleep[:n],
+                            b.inv_mass[:n], dt)

@@ -302,3 +302,20 @@ def test_a_sleeper_woken_while_integrate_is_off_does_not_fall(make_scene):
     scene.step(1)
     assert not block.asleep[0]
     assert block.velocity[0, 1] == 0.0 and block.position[0, 1] == 0.0
+
+
+def test_a_plugin_integrator_gives_the_narrowphase_its_gravity_kick(make_scene):
+    """The integrate stage run by a plugin (the exact kernel, not lawine's Integrate class): the
+    stacked column settles and sleeps exactly as with lawine's own integrator (the narrowphase took
+    no integrator for none and left the gravity kick in: the column sank by 4 mm and never slept)."""
+    states = []
+    for plugin in (False, True):
+        text = _column_toml([[0.0, 0.1 + 0.2 * k, 0.0] for k in range(4)])
+        if plugin:
+            text = text.replace("[systems.integrate]", '[systems.integrate]\nsystem = "probes:PlainIntegrator"')
+        scene = make_scene(text, name=f"plugin_{plugin}.toml")
+        scene.step(240)
+        block = scene.component("b", ParticleBlock)
+        states.append((block.asleep.copy(), block.position.copy()))
+    assert states[0][0].all() and states[1][0].all()
+    np.testing.assert_array_equal(states[0][1], states[1][1])
