@@ -8,8 +8,8 @@ a line's values without checking how many there are, takes every word of a state
 (so ``f 1 2 3 # top`` fails on ``int('#')``), and fails on a bad face corner with a bare
 ``IndexError`` that names neither the line nor the corner. So lawine reads the file itself, the
 way pywavefront would (text mode: any of ``\\n``, ``\\r\\n``, ``\\r`` ends a line; words split on
-any whitespace; gzip when the name ends in ``.gz``), and :func:`check_obj_lines` refuses, naming
-the line:
+any whitespace; gzip when the name ends in ``.gz``) and hands pywavefront the lines it needs,
+:func:`obj_statements`, refusing as it reads them, naming the line:
 
 * a ``v`` with fewer than three values, or an x, y or z that is not a number (a decimal comma,
   ``1,5``), not finite, or beyond the coordinate bound;
@@ -18,10 +18,10 @@ the line:
   pywavefront reads streaming, and an index past ``-n`` would silently wrap round to another
   vertex).
 
-pywavefront then reads :func:`obj_statements`: each vertex as ``v x y z``, each face as its
-vertex indices, nothing else. The text encoding is UTF-8, or Latin-1 where the file is not UTF-8
-(a comment in another encoding; the statements themselves are ASCII); a UTF-8 byte-order mark is
-dropped either way.
+pywavefront reads each vertex as ``v x y z``, each face as its vertex indices, nothing else, in
+one pass over the file after the pass that finds its text encoding: UTF-8, or Latin-1 where the
+file is not UTF-8 (a comment in another encoding; the statements themselves are ASCII); a UTF-8
+byte-order mark is dropped either way.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from typing import IO, NamedTuple
 from engine.errors import LawineError
 from engine.schema import MAX_COORDINATE
 
-__all__ = ["ObjText", "check_obj_lines", "obj_statements"]
+__all__ = ["obj_statements"]
 
 AXES = ("x", "y", "z")
 
@@ -79,10 +79,11 @@ def _lines(path: Path, text: ObjText) -> Iterator[str]:
             yield from lines
 
 
-def check_obj_lines(path: Path, error: type[LawineError]) -> ObjText:
-    """Check every vertex and face of the OBJ file at ``path`` (module docstring) and return how
-    to read its text; a problem raises ``error`` with a message naming the file and line (a file
-    that cannot be read, a broken gzip stream, names the file)."""
+def obj_statements(path: Path, error: type[LawineError]) -> Iterator[str]:
+    """The vertices (``v x y z``) and faces (vertex indices only) of the OBJ file at ``path`` for
+    pywavefront, every other line left out, each checked as it is read (module docstring): a
+    problem raises ``error`` with a message naming the file and line (a file that cannot be read,
+    a broken gzip stream, names the file)."""
     try:
         text = _text(path)
         vertices = 0
@@ -94,11 +95,12 @@ def check_obj_lines(path: Path, error: type[LawineError]) -> ObjText:
             if words[0] == "v":
                 _check_vertex(where, words, error)
                 vertices += 1
+                yield f"v {words[1]} {words[2]} {words[3]}\n"
             else:
                 _check_face(where, words, vertices, error)
+                yield "f " + " ".join(corner.split("/", 1)[0] for corner in words[1:]) + "\n"
     except (OSError, EOFError, zlib.error) as err:  # (a gzip stream that is not one, is broken, ends early)
         raise error(f"{path}: not readable: {err}") from None
-    return text
 
 
 def _check_vertex(where: str, words: list[str], error: type[LawineError]) -> None:
@@ -127,16 +129,3 @@ def _check_face(where: str, words: list[str], vertices: int, error: type[LawineE
             known = (f"the {vertices} vertices defined before this line are 1 .. {vertices} (or -1 .. -{vertices})"
                      if vertices else "no vertex is defined before this line")
             raise error(f"{where} face corner {corner!r} refers to vertex {head}, but {known}")
-
-
-def obj_statements(path: Path, text: ObjText) -> Iterator[str]:
-    """The file's vertices (``v x y z``) and faces (vertex indices only) for pywavefront, checked
-    before by :func:`check_obj_lines`; every other line left out."""
-    for line in _lines(path, text):
-        words = line.partition("#")[0].split()
-        if not words:
-            continue
-        if words[0] == "v":
-            yield f"v {words[1]} {words[2]} {words[3]}\n"
-        elif words[0] == "f":
-            yield "f " + " ".join(corner.split("/", 1)[0] for corner in words[1:]) + "\n"

@@ -43,12 +43,8 @@ import numpy as np
 from engine.dem import fill_nodata
 from engine.errors import LawineError
 from engine.jit import njit
-from engine.obj_lines import ObjText, check_obj_lines, obj_statements
+from engine.obj_lines import obj_statements
 from engine.paths import unreadable
-
-# the largest vertex coordinate an OBJ terrain may have, m (a million km: beyond is not a terrain, and spans
-# near the float range overflow): the bound of every coordinate in a scene
-from engine.schema import MAX_COORDINATE
 
 __all__ = ["MAX_NODES", "ObjCellError", "ObjTerrainError", "load_obj_mesh", "obj_heightfield", "rasterize",
            "too_many_nodes"]
@@ -77,15 +73,15 @@ def too_many_nodes(span_x: float, span_z: float, cell: float) -> tuple[float, fl
 
 
 
-def _reader(path: Path, text: ObjText) -> type:
+def _reader(path: Path) -> type:
     """pywavefront's ``Wavefront`` reading :func:`engine.obj_lines.obj_statements` of ``path``
-    (its vertices and faces, nothing else) instead of the file itself."""
+    (its vertices and faces, checked, nothing else) instead of the file itself."""
     import pywavefront
     from pywavefront.obj import ObjParser
 
     class Parser(ObjParser):
         def create_line_generator(self):  # type: ignore[override]
-            yield from obj_statements(path, text)
+            yield from obj_statements(path, ObjTerrainError)
 
     class Reader(pywavefront.Wavefront):
         parser_cls = Parser
@@ -99,13 +95,14 @@ def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     problem = unreadable(path, "an OBJ file")
     if problem:
         raise ObjTerrainError(f"{path}: {problem}")
-    text = check_obj_lines(path, ObjTerrainError)
     # pywavefront logs every unknown statement as a warning; we check the result ourselves.
     logger = logging.getLogger("pywavefront")
     level = logger.level
     logger.setLevel(logging.ERROR)
     try:
-        scene = _reader(path, text)(str(path), collect_faces=True, create_materials=True, encoding=text.encoding)
+        scene = _reader(path)(str(path), collect_faces=True, create_materials=True)
+    except ObjTerrainError:  # (a line the reading refused)
+        raise
     except IndexError:  # pywavefront's face parser indexes the vertex lists directly
         raise ObjTerrainError(f"{path}: a face corner references a vertex that does not exist") from None
     except Exception as err:  # pywavefront raises bare Exceptions, ValueError...
@@ -122,13 +119,8 @@ def load_obj_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     tris = np.asarray(faces, dtype=np.int64)
     if tris.ndim != 2 or tris.shape[1] != 3:
         raise ObjTerrainError(f"{path}: faces are not triangles after triangulation")
-    if tris.min() < 0 or tris.max() >= verts.shape[0]:
-        raise ObjTerrainError(f"{path}: a face references a vertex that does not exist")
-    if not np.isfinite(verts).all():
-        raise ObjTerrainError(f"{path}: a vertex coordinate is not finite")
-    if np.abs(verts).max() > MAX_COORDINATE:
-        raise ObjTerrainError(f"{path}: a vertex coordinate is {float(np.abs(verts).max()):.3g} m, beyond "
-                              f"{MAX_COORDINATE:g} m: not a terrain (check the file's units)")
+    # (every coordinate finite and within the scene's bound, engine.schema.MAX_COORDINATE, and every
+    # corner a vertex defined before it: obj_statements checked each line)
     return verts, tris
 
 
