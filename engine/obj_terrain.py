@@ -175,6 +175,13 @@ STEEPEST_MEAN = 55.0
 FOLD_SAMPLES = 4_000_000
 
 
+def median_edge(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    """The median length seen from above (in x-z, m) of the triangles' edges a-b, b-c, c-a (corner
+    arrays (k, 3)), edges of no length left out."""
+    edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
+    return float(np.median(edges[edges > 0]))
+
+
 def _unique_faces(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
     """The faces, each once whatever its winding and whichever copies of its corners it uses (a
     double-sided export lists every face twice, sometimes on vertices of its own per side)."""
@@ -210,8 +217,7 @@ def orientation_problem(verts: np.ndarray, tris: np.ndarray) -> str | None:
         return (f"its faces are {mean_slope:.0f} degrees from level on the average, seen y-up: a landscape "
                 "stood on edge")
     above = 0.5 * float(np.abs(normal[:, 1]).sum())
-    edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
-    step = float(np.median(edges[edges > 0])) / 4.0
+    step = median_edge(a, b, c) / 4.0
     used = verts[np.unique(tris)]
     x0, z0 = float(used[:, 0].min()), float(used[:, 2].min())
     width, depth = float(used[:, 0].max()) - x0, float(used[:, 2].max()) - z0
@@ -258,9 +264,7 @@ def obj_heightfield(path: str | Path, cell: float | None = None,
                               "or up = \"y\" to read it y-up as it stands (its top surface)")
     given = cell is not None
     if cell is None:
-        edges = np.concatenate([np.hypot(*(p - q)[:, [0, 2]].T) for p, q in ((a, b), (b, c), (c, a))])
-        edges = edges[edges > 0]
-        cell = float(np.median(edges))
+        cell = median_edge(a, b, c)
     x0, z0 = float(used[:, 0].min()), float(used[:, 2].min())
     x1, z1 = float(used[:, 0].max()), float(used[:, 2].max())
     # (what the errors call the cell: the user's, or the default they never wrote)
