@@ -51,8 +51,8 @@ cells from layer 0, its partners one cell farther); a third keeps the sleepers i
 (a hash collision keeps one out of reach: with at most 1/16 of the slots set, rarely). Those are
 sorted into a small hashed grid (counting sort), in which the layers are found breadth first and
 then the pairs, each pair found from both of its particles and kept from one (exact cell keys
-are compared, so collisions cost time only). When the seeds' marks would outnumber the particles
-(:data:`MARKS_PER_PARTICLE`), every sleeper is kept instead and gridded. Cost: nothing in
+are compared, so collisions cost time only). When the seeds' marks would outnumber the particles,
+every sleeper is kept instead and gridded. Cost: nothing in
 a substep that woke nobody; else three passes over the particles plus the search among those kept,
 which reads its grid in breadth-first order, not in memory order. The order of everything is the
 index order, so the result is the same on every run and any thread count.
@@ -74,9 +74,6 @@ CELL_GUARD = 1e-6
 #: Cell coordinates are clamped to +-2^40 (a far-away cell only shares a bucket with another: still exact).
 CELL_CLAMP = float(1 << 40)
 
-#: The seeds' cell marks may number at most the particles over this; beyond, every sleeper is
-#: kept and gridded (the marks would cost more than the grid they save).
-MARKS_PER_PARTICLE = 1
 #: Slots of the hashed mark table per mark: at most 1/16 of them are set, so a sleeper out of reach
 #: is kept by chance with a probability of 1/16 at most.
 TABLE_PER_MARK = 16
@@ -148,7 +145,7 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
     # keep the sleepers near a seed (or all of them when the seeds' marks would outnumber the
     # particles); the table has 16 slots per mark, so a sleeper out of reach is kept by chance rarely
     marked = seeds * side * side * side
-    keep_all = MARKS_PER_PARTICLE * marked > n
+    keep_all = marked > n  # (then the marks would cost more than the grid they save)
     marks = np.zeros(1 if keep_all else _pow2_at_least(TABLE_PER_MARK * marked), dtype=np.bool_)
     mask = marks.shape[0] - 1
     if not keep_all:

@@ -161,12 +161,10 @@ def test_spread_wake_in_a_large_deposit_equals_brute_force(seed, depth, seeds, g
     """A deposit of 9,216 sleepers in a jittered lattice (touching, or within the margin, or apart),
     one to three of them woken: few enough marks that only the sleepers near the seeds are kept and
     gridded (the path a real scene takes), and still the brute-force answer."""
-    from systems.wake_spread import MARKS_PER_PARTICLE
-
     rng = np.random.default_rng(seed)
     shape = (24, 16, 24)
     n = int(np.prod(shape))
-    assert MARKS_PER_PARTICLE * seeds * (2 * depth + 3) ** 3 <= n  # (else every sleeper would be kept)
+    assert seeds * (2 * depth + 3) ** 3 <= n  # (the seeds' marks: more than n, and every sleeper would be kept)
     r = rng.uniform(0.18, 0.2, size=n)
     grid = np.stack(np.unravel_index(np.arange(n), shape), axis=1).astype(np.float64)
     x = grid * (0.4 + gap) + rng.uniform(-0.002, 0.002, size=(n, 3))
