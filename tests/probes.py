@@ -206,7 +206,7 @@ class VectorDefault(System):
     seen: ClassVar[list] = []
 
     def process(self, dt):
-        VectorDefault.seen.append(self.v)
+        type(self).seen.append(self.v)  # (each class its own list)
 
 
 class AfterALaterStage(System):
@@ -305,16 +305,12 @@ class ShortTupleDefault(System):
     params = {"v": Field(Vec(3), default=(1.0, 2.0))}
 
 
-class TupleVector(System):
+class TupleVector(VectorDefault):
     """A Vec(3) param with a tuple default: handed over as the float64 array a written list gives."""
 
     name = "tuple_vector"
-    stage = "forces"
     params = {"v": Field(Vec(3), default=(0.0, 1.0, 0.0))}
     seen: ClassVar[list] = []
-
-    def process(self, dt):
-        TupleVector.seen.append(self.v)
 
 
 class PlainIntegrator(System):
