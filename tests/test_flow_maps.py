@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 from conftest import run_lawine
+from tests_support import scene_toml
 
 from components.particles import ParticleBlock
 from engine.dem import read_dem
@@ -433,26 +434,17 @@ def _holey_dem(tmp_path):
     return path
 
 
-HOLEY_SCENE = """
-[systems.flow_maps]
-every = 1
-packing = 0.5
-min_depth = 0.001
-[[entities]]
-name = "ground"
-terrain = {{ file = "{dem}" }}
-[[entities]]
-name = "snow"
-[entities.particles]
-position = {positions}
-velocity = {velocities}
-radius = 0.2
-"""
+def _holey_scene(dem, positions, velocities) -> str:
+    """The flow maps every substep over the DEM ``dem``, and snow balls of radius 0.2 m."""
+    return scene_toml({"flow_maps": {"every": 1, "packing": 0.5, "min_depth": 0.001}},
+                      f'name = "ground"\nterrain = {{ file = "{dem}" }}',
+                      f'name = "snow"\n[entities.particles]\nposition = {positions}\nvelocity = {velocities}\n'
+                      "radius = 0.2")
 
 
 def test_snow_over_nodata_nodes_is_counted_off_the_map(make_scene, tmp_path):
     # one particle over the NODATA column (x = -2.5), one over data (x = 0.5): the first is off the map
-    s = make_scene(HOLEY_SCENE.format(dem=_holey_dem(tmp_path), positions=[[-2.5, 100.2, 0.0], [0.5, 100.2, 0.0]],
+    s = make_scene(_holey_scene(dem=_holey_dem(tmp_path), positions=[[-2.5, 100.2, 0.0], [0.5, 100.2, 0.0]],
                                       velocities=[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
     t = s.resources["terrain"]
     assert t.x0 == -2.5 and t.nodata[:, 0].all() and not t.nodata[:, 1:].any()
@@ -467,7 +459,7 @@ def test_a_start_over_nodata_is_not_on_the_ground(make_scene, tmp_path):
     """The highest particle (the runout's start) lies over the NODATA column: the height there was
     only filled in for the physics, so the start is the particle's centre (y = 101), not "ground",
     and the drop to the tip (a data node at 100 m) is 1 m."""
-    s = make_scene(HOLEY_SCENE.format(dem=_holey_dem(tmp_path), positions=[[-2.5, 101.0, 0.0], [0.5, 100.2, 0.0]],
+    s = make_scene(_holey_scene(dem=_holey_dem(tmp_path), positions=[[-2.5, 101.0, 0.0], [0.5, 100.2, 0.0]],
                                       velocities=[[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]]))
     r = s.schedule.by_name["flow_maps"].system.runout()
     assert r["start_on_ground"] is False
@@ -478,7 +470,7 @@ def test_a_start_over_nodata_is_not_on_the_ground(make_scene, tmp_path):
 def test_particles_with_a_non_finite_velocity_count_in_no_sum(make_scene, tmp_path):
     """A failed run's particle (finite position, NaN or inf velocity) is skipped by the binning, so it
     is in neither the deposit nor the off-map count; the finite one over data is in the deposit."""
-    s = make_scene(HOLEY_SCENE.format(dem=_holey_dem(tmp_path),
+    s = make_scene(_holey_scene(dem=_holey_dem(tmp_path),
                                       positions=[[0.5, 100.2, 0.0], [1.5, 100.2, 0.0], [-2.5, 100.2, 0.0]],
                                       velocities=[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
     block = s.component("snow", ParticleBlock)
@@ -517,7 +509,7 @@ def test_the_picture_leaves_nodata_nodes_blank(make_scene, tmp_path):
     # at 5 m/s over the NODATA column (x = -2.5)
     for positions, velocities in (([[0.5, 100.5, 0.0], [-2.5, 100.2, 0.0]], [[1.0, 0.0, 0.0], [5.0, 0.0, 0.0]]),
                                   ([[0.5, 100.5, 0.0]], [[1.0, 0.0, 0.0]])):
-        s = make_scene(HOLEY_SCENE.format(dem=dem, positions=positions, velocities=velocities))
+        s = make_scene(_holey_scene(dem=dem, positions=positions, velocities=velocities))
         maps = s.schedule.by_name["flow_maps"].system
         out = tmp_path / f"m{len(positions)}"
         maps.write(out)
