@@ -130,8 +130,7 @@ spread would wake layers whose contacts start cold, which sag. Sleepers beyond t
 wake in later substeps if those move against them faster than ``wake_speed``. Every sleeper woken
 in a substep first falls from rest as integrate would have moved it (``rest_drift``; gravity
 only), so the impulses it slept with hold its weight in that very substep.
-With ``keep_sleeping`` (off by default: it copies the sleepers' contacts every substep, and
-with the wakes it spreads a settled deposit's step costs some 60 % more), woken sleepers start their
+With ``keep_sleeping`` (off by default), woken sleepers start their
 contacts from the impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep
 theirs"), so a pile woken as a whole (sleep switched off, a kill overflow) goes on from its support
 forces instead of sagging; without it they start cold. Those are the impulses each contact had when
@@ -170,8 +169,7 @@ from engine.schema import Bool, Field, Float, Int
 from engine.system import System
 from systems.broadphase import Broadphase, CollisionSet, Pairs
 from systems.contact_memory import (
-    NOTHING_KEPT,
-    kept_for_sleepers,
+    Dormant,
     old_rows,
     recall_parallel,
     recall_serial,
@@ -634,14 +632,13 @@ class _Scratch:
         #: particles and stored contacts of the last solve (whose impulses are kept for warm starting)
         self.prev_n = 0
         self.prev_m = 0
-        #: who slept when a substep without pairs last wrote the table (it then holds their contacts
-        #: alone); None after a solve
-        self.sleeping_only: np.ndarray | None = None
+        #: the sleepers' contacts, with ``keep_sleeping`` (:mod:`systems.contact_memory`)
+        self.dormant = Dormant()
 
     def forget(self) -> None:
         """Drop every stored impulse (the next solve starts cold)."""
         self.prev_n = self.prev_m = 0
-        self.sleeping_only = None
+        self.dormant.clear()
 
     def stored(self, n: int, m: int, ids: np.ndarray, warm: bool) -> _Stored:
         """The warm-start table of the last solve (:mod:`systems.contact_memory`), its buffers sized for
@@ -819,7 +816,9 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
          slept if toi else _NO_SLEEPER, row_of, gnormal)  # (with a warm start, recall writes the impulses)
     if warm:
         recall = recall_parallel if parallel else recall_serial
-        recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp)
+        d = scratch.dormant.view
+        recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp, d.live,
+               d.keys, d.imp, d.stamp, d.valid, d.since)
     # ground rows of half 0 first, then half 1 (each solved with its half's contacts), stable
     kg = np.array([0, k, k], dtype=np.int64)
     if k and halves:
@@ -829,25 +828,28 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
     v_before = scratch.get("v_before", (n, 3))
     v_before[:] = v
     if warm:
-        warm_ground(v, warm_start, prev_n, moved, old_row, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt)
+        d = scratch.dormant.view
+        warm_ground(v, warm_start, prev_n, moved, old_row, rows, gnormal, gpn, gpt, prev_gpn, prev_gpt, d.live, d.gpn,
+                    d.gpt, d.valid)
     solve = solve_parallel if parallel else solve_serial
     solve(pi, pj, x, v, r, C, bins, gbins, scratch.get("stage", (2, STAGE)), rows, kg, gnormal, gref, gmu, gpn,
           gpt, iterations, position_iterations, beta, slop, max_correction, v_before, 0.5 * h, impact, warm,
           not all_finite(v), shift if toi and impact.any() else _NO_SHIFT, touching, _share_bound(cs, terrains,
                                                                                                    ground_gravity, h))
-    kept = NOTHING_KEPT  # (the contacts of two particles still asleep: the broadphase reported none)
-    if keep_sleeping and warm and slept is not _NO_SLEEPER:
-        kept = kept_for_sleepers(scratch.get, n, prev_n, row_start, entry_part, entry_imp, prev_gpn, prev_gpt,
-                                 moved, old_row, asleep)
-    entry_part = scratch.get("entry_part", (m + kept.count,), np.int32)  # (kept: copied out of the old table)
-    entry_imp = scratch.get("entry_imp", (m + kept.count, 4))
+    # the contacts of two particles still asleep (the broadphase reported none) stay in the dormant table
+    if keep_sleeping and warm:
+        scratch.dormant.keep(n, prev_n, row_start, entry_part, entry_imp, prev_gpn, prev_gpt, moved, old_row, asleep)
+    else:
+        scratch.dormant.clear()
+    entry_part = scratch.get("entry_part", (m,), np.int32)
+    entry_imp = scratch.get("entry_imp", (m, 4))
     if parallel:
         store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
-                                prev_gpn, prev_gpt, split, *kept)
+                                prev_gpn, prev_gpt, split)
     else:
         store_impulses(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id, entry_part, entry_imp,
-                       prev_gpn, prev_gpt, *kept)
-    scratch.prev_n, scratch.prev_m, scratch.sleeping_only = n, m + kept.count, None
+                       prev_gpn, prev_gpt)
+    scratch.prev_n, scratch.prev_m = n, m
     return m
 
 
@@ -855,27 +857,23 @@ _EMPTY_C = np.zeros((NCOL, 0))
 
 
 def keep_sleeping_contacts(cs: CollisionSet, scratch: _Scratch, warm_start: float) -> None:
-    """A substep without pairs: keep the stored impulses of contacts between two sleepers (and the
-    sleepers' ground impulses), drop the rest (:mod:`systems.contact_memory`, "Sleepers keep
-    theirs"). Nothing to do when the table already holds only the contacts of these very sleepers."""
+    """A substep without pairs: keep the sleepers' contacts and ground impulses in the dormant table,
+    drop the rest (:mod:`systems.contact_memory`, "Sleepers keep theirs"): the active table is left
+    empty (it already is after such a substep, rows unmoved)."""
     n, prev_n, asleep = cs.count, scratch.prev_n, cs.asleep
     if warm_start <= 0.0 or prev_n == 0 or not asleep.any():
         scratch.forget()
         return
     ids = cs.id
     table = scratch.stored(n, 0, ids, True)
-    same = scratch.sleeping_only
-    if not table.moved and same is not None and same.shape[0] == n and np.array_equal(same, asleep):
-        return
-    row_start, row_id, _, _, prev_gpn, prev_gpt, moved, old_row = table
-    kept = kept_for_sleepers(scratch.get, n, prev_n, row_start, table.entry_part, table.entry_imp, prev_gpn, prev_gpt,
-                             moved, old_row, asleep)
-    entry_part = scratch.get("entry_part", (kept.count,), np.int32)
-    entry_imp = scratch.get("entry_imp", (kept.count, 4))
-    no_contact = np.zeros(0, np.int32)
-    store_impulses(no_contact, no_contact, ids, n, _EMPTY_C, _NO_ROWS, np.zeros(0), np.zeros((0, 3)), row_start,
-                   row_id, entry_part, entry_imp, prev_gpn, prev_gpt, *kept)
-    scratch.prev_n, scratch.prev_m, scratch.sleeping_only = n, kept.count, asleep.copy()
+    scratch.dormant.keep(n, prev_n, table.row_start, table.entry_part, table.entry_imp, table.prev_gpn,
+                         table.prev_gpt, table.moved, table.old_row, asleep)
+    if scratch.prev_m or table.moved:
+        no_contact = np.zeros(0, np.int32)
+        store_impulses(no_contact, no_contact, ids, n, _EMPTY_C, _NO_ROWS, np.zeros(0), np.zeros((0, 3)),
+                       table.row_start, table.row_id, table.entry_part, table.entry_imp, table.prev_gpn,
+                       table.prev_gpt)
+    scratch.prev_n, scratch.prev_m = n, 0
 
 
 class Narrowphase(System):
@@ -924,8 +922,7 @@ class Narrowphase(System):
             Bool(), default=False,
             doc="keep the warm-start impulses of contacts between sleepers, so a pile woken later starts "
                 "from its support forces instead of sagging, and a wake can spread through it (wake_depth); "
-                "costs a copy of them every substep: with the wakes it spreads, a settled deposit's step some "
-                "60 % dearer",
+                "they are kept apart, in a table a settled substep only reads",
         ),
     }
 
