@@ -4,7 +4,7 @@
 
     python -m benchmarks.dense_slope --n 100000 --steps 20 --threads 2
     python -m benchmarks.dense_slope --n 100000 --settled      # also time the asleep deposit
-    python -m benchmarks.dense_slope --n 100000 --settled --keep-sleeping   # ... keeping its impulses
+    python -m benchmarks.dense_slope --n 100000 --settled --no-keep-sleeping   # ... forgetting its impulses
 
 The scene (:func:`dense_slope_toml`, then :func:`pack`): a 128 x 128-node
 ``slope`` terrain (cell 1 m, 30 degrees, bumps of +-1 m), and N particles of
@@ -45,12 +45,12 @@ CELL = 1.0  # m (the terrain needs radius <= cell)
 
 
 def dense_slope_toml(n: int, threads: int = 1, *, angle: float = 30.0, friction: float = 0.3,
-                     sleep: bool = False, keep_sleeping: bool = False, seed: int = 1) -> str:
+                     sleep: bool = False, keep_sleeping: bool = True, seed: int = 1) -> str:
     """The dense-slope scene with ``n`` particles as TOML text (before :func:`pack`); ``keep_sleeping``
-    is the narrowphase's."""
+    is the narrowphase's (its default: True)."""
     size = (NODES - 1) * CELL  # m, terrain extent in x and z
     sleep_table = "[systems.sleep]\n" if sleep else ""
-    keep = "keep_sleeping = true\n" if keep_sleeping else ""
+    keep = f"keep_sleeping = {str(keep_sleeping).lower()}\n"
     return f"""
 [scene]
 name = "dense-slope"
@@ -174,11 +174,11 @@ def run_dense_slope(n: int, steps: int = 20, threads: int = 1, warmup: int = 3) 
 
 
 def run_settled(n: int, steps: int = 20, threads: int = 1, max_settle_steps: int = 3000,
-                keep_sleeping: bool = False) -> dict[str, Any]:
+                keep_sleeping: bool = True) -> dict[str, Any]:
     """Time a settled (asleep) deposit of ``n`` particles: the dense slope at 10 degrees with mu 0.6 and
     sleep on, stepped until 99.5 % of it sleeps (at most ``max_settle_steps``). ``main`` compares it
     with :func:`run_dense_slope` (the same count in motion on the 30 degree slope, mu 0.3).
-    ``keep_sleeping``: the narrowphase keeps the sleepers' impulses (and a wake spreads)."""
+    ``keep_sleeping``: the narrowphase keeps the sleepers' impulses (its default; and a wake spreads)."""
     scene = build_dense_slope(n, threads, angle=10.0, friction=0.6, sleep=True, keep_sleeping=keep_sleeping)
     settle_steps = 0
     asleep = 0.0
@@ -214,17 +214,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20, help="timed steps (median of them; at least 5)")
     parser.add_argument("--threads", type=int, default=1, help="threads for the parallel kernels")
     parser.add_argument("--settled", action="store_true", help="also time the settled, asleep deposit")
-    parser.add_argument("--keep-sleeping", action="store_true",
-                        help="the settled deposit with the narrowphase's keep_sleeping on")
+    parser.add_argument("--keep-sleeping", action=argparse.BooleanOptionalAction, default=None,
+                        help="the settled deposit with the narrowphase's keep_sleeping on (its default) or off")
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
     args = parser.parse_args(argv)
     if args.n < 1 or args.threads < 1:
         parser.error("--n and --threads must be >= 1")
-    if args.keep_sleeping and not args.settled:
-        parser.error("--keep-sleeping is for the settled deposit: give --settled too")
+    if args.keep_sleeping is not None and not args.settled:
+        parser.error("--keep-sleeping / --no-keep-sleeping is for the settled deposit: give --settled too")
     results = {"motion": run_dense_slope(args.n, args.steps, args.threads)}
     if args.settled:
-        results["settled"] = run_settled(args.n, args.steps, args.threads, keep_sleeping=args.keep_sleeping)
+        results["settled"] = run_settled(args.n, args.steps, args.threads,
+                                         keep_sleeping=args.keep_sleeping is not False)
         results["settled_over_motion"] = results["settled"]["step_ms"] / results["motion"]["step_ms"]
     if args.json:
         for r in results.values():

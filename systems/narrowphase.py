@@ -118,24 +118,25 @@ sleepers act as immovable (w = 0) for their awake neighbours: a body resting on 
 is held without disturbing it. An immovable sleeper is static scenery and never wakes. Pairs of two
 sleepers never reach the narrowphase.
 
-The pairs the broadphase could not report, of two particles that slept through it, one of them
-now woken, join the contacts of the substep (:mod:`systems.wake_spread`): a woken sleeper is held
-by the sleepers it touches. With ``keep_sleeping`` the wake also spreads within the substep: a
-woken sleeper wakes the movable sleepers it touches, and those theirs, ``wake_depth`` contact
-layers deep (3 by default), so a hit on a row of four touching sleepers moves them as if they
-were awake, momentum conserved. Without it (the default) only the touched sleepers wake, and the
-ones behind them stay immovable for the substep: a hit on a sleeping row or deposit rebounds as
-from a wall (a ball into four touching equal sleepers stops or comes back, the row stays); the
-spread would wake layers whose contacts start cold, which sag. Sleepers beyond the woken ones
-wake in later substeps if those move against them faster than ``wake_speed``. Every sleeper woken
-in a substep first falls from rest as integrate would have moved it (``rest_drift``; gravity
-only), so the impulses it slept with hold its weight in that very substep.
-With ``keep_sleeping`` (off by default), woken sleepers start their
-contacts from the impulses they fell asleep with (:mod:`systems.contact_memory`, "Sleepers keep
-theirs"), so a pile woken as a whole (sleep switched off, a kill overflow) goes on from its support
-forces instead of sagging; without it they start cold. Those are the impulses each contact had when
-its particles fell asleep, not all from the same moment, so a woken pile is a little off balance:
-most balls move less than a millimetre, and one resting at its friction limit may slip.
+The pairs the broadphase could not report, of two particles that slept through it, one of them now
+woken, join the contacts of the substep (:mod:`systems.wake_spread`): a woken sleeper is held by
+the sleepers it touches. With ``keep_sleeping`` (the default) the wake also spreads within the
+substep: a woken sleeper wakes the movable sleepers it touches, and those theirs, ``wake_depth``
+contact layers deep (3 by default), so a hit on a row of four touching sleepers moves them as if
+they were awake, momentum conserved. Without it (``keep_sleeping = false``) only the touched
+sleepers wake, and the ones behind them stay immovable for the substep: a hit on a sleeping row or
+deposit rebounds as from a wall (a ball into four touching equal sleepers stops or comes back, the
+row stays); the spread would wake layers whose contacts start cold, which sag. Sleepers beyond the
+woken ones wake in later substeps if those move against them faster than ``wake_speed``. Every
+sleeper woken in a substep first falls from rest as integrate would have moved it (``rest_drift``;
+gravity only), so the impulses it slept with hold its weight in that very substep. With
+``keep_sleeping``, woken sleepers start their contacts from the impulses they fell asleep with
+(:mod:`systems.contact_memory`, "Sleepers keep theirs": kept apart, in a table that a settled
+substep only reads, so a settled deposit costs about what it costs without; docs/physics.md), so a pile woken as a whole
+(sleep switched off, a kill overflow) goes on from its support forces instead of sagging; without
+it they start cold. Those are the impulses each contact had when its particles fell asleep, not all
+from the same moment, so a woken pile is a little off balance: most balls move less than a
+millimetre, and one resting at its friction limit may slip.
 
 **Order, parallel and deterministic.** The broadphase splits the particles into
 two halves of its sorted order (row after row of cells: two slabs of space). The contacts come
@@ -919,7 +920,7 @@ class Narrowphase(System):
             doc="solve resting particle-terrain contacts together with the particle contacts",
         ),
         "keep_sleeping": Field(
-            Bool(), default=False,
+            Bool(), default=True,
             doc="keep the warm-start impulses of contacts between sleepers, so a pile woken later starts "
                 "from its support forces instead of sagging, and a wake can spread through it (wake_depth); "
                 "they are kept apart, in a table a settled substep only reads",

@@ -22,16 +22,18 @@ from systems.wake_spread import spread_wake
 
 PILE = Path(__file__).resolve().parents[2] / "scenes" / "pile.toml"
 
-def _row_toml(threads: int, depth: int, sleep: bool, position: list, e: float) -> str:
-    """No gravity, no ground: the row and the ball, the narrowphase keeping the sleepers' impulses."""
-    systems = {"integrate": {}, "broadphase": {}, "narrowphase": {"keep_sleeping": True, "wake_depth": depth}}
+def _row_toml(threads: int, depth: int | None, sleep: bool, position: list, e: float) -> str:
+    """No gravity, no ground: the row and the ball, the narrowphase keeping the sleepers' impulses
+    with ``wake_depth`` = ``depth`` (None: the narrowphase's defaults)."""
+    narrowphase = {} if depth is None else {"keep_sleeping": True, "wake_depth": depth}
+    systems = {"integrate": {}, "broadphase": {}, "narrowphase": narrowphase}
     if sleep:
         systems["sleep"] = {}
     return scene_toml(systems, f'name = "b"\nparticles = {{ position = {position}, radius = 0.1, restitution = {e}, '
                       'friction = 0.0 }', dt=0.01, threads=threads)
 
 
-def _row(make_scene, length, *, e=0.0, depth=3, sleep=True, threads=1, name="row.toml"):
+def _row(make_scene, length, *, e=0.0, depth: int | None = 3, sleep=True, threads=1, name="row.toml"):
     """``length`` touching balls along x from 0 (no gravity, no ground) and a ball 0.5 m to their
     left; after 0.6 s at rest the row sleeps (with ``sleep``), and the ball is sent at 2 m/s."""
     position = [[0.2 * k, 0.0, 0.0] for k in range(length)] + [[-0.5, 0.0, 0.0]]
@@ -44,14 +46,16 @@ def _row(make_scene, length, *, e=0.0, depth=3, sleep=True, threads=1, name="row
     return scene, block
 
 
+@pytest.mark.parametrize("depth", [3, None])
 @pytest.mark.parametrize("e", [0.0, 1.0])
-def test_a_ball_hitting_a_sleeping_row_moves_it_as_if_it_were_awake(make_scene, e):
+def test_a_ball_hitting_a_sleeping_row_moves_it_as_if_it_were_awake(make_scene, e, depth):
     """Four touching sleepers, hit end on: the wake reaches all four in the substep of the hit, so
     momentum is conserved (it was lost to the still sleepers behind the first: the ball came
-    back at 1.94 m/s with e = 1) and the velocities are those of the same row awake."""
+    back at 1.94 m/s with e = 1) and the velocities are those of the same row awake. So with the
+    narrowphase's defaults too (depth None: keep_sleeping is on by default)."""
     runs = []
     for sleep in (True, False):
-        scene, block = _row(make_scene, 4, e=e, sleep=sleep, name=f"row{sleep}.toml")
+        scene, block = _row(make_scene, 4, e=e, depth=depth, sleep=sleep, name=f"row{sleep}.toml")
         p0 = float(block.mass[:5] @ block.velocity[:5, 0])
         scene.step(25)  # (contact after 0.2 m: 10 steps)
         assert float(block.mass[:5] @ block.velocity[:5, 0]) == pytest.approx(p0, rel=1e-12)
@@ -196,10 +200,12 @@ def test_a_nudge_on_a_sleeping_heap_does_not_bring_it_down(make_scene, keep, dep
     the substep of the wake as if they had been integrated, so their kept impulses hold their weight
     (woken without that fall, the impulses relaxed away in that substep and the layers sagged after
     it, waking the heap under them: hundreds of balls moved). Without kept impulses (keep_sleeping
-    off, the default) the wake does not spread. Either way, in 2 s fewer than 1 % of the balls
+    off) the wake does not spread. Either way, in 2 s fewer than 1 % of the balls
     (besides the top one) move by 1 mm, none by 1 cm."""
-    text = PILE.read_text().replace("keep_sleeping = true", f"keep_sleeping = {str(keep).lower()}"
-                                    + ("" if depth is None else f"\nwake_depth = {depth}"))
+    text = PILE.read_text()
+    assert text.count("[systems.narrowphase]\n") == 1
+    text = text.replace("[systems.narrowphase]\n", f"[systems.narrowphase]\nkeep_sleeping = {str(keep).lower()}\n"
+                        + ("" if depth is None else f"wake_depth = {depth}\n"))
     scene = make_scene(text, name=f"pile_{keep}_{depth}.toml")
     block = scene.blocks()[0]
     for _ in range(12):
@@ -255,8 +261,9 @@ def test_sleepers_the_wake_reaches_in_a_substep_rest_as_if_woken_before_it(make_
 
 def test_wake_depth_without_keep_sleeping_is_refused(make_scene):
     with pytest.raises(SceneError, match=r"narrowphase\.wake_depth: wake_depth = 2 needs keep_sleeping = true"):
-        make_scene("[systems.broadphase]\n[systems.narrowphase]\nwake_depth = 2\n")
-    make_scene("[systems.broadphase]\n[systems.narrowphase]\nwake_depth = 0\n", name="zero.toml")  # (0 is fine)
+        make_scene("[systems.broadphase]\n[systems.narrowphase]\nkeep_sleeping = false\nwake_depth = 2\n")
+    make_scene("[systems.broadphase]\n[systems.narrowphase]\nkeep_sleeping = false\nwake_depth = 0\n",
+               name="zero.toml")  # (0 is fine)
 
 
 def test_spread_wake_of_points_without_margins_finds_nothing():

@@ -248,8 +248,8 @@ def test_kept_sleeping_impulses_are_the_same_bits_with_threads(make_scene, monke
 
 
 def test_without_keep_sleeping_a_woken_column_starts_cold(make_scene):
-    """keep_sleeping is off by default (it copies the sleepers' contacts every substep): the column
-    woken after sleeping then starts cold, and every ball drops by about g h in the first substep."""
+    """With keep_sleeping off the column woken after sleeping starts cold, and every ball drops by
+    about g h in the first substep."""
     spares = [[-3.0 + 0.6 * k, 0.2, -3.0] for k in range(SPARES)]
     column = [[0.0, 0.2 + 0.4 * k, 0.0] for k in range(HEIGHT)]
     scene = make_scene(_sleeping(COLUMN.format(warm=1.0, position=spares + column), keep=False))
