@@ -189,8 +189,11 @@ class Scene:
                 )
 
     def report_problem(self, key: str, message: str) -> None:
-        """Record a problem found while building (systems call this from ``setup``)."""
-        self._problems.append(Problem(self.spec.file, key, message))
+        """Record a problem found while building (systems call this from ``setup``); the same problem
+        reported twice (two systems asking the same question) is recorded once."""
+        problem = Problem(self.spec.file, key, message)
+        if problem not in self._problems:
+            self._problems.append(problem)
 
     def _raise_problems(self) -> None:
         if self._problems:

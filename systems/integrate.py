@@ -41,11 +41,24 @@ SCHEMES = ("exact", "symplectic-euler", "euler")
 
 
 def integration_scheme(scene) -> str:
-    """The scheme of the scene's integrate system ("exact" without one). Contact models that
-    reconstruct a time of impact (terrain, narrowphase) assume exact free flight."""
+    """How the scene's integrator moves a particle between contacts, one of :data:`SCHEMES`: the
+    first system of the integrate stage in the schedule says so in its ``scheme`` (lawine's
+    Integrate: its parameter; a plugin: an attribute of its class, or of the instance, set in
+    ``setup`` at the latest). A plugin that says nothing is taken for "exact"; one that names
+    another scheme is refused at its key. Without an integrator: "exact".
+
+    The contact models build on it: with "exact" free flight, terrain and narrowphase reconstruct
+    an impact's moment of touch and rebound from it, and a sleeper woken in the narrowphase falls
+    from rest as the scheme would have moved it (1/2, 1 or 0 g h^2)."""
     for entry in scene.schedule.entries:
-        if isinstance(entry.system, Integrate):
-            return entry.system.scheme
+        if entry.system.stage != "integrate":
+            continue
+        scheme = getattr(entry.system, "scheme", "exact")
+        if scheme not in SCHEMES:
+            entry.system.problem("", f"its scheme {scheme!r} is not one the contact models know: give the class "
+                                 f"scheme = {' or '.join(repr(k) for k in SCHEMES)} (how it moves a free particle)")
+            return "exact"
+        return scheme
     return "exact"
 
 

@@ -328,3 +328,25 @@ class PlainIntegrator(System):
             b, n = vel.block, vel.block.count
             integrate_exact(b.position[:n], b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.asleep[:n],
                             b.inv_mass[:n], dt)
+
+
+class EulerIntegrator(PlainIntegrator):
+    """A plugin integrator saying its scheme: symplectic Euler (lawine's kernel for it)."""
+
+    name = "euler_integrator"
+    scheme = "symplectic-euler"
+
+    def process(self, dt):
+        from systems.integrate import integrate_euler
+
+        for _, (_, vel) in self.matches():
+            b, n = vel.block, vel.block.count
+            integrate_euler(b.position[:n], b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.asleep[:n],
+                            b.inv_mass[:n], dt, True)
+
+
+class OddIntegrator(PlainIntegrator):
+    """A plugin integrator naming a scheme lawine does not know."""
+
+    name = "odd_integrator"
+    scheme = "verlet"

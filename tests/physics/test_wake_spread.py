@@ -324,3 +324,33 @@ def test_a_plugin_integrator_gives_the_narrowphase_its_gravity_kick(make_scene):
         states.append((block.asleep.copy(), block.position.copy()))
     assert states[0][0].all() and states[1][0].all()
     np.testing.assert_array_equal(states[0][1], states[1][1])
+
+
+def test_a_plugin_integrator_that_says_its_scheme_is_taken_at_its_word(make_scene):
+    """A plugin integrator stating ``scheme = "symplectic-euler"`` (and integrating so): a column that
+    settles, sleeps and is pressed awake again, and a ball bouncing on the ground beside it, go
+    exactly as with lawine's Integrate set to that scheme. (Taken for the exact scheme, as before the
+    attribute was read, the terrain rebounds the ball from a reconstructed moment of touch and the
+    woken fall drifts by g h^2 / 2 instead of g h^2: different bits.)"""
+    states = []
+    for plugin in (False, True):
+        text = _column_toml([[0.0, 0.1 + 0.2 * k, 0.0] for k in range(4)] + [[1.0, 1.0, 1.0]])
+        text = text.replace("[systems.integrate]", '[systems.integrate]\nsystem = "probes:EulerIntegrator"' if plugin
+                            else '[systems.integrate]\nscheme = "symplectic-euler"')
+        text = text.replace("restitution = 0.0", "restitution = 0.6")
+        scene = make_scene(text, name=f"euler_{plugin}.toml")
+        block = scene.component("b", ParticleBlock)
+        scene.step(240)
+        assert block.asleep[:4].all()
+        block.velocity[3], block.asleep[3], block.rest_time[3] = [0.0, -0.2, 0.0], False, 0.0
+        scene.step(30)
+        states.append(np.concatenate([block.position.ravel(), block.velocity.ravel()]))
+    np.testing.assert_array_equal(states[0], states[1])
+
+
+def test_a_plugin_integrator_naming_an_unknown_scheme_is_refused(make_scene):
+    text = _column_toml([[0.0, 0.1, 0.0]]).replace("[systems.integrate]",
+                                                   '[systems.integrate]\nsystem = "probes:OddIntegrator"')
+    with pytest.raises(SceneError) as err:
+        make_scene(text)
+    assert str(err.value).count("systems.integrate: its scheme 'verlet' is not one the contact models know") == 1
