@@ -53,11 +53,10 @@ over all particles); when nothing is awake the broadphase does no work at all.
 The pair loop is split into a fixed number of chunks of sorted particles; each
 chunk writes its own slice of the output and the slices are joined in chunk
 order, so the pairs (and their order) are identical for any thread count.
-When nobody sleeps in a dense grid (a moving scene) the loop goes cell by cell
-(:func:`systems.grid_pairs.cell_chunk`): a cell's particles share their candidates, which are
-copied once into a small column buffer and tested in a branch-free vector loop;
-otherwise particle by particle (:func:`systems.grid_pairs.particle_chunk`, which also skips cells
-out of reach and handles sleepers), or through the hash table.
+In a dense grid the loop goes cell by cell (:func:`systems.grid_pairs.cell_chunk`): a cell's
+particles share their candidates, which are copied once into a small column buffer and tested
+in a branch-free vector loop (a cell whose particles and candidates all sleep is skipped);
+in the hashed grid particle by particle, through the hash table.
 
 **Row order** (``sort_every``): every that many substeps, and on the first, the broadphase
 moves the particles of the block into the grid's sorted order right after the counting sort
@@ -358,9 +357,8 @@ class Grid:
         far = float(margin) + wake + float(rmax) + PRUNE_GUARD * (1.0 + widest + float(np.abs(lo).max()))
         chunks = min(CHUNKS, n)
         bounds = np.linspace(0, n, chunks + 1).astype(np.int64)
-        # nobody asleep in a dense grid: pairs cell by cell (vectorised); chunks then hold whole cells
-        by_cell = dense and not track_awake
-        if by_cell:
+        # a dense grid: pairs cell by cell (vectorised); chunks then hold whole cells
+        if dense:
             snap_to_cells(skey[:n], bounds)
         counts = self._scratch("counts", (chunks, 3), np.int64)  # per chunk: front, back, lower half
         kernel = pairs_parallel if parallel else pairs_serial
@@ -370,7 +368,7 @@ class Grid:
             pi = self._scratch("pi", (chunks * cap,), np.int32)
             pj = self._scratch("pj", (chunks * cap,), np.int32)
             kernel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-                   float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts, by_cell,
+                   float(margin), wake, HALF_STENCIL, lo, inv_h, far, pi, pj, counts,
                    n // 2 if grouped else 0)  # (a split at 0: every pair on one side, in the order found)
             worst = int((counts[:, 0] + counts[:, 1]).max())
             if worst <= cap:

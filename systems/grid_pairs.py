@@ -13,10 +13,11 @@ the front of its chunk's slice, one that straddles the cut to the back
 pairs, then the straddling ones, each in the order they were found: the
 narrowphase's three groups, with no pass of its own to sort them.
 
-* :func:`cell_chunk`: a dense grid with nobody asleep, cell by cell, the
-  candidates shared by a cell's particles and tested in a vector loop;
+* :func:`cell_chunk`: a dense grid, cell by cell, the candidates shared by a
+  cell's particles and tested in a vector loop (cells where everything sleeps
+  skipped);
 * :func:`particle_chunk`: a dense grid, particle by particle, skipping cells out
-  of reach and handling sleepers and the wake margin;
+  of reach: for the cells :func:`cell_chunk` finds too crowded for its buffer;
 * :func:`hashed_chunk`: a hashed grid, the 14 stencil cells one by one.
 """
 
@@ -208,6 +209,8 @@ def hashed_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims
 
 #: candidates one cell's particles test at most in :func:`cell_chunk` (more: that cell goes the slow way)
 CELL_CANDIDATES = 1024
+#: rows of :func:`cell_chunk`'s candidate buffer: x, y, z, r and the sleep flag (1.0 asleep, else 0.0)
+CAND_ROWS = 5
 
 
 @njit(error_model="numpy")
@@ -228,9 +231,27 @@ def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk, margin):  # pragma: no cover -
 
 
 @njit(error_model="numpy")
-def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun, margin, lo,
-                inv_h, far, pi, pj, split):  # pragma: no cover - compiled
-    """Dense grid with nobody asleep: the pairs of sorted particles k0..k1-1 (whole cells), cell by cell.
+def _hit_bits_sleeping(cand, q0, count, xk0, xk1, xk2, rk, sk, margin, wake):  # pragma: no cover - compiled
+    """:func:`_hit_bits` among sleepers: no bit for two sleepers (``sk``, ``cand[4]``: 1.0 asleep,
+    else 0.0), and a sleeper-awake pair reaches ``wake`` farther, ``((r_k + r_q) + margin) + wake``:
+    the float64 sum of :func:`particle_chunk` (adding ``wake * 0.0`` to the others changes no bit)."""
+    bits = np.uint64(0)
+    for t in range(count):
+        q = np.uint64(q0 + t)
+        d0 = cand[0, q] - xk0
+        d1 = cand[1, q] - xk1
+        d2 = cand[2, q] - xk2
+        sq = cand[4, q]
+        cut = ((rk + cand[3, q]) + margin) + wake * abs(sk - sq)
+        hit = np.uint64(d0 * d0 + d1 * d1 + d2 * d2 < cut * cut) & np.uint64(sk * sq == 0.0)
+        bits |= hit << np.uint64(t)
+    return bits
+
+
+@njit(error_model="numpy")
+def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, rowmap, zrun, margin, wake, lo,
+                inv_h, far, pi, pj, split, track_awake):  # pragma: no cover - compiled
+    """Dense grid: the pairs of sorted particles k0..k1-1 (whole cells), cell by cell.
 
     A cell's particles share their candidates: the cell itself and the next one along x, then the
     four half-stencil rows of three cells (as in :func:`particle_chunk`). They are copied once per
@@ -241,11 +262,16 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
     float64 test, each pair once), in a different order. A cell with more than
     :data:`CELL_CANDIDATES` candidates goes through :func:`particle_chunk` instead. ``zrun``: rows
     along z, the same in the frame (z, y, x).
+
+    Sleepers (``track_awake``: someone sleeps, ``awake_upto`` counts the awake per bucket): a cell
+    whose particles and candidates all sleep is skipped (no pair of two sleepers is reported), and
+    one with a sleeper among them tests with :func:`_hit_bits_sleeping` (no two sleepers, the
+    sleeper-awake pairs ``wake`` farther out), the others as above.
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
     if zrun:
         nx, nz = nz, nx
-    cand = np.empty((4, CELL_CANDIDATES))
+    cand = np.empty((CAND_ROWS, CELL_CANDIDATES))
     cand_id = np.empty(CELL_CANDIDATES, dtype=np.int64)
     cand_at = np.empty(CELL_CANDIDATES, dtype=np.int64)  # sorted positions
     front = back = low_half = 0
@@ -261,17 +287,26 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
         own_end = start[first + min(cx + 1, rhi) + 1]
         # candidate ranges: own cell + the next along x, then rows (dy, dz) = (1, 0), (-1..1, 1)
         total = own_end - c0
+        awake = 0  # (with track_awake) the awake among them
+        if track_awake:
+            awake = awake_upto[first + min(cx + 1, rhi) + 1] - awake_upto[first + cx]
         for run in range(1, 5):
             ay = cy + 1 if run == 1 else cy + run - 3
             az = cz if run == 1 else cz + 1
-            f2, rlo, rhi = row_span(nx, ny, nz, ay, az, rowmap)
+            f2, rlo, rhi2 = row_span(nx, ny, nz, ay, az, rowmap)
             a0 = max(cx - 1, rlo)
-            a1 = min(cx + 1, rhi)
+            a1 = min(cx + 1, rhi2)
             if a0 <= a1:
                 total += start[f2 + a1 + 1] - start[f2 + a0]
+                if track_awake:
+                    awake += awake_upto[f2 + a1 + 1] - awake_upto[f2 + a0]
+        if track_awake and awake == 0:
+            k = c1  # the cell and its candidates all sleep: no pair
+            continue
+        sleeping = track_awake and awake < total  # a sleeper among them
         if total > CELL_CANDIDATES:
             front, back, low_half = particle_chunk(c0, c1, out0, cap, xr, ss, skey, order, start, awake_upto,
-                                                   dims, rowmap, zrun, margin, 0.0, lo, inv_h, far, pi, pj, split,
+                                                   dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj, split,
                                                    front, back, low_half)
             k = c1
             continue
@@ -294,6 +329,7 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
                 cand[1, size] = xr[m, 1]
                 cand[2, size] = xr[m, 2]
                 cand[3, size] = xr[m, 3]
+                cand[4, size] = 1.0 if ss[m] else 0.0
                 cand_id[size] = order[m]
                 cand_at[size] = m
                 size += 1
@@ -307,9 +343,13 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
             xk1 = cand[1, p]
             xk2 = cand[2, p]
             rk = cand[3, p]
+            sk = cand[4, p]
             a = cand_id[p]
             for q0 in range(p + 1, size, 64):
-                bits = _hit_bits(cand, q0, min(64, size - q0), xk0, xk1, xk2, rk, margin)
+                if sleeping:
+                    bits = _hit_bits_sleeping(cand, q0, min(64, size - q0), xk0, xk1, xk2, rk, sk, margin, wake)
+                else:
+                    bits = _hit_bits(cand, q0, min(64, size - q0), xk0, xk1, xk2, rk, margin)
                 while bits != np.uint64(0):
                     low = bits & (~bits + np.uint64(1))  # lowest set bit
                     bits ^= low
@@ -331,38 +371,35 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
 
 @njit
 def _chunk(c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-           margin, wake, stencil, lo, inv_h, far, pi, pj, by_cell, split):  # pragma: no cover - compiled
-    if by_cell:
+           margin, wake, stencil, lo, inv_h, far, pi, pj, split):  # pragma: no cover - compiled
+    if dense:  # (someone sleeps exactly when awake_upto has a count per bucket, not its one entry)
         return cell_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start, awake_upto,
-                           dims, rowmap, zrun, margin, lo, inv_h, far, pi, pj, split)
-    if dense:
-        # (the counts passed as cell_chunk passes them: one compiled signature for both callers)
-        return particle_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
-                            awake_upto, dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj, split,
-                            np.int64(0), np.int64(0), np.int64(0))
+                          dims, rowmap, zrun, margin, wake, lo, inv_h, far, pi, pj, split,
+                          awake_upto.shape[0] > 1)
     return hashed_chunk(bounds[c], bounds[c + 1], c * cap, cap, xr, ss, skey, order, start,
                          awake_upto, dims, mask, margin, wake, stencil, pi, pj, split)
 
 
 @njit
 def pairs_serial(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-                  margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell, split):  # pragma: no cover
+                  margin, wake, stencil, lo, inv_h, far, pi, pj, counts, split):  # pragma: no cover
     """The pairs of every chunk ``bounds[c] .. bounds[c + 1]`` of the sorted particles into its slice
-    ``c * cap ..`` of pi/pj; ``counts[c]`` = (front, back, low) as :func:`_emit` counts them."""
+    ``c * cap ..`` of pi/pj; ``counts[c]`` = (front, back, low) as :func:`_emit` counts them. In a
+    dense grid the chunks hold whole cells (:func:`systems.grid_sort.snap_to_cells`)."""
     for c in range(bounds.shape[0] - 1):
         counts[c, 0], counts[c, 1], counts[c, 2] = _chunk(
             c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun, margin, wake,
-            stencil, lo, inv_h, far, pi, pj, by_cell, split)
+            stencil, lo, inv_h, far, pi, pj, split)
 
 
 @njit(parallel=True)
 def pairs_parallel(bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun,
-                    margin, wake, stencil, lo, inv_h, far, pi, pj, counts, by_cell, split):  # pragma: no cover
+                    margin, wake, stencil, lo, inv_h, far, pi, pj, counts, split):  # pragma: no cover
     """:func:`pairs_serial` with the chunks spread over the threads."""
     for c in prange(bounds.shape[0] - 1):
         counts[c, 0], counts[c, 1], counts[c, 2] = _chunk(
             c, bounds, cap, xr, ss, skey, order, start, awake_upto, dims, dense, mask, rowmap, zrun, margin, wake,
-            stencil, lo, inv_h, far, pi, pj, by_cell, split)
+            stencil, lo, inv_h, far, pi, pj, split)
 
 
 @njit

@@ -53,6 +53,12 @@ def test_crowded_cells_beyond_the_vector_buffer_match_brute_force():
     pairs = _same(x, r)
     assert len(pairs) > 1000
     _same(x, r, parallel=True)
+    # with sleepers (the per-particle loop leaves out pairs of two, and reaches wake_margin farther
+    # for a sleeper and an awake one)
+    asleep = rng.random(3001) < 0.5
+    sleeping = _same(x, r, asleep, wake_margin=0.01)
+    assert (asleep[sleeping[:, 0]] != asleep[sleeping[:, 1]]).sum() > 100
+    _same(x, r, asleep, wake_margin=0.01, parallel=True)
 
 
 def test_particles_exactly_on_cell_boundaries():
