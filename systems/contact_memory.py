@@ -20,29 +20,29 @@ rows, keep every surviving contact's warm start. Ground rows keep their impulse
 per particle (``prev_gpn``, ``prev_gpt``, m/s: the ground is immovable, so per
 unit mass), found the same way.
 
-**Sleepers keep theirs** (with the narrowphase's ``keep_sleeping``). The broadphase reports no
-pair of two sleepers, so their contacts are not solved, and a table made of the solved contacts
-alone would forget them: a deposit woken later (sleep switched off, a kill overflow, a layer under
-a disturbance) would start every contact cold and sag. So the sleepers' contacts go into a second
-table of the same layout, the *dormant* one (:class:`Dormant`), with a flag per particle row:
-``valid[i]``, particle i has slept at every store since the dormant table was written. An entry
-counts while both its particles are valid; the ground impulse of a valid sleeper likewise
-(``gpn``, ``gpt``). Neither particle of such a contact has moved since (sleepers do not), so when
-it is solved again it starts from the impulses it had when its particles fell asleep. At each store
-(:meth:`Dormant.keep`):
+**Sleepers keep theirs** (with the narrowphase's ``keep_sleeping``, its default). The broadphase
+reports no pair of two sleepers, so their contacts are not solved, and a table made of the solved
+contacts alone would forget them: a deposit woken later (sleep switched off, a kill overflow, a
+layer under a disturbance) would start every contact cold and sag. So the sleepers' contacts are
+kept in a second table, the *dormant* one (:class:`Dormant`): a hash table keyed by the two
+particles' ids (which kills, spawns and re-sorts leave alone, so moving rows moves no entry), each
+entry stamped with the store that wrote it, and per particle row a flag ``valid`` (it has slept at
+every store since ``since``, the store it fell asleep at) and its ground impulse. An entry counts
+while both its particles are valid and it is no older than either one's ``since``; an older one
+is left from a sleep of theirs that ended. Neither particle of a counting contact has moved since
+it was written (sleepers do not), so when it is solved again it starts from the impulses it had
+when its particles fell asleep. At each store (:meth:`Dormant.keep`): a particle awake now loses
+its flag (its contacts are solved from now on, and stored in the active table as solved); a
+particle asleep now but not valid fell asleep since the last store: it becomes valid, and the
+active table's entries of two particles asleep now are written in (:func:`_absorb_active`); moved
+rows carry the flags to the new rows. A table that would be more than half full is rewritten
+with the entries that count (:func:`_compact`), at twice their number.
 
-* a particle that sleeps now but is not valid (it fell asleep since the table was written, or
-  woke and fell asleep again), or rows that moved (kills, spawns, a re-sort), rewrite the dormant
-  table: every entry of the active table (the last solve's) and every counting dormant entry whose
-  two particles sleep now, under their current rows (:func:`_count_dormant`,
-  :func:`_file_dormant`), and the ground impulses of the particles asleep now;
-* otherwise nothing is copied: a particle awake now loses its flag (a woken sleeper's contacts are
-  solved from now on, and stored in the active table as solved), one pass over the flags.
-
-The two tables never hold the same contact (a solved contact has a particle awake at its store,
-whose flag is cleared then), so a lookup reads the active table, then the dormant one, and finds
-exactly what one table holding both would. A settled deposit thus costs one pass over a flag per
-particle per substep, where a copy of every sleeping contact into every new table cost some 60 % of
+The two tables never hold the same *counting* contact (a solved contact has a particle awake at
+its store, whose flag is cleared then), so a lookup reads the active table, then the dormant one,
+and finds exactly what one table holding both would: what the last store held, solved or kept,
+of two particles asleep at every store since. A settled deposit thus costs a pass over a flag per
+particle per substep, where copying every sleeping contact into every new table cost some 60 % of
 its step (docs/physics.md).
 
 **Matching** (:func:`recall_serial`): contact (i, j) scans row i of the table for j, a
@@ -111,14 +111,15 @@ def _recalled(imp, e, sign, fraction, C, c):  # pragma: no cover - compiled
 
 @njit
 def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start, entry_part, entry_imp, d_live,
-                  d_keys, d_imp, d_stamp, d_valid, d_since):  # pragma: no cover - compiled
+                  d_lo, d_hi, d_imp, d_stamp, d_valid, d_since, ids):  # pragma: no cover - compiled
     """Start the active contacts c0..c1-1 from the impulses they ended last substep with (C's PN and
     T rows; zeros for a contact that is new: the preparation, told a recall follows, leaves the
     active contacts' impulse rows unwritten, one pass of writes less over C).
 
     Contact (i, j), i < j, scans row i of the active table for j; not found there, it looks the pair
-    up in the dormant table (``d_live``; :func:`dormant_entry`). The stored tangential impulse is
-    projected onto the current tangent plane and both are scaled by ``fraction``. With
+    up in the dormant table (``d_live``; :func:`dormant_entry`, by the particles' ``ids``). The
+    stored tangential impulse is projected onto the current tangent plane and both are scaled by
+    ``fraction``. With
     ``moved`` (rows changed since: kills, spawns, a re-sort) each particle is looked up under the
     row it had, ``old_row`` (:func:`old_rows`; -1: it is new); when a re-sort swapped the pair's
     order, the stored tangential impulse (the one on the second particle) changes sign.
@@ -152,9 +153,9 @@ def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start
                     found = True
                     break
             if not found and d_live:
-                e = dormant_entry(d_keys, d_stamp, d_valid, d_since, a, b)
-                if e >= 0:
-                    pn, t0, t1, t2 = _recalled(d_imp, e, sign, fraction, C, c)
+                e = dormant_entry(d_lo, d_hi, d_stamp, d_valid, d_since, a, b, ids[i], ids[j])
+                if e >= 0:  # (its T is the impulse on the particle with the higher id)
+                    pn, t0, t1, t2 = _recalled(d_imp, e, 1.0 if ids[i] < ids[j] else -1.0, fraction, C, c)
         # every active contact's impulses are written here (the preparation leaves them to this pass)
         C[PN, c] = pn
         C[T0, c] = t0
@@ -164,20 +165,20 @@ def _recall_range(c0, c1, pi, pj, C, fraction, prev_n, moved, old_row, row_start
 
 @njit
 def recall_serial(bounds, pi, pj, C, fraction, prev_n, moved, old_row, row_start, entry_part, entry_imp, d_live,
-                  d_keys, d_imp, d_stamp, d_valid, d_since):  # pragma: no cover - compiled
+                  d_lo, d_hi, d_imp, d_stamp, d_valid, d_since, ids):  # pragma: no cover - compiled
     """:func:`_recall_range` over the chunks ``bounds[k] .. bounds[k + 1]`` of the contacts."""
     for k in range(bounds.shape[0] - 1):
         _recall_range(bounds[k], bounds[k + 1], pi, pj, C, fraction, prev_n, moved, old_row, row_start,
-                      entry_part, entry_imp, d_live, d_keys, d_imp, d_stamp, d_valid, d_since)
+                      entry_part, entry_imp, d_live, d_lo, d_hi, d_imp, d_stamp, d_valid, d_since, ids)
 
 
 @njit(parallel=True)
 def recall_parallel(bounds, pi, pj, C, fraction, prev_n, moved, old_row, row_start, entry_part, entry_imp,
-                    d_live, d_keys, d_imp, d_stamp, d_valid, d_since):  # pragma: no cover - compiled
+                    d_live, d_lo, d_hi, d_imp, d_stamp, d_valid, d_since, ids):  # pragma: no cover - compiled
     """:func:`recall_serial` with the chunks spread over the threads (each writes only its rows)."""
     for k in prange(bounds.shape[0] - 1):
         _recall_range(bounds[k], bounds[k + 1], pi, pj, C, fraction, prev_n, moved, old_row, row_start,
-                      entry_part, entry_imp, d_live, d_keys, d_imp, d_stamp, d_valid, d_since)
+                      entry_part, entry_imp, d_live, d_lo, d_hi, d_imp, d_stamp, d_valid, d_since, ids)
 
 
 @njit
@@ -299,18 +300,21 @@ def store_impulses_parallel(pi, pj, ids, n, C, rows, gpn, gpt, row_start, row_id
 # The dormant table: the sleepers' contacts (module docstring, "Sleepers keep theirs")
 # ---------------------------------------------------------------------------------------------
 class DormantView(NamedTuple):
-    """What a lookup reads of the dormant table, all by the particle rows of the last store.
+    """What a lookup reads of the dormant table.
 
-    ``live``: it holds anything. An open-addressing hash table of ``keys.shape[0]`` slots (a power of
-    two): ``keys`` the pair ``a << 32 | b`` (stored rows, a < b; -1 an empty slot), ``imp`` its
-    impulses (P_n, T in kg m/s, as the active table's), ``stamp`` the store it was written at. Per
-    particle row: ``valid``, it sleeps and has slept at every store since ``since`` (the store it
-    fell asleep at), and its ground impulse per unit mass ``gpn``, ``gpt`` (m/s). An entry counts
-    when both its particles are valid and it was written no earlier than either fell asleep (an
-    older one is from a sleep of theirs that ended)."""
+    ``live``: it holds anything. An open-addressing hash table of ``key_lo.shape[0]`` slots (a power
+    of two) keyed by the pair's particle ids (``key_lo`` < ``key_hi``; ``key_lo`` -1: an empty slot;
+    ids survive kills, spawns and re-sorts, so rows moving leave the entries where they are): ``imp``
+    its impulses (P_n, T in kg m/s, T the impulse on the particle with the higher id), ``stamp``
+    the store it was written at. Per particle, by the rows of the last store: ``valid``, it sleeps
+    and has slept at every store since ``since`` (the store it fell asleep at), and its ground
+    impulse per unit mass ``gpn``, ``gpt`` (m/s). An entry counts when both its particles are valid
+    and it was written no earlier than either fell asleep (an older one is from a sleep of theirs
+    that ended)."""
 
     live: bool
-    keys: np.ndarray
+    key_lo: np.ndarray
+    key_hi: np.ndarray
     imp: np.ndarray
     stamp: np.ndarray
     valid: np.ndarray
@@ -320,88 +324,55 @@ class DormantView(NamedTuple):
 
 
 #: an empty dormant table (the arrays typed as a live one's, so the kernels compile once)
-NO_DORMANT = DormantView(False, np.full(1, -1, np.int64), np.zeros((1, 4)), np.zeros(1, np.int64),
-                         np.zeros(0, np.bool_), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)))
+NO_DORMANT = DormantView(False, np.full(1, -1, np.int64), np.full(1, -1, np.int64), np.zeros((1, 4)),
+                         np.zeros(1, np.int64), np.zeros(0, np.bool_), np.zeros(0, np.int64), np.zeros(0),
+                         np.zeros((0, 3)))
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)  # 2^64 / phi (Fibonacci hashing)
+#: the fewest slots a table has
+MIN_SLOTS = 16
 
 
 @njit(inline="always")
-def _slot(keys, key):  # pragma: no cover - compiled
-    """The slot holding ``key``, or the empty slot where it would go (linear probing; the table is
-    never more than half full)."""
-    mask = np.uint64(keys.shape[0] - 1)
-    s = (np.uint64(key) * _GOLDEN) >> np.uint64(32)  # (a multiplicative hash: its middle bits)
+def _slot(key_lo, key_hi, lo, hi):  # pragma: no cover - compiled
+    """The slot holding pair (lo, hi), or the empty slot where it would go (linear probing; the
+    table is never more than half full)."""
+    mask = np.uint64(key_lo.shape[0] - 1)
+    s = (((np.uint64(lo) * _GOLDEN) ^ np.uint64(hi)) * _GOLDEN) >> np.uint64(32)  # (a multiplicative hash)
     while True:
-        k = keys[s & mask]
-        if k == key or k == -1:
-            return np.int64(s & mask)
+        e = s & mask
+        k = key_lo[e]
+        if k == -1 or (k == lo and key_hi[e] == hi):
+            return np.int64(e)
         s += np.uint64(1)
 
 
 @njit(inline="always")
-def dormant_entry(keys, stamp, valid, since, a, b):  # pragma: no cover - compiled
-    """The slot of the counting entry of pair (a, b), a < b (stored rows), or -1."""
+def dormant_entry(key_lo, key_hi, stamp, valid, since, a, b, id_a, id_b):  # pragma: no cover - compiled
+    """The slot of the counting entry of the particles at rows a and b of the last store (ids id_a,
+    id_b), or -1. Its T is the impulse on the one with the higher id."""
     if not (valid[a] and valid[b]):
         return -1
-    key = (np.int64(a) << 32) | np.int64(b)
-    e = _slot(keys, key)
-    if keys[e] != key or stamp[e] < since[a] or stamp[e] < since[b]:
+    lo = min(id_a, id_b)
+    e = _slot(key_lo, key_hi, lo, max(id_a, id_b))
+    if key_lo[e] != lo or stamp[e] < since[a] or stamp[e] < since[b]:
         return -1
     return e
 
 
 @njit
-def _insert(keys, imp, stamp, key, p, t0, t1, t2, clock):  # pragma: no cover - compiled
-    """Write pair ``key``'s impulses at store ``clock``; returns 1 when it took an empty slot."""
-    e = _slot(keys, key)
-    fresh = 1 if keys[e] == -1 else 0
-    keys[e] = key
+def _insert(key_lo, key_hi, imp, stamp, lo, hi, p, t0, t1, t2, clock):  # pragma: no cover - compiled
+    """Write pair (lo, hi)'s impulses at store ``clock``; returns 1 when it took an empty slot."""
+    e = _slot(key_lo, key_hi, lo, hi)
+    fresh = 1 if key_lo[e] == -1 else 0
+    key_lo[e] = lo
+    key_hi[e] = hi
     imp[e, 0] = p
     imp[e, 1] = t0
     imp[e, 2] = t1
     imp[e, 3] = t2
     stamp[e] = clock
     return fresh
-
-
-@njit
-def _carry_over(keys, imp, stamp, valid, since, gpn, gpt, new_row, n_keys, n_imp, n_stamp, n_valid, n_since, n_gpn,
-                n_gpt, asleep, clock):  # pragma: no cover - compiled
-    """Write the counting entries of a table (by its rows) whose particles both sleep now into a fresh
-    one (``n_*``, empty keys) under the current rows: ``new_row`` each old row's current one (-1:
-    killed; the identity when the rows did not move). A pair whose order the rows swapped has its
-    tangential impulse (the one on the second particle) negated, as :func:`_recall_range` does. The
-    flags go over likewise (a particle awake now is not valid), every sleeper's ``since`` and every
-    entry's stamp becoming ``clock``. Returns the slots taken."""
-    for i in range(n_valid.shape[0]):
-        n_valid[i] = False
-        n_since[i] = clock
-    for o in range(valid.shape[0]):
-        i = new_row[o]
-        if 0 <= i < n_valid.shape[0] and valid[o] and asleep[i]:
-            n_valid[i] = True
-            n_gpn[i] = gpn[o]
-            n_gpt[i, 0] = gpt[o, 0]
-            n_gpt[i, 1] = gpt[o, 1]
-            n_gpt[i, 2] = gpt[o, 2]
-    used = 0
-    for e in range(keys.shape[0]):
-        key = keys[e]
-        if key == -1:
-            continue
-        a = key >> 32
-        b = key & 0xFFFFFFFF
-        if not (valid[a] and valid[b]) or stamp[e] < since[a] or stamp[e] < since[b]:
-            continue
-        na = new_row[a]
-        nb = new_row[b]
-        if not (0 <= na < n_valid.shape[0] and 0 <= nb < n_valid.shape[0] and n_valid[na] and n_valid[nb]):
-            continue
-        sign = 1.0 if na < nb else -1.0
-        used += _insert(n_keys, n_imp, n_stamp, (min(na, nb) << 32) | max(na, nb), imp[e, 0], sign * imp[e, 1],
-                        sign * imp[e, 2], sign * imp[e, 3], clock)
-    return used
 
 
 @njit
@@ -430,12 +401,14 @@ def _fall_asleep(prev_n, moved, old_row, asleep, valid, since, gpn, gpt, prev_gp
 
 
 @njit
-def _absorb_active(prev_n, row_start, entry_part, entry_imp, moved, new_row, asleep, keys, imp, stamp,
-                   clock):  # pragma: no cover - compiled
-    """Write the active table's entries (stored rows) whose two particles sleep now into the dormant
-    table under the current rows, at store ``clock``. (Such a contact was solved with one of them
-    awake, which therefore fell asleep since.) Returns the slots taken."""
-    used = 0
+def _absorb_active(prev_n, row_start, entry_part, entry_imp, row_id, moved, new_row, asleep, key_lo, key_hi, imp,
+                   stamp, clock, fill):  # pragma: no cover - compiled
+    """The active table's entries (stored rows; ``row_id`` their ids) whose two particles sleep now
+    (``asleep`` by the current rows; ``new_row`` with ``moved``: each stored row's current one, -1
+    for a particle killed since): with ``fill``, written into the dormant table at store ``clock``
+    (T turned to the particle with the higher id) and the slots they took returned; without, only
+    counted. (Such a contact was solved with one of them awake, which therefore fell asleep since.)"""
+    k = 0
     for a in range(prev_n):
         na = new_row[a] if moved else a
         if na < 0 or not asleep[na]:
@@ -445,10 +418,49 @@ def _absorb_active(prev_n, row_start, entry_part, entry_imp, moved, new_row, asl
             nb = new_row[b] if moved else b
             if nb < 0 or not asleep[nb]:
                 continue
-            sign = 1.0 if na < nb else -1.0
-            used += _insert(keys, imp, stamp, (np.int64(min(na, nb)) << 32) | np.int64(max(na, nb)), entry_imp[e, 0],
-                            sign * entry_imp[e, 1], sign * entry_imp[e, 2], sign * entry_imp[e, 3], clock)
-    return used
+            if not fill:
+                k += 1
+                continue
+            ia = row_id[a]
+            ib = row_id[b]
+            sign = 1.0 if ia < ib else -1.0  # (stored: T on the pair's second row, b)
+            k += _insert(key_lo, key_hi, imp, stamp, min(ia, ib), max(ia, ib), entry_imp[e, 0],
+                         sign * entry_imp[e, 1], sign * entry_imp[e, 2], sign * entry_imp[e, 3], clock)
+    return k
+
+
+@njit
+def _row_of(sorted_ids, by_id, key):  # pragma: no cover - compiled
+    """The current row of particle id ``key`` (``sorted_ids`` the ids in order, ``by_id`` their rows), -1 if none."""
+    p = np.searchsorted(sorted_ids, key)
+    return by_id[p] if p < sorted_ids.shape[0] and sorted_ids[p] == key else -1
+
+
+@njit
+def _compact(key_lo, key_hi, imp, stamp, valid, since, sorted_ids, by_id, n_lo, n_hi, n_imp, n_stamp,
+             fill):  # pragma: no cover - compiled
+    """The counting entries (flags by the current rows, which ``sorted_ids``/``by_id`` find by id; an
+    entry of a particle killed since counts no more): with ``fill`` written into the fresh table
+    ``n_*`` (empty keys), else only counted. Returns how many."""
+    k = 0
+    for e in range(key_lo.shape[0]):
+        lo = key_lo[e]
+        if lo == -1:
+            continue
+        a = _row_of(sorted_ids, by_id, lo)
+        b = _row_of(sorted_ids, by_id, key_hi[e])
+        if a < 0 or b < 0 or not (valid[a] and valid[b]) or stamp[e] < since[a] or stamp[e] < since[b]:
+            continue
+        if fill:
+            _insert(n_lo, n_hi, n_imp, n_stamp, lo, key_hi[e], imp[e, 0], imp[e, 1], imp[e, 2], imp[e, 3],
+                    stamp[e])
+        k += 1
+    return k
+
+
+def _slots_for(entries: int) -> int:
+    """A power of two at least twice ``entries`` (and at least :data:`MIN_SLOTS`)."""
+    return max(MIN_SLOTS, 1 << int(2 * entries - 1).bit_length()) if entries > 0 else MIN_SLOTS
 
 
 class Dormant:
@@ -467,44 +479,66 @@ class Dormant:
         self._used = 0
 
     def keep(self, n: int, prev_n: int, row_start: np.ndarray, entry_part: np.ndarray, entry_imp: np.ndarray,
-             prev_gpn: np.ndarray, prev_gpt: np.ndarray, moved: bool, old_row: np.ndarray,
-             asleep: np.ndarray) -> None:
+             prev_gpn: np.ndarray, prev_gpt: np.ndarray, row_id: np.ndarray, moved: bool, old_row: np.ndarray,
+             asleep: np.ndarray, ids: np.ndarray) -> None:
         """Bring the table up to a store, before the active table (``row_start`` .. ``prev_gpt``: the
-        last solve's, by its ``prev_n`` rows) is written anew: ``asleep`` who sleeps now (``n``
-        current rows); ``moved``: the rows changed since the last store, ``old_row`` each particle's
-        row then (:func:`old_rows`). Costs a pass over the flags, plus the active table's entries
-        when someone fell asleep, plus the whole table when rows moved or it needs room."""
+        last solve's, by its ``prev_n`` rows, ``row_id`` their ids) is written anew: ``asleep`` who
+        sleeps now and ``ids`` their ids (``n`` current rows); ``moved``: the rows changed since the
+        last store, ``old_row`` each particle's row then (:func:`old_rows`).
+
+        Costs a pass over the flags (and, when rows moved, one to carry them to the new rows), plus
+        one over the active table when someone fell asleep, plus one over the table when it needs
+        room (it is then rewritten with the entries that still count, at twice their number)."""
         if not asleep.any():
             self.clear()
             return
         self._clock += 1
+        view = self.view
+        if not view.live:
+            view = self._fresh(n, MIN_SLOTS)
+        elif moved or view.valid.shape[0] != n:  # the flags go to the current rows; the entries stay
+            view = self._moved_flags(n, view, old_row)
+        if not _fall_asleep(prev_n, moved, old_row, asleep, view.valid, view.since, view.gpn, view.gpt, prev_gpn,
+                            prev_gpt, self._clock) or not row_start[prev_n]:
+            return
         new_row = np.zeros(0, dtype=np.int64)
         if moved:  # (old_row maps current rows to stored ones; the entries need the other way)
             new_row = np.full(prev_n, -1, dtype=np.int64)
             known = old_row >= 0
             new_row[old_row[known]] = np.flatnonzero(known)
-        view = self.view
-        entries = int(row_start[prev_n])  # the most the active table can add
-        if not view.live:
-            self._fresh(n, max(entries, 1))
-        elif moved or view.valid.shape[0] != n or 2 * (self._used + entries) > view.keys.shape[0]:
-            # rewrite under the current rows, dropping what no longer counts (and making room)
-            identity = np.arange(view.valid.shape[0], dtype=np.int64)
-            old = view
-            self._fresh(n, self._used + entries)
-            v = self.view
-            self._used = int(_carry_over(old.keys, old.imp, old.stamp, old.valid, old.since, old.gpn, old.gpt,
-                                         new_row if moved else identity, v.keys, v.imp, v.stamp, v.valid, v.since,
-                                         v.gpn, v.gpt, asleep, self._clock))
-        v = self.view
-        if _fall_asleep(prev_n, moved, old_row, asleep, v.valid, v.since, v.gpn, v.gpt, prev_gpn, prev_gpt,
-                        self._clock) and entries:
-            self._used += int(_absorb_active(prev_n, row_start, entry_part, entry_imp, moved, new_row, asleep, v.keys,
-                                             v.imp, v.stamp, self._clock))
+        args = (prev_n, row_start, entry_part, entry_imp, row_id, moved, new_row, asleep)
+        incoming = int(_absorb_active(*args, view.key_lo, view.key_hi, view.imp, view.stamp, self._clock, False))
+        if 2 * (self._used + incoming) > view.key_lo.shape[0]:
+            view = self._compacted(view, ids, incoming)
+        self._used += int(_absorb_active(*args, view.key_lo, view.key_hi, view.imp, view.stamp, self._clock, True))
 
-    def _fresh(self, n: int, entries: int) -> None:
-        """An empty table for ``n`` rows with room for ``entries`` (at most half full), nobody valid."""
-        slots = 1 << max(4, int(2 * entries - 1).bit_length())
-        self.view = DormantView(True, np.full(slots, -1, np.int64), np.empty((slots, 4)), np.empty(slots, np.int64),
-                                np.zeros(n, np.bool_), np.zeros(n, np.int64), np.zeros(n), np.zeros((n, 3)))
+    def _fresh(self, n: int, slots: int) -> DormantView:
+        """An empty table of ``slots`` slots for ``n`` rows, nobody valid."""
+        self.view = DormantView(True, np.full(slots, -1, np.int64), np.empty(slots, np.int64), np.empty((slots, 4)),
+                                np.empty(slots, np.int64), np.zeros(n, np.bool_), np.zeros(n, np.int64), np.zeros(n),
+                                np.zeros((n, 3)))
         self._used = 0
+        return self.view
+
+    def _moved_flags(self, n: int, view: DormantView, old_row: np.ndarray) -> DormantView:
+        """The flags carried to the current rows (a particle new since the last store is not valid)."""
+        known = (old_row >= 0) & (old_row < view.valid.shape[0])
+        rows, old = np.flatnonzero(known), old_row[known]
+        valid, since = np.zeros(n, np.bool_), np.zeros(n, np.int64)
+        gpn, gpt = np.zeros(n), np.zeros((n, 3))
+        valid[rows], since[rows], gpn[rows], gpt[rows] = view.valid[old], view.since[old], view.gpn[old], view.gpt[old]
+        self.view = view._replace(valid=valid, since=since, gpn=gpn, gpt=gpt)
+        return self.view
+
+    def _compacted(self, view: DormantView, ids: np.ndarray, incoming: int) -> DormantView:
+        """The table rewritten with its counting entries only, with room for ``incoming`` more."""
+        by_id = np.argsort(ids, kind="stable")
+        sorted_ids = ids[by_id]
+        args = (view.key_lo, view.key_hi, view.imp, view.stamp, view.valid, view.since, sorted_ids, by_id)
+        live = int(_compact(*args, view.key_lo, view.key_hi, view.imp, view.stamp, False))
+        slots = _slots_for(live + incoming)
+        fresh = self._fresh(view.valid.shape[0], slots)._replace(valid=view.valid, since=view.since, gpn=view.gpn,
+                                                                  gpt=view.gpt)
+        _compact(*args, fresh.key_lo, fresh.key_hi, fresh.imp, fresh.stamp, True)
+        self.view, self._used = fresh, live
+        return fresh

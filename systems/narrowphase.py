@@ -131,12 +131,12 @@ woken ones wake in later substeps if those move against them faster than ``wake_
 sleeper woken in a substep first falls from rest as integrate would have moved it (``rest_drift``;
 gravity only), so the impulses it slept with hold its weight in that very substep. With
 ``keep_sleeping``, woken sleepers start their contacts from the impulses they fell asleep with
-(:mod:`systems.contact_memory`, "Sleepers keep theirs": kept apart, in a table that a settled
-substep only reads, so a settled deposit costs about what it costs without; docs/physics.md), so a pile woken as a whole
-(sleep switched off, a kill overflow) goes on from its support forces instead of sagging; without
-it they start cold. Those are the impulses each contact had when its particles fell asleep, not all
-from the same moment, so a woken pile is a little off balance: most balls move less than a
-millimetre, and one resting at its friction limit may slip.
+(:mod:`systems.contact_memory`, "Sleepers keep theirs": kept apart, in a table that costs a settled
+substep a pass over a flag per particle, so a settled deposit costs about what it costs without;
+docs/physics.md), so a pile woken as a whole (sleep switched off, a kill overflow) goes on from its
+support forces instead of sagging; without it they start cold. Those are the impulses each contact
+had when its particles fell asleep, not all from the same moment, so a woken pile is a little off
+balance: most balls move less than a millimetre, and one resting at its friction limit may slip.
 
 **Order, parallel and deterministic.** The broadphase splits the particles into
 two halves of its sorted order (row after row of cells: two slabs of space). The contacts come
@@ -693,7 +693,8 @@ def _share_bound(cs: CollisionSet, terrains: Sequence[Terrain], gravity: np.ndar
 def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations: int = 6, position_iterations: int = 2,
                    restitution_threshold: float = 0.5, beta: float = 0.5, slop: float = 0.002,
                    max_correction: float = 0.2, wake_speed: float = 0.05,
-                   warm_start: float = 1.0, keep_sleeping: bool = False, wake_depth: int = 0, rest_drift: float = 0.5,
+                   warm_start: float = 1.0, keep_sleeping: bool = True, wake_depth: int = WAKE_DEPTH,
+                   rest_drift: float = 0.5,
                    parallel: bool = False, terrains: Sequence[Terrain] = (),
                    gravity: np.ndarray | None = None, ballistic: bool = False, ground_rest_speed: float = 0.01,
                    scratch: _Scratch | None = None) -> int:
@@ -819,7 +820,7 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
         recall = recall_parallel if parallel else recall_serial
         d = scratch.dormant.view
         recall(bounds, pi, pj, C, float(warm_start), prev_n, moved, old_row, row_start, entry_part, entry_imp, d.live,
-               d.keys, d.imp, d.stamp, d.valid, d.since)
+               d.key_lo, d.key_hi, d.imp, d.stamp, d.valid, d.since, ids)
     # ground rows of half 0 first, then half 1 (each solved with its half's contacts), stable
     kg = np.array([0, k, k], dtype=np.int64)
     if k and halves:
@@ -839,7 +840,8 @@ def solve_contacts(cs: CollisionSet, pairs: Pairs, *, h: float = 0.0, iterations
                                                                                                    ground_gravity, h))
     # the contacts of two particles still asleep (the broadphase reported none) stay in the dormant table
     if keep_sleeping and warm:
-        scratch.dormant.keep(n, prev_n, row_start, entry_part, entry_imp, prev_gpn, prev_gpt, moved, old_row, asleep)
+        scratch.dormant.keep(n, prev_n, row_start, entry_part, entry_imp, prev_gpn, prev_gpt, row_id, moved, old_row,
+                             asleep, ids)
     else:
         scratch.dormant.clear()
     entry_part = scratch.get("entry_part", (m,), np.int32)
@@ -868,7 +870,7 @@ def keep_sleeping_contacts(cs: CollisionSet, scratch: _Scratch, warm_start: floa
     ids = cs.id
     table = scratch.stored(n, 0, ids, True)
     scratch.dormant.keep(n, prev_n, table.row_start, table.entry_part, table.entry_imp, table.prev_gpn,
-                         table.prev_gpt, table.moved, table.old_row, asleep)
+                         table.prev_gpt, table.row_id, table.moved, table.old_row, asleep, ids)
     if scratch.prev_m or table.moved:
         no_contact = np.zeros(0, np.int32)
         store_impulses(no_contact, no_contact, ids, n, _EMPTY_C, _NO_ROWS, np.zeros(0), np.zeros((0, 3)),
@@ -923,7 +925,7 @@ class Narrowphase(System):
             Bool(), default=True,
             doc="keep the warm-start impulses of contacts between sleepers, so a pile woken later starts "
                 "from its support forces instead of sagging, and a wake can spread through it (wake_depth); "
-                "they are kept apart, in a table a settled substep only reads",
+                "they are kept apart, in a table that costs a settled substep a pass over a flag per particle",
         ),
     }
 

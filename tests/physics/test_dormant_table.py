@@ -85,7 +85,7 @@ def test_the_dormant_table_answers_as_a_table_rewritten_every_store(seed, n0, st
         # particles fall asleep and wake
         asleep = np.where(asleep, rng.random(n) > p_wake, rng.random(n) < p_sleep)
         row_start, part, imp = _csr(prev_n, active)
-        dormant.keep(n, prev_n, row_start, part, imp, ground, ground_t, moved, old_row, asleep)
+        dormant.keep(n, prev_n, row_start, part, imp, ground, ground_t, stored_ids, moved, old_row, asleep, ids)
         # the model: keep what the last store held of two (one) particles asleep now
         sleeping = {int(k) for k in ids[asleep]}
         model = {pair: value for pair, value in model.items() if pair[0] in sleeping and pair[1] in sleeping}
@@ -102,11 +102,15 @@ def test_the_dormant_table_answers_as_a_table_rewritten_every_store(seed, n0, st
             if want_ground is not None:
                 np.testing.assert_array_equal(got_ground, want_ground)
             for b in range(a + 1, n):
-                e = dormant_entry(view.keys, view.stamp, view.valid, view.since, a, b) if view.live else -1
+                e = -1
+                if view.live:
+                    e = dormant_entry(view.key_lo, view.key_hi, view.stamp, view.valid, view.since, a, b, ids[a],
+                                      ids[b])
                 want = _model_lookup(model, int(ids[a]), int(ids[b]))
                 assert (e >= 0) == (want is not None), (a, b)
-                if want is not None:
-                    np.testing.assert_array_equal(view.imp[e], want)
+                if want is not None:  # (the table's T is the impulse on the higher id)
+                    got = view.imp[e] * (1.0 if ids[a] < ids[b] else np.array([1.0, -1.0, -1.0, -1.0]))
+                    np.testing.assert_array_equal(got, want)
         # this substep solves contacts with a particle awake, and ground rows of awake particles
         active = {}
         for _ in range(int(rng.integers(0, 2 * n)) if n >= 2 else 0):
@@ -125,20 +129,73 @@ def test_the_dormant_table_answers_as_a_table_rewritten_every_store(seed, n0, st
         stored_ids = ids.copy()
 
 
-def test_a_settled_table_is_not_rewritten():
-    """Nobody falls asleep, wakes or moves: a store touches only the flags (the same arrays)."""
-    from systems.contact_memory import Dormant
+def test_the_table_is_written_only_when_someone_falls_asleep():
+    """Nobody falls asleep or wakes: a store touches only the flags (the same key arrays), also when
+    rows move (a spawn, a reversal: the entries are keyed by particle ids); the entries are then
+    found under the new rows."""
+    from systems.contact_memory import Dormant, dormant_entry
 
     n = 6
+    ids = np.arange(n, dtype=np.int64)
     asleep = np.ones(n, np.bool_)
     row_start = np.array([0, 1, 2, 2, 2, 2, 2], np.int32)  # (0, 1) and (1, 2), solved while awake
     part, imp = np.array([1, 2], np.int32), np.arange(8.0).reshape(2, 4)
     dormant = Dormant()
-    dormant.keep(n, n, row_start, part, imp, np.zeros(n), np.zeros((n, 3)), False, np.zeros(0, np.int64), asleep)
-    keys = dormant.view.keys
-    empty = np.zeros(n + 1, np.int32)
+    dormant.keep(n, n, row_start, part, imp, np.zeros(n), np.zeros((n, 3)), ids, False, np.zeros(0, np.int64),
+                 asleep, ids)
+    keys = dormant.view.key_lo
+    nothing = (np.zeros(n + 2, np.int32), part[:0], imp[:0], np.zeros(n + 1), np.zeros((n + 1, 3)))
     for _ in range(3):
-        dormant.keep(n, n, empty, part[:0], imp[:0], np.zeros(n), np.zeros((n, 3)), False, np.zeros(0, np.int64),
-                     asleep)
-        assert dormant.view.keys is keys
-        assert (dormant.view.keys != -1).sum() == 2
+        dormant.keep(n, n, *nothing[:1], part[:0], imp[:0], np.zeros(n), np.zeros((n, 3)), ids, False,
+                     np.zeros(0, np.int64), asleep, ids)
+        assert dormant.view.key_lo is keys and (keys != -1).sum() == 2
+    spawned = np.arange(n + 1, dtype=np.int64)  # one more particle, awake
+    dormant.keep(n + 1, n, *nothing[:1], part[:0], imp[:0], np.zeros(n), np.zeros((n, 3)), ids, True,
+                 np.array([0, 1, 2, 3, 4, 5, -1]), np.append(asleep, False), spawned)
+    reversed_ids = spawned[::-1].copy()
+    dormant.keep(n + 1, n + 1, *nothing, spawned, True, np.arange(n, -1, -1), np.insert(asleep, 0, False),
+                 reversed_ids)
+    view = dormant.view
+    assert view.key_lo is keys
+    row = {int(k): r for r, k in enumerate(reversed_ids)}
+    first = dormant_entry(view.key_lo, view.key_hi, view.stamp, view.valid, view.since, row[1], row[0], 1, 0)
+    np.testing.assert_array_equal(view.imp[first], imp[0])
+    assert dormant_entry(view.key_lo, view.key_hi, view.stamp, view.valid, view.since, row[2], row[1], 2, 1) >= 0
+    assert dormant_entry(view.key_lo, view.key_hi, view.stamp, view.valid, view.since, row[3], row[2], 3, 2) == -1
+
+
+def test_the_table_stays_near_the_size_of_what_counts_in_it():
+    """Particles waking and falling asleep again with other partners, store after store, leave
+    entries that no longer count: the table is rewritten with the counting ones when it needs
+    room, so it stays near twice their number instead of growing with every pair that ever slept."""
+    from systems.contact_memory import Dormant
+
+    rng = np.random.default_rng(5)
+    n = 400
+    ids = np.arange(n, dtype=np.int64)
+    asleep = rng.random(n) < 0.5
+    dormant = Dormant()
+    row_start, part, imp = np.zeros(n + 1, np.int32), np.zeros(1, np.int32), np.zeros((1, 4))
+    largest = 0
+    for _ in range(3000):
+        flip = rng.random(n) < 0.02
+        asleep = asleep ^ flip
+        dormant.keep(n, n, row_start, part, imp, np.zeros(n), np.zeros((n, 3)), ids, False, np.zeros(0, np.int64),
+                     asleep, ids)
+        # contacts solved this substep: each new sleeper-to-be with random partners
+        active = {}
+        for a in np.flatnonzero(~asleep)[:40]:
+            for b in rng.choice(n, 3, replace=False):
+                if a != b:
+                    active[(min(a, b), max(a, b))] = rng.normal(size=4)
+        row_start = np.zeros(n + 1, np.int32)
+        for a, _ in active:
+            row_start[a + 1] += 1
+        row_start = np.cumsum(row_start).astype(np.int32)
+        cursor = row_start[:-1].copy()
+        part, imp = np.zeros(max(len(active), 1), np.int32), np.zeros((max(len(active), 1), 4))
+        for (a, b), value in sorted(active.items()):
+            part[cursor[a]], imp[cursor[a]] = b, value
+            cursor[a] += 1
+        largest = max(largest, dormant.view.key_lo.shape[0])
+    assert largest <= 512  # (it needs 128 here; sized from every entry it ever took, 4096)
