@@ -113,6 +113,32 @@ def test_missing_or_broken_flake_mesh_is_a_scene_error_naming_file_and_key(make_
         make_scene(base.format(broken), name="broken.toml")
 
 
+def test_a_two_sided_mesh_keeps_a_normal_per_side():
+    """Each face listed once per side, the sides sharing vertices (as the shipped flake is made):
+    a flat one in the x-y plane gets +z on one side and -z on the other (summed per vertex the two
+    cancelled, and every normal fell back to +y); a strip bent round a cylinder gets the
+    cylinder's radial normal, outwards on one side and inwards on the other, within 8 degrees."""
+    import math
+
+    from systems.render import corner_normals
+
+    flat = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]])
+    front = np.array([[0, 1, 2], [1, 3, 2]])
+    _, n, t = corner_normals(flat, np.concatenate([front, front[:, ::-1]]))
+    np.testing.assert_allclose(n[:6], [[0.0, 0.0, 1.0]] * 6, atol=1e-12)
+    np.testing.assert_allclose(n[6:], [[0.0, 0.0, -1.0]] * 6, atol=1e-12)
+    assert t.shape == (4, 3) and sorted(t.ravel()) == list(range(12))
+    ring = [a for k in range(9) for a in ([math.sin(0.15 * k), math.cos(0.15 * k), 0.0],
+                                          [math.sin(0.15 * k), math.cos(0.15 * k), 1.0])]
+    strip = np.array([tri for k in range(8)
+                      for tri in ([2 * k, 2 * k + 2, 2 * k + 1], [2 * k + 1, 2 * k + 2, 2 * k + 3])])
+    v, n, _ = corner_normals(np.array(ring), np.concatenate([strip, strip[:, ::-1]]))
+    radial = v * [1.0, 1.0, 0.0]
+    along = np.einsum("ij,ij->i", n, radial / np.linalg.norm(radial, axis=1, keepdims=True))
+    half = along.shape[0] // 2
+    assert (along[:half] < -math.cos(math.radians(8))).all() and (along[half:] > math.cos(math.radians(8))).all()
+
+
 def test_flake_mesh_loads_with_unit_normals(make_scene):
     from engine.data import data_root
 
