@@ -1,9 +1,11 @@
 """Debug overlay F7: sleeping particles drawn again, tinted blue.
 
 The sleep system marks ``block.asleep``; this overlay picks those rows out of
-the flake instances (one boolean mask, one copy) and draws them as slightly
-larger impostors with the flake shader and a strong blue tint, so they cover
-their untinted selves.
+the flake instances (one boolean mask, one copy) and draws them slightly larger
+with a strong blue tint, so they cover their untinted selves: as sphere
+impostors with the flake shader, or, when the render system draws a flake mesh,
+as that mesh, each turned as the renderer turns it (its orientation seed from
+its particle id).
 """
 
 from __future__ import annotations
@@ -39,6 +41,10 @@ class DebugSleep(DebugOverlay):
         rows[:, 3] = world[:, 3]
         buf = rc.resource("sleep-instances", Buffer)
         buf.upload(rows)
+        mesh = self.scene.resources.get("flake_mesh")
+        if mesh is not None:
+            self._draw_mesh(rc, view_proj, mesh, buf, concat_live(self.scene, "id")[asleep])
+            return
         imp = rc.resource("sleep-impostors", lambda: Impostors(buf))
         view = rc.view()
         prog = lit_program(rc, "flake").use()
@@ -52,3 +58,28 @@ class DebugSleep(DebugOverlay):
         gl.glDisable(gl.GL_BLEND)
         gl.glDepthMask(gl.GL_TRUE)
         imp.draw(rows.shape[0])
+
+    def _draw_mesh(self, rc: Any, view_proj: np.ndarray, mesh: tuple, instances: Any, ids: np.ndarray) -> None:
+        """The sleepers as the render system's flake mesh (instance rows in ``instances``), tinted."""
+        from pyglet import gl
+
+        from engine.gl.buffers import Buffer
+        from engine.gl.draw import InstancedMesh
+        from systems.interpolate import orientation_seeds
+        from systems.render import lit_program, mesh_digest, set_lighting
+
+        seeds = np.empty(ids.shape[0], np.float32)
+        orientation_seeds(seeds, 0, ids.shape[0], ids.astype(np.int64), 0)
+        seed_buffer = rc.resource("sleep-seeds", Buffer)
+        seed_buffer.upload(seeds)
+        drawn = rc.resource(f"sleep-mesh-{mesh_digest(rc, mesh)}",
+                            lambda: InstancedMesh(*mesh, instances, seed_buffer))
+        prog = lit_program(rc, "flake_mesh").use()
+        prog.mat4("u_view_proj", view_proj)
+        prog.float("u_radius_scale", rc.radius_scale * 1.06)
+        prog.vec3("u_albedo", (0.9, 0.9, 1.0))
+        prog.vec4("u_tint", self.color)
+        set_lighting(prog, rc)
+        gl.glDisable(gl.GL_BLEND)
+        gl.glDepthMask(gl.GL_TRUE)
+        drawn.draw(ids.shape[0])

@@ -223,19 +223,24 @@ def corner_normals(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return v[corner_vertex], normal, np.arange(corner_vertex.shape[0], dtype=t.dtype).reshape(-1, 3)
 
 
-def flake_mesh_gpu(rc: Any, mesh: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Any:
+def mesh_digest(rc: Any, mesh: tuple[np.ndarray, np.ndarray, np.ndarray]) -> str:
+    """A key for the GPU meshes made of a flake mesh: its contents' hash (a reset loads the same file
+    again into new arrays: an id would make a new GPU mesh every time, and could be reused by an
+    unrelated array), computed once per loaded mesh."""
     import hashlib
 
-    from engine.gl.draw import InstancedMesh
-
-    # keyed by the mesh's contents: a reset loads the same file again into new arrays (an id would make a new
-    # GPU mesh every time, and could be reused by an unrelated array)
-    known = getattr(rc, "_flake_mesh_digest", None)  # (mesh arrays, digest): hashed once per loaded mesh
+    known = getattr(rc, "_flake_mesh_digest", None)  # (mesh arrays, digest)
     if known is None or known[0] is not mesh[0]:
         known = (mesh[0], hashlib.sha1(b"".join(np.ascontiguousarray(a).tobytes() for a in mesh)).hexdigest())
         rc._flake_mesh_digest = known
-    digest = known[1]
-    return rc.resource(f"flake-mesh-{digest}", lambda: InstancedMesh(*mesh, rc.instance_buffer, rc.seed_buffer))
+    return known[1]
+
+
+def flake_mesh_gpu(rc: Any, mesh: tuple[np.ndarray, np.ndarray, np.ndarray]) -> Any:
+    from engine.gl.draw import InstancedMesh
+
+    return rc.resource(f"flake-mesh-{mesh_digest(rc, mesh)}",
+                       lambda: InstancedMesh(*mesh, rc.instance_buffer, rc.seed_buffer))
 
 
 class _EmptyVao:

@@ -376,6 +376,45 @@ def test_new_terrain_heights_are_drawn(player):
     assert player.rc.terrain_box[1][1] == pytest.approx(top)
 
 
+def test_sleeping_mesh_flakes_are_tinted_blue_as_meshes(tmp_path):
+    """With a flake mesh the sleeping flake is tinted as that mesh, turned as the renderer turns it:
+    blue gains on red over the flake, and the tinted pixels are the flake's own (a sphere drawn over
+    a mesh flake covered pixels the flake leaves free: that is what F7 drew before)."""
+    from engine.data import data_root
+    from engine.player import Player
+
+    mesh = data_root() / "resources" / "flake.obj"
+    text = SCENE.replace("[systems.integrate]", f'[systems.integrate]\n[systems.render]\nflake_mesh = "{mesh}"')
+    text = text.replace("[systems.hud]", "[systems.debug_sleep]\nenabled = false\n[systems.hud]")
+    text = text.replace("radius = [1.0, 0.6]", "radius = [2.0, 0.6]")
+    path = tmp_path / "mesh_sleep.toml"
+    path.write_text(text)
+    p = Player(path, headless=True)
+    try:
+        block = p.scene.blocks()[0]
+        awake = frame(p, 2)
+        block.asleep[0] = True
+        p.scene.schedule.set_enabled("debug_sleep", True)
+        tinted = frame(p)
+        assert p.scene.schedule.by_name["debug_sleep"].ran_last
+        changed = np.abs(tinted - awake).max(axis=2) > 8
+        bluer = (tinted[..., 2] - tinted[..., 0]) > (awake[..., 2] - awake[..., 0]) + 25
+        assert bluer.sum() > 40
+        # the flake's own pixels: where it differs from the background (the frame without it)
+        block.position[0] = [50.0, 3.0, 50.0]
+        block.prev_position[0] = block.position[0]
+        block.asleep[0] = False
+        empty = frame(p)
+        flake = np.abs(awake - empty).max(axis=2) > 8
+        near = flake.copy()  # the flake's pixels and two around them (the tint is drawn 6 % larger)
+        for axis in (0, 1):
+            for shift in (-2, -1, 1, 2):
+                near |= np.roll(flake, shift, axis=axis)
+        assert (changed & ~near).sum() <= 0.05 * changed.sum(), ((changed & ~near).sum(), changed.sum())
+    finally:
+        p.close()
+
+
 def test_mesh_flakes_keep_their_orientation_when_rows_move(tmp_path):
     """Each mesh flake turns by a rotation hashed from its particle id, not from its row: swapping the
     two particles' rows (as a kill or the broadphase's re-sort moves rows) leaves the picture as it was.
