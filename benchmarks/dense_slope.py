@@ -5,6 +5,7 @@
     python -m benchmarks.dense_slope --n 100000 --steps 20 --threads 2
     python -m benchmarks.dense_slope --n 100000 --settled      # also time the asleep deposit
     python -m benchmarks.dense_slope --n 100000 --settled --no-keep-sleeping   # ... forgetting its impulses
+    python -m benchmarks.dense_slope --n 100000 --settled --disturb 1000   # ... then 1,000 sleepers woken at once
 
 The scene (:func:`dense_slope_toml`, then :func:`pack`): a 128 x 128-node
 ``slope`` terrain (cell 1 m, 30 degrees, bumps of +-1 m), and N particles of
@@ -174,11 +175,12 @@ def run_dense_slope(n: int, steps: int = 20, threads: int = 1, warmup: int = 3) 
 
 
 def run_settled(n: int, steps: int = 20, threads: int = 1, max_settle_steps: int = 3000,
-                keep_sleeping: bool = True) -> dict[str, Any]:
+                keep_sleeping: bool = True, disturb: int = 0) -> dict[str, Any]:
     """Time a settled (asleep) deposit of ``n`` particles: the dense slope at 10 degrees with mu 0.6 and
     sleep on, stepped until 99.5 % of it sleeps (at most ``max_settle_steps``). ``main`` compares it
     with :func:`run_dense_slope` (the same count in motion on the 30 degree slope, mu 0.3).
-    ``keep_sleeping``: the narrowphase keeps the sleepers' impulses (its default; and a wake spreads)."""
+    ``keep_sleeping``: the narrowphase keeps the sleepers' impulses (its default; and a wake spreads).
+    ``disturb`` > 0: then :func:`disturb_deposit` times that many sleepers woken at once (``disturbed``)."""
     scene = build_dense_slope(n, threads, angle=10.0, friction=0.6, sleep=True, keep_sleeping=keep_sleeping)
     settle_steps = 0
     asleep = 0.0
@@ -194,7 +196,35 @@ def run_settled(n: int, steps: int = 20, threads: int = 1, max_settle_steps: int
     out = _time_steps(scene, max(5, steps))
     out.update(n=scene.particle_count, threads=threads, settle_steps=settle_steps, settle_s=settle_s,
                asleep_fraction=asleep)
+    if disturb > 0:
+        out["disturbed"] = disturb_deposit(scene, disturb, max(5, steps))
     scene.close()
+    return out
+
+
+def disturb_deposit(scene, seeds: int, steps: int, seed: int = 7) -> dict[str, Any]:
+    """Wake ``seeds`` sleepers of a settled deposit at once (chosen with a seeded generator), each
+    sent down at 0.5 m/s, as snow running onto a deposit would: the wake spreads through the
+    sleepers they touch (the narrowphase's ``wake_depth``) in the step of the wake, and the deposit
+    is then partly awake. Returns that first step's ms (``wake_step_ms``: the spread and the solve
+    of all it woke), the awake fraction after it, and ``steps`` more steps timed as usual (the
+    partly awake deposit: ``step_ms``, ``systems_ms``), with the awake fraction after them."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    block = scene.blocks()[0]
+    sleepers = np.flatnonzero(block.live("asleep"))
+    chosen = rng.choice(sleepers, min(seeds, sleepers.shape[0]), replace=False)
+    block.asleep[chosen], block.rest_time[chosen] = False, 0.0
+    block.velocity[chosen] = [0.0, -0.5, 0.0]
+    t0 = time.perf_counter()
+    scene.step()
+    wake_ms = (time.perf_counter() - t0) * 1e3
+    woken = 1.0 - float(block.live("asleep").mean())
+    out = _time_steps(scene, steps)
+    out.pop("samples_ms")
+    out.update(seeds=int(chosen.shape[0]), wake_step_ms=wake_ms, awake_after_wake=woken,
+               awake_after=1.0 - float(block.live("asleep").mean()))
     return out
 
 
@@ -216,16 +246,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--settled", action="store_true", help="also time the settled, asleep deposit")
     parser.add_argument("--keep-sleeping", action=argparse.BooleanOptionalAction, default=None,
                         help="the settled deposit with the narrowphase's keep_sleeping on (its default) or off")
+    parser.add_argument("--disturb", type=int, default=0, metavar="K",
+                        help="then wake K sleepers of the settled deposit at once and time the wake and what follows")
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
     args = parser.parse_args(argv)
     if args.n < 1 or args.threads < 1:
         parser.error("--n and --threads must be >= 1")
-    if args.keep_sleeping is not None and not args.settled:
-        parser.error("--keep-sleeping / --no-keep-sleeping is for the settled deposit: give --settled too")
+    if (args.keep_sleeping is not None or args.disturb) and not args.settled:
+        parser.error("--keep-sleeping / --no-keep-sleeping and --disturb are for the settled deposit: "
+                     "give --settled too")
+    if args.disturb < 0:
+        parser.error("--disturb must be >= 0")
     results = {"motion": run_dense_slope(args.n, args.steps, args.threads)}
     if args.settled:
         results["settled"] = run_settled(args.n, args.steps, args.threads,
-                                         keep_sleeping=args.keep_sleeping is not False)
+                                         keep_sleeping=args.keep_sleeping is not False, disturb=args.disturb)
         results["settled_over_motion"] = results["settled"]["step_ms"] / results["motion"]["step_ms"]
     if args.json:
         for r in results.values():
@@ -238,6 +273,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.settled:
         _print(results["settled"], "settled deposit (asleep)")
         print(f"settled / in motion = {results['settled_over_motion']:.3f}")
+        if "disturbed" in results["settled"]:
+            d = results["settled"]["disturbed"]
+            print(f"disturbed deposit: {d['seeds']:,} sleepers woken at once")
+            print(f"  step of the wake {d['wake_step_ms']:9.2f} ms   (awake after it: {d['awake_after_wake']:.3f})")
+            print(f"  median step      {d['step_ms']:9.2f} ms   (min {d['step_ms_min']:.2f} ms; awake after: "
+                  f"{d['awake_after']:.3f})")
+            for name, ms in d["systems_ms"].items():
+                print(f"    {name:<12} {ms:9.3f} ms")
     return 0
 
 
