@@ -51,7 +51,8 @@ cells from layer 0, its partners one cell farther); a third keeps the sleepers i
 (a hash collision keeps one out of reach: with at most 1/16 of the slots set, rarely). Those are
 sorted into a small hashed grid (counting sort), in which the layers are found breadth first and
 then the pairs, each pair found from both of its particles and kept from one (exact cell keys
-are compared, so collisions cost time only). When the seeds' marks would outnumber the particles,
+are compared, so collisions cost time only). The particles of a cell share its neighbour list (the
+27 cells' particles), found once, for both passes. When the seeds' marks would outnumber the particles,
 every sleeper is kept instead and gridded. Cost: nothing in
 a substep that woke nobody; else three passes over the particles plus the search among those kept,
 which reads its grid in breadth-first order, not in memory order. The order of everything is the
@@ -121,6 +122,23 @@ def _grown(a, size):  # pragma: no cover - compiled
 
 
 @njit
+def _candidates(q, cell, cell_of, start, rows, gmask, found, listed, listed_n, lists, used):  # pragma: no cover
+    """Local particle q's neighbours (the particles in the 27 cells around its own, :func:`_neighbours`,
+    in that order): its cell's list, found the first time one of the cell's particles asks and kept
+    in ``lists`` (grown when full; ``used`` entries taken). Returns (lists, used, first, count)."""
+    cid = cell_of[q]
+    if listed[cid] < 0:
+        count = _neighbours(q, cell, start, rows, gmask, found)
+        if used + count > lists.shape[0]:
+            lists = _grown(lists, 2 * (used + count))
+        lists[used : used + count] = found[:count]
+        listed[cid] = used
+        listed_n[cid] = count
+        used += count
+    return lists, used, listed[cid], listed_n[cid]
+
+
+@njit
 def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # pragma: no cover - compiled
     """The kernel of :func:`spread_wake`: returns (pair i, pair j, newly woken count)."""
     n = x.shape[0]
@@ -183,6 +201,26 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
     for t in range(k):
         rows[fill[bucket[t]]] = t
         fill[bucket[t]] += 1
+    # each kept particle's cell as a number (the cells of a bucket numbered in the order they come):
+    # the particles of a cell share their neighbour list, found once (_candidates)
+    cell_of = np.empty(k, dtype=np.int64)
+    cells = 0
+    for b in range(size):
+        for u in range(start[b], start[b + 1]):
+            t = rows[u]
+            cell_of[t] = -1
+            for v in range(start[b], u):
+                o = rows[v]
+                if cell[o, 0] == cell[t, 0] and cell[o, 1] == cell[t, 1] and cell[o, 2] == cell[t, 2]:
+                    cell_of[t] = cell_of[o]
+                    break
+            if cell_of[t] < 0:
+                cell_of[t] = cells
+                cells += 1
+    listed = np.full(cells, -1, dtype=np.int64)  # where a cell's neighbour list starts in `lists`
+    listed_n = np.zeros(cells, dtype=np.int64)
+    lists = np.empty(max(64, 32 * k), dtype=np.int64)
+    used = 0
     # breadth first: layer 0 the woken seeds (index order), then outwards
     layer = np.full(k, -1, dtype=np.int64)
     queue = np.empty(k, dtype=np.int64)
@@ -200,8 +238,10 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
         if layer[q] >= depth:
             continue
         a = near[q]
-        for f in range(_neighbours(q, cell, start, rows, gmask, found)):
-            t = found[f]
+        lists, used, first, count = _candidates(q, cell, cell_of, start, rows, gmask, found, listed, listed_n, lists,
+                                                used)
+        for f in range(first, first + count):
+            t = lists[f]
             c = near[t]
             if layer[t] >= 0 or w[c] == 0.0:
                 continue  # woken already, or static scenery (never woken)
@@ -224,8 +264,10 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
     for e in range(tail):
         p = queue[e]
         a = near[p]
-        for f in range(_neighbours(p, cell, start, rows, gmask, found)):
-            t = found[f]
+        lists, used, first, count = _candidates(p, cell, cell_of, start, rows, gmask, found, listed, listed_n, lists,
+                                                used)
+        for f in range(first, first + count):
+            t = lists[f]
             c = near[t]
             both = layer[t] >= 0
             if t == p or (both and c < a):
