@@ -41,25 +41,32 @@ SCHEMES = ("exact", "symplectic-euler", "euler")
 
 
 def integration_scheme(scene) -> str:
-    """How the scene's integrator moves a particle between contacts, one of :data:`SCHEMES`: the
-    first system of the integrate stage in the schedule says so in its ``scheme`` (lawine's
-    Integrate: its parameter; a plugin: an attribute of its class, or of the instance, set in
-    ``setup`` at the latest). A plugin that says nothing is taken for "exact"; one that names
-    another scheme is refused at its key. Without an integrator: "exact".
+    """How the scene's integrator moves a particle between contacts, one of :data:`SCHEMES`.
+
+    An integrator says so in ``scheme``: lawine's Integrate in its parameter, a plugin in a class
+    attribute. Of the enabled systems of the integrate stage, in the order they run, the first that
+    says one decides; one that names a scheme the contact models do not know is refused at its key
+    (switched off or not).
+    A system of the stage that says none (a helper that clamps speeds, say) is not asked. Without
+    any: "exact" (also for a plugin integrator that does not say: lawine's default). Read when the
+    contact systems are set up: switching integrators on or off while the scene runs does not
+    change it.
 
     The contact models build on it: with "exact" free flight, terrain and narrowphase reconstruct
     an impact's moment of touch and rebound from it, and a sleeper woken in the narrowphase falls
     from rest as the scheme would have moved it (1/2, 1 or 0 g h^2)."""
-    for entry in scene.schedule.entries:
-        if entry.system.stage != "integrate":
+    schedule = scene.schedule
+    chosen = None
+    for entry in schedule.order["integrate"]:
+        scheme = getattr(entry.system, "scheme", None)
+        if scheme is None:
             continue
-        scheme = getattr(entry.system, "scheme", "exact")
-        if scheme not in SCHEMES:
+        if scheme not in SCHEMES:  # (refused switched off too: it may be switched on)
             entry.system.problem("", f"its scheme {scheme!r} is not one the contact models know: give the class "
                                  f"scheme = {' or '.join(repr(k) for k in SCHEMES)} (how it moves a free particle)")
-            return "exact"
-        return scheme
-    return "exact"
+        elif chosen is None and schedule.is_enabled(entry):
+            chosen = scheme
+    return chosen or "exact"
 
 
 @njit(inline="always")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+import numpy as np
+
 from components import Collider, Transform, Velocity
 from components.particles import ParticleBlock
 from engine import Field, Float, Int, Str, StrList, System, Vec
@@ -343,6 +345,20 @@ class EulerIntegrator(PlainIntegrator):
             b, n = vel.block, vel.block.count
             integrate_euler(b.position[:n], b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.asleep[:n],
                             b.inv_mass[:n], dt, True)
+
+
+class SpeedClamp(System):
+    """A helper of the integrate stage that integrates nothing (it clips speeds to 1 km/s) and
+    says no scheme; it runs after lawine's integrate."""
+
+    name = "speed_clamp"
+    stage = "integrate"
+    after = ("integrate",)
+    query = (Transform, Velocity)
+
+    def process(self, dt):
+        for _, (_, vel) in self.matches():
+            np.clip(vel.velocity, -1000.0, 1000.0, out=vel.velocity)
 
 
 class OddIntegrator(PlainIntegrator):

@@ -354,3 +354,27 @@ def test_a_plugin_integrator_naming_an_unknown_scheme_is_refused(make_scene):
     with pytest.raises(SceneError) as err:
         make_scene(text)
     assert str(err.value).count("systems.integrate: its scheme 'verlet' is not one the contact models know") == 1
+
+
+def test_the_scheme_comes_from_the_enabled_integrator_that_says_one(make_scene):
+    """A helper of the integrate stage that says no scheme is not asked, wherever it is listed; a
+    switched-off integrator does not decide; an unknown scheme is refused wherever it is listed."""
+    from systems.integrate import integration_scheme
+
+    base = _column_toml([[0.0, 0.1, 0.0]])
+    helper_first = base.replace("[systems.integrate]", '[systems.clamp]\nsystem = "probes:SpeedClamp"\n'
+                                '[systems.integrate]\nscheme = "euler"')
+    scene = make_scene(helper_first, name="helper.toml")
+    assert [e.name for e in scene.schedule.order["integrate"]] == ["integrate", "clamp"]
+    assert integration_scheme(scene) == "euler"
+    assert scene.schedule.by_name["narrowphase"].system._rest_drift == 0.0
+    assert not scene.schedule.by_name["terrain"].system.ballistic
+    off = base.replace("[systems.integrate]", '[systems.integrate]\nenabled = false\n'
+                       '[systems.euler_integrator]\nsystem = "probes:EulerIntegrator"')
+    scene = make_scene(off, name="off.toml")
+    assert integration_scheme(scene) == "symplectic-euler"
+    assert scene.schedule.by_name["narrowphase"].system._rest_drift == 1.0
+    late = base.replace("[systems.sleep]", '[systems.sleep]\n[systems.odd]\nsystem = "probes:OddIntegrator"\n'
+                        'enabled = false')
+    with pytest.raises(SceneError, match=r"systems\.odd: its scheme 'verlet'"):
+        make_scene(late, name="late.toml")
