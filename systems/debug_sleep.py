@@ -28,11 +28,9 @@ class DebugSleep(DebugOverlay):
         return rc.particle_count > 0 and any(b.asleep[: b.count].any() for b in self.scene.blocks())
 
     def draw(self, rc: Any, view_proj: np.ndarray) -> None:
-        from pyglet import gl
-
         from engine.gl.buffers import Buffer
         from engine.gl.draw import Impostors
-        from systems.render import lit_program, set_lighting
+        from systems.render import lit_program
 
         asleep = concat_live(self.scene, "asleep").astype(bool)
         world = drawn_flakes(self.scene, rc)[asleep]
@@ -51,22 +49,15 @@ class DebugSleep(DebugOverlay):
         prog.mat4("u_view", view)
         prog.mat4("u_proj", rc.projection())
         prog.mat4("u_inv_view", np.linalg.inv(view))
-        prog.float("u_radius_scale", rc.radius_scale * 1.06)
-        prog.vec3("u_albedo", (0.9, 0.9, 1.0))
-        prog.vec4("u_tint", self.color)
-        set_lighting(prog, rc)
-        gl.glDisable(gl.GL_BLEND)
-        gl.glDepthMask(gl.GL_TRUE)
+        self._tinted(prog, rc)
         imp.draw(rows.shape[0])
 
     def _draw_mesh(self, rc: Any, view_proj: np.ndarray, mesh: tuple, instances: Any, ids: np.ndarray) -> None:
         """The sleepers as the render system's flake mesh (instance rows in ``instances``), tinted."""
-        from pyglet import gl
-
         from engine.gl.buffers import Buffer
         from engine.gl.draw import InstancedMesh
         from systems.interpolate import orientation_seeds
-        from systems.render import lit_program, mesh_digest, set_lighting
+        from systems.render import lit_program, mesh_digest
 
         seeds = np.empty(ids.shape[0], np.float32)
         orientation_seeds(seeds, 0, ids.shape[0], ids.astype(np.int64), 0)
@@ -76,10 +67,18 @@ class DebugSleep(DebugOverlay):
                             lambda: InstancedMesh(*mesh, instances, seed_buffer))
         prog = lit_program(rc, "flake_mesh").use()
         prog.mat4("u_view_proj", view_proj)
+        self._tinted(prog, rc)
+        drawn.draw(ids.shape[0])
+
+    def _tinted(self, prog: Any, rc: Any) -> None:
+        """The tint's settings of a flake program in use: 6 % larger, pale, blue, lit, opaque."""
+        from pyglet import gl
+
+        from systems.render import set_lighting
+
         prog.float("u_radius_scale", rc.radius_scale * 1.06)
         prog.vec3("u_albedo", (0.9, 0.9, 1.0))
         prog.vec4("u_tint", self.color)
         set_lighting(prog, rc)
         gl.glDisable(gl.GL_BLEND)
         gl.glDepthMask(gl.GL_TRUE)
-        drawn.draw(ids.shape[0])

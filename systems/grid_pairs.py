@@ -213,6 +213,15 @@ CELL_CANDIDATES = 1024
 CAND_ROWS = 5
 
 
+@njit(error_model="numpy", inline="always")
+def _distance2(cand, q, xk0, xk1, xk2):  # pragma: no cover - compiled
+    """|x_q - x_k|^2 of candidate q (columns of ``cand``), as dx*dx + dy*dy + dz*dz in float64."""
+    d0 = cand[0, q] - xk0
+    d1 = cand[1, q] - xk1
+    d2 = cand[2, q] - xk2
+    return d0 * d0 + d1 * d1 + d2 * d2
+
+
 @njit(error_model="numpy")
 def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk, margin):  # pragma: no cover - compiled
     """Bit t set when candidate q0 + t (t < count <= 64) is within reach of particle k.
@@ -222,11 +231,8 @@ def _hit_bits(cand, q0, count, xk0, xk1, xk2, rk, margin):  # pragma: no cover -
     bits = np.uint64(0)
     for t in range(count):
         q = np.uint64(q0 + t)
-        d0 = cand[0, q] - xk0
-        d1 = cand[1, q] - xk1
-        d2 = cand[2, q] - xk2
         cut = (rk + cand[3, q]) + margin
-        bits |= np.uint64(d0 * d0 + d1 * d1 + d2 * d2 < cut * cut) << np.uint64(t)
+        bits |= np.uint64(_distance2(cand, q, xk0, xk1, xk2) < cut * cut) << np.uint64(t)
     return bits
 
 
@@ -238,12 +244,9 @@ def _hit_bits_sleeping(cand, q0, count, xk0, xk1, xk2, rk, sk, margin, wake):  #
     bits = np.uint64(0)
     for t in range(count):
         q = np.uint64(q0 + t)
-        d0 = cand[0, q] - xk0
-        d1 = cand[1, q] - xk1
-        d2 = cand[2, q] - xk2
         sq = cand[4, q]
         cut = ((rk + cand[3, q]) + margin) + wake * abs(sk - sq)
-        hit = np.uint64(d0 * d0 + d1 * d1 + d2 * d2 < cut * cut) & np.uint64(sk * sq == 0.0)
+        hit = np.uint64(_distance2(cand, q, xk0, xk1, xk2) < cut * cut) & np.uint64(sk * sq == 0.0)
         bits |= hit << np.uint64(t)
     return bits
 
