@@ -45,8 +45,9 @@ evaluated in float64 in exactly that order: the set equals brute force
 exactly (tests/physics/test_broadphase.py). Pairs of two *sleeping* particles
 are not reported (they need no narrowphase work); a pair of a sleeper and an
 awake particle is reported ``wake_margin`` farther out (so a support moving away
-still wakes what rests on it). A sleeping particle skips neighbour runs that hold
-no awake particle; when fewer than a quarter of the particles are awake only the
+still wakes what rests on it). A cell whose particles and candidates all sleep is
+skipped (in the per-particle loops, a sleeper skips neighbour runs that hold no
+awake particle); when fewer than a quarter of the particles are awake only the
 awake ones and the sleepers in cells next to them are gridded (one marking pass
 over all particles); when nothing is awake the broadphase does no work at all.
 

@@ -487,8 +487,9 @@ class Dormant:
         last store, ``old_row`` each particle's row then (:func:`old_rows`).
 
         Costs a pass over the flags (and, when rows moved, one to carry them to the new rows), plus
-        one over the active table when someone fell asleep, plus one over the table when it needs
-        room (it is then rewritten with the entries that still count, at twice their number)."""
+        two over the active table when someone fell asleep (count, then write), plus two over the
+        table when it needs room (it is then rewritten with the entries that still count, at twice
+        their number; it shrinks only then, or when nobody sleeps)."""
         if not asleep.any():
             self.clear()
             return
