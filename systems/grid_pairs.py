@@ -327,12 +327,14 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
                     continue
                 a0 = start[f2 + max(cx - 1, rlo)]
                 a1 = start[f2 + min(cx + 1, rhi) + 1]
+            if sleeping:  # (the sleep flags only where someone sleeps: a copy less per candidate else)
+                for m in range(a0, a1):
+                    cand[4, size + m - a0] = 1.0 if ss[m] else 0.0
             for m in range(a0, a1):
                 cand[0, size] = xr[m, 0]
                 cand[1, size] = xr[m, 1]
                 cand[2, size] = xr[m, 2]
                 cand[3, size] = xr[m, 3]
-                cand[4, size] = 1.0 if ss[m] else 0.0
                 cand_id[size] = order[m]
                 cand_at[size] = m
                 size += 1
@@ -346,7 +348,7 @@ def cell_chunk(k0, k1, out0, cap, xr, ss, skey, order, start, awake_upto, dims, 
             xk1 = cand[1, p]
             xk2 = cand[2, p]
             rk = cand[3, p]
-            sk = cand[4, p]
+            sk = cand[4, p] if sleeping else 0.0
             a = cand_id[p]
             for q0 in range(p + 1, size, 64):
                 if sleeping:
