@@ -205,21 +205,25 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
     # the particles of a cell share their neighbour list, found once (_candidates)
     cell_of = np.empty(k, dtype=np.int64)
     cells = 0
+    seen = np.empty(k, dtype=np.int64)  # one particle of each cell met so far in the bucket
     for b in range(size):
+        distinct = 0
         for u in range(start[b], start[b + 1]):
             t = rows[u]
             cell_of[t] = -1
-            for v in range(start[b], u):
-                o = rows[v]
+            for v in range(distinct):  # (a bucket holds few cells, however many particles)
+                o = seen[v]
                 if cell[o, 0] == cell[t, 0] and cell[o, 1] == cell[t, 1] and cell[o, 2] == cell[t, 2]:
                     cell_of[t] = cell_of[o]
                     break
             if cell_of[t] < 0:
                 cell_of[t] = cells
                 cells += 1
+                seen[distinct] = t
+                distinct += 1
     listed = np.full(cells, -1, dtype=np.int64)  # where a cell's neighbour list starts in `lists`
     listed_n = np.zeros(cells, dtype=np.int64)
-    lists = np.empty(max(64, 32 * k), dtype=np.int64)
+    lists = np.empty(max(64, 4 * k), dtype=np.int64)  # (grown when needed; at most 27 k entries)
     used = 0
     # breadth first: layer 0 the woken seeds (index order), then outwards
     layer = np.full(k, -1, dtype=np.int64)
