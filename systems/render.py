@@ -185,13 +185,17 @@ def load_flake_mesh(scene: Any, raw: str) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def corner_normals(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(vertices, normals, triangles) with a normal per triangle corner: the area-weighted mean of
-    the normals of the triangles at that corner's vertex that face the same side (normals less than
-    90 degrees from this triangle's), so a smooth surface shades smoothly, a crease sharper than a
-    right angle stays sharp, and the two sides of a two-sided mesh (each face listed once per side,
-    sharing vertices) keep their own normals instead of cancelling. Every corner gets its own
-    vertex (three per triangle). A corner whose faces have no area gets its triangle's normal, or
-    +y when the triangle has none either.
+    """(vertices, normals, triangles) with a normal per triangle corner, so that the two sides of a
+    two-sided mesh (each face listed once per side, sharing vertices) keep their own normals instead
+    of cancelling, and a one-sided surface shades smoothly.
+
+    At each vertex the faces split into two sides by the sign of their normals along the vertex's
+    principal normal axis (the eigenvector of the largest eigenvalue of the area-weighted sum of
+    n n^T over its faces: the axis a surface's normals share, whichever way each side faces). A
+    corner's normal is the area-weighted mean normal of the faces on its face's side. Linear in the
+    number of corners (a vertex in many triangles, a fan's centre, costs nothing extra). Every
+    corner gets its own vertex (three per triangle). A corner whose side has no area gets its
+    triangle's normal, or +y when the triangle has none either.
 
     >>> v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
     >>> _, n, _ = corner_normals(v, np.array([[0, 1, 2], [0, 2, 1]]))  # one triangle, both sides
@@ -203,21 +207,17 @@ def corner_normals(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray
     face = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])  # twice the area, along the normal
     size = np.linalg.norm(face, axis=1, keepdims=True)
     unit = np.divide(face, size, out=np.zeros_like(face), where=size > 0)
-    # the triangles at each vertex (CSR): vertex u's are at[first[u]:first[u + 1]]
     corner_vertex = t.ravel()
-    order = np.argsort(corner_vertex, kind="stable")
-    at, first = order // 3, np.searchsorted(corner_vertex[order], np.arange(v.shape[0] + 1))
-    # every (corner, triangle at its vertex) pair; keep those facing the corner's side
-    degree = first[corner_vertex + 1] - first[corner_vertex]
-    corner = np.repeat(np.arange(corner_vertex.shape[0]), degree)
-    offset = np.arange(corner.shape[0]) - np.repeat(np.cumsum(degree) - degree, degree)
-    other = at[first[corner_vertex[corner]] + offset]
-    own = corner // 3
-    same_side = np.einsum("ij,ij->i", unit[own], unit[other]) > 0.0
-    normal = np.zeros((corner_vertex.shape[0], 3))
-    np.add.at(normal, corner[same_side], face[other[same_side]])
-    length = np.linalg.norm(normal, axis=1, keepdims=True)
     tri = np.arange(corner_vertex.shape[0]) // 3
+    # each vertex's principal normal axis: sum over its faces of |f| u u^T
+    moment = np.zeros((v.shape[0], 3, 3))
+    np.add.at(moment, corner_vertex, size[tri, :, None] * unit[tri, :, None] * unit[tri, None, :])
+    axis = np.linalg.eigh(moment)[1][:, :, -1]
+    side = (np.einsum("ij,ij->i", unit[tri], axis[corner_vertex]) < 0.0).astype(np.int64)
+    total = np.zeros((v.shape[0], 2, 3))
+    np.add.at(total, (corner_vertex, side), face[tri])
+    normal = total[corner_vertex, side]
+    length = np.linalg.norm(normal, axis=1, keepdims=True)
     fallback = np.where(size[tri] > 0, unit[tri], np.array([0.0, 1.0, 0.0]))
     normal = np.where(length > 0, normal / np.where(length > 0, length, 1.0), fallback)
     return v[corner_vertex], normal, np.arange(corner_vertex.shape[0], dtype=t.dtype).reshape(-1, 3)

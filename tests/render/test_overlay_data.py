@@ -137,6 +137,16 @@ def test_a_two_sided_mesh_keeps_a_normal_per_side():
     along = np.einsum("ij,ij->i", n, radial / np.linalg.norm(radial, axis=1, keepdims=True))
     half = along.shape[0] // 2
     assert (along[:half] < -math.cos(math.radians(8))).all() and (along[half:] > math.cos(math.radians(8))).all()
+    # a cone drawn as a fan of 4000 triangles round its apex (one side): every corner at the apex gets
+    # the axis, by symmetry (the sides' pairwise comparison cost the square of the fan's size here)
+    k = 4000
+    ring = np.stack([np.cos(2 * np.pi * np.arange(k) / k), np.sin(2 * np.pi * np.arange(k) / k), np.zeros(k)], 1)
+    cone = np.vstack([[0.0, 0.0, 1.0], ring])
+    fan = np.stack([np.zeros(k, int), 1 + np.arange(k), 1 + (np.arange(k) + 1) % k], 1)
+    v, n, _ = corner_normals(cone, fan)
+    apex = np.all(v == [0.0, 0.0, 1.0], axis=1)
+    assert apex.sum() == k
+    np.testing.assert_allclose(n[apex], np.tile([0.0, 0.0, 1.0], (k, 1)), atol=1e-9)
 
 
 def test_flake_mesh_loads_with_unit_normals(make_scene):
