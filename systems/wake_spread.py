@@ -52,7 +52,9 @@ cells from layer 0, its partners one cell farther); a third keeps the sleepers i
 sorted into a small hashed grid (counting sort), in which the layers are found breadth first and
 then the pairs, each pair found from both of its particles and kept from one (exact cell keys
 are compared, so collisions cost time only). The particles of a cell share its neighbour list (the
-27 cells' particles), found once, for both passes. When the seeds' marks would outnumber the particles,
+27 cells' particles), found once, for both passes; a particle the layers grow from keeps the
+neighbours within the larger pair cutoff it met, so the pairs pass scans only the last layer's
+cells. When the seeds' marks would outnumber the particles,
 every sleeper is kept instead and gridded. Cost: nothing in
 a substep that woke nobody; else three passes over the particles plus the search among those kept,
 which reads its grid in breadth-first order, not in memory order. The order of everything is the
@@ -236,6 +238,11 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
             tail += 1
     woken = 0
     found = np.empty(k, dtype=np.int64)  # a particle's neighbours: local indices in its 27 cells
+    # for each particle the layers grow from, its neighbours within the larger pair cutoff
+    near_first = np.full(k, -1, dtype=np.int64)
+    near_count = np.zeros(k, dtype=np.int64)
+    near_list = np.empty(max(64, 8 * k), dtype=np.int64)
+    near_used = 0
     while head < tail:
         q = queue[head]
         head += 1
@@ -244,23 +251,33 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
         a = near[q]
         lists, used, first, count = _candidates(q, cell, cell_of, start, rows, gmask, found, listed, listed_n, lists,
                                                 used)
+        if near_used + count > near_list.shape[0]:
+            near_list = _grown(near_list, 2 * (near_used + count))
+        near_first[q] = near_used
         for f in range(first, first + count):
             t = lists[f]
             c = near[t]
-            if layer[t] >= 0 or w[c] == 0.0:
-                continue  # woken already, or static scenery (never woken)
             d0 = x[c, 0] - x[a, 0]
             d1 = x[c, 1] - x[a, 1]
             d2 = x[c, 2] - x[a, 2]
+            dist2 = d0 * d0 + d1 * d1 + d2 * d2
+            reach = r[a] + r[c] + margin + wake_margin  # (at least either cutoff of the pairs below)
+            if t != q and dist2 < reach * reach:
+                near_list[near_used] = t
+                near_used += 1
+            if layer[t] >= 0 or w[c] == 0.0:
+                continue  # woken already, or static scenery (never woken)
             cut = r[a] + r[c] + margin
-            if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+            if dist2 < cut * cut:
                 layer[t] = layer[q] + 1
                 asleep[c] = False
                 rest_time[c] = 0.0
                 queue[tail] = t
                 tail += 1
                 woken += 1
-    # the pairs, each from its woken end (two woken: from the lower index), into buffers that grow
+        near_count[q] = near_used - near_first[q]
+    # the pairs, each from its woken end (two woken: from the lower index), into buffers that grow;
+    # a particle the layers grew from has its candidates within reach listed already (in order)
     cap = 8 * tail + 64
     pi = np.empty(cap, dtype=np.int32)
     pj = np.empty(cap, dtype=np.int32)
@@ -268,10 +285,14 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
     for e in range(tail):
         p = queue[e]
         a = near[p]
-        lists, used, first, count = _candidates(p, cell, cell_of, start, rows, gmask, found, listed, listed_n, lists,
-                                                used)
+        if near_first[p] >= 0:
+            source, first, count = near_list, near_first[p], near_count[p]
+        else:
+            lists, used, first, count = _candidates(p, cell, cell_of, start, rows, gmask, found, listed, listed_n,
+                                                    lists, used)
+            source = lists
         for f in range(first, first + count):
-            t = lists[f]
+            t = source[f]
             c = near[t]
             both = layer[t] >= 0
             if t == p or (both and c < a):
