@@ -184,18 +184,26 @@ def load_flake_mesh(scene: Any, raw: str) -> tuple[np.ndarray, np.ndarray, np.nd
     return corner_normals(v, t)
 
 
-def corner_normals(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(vertices, normals, triangles) with a normal per triangle corner, so that the two sides of a
-    two-sided mesh (each face listed once per side, sharing vertices) keep their own normals instead
-    of cancelling, and a one-sided surface shades smoothly.
+#: a vertex in at most this many triangles compares each with each (:func:`corner_normals`)
+PAIRWISE_DEGREE = 32
 
-    At each vertex the faces split into two sides by the sign of their normals along the vertex's
-    principal normal axis (the eigenvector of the largest eigenvalue of the area-weighted sum of
-    n n^T over its faces: the axis a surface's normals share, whichever way each side faces). A
-    corner's normal is the area-weighted mean normal of the faces on its face's side. Linear in the
-    number of corners (a vertex in many triangles, a fan's centre, costs nothing extra). Every
-    corner gets its own vertex (three per triangle). A corner whose side has no area gets its
-    triangle's normal, or +y when the triangle has none either.
+
+def corner_normals(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices, normals, triangles) with a normal per triangle corner: the area-weighted mean of
+    the normals of the triangles at that corner's vertex that face the same side (normals less than
+    90 degrees from this triangle's), so a smooth surface shades smoothly, a crease sharper than a
+    right angle stays sharp, and the two sides of a two-sided mesh (each face listed once per side,
+    sharing vertices) keep their own normals instead of cancelling. Every corner gets its own
+    vertex (three per triangle). A corner whose faces have no area gets its triangle's normal, or
+    +y when the triangle has none either.
+
+    That compares the triangles at a vertex pairwise; at a vertex in more than
+    :data:`PAIRWISE_DEGREE` of them (a fan's centre, a sphere's pole) that would cost the square of
+    their number, so there they split into two sides instead by the sign of their normals along an
+    axis, each corner taking its side's mean: the triangles' mean normal (area-weighted), or where
+    that cancels (a two-sided fan) the vertex's principal normal axis (the eigenvector of the
+    largest eigenvalue of the area-weighted sum of n n^T). Linear, and right for a smooth fan,
+    however narrow, and for a two-sided one; a sharp crease through such a vertex is smoothed.
 
     >>> v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
     >>> _, n, _ = corner_normals(v, np.array([[0, 1, 2], [0, 2, 1]]))  # one triangle, both sides
@@ -209,14 +217,37 @@ def corner_normals(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray
     unit = np.divide(face, size, out=np.zeros_like(face), where=size > 0)
     corner_vertex = t.ravel()
     tri = np.arange(corner_vertex.shape[0]) // 3
-    # each vertex's principal normal axis: sum over its faces of |f| u u^T
-    moment = np.zeros((v.shape[0], 3, 3))
-    np.add.at(moment, corner_vertex, size[tri, :, None] * unit[tri, :, None] * unit[tri, None, :])
-    axis = np.linalg.eigh(moment)[1][:, :, -1]
-    side = (np.einsum("ij,ij->i", unit[tri], axis[corner_vertex]) < 0.0).astype(np.int64)
-    total = np.zeros((v.shape[0], 2, 3))
-    np.add.at(total, (corner_vertex, side), face[tri])
-    normal = total[corner_vertex, side]
+    # the triangles at each vertex (CSR): vertex u's are at[first[u]:first[u + 1]]
+    order = np.argsort(corner_vertex, kind="stable")
+    at, first = order // 3, np.searchsorted(corner_vertex[order], np.arange(v.shape[0] + 1))
+    degree = first[corner_vertex + 1] - first[corner_vertex]
+    normal = np.zeros((corner_vertex.shape[0], 3))
+    # pairwise: every (corner, triangle at its vertex) pair of a small vertex, those facing its side
+    small = np.flatnonzero(degree <= PAIRWISE_DEGREE)
+    count = degree[small]
+    corner = np.repeat(small, count)
+    offset = np.arange(corner.shape[0]) - np.repeat(np.cumsum(count) - count, count)
+    other = at[first[corner_vertex[corner]] + offset]
+    same_side = np.einsum("ij,ij->i", unit[corner // 3], unit[other]) > 0.0
+    np.add.at(normal, corner[same_side], face[other[same_side]])
+    big = np.flatnonzero(degree > PAIRWISE_DEGREE)
+    if big.shape[0]:  # by the principal axis: the sides' sums per vertex
+        at_big, tri_big = corner_vertex[big], tri[big]
+        moment = np.zeros((v.shape[0], 3, 3))
+        np.add.at(moment, at_big, size[tri_big, :, None] * unit[tri_big, :, None] * unit[tri_big, None, :])
+        vertices = np.unique(at_big)
+        mean, weight = np.zeros((v.shape[0], 3)), np.zeros(v.shape[0])
+        np.add.at(mean, at_big, face[tri_big])
+        np.add.at(weight, at_big, size[tri_big, 0])
+        length = np.linalg.norm(mean[vertices], axis=1, keepdims=True)
+        one_sided = length > 1e-6 * weight[vertices, None]  # (two sides cancel to rounding)
+        axis = np.zeros((v.shape[0], 3))
+        axis[vertices] = np.where(one_sided, mean[vertices] / np.where(one_sided, length, 1.0),
+                                  np.linalg.eigh(moment[vertices])[1][:, :, -1])
+        side = (np.einsum("ij,ij->i", unit[tri_big], axis[at_big]) < 0.0).astype(np.int64)
+        total = np.zeros((v.shape[0], 2, 3))  # (a big vertex's corners are its triangles, one each)
+        np.add.at(total, (at_big, side), face[tri_big])
+        normal[big] = total[at_big, side]
     length = np.linalg.norm(normal, axis=1, keepdims=True)
     fallback = np.where(size[tri] > 0, unit[tri], np.array([0.0, 1.0, 0.0]))
     normal = np.where(length > 0, normal / np.where(length > 0, length, 1.0), fallback)

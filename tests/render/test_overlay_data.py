@@ -137,16 +137,25 @@ def test_a_two_sided_mesh_keeps_a_normal_per_side():
     along = np.einsum("ij,ij->i", n, radial / np.linalg.norm(radial, axis=1, keepdims=True))
     half = along.shape[0] // 2
     assert (along[:half] < -math.cos(math.radians(8))).all() and (along[half:] > math.cos(math.radians(8))).all()
-    # a cone drawn as a fan of 4000 triangles round its apex (one side): every corner at the apex gets
-    # the axis, by symmetry (the sides' pairwise comparison cost the square of the fan's size here)
-    k = 4000
-    ring = np.stack([np.cos(2 * np.pi * np.arange(k) / k), np.sin(2 * np.pi * np.arange(k) / k), np.zeros(k)], 1)
-    cone = np.vstack([[0.0, 0.0, 1.0], ring])
-    fan = np.stack([np.zeros(k, int), 1 + np.arange(k), 1 + (np.arange(k) + 1) % k], 1)
-    v, n, _ = corner_normals(cone, fan)
-    apex = np.all(v == [0.0, 0.0, 1.0], axis=1)
-    assert apex.sum() == k
-    np.testing.assert_allclose(n[apex], np.tile([0.0, 0.0, 1.0], (k, 1)), atol=1e-9)
+    # a cone drawn as a fan of 4000 triangles round its apex (one side), wide and narrow: every
+    # corner at the apex gets the axis, by symmetry (compared pairwise, the fan cost the square of its
+    # size; split along the principal axis, the narrow one came out in two halves)
+    for k, height in ((4000, 1.0), (4000, 5.0)):
+        ring = np.stack([np.cos(2 * np.pi * np.arange(k) / k), np.sin(2 * np.pi * np.arange(k) / k), np.zeros(k)], 1)
+        cone = np.vstack([[0.0, 0.0, height], ring])
+        fan = np.stack([np.zeros(k, int), 1 + np.arange(k), 1 + (np.arange(k) + 1) % k], 1)
+        v, n, _ = corner_normals(cone, fan)
+        apex = np.all(v == [0.0, 0.0, height], axis=1)
+        assert apex.sum() == k
+        np.testing.assert_allclose(n[apex], np.tile([0.0, 0.0, 1.0], (k, 1)), atol=1e-9)
+    # a closed one-sided cube: its faces meet at right angles, so every corner keeps its face's normal
+    corners = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)])
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    cube = np.array([tri for a, b, c, d in quads for tri in ((a, b, c), (a, c, d))])
+    v, n, t = corner_normals(corners, cube)
+    face = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+    np.testing.assert_allclose(n, np.repeat(face / np.linalg.norm(face, axis=1, keepdims=True), 3, axis=0),
+                               atol=1e-12)
 
 
 def test_flake_mesh_loads_with_unit_normals(make_scene):
