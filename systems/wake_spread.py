@@ -261,8 +261,8 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
             d1 = x[c, 1] - x[a, 1]
             d2 = x[c, 2] - x[a, 2]
             dist2 = d0 * d0 + d1 * d1 + d2 * d2
-            reach = r[a] + r[c] + margin + wake_margin  # (at least either cutoff of the pairs below)
-            if t != q and dist2 < reach * reach:
+            widest = r[a] + r[c] + margin + wake_margin  # (at least either cutoff of the pairs below)
+            if t != q and dist2 < widest * widest:
                 near_list[near_used] = t
                 near_used += 1
             if layer[t] >= 0 or w[c] == 0.0:
@@ -320,8 +320,9 @@ def spread_wake(x: np.ndarray, r: np.ndarray, w: np.ndarray, asleep: np.ndarray,
 
     ``slept``: who slept through the broadphase (bool per particle); those of them no longer
     ``asleep`` are the woken seeds. Sleepers woken here get ``asleep`` False and ``rest_time`` 0 (in
-    place). ``margin``, ``wake_margin`` (m): the broadphase's. Returns ``(i, j, woken)``: the pairs
-    (int32, ``i < j``) of two particles in ``slept``, at least one now awake, that the narrowphase
-    must solve (see the module docstring), and how many sleepers woke here.
+    place). ``margin``, ``wake_margin`` (m, >= 0 as its parameters are): the broadphase's. Returns
+    ``(i, j, woken)``: the pairs (int32, ``i < j``) of two particles in ``slept``, at least one now
+    awake, that the narrowphase must solve (see the module docstring), and how many sleepers woke
+    here.
     """
     return _spread(x, r, w, asleep, rest_time, slept, int(depth), float(margin), float(wake_margin))
