@@ -430,25 +430,19 @@ def _absorb_active(prev_n, row_start, entry_part, entry_imp, row_id, moved, new_
 
 
 @njit
-def _row_of(sorted_ids, by_id, key):  # pragma: no cover - compiled
-    """The current row of particle id ``key`` (``sorted_ids`` the ids in order, ``by_id`` their rows), -1 if none."""
-    p = np.searchsorted(sorted_ids, key)
-    return by_id[p] if p < sorted_ids.shape[0] and sorted_ids[p] == key else -1
-
-
-@njit
-def _compact(key_lo, key_hi, imp, stamp, valid, since, sorted_ids, by_id, n_lo, n_hi, n_imp, n_stamp,
+def _compact(key_lo, key_hi, imp, stamp, valid, since, row_lo, row_hi, n_lo, n_hi, n_imp, n_stamp,
              fill):  # pragma: no cover - compiled
-    """The counting entries (flags by the current rows, which ``sorted_ids``/``by_id`` find by id; an
-    entry of a particle killed since counts no more): with ``fill`` written into the fresh table
+    """The counting entries (flags by the current rows; ``row_lo``, ``row_hi``: each slot's two
+    particles' current rows, -1 for one killed since, whose entries count no more): with ``fill``
+    written into the fresh table
     ``n_*`` (empty keys), else only counted. Returns how many."""
     k = 0
     for e in range(key_lo.shape[0]):
         lo = key_lo[e]
         if lo == -1:
             continue
-        a = _row_of(sorted_ids, by_id, lo)
-        b = _row_of(sorted_ids, by_id, key_hi[e])
+        a = row_lo[e]
+        b = row_hi[e]
         if a < 0 or b < 0 or not (valid[a] and valid[b]) or stamp[e] < since[a] or stamp[e] < since[b]:
             continue
         if fill:
@@ -533,9 +527,10 @@ class Dormant:
 
     def _compacted(self, view: DormantView, ids: np.ndarray, incoming: int) -> DormantView:
         """The table rewritten with its counting entries only, with room for ``incoming`` more."""
-        by_id = np.argsort(ids, kind="stable")
-        sorted_ids = ids[by_id]
-        args = (view.key_lo, view.key_hi, view.imp, view.stamp, view.valid, view.since, sorted_ids, by_id)
+        taken = view.key_lo != -1  # (each slot's particles by their ids, as the active table finds them)
+        row_lo, row_hi = np.full(taken.shape[0], -1, np.int64), np.full(taken.shape[0], -1, np.int64)
+        row_lo[taken], row_hi[taken] = old_rows(ids, view.key_lo[taken]), old_rows(ids, view.key_hi[taken])
+        args = (view.key_lo, view.key_hi, view.imp, view.stamp, view.valid, view.since, row_lo, row_hi)
         live = int(_compact(*args, view.key_lo, view.key_hi, view.imp, view.stamp, False))
         slots = _slots_for(live + incoming)
         fresh = self._fresh(view.valid.shape[0], slots)._replace(valid=view.valid, since=view.since, gpn=view.gpn,
