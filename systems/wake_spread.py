@@ -44,21 +44,30 @@ their contacts take it up, and disturb the heap around them more than the wake i
 
 **How the neighbours are found**, without a grid of all the sleepers: cells of edge
 ``h = (2 r_max + margin + wake_margin)(1 + 1e-6)`` (``r_max`` the largest radius of a sleeper;
-two particles within a pair's cutoff lie in the same or adjacent cells). A pass over the particles
-finds ``r_max`` and the seeds; a second marks, in a hashed bit table of :data:`TABLE_PER_MARK`
-slots per mark, every cell within ``depth + 1`` cells of a seed (a particle of layer k is at most k
-cells from layer 0, its partners one cell farther); a third keeps the sleepers in marked cells
-(a hash collision keeps one out of reach: with at most 1/16 of the slots set, rarely). Those are
-sorted into a small hashed grid (counting sort), in which the layers are found breadth first and
-then the pairs, each pair found from both of its particles and kept from one (exact cell keys
-are compared, so collisions cost time only). The particles of a cell share its neighbour list (the
-27 cells' particles), found once, for both passes; a particle the layers grow from keeps the
-neighbours within the larger pair cutoff it met, so the pairs pass scans only the last layer's
-cells. When the seeds' marks would outnumber the particles,
-every sleeper is kept instead and gridded. Cost: nothing in
-a substep that woke nobody; else three passes over the particles plus the search among those kept,
-which reads its grid in breadth-first order, not in memory order. The order of everything is the
-index order, so the result is the same on every run and any thread count.
+two particles within a pair's cutoff lie in the same or adjacent cells; a box of sleepers wider than
+:data:`AXIS_CELLS` cells gets wider cells). A pass over the particles finds ``r_max``, the box and
+the seeds; a second marks, in a hashed bit table of :data:`TABLE_PER_MARK` slots per mark, every cell
+within ``depth + 1`` cells of a seed (a particle of layer k is at most k cells from layer 0, its
+partners one cell farther); a third keeps the sleepers in marked cells (a hash collision keeps one
+out of reach: with at most 1/16 of the slots set, rarely). When the seeds' marks would outnumber
+the particles, every sleeper is kept instead.
+
+The kept ones are copied cell by cell into a local array of (x, y, z, r), the cells in the order
+of their packed key ``(cz, cy, cx)``: rows of cells along x, row after row, so the three cells
+``dx = -1, 0, 1`` of a row are one run of that array and a particle's 27 cells are nine runs, and
+particles close in space are close in memory. The cells are grouped through a hashed bucket per
+particle (linear) and then sorted by key (the cells only, fewer than the particles); each cell's
+nine runs come from one walk along the sorted keys per row offset. The layers are then found
+breadth first, one layer after the other, each in memory order, and then the pairs, each pair
+found from both of its particles and kept from one. The tests inside a run are branch-free: a
+run is read in sequence at a few ns per candidate (a branch per candidate, mispredicted at
+random, cost as much as the reads). A particle the layers grow from keeps the neighbours within
+the larger pair cutoff it met, so the pairs pass scans only the last layer's cells.
+
+Cost: nothing in a substep that woke nobody; else three passes over the particles plus the search
+among those kept (``python -m benchmarks.dense_slope --n 100000 --settled --disturb 1000`` times the
+step of a wake from 1,000 sleepers in a settled deposit). Everything is in index and key order, so
+the result is the same on every run and any thread count.
 """
 
 from __future__ import annotations
@@ -74,8 +83,11 @@ __all__ = ["spread_wake"]
 
 #: Relative enlargement of the cell, so rounding never puts two particles within a cutoff two cells apart.
 CELL_GUARD = 1e-6
-#: Cell coordinates are clamped to +-2^40 (a far-away cell only shares a bucket with another: still exact).
-CELL_CLAMP = float(1 << 40)
+#: Bits per axis of a packed cell key ``(cz << 42) | (cy << 21) | cx``.
+AXIS_BITS = 21
+#: Cells per axis: coordinates 1 .. AXIS_CELLS, so a neighbour's (0 .. AXIS_CELLS + 1) never carries
+#: into the next axis' bits and key + (dz << 42) + (dy << 21) + dx is the neighbour's key.
+AXIS_CELLS = (1 << AXIS_BITS) - 3
 
 #: Slots of the hashed mark table per mark: at most 1/16 of them are set, so a sleeper out of reach
 #: is kept by chance with a probability of 1/16 at most.
@@ -83,9 +95,15 @@ TABLE_PER_MARK = 16
 
 
 @njit(inline="always")
-def _axis(value, inv_h):  # pragma: no cover - compiled
-    c = min(max(value * inv_h, -CELL_CLAMP), CELL_CLAMP)
-    return np.int64(math.floor(c))
+def _axis(value, lo, inv_h):  # pragma: no cover - compiled
+    """The cell coordinate 1 .. AXIS_CELLS of ``value`` (m) along an axis starting at ``lo``."""
+    c = math.floor((value - lo) * inv_h)
+    return np.int64(min(max(c, 0.0), AXIS_CELLS - 1.0)) + 1
+
+
+@njit(inline="always")
+def _key(cx, cy, cz):  # pragma: no cover - compiled
+    return (cz << (2 * AXIS_BITS)) | (cy << AXIS_BITS) | cx
 
 
 @njit
@@ -94,25 +112,6 @@ def _pow2_at_least(k):  # pragma: no cover - compiled
     while size < k:
         size *= 2
     return size
-
-
-@njit(inline="always")
-def _neighbours(q, cell, start, rows, gmask, found):  # pragma: no cover - compiled
-    """Write into ``found`` the local indices of the particles in the 27 cells around (and in)
-    local particle q's cell, q itself included; returns how many (a bucket's other cells, hash
-    collisions, are left out by their exact cell)."""
-    k = 0
-    for dz in range(-1, 2):
-        for dy in range(-1, 2):
-            for dx in range(-1, 2):
-                cx, cy, cz = cell[q, 0] + dx, cell[q, 1] + dy, cell[q, 2] + dz
-                b = spatial_hash(cx, cy, cz, gmask)
-                for s in range(start[b], start[b + 1]):
-                    t = rows[s]
-                    if cell[t, 0] == cx and cell[t, 1] == cy and cell[t, 2] == cz:
-                        found[k] = t
-                        k += 1
-    return k
 
 
 @njit
@@ -124,42 +123,107 @@ def _grown(a, size):  # pragma: no cover - compiled
 
 
 @njit
-def _candidates(q, cell, cell_of, start, rows, gmask, found, listed, listed_n, lists, used):  # pragma: no cover
-    """Local particle q's neighbours (the particles in the 27 cells around its own, :func:`_neighbours`,
-    in that order): its cell's list, found the first time one of the cell's particles asks and kept
-    in ``lists`` (grown when full; ``used`` entries taken). Returns (lists, used, first, count)."""
-    cid = cell_of[q]
-    if listed[cid] < 0:
-        count = _neighbours(q, cell, start, rows, gmask, found)
-        if used + count > lists.shape[0]:
-            lists = _grown(lists, 2 * (used + count))
-        lists[used : used + count] = found[:count]
-        listed[cid] = used
-        listed_n[cid] = count
-        used += count
-    return lists, used, listed[cid], listed_n[cid]
+def _cells_by_key(keys, gmask):  # pragma: no cover - compiled
+    """The kept particles (cell ``keys[t]``, index order) grouped into their cells, the cells in key order.
+
+    Returns (cell_of, ckey): kept particle t is in cell ``cell_of[t]``, cell c has key ``ckey[c]``
+    (ascending). Particles are grouped by hashed bucket first (a counting sort, linear), the
+    distinct cells of each bucket found by comparing keys (a bucket holds few cells), then only
+    the cells are sorted (fewer than the particles)."""
+    k = keys.shape[0]
+    size = gmask + 1
+    bucket = np.empty(k, dtype=np.int64)
+    start = np.zeros(size + 1, dtype=np.int64)
+    for t in range(k):
+        key = keys[t]
+        bucket[t] = spatial_hash(key & 0x1FFFFF, (key >> AXIS_BITS) & 0x1FFFFF, key >> (2 * AXIS_BITS), gmask)
+        start[bucket[t] + 1] += 1
+    for b in range(size):
+        start[b + 1] += start[b]
+    fill = start[:size].copy()
+    rows = np.empty(k, dtype=np.int64)  # kept t, bucket by bucket
+    for t in range(k):
+        rows[fill[bucket[t]]] = t
+        fill[bucket[t]] += 1
+    cell_of = np.empty(k, dtype=np.int64)
+    ckey = np.empty(k, dtype=np.int64)
+    cells = 0
+    for b in range(size):
+        first = cells
+        for u in range(start[b], start[b + 1]):
+            t = rows[u]
+            cell_of[t] = -1
+            for o in range(first, cells):
+                if ckey[o] == keys[t]:
+                    cell_of[t] = o
+                    break
+            if cell_of[t] < 0:
+                ckey[cells] = keys[t]
+                cell_of[t] = cells
+                cells += 1
+    order = np.argsort(ckey[:cells])  # (the keys are distinct: any sort gives this order)
+    rank = np.empty(cells, dtype=np.int64)
+    for c in range(cells):
+        rank[order[c]] = c
+    for t in range(k):
+        cell_of[t] = rank[cell_of[t]]
+    return cell_of, ckey[:cells][order]
+
+
+@njit
+def _runs_around(ckey, cstart):  # pragma: no cover - compiled
+    """For each cell c (keys ``ckey`` ascending, particles ``cstart[c] .. cstart[c + 1] - 1``), the
+    particles of the 27 cells around and with it as 9 runs, one per row (dz, dy) in that order:
+    ``runs[c, 2 o] .. runs[c, 2 o + 1] - 1`` for o = 3 (dz + 1) + (dy + 1). The cells dx = -1, 0, 1 of
+    a row are neighbours in key order, so their particles are one run, in that order. One pointer per
+    row walks the keys once (the rows' keys grow with c's)."""
+    cells = ckey.shape[0]
+    runs = np.empty((cells, 18), dtype=np.int64)
+    at = np.zeros(9, dtype=np.int64)
+    for c in range(cells):
+        for o in range(9):
+            dz, dy = o // 3 - 1, o % 3 - 1
+            centre = ckey[c] + (dz << (2 * AXIS_BITS)) + (dy << AXIS_BITS)
+            p = at[o]
+            while p < cells and ckey[p] < centre - 1:
+                p += 1
+            at[o] = p
+            q = p
+            while q < cells and ckey[q] <= centre + 1:
+                q += 1
+            runs[c, 2 * o] = cstart[p]
+            runs[c, 2 * o + 1] = cstart[q]
+    return runs
 
 
 @njit
 def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # pragma: no cover - compiled
     """The kernel of :func:`spread_wake`: returns (pair i, pair j, newly woken count)."""
     n = x.shape[0]
-    # the cell: the largest sleeper's radius, both cutoffs
+    # the cell: the largest sleeper's radius, both cutoffs; the box of the sleepers
     rmax = 0.0
     seeds = 0
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
     for i in range(n):
         if slept[i]:
             if r[i] > rmax:
                 rmax = r[i]
             if not asleep[i]:
                 seeds += 1
+            if math.isfinite(x[i, 0] + x[i, 1] + x[i, 2]):
+                for a in range(3):
+                    lo[a] = min(lo[a], x[i, a])
+                    hi[a] = max(hi[a], x[i, a])
     empty = np.zeros(0, dtype=np.int32)
     if seeds == 0:
         return empty, empty, 0
     h = (2.0 * rmax + margin + wake_margin) * (1.0 + CELL_GUARD)
     if not h > 0.0:
         return empty, empty, 0  # (points with no margin: nothing is within a cutoff of 0)
-    inv_h = 1.0 / h
+    for a in range(3):  # (a box wider than AXIS_CELLS cells gets larger cells: still exact, only slower)
+        h = max(h, (hi[a] - lo[a]) / (AXIS_CELLS - 1.0) * (1.0 + CELL_GUARD))
+    inv_h = 1.0 / h if math.isfinite(h) else 0.0
     reach = depth + 1  # cells around a seed in which its layers and their partners lie
     side = 2 * reach + 1
     # keep the sleepers near a seed (or all of them when the seeds' marks would outnumber the
@@ -171,147 +235,122 @@ def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # p
     if not keep_all:
         for i in range(n):
             if slept[i] and not asleep[i] and math.isfinite(x[i, 0] + x[i, 1] + x[i, 2]):
-                cx, cy, cz = _axis(x[i, 0], inv_h), _axis(x[i, 1], inv_h), _axis(x[i, 2], inv_h)
+                cx, cy, cz = _axis(x[i, 0], lo[0], inv_h), _axis(x[i, 1], lo[1], inv_h), _axis(x[i, 2], lo[2], inv_h)
                 for dz in range(-reach, reach + 1):
                     for dy in range(-reach, reach + 1):
                         for dx in range(-reach, reach + 1):
                             marks[spatial_hash(cx + dx, cy + dy, cz + dz, mask)] = True
     near = np.empty(n, dtype=np.int64)
+    keys = np.empty(n, dtype=np.int64)
     k = 0
     for i in range(n):
         if not slept[i] or not math.isfinite(x[i, 0] + x[i, 1] + x[i, 2]):
             continue
-        if keep_all or marks[spatial_hash(_axis(x[i, 0], inv_h), _axis(x[i, 1], inv_h), _axis(x[i, 2], inv_h),
-                                          mask)]:
+        cx, cy, cz = _axis(x[i, 0], lo[0], inv_h), _axis(x[i, 1], lo[1], inv_h), _axis(x[i, 2], lo[2], inv_h)
+        if keep_all or marks[spatial_hash(cx, cy, cz, mask)]:
             near[k] = i
+            keys[k] = _key(cx, cy, cz)
             k += 1
-    # a hashed grid over them: bucket b holds local rows start[b] .. start[b + 1] - 1
-    size = _pow2_at_least(2 * k)
-    gmask = size - 1
-    cell = np.empty((k, 3), dtype=np.int64)
-    bucket = np.empty(k, dtype=np.int64)
-    start = np.zeros(size + 1, dtype=np.int64)
+    # the kept particles copied cell by cell, cells in key order (rows of cells along x, row after
+    # row, plane after plane), index order inside a cell: place s holds (x, y, z, r) in xr[s], its row
+    # orig[s], whether immovable fixed[s]; cell c holds places cstart[c] .. cstart[c + 1] - 1
+    cell_of, ckey = _cells_by_key(keys[:k], _pow2_at_least(2 * k) - 1)
+    cells = ckey.shape[0]
+    cstart = np.zeros(cells + 1, dtype=np.int64)
     for t in range(k):
+        cstart[cell_of[t] + 1] += 1
+    for c in range(cells):
+        cstart[c + 1] += cstart[c]
+    cfill = cstart[:cells].copy()
+    orig = np.empty(k, dtype=np.int64)
+    scell = np.empty(k, dtype=np.int64)
+    xr = np.empty((k, 4))
+    fixed = np.empty(k, dtype=np.bool_)
+    layer = np.full(k, -1, dtype=np.int64)  # contact layers from the seeds (-1: not reached)
+    for t in range(k):  # (t in index order: stable)
+        s = cfill[cell_of[t]]
+        cfill[cell_of[t]] += 1
         i = near[t]
-        cell[t, 0], cell[t, 1], cell[t, 2] = _axis(x[i, 0], inv_h), _axis(x[i, 1], inv_h), _axis(x[i, 2], inv_h)
-        bucket[t] = spatial_hash(cell[t, 0], cell[t, 1], cell[t, 2], gmask)
-        start[bucket[t] + 1] += 1
-    for b in range(size):
-        start[b + 1] += start[b]
-    fill = start[:size].copy()
-    rows = np.empty(k, dtype=np.int64)  # local indices, bucket by bucket, index order inside a bucket
-    for t in range(k):
-        rows[fill[bucket[t]]] = t
-        fill[bucket[t]] += 1
-    # each kept particle's cell as a number (the cells of a bucket numbered in the order they come):
-    # the particles of a cell share their neighbour list, found once (_candidates)
-    cell_of = np.empty(k, dtype=np.int64)
-    cells = 0
-    seen = np.empty(k, dtype=np.int64)  # one particle of each cell met so far in the bucket
-    for b in range(size):
-        distinct = 0
-        for u in range(start[b], start[b + 1]):
-            t = rows[u]
-            cell_of[t] = -1
-            for v in range(distinct):  # (a bucket holds few cells, however many particles)
-                o = seen[v]
-                if cell[o, 0] == cell[t, 0] and cell[o, 1] == cell[t, 1] and cell[o, 2] == cell[t, 2]:
-                    cell_of[t] = cell_of[o]
-                    break
-            if cell_of[t] < 0:
-                cell_of[t] = cells
-                cells += 1
-                seen[distinct] = t
-                distinct += 1
-    listed = np.full(cells, -1, dtype=np.int64)  # where a cell's neighbour list starts in `lists`
-    listed_n = np.zeros(cells, dtype=np.int64)
-    lists = np.empty(max(64, 4 * k), dtype=np.int64)  # (grown when needed; at most 27 k entries)
-    used = 0
-    # breadth first: layer 0 the woken seeds (index order), then outwards
-    layer = np.full(k, -1, dtype=np.int64)
-    queue = np.empty(k, dtype=np.int64)
-    head = tail = 0
-    for t in range(k):
-        if not asleep[near[t]]:
-            layer[t] = 0
-            queue[tail] = t
-            tail += 1
+        orig[s] = i
+        scell[s] = cell_of[t]
+        xr[s, 0], xr[s, 1], xr[s, 2], xr[s, 3] = x[i, 0], x[i, 1], x[i, 2], r[i]
+        fixed[s] = w[i] == 0.0
+        if not asleep[i]:
+            layer[s] = 0  # the seeds
+    runs = _runs_around(ckey, cstart)
+    # layer by layer (breadth first), each in place order: a particle's candidates are the particles
+    # of the 27 cells around its own, in (dz, dy, dx) order, index order inside a cell (itself too);
+    # each particle the layers grow from keeps those within the larger pair cutoff (near_list)
     woken = 0
-    found = np.empty(k, dtype=np.int64)  # a particle's neighbours: local indices in its 27 cells
-    # for each particle the layers grow from, its neighbours within the larger pair cutoff
     near_first = np.full(k, -1, dtype=np.int64)
     near_count = np.zeros(k, dtype=np.int64)
     near_list = np.empty(max(64, 8 * k), dtype=np.int64)
     near_used = 0
-    while head < tail:
-        q = queue[head]
-        head += 1
-        if layer[q] >= depth:
-            continue
-        a = near[q]
-        lists, used, first, count = _candidates(q, cell, cell_of, start, rows, gmask, found, listed, listed_n, lists,
-                                                used)
-        if near_used + count > near_list.shape[0]:
-            near_list = _grown(near_list, 2 * (near_used + count))
-        near_first[q] = near_used
-        for f in range(first, first + count):
-            t = lists[f]
-            c = near[t]
-            d0 = x[c, 0] - x[a, 0]
-            d1 = x[c, 1] - x[a, 1]
-            d2 = x[c, 2] - x[a, 2]
-            dist2 = d0 * d0 + d1 * d1 + d2 * d2
-            widest = r[a] + r[c] + margin + wake_margin  # (at least either cutoff of the pairs below)
-            if t != q and dist2 < widest * widest:
-                near_list[near_used] = t
-                near_used += 1
-            if layer[t] >= 0 or w[c] == 0.0:
-                continue  # woken already, or static scenery (never woken)
-            cut = r[a] + r[c] + margin
-            if dist2 < cut * cut:
-                layer[t] = layer[q] + 1
-                asleep[c] = False
-                rest_time[c] = 0.0
-                queue[tail] = t
-                tail += 1
-                woken += 1
-        near_count[q] = near_used - near_first[q]
-    # the pairs, each from its woken end (two woken: from the lower index), into buffers that grow;
-    # a particle the layers grew from has its candidates within reach listed already (in order)
-    cap = 8 * tail + 64
+    for grow in range(depth):
+        reached = 0
+        for q in range(k):
+            if layer[q] != grow:
+                continue
+            near_first[q] = near_used
+            xa, ya, za, ra = xr[q, 0], xr[q, 1], xr[q, 2], xr[q, 3]
+            c = scell[q]
+            for o in range(9):
+                first, last = runs[c, 2 * o], runs[c, 2 * o + 1]
+                if near_used + last - first > near_list.shape[0]:
+                    near_list = _grown(near_list, 2 * (near_used + last - first))
+                for t in range(first, last):  # (branch-free but for a wake: the tests are data, not order)
+                    d0 = xr[t, 0] - xa
+                    d1 = xr[t, 1] - ya
+                    d2 = xr[t, 2] - za
+                    dist2 = d0 * d0 + d1 * d1 + d2 * d2
+                    widest = ra + xr[t, 3] + margin + wake_margin  # (at least either cutoff of the pairs below)
+                    near_list[near_used] = t
+                    near_used += (t != q) & (dist2 < widest * widest)
+                    cut = ra + xr[t, 3] + margin
+                    # not reached already, not static scenery (never woken), touching
+                    if (layer[t] < 0) & (not fixed[t]) & (dist2 < cut * cut):
+                        layer[t] = grow + 1
+                        asleep[orig[t]] = False
+                        rest_time[orig[t]] = 0.0
+                        reached += 1
+            near_count[q] = near_used - near_first[q]
+        woken += reached
+        if reached == 0:
+            break
+    # the pairs, in place order, each from its woken end (two woken: from the lower index), into
+    # buffers that grow; a particle the layers grew from has its candidates within reach listed
+    cap = 8 * k + 64
     pi = np.empty(cap, dtype=np.int32)
     pj = np.empty(cap, dtype=np.int32)
     m = 0
-    for e in range(tail):
-        p = queue[e]
-        a = near[p]
-        if near_first[p] >= 0:
-            source, first, count = near_list, near_first[p], near_count[p]
-        else:
-            lists, used, first, count = _candidates(p, cell, cell_of, start, rows, gmask, found, listed, listed_n,
-                                                    lists, used)
-            source = lists
-        for f in range(first, first + count):
-            t = source[f]
-            c = near[t]
-            both = layer[t] >= 0
-            if t == p or (both and c < a):
-                continue  # itself, or a pair found from c's side
-            d0 = x[c, 0] - x[a, 0]
-            d1 = x[c, 1] - x[a, 1]
-            d2 = x[c, 2] - x[a, 2]
-            cut = r[a] + r[c] + margin + (0.0 if both else wake_margin)
-            if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
-                if m == cap:
-                    cap *= 2
-                    pi = _grown(pi, cap)
-                    pj = _grown(pj, cap)
+    for p in range(k):
+        if layer[p] < 0:
+            continue
+        a = orig[p]
+        xa, ya, za, ra = xr[p, 0], xr[p, 1], xr[p, 2], xr[p, 3]
+        listed = near_first[p] >= 0
+        for o in range(1 if listed else 9):
+            if listed:
+                first, last = near_first[p], near_first[p] + near_count[p]
+            else:
+                first, last = runs[scell[p], 2 * o], runs[scell[p], 2 * o + 1]
+            if m + last - first > cap:
+                cap = 2 * (m + last - first)
+                pi = _grown(pi, cap)
+                pj = _grown(pj, cap)
+            for u in range(first, last):  # (branch-free: each candidate is written, and kept or not)
+                t = near_list[u] if listed else u
+                c = orig[t]
+                both = layer[t] >= 0
+                d0 = xr[t, 0] - xa
+                d1 = xr[t, 1] - ya
+                d2 = xr[t, 2] - za
+                cut = ra + xr[t, 3] + margin + (0.0 if both else wake_margin)
                 pi[m] = min(a, c)
                 pj[m] = max(a, c)
-                m += 1
-    pi = pi[:m]
-    pj = pj[:m]
-    return pi, pj, woken
+                # not itself, not a pair found from c's side (both woken, c the lower index), in reach
+                m += (t != p) & ((not both) | (c > a)) & (d0 * d0 + d1 * d1 + d2 * d2 < cut * cut)
+    return pi[:m], pj[:m], woken
 
 
 def spread_wake(x: np.ndarray, r: np.ndarray, w: np.ndarray, asleep: np.ndarray, rest_time: np.ndarray,

@@ -182,6 +182,27 @@ def test_spread_wake_in_a_large_deposit_equals_brute_force(seed, depth, seeds, g
     assert set(zip(pi.tolist(), pj.tolist(), strict=True)) == pairs and len(pi) == len(pairs)
 
 
+@pytest.mark.parametrize("apart", [3e6, 1e9])
+def test_spread_wake_in_a_box_wider_than_its_cell_keys_reach_equals_brute_force(apart):
+    """Two touching clusters of sleepers ``apart`` m from each other, one woken in each: the box
+    holds more than AXIS_CELLS cells of the pairs' cutoff along x, so the cells grow (up to one
+    cluster per cell), and the woken set and the pairs are still the brute-force answer."""
+    from systems.wake_spread import AXIS_CELLS
+
+    rng = np.random.default_rng(5)
+    cluster = np.stack(np.unravel_index(np.arange(64), (4, 4, 4)), axis=1) * 0.39
+    x = np.concatenate([cluster, cluster + np.array([apart, 0.0, 0.0])]) + rng.uniform(-0.001, 0.001, size=(128, 3))
+    r = np.full(128, 0.2)
+    assert apart / (2 * 0.2 + 0.005 + 0.05) > AXIS_CELLS
+    asleep = np.ones(128, dtype=bool)
+    asleep[[0, 64]] = False
+    w, slept = np.ones(128), np.ones(128, dtype=bool)
+    woken, pairs = _reference(x, r, w, asleep, slept, 2, 0.005, 0.05)
+    pi, pj, _ = spread_wake(x, r, w, asleep, np.zeros(128), slept, 2, 0.005, 0.05)
+    assert (~asleep).tolist() == woken.tolist() and 10 < woken.sum() < 128
+    assert set(zip(pi.tolist(), pj.tolist(), strict=True)) == pairs and len(pi) == len(pairs)
+
+
 def test_spread_wake_skips_non_finite_positions():
     """A sleeper with a NaN centre is neither woken nor paired (the guard reports it)."""
     x = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [np.nan, 0.0, 0.0]])
