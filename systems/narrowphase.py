@@ -69,7 +69,8 @@ particles were killed or spawned since; :mod:`systems.contact_memory`; ``warm_st
 is the fraction used, 1 by default): a stack's support forces carry over and
 Gauss-Seidel only corrects them, so tall stacks are stiff with few sweeps.
 
-**Ground.** With a terrain in the scene (``ground = true``), each particle that
+**Ground.** With a terrain in the scene and the terrain system running (``ground = true``; with
+the terrain system switched off nothing collides with the terrain), each particle that
 touches it (the terrain system's gap ``(y - s) n_y - r < 0``) and that the terrain
 system would not bounce (its own test, :func:`_ground_rows`) becomes a *ground row* in the same sweeps:
 an immovable plane with normal and Coulomb friction (``mu_p * terrain.friction``).
@@ -946,7 +947,8 @@ class Narrowphase(System):
         self.contacts = 0
         #: contact layers a wake spreads through in its substep (systems.wake_spread)
         self.spread_depth = self._spread_depth()
-        #: the terrains whose resting contacts join the solve (every one, in scene order)
+        #: the terrains whose resting contacts join the solve (every one, in scene order; none while
+        #: no terrain system runs)
         self.terrains: list[Terrain] = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
         #: free flight is integrated exactly, so an impact's moment of touch can be reconstructed
         scheme = integration_scheme(self.scene)
@@ -1011,17 +1013,18 @@ class Narrowphase(System):
         schedule = self.scene.schedule
         return any(e.system.stage == "integrate" and schedule.is_enabled(e) for e in schedule.entries)
 
-    def _terrain_rest_speed(self) -> float:
+    def _terrain_rest_speed(self) -> float | None:
         """The terrain system's ``rest_speed`` (m/s): the ground rows leave it the particles it would
-        bounce. Without an enabled terrain system nothing would bounce them, so every particle
-        touching the ground gets a row (infinity)."""
+        bounce. None without an enabled terrain system: then nothing collides with the terrain, so
+        there are no ground rows either (a particle falls through the ground whatever else touches
+        anywhere in the scene)."""
         from systems.terrain import TerrainCollision
 
         schedule = self.scene.schedule
         for entry in schedule.entries:
             if isinstance(entry.system, TerrainCollision) and schedule.is_enabled(entry):
                 return float(entry.system.rest_speed)
-        return math.inf
+        return None
 
     def process(self, dt: float) -> None:
         pairs: Pairs | None = self.scene.resources.get("pairs")
@@ -1037,6 +1040,7 @@ class Narrowphase(System):
             else:
                 self._scratch.forget()
             return
+        rest_speed = self._terrain_rest_speed()
         self.contacts = solve_contacts(
             cs, pairs, h=dt,
             iterations=self.iterations, position_iterations=self.position_iterations,
@@ -1045,8 +1049,9 @@ class Narrowphase(System):
             rest_drift=self._rest_drift,
             warm_start=self.warm_start, keep_sleeping=self.keep_sleeping,
             parallel=self.scene.threads > 1 and pairs.count >= PARALLEL_MIN,
-            terrains=self.terrains, gravity=acting_gravity(self.scene) if self._integrating() else None,
+            terrains=self.terrains if rest_speed is not None else (),
+            gravity=acting_gravity(self.scene) if self._integrating() else None,
             ballistic=self._ballistic,
-            ground_rest_speed=self._terrain_rest_speed(), scratch=self._scratch,
+            ground_rest_speed=math.inf if rest_speed is None else rest_speed, scratch=self._scratch,
         )
         cs.scatter()

@@ -664,3 +664,37 @@ particles = {{ position = [[0.0, 2.0, 0.0]], radius = 0.1, mass = 1.0, restituti
     law = 0.9 * e**2  # dropped from 0.9 m above the contact point
     assert peak <= law * (1 + 1e-6)
     assert peak == pytest.approx(law, rel=0.005, abs=9.81 * dt * dt / 8)
+
+
+@pytest.mark.parametrize("pair_elsewhere", [False, True])
+def test_with_the_terrain_system_off_a_ball_falls_through_the_ground_whatever_touches_elsewhere(make_scene,
+                                                                                                pair_elsewhere):
+    """A ball resting on flat ground, the terrain system then switched off: nothing collides with the
+    terrain, so it falls freely, y(t) = y0 - g t^2 / 2 (exact integration), alone or with a touching
+    pair 7 m away (which once gave the ball a ground row in the narrowphase: it stayed up with the
+    pair and fell without it)."""
+    others = ", [5.0, 0.2, 5.0], [5.399, 0.2, 5.0]" if pair_elsewhere else ""
+    s = make_scene(f"""
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [16.0, 16.0], cell = 0.5 }}
+[[entities]]
+name = "ball"
+particles = {{ position = [[0.0, 0.2, 0.0]{others}], radius = 0.2 }}
+""", name=f"fall_{pair_elsewhere}.toml")
+    ball = s.component("ball", ParticleBlock)
+    s.step(60)
+    assert abs(ball.position[0, 1] - 0.2) < 1e-3 and abs(ball.velocity[0, 1]) < 1e-6  # resting
+    ball.velocity[0] = 0.0
+    y0 = ball.position[0, 1]
+    s.schedule.set_enabled("terrain", False)
+    s.step(60)
+    t = 60 * s.dt
+    assert ball.position[0, 1] == pytest.approx(y0 - 9.81 * t * t / 2, rel=1e-9)
