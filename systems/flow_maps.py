@@ -32,7 +32,9 @@ and at the end (:meth:`FlowMaps.maps`):
 The peaks take in the state at the end of the run too (not only every ``every``
 steps). A particle counts as moving when |v| > ``moving_speed``. The *runout* summary
 (:meth:`FlowMaps.runout`) takes the ground under the highest particle of the released
-snow as the start and the affected cell (peak flow depth above ``min_depth``) farthest
+snow as the start (a particle is released once a record sees it moving, and counts where it was
+first seen: a boulder or scenery lying higher that never moves is not the start; while nothing
+has moved, the highest particle seen) and the affected cell (peak flow depth above ``min_depth``) farthest
 from it horizontally as the tip; the travel angle ("alpha angle" of avalanche
 statistics) is ``atan(drop / horizontal distance)`` between the two, ground to ground. The reach is
 that straight line, not the length along a curved path, and it takes spreading sideways as much
@@ -204,17 +206,68 @@ class FlowMaps(System):
         self.runout_written: dict[str, Any] = {}
         #: files of an earlier run that :meth:`write` removed last (a maps.png it could not draw anew)
         self.removed: list[Path] = []
-        self.start = self._highest_point()
+        # the released snow, by particle id (sorted): where each particle was first seen, and whether
+        # it has been seen moving since
+        self._seen_ids = np.zeros(0, dtype=np.int64)
+        self._seen_at = np.zeros((0, 3))
+        self._released = np.zeros(0, dtype=np.bool_)
+        self._highest_seen: np.ndarray | None = None  # the highest particle seen (while none was released)
+        #: the runout's start, (3,) m: where the highest particle of the released snow was first seen
+        #: (or, while none has moved, the highest particle seen); None without particles
+        self.start: np.ndarray | None = None
+        self._observe()
 
-    def _highest_point(self) -> np.ndarray | None:
-        best = None
+    def _observe(self) -> None:
+        """Bring the start up to the present state (see the module docstring): a particle is part of
+        the released snow once it is seen moving (``|v| > moving_speed``), and counts where it was
+        first seen (at setup, or the record after it was spawned). So a boulder or a block of
+        scenery that never moves cannot be the start, however high it lies, and a release zone is
+        measured from where its top was before it slid."""
+        ids, at, moving = [], [], []
         for _, (tr, _) in self.matches():
-            p = tr.position
-            if p.shape[0]:
-                top = p[int(np.argmax(p[:, 1]))]
-                if best is None or top[1] > best[1]:
-                    best = top.copy()
-        return best
+            b = tr.block
+            n = b.count
+            if n:
+                v = b.velocity[:n]
+                ids.append(b.id[:n])
+                at.append(b.position[:n])
+                with np.errstate(invalid="ignore", over="ignore"):
+                    moving.append(np.einsum("ij,ij->i", v, v) > self.moving_speed**2)
+        if not ids:
+            return
+        id_now, at_now, moving_now = np.concatenate(ids), np.concatenate(at), np.concatenate(moving)
+        where = self._where_seen(id_now)
+        new = where < 0
+        if new.any():  # (first seen now: spawned since the last record, or the first record)
+            fresh, first = np.unique(id_now[new], return_index=True)
+            merged = np.concatenate([self._seen_ids, fresh])
+            order = np.argsort(merged, kind="stable")
+            self._seen_ids = merged[order]
+            self._seen_at = np.concatenate([self._seen_at, at_now[new][first]])[order]
+            self._released = np.concatenate([self._released, np.zeros(fresh.shape[0], dtype=np.bool_)])[order]
+            where = self._where_seen(id_now)
+        self._released[where[moving_now]] = True
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(self._seen_at).all(axis=1)
+        candidates = self._released & finite
+        if candidates.any():
+            k = int(np.argmax(np.where(candidates, self._seen_at[:, 1], -np.inf)))
+            self.start = self._seen_at[k].copy()
+            return
+        ok = np.isfinite(at_now).all(axis=1)
+        if ok.any():
+            top = at_now[int(np.argmax(np.where(ok, at_now[:, 1], -np.inf)))]
+            if self._highest_seen is None or top[1] > self._highest_seen[1]:
+                self._highest_seen = top.copy()
+        self.start = None if self._highest_seen is None else self._highest_seen.copy()
+
+    def _where_seen(self, ids: np.ndarray) -> np.ndarray:
+        """Each id's index in the seen table, -1 for one not in it."""
+        k = np.searchsorted(self._seen_ids, ids)
+        inside = k < self._seen_ids.shape[0]
+        hit = np.zeros(ids.shape[0], dtype=np.bool_)
+        hit[inside] = self._seen_ids[k[inside]] == ids[inside]
+        return np.where(hit, k, -1)
 
     def process(self, dt: float) -> None:
         # Record once per `every` fixed steps (the system runs every substep).
@@ -228,9 +281,7 @@ class FlowMaps(System):
         self._recorded_at = self._substep
         # the start is the highest point snow was released from: with a rate emitter, particles
         # released later may start higher than the first ones
-        top = self._highest_point()
-        if top is not None and (self.start is None or top[1] > self.start[1]):
-            self.start = top
+        self._observe()
         self._bin()
         # peak depth, bulk speed and pressure: rho_flow = phi m / V of the moving particles (kg/m^3),
         # U = |sum m v| / sum m (m/s)

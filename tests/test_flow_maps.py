@@ -100,15 +100,15 @@ def test_deposit_volume_and_runout_of_a_known_state(make_scene):
 def test_the_travel_angle_is_measured_ground_to_ground_on_a_slope(make_scene):
     """On a plane falling towards +x at 20 degrees, a slab released 5 m above the ground at x = -8 and
     stopping at x = 6: the drop is the ground's, 14 tan 20 m, not the slab's 5 m more."""
-    text = SCENE.format(positions=[[-8.0, 0.0, 0.0], [-8.0, 0.0, 0.0]]).replace(
-        'function = "flat"', 'function = "incline", angle = 20.0')
-    s = make_scene(text)
+    def scene(positions: list, name: str):
+        return make_scene(SCENE.format(positions=positions).replace('function = "flat"',
+                                                                    'function = "incline", angle = 20.0'), name=name)
+
+    ground = float(scene([[-8.0, 0.0, 0.0], [-8.0, 0.0, 0.0]], "probe.toml").resources["terrain"].height_at(-8.0, 0.0))
+    s = scene([[-8.0, ground + 5.0, 0.0], [-8.0, ground + 4.0, 0.0]], "slab.toml")
     t = s.resources["terrain"]
     block = s.blocks()[0]
-    ground = float(t.height_at(-8.0, 0.0))
-    block.position[:2] = [[-8.0, ground + 5.0, 0.0], [-8.0, ground + 4.0, 0.0]]
     maps_system = s.schedule.by_name["flow_maps"].system
-    maps_system.start = maps_system._highest_point()
     block.position[:2] = [[6.0, float(t.height_at(6.0, 0.0)) + 0.2, 0.0],
                           [6.0, float(t.height_at(6.0, 1.0)) + 0.2, 1.0]]
     block.velocity[:2] = [[3.0, 0.0, 0.0], [0.0, 0.0, 4.0]]
@@ -117,6 +117,28 @@ def test_the_travel_angle_is_measured_ground_to_ground_on_a_slope(make_scene):
     drop = 14.0 * math.tan(math.radians(20.0))
     assert r["drop_m"] == pytest.approx(drop, rel=1e-9)
     assert r["alpha_deg"] == pytest.approx(math.degrees(math.atan2(drop, math.hypot(14.0, 1.0))), rel=1e-9)
+
+
+def test_a_boulder_lying_higher_that_never_moves_is_not_the_start(make_scene):
+    """Snow released at x = -8 (its top 1.2 m up) slides along flat ground; a boulder block lies 3 m
+    up at the far corner and never moves (integrate alone, no gravity: nothing moves it). The start is where the
+    top of the released snow was first seen, the ground under (-8, 1.2, 0): the same as without the
+    boulder (which once was the start, the reach then measured from it)."""
+    results = []
+    for boulder in (False, True):
+        text = SCENE.format(positions=[[-8.0, 1.2, 0.0], [-8.0, 0.2, 1.0]]).replace("[systems.flow_maps]",
+                                                                                  "[systems.integrate]\n[systems.flow_maps]")
+        if boulder:
+            text += ('[[entities]]\nname = "boulder"\n[entities.particles]\nposition = [[9.0, 3.0, 4.0]]\n'
+                     "radius = 0.5\n")
+        s = make_scene(text, name=f"boulder_{boulder}.toml")
+        snow = s.component("snow", ParticleBlock)
+        snow.velocity[:2] = [[10.0, 0.0, 0.0], [10.0, 0.0, 0.0]]
+        s.step(100)  # (1 s: the snow slides 10 m, to x = 2)
+        r = s.schedule.by_name["flow_maps"].system.runout()
+        results.append(r)
+        assert r["start"] == [-8.0, 0.0, 0.0]
+    assert results[0]["reach_m"] == results[1]["reach_m"] == pytest.approx(math.hypot(10.0, 1.0), abs=1.0)
 
 
 def test_maps_of_a_millimetre_scale_run_keep_their_digits(make_scene, tmp_path):
@@ -460,7 +482,7 @@ def test_a_start_over_nodata_is_not_on_the_ground(make_scene, tmp_path):
     only filled in for the physics, so the start is the particle's centre (y = 101), not "ground",
     and the drop to the tip (a data node at 100 m) is 1 m."""
     s = make_scene(_holey_scene(dem=_holey_dem(tmp_path), positions=[[-2.5, 101.0, 0.0], [0.5, 100.2, 0.0]],
-                                      velocities=[[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]]))
+                                      velocities=[[0.0, -1.0, 0.0], [5.0, 0.0, 0.0]]))
     r = s.schedule.by_name["flow_maps"].system.runout()
     assert r["start_on_ground"] is False
     assert r["start"] == [-2.5, 101.0, 0.0]
