@@ -114,8 +114,26 @@ def read_dem(path: str | Path) -> Dem:
         # (text mode: a byte-order mark is skipped, and \r\n and a bare \r end lines as \n does)
         with path.open(encoding="utf-8-sig", errors="strict") as fh:
             return _read(path, fh)
-    except (OSError, UnicodeDecodeError) as err:
+    except UnicodeDecodeError:
+        raise DemError(f"{path}: {_not_utf8(path)}") from None
+    except OSError as err:
         raise DemError(f"{path}: cannot read: {err}") from None
+
+
+def _not_utf8(path: Path) -> str:
+    """Where the file stops being UTF-8 text: its line and byte offset (the decoder's own position is
+    one inside its read buffer, not the file's)."""
+    offset = 0
+    with path.open("rb") as fh:
+        for number, line in enumerate(fh, start=1):  # (lines ended by \n: a \r-only file reads as one)
+            try:
+                line.decode("utf-8")
+            except UnicodeDecodeError as err:
+                at = offset + err.start
+                return (f"line {number}: byte {line[err.start]:#04x} at offset {at} is not UTF-8 text "
+                        "(an ESRI ASCII grid is plain ASCII)")
+            offset += len(line)
+    return "not UTF-8 text (an ESRI ASCII grid is plain ASCII)"  # (a sequence cut at the end of the file)
 
 
 def _read(path: Path, fh: TextIO) -> Dem:
@@ -404,8 +422,8 @@ def dem_bytes(
         f"cellsize {float(cellsize)!r}",
         f"NODATA_value {nodata:g}",
     ]
-    fmt = f"{{:.{decimals}f}}"
-    out += [" ".join(fmt.format(v) for v in row) for row in heights]
+    row_format = " ".join([f"%.{decimals}f"] * ncols)  # (one % per row: a third of a format call per value)
+    out += [row_format % tuple(row.tolist()) for row in heights]
     return ("\n".join(out) + "\n").encode("utf-8")
 
 

@@ -15,7 +15,9 @@ metadata
     ``steps``, ``t``, ``interrupted`` (True when Ctrl-C stopped the run early), ``failed`` (the
     error line when an error stopped it early, the guard's or a system's; "" when none),
     ``failed_step`` (the step that failed, 0 when none: the state written is as that step left
-    it, its systems before the failure having run; ``t`` is the time before it)
+    it, its systems before the failure having run; ``t`` is the time before it),
+    ``killed_reasons`` (r,) and ``killed_counts`` (r,): the particles removed during the run by
+    reason ("left terrain": off the terrain's extent; "merged"; a plugin's own)
 
 "Atomically" means the file appears complete or not at all: it is written to a
 temporary file in the same folder and renamed over the target, so a crash or

@@ -68,7 +68,19 @@ class RunResult:
             interrupted=np.asarray(self.interrupted), failed=np.asarray(self.failed),
             failed_step=np.asarray(self.failed_step),
         )
+        killed = self.killed()
+        out.update(killed_reasons=np.asarray(list(killed), dtype=str),
+                   killed_counts=np.asarray(list(killed.values()), dtype=np.int64))
         return out
+
+    def killed(self) -> dict[str, int]:
+        """Particles removed during the run, by reason ("left terrain", "merged", ...), all blocks
+        together, in the order the reasons first occur."""
+        total: dict[str, int] = {}
+        for block in self.scene.blocks():
+            for reason, count in block.killed.items():
+                total[reason] = total.get(reason, 0) + int(count)
+        return total
 
 
 def _steps_for(scene, duration: float | None, steps: int | None) -> int:
@@ -205,7 +217,7 @@ def main(args: argparse.Namespace) -> int:
     from engine.scenefile import read_scene
 
     if args.out is not None:
-        if args.out.suffix != ".npz":
+        if args.out.suffix.lower() != ".npz":  # (run.NPZ too: numpy reads it the same)
             raise LawineError(f"--out {args.out}: expected a .npz file name")
         try:
             check_writable(args.out)
@@ -270,6 +282,18 @@ def main(args: argparse.Namespace) -> int:
                               "ended off the mapped grid or over its NODATA nodes: they are in no map, so the runout "
                               "reaches at least as far, and the deposit holds at least as much, as the maps show",
                               file=sys.stderr)
+                    travel, cell = summary.get("sample_travel_m", 0.0), summary.get("cell_m", math.inf)
+                    if travel > cell:
+                        print(f"lawine: warning: the fastest snow moved up to {travel:.3g} m between two records of "
+                              f"the maps (every {maps.every} steps), more than a cell ({cell:g} m): the peak maps "
+                              "and the affected area may miss cells on its path; lower [systems.flow_maps] every",
+                              file=sys.stderr)
+        from systems.terrain import LEFT_TERRAIN
+
+        lost = result.killed().get(LEFT_TERRAIN, 0)
+        if lost and args.maps is None:  # (with --maps its summary says so, with what it means for the runout)
+            print(f"lawine: warning: {lost} particles left the terrain's extent and were removed "
+                  "(the terrain's outside = \"kill\")", file=sys.stderr)
         if late.raised and not result.interrupted:
             print("lawine: note: Ctrl-C while the results were written: the run had ended; they were written "
                   "in full", file=sys.stderr)

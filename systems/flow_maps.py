@@ -42,9 +42,9 @@ as running out: before the snow has left its release zone, it is the zone's diag
 highest corner.
 
 ``runout.json`` holds: ``start``, ``tip`` ([x, y, z] in the scene's coordinates, m:
-x east, y up, z south, after the terrain's ``anchor`` and ``offset``; the map's
-easting is georef_east + x and northing georef_north - z, see
-:attr:`components.terrain.Terrain.georef`), ``reach_m`` (horizontal start-tip
+x east, y up, z south, after the terrain's ``anchor`` and ``offset``), ``start_map``, ``tip_map``
+(the same points as [easting, northing] on the DEM's map, m: georef_east + x and georef_north - z,
+see :attr:`components.terrain.Terrain.georef`; for a terrain without a map, x and -z), ``reach_m`` (horizontal start-tip
 distance), ``drop_m``, ``alpha_deg`` (null when nothing was affected),
 ``affected_area_m2`` (cells whose peak flow depth passed ``min_depth``),
 ``deposit_volume_m3`` (deposit depth summed over the cells: the particles' volume
@@ -59,7 +59,10 @@ as in ``deposit_volume_m3``: snow in none of the maps, as with the terrain syste
 NODATA, or over another terrain, outside the mapped grid; when not 0, the reach and the deposit
 volume are lower bounds, and ``deposit_volume_m3 + off_map_volume_m3`` is all the colliding snow
 still there; particles with a non-finite position or velocity, in a failed run, are in neither), and
-``interrupted`` / ``failed`` (true / the error line, when the run stopped early:
+``sample_travel_m`` (the farthest the fastest particle moved between two records, its speed at a
+record times ``every`` steps: the peaks are sampled at the records, so where this exceeds a cell, a
+fast particle may skip cells on its path and the peak maps and the affected area have gaps; lower
+``every``), ``interrupted`` / ``failed`` (true / the error line, when the run stopped early:
 the maps then show part of the run), ``start_on_ground`` (false when the start lies off
 the mapped terrain or over one of its NODATA nodes: then its y is the particle's centre). Nodes the DEM had as NODATA
 are NODATA (-9999) in the grids, blank in the picture, and count for none of the summary's
@@ -70,7 +73,8 @@ Binning is a numba kernel over the particle arrays: no per-particle Python.
 terrain's georeference, the summary as ``runout.json`` and, with matplotlib, a
 picture of all four as ``maps.png``; without matplotlib, a ``maps.png`` an earlier run left in
 ``DIR`` is removed with the writing of the new set (it would show another run), and the command
-says so. It warns, one line each, when ``left_extent`` or ``off_map_particles`` is not 0.
+says so. It warns, one line each, when ``left_extent`` or ``off_map_particles`` is not 0, and
+when ``sample_travel_m`` is more than a cell.
 """
 
 from __future__ import annotations
@@ -212,6 +216,9 @@ class FlowMaps(System):
         self._seen_at = np.zeros((0, 3))
         self._released = np.zeros(0, dtype=np.bool_)
         self._highest_seen: np.ndarray | None = None  # the highest particle seen (while none was released)
+        #: the farthest the fastest particle moved between two records, estimated at each record as
+        #: its speed times the time between records, m
+        self.sample_travel = 0.0
         #: the runout's start, (3,) m: where the highest particle of the released snow was first seen
         #: (or, while none has moved, the highest particle seen); None without particles
         self.start: np.ndarray | None = None
@@ -224,6 +231,7 @@ class FlowMaps(System):
         scenery that never moves cannot be the start, however high it lies, and a release zone is
         measured from where its top was before it slid."""
         ids, at, moving = [], [], []
+        fastest = 0.0  # the largest |v|^2 now, m^2/s^2
         for _, (tr, _) in self.matches():
             b = tr.block
             n = b.count
@@ -232,7 +240,12 @@ class FlowMaps(System):
                 ids.append(b.id[:n])
                 at.append(b.position[:n])
                 with np.errstate(invalid="ignore", over="ignore"):
-                    moving.append(np.einsum("ij,ij->i", v, v) > self.moving_speed**2)
+                    speed2 = np.einsum("ij,ij->i", v, v)
+                    moving.append(speed2 > self.moving_speed**2)
+                    fastest = max(fastest, float(speed2.max(initial=0.0, where=np.isfinite(speed2))))
+        # how far the fastest particle moves between two records, m (the peaks are sampled, so a
+        # particle moving more than a cell between them may skip cells on its path)
+        self.sample_travel = max(self.sample_travel, math.sqrt(fastest) * self.every * self.scene.dt)
         if not ids:
             return
         id_now, at_now, moving_now = np.concatenate(ids), np.concatenate(at), np.concatenate(moving)
@@ -327,11 +340,13 @@ class FlowMaps(System):
             "max_flow_depth_m": float(maps["max_flow_depth"][data].max(initial=0.0)),
             "max_pressure_kpa": float(maps["max_pressure"][data].max(initial=0.0)),
             "left_extent": sum(b.killed.get(LEFT_TERRAIN, 0) for b in self.scene.blocks()),
+            "sample_travel_m": self.sample_travel,
         }
         off_count, off_volume = self._off_map(data)
         out.update(off_map_particles=off_count, off_map_volume_m3=off_volume / self.packing)
         if self.start is None or not affected.any():
-            out.update(reach_m=0.0, drop_m=0.0, alpha_deg=None, start=None, start_on_ground=None, tip=None)
+            out.update(reach_m=0.0, drop_m=0.0, alpha_deg=None, start=None, start_on_ground=None, tip=None,
+                       start_map=None, tip_map=None)
             return out
         j, i = np.nonzero(affected)
         xs = t.x0 + i * t.cell
@@ -349,10 +364,14 @@ class FlowMaps(System):
         start = np.array([self.start[0], ground if on_ground else self.start[1], self.start[2]])
         drop = float(start[1] - tip[1])
         reach = float(dist[k])
+        east_ref, north_ref = getattr(t, "georef", (0.0, 0.0))
         out.update(
             start_on_ground=on_ground,
             start=[float(v) for v in start],
             tip=[float(v) for v in tip],
+            # (where they are on the map: easting = E_ref + x, northing = N_ref - z)
+            start_map=[float(east_ref + start[0]), float(north_ref - start[2])],
+            tip_map=[float(east_ref + tip[0]), float(north_ref - tip[2])],
             reach_m=reach,
             drop_m=drop,
             alpha_deg=float(math.degrees(math.atan2(drop, reach))) if reach > 0 else None,
@@ -411,7 +430,8 @@ class FlowMaps(System):
         run's picture) is removed after the renames; :attr:`removed` lists what was.
 
         Nodes the DEM had as NODATA are NODATA (-9999) in the maps too. Each map has enough decimals
-        for four significant digits of its largest value (at least 4). ``interrupted`` / ``failed``
+        for four significant digits of its smallest value above 0 (at least 4, at most 12), so
+        summing a grid gives its total. ``interrupted`` / ``failed``
         (the run stopped early by Ctrl-C / an error, and which): recorded in runout.json, since maps
         of part of a run look like those of a whole one."""
         import json
@@ -436,8 +456,11 @@ class FlowMaps(System):
         maps = self.maps(final=not failed)  # (binned once: the grids, the summary and the picture agree)
         data = self._data_nodes(maps["deposit_depth"].shape)
         for name, grid in maps.items():
-            top = float(grid[data].max(initial=0.0))
-            decimals = 4 if not 0.0 < top < math.inf else min(12, max(4, 3 - math.floor(math.log10(top))))
+            # four significant digits of the smallest value that is not 0 (a thin deposit of small
+            # particles on coarse cells must not be written as 0), at least 4 decimals, at most 12
+            values = grid[data]
+            least = float(values[values > 0.0].min(initial=math.inf))
+            decimals = 4 if not 0.0 < least < math.inf else min(12, max(4, 3 - math.floor(math.log10(least))))
             files[folder / f"{name}.asc"] = dem_bytes(np.where(data, grid, NODATA), t.cell, xllcorner=xll,
                                                       yllcorner=yll, nodata=NODATA, decimals=decimals)
         summary = self.runout(maps)

@@ -159,6 +159,45 @@ def test_maps_of_a_millimetre_scale_run_keep_their_digits(make_scene, tmp_path):
     assert len(written) >= 5
 
 
+def test_a_thin_deposit_beside_a_thick_one_keeps_its_digits_in_the_grid(make_scene, tmp_path):
+    """A ball of radius 0.2 m and one of 0.015 m resting on 1 m cells: deposit depths
+    V / (cell^2 phi) of 0.0335 m and 1.41e-5 m. The grid must hold both to four significant digits
+    (with decimals for the largest value only, the thin one was written as 0.0000), so that the
+    grid sums to the deposit volume."""
+    text = SCENE.format(positions=[[0.0, 0.2, 0.0], [5.0, 0.015, 0.0]]).replace("radius = 0.2",
+                                                                             "radius = [0.2, 0.015]")
+    s = make_scene(text)
+    maps = s.schedule.by_name["flow_maps"].system
+    maps.write(tmp_path / "maps")
+    grid = read_dem(tmp_path / "maps" / "deposit_depth.asc").heights
+    depth = [4 / 3 * math.pi * r**3 / (1.0 * 0.5) for r in (0.2, 0.015)]
+    assert grid[5, 10] == pytest.approx(depth[0], rel=5e-4) and grid[5, 15] == pytest.approx(depth[1], rel=5e-4)
+    assert grid.sum() == pytest.approx(sum(depth), rel=5e-4)
+
+
+@pytest.mark.parametrize("every", [1, 5])
+def test_a_record_interval_longer_than_a_cell_of_travel_is_warned_about(tmp_path, every):
+    """A ball gliding at 30 m/s over 1 m cells, the maps recorded every step (0.3 m of travel between
+    records) or every 5 (1.5 m): with 5 the peak maps have gaps along its track (it passes 15 cells
+    in 0.5 s and the area counts fewer), which ``sample_travel_m`` and a warning say; with 1 neither."""
+    scene = tmp_path / "glide.toml"
+    scene.write_text(SCENE.format(positions=[[-8.0, 0.4, 0.0]])
+                     .replace("every = 1", f"every = {every}")
+                     .replace("[systems.flow_maps]", "[systems.integrate]\n[systems.flow_maps]")
+                     .replace("radius = 0.2", "radius = 0.4\nvelocity = [[30.0, 0.0, 0.0]]"))
+    r = run_lawine("run", str(scene), "--steps", "50", "--maps", str(tmp_path / "maps"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "maps" / "runout.json").read_text())
+    assert summary["sample_travel_m"] == pytest.approx(30.0 * every * 0.01, rel=1e-12)
+    warned = [line for line in r.stderr.splitlines() if "between two records" in line]
+    # the track: cells x = -8 .. 7 (where the ball was at the 51 states), 16 of them
+    cells = summary["affected_area_m2"]
+    if every == 1:
+        assert not warned and cells == 16
+    else:
+        assert len(warned) == 1 and "every 5 steps" in warned[0] and "1.5 m" in warned[0] and cells < 16
+
+
 def test_run_writes_maps_as_esri_grids(tmp_path):
     scene = tmp_path / "s.toml"
     scene.write_text(SCENE.format(positions=[[0.0, 1.0, 0.0], [2.0, 1.0, 0.0]]).replace("[systems.flow_maps]\n",
@@ -292,6 +331,21 @@ def test_snow_leaving_the_terrain_is_counted_and_said(tmp_path):
     summary = json.loads((tmp_path / "m" / "runout.json").read_text())
     assert summary["left_extent"] == 3
     assert "lawine: warning: 3 particles left the terrain's extent" in r.stderr
+
+
+def test_snow_leaving_the_terrain_is_said_and_recorded_without_maps_too(tmp_path):
+    """The same flight without --maps: the run warns (once: not the maps' line), and the .npz records
+    the removed particles by reason (all three left the 25 m half-width at 100 m/s within 0.5 s)."""
+    scene = tmp_path / "off.toml"
+    scene.write_text(FLYING.format(systems="[systems.gravity]\n[systems.integrate]\n[systems.terrain]"))
+    r = run_lawine("run", str(scene), "--steps", "100", "--quiet", "--out", str(tmp_path / "run.npz"))
+    assert r.returncode == 0, r.stderr
+    warned = [line for line in r.stderr.splitlines() if "left the terrain's extent" in line]
+    assert len(warned) == 1 and warned[0].startswith("lawine: warning: 3 particles left the terrain's extent")
+    with np.load(tmp_path / "run.npz") as data:
+        assert dict(zip(data["killed_reasons"].tolist(), data["killed_counts"].tolist(), strict=True)) == {
+            "left terrain": 3}
+        assert data["series_count"][0] == 3 and data["series_count"][-1] == 0
 
 
 def test_maps_switch_on_a_flow_maps_system_the_scene_switched_off(tmp_path):
@@ -486,6 +540,10 @@ def test_a_start_over_nodata_is_not_on_the_ground(make_scene, tmp_path):
     r = s.schedule.by_name["flow_maps"].system.runout()
     assert r["start_on_ground"] is False
     assert r["start"] == [-2.5, 101.0, 0.0]
+    # on the map: column 0's centre is xllcorner + 0.5 east; z = 0 is row 2 of 5, (5 - 1 - 2) + 0.5
+    # north of yllcorner; the grid's centre (x = z = 0) at (3, 2.5)
+    assert r["start_map"] == [0.5, 2.5]
+    assert r["tip_map"] == [r["tip"][0] + 3.0, 2.5 - r["tip"][2]]
     assert r["drop_m"] == pytest.approx(1.0, rel=1e-12)
 
 
@@ -517,8 +575,9 @@ def test_snow_flying_past_the_terrain_is_reported_and_warned_of(tmp_path):
     assert summary["left_extent"] == 0 and summary["deposit_volume_m3"] == 0.0
     assert summary["off_map_particles"] == 3
     assert summary["off_map_volume_m3"] == pytest.approx(3 * 4 / 3 * math.pi * 0.1**3 / 0.6, rel=1e-12)
-    (line,) = r.stderr.strip().splitlines()
-    assert line.startswith("lawine: warning: 3 particles (0.02094 m3 of deposit) ended off the mapped grid")
+    off, travel = r.stderr.strip().splitlines()  # (and 100 m/s x 5 steps of 0.01 s: 5 m between records)
+    assert off.startswith("lawine: warning: 3 particles (0.02094 m3 of deposit) ended off the mapped grid")
+    assert travel.startswith("lawine: warning: the fastest snow moved up to 5 m between two records")
 
 
 def test_the_picture_leaves_nodata_nodes_blank(make_scene, tmp_path):

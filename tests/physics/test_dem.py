@@ -329,6 +329,19 @@ def test_a_byte_order_mark_before_the_header_is_skipped(tmp_path):
     np.testing.assert_array_equal(read_dem(path).heights, read_dem(plain).heights)
 
 
+def test_a_byte_that_is_not_utf8_is_reported_at_its_line_and_offset(tmp_path):
+    """A Latin-1 byte (0xe9) in the second data row, line 8: the error names that line and the byte's
+    offset in the file (it once gave the decoder's position inside its read buffer, and no line)."""
+    path = _write(tmp_path / "latin1.asc", HEADER, GRID)
+    text = path.read_bytes()
+    at = text.index(b"5 6 7 8") + 2  # (line 8: six header lines, then rows 1 and 2)
+    path.write_bytes(text[:at] + b"\xe9" + text[at:])
+    with pytest.raises(DemError) as err:
+        read_dem(path)
+    assert str(err.value) == (f"{path}: line 8: byte 0xe9 at offset {at} is not UTF-8 text "
+                              "(an ESRI ASCII grid is plain ASCII)")
+
+
 def test_nodata_nodes_count_for_none_of_the_runout_figures(make_scene, tmp_path):
     holey = np.full((5, 6), 100.0)
     holey[:, 0] = -9999
