@@ -1030,8 +1030,11 @@ class Narrowphase(System):
         pairs: Pairs | None = self.scene.resources.get("pairs")
         cs: CollisionSet | None = self.scene.resources.get("collision")
         if pairs is None or cs is None or pairs.time != self.scene.time:
-            self.contacts = 0  # the broadphase did not run this substep (switched off)
-            self._scratch.forget()
+            # the broadphase did not run this substep (switched off): nothing to solve, and the warm
+            # start is kept for when it runs again (rows that moved meanwhile are matched by id; the
+            # impulses are those of the last substep solved), so a pile does not start its contacts
+            # cold and sag after the broadphase was off for a moment
+            self.contacts = 0
             return
         if pairs.count == 0:  # nothing touches (the sleepers' contacts are kept)
             self.contacts = 0

@@ -328,6 +328,42 @@ def test_switching_the_broadphase_off_stops_contacts(make_scene):
     assert x[0] > x[1]
 
 
+def test_switching_the_broadphase_off_for_a_substep_keeps_the_warm_start(make_scene):
+    """A settled column of ten balls; the broadphase off for one substep (the balls above the bottom
+    one fall freely for it) and on again. The contacts resume from the impulses they had, so the
+    column catches itself and sags less than half of what it sags when they start cold (the
+    warm start forgotten, as switching the broadphase once did: 10 mm against 2.4 mm)."""
+    from tests_support import scene_toml
+
+    systems = {"gravity": {}, "integrate": {}, "broadphase": {}, "narrowphase": {}, "terrain": {}}
+    balls = [[0.0, 0.1 + 0.2 * k, 0.0] for k in range(10)]
+    ground = 'name = "ground"\nterrain = { function = "flat", size = [4.0, 4.0], cell = 0.5 }'
+    s = make_scene(scene_toml(systems, ground,
+                              f'name = "b"\nparticles = {{ position = {balls}, radius = 0.1, restitution = 0.0, '
+                              'friction = 0.5 }', dt=1.0 / 120.0), name="column.toml")
+    s.step(600)
+    y0 = s.snapshot()["position"][:, 1].copy()
+    sags = []
+    for forget in (False, True):
+        if forget:  # (the same toggle with the warm start forgotten: the reference)
+            s.reset()
+            s.step(600)
+        narrow = s.schedule.by_name["narrowphase"].system
+        s.schedule.set_enabled("broadphase", False)
+        s.step(1)
+        s.schedule.set_enabled("broadphase", True)
+        if forget:
+            narrow._scratch.forget()
+        else:
+            assert narrow._scratch.prev_n == 10  # (the table of the last substep solved is still there)
+        worst = 0.0
+        for _ in range(120):
+            s.step(1)
+            worst = max(worst, float(np.abs(s.snapshot()["position"][:, 1] - y0).max()))
+        sags.append(worst)
+    assert sags[0] < 0.5 * sags[1]
+
+
 def test_impact_first_seen_as_a_speculative_contact_still_bounces(make_scene):
     # the gap after the first integration is 1 mm, inside the broadphase margin (5 mm), and the
     # 3 m/s approach closes it within the substep: the e-law must hold exactly, not a dead stop
