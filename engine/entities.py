@@ -1,10 +1,10 @@
 """Entity tables: how ``[[entities]]`` in a scene file become esper entities.
 
 Each key of an ``[[entities]]`` entry other than ``name`` names an *entity
-table* (``particles``, ``terrain``, ``emitter``, ``camera``, ...). An entity
-table has a schema (checked when the scene is parsed) and a builder (run when
-the scene is built) that turns the checked values into components and appends
-them to the entity under construction. Builders record problems found while
+table* (``particles``, ``terrain``, ``emitter``; a module listed in ``_MODULES`` or added
+with :func:`register_module` may define more). An entity table has a schema (checked when the
+scene is parsed) and a builder (run when the scene is built) that turns the checked values into
+components and appends them to the entity under construction. Builders record problems found while
 building (a missing resource file, per-particle lists of the wrong length) in
 the :class:`~engine.schema.Context` instead of raising, so every problem of a
 scene is reported at once.

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["LawineError", "NonFiniteStateError", "Problem", "SceneError", "printable"]
+__all__ = ["LawineError", "NonFiniteStateError", "Problem", "SceneError", "printable", "raised_at"]
 
 
 def printable(text: str) -> str:
@@ -22,6 +22,16 @@ def printable(text: str) -> str:
     if text.isprintable():
         return text
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def raised_at(err: BaseException) -> str:
+    """``Type: message (file:line)``, the line being the innermost frame ``err`` came from: how an
+    exception from code lawine calls (a plugin's) is said in one error line, without a traceback."""
+    import traceback
+
+    frames = traceback.extract_tb(err.__traceback__)
+    at = f" ({frames[-1].filename}:{frames[-1].lineno})" if frames else ""
+    return f"{type(err).__name__}: {err}{at}"
 
 
 class LawineError(Exception):

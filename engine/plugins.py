@@ -14,10 +14,18 @@ A scene may also name a class directly, without an entry point::
     system = "mypkg.wind:Wind"    # resolved with pkgutil.resolve_name
 
 (a module found nowhere on the import path is looked for in the scene file's folder too,
-so ``system = "mywind:Wind"`` finds ``mywind.py`` next to the scene).
+so ``system = "mywind:Wind"`` finds ``mywind.py`` next to the scene). Such a module belongs to
+its folder: it is imported as a submodule of a package private to that folder
+(``_lawine_scene_<hash>.mywind``), so two folders that each have a ``mywind.py`` give each of their
+scenes its own, in one ``lawine validate a/s.toml b/s.toml`` or one Python process, and within
+it ``from . import helpers`` finds the ``helpers.py`` of the same folder. (An absolute ``import
+helpers`` works too, the folder being on the import path while its module is imported; a module
+that another folder's import left under that name is set aside first, so each folder gets its own.)
+A module of that name that the import path does have, elsewhere, shadows the one next to the
+scene: that is refused (rename one), rather than run the one the author did not mean.
 
 Either way what is named must be a :class:`~engine.system.System` subclass
-with a valid stage, or the scene is refused with a clear message.
+with a name and a valid stage, or the scene is refused with a clear message.
 
 A name registered twice: a built-in name stays the built-in system (a plugin that
 registers it too is ignored, and ``lawine systems`` says so); a name two plugins
@@ -26,14 +34,17 @@ register is ambiguous, and a scene using it is refused naming both.
 
 from __future__ import annotations
 
+import hashlib
+import importlib.machinery
 import importlib.metadata
 import pkgutil
 import sys
+import types
 from collections.abc import Mapping
 from functools import cache
 from pathlib import Path
 
-from engine.errors import LawineError
+from engine.errors import LawineError, raised_at
 from engine.system import STAGES, System, is_system_class
 
 __all__ = ["BUILT_IN", "GROUP", "PluginError", "available_systems", "conflicts", "load_system", "resolve_dotted"]
@@ -111,11 +122,15 @@ def available_systems() -> dict[str, importlib.metadata.EntryPoint]:
 def _check(obj: object, what: str) -> type[System]:
     if not is_system_class(obj):
         if isinstance(obj, type) and issubclass(obj, System) and obj is not System:
+            name = getattr(obj, "name", None)
+            if not isinstance(name, str) or not name:
+                raise PluginError(f"{what}: its name is {name!r}: a system class says its name (name = \"wind\"), "
+                                  "the one after/before find it by")
             raise PluginError(f"{what}: its stage {getattr(obj, 'stage', None)!r} is not one of lawine's "
                               f"({', '.join(STAGES)})")
         raise PluginError(
             f"{what} is {obj!r}, not a lawine system class "
-            "(a subclass of engine.System with a stage)"
+            "(a subclass of engine.System with a name and a stage)"
         )
     from engine.schema import REQUIRED, Context, Field, Kind, as_written
 
@@ -144,10 +159,16 @@ def _check(obj: object, what: str) -> type[System]:
             continue
         # a default is checked as the same value written in the scene (tuples and arrays as lists), and
         # engine.schema.parse_table hands it over converted, anew for each scene, as it does a written one
-        ctx = Context(what)
-        spec.kind.convert(as_written(spec.default), ctx, key)
+        # (nested Table defaults too: converting_defaults)
+        ctx = Context(what, converting_defaults=True)
+        try:
+            spec.kind.convert(as_written(spec.default), ctx, key)
+        except (Exception, SystemExit) as err:  # the plugin's own converter (Custom, a Kind of its own)
+            raise PluginError(f"{what}: checking the default of its param {key!r} failed: {raised_at(err)}") from None
         if ctx.problems:
-            raise PluginError(f"{what}: the default of its param {key!r} is not valid: {ctx.problems[0].message}")
+            first = ctx.problems[0]
+            inner = f"{first.key}: " if first.key != key else ""  # (a default nested in a Table default)
+            raise PluginError(f"{what}: the default of its param {key!r} is not valid: {inner}{first.message}")
     return obj  # type: ignore[return-value]
 
 
@@ -167,34 +188,99 @@ def resolve_dotted(path: str, beside: Path | None = None) -> type[System]:
 
 def _resolve(path: str, beside: Path | None) -> object:
     top = path.split(":", 1)[0].split(".", 1)[0]
-    here = beside is not None and ((beside / f"{top}.py").exists() or (beside / top / "__init__.py").exists())
-    try:
-        obj = pkgutil.resolve_name(path)
-    except ModuleNotFoundError as err:
-        if err.name != top or not here:
-            raise
-        sys.path.insert(0, str(beside))
-        try:
-            obj = pkgutil.resolve_name(path)
-        finally:
-            sys.path.remove(str(beside))
-    except AttributeError:
-        if here:
-            _not_shadowed(top, beside)
-        raise
-    if here:
-        _not_shadowed(top, beside)
-    return obj
-
-
-def _not_shadowed(top: str, beside: Path) -> None:
-    """Refuse when the module ``top`` that was imported is not the one next to the scene (a module
-    of that name elsewhere on the import path, or loaded before from another scene's folder)."""
-    where = Path(getattr(sys.modules.get(top), "__file__", None) or "")
-    folder = where.parent if where.name != "__init__.py" else where.parent.parent
-    if folder.resolve() != beside.resolve():
-        raise ImportError(f"the {top!r} next to the scene is shadowed by the module {top!r} from {where}: "
+    if beside is None or not top.isidentifier() or not _in_folder(top, beside):
+        return pkgutil.resolve_name(path)
+    beside = beside.resolve()
+    found = _on_import_path(top)
+    if found is not None:
+        if Path(found).is_absolute() and _folder_of(found) == beside:
+            return pkgutil.resolve_name(path)  # (the folder is on the import path: the same file, imported as usual)
+        raise ImportError(f"the {top!r} next to the scene is shadowed by the module {top!r} from {found}: "
                           "rename one")
+    return _import_beside(path, top, beside)
+
+
+def _in_folder(top: str, folder: Path) -> bool:
+    """Whether ``folder`` has a module ``top``: ``top.py`` or a package ``top/__init__.py``."""
+    return (folder / f"{top}.py").is_file() or (folder / top / "__init__.py").is_file()
+
+
+#: Folders whose modules :func:`_import_beside` imported (resolved): what it left in sys.modules under
+#: their own names (a sibling imported by absolute name) is no module of the import path proper.
+_SCENE_FOLDERS: set[Path] = set()
+
+
+def _folder_of(location: str | Path) -> Path:
+    """The folder a module's file is in (a package's ``__init__.py``: the folder holding the package)."""
+    where = Path(location)
+    return (where.parent.parent if where.name == "__init__.py" else where.parent).resolve()
+
+
+def _file_of(module: types.ModuleType) -> str | None:
+    spec = getattr(module, "__spec__", None)
+    return getattr(module, "__file__", None) or (spec.origin if spec is not None else None)
+
+
+def _on_import_path(top: str) -> str | None:
+    """Where the import path finds the top-level module ``top`` (its file, or what stands in for one:
+    ``built-in``, a namespace package's folder), without importing it; None where it has none.
+
+    A module already imported counts as found where it was found, except one a scene folder's import
+    left behind (:data:`_SCENE_FOLDERS`): those are asked of the import path's finders anew."""
+    module = sys.modules.get(top)
+    if module is not None:
+        file = _file_of(module)
+        if file is None or not Path(file).is_absolute() or _folder_of(file) not in _SCENE_FOLDERS:
+            return file or repr(module)
+    for finder in sys.meta_path:  # (what importlib does for an import, short of loading: no sys.modules)
+        find_spec = getattr(finder, "find_spec", None)
+        spec = find_spec(top, None) if find_spec is not None else None
+        if spec is not None:
+            if spec.origin not in (None, "namespace"):
+                return spec.origin
+            return next(iter(spec.submodule_search_locations or ()), top)  # (a namespace package)
+    return None
+
+
+def _scene_package(folder: Path) -> str:
+    """The name of the package private to ``folder`` (made on first use): its modules are its submodules."""
+    name = "_lawine_scene_" + hashlib.sha256(str(folder).encode("utf-8", "surrogateescape")).hexdigest()[:16]
+    if name not in sys.modules:
+        package = types.ModuleType(name, f"the modules next to the scenes in {folder}")
+        package.__path__ = [str(folder)]
+        package.__package__ = name
+        package.__spec__ = importlib.machinery.ModuleSpec(name, None, is_package=True)
+        package.__spec__.submodule_search_locations = [str(folder)]
+        sys.modules[name] = package
+    return name
+
+
+def _import_beside(path: str, top: str, folder: Path) -> object:
+    """What ``path`` names, its module ``top`` imported from ``folder`` (the scene's) as a submodule of
+    the folder's own package, so that another folder's module of that name is another module."""
+    package = _scene_package(folder)
+    if _SCENE_FOLDERS - {folder}:
+        # A sibling an import from another scene folder left in sys.modules, under a name this folder
+        # has a module of, would be handed to this folder's module in place of its own: set it aside
+        # (the modules that imported it keep it)
+        own = {p.stem for p in folder.glob("*.py")} | {p.parent.name for p in folder.glob("*/__init__.py")}
+        for name, module in list(sys.modules.items()):
+            if name.split(".", 1)[0] not in own or module is None:
+                continue
+            file = _file_of(module)
+            if file is not None and Path(file).is_absolute() and _folder_of(file) in _SCENE_FOLDERS - {folder}:
+                del sys.modules[name]
+    _SCENE_FOLDERS.add(folder)
+    sys.path.insert(0, str(folder))  # (for an absolute import of a sibling while the module is imported)
+    try:
+        return pkgutil.resolve_name(f"{package}.{path}")
+    except (ImportError, AttributeError, ValueError) as err:
+        if type(err) not in (ImportError, ModuleNotFoundError, AttributeError, ValueError):
+            raise
+        # said as the scene wrote it, without the private package's name
+        raise type(err)(str(err).replace(f"{package}.", "")) from None
+    finally:
+        sys.path.remove(str(folder))
 
 
 def load_system(name: str, beside: Path | None = None) -> type[System]:

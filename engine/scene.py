@@ -22,8 +22,9 @@ keyed by name.
 
 from __future__ import annotations
 
+import copy
 import itertools
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -33,10 +34,10 @@ import numpy as np
 from components.particles import IdCounter, Mass, ParticleBlock, Velocity
 from engine.clock import FixedClock
 from engine.entities import EntityBuild, build_order, entity_tables
-from engine.errors import LawineError, Problem, SceneError, SystemFailedError
+from engine.errors import LawineError, Problem, SceneError, SystemFailedError, raised_at
 from engine.keys import key_name
 from engine.scenefile import SceneSpec, parse_scene, read_scene
-from engine.schedule import Schedule, ScheduleError, SystemEntry, _where
+from engine.schedule import Schedule, ScheduleError, SystemEntry
 from engine.schema import Context
 from engine.system import unique_root
 
@@ -134,8 +135,8 @@ class Scene:
                     continue
                 first_of[root] = sys_spec.name
             try:
-                system = sys_spec.cls(self, **sys_spec.params)
-            except Exception as err:  # a plugin's constructor: report it, do not crash
+                system = sys_spec.cls(self, **_fresh(sys_spec.params))
+            except (Exception, SystemExit) as err:  # a plugin's constructor (sys.exit too): report it, do not end
                 self.report_problem(f"systems.{sys_spec.name}", f"cannot start: {type(err).__name__}: {err}")
                 continue
             system.instance_name = sys_spec.name
@@ -148,14 +149,16 @@ class Scene:
                     enabled=sys_spec.enabled,
                     after=tuple(sys_spec.cls.after) + tuple(sys_spec.after),
                     before=tuple(sys_spec.cls.before) + tuple(sys_spec.before),
-                    strict=set(sys_spec.after) | set(sys_spec.before),
+                    scene_after=tuple(sys_spec.after),
+                    scene_before=tuple(sys_spec.before),
                 )
             )
         self._raise_problems()
         try:
             self.schedule = Schedule(entries)
-        except ScheduleError as err:
-            self._problems.append(Problem(self.spec.file, "systems", str(err)))
+        except ScheduleError as err:  # (every problem, each at its key: systems.<name>.after, ...)
+            for key, message in err.problems:
+                self.report_problem(key, message)
             self._raise_problems()
         self._check_emitters_run()
         #: key name (pyglet's spelling, e.g. "W", "F9", "_1") -> system or set name, from the scene's ``key``
@@ -166,7 +169,7 @@ class Scene:
                 entry.system.setup()
             except LawineError:
                 raise
-            except Exception as err:  # a plugin's setup: report it, do not crash
+            except (Exception, SystemExit) as err:  # a plugin's setup (sys.exit too): report it, do not end
                 self.report_problem(f"systems.{entry.name}", f"setup failed: {type(err).__name__}: {err}")
         self._raise_problems()
 
@@ -211,8 +214,8 @@ class Scene:
                 entry.system.reset()
             except LawineError:
                 raise
-            except Exception as err:  # a plugin's reset: one error line, not a traceback
-                raise SystemFailedError(f"systems.{entry.name}: reset failed: {_where(err)}") from err
+            except (Exception, SystemExit) as err:  # a plugin's reset (sys.exit too): one error line, not a traceback
+                raise SystemFailedError(f"systems.{entry.name}: reset failed: {raised_at(err)}") from err
         self._build()
         self.keep_previous = keep_previous
         for name, on in switches.items():
@@ -367,9 +370,9 @@ class Scene:
                 if callable(close):
                     try:
                         close()
-                    except Exception as err:  # (every system is closed all the same; the first failure is said)
-                        if failure is None:
-                            failure = SystemFailedError(f"systems.{entry.name}: close failed: {_where(err)}")
+                    except (Exception, SystemExit) as err:  # (every system is closed all the same; the first
+                        if failure is None:                 # failure is said; a sys.exit is a failure too)
+                            failure = SystemFailedError(f"systems.{entry.name}: close failed: {raised_at(err)}")
                             failure.__cause__ = err
             self._closed = True
             self._drop_world()
@@ -385,3 +388,14 @@ class Scene:
     def __repr__(self) -> str:
         return f"Scene({self.name!r}, t={self.time:.4g} s, particles={self.particle_count})"
 
+
+def _fresh(params: Mapping[str, Any]) -> dict[str, Any]:
+    """A system's parameters, each value a copy of the parsed one: a system that changes its array or
+    table in place changes neither the spec nor what the next build (``reset()``) hands over."""
+    out = {}
+    for key, value in params.items():
+        try:
+            out[key] = copy.deepcopy(value)
+        except Exception:  # (a value a plugin's own kind made that cannot be copied: handed over as it is)
+            out[key] = value
+    return out

@@ -7,33 +7,49 @@ Bevy and flecs found a game loop needs:
   ``FRAME_STAGES`` every drawn frame). Inside a stage, ``before``/``after``
   constraints are sorted with :class:`graphlib.TopologicalSorter`; ties keep the
   order systems were listed in the scene, so the order is deterministic.
-  A cycle is an error naming the systems on it; so is a constraint naming a
+  A cycle is an error naming the systems on it (and, for each of its orders,
+  whether the scene or a class asked for it); so is a constraint naming a
   system or set the scene does not have (when the scene itself wrote it).
+  Every such problem is collected, each with the key a scene file would say it
+  at (``systems.gravity.after``), and raised together as one :class:`ScheduleError`.
 * **Run conditions**: a system runs only if :meth:`System.has_work` says so
   (its component query matches live particles), so a scene pays for nothing it
   does not use.
 * **Enabled flags** on systems and on named sets (``debug``), flipped while
-  running (a key press in the player) without losing any state.
+  running (a key press in the player) without losing any state. A system may
+  not be named like a set, or switching the set would switch it instead.
 * **Timing**: milliseconds per system for the last step, summed over its
   substeps, plus running totals for the HUD and the benchmarks.
 """
 
 from __future__ import annotations
 
+import difflib
 import functools
 import graphlib
+import itertools
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from engine.errors import LawineError, SystemFailedError
+import numpy as np
+
+from engine.errors import LawineError, SystemFailedError, raised_at
 from engine.system import FIXED_STAGES, FRAME_STAGES, STAGES, System
 
 __all__ = ["Schedule", "ScheduleError", "SystemEntry"]
 
 
 class ScheduleError(LawineError):
-    """Ordering constraints that cannot be satisfied (a cycle, an unknown name)."""
+    """Ordering constraints that cannot be satisfied (a cycle, an unknown name), and names that clash.
+
+    ``problems``: every one found, each as ``(key, message)``, the key being where a scene file says
+    it (``systems.gravity.after`` for a name the scene wrote, ``systems.gravity`` for its class's own
+    constraint or its name, ``systems`` for a cycle); ``str()`` is one line per problem."""
+
+    def __init__(self, problems: list[tuple[str, str]] | str) -> None:
+        self.problems: list[tuple[str, str]] = [("systems", problems)] if isinstance(problems, str) else list(problems)
+        super().__init__("\n".join(f"{key}: {message}" for key, message in self.problems))
 
 
 def _stage_allows(relation: str, other_index: int, stage_index: int) -> bool:
@@ -43,28 +59,51 @@ def _stage_allows(relation: str, other_index: int, stage_index: int) -> bool:
 
 
 @functools.cache
+def _player_frame_classes() -> tuple[tuple[str, type[System]], ...]:
+    """The frame systems ``lawine play`` adds to a scene that does not list them, loaded: (name, class)."""
+    from engine.player import FRAME_SYSTEMS
+    from engine.plugins import PluginError, load_system
+
+    found = []
+    for name, _ in FRAME_SYSTEMS:
+        try:
+            found.append((name, load_system(name)))
+        except PluginError:  # (a frame system that cannot load: the player says so when it starts)
+            continue
+    return tuple(found)
+
+
+@functools.cache
 def player_frame_names() -> dict[str, frozenset[str]]:
     """The frame systems ``lawine play`` adds to a scene that does not list them, and their sets
     (``debug``), each with the stages its systems run in: a scene may order its own frame systems
     against them, and validating or running it headless, where they are absent, is no error as long
     as the order would hold where they run (the stage order checked as if they were there)."""
-    from engine.player import FRAME_SYSTEMS
-    from engine.plugins import PluginError, load_system
-
     stages: dict[str, set[str]] = {}
-    for name, _ in FRAME_SYSTEMS:
-        try:
-            cls = load_system(name)
-        except PluginError:  # (a frame system that cannot load: the player says so when it starts)
-            continue
+    for name, cls in _player_frame_classes():
         for key in (name, *cls.sets):
             stages.setdefault(key, set()).add(cls.stage)
     return {key: frozenset(found) for key, found in stages.items()}
 
 
+@functools.cache
+def player_frame_sets() -> dict[str, tuple[str, ...]]:
+    """The sets of the frame systems ``lawine play`` adds (``debug``: the debug overlays, which Tab
+    switches), each with those of its systems: no system of a scene may take one of these names."""
+    sets: dict[str, list[str]] = {}
+    for name, cls in _player_frame_classes():
+        for s in cls.sets:
+            sets.setdefault(s, []).append(name)
+    return {s: tuple(names) for s, names in sets.items()}
+
+
 @dataclass
 class SystemEntry:
-    """A system in the schedule with its switches and timings."""
+    """A system in the schedule with its switches and timings.
+
+    ``after``/``before`` are all its ordering constraints, its class's and the scene's;
+    ``scene_after``/``scene_before`` those of them the scene file wrote (a name there that the scene
+    lacks is an error at ``systems.<name>.after``; a class's own naming an absent system is ignored)."""
 
     system: System
     name: str
@@ -80,23 +119,43 @@ class SystemEntry:
     ran_last: bool = False
     after: tuple[str, ...] = ()
     before: tuple[str, ...] = ()
-    strict: set[str] = field(default_factory=set)
+    scene_after: tuple[str, ...] = ()
+    scene_before: tuple[str, ...] = ()
+
+    @property
+    def strict(self) -> set[str]:
+        """The names the scene's own ``after``/``before`` gave (either relation)."""
+        return set(self.scene_after) | set(self.scene_before)
+
+    def written(self, relation: str, name: str) -> bool:
+        """Whether the scene file wrote ``name`` in this system's ``relation`` ("after"/"before")."""
+        return name in (self.scene_after if relation == "after" else self.scene_before)
 
 
 class Schedule:
-    """Ordered systems split into stages, with run conditions, switches and timing."""
+    """Ordered systems split into stages, with run conditions, switches and timing.
+
+    Raises :class:`ScheduleError` with every problem found: each constraint that names nothing or
+    goes against the stage order, a cycle in each stage, a system named like a set."""
 
     def __init__(self, entries: Iterable[SystemEntry]) -> None:
         self.entries: list[SystemEntry] = list(entries)
         self.by_name: dict[str, SystemEntry] = {}
+        problems: list[tuple[str, str]] = []
         for e in self.entries:
             if e.name in self.by_name:
-                raise ScheduleError(f"two systems are named {e.name!r}")
-            if e.stage not in STAGES:
-                raise ScheduleError(f"system {e.name!r} has unknown stage {e.stage!r} (stages: {', '.join(STAGES)})")
-            self.by_name[e.name] = e
+                problems.append((f"systems.{e.name}", f"two systems are named {e.name!r}"))
+            elif e.stage not in STAGES:
+                problems.append((f"systems.{e.name}",
+                                 f"system {e.name!r} has unknown stage {e.stage!r} (stages: {', '.join(STAGES)})"))
+            self.by_name.setdefault(e.name, e)
+        if problems:  # (with two of a name, or a stage unknown, there is nothing to order by)
+            raise ScheduleError(problems)
         self.set_enabled_flags: dict[str, bool] = {s: True for e in self.entries for s in e.sets}
-        self.order: dict[str, list[SystemEntry]] = {stage: self._sort_stage(stage) for stage in STAGES}
+        problems += self._set_names()
+        self.order: dict[str, list[SystemEntry]] = {stage: self._sort_stage(stage, problems) for stage in STAGES}
+        if problems:
+            raise ScheduleError(list(dict.fromkeys(problems)))  # (each once, in the order found)
         self.fixed: list[SystemEntry] = [e for stage in FIXED_STAGES for e in self.order[stage]]
         self.frame: list[SystemEntry] = [e for stage in FRAME_STAGES for e in self.order[stage]]
         #: callbacks run after every system that ran, with its entry (the guard's per-system check)
@@ -104,6 +163,27 @@ class Schedule:
         #: callbacks run when a switch turns fixed-stage systems on or off, with those entries (the sleep
         #: system wakes its sleepers: their rest was judged under the physics before the switch)
         self.on_switch: list[Callable[[list[SystemEntry]], None]] = []
+
+    def _set_names(self) -> list[tuple[str, str]]:
+        """A system named like a set (its own, another's, or the ``debug`` set of the overlays ``lawine
+        play`` adds): switching that name (Tab, :meth:`set_enabled`) would find the system, not the set."""
+        members: dict[str, list[str]] = {}
+        for e in self.entries:
+            for s in e.sets:
+                members.setdefault(s, []).append(e.name)
+        problems = []
+        for e in self.entries:
+            if e.name in members:
+                whose = ", ".join(members[e.name])
+            elif e.name in player_frame_sets():
+                whose = "the overlays lawine play adds: " + ", ".join(player_frame_sets()[e.name])
+            else:
+                continue
+            problems.append((f"systems.{e.name}",
+                             f"{e.name!r} is the name of a set ({whose}): switching it (Tab in lawine play, "
+                             f"Schedule.set_enabled) would switch this system instead of the set; give "
+                             f"[systems.{e.name}] another name"))
+        return problems
 
     # -- ordering ---------------------------------------------------------------------------
     def _members(self, name: str) -> list[SystemEntry]:
@@ -114,36 +194,48 @@ class Schedule:
             return found
         return [e for e in self.entries if name in e.sets]
 
-    def _sort_stage(self, stage: str) -> list[SystemEntry]:
+    def _unknown(self, name: str) -> str:
+        """"; did you mean ...?" for a constraint name close to one the scene has, else ""."""
+        known = {e.name for e in self.entries} | {type(e.system).name for e in self.entries}
+        known |= set(self.set_enabled_flags) | set(player_frame_names())
+        close = difflib.get_close_matches(name, sorted(known), n=1)
+        return f"; did you mean {close[0]!r}?" if close else ""
+
+    def _sort_stage(self, stage: str, problems: list[tuple[str, str]]) -> list[SystemEntry]:
+        """The systems of ``stage`` in run order; what is wrong is added to ``problems`` (key, message)."""
         listed = [e for e in self.entries if e.stage == stage]
         position = {e.name: i for i, e in enumerate(listed)}
         graph: dict[str, set[str]] = {e.name: set() for e in listed}
+        #: (earlier, later) -> who asked for that order, for the message about a cycle
+        asked: dict[tuple[str, str], list[str]] = {}
         stage_index = STAGES.index(stage)
         for e in listed:
+            cls_name = type(e.system).__name__
             for relation, names in (("after", e.after), ("before", e.before)):
-                for other in names:
+                for other in dict.fromkeys(names):  # (a name the class and the scene both give: once)
+                    by_scene = e.written(relation, other)
+                    # a constraint the scene wrote is reported at that key; a class's own at its system
+                    key = f"systems.{e.name}.{relation}" if by_scene else f"systems.{e.name}"
                     members = self._members(other)
                     if not members:
                         frame_stages = player_frame_names().get(other)
                         if frame_stages is None:
-                            if other in e.strict:
-                                raise ScheduleError(
-                                    f"system {e.name!r} wants to run {relation} {other!r}, "
-                                    f"but the scene has no system or set of that name"
-                                )
+                            if by_scene:
+                                problems.append((key, f"system {e.name!r} wants to run {relation} {other!r}, "
+                                                      "but the scene has no system or set of that name"
+                                                      + self._unknown(other)))
                             continue  # (a class's constraint on a system the scene does not run)
                         for other_stage in sorted(frame_stages, key=STAGES.index):  # (as play would add it)
                             if other_stage != stage and not _stage_allows(relation, STAGES.index(other_stage),
                                                                           stage_index):
-                                who = ("" if other in e.strict else
-                                       f": its class {type(e.system).__name__} asks to")
-                                raise ScheduleError(f"system {e.name!r} (stage {stage}){who} "
-                                                    f"{'cannot ' if not who else ''}run {relation} {other!r} "
-                                                    f"(stage {other_stage}, added by lawine play)")
+                                who = "" if by_scene else f": its class {cls_name} asks to"
+                                problems.append((key, f"system {e.name!r} (stage {stage}){who} "
+                                                      f"{'cannot ' if not who else ''}run {relation} {other!r} "
+                                                      f"(stage {other_stage}, added by lawine play)"))
                         continue
                     if members == [e]:  # (a kind or set with other members orders e against those)
-                        if other in e.strict and other in (e.name, type(e.system).name):
-                            raise ScheduleError(f"system {e.name!r} cannot run {relation} itself")
+                        if by_scene and other in (e.name, type(e.system).name):
+                            problems.append((key, f"system {e.name!r} cannot run {relation} itself"))
                         continue
                     for m in members:
                         if m is e:
@@ -151,27 +243,29 @@ class Schedule:
                         if m.stage != stage:
                             # Across stages the stage order decides; contradicting it is an error, in
                             # the scene's constraints and in the class's own alike
-                            if not _stage_allows(relation, STAGES.index(m.stage), stage_index):
-                                if other not in e.strict:
-                                    raise ScheduleError(
-                                        f"system {e.name!r} (stage {stage}): its class {type(e.system).__name__} "
-                                        f"asks to run {relation} {m.name!r} (stage {m.stage}), against the stage "
-                                        "order")
-                                raise ScheduleError(
-                                    f"system {e.name!r} (stage {stage}) cannot run {relation} "
-                                    f"{m.name!r} (stage {m.stage})"
-                                )
+                            if _stage_allows(relation, STAGES.index(m.stage), stage_index):
+                                continue
+                            if by_scene:
+                                problems.append((key, f"system {e.name!r} (stage {stage}) cannot run {relation} "
+                                                      f"{m.name!r} (stage {m.stage})"))
+                            else:
+                                problems.append((key, f"system {e.name!r} (stage {stage}): its class {cls_name} "
+                                                      f"asks to run {relation} {m.name!r} (stage {m.stage}), "
+                                                      "against the stage order"))
                             continue
-                        if relation == "after":
-                            graph[e.name].add(m.name)
-                        else:
-                            graph[m.name].add(e.name)
-        sorter = graphlib.TopologicalSorter(graph)
+                        earlier, later = (m.name, e.name) if relation == "after" else (e.name, m.name)
+                        graph[later].add(earlier)
+                        source = (f"systems.{e.name}.{relation}" if by_scene
+                                  else f"class {cls_name}'s own {relation} (systems.{e.name})")
+                        asked.setdefault((earlier, later), []).append(source)
         try:
-            sorter.prepare()
+            graphlib.TopologicalSorter(graph).prepare()
         except graphlib.CycleError as err:
-            cycle = err.args[1]
-            raise ScheduleError(f"ordering cycle in stage {stage!r}: {' -> '.join(cycle)}") from None
+            cycle = err.args[1]  # (each before the next, the first again at the end)
+            steps = [f"{a} before {b}: {', '.join(dict.fromkeys(asked[a, b]))}" for a, b in itertools.pairwise(cycle)]
+            problems.append(("systems", f"ordering cycle in stage {stage!r}: {' -> '.join(cycle)} "
+                                        f"({'; '.join(steps)})"))
+            return listed
         # graphlib found no cycle; order depth first, staying close to the listing order.
         return [self.by_name[n] for n in _stable_topological(list(graph), graph, position)]
 
@@ -181,7 +275,11 @@ class Schedule:
 
     def set_enabled(self, name: str, enabled: bool) -> None:
         """Switch a system or a whole set on or off (then tell :attr:`on_switch` of the fixed-stage
-        systems that went on or off)."""
+        systems that went on or off). ``enabled`` must be a bool (a string such as ``"no"`` would read
+        as on): anything else is a TypeError."""
+        if not isinstance(enabled, (bool, np.bool_)):
+            raise TypeError(f"set_enabled({name!r}, ...): expected True or False, found {enabled!r}")
+        enabled = bool(enabled)
         before = [self.is_enabled(e) for e in self.fixed]
         if name in self.by_name:
             self.by_name[name].enabled = enabled
@@ -243,7 +341,7 @@ class Schedule:
                     raise  # (lawine's own errors say where they come from)
                 raise SystemFailedError(f"systems.{e.name}: {err}") from err  # (a plugin raising the base class)
             except (Exception, SystemExit) as err:  # a system's bug (a plugin's, say): one line naming it
-                raise SystemFailedError(f"systems.{e.name}: failed while running: {_where(err)}") from err
+                raise SystemFailedError(f"systems.{e.name}: failed while running: {raised_at(err)}") from err
             ms = (clock() - t0) * 1e-6
             e.last_ms += ms
             e.total_ms += ms
@@ -255,7 +353,7 @@ class Schedule:
                 except LawineError:
                     raise
                 except Exception as err:
-                    raise SystemFailedError(f"a hook after systems.{e.name} failed: {_where(err)}") from err
+                    raise SystemFailedError(f"a hook after systems.{e.name} failed: {raised_at(err)}") from err
 
     def step_ms(self) -> dict[str, float]:
         """ms per fixed system in the last step."""
@@ -289,10 +387,5 @@ def _stable_topological(names: list[str], graph: dict[str, set[str]], position: 
     return out
 
 
-def _where(err: BaseException) -> str:
-    """``Type: message (file:line)``, the line being the innermost frame the error came from."""
-    import traceback
-
-    frames = traceback.extract_tb(err.__traceback__)
-    at = f" ({frames[-1].filename}:{frames[-1].lineno})" if frames else ""
-    return f"{type(err).__name__}: {err}{at}"
+#: (the name this module gave it first; :func:`engine.errors.raised_at` is the one to use)
+_where = raised_at

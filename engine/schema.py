@@ -6,6 +6,13 @@ against it and returns the converted values; what is wrong goes into the
 path (``systems.drag.linear``) and what was expected versus found. Parsing never
 stops at the first problem, so a user sees everything at once.
 
+A kind's ``convert`` may be a plugin's code (a :class:`Custom` function, a :class:`Kind` subclass of
+its own). :func:`convert` calls it so that a converter which raises becomes one problem at its key,
+like a wrong value, instead of a traceback. Defaults are handed over as they are (the engine's own
+tables give theirs converted), or, for a system's params (which plugins write), converted as the same
+value written in the scene would be, a fresh one each time, down into nested :class:`Table` kinds
+(``parse_table(..., convert_defaults=True)``).
+
 Kinds convert and check a single value:
 
 >>> ctx = Context("x.toml")
@@ -26,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from engine.errors import Problem, SceneError
+from engine.errors import LawineError, Problem, SceneError, raised_at
 from engine.paths import exists
 
 __all__ = [
@@ -49,6 +56,7 @@ __all__ = [
     "StrList",
     "Table",
     "Vec",
+    "convert",
     "describe",
     "parse_table",
 ]
@@ -75,6 +83,9 @@ class Context:
     file: str
     base_dir: Path = field(default_factory=Path.cwd)
     problems: list[Problem] = field(default_factory=list)
+    #: whether the table being parsed converts its defaults (a system's params); set by
+    #: :func:`parse_table` for its duration, so that a nested :class:`Table` does as its outer table does
+    converting_defaults: bool = False
 
     def problem(self, key: str, message: str) -> Any:
         self.problems.append(Problem(self.file, key, message))
@@ -343,6 +354,7 @@ class Table(Kind):
         if not isinstance(value, dict):
             return ctx.expected(key, self.expects, value)
         before = len(ctx.problems)
+        # (defaults as the outer table takes them: in a system's params, converted, a fresh one each time)
         parsed = parse_table(value, self.schema, ctx, key)
         return parsed if len(ctx.problems) == before else INVALID
 
@@ -383,8 +395,32 @@ def as_written(value: Any) -> Any:
     return value
 
 
+def convert(kind: Kind, value: Any, ctx: Context, key: str) -> Any:
+    """``kind.convert(value, ctx, key)``, guarded: the converter may be a plugin's code.
+
+    One that raises records one problem at ``key`` (a :class:`~engine.errors.LawineError` as its
+    message, anything else, ``sys.exit`` too, as ``checking the value failed: Type: message (file:line)``)
+    and gives INVALID, as a wrong value does. One that gives INVALID without saying why gets the
+    kind's ``expects`` said for it, so a value is never dropped silently. A KeyboardInterrupt is
+    not caught: Ctrl-C stays Ctrl-C.
+    """
+    before = len(ctx.problems)
+    try:
+        out = kind.convert(value, ctx, key)
+    except SceneError as err:  # (problems of their own: each is one line already)
+        ctx.problems.extend(err.problems)
+        return INVALID
+    except LawineError as err:
+        return ctx.problem(key, str(err))
+    except (Exception, SystemExit) as err:
+        return ctx.problem(key, f"checking the value failed: {raised_at(err)}")
+    if out is INVALID and len(ctx.problems) == before:
+        return ctx.expected(key, getattr(kind, "expects", "a valid value"), value)
+    return out
+
+
 def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Context, prefix: str,
-                convert_defaults: bool = False) -> dict[str, Any]:
+                convert_defaults: bool | None = None) -> dict[str, Any]:
     """Check ``table`` against ``schema``; return the valid values, defaults filled in.
 
     Unknown keys, missing required keys and wrong values are recorded in ``ctx``;
@@ -392,8 +428,20 @@ def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Cont
     params, which plugins write), a list, tuple, array or table default is converted as the same
     value written in the scene would be (a ``Vec`` default arrives as a fresh float64 array each
     time); otherwise defaults are taken as they are (the engine's own tables give theirs in the
-    converted form).
+    converted form). Left out (None), it is what the table this one is nested in does
+    (``ctx.converting_defaults``): a :class:`Table` inside a system's params converts its defaults too.
     """
+    if convert_defaults is None:
+        convert_defaults = ctx.converting_defaults
+    outer, ctx.converting_defaults = ctx.converting_defaults, convert_defaults
+    try:
+        return _parse_table(table, schema, ctx, prefix, convert_defaults)
+    finally:
+        ctx.converting_defaults = outer
+
+
+def _parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Context, prefix: str,
+                 convert_defaults: bool) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key in table:
         if key not in schema:
@@ -402,7 +450,7 @@ def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Cont
     for key, spec in schema.items():
         path = join(prefix, key)
         if key in table:
-            value = spec.kind.convert(table[key], ctx, path)
+            value = convert(spec.kind, table[key], ctx, path)
             if value is not INVALID:
                 out[key] = value
         elif spec.default is REQUIRED:
@@ -410,7 +458,9 @@ def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Cont
         elif convert_defaults and isinstance(spec.default, (list, tuple, dict, np.ndarray)):
             # (converted as a written value is, a fresh one each time: a system changing its array in
             # place changes no other's)
-            out[key] = spec.kind.convert(as_written(spec.default), ctx, path)
+            value = convert(spec.kind, as_written(spec.default), ctx, path)
+            if value is not INVALID:
+                out[key] = value
         else:
             out[key] = spec.default
     return out

@@ -4,7 +4,9 @@ A system is an esper :class:`~esper.Processor` with a little metadata that the
 :class:`~engine.schedule.Schedule` reads:
 
 ``name``
-    The name scenes use (``[systems.drag]``) and the entry-point name.
+    The name scenes use (``[systems.drag]``) and the entry-point name; required (a class without
+    one is refused when it is loaded), also for a class a scene names by dotted path, whose kind
+    ``after``/``before`` find by it.
 ``stage``
     Which stage it runs in: fixed-step stages ``spawn, forces, integrate,
     collide, post`` (run every substep, ``dt`` = the substep in seconds) or frame
@@ -129,11 +131,14 @@ class System(esper.Processor):
 
 
 def is_system_class(obj: object) -> bool:
-    """True for a concrete subclass of :class:`System` with a name and a valid stage."""
+    """True for a concrete subclass of :class:`System` with a name (a non-empty string: the name
+    ``after``/``before`` find its kind by, and the default of ``instance_name``) and a valid stage."""
     return (
         inspect.isclass(obj)
         and issubclass(obj, System)
         and obj is not System
+        and isinstance(getattr(obj, "name", None), str)
+        and obj.name != ""
         and isinstance(getattr(obj, "stage", None), str)
         and obj.stage in STAGES
     )

@@ -250,7 +250,8 @@ def test_a_plugin_whose_params_are_not_fields_is_one_error(tmp_path):
      "entities[0].terrain.size", "is not a whole number of cells of 0.3 m (3.333 x 3.333)"),
     ('[[entities]]\nname = "e"\nemitter = { count = 5, spacing = 0.5, box = { min = [0.0, 0.0, 0.0], '
      'max = [1.0, 1.0, 1.0] } }\n', "entities[0].emitter.spacing", 'spacing is for layout = "lattice"'),
-    ('[systems.integrate]\nafter = ["integrate"]\n', "systems", "system 'integrate' cannot run after itself"),
+    ('[systems.integrate]\nafter = ["integrate"]\n', "systems.integrate.after",
+     "system 'integrate' cannot run after itself"),
 ])
 def test_settings_that_contradict_or_do_nothing_are_refused(text, key, expected):
     msgs = problems(text)

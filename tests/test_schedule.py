@@ -374,3 +374,44 @@ def test_a_kind_name_orders_a_system_after_the_others_of_its_kind(make_scene):
     assert probes.LOG == ["v", "w"]
     with pytest.raises(SceneError, match="cannot run after itself"):
         make_scene(HEADER + '[systems.w]\nsystem = "probes:Probe"\nafter = ["probe"]\n')
+
+
+def test_every_unknown_name_in_the_scenes_constraints_is_reported_at_its_key(make_scene):
+    """One problem per name, at the key that wrote it (not one for the whole of [systems])."""
+    with pytest.raises(SceneError) as err:
+        make_scene(HEADER + '[systems.gravity]\nafter = ["wind"]\n[systems.drag]\nbefore = ["storm", "gravty"]\n'
+                   '[systems.integrate]\nafter = ["gravity"]\n' + ONE_PARTICLE)
+    assert [(p.key, p.message) for p in err.value.problems] == [
+        ("systems.gravity.after", "system 'gravity' wants to run after 'wind', but the scene has no system or set "
+                                  "of that name"),
+        ("systems.drag.before", "system 'drag' wants to run before 'storm', but the scene has no system or set of "
+                                "that name"),
+        ("systems.drag.before", "system 'drag' wants to run before 'gravty', but the scene has no system or set of "
+                                "that name; did you mean 'gravity'?"),
+    ]
+
+
+def test_a_cycle_says_which_of_its_orders_the_scene_wrote_and_which_a_class_asks_for(make_scene):
+    """Drag's class runs it after gravity; the scene asking gravity to run after drag closes a cycle."""
+    with pytest.raises(SceneError) as err:
+        make_scene(HEADER + '[systems.gravity]\nafter = ["drag"]\n[systems.drag]\n' + ONE_PARTICLE)
+    (problem,) = err.value.problems
+    assert problem.key == "systems"
+    assert problem.message == ("ordering cycle in stage 'forces': gravity -> drag -> gravity (gravity before drag: "
+                               "class Drag's own after (systems.drag); drag before gravity: systems.gravity.after)")
+
+
+def test_a_class_constraint_against_the_stage_order_is_reported_at_its_system(make_scene):
+    with pytest.raises(SceneError) as err:
+        make_scene(HEADER + '[systems.x]\nsystem = "probes:AfterALaterStage"\n[systems.integrate]\n'
+                   '[systems.o]\nsystem = "probes:OverlayProbe"\nafter = ["hud"]\n')
+    assert [p.key for p in err.value.problems] == ["systems.x", "systems.o.after"]
+
+
+def test_set_enabled_takes_a_bool_only(make_scene):
+    s = make_scene(HEADER + ONE_PARTICLE + "[systems.gravity]\n[systems.integrate]\n")
+    with pytest.raises(TypeError, match=r"set_enabled\('gravity', \.\.\.\): expected True or False, found 'no'"):
+        s.schedule.set_enabled("gravity", "no")
+    assert s.schedule.by_name["gravity"].enabled is True
+    s.schedule.set_enabled("gravity", np.False_)
+    assert s.schedule.by_name["gravity"].enabled is False
