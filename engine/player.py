@@ -456,6 +456,11 @@ class Player:
         t0 = time.perf_counter()
         if steps:
             scene.step(steps)
+            # (without a guard nothing else looks: NaN would play on as "nan J" in the HUD; lawine run
+            # stops there too)
+            broken = scene.nonfinite_report()
+            if broken:
+                raise NonFiniteStateError(broken)
         sim_ms = (time.perf_counter() - t0) * 1e3
         if steps and elapsed is None:
             # Keep the window responsive: pay at most as many steps per frame as fit the budget

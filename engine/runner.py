@@ -148,20 +148,9 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
 
 def _nonfinite_report(scene) -> str:
     """"" when every particle's position and velocity are finite, else the error line saying how many
-    are not (the guard, when the scene has one, has stopped the run in the step it appeared already)."""
-    from components.particles import ParticleBlock
-
-    bad = total = 0
-    for _, (block,) in scene.components(ParticleBlock):
-        n = block.count
-        total += n
-        bad += int(n - np.count_nonzero(np.isfinite(block.position[:n]).all(axis=1)
-                                        & np.isfinite(block.velocity[:n]).all(axis=1)))
-    if not bad:
-        return ""
-    return (f"non-finite state: {bad} of {total} particles have NaN or inf in position or velocity by step "
-            f"{scene.steps} (t = {scene.time:.6g} s); add [systems.guard] to stop in the step it appears and "
-            "name the system that made it")
+    are not (:meth:`engine.scene.Scene.nonfinite_report`; the guard, when the scene has one, has
+    stopped the run in the step it appeared already)."""
+    return scene.nonfinite_report()
 
 
 class _InterruptFlag:

@@ -326,6 +326,22 @@ class Scene:
             potential -= float(m @ (vel.block.position[: vel.block.count] @ self.gravity))
         return kinetic, potential
 
+    def nonfinite_report(self) -> str:
+        """"" when every particle's position and velocity are finite, else the error line saying how
+        many are not and since when (at the latest): what ``lawine run`` and ``lawine play`` stop with
+        when no guard in the scene (``[systems.guard]``) stopped the step it appeared in."""
+        bad = total = 0
+        for _, (block,) in self.components(ParticleBlock):
+            n = block.count
+            total += n
+            bad += int(n - np.count_nonzero(np.isfinite(block.position[:n]).all(axis=1)
+                                            & np.isfinite(block.velocity[:n]).all(axis=1)))
+        if not bad:
+            return ""
+        return (f"non-finite state: {bad} of {total} particles have NaN or inf in position or velocity by step "
+                f"{self.steps} (t = {self.time:.6g} s); add [systems.guard] to stop in the step it appears and "
+                "name the system that made it")
+
     def momentum(self) -> np.ndarray:
         """Total linear momentum sum m v, kg m/s (finite masses only; inf past the float range)."""
         total = np.zeros(3)

@@ -366,3 +366,17 @@ class OddIntegrator(PlainIntegrator):
 
     name = "odd_integrator"
     scheme = "verlet"
+
+
+class WritesNaN(System):
+    """Writes NaN into every velocity in step ``at`` (a plugin gone wrong, with no guard to catch it)."""
+
+    name = "writes_nan"
+    stage = "forces"
+    query = (Velocity,)
+    params = {"at": Field(Int(ge=0), default=2)}
+
+    def process(self, dt):
+        if self.scene.steps == self.at:
+            for _, (vel,) in self.matches():
+                vel.linear[:] = np.nan

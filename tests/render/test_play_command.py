@@ -261,6 +261,31 @@ particles = { position = [[0.0, 1.0, 0.0]] }
     assert r.stderr.strip().splitlines()[-1].startswith(f"lawine: error: {scene}: systems.boom: failed while running")
 
 
+def test_nan_while_playing_without_a_guard_stops_with_one_error_line(tmp_path):
+    """No guard in the scene: play checks the state after each frame's steps, as lawine run does
+    between steps, instead of playing on with NaN (the HUD said "nan J", the exit status was 0)."""
+    scene = tmp_path / "nan.toml"
+    scene.write_text("""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.nan]
+system = "probes:WritesNaN"
+at = 2
+[[entities]]
+name = "flakes"
+particles = { position = [[0.0, 1.0, 0.0], [1.0, 1.0, 0.0]] }
+""")
+    shot = tmp_path / "never.png"
+    r = run_lawine("play", str(scene), "--headless", "--frames", "10", "--size", "64x48", "--screenshot", str(shot),
+                   env={"PYTHONPATH": str(ROOT / "tests")})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith(
+        f"lawine: error: {scene}: non-finite state: 2 of 2 particles have NaN or inf")
+    assert not shot.exists()
+
+
 @pytest.mark.parametrize(("plugin", "said"), [("RaisesOnReset", "reset failed: RuntimeError: reset broke"),
                                               ("RaisesOnClose", "close failed: RuntimeError: close broke")])
 @pytest.mark.parametrize("command", ["play", "run"])
