@@ -161,7 +161,8 @@ class Float(Kind):
         for op, bound in ((">=", self.ge), (">", self.gt), ("<=", self.le), ("<", self.lt)):
             if bound is not None:
                 parts.append(f"{op} {bound:g}")
-        return "a number" + (" " + " and ".join(parts) if parts else "")
+        bounds = " " + " and ".join(parts) if parts else ""
+        return f"a number{bounds}" + (" (inf allowed)" if self.allow_inf else "")
 
     def check(self, x: float) -> bool:
         if math.isnan(x) or (math.isinf(x) and not self.allow_inf):

@@ -29,6 +29,12 @@ def test_good_scene_parses():
     assert spec.settings["dt"] == 0.01 and [s.name for s in spec.systems] == ["gravity", "integrate"]
 
 
+def test_a_bound_that_allows_inf_says_so():
+    """merge.max_radius defaults to inf (no limit): its message must not promise a finite number."""
+    (msg,) = problems("[systems.broadphase]\n[systems.merge]\nmax_radius = -1.0\n")
+    assert msg == "bad.toml: systems.merge.max_radius: expected a number > 0 (inf allowed), found -1.0"
+
+
 def test_malformed_toml_names_file_and_position():
     (msg,) = problems("[scene\nname = 1", "broken.toml")
     assert msg.startswith("broken.toml: not valid TOML") and "line 1" in msg
