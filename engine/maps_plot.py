@@ -8,16 +8,47 @@ the ESRI grids and ``runout.json`` are written all the same.
 Nodes the DEM had as NODATA (``data`` False) are left blank in every panel: no map value, no
 hillshade, no contour lines, as the grids hold NODATA there (the heights the terrain filled in are
 for the physics, not terrain to show).
+
+A grid with more than :data:`PICTURE_NODES` nodes along a side is drawn from blocks of nodes
+(:func:`pooled`): the heights' mean, each map's largest value, so a track one node wide stays in the
+picture. The ESRI grids always hold every node.
 """
 
 from __future__ import annotations
 
 import io
+import warnings
 from typing import Any
 
 import numpy as np
 
-__all__ = ["draw_contours", "hillshade", "render_maps"]
+__all__ = ["PICTURE_NODES", "draw_contours", "hillshade", "pooled", "render_maps"]
+
+#: Nodes along the longer side beyond which the picture is drawn from blocks of nodes: a panel is a
+#: few hundred pixels wide, so more nodes add memory and time (a 3000 x 3000 DEM took some 3 GB and
+#: most of a minute to draw), not detail.
+PICTURE_NODES = 1024
+
+
+def pooled(a: np.ndarray, k: int, how: str) -> np.ndarray:
+    """``a`` (2-D) in blocks of k x k nodes: each block's ``how`` ("max", "mean" or "any"), NaN and
+    masked nodes left out (a block of only those: NaN, or False for "any"). The last row and column
+    of blocks may be partial."""
+    if k <= 1:
+        return a
+    nz, nx = a.shape
+    bz, bx = -(-nz // k), -(-nx // k)
+    if how == "any":
+        padded = np.zeros((bz * k, bx * k), dtype=np.bool_)
+        padded[:nz, :nx] = a
+        return padded.reshape(bz, k, bx, k).any(axis=(1, 3))
+    values = np.ma.filled(np.ma.asarray(a, dtype=np.float64), np.nan)
+    padded = np.full((bz * k, bx * k), np.nan)
+    padded[:nz, :nx] = values
+    blocks = padded.reshape(bz, k, bx, k)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # (an all-NaN block: NaN, said once per call)
+        return np.nanmax(blocks, axis=(1, 3)) if how == "max" else np.nanmean(blocks, axis=(1, 3))
 
 
 def hillshade(heights: np.ndarray, cell: float, azimuth_deg: float = 315.0, altitude_deg: float = 45.0) -> np.ndarray:
@@ -54,6 +85,22 @@ def render_maps(terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    # a large grid is drawn from blocks of k x k nodes (PICTURE_NODES): the heights' mean, each map's
+    # largest value (a narrow track stays in the picture), a block with any data node has data
+    k = -(-max(terrain.heights.shape) // PICTURE_NODES)
+    if k > 1:
+        from types import SimpleNamespace
+
+        valid = None if data is None else np.asarray(data, dtype=np.bool_)
+        heights = terrain.heights if valid is None else np.where(valid, terrain.heights, np.nan)
+        middle = (k - 1) / 2 * terrain.cell  # (a block's centre, from its first node)
+        terrain = SimpleNamespace(heights=pooled(heights, k, "mean"), cell=terrain.cell * k,
+                                  x0=terrain.x0 + middle, z0=terrain.z0 + middle)
+        maps = {key: pooled(np.where(valid, grid, np.nan) if valid is not None else grid, k, "max")
+                for key, grid in maps.items()}
+        data = None if valid is None else pooled(valid, k, "any")
+        terrain.heights = np.where(np.isfinite(terrain.heights), terrain.heights,
+                                   np.nanmean(terrain.heights) if np.isfinite(terrain.heights).any() else 0.0)
     nz, nx = terrain.heights.shape
     extent = (terrain.x0 - terrain.cell / 2, terrain.x0 + (nx - 0.5) * terrain.cell,
               terrain.z0 + (nz - 0.5) * terrain.cell, terrain.z0 - terrain.cell / 2)

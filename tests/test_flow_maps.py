@@ -445,6 +445,54 @@ def test_the_picture_draws_the_contours_where_the_terrain_is():
     assert np.mean(ring[:, 1]) == pytest.approx(z0 + 5 * cell, abs=cell)
 
 
+@pytest.mark.parametrize("how", ["max", "mean", "any"])
+def test_the_pictures_blocks_of_nodes_match_brute_force(how):
+    """engine.maps_plot.pooled against a loop over the blocks: 7 x 7 blocks of a 100 x 45 grid (the
+    last ones partial), NaN and masked nodes left out, a block of only those NaN (False for any)."""
+    from engine.maps_plot import pooled
+
+    rng = np.random.default_rng(4)
+    a = rng.uniform(0, 10, (100, 45))
+    a[rng.random(a.shape) < 0.2] = np.nan
+    a[:7, :7] = np.nan  # a block with no value
+    mask = rng.random(a.shape) < 0.1
+    grid = np.ma.masked_array(a, mask=mask) if how != "any" else ~np.isnan(a)
+    got = pooled(grid, 7, how)
+    assert got.shape == (15, 7)
+    for bz in range(15):
+        for bx in range(7):
+            block = grid[7 * bz : 7 * bz + 7, 7 * bx : 7 * bx + 7]
+            if how == "any":
+                assert got[bz, bx] == block.any()
+                continue
+            values = [v for v, m in zip(np.ravel(block.data), np.ravel(np.ma.getmaskarray(block)), strict=True)
+                      if not m and not np.isnan(v)]
+            if not values:
+                assert np.isnan(got[bz, bx])
+            else:
+                assert got[bz, bx] == pytest.approx(max(values) if how == "max" else np.mean(values), rel=1e-12)
+
+
+def test_a_picture_of_a_grid_larger_than_its_pixels_keeps_a_one_node_track():
+    """A 3000 x 40 grid (drawn from blocks of 3 nodes) with a track one node wide: the picture is
+    made, and the pooled map it draws keeps the track's peak (a block's largest value)."""
+    import matplotlib.image
+
+    from components.terrain import Terrain
+    from engine.maps_plot import PICTURE_NODES, pooled, render_maps
+
+    terrain = Terrain(heights=np.linspace(0, 300, 3000)[None, :].repeat(40, axis=0), cell=1.0)
+    track = np.zeros((40, 3000))
+    track[20, :] = 5.0
+    maps = {name: track for name in ("deposit_depth", "max_flow_depth", "max_speed", "max_pressure")}
+    k = -(-3000 // PICTURE_NODES)
+    assert k == 3 and pooled(track, k, "max")[20 // 3].min() == 5.0
+    png = render_maps(terrain, maps, {"reach_m": 0.0, "drop_m": 0.0}, "wide")
+    import io
+
+    assert matplotlib.image.imread(io.BytesIO(png)).shape[2] in (3, 4)
+
+
 def test_a_run_the_guard_stops_still_writes_finite_maps_marked_failed(tmp_path):
     """A plugin writes inf into a velocity at step 7 (of 60), the guard stops the run there: the guard's
     error line comes out, exit 2, and the maps hold the records before it (finite, marked failed)."""
