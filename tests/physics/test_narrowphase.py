@@ -709,22 +709,14 @@ def test_with_the_terrain_system_off_a_ball_falls_through_the_ground_whatever_to
     terrain, so it falls freely, y(t) = y0 - g t^2 / 2 (exact integration), alone or with a touching
     pair 7 m away (which once gave the ball a ground row in the narrowphase: it stayed up with the
     pair and fell without it)."""
+    from tests_support import scene_toml
+
     others = ", [5.0, 0.2, 5.0], [5.399, 0.2, 5.0]" if pair_elsewhere else ""
-    s = make_scene(f"""
-[scene]
-dt = 0.008333333333333333
-[systems.gravity]
-[systems.integrate]
-[systems.broadphase]
-[systems.narrowphase]
-[systems.terrain]
-[[entities]]
-name = "ground"
-terrain = {{ function = "flat", size = [16.0, 16.0], cell = 0.5 }}
-[[entities]]
-name = "ball"
-particles = {{ position = [[0.0, 0.2, 0.0]{others}], radius = 0.2 }}
-""", name=f"fall_{pair_elsewhere}.toml")
+    systems = {"gravity": {}, "integrate": {}, "broadphase": {}, "narrowphase": {}, "terrain": {}}
+    ground = 'name = "ground"\nterrain = { function = "flat", size = [16.0, 16.0], cell = 0.5 }'
+    s = make_scene(scene_toml(systems, ground,
+                              f'name = "ball"\nparticles = {{ position = [[0.0, 0.2, 0.0]{others}], radius = 0.2 }}',
+                              dt=1.0 / 120.0), name=f"fall_{pair_elsewhere}.toml")
     ball = s.component("ball", ParticleBlock)
     s.step(60)
     assert abs(ball.position[0, 1] - 0.2) < 1e-3 and abs(ball.velocity[0, 1]) < 1e-6  # resting

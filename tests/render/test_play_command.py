@@ -241,48 +241,31 @@ def test_escape_in_the_events_still_writes_the_screenshot_it_prints(tmp_path):
     assert _read_png(shot).shape == (64, 96, 3)
 
 
-def test_a_system_failing_while_playing_names_the_scene_file(tmp_path):
+@pytest.mark.parametrize(("probe", "said"), [
+    ("RaisesAt", "systems.boom: failed while running"),
+    # without a guard in the scene play checks the state after each frame's steps, as lawine run does
+    # between steps (it played on with NaN: the HUD said "nan J", the exit status was 0)
+    ("WritesNaN", "non-finite state: 2 of 2 particles have NaN or inf"),
+])
+def test_a_system_failing_while_playing_names_the_scene_file(tmp_path, probe, said):
     scene = tmp_path / "fails.toml"
-    scene.write_text("""
+    scene.write_text(f"""
 [scene]
 dt = 0.01
 [systems.gravity]
 [systems.integrate]
 [systems.boom]
-system = "probes:RaisesAt"
+system = "probes:{probe}"
 at = 2
 [[entities]]
 name = "flakes"
-particles = { position = [[0.0, 1.0, 0.0]] }
-""")
-    r = run_lawine("play", str(scene), "--headless", "--frames", "10", "--size", "64x48",
-                   env={"PYTHONPATH": str(ROOT / "tests")})
-    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-    assert r.stderr.strip().splitlines()[-1].startswith(f"lawine: error: {scene}: systems.boom: failed while running")
-
-
-def test_nan_while_playing_without_a_guard_stops_with_one_error_line(tmp_path):
-    """No guard in the scene: play checks the state after each frame's steps, as lawine run does
-    between steps, instead of playing on with NaN (the HUD said "nan J", the exit status was 0)."""
-    scene = tmp_path / "nan.toml"
-    scene.write_text("""
-[scene]
-dt = 0.01
-[systems.gravity]
-[systems.integrate]
-[systems.nan]
-system = "probes:WritesNaN"
-at = 2
-[[entities]]
-name = "flakes"
-particles = { position = [[0.0, 1.0, 0.0], [1.0, 1.0, 0.0]] }
+particles = {{ position = [[0.0, 1.0, 0.0], [1.0, 1.0, 0.0]] }}
 """)
     shot = tmp_path / "never.png"
     r = run_lawine("play", str(scene), "--headless", "--frames", "10", "--size", "64x48", "--screenshot", str(shot),
                    env={"PYTHONPATH": str(ROOT / "tests")})
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-    assert r.stderr.strip().splitlines()[-1].startswith(
-        f"lawine: error: {scene}: non-finite state: 2 of 2 particles have NaN or inf")
+    assert r.stderr.strip().splitlines()[-1].startswith(f"lawine: error: {scene}: {said}")
     assert not shot.exists()
 
 
