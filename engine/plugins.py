@@ -19,8 +19,9 @@ its folder: it is imported as a submodule of a package private to that folder
 (``_lawine_scene_<hash>.mywind``), so two folders that each have a ``mywind.py`` give each of their
 scenes its own, in one ``lawine validate a/s.toml b/s.toml`` or one Python process, and within
 it ``from . import helpers`` finds the ``helpers.py`` of the same folder. (An absolute ``import
-helpers`` works too, the folder being on the import path while its module is imported; a module
-that another folder's import left under that name is set aside first, so each folder gets its own.)
+helpers`` at its top works too, the folder being on the import path while its module is imported;
+but a plain name is one module in a process, so a second folder whose module imports its own
+``helpers`` so is refused: :func:`_import_beside`.)
 A module of that name that the import path does have, elsewhere, shadows the one next to the
 scene: that is refused (rename one), rather than run the one the author did not mean.
 
@@ -257,23 +258,29 @@ def _scene_package(folder: Path) -> str:
 
 def _import_beside(path: str, top: str, folder: Path) -> object:
     """What ``path`` names, its module ``top`` imported from ``folder`` (the scene's) as a submodule of
-    the folder's own package, so that another folder's module of that name is another module."""
+    the folder's own package, so that another folder's module of that name is another module.
+
+    A sibling that another scene folder's module imported by absolute name (``import helpers``) sits in
+    sys.modules under that plain name. It is set aside while this folder's module is imported, so that
+    an absolute import there finds this folder's own, and put back after: where this folder's module
+    imported its own under the same plain name, the two folders would share one name for two modules
+    (the first folder's module importing it again, at run time, would get the second's), so that is
+    refused (``from . import helpers`` keeps each folder's private)."""
     package = _scene_package(folder)
-    if _SCENE_FOLDERS - {folder}:
-        # A sibling an import from another scene folder left in sys.modules, under a name this folder
-        # has a module of, would be handed to this folder's module in place of its own: set it aside
-        # (the modules that imported it keep it)
+    others = _SCENE_FOLDERS - {folder}
+    aside: dict[str, types.ModuleType] = {}
+    if others:
         own = {p.stem for p in folder.glob("*.py")} | {p.parent.name for p in folder.glob("*/__init__.py")}
         for name, module in list(sys.modules.items()):
             if name.split(".", 1)[0] not in own or module is None:
                 continue
             file = _file_of(module)
-            if file is not None and Path(file).is_absolute() and _folder_of(file) in _SCENE_FOLDERS - {folder}:
-                del sys.modules[name]
+            if file is not None and Path(file).is_absolute() and _folder_of(file) in others:
+                aside[name] = sys.modules.pop(name)
     _SCENE_FOLDERS.add(folder)
     sys.path.insert(0, str(folder))  # (for an absolute import of a sibling while the module is imported)
     try:
-        return pkgutil.resolve_name(f"{package}.{path}")
+        found = pkgutil.resolve_name(f"{package}.{path}")
     except (ImportError, AttributeError, ValueError) as err:
         if type(err) not in (ImportError, ModuleNotFoundError, AttributeError, ValueError):
             raise
@@ -281,6 +288,14 @@ def _import_beside(path: str, top: str, folder: Path) -> object:
         raise type(err)(str(err).replace(f"{package}.", "")) from None
     finally:
         sys.path.remove(str(folder))
+        clash = sorted(name for name in aside if name in sys.modules)
+        sys.modules.update(aside)  # (the first folder's stay what its modules import, refused or not)
+    if clash:
+        first = _folder_of(_file_of(aside[clash[0]]) or "")
+        raise ImportError(f"{clash[0]!r} is imported by absolute name (import {clash[0]}) from this scene's "
+                          f"folder and from {first}: one name, one module in a process; import it relatively "
+                          f"(from . import {clash[0]}) or rename one")
+    return found
 
 
 def load_system(name: str, beside: Path | None = None) -> type[System]:

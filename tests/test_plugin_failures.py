@@ -322,7 +322,7 @@ def test_sys_exit_in_a_plugins_reset_stops_play_with_one_error(tmp_path):
 # -- 5: modules of one name next to scenes in two folders ----------------------------------------------
 WIND = textwrap.dedent('''
     """Pushes along x by helpers.SIGN m/s^2 (its folder's helpers)."""
-    import helpers
+    from . import helpers
     from components import Velocity
     from engine import System
 
@@ -373,16 +373,23 @@ def test_scenes_in_two_folders_loaded_in_one_process_each_run_their_own(tmp_path
         Scene.load(tmp_path / "c" / "s.toml")
 
 
-def test_a_module_next_to_the_scene_imports_its_folders_modules_relatively_too(tmp_path, loaded):
-    """``from . import helpers`` in mywind.py is the helpers.py of its folder, as in a package."""
+def test_a_sibling_two_folders_import_by_absolute_name_is_refused_in_the_second(tmp_path, loaded):
+    """``import helpers`` (absolute) in both folders' mywind.py: one plain name for two modules in one
+    process (folder a's module importing it again at run time would get b's: it once did, silently),
+    so the second folder's scene is refused, saying to import it relatively; the first runs with its
+    own (each alone is fine)."""
     a, b = _two_folders(tmp_path)
     for path in (a, b):
         wind = path.parent / "mywind.py"
-        wind.write_text(wind.read_text().replace("import helpers\n", "from . import helpers\n"))
-    scenes = [loaded(a), loaded(b)]
-    for scene in scenes:
-        scene.step(100)
-    assert [s.snapshot()["velocity"][0, 0] for s in scenes] == pytest.approx([1.0, -1.0])
+        wind.write_text(wind.read_text().replace("from . import helpers\n", "import helpers\n"))
+    first = loaded(a)
+    with pytest.raises(SceneError, match=r"systems\.wind\.system: .*'helpers' is imported by absolute name "
+                                         r"\(import helpers\) from this scene's folder and from .*a: .*"
+                                         r"\(from \. import helpers\)"):
+        loaded(b)
+    first.step(100)
+    assert first.snapshot()["velocity"][0, 0] == pytest.approx(1.0)
+    assert sys.modules["helpers"].SIGN == 1.0  # (the name is still folder a's)
 
 
 # -- 6: a system named like a set ----------------------------------------------------------------------
