@@ -29,13 +29,15 @@ and at the end (:meth:`FlowMaps.maps`):
     the depth of all snow in the cell at that moment, moving or not, by the
     same volume formula.
 
-The peaks take in the state at the end of the run too (not only every ``every``
-steps). A particle counts as moving when |v| > ``moving_speed``. The *runout* summary
-(:meth:`FlowMaps.runout`) takes the ground under the highest particle of the released
-snow as the start (a particle is released once a record sees it moving, and counts where it was
-first seen: a boulder or scenery lying higher that never moves is not the start; while nothing
-has moved, the highest particle seen) and the affected cell (peak flow depth above ``min_depth``) farthest
-from it horizontally as the tip; the travel angle ("alpha angle" of avalanche
+The snow is every colliding particle block, or the blocks ``blocks`` names (name them when
+boulders or scenery collide too: a boulder settling onto the ground moves, and would count as
+flowing snow where it lies). The peaks take in the state at the end of the run too (not only every
+``every`` steps). A particle counts as moving when |v| > ``moving_speed``. The *runout* summary
+(:meth:`FlowMaps.runout`) takes the ground under the highest particle of the released snow as the
+start (a particle is released once a record sees it farther than its radius from where it was
+first seen, and counts from there: a boulder lying higher that stays put, or only settles, is not
+the start; while nothing has moved, the highest particle seen) and the affected cell (peak flow
+depth above ``min_depth``) farthest from it horizontally as the tip; the travel angle ("alpha angle" of avalanche
 statistics) is ``atan(drop / horizontal distance)`` between the two, ground to ground. The reach is
 that straight line, not the length along a curved path, and it takes spreading sideways as much
 as running out: before the snow has left its release zone, it is the zone's diagonal from its
@@ -88,7 +90,7 @@ import numpy as np
 
 from components.particles import Collider, Transform
 from engine.jit import njit
-from engine.schema import Field, Float, Int, Str
+from engine.schema import Field, Float, Int, Str, StrList
 from engine.system import System
 from systems.terrain import LEFT_TERRAIN
 
@@ -171,6 +173,9 @@ class FlowMaps(System):
         "min_depth": Field(Float(ge=0.0), default=0.01, doc="peak flow depth that marks a cell as affected",
                            unit="m"),
         "terrain": Field(Str(), default=None, doc="the terrain entity to map (default: the first terrain listed)"),
+        "blocks": Field(StrList(), default=None,
+                        doc="the particle blocks (entity names) that are snow, mapped and measured "
+                            "(default: every colliding block; name them when boulders or scenery collide too)"),
     }
 
     every: int
@@ -178,6 +183,7 @@ class FlowMaps(System):
     moving_speed: float
     min_depth: float
     terrain: Any  # the entity's name as given (None: the first), then the Terrain mapped
+    blocks: tuple[str, ...] | None
 
     def setup(self) -> None:
         from components.terrain import Terrain
@@ -196,6 +202,13 @@ class FlowMaps(System):
                 self.problem("terrain", f"no terrain entity named {self.terrain!r} (the terrains: {', '.join(listed)})")
                 return
             self.terrain = found
+        if self.blocks is not None:
+            colliding = [tr.block.name for _, (tr, _col) in self.matches()]
+            unknown = [name for name in self.blocks if name not in colliding]
+            if unknown:
+                self.problem("blocks", f"no colliding particle block named {', '.join(map(repr, unknown))} (the "
+                             f"colliding blocks: {', '.join(colliding) or 'none'})")
+                return
         shape = self.terrain.heights.shape
         self.max_flow_depth = np.zeros(shape)
         self.max_speed = np.zeros(shape)
@@ -226,29 +239,29 @@ class FlowMaps(System):
 
     def _observe(self) -> None:
         """Bring the start up to the present state (see the module docstring): a particle is part of
-        the released snow once it is seen moving (``|v| > moving_speed``), and counts where it was
-        first seen (at setup, or the record after it was spawned). So a boulder or a block of
-        scenery that never moves cannot be the start, however high it lies, and a release zone is
-        measured from where its top was before it slid."""
-        ids, at, moving = [], [], []
+        the released snow once a record sees it farther than its own radius from where it was first
+        seen (at setup, or the record after it was spawned), and counts from there. So a boulder or a
+        block of scenery that stays where it lies (settling onto the ground included) cannot be the
+        start, however high it lies, and a release zone is measured from where its top was before it
+        slid."""
+        ids, at, radius = [], [], []
         fastest = 0.0  # the largest |v|^2 now, m^2/s^2
-        for _, (tr, _) in self.matches():
-            b = tr.block
+        for b in self._snow():
             n = b.count
             if n:
                 v = b.velocity[:n]
                 ids.append(b.id[:n])
                 at.append(b.position[:n])
+                radius.append(b.radius[:n])
                 with np.errstate(invalid="ignore", over="ignore"):
                     speed2 = np.einsum("ij,ij->i", v, v)
-                    moving.append(speed2 > self.moving_speed**2)
                     fastest = max(fastest, float(speed2.max(initial=0.0, where=np.isfinite(speed2))))
         # how far the fastest particle moves between two records, m (the peaks are sampled, so a
         # particle moving more than a cell between them may skip cells on its path)
         self.sample_travel = max(self.sample_travel, math.sqrt(fastest) * self.every * self.scene.dt)
         if not ids:
             return
-        id_now, at_now, moving_now = np.concatenate(ids), np.concatenate(at), np.concatenate(moving)
+        id_now, at_now, r_now = np.concatenate(ids), np.concatenate(at), np.concatenate(radius)
         where = self._where_seen(id_now)
         new = where < 0
         if new.any():  # (first seen now: spawned since the last record, or the first record)
@@ -259,7 +272,11 @@ class FlowMaps(System):
             self._seen_at = np.concatenate([self._seen_at, at_now[new][first]])[order]
             self._released = np.concatenate([self._released, np.zeros(fresh.shape[0], dtype=np.bool_)])[order]
             where = self._where_seen(id_now)
-        self._released[where[moving_now]] = True
+        # released: moved by more than its own radius from where it was first seen (a boulder settling
+        # onto the ground, or a flake jostled in place, has not left; one that slid or fell away has)
+        with np.errstate(invalid="ignore", over="ignore"):
+            moved = ((at_now - self._seen_at[where]) ** 2).sum(axis=1) > r_now**2
+        self._released[where[moved]] = True
         with np.errstate(invalid="ignore"):
             finite = np.isfinite(self._seen_at).all(axis=1)
         candidates = self._released & finite
@@ -273,6 +290,11 @@ class FlowMaps(System):
             if self._highest_seen is None or top[1] > self._highest_seen[1]:
                 self._highest_seen = top.copy()
         self.start = None if self._highest_seen is None else self._highest_seen.copy()
+
+    def _snow(self) -> list[Any]:
+        """The particle blocks mapped: ``blocks`` named, or every colliding one."""
+        found = [tr.block for _, (tr, _col) in self.matches()]
+        return found if self.blocks is None else [b for b in found if b.name in self.blocks]
 
     def _where_seen(self, ids: np.ndarray) -> np.ndarray:
         """Each id's index in the seen table, -1 for one not in it."""
@@ -305,8 +327,7 @@ class FlowMaps(System):
         for arr in (self._volume, self._moving_volume, self._moving_mass, self._moving_momentum):
             arr[:] = 0.0
         t = self.terrain
-        for _, (tr, _col) in self.matches():
-            b = tr.block
+        for b in self._snow():
             n = b.count
             bin_particles(b.position[:n], b.velocity[:n], b.radius[:n], b.mass[:n], t.x0, t.z0, t.cell,
                           self.moving_speed, self._volume, self._moving_volume, self._moving_mass,
@@ -392,8 +413,7 @@ class FlowMaps(System):
         velocity: a failed run) count in neither."""
         nz, nx = data.shape
         count, volume = 0, 0.0
-        for _, (tr, _col) in self.matches():
-            b = tr.block
+        for b in self._snow():
             n = b.count
             pos, radius = b.position[:n], b.radius[:n]
             finite = np.isfinite(pos[:, 0]) & np.isfinite(pos[:, 2]) & np.isfinite(b.velocity[:n]).all(axis=1)

@@ -119,26 +119,43 @@ def test_the_travel_angle_is_measured_ground_to_ground_on_a_slope(make_scene):
     assert r["alpha_deg"] == pytest.approx(math.degrees(math.atan2(drop, math.hypot(14.0, 1.0))), rel=1e-9)
 
 
-def test_a_boulder_lying_higher_that_never_moves_is_not_the_start(make_scene):
-    """Snow released at x = -8 (its top 1.2 m up) slides along flat ground; a boulder block lies 3 m
-    up at the far corner and never moves (integrate alone, no gravity: nothing moves it). The start is where the
-    top of the released snow was first seen, the ground under (-8, 1.2, 0): the same as without the
-    boulder (which once was the start, the reach then measured from it)."""
+@pytest.mark.parametrize("named", [False, True])
+def test_a_boulder_lying_higher_that_only_settles_is_not_the_start(make_scene, named):
+    """Snow slides from x = -8 at 10 m/s over flat ground (gravity, the terrain system); a boulder of
+    radius 1 m lies 1 cm above the ground at the far corner, 3 m higher than the snow, and settles
+    (it passes moving_speed on its way down). The start is where the snow was first seen, the ground
+    under (-8, 0.2, 0), as without the boulder (it was the boulder: reach 17.5 m instead of 9.1 m).
+    With ``blocks = ["snow"]`` the boulder is in no map either, and the reach is the snow's alone;
+    without, its settling counts as flowing where it lies, and it is the farthest affected cell."""
     results = []
     for boulder in (False, True):
-        text = SCENE.format(positions=[[-8.0, 1.2, 0.0], [-8.0, 0.2, 1.0]]).replace("[systems.flow_maps]",
-                                                                                  "[systems.integrate]\n[systems.flow_maps]")
+        text = SCENE.format(positions=[[-8.0, 0.2, 0.0], [-8.0, 0.2, 1.0]]).replace(
+            "[systems.flow_maps]", "[systems.gravity]\n[systems.integrate]\n[systems.terrain]\n[systems.flow_maps]"
+            + ('\nblocks = ["snow"]' if named else "")).replace("every = 1", "every = 5")
+        text += "velocity = [[10.0, 0.0, 0.0], [10.0, 0.0, 0.0]]\n"
         if boulder:
-            text += ('[[entities]]\nname = "boulder"\n[entities.particles]\nposition = [[9.0, 3.0, 4.0]]\n'
-                     "radius = 0.5\n")
-        s = make_scene(text, name=f"boulder_{boulder}.toml")
-        snow = s.component("snow", ParticleBlock)
-        snow.velocity[:2] = [[10.0, 0.0, 0.0], [10.0, 0.0, 0.0]]
-        s.step(100)  # (1 s: the snow slides 10 m, to x = 2)
+            text += ('[[entities]]\nname = "boulder"\n[entities.particles]\nposition = [[9.0, 1.01, 4.0]]\n'
+                     "radius = 1.0\n")
+        s = make_scene(text, name=f"boulder_{boulder}_{named}.toml")
+        s.step(100)
         r = s.schedule.by_name["flow_maps"].system.runout()
-        results.append(r)
         assert r["start"] == [-8.0, 0.0, 0.0]
-    assert results[0]["reach_m"] == results[1]["reach_m"] == pytest.approx(math.hypot(10.0, 1.0), abs=1.0)
+        results.append(r)
+    tip = results[1]["tip"]
+    if named:
+        assert results[1]["reach_m"] == results[0]["reach_m"] and results[1]["tip"] == results[0]["tip"]
+    else:
+        assert [tip[0], tip[2]] == [9.0, 4.0]  # (the boulder's cell)
+
+
+def test_flow_maps_blocks_must_name_colliding_blocks(make_scene):
+    text = SCENE.format(positions=[[0.0, 0.2, 0.0]]).replace("[systems.flow_maps]",
+                                                             '[systems.flow_maps]\nblocks = ["snow", "rocks"]')
+    with pytest.raises(SceneError) as err:
+        make_scene(text)
+    (problem,) = err.value.problems
+    assert problem.key == "systems.flow_maps.blocks"
+    assert problem.message == "no colliding particle block named 'rocks' (the colliding blocks: snow)"
 
 
 def test_maps_of_a_millimetre_scale_run_keep_their_digits(make_scene, tmp_path):
