@@ -44,10 +44,12 @@ their contacts take it up, and disturb the heap around them more than the wake i
 
 **How the neighbours are found**, without a grid of all the sleepers: cells of edge
 ``h = (2 r_max + margin + wake_margin)(1 + 1e-6)`` (``r_max`` the largest radius of a sleeper;
-two particles within a pair's cutoff lie in the same or adjacent cells; a box of sleepers wider than
-:data:`AXIS_CELLS` cells gets wider cells). A pass over the particles finds ``r_max``, the box and
-the seeds; a second marks, in a hashed bit table of :data:`TABLE_PER_MARK` slots per mark, every cell
-within ``depth + 1`` cells of a seed (a particle of layer k is at most k cells from layer 0, its
+two particles within a pair's cutoff lie in the same or adjacent cells), counted along each axis
+from half of :data:`AXIS_CELLS` cells below the first seed (a sleeper farther out is clamped into
+the edge cell: still exact, the edge only crowded, and out of any wake's reach unless seeds lie a
+million cells apart). A pass over the particles finds ``r_max`` and the seeds; a second marks, in
+a hashed bit table of :data:`TABLE_PER_MARK` slots per mark, every cell within ``depth + 1`` cells
+of a seed (a particle of layer k is at most k cells from layer 0, its
 partners one cell farther); a third keeps the sleepers in marked cells (a hash collision keeps one
 out of reach: with at most 1/16 of the slots set, rarely). When the seeds' marks would outnumber
 the particles, every sleeper is kept instead.
@@ -200,30 +202,31 @@ def _runs_around(ckey, cstart):  # pragma: no cover - compiled
 def _spread(x, r, w, asleep, rest_time, slept, depth, margin, wake_margin):  # pragma: no cover - compiled
     """The kernel of :func:`spread_wake`: returns (pair i, pair j, newly woken count)."""
     n = x.shape[0]
-    # the cell: the largest sleeper's radius, both cutoffs; the box of the sleepers
+    # the cell: the largest sleeper's radius, both cutoffs; the first seed with a finite centre
     rmax = 0.0
     seeds = 0
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
+    first = -1
     for i in range(n):
         if slept[i]:
             if r[i] > rmax:
                 rmax = r[i]
             if not asleep[i]:
                 seeds += 1
-            if math.isfinite(x[i, 0] + x[i, 1] + x[i, 2]):
-                for a in range(3):
-                    lo[a] = min(lo[a], x[i, a])
-                    hi[a] = max(hi[a], x[i, a])
+                if first < 0 and math.isfinite(x[i, 0] + x[i, 1] + x[i, 2]):
+                    first = i
     empty = np.zeros(0, dtype=np.int32)
-    if seeds == 0:
+    if seeds == 0 or first < 0:
         return empty, empty, 0
     h = (2.0 * rmax + margin + wake_margin) * (1.0 + CELL_GUARD)
-    if not h > 0.0:
+    if not (h > 0.0 and math.isfinite(h)):
         return empty, empty, 0  # (points with no margin: nothing is within a cutoff of 0)
-    for a in range(3):  # (a box wider than AXIS_CELLS cells gets larger cells: still exact, only slower)
-        h = max(h, (hi[a] - lo[a]) / (AXIS_CELLS - 1.0) * (1.0 + CELL_GUARD))
-    inv_h = 1.0 / h if math.isfinite(h) else 0.0
+    inv_h = 1.0 / h
+    # cells counted from half the key's range below the first seed: the AXIS_CELLS cells around it
+    # are exact, a particle farther out on an axis is clamped into the edge cell (still exact: two
+    # particles within a cutoff stay in the same or adjacent cells; only the edge gets crowded)
+    lo = np.empty(3)
+    for a in range(3):
+        lo[a] = x[first, a] - (AXIS_CELLS // 2) * h
     reach = depth + 1  # cells around a seed in which its layers and their partners lie
     side = 2 * reach + 1
     # keep the sleepers near a seed (or all of them when the seeds' marks would outnumber the

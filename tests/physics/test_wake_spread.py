@@ -184,9 +184,9 @@ def test_spread_wake_in_a_large_deposit_equals_brute_force(seed, depth, seeds, g
 
 @pytest.mark.parametrize("apart", [3e6, 1e9])
 def test_spread_wake_in_a_box_wider_than_its_cell_keys_reach_equals_brute_force(apart):
-    """Two touching clusters of sleepers ``apart`` m from each other, one woken in each: the box
-    holds more than AXIS_CELLS cells of the pairs' cutoff along x, so the cells grow (up to one
-    cluster per cell), and the woken set and the pairs are still the brute-force answer."""
+    """Two touching clusters of sleepers ``apart`` m from each other, one woken in each: the second
+    lies beyond the AXIS_CELLS cells counted around the first seed, so its cells along x are clamped
+    into the edge one, and the woken set and the pairs are still the brute-force answer."""
     from systems.wake_spread import AXIS_CELLS
 
     rng = np.random.default_rng(5)
