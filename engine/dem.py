@@ -44,6 +44,7 @@ file and, where there is one, the line; a byte-order mark before the header is s
 
 from __future__ import annotations
 
+import codecs
 import re
 import warnings
 from collections.abc import Iterator
@@ -121,19 +122,32 @@ def read_dem(path: str | Path) -> Dem:
 
 
 def _not_utf8(path: Path) -> str:
-    """Where the file stops being UTF-8 text: its line and byte offset (the decoder's own position is
-    one inside its read buffer, not the file's)."""
-    offset = 0
+    """Where the file stops being UTF-8 text: its line (counted as the reader counts them: \\n, \\r\\n,
+    a bare \\r and what str.splitlines takes for line ends) and byte offset (the decoder's own position
+    is one inside its read buffer, not the file's). Read in chunks: a DEM may be a gigabyte."""
+    decoder = codecs.getincrementaldecoder("utf-8")()
+    fed = 0  # bytes given to the decoder so far
+    breaks = 0  # line ends before the text decoded so far ended
+    last = ""  # the last character decoded (a \\r there and a \\n next are one line end)
     with path.open("rb") as fh:
-        for number, line in enumerate(fh, start=1):  # (lines ended by \n: a \r-only file reads as one)
+        while chunk := fh.read(1 << 20):
+            held = len(decoder.getstate()[0])  # (bytes of a character the last chunk cut, decoded with this one)
             try:
-                line.decode("utf-8")
+                text = decoder.decode(chunk)
+                bad, byte = -1, 0
             except UnicodeDecodeError as err:
-                at = offset + err.start
-                return (f"line {number}: byte {line[err.start]:#04x} at offset {at} is not UTF-8 text "
+                bad, byte = fed - held + err.start, err.object[err.start]
+                text = err.object[: err.start].decode("utf-8")
+            if last == "\r" and text.startswith("\n"):
+                text = text[1:]
+            pieces = text.splitlines(keepends=True)
+            breaks += sum(1 for piece in pieces if piece.splitlines()[0] != piece)
+            last = text[-1:] or last
+            if bad >= 0:
+                return (f"line {breaks + 1}: byte {byte:#04x} at offset {bad} is not UTF-8 text "
                         "(an ESRI ASCII grid is plain ASCII)")
-            offset += len(line)
-    return "not UTF-8 text (an ESRI ASCII grid is plain ASCII)"  # (a sequence cut at the end of the file)
+            fed += len(chunk)
+    return "not UTF-8 text (an ESRI ASCII grid is plain ASCII)"  # (a character cut at the end of the file)
 
 
 def _read(path: Path, fh: TextIO) -> Dem:

@@ -329,16 +329,38 @@ def test_a_byte_order_mark_before_the_header_is_skipped(tmp_path):
     np.testing.assert_array_equal(read_dem(path).heights, read_dem(plain).heights)
 
 
-def test_a_byte_that_is_not_utf8_is_reported_at_its_line_and_offset(tmp_path):
-    """A Latin-1 byte (0xe9) in the second data row, line 8: the error names that line and the byte's
-    offset in the file (it once gave the decoder's position inside its read buffer, and no line)."""
+@pytest.mark.parametrize("end", ["\n", "\r\n", "\r"])
+def test_a_byte_that_is_not_utf8_is_reported_at_its_line_and_offset(tmp_path, end):
+    """A Latin-1 byte (0xe9) in the second data row, line 8, whatever ends the lines: the error names
+    that line and the byte's offset in the file (it once gave the decoder's position inside its read
+    buffer, and no line; then a file of bare \\r line ends was all line 1)."""
     path = _write(tmp_path / "latin1.asc", HEADER, GRID)
-    text = path.read_bytes()
+    text = path.read_bytes().replace(b"\n", end.encode())
     at = text.index(b"5 6 7 8") + 2  # (line 8: six header lines, then rows 1 and 2)
     path.write_bytes(text[:at] + b"\xe9" + text[at:])
     with pytest.raises(DemError) as err:
         read_dem(path)
     assert str(err.value) == (f"{path}: line 8: byte 0xe9 at offset {at} is not UTF-8 text "
+                              "(an ESRI ASCII grid is plain ASCII)")
+
+
+def test_a_byte_that_is_not_utf8_past_the_first_megabyte_is_found_at_its_line(tmp_path):
+    """The search reads the file in chunks of 1 MiB: a two-byte UTF-8 character cut by the chunk
+    boundary, and the bad byte in the second chunk, 20,005 lines down, are counted exactly."""
+    row = " ".join(["1.5"] * 20) + "\n"  # 80 bytes a line
+    head = "ncols 20\nnrows 20000\nxllcorner 0\nyllcorner 0\ncellsize 1\n"
+    data = (head + row * 20000).encode()
+    cut = (1 << 20) - 1  # the boundary falls inside the character
+    line_at_cut = data[:cut].count(b"\n") + 1
+    data = data[:cut] + "\u00e9".encode() + data[cut:]
+    at = len(data) - 5
+    data = data[:at] + b"\xff" + data[at:]
+    path = tmp_path / "big.asc"
+    path.write_bytes(data)
+    assert line_at_cut < 20005
+    with pytest.raises(DemError) as err:
+        read_dem(path)
+    assert str(err.value) == (f"{path}: line {20005}: byte 0xff at offset {at} is not UTF-8 text "
                               "(an ESRI ASCII grid is plain ASCII)")
 
 
