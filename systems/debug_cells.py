@@ -33,10 +33,15 @@ class DebugCells(DebugOverlay):
     color = (0.2, 0.9, 1.0, 0.55)
 
     def _grid(self) -> Any:
+        """The broadphase's grid (not another system's: merge keeps a grid of its own, of its own
+        cell size, and runs first), once it has been built."""
+        from systems.broadphase import Broadphase
+
         for entry in self.scene.schedule.entries:
-            grid = getattr(entry.system, "grid", None)
-            if grid is not None and getattr(grid, "h", 0.0) > 0.0:
-                return grid
+            if isinstance(entry.system, Broadphase):
+                grid = getattr(entry.system, "grid", None)
+                if grid is not None and getattr(grid, "h", 0.0) > 0.0:
+                    return grid
         return None
 
     def available(self, rc: Any) -> bool:

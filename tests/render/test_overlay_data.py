@@ -168,3 +168,29 @@ def test_flake_mesh_loads_with_unit_normals(make_scene):
     v, n, t = scene.resources["flake_mesh"]
     assert t.max() < len(v) and np.allclose(np.linalg.norm(n, axis=1), 1.0)
     assert np.abs(v).max() == pytest.approx(1.0, abs=0.01)  # unit radius, as the file says
+
+
+def test_the_cells_overlay_shows_the_broadphase_grid_not_the_merge_systems(make_scene):
+    """merge keeps a grid of its own and runs first, on the particles before they merge: two balls of
+    radius 0.25 m merge into one of 0.25 * 2^(1/3) m, so merge's cells are smaller than the
+    broadphase's, h = (2 r_max + margin)(1 + 1e-6). F2 must show the broadphase's."""
+    from systems.broadphase import Broadphase
+    from systems.merge import Merge
+
+    s = make_scene("""
+[scene]
+dt = 0.01
+[systems.merge]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.debug_cells]
+[[entities]]
+name = "flakes"
+particles = { position = [[0.0, 0.0, 0.0], [0.45, 0.0, 0.0], [3.0, 0.0, 0.0]], radius = 0.25 }
+""")
+    s.step(1)
+    systems = {type(e.system): e.system for e in s.schedule.entries}
+    cells, broad = systems[next(c for c in systems if c.__name__ == "DebugCells")], systems[Broadphase]
+    assert systems[Merge].grid.h != broad.grid.h  # (else the test tells nothing)
+    assert cells._grid() is broad.grid
+    assert broad.grid.h == pytest.approx((2 * 0.25 * 2 ** (1 / 3) + broad.margin) * (1 + 1e-6), rel=1e-12)
