@@ -90,6 +90,8 @@ class Render(System):
     flake_mesh: str | None
 
     def setup(self) -> None:
+        # the shadow pass runs before this one each frame, the first frame too: it reads the scale here
+        self.scene.resources["flake_radius_scale"] = self.radius_scale
         if self.flake_mesh is not None:
             mesh = load_flake_mesh(self.scene, self.flake_mesh)
             if isinstance(mesh, str):

@@ -128,19 +128,21 @@ class Shadow(System):
                 for mesh in meshes:
                     mesh.draw()
                 gl.glDisable(gl.GL_POLYGON_OFFSET_FILL)
+            # the flakes as the render pass draws them (it sets rc.radius_scale only when it runs, after this)
+            scale = float(self.scene.resources.get("flake_radius_scale", rc.radius_scale))
             mesh = self.scene.resources.get("flake_mesh")
             if mesh is not None and rc.instance_count and rc.instance_buffer is not None and rc.seed_buffer is not None:
                 from systems.render import flake_mesh_gpu
 
                 prog = rc.resource("prog-depth-mesh", lambda: Program("depth_mesh", "depth")).use()
                 prog.mat4("u_light_vp", light_vp)
-                prog.float("u_radius_scale", rc.radius_scale)
+                prog.float("u_radius_scale", scale)
                 flake_mesh_gpu(rc, mesh).draw(rc.instance_count)
             elif rc.instance_count and rc.instance_buffer is not None:
                 prog = rc.resource("prog-depth-flake", lambda: Program("depth_flake", "depth_flake")).use()
                 prog.mat4("u_light_view", view)
                 prog.mat4("u_light_proj", proj)
-                prog.float("u_radius_scale", rc.radius_scale)
+                prog.float("u_radius_scale", scale)
                 rc.resource("impostors", lambda: Impostors(rc.instance_buffer)).draw(rc.instance_count)
             gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, 0)
             w, h = rc.size

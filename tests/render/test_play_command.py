@@ -296,3 +296,35 @@ def test_a_screenshot_folder_that_refuses_files_is_refused_before_the_first_fram
                    "--screenshot", "/sys/x.png")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.strip() == "lawine: error: --screenshot /sys/x.png: cannot write: Permission denied"
+
+
+def test_a_paused_scene_draws_the_same_picture_from_its_first_frame_on(tmp_path):
+    """Paused from frame 0, the first frame and the second show the same state, so they are the same
+    picture: the shadow pass (which runs before the render pass) once drew frame 0's flakes at radius
+    scale 1, with radius_scale = 3 set for the render pass."""
+    scene = tmp_path / "scaled.toml"
+    scene.write_text("""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+[systems.render]
+radius_scale = 3.0
+[systems.hud]
+enabled = false
+[[entities]]
+name = "ground"
+terrain = { function = "flat", size = [6.0, 6.0], cell = 0.5 }
+[[entities]]
+name = "flakes"
+particles = { position = [[0.0, 0.5, 0.0], [1.0, 0.8, 0.5], [-1.0, 0.4, -0.5]], radius = 0.1 }
+""")
+    shots = []
+    for frames in (1, 2):
+        shot = tmp_path / f"frames{frames}.png"
+        r = run_lawine("play", str(scene), "--headless", "--frames", str(frames), "--size", "160x90",
+                       "--keys", "Space@0", "--screenshot", str(shot))
+        assert r.returncode == 0, r.stderr
+        shots.append(_read_png(shot))
+    assert np.abs(shots[0] - shots[1]).max() == 0.0
