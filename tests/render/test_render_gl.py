@@ -633,3 +633,37 @@ def test_a_scene_far_from_the_world_origin_draws_as_it_does_at_the_origin(tmp_pa
         assert own.sum() > 20, overlay
         differ = (np.abs(shots["near", overlay] - shots["far", overlay]).max(axis=2) > 8)[own].mean()
         assert differ < 0.1, f"{overlay}: {differ:.0%} of its pixels differ"
+
+
+def test_the_followers_of_a_sleeping_flake_are_tinted_with_it(tmp_path):
+    """F7 tints every flake drawn for a sleeper: its own and its render-only followers (the
+    interpolate system's followers = 6). Most of the sleeper's footprint (where the frame is brighter
+    than one with the particle moved away, followers and all: about two thirds turn bluer, the rest
+    lit edges and pixels the tint's blend leaves close) turns bluer; with the followers left white,
+    a fifth did."""
+    from engine.player import Player
+
+    followers = "[systems.integrate]\n[systems.interpolate]\nfollowers = 6\njitter = 2.5"
+    text = SCENE.replace("[systems.integrate]", followers)
+    text = text.replace("[systems.hud]", "[systems.debug_sleep]\nenabled = false\n[systems.hud]")
+    path = tmp_path / "followers_sleep.toml"
+    path.write_text(text)
+    p = Player(path, headless=True)
+    try:
+        block = p.scene.blocks()[0]
+        p.scene.schedule.set_enabled("debug_sleep", True)
+        awake = frame(p, 2)
+        block.asleep[0] = True
+        tinted = frame(p)
+        assert p.scene.schedule.by_name["debug_sleep"].ran_last
+        block.position[0] = [50.0, 3.0, 50.0]
+        block.prev_position[0] = block.position[0]
+        block.asleep[0] = False
+        empty = frame(p)
+    finally:
+        p.close()
+    # (brighter: the white flakes over the ground; where the frame is darker, that is their shadow)
+    footprint = (awake - empty).mean(axis=2) > 8
+    bluer = (tinted[..., 2] - tinted[..., 0]) > (awake[..., 2] - awake[..., 0]) + 25
+    assert footprint.sum() > 200
+    assert (bluer & footprint).sum() > 0.5 * footprint.sum()
