@@ -113,7 +113,7 @@ def _check_vertex(where: str, words: list[str], error: type[LawineError]) -> Non
             raise error(f"{where} the {axis} of this vertex is not a number: {value!r}") from None
         if not (math.isfinite(c) and abs(c) <= MAX_COORDINATE):
             raise error(f"{where} the {axis} of this vertex is {value}, not a finite number within "
-                        f"{MAX_COORDINATE:g} m: not a terrain (check the file's units)")
+                        f"{MAX_COORDINATE:g} m (check the file's units)")
 
 
 def _check_face(where: str, words: list[str], vertices: int, error: type[LawineError]) -> None:

@@ -113,6 +113,30 @@ def test_missing_or_broken_flake_mesh_is_a_scene_error_naming_file_and_key(make_
         make_scene(base.format(broken), name="broken.toml")
 
 
+@pytest.mark.parametrize(("text", "said"), [
+    ("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", "its faces have no area: a flake drawn from it is invisible"),
+    ("v 0 0 0\nv 100 0 0\nv 0 100 0\nf 1 2 3\n", "its farthest vertex is 100 from its origin"),
+    ("v 0 0 0\nv 0.001 0 0\nv 0 0.001 0\nf 1 2 3\n", "its farthest vertex is 0.001 from its origin"),
+    ("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",
+     "line 2: the x of this vertex is nan, not a finite number within 1e+09 m (check the file's units)"),
+])
+def test_a_flake_mesh_that_cannot_stand_for_a_flake_is_refused(make_scene, tmp_path, text, said):
+    """A flake mesh is drawn at each particle's radius, so it stands for a unit sphere: one without
+    area (drawn invisible, once accepted), or a hundred times too large or small (a units slip), is
+    refused at its key; a vertex that is not finite is said so without calling it a terrain (it was
+    the terrain reader's wording)."""
+    from engine.errors import SceneError
+
+    mesh = tmp_path / "flake.obj"
+    mesh.write_text(text)
+    with pytest.raises(SceneError) as err:
+        make_scene(f'[systems.integrate]\n[systems.render]\nflake_mesh = "{mesh}"\n'
+                   "[[entities]]\nparticles = { position = [[0.0, 0.0, 0.0]] }\n")
+    (problem,) = err.value.problems
+    assert problem.key == "systems.render.flake_mesh" and said in problem.message
+    assert "terrain" not in problem.message
+
+
 def test_a_two_sided_mesh_keeps_a_normal_per_side():
     """Each face listed once per side, the sides sharing vertices (as the shipped flake is made):
     a flat one in the x-y plane gets +z on one side and -z on the other (summed per vertex the two
