@@ -82,6 +82,15 @@ class FixedClock:
         self.last_time = self.time_source()
         self.accumulator = 0.0
 
+    def resume(self) -> None:
+        """Unpause, measuring from now with one step owed. While paused the renderer draws the latest
+        state (alpha 1); starting from an empty accumulator, the next frame would draw alpha ~0 of
+        the way from the state before it: a jump back by up to a step. With a step owed, the next
+        frame pays it, and draws from the latest state onwards."""
+        self.paused = False
+        self.last_time = self.time_source()
+        self.accumulator = self.dt
+
     def tick(self) -> int:
         """Read the time source and return how many steps to run for the frame since the last tick."""
         now = self.time_source()

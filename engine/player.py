@@ -387,9 +387,10 @@ class Player:
             self.rc.show_help = not self.rc.show_help
             self.rc.force_hud = True
         elif action == "pause":
-            clock.paused = not clock.paused
-            if not clock.paused:
-                clock.start()
+            if clock.paused:
+                clock.resume()  # (drawing goes on from the state shown while paused, not a step before it)
+            else:
+                clock.paused = True
         elif action == "step":
             clock.paused = True
             scene.step(1)

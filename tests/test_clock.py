@@ -61,6 +61,25 @@ def test_pause_stops_paying_steps():
     assert c.advance(0.03) == 3
 
 
+def test_resuming_draws_on_from_the_state_shown_while_paused():
+    """Paused, the latest state x_n is drawn (alpha 1 between x_(n-1) and x_n). A frame e after the
+    resume must not draw behind it: the owed step is paid at once (x_(n+1)), and the frame draws
+    alpha = e / dt of the way from x_n. (Started from an empty accumulator it drew alpha = e / dt from
+    x_(n-1): a jump back by almost a step when dt is longer than a frame.)"""
+    t = FakeTime()
+    c = FixedClock(0.04, time_source=t)
+    c.start()
+    t.now += 0.05
+    assert c.tick() == 1
+    c.paused = True
+    t.now += 3.0
+    assert c.tick() == 0
+    c.resume()
+    t.now += 1 / 60
+    assert not c.paused and c.tick() == 1
+    assert c.alpha == pytest.approx((1 / 60) / 0.04, rel=1e-9)
+
+
 def test_slowdown_reports_simulated_over_wall_time():
     c = FixedClock(0.01, max_steps=2)
     for _ in range(10):
