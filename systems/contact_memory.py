@@ -31,7 +31,10 @@ every store since ``since``, the store it fell asleep at) and its ground impulse
 while both its particles are valid and it is no older than either one's ``since``; an older one
 is left from a sleep of theirs that ended. Neither particle of a counting contact has moved since
 it was written (sleepers do not), so when it is solved again it starts from the impulses it had
-when its particles fell asleep. At each store (:meth:`Dormant.keep`): a particle awake now loses
+when its particles fell asleep. (One exception: substeps the narrowphase skips, the broadphase
+switched off, store nothing, so a sleeper that woke and moved meanwhile keeps its flag until the
+next store, and its contacts may start once from the impulses they slept with: only a warm start,
+which the sweeps correct.) At each store (:meth:`Dormant.keep`): a particle awake now loses
 its flag (its contacts are solved from now on, and stored in the active table as solved); a
 particle asleep now but not valid fell asleep since the last store: it becomes valid, and the
 active table's entries of two particles asleep now are written in (:func:`_absorb_active`); moved
