@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.timing import measure, say, show
+from benchmarks.timing import MIN_REPEATS, measure, say, show
 from engine.errors import LawineError
 
 __all__ = [
@@ -633,29 +633,46 @@ def summarize(case: Case, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run(args: Any, out: Path) -> int:
-    """``lawine bench accuracy``: every case, then accuracy.json/.csv and work_precision.png."""
-    from benchmarks.report import command_line, machine_info, write_csv, write_json
+    """``lawine bench accuracy``: every case, then accuracy.json/.csv and work_precision.png.
+
+    The JSON is rewritten after every case (Ctrl-C keeps the finished ones) with ``complete: false``;
+    only after the figure is written does it say ``complete: true``, so an interrupted run's table is
+    never published next to an older figure (:func:`benchmarks.report.read_results`)."""
+    from benchmarks.report import provenance, write_csv, write_json
 
     t0 = time.perf_counter()
     quick = bool(getattr(args, "quick", False))
-    results: dict[str, Any] = {"machine": machine_info(), "command": command_line(), "cases": {}}
+    repeats = getattr(args, "repeats", None) or MIN_REPEATS
+    results = provenance("accuracy", {"quick": quick, "repeats": repeats})
+    results["planned"] = list(CASES)
+    results["cases"] = {}
     all_rows: list[dict[str, Any]] = []
+
+    def save() -> None:  # atomic, both files: Ctrl-C keeps the finished cases
+        write_json(out / "accuracy.json", results)
+        write_csv(out / "accuracy.csv", all_rows, CSV_COLUMNS)
+
     for case in CASES.values():
         missing = missing_systems(case)
         if missing:
             show(f"accuracy {case.name}: not available yet (needs systems: {', '.join(missing)})")
             results["cases"][case.name] = {"title": case.title, "unavailable": missing}
+            results["done"].append(case.name)
+            save()
             continue
         dts = case.dts[::2] if quick else None
         methods = case.methods[::2] if quick else None
         try:
-            rows = run_case(case, repeats=args.repeats, dts=dts, methods=methods)
+            rows = run_case(case, repeats=repeats, dts=dts, methods=methods)
         except Exception as err:  # a broken system must not take the other cases down
             show(f"accuracy {case.name}: FAILED: {type(err).__name__}: {err}")
             results["cases"][case.name] = {"title": case.title, "failed": f"{type(err).__name__}: {err}"}
+            results["done"].append(case.name)
+            save()
             continue
         summary = summarize(case, rows)
         results["cases"][case.name] = {"title": case.title, "reference": case.reference, "rows": rows, **summary}
+        results["done"].append(case.name)
         all_rows += rows
         d = summary["default"]
         line = f"accuracy {case.name}: " + ", ".join(
@@ -663,14 +680,13 @@ def run(args: Any, out: Path) -> int:
         if d:
             line += f"; default (exact, dt=1/120): error {d['error']:.2e} in {d['time_ms']:.2f} ms"
         show(line)
-        # write as we go: Ctrl-C keeps the finished cases
-        write_json(out / "accuracy.json", results)
-        write_csv(out / "accuracy.csv", all_rows, CSV_COLUMNS)
+        save()
     results["elapsed_s"] = time.perf_counter() - t0
-    write_json(out / "accuracy.json", results)
-    write_csv(out / "accuracy.csv", all_rows, CSV_COLUMNS)
-    plot(results, out / "work_precision.png")
-    show(f"wrote {out / 'accuracy.json'}, {out / 'accuracy.csv'}, {out / 'work_precision.png'}")
+    figure = plot(results, out / "work_precision.png")
+    results["figures"] = [figure.name] if figure is not None else []
+    results["complete"] = True
+    save()
+    show(f"wrote {', '.join(str(out / f) for f in ('accuracy.json', 'accuracy.csv', *results['figures']))}")
     return 0
 
 
@@ -741,8 +757,9 @@ def markdown(data: dict[str, Any], links: dict[str, str]) -> str:
     from benchmarks.report import fmt, md_table
 
     lines = ["### Accuracy: error against run time", ""]
-    lines.append(f"Produced by `{data.get('command', 'lawine bench accuracy')}`. Relative error against the "
-                 "closed form; time is the median wall time of one whole run (1 particle, or 2 for the collision).")
+    repeats = (data.get("options") or {}).get("repeats", MIN_REPEATS)
+    lines.append(f"Produced by `{data['command']}`. Relative error against the closed form; time is the median "
+                 f"wall time of one whole run (1 particle, or 2 for the collision), over {repeats} timed runs.")
     lines.append("")
     if "work_precision.png" in links:
         lines += [f"![work-precision diagram]({links['work_precision.png']})", ""]

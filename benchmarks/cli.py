@@ -9,10 +9,14 @@
     lawine bench readme              # regenerate docs/performance.md and the README block from bench-out/
     lawine bench all                 # all of the above, in that order (what `make bench` runs; --quick: no readme)
 
-Every part writes its files as soon as it is done (atomically), so Ctrl-C
-keeps what finished. ``--quick`` runs every part at a small size (seconds, for
-trying the command out); published numbers come from runs without it.
-Progress goes to stderr when it is a terminal.
+Every part writes its files as it goes (atomically), so Ctrl-C keeps what
+finished; its JSON says ``complete: false`` until the part is done, and
+``readme`` refuses such results (:mod:`benchmarks.report`). ``--quick`` runs
+every part at a small size (seconds, for trying the command out); published
+numbers come from runs without it. ``--repeats N`` (at least 5) is the number
+of timed runs per point of accuracy, scaling (lawine and both references) and
+render (frames per flake count, default 20); stress times nothing and does not
+take it. Progress goes to stderr when it is a terminal.
 """
 
 from __future__ import annotations
@@ -30,13 +34,18 @@ PARTS = ("accuracy", "scaling", "stress", "render")
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the ``bench`` sub-subcommands to ``parser`` (kept free of heavy imports)."""
     sub = parser.add_subparsers(dest="bench_part", metavar="PART", parser_class=type(parser))
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
-    common.add_argument("--quick", action="store_true", help="small sizes, a few seconds per part")
-    common.add_argument("--repeats", type=int, default=5, help="timed runs per point, at least 5 (default 5)")
-    common.add_argument("--root", default=None,
-                        help="the checkout whose README.md and docs/ readme rewrites (default: the one holding "
-                             "this benchmarks/ folder, wherever the command runs from)")
+    out = argparse.ArgumentParser(add_help=False)
+    out.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
+    quick = argparse.ArgumentParser(add_help=False)
+    quick.add_argument("--quick", action="store_true", help="small sizes, a few seconds per part")
+    repeats = argparse.ArgumentParser(add_help=False)
+    repeats.add_argument("--repeats", type=int, default=None,
+                         help="timed runs per point, at least 5 (default 5; render: frames per flake count, "
+                              "default 20)")
+    root = argparse.ArgumentParser(add_help=False)
+    root.add_argument("--root", default=None,
+                      help="the checkout whose README.md and docs/ readme rewrites (default: the one holding "
+                           "this benchmarks/ folder, wherever the command runs from)")
     scaling = argparse.ArgumentParser(add_help=False)
     scaling.add_argument("--max-n", type=int, default=1_000_000,
                          help="largest particle count for the scaling run (default 1000000)")
@@ -46,12 +55,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     scaling.add_argument("--parallel-threads", type=int, default=2,
                          help="also time N >= 10k with this many threads, for the targets (default 2; 0 or 1: skip)")
     for name, parents, help_text in (
-        ("accuracy", [common], "work-precision study against closed forms"),
-        ("scaling", [common, scaling], "ms per step against N, and the two reference implementations"),
-        ("stress", [common], "stability suite: drift, piles, fast particles, clock spikes, dt sweep, NaN guard"),
-        ("render", [common], "renderer frame times (benchmarks/render.py)"),
-        ("readme", [common], "regenerate docs/performance.md and the README block from the JSON files"),
-        ("all", [common, scaling], "accuracy, scaling, stress, render, then readme"),
+        ("accuracy", [out, quick, repeats], "work-precision study against closed forms"),
+        ("scaling", [out, quick, repeats, scaling], "ms per step against N, and the two reference implementations"),
+        ("stress", [out, quick], "stability suite: drift, piles, fast particles, clock spikes, dt sweep, NaN guard"),
+        ("render", [out, quick, repeats], "renderer frame times (benchmarks/render.py)"),
+        ("readme", [out, root], "regenerate docs/performance.md and the README block from the JSON files"),
+        ("all", [out, quick, repeats, scaling, root], "accuracy, scaling, stress, render, then readme"),
     ):
         sub.add_parser(name, parents=parents, help=help_text, description=help_text)
 
@@ -72,17 +81,11 @@ def main(args: argparse.Namespace) -> int:
         raise LawineError(f"--parallel-threads: expected 0 to 1024, found {args.parallel_threads}")
     if not getattr(args, "ref_budget", 1.0) > 0.0:
         raise LawineError(f"--ref-budget: expected a number of seconds > 0, found {args.ref_budget}")
+    if getattr(args, "repeats", None) is not None and args.repeats < 5:
+        raise LawineError(f"--repeats: expected at least 5 timed runs per point (a median of fewer says little), "
+                          f"found {args.repeats}")
     if part != "readme":  # (readme only reads the folder) refuse an unwritable one before any work
-        from engine.output import check_writable_folder
-
-        try:
-            check_writable_folder(out, "results")
-        except LawineError as err:
-            raise LawineError(f"--out {err}") from None
-    if args.repeats < 5:
-        print(f"lawine bench: --repeats {args.repeats} raised to 5 (medians are of at least 5 runs)",
-              file=sys.stderr)
-        args.repeats = 5
+        check_out(out)
     parts = [*PARTS, "readme"] if part == "all" else [part]
     if part == "all" and args.quick:
         # quick numbers are for trying the command, never for the README
@@ -92,6 +95,44 @@ def main(args: argparse.Namespace) -> int:
         rc = _run_part(name, args, out)
         status = max(status, rc)
     return status
+
+
+def check_out(out: Path) -> None:
+    """Refuse an ``--out`` that cannot take the results, before any work, saying why.
+
+    :func:`engine.output.check_writable_folder` finds most reasons; first, a real probe where the
+    files will go: a folder that exists and that ``os.access`` calls writable may still refuse new
+    entries (``/proc``, ``/sys``, a read-only mount), and the system's own word for it can mislead
+    (making a folder in /proc says "No such file or directory", of /proc)."""
+    import os
+    import tempfile
+
+    from engine.errors import LawineError
+    from engine.output import check_writable_folder
+
+    place = out
+    try:
+        while not place.exists() and not place.is_symlink() and place != place.parent:
+            place = place.parent
+        probe = place.is_dir() and not place.is_symlink() and os.access(place, os.W_OK | os.X_OK)
+    except OSError:
+        probe = False
+    if probe:
+        made = "a folder" if place != out else "a file"
+        try:
+            if place != out:
+                os.rmdir(tempfile.mkdtemp(prefix=".lawine-", suffix=".probe", dir=place))
+            else:
+                fd, name = tempfile.mkstemp(prefix=".lawine-", suffix=".probe", dir=place)
+                os.close(fd)
+                os.unlink(name)
+        except OSError as err:
+            raise LawineError(f"--out {out}: cannot write results: {place} exists, but {made} cannot be made in "
+                              f"it (the system says: {err.strerror or err})") from None
+    try:
+        check_writable_folder(out, "results")
+    except LawineError as err:
+        raise LawineError(f"--out {err}") from None
 
 
 def _run_part(name: str, args: argparse.Namespace, out: Path) -> int:
@@ -114,7 +155,8 @@ def _run_part(name: str, args: argparse.Namespace, out: Path) -> int:
 
 
 def _run_render(args: argparse.Namespace, out: Path) -> int:
-    """The render benchmark belongs to the renderer (benchmarks/render.py); call it if it exists."""
+    """The render benchmark belongs to the renderer (benchmarks/render.py); call it if it exists. It
+    records its own provenance (the command, options, ``quick``) and writes render.json itself."""
     try:
         module = importlib.import_module("benchmarks.render")
     except ModuleNotFoundError as err:
@@ -126,17 +168,6 @@ def _run_render(args: argparse.Namespace, out: Path) -> int:
     if fn is None:
         print("lawine bench render: not available yet (benchmarks/render.py has no run_render_bench)")
         return 0
-    import inspect
-
-    params = inspect.signature(fn).parameters
-    # the renderer's own frame count is the default (its "repeats" means frames, 20 unless --quick)
-    kwargs = {k: v for k, v in (("out_dir", out), ("quick", args.quick)) if k in params}
-    result = fn(**kwargs)
-    if isinstance(result, dict):
-        from benchmarks.report import command_line, machine_info, write_json
-
-        result.setdefault("machine", machine_info())
-        result.setdefault("command", command_line())
-        write_json(out / "render.json", result)
-        return 0
-    return int(result or 0)
+    # --repeats: frames per flake count (the renderer's own default, 20 or 8 with --quick, when not given)
+    fn(out_dir=out, quick=args.quick, repeats=args.repeats)
+    return 0

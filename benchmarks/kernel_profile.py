@@ -56,17 +56,25 @@ def profile(n: int, threads: int, steps: int) -> tuple[float, dict[str, float]]:
     return step_ms, {k: v / steps * 1e3 for k, v in totals.items()}
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--n", type=int, default=100_000)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--steps", type=int, default=10)
-    a = p.parse_args()
-    step_ms, kernels = profile(a.n, a.threads, a.steps)
+def main(argv: list[str] | None = None) -> int:
+    from benchmarks.args import StudyParser, int_at_least, one_line
+    from engine.errors import LawineError
+
+    prog = "python -m benchmarks.kernel_profile"
+    p = StudyParser(prog=prog, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--n", type=int_at_least(1), default=100_000, help="particles (default 100000)")
+    p.add_argument("--threads", type=int_at_least(1), default=1, help="numba threads (default 1)")
+    p.add_argument("--steps", type=int_at_least(1), default=10, help="timed steps (default 10)")
+    a = p.parse_args(argv)
+    try:
+        step_ms, kernels = profile(a.n, a.threads, a.steps)
+    except (LawineError, ValueError) as err:  # a scene the engine refuses; more threads than numba has
+        return one_line(prog, err)
     print(f"dense slope, N = {a.n:,}, threads = {a.threads}: {step_ms:.1f} ms per step (mean of {a.steps})")
     for name, ms in sorted(kernels.items(), key=lambda kv: -kv[1]):
         print(f"  {name:36s} {ms:8.2f} ms")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

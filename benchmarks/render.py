@@ -15,18 +15,26 @@ GPU's (here: llvmpipe's, the CPU's) work is counted in the pass that caused it:
 Also measured alone: uploading 100k positions (1.6 MB) by pointer, the number
 the brief bounds at 1 ms per frame.
 
+Each flake count is timed over 20 frames (``--repeats``; 8 with ``--quick``)
+after 3 warm-up frames, and every figure is the median over those frames.
+
 ::
 
     python -m benchmarks.render                 # 10k and 100k flakes, 1280x720
     python -m benchmarks.render --quick         # 1k and 10k, fewer frames
     python -m benchmarks.render --samples 4     # with 4x multisampling (the window default)
+    python -m benchmarks.render --out DIR       # also write DIR/render.json
     lawine bench render                         # the same, results in bench-out/render.json
+
+``render.json`` records, like every part of ``lawine bench``
+(:func:`benchmarks.report.provenance`), the command as typed, the options it
+ran with (``quick``, frames, flake counts, size, samples) and ``complete``;
+``lawine bench readme`` refuses it when it was a ``--quick`` run, whichever
+command made it.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -69,6 +77,8 @@ capacity = {capacity}
 """
 
 PASSES = ("simulation", "interpolate", "upload", "shadow", "main", "overlays", "hud")
+#: frames per flake count (``repeats``), and those of ``--quick``; frames run before the timed ones
+FRAMES, QUICK_FRAMES, WARMUP_FRAMES = 20, 8, 3
 
 
 def _spawn(player: Any, n: int, seed: int = 1) -> None:
@@ -112,15 +122,23 @@ def run_render_bench(
     height: int = 720,
     samples: int = 0,
 ) -> dict[str, Any]:
-    """Frame-time split per flake count; returns (and, with ``out_dir``, writes) the results as a dict."""
+    """Frame-time split per flake count; returns (and, with ``out_dir``, writes) the results as a dict.
+
+    ``repeats``: timed frames per flake count (default 20, 8 with ``quick``; at least 5)."""
     import pyglet
+
+    from benchmarks.report import provenance, write_json
+    from benchmarks.timing import MIN_REPEATS
 
     pyglet.options["headless"] = True
     from engine.player import Player
 
-    counts = counts or ((1_000, 10_000) if quick else (10_000, 100_000))
-    frames = repeats or (8 if quick else 20)
-    warmup = 3
+    counts = tuple(counts or ((1_000, 10_000) if quick else (10_000, 100_000)))
+    frames = max(MIN_REPEATS, repeats or (QUICK_FRAMES if quick else FRAMES))
+    warmup = WARMUP_FRAMES
+    meta = provenance("render", {"quick": quick, "frames": frames, "counts": list(counts), "width": width,
+                                 "height": height, "samples": samples})
+    meta["planned"] = [f"{n:,} flakes" for n in counts]
     capacity = max(counts)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -161,27 +179,28 @@ def run_render_bench(
                     "overlay_ms": {k: round(statistics.median(v), 3) for k, v in per_overlay.items()},
                     "fps": round(1e3 / frame_ms, 1),
                 })
+                meta["done"].append(f"{n:,} flakes")
                 print(_row(n, ms, frame_ms), flush=True)
                 print("          overlays: " + ", ".join(f"{k} {v:.1f}" for k, v in results[-1]["overlay_ms"].items()))
         finally:
             player.close()
     out = {
+        **meta,
+        "complete": True,
         "benchmark": "render",
         "width": width,
         "height": height,
         "msaa_samples": samples,
         "renderer": renderer,
+        "warmup_frames": warmup,
         "timing": "median ms per frame part, glFinish before and after each pass",
         "results": results,
         "upload_100k_ms": round(up, 4),
         "upload_100k_under_1ms": up < 1.0,
     }
     print(f"upload of 100k positions by pointer: {up:.3f} ms (bound: 1 ms) on {renderer}")
-    if out_dir is not None:
-        from engine.gl.png import write_atomic
-
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        write_atomic(Path(out_dir) / "render.json", (json.dumps(out, indent=2) + "\n").encode())
+    if out_dir is not None:  # atomic, and only now: a render.json is always a whole run
+        write_json(Path(out_dir) / "render.json", out)
     return out
 
 
@@ -200,14 +219,29 @@ def _row(n: int, ms: dict[str, float], frame_ms: float) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.render", description=__doc__.splitlines()[0])
+    from benchmarks.args import StudyParser, int_at_least, one_line, size
+    from engine.errors import LawineError
+
+    prog = "python -m benchmarks.render"
+    parser = StudyParser(prog=prog, description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="1k and 10k flakes, fewer frames")
     parser.add_argument("--out", type=Path, default=None, help="folder for render.json")
-    parser.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT")
-    parser.add_argument("--samples", type=int, default=0, help="MSAA samples per pixel (headless default 0)")
+    parser.add_argument("--size", type=size, default=(1280, 720), help="WIDTHxHEIGHT (default 1280x720)")
+    parser.add_argument("--samples", type=int_at_least(0), default=0,
+                        help="MSAA samples per pixel (headless default 0)")
+    parser.add_argument("--repeats", type=int_at_least(5), default=None,
+                        help=f"timed frames per flake count (default {FRAMES}, {QUICK_FRAMES} with --quick)")
     args = parser.parse_args(argv)
-    w, h = (int(v) for v in args.size.lower().split("x"))
-    run_render_bench(out_dir=args.out, quick=args.quick, width=w, height=h, samples=args.samples)
+    (w, h) = args.size
+    try:
+        if args.out is not None:  # refused before the run, not after it
+            from benchmarks.cli import check_out
+
+            check_out(args.out)
+        run_render_bench(out_dir=args.out, quick=args.quick, repeats=args.repeats, width=w, height=h,
+                         samples=args.samples)
+    except LawineError as err:
+        return one_line(prog, err)
     return 0
 
 

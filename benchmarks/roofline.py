@@ -16,8 +16,9 @@ position sweeps that is
 
 counting neither the contact indices, nor the particles' velocities and
 positions the sweeps gather and scatter, nor the preparation that writes C.
-When C is far larger than the caches (1M particles: about 2M contacts, C is
-some 220 MB), every sweep must bring those bytes from memory, so
+C itself is ``NCOL`` float64 rows per contact (the study prints the contacts
+and the size of C). When C is far larger than the caches (at 1M particles),
+every sweep must bring those bytes from memory, so
 
     solve time >= bytes per step / memory bandwidth.
 
@@ -29,10 +30,11 @@ What is printed, per thread count:
   threads against one (no memory traffic at all): what the cores give when
   memory is not the limit;
 * for the dense slope (:mod:`benchmarks.dense_slope`) at ``--n``: the contacts per
-  step, the bytes above, the floor (bytes / stream bandwidth) and the measured
-  median time of the whole solve kernel (``solve_serial`` or ``solve_parallel``,
-  all sweeps, timed as :mod:`benchmarks.kernel_profile` does), and the bandwidth it
-  achieved (bytes / time).
+  step, the size of C (``c_mb``: NCOL x 8 bytes per contact), the bytes above,
+  the floor (bytes / stream bandwidth) and the measured median time of the
+  whole solve kernel (``solve_serial`` or ``solve_parallel``, all sweeps, timed
+  as :mod:`benchmarks.kernel_profile` does), and the bandwidth it achieved
+  (bytes / time).
 
 It answers one question for the speed targets: how much of the step the
 sweeps *must* take at a given N, whatever the code around them does.
@@ -165,12 +167,14 @@ def solve_traffic(n: int, threads: int, steps: int = 5, warmup: int = 3) -> dict
         scene.close()
     if not times:
         raise ValueError(f"the dense slope at N = {n} has no contacts to solve")
+    from systems.contact_sweeps import NCOL
+
     m = int(statistics.median(contacts))
     per_contact = bytes_per_contact(system.iterations, system.position_iterations, system.warm_start > 0.0)
     solve_ms = statistics.median(times) * 1e3
     mb = m * per_contact / 1e6
     return {"n": n, "threads": threads, "kernel": "+".join(sorted(used)), "contacts": m,
-            "bytes_per_contact": per_contact, "mb_per_step": mb,
+            "c_mb": m * NCOL * 8 / 1e6, "bytes_per_contact": per_contact, "mb_per_step": mb,
             "solve_ms": solve_ms, "achieved_gbps": mb / solve_ms}
 
 
@@ -212,8 +216,11 @@ def main(argv: list[str] | None = None) -> int:
         print()
         return 0
     r0 = rows[0]
-    print(f"dense slope, N = {a.n:,}: {r0['contacts']:,} contacts, {r0['bytes_per_contact']} bytes of C per contact "
-          f"per step = {r0['mb_per_step']:.0f} MB")
+    from systems.contact_sweeps import NCOL
+
+    print(f"dense slope, N = {a.n:,}: {r0['contacts']:,} contacts; C is {NCOL} float64 rows x {r0['contacts']:,} "
+          f"contacts = {r0['c_mb']:.1f} MB; the sweeps move {r0['bytes_per_contact']} bytes of C per contact per "
+          f"step = {r0['mb_per_step']:.0f} MB")
     print(f"{'threads':>7} {'stream GB/s':>12} {'compute speed-up':>17} {'floor ms':>9} {'solve ms':>9} "
           f"{'achieved GB/s':>14}  kernel")
     for r in rows:

@@ -11,8 +11,10 @@ written with the collision systems) at N = 1k, 10k, 100k and 1M particles
   (``VmHWM`` in /proc/self/status on Linux; ``ru_maxrss`` elsewhere). Each N
   runs in a *fresh* Python process, so the figure is that size's own peak (it
   includes the interpreter, numpy and numba, ~100-150 MB, see the 1k row);
-* the exponent b of a least-squares fit ``time ~ N^b`` over N >= 10k (below
-  that the per-step overhead of the schedule dominates);
+* the exponent b of a least-squares fit ``time ~ N^b`` over the sizes >= 10k
+  (below that the per-step overhead of the schedule dominates); a run with
+  fewer than two such sizes (``--max-n 10000``, ``--quick``) fits nothing and
+  says so, and the headings name the sizes actually run;
 * ms per step and per system again at N >= 10k with ``--parallel-threads``
   threads (default 2; 0 or 1 skips), and the issue's speed targets
   (:data:`TARGETS`) against both, met or not.
@@ -25,9 +27,10 @@ previous size predicts more than ``--ref-budget`` seconds per step (linear
 extrapolation). The speed-up ratios (reference ms / lawine ms at equal N) are
 printed side by side and drawn in ``scaling.png``.
 
-Timing follows :mod:`benchmarks.timing`: warm-up excluded, median of >= 5
-samples; each lawine sample is as many steps as fill ~20 ms (at most 50), so
-sub-millisecond steps are not lost in timer noise.
+Timing follows :mod:`benchmarks.timing`: warm-up excluded, median of
+``--repeats`` samples (at least 5, the default) for lawine and for both
+references; each lawine sample is as many steps as fill ~20 ms (at most 50), a
+reference sample ~50 ms, so sub-millisecond steps are not lost in timer noise.
 """
 
 from __future__ import annotations
@@ -48,7 +51,8 @@ import numpy as np
 
 from benchmarks.timing import show
 
-__all__ = ["SIZES", "dense_slope_available", "fit_exponent", "run", "time_lawine", "time_reference"]
+__all__ = ["SIZES", "dense_slope_available", "exponent_text", "fit_exponent", "fit_sizes", "run", "short",
+           "time_lawine", "time_reference"]
 
 SIZES = (1_000, 10_000, 100_000, 1_000_000)
 REFERENCES = ("python", "esper")
@@ -56,6 +60,10 @@ REFERENCES = ("python", "esper")
 TARGETS = ((100_000, False, 20.0), (100_000, True, 12.0), (1_000_000, False, 150.0), (1_000_000, True, 150.0))
 #: a lawine sample lasts at least this long (s), in whole steps
 SAMPLE_S = 0.02
+#: the exponent is fitted over N >= this (below it the schedule's per-step overhead dominates)
+FIT_MIN_N = 10_000
+#: a reference takes no more samples once they took this long (s), but never fewer than 5
+REF_SAMPLES_S = 30.0
 
 
 # -- the scene ------------------------------------------------------------------------------------
@@ -198,7 +206,7 @@ def time_lawine(n: int, threads: int = 1, repeats: int = 5) -> dict[str, Any]:
     }
 
 
-def time_reference(impl: str, n: int, repeats: int = 5, budget_s: float = 30.0) -> dict[str, Any]:
+def time_reference(impl: str, n: int, repeats: int = 5, budget_s: float | None = None) -> dict[str, Any]:
     """ms per step of a reference implementation on the dense slope's initial state at N."""
     from benchmarks.timing import measure
 
@@ -222,6 +230,7 @@ def time_reference(impl: str, n: int, repeats: int = 5, budget_s: float = 30.0) 
     ref.run(substeps)  # warm-up step, timed apart
     first = time.perf_counter() - t0
     k = max(1, min(50, int(0.05 / max(first, 1e-6))))  # steps per sample: ~50 ms, so timer noise is small
+    budget_s = REF_SAMPLES_S if budget_s is None else budget_s
     timing = measure(lambda: ref.run(substeps * k), repeats=repeats, budget_s=budget_s, warmup=False)
     if hasattr(ref, "close"):
         ref.close()
@@ -266,21 +275,50 @@ def _spawn(impl: str, n: int, threads: int, repeats: int, timeout: float) -> dic
 
 
 # -- analysis -------------------------------------------------------------------------------------
-def fit_exponent(ns: list[int], ms: list[float], min_n: int = 10_000) -> float:
-    """b in ms ~ N^b, least squares in log-log over the sizes >= min_n (all sizes if fewer than 2)."""
+def fit_sizes(ns: list[int], ms: list[float], min_n: int = FIT_MIN_N) -> list[int]:
+    """The sizes :func:`fit_exponent` fits: those >= ``min_n`` with a positive time."""
+    return sorted(n for n, t in zip(ns, ms) if n >= min_n and t > 0)
+
+
+def fit_exponent(ns: list[int], ms: list[float], min_n: int = FIT_MIN_N) -> float:
+    """b in ms ~ N^b, least squares in log-log over the sizes >= ``min_n``; nan when fewer than two
+    (smaller sizes are never fitted in: there the schedule's fixed cost per step hides the scaling)."""
     pts = [(n, t) for n, t in zip(ns, ms) if n >= min_n and t > 0]
-    if len(pts) < 2:
-        pts = [(n, t) for n, t in zip(ns, ms) if t > 0]
     if len(pts) < 2:
         return math.nan
     x, y = np.log(np.array(pts, dtype=float)).T
     return float(np.polyfit(x, y, 1)[0])
 
 
+def short(n: int) -> str:
+    """1000 -> "1k", 1000000 -> "1M"; other counts as digits with commas."""
+    for unit, name in ((1_000_000, "M"), (1_000, "k")):
+        if n >= unit and n % unit == 0:
+            return f"{n // unit:,}{name}"
+    return f"{n:,}"
+
+
+def _sizes_text(ns: list[int]) -> str:
+    return ", ".join(short(n) for n in ns) or "none"
+
+
+def exponent_text(data: dict[str, Any]) -> str:
+    """The fit, said for the sizes it was made from: "time ~ N^1.10 over N = 10k, 100k, 1M", or why none."""
+    b, used = data.get("exponent"), list(data.get("exponent_sizes") or [])
+    if isinstance(b, int | float) and math.isfinite(b):
+        return f"time ~ N^{b:.2f} (lawine; least squares in log-log over N = {_sizes_text(used)})"
+    ran = sorted({r["n"] for r in data.get("rows", []) if r.get("impl") == "lawine" and "ms_per_step" in r})
+    return (f"no exponent fitted: that needs two sizes of at least {short(FIT_MIN_N)}, and lawine was measured at "
+            f"N = {_sizes_text(ran)}")
+
+
 def run(args: Any, out: Path) -> int:
-    """``lawine bench scaling``."""
-    from benchmarks.report import command_line, machine_info, write_csv, write_json
-    from benchmarks.timing import say
+    """``lawine bench scaling``.
+
+    scaling.json is rewritten after every size, with ``complete: false`` until the figure is written;
+    ``planned`` and ``done`` list the (implementation, N) runs."""
+    from benchmarks.report import provenance, write_csv, write_json
+    from benchmarks.timing import MIN_REPEATS, say
 
     if not dense_slope_available():
         show("lawine bench scaling: not available yet (benchmarks/dense_slope.py, the dense-slope scene, "
@@ -290,46 +328,53 @@ def run(args: Any, out: Path) -> int:
     threads = int(getattr(args, "threads", 1))
     budget = float(getattr(args, "ref_budget", 3.0))
     quick = bool(getattr(args, "quick", False))
+    repeats = getattr(args, "repeats", None) or MIN_REPEATS
+    parallel = int(getattr(args, "parallel_threads", 2))
     sizes = [n for n in SIZES if n <= max_n] or [SIZES[0]]
     if quick:
         sizes = [n for n in sizes if n <= 10_000]
-    data: dict[str, Any] = {
-        "machine": machine_info(), "command": command_line(), "threads": threads,
+    parallel_sizes = [n for n in sizes if n >= 10_000] if parallel > 1 else []
+    data = provenance("scaling", {"quick": quick, "repeats": repeats, "max_n": max_n, "threads": threads,
+                                  "parallel_threads": parallel, "ref_budget": budget})
+    data.update({
+        "sizes": sizes, "threads": threads, "parallel_threads": parallel,
         "memory_method": "peak RSS of a fresh process per size (VmHWM from /proc/self/status)",
         "rows": [], "skipped": [],
-    }
+        "planned": [f"lawine {n:,}" for n in sizes] + [f"lawine-parallel {n:,}" for n in parallel_sizes]
+        + [f"{impl} {n:,}" for impl in REFERENCES for n in sizes],
+    })
 
     def save() -> None:
         rows = data["rows"]
         lawine = [r for r in rows if r["impl"] == "lawine" and "ms_per_step" in r]
-        data["exponent"] = fit_exponent([r["n"] for r in lawine], [r["ms_per_step"] for r in lawine])
+        ns, ms = [r["n"] for r in lawine], [r["ms_per_step"] for r in lawine]
+        b = fit_exponent(ns, ms)
+        data["exponent"] = b if math.isfinite(b) else None
+        data["exponent_sizes"] = fit_sizes(ns, ms) if math.isfinite(b) else []
         data["ratios"] = ratios(rows)
         write_json(out / "scaling.json", data)
         flat = []
         for r in rows:
             row = {k: v for k, v in r.items() if k != "per_system_ms"}
-            for name, ms in (r.get("per_system_ms") or {}).items():
-                row[f"ms_{name}"] = ms
+            for name, ms_ in (r.get("per_system_ms") or {}).items():
+                row[f"ms_{name}"] = ms_
             flat.append(row)
         write_csv(out / "scaling.csv", flat)
 
+    def record(r: dict[str, Any], label: str) -> None:
+        data["rows"].append(r)
+        data["done"].append(label)
+        save()
+        _print_row(r)
+
     for n in sizes:
         say(f"  scaling lawine N = {n:,} ...", end="\r")
-        r = _spawn("lawine", n, threads, args.repeats, timeout=600)
-        data["rows"].append(r)
-        save()
-        _print_row(r)
-    parallel = int(getattr(args, "parallel_threads", 2))
-    data["parallel_threads"] = parallel
-    for n in (sizes if parallel > 1 else []):
-        if n < 10_000:
-            continue
+        record(_spawn("lawine", n, threads, repeats, timeout=600), f"lawine {n:,}")
+    for n in parallel_sizes:
         say(f"  scaling lawine N = {n:,}, {parallel} threads ...", end="\r")
-        r = _spawn("lawine", n, parallel, args.repeats, timeout=600)
+        r = _spawn("lawine", n, parallel, repeats, timeout=600)
         r["impl"] = "lawine-parallel"
-        data["rows"].append(r)
-        save()
-        _print_row(r)
+        record(r, f"lawine-parallel {n:,}")
     for impl in REFERENCES:
         last: dict[str, Any] | None = None
         for n in sizes:
@@ -337,18 +382,19 @@ def run(args: Any, out: Path) -> int:
                 predicted = last["ms_per_step"] * 1e-3 * n / last["n"]
                 if predicted > budget:
                     data["skipped"].append({"impl": impl, "n": n, "predicted_s_per_step": predicted})
+                    data["done"].append(f"{impl} {n:,}")
                     show(f"{impl:>7} N={n:>9,}: skipped (predicted {predicted:.1f} s per step > {budget:g} s)")
                     continue
             say(f"  scaling {impl} N = {n:,} ...", end="\r")
-            r = _spawn(impl, n, 1, 5, timeout=max(60.0, 20 * budget))
-            data["rows"].append(r)
-            save()
-            _print_row(r)
-            last = r
+            last = _spawn(impl, n, 1, repeats, timeout=max(60.0, 20 * budget))
+            record(last, f"{impl} {n:,}")
     save()
     print_ratios(data)
-    plot(data, out / "scaling.png")
-    show(f"wrote {out / 'scaling.json'}, {out / 'scaling.csv'}, {out / 'scaling.png'}")
+    figure = plot(data, out / "scaling.png")
+    data["figures"] = [figure.name] if figure is not None else []
+    data["complete"] = True
+    save()
+    show(f"wrote {', '.join(str(out / f) for f in ('scaling.json', 'scaling.csv', *data['figures']))}")
     return 0
 
 
@@ -379,7 +425,7 @@ def _print_row(r: dict[str, Any]) -> None:
 
 
 def print_ratios(data: dict[str, Any]) -> None:
-    show(f"time ~ N^{data['exponent']:.2f} (lawine, N >= 10k)")
+    show(exponent_text(data))
     show(f"{'N':>9}  {'lawine ms':>10}  {'python ms':>10}  {'speed-up':>8}  {'esper ms':>10}  {'speed-up':>8}")
 
     def cell(v: float | None, f: str, suffix: str = "") -> str:
@@ -427,7 +473,10 @@ def plot(data: dict[str, Any], path: Path) -> Path | None:
         ax_sys.legend(fontsize=6)
     ax.set_xlabel("particles N")
     ax.set_ylabel("ms per step")
-    ax.set_title(f"dense slope: time ~ N^{data.get('exponent', math.nan):.2f}", fontsize=9)
+    b = data.get("exponent")
+    fit = (f"time ~ N^{b:.2f} over N = {_sizes_text(data.get('exponent_sizes') or [])}" if b is not None
+           else f"no exponent fit (needs two N >= {short(FIT_MIN_N)})")
+    ax.set_title(f"dense slope: {fit}", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     return save_figure(fig, path, data.get("command", "lawine bench scaling"), dpi=80)
@@ -449,9 +498,14 @@ def targets(data: dict[str, Any]) -> list[dict[str, Any]]:
 def markdown(data: dict[str, Any], links: dict[str, str]) -> str:
     from benchmarks.report import fmt, md_table
 
-    lines = ["### Scaling: the dense slope from 1k to 1M particles", ""]
-    lines.append(f"Produced by `{data.get('command', 'lawine bench scaling')}`; {data.get('threads', 1)} thread(s). "
-                 f"Peak memory: {data.get('memory_method')}.")
+    measured = sorted({r["n"] for r in data["rows"] if r.get("impl") == "lawine"})
+    span = (f"from {short(measured[0])} to {short(measured[-1])} particles" if len(measured) > 1
+            else f"at {short(measured[0])} particles" if measured else "(no sizes measured)")
+    lines = [f"### Scaling: the dense slope {span}", ""]
+    repeats = (data.get("options") or {}).get("repeats", 5)
+    lines.append(f"Produced by `{data['command']}`; {data.get('threads', 1)} thread(s); medians of {repeats} "
+                 f"samples per size (a reference stops sooner once its samples took "
+                 f"{REF_SAMPLES_S:g} s, never below 5). Peak memory: {data.get('memory_method')}.")
     lines.append("")
     if "scaling.png" in links:
         lines += [f"![scaling]({links['scaling.png']})", ""]
@@ -464,7 +518,8 @@ def markdown(data: dict[str, Any], links: dict[str, str]) -> str:
                  fmt(r["first_step_s"]),
                  fmt(r["peak_rss_mb"]), *[fmt(r["per_system_ms"].get(s)) for s in systems]] for r in lawine]
         lines += [md_table(head, rows), ""]
-        lines += [f"Fitted exponent: time ~ N^{fmt(data.get('exponent'), 2)} (N >= 10k).", ""]
+        fit = exponent_text(data)
+        lines += [f"Fitted exponent: {fit}." if fit.startswith("time") else f"{fit[0].upper()}{fit[1:]}.", ""]
     rat = data.get("ratios") or []
     if rat:
         lines.append("Against the reference implementations (same particles and terrain, ms per step):")

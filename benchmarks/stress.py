@@ -558,17 +558,22 @@ def table(results: list[StressResult]) -> str:
 
 
 def run(args: Any, out: Path) -> int:
-    """``lawine bench stress``: every case; the table on stdout, stress.json/.csv written as it goes."""
-    from benchmarks.report import command_line, machine_info, write_csv, write_json
+    """``lawine bench stress``: every case; the table on stdout, stress.json/.csv written as it goes
+    (``complete: true`` once the last case is in). Not timed: ``--repeats`` does not apply."""
+    from benchmarks.report import provenance, write_csv, write_json
 
     quick = bool(getattr(args, "quick", False))
-    data: dict[str, Any] = {"machine": machine_info(), "command": command_line(), "quick": quick, "cases": []}
+    data = provenance("stress", {"quick": quick})
+    data["planned"] = list(CASES)
+    data["cases"] = []
     results: list[StressResult] = []
     for name in CASES:
         say(f"  stress {name} ...", end="\r")
         r = run_case(name, quick)
         results.append(r)
         data["cases"].append({**r.row(), "details": r.details})
+        data["done"].append(name)
+        data["complete"] = len(data["done"]) == len(data["planned"])  # (stress draws no figure)
         write_json(out / "stress.json", data)
         write_csv(out / "stress.csv", [x.row() for x in results])
     show(table(results))
@@ -579,7 +584,7 @@ def run(args: Any, out: Path) -> int:
 def markdown(data: dict[str, Any], links: dict[str, str]) -> str:
     from benchmarks.report import md_table
 
-    lines = ["### Stability suite", "", f"Produced by `{data.get('command', 'lawine bench stress')}`.", ""]
+    lines = ["### Stability suite", "", f"Produced by `{data['command']}`.", ""]
     lines.append(md_table(["case", "steps", "result", "worst figure"],
                           [[c["case"], f"{c['steps']:,}", c["result"], c["worst"]] for c in data["cases"]]))
     return "\n".join(lines)

@@ -20,6 +20,7 @@ def test_the_study_runs_and_its_floor_is_bytes_over_bandwidth():
     (row,) = R.study(2000, [1], mib=8, steps=2)
     assert row["contacts"] > 1000  # a packing: about 1.7 contacts per particle
     assert row["mb_per_step"] == pytest.approx(row["contacts"] * 904 / 1e6)
+    assert row["c_mb"] == pytest.approx(row["contacts"] * S.NCOL * 8 / 1e6)  # the size of C, printed too
     assert row["floor_ms"] == pytest.approx(row["mb_per_step"] / row["stream_gbps"])
     assert row["achieved_gbps"] == pytest.approx(row["mb_per_step"] / row["solve_ms"])
     assert all(math.isfinite(row[k]) and row[k] > 0.0 for k in ("stream_gbps", "solve_ms", "floor_ms"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 import numpy as np
 import pytest
@@ -38,6 +39,36 @@ def test_fit_exponent_recovers_a_power_law():
     assert scaling.fit_exponent(ns, ms) == pytest.approx(1.2, abs=1e-12)  # the 1k point is left out
 
 
+def test_fit_exponent_fits_nothing_without_two_sizes_of_10k():
+    # 1k is below the fitted range: with 1k and 10k there is one point to fit, so no exponent
+    assert math.isnan(scaling.fit_exponent([1_000, 10_000], [1.0, 8.0]))
+    assert scaling.fit_sizes([1_000, 10_000, 100_000], [1.0, 8.0, 90.0]) == [10_000, 100_000]
+
+
+def _lawine_row(n, ms):
+    return {"impl": "lawine", "n": n, "threads": 1, "ms_per_step": ms, "min_ms_per_step": ms, "steps_per_s": 1e3 / ms,
+            "first_step_s": 0.1, "peak_rss_mb": 100.0, "per_system_ms": {"gravity": ms / 10}}
+
+
+@pytest.mark.parametrize(("sizes", "heading", "fit"), [
+    ([1_000], "### Scaling: the dense slope at 1k particles",
+     "No exponent fitted: that needs two sizes of at least 10k, and lawine was measured at N = 1k."),
+    ([1_000, 10_000], "### Scaling: the dense slope from 1k to 10k particles",
+     "No exponent fitted: that needs two sizes of at least 10k, and lawine was measured at N = 1k, 10k."),
+    ([1_000, 10_000, 100_000], "### Scaling: the dense slope from 1k to 100k particles",
+     "Fitted exponent: time ~ N^1.20 (lawine; least squares in log-log over N = 10k, 100k)."),
+])
+def test_the_scaling_section_describes_the_sizes_that_ran(sizes, heading, fit):
+    rows = [_lawine_row(n, 3e-4 * n ** 1.2) for n in sizes]
+    ns, ms = sizes, [r["ms_per_step"] for r in rows]
+    b = scaling.fit_exponent(ns, ms)
+    data = {"command": "lawine bench scaling --max-n 1000", "rows": rows, "ratios": scaling.ratios(rows),
+            "exponent": None if math.isnan(b) else b, "exponent_sizes": scaling.fit_sizes(ns, ms)}
+    text = scaling.markdown(data, {})
+    assert text.splitlines()[0] == heading
+    assert fit in text.splitlines() and "nan" not in text and "1M" not in text
+
+
 def test_ratios_divide_reference_time_by_lawine_time():
     rows = [{"impl": "lawine", "n": 1000, "ms_per_step": 2.0}, {"impl": "python", "n": 1000, "ms_per_step": 50.0}]
     (r,) = scaling.ratios(rows)
@@ -54,7 +85,7 @@ def test_targets_compare_the_matching_rows_with_the_issue_limits():
     ]
     got = {(t["n"], t["threads"]): (t["target_ms"], t["met"]) for t in scaling.targets({"rows": rows})}
     assert got == {(100_000, 1): (20.0, True), (100_000, 2): (12.0, False)}
-    text = scaling.markdown({"rows": rows, "parallel_threads": 2}, {})
+    text = scaling.markdown({"command": "lawine bench scaling", "rows": rows, "parallel_threads": 2}, {})
     assert "| 100,000 | 2 | 12 | 12.5 | **not met** |" in text
 
 
