@@ -81,8 +81,8 @@ Output, in ``scene.resources``:
 Cost: ``python -m benchmarks.kernel_profile`` prints the counting sort
 (``build_grid``) and the pair loop (``pairs_serial``/``pairs_parallel``)
 per substep. On the dense slope a particle has ~1.7 pairs; the by-cell loop
-makes about 40 distance tests per particle for them, the per-particle loop
-about 21 (it skips cells out of reach) at over twice the cost per test.
+makes more distance tests per particle for them than the per-particle loop
+(which skips cells out of reach), at well under half the cost per test.
 """
 
 from __future__ import annotations
