@@ -343,12 +343,19 @@ def published_sections(text: str) -> dict[str, str]:
         return found
     current: str | None = None  # the header above the first section belongs to no part
     lines: dict[str, list[str]] = {}
+    machine = ""  # such a page said the machine once, in its header, for all its sections
     for line in text.splitlines():
+        if current is None and line.startswith("Measured on "):
+            machine = line.removeprefix("Measured on ").split(";", 1)[0].strip().rstrip(".")
         if line.startswith("### "):  # a part's heading starts its section; another ### stays in it
             current = next((n for n, (head, _, _) in SECTIONS.items() if line.startswith(head)), current)
         if current is not None:
             lines.setdefault(current, []).append(line)
-    return {name: "\n".join(body).strip() for name, body in lines.items() if "\n".join(body).strip()}
+    found = {name: "\n".join(body).strip() for name, body in lines.items() if "\n".join(body).strip()}
+    if machine:  # (kept without the header, the section says its machine itself)
+        found = {name: f"{body}\n\n_Measured on {machine} (the page's header said so for all its sections)._"
+                 for name, body in found.items()}
+    return found
 
 
 def _refuse(path: Path, name: str, why: str) -> LawineError:
@@ -393,6 +400,10 @@ def check_results(name: str, path: Path, data: Any) -> None:
     key, kind = SECTIONS[name][1:]
     if not isinstance(data.get(key), kind):
         missing.append(key)
+    # (present but of the wrong kind: said as missing, not read into a traceback)
+    kinds = {"command": str, "options": dict, "quick": bool, "complete": bool, "planned": list, "done": list,
+             "figures": list, "machine": dict}
+    missing += [k for k, want in kinds.items() if k in data and not isinstance(data[k], want)]
     if missing:
         raise _refuse(path, name, f"not {name} results as this version writes them (no {', '.join(missing)}; "
                                   "from an older version, or a stray file?)")

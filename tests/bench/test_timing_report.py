@@ -168,6 +168,15 @@ def test_write_readme_refuses_results_of_a_shape_it_cannot_read(tmp_path):
     _refused(tmp_path, "scaling", data, r"scaling results this version cannot read \(KeyError: 'n'\)")
 
 
+@pytest.mark.parametrize(("field", "value"), [("machine", "x"), ("figures", 5), ("done", 5), ("command", 7)])
+def test_write_readme_refuses_provenance_fields_of_the_wrong_kind(tmp_path, field, value):
+    """A provenance field of the wrong kind (a review: machine "x", figures 5, done 5 raised tracebacks)
+    is refused in one line, as a missing one is."""
+    data = part_results("stress", **({"complete": False} if field == "done" else {}))
+    data[field] = value
+    _refused(tmp_path, "stress", data, rf"not stress results as this version writes them \(no {field};")
+
+
 def test_a_part_without_results_keeps_its_published_section_and_figures(tmp_path):
     """On a fresh clone bench-out/ is empty: `lawine bench stress && lawine bench readme` must replace the
     stability table and leave the other published sections, and their figures, as they are."""
@@ -239,11 +248,16 @@ def test_sections_published_before_the_part_markers_are_kept_too(tmp_path):
     text = (root / "docs" / "performance.md").read_text()
     sections = published_sections(text)
     assert sections["accuracy"].startswith("### Accuracy: error against run time")
-    assert sections["accuracy"].endswith("_Run 2026-12-12 18:48 UTC, 1-minute load average 0.35._")
+    assert "_Run 2026-12-12 18:48 UTC, 1-minute load average 0.35._" in sections["accuracy"]
     assert "| 1,000 | 0.766 |" in sections["scaling"] and "| 10,000 | 119 | 8.4 |" in sections["render"]
     assert "bounce-drift" not in text and "clock-spikes" in sections["stress"]
-    # the old header's one machine line is gone: it was one part's, said of all
-    assert "OldCPU" not in text and "Measured on" not in text
+    # the old header said the machine once for all sections: each kept section now says it itself
+    # (the header goes: the new stress section names its own), so no number is left without one
+    header = text.split(section_marker("accuracy"))[0]
+    assert "OldCPU" not in header and "OldCPU" not in sections["stress"]
+    for kept in ("accuracy", "scaling", "render"):
+        assert sections[kept].endswith("_Measured on OldOS, CPU OldCPU (2 cores) (the page's header said so for all "
+                                       "its sections)._")
 
 
 def test_every_section_names_its_own_machine_and_revision(tmp_path):
