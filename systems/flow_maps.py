@@ -202,6 +202,9 @@ class FlowMaps(System):
                 self.problem("terrain", f"no terrain entity named {self.terrain!r} (the terrains: {', '.join(listed)})")
                 return
             self.terrain = found
+        if self.blocks is not None and not self.blocks:
+            self.problem("blocks", "names no block: leave it out to map every colliding block")
+            return
         if self.blocks is not None:
             colliding = [tr.block.name for _, (tr, _col) in self.matches()]
             unknown = [name for name in self.blocks if name not in colliding]
@@ -360,7 +363,7 @@ class FlowMaps(System):
             "max_speed_m_s": float(maps["max_speed"][data].max(initial=0.0)),
             "max_flow_depth_m": float(maps["max_flow_depth"][data].max(initial=0.0)),
             "max_pressure_kpa": float(maps["max_pressure"][data].max(initial=0.0)),
-            "left_extent": sum(b.killed.get(LEFT_TERRAIN, 0) for b in self.scene.blocks()),
+            "left_extent": sum(b.killed.get(LEFT_TERRAIN, 0) for b in self._snow()),
             "sample_travel_m": self.sample_travel,
         }
         off_count, off_volume = self._off_map(data)

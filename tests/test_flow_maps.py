@@ -148,14 +148,18 @@ def test_a_boulder_lying_higher_that_only_settles_is_not_the_start(make_scene, n
         assert [tip[0], tip[2]] == [9.0, 4.0]  # (the boulder's cell)
 
 
-def test_flow_maps_blocks_must_name_colliding_blocks(make_scene):
+@pytest.mark.parametrize(("blocks", "said"), [
+    ('["snow", "rocks"]', "no colliding particle block named 'rocks' (the colliding blocks: snow)"),
+    ("[]", "names no block: leave it out to map every colliding block"),  # (it mapped nothing, silently)
+])
+def test_flow_maps_blocks_must_name_colliding_blocks(make_scene, blocks, said):
     text = SCENE.format(positions=[[0.0, 0.2, 0.0]]).replace("[systems.flow_maps]",
-                                                             '[systems.flow_maps]\nblocks = ["snow", "rocks"]')
+                                                             f"[systems.flow_maps]\nblocks = {blocks}")
     with pytest.raises(SceneError) as err:
         make_scene(text)
     (problem,) = err.value.problems
     assert problem.key == "systems.flow_maps.blocks"
-    assert problem.message == "no colliding particle block named 'rocks' (the colliding blocks: snow)"
+    assert problem.message == said
 
 
 def test_maps_of_a_millimetre_scale_run_keep_their_digits(make_scene, tmp_path):

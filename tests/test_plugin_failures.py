@@ -383,10 +383,11 @@ def test_a_sibling_two_folders_import_by_absolute_name_is_refused_in_the_second(
         wind = path.parent / "mywind.py"
         wind.write_text(wind.read_text().replace("from . import helpers\n", "import helpers\n"))
     first = loaded(a)
-    with pytest.raises(SceneError, match=r"systems\.wind\.system: .*'helpers' is imported by absolute name "
-                                         r"\(import helpers\) from this scene's folder and from .*a: .*"
-                                         r"\(from \. import helpers\)"):
-        loaded(b)
+    for _ in range(2):  # (refused again when loaded again: the refused import leaves nothing behind)
+        with pytest.raises(SceneError, match=r"systems\.wind\.system: .*'helpers' is imported by absolute "
+                                             r"name \(import helpers\) from this scene's folder and from .*a: .*"
+                                             r"\(from \. import helpers\)"):
+            loaded(b)
     first.step(100)
     assert first.snapshot()["velocity"][0, 0] == pytest.approx(1.0)
     assert sys.modules["helpers"].SIGN == 1.0  # (the name is still folder a's)
