@@ -354,6 +354,19 @@ def test_snow_leaving_the_terrain_is_counted_and_said(tmp_path):
     assert "lawine: warning: 3 particles left the terrain's extent" in r.stderr
 
 
+def test_left_extent_counts_the_snow_blocks_only(make_scene):
+    """With blocks = ["snow"], rocks flying off the terrain beside the snow are not snow lost at the
+    edge: left_extent counts the 3 snow particles, not the 2 rocks too."""
+    text = FLYING.format(systems='[systems.gravity]\n[systems.integrate]\n[systems.terrain]\n[systems.flow_maps]\n'
+                                 'blocks = ["snow"]')
+    text += ('[[entities]]\nname = "rocks"\nparticles = { position = [[-20.0, 0.2, 3.0], [-20.0, 0.2, -3.0]], '
+             "velocity = [[100.0, 0.0, 0.0]] }\n")
+    s = make_scene(text)
+    s.step(100)
+    assert sum(b.killed.get("left terrain", 0) for b in s.blocks()) == 5
+    assert s.schedule.by_name["flow_maps"].system.runout()["left_extent"] == 3
+
+
 def test_snow_leaving_the_terrain_is_said_and_recorded_without_maps_too(tmp_path):
     """The same flight without --maps: the run warns (once: not the maps' line), and the .npz records
     the removed particles by reason (all three left the 25 m half-width at 100 m/s within 0.5 s)."""
