@@ -54,7 +54,7 @@ import numpy as np
 
 from engine.jit import njit
 
-__all__ = ["Terrain", "clear_above", "clearance_table", "surface_at"]
+__all__ = ["Terrain", "clear_above", "clearance_table", "support_at", "surface_at"]
 
 
 @njit(inline="always")
@@ -107,6 +107,100 @@ def surface_at(heights, x0, z0, cell, x, z):  # pragma: no cover - compiled
     az = -gz / cell
     inv = 1.0 / math.sqrt(ax * ax + 1.0 + az * az)
     return True, h, ax * inv, inv, az * inv
+
+
+@njit(inline="always")
+def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):  # pragma: no cover - compiled
+    """The point of triangle abc nearest p (Ericson, Real-Time Collision Detection, 5.1.5)."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return ax, ay, az
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return bx, by, bz
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        t = d1 / (d1 - d3)
+        return ax + t * abx, ay + t * aby, az + t * abz
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return cx, cy, cz
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        t = d2 / (d2 - d6)
+        return ax + t * acx, ay + t * acy, az + t * acz
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return bx + t * (cx - bx), by + t * (cy - by), bz + t * (cz - bz)
+    denom = 1.0 / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+
+
+#: the support plane's normal must rise at least this much (n_y) to stand for the contact
+SUPPORT_MIN_NY = 0.05
+
+
+@njit
+def support_at(heights, x0, z0, cell, x, y, z, r):  # pragma: no cover - compiled
+    """:func:`surface_at` for a sphere (centre x, y, z, radius r): the plane its contact is resolved
+    against, as ``(inside, s, nx, ny, nz)`` (the gap is ``(y - s) n_y - r``).
+
+    That is the plane of the triangle under the centre, unless the sphere is past a *convex* edge of
+    it: its nearest point on that plane (the foot) then lies over another triangle, lower there than
+    the plane. The plane stands above the surface there and would read a sphere rolling over the
+    edge as deep inside it, and push it up. Then the gap is measured to the triangle itself (its
+    nearest point on the edge or a corner) and the plane returned is the one through that point
+    square to the line from it to the centre. (A concave crease, where the neighbour rises above the
+    plane, keeps the plane; the collision re-projects against the next triangle.)
+    """
+    inside, i, j, fu, fw = _locate(heights, x0, z0, cell, x, z)
+    if not inside:
+        return False, 0.0, 0.0, 0.0, 0.0
+    h, gx, gz = _triangle(heights, i, j, fu, fw)
+    ax = -gx / cell
+    az = -gz / cell
+    inv = 1.0 / math.sqrt(ax * ax + 1.0 + az * az)
+    nx, ny, nz = ax * inv, inv, az * inv
+    d = (y - h) * ny - r
+    if not d < 0.0:
+        return True, h, nx, ny, nz
+    # the foot: the centre moved onto the plane along its normal
+    back = d + r
+    fx, fy, fz = x - back * nx, y - back * ny, z - back * nz
+    f_in, fi, fj, ffu, ffw = _locate(heights, x0, z0, cell, fx, fz)
+    if not f_in or (fi == i and fj == j and (ffw >= ffu) == (fw >= fu)):
+        return True, h, nx, ny, nz  # (over the same triangle, or off the extent: the plane)
+    hf, _, _ = _triangle(heights, fi, fj, ffu, ffw)
+    if not hf < fy - 1e-9 * (1.0 + abs(fy)):
+        return True, h, nx, ny, nz  # (the neighbour is not lower: a concave crease or flush)
+    # the triangle's corners, world coordinates
+    xa, za = x0 + i * cell, z0 + j * cell
+    h00, h10 = heights[j, i], heights[j, i + 1]
+    h01, h11 = heights[j + 1, i], heights[j + 1, i + 1]
+    if fw >= fu:  # triangle A: corners 00, 01, 11
+        qx, qy, qz = _closest_on_triangle(x, y, z, xa, h00, za, xa, h01, za + cell, xa + cell, h11, za + cell)
+    else:  # triangle B: corners 00, 11, 10
+        qx, qy, qz = _closest_on_triangle(x, y, z, xa, h00, za, xa + cell, h11, za + cell, xa + cell, h10, za)
+    ux, uy, uz = x - qx, y - qy, z - qz
+    dist = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if not dist > 0.0:
+        return True, h, nx, ny, nz
+    mx, my, mz = ux / dist, uy / dist, uz / dist
+    if my < SUPPORT_MIN_NY:
+        return True, h, nx, ny, nz  # (beside the edge rather than over it: the plane, as before)
+    # the plane through q square to (centre - q): its height over (x, z)
+    return True, qy - (mx * (x - qx) + mz * (z - qz)) / my, mx, my, mz
 
 
 def _round_up32(a: np.ndarray) -> np.ndarray:

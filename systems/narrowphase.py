@@ -165,7 +165,7 @@ from typing import NamedTuple
 import numpy as np
 
 from components.particles import Collider, Transform
-from components.terrain import Terrain, clear_above, surface_at
+from components.terrain import Terrain, clear_above, support_at
 from engine.jit import njit, prange
 from engine.schema import Bool, Field, Float, Int
 from engine.system import System
@@ -480,7 +480,7 @@ def _ground_rows(x, v, r, w, asleep, mu, e, heights, clearance, x0, z0, cell, mu
             continue
         if clear_above(clearance, heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], r[i]):
             continue
-        inside, s, n0, n1, n2 = surface_at(heights, x0, z0, cell, x[i, 0], x[i, 2])
+        inside, s, n0, n1, n2 = support_at(heights, x0, z0, cell, x[i, 0], x[i, 1], x[i, 2], r[i])
         if not inside:
             continue
         d = (x[i, 1] - s) * n1 - r[i]

@@ -12,7 +12,11 @@ where s is the surface height above the centre and n the unit normal of that
 triangle. For a plane this is exactly the distance of the sphere's surface
 from the plane; on a bumpy heightfield it is the distance to the plane of the
 triangle under the centre (neighbouring triangles are met on later substeps,
-see *Limits*). A particle is in contact when d < 0.
+see *Limits*), except past a convex edge of that triangle, where the plane stands
+above the ground: there s and n are those of the plane through the triangle's
+nearest point to the centre, square to the line between them, so d is the
+distance to the triangle itself (:func:`components.terrain.support_at`). A
+particle is in contact when d < 0.
 
 The contact, per particle, as a velocity-level constraint
 ----------------------------------------------------------
@@ -155,7 +159,7 @@ import math
 import numpy as np
 
 from components.particles import Collider, Elasticity, Transform, Velocity
-from components.terrain import Terrain, clear_above, surface_at
+from components.terrain import Terrain, clear_above, support_at, surface_at
 from engine.jit import njit, prange
 from engine.schema import Choice, Field, Float
 from engine.system import System
@@ -343,7 +347,7 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
             pz += 0.5 * h * dvz
     # -- re-project against the triangle now under the centre (creases, bumps) ---------------
     for _ in range(2):
-        ok, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
+        ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
         if not ok:
             break
         d = (py - s) * ny - ri
@@ -386,7 +390,7 @@ def _resolve(
     fresh = prior < 0.0
     if not (math.isfinite(px) and math.isfinite(pz)):
         return False, False, px, py, pz, vx, vy, vz, 0.0, 0.0  # NaN: the guard's to report, not killed
-    inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
+    inside, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
     # where the substep began (on its path as integration made it)
     scheme = 0 if ballistic else (2 if euler else 1)
     sx, sy, sz, _, svy, _ = _back_along(ox, oy, oz, ovx, ovy, ovz, gx, gy, gz, h, h, scheme)
@@ -449,7 +453,7 @@ def _resolve(
     cp = (px, py, pz, vx, vy, vz, inside, s, nx, ny, nz)  # the particle as it is now
     if not fresh:
         px, py, pz, vx, vy, vz = ox, oy, oz, ovx, ovy, ovz
-        inside, s, nx, ny, nz = surface_at(heights, x0, z0, cell, px, pz)
+        inside, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
     cx = vx * h
     cy = vy * h
     cz = vz * h

@@ -702,6 +702,84 @@ terrain = { function = "slope", angle = 25.0, bumpiness = 0.4, wavelength = 6.0,
     assert not np.array_equal(a.heights, c.heights)
 
 
+def _distance_to_triangle_under(t, p):
+    """Distance from point p to the terrain triangle under it (two per cell, the diagonal from corner
+    00 to 11), by minimising over the triangle in barycentric coordinates on a fine grid and then
+    exactly on each edge and the interior: brute force, no closest-point formula."""
+    i = min(int((p[0] - t.x0) / t.cell), t.nx - 2)
+    j = min(int((p[2] - t.z0) / t.cell), t.nz - 2)
+    fu, fw = (p[0] - t.x0) / t.cell - i, (p[2] - t.z0) / t.cell - j
+    corner = {(a, b): np.array([t.x0 + (i + a) * t.cell, t.heights[j + b, i + a], t.z0 + (j + b) * t.cell])
+              for a in (0, 1) for b in (0, 1)}
+    a, b, c = (corner[0, 0], corner[0, 1], corner[1, 1]) if fw >= fu else (corner[0, 0], corner[1, 1], corner[1, 0])
+    best = np.inf
+    for q, r_ in ((a, b), (b, c), (c, a)):  # the edges: the nearest point of a segment, exactly
+        d = r_ - q
+        s_ = np.clip(np.dot(p - q, d) / np.dot(d, d), 0.0, 1.0)
+        best = min(best, float(np.linalg.norm(p - (q + s_ * d))))
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n)
+    foot = p - np.dot(p - a, n) * n  # inside the triangle: the plane distance
+    m = np.array([b - a, c - a]).T
+    uv = np.linalg.lstsq(m, foot - a, rcond=None)[0]
+    if uv.min() >= 0.0 and uv.sum() <= 1.0:
+        best = min(best, abs(float(np.dot(p - a, n))))
+    return best
+
+
+def test_a_sphere_rolling_over_a_convex_edge_is_not_lifted():
+    """A frictionless, inelastic ball of r = 0.5 m sliding at 3 m/s along flat ground that falls away
+    at 60 degrees: its energy must not rise (measured to the falling face's plane, the ball just past
+    the edge read as 0.25 m inside it and was pushed up and forward, keeping 0.125 m of height, at
+    any dt; a review). It leaves the edge and lands on the slope."""
+    from systems.terrain import collide_terrain
+
+    cell = 0.5
+    xs = np.arange(81) * cell
+    heights = np.tile(np.where(xs <= 10.0, 0.0, -(xs - 10.0) * math.tan(math.radians(60.0))), (9, 1))
+    t = Terrain(heights, cell=cell)
+    h, g = 1 / 120, -9.81
+    x = np.array([[7.0, 0.5, 2.0]])
+    v = np.array([[3.0, 0.0, 0.0]])
+    energy0 = 0.5 * (v**2).sum() - g * x[0, 1]
+    top = -np.inf
+    for _ in range(240):
+        v[0, 1] += g * h  # (exact free flight over the substep)
+        x[0] += v[0] * h - np.array([0.0, 0.5 * g * h * h, 0.0])
+        collide_terrain(x, v, np.array([0.5]), np.zeros(1), np.zeros(1), np.zeros(1, bool), t.heights, t.clearance(),
+                        t.x0, t.z0, t.cell, 1.0, 1.0, 0.0, g, 0.0, h, 0.01, True)
+        top = max(top, 0.5 * (v**2).sum() - g * x[0, 1] - energy0)
+    assert top < 1e-9
+    assert x[0, 0] > 12.0 and x[0, 1] < -1.0  # (over the edge and down the slope)
+
+
+def test_the_support_plane_past_a_convex_edge_measures_the_distance_to_the_triangle():
+    """support_at against brute force on random spheres over a bumpy heightfield: where it keeps the
+    plane of the triangle under the centre, the gap is that plane's; where it does not (past a
+    convex edge), the gap is the distance to that triangle (brute force) minus r, and the plane it
+    gives is never deeper than the plane it replaced."""
+    from components.terrain import support_at, surface_at
+
+    rng = np.random.default_rng(8)
+    xs = np.arange(21) * 0.5
+    heights = 0.6 * np.sin(xs[None, :] * 1.7) * np.cos(xs[:, None] * 1.3)
+    t = Terrain(heights, cell=0.5)
+    replaced = 0
+    for _ in range(4000):
+        x, z, r = rng.uniform(0.3, 9.7), rng.uniform(0.3, 9.7), rng.uniform(0.05, 0.5)
+        _, s, _, ny, _ = surface_at(t.heights, t.x0, t.z0, t.cell, x, z)
+        y = s + rng.uniform(-0.5, 0.6)
+        _, s2, nx2, ny2, nz2 = support_at(t.heights, t.x0, t.z0, t.cell, x, y, z, r)
+        plane_gap, gap = (y - s) * ny - r, (y - s2) * ny2 - r
+        if (s2, ny2) == (s, ny):
+            continue
+        replaced += 1
+        assert plane_gap < 0.0 and gap >= plane_gap - 1e-12
+        assert gap == pytest.approx(_distance_to_triangle_under(t, np.array([x, y, z])) - r, abs=1e-9)
+        assert abs(nx2 * nx2 + ny2 * ny2 + nz2 * nz2 - 1.0) < 1e-12
+    assert replaced > 100
+
+
 def test_kernel_on_random_particles_over_bumpy_terrain():
     """Many random particles at once, checked against brute-force contact detection from Terrain.sample."""
     from systems.terrain import collide_terrain, collide_terrain_parallel
@@ -732,10 +810,11 @@ def test_kernel_on_random_particles_over_bumpy_terrain():
     # untouched particles are bit-for-bit unchanged
     np.testing.assert_array_equal(x[~touching], before_x[~touching])
     np.testing.assert_array_equal(v[~touching], before_v[~touching])
-    # every touched particle ends out of the ground (against the triangle now under it)
-    s1, n1 = t.sample(x[:, 0], x[:, 2])
-    gap1 = (x[:, 1] - s1) * n1[:, 1] - r
-    assert gap1[touching].min() > -1e-9
+    # every touched particle ends out of the triangle now under it: its centre at least r from the
+    # triangle's nearest point (brute force over the triangle's corners; at a convex edge that is the
+    # edge, not the triangle's plane, which stands above the ground past it)
+    dist = np.array([_distance_to_triangle_under(t, p) for p in x])
+    assert (dist - r)[touching].min() > -1e-9
     # contacts never add kinetic energy (restitution <= 1, friction only removes speed)
     assert ((v**2).sum(axis=1) <= (before_v**2).sum(axis=1) * (1 + 1e-12) + 1e-12)[touching].all()
 
