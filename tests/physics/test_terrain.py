@@ -815,6 +815,7 @@ def test_kernel_on_random_particles_over_bumpy_terrain():
     # edge, not the triangle's plane, which stands above the ground past it)
     dist = np.array([_distance_to_triangle_under(t, p) for p in x])
     assert (dist - r)[touching].min() > -1e-9
+    assert (x[:, 1] > t.sample(x[:, 0], x[:, 2])[0])[touching].all()  # (and above it: the distance is unsigned)
     # contacts never add kinetic energy (restitution <= 1, friction only removes speed)
     assert ((v**2).sum(axis=1) <= (before_v**2).sum(axis=1) * (1 + 1e-12) + 1e-12)[touching].all()
 
