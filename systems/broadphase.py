@@ -255,6 +255,22 @@ class Pairs:
 # ---------------------------------------------------------------------------------------------
 # The grid, with its scratch buffers
 # ---------------------------------------------------------------------------------------------
+def grid_cells(x: np.ndarray, r: np.ndarray, asleep: np.ndarray, margin: float,
+               wake_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray, float, int, float, float]:
+    """The grid :meth:`Grid.find` builds over these particles: ``(lo, hi, r_max, awake, wake, h)``,
+    the box of the finite centres, the largest radius, how many are awake, the wake margin the
+    cells allow for (``wake_margin`` when someone sleeps, else 0) and the cell edge
+    ``h = (2 r_max + margin + wake) (1 + 1e-6)`` (larger in a huge world). ``x`` contiguous float64."""
+    lo, hi, rmax, awake = box_bounds(x, r, asleep)
+    wake = float(wake_margin) if awake < x.shape[0] else 0.0
+    h = (2.0 * rmax + margin + wake) * (1.0 + CELL_GUARD)
+    if np.isfinite(lo).all():
+        widest = float((hi - lo).max())
+        if widest / h > AXIS_CELLS - 2:
+            h = widest / (AXIS_CELLS - 2)  # a huge world: bigger cells, same exact answer
+    return lo, hi, rmax, awake, wake, h
+
+
 class Grid:
     """Uniform-grid pair finder that keeps its scratch buffers between calls (grown, never shrunk)."""
 
@@ -313,15 +329,11 @@ class Grid:
         if n < 2:
             return empty
         x = np.ascontiguousarray(x, dtype=np.float64)
-        lo, hi, rmax, awake = box_bounds(x, r, asleep)
+        lo, hi, rmax, awake, wake, h = grid_cells(x, r, asleep, margin, wake_margin)
         if awake == 0 or not np.isfinite(lo).all():
             return empty  # nobody awake, or no finite centre at all
         extent = hi - lo
-        wake = float(wake_margin) if awake < n else 0.0
-        h = (2.0 * rmax + margin + wake) * (1.0 + CELL_GUARD)
         widest = float(extent.max())
-        if widest / h > AXIS_CELLS - 2:
-            h = widest / (AXIS_CELLS - 2)  # a huge world: bigger cells, same exact answer
         inv_h = 1.0 / h
         dims = (np.floor(extent * inv_h).astype(np.int64) + 1).clip(1, AXIS_CELLS)
         self.h, self.lo, self.dims = h, lo, dims

@@ -44,18 +44,43 @@ class DebugCells(DebugOverlay):
                     return grid
         return None
 
-    def available(self, rc: Any) -> bool:
+    def cells_source(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """``(centres, lo, h)`` to draw: the collision set the broadphase last gridded, with its grid;
+        before the broadphase has run (paused at the start, or just after R) the colliding particles
+        as they are, in the cells the broadphase will make of them
+        (:func:`systems.broadphase.grid_cells`). None when there is nothing to draw."""
+        from components.particles import Collider, Transform
+        from systems.broadphase import Broadphase, grid_cells
+
         cs = self.scene.resources.get("collision")
-        return cs is not None and getattr(cs, "count", 0) > 0 and self._grid() is not None
+        grid = self._grid()
+        if cs is not None and getattr(cs, "count", 0) > 0 and grid is not None:
+            x = np.asarray(cs.position)[: cs.count]
+            return x, np.asarray(getattr(grid, "lo", x.min(axis=0)), dtype=np.float64), float(grid.h)
+        broad = next((e.system for e in self.scene.schedule.entries if isinstance(e.system, Broadphase)), None)
+        blocks = [tr.block for _, (tr, _col) in self.scene.components(Transform, Collider)]
+        if broad is None or not blocks:
+            return None
+        x = np.ascontiguousarray(np.concatenate([b.live("position") for b in blocks]), dtype=np.float64)
+        r = np.concatenate([b.live("radius") for b in blocks])
+        asleep = np.concatenate([b.live("asleep") for b in blocks]).astype(np.bool_)
+        if x.shape[0] < 2:
+            return None
+        lo, _, _, awake, _, h = grid_cells(x, r, asleep, broad.margin, broad.wake_margin)
+        if awake == 0 or not np.isfinite(lo).all():
+            return None  # (the broadphase grids nothing then either)
+        return x, lo, h
+
+    def available(self, rc: Any) -> bool:
+        return self.cells_source() is not None
 
     def draw(self, rc: Any, view_proj: np.ndarray) -> None:
         from engine.gl.draw import WireBoxes
 
-        cs = self.scene.resources["collision"]
-        grid = self._grid()
-        x = np.asarray(cs.position)[: cs.count]
-        lo = np.asarray(getattr(grid, "lo", x.min(axis=0)), dtype=np.float64)
-        h = float(grid.h)
+        source = self.cells_source()
+        if source is None:
+            return
+        x, lo, h = source
         cells = occupied_cells(x, lo, h)
         rows = np.empty((cells.shape[0], 4), np.float32)
         rows[:, :3] = rc.to_gpu(lo + (cells + 0.5) * h)

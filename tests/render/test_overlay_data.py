@@ -218,3 +218,29 @@ particles = { position = [[0.0, 0.0, 0.0], [0.45, 0.0, 0.0], [3.0, 0.0, 0.0]], r
     assert systems[Merge].grid.h != broad.grid.h  # (else the test tells nothing)
     assert cells._grid() is broad.grid
     assert broad.grid.h == pytest.approx((2 * 0.25 * 2 ** (1 / 3) + broad.margin) * (1 + 1e-6), rel=1e-12)
+
+
+def test_the_cells_overlay_has_cells_to_draw_before_the_first_step(make_scene):
+    """Paused at the start (or just after R) the broadphase has not run: F2 once drew nothing while
+    the HUD listed it. It now shows the cells the broadphase will make of the particles as they are:
+    the same cell size, origin and cells as the broadphase's grid after a step that moves nothing."""
+    from systems.debug_cells import DebugCells
+
+    s = make_scene("""
+[scene]
+dt = 0.01
+[systems.broadphase]
+[systems.narrowphase]
+[systems.debug_cells]
+[[entities]]
+name = "flakes"
+particles = { position = [[0.0, 0.0, 0.0], [0.45, 0.2, 0.0], [3.0, 1.0, -2.0]], radius = [0.25, 0.2, 0.3] }
+""")
+    cells = next(e.system for e in s.schedule.entries if isinstance(e.system, DebugCells))
+    assert cells._grid() is None  # (not built before the broadphase runs)
+    x0, lo0, h0 = cells.cells_source()
+    s.step(1)  # (no integrate: nothing moves)
+    x1, lo1, h1 = cells.cells_source()
+    assert h0 == h1 == pytest.approx((2 * 0.3 + 0.005) * (1 + 1e-6), rel=1e-12)
+    np.testing.assert_array_equal(lo0, lo1)
+    np.testing.assert_array_equal(occupied_cells(x0, lo0, h0), occupied_cells(x1, lo1, h1))
