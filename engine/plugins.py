@@ -292,15 +292,15 @@ def _import_beside(path: str, top: str, folder: Path) -> object:
         clash = sorted(name for name in aside if name in sys.modules)
         sys.modules.update(aside)  # (the first folder's stay what its modules import, refused or not)
     if clash:
-        # forget what this folder's refused import left (its modules, under the package or plain names),
-        # so that loading the scene again imports it again, and is refused again
+        # forget what this folder's refused import left (its modules, under the package or plain names;
+        # the first folder's, put back above, are not this folder's), so that loading the scene again
+        # imports it again, and is refused again
         for name in set(sys.modules) - before:
             module = sys.modules[name]
             file = _file_of(module) if module is not None else None
-            if name == package or name.startswith(package + ".") or (
+            if name.startswith(package + ".") or (
                     file is not None and Path(file).is_absolute() and _folder_of(file) == folder):
                 del sys.modules[name]
-        sys.modules.update(aside)
         first = _folder_of(_file_of(aside[clash[0]]) or "")
         raise ImportError(f"{clash[0]!r} is imported by absolute name (import {clash[0]}) from this scene's "
                           f"folder and from {first}: one name, one module in a process; import it relatively "

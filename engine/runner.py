@@ -130,7 +130,7 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
                 if i % every == 0 or i == n_steps:
                     recorder.record()
                     bar.update(i)
-                    failed = _nonfinite_report(scene)  # (without a guard in the scene, nothing else looks)
+                    failed = scene.nonfinite_report()  # (without a guard in the scene, nothing else looks)
                     if failed:
                         failed_step = scene.steps
                         break
@@ -141,16 +141,9 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
     if stop.raised and not failed and (not recorder.t or recorder.t[-1] != scene.time):
         recorder.record()
     if not failed:  # (the last state, whether or not the last step was a recorded one)
-        failed = _nonfinite_report(scene)
+        failed = scene.nonfinite_report()
         failed_step = scene.steps
     return RunResult(scene, recorder, stop.raised, time.perf_counter() - t0, failed, failed_step)
-
-
-def _nonfinite_report(scene) -> str:
-    """"" when every particle's position and velocity are finite, else the error line saying how many
-    are not (:meth:`engine.scene.Scene.nonfinite_report`; the guard, when the scene has one, has
-    stopped the run in the step it appeared already)."""
-    return scene.nonfinite_report()
 
 
 class _InterruptFlag:

@@ -33,20 +33,19 @@ class DebugSleep(DebugOverlay):
         from systems.render import lit_program
 
         asleep = concat_live(self.scene, "asleep").astype(bool)
+        mesh = self.scene.resources.get("flake_mesh")
         picked = self._sleepers_drawn(rc, asleep)
         if picked is None:  # (the instances are not this frame's: the sleepers themselves, no followers)
             world = drawn_flakes(self.scene, rc)[asleep]
+            rows = np.empty(world.shape, np.float32)
+            rows[:, :3] = rc.to_gpu(world[:, :3])
+            rows[:, 3] = world[:, 3]
             seeds = None
-        else:
-            world = rc.instances[picked].astype(np.float64)
-            world[:, :3] += rc.origin
-            seeds = rc.seeds[picked] if self.scene.resources.get("flake_mesh") is not None else None
-        rows = np.empty(world.shape, np.float32)
-        rows[:, :3] = rc.to_gpu(world[:, :3])
-        rows[:, 3] = world[:, 3]
+        else:  # (this frame's rows as uploaded, render coordinates already)
+            rows = np.ascontiguousarray(rc.instances[picked])
+            seeds = rc.seeds[picked] if mesh is not None else None
         buf = rc.resource("sleep-instances", Buffer)
         buf.upload(rows)
-        mesh = self.scene.resources.get("flake_mesh")
         if mesh is not None:
             self._draw_mesh(rc, view_proj, mesh, buf, concat_live(self.scene, "id")[asleep], seeds)
             return

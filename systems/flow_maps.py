@@ -227,7 +227,7 @@ class FlowMaps(System):
         #: files of an earlier run that :meth:`write` removed last (a maps.png it could not draw anew)
         self.removed: list[Path] = []
         # the released snow, by particle id (sorted): where each particle was first seen, and whether
-        # it has been seen moving since
+        # a record has seen it farther than its radius from there since (_observe)
         self._seen_ids = np.zeros(0, dtype=np.int64)
         self._seen_at = np.zeros((0, 3))
         self._released = np.zeros(0, dtype=np.bool_)

@@ -90,6 +90,8 @@ AXIS_BITS = 21
 #: Cells per axis: coordinates 1 .. AXIS_CELLS, so a neighbour's (0 .. AXIS_CELLS + 1) never carries
 #: into the next axis' bits and key + (dz << 42) + (dy << 21) + dx is the neighbour's key.
 AXIS_CELLS = (1 << AXIS_BITS) - 3
+#: One axis' bits of a packed cell key.
+AXIS_MASK = (1 << AXIS_BITS) - 1
 
 #: Slots of the hashed mark table per mark: at most 1/16 of them are set, so a sleeper out of reach
 #: is kept by chance with a probability of 1/16 at most.
@@ -138,7 +140,7 @@ def _cells_by_key(keys, gmask):  # pragma: no cover - compiled
     start = np.zeros(size + 1, dtype=np.int64)
     for t in range(k):
         key = keys[t]
-        bucket[t] = spatial_hash(key & 0x1FFFFF, (key >> AXIS_BITS) & 0x1FFFFF, key >> (2 * AXIS_BITS), gmask)
+        bucket[t] = spatial_hash(key & AXIS_MASK, (key >> AXIS_BITS) & AXIS_MASK, key >> (2 * AXIS_BITS), gmask)
         start[bucket[t] + 1] += 1
     for b in range(size):
         start[b + 1] += start[b]

@@ -194,6 +194,17 @@ def test_flake_mesh_loads_with_unit_normals(make_scene):
     assert np.abs(v).max() == pytest.approx(1.0, abs=0.01)  # unit radius, as the file says
 
 
+def _cells_scene(make_scene, systems: tuple[str, ...], particles: str):
+    """A scene of the given collide systems with the F2 overlay, and that overlay."""
+    from tests_support import scene_toml
+
+    from systems.debug_cells import DebugCells
+
+    s = make_scene(scene_toml({name: {} for name in (*systems, "debug_cells")}, f'name = "flakes"\n{particles}',
+                              dt=0.01))
+    return s, next(e.system for e in s.schedule.entries if isinstance(e.system, DebugCells))
+
+
 def test_the_cells_overlay_shows_the_broadphase_grid_not_the_merge_systems(make_scene):
     """merge keeps a grid of its own and runs first, on the particles before they merge: two balls of
     radius 0.25 m merge into one of 0.25 * 2^(1/3) m, so merge's cells are smaller than the
@@ -201,20 +212,12 @@ def test_the_cells_overlay_shows_the_broadphase_grid_not_the_merge_systems(make_
     from systems.broadphase import Broadphase
     from systems.merge import Merge
 
-    s = make_scene("""
-[scene]
-dt = 0.01
-[systems.merge]
-[systems.broadphase]
-[systems.narrowphase]
-[systems.debug_cells]
-[[entities]]
-name = "flakes"
-particles = { position = [[0.0, 0.0, 0.0], [0.45, 0.0, 0.0], [3.0, 0.0, 0.0]], radius = 0.25 }
-""")
+    s, cells = _cells_scene(make_scene, ("merge", "broadphase", "narrowphase"),
+                            "particles = { position = [[0.0, 0.0, 0.0], [0.45, 0.0, 0.0], [3.0, 0.0, 0.0]], "
+                            "radius = 0.25 }")
     s.step(1)
     systems = {type(e.system): e.system for e in s.schedule.entries}
-    cells, broad = systems[next(c for c in systems if c.__name__ == "DebugCells")], systems[Broadphase]
+    broad = systems[Broadphase]
     assert systems[Merge].grid.h != broad.grid.h  # (else the test tells nothing)
     assert cells._grid() is broad.grid
     assert broad.grid.h == pytest.approx((2 * 0.25 * 2 ** (1 / 3) + broad.margin) * (1 + 1e-6), rel=1e-12)
@@ -224,19 +227,9 @@ def test_the_cells_overlay_has_cells_to_draw_before_the_first_step(make_scene):
     """Paused at the start (or just after R) the broadphase has not run: F2 once drew nothing while
     the HUD listed it. It now shows the cells the broadphase will make of the particles as they are:
     the same cell size, origin and cells as the broadphase's grid after a step that moves nothing."""
-    from systems.debug_cells import DebugCells
-
-    s = make_scene("""
-[scene]
-dt = 0.01
-[systems.broadphase]
-[systems.narrowphase]
-[systems.debug_cells]
-[[entities]]
-name = "flakes"
-particles = { position = [[0.0, 0.0, 0.0], [0.45, 0.2, 0.0], [3.0, 1.0, -2.0]], radius = [0.25, 0.2, 0.3] }
-""")
-    cells = next(e.system for e in s.schedule.entries if isinstance(e.system, DebugCells))
+    s, cells = _cells_scene(make_scene, ("broadphase", "narrowphase"),
+                            "particles = { position = [[0.0, 0.0, 0.0], [0.45, 0.2, 0.0], [3.0, 1.0, -2.0]], "
+                            "radius = [0.25, 0.2, 0.3] }")
     assert cells._grid() is None  # (not built before the broadphase runs)
     x0, lo0, h0 = cells.cells_source()
     s.step(1)  # (no integrate: nothing moves)
