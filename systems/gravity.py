@@ -53,8 +53,13 @@ class Gravity(System):
 
     acceleration: object
 
-    def setup(self) -> None:
-        self.g = self.scene.gravity if self.acceleration is None else self.acceleration
+    @property
+    def g(self) -> np.ndarray:
+        """The acceleration this system applies now, m/s^2: its own ``acceleration``, else the
+        scene's gravity. Read every substep, so setting either while the scene runs takes effect in
+        the next one (and the sleep system wakes the sleepers: their rest was judged under the old
+        pull)."""
+        return np.asarray(self.scene.gravity if self.acceleration is None else self.acceleration, dtype=np.float64)
 
     def process(self, dt: float) -> None:
         gx, gy, gz = (float(c) for c in self.g)
@@ -76,5 +81,5 @@ def acting_gravity(scene) -> np.ndarray:
     schedule = scene.schedule
     for entry in schedule.entries:
         if isinstance(entry.system, Gravity) and schedule.is_enabled(entry):
-            g += scene.gravity if entry.system.acceleration is None else entry.system.acceleration
+            g += entry.system.g
     return g

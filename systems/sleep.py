@@ -33,8 +33,10 @@ Switching a physics system on or off while the scene runs (sleep itself, the ter
 plugin's force: any system of the forces, integrate or collide stage, by a key in the player)
 wakes every movable sleeper: their rest was judged under the physics before the switch. So does
 a change of the ground: a terrain given new heights (``terrain.heights = new``), a new cell size
-or position (``x0``, ``z0``), friction or restitution; this system sees it at its next substep
-(sleepers hold still for the substep in which the ground changed, then move). (The list of
+or position (``x0``, ``z0``), friction or restitution; and a change of the gravity that acts (a
+gravity system's ``acceleration`` or the scene's ``gravity`` set while it runs: a tilt, a stronger
+pull). This system sees either at its next substep (sleepers hold still for the substep in which
+the ground or gravity changed, then move). (The list of
 terrains is the scene's from the start: the terrain system takes it when it is set up.)
 
 A support can also vanish without moving: killed by another system (the
@@ -76,6 +78,7 @@ from components.terrain import Terrain
 from engine.jit import njit
 from engine.schema import Field, Float
 from engine.system import System
+from systems.gravity import acting_gravity
 from systems.grid_sort import spatial_hash
 
 #: the stages whose systems decide whether a particle rests: switching one wakes the sleepers
@@ -249,6 +252,8 @@ class Sleep(System):
         #: the ground the sleepers rest on: each terrain's heights array (replaced, never changed in
         #: place) and cell, compared every substep
         self._ground = self._ground_now()
+        #: the gravity acting when the sleepers' rests were judged, m/s^2 (:func:`systems.gravity.acting_gravity`)
+        self._gravity = acting_gravity(self.scene)
 
     def reset(self) -> None:
         if self._switched in self.scene.schedule.on_switch:
@@ -309,8 +314,17 @@ class Sleep(System):
                                                 b.rest_time[:n], rows, self.support_margin)
         self.woken_by_kills = woken
 
+    def _gravity_changed(self) -> bool:
+        """Whether the gravity that acts changed since the last substep (a switch of a gravity system
+        wakes the sleepers through :meth:`_switched` already; this catches a new value)."""
+        now = acting_gravity(self.scene)
+        changed = not np.array_equal(now, self._gravity)
+        self._gravity = now
+        return changed
+
     def process(self, dt: float) -> None:
-        if self._ground_changed():
+        ground_changed = self._ground_changed()
+        if self._gravity_changed() or ground_changed:
             self._wake_all_movable()
         self._wake_supported()
         total = 0

@@ -8,6 +8,7 @@ with brute force).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -472,3 +473,41 @@ def test_the_shipped_pile_woken_after_it_slept_stays_put_unlike_a_cold_start():
             scene.close()
     assert moved["kept"].max() < 1e-3
     assert (moved["cold"] > 1e-3).sum() > 0.3 * moved["cold"].shape[0] and np.median(moved["cold"]) > 1e-3
+
+
+@pytest.mark.parametrize("where", ["system", "scene"])
+def test_a_change_of_gravity_wakes_the_sleepers_and_they_slide_by_the_closed_form(make_scene, where):
+    """A ball asleep on flat ground (mu = 0.5). Gravity is tilted by 40 degrees (tan 40 = 0.84 > mu),
+    set on the gravity system or as the scene's gravity while the scene runs: the sleep system sees
+    the change at its next substep and wakes the ball, which then slides along x as on a 40-degree
+    incline, s = g (sin a - mu cos a) t^2 / 2 (the closed form). Asleep, it would stay put."""
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0]], time=0.1)
+    b = scene.blocks()[0]
+    scene.step(20)
+    assert b.asleep[0]
+    a = math.radians(40.0)
+    tilted = 9.81 * np.array([math.sin(a), -math.cos(a), 0.0])
+    if where == "system":
+        gravity = next(e.system for e in scene.systems() if e.name == "gravity")
+        gravity.acceleration = tilted
+    else:
+        scene.gravity = tilted
+    scene.step(1)  # (held for the substep in which gravity changed)
+    assert not b.asleep[0] and b.position[0, 0] == 0.0
+    steps = 50
+    scene.step(steps)
+    t = steps * 0.01
+    expected = 0.5 * 9.81 * (math.sin(a) - 0.5 * math.cos(a)) * t**2
+    assert b.position[0, 0] == pytest.approx(expected, rel=1e-6)
+    assert b.position[0, 1] == pytest.approx(0.2, abs=1e-9)
+
+
+def test_an_unchanged_gravity_set_again_leaves_the_sleepers_asleep(make_scene):
+    """Assigning the same gravity (a new array of the same values) is no change."""
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0]], time=0.1)
+    b = scene.blocks()[0]
+    scene.step(20)
+    assert b.asleep[0]
+    scene.gravity = np.array(scene.gravity)
+    scene.step(20)
+    assert b.asleep[0]
