@@ -94,6 +94,9 @@ class Scene:
         self.time = 0.0          # simulated seconds since the start
         self.steps = 0           # fixed steps taken
         self.resources: dict[str, Any] = {}
+        #: counts the changes of what acts on the particles made while the scene runs
+        #: (:meth:`physics_changed`); the sleep system wakes its sleepers when it moves on
+        self.physics_revision = 0
         #: copy positions into prev_position at each step start (the renderer interpolates with it)
         self.keep_previous = False
         self.entities: dict[str, int] = {}
@@ -190,6 +193,13 @@ class Scene:
                     f"releases {em.rate:g} particles per second, but no system of the scene releases them: "
                     "add [systems.emitter]",
                 )
+
+    def physics_changed(self) -> None:
+        """Say that what acts on the particles changed while the scene runs (a plugin's force field
+        given new values, say): the sleep system wakes every movable sleeper at its next substep, as
+        when a physics system is switched. A new value of a declared parameter of a forces, integrate
+        or collide system, a new gravity and a changed terrain are seen without this call."""
+        self.physics_revision += 1
 
     def report_problem(self, key: str, message: str) -> None:
         """Record a problem found while building (systems call this from ``setup``); the same problem

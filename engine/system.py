@@ -61,13 +61,16 @@ from engine.schema import Field
 if TYPE_CHECKING:
     from engine.scene import Scene
 
-__all__ = ["FIXED_STAGES", "FRAME_STAGES", "STAGES", "System", "is_system_class", "unique_root"]
+__all__ = ["FIXED_STAGES", "FRAME_STAGES", "PHYSICS_STAGES", "STAGES", "System", "is_system_class", "unique_root"]
 
 #: Stages run every fixed (sub)step, in this order.
 FIXED_STAGES: tuple[str, ...] = ("spawn", "forces", "integrate", "collide", "post")
 #: Stages run once per drawn frame, in this order.
 FRAME_STAGES: tuple[str, ...] = ("interpolate", "shadow", "render", "overlay", "hud")
 STAGES: tuple[str, ...] = FIXED_STAGES + FRAME_STAGES
+#: The stages whose systems decide whether a particle rests: switching one, or giving one of its
+#: declared parameters a new value while the scene runs, wakes the sleepers (:mod:`systems.sleep`).
+PHYSICS_STAGES: tuple[str, ...] = ("forces", "integrate", "collide")
 
 
 class System(esper.Processor):
@@ -89,6 +92,16 @@ class System(esper.Processor):
         self.instance_name = type(self).name
         for key, value in params.items():
             setattr(self, key, value)
+        object.__setattr__(self, "_constructed", True)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        """Set an attribute; a declared parameter of a physics system (stage forces, integrate or
+        collide) given a value after construction tells the scene (:meth:`engine.scene.Scene.physics_changed`):
+        the rests the sleep system judged under the old value no longer hold. (Changing an array
+        parameter in place is not seen: assign a new one.)"""
+        object.__setattr__(self, name, value)
+        if name in type(self).params and type(self).stage in PHYSICS_STAGES and self.__dict__.get("_constructed"):
+            self.scene.physics_changed()
 
     # -- hooks -------------------------------------------------------------------------------
     def setup(self) -> None:

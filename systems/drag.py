@@ -141,13 +141,11 @@ class Drag(System):
     air_density: float
     wind: np.ndarray | None
 
-    def setup(self) -> None:
-        self._wind = np.zeros(3) if self.wind is None else np.asarray(self.wind, dtype=np.float64)
-        # 1/2 rho Cd pi: times r^2 gives c2 in kg/m
-        self._cd_term = 0.5 * self.air_density * self.cd * math.pi
-
     def process(self, dt: float) -> None:
-        w = self._wind
+        # (every parameter read each substep: a new value set while the scene runs acts at once)
+        w = np.zeros(3) if self.wind is None else np.asarray(self.wind, dtype=np.float64)
+        # 1/2 rho Cd pi: times r^2 gives c2 in kg/m
+        cd_term = 0.5 * self.air_density * self.cd * math.pi
         threads = self.scene.threads
         for _, (vel, _) in self.matches():
             b = vel.block
@@ -155,5 +153,5 @@ class Drag(System):
             kernel = apply_drag_parallel if threads > 1 and n >= PARALLEL_MIN else apply_drag
             kernel(
                 b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.mass[:n], b.radius[:n], b.drag[:n], b.asleep[:n],
-                self.linear, self.viscosity, self.quadratic, self._cd_term, w[0], w[1], w[2], dt,
+                self.linear, self.viscosity, self.quadratic, cd_term, w[0], w[1], w[2], dt,
             )

@@ -35,8 +35,12 @@ wakes every movable sleeper: their rest was judged under the physics before the 
 a change of the ground: a terrain given new heights (``terrain.heights = new``), a new cell size
 or position (``x0``, ``z0``), friction or restitution; and a change of the gravity that acts (a
 gravity system's ``acceleration`` or the scene's ``gravity`` set while it runs: a tilt, a stronger
-pull). This system sees either at its next substep (sleepers hold still for the substep in which
-the ground or gravity changed, then move). (The list of
+pull); and a new value of a declared parameter of a forces, integrate or collide system (drag's
+``wind``, a plugin's strength: :meth:`engine.system.System.__setattr__`), or a plugin's word that
+its forces changed (:meth:`engine.scene.Scene.physics_changed`). This system sees each at its
+next substep (sleepers hold still for the substep in which the physics changed, then move). Awake
+particles restart their rest timers then too: a rest window that began under the old physics must
+not end in sleep before the new pull has changed the velocity by enough to tell. (The list of
 terrains is the scene's from the start: the terrain system takes it when it is set up.)
 
 A support can also vanish without moving: killed by another system (the
@@ -77,12 +81,9 @@ from components.particles import Collider, Velocity
 from components.terrain import Terrain
 from engine.jit import njit
 from engine.schema import Field, Float
-from engine.system import System
+from engine.system import PHYSICS_STAGES, System
 from systems.gravity import acting_gravity
 from systems.grid_sort import spatial_hash
-
-#: the stages whose systems decide whether a particle rests: switching one wakes the sleepers
-PHYSICS_STAGES = ("forces", "integrate", "collide")
 
 __all__ = ["Sleep", "update_sleep", "wake_near_vanished"]
 
@@ -254,6 +255,9 @@ class Sleep(System):
         self._ground = self._ground_now()
         #: the gravity acting when the sleepers' rests were judged, m/s^2 (:func:`systems.gravity.acting_gravity`)
         self._gravity = acting_gravity(self.scene)
+        #: the scene's physics_revision at the last substep (None before the first: changes made
+        #: while the scene was being set up are no change)
+        self._revision: int | None = None
 
     def reset(self) -> None:
         if self._switched in self.scene.schedule.on_switch:
@@ -283,11 +287,14 @@ class Sleep(System):
         return changed
 
     def _wake_all_movable(self) -> None:
-        """Wake every sleeper but the immovable ones (static scenery)."""
+        """Wake every sleeper but the immovable ones (static scenery), and restart the rest timer of
+        every movable particle, awake ones too: a window that began under the old physics must not
+        end in sleep a substep or two after the change, before the new pull has changed the velocity
+        by enough to tell (its test is the window's mean acceleration)."""
         for _, (_, col) in self.matches():
             b = col.block
             n = b.count
-            movable = b.asleep[:n] & (b.inv_mass[:n] > 0.0)
+            movable = b.inv_mass[:n] > 0.0
             b.asleep[:n][movable] = False
             b.rest_time[:n][movable] = 0.0
         self.sleeping = sum(int(col.block.asleep[: col.block.count].sum()) for _, (_, col) in self.matches())
@@ -322,9 +329,17 @@ class Sleep(System):
         self._gravity = now
         return changed
 
+    def _parameters_changed(self) -> bool:
+        """Whether a physics system got a new parameter value (or a plugin said its forces changed:
+        :meth:`engine.scene.Scene.physics_changed`) since the last substep."""
+        revision = self.scene.physics_revision
+        changed = self._revision is not None and revision != self._revision
+        self._revision = revision
+        return changed
+
     def process(self, dt: float) -> None:
-        ground_changed = self._ground_changed()
-        if self._gravity_changed() or ground_changed:
+        changes = (self._ground_changed(), self._gravity_changed(), self._parameters_changed())
+        if any(changes):
             self._wake_all_movable()
         self._wake_supported()
         total = 0

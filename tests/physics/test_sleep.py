@@ -511,3 +511,90 @@ def test_an_unchanged_gravity_set_again_leaves_the_sleepers_asleep(make_scene):
     scene.gravity = np.array(scene.gravity)
     scene.step(20)
     assert b.asleep[0]
+
+
+@pytest.mark.parametrize("lead", [1, 5, 12])
+def test_gravity_tilted_late_in_a_rest_window_does_not_end_in_sleep(make_scene, lead):
+    """An awake ball resting on flat ground (mu = 0.5), its rest window (0.5 s) ending ``lead`` substeps
+    from now, when gravity is tilted by 27 degrees (tan 27 = 0.51 > mu: it slides at
+    g (sin a - mu cos a) = 0.083 m/s^2, little more than the sleep test's 0.02 m/s^2). Its window
+    restarts at the change, so the slide is not mistaken for rest: awake, it slides from the change on
+    by s = a t^2 / 2 (the closed form). (Without the restart the window ended within a few substeps,
+    the velocity changed too little to tell, and it slept for good.)"""
+    scene = _ground_scene(make_scene, [[0.0, 0.2, 0.0]], time=0.5)
+    b = scene.blocks()[0]
+    while b.rest_time[0] + lead * 0.01 < 0.5 - 1e-9:
+        scene.step(1)
+    assert not b.asleep[0] and b.rest_time[0] > 0.0
+    a = math.radians(27.0)
+    scene.gravity = 9.81 * np.array([math.sin(a), -math.cos(a), 0.0])
+    scene.step(100)
+    assert not b.asleep[0]
+    slide = 9.81 * (math.sin(a) - 0.5 * math.cos(a))
+    assert b.position[0, 0] == pytest.approx(0.5 * slide * (100 * 0.01) ** 2, rel=1e-6)
+
+
+FRICTIONLESS = """
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.drag]
+linear = {linear}
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[systems.sleep]
+time = 0.1
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "flat"
+size = [100.0, 100.0]
+cell = 0.5
+[[entities]]
+name = "balls"
+[entities.particles]
+position = [[0.0, 0.2, 0.0]]
+radius = 0.2
+mass = 2.0
+restitution = 0.0
+friction = 0.0
+"""
+
+
+def test_a_new_wind_wakes_the_sleepers_and_the_air_carries_them_by_the_closed_form(make_scene):
+    """A ball asleep on frictionless flat ground under linear drag (c1 = 1 N s/m, m = 2 kg: k = 0.5/s).
+    A wind of 2 m/s along x is set on the drag system while the scene runs: the sleep system sees the
+    new parameter value and wakes the ball, which the air then carries along x as
+    x = w (t - (1 - exp(-k t)) / k) (the closed form of dv/dt = k (w - v) from rest)."""
+    scene = make_scene(FRICTIONLESS.format(linear=1.0))
+    b = scene.blocks()[0]
+    scene.step(20)
+    assert b.asleep[0]
+    drag = next(e.system for e in scene.systems() if e.name == "drag")
+    drag.wind = np.array([2.0, 0.0, 0.0])
+    scene.step(1)  # (held for the substep it is seen in)
+    assert not b.asleep[0] and b.position[0, 0] == 0.0
+    scene.step(100)
+    k, t = 0.5, 1.0
+    assert b.position[0, 0] == pytest.approx(2.0 * (t - (1.0 - math.exp(-k * t)) / k), rel=1e-9)
+
+
+def test_a_plugin_saying_its_forces_changed_wakes_the_sleepers_and_other_settings_do_not(make_scene):
+    """``scene.physics_changed()`` (a plugin's own force field given new values) wakes every movable
+    sleeper at the next substep; a new value for a setting outside the physics stages (the sleep
+    system's own ``speed``) does not, nor does setting an attribute that is no declared parameter."""
+    scene = make_scene(FRICTIONLESS.format(linear=0.0))
+    b = scene.blocks()[0]
+    scene.step(20)
+    assert b.asleep[0]
+    sleep = next(e.system for e in scene.systems() if e.name == "sleep")
+    drag = next(e.system for e in scene.systems() if e.name == "drag")
+    sleep.speed = 0.04
+    drag.note = "not a parameter"
+    scene.step(5)
+    assert b.asleep[0]
+    scene.physics_changed()
+    scene.step(1)
+    assert not b.asleep[0]
