@@ -37,14 +37,17 @@ y range. ``lattice``: a cubic lattice of the given spacing with every centre
 inside the region (edges included): centred in x and z, its bottom layer at
 the region's lowest y; filled bottom layer first; too few lattice sites for
 ``count`` is an error. On the terrain a particle
-whose centre is at height ``t`` above the surface sits at
-``y = s(x, z) + r_max / n_y + t`` (s the surface height, n_y the normal's y
-part): the bottom layer rests on the plane of the surface triangle under each
-centre, which is the plane the terrain contact resolves against, and the lattice
-columns never overlap each other (their horizontal separation is already the
-spacing). In a concave cell a neighbouring triangle can cut into a sphere by a
-few per cent of its radius; the terrain contact, which looks only at the
-triangle under the centre, does not see it, so nothing moves at the start.
+of radius ``r`` at height ``t`` above the surface sits at
+``y = s(x, z) + r / n_y + t`` (s the surface height, n_y the normal's y
+part): at ``t = 0`` it rests on the plane of the surface triangle under its
+centre, which is the plane the terrain contact resolves against, whatever its
+radius. A lattice's upper layers sit at ``y = s + r_max / n_y + t`` (``r_max``
+the radius distribution's bound), so the spheres of a column keep at least the
+spacing between their centres, and the lattice columns never overlap each other
+(their horizontal separation is already the spacing). In a concave cell a
+neighbouring triangle can cut into a sphere by a few per cent of its radius;
+the terrain contact, which looks only at the triangle under the centre, does
+not see it, so nothing moves at the start.
 With several terrains (listed before the emitter) it rests on the highest of
 those under it.
 
@@ -517,13 +520,16 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         pos = _place_random(count, lo, hi, poly, rng, coverage)
     radius = sample(radius_dist, count, rng)
     if values["on_terrain"]:
-        # rest on the surface: normal distance r_max from the triangle's plane, plus the height t; where
-        # several terrains (listed before) cover the point, on the highest of them
+        # rest on the surface: each sphere at normal distance r (its own radius) from the triangle's
+        # plane, plus the height t; a lattice's upper layers at r_max, so a column's spheres keep the
+        # lattice spacing (>= 2 r_max) between their centres whatever their radii. Where several
+        # terrains (listed before) cover the point, on the highest of them.
         terrains = [t for _, (t,) in scene.components(Terrain)]  # (the first of them is ``terrain``)
+        lift = radius if values["layout"] != "lattice" else np.where(pos[:, 1] > lo[1], r_max, radius)  # m
         rest = np.full(count, -np.inf)
         for ground_terrain in terrains:
             s, n = ground_terrain.sample(pos[:, 0], pos[:, 2])
-            rest = np.fmax(rest, s + r_max / n[:, 1])  # (NaN off this terrain: the others decide)
+            rest = np.fmax(rest, s + lift / n[:, 1])  # (NaN off this terrain: the others decide)
         off = ~np.isfinite(rest)
         if off.any():
             extents = "; ".join("x in [{:g}, {:g}], z in [{:g}, {:g}]".format(*t.extent) for t in terrains)

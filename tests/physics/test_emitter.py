@@ -163,6 +163,47 @@ radius = 0.1
     assert d.min() >= 0.2 - 1e-12
 
 
+@pytest.mark.parametrize("layout", ["lattice", "random"])
+def test_on_terrain_every_bottom_sphere_touches_the_surface_whatever_its_radius(make_scene, layout):
+    """Radii drawn from U(0.05, 0.15) on a 20-degree slope, heights y = [0, 0] (random) or the
+    lattice's bottom layer: every one of those spheres touches the plane of the triangle under its
+    centre (gap (y - s) n_y - r = 0, with its own r, not the distribution's bound), and none overlaps
+    another in the lattice, whose upper layers keep the spacing."""
+    region = "y = [0.0, 0.0]\npolygon = [[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]]" if layout == "random" \
+        else "box = { min = [-2.0, 0.0, -2.0], max = [2.0, 1.0, 2.0] }"
+    s = make_scene(f"""
+[[entities]]
+name = "g"
+[entities.terrain]
+function = "slope"
+angle = 20.0
+size = [10.0, 10.0]
+cell = 0.25
+[[entities]]
+name = "e"
+[entities.emitter]
+count = 400
+layout = "{layout}"
+on_terrain = true
+{region}
+radius = {{ uniform = [0.05, 0.15] }}
+""")
+    t = s.component("g", Terrain)
+    b = s.component("e", ParticleBlock)
+    p, r = b.position[:400], b.radius[:400]
+    assert r.min() < 0.07 and r.max() > 0.13  # (radii spread over the range)
+    gap = (p[:, 1] - t.height_at(p[:, 0], p[:, 2])) * t.normal_at(p[:, 0], p[:, 2])[:, 1] - r
+    if layout == "random":
+        np.testing.assert_allclose(gap, 0.0, atol=1e-12)
+        return
+    bottom = gap < 0.2  # (the layer above lies a spacing (0.306 m) higher)
+    assert 0 < bottom.sum() < 400
+    np.testing.assert_allclose(gap[bottom], 0.0, atol=1e-12)
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2) - (r[:, None] + r[None, :])
+    np.fill_diagonal(d, np.inf)
+    assert d.min() >= -1e-12
+
+
 def test_polygon_region(make_scene):
     s = _emitter_scene(make_scene, "count = 2000, polygon = [[0.0, 0.0], [4.0, 0.0], [0.0, 2.0]], y = [1.0, 1.5]")
     p = s.component("e", ParticleBlock).position[:2000]
