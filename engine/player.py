@@ -453,6 +453,7 @@ class Player:
         now = time.perf_counter()
         wall = now - self._last
         self._last = now
+        scene.clock.dt = scene.dt  # (a dt set while the scene runs: the clock pays out steps of the new one)
         steps = scene.clock.tick() if elapsed is None else scene.clock.advance(elapsed)
         t0 = time.perf_counter()
         if steps:

@@ -90,7 +90,10 @@ class Scene:
         self.sections = self.spec.sections
         self.rng = np.random.default_rng(self.seed)
         self.ids = IdCounter()
-        self._t0 = 0.0
+        #: the time and step count at which the current dt and substeps took effect, and those
+        #: (a dt changed while the scene runs counts on from where the time was)
+        self._t0, self._steps0 = 0.0, 0
+        self._timing = (self.dt, self.substeps)
         self.time = 0.0          # simulated seconds since the start
         self.steps = 0           # fixed steps taken
         self.resources: dict[str, Any] = {}
@@ -243,6 +246,8 @@ class Scene:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` fixed steps of ``dt`` seconds, each running the fixed stages ``substeps`` times."""
         self.activate()
+        if (self.dt, self.substeps) != self._timing:  # set while the scene runs: time goes on from here
+            self._t0, self._steps0, self._timing = self.time, self.steps, (self.dt, self.substeps)
         h = self.dt / self.substeps
         for _ in range(n):
             if self.keep_previous:
@@ -251,12 +256,13 @@ class Scene:
             self.schedule.begin_step()
             for k in range(1, self.substeps + 1):
                 self.schedule.run_fixed(h)
-                # t = (steps + k/substeps) dt, computed afresh so rounding does not accumulate
-                self.time = self._t0 + (self.steps + k / self.substeps) * self.dt
+                # t = t0 + (steps since t0 + k/substeps) dt, computed afresh so rounding does not accumulate
+                self.time = self._t0 + ((self.steps - self._steps0) + k / self.substeps) * self.dt
             self.steps += 1
 
     def frame(self, elapsed: float) -> int:
         """One drawn frame: pay out the clock's fixed steps for ``elapsed`` wall seconds, then run frame stages."""
+        self.clock.dt = self.dt  # (a dt set while the scene runs: the clock pays out steps of the new one)
         steps = self.clock.advance(elapsed)
         if steps:
             self.step(steps)

@@ -95,3 +95,43 @@ particles = { position = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]] }
     s.step(20)
     pos = s.snapshot()["position"]
     assert (pos[0] == 0.0).all() and pos[1, 1] < 0.0
+
+
+def test_dt_changed_while_the_scene_runs_counts_time_on_from_the_change(make_scene):
+    """1 s at dt = 0.01, then dt = 0.05 with 2 substeps for 1 s more: the scene's time is 2 s (the sum
+    of the steps taken), and the particle is where the closed form puts it at t = 2 s."""
+    s = make_scene("""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[1.0, 100.0, -2.0]], velocity = [[2.0, 15.0, 1.0]] }
+""")
+    s.step(100)
+    assert s.time == pytest.approx(1.0, rel=1e-14)
+    s.dt, s.substeps = 0.05, 2
+    s.step(20)
+    assert s.time == pytest.approx(2.0, rel=1e-14) and s.steps == 120
+    x, v = closed_form(np.array([1.0, 100.0, -2.0]), np.array([2.0, 15.0, 1.0]), 2.0)
+    snap = s.snapshot()
+    np.testing.assert_allclose(snap["position"][0], x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(snap["velocity"][0], v, rtol=1e-9, atol=1e-12)
+
+
+def test_the_frame_clock_pays_out_steps_of_a_dt_changed_while_the_scene_runs(make_scene):
+    """0.04 s of wall time pays 4 steps at dt = 0.01, and 2 at dt = 0.02 once dt is changed."""
+    s = make_scene("""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[[entities]]
+name = "p"
+particles = { position = [[0.0, 0.0, 0.0]] }
+""")
+    assert s.frame(0.04) == 4
+    s.dt = 0.02
+    assert s.frame(0.04) == 2
+    assert s.time == pytest.approx(0.08, rel=1e-14)
