@@ -426,11 +426,12 @@ def parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Cont
 
     Unknown keys, missing required keys and wrong values are recorded in ``ctx``;
     keys whose value is wrong are left out of the result. With ``convert_defaults`` (a system's
-    params, which plugins write), a list, tuple, array or table default is converted as the same
-    value written in the scene would be (a ``Vec`` default arrives as a fresh float64 array each
-    time); otherwise defaults are taken as they are (the engine's own tables give theirs in the
-    converted form). Left out (None), it is what the table this one is nested in does
-    (``ctx.converting_defaults``): a :class:`Table` inside a system's params converts its defaults too.
+    params, which plugins write), every default but None is converted as the same value written in
+    the scene would be (a ``Vec`` default arrives as a fresh float64 array each time, a custom
+    converter's default through the converter); otherwise defaults are taken as they are (the
+    engine's own tables give theirs in the converted form). Left out (None), it is what the table
+    this one is nested in does (``ctx.converting_defaults``): a :class:`Table` inside a system's
+    params converts its defaults too.
     """
     if convert_defaults is None:
         convert_defaults = ctx.converting_defaults
@@ -456,9 +457,10 @@ def _parse_table(table: Mapping[str, Any], schema: Mapping[str, Field], ctx: Con
                 out[key] = value
         elif spec.default is REQUIRED:
             ctx.problem(path, f"missing (expected {spec.kind.expects})")
-        elif convert_defaults and isinstance(spec.default, (list, tuple, dict, np.ndarray)):
-            # (converted as a written value is, a fresh one each time: a system changing its array in
-            # place changes no other's)
+        elif convert_defaults and spec.default is not None:
+            # (converted as a written value is: a plugin's converter sees its default too; a fresh
+            # one each time, so a system changing its array in place changes no other's. None is
+            # "not given", which the system resolves itself)
             value = convert(spec.kind, as_written(spec.default), ctx, path)
             if value is not INVALID:
                 out[key] = value

@@ -9,6 +9,7 @@ import numpy as np
 from components import Collider, Transform, Velocity
 from components.particles import ParticleBlock
 from engine import Field, Float, Int, Str, StrList, System, Vec
+from engine.schema import Custom
 
 #: (instance name, stage) of every probe run, in order, across all scenes of a test
 LOG: list[str] = []
@@ -313,6 +314,23 @@ class TupleVector(VectorDefault):
     name = "tuple_vector"
     params = {"v": Field(Vec(3), default=(0.0, 1.0, 0.0))}
     seen: ClassVar[list] = []
+
+
+def _shout(value, ctx, key):
+    """A plugin's converter: a name, upper-cased."""
+    return value.upper() if isinstance(value, str) else ctx.expected(key, "a name", value)
+
+
+class ConvertedScalar(VectorDefault):
+    """A scalar param of a custom kind with a default: handed over through the converter, as a written
+    value is (and an Int default 2 as the int it converts to)."""
+
+    name = "converted_scalar"
+    params = {"w": Field(Custom(_shout, expects="a name"), default="ok"), "k": Field(Float(), default=2)}
+    seen: ClassVar[list] = []
+
+    def process(self, dt):
+        type(self).seen.append((self.w, self.k))
 
 
 class PlainIntegrator(System):

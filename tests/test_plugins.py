@@ -294,3 +294,17 @@ def test_a_tuple_default_arrives_as_an_array_like_a_written_value(make_scene):
     s.step(1)
     (v,) = probes.TupleVector.seen
     assert isinstance(v, np.ndarray) and v.dtype == np.float64 and v.tolist() == [0.0, 1.0, 0.0]
+
+
+def test_a_scalar_default_goes_through_its_kind_as_a_written_value_does(make_scene):
+    """A custom converter upper-cases names: the default "ok" arrives as "OK", as a written "x" arrives
+    as "X"; a Float default written as the int 2 arrives as the float 2.0."""
+    import probes
+
+    probes.ConvertedScalar.seen.clear()
+    s = make_scene('[systems.x]\nsystem = "probes:ConvertedScalar"\n[systems.y]\nsystem = "probes:ConvertedScalar"\n'
+                   'w = "x"\n')
+    s.step(1)
+    (w_default, k_default), (w_written, _) = probes.ConvertedScalar.seen
+    assert (w_default, w_written) == ("OK", "X")
+    assert isinstance(k_default, float) and k_default == 2.0
