@@ -270,7 +270,17 @@ class Schedule:
         return [self.by_name[n] for n in _stable_topological(list(graph), graph, position)]
 
     # -- switching --------------------------------------------------------------------------
-    def is_enabled(self, entry: SystemEntry) -> bool:
+    def is_enabled(self, entry: SystemEntry | str) -> bool:
+        """Whether a system runs (its entry, or its scene name): switched on, and every set it belongs
+        to on. A set's name: whether the set is switched on. An unknown name is a KeyError, as for
+        :meth:`set_enabled`."""
+        if isinstance(entry, str):
+            if entry in self.by_name:
+                entry = self.by_name[entry]
+            elif entry in self.set_enabled_flags:
+                return self.set_enabled_flags[entry]
+            else:
+                raise KeyError(f"no system or set named {entry!r}")
         return entry.enabled and all(self.set_enabled_flags.get(s, True) for s in entry.sets)
 
     def set_enabled(self, name: str, enabled: bool) -> None:

@@ -415,3 +415,17 @@ def test_set_enabled_takes_a_bool_only(make_scene):
     assert s.schedule.by_name["gravity"].enabled is True
     s.schedule.set_enabled("gravity", np.False_)
     assert s.schedule.by_name["gravity"].enabled is False
+
+
+def test_is_enabled_takes_a_name_as_set_enabled_does(make_scene):
+    """By name: a system is on when it and every set it is in are on; a set's name gives its switch."""
+    s = make_scene(HEADER + ONE_PARTICLE + "[systems.gravity]\n[systems.integrate]\n[systems.debug_grid]\n")
+    assert s.schedule.by_name["debug_grid"].sets == ("debug",)
+    assert s.schedule.is_enabled("gravity") and s.schedule.is_enabled("debug_grid") and s.schedule.is_enabled("debug")
+    s.schedule.set_enabled("debug", False)
+    assert not s.schedule.is_enabled("debug_grid") and not s.schedule.is_enabled("debug")
+    assert s.schedule.by_name["debug_grid"].enabled  # (its own switch is still on)
+    s.schedule.set_enabled("gravity", False)
+    assert not s.schedule.is_enabled("gravity")
+    with pytest.raises(KeyError, match="no system or set named 'nope'"):
+        s.schedule.is_enabled("nope")
