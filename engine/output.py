@@ -37,7 +37,7 @@ import numpy as np
 from engine.errors import LawineError
 
 __all__ = ["Recorder", "atomic_write", "atomic_write_all", "atomic_write_bytes", "check_writable",
-           "check_writable_folder", "write_npz"]
+           "check_writable_file", "check_writable_folder", "write_npz"]
 
 
 def _stage(path: Path, write: Callable[[IO[bytes]], None]) -> str:
@@ -129,15 +129,20 @@ def atomic_write_all(files: dict[Path, bytes], remove: tuple[Path, ...] = ()) ->
     return list(files)
 
 
+def _make_folder(path: Path) -> None:
+    """Create the folder ``path`` goes in (and those above it) if it is missing."""
+    check_writable_folder(path.parent)  # (a file where a folder should be: said so, not "File exists")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+
+
 def atomic_write_bytes(path: str | Path, data: bytes, *, make_folder: bool = False) -> Path:
     """Write ``data`` to ``path`` atomically; with ``make_folder``, create the folder first."""
     path = Path(path)
     if make_folder:
-        check_writable_folder(path.parent)  # (a file where a folder should be: said so, not "File exists")
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+        _make_folder(path)
     return atomic_write(path, lambda f: f.write(data))
 
 
@@ -223,9 +228,32 @@ def _name_max(folder: Path) -> int:
         return 255
 
 
-def write_npz(path: str | Path, arrays: dict[str, Any]) -> Path:
-    """Save arrays as an uncompressed .npz, atomically."""
+def write_npz(path: str | Path, arrays: dict[str, Any], *, make_folder: bool = False) -> Path:
+    """Save arrays as an uncompressed .npz, atomically; with ``make_folder``, create the folder first."""
+    path = Path(path)
+    if make_folder:
+        _make_folder(path)
     return atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def check_writable_file(path: str | Path, what: str) -> None:
+    """Refuse, before any work is done, a file to be written whose folder may still be missing (it is
+    made when the file is written: :func:`write_npz` with ``make_folder``): a missing folder must be
+    one that can be made, an existing one writable."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    try:
+        there = folder.is_dir()
+    except OSError as err:  # the system will not even look the name up (too long, ...)
+        raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+    if there:
+        check_writable(path)
+        return
+    try:
+        check_writable_folder(folder, what)
+    except LawineError as err:  # (said of the file asked for: the folder is only on its way)
+        message, said = str(err), f"{folder}: cannot write {what}: "
+        raise LawineError(f"{path}: cannot write: {message.removeprefix(said)}") from None
 
 
 class Recorder:

@@ -194,7 +194,7 @@ def _ensure_flow_maps(spec) -> tuple[type, str | None]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from engine.output import check_writable, check_writable_folder, write_npz
+    from engine.output import check_writable, check_writable_file, check_writable_folder, write_npz
     from engine.scene import Scene
     from engine.scenefile import read_scene
 
@@ -202,7 +202,7 @@ def main(args: argparse.Namespace) -> int:
         if args.out.suffix.lower() != ".npz":  # (run.NPZ too: numpy reads it the same)
             raise LawineError(f"--out {args.out}: expected a .npz file name")
         try:
-            check_writable(args.out)
+            check_writable_file(args.out, "the results")  # (a missing folder is made, as for --maps)
         except LawineError as err:
             raise LawineError(f"--out {err}") from None
     if args.maps is not None:
@@ -241,7 +241,7 @@ def main(args: argparse.Namespace) -> int:
         # (a Ctrl-C while the results are written waits for them; a run that had ended stays ended)
         with _InterruptFlag() as late:
             if args.out is not None:
-                write_npz(args.out, result.arrays())
+                write_npz(args.out, result.arrays(), make_folder=True)
             if args.maps is not None:
                 maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
                 try:

@@ -15,7 +15,7 @@ G = -9.81
 
 
 def test_run_writes_final_state_and_time_series(tmp_path):
-    out = tmp_path / "run.npz"
+    out = tmp_path / "results" / "freefall" / "run.npz"  # (folders made, as --maps makes its own)
     r = run_lawine("run", str(SCENES / "freefall.toml"), "--duration", "2", "--out", str(out))
     assert r.returncode == 0, r.stderr
     d = np.load(out)
@@ -35,7 +35,7 @@ def test_run_writes_final_state_and_time_series(tmp_path):
     assert list(d["system_names"]) == ["gravity", "integrate"]
     assert d["series_system_ms"].shape == (t.size, 2)
     assert not bool(d["interrupted"])
-    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    assert not [p for p in out.parent.iterdir() if p.name.endswith(".tmp")]
 
 
 def test_validate_reports_every_problem_and_exits_2(tmp_path):
@@ -95,8 +95,11 @@ def test_missing_scene_file_and_bad_flags(tmp_path):
     assert r.returncode == 2 and r.stderr.strip() == f"lawine: error: {tmp_path / 'missing.toml'}: scene file not found"
     r = run_lawine("run", str(SCENES / "freefall.toml"), "--duration", "nan")
     assert r.returncode == 2 and "--duration" in r.stderr and "Traceback" not in r.stderr
-    r = run_lawine("run", str(SCENES / "freefall.toml"), "--out", str(tmp_path / "no" / "dir.npz"))
-    assert r.returncode == 2 and "does not exist" in r.stderr
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    r = run_lawine("run", str(SCENES / "freefall.toml"), "--out", str(blocker / "dir" / "run.npz"))
+    assert r.returncode == 2 and r.stderr.strip() == (
+        f"lawine: error: --out {blocker / 'dir' / 'run.npz'}: cannot write: {blocker} is not a writable folder")
     r = run_lawine("run", str(SCENES / "freefall.toml"), "--steps", "ten")
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("lawine: error:")
     for every in ("0", "-1"):
