@@ -249,10 +249,15 @@ def main(args: argparse.Namespace) -> int:
                 except LawineError as err:
                     maps_error = f"--maps {err}"
                 else:
+                    from systems.flow_maps import picture_problem
+
+                    problem = picture_problem()
                     if not args.quiet:
-                        gone = "".join(f"; removed {p} of an earlier run (no matplotlib to draw it anew)"
+                        gone = "".join(f"; removed {p} of an earlier run ({problem}: not drawn anew)"
                                        for p in maps.removed)
                         print(f"maps: {', '.join(str(p) for p in written)}{gone}")
+                    if problem and problem != "no matplotlib":  # (installed, but broken: say so)
+                        print(f"lawine: warning: no maps.png: {problem}", file=sys.stderr)
                     summary = maps.runout_written
                     lost = summary.get("left_extent", 0)
                     if lost:

@@ -102,6 +102,24 @@ NODATA = -9999.0
 MAP_NAMES = ("deposit_depth", "max_flow_depth", "max_speed", "max_pressure")
 
 
+def picture_problem() -> str | None:
+    """Why the maps picture cannot be drawn here, in a few words; None when it can. matplotlib is
+    optional: missing, or installed but failing to import (a broken install), the grids and
+    runout.json are written without the picture."""
+    import importlib.util
+
+    if importlib.util.find_spec("matplotlib") is None:
+        return "no matplotlib"
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot  # (what render_maps draws with)
+    except Exception as err:  # (anything a broken install raises: the maps are still written)
+        return f"matplotlib does not import: {type(err).__name__}: {err}"
+    return None
+
+
 @njit
 def bin_particles(pos, vel, radius, mass, x0, z0, cell, moving_speed, volume, moving_volume, moving_mass,
                   moving_momentum):  # pragma: no cover - compiled
@@ -438,10 +456,9 @@ class FlowMaps(System):
 
     @classmethod
     def file_names(cls) -> tuple[str, ...]:
-        """The names of the files :meth:`write` writes into its folder (maps.png only with matplotlib)."""
-        import importlib.util
-
-        picture = ("maps.png",) if importlib.util.find_spec("matplotlib") else ()
+        """The names of the files :meth:`write` writes into its folder (maps.png only with a matplotlib
+        that imports: :func:`picture_problem`)."""
+        picture = () if picture_problem() else ("maps.png",)
         return (*(f"{name}.asc" for name in MAP_NAMES), "runout.json", *picture)
 
     def write(self, folder, *, interrupted: bool = False, failed: str = "") -> list:

@@ -713,4 +713,26 @@ def test_the_run_says_it_removed_an_old_picture(tmp_path):
     assert r.returncode == 0, r.stderr
     assert not (out / "maps.png").exists()
     (line,) = [x for x in r.stdout.splitlines() if x.startswith("maps: ")]
-    assert line.endswith(f"; removed {out / 'maps.png'} of an earlier run (no matplotlib to draw it anew)")
+    assert line.endswith(f"; removed {out / 'maps.png'} of an earlier run (no matplotlib: not drawn anew)")
+
+
+def test_a_matplotlib_that_fails_to_import_leaves_the_maps_without_a_picture_and_says_why(tmp_path):
+    """matplotlib installed but broken (its import raises): the grids and runout.json are written, no
+    picture, a one-line warning says why, exit status 0, no traceback."""
+    import subprocess
+    import sys
+
+    broken = tmp_path / "site" / "matplotlib"
+    broken.mkdir(parents=True)
+    (broken / "__init__.py").write_text("raise ImportError('libfreetype.so.6: cannot open shared object file')\n")
+    out = tmp_path / "m"
+    code = (f"import sys; sys.path.insert(0, {str(tmp_path / 'site')!r}); from engine.cli import main; "
+            f"sys.argv = ['lawine', 'run', {str(_falling_scene(tmp_path))!r}, '--steps', '2', '--maps', {str(out)!r}]; "
+            "sys.exit(main())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert sorted(p.name for p in out.iterdir()) == [
+        "deposit_depth.asc", "max_flow_depth.asc", "max_pressure.asc", "max_speed.asc", "runout.json"]
+    assert [line for line in r.stderr.splitlines() if "warning" in line] == [
+        "lawine: warning: no maps.png: matplotlib does not import: ImportError: libfreetype.so.6: cannot open "
+        "shared object file"]
