@@ -675,6 +675,23 @@ _NO_SLEEPER = np.zeros(0, dtype=np.bool_)  # the preparation's ``slept`` when no
 _NO_ROW_OF = np.zeros(0, dtype=np.int32)  # its ``row_of`` when nobody rests on the ground
 
 
+@njit
+def most_radii_per_substep(v, r, inv_mass, h):  # pragma: no cover - compiled
+    """The largest ``|v_i| h / r_i`` over the movable particles (0 with none): how many of its own
+    radii the fastest particle, for its size, moves in the next substep. Above 1, a particle
+    crosses more than its radius between two contact passes: contacts can be missed or found deep.
+    (A non-finite speed is the guard's business: it gives inf or NaN here, never an error.)"""
+    most = 0.0
+    for i in range(v.shape[0]):
+        if inv_mass[i] == 0.0 or r[i] <= 0.0:
+            continue
+        s2 = v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2]
+        ratio = math.sqrt(s2) * h / r[i]
+        if ratio > most:
+            most = ratio
+    return most
+
+
 def _speeds(v: np.ndarray) -> np.ndarray:
     """|v| per row (m/s) without overflowing in v . v: finite up to the float range, inf past it, no warning."""
     with np.errstate(over="ignore"):
@@ -945,6 +962,12 @@ class Narrowphase(System):
     def setup(self) -> None:
         self._scratch = _Scratch()
         self.contacts = 0
+        #: substeps after which some particle was to move more than its own radius in the next one
+        #: (|v| h > r: contacts can be missed or found deep; the setup check sees only the speeds at
+        #: the start, not those gravity adds), and the most radii per substep seen; ``lawine run``
+        #: warns when not 0
+        self.fast_substeps = 0
+        self.most_radii = 0.0
         #: contact layers a wake spreads through in its substep (systems.wake_spread)
         self.spread_depth = self._spread_depth()
         #: the terrains whose resting contacts join the solve (every one, in scene order; none while
@@ -1036,6 +1059,7 @@ class Narrowphase(System):
             # cold and sag after the broadphase was off for a moment
             self.contacts = 0
             return
+        self._watch_speeds(cs, dt)  # (with no pair too: particles that passed through each other find none)
         if pairs.count == 0:  # nothing touches (the sleepers' contacts are kept)
             self.contacts = 0
             if self.keep_sleeping:
@@ -1058,3 +1082,11 @@ class Narrowphase(System):
             ground_rest_speed=math.inf if rest_speed is None else rest_speed, scratch=self._scratch,
         )
         cs.scatter()
+
+    def _watch_speeds(self, cs: CollisionSet, h: float) -> None:
+        """Count a substep in which a particle moved more than its own radius (the velocities the
+        integration ended the substep with: those that moved it, and will move it next)."""
+        most = float(most_radii_per_substep(cs.velocity[: cs.count], cs.radius[: cs.count], cs.inv_mass[: cs.count], h))
+        if most > 1.0:
+            self.fast_substeps += 1
+            self.most_radii = max(self.most_radii, most)

@@ -462,3 +462,44 @@ def test_a_new_maps_folder_with_a_name_too_long_is_refused_before_the_run(tmp_pa
     r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "1", "--quiet", "--maps",
                    str(tmp_path / "new" / ("y" * limit)))
     assert r.returncode == 0, r.stderr
+
+
+FALL_ONTO = """
+[scene]
+dt = {dt}
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "ground"
+[entities.terrain]
+function = "flat"
+size = [10.0, 10.0]
+cell = 0.5
+[[entities]]
+name = "balls"
+[entities.particles]
+position = [[0.0, 0.1, 0.0], [0.0, 20.0, 0.0]]
+radius = 0.1
+"""
+
+
+@pytest.mark.parametrize("dt", [0.1, 0.005])
+def test_run_warns_when_particles_move_more_than_their_radius_per_substep(tmp_path, dt):
+    """A ball dropped 20 m onto another: at dt = 0.1 s, after 1.9 s of free fall (it lands after 2 s) it
+    moves g t h = 1.86 m, 18.6 radii, per substep (the setup check saw it at rest): one warning line.
+    At dt = 0.005 s it moves at most sqrt(2 g 19.8) h = 0.099 m, under one radius, per substep: none."""
+    scene = tmp_path / "fall.toml"
+    scene.write_text(FALL_ONTO.format(dt=dt))
+    r = run_lawine("run", str(scene), "--duration", "3", "--quiet")
+    assert r.returncode == 0, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if "warning" in line]
+    if dt == 0.005:
+        assert warnings == []
+        return
+    (line,) = warnings
+    assert line.startswith("lawine: warning: in ") and "substeps a particle moved more than its own radius" in line
+    most = float(line.split("(up to ")[1].split(" radii")[0])
+    assert most >= 9.81 * 1.9 * dt / 0.1  # (in free fall for 1.9 s at least: g t h / r)

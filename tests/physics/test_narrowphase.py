@@ -726,3 +726,16 @@ def test_with_the_terrain_system_off_a_ball_falls_through_the_ground_whatever_to
     s.step(60)
     t = 60 * s.dt
     assert ball.position[0, 1] == pytest.approx(y0 - 9.81 * t * t / 2, rel=1e-9)
+
+
+def test_most_radii_per_substep_matches_numpy_and_skips_the_immovable():
+    from systems.narrowphase import most_radii_per_substep
+
+    rng = np.random.default_rng(5)
+    v = rng.normal(0.0, 3.0, (500, 3))
+    r = rng.uniform(0.05, 0.5, 500)
+    w = np.where(rng.random(500) < 0.2, 0.0, 1.0)
+    h = 0.01
+    expected = float(np.max(np.linalg.norm(v, axis=1)[w > 0] * h / r[w > 0]))
+    assert most_radii_per_substep(v, r, w, h) == pytest.approx(expected, rel=1e-14)
+    assert most_radii_per_substep(v, r, np.zeros(500), h) == 0.0
