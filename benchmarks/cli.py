@@ -3,7 +3,7 @@
 ::
 
     lawine bench accuracy            # work-precision study -> bench-out/accuracy.{json,csv}, work_precision.png
-    lawine bench scaling --max-n 100000   # dense slope at 1k..1M + the two references -> scaling.{json,csv,png}
+    lawine bench scaling --max-n 100000   # dense slope at 1k..100k + the two references -> scaling.{json,csv,png}
     lawine bench stress              # stability suite; prints a table -> stress.{json,csv}
     lawine bench render              # renderer frame times (benchmarks/render.py)
     lawine bench readme              # regenerate docs/performance.md and the README block from bench-out/
@@ -13,10 +13,12 @@ Every part writes its files as it goes (atomically), so Ctrl-C keeps what
 finished; its JSON says ``complete: false`` until the part is done, and
 ``readme`` refuses such results (:mod:`benchmarks.report`). ``--quick`` runs
 every part at a small size (seconds, for trying the command out); published
-numbers come from runs without it. ``--repeats N`` (at least 5) is the number
-of timed runs per point of accuracy, scaling (lawine and both references) and
-render (frames per flake count, default 20); stress times nothing and does not
-take it. Progress goes to stderr when it is a terminal.
+numbers come from runs without it. ``scaling`` times N = 1k, 10k, 100k and 1M,
+those up to ``--max-n`` (default 1000000; with ``--quick``, at most 10k).
+``--repeats N`` (at least 5) is the number of timed runs per point of accuracy,
+scaling (lawine and both references) and render (frames per flake count,
+default 20, 8 with ``--quick``); stress times nothing and does not take it. Progress goes to stderr
+when it is a terminal.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     repeats = argparse.ArgumentParser(add_help=False)
     repeats.add_argument("--repeats", type=int, default=None,
                          help="timed runs per point, at least 5 (default 5; render: frames per flake count, "
-                              "default 20)")
+                              "default 20, 8 with --quick)")
     root = argparse.ArgumentParser(add_help=False)
     root.add_argument("--root", default=None,
                       help="the checkout whose README.md and docs/ readme rewrites (default: the one holding "
