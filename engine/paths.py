@@ -9,6 +9,7 @@ so every such case becomes their usual one-line error naming the file.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 __all__ = ["exists", "unreadable"]
@@ -25,14 +26,20 @@ def exists(path: Path) -> bool:
 def unreadable(path: Path, noun: str) -> str | None:
     """Why ``path`` cannot be opened as a ``noun`` ("a DEM file", "an OBJ file", ...), or None.
 
-    The reasons: ``"<what> not found"`` (``noun`` without its article), ``"is a folder, not
-    <noun>"``, or ``"cannot look it up: <the system's reason>"``."""
+    The reasons: ``"<what> not found"`` (``noun`` without its article), ``"is a symbolic link
+    that leads nowhere"`` (to nothing, or in a loop), ``"is a folder, not <noun>"``, ``"is not a
+    regular file ..."`` (a pipe or a device: reading one could wait for ever), or ``"cannot look it
+    up: <the system's reason>"``."""
     what = noun.split(" ", 1)[1] if noun.startswith(("a ", "an ")) else noun
     try:
         if not path.exists():
+            if path.is_symlink():
+                return f"is a symbolic link that leads nowhere (to {os.readlink(path)}: missing, or a loop)"
             return f"{what} not found"
         if path.is_dir():
             return f"is a folder, not {noun}"
+        if not path.is_file():
+            return f"is not a regular file (a pipe, a socket or a device), not {noun}"
     except OSError as err:
         return f"cannot look it up: {err.strerror or err}"
     return None

@@ -131,9 +131,17 @@ def parse_scene(text: str, path: str | Path = "<scene>") -> SceneSpec:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SceneError.single(path, "", f"not valid TOML: {err}") from None
+    except RecursionError:  # (arrays or tables nested hundreds deep: the parser recurses per level)
+        raise SceneError.single(path, "", "not valid TOML here: arrays or tables nested too deeply") from None
     ctx = Context(str(path), base_dir=path.parent if path.parent != Path("") else Path.cwd())
-    spec = parse_data(data, ctx, path)
+    try:
+        spec = parse_data(data, ctx, path)
+    except RecursionError:  # (the checks walk nested values too)
+        raise SceneError.single(path, "", "values nested too deeply to check") from None
     ctx.raise_if_any()
+    if not spec.systems and not spec.entities:  # (an empty file, or settings alone)
+        raise SceneError.single(path, "", "the scene is empty: no [systems.<name>] table and no [[entities]], "
+                                "nothing to simulate (see scenes/ for examples)")
     return spec
 
 

@@ -1,5 +1,7 @@
 """Scene validation: every problem is collected, with file, key path, expected and found."""
 
+from pathlib import Path
+
 import pytest
 
 from engine import Scene, SceneError
@@ -178,7 +180,7 @@ def test_missing_scene_file(tmp_path):
 
 
 def test_gravity_vector_and_defaults():
-    spec = parse_scene("[scene]\ngravity = [0.0, -1.62, 0.0]\n", "moon.toml")
+    spec = parse_scene("[scene]\ngravity = [0.0, -1.62, 0.0]\n[systems.gravity]\n", "moon.toml")
     assert list(spec.settings["gravity"]) == [0.0, -1.62, 0.0]
     assert spec.settings["substeps"] == 1 and spec.settings["seed"] == 0
 
@@ -187,7 +189,7 @@ def test_a_byte_order_mark_before_the_scene_is_skipped(tmp_path):
     from engine.scenefile import read_scene
 
     path = tmp_path / "bom.toml"
-    path.write_bytes("\ufeff[scene]\nname = \"bom\"\ndt = 0.01\n".encode())
+    path.write_bytes("\ufeff[scene]\nname = \"bom\"\ndt = 0.01\n[systems.gravity]\n".encode())
     assert read_scene(path).settings["name"] == "bom"
 
 
@@ -268,7 +270,38 @@ def test_a_duration_shorter_than_half_a_step_is_refused(tmp_path):
     from conftest import run_lawine
 
     scene = tmp_path / "s.toml"
-    scene.write_text("[scene]\ndt = 0.01\nduration = 0.004\n")
+    scene.write_text("[scene]\ndt = 0.01\nduration = 0.004\n[systems.gravity]\n")
     r = run_lawine("run", str(scene))
     assert r.returncode == 2 and r.stderr.strip() == (
         f"lawine: error: {scene}: scene.duration: 0.004 s is less than half a step (dt = 0.01 s): no step would run")
+
+
+@pytest.mark.parametrize("text", ["", "\ufeff", "# nothing here\n", "[scene]\nname = \"alone\"\ndt = 0.01\n"])
+def test_an_empty_scene_is_refused(text):
+    (msg,) = problems(text, "empty.toml")
+    assert msg == ("empty.toml: the scene is empty: no [systems.<name>] table and no [[entities]], nothing to "
+                   "simulate (see scenes/ for examples)")
+
+
+def test_values_nested_too_deeply_for_the_parser_are_one_error():
+    (msg,) = problems("[systems.gravity]\n[scene]\ngravity = " + "[" * 1000 + "]" * 1000 + "\n", "deep.toml")
+    assert msg == "deep.toml: not valid TOML here: arrays or tables nested too deeply"
+
+
+def test_a_pipe_a_device_and_a_symbolic_link_loop_are_refused_without_reading(tmp_path):
+    import os
+
+    from engine.scenefile import read_scene
+
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    loop = tmp_path / "loop.toml"
+    loop.symlink_to(tmp_path / "other.toml")
+    (tmp_path / "other.toml").symlink_to(loop)
+    cases = {fifo: "is not a regular file (a pipe, a socket or a device), not a scene file",
+             Path("/dev/null"): "is not a regular file (a pipe, a socket or a device), not a scene file",
+             loop: f"is a symbolic link that leads nowhere (to {tmp_path / 'other.toml'}: missing, or a loop)"}
+    for path, reason in cases.items():
+        with pytest.raises(SceneError) as err:
+            read_scene(path)  # (a pipe would wait for a writer for ever)
+        assert [str(p) for p in err.value.problems] == [f"{path}: {reason}"]
