@@ -164,7 +164,9 @@ def _check(obj: object, what: str) -> type[System]:
         ctx = Context(what, converting_defaults=True)
         try:
             spec.kind.convert(as_written(spec.default), ctx, key)
-        except (Exception, SystemExit) as err:  # the plugin's own converter (Custom, a Kind of its own)
+        except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
+            raise
+        except BaseException as err:  # the plugin's own converter (Custom, a Kind of its own)
             raise PluginError(f"{what}: checking the default of its param {key!r} failed: {raised_at(err)}") from None
         if ctx.problems:
             first = ctx.problems[0]
@@ -182,7 +184,9 @@ def resolve_dotted(path: str, beside: Path | None = None) -> type[System]:
         obj = _resolve(path, beside)
     except (ImportError, AttributeError, ValueError) as err:
         raise PluginError(f"cannot import system {path!r}: {err}") from None
-    except (Exception, SystemExit) as err:  # a plugin module that raises (or exits) on import
+    except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
+        raise
+    except BaseException as err:  # a plugin module that raises (or exits) on import
         raise PluginError(f"importing system {path!r} failed: {type(err).__name__}: {err}") from None
     return _check(obj, repr(path))
 
@@ -327,6 +331,8 @@ def load_system(name: str, beside: Path | None = None) -> type[System]:
         raise PluginError(clash[0])
     try:
         obj = ep.load()
-    except (Exception, SystemExit) as err:  # (a plugin that exits on import must not end the listing)
+    except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
+        raise
+    except BaseException as err:  # (a plugin that exits on import must not end the listing)
         raise PluginError(f"system {name!r} ({ep.value}) failed to load: {type(err).__name__}: {err}") from None
     return _check(obj, f"system {name!r} ({ep.value})")

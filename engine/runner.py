@@ -127,6 +127,11 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
                 except LawineError as err:  # NonFiniteStateError, SystemFailedError
                     failed = str(err)
                     break
+                except KeyboardInterrupt:  # (Ctrl-C only sets the flag here: a system raised this itself)
+                    who = scene.schedule.running
+                    failed = f"systems.{who}: failed while running: raised KeyboardInterrupt" if who else \
+                        "raised KeyboardInterrupt while stepping"
+                    break
                 if i % every == 0 or i == n_steps:
                     recorder.record()
                     bar.update(i)

@@ -142,7 +142,9 @@ class Scene:
                 first_of[root] = sys_spec.name
             try:
                 system = sys_spec.cls(self, **_fresh(sys_spec.params))
-            except (Exception, SystemExit) as err:  # a plugin's constructor (sys.exit too): report it, do not end
+            except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
+                raise
+            except BaseException as err:  # a plugin's constructor (sys.exit too): report it, do not end
                 self.report_problem(f"systems.{sys_spec.name}", f"cannot start: {type(err).__name__}: {err}")
                 continue
             system.instance_name = sys_spec.name
@@ -175,7 +177,9 @@ class Scene:
                 entry.system.setup()
             except LawineError:
                 raise
-            except (Exception, SystemExit) as err:  # a plugin's setup (sys.exit too): report it, do not end
+            except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
+                raise
+            except BaseException as err:  # a plugin's setup (sys.exit too): report it, do not end
                 self.report_problem(f"systems.{entry.name}", f"setup failed: {type(err).__name__}: {err}")
         self._raise_problems()
 
@@ -227,7 +231,9 @@ class Scene:
                 entry.system.reset()
             except LawineError:
                 raise
-            except (Exception, SystemExit) as err:  # a plugin's reset (sys.exit too): one error line, not a traceback
+            except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
+                raise
+            except BaseException as err:  # a plugin's reset (sys.exit too): one error line, not a traceback
                 raise SystemFailedError(f"systems.{entry.name}: reset failed: {raised_at(err)}") from err
         self._build()
         self.keep_previous = keep_previous
@@ -402,7 +408,9 @@ class Scene:
                 if callable(close):
                     try:
                         close()
-                    except (Exception, SystemExit) as err:  # (every system is closed all the same; the first
+                    except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
+                        raise
+                    except BaseException as err:  # (every system is closed all the same; the first
                         if failure is None:                 # failure is said; a sys.exit is a failure too)
                             failure = SystemFailedError(f"systems.{entry.name}: close failed: {raised_at(err)}")
                             failure.__cause__ = err

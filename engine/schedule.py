@@ -160,6 +160,8 @@ class Schedule:
         self.frame: list[SystemEntry] = [e for stage in FRAME_STAGES for e in self.order[stage]]
         #: callbacks run after every system that ran, with its entry (the guard's per-system check)
         self.after_system: list[Callable[[SystemEntry], None]] = []
+        #: the scene name of the system running now (left at the one that raised, when one did)
+        self.running: str | None = None
         #: callbacks run when a switch turns fixed-stage systems on or off, with those entries (the sleep
         #: system wakes its sleepers: their rest was judged under the physics before the switch)
         self.on_switch: list[Callable[[list[SystemEntry]], None]] = []
@@ -345,12 +347,16 @@ class Schedule:
                     e.skipped += 1
                     continue
                 t0 = clock()
+                self.running = e.name
                 system.process(dt)
+                self.running = None
             except LawineError as err:
                 if type(err) is not LawineError or "systems." in str(err):
                     raise  # (lawine's own errors say where they come from)
                 raise SystemFailedError(f"systems.{e.name}: {err}") from err  # (a plugin raising the base class)
-            except (Exception, SystemExit) as err:  # a system's bug (a plugin's, say): one line naming it
+            except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
+                raise
+            except BaseException as err:  # a system's bug (a plugin's, say): one line naming it
                 raise SystemFailedError(f"systems.{e.name}: failed while running: {raised_at(err)}") from err
             ms = (clock() - t0) * 1e-6
             e.last_ms += ms

@@ -413,7 +413,9 @@ def convert(kind: Kind, value: Any, ctx: Context, key: str) -> Any:
         return INVALID
     except LawineError as err:
         return ctx.problem(key, str(err))
-    except (Exception, SystemExit) as err:
+    except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
+        raise
+    except BaseException as err:  # (SystemExit, GeneratorExit, an exception class of its own)
         return ctx.problem(key, f"checking the value failed: {raised_at(err)}")
     if out is INVALID and len(ctx.problems) == before:
         return ctx.expected(key, getattr(kind, "expects", "a valid value"), value)

@@ -153,6 +153,34 @@ FAILING = textwrap.dedent('''
             pass
 
 
+    class Unusual(BaseException):
+        """An exception class of a plugin's own, outside the Exception family."""
+
+
+    class ProcessGeneratorExit(System):
+        name = "process_generator_exit"
+        stage = "forces"
+
+        def process(self, dt):
+            raise GeneratorExit("odd")
+
+
+    class InitUnusual(System):
+        name = "init_unusual"
+        stage = "forces"
+
+        def __init__(self, scene, **params):
+            raise Unusual("its own kind")
+
+
+    class ProcessInterrupt(System):
+        name = "process_interrupt"
+        stage = "forces"
+
+        def process(self, dt):
+            raise KeyboardInterrupt
+
+
     class NoName(System):
         stage = "forces"
 
@@ -422,3 +450,34 @@ def test_a_system_class_without_a_name_is_refused(tmp_path):
     (problem,) = err.value.problems
     assert problem.key == "systems.n.system"
     assert problem.message.startswith("'failing:NoName': its name is '': a system class says its name")
+
+
+# -- 5: exceptions outside the Exception family ----------------------------------------------------------
+def test_an_exception_outside_the_exception_family_is_one_error_and_the_results_are_kept(tmp_path):
+    """GeneratorExit raised in process: one error line naming the system, exit status 2, the results so
+    far written and marked failed; a BaseException class of the plugin's own raised in __init__: one
+    error line when the scene is built."""
+    path = _scene(tmp_path, '[systems.gravity]\n[systems.x]\nsystem = "failing:ProcessGeneratorExit"\n')
+    out = tmp_path / "o.npz"
+    r = run_lawine("run", str(path), "--steps", "3", "--out", str(out), cwd=tmp_path)
+    line = _error_lines(r)[0]
+    assert r.returncode == 2 and line.startswith(f"lawine: error: {path}: systems.x: failed while running: "
+                                                 "GeneratorExit: odd (")
+    assert str(np.load(out)["failed"]).startswith("systems.x: failed while running: GeneratorExit")
+    path = _scene(tmp_path / "b", '[systems.gravity]\n[systems.x]\nsystem = "failing:InitUnusual"\n')
+    r = run_lawine("validate", str(path), cwd=tmp_path / "b")
+    (line,) = _error_lines(r)
+    assert r.returncode == 2
+    assert line.startswith(f"lawine: error: {path}: systems.x: cannot start: Unusual: its own kind")
+
+
+def test_keyboard_interrupt_raised_by_a_system_in_a_run_is_its_failure_and_the_results_are_kept(tmp_path):
+    """lawine run reads Ctrl-C as a flag between steps, so a KeyboardInterrupt while stepping was raised
+    by a system: one error line naming it, exit status 2 (not 130), the results written, marked failed."""
+    path = _scene(tmp_path, '[systems.gravity]\n[systems.x]\nsystem = "failing:ProcessInterrupt"\n')
+    out = tmp_path / "o.npz"
+    r = run_lawine("run", str(path), "--steps", "3", "--out", str(out), cwd=tmp_path)
+    lines = _error_lines(r)
+    assert r.returncode == 2, r.stderr
+    assert lines[0] == f"lawine: error: {path}: systems.x: failed while running: raised KeyboardInterrupt"
+    assert str(np.load(out)["failed"]) == "systems.x: failed while running: raised KeyboardInterrupt"
