@@ -71,6 +71,22 @@ os.environ.setdefault("NUMBA_THREADING_LAYER", "default")
 os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
 os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
+
+def _check_thread_count() -> None:
+    """numba reads NUMBA_NUM_THREADS when it is imported and fails with a traceback on a bad value:
+    refuse it first, in one line."""
+    given = os.environ.get("NUMBA_NUM_THREADS")
+    if given is None:
+        return
+    if not (given.strip().isdigit() and int(given) >= 1):
+        from engine.errors import LawineError
+
+        raise LawineError(f"NUMBA_NUM_THREADS={given!r}: expected a whole number >= 1 (numba's thread pool size), "
+                          "or leave it unset for one thread per core")
+
+
+_check_thread_count()
+
 import numba  # noqa: E402  (must come after NUMBA_CACHE_DIR is set)
 
 prange = numba.prange

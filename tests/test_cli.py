@@ -503,3 +503,11 @@ def test_run_warns_when_particles_move_more_than_their_radius_per_substep(tmp_pa
     assert line.startswith("lawine: warning: in ") and "substeps a particle moved more than its own radius" in line
     most = float(line.split("(up to ")[1].split(" radii")[0])
     assert most >= 9.81 * 1.9 * dt / 0.1  # (in free fall for 1.9 s at least: g t h / r)
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "two"])
+def test_a_bad_numba_thread_count_in_the_environment_is_one_error_line(value):
+    r = run_lawine("validate", str(SCENES / "freefall.toml"), env={"NUMBA_NUM_THREADS": value})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip() == (f"lawine: error: NUMBA_NUM_THREADS={value!r}: expected a whole number >= 1 "
+                                "(numba's thread pool size), or leave it unset for one thread per core")
