@@ -65,19 +65,22 @@ def sphere_mass(density: np.ndarray, radius: np.ndarray) -> np.ndarray:
 #: the smallest mass a particle may have, kg (about a million water molecules: far below any flake or
 #: ice crystal; below it 1/m heads for the float range, and sums of inverse masses overflow)
 MIN_MASS = 1e-20
+#: the largest, kg (a block of rock some 70 km on a side: beyond any boulder; above it the energies
+#: m v^2 / 2 of fast particles, and their sums, head for the float range)
+MAX_MASS = 1e15
 
 
 def check_mass(mass: np.ndarray, ctx: Context, key: str, derived: bool = True) -> Any:
-    """A mass (``derived``: from density and radius, else given) must be a finite number of at least
-    :data:`MIN_MASS` kg (no overflow, no underflow)."""
+    """A mass (``derived``: from density and radius, else given) must be a finite number from
+    :data:`MIN_MASS` to :data:`MAX_MASS` kg (no overflow, no underflow)."""
     mass = np.asarray(mass, dtype=np.float64)
-    bad = ~(np.isfinite(mass) & (mass >= MIN_MASS))
+    bad = ~(np.isfinite(mass) & (mass >= MIN_MASS) & (mass <= MAX_MASS))
     if bad.any():
         first = float(mass[bad][0])
         given = "density and radius give a mass of" if derived else "mass"
         return ctx.problem(
             key, f"{given} {first:g} kg for {int(bad.sum())} particle(s); expected a finite mass of at least "
-            f"{MIN_MASS:g} kg",
+            f"{MIN_MASS:g} kg and at most {MAX_MASS:g} kg",
         )
     return mass
 

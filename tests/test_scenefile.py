@@ -101,6 +101,11 @@ def test_bad_scene_settings(snippet, key, expected):
         # 1/m of a subnormal mass is infinite: refused, not NaN in the first contact
         ("position = [[0.0, 0.0, 0.0]], mass = 1e-320", "mass", "expected a finite mass of at least 1e-20 kg"),
         ("position = [[0.0, 0.0, 0.0]], density = 1e-320", "density", "density and radius give a mass of"),
+        # m v^2 / 2 of a mass near the float range is infinite: refused, not energies of inf and NaN later
+        ("position = [[0.0, 0.0, 0.0]], mass = 1e308", "mass", "1e+308 kg for 1 particle(s); expected a finite "
+                                                               "mass of at least 1e-20 kg and at most 1e+15 kg"),
+        ("position = [[0.0, 0.0, 0.0]], radius = 0.5, density = 1e300", "density", "density and radius give a "
+                                                                                   "mass of 5.2"),
         ("position = [[0.0, 0.0, 0.0]], radius = 0.0", "radius", "> 0"),
         ("position = [[0.0, 0.0, 0.0]], radius = inf", "radius", "found inf"),
         ("position = [[0.0, 0.0, 0.0]], friction = -0.1", "friction", ">= 0"),
