@@ -269,7 +269,7 @@ name = "floor"
 [entities.particles]
 position = {floor}
 radius = 0.3
-mass = 1e300
+mass = 1e15
 [[entities]]
 name = "rain"
 [entities.particles]
