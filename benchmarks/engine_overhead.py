@@ -77,19 +77,30 @@ def measure_load(path: str, repeats: int = 5) -> float:
     return statistics.median(samples)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--particles", type=int, default=1_000_000)
-    p.add_argument("--blocks", type=int, default=64)
-    p.add_argument("--systems", type=int, default=10)
+def main(argv: list[str] | None = None) -> int:
+    from benchmarks.args import StudyParser, int_at_least, one_line
+    from engine.errors import LawineError
+
+    prog = "python -m benchmarks.engine_overhead"
+    p = StudyParser(prog=prog, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--particles", type=int_at_least(1), default=1_000_000, help="particles in all (default 1000000)")
+    p.add_argument("--blocks", type=int_at_least(1), default=64, help="particle blocks (default 64)")
+    p.add_argument("--systems", type=int_at_least(1), default=10, help="no-op systems (default 10)")
     p.add_argument("--scene", default="scenes/freefall.toml", help="scene file whose load time is measured")
-    a = p.parse_args()
-    r = measure(a.particles, a.blocks, a.systems)
+    a = p.parse_args(argv)
+    if a.blocks > a.particles:
+        return one_line(prog, f"--blocks {a.blocks}: more blocks than --particles {a.particles}")
+    try:
+        r = measure(a.particles, a.blocks, a.systems)
+        load_ms = measure_load(a.scene)
+    except LawineError as err:  # (a scene file the engine refuses, one that is not there)
+        return one_line(prog, err)
     print(f"no-op schedule: {a.systems} systems x {a.blocks} blocks, {a.particles:,} particles: "
           f"{r['median_ms_per_step']:.3f} ms per step (median of 200), "
           f"{r['per_system_block_us']:.2f} us per system per block")
-    print(f"scene load ({a.scene}): {measure_load(a.scene):.1f} ms (median of 5, imports warm)")
+    print(f"scene load ({a.scene}): {load_ms:.1f} ms (median of 5, imports warm)")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

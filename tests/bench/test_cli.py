@@ -152,6 +152,11 @@ def test_bench_render_passes_repeats_as_frames(monkeypatch, tmp_path):
     ("kernel_profile", ["--steps", "0"], "argument --steps: expected an integer >= 1, found '0'"),
     ("threading_layers", ["--n", "0"], "argument --n: expected an integer >= 1, found '0'"),
     ("threading_layers", ["--steps", "x"], "argument --steps: expected an integer >= 1, found 'x'"),
+    ("engine_overhead", ["--blocks", "0"], "argument --blocks: expected an integer >= 1, found '0'"),
+    ("engine_overhead", ["--systems", "0"], "argument --systems: expected an integer >= 1, found '0'"),
+    ("engine_overhead", ["--particles", "5", "--blocks", "10"], "--blocks 10: more blocks than --particles 5"),
+    ("engine_overhead", ["--particles", "100", "--blocks", "2", "--scene", "nope.toml"],
+     "nope.toml: scene file not found"),
 ])
 def test_the_studies_run_as_modules_answer_bad_input_with_one_line(module, argv, says):
     done = subprocess.run([sys.executable, "-m", f"benchmarks.{module}", *argv], capture_output=True, text=True,
