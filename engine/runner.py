@@ -289,10 +289,10 @@ def main(args: argparse.Namespace) -> int:
         from systems.narrowphase import Narrowphase
 
         for entry in scene.schedule.entries:
-            np_system = entry.system
-            if isinstance(np_system, Narrowphase) and np_system.fast_substeps:
-                print(f"lawine: warning: in {np_system.fast_substeps} substeps a particle moved more than its own "
-                      f"radius (up to {np_system.most_radii:.3g} radii in one): contacts may have been missed or "
+            contacts = entry.system
+            if isinstance(contacts, Narrowphase) and contacts.fast_substeps:
+                print(f"lawine: warning: in {contacts.fast_substeps} substeps a particle moved more than its own "
+                      f"radius (up to {contacts.most_radii:.3g} radii in one): contacts may have been missed or "
                       "found deep; lower dt or raise substeps", file=sys.stderr)
         if late.raised and not result.interrupted:
             print("lawine: note: Ctrl-C while the results were written: the run had ended; they were written "

@@ -86,7 +86,7 @@ class Scene:
         self.substeps: int = s["substeps"]
         self.duration: float = s["duration"]
         self.threads: int = s["threads"]
-        self.gravity: np.ndarray = DEFAULT_GRAVITY.copy() if s["gravity"] is None else np.array(s["gravity"])
+        self._gravity: np.ndarray = DEFAULT_GRAVITY.copy() if s["gravity"] is None else np.array(s["gravity"])
         self.sections = self.spec.sections
         self.rng = np.random.default_rng(self.seed)
         self.ids = IdCounter()
@@ -201,11 +201,27 @@ class Scene:
                     "add [systems.emitter]",
                 )
 
+    @property
+    def gravity(self) -> np.ndarray:
+        """The scene's gravitational acceleration, m/s^2 (``[scene] gravity``; a gravity system applies it
+        unless it has an ``acceleration`` of its own)."""
+        return self._gravity
+
+    @gravity.setter
+    def gravity(self, value: Any) -> None:
+        """A new gravity while the scene runs is a change of the physics (:meth:`physics_changed`); the
+        same values again are not. (Changing the array in place is not seen: assign a new one.)"""
+        new = np.array(value, dtype=np.float64)
+        if not np.array_equal(new, self._gravity):
+            self.physics_changed()
+        self._gravity = new
+
     def physics_changed(self) -> None:
         """Say that what acts on the particles changed while the scene runs (a plugin's force field
         given new values, say): the sleep system wakes every movable sleeper at its next substep, as
         when a physics system is switched. A new value of a declared parameter of a forces, integrate
-        or collide system, a new gravity and a changed terrain are seen without this call."""
+        or collide system (:meth:`engine.system.System.__setattr__`) and a new :attr:`gravity` call it
+        themselves; a changed terrain is seen without it."""
         self.physics_revision += 1
 
     def report_problem(self, key: str, message: str) -> None:

@@ -82,7 +82,6 @@ from components.terrain import Terrain
 from engine.jit import njit
 from engine.schema import Field, Float
 from engine.system import PHYSICS_STAGES, System
-from systems.gravity import acting_gravity
 from systems.grid_sort import spatial_hash
 
 __all__ = ["Sleep", "update_sleep", "wake_near_vanished"]
@@ -253,8 +252,6 @@ class Sleep(System):
         #: the ground the sleepers rest on: each terrain's heights array (replaced, never changed in
         #: place) and cell, compared every substep
         self._ground = self._ground_now()
-        #: the gravity acting when the sleepers' rests were judged, m/s^2 (:func:`systems.gravity.acting_gravity`)
-        self._gravity = acting_gravity(self.scene)
         #: the scene's physics_revision at the last substep (None before the first: changes made
         #: while the scene was being set up are no change)
         self._revision: int | None = None
@@ -321,24 +318,17 @@ class Sleep(System):
                                                 b.rest_time[:n], rows, self.support_margin)
         self.woken_by_kills = woken
 
-    def _gravity_changed(self) -> bool:
-        """Whether the gravity that acts changed since the last substep (a switch of a gravity system
-        wakes the sleepers through :meth:`_switched` already; this catches a new value)."""
-        now = acting_gravity(self.scene)
-        changed = not np.array_equal(now, self._gravity)
-        self._gravity = now
-        return changed
-
     def _parameters_changed(self) -> bool:
-        """Whether a physics system got a new parameter value (or a plugin said its forces changed:
-        :meth:`engine.scene.Scene.physics_changed`) since the last substep."""
+        """Whether the physics changed since the last substep: a physics system got a new parameter
+        value (a gravity system's ``acceleration`` among them), the scene a new gravity, or a plugin
+        said its forces changed (:meth:`engine.scene.Scene.physics_changed`)."""
         revision = self.scene.physics_revision
         changed = self._revision is not None and revision != self._revision
         self._revision = revision
         return changed
 
     def process(self, dt: float) -> None:
-        changes = (self._ground_changed(), self._gravity_changed(), self._parameters_changed())
+        changes = (self._ground_changed(), self._parameters_changed())  # (both: each notes what it saw)
         if any(changes):
             self._wake_all_movable()
         self._wake_supported()
