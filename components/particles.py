@@ -66,6 +66,16 @@ COLUMNS: dict[str, Column] = {
         "linear drag coefficient divided by mass, k = c/m, 1/s; accumulated by "
         "force systems, cleared by integrate (which integrates it exactly)",
     ),
+    "flight_accel": Column(
+        np.float64, (3,), 0.0,
+        "the acceleration the last substep's integration flew the particle with, m/s^2 (what "
+        "``acceleration`` held then; 0 for one that did not move): the terrain rebuilds its path from it",
+    ),
+    "flight_rate": Column(
+        np.float64, (), 0.0,
+        "the linear drag rate the last substep's integration flew the particle with, 1/s (what "
+        "``drag_rate`` held then)",
+    ),
     "prev_position": Column(np.float64, (3,), 0.0, "position at the start of the last step, m"),
     "mass": Column(np.float64, (), 1.0, "kg"),
     "inv_mass": Column(np.float64, (), 1.0, "1/kg; 0 means immovable"),
@@ -135,6 +145,8 @@ class ParticleBlock:
     velocity: np.ndarray
     acceleration: np.ndarray
     drag_rate: np.ndarray
+    flight_accel: np.ndarray
+    flight_rate: np.ndarray
     prev_position: np.ndarray
     mass: np.ndarray
     inv_mass: np.ndarray

@@ -25,7 +25,9 @@ For the work-precision benchmarks two textbook schemes are selectable too:
 ``symplectic-euler`` (v' = v + (a - k v) h, x' = x + v' h) and ``euler``
 (explicit: x' = x + v h, v' = v + (a - k v) h).
 
-After integrating, ``acceleration`` and ``drag_rate`` are cleared for the next substep.
+After integrating, ``acceleration`` and ``drag_rate`` are cleared for the next substep; what they
+held goes to ``flight_accel`` and ``flight_rate`` (0 for a particle that did not move), the flight
+the terrain rebuilds the substep's path from (:mod:`systems.terrain`).
 """
 
 from __future__ import annotations
@@ -86,7 +88,11 @@ def phi_drag(z):  # pragma: no cover - compiled
 
 
 @njit
-def integrate_exact(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - compiled
+def integrate_exact(x, v, a, k, asleep, inv_mass, h, fa=None, fk=None):  # pragma: no cover - compiled
+    """Free flight over the substep h, exactly (see the module text); ``fa``, ``fk`` (optional) get
+    each particle's flight, the acceleration and drag rate it flew with (0 for one that did not
+    move)."""
+    record = fa is not None and fk is not None
     n = x.shape[0]
     for i in range(n):
         if asleep[i] or inv_mass[i] == 0.0:
@@ -94,8 +100,16 @@ def integrate_exact(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - comp
                 v[i, 0] = v[i, 1] = v[i, 2] = 0.0
             a[i, 0] = a[i, 1] = a[i, 2] = 0.0
             k[i] = 0.0
+            if record:
+                fa[i, 0] = fa[i, 1] = fa[i, 2] = 0.0
+                fk[i] = 0.0
             continue
         ki = k[i]
+        if record:  # (the flight, for the terrain's path)
+            fa[i, 0] = a[i, 0]
+            fa[i, 1] = a[i, 1]
+            fa[i, 2] = a[i, 2]
+            fk[i] = ki
         if ki == 0.0:
             for d in range(3):
                 x[i, d] += v[i, d] * h + 0.5 * a[i, d] * h * h
@@ -113,9 +127,18 @@ def integrate_exact(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - comp
 
 
 @njit
-def integrate_euler(x, v, a, k, asleep, inv_mass, h, symplectic):  # pragma: no cover - compiled
+def integrate_euler(x, v, a, k, asleep, inv_mass, h, symplectic, fa=None,
+                    fk=None):  # pragma: no cover - compiled
+    """A textbook scheme over the substep h (``symplectic``: symplectic Euler, else explicit);
+    ``fa``, ``fk`` (optional) as for :func:`integrate_exact`."""
+    record = fa is not None and fk is not None
     n = x.shape[0]
     for i in range(n):
+        if record:
+            moves = inv_mass[i] != 0.0 and not asleep[i]
+            for d in range(3):
+                fa[i, d] = a[i, d] if moves else 0.0
+            fk[i] = k[i] if moves else 0.0
         if inv_mass[i] == 0.0:  # a fixed obstacle: no velocity
             v[i, 0] = v[i, 1] = v[i, 2] = 0.0
         elif not asleep[i]:
@@ -138,23 +161,32 @@ CHUNKS = 16
 
 
 @njit(parallel=True)
-def integrate_exact_parallel(x, v, a, k, asleep, inv_mass, h):  # pragma: no cover - compiled
+def integrate_exact_parallel(x, v, a, k, asleep, inv_mass, h, fa=None, fk=None):  # pragma: no cover - compiled
     """:func:`integrate_exact` over threads: rows are independent, so the result is bit-identical."""
     n = x.shape[0]
     for c in prange(CHUNKS):
         lo = c * n // CHUNKS
         hi = (c + 1) * n // CHUNKS
-        integrate_exact(x[lo:hi], v[lo:hi], a[lo:hi], k[lo:hi], asleep[lo:hi], inv_mass[lo:hi], h)
+        if fa is None or fk is None:
+            integrate_exact(x[lo:hi], v[lo:hi], a[lo:hi], k[lo:hi], asleep[lo:hi], inv_mass[lo:hi], h)
+        else:
+            integrate_exact(x[lo:hi], v[lo:hi], a[lo:hi], k[lo:hi], asleep[lo:hi], inv_mass[lo:hi], h, fa[lo:hi],
+                            fk[lo:hi])
 
 
 @njit(parallel=True)
-def integrate_euler_parallel(x, v, a, k, asleep, inv_mass, h, symplectic):  # pragma: no cover - compiled
+def integrate_euler_parallel(x, v, a, k, asleep, inv_mass, h, symplectic, fa=None,
+                             fk=None):  # pragma: no cover - compiled
     """:func:`integrate_euler` over threads (bit-identical, as above)."""
     n = x.shape[0]
     for c in prange(CHUNKS):
         lo = c * n // CHUNKS
         hi = (c + 1) * n // CHUNKS
-        integrate_euler(x[lo:hi], v[lo:hi], a[lo:hi], k[lo:hi], asleep[lo:hi], inv_mass[lo:hi], h, symplectic)
+        if fa is None or fk is None:
+            integrate_euler(x[lo:hi], v[lo:hi], a[lo:hi], k[lo:hi], asleep[lo:hi], inv_mass[lo:hi], h, symplectic)
+        else:
+            integrate_euler(x[lo:hi], v[lo:hi], a[lo:hi], k[lo:hi], asleep[lo:hi], inv_mass[lo:hi], h, symplectic,
+                            fa[lo:hi], fk[lo:hi])
 
 
 class Integrate(System):
@@ -187,6 +219,8 @@ class Integrate(System):
             b = vel.block
             b.acceleration[: b.count] = 0.0
             b.drag_rate[: b.count] = 0.0
+            b.flight_accel[: b.count] = 0.0  # (no flight while it is off: nothing moves)
+            b.flight_rate[: b.count] = 0.0
 
     def process(self, dt: float) -> None:
         for _, (_, vel) in self.matches():
@@ -195,8 +229,10 @@ class Integrate(System):
             args = (b.position[:n], b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.asleep[:n],
                     b.inv_mass[:n], dt)
             parallel = self.scene.threads > 1 and n >= PARALLEL_MIN
+            flight = (b.flight_accel[:n], b.flight_rate[:n])
             if self.scheme == "exact":
-                (integrate_exact_parallel if parallel else integrate_exact)(*args)
+                (integrate_exact_parallel if parallel else integrate_exact)(*args, *flight)
             else:
-                (integrate_euler_parallel if parallel else integrate_euler)(*args, self.scheme == "symplectic-euler")
+                (integrate_euler_parallel if parallel else integrate_euler)(*args, self.scheme == "symplectic-euler",
+                                                                            *flight)
 

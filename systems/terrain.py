@@ -164,7 +164,7 @@ from engine.jit import njit, prange
 from engine.schema import Choice, Field, Float
 from engine.system import System
 from systems.gravity import acting_gravity
-from systems.integrate import integration_scheme
+from systems.integrate import integration_scheme, phi_drag
 
 #: most chord samples for the anti-tunnelling sweep per particle and substep
 MAX_SWEEP_SAMPLES = 256
@@ -179,11 +179,40 @@ LEFT_TERRAIN = "left terrain"
 
 
 @njit(inline="always")
-def _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, h, scheme):  # pragma: no cover - compiled
+def _grow_share(z):  # pragma: no cover - compiled
+    """psi(z) = (e^z - 1 - z) / z^2 for z >= 0 (1/2 at z = 0): by its series sum_n z^n / (n + 2)!
+    below z = 0.1 (ten terms), else directly. Capped at z = 50 (a drag that took e^50 of the speed
+    off in a substep: the path back is far beyond anything the sweep could use)."""
+    z = min(z, 50.0)
+    if z < 0.1:
+        term = 0.5
+        total = 0.5
+        for n in range(1, 10):
+            term *= z / (n + 2)
+            total += term
+        return total
+    return (math.expm1(z) - z) / (z * z)
+
+
+@njit(inline="always")
+def _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, kr, sigma, h, scheme):  # pragma: no cover - compiled
     """Where the particle was ``sigma`` seconds before the end of the substep ``h``, and how fast, on the
-    path integration followed: ``scheme`` 0 (exact) the free-flight parabola, x - v s + g s^2 / 2 and
-    v - g s; 1 (symplectic Euler) the straight chord at the end velocity, x - v s; 2 (explicit Euler)
-    the straight chord at the start velocity v - g h, x - (v - g h) s, and v - g s."""
+    path integration followed, with the acceleration ``g`` (m/s^2) and linear drag rate ``kr`` (1/s)
+    it flew with (``flight_accel``, ``flight_rate``): ``scheme`` 0 (exact) the free flight, for
+    ``kr = 0`` the parabola x - v s + g s^2 / 2 and v - g s, else dv/dt = g - kr v solved backwards,
+
+        v(-s) = v e^{kr s} - g E,   x(-s) = x - v E + g s^2 psi(kr s),   E = (e^{kr s} - 1) / kr
+
+    (psi: :func:`_grow_share`; the same flight as :func:`systems.integrate.integrate_exact`);
+    1 (symplectic Euler) the straight chord at the end velocity, x - v s; 2 (explicit Euler) the
+    straight chord at the start velocity v - g h, x - (v - g h) s, and v - g s."""
+    if scheme == 0 and kr > 0.0:
+        z = min(kr * sigma, 50.0)
+        grow = math.expm1(z) / kr  # E, s
+        pos = sigma * sigma * _grow_share(z)  # s^2
+        up = math.exp(z)
+        return (px - vx * grow + gx * pos, py - vy * grow + gy * pos, pz - vz * grow + gz * pos,
+                vx * up - gx * grow, vy * up - gy * grow, vz * up - gz * grow)
     if scheme == 0:
         half = 0.5 * sigma * sigma
         return (px - vx * sigma + gx * half, py - vy * sigma + gy * half, pz - vz * sigma + gz * half,
@@ -228,7 +257,7 @@ def _entry(sx, sz, px, pz, x0, z0, x1, z1):  # pragma: no cover - compiled
 
 
 @njit(inline="always")
-def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme, py):  # pragma: no cover
+def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme, py, ay, kr, vy):  # pragma: no cover
     """A particle whose substep began outside the extent (x-z) at (sx, sy, sz), moving up at ``svy``
     then, and ended at (px, py, pz) (inside, or beyond it having flown through): did it come in
     through the terrain's side, below the surface? Returns (hit, axis, sign, t_c): the side it came
@@ -239,7 +268,9 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
     through the side when that is lower than the surface just inside the edge by more than r +
     |g_y| t_c^2 / 2: the radius, and what the substep's free fall took it down before the contact
     it was in could hold it up (a ball sliding across a flush seam between two terrains dips under
-    it in mid-substep when g h^2 / 2 > r, and came in over the top). Also returns ``t_c``, s."""
+    it in mid-substep when g h^2 / 2 > r, and came in over the top). Also returns ``t_c``, s.
+    (``ay``, ``kr``: the vertical acceleration and the drag rate of the flight; with drag the height
+    on the path is found back from the end, at ``py`` moving at ``vy``: :func:`_back_along`.)"""
     nz, nx = heights.shape
     x1 = x0 + (nx - 1) * cell
     z1 = z0 + (nz - 1) * cell
@@ -250,7 +281,12 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
     ex = min(max(sx + t * (px - sx), x0 + inset), x1 - inset)
     ez = min(max(sz + t * (pz - sz), z0 + inset), z1 - inset)
     tc = t * h
-    ey = sy + svy * tc + 0.5 * gy * tc * tc if scheme == 0 else sy + t * (py - sy)
+    if scheme != 0:
+        ey = sy + t * (py - sy)
+    elif kr > 0.0:
+        _, ey, _, _, _, _ = _back_along(0.0, py, 0.0, 0.0, vy, 0.0, 0.0, ay, 0.0, kr, h - tc, h, 0)
+    else:
+        ey = sy + svy * tc + 0.5 * ay * tc * tc
     ok, es, _, _, _ = surface_at(heights, x0, z0, cell, ex, ez)
     return ok and ey < es - (ri + 0.5 * abs(gy) * tc * tc), axis, sign, tc
 
@@ -279,9 +315,10 @@ def _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, tol):  # pragma: no cover - 
 
 @njit(inline="always")
 def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac,
-             gx, gy, gz, h, rest_speed, ballistic):  # pragma: no cover - compiled
+             gx, gy, gz, h, rest_speed, ballistic, kr):  # pragma: no cover - compiled
     """The contact of a particle at p (inside the extent) with the triangle under it (height s,
-    unit normal n): impact or rest, friction, and the re-projection. Returns (p, v)."""
+    unit normal n): impact or rest, friction, and the re-projection. Returns (p, v). ``kr``: the
+    linear drag rate (1/s) its flight had (the resting friction's share of the substep's motion)."""
     d = (py - s) * ny - ri
     if d >= 0.0:
         return px, py, pz, vx, vy, vz
@@ -341,10 +378,15 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
         vy += dvy
         vz += dvz
         if resting:
-            # a constant force over the substep moves the position by dv h / 2
-            px += 0.5 * h * dvx
-            py += 0.5 * h * dvy
-            pz += 0.5 * h * dvz
+            # A constant force over the substep moves the position by what the same dv, as a kick
+            # spread over the substep, moved it in the flight: dv h phi(kr h) / G(kr h) (h / 2
+            # without drag; phi, G: systems.integrate), so a particle that friction holds on a
+            # slope ends where it began, with air drag too.
+            z = kr * h
+            share = h * phi_drag(z) / (-math.expm1(-z) / z) if z > 0.0 else 0.5 * h  # s
+            px += share * dvx
+            py += share * dvy
+            pz += share * dvz
     # -- re-project against the triangle now under the centre (creases, bumps) ---------------
     for _ in range(2):
         ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
@@ -367,7 +409,8 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
 @njit
 def _resolve(
     px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
-    kill_outside, ballistic, euler, prior, walls, ox, oy, oz, ovx, ovy, ovz, settling=False, prior_end=-1.0,
+    kill_outside, ballistic, euler, prior, walls, ox, oy, oz, ovx, ovy, ovz, ax, ay, az, kr, settling=False,
+    prior_end=-1.0,
 ):  # pragma: no cover - compiled
     """One particle's terrain contact (centre p, velocity v, radius, restitution, friction), on scalars.
 
@@ -384,8 +427,10 @@ def _resolve(
     which sides of the extent are walls, bits 1, 2, 4, 8 for the low-x, high-x, low-z and high-z
     edges (:func:`edge_walls`). ``o``, ``ov``: the position and velocity integration gave (the same
     as p and v for the first terrain): the side walls judge the substep's path from them, whatever
-    an earlier terrain did since. (Scalars in and out, with the heightfield the only array: a numba
-    call passing several arrays costs far more than a resting contact's arithmetic.)
+    an earlier terrain did since; ``a``, ``kr``: the acceleration (m/s^2) and linear drag rate (1/s)
+    integration flew it with, which that path is rebuilt from (:func:`_back_along`). (Scalars in and
+    out, with the heightfield the only array: a numba call passing several arrays costs far more than
+    a resting contact's arithmetic.)
     """
     fresh = prior < 0.0
     if not (math.isfinite(px) and math.isfinite(pz)):
@@ -393,11 +438,12 @@ def _resolve(
     inside, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
     # where the substep began (on its path as integration made it)
     scheme = 0 if ballistic else (2 if euler else 1)
-    sx, sy, sz, _, svy, _ = _back_along(ox, oy, oz, ovx, ovy, ovz, gx, gy, gz, h, h, scheme)
+    sx, sy, sz, _, svy, _ = _back_along(ox, oy, oz, ovx, ovy, ovz, ax, ay, az, kr, h, h, scheme)
     began_inside, s0, n0x, n0y, n0z = surface_at(heights, x0, z0, cell, sx, sz)
     # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
     if not settling and not began_inside and math.isfinite(sx) and math.isfinite(sz):
-        hit, axis, sign, tc = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy)
+        hit, axis, sign, tc = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy, ay, kr,
+                                        ovy)
         # after an earlier terrain's contact, a wall met before it on the path replaces it, from the state
         # integration left; one met after it acts on the state that contact left, when that still lies
         # past the wall (a bounce on the floor, then the terrace's side), and not at all when that
@@ -482,13 +528,13 @@ def _resolve(
         # resting means touching the face and not driving into it: the path's velocity into the face at
         # its start no more than gravity's pull along the face normal makes in a substep (plus the
         # bounce threshold); a particle a hair off a face moving into it fast is swept like any other
-        _, _, _, bvx, bvy, bvz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, h, h, scheme)
+        _, _, _, bvx, bvy, bvz = _back_along(px, py, pz, vx, vy, vz, ax, ay, az, kr, h, h, scheme)
         into = -(bvx * n0x + bvy * n0y + bvz * n0z)
         pull0 = max(0.0, -(gx * n0x + gy * n0y + gz * n0z))
         rests = began_inside and (sy - s0) * n0y - ri <= tol and into <= pull0 * h + rest_speed
         for q in range(1, k + 1):  # (q = k: the end point itself, when nothing before it was inside)
             sigma = (1.0 - q / k) * h  # time still ahead of the sample, s
-            qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, sigma, h, scheme)
+            qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, ax, ay, az, kr, sigma, h, scheme)
             ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
             if first < 0:
                 if not dipped and rests and q < k and ok and qy < qs:
@@ -508,13 +554,13 @@ def _resolve(
                     hi_s = sigma  # inside
                     for _ in range(10):
                         mid = 0.5 * (lo_s + hi_s)
-                        mx, my, mz, _, _, _ = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, mid, h, scheme)
+                        mx, my, mz, _, _, _ = _back_along(px, py, pz, vx, vy, vz, ax, ay, az, kr, mid, h, scheme)
                         m_ok, ms, mnx, mny, mnz = surface_at(heights, x0, z0, cell, mx, mz)
                         if _went_in(m_ok, mx, my, mz, ms, mnx, mny, mnz, rests, sx, s0, sz, n0x, n0y, n0z, tol):
                             hi_s = mid
                         else:
                             lo_s = mid
-                    qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, hi_s, h, scheme)
+                    qx, qy, qz, ux, uy, uz = _back_along(px, py, pz, vx, vy, vz, ax, ay, az, kr, hi_s, h, scheme)
                     ok, qs, qnx, qny, qnz = surface_at(heights, x0, z0, cell, qx, qz)
                     fx, fy, fz, fvx, fvy, fvz = qx, qy, qz, ux, uy, uz
                     fs, fnx, fny, fnz = qs, qnx, qny, qnz
@@ -559,7 +605,7 @@ def _resolve(
     if not inside:
         return kill_outside, False, px, py, pz, vx, vy, vz, 0.0, 0.0
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,
-                                            cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, ballistic)
+                                            cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, ballistic, kr)
     if shortcut or dipped:
         # the end point's contact stood for the first one met (or for the resting face's dip): unless it
         # left the centre under the surface (pushed along its face across a crease, deep under the next
@@ -571,7 +617,7 @@ def _resolve(
                 fs, fnx, fny, fnz = ds_, dnx_, dny_, dnz_
             px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i, mu_i,
                                                     heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
-                                                    rest_speed, ballistic)
+                                                    rest_speed, ballistic, kr)
     return False, True, px1, py1, pz1, vx1, vy1, vz1, when, f_sigma if went_in else 0.0
 
 
@@ -631,6 +677,15 @@ def _swept(vx, vy, vz, h, cell):  # pragma: no cover - compiled
 
 
 @njit(inline="always")
+def _flight(fa, fk, i, gx, gy, gz):  # pragma: no cover - compiled
+    """Particle i's flight: (acceleration, m/s^2; linear drag rate, 1/s), from the columns, or g and
+    no drag without them."""
+    if fa is None or fk is None:
+        return gx, gy, gz, 0.0
+    return fa[i, 0], fa[i, 1], fa[i, 2], fk[i]
+
+
+@njit(inline="always")
 def _untouched_at(heights, x0, z0, cell, px, py, pz, vx, vy, vz, ri, h):  # pragma: no cover - compiled
     """:func:`_untouched` for a particle at p with velocity v, when it is inside the extent."""
     inside, s, _, ny, _ = surface_at(heights, x0, z0, cell, px, pz)
@@ -659,6 +714,7 @@ def _clear(clearance, heights, x0, z0, cell, x, v, r, i, h):  # pragma: no cover
 def collide_terrain(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
     kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None, settle=False, ends=None,
+    fa=None, fk=None,
 ):  # pragma: no cover - compiled
     """Resolve every particle's terrain contact in place (serially); return the mask of particles to kill.
 
@@ -670,6 +726,8 @@ def collide_terrain(
     (``when_end``), and ``path`` ((n, 6): position and velocity as integration left them) is what the
     side walls and the sweep judge; None for one terrain (the particle's own state is both).
     ``settle``: :func:`collide_terrains`' settling pass (contacts at the present position only).
+    ``fa``, ``fk``: each particle's flight (``flight_accel``, m/s^2, and ``flight_rate``, 1/s), which
+    its path is rebuilt from; None: ``g`` and no drag (an integrator that does not record its flight).
 
     With the terrain's ``clearance`` table (:meth:`components.terrain.Terrain.clearance`), a
     particle surely clear of the surface and too slow to sweep is passed over before the surface
@@ -697,7 +755,7 @@ def collide_terrain(
         kill, write, px, py, pz, vx, vy, vz, when, when_end = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
             e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, prior, walls,
-            o0, o1, o2, o3, o4, o5, settle, prior_end,
+            o0, o1, o2, o3, o4, o5, *_flight(fa, fk, i, gx, gy, gz), settle, prior_end,
         )
         if write:
             if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]
@@ -716,7 +774,7 @@ def collide_terrain(
 
 
 def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed, ballistic=True, euler=False,
-                     parallel=False) -> None:
+                     parallel=False, fa=None, fk=None) -> None:
     """Resolve every particle's contacts with several terrains (in place; leaving the extent is the
     caller's to judge: outside all of them).
 
@@ -737,7 +795,7 @@ def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed
     path = np.hstack([x, v])
     for t, w in zip(terrains, walls, strict=True):
         kernel(x, v, r, e_p, mu_p, skip, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
-               g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, w, touched, path, False, ends)
+               g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, w, touched, path, False, ends, fa, fk)
     # (a particle can only be left under a terrain other than the one that moved it where two extents
     # hold it, now or at the integration's end (the overlaps and seams; a side wall put it back over
     # the ground beside), or where a terrain now holds it that did not when its turn came; not inside
@@ -757,13 +815,15 @@ def collide_terrains(x, v, r, e_p, mu_p, skip, terrains, walls, g, h, rest_speed
     if moved.any():
         for t in terrains:  # (only the moved particles: the others are as every terrain left them)
             kernel(x, v, r, e_p, mu_p, skip | ~moved, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution,
-                   t.friction, g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, 0, touched, path, True)
+                   t.friction, g[0], g[1], g[2], h, rest_speed, False, ballistic, euler, 0, touched, path, True,
+                   None, fa, fk)
 
 
 @njit(parallel=True)
 def collide_terrain_parallel(
     x, v, r, e_p, mu_p, asleep, heights, clearance, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
     kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None, settle=False, ends=None,
+    fa=None, fk=None,
 ):  # pragma: no cover - compiled
     """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
     n = x.shape[0]
@@ -788,7 +848,7 @@ def collide_terrain_parallel(
         kill, write, px, py, pz, vx, vy, vz, when, when_end = _resolve(
             x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2], r[i], e_p[i], mu_p[i], heights, x0, z0, cell,
             e_fac, mu_fac, gx, gy, gz, h, rest_speed, kill_outside, ballistic, euler, prior, walls,
-            o0, o1, o2, o3, o4, o5, settle, prior_end,
+            o0, o1, o2, o3, o4, o5, *_flight(fa, fk, i, gx, gy, gz), settle, prior_end,
         )
         if write:
             if touched is not None and (px != x[i, 0] or py != x[i, 1] or pz != x[i, 2] or vx != v[i, 0]
@@ -868,8 +928,10 @@ class TerrainCollision(System):
         scheme = integration_scheme(self.scene)
         self.ballistic = scheme == "exact"
         self.euler = scheme == "euler"  # (its path: the start velocity's chord)
-        #: per terrain, which sides are walls (not continued, flush or higher, by another terrain)
-        self.walls = [edge_walls(t, [o for o in self.terrains if o is not t]) for t in self.terrains]
+        #: per terrain, which sides are walls (not continued, flush or higher, by another terrain),
+        #: made from the heights they had then (remade when a terrain gets new heights: :meth:`_walls`)
+        self._walls_of: tuple[np.ndarray, ...] = ()
+        self.walls = self._walls()
         self._check_starts()
         smallest = min(t.cell for t in self.terrains)
         largest = self._largest_radius()
@@ -878,6 +940,15 @@ class TerrainCollision(System):
                 "", f"particle radius {largest:g} m is larger than the terrain cell {smallest:g} m; "
                 "the single-triangle contact needs radius <= cell (use a coarser terrain cell or smaller particles)",
             )
+
+    def _walls(self) -> list[int]:
+        """:attr:`walls` for the terrains' heights now (from :func:`edge_walls`, made again only
+        when some terrain was given new heights since: ``terrain.heights = new`` keeps a new array)."""
+        heights = tuple(t.heights for t in self.terrains)  # (the arrays themselves: an id can be reused)
+        if len(heights) != len(self._walls_of) or any(a is not b for a, b in zip(heights, self._walls_of)):
+            self._walls_of = heights
+            self.walls = [edge_walls(t, [o for o in self.terrains if o is not t]) for t in self.terrains]
+        return self.walls
 
     def _check_starts(self) -> None:
         """Refuse particles (placed, or an emitter's still to come) that start with their centre under a
@@ -949,10 +1020,22 @@ class TerrainCollision(System):
     def has_work(self) -> bool:
         return bool(getattr(self, "terrains", None)) and super().has_work()
 
+    def _flight_recorded(self) -> bool:
+        """Whether the particles' ``flight_accel``/``flight_rate`` hold this substep's flight: lawine's
+        integrate system is the one running (a plugin integrator does not record them; its
+        particles' paths are rebuilt as free flight under the acting gravity, without drag)."""
+        from systems.integrate import Integrate
+
+        schedule = self.scene.schedule
+        running = [e.system for e in schedule.order.get("integrate", ()) if schedule.is_enabled(e)]
+        return len(running) == 1 and isinstance(running[0], Integrate)
+
     def process(self, dt: float) -> None:
         # the gravity the contact model assumes is the one that acts now (a system may be off)
         g = acting_gravity(self.scene)
         kill = self.outside == "kill"
+        self._walls()
+        recorded = self._flight_recorded()
         for _, (_, vel, _, _) in self.matches():
             b = vel.block
             parallel = self.scene.threads > 1 and b.count >= PARALLEL_MIN
@@ -965,14 +1048,16 @@ class TerrainCollision(System):
             immovable = b.inv_mass[:n] == 0.0
             skip = b.asleep[:n] | immovable if immovable.any() else b.asleep[:n]
             columns = (b.position[:n], b.velocity[:n], b.radius[:n], b.restitution[:n], b.friction[:n], skip)
+            # the flight integration gave each particle (with drag its path is no parabola of g)
+            fa, fk = (b.flight_accel[:n], b.flight_rate[:n]) if recorded else (None, None)
             if len(self.terrains) > 1:
                 collide_terrains(*columns, self.terrains, self.walls, g, dt, self.rest_speed, self.ballistic,
-                                 self.euler, parallel)
+                                 self.euler, parallel, fa, fk)
             else:
                 t = self.terrains[0]
                 outside = kernel(*columns, t.heights, t.clearance(), t.x0, t.z0, t.cell, t.restitution, t.friction,
                                  g[0], g[1], g[2], dt, self.rest_speed, kill, self.ballistic, self.euler,
-                                 self.walls[0])
+                                 self.walls[0], fa=fa, fk=fk)
                 if kill and outside.any():
                     b.kill(outside, LEFT_TERRAIN)
             if kill and len(self.terrains) > 1 and b.count:

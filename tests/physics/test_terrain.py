@@ -161,6 +161,41 @@ def _on_incline(make_scene, angle, mu, dt=DT, substeps=1, v0=0.0):
     return s, s.component("p", ParticleBlock), np.array(p), down
 
 
+@pytest.mark.parametrize(("dt", "drag"), [(DT, "linear = 5.0"), (0.1, "linear = 5.0"), (0.1, "linear = 50.0"),
+                                         (0.1, "cd = 0.47")])
+def test_no_creep_with_air_drag(make_scene, dt, drag):
+    """A particle resting on a slope flatter than its friction angle does not move with air drag on
+    either: friction's share of the substep's motion is what the drag-damped flight moved it,
+    h phi(kh) / G(kh) per unit of dv, not h / 2 (k = c/m = 1.2 and 11.9 1/s here)."""
+    t = math.radians(30.0)
+    n = np.array([math.sin(t), math.cos(t), 0.0])
+    p = [float(c) for c in np.array([-20.0, 20.0 * math.tan(t), 0.0]) + 0.1 * n]
+    s = make_scene(f"""
+[scene]
+dt = {dt}
+[systems.gravity]
+[systems.drag]
+{drag}
+[systems.integrate]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = {{ function = "incline", angle = 30.0, size = [60.0, 4.0], cell = 1.0 }}
+[[entities]]
+name = "p"
+[entities.particles]
+position = [[{p[0]!r}, {p[1]!r}, 0.0]]
+radius = 0.1
+friction = 0.8
+restitution = 0.0
+density = 1000.0
+""")
+    b = s.component("p", ParticleBlock)
+    s.step(round(30.0 / dt))
+    assert np.abs(b.position[0] - p).max() < 1e-9, "static friction holds it exactly"
+    assert np.abs(b.velocity[0]).max() < 1e-9
+
+
 @pytest.mark.parametrize(
     ("angle", "mu", "dt", "substeps"), [(30.0, 0.3, DT, 1), (45.0, 0.5, 1 / 30, 1), (20.0, 0.0, DT, 3)]
 )
@@ -265,6 +300,67 @@ def test_no_tunnelling_through_a_thin_ridge_from_any_start_phase():
         crossed |= x[:, 0] > 0.0
     assert not crossed.any(), f"{crossed.sum()} of {n} start phases came out past the crest"
     assert (x[:, 0] > -1.0).all()  # every one reached the ridge's foot (its face spans x in [-0.5, 0])
+
+
+def _flat_list(rows) -> str:
+    return "[" + ", ".join("[" + ", ".join(repr(float(c)) for c in row) + "]" for row in rows) + "]"
+
+
+def _drag_scene(make_scene, terrain: str, position, velocity, dt: float, drag: str, particles: str):
+    return make_scene(f"""
+[scene]
+dt = {dt}
+[systems.gravity]
+{"[systems.drag]" if drag else ""}
+{drag}
+[systems.integrate]
+[systems.terrain]
+outside = "ignore"
+[[entities]]
+name = "ground"
+terrain = {{ {terrain} }}
+[[entities]]
+name = "p"
+particles = {{ position = {_flat_list(position)}, velocity = {_flat_list(velocity)}, {particles} }}
+""")
+
+
+@pytest.mark.parametrize("drag", ["linear = 10.0", "linear = 30.0", "quadratic = 0.5", "quadratic = 2.0"])
+def test_no_tunnelling_through_a_thin_ridge_with_drag_from_any_start_phase(make_scene, tmp_path, drag):
+    """With air drag the substep's path is no parabola of g: the sweep rebuilds it from the flight
+    integration recorded (flight_accel, flight_rate). 40 start phases over a substep's travel at
+    100 m/s, dt 1/60, into the 5 m ridge: none comes out past its crest."""
+    from engine.dem import write_dem
+
+    heights = np.zeros((5, 21))
+    heights[:, 10] = 5.0
+    write_dem(tmp_path / "ridge.asc", heights, 0.5)
+    dt, n = 1.0 / 60.0, 40
+    x = np.column_stack([-0.6 - np.linspace(0.0, 100.0 * dt, n, endpoint=False), np.ones(n), np.zeros(n)])
+    s = _drag_scene(make_scene, f'file = "{tmp_path / "ridge.asc"}"', x, np.tile([100.0, 0.0, 0.0], (n, 1)), dt,
+                    drag, "radius = 0.05, restitution = 0.0, density = 1000.0")
+    b = s.component("p", ParticleBlock)
+    crest = s.component("ground", Terrain).x0 + 10 * 0.5
+    for _ in range(3):
+        s.step(1)
+        crossed = b.position[:n, 0] >= crest
+        assert not crossed.any(), f"{crossed.sum()} of {n} start phases came out past the crest"
+
+
+@pytest.mark.parametrize("drag", ["", "linear = 10.0", "quadratic = 0.2"])
+def test_a_plateau_side_met_with_drag_is_a_wall(make_scene, drag):
+    """Balls flying at 50 m/s, 1 m above the ground, into the side of a plateau 2 m high, at every
+    start phase of a substep's travel: the side is a wall (none is lifted onto the top), with drag
+    as without."""
+    dt, n = 1.0 / 60.0, 30
+    x = np.column_stack([-0.05 - np.linspace(0.0, 50.0 * dt, n, endpoint=False), np.ones(n), np.zeros(n)])
+    s = _drag_scene(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5, height = 2.0, '
+                    'offset = [10.0, 0.0, 0.0]', x, np.tile([50.0, 0.0, 0.0], (n, 1)), dt, drag,
+                    "radius = 0.05, restitution = 0.5, friction = 0.0, density = 1000.0")
+    b = s.component("p", ParticleBlock)
+    s.step(1)
+    onto = b.position[:n, 1] > 1.5
+    assert not onto.any(), f"{onto.sum()} of {n} lifted onto the plateau"
 
 
 @pytest.mark.parametrize("dam_first", [False, True])
