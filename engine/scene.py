@@ -346,13 +346,19 @@ class Scene:
     def energy(self) -> tuple[float, float]:
         """(kinetic, potential) energy in J of every particle with finite mass.
 
-        K = sum 1/2 m |v|^2;  U = -sum m (g . x), zero at the origin. (inf, not a warning, past the
-        float range.)
+        K = sum 1/2 m |v|^2;  U = -sum m (g . x), zero at the origin, with g the acceleration the
+        enabled gravity systems apply now (:func:`systems.gravity.acting_gravity`: a gravity system's
+        own ``acceleration`` if it has one, else :attr:`gravity`; zero when none runs), the pull the
+        particles feel, so K + U is conserved in free flight. (inf, not a warning, past the float
+        range.)
         """
         with np.errstate(over="ignore", invalid="ignore"):
             return self._energy()
 
     def _energy(self) -> tuple[float, float]:
+        from systems.gravity import acting_gravity
+
+        g = acting_gravity(self)
         kinetic = potential = 0.0
         for _, (vel, mass) in self.components(Velocity, Mass):
             m = mass.mass
@@ -361,7 +367,7 @@ class Scene:
                 m = np.where(finite, m, 0.0)
             v = vel.linear
             kinetic += 0.5 * float(np.einsum("i,ij,ij->", m, v, v))
-            potential -= float(m @ (vel.block.position[: vel.block.count] @ self.gravity))
+            potential -= float(m @ (vel.block.position[: vel.block.count] @ g))
         return kinetic, potential
 
     def nonfinite_report(self) -> str:

@@ -135,3 +135,27 @@ particles = { position = [[0.0, 0.0, 0.0]] }
     s.dt = 0.02
     assert s.frame(0.04) == 2
     assert s.time == pytest.approx(0.08, rel=1e-14)
+
+
+@pytest.mark.parametrize(("gravity_table", "g"), [("acceleration = [0.0, -1.62, 0.0]", -1.62), ("", -9.81)])
+def test_energy_counts_the_pull_the_particles_feel(make_scene, gravity_table, g):
+    """K + U is conserved in free fall with U = -m g . x for the g the gravity system applies (its own
+    ``acceleration`` overriding the scene's): 1 kg dropped from 100 m has m |g| 100 m in all."""
+    s = make_scene(f"""
+[scene]
+dt = 0.01
+[systems.gravity]
+{gravity_table}
+[systems.integrate]
+[[entities]]
+name = "ball"
+particles = {{ position = [[0.0, 100.0, 0.0]], mass = 1.0 }}
+""")
+    total = -g * 100.0
+    k, u = s.energy()
+    assert k == 0.0 and u == pytest.approx(total, rel=1e-12)
+    s.step(100)
+    k, u = s.energy()
+    assert k == pytest.approx(0.5 * (g * s.time) ** 2, rel=1e-9) and k + u == pytest.approx(total, rel=1e-9)
+    s.schedule.set_enabled("gravity", False)  # nothing pulls any more: no potential energy, K is all
+    assert s.energy()[1] == 0.0
