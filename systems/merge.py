@@ -198,14 +198,26 @@ class Merge(System):
         self.collision = CollisionSet()
         self.merged = 0
         self._used = np.zeros(0, dtype=np.bool_)
+        self._revision: int | None = None
+        self._limits()
+
+    def _limits(self) -> None:
+        """``limit`` and ``reach`` from the parameters now: again whenever a physics parameter was
+        given a new value (``scene.physics_revision``: this system's ``max_radius``, the broadphase's
+        ``margin``), so a change while the scene runs acts in the next substep."""
+        if self._revision == self.scene.physics_revision:
+            return
+        self._revision = self.scene.physics_revision
         # With a terrain, merged particles must stay within its cell (the terrain contact needs r <= cell).
         from components.terrain import Terrain
 
         cells = [t.cell for _, (t,) in self.scene.components(Terrain)]
+        #: the largest radius a merge may make, m
         self.limit = min([self.max_radius, *cells])
         # candidates: pairs within the broadphase's margin, where the narrowphase lets a slow approach close
         # its gap (a speculative contact); choose_merges keeps those that overlap or close it this substep
         broadphase = next((e.system for e in self.scene.schedule.fixed if isinstance(e.system, Broadphase)), None)
+        #: how far apart candidates may be, m (the broadphase's margin)
         self.reach = float(getattr(broadphase, "margin", 0.0))
 
     def process(self, dt: float) -> None:
@@ -213,6 +225,7 @@ class Merge(System):
         cs.gather([comps[0].block for _, comps in self.matches()])
         if cs.count < 2:
             return
+        self._limits()
         # in the order the grid walk finds them (cell by cell): the greedy choice favours no half of space
         i, j = self.grid.find(cs.position, cs.radius, cs.asleep, self.reach, self.scene.threads > 1,
                               grouped=False)

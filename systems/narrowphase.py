@@ -970,9 +970,11 @@ class Narrowphase(System):
         self.most_radii = 0.0
         #: contact layers a wake spreads through in its substep (systems.wake_spread)
         self.spread_depth = self._spread_depth()
-        #: the terrains whose resting contacts join the solve (every one, in scene order; none while
-        #: no terrain system runs)
-        self.terrains: list[Terrain] = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
+        #: the terrains whose resting contacts join the solve (every one, in scene order, with
+        #: ``ground``; none while no terrain system runs)
+        self.terrains: list[Terrain] = []
+        self._revision: int | None = None
+        self._follow_params()
         #: free flight is integrated exactly, so an impact's moment of touch can be reconstructed
         scheme = integration_scheme(self.scene)
         self._ballistic = scheme == "exact"
@@ -982,6 +984,24 @@ class Narrowphase(System):
             self.problem("", "needs the broadphase: add [systems.broadphase] to the scene")
         self._check_step()
 
+    def _follow_params(self) -> None:
+        """:attr:`terrains` and :attr:`spread_depth` from ``ground``, ``wake_depth`` and
+        ``keep_sleeping`` now: again whenever a physics parameter was given a new value
+        (``scene.physics_revision``), so a change while the scene runs acts in the next substep. A
+        combination :meth:`_spread_depth` refuses is refused then too (the error names the key)."""
+        if self._revision == self.scene.physics_revision:
+            return
+        running = self._revision is not None
+        self._revision = self.scene.physics_revision
+        self.terrains = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
+        if running and self.wake_depth is not None and self.wake_depth > 0 and not self.keep_sleeping:
+            # (while the scene runs, a refused value stops the step, with the setup's message)
+            from engine.errors import SceneError
+
+            raise SceneError.single(self.scene.spec.file, f"systems.{self.instance_name}.wake_depth",
+                                    self._depth_refusal())
+        self.spread_depth = self._spread_depth()
+
     def _spread_depth(self) -> int:
         """``wake_depth``, or its default: a wake spreads only where the woken sleepers' contacts
         start from the impulses they slept with (``keep_sleeping``); started cold, a few layers of
@@ -990,10 +1010,13 @@ class Narrowphase(System):
         if self.wake_depth is None:
             return WAKE_DEPTH if self.keep_sleeping else 0
         if self.wake_depth > 0 and not self.keep_sleeping:
-            self.problem("wake_depth", f"wake_depth = {self.wake_depth} needs keep_sleeping = true: without the "
-                         "sleepers' kept impulses the layers a wake spreads through start their contacts cold and "
-                         "sag, and wake the heap under them (set keep_sleeping = true, or remove wake_depth)")
+            self.problem("wake_depth", self._depth_refusal())
         return self.wake_depth
+
+    def _depth_refusal(self) -> str:
+        return (f"wake_depth = {self.wake_depth} needs keep_sleeping = true: without the sleepers' kept impulses "
+                "the layers a wake spreads through start their contacts cold and sag, and wake the heap under "
+                "them (set keep_sleeping = true, or remove wake_depth)")
 
     def _check_step(self) -> None:
         """Reject a substep so long that the initial speeds carry particles through each other."""
@@ -1059,6 +1082,7 @@ class Narrowphase(System):
             # cold and sag after the broadphase was off for a moment
             self.contacts = 0
             return
+        self._follow_params()
         self._watch_speeds(cs, dt)  # (with no pair too: particles that passed through each other find none)
         if pairs.count == 0:  # nothing touches (the sleepers' contacts are kept)
             self.contacts = 0

@@ -73,6 +73,19 @@ def test_max_radius_stops_growth(make_scene):
     assert scene.blocks()[0].count == 2
 
 
+def test_max_radius_set_while_the_scene_runs_acts_in_the_next_substep(make_scene):
+    """Two r = 0.15 spheres would merge into r = 0.189; a max_radius of 0.18 given to the running
+    system stops it, as one given in the file does."""
+    scene = _scene(make_scene, [[0.0, 0.0, 0.0], [0.25, 0.0, 0.0]], [[0.0, 0.0, 0.0]], 0.15, 1.0)
+    merge = next(e.system for e in scene.schedule.fixed if e.name == "merge")
+    merge.max_radius = 0.18
+    scene.step()
+    assert scene.blocks()[0].count == 2 and merge.limit == 0.18
+    merge.max_radius = float("inf")
+    scene.step()
+    assert scene.blocks()[0].count == 1
+
+
 def test_merge_across_blocks(make_scene):
     text = MERGE_SCENE.format(pa=[[0.0, 0.0, 0.0]], va=[[1.0, 0.0, 0.0]], ra=0.1, ma=1.0, speed=2.0, extra="",
                               more="") + """

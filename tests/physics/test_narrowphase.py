@@ -739,3 +739,36 @@ def test_most_radii_per_substep_matches_numpy_and_skips_the_immovable():
     expected = float(np.max(np.linalg.norm(v, axis=1)[w > 0] * h / r[w > 0]))
     assert most_radii_per_substep(v, r, w, h) == pytest.approx(expected, rel=1e-14)
     assert most_radii_per_substep(v, r, np.zeros(500), h) == 0.0
+
+
+def test_ground_and_wake_depth_set_while_the_scene_runs_act_in_the_next_substep(make_scene):
+    """``ground`` and ``keep_sleeping``/``wake_depth`` given to the running narrowphase act from its
+    next substep: the ground rows stop with ground = false, and keep_sleeping = false beside an
+    explicit wake_depth is refused then, as in the file (naming the key)."""
+    from engine.errors import SceneError
+
+    s = make_scene("""
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+wake_depth = 2
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = { function = "flat", size = [4.0, 4.0], cell = 0.5 }
+[[entities]]
+name = "balls"
+particles = { position = [[0.0, 0.1, 0.0], [0.0, 0.3, 0.0]], radius = 0.1 }
+""")
+    nps = next(e.system for e in s.schedule.fixed if e.name == "narrowphase")
+    s.step(2)
+    assert len(nps.terrains) == 1
+    nps.ground = False
+    s.step(1)
+    assert nps.terrains == []
+    nps.keep_sleeping = False
+    with pytest.raises(SceneError, match=r"systems\.narrowphase\.wake_depth"):
+        s.step(1)
