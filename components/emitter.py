@@ -55,9 +55,10 @@ class Emitter:
     rate: float | None = None
     #: "random" or "lattice"
     layout: str = "random"
-    #: render-only extra flakes per particle, and how far they scatter, m
+    #: render-only extra flakes per particle, and how far they scatter, m (None: the interpolate
+    #: system's ``jitter`` radii; a scene file's emitter table fills in 3 mean radii)
     followers: int = 0
-    follower_jitter: float = 0.0
+    follower_jitter: float | None = None
     #: particles released so far
     emitted: int = 0
     #: seconds of emission so far, s: (substeps of one length so far) x (that length), plus the

@@ -13,7 +13,7 @@
     friction = 0.3        # Coulomb mu >= 0
     drag = 1.0            # factor >= 0 on the drag system's coefficients (shape), scalar or per particle
     collide = true        # false: no Collider component, collision systems skip the block
-    capacity = 0          # rows to reserve beyond the given particles (for emitters/merging)
+    capacity = 0          # rows to reserve beyond the given particles (for an emitter adding to the block)
 
 The entity gets a :class:`~components.ParticleBlock` and the column components
 :class:`Transform`, :class:`Velocity`, :class:`Mass`, :class:`Elasticity` and,

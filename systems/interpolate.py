@@ -159,8 +159,9 @@ class Interpolate(System):
         """(K, spread in m, spread in radii) for a block: its emitter's followers, else this system's."""
         for em in self._emitters():
             if em.block is block and em.followers > 0:
-                jitter_m = float(em.follower_jitter)
-                return int(em.followers), jitter_m, (0.0 if jitter_m > 0 else self.jitter)
+                if em.follower_jitter is None:  # (an emitter made in code without a scatter)
+                    return int(em.followers), 0.0, self.jitter
+                return int(em.followers), float(em.follower_jitter), 0.0  # metres, 0 included
         return self.followers, 0.0, self.jitter
 
     def _emitters(self) -> list:

@@ -570,3 +570,23 @@ def test_the_emitter_streams_are_not_those_a_plugin_spawns_from_the_scene_genera
     for index in range(3):
         mine = emitter_rng(9, index).random(8)
         assert not any(np.array_equal(mine, other) for other in theirs)
+
+
+@pytest.mark.parametrize(("jitter", "expected"), [("follower_jitter = 0.0", 0.0), ("follower_jitter = 0.5", 0.5),
+                                                  ("", 3 * 0.02)])
+def test_followers_scatter_as_the_emitter_says_zero_included(make_scene, jitter, expected):
+    """The interpolate system draws an emitter's followers within its ``follower_jitter`` metres,
+    an explicit 0 too (all on the flake), and 3 mean radii when the file leaves it out."""
+    table = "count = 5, " + BOX + ", radius = 0.02, followers = 4" + (", " + jitter if jitter else "")
+    s = _emitter_scene(make_scene, table, extra="[systems.interpolate]\njitter = 2.5")
+    interp = next(e.system for e in s.schedule.entries if e.name == "interpolate")
+    k, metres, radii = interp.block_followers(s.component("e", ParticleBlock))
+    assert k == 4 and metres == pytest.approx(expected) and radii == 0.0
+
+
+def test_an_emitter_made_in_code_without_a_scatter_uses_the_interpolate_systems(make_scene):
+    s = _emitter_scene(make_scene, "count = 5, " + BOX + ", radius = 0.02, followers = 4",
+                       extra="[systems.interpolate]\njitter = 2.5")
+    s.component("e", Emitter).follower_jitter = None
+    interp = next(e.system for e in s.schedule.entries if e.name == "interpolate")
+    assert interp.block_followers(s.component("e", ParticleBlock)) == (4, 0.0, 2.5)
