@@ -16,8 +16,8 @@ from engine.errors import LawineError, Problem, SceneError
 #: where each lazily loaded name lives: importing ``engine`` (the ``lawine`` command does, before it
 #: can catch a Ctrl-C) loads no numpy; the first use of a name loads its module
 _LAZY = {
-    **dict.fromkeys(("Array", "Bool", "Choice", "Field", "Float", "Int", "PerParticle", "Str", "StrList", "Vec"),
-                    "engine.schema"),
+    **dict.fromkeys(("Array", "Bool", "Choice", "Custom", "Field", "Float", "Int", "PerParticle", "Str", "StrList",
+                     "Table", "Vec"), "engine.schema"),
     **dict.fromkeys(("FIXED_STAGES", "FRAME_STAGES", "STAGES", "System"), "engine.system"),
     "Scene": "engine.scene",
 }
@@ -29,6 +29,7 @@ __all__ = [
     "Array",
     "Bool",
     "Choice",
+    "Custom",
     "Field",
     "Float",
     "Int",
@@ -40,6 +41,7 @@ __all__ = [
     "Str",
     "StrList",
     "System",
+    "Table",
     "Vec",
 ]
 
