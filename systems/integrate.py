@@ -74,10 +74,11 @@ def integration_scheme(scene) -> str:
 @njit(inline="always")
 def phi_drag(z):  # pragma: no cover - compiled
     """phi(z) = (z - 1 + e^{-z}) / z^2 for z = k h >= 0: the position's share of a constant
-    acceleration under linear drag (x' = x + v G + a h^2 phi(kh)); 1/2 at z = 0. Below z = 0.1 by its
-    series sum_n (-z)^n / (n + 2)! (ten terms: the rest is below 1e-18), else directly (a relative
-    rounding error of a few 1e-15 there)."""
-    if z < 0.1:
+    acceleration under linear drag (x' = x + v G + a h^2 phi(kh)); 1/2 at z = 0. For |z| < 0.1 by
+    its series sum_n (-z)^n / (n + 2)! (ten terms: the rest is below 1e-18), else directly (a
+    relative rounding error of a few 1e-15 there). (At -z: the same share of the flight run
+    backwards, (e^z - 1 - z) / z^2, which the terrain rebuilds a substep's path with.)"""
+    if abs(z) < 0.1:
         term = 0.5  # (-z)^0 / 2!
         total = 0.5
         for n in range(1, 10):

@@ -994,12 +994,12 @@ class Narrowphase(System):
         running = self._revision is not None
         self._revision = self.scene.physics_revision
         self.terrains = [t for _, (t,) in self.scene.components(Terrain)] if self.ground else []
-        if running and self.wake_depth is not None and self.wake_depth > 0 and not self.keep_sleeping:
+        refusal = self._depth_refusal()
+        if running and refusal:
             # (while the scene runs, a refused value stops the step, with the setup's message)
             from engine.errors import SceneError
 
-            raise SceneError.single(self.scene.spec.file, f"systems.{self.instance_name}.wake_depth",
-                                    self._depth_refusal())
+            raise SceneError.single(self.scene.spec.file, f"systems.{self.instance_name}.wake_depth", refusal)
         self.spread_depth = self._spread_depth()
 
     def _spread_depth(self) -> int:
@@ -1009,11 +1009,15 @@ class Narrowphase(System):
         wake in turn: a nudge would collapse the heap."""
         if self.wake_depth is None:
             return WAKE_DEPTH if self.keep_sleeping else 0
-        if self.wake_depth > 0 and not self.keep_sleeping:
-            self.problem("wake_depth", self._depth_refusal())
+        refusal = self._depth_refusal()
+        if refusal:
+            self.problem("wake_depth", refusal)
         return self.wake_depth
 
     def _depth_refusal(self) -> str:
+        """Why ``wake_depth`` cannot be had with ``keep_sleeping`` as they are ("" when it can)."""
+        if self.wake_depth is None or self.wake_depth <= 0 or self.keep_sleeping:
+            return ""
         return (f"wake_depth = {self.wake_depth} needs keep_sleeping = true: without the sleepers' kept impulses "
                 "the layers a wake spreads through start their contacts cold and sag, and wake the heap under "
                 "them (set keep_sleeping = true, or remove wake_depth)")

@@ -179,22 +179,6 @@ LEFT_TERRAIN = "left terrain"
 
 
 @njit(inline="always")
-def _grow_share(z):  # pragma: no cover - compiled
-    """psi(z) = (e^z - 1 - z) / z^2 for z >= 0 (1/2 at z = 0): by its series sum_n z^n / (n + 2)!
-    below z = 0.1 (ten terms), else directly. Capped at z = 50 (a drag that took e^50 of the speed
-    off in a substep: the path back is far beyond anything the sweep could use)."""
-    z = min(z, 50.0)
-    if z < 0.1:
-        term = 0.5
-        total = 0.5
-        for n in range(1, 10):
-            term *= z / (n + 2)
-            total += term
-        return total
-    return (math.expm1(z) - z) / (z * z)
-
-
-@njit(inline="always")
 def _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, kr, sigma, h, scheme):  # pragma: no cover - compiled
     """Where the particle was ``sigma`` seconds before the end of the substep ``h``, and how fast, on the
     path integration followed, with the acceleration ``g`` (m/s^2) and linear drag rate ``kr`` (1/s)
@@ -203,13 +187,15 @@ def _back_along(px, py, pz, vx, vy, vz, gx, gy, gz, kr, sigma, h, scheme):  # pr
 
         v(-s) = v e^{kr s} - g E,   x(-s) = x - v E + g s^2 psi(kr s),   E = (e^{kr s} - 1) / kr
 
-    (psi: :func:`_grow_share`; the same flight as :func:`systems.integrate.integrate_exact`);
+    (psi(z) = :func:`systems.integrate.phi_drag` at -z, the flight of
+    :func:`systems.integrate.integrate_exact` run backwards; kr s capped at 50, a drag that took e^50
+    of the speed off in a substep: the path back is far beyond anything the sweep could use);
     1 (symplectic Euler) the straight chord at the end velocity, x - v s; 2 (explicit Euler) the
     straight chord at the start velocity v - g h, x - (v - g h) s, and v - g s."""
     if scheme == 0 and kr > 0.0:
         z = min(kr * sigma, 50.0)
         grow = math.expm1(z) / kr  # E, s
-        pos = sigma * sigma * _grow_share(z)  # s^2
+        pos = sigma * sigma * phi_drag(-z)  # s^2
         up = math.exp(z)
         return (px - vx * grow + gx * pos, py - vy * grow + gy * pos, pz - vz * grow + gz * pos,
                 vx * up - gx * grow, vy * up - gy * grow, vz * up - gz * grow)
