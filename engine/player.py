@@ -14,7 +14,8 @@ window, and the HUD shows the slowdown (simulated seconds per wall second).
 
 Headless mode (``--headless``, or no display at all) runs the *same* frame
 code offscreen through pyglet's EGL backend, with a fixed 1/60 s per frame so
-the result does not depend on the machine's speed. ``--keys`` dispatches input
+the result does not depend on the machine's speed, and writes the last frame to
+``--screenshot`` (default ``lawine-<scene>.png`` in the current folder), printing its path. ``--keys`` dispatches input
 events at given frames: ``KEY@FRAME`` (pyglet key names: ``F1``, ``Tab``,
 ``Space``, ``.``, ``R``, ``H``), ``drag:DX:DY@FRAME`` (left-button drag: orbit),
 ``rdrag:DX:DY@FRAME`` (right-button drag: pan) and ``scroll:CLICKS@FRAME``.
@@ -115,7 +116,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames", type=int, default=None, help="headless: frames to render (default: [view] frames, 120)"
     )
-    parser.add_argument("--screenshot", type=Path, default=None, help="headless: write the last frame to this PNG")
+    parser.add_argument("--screenshot", type=Path, default=None, help="headless: write the last frame to this PNG "
+                        "(default: lawine-<scene>.png in the current folder)")
     parser.add_argument(
         "--keys", default="", help='headless: input events, e.g. "F1@10,Tab@20,drag:80:0@30,scroll:2@40"'
     )
@@ -143,8 +145,8 @@ def main(args: argparse.Namespace) -> int:
     no_display = not headless and not has_display()
     if no_display:
         headless = True
-        if screenshot is None:
-            screenshot = Path.cwd() / f"lawine-{path.stem}.png"
+    if headless and screenshot is None:  # a headless run always leaves its last frame: lawine-<scene>.png here
+        screenshot = Path.cwd() / f"lawine-{path.stem}.png"
     if not headless:  # (a window is played by hand, until Esc: frames, events and a last frame are headless's)
         given = [flag for flag, value in (("--frames", args.frames), ("--screenshot", args.screenshot),
                                           ("--keys", args.keys)) if value]

@@ -328,3 +328,13 @@ particles = { position = [[0.0, 0.5, 0.0], [1.0, 0.8, 0.5], [-1.0, 0.4, -0.5]], 
         assert r.returncode == 0, r.stderr
         shots.append(_read_png(shot))
     assert np.abs(shots[0] - shots[1]).max() == 0.0
+
+
+def test_headless_without_a_screenshot_flag_writes_the_last_frame_here_and_prints_its_path(tmp_path):
+    # (it used to render its frames and write nothing at all)
+    r = run_lawine("play", str(SCENES / "freefall.toml"), "--headless", "--frames", "2", "--size", "64x48",
+                   cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    shot = tmp_path / "lawine-freefall.png"
+    assert r.stdout.strip().splitlines() == [str(shot)]
+    assert _read_png(shot).shape == (48, 64, 3)
