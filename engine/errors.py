@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["LawineError", "NonFiniteStateError", "Problem", "SceneError", "printable", "raised_at"]
+__all__ = ["LawineError", "NonFiniteStateError", "Problem", "SceneError", "print_warnings", "printable", "raised_at"]
 
 
 def printable(text: str) -> str:
@@ -22,6 +22,14 @@ def printable(text: str) -> str:
     if text.isprintable():
         return text
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def print_warnings(warnings: list[Problem]) -> None:
+    """Print a scene's warnings (:attr:`engine.scene.Scene.warnings`) to stderr, one line each."""
+    import sys
+
+    for warning in warnings:
+        print(f"lawine: warning: {printable(str(warning))}", file=sys.stderr)
 
 
 def raised_at(err: BaseException) -> str:

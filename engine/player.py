@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from engine.errors import LawineError, NonFiniteStateError, SystemFailedError
+from engine.errors import LawineError, NonFiniteStateError, SystemFailedError, print_warnings
 from engine.keys import key_name, unknown_key
 
 __all__ = ["BINDINGS", "FRAME_SYSTEMS", "Binding", "Player", "configure", "key_name", "main", "parse_events"]
@@ -155,6 +155,7 @@ def main(args: argparse.Namespace) -> int:
     if screenshot is not None:  # refused before any frame is drawn, as --out is by lawine run
         _check_screenshot(screenshot, "--screenshot" if args.screenshot is not None else "the screenshot")
     player = Player(path, size=size, headless=headless, samples=args.samples)
+    print_warnings(player.scene.warnings)
     played = False
     try:
         if headless:

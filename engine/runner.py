@@ -199,6 +199,7 @@ def _ensure_flow_maps(spec) -> tuple[type, str | None]:
 
 
 def main(args: argparse.Namespace) -> int:
+    from engine.errors import print_warnings
     from engine.output import check_writable, check_writable_file, check_writable_folder, write_npz
     from engine.scene import Scene
     from engine.scenefile import read_scene
@@ -236,6 +237,7 @@ def main(args: argparse.Namespace) -> int:
         mine = f"systems.{added}"
         raise SceneError([Problem(p.file, "--maps", p.message) if p.key == mine or p.key.startswith(mine + ".")
                           else p for p in err.problems]) from None
+    print_warnings(scene.warnings)
     try:
         n = _steps_for(scene, args.duration, args.steps)
         if not args.quiet:
@@ -301,10 +303,10 @@ def main(args: argparse.Namespace) -> int:
             raise LawineError(maps_error)
         if result.failed:
             kept = [str(p) for p in (args.out, None if maps_error else args.maps) if p is not None]
-            print(f"lawine: error: {printable(str(args.scene))}: {printable(result.failed)}", file=sys.stderr)
-            print(f"lawine: stopped at t = {scene.time:.4g} s"
-                  + (f"; the results so far were written ({', '.join(kept)}, marked failed)" if kept else ""),
-                  file=sys.stderr)
+            # one line: the error, then where it stopped and what was kept
+            print(f"lawine: error: {printable(str(args.scene))}: {printable(result.failed)} (stopped at t = "
+                  f"{scene.time:.4g} s" + (f"; the results so far were written: {', '.join(kept)}, marked failed"
+                                           if kept else "") + ")", file=sys.stderr)
             if maps_error:
                 print(f"lawine: error: {maps_error}", file=sys.stderr)
             return 2

@@ -105,6 +105,8 @@ class Scene:
         self.entities: dict[str, int] = {}
         self.clock = FixedClock(self.dt)
         self._problems = []
+        #: what works but is likely not meant (:meth:`report_warning`); the commands print these
+        self.warnings: list[Problem] = []
         if self.threads > 1:
             from engine.jit import set_threads
 
@@ -182,6 +184,35 @@ class Scene:
             except BaseException as err:  # a plugin's setup (sys.exit too): report it, do not end
                 self.report_problem(f"systems.{entry.name}", f"setup failed: {type(err).__name__}: {err}")
         self._raise_problems()
+        self._check_silent()
+
+    def _check_silent(self) -> None:
+        """Warn about a scene that runs but does less than it says: particles that nothing moves, a
+        terrain that nothing collides with. (A switched-off system is a choice, not a slip.)"""
+        from components.emitter import Emitter
+        from components.terrain import Terrain
+        from systems.terrain import TerrainCollision
+
+        entries = self.schedule.entries
+        moves = any(e.stage == "integrate" for e in entries)
+        has_particles = self.particle_count > 0 or bool(esper.get_component(Emitter))
+        if has_particles and not moves:
+            self.report_warning("systems", "no system of the integrate stage: nothing moves the particles "
+                                           "(add [systems.integrate])")
+        if any(isinstance(e.system, TerrainCollision) for e in entries):
+            return
+        for entity in self.spec.entities:
+            if "terrain" in entity.tables and entity.name in self.entities and \
+                    esper.try_component(self.entities[entity.name], Terrain) is not None and has_particles:
+                self.report_warning(f"entities[{entity.index}].terrain",
+                                    "no terrain system in the scene: particles pass through this terrain "
+                                    "(add [systems.terrain])")
+
+    def report_warning(self, key: str, message: str) -> None:
+        """Record something that works but is likely not meant (:attr:`warnings`), once."""
+        warning = Problem(self.spec.file, key, message)
+        if warning not in self.warnings:
+            self.warnings.append(warning)
 
     def _check_emitters_run(self) -> None:
         """An emitter with a rate needs a system that releases its particles (the emitter system);

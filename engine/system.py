@@ -112,6 +112,12 @@ class System(esper.Processor):
         where = f"systems.{self.instance_name}"
         self.scene.report_problem(f"{where}.{key}" if key else where, message)
 
+    def warning(self, key: str, message: str) -> None:
+        """Report something in the scene that works but is likely not what was meant (a system set up to
+        do nothing); the commands print it as ``lawine: warning: <file>: systems.<name>.<key>: ...``."""
+        where = f"systems.{self.instance_name}"
+        self.scene.report_warning(f"{where}.{key}" if key else where, message)
+
     def matches(self) -> list[tuple[int, tuple[Any, ...]]]:
         """The (entity, components) pairs of the query, from esper's cache."""
         if not self.query:

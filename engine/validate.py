@@ -7,7 +7,9 @@
 A scene is valid when it parses, every key is known and well-typed, every
 system and resource can be loaded, and the scene builds (systems' own checks
 included). Each problem is printed as ``file: key.path: what is wrong``;
-the exit status is 2 if any file has a problem.
+the exit status is 2 if any file has a problem. A scene that builds but does less
+than it says (particles that nothing moves, a terrain that nothing collides with,
+a drag with every coefficient 0) is still ok, with a ``lawine: warning:`` line.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from engine.errors import SceneError, SystemFailedError, printable
+from engine.errors import SceneError, SystemFailedError, print_warnings, printable
 
 __all__ = ["configure", "main"]
 
@@ -37,6 +39,7 @@ def main(args: argparse.Namespace) -> int:
                 print(f"lawine: error: {printable(str(problem))}", file=sys.stderr)
             status = 2
             continue
+        print_warnings(scene.warnings)
         counts = (
             _plural(len(scene.schedule.entries), "system"),
             _plural(len(scene.entities), "entity", "entities"),

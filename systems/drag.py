@@ -141,6 +141,19 @@ class Drag(System):
     air_density: float
     wind: np.ndarray | None
 
+    def _acts(self) -> bool:
+        """Whether some coefficient is set: with all of them 0 (the defaults) drag does nothing."""
+        return (self.linear > 0.0 or self.viscosity > 0.0 or self.quadratic > 0.0
+                or (self.cd > 0.0 and self.air_density > 0.0))
+
+    def setup(self) -> None:
+        if not self._acts():
+            self.warning("", "every coefficient is 0 (linear, viscosity, quadratic, cd with air_density): "
+                             "this drag does nothing; set cd = 0.47 for spheres")
+
+    def has_work(self) -> bool:
+        return self._acts() and super().has_work()
+
     def process(self, dt: float) -> None:
         # (every parameter read each substep: a new value set while the scene runs acts at once)
         w = np.zeros(3) if self.wind is None else np.asarray(self.wind, dtype=np.float64)

@@ -919,13 +919,7 @@ class TerrainCollision(System):
         self._walls_of: tuple[np.ndarray, ...] = ()
         self.walls = self._walls()
         self._check_starts()
-        smallest = min(t.cell for t in self.terrains)
-        largest = self._largest_radius()
-        if largest > smallest:
-            self.problem(
-                "", f"particle radius {largest:g} m is larger than the terrain cell {smallest:g} m; "
-                "the single-triangle contact needs radius <= cell (use a coarser terrain cell or smaller particles)",
-            )
+        self._check_radii()
 
     def _walls(self) -> list[int]:
         """:attr:`walls` for the terrains' heights now (from :func:`edge_walls`, made again only
@@ -990,18 +984,29 @@ class TerrainCollision(System):
                     'remove them in it (move them over a terrain, or set [systems.terrain] outside = "ignore")')
                 return
 
-    def _largest_radius(self) -> float:
-        largest = 0.0
+    def _check_radii(self) -> None:
+        """Refuse particles (placed, or an emitter's still to come) larger than the finest terrain cell,
+        at the radius key of the entity that has them: the contact takes the one triangle under the
+        centre, so a sphere must not reach past the triangles around it."""
+        from components.emitter import Emitter
+
+        smallest = min(t.cell for t in self.terrains)
+        names = [e.name for e in self.scene.spec.entities]
+        emitters = {id(em.block): em for _, (em,) in self.scene.components(Emitter)}
         for _, (col,) in self.scene.components(Collider):
-            if col.count:
-                largest = max(largest, float(col.radius.max()))
-        try:
-            from components.emitter import Emitter
-        except ImportError:  # pragma: no cover - emitter module absent
-            return largest
-        for _, (em,) in self.scene.components(Emitter):
-            largest = max(largest, em.max_radius)
-        return largest
+            block = col.block
+            placed = float(col.radius.max()) if col.count else 0.0
+            em = emitters.get(id(block))
+            coming = em.max_radius if em is not None else 0.0
+            largest = max(placed, coming)
+            if largest <= smallest:
+                continue
+            table = "emitter" if coming >= placed else "particles"
+            k = names.index(block.name) if block.name in names else None
+            key = f"entities[{k}].{table}.radius" if k is not None else f"entities.{block.name}"
+            self.scene.report_problem(
+                key, f"radius {largest:g} m is larger than the terrain cell {smallest:g} m: the terrain's "
+                "single-triangle contact needs radius <= cell (use a coarser terrain cell or smaller particles)")
 
     def has_work(self) -> bool:
         return bool(getattr(self, "terrains", None)) and super().has_work()

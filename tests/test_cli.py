@@ -165,10 +165,11 @@ particles = {{ position = [[0.0, 1.0, 0.0], [1.0, 1.0, 0.0]] }}
                    env={"PYTHONPATH": str(ROOT / "tests")})
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     lines = [line for line in r.stderr.splitlines() if line.startswith("lawine:")]
-    assert len(lines) == 2 and lines[0].startswith(f"lawine: error: {scene}: ") and expected in lines[0], lines
-    assert "results so far were written" in lines[1] and "marked failed" in lines[1]
+    # one line: the error, where it stopped, what was kept
+    assert len(lines) == 1 and lines[0].startswith(f"lawine: error: {scene}: ") and expected in lines[0], lines
+    assert lines[0].endswith(f"(stopped at t = 0.03 s; the results so far were written: {out}, marked failed)")
     d = np.load(out)
-    assert str(d["failed"]) == lines[0].removeprefix(f"lawine: error: {scene}: ")
+    assert lines[0].removeprefix(f"lawine: error: {scene}: ").startswith(str(d["failed"]) + " (stopped at")
     assert not bool(d["interrupted"]) and int(d["failed_step"]) == 4 and float(d["t"]) == pytest.approx(0.03)
     # the time series ends at the last whole step; the state is as step 4 left it
     np.testing.assert_allclose(d["series_t"], [0.0, 0.01, 0.02, 0.03])
@@ -511,3 +512,46 @@ def test_a_bad_numba_thread_count_in_the_environment_is_one_error_line(value):
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.strip() == (f"lawine: error: NUMBA_NUM_THREADS={value!r}: expected a whole number >= 1 "
                                 "(numba's thread pool size), or leave it unset for one thread per core")
+
+
+@pytest.mark.parametrize(("text", "key", "said"), [
+    # particles and no integration: nothing moves them (it ran and wrote a still scene, silently)
+    ("[systems.gravity]\n[[entities]]\nname = 'p'\nparticles = { position = [[0.0, 1.0, 0.0]] }\n",
+     "systems", "nothing moves the particles"),
+    # a terrain and no terrain system: particles fall through it
+    ("[systems.gravity]\n[systems.integrate]\n[[entities]]\nname = 'ground'\n[entities.terrain]\n"
+     "function = 'flat'\nsize = [10.0, 10.0]\ncell = 1.0\n[[entities]]\nname = 'p'\n"
+     "particles = { position = [[5.0, 1.0, 5.0]] }\n",
+     "entities[0].terrain", "particles pass through this terrain"),
+    # a drag table with every coefficient at its default 0
+    ("[systems.gravity]\n[systems.drag]\n[systems.integrate]\n[[entities]]\nname = 'p'\n"
+     "particles = { position = [[0.0, 1.0, 0.0]] }\n",
+     "systems.drag", "this drag does nothing"),
+])
+@pytest.mark.parametrize("command", ["validate", "run"])
+def test_a_scene_that_does_less_than_it_says_runs_with_one_warning_line(tmp_path, text, key, said, command):
+    scene = tmp_path / "silent.toml"
+    scene.write_text(text)
+    args = ("validate", str(scene)) if command == "validate" else ("run", str(scene), "--steps", "2", "--quiet")
+    r = run_lawine(*args)
+    assert r.returncode == 0, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"lawine: warning: {scene}: {key}: ") and said in line, line
+
+
+def test_the_shipped_scenes_have_no_warnings():
+    r = run_lawine("validate", *(str(p) for p in sorted(SCENES.glob("*.toml"))))
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+
+
+def test_a_drag_with_every_coefficient_zero_does_not_run():
+    from engine.scene import Scene
+
+    with Scene.from_toml("[systems.drag]\n[systems.integrate]\n[[entities]]\nname = 'p'\n"
+                         "particles = { position = [[0.0, 1.0, 0.0]], velocity = [[3.0, 0.0, 0.0]] }\n") as scene:
+        scene.step(3)
+        drag = scene.schedule.by_name["drag"]
+        assert drag.runs == 0 and drag.skipped > 0
+        scene.schedule.by_name["drag"].system.cd = 0.47  # set while the scene runs: it acts from then on
+        scene.step(1)
+        assert drag.runs == 1 and scene.snapshot()["velocity"][0, 0] < 3.0

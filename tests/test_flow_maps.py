@@ -243,7 +243,7 @@ def test_run_writes_maps_as_esri_grids(tmp_path):
 def _falling_scene(tmp_path):
     scene = tmp_path / "s.toml"
     scene.write_text(SCENE.format(positions=[[0.0, 1.0, 0.0], [2.0, 1.0, 0.0]]).replace(
-        "[systems.flow_maps]\n", "[systems.gravity]\n[systems.integrate]\n[systems.flow_maps]\n"))
+        "[systems.flow_maps]\n", "[systems.gravity]\n[systems.integrate]\n[systems.terrain]\n[systems.flow_maps]\n"))
     return scene
 
 
@@ -539,7 +539,8 @@ def test_a_run_the_guard_stops_still_writes_finite_maps_marked_failed(tmp_path):
     r = run_lawine("run", str(scene), "--steps", "60", "--quiet", "--maps", str(tmp_path / "m"),
                    env={"PYTHONPATH": str(ROOT / "tests")})
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-    assert "non-finite state after system 'poison'" in r.stderr.splitlines()[0]
+    errors = [line for line in r.stderr.splitlines() if line.startswith("lawine: error:")]
+    assert len(errors) == 1 and "non-finite state after system 'poison'" in errors[0], r.stderr
     summary = json.loads((tmp_path / "m" / "runout.json").read_text())
     assert summary["failed"] and summary["max_speed_m_s"] == pytest.approx(2.0)
 

@@ -479,5 +479,6 @@ def test_keyboard_interrupt_raised_by_a_system_in_a_run_is_its_failure_and_the_r
     r = run_lawine("run", str(path), "--steps", "3", "--out", str(out), cwd=tmp_path)
     lines = _error_lines(r)
     assert r.returncode == 2, r.stderr
-    assert lines[0] == f"lawine: error: {path}: systems.x: failed while running: raised KeyboardInterrupt"
+    assert lines == [f"lawine: error: {path}: systems.x: failed while running: raised KeyboardInterrupt (stopped at "
+                     f"t = 0 s; the results so far were written: {out}, marked failed)"]
     assert str(np.load(out)["failed"]) == "systems.x: failed while running: raised KeyboardInterrupt"

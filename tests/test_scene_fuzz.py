@@ -108,7 +108,9 @@ def test_one_broken_value_gives_clear_errors_and_no_traceback(tmp_path: Path, na
             if not isinstance(value, str):  # (a long string value may be quoted back whole)
                 assert all(len(line) < len(str(path)) + 400 for line in lines), (shown, lines)
             continue
-        assert lines == [], (shown, lines)
+        # a scene that builds says at most what it does less of than it says (a drag with no coefficient)
+        warned = f"lawine: warning: {path}: "
+        assert all(line.startswith(warned) for line in lines), (shown, lines)
         if name in RUN_TOO:
             rc, lines = _lawine("run", str(path), "--steps", "2", "--quiet", "--out", str(tmp_path / "out.npz"))
-            assert rc in (0, 2) and all(line.startswith("lawine: error: ") for line in lines), (shown, lines)
+            assert rc in (0, 2) and all(line.startswith(("lawine: error: ", warned)) for line in lines), (shown, lines)

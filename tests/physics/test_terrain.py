@@ -728,10 +728,18 @@ def test_outside_ignore_keeps_particles_finite(make_scene):
     assert b.position[0, 1] < -1.0
 
 
-def test_radius_larger_than_cell_is_an_error(make_scene):
-    with pytest.raises(SceneError, match=r"radius 0\.8 m is larger than the terrain cell 0\.5 m"):
+def test_radius_larger_than_cell_is_an_error_at_the_radius_key(make_scene):
+    # (it was said at systems.terrain, which has no radius to fix)
+    with pytest.raises(SceneError, match=r"entities\[1\]\.particles\.radius: radius 0\.8 m is larger than the "
+                                         r"terrain cell 0\.5 m"):
         _scene(make_scene, 'function = "flat", size = [4.0, 4.0], cell = 0.5',
                "position = [[0.0, 2.0, 0.0]], radius = 0.8")
+    # an emitter's largest radius counts before it releases anything
+    with pytest.raises(SceneError, match=r"entities\[1\]\.emitter\.radius: radius 0\.7 m is larger"):
+        make_scene("[systems.emitter]\n[systems.terrain]\n[[entities]]\nname = 'ground'\n"
+                   "terrain = { function = 'flat', size = [4.0, 4.0], cell = 0.5 }\n[[entities]]\nname = 'snow'\n"
+                   "[entities.emitter]\nbox = { min = [-1.0, 2.0, -1.0], max = [1.0, 3.0, 1.0] }\ncount = 3\n"
+                   "rate = 10.0\nradius = 0.7\n")
 
 
 def test_terrain_system_without_terrain_is_an_error(make_scene):

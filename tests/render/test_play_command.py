@@ -274,7 +274,7 @@ particles = {{ position = [[0.0, 1.0, 0.0], [1.0, 1.0, 0.0]] }}
 @pytest.mark.parametrize("command", ["play", "run"])
 def test_a_plugin_that_raises_in_reset_or_close_is_one_error_line(tmp_path, plugin, said, command):
     scene = tmp_path / "s.toml"
-    scene.write_text(f'[systems.w]\nsystem = "probes:{plugin}"\n[[entities]]\nname = "p"\n'
+    scene.write_text(f'[systems.integrate]\n[systems.w]\nsystem = "probes:{plugin}"\n[[entities]]\nname = "p"\n'
                      'particles = { position = [[0.0, 0.0, 0.0]] }\n')
     if command == "play":
         args = ("play", str(scene), "--headless", "--frames", "5", "--size", "64x48", "--keys", "R@2",
