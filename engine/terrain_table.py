@@ -31,6 +31,7 @@ scene is also ``scene.resources["terrain"]`` (emitters place particles on it).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -143,12 +144,6 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
         if suffix == ".asc":
             from engine.dem import read_dem
 
-            if values["cell"] is not None:
-                ctx.problem(f"{key}.cell", "a DEM has its own cellsize; remove cell")
-                return None
-            if values["up"] is not None:
-                ctx.problem(f"{key}.up", "up is for OBJ meshes; a DEM's heights are its values")
-                return None
             dem = read_dem(path)
             nrows, ncols = dem.shape
             if values["anchor"] == "file":  # (None: the default, "center")
@@ -159,11 +154,6 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
             return dem.heights, dem.cellsize, x0, z0, (dem.east0, dem.north0), dem.nodata
         if suffix == ".obj":
             from engine.obj_terrain import ObjCellError, obj_heightfield
-
-            if values["anchor"] is not None:
-                ctx.problem(f"{key}.anchor", "anchor is for DEMs (.asc); an OBJ mesh keeps its own coordinates "
-                            "(move it with offset)")
-                return None
 
             try:
                 heights, cell, x0, z0, holes = obj_heightfield(path, values["cell"], values["up"])
@@ -188,21 +178,31 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         if "file" in values and "function" in values:  # both valid but both or neither given
             ctx.problem(key, "give exactly one of file and function")
         return
+    # keys of the other kind of terrain: every one is said (then nothing is built)
+    misplaced = len(ctx.problems)
     if has_file and values["size"] is not None:
         ctx.problem(f"{key}.size", "size is for functions; a file has its own extent")
-        return
     if has_file:
         for k in FUNCTION_KEYS:
             if values[k] is not None:
                 ctx.problem(f"{key}.{k}", f"{k} is for function terrains; a file has its own heights (move it "
                             "with offset)")
-                return
+        suffix = Path(values["file"]).suffix.lower()
+        if suffix == ".asc" and values["cell"] is not None:
+            ctx.problem(f"{key}.cell", "a DEM has its own cellsize; remove cell")
+        if suffix == ".asc" and values["up"] is not None:
+            ctx.problem(f"{key}.up", "up is for OBJ meshes; a DEM's heights are its values")
+        if suffix == ".obj" and values["anchor"] is not None:
+            ctx.problem(f"{key}.anchor", "anchor is for DEMs (.asc); an OBJ mesh keeps its own coordinates "
+                        "(move it with offset)")
     if has_function and values["up"] is not None:
         ctx.problem(f"{key}.up", "up is for OBJ meshes; a function's heights are y")
-        return
     if has_function and values["anchor"] is not None:
         ctx.problem(f"{key}.anchor", "anchor is for DEMs (.asc); a function terrain is centred at x = z = 0 "
                     "(move it with offset)")
+    if len(ctx.problems) > misplaced:
+        if has_function:
+            _function_keys(values, ctx, key)  # (and a key of another function's: said in the same go)
         return
     grid = _from_file(values, ctx, key) if has_file else _from_function(values, ctx, key)
     if grid is None:

@@ -147,7 +147,8 @@ class Drag(System):
                 or (self.cd > 0.0 and self.air_density > 0.0))
 
     def setup(self) -> None:
-        if not self._acts():
+        own = self.scene.schedule.by_name.get(self.instance_name)
+        if not self._acts() and (own is None or own.enabled):  # (switched off in the scene: a choice)
             self.warning("", "every coefficient is 0 (linear, viscosity, quadratic, cd with air_density): "
                              "this drag does nothing; set cd = 0.47 for spheres")
 

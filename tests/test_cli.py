@@ -539,6 +539,14 @@ def test_a_scene_that_does_less_than_it_says_runs_with_one_warning_line(tmp_path
     assert line.startswith(f"lawine: warning: {scene}: {key}: ") and said in line, line
 
 
+def test_a_system_switched_off_in_the_scene_gets_no_warning(tmp_path):
+    scene = tmp_path / "off.toml"
+    scene.write_text("[systems.gravity]\n[systems.drag]\nenabled = false\n[systems.integrate]\n[[entities]]\n"
+                     "name = 'p'\nparticles = { position = [[0.0, 1.0, 0.0]] }\n")
+    r = run_lawine("validate", str(scene))
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+
+
 def test_the_shipped_scenes_have_no_warnings():
     r = run_lawine("validate", *(str(p) for p in sorted(SCENES.glob("*.toml"))))
     assert r.returncode == 0 and r.stderr == "", r.stderr

@@ -151,6 +151,13 @@ def open_window(
 
 def _no_context(headless: bool, err: Exception) -> GLContextError:
     what = f"{type(err).__name__}: {err}".splitlines()[0]
+    if type(err).__name__ == "ContextException":
+        # the libraries loaded, but no context came: pyglet asks for 3.3 (its own hidden window too,
+        # when it is imported), so a driver older than that ends here, not at check_version
+        return GLContextError(
+            f"cannot create an OpenGL {MIN_GL[0]}.{MIN_GL[1]} context ({what}): the graphics driver gives "
+            f"an older OpenGL or none" + (f" (Debian packages: {EGL_PACKAGES})" if headless else
+                                          "; update it, or run with --headless to render offscreen to a PNG"))
     if headless:
         return GLContextError(
             f"cannot create a headless OpenGL context (EGL) ({what}); install the Debian packages {EGL_PACKAGES}"

@@ -754,3 +754,17 @@ def test_a_broken_gzip_mesh_is_one_error_naming_the_file(tmp_path, fault):
     path.write_bytes(data)
     with pytest.raises(ObjTerrainError, match=rf"{tmp_path}/flake\.obj\.gz: not readable: "):
         load_obj_mesh(path)
+
+
+@pytest.mark.parametrize(("table", "keys"), [
+    ("file = 'FILE'\nangle = 45.0\nup = 'z'\ncell = 2.0\nsize = [4.0, 4.0]", ["size", "angle", "up", "cell"]),
+    ("function = 'incline'\nbumpiness = 0.3\nanchor = 'center'\nup = 'y'", ["up", "anchor", "bumpiness"]),
+])
+def test_every_key_that_means_nothing_in_a_terrain_table_is_said_at_once(make_scene, tmp_path, table, keys):
+    # (only the first was said: fix it, rerun, meet the next)
+    plane = tmp_path / "plane.asc"
+    plane.write_text("ncols 2\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n0 0\n0 0\n")
+    with pytest.raises(SceneError) as err:
+        make_scene(f"[[entities]]\nname = 'g'\n[entities.terrain]\n{table.replace('FILE', str(plane))}\n")
+    said = [p.key.removeprefix("entities[0].terrain.") for p in err.value.problems]
+    assert set(keys) <= set(said), said

@@ -338,3 +338,14 @@ def test_headless_without_a_screenshot_flag_writes_the_last_frame_here_and_print
     shot = tmp_path / "lawine-freefall.png"
     assert r.stdout.strip().splitlines() == [str(shot)]
     assert _read_png(shot).shape == (48, 64, 3)
+
+
+def test_a_driver_older_than_opengl_3_3_is_said_as_such(tmp_path):
+    # Mesa made to claim OpenGL 3.0: pyglet's 3.3 context is refused (it was said as missing packages)
+    shot = tmp_path / "old.png"
+    r = run_lawine("play", str(SCENES / "bounce.toml"), "--headless", "--frames", "2", "--size", "32x32",
+                   "--screenshot", str(shot), env={"MESA_GL_VERSION_OVERRIDE": "3.0"})
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("lawine: error: cannot create an OpenGL 3.3 context (") and "older OpenGL" in line, line
+    assert not shot.exists()
