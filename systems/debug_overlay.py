@@ -125,15 +125,15 @@ def drawn_flakes(scene: Any, rc: Any) -> np.ndarray:
     """The simulated flakes as drawn, rows ``x, y, z, r`` in the world (m, float64), one per live
     particle in block order.
 
-    The interpolated instances of this frame when they are current (stored relative to the render
-    origin: it is added back); when they are not (the interpolate system switched off, so they hold
-    an older frame, perhaps with another count of particles), the particles' own positions: an
-    overlay then still matches the live columns row for row.
+    The interpolated instances when they were filled this frame (stored relative to the render
+    origin: it is added back); when they were not (the interpolate system switched off, so they hold
+    an older frame: other rows after a re-sort or a kill, older positions), the particles' own
+    positions: an overlay then still matches the live columns row for row.
     """
     n = rc.particle_count
     live = concat_live(scene, "position")
     rows = np.empty((live.shape[0], 4))
-    if live.shape[0] == n:
+    if rc.instances_frame == rc.frames and live.shape[0] == n:
         rows[:] = rc.instances[:n]
         rows[:, :3] += rc.origin
         return rows

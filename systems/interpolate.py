@@ -199,6 +199,7 @@ class Interpolate(System):
                 frow += n * k
         rc.instance_count = total
         rc.particle_count = sims
+        rc.instances_frame = rc.frames  # (which frame they are of: the overlays trust only this frame's)
         rc.particle_box = (box[0], box[1]) if total else None
         with rc.timer("upload"):
             if rc.instance_buffer is None:

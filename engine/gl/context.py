@@ -228,6 +228,7 @@ class RenderContext:
         self.instances = np.zeros((0, 4), np.float32)
         self.instance_count = 0      # rows drawn (simulated flakes and render-only followers)
         self.particle_count = 0      # of which simulated
+        self.instances_frame = -1    # the frame (``frames``) they were filled in, -1: never
         self.instance_buffer: Any = None   # engine.gl.buffers.Buffer, made on first upload
         self.instance_version = 0    # bumped on every upload
         #: per-instance orientation seeds in [0, 1) float32 (only filled when flakes are drawn as a mesh)

@@ -535,6 +535,31 @@ def test_overlays_follow_the_live_particles_while_interpolate_is_off(tmp_path):
         p.close()
 
 
+def test_overlays_follow_moved_rows_of_the_same_count_while_interpolate_is_off(tmp_path):
+    """The same count of particles, rows moved (a re-sort) and positions changed since the last
+    interpolated frame: the overlays draw each live row where it is now, not an older frame's row
+    (the check was the count alone)."""
+    from engine.player import Player
+    from systems.debug_overlay import drawn_flakes
+
+    path = tmp_path / "moved.toml"
+    path.write_text(SCENE)
+    p = Player(path, headless=True)
+    try:
+        frame(p)  # (interpolate on: the overlays draw this frame's interpolated flakes)
+        n = p.rc.particle_count
+        np.testing.assert_array_equal(drawn_flakes(p.scene, p.rc), p.rc.instances[:n] + np.array([*p.rc.origin, 0.0]))
+        p.scene.schedule.set_enabled("interpolate", False)
+        frame(p)
+        for b in p.scene.blocks():
+            b.position[: b.count] += [1.0, 2.0, 3.0]  # (as a move would, without the interpolate system)
+        rows = drawn_flakes(p.scene, p.rc)
+        np.testing.assert_array_equal(rows[:, :3], np.concatenate([b.live("position") for b in p.scene.blocks()]))
+        np.testing.assert_array_equal(rows[:, 3], np.concatenate([b.live("radius") for b in p.scene.blocks()]))
+    finally:
+        p.close()
+
+
 #: The far-origin scene: a terrain, flakes resting and sliding on it (one asleep), an emitter still
 #: releasing, all moved by ``{d}``.
 FAR_SCENE = """
