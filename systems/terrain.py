@@ -811,7 +811,11 @@ def collide_terrain_parallel(
     kill_outside, ballistic=True, euler=False, walls=15, touched=None, path=None, settle=False, ends=None,
     fa=None, fk=None,
 ):  # pragma: no cover - compiled
-    """The same over threads: each particle writes only its own rows, so the result is bit-identical."""
+    """The same over threads: each particle writes only its own rows, so the result is bit-identical.
+
+    (The loop body is :func:`collide_terrain`'s, written out again: moved into one shared
+    ``@njit(inline="always")`` function it made the dense slope's terrain system about 3.8 times
+    slower at 100k particles, 15 ms against 4 ms, measured side by side on 2026-12-13.)"""
     n = x.shape[0]
     outside = np.zeros(n, dtype=np.bool_)
     for i in prange(n):
