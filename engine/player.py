@@ -152,12 +152,14 @@ def main(args: argparse.Namespace) -> int:
                                           ("--keys", args.keys)) if value]
         if given:
             raise LawineError(f"{', '.join(given)}: for headless runs (add --headless); a window is played by hand")
-    if screenshot is not None:  # refused before any frame is drawn, as --out is by lawine run
-        _check_screenshot(screenshot, "--screenshot" if args.screenshot is not None else "the screenshot")
+    if args.screenshot is not None:  # refused before any frame is drawn, as --out is by lawine run
+        _check_screenshot(screenshot, "--screenshot")
     player = Player(path, size=size, headless=headless, samples=args.samples)
     print_warnings(player.scene.warnings)
     played = False
     try:
+        if screenshot is not None and args.screenshot is None:  # (the default one: after the scene's own errors)
+            _check_screenshot(screenshot, "the screenshot")
         if headless:
             _check_events(player, args, events)
         if no_display:  # (said once the scene, the flags and the screenshot's path are known to be good)

@@ -304,9 +304,9 @@ def main(args: argparse.Namespace) -> int:
         if result.failed:
             kept = [str(p) for p in (args.out, None if maps_error else args.maps) if p is not None]
             # one line: the error, then where it stopped and what was kept
+            written = f"; the results so far were written: {printable(', '.join(kept))}, marked failed" if kept else ""
             print(f"lawine: error: {printable(str(args.scene))}: {printable(result.failed)} (stopped at t = "
-                  f"{scene.time:.4g} s" + (f"; the results so far were written: {', '.join(kept)}, marked failed"
-                                           if kept else "") + ")", file=sys.stderr)
+                  f"{scene.time:.4g} s{written})", file=sys.stderr)
             if maps_error:
                 print(f"lawine: error: {maps_error}", file=sys.stderr)
             return 2

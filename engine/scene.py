@@ -188,12 +188,17 @@ class Scene:
 
     def _check_silent(self) -> None:
         """Warn about a scene that runs but does less than it says: particles that nothing moves, a
-        terrain that nothing collides with. (A switched-off system is a choice, not a slip.)"""
+        terrain that nothing collides with. (A switched-off system is a choice, not a slip; and a
+        plugin in a fixed stage may do either in its own way, so a scene with one is not judged.)"""
         from components.emitter import Emitter
         from components.terrain import Terrain
+        from engine.system import FIXED_STAGES
         from systems.terrain import TerrainCollision
 
         entries = self.schedule.entries
+        if any(e.stage in FIXED_STAGES and type(e.system).__module__.split(".")[0] not in ("systems", "engine")
+               for e in entries):
+            return
         moves = any(e.stage == "integrate" for e in entries)
         has_particles = self.particle_count > 0 or bool(esper.get_component(Emitter))
         if has_particles and not moves:

@@ -141,19 +141,27 @@ class Drag(System):
     air_density: float
     wind: np.ndarray | None
 
-    def _acts(self) -> bool:
-        """Whether some coefficient is set: with all of them 0 (the defaults) drag does nothing."""
-        return (self.linear > 0.0 or self.viscosity > 0.0 or self.quadratic > 0.0
-                or (self.cd > 0.0 and self.air_density > 0.0))
+    def _idle(self) -> bool:
+        """Whether this drag does nothing: every coefficient 0 (the defaults), or ``cd`` in no air.
+        (A subclass with a process of its own may do something else: it is never idle here.)"""
+        if type(self).process is not Drag.process:
+            return False
+        return not (self.linear > 0.0 or self.viscosity > 0.0 or self.quadratic > 0.0
+                    or (self.cd > 0.0 and self.air_density > 0.0))
 
     def setup(self) -> None:
         own = self.scene.schedule.by_name.get(self.instance_name)
-        if not self._acts() and (own is None or own.enabled):  # (switched off in the scene: a choice)
-            self.warning("", "every coefficient is 0 (linear, viscosity, quadratic, cd with air_density): "
-                             "this drag does nothing; set cd = 0.47 for spheres")
+        if not self._idle() or (own is not None and not own.enabled):  # (switched off in the scene: a choice)
+            return
+        if self.cd > 0.0:
+            self.scene_warning("air_density", f"air_density = 0: cd = {self.cd:g} has no air to act in, and every "
+                                              "other coefficient is 0: this drag does nothing")
+        else:
+            self.scene_warning("", "every coefficient is 0 (linear, viscosity, quadratic, cd): this drag does "
+                                   "nothing; set cd = 0.47 for spheres")
 
     def has_work(self) -> bool:
-        return self._acts() and super().has_work()
+        return not self._idle() and super().has_work()
 
     def process(self, dt: float) -> None:
         # (every parameter read each substep: a new value set while the scene runs acts at once)

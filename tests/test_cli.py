@@ -563,3 +563,60 @@ def test_a_drag_with_every_coefficient_zero_does_not_run():
         scene.schedule.by_name["drag"].system.cd = 0.47  # set while the scene runs: it acts from then on
         scene.step(1)
         assert drag.runs == 1 and scene.snapshot()["velocity"][0, 0] < 3.0
+
+
+def test_scene_warnings_leave_plugins_alone(tmp_path):
+    """A drag subclass with a process of its own is never judged idle (it ran nothing and warned, from
+    the built-in coefficients alone); a scene with a plugin in a fixed stage (one that may move the
+    particles or meet the terrain itself) gets neither the integrate nor the terrain warning."""
+    from engine.scene import Scene
+
+    (tmp_path / "own_drag.py").write_text(
+        "from systems.drag import Drag\n"
+        "class Brake(Drag):\n"
+        "    name = 'brake'\n"
+        "    def process(self, dt):\n"
+        "        for _, (vel, _) in self.matches():\n"
+        "            vel.linear[:, 0] -= 1.0 * dt\n"
+        "class Mover(__import__('engine').System):\n"
+        "    name = 'mover'\n"
+        "    stage = 'post'\n"
+        "    def process(self, dt):\n"
+        "        for b in self.scene.blocks():\n"
+        "            b.position[: b.count] += b.velocity[: b.count] * dt\n")
+    sys.path.insert(0, str(tmp_path))
+    try:
+        text = ("[systems.d]\nsystem = 'own_drag:Brake'\n[systems.integrate]\n[[entities]]\nname = 'p'\n"
+                "particles = { position = [[0.0, 1.0, 0.0]], velocity = [[3.0, 0.0, 0.0]] }\n")
+        with Scene.from_toml(text) as scene:
+            assert scene.warnings == []
+            scene.step(10)
+            assert scene.schedule.by_name["d"].runs == 10
+            assert scene.snapshot()["velocity"][0, 0] == pytest.approx(3.0 - 10 * scene.dt)
+        text = ("[systems.m]\nsystem = 'own_drag:Mover'\n[[entities]]\nname = 'ground'\n"
+                "terrain = { function = 'flat', size = [10.0, 10.0], cell = 1.0 }\n[[entities]]\nname = 'p'\n"
+                "particles = { position = [[0.0, 1.0, 0.0]], velocity = [[3.0, 0.0, 0.0]] }\n")
+        with Scene.from_toml(text) as scene:
+            assert scene.warnings == []
+    finally:
+        sys.path.remove(str(tmp_path))
+
+
+def test_a_cd_in_no_air_is_said_at_air_density():
+    from engine.scene import Scene
+
+    with Scene.from_toml("[systems.drag]\ncd = 0.47\nair_density = 0.0\n[systems.integrate]\n[[entities]]\n"
+                         "name = 'p'\nparticles = { position = [[0.0, 1.0, 0.0]] }\n") as scene:
+        (warning,) = scene.warnings
+        assert warning.key == "systems.drag.air_density" and "cd = 0.47 has no air to act in" in warning.message
+
+
+@pytest.mark.skipif(not os.path.isdir("/sys/kernel"), reason="needs Linux's /sys, a folder no one can write files in")
+def test_the_default_screenshot_path_does_not_hide_the_scenes_own_error(tmp_path):
+    # run from a folder that takes no files: the scene's error comes first (it said only the screenshot's)
+    r = run_lawine("play", str(tmp_path / "missing.toml"), "--headless", "--frames", "1", cwd=Path("/sys"))
+    assert r.returncode == 2 and r.stderr.strip() == f"lawine: error: {tmp_path / 'missing.toml'}: scene file not found"
+    r = run_lawine("play", str(SCENES / "freefall.toml"), "--headless", "--frames", "1", "--size", "32x32",
+                   cwd=Path("/sys"))
+    assert r.returncode == 2
+    assert r.stderr.strip() == "lawine: error: the screenshot /sys/lawine-freefall.png: cannot write: Permission denied"
