@@ -83,8 +83,8 @@ def main(args: argparse.Namespace) -> int:
         raise LawineError(f"--parallel-threads: expected 0 to 1024, found {args.parallel_threads}")
     if not getattr(args, "ref_budget", 1.0) > 0.0:
         raise LawineError(f"--ref-budget: expected a number of seconds > 0, found {args.ref_budget}")
-    if getattr(args, "repeats", None) is not None and args.repeats < 5:
-        raise LawineError(f"--repeats: expected at least 5 timed runs per point (a median of fewer says little), "
+    if getattr(args, "repeats", None) is not None and not 5 <= args.repeats <= 10_000:
+        raise LawineError(f"--repeats: expected 5 to 10000 timed runs per point (a median of fewer says little), "
                           f"found {args.repeats}")
     if part != "readme":  # (readme only reads the folder) refuse an unwritable one before any work
         check_out(out)

@@ -546,7 +546,16 @@ def write_readme(out_dir: str | Path = "bench-out", root: str | Path = ".") -> l
         sections[name], figs = part_section(name, data, out_dir)
         figures += figs
     fragment = performance_markdown(sections)
-    written = [atomic_write_bytes(docs / "img" / src.name, src.read_bytes()) for src in figures]
+    pictures = []
+    for src in figures:  # (every figure read before anything is written: a bad one leaves the pages as they were)
+        try:
+            pictures.append((src.name, src.read_bytes()))
+        except OSError as err:
+            from engine.errors import LawineError
+
+            raise LawineError(f"--out {src}: cannot read the figure: {err.strerror or err}; rerun the part that "
+                              "makes it; nothing written") from None
+    written = [atomic_write_bytes(docs / "img" / name, data) for name, data in pictures]
     # docs/performance.md lives in docs/, so its image links are relative to docs/.
     written.append(atomic_write_text(docs / "performance.md", fragment))
     readme = root / "README.md"
@@ -556,4 +565,6 @@ def write_readme(out_dir: str | Path = "bench-out", root: str | Path = ".") -> l
         new = replace_block(readme.read_text(encoding="utf-8"), body.replace("](img/", "](docs/img/"))
         if new is not None:
             written.append(atomic_write_text(readme, new))
+        else:
+            print(f"lawine bench readme: {readme} has no {BEGIN} ... {END} block: left alone")
     return written

@@ -246,7 +246,8 @@ SCHEMA = {
     "collide": Field(Bool(), default=None,
                      doc="give the block a Collider (default true; with a particles table, as that says)"),
     "followers": Field(Int(ge=0, le=64), default=0, doc="render-only flakes per particle"),
-    "follower_jitter": Field(Float(ge=0.0), default=None, doc="follower scatter (default 3 mean radii)", unit="m"),
+    "follower_jitter": Field(Float(ge=0.0, le=1e4), default=None, doc="follower scatter (default 3 mean radii)",
+                             unit="m"),
 }
 
 

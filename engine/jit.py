@@ -101,5 +101,17 @@ def njit(*args, **kwargs):
 
 
 def set_threads(n: int) -> None:
-    """Use ``n`` threads in parallel kernels (1 = serial). Clamped to what numba was started with."""
-    numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
+    """Use ``n`` threads in parallel kernels (1 = serial). Clamped to what numba was started with.
+
+    The first call starts numba's threading layer; one the environment asks for that cannot start
+    (``NUMBA_THREADING_LAYER=tbb`` without TBB, a name numba does not know, a bad priority list) is
+    a :class:`~engine.errors.LawineError` naming the variables, not numba's traceback."""
+    try:
+        numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
+    except ValueError as err:
+        from engine.errors import LawineError
+
+        asked = ", ".join(f"{k}={os.environ[k]!r}" for k in ("NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY")
+                          if k in os.environ)
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise LawineError(f"{n} threads: numba's threading layer does not start ({first}); check {asked}") from None

@@ -114,7 +114,7 @@ def run_scene(scene, n_steps: int, *, record_every: int = 0, progress: bool = Fa
     every = record_every if record_every > 0 else max(1, n_steps // 1000)
     recorder = Recorder(scene)
     recorder.record()
-    bar = Progress(n_steps, scene.name, enabled=None if progress else False)
+    bar = Progress(n_steps, printable(scene.name), enabled=None if progress else False)
     t0 = time.perf_counter()
     failed = ""
     failed_step = None
@@ -241,7 +241,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         n = _steps_for(scene, args.duration, args.steps)
         if not args.quiet:
-            print(f"{scene.name}: running {n} steps of {scene.dt:g} s ({scene.particle_count} particles)",
+            print(f"{printable(scene.name)}: running {n} steps of {scene.dt:g} s ({scene.particle_count} particles)",
                   file=sys.stderr, flush=True)
         result = run_scene(scene, n, record_every=args.record_every or 0, progress=not args.quiet)
         maps_error = ""
@@ -299,8 +299,9 @@ def main(args: argparse.Namespace) -> int:
         if late.raised and not result.interrupted:
             print("lawine: note: Ctrl-C while the results were written: the run had ended; they were written "
                   "in full", file=sys.stderr)
-        if maps_error and not result.failed:
-            raise LawineError(maps_error)
+        if maps_error and not result.failed:  # (the run itself ended well: say what of it was kept)
+            raise LawineError(maps_error + (f" (the results were written: {printable(str(args.out))})"
+                                            if args.out is not None else ""))
         if result.failed:
             kept = [str(p) for p in (args.out, None if maps_error else args.maps) if p is not None]
             # one line: the error, then where it stopped and what was kept
@@ -314,7 +315,8 @@ def main(args: argparse.Namespace) -> int:
             k, u = scene.energy()
             rate = scene.steps / result.wall_s if result.wall_s > 0 else float("inf")
             print(
-                f"{scene.name}: {scene.steps} steps, t = {scene.time:.4g} s, {scene.particle_count} particles, "
+                f"{printable(scene.name)}: {scene.steps} steps, t = {scene.time:.4g} s, {scene.particle_count} "
+                "particles, "
                 f"{result.wall_s:.2f} s wall ({rate:.0f} steps/s), E = {k + u:.6g} J"
                 + (f" -> {args.out}" if args.out else ""),
                 file=sys.stderr if args.out is None else sys.stdout,

@@ -110,7 +110,11 @@ class Scene:
         if self.threads > 1:
             from engine.jit import set_threads
 
-            set_threads(self.threads)
+            try:
+                set_threads(self.threads)
+            except LawineError as err:  # (the environment's threading layer cannot start)
+                self.report_problem("scene.threads", str(err))
+                self._raise_problems()
 
         esper.switch_world(self.world)
         esper.clear_database()

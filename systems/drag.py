@@ -93,6 +93,15 @@ def apply_drag(v, a, k, mass, radius, factor, asleep, c1, visc, c2, cd_half_rho_
             a[i, 2] += lin * wz
 
 
+def _largest_rate(mass: np.ndarray, radius: np.ndarray, factor: np.ndarray, c1: float, visc: float) -> float:
+    """The largest linear drag rate f (c1 + 6 pi mu r) / m (1/s) among movable particles (finite m > 0)."""
+    movable = (mass > 0.0) & np.isfinite(mass)
+    if not movable.any():
+        return 0.0
+    rate = factor[movable] * (c1 + 6.0 * math.pi * visc * radius[movable]) / mass[movable]
+    return float(rate.max())
+
+
 #: Fewest particles for which the parallel kernel pays for starting the threads (measured here).
 PARALLEL_MIN = 50_000
 #: Fixed chunks of the parallel driver (each chunk runs the serial kernel on its rows).
@@ -151,7 +160,10 @@ class Drag(System):
 
     def setup(self) -> None:
         own = self.scene.schedule.by_name.get(self.instance_name)
-        if not self._idle() or (own is not None and not own.enabled):  # (switched off in the scene: a choice)
+        if own is not None and not own.enabled:  # (switched off in the scene: a choice)
+            return
+        self._check_explicit_stability()
+        if not self._idle():
             return
         if self.cd > 0.0:
             self.scene_warning("air_density", f"air_density = 0: cd = {self.cd:g} has no air to act in, and every "
@@ -162,6 +174,44 @@ class Drag(System):
 
     def has_work(self) -> bool:
         return not self._idle() and super().has_work()
+
+    def _check_explicit_stability(self) -> None:
+        """Warn of linear drag that a textbook integration scheme cannot take at this substep.
+
+        Linear drag alone becomes a drag rate ``k = f (c1 + 6 pi mu_air r) / m`` (1/s) that the
+        integrate system solves; exactly (its default ``scheme = "exact"``) at any h, but explicit and
+        symplectic Euler step ``v <- v (1 - k h) + a h``, which grows without bound once ``k h > 2``
+        (a light flake at 1.0 N s/m and dt 1/120: k h = 5, 1e150 m/s in two seconds, all finite, so
+        the guard never sees it). A warning, not an error: finding that limit is what the stability
+        suite's dt sweep does (``lawine bench stress``). With quadratic drag the step is implicit and
+        stable: not checked.
+        Particles placed and an emitter's still to come are checked; coefficients changed while the
+        scene runs are not."""
+        from components.emitter import Emitter
+        from systems.integrate import integration_scheme
+
+        if type(self).process is not Drag.process or self.quadratic > 0.0 or (self.cd > 0.0 and self.air_density > 0.0):
+            return
+        if not (self.linear > 0.0 or self.viscosity > 0.0):
+            return
+        scheme = integration_scheme(self.scene)
+        if scheme == "exact":
+            return
+        h = self.scene.dt / self.scene.substeps
+        largest = 0.0
+        for _, (vel, _) in self.matches():
+            b = vel.block
+            n = b.count
+            largest = max(largest, _largest_rate(b.mass[:n], b.radius[:n], b.drag[:n], self.linear, self.viscosity))
+        for _, (em,) in self.scene.components(Emitter):
+            factor = em.drag if em.drag is not None else np.ones(em.count)
+            largest = max(largest, _largest_rate(em.mass, em.radius, factor, self.linear, self.viscosity))
+        if largest * h >= 2.0:
+            key = "linear" if self.linear > 0.0 else "viscosity"
+            self.scene_warning(key, f"a drag rate up to {largest:.4g} 1/s times the substep {h:.4g} s is "
+                                    f"{largest * h:.3g}, 2 or more: the integrate system's scheme {scheme!r} grows "
+                                    "the velocity without bound there (use scheme = \"exact\", the default, a "
+                                    "smaller dt, or more substeps)")
 
     def process(self, dt: float) -> None:
         # (every parameter read each substep: a new value set while the scene runs acts at once)

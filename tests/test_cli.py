@@ -360,8 +360,10 @@ particles = { position = [[0.0, 10.0, 0.0]], mass = 1.0 }
     r = run_lawine("run", str(scene), "--steps", "1200", "--out", str(out), "--record-every", "10")
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     lines = [line for line in r.stderr.splitlines() if line.startswith("lawine:")]
-    assert lines[0].startswith(f"lawine: error: {scene}: non-finite state: 1 of 1 particles"), lines
-    assert "[systems.guard]" in lines[0]
+    # warned of at the start (k h >= 2 with that scheme), then the one error line
+    assert len(lines) == 2 and lines[0].startswith(f"lawine: warning: {scene}: systems.drag.linear: "), lines
+    assert lines[1].startswith(f"lawine: error: {scene}: non-finite state: 1 of 1 particles"), lines
+    assert "[systems.guard]" in lines[1]
     d = np.load(out)
     assert str(d["failed"]).startswith("non-finite state") and int(d["failed_step"]) < 1200
     assert int(d["failed_step"]) % 10 == 0 and int(d["steps"]) == int(d["failed_step"])
@@ -620,3 +622,18 @@ def test_the_default_screenshot_path_does_not_hide_the_scenes_own_error(tmp_path
                    cwd=Path("/sys"))
     assert r.returncode == 2
     assert r.stderr.strip() == "lawine: error: the screenshot /sys/lawine-freefall.png: cannot write: Permission denied"
+
+
+@pytest.mark.parametrize("env", [{"NUMBA_THREADING_LAYER": "nonsense"}, {"NUMBA_THREADING_LAYER_PRIORITY": "omp"}])
+def test_a_threading_layer_the_environment_asks_for_and_numba_cannot_start_is_one_line(tmp_path, env):
+    # (numba's ValueError reached the user as a traceback, exit status 1)
+    scene = tmp_path / "threads.toml"
+    scene.write_text("[scene]\nthreads = 2\n[systems.integrate]\n[[entities]]\nname = 's'\n"
+                     "particles = { position = [[0.0, 10.0, 0.0]] }\n")
+    r = run_lawine("run", str(scene), "--steps", "2", "--out", str(tmp_path / "t.npz"), env=env)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    (name, value), = env.items()
+    assert line.startswith(f"lawine: error: {scene}: scene.threads: 2 threads: numba's threading layer does not start")
+    assert f"{name}={value!r}" in line
+    assert not (tmp_path / "t.npz").exists()

@@ -737,3 +737,22 @@ def test_a_matplotlib_that_fails_to_import_leaves_the_maps_without_a_picture_and
     assert [line for line in r.stderr.splitlines() if "warning" in line] == [
         "lawine: warning: no maps.png: matplotlib does not import: ImportError: libfreetype.so.6: cannot open "
         "shared object file"]
+
+
+def test_maps_that_cannot_be_written_after_the_run_say_what_was_kept(tmp_path, monkeypatch, capsys):
+    """--out written, then the maps fail (a full disk): the one error line says the results file was
+    written (it said only the maps' error, and the complete .npz went unmentioned)."""
+    from engine.cli import main
+    from engine.errors import LawineError
+    from systems.flow_maps import FlowMaps
+
+    def full(self, folder, **_):
+        raise LawineError(f"{folder / 'max_speed.asc'}: cannot write: No space left on device")
+
+    monkeypatch.setattr(FlowMaps, "write", full)
+    npz, maps = tmp_path / "r.npz", tmp_path / "m"
+    rc = main(["run", str(_falling_scene(tmp_path)), "--steps", "3", "--quiet", "--out", str(npz), "--maps", str(maps)])
+    assert rc == 2 and npz.is_file()
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line == (f"lawine: error: --maps {maps / 'max_speed.asc'}: cannot write: No space left on device "
+                    f"(the results were written: {npz})")

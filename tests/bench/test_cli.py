@@ -113,12 +113,13 @@ def _bench(monkeypatch, part, *argv):
     return rc, calls
 
 
-def test_bench_refuses_too_few_repeats_before_any_work(monkeypatch, tmp_path, capsys):
-    rc, calls = _bench(monkeypatch, "accuracy", "--repeats", "1", "--out", str(tmp_path / "out"))
+@pytest.mark.parametrize("repeats", ["1", "1000000000"])
+def test_bench_refuses_too_few_or_too_many_repeats_before_any_work(monkeypatch, tmp_path, capsys, repeats):
+    rc, calls = _bench(monkeypatch, "accuracy", "--repeats", repeats, "--out", str(tmp_path / "out"))
     assert rc == 2 and calls == []
     (line,) = capsys.readouterr().err.strip().splitlines()
-    assert line == ("lawine: error: --repeats: expected at least 5 timed runs per point (a median of fewer says "
-                    "little), found 1")
+    assert line == ("lawine: error: --repeats: expected 5 to 10000 timed runs per point (a median of fewer says "
+                    f"little), found {repeats}")
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc")

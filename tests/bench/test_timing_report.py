@@ -299,3 +299,24 @@ def test_provenance_records_the_options_and_the_quick_flag_and_starts_incomplete
     assert made["part"] == "scaling" and made["quick"] is True and made["complete"] is False
     assert made["options"] == {"quick": True, "max_n": 1000} and made["done"] == [] and made["figures"] == []
     assert {"cpu", "date", "revision"} <= set(made["machine"])
+
+
+def test_write_readme_refuses_a_figure_it_cannot_read_and_writes_nothing(tmp_path):
+    # (a folder where the figure was: IsADirectoryError's traceback, after some images were copied)
+    root, text = _checkout(tmp_path)
+    out = write_parts(tmp_path / "bench-out", "stress", figures=["work_precision.png"])
+    (out / "work_precision.png").mkdir()
+    with pytest.raises(LawineError) as err:
+        write_readme(out, root)
+    (line,) = str(err.value).splitlines()
+    assert line.startswith(f"--out {out / 'work_precision.png'}: cannot read the figure: ")
+    assert line.endswith("nothing written")
+    assert (root / "README.md").read_text() == text and not (root / "docs").exists()
+
+
+def test_write_readme_says_when_the_readme_has_no_block(tmp_path, capsys):
+    root, _ = _checkout(tmp_path)
+    (root / "README.md").write_text("# x\nno markers here\n")
+    write_readme(write_parts(tmp_path / "bench-out", "stress"), root)
+    assert (root / "README.md").read_text() == "# x\nno markers here\n"
+    assert f"{root / 'README.md'} has no {BEGIN} ... {END} block: left alone" in capsys.readouterr().out

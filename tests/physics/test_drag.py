@@ -254,3 +254,43 @@ def test_per_particle_drag_factor_scales_each_particles_coefficients(make_scene)
 def test_bad_drag_factor_is_an_error_naming_the_key(make_scene, value, message):
     with pytest.raises(SceneError, match=message):
         _scene(make_scene, "cd = 0.5", f"position = [[0.0, 0.0, 0.0]], drag = {value}", 0.01)
+
+
+STIFF = """
+[scene]
+dt = 0.008333333333333333
+[systems.gravity]
+[systems.drag]
+linear = 1.0
+[systems.integrate]
+scheme = "{scheme}"
+[[entities]]
+name = "flake"
+particles = {{ position = [[0.0, 10.0, 0.0]], radius = 0.05, density = 3.0 }}
+"""
+
+
+@pytest.mark.parametrize("scheme", ["symplectic-euler", "euler"])
+def test_linear_drag_too_stiff_for_an_explicit_scheme_is_warned_of(make_scene, scheme):
+    """k = c1 / m = 1.0 / (3 * 4/3 pi 0.05^3) = 637 1/s: k h = 5.3 at dt 1/120. Explicit and symplectic
+    Euler multiply the velocity by (1 - k h) = -4.3 per step: 1e150 m/s after 2 s, all finite (it ran
+    and wrote that, exit 0, without a word). A warning naming the coefficient (the stability suite
+    runs such scenes on purpose); the exact scheme takes it at any h."""
+    m = 3.0 * 4.0 / 3.0 * math.pi * 0.05**3
+    kh = 1.0 / m / 120.0
+    assert kh > 2.0
+    s = make_scene(STIFF.format(scheme=scheme))
+    (warning,) = s.warnings
+    assert warning.key == "systems.drag.linear"
+    assert warning.message.startswith(f"a drag rate up to {1.0 / m:.4g} 1/s times the substep 0.008333 s is "
+                                      f"{kh:.3g}, 2 or more: the integrate system's scheme '{scheme}'")
+    s.step(240)
+    assert abs(s.snapshot()["velocity"][0, 1]) > 1e100  # (what it warned of)
+    s = make_scene(STIFF.format(scheme="exact"))
+    assert s.warnings == []
+    s.step(240)
+    v_t = -9.81 * m / 1.0  # terminal velocity g / k
+    assert s.snapshot()["velocity"][0, 1] == pytest.approx(v_t, rel=1e-9)
+    # below the limit the explicit schemes run without a warning (k h = 1.3 at dt 1/480)
+    assert make_scene(STIFF.format(scheme="symplectic-euler").replace(
+        "dt = 0.008333333333333333", "dt = 0.0020833333333333333")).warnings == []
