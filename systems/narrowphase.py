@@ -1023,12 +1023,15 @@ class Narrowphase(System):
                 "them (set keep_sleeping = true, or remove wake_depth)")
 
     def _check_step(self) -> None:
-        """Reject a substep so long that the initial speeds carry particles through each other."""
+        """Reject a substep so long that the initial speeds carry particles through each other, and warn
+        of one in which gravity alone moves a particle from rest by more than the smallest radius."""
         h = self.scene.dt / self.scene.substeps
+        smallest = math.inf
         for _, (tr, col) in self.matches():
             b = tr.block
             if b.count == 0:
                 continue
+            smallest = min(smallest, float(col.radius.min()))
             speed = _speeds(b.live("velocity"))
             k = int(np.argmax(speed))
             rmin = float(col.radius.min())
@@ -1048,6 +1051,7 @@ class Narrowphase(System):
             rows = slice(em.emitted, em.count)
             speed = _speeds(em.velocity[rows])
             rmin = float(em.radius[rows].min())
+            smallest = min(smallest, rmin)
             if speed.max() * h > rmin:
                 self.scene.report_problem(
                     "scene.dt",
@@ -1055,6 +1059,16 @@ class Narrowphase(System):
                     f"({speed.max():.4g} m/s x {h:.4g} s), more than its smallest radius {rmin:.4g} m: "
                     f"contacts would be missed; lower dt or raise substeps",
                 )
+        # Gravity's own travel: a particle resting on another is carried |g| h^2 / 2 into it by each
+        # substep's flight before the contact puts it back. Past the smallest radius, a stack cannot
+        # hold (at |g| = 1e5 m/s^2 and dt 0.01 s: 5 m per substep, and the balls hang where they
+        # started). A warning: the speeds at the start were fine, and a study may want to see it.
+        fall = 0.5 * float(np.linalg.norm(acting_gravity(self.scene))) * h * h
+        if fall > smallest:
+            self.scene.report_warning(
+                "scene.dt", f"gravity moves a particle from rest {fall:.4g} m in one substep of {h:.4g} s, more than "
+                            f"the smallest radius {smallest:.4g} m: resting contacts cannot hold; lower dt or raise "
+                            "substeps")
 
     def _integrating(self) -> bool:
         """Whether a system of the integrate stage runs (enabled; lawine's own or a plugin's):

@@ -772,3 +772,21 @@ particles = { position = [[0.0, 0.1, 0.0], [0.0, 0.3, 0.0]], radius = 0.1 }
     nps.keep_sleeping = False
     with pytest.raises(SceneError, match=r"systems\.narrowphase\.wake_depth"):
         s.step(1)
+
+
+def test_gravity_that_carries_a_particle_past_its_radius_in_a_substep_is_warned_of():
+    """|g| = 1e5 m/s^2 at dt 0.01 s: 1/2 |g| h^2 = 5 m per substep from rest, against balls of 0.1 m: a
+    stack hangs where it started (it ran silently, the speeds at the start being 0). At 9.81 m/s^2 the
+    same scene has no warning (0.49 mm per substep)."""
+    from engine.scene import Scene
+
+    text = ("[scene]\ndt = 0.01\ngravity = [0.0, {g}, 0.0]\n[systems.gravity]\n[systems.integrate]\n"
+            "[systems.broadphase]\n[systems.narrowphase]\n[[entities]]\nname = 'p'\n"
+            "particles = {{ position = [[0.0, 0.5, 0.0], [0.0, 0.704, 0.0]], radius = 0.1 }}\n")
+    with Scene.from_toml(text.format(g=-1e5)) as scene:
+        (warning,) = scene.warnings
+        assert warning.key == "scene.dt"
+        assert warning.message.startswith("gravity moves a particle from rest 5 m in one substep of 0.01 s, more "
+                                          "than the smallest radius 0.1 m")
+    with Scene.from_toml(text.format(g=-9.81)) as scene:
+        assert scene.warnings == []
