@@ -15,7 +15,7 @@ finished; its JSON says ``complete: false`` until the part is done, and
 every part at a small size (seconds, for trying the command out); published
 numbers come from runs without it. ``scaling`` times N = 1k, 10k, 100k and 1M,
 those up to ``--max-n`` (default 1000000; with ``--quick``, at most 10k).
-``--repeats N`` (at least 5) is the number of timed runs per point of accuracy,
+``--repeats N`` (5 to 10000) is the number of timed runs per point of accuracy,
 scaling (lawine and both references) and render (frames per flake count,
 default 20, 8 with ``--quick``); stress times nothing and does not take it. Progress goes to stderr
 when it is a terminal.
@@ -42,7 +42,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     quick.add_argument("--quick", action="store_true", help="small sizes, a few seconds per part")
     repeats = argparse.ArgumentParser(add_help=False)
     repeats.add_argument("--repeats", type=int, default=None,
-                         help="timed runs per point, at least 5 (default 5; render: frames per flake count, "
+                         help="timed runs per point, 5 to 10000 (default 5; render: frames per flake count, "
                               "default 20, 8 with --quick)")
     root = argparse.ArgumentParser(add_help=False)
     root.add_argument("--root", default=None,

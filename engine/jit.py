@@ -66,6 +66,8 @@ def _choose_cache_dir() -> bool:
 
 
 CACHE_ENABLED: bool = _choose_cache_dir()
+#: the threading-layer variables the environment set itself (the others get lawine's defaults below)
+_GIVEN = tuple(k for k in ("NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY") if k in os.environ)
 # OpenMP first (passive waiting), workqueue if OpenMP cannot be loaded; see the module docstring
 os.environ.setdefault("NUMBA_THREADING_LAYER", "default")
 os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
@@ -111,7 +113,7 @@ def set_threads(n: int) -> None:
     except ValueError as err:
         from engine.errors import LawineError
 
-        asked = ", ".join(f"{k}={os.environ[k]!r}" for k in ("NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY")
-                          if k in os.environ)
+        asked = ", ".join(f"{k}={os.environ[k]!r}" for k in _GIVEN if k in os.environ)
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise LawineError(f"{n} threads: numba's threading layer does not start ({first}); check {asked}") from None
+        check = f"; check {asked}" if asked else ""
+        raise LawineError(f"{n} threads: numba's threading layer does not start ({first}){check}") from None

@@ -164,7 +164,9 @@ def main(args: argparse.Namespace) -> int:
             _check_events(player, args, events)
         if no_display:  # (said once the scene, the flags and the screenshot's path are known to be good)
             print(f"lawine: no display found ({display_status()}); rendering {path.name} headless to {screenshot}")
+        shown = len(player.scene.warnings)
         _play(player, args, headless, events, screenshot)
+        print_warnings(player.scene.warnings[shown:])  # (any a system reported while the scene played)
         played = True
     except (NonFiniteStateError, SystemFailedError) as err:  # while playing: say which scene, as lawine run does
         raise LawineError(f"{path}: {err}") from None

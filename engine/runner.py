@@ -243,7 +243,9 @@ def main(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"{printable(scene.name)}: running {n} steps of {scene.dt:g} s ({scene.particle_count} particles)",
                   file=sys.stderr, flush=True)
+        shown = len(scene.warnings)
         result = run_scene(scene, n, record_every=args.record_every or 0, progress=not args.quiet)
+        print_warnings(scene.warnings[shown:])  # (any a system reported while the scene ran)
         maps_error = ""
         # (a Ctrl-C while the results are written waits for them; a run that had ended stays ended)
         with _InterruptFlag() as late:
@@ -318,7 +320,7 @@ def main(args: argparse.Namespace) -> int:
                 f"{printable(scene.name)}: {scene.steps} steps, t = {scene.time:.4g} s, {scene.particle_count} "
                 "particles, "
                 f"{result.wall_s:.2f} s wall ({rate:.0f} steps/s), E = {k + u:.6g} J"
-                + (f" -> {args.out}" if args.out else ""),
+                + (f" -> {printable(str(args.out))}" if args.out else ""),
                 file=sys.stderr if args.out is None else sys.stdout,
             )
         if result.interrupted:

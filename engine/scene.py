@@ -112,9 +112,8 @@ class Scene:
 
             try:
                 set_threads(self.threads)
-            except LawineError as err:  # (the environment's threading layer cannot start)
+            except LawineError as err:  # (the environment's threading layer cannot start; said with the rest)
                 self.report_problem("scene.threads", str(err))
-                self._raise_problems()
 
         esper.switch_world(self.world)
         esper.clear_database()

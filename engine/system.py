@@ -113,11 +113,11 @@ class System(esper.Processor):
         self.scene.report_problem(f"{where}.{key}" if key else where, message)
 
     def scene_warning(self, key: str, message: str) -> None:
-        """From :meth:`setup`: report something in the scene that works but is likely not what was meant
-        (a system set up to do nothing). It goes to :attr:`Scene.warnings <engine.scene.Scene.warnings>`,
-        which ``lawine validate``, ``run`` and ``play`` print once the scene is built, as
-        ``lawine: warning: <file>: systems.<name>.<key>: ...`` (one reported later is kept there but
-        not printed)."""
+        """Report something in the scene that works but is likely not what was meant (a system set up to
+        do nothing). It goes to :attr:`Scene.warnings <engine.scene.Scene.warnings>` (once), which
+        ``lawine validate``, ``run`` and ``play`` print as ``lawine: warning: <file>:
+        systems.<name>.<key>: ...``: those from :meth:`setup` once the scene is built, those reported
+        while it runs when ``run`` or ``play`` ends."""
         where = f"systems.{self.instance_name}"
         self.scene.report_warning(f"{where}.{key}" if key else where, message)
 

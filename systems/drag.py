@@ -206,10 +206,10 @@ class Drag(System):
         for _, (em,) in self.scene.components(Emitter):
             factor = em.drag if em.drag is not None else np.ones(em.count)
             largest = max(largest, _largest_rate(em.mass, em.radius, factor, self.linear, self.viscosity))
-        if largest * h >= 2.0:
+        if largest * h > 2.0:  # (at exactly 2 the velocity flips sign each substep, bounded)
             key = "linear" if self.linear > 0.0 else "viscosity"
             self.scene_warning(key, f"a drag rate up to {largest:.4g} 1/s times the substep {h:.4g} s is "
-                                    f"{largest * h:.3g}, 2 or more: the integrate system's scheme {scheme!r} grows "
+                                    f"{largest * h:.3g}, more than 2: the integrate system's scheme {scheme!r} grows "
                                     "the velocity without bound there (use scheme = \"exact\", the default, a "
                                     "smaller dt, or more substeps)")
 

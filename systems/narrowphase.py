@@ -1024,11 +1024,13 @@ class Narrowphase(System):
 
     def _check_step(self) -> None:
         """Reject a substep so long that the initial speeds carry particles through each other, and warn
-        of one in which gravity alone moves a particle from rest by more than the smallest radius."""
+        of one in which gravity carries a resting particle deep into its support (below)."""
         h = self.scene.dt / self.scene.substeps
         smallest = math.inf
+        colliding = set()  # (the blocks with a Collider: an emitter's into another block collides with nothing)
         for _, (tr, col) in self.matches():
             b = tr.block
+            colliding.add(id(b))
             if b.count == 0:
                 continue
             smallest = min(smallest, float(col.radius.min()))
@@ -1046,7 +1048,7 @@ class Narrowphase(System):
         from components.emitter import Emitter
 
         for _, (em,) in self.scene.components(Emitter):
-            if em.pending == 0:
+            if em.pending == 0 or id(em.block) not in colliding:
                 continue
             rows = slice(em.emitted, em.count)
             speed = _speeds(em.velocity[rows])
@@ -1059,16 +1061,23 @@ class Narrowphase(System):
                     f"({speed.max():.4g} m/s x {h:.4g} s), more than its smallest radius {rmin:.4g} m: "
                     f"contacts would be missed; lower dt or raise substeps",
                 )
-        # Gravity's own travel: a particle resting on another is carried |g| h^2 / 2 into it by each
-        # substep's flight before the contact puts it back. Past the smallest radius, a stack cannot
-        # hold (at |g| = 1e5 m/s^2 and dt 0.01 s: 5 m per substep, and the balls hang where they
-        # started). A warning: the speeds at the start were fine, and a study may want to see it.
-        fall = 0.5 * float(np.linalg.norm(acting_gravity(self.scene))) * h * h
-        if fall > smallest:
+        # Gravity's own travel: each substep's flight carries a particle resting on another some
+        # c |g| h^2 into it before the contacts put it back (c = 1/2 exactly integrated, 1 for the
+        # Euler schemes: symplectic Euler moves it by its kick at once, explicit Euler a substep
+        # later), so resting contacts overlap about that deep. Measured on stacks of 2, 3 and 5 balls
+        # of r = 1 m at dt 0.01: exact, 1/2 |g| h^2 = 0.05 r left a 5-stack 0.2 r low, 0.3 r a 2-stack
+        # 0.22 r low, and 0.8 r broke a 3-stack; symplectic Euler, 0.6 r let a 2-stack's top ball fall
+        # through. Past a quarter of the smallest radius a warning: the speeds at the start were fine,
+        # and a study may want to see it.
+        own = self.scene.schedule.by_name.get(self.instance_name)
+        if own is not None and not own.enabled:
+            return  # (switched off in the scene: a choice)
+        depth = (0.5 if self._ballistic else 1.0) * float(np.linalg.norm(acting_gravity(self.scene))) * h * h
+        if depth > 0.25 * smallest:
             self.scene.report_warning(
-                "scene.dt", f"gravity moves a particle from rest {fall:.4g} m in one substep of {h:.4g} s, more than "
-                            f"the smallest radius {smallest:.4g} m: resting contacts cannot hold; lower dt or raise "
-                            "substeps")
+                "scene.dt", f"gravity carries a particle resting on another {depth:.4g} m into it in each substep "
+                            f"of {h:.4g} s, more than a quarter of the smallest radius {smallest:.4g} m: resting "
+                            "contacts overlap that deep, and stacks sink or fall through; lower dt or raise substeps")
 
     def _integrating(self) -> bool:
         """Whether a system of the integrate stage runs (enabled; lawine's own or a plugin's):

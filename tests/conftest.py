@@ -55,9 +55,11 @@ def make_scene(tmp_path):
 
 
 def run_lawine(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: float = 120):
-    """Run the real console script in a subprocess; return CompletedProcess with text output."""
+    """Run the real console script in a subprocess; return CompletedProcess with text output. ``env``
+    adds variables to this process's environment; one given as None is left out."""
     full_env = dict(os.environ)
     full_env.update(env or {})
+    full_env = {k: v for k, v in full_env.items() if v is not None}
     exe = Path(sys.executable).with_name("lawine")
     cmd = [str(exe), *args] if exe.exists() else [sys.executable, "-m", "engine.cli", *args]
     return subprocess.run(cmd, cwd=cwd or ROOT, env=full_env, capture_output=True, text=True, timeout=timeout)

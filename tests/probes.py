@@ -127,6 +127,18 @@ class RaisesAt(System):
             raise ValueError("bad plugin state")
 
 
+class WarnsAt(System):
+    """Reports a scene warning from ``process`` at step ``at`` (each substep after: recorded once)."""
+
+    name = "warns_at"
+    stage = "post"
+    params = {"at": Field(Int(ge=0), default=2)}
+
+    def process(self, dt):
+        if self.scene.steps >= self.at:
+            self.scene_warning("at", f"something looked odd from step {self.at}")
+
+
 class RaisesOnReset(System):
     """Raises when the scene is reset (a buggy plugin's reset)."""
 

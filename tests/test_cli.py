@@ -502,7 +502,10 @@ def test_run_warns_when_particles_move_more_than_their_radius_per_substep(tmp_pa
     if dt == 0.005:
         assert warnings == []
         return
-    (line,) = warnings
+    # (at dt = 0.1 the setup also warns that gravity carries a resting ball 0.049 m, half its radius, into
+    # the one under it per substep)
+    first, line = warnings
+    assert first.startswith(f"lawine: warning: {scene}: scene.dt: gravity carries a particle resting on another")
     assert line.startswith("lawine: warning: in ") and "substeps a particle moved more than its own radius" in line
     most = float(line.split("(up to ")[1].split(" radii")[0])
     assert most >= 9.81 * 1.9 * dt / 0.1  # (in free fall for 1.9 s at least: g t h / r)
@@ -624,7 +627,8 @@ def test_the_default_screenshot_path_does_not_hide_the_scenes_own_error(tmp_path
     assert r.stderr.strip() == "lawine: error: the screenshot /sys/lawine-freefall.png: cannot write: Permission denied"
 
 
-@pytest.mark.parametrize("env", [{"NUMBA_THREADING_LAYER": "nonsense"}, {"NUMBA_THREADING_LAYER_PRIORITY": "omp"}])
+@pytest.mark.parametrize("env", [{"NUMBA_THREADING_LAYER": "nonsense", "NUMBA_THREADING_LAYER_PRIORITY": None},
+                                 {"NUMBA_THREADING_LAYER_PRIORITY": "omp", "NUMBA_THREADING_LAYER": None}])
 def test_a_threading_layer_the_environment_asks_for_and_numba_cannot_start_is_one_line(tmp_path, env):
     # (numba's ValueError reached the user as a traceback, exit status 1)
     scene = tmp_path / "threads.toml"
@@ -633,7 +637,27 @@ def test_a_threading_layer_the_environment_asks_for_and_numba_cannot_start_is_on
     r = run_lawine("run", str(scene), "--steps", "2", "--out", str(tmp_path / "t.npz"), env=env)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     (line,) = r.stderr.strip().splitlines()
-    (name, value), = env.items()
+    (name, value), = ((k, v) for k, v in env.items() if v is not None)
     assert line.startswith(f"lawine: error: {scene}: scene.threads: 2 threads: numba's threading layer does not start")
-    assert f"{name}={value!r}" in line
+    assert line.endswith(f"; check {name}={value!r}")  # (only what the environment set, not lawine's defaults)
     assert not (tmp_path / "t.npz").exists()
+    # said with the scene's other problems, not instead of them
+    scene.write_text(scene.read_text() + "[[entities]]\nname = 'g'\nterrain = { file = 'missing.asc' }\n")
+    r = run_lawine("validate", str(scene), env=env)
+    keys = [line.split(": ")[3] for line in r.stderr.strip().splitlines()]
+    assert r.returncode == 2 and keys == ["scene.threads", "entities[1].terrain.file"], r.stderr
+
+
+@pytest.mark.parametrize("command", ["run", "play"])
+def test_a_warning_a_system_reports_while_the_scene_runs_is_printed_when_it_ends(tmp_path, command):
+    # (kept in Scene.warnings and never printed)
+    scene = tmp_path / "late.toml"
+    scene.write_text("[systems.integrate]\n[systems.w]\nsystem = 'probes:WarnsAt'\nat = 2\n[[entities]]\nname = 'p'\n"
+                     "particles = { position = [[0.0, 1.0, 0.0]] }\n")
+    args = (("run", str(scene), "--steps", "5", "--quiet") if command == "run" else
+            ("play", str(scene), "--headless", "--frames", "12", "--size", "32x32",
+             "--screenshot", str(tmp_path / "late.png")))
+    r = run_lawine(*args, env={"PYTHONPATH": str(ROOT / "tests")})
+    assert r.returncode == 0, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line == f"lawine: warning: {scene}: systems.w.at: something looked odd from step 2"

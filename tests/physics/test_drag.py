@@ -283,7 +283,7 @@ def test_linear_drag_too_stiff_for_an_explicit_scheme_is_warned_of(make_scene, s
     (warning,) = s.warnings
     assert warning.key == "systems.drag.linear"
     assert warning.message.startswith(f"a drag rate up to {1.0 / m:.4g} 1/s times the substep 0.008333 s is "
-                                      f"{kh:.3g}, 2 or more: the integrate system's scheme '{scheme}'")
+                                      f"{kh:.3g}, more than 2: the integrate system's scheme '{scheme}'")
     s.step(240)
     assert abs(s.snapshot()["velocity"][0, 1]) > 1e100  # (what it warned of)
     s = make_scene(STIFF.format(scheme="exact"))

@@ -774,19 +774,32 @@ particles = { position = [[0.0, 0.1, 0.0], [0.0, 0.3, 0.0]], radius = 0.1 }
         s.step(1)
 
 
-def test_gravity_that_carries_a_particle_past_its_radius_in_a_substep_is_warned_of():
-    """|g| = 1e5 m/s^2 at dt 0.01 s: 1/2 |g| h^2 = 5 m per substep from rest, against balls of 0.1 m: a
-    stack hangs where it started (it ran silently, the speeds at the start being 0). At 9.81 m/s^2 the
-    same scene has no warning (0.49 mm per substep)."""
+def test_gravity_that_carries_a_resting_particle_deep_into_its_support_is_warned_of():
+    """|g| = 1e5 m/s^2 at dt 0.01 s: each substep's flight carries a resting ball 1/2 |g| h^2 = 5 m into
+    the one under it (|g| h^2 with symplectic Euler), against balls of 0.1 m: the stack hangs where it
+    started (validate said nothing, the speeds at the start being 0). Warned of past a quarter of the
+    smallest radius; at 9.81 m/s^2 the same scene has no warning (0.49 mm per substep); nor has it with
+    the narrowphase switched off, nor from an emitter whose particles collide with nothing."""
     from engine.scene import Scene
 
-    text = ("[scene]\ndt = 0.01\ngravity = [0.0, {g}, 0.0]\n[systems.gravity]\n[systems.integrate]\n"
-            "[systems.broadphase]\n[systems.narrowphase]\n[[entities]]\nname = 'p'\n"
-            "particles = {{ position = [[0.0, 0.5, 0.0], [0.0, 0.704, 0.0]], radius = 0.1 }}\n")
-    with Scene.from_toml(text.format(g=-1e5)) as scene:
-        (warning,) = scene.warnings
-        assert warning.key == "scene.dt"
-        assert warning.message.startswith("gravity moves a particle from rest 5 m in one substep of 0.01 s, more "
-                                          "than the smallest radius 0.1 m")
-    with Scene.from_toml(text.format(g=-9.81)) as scene:
+    text = ("[scene]\ndt = 0.01\ngravity = [0.0, {g}, 0.0]\n[systems.gravity]\n[systems.integrate]\n{scheme}"
+            "[systems.broadphase]\n[systems.narrowphase]\n{off}[[entities]]\nname = 'p'\n"
+            "particles = {{ position = [[0.0, 0.5, 0.0], [0.0, 0.704, 0.0]], radius = 0.1 }}\n{dust}")
+    for scheme, depth in (("", "5"), ("scheme = 'symplectic-euler'\n", "10")):
+        with Scene.from_toml(text.format(g=-1e5, scheme=scheme, off="", dust="")) as scene:
+            (warning,) = scene.warnings
+            assert warning.key == "scene.dt"
+            assert warning.message.startswith(f"gravity carries a particle resting on another {depth} m into it in "
+                                              "each substep of 0.01 s, more than a quarter of the smallest "
+                                              "radius 0.1 m")
+    # a quarter of the radius: 1/2 |g| h^2 = 0.025 m at |g| = 500 (none), 0.0255 at 510 (warned)
+    with Scene.from_toml(text.format(g=-500.0, scheme="", off="", dust="")) as scene:
         assert scene.warnings == []
+    with Scene.from_toml(text.format(g=-510.0, scheme="", off="", dust="")) as scene:
+        assert len(scene.warnings) == 1
+    dust = ("[[entities]]\nname = 'dust'\n[entities.emitter]\nbox = { min = [2.0, 1.0, 0.0], max = [3.0, 2.0, 1.0] }\n"
+            "count = 5\nrate = 10.0\nradius = 0.0001\ncollide = false\n")
+    for g, off, extra in ((-9.81, "", ""), (-1e5, "enabled = false\n", ""), (-9.81, "", dust)):
+        with Scene.from_toml(text.format(g=g, scheme="", off=off, dust=extra).replace(
+                "[systems.gravity]", "[systems.emitter]\n[systems.gravity]")) as scene:
+            assert scene.warnings == [], (g, off, extra)
