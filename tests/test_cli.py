@@ -661,3 +661,26 @@ def test_a_warning_a_system_reports_while_the_scene_runs_is_printed_when_it_ends
     assert r.returncode == 0, r.stderr
     (line,) = r.stderr.strip().splitlines()
     assert line == f"lawine: warning: {scene}: systems.w.at: something looked odd from step 2"
+
+
+def test_a_scene_name_with_control_characters_cannot_forge_output_lines(tmp_path):
+    scene = tmp_path / "name.toml"
+    scene.write_text('[scene]\nname = "x\\nlawine: error: forged\\u001b[2J"\n[systems.integrate]\n[[entities]]\n'
+                     "name = 'p'\nparticles = { position = [[0.0, 1.0, 0.0]] }\n")
+    r = run_lawine("run", str(scene), "--steps", "2", "--out", str(tmp_path / "n.npz"))
+    assert r.returncode == 0, r.stderr
+    out = r.stdout + r.stderr
+    assert "\x1b" not in out and not any(line.startswith("lawine: error") for line in out.splitlines()), out
+    assert "x\\nlawine: error: forged\\x1b[2J: 2 steps" in r.stdout
+
+
+def test_an_absurd_follower_scatter_is_refused_at_its_key(tmp_path):
+    # (1e308 m was taken: the followers and every shadow left the picture)
+    scene = tmp_path / "far.toml"
+    scene.write_text("[systems.emitter]\n[[entities]]\nname = 'snow'\n[entities.emitter]\n"
+                     "box = { min = [0.0, 1.0, 0.0], max = [1.0, 2.0, 1.0] }\ncount = 3\nfollowers = 4\n"
+                     "follower_jitter = 1e308\n")
+    r = run_lawine("validate", str(scene))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"lawine: error: {scene}: entities[0].emitter.follower_jitter: "), line
