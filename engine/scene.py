@@ -218,9 +218,13 @@ class Scene:
 
     def report_warning(self, key: str, message: str) -> None:
         """Record something that works but is likely not meant (:attr:`warnings`), once."""
-        warning = Problem(self.spec.file, key, message)
-        if warning not in self.warnings:
-            self.warnings.append(warning)
+        self._record(self.warnings, key, message)
+
+    def _record(self, found: list[Problem], key: str, message: str) -> None:
+        """Append the problem or warning at ``key`` of this scene's file to ``found``, unless it is there."""
+        problem = Problem(self.spec.file, key, message)
+        if problem not in found:
+            found.append(problem)
 
     def _check_emitters_run(self) -> None:
         """An emitter with a rate needs a system that releases its particles (the emitter system);
@@ -266,9 +270,7 @@ class Scene:
     def report_problem(self, key: str, message: str) -> None:
         """Record a problem found while building (systems call this from ``setup``); the same problem
         reported twice (two systems asking the same question) is recorded once."""
-        problem = Problem(self.spec.file, key, message)
-        if problem not in self._problems:
-            self._problems.append(problem)
+        self._record(self._problems, key, message)
 
     def _raise_problems(self) -> None:
         if self._problems:

@@ -109,8 +109,7 @@ class System(esper.Processor):
 
     def problem(self, key: str, message: str) -> None:
         """Report a scene problem found in :meth:`setup` (e.g. dt too large for this system)."""
-        where = f"systems.{self.instance_name}"
-        self.scene.report_problem(f"{where}.{key}" if key else where, message)
+        self.scene.report_problem(self._scene_key(key), message)
 
     def scene_warning(self, key: str, message: str) -> None:
         """Report something in the scene that works but is likely not what was meant (a system set up to
@@ -118,8 +117,18 @@ class System(esper.Processor):
         ``lawine validate``, ``run`` and ``play`` print as ``lawine: warning: <file>:
         systems.<name>.<key>: ...``: those from :meth:`setup` once the scene is built, those reported
         while it runs when ``run`` or ``play`` ends."""
+        self.scene.report_warning(self._scene_key(key), message)
+
+    def _scene_key(self, key: str) -> str:
+        """``systems.<name>.<key>``, the key of this system's table (``key`` "": the table itself)."""
         where = f"systems.{self.instance_name}"
-        self.scene.report_warning(f"{where}.{key}" if key else where, message)
+        return f"{where}.{key}" if key else where
+
+    def _switched_off_in_scene(self) -> bool:
+        """Whether the scene file switched this system off (``enabled = false``): a choice, so its setup
+        leaves the checks of what it would do until it is switched on."""
+        own = self.scene.schedule.by_name.get(self.instance_name)
+        return own is not None and not own.enabled
 
     def matches(self) -> list[tuple[int, tuple[Any, ...]]]:
         """The (entity, components) pairs of the query, from esper's cache."""

@@ -150,17 +150,21 @@ class Drag(System):
     air_density: float
     wind: np.ndarray | None
 
+    def _linear_set(self) -> bool:
+        """Linear drag is set: ``linear``, or Stokes drag from ``viscosity``."""
+        return self.linear > 0.0 or self.viscosity > 0.0
+
+    def _quadratic_set(self) -> bool:
+        """Quadratic drag is set: ``quadratic``, or ``cd`` in air (the step is then implicit)."""
+        return self.quadratic > 0.0 or (self.cd > 0.0 and self.air_density > 0.0)
+
     def _idle(self) -> bool:
         """Whether this drag does nothing: every coefficient 0 (the defaults), or ``cd`` in no air.
         (A subclass with a process of its own may do something else: it is never idle here.)"""
-        if type(self).process is not Drag.process:
-            return False
-        return not (self.linear > 0.0 or self.viscosity > 0.0 or self.quadratic > 0.0
-                    or (self.cd > 0.0 and self.air_density > 0.0))
+        return type(self).process is Drag.process and not (self._linear_set() or self._quadratic_set())
 
     def setup(self) -> None:
-        own = self.scene.schedule.by_name.get(self.instance_name)
-        if own is not None and not own.enabled:  # (switched off in the scene: a choice)
+        if self._switched_off_in_scene():  # (a choice: no warning)
             return
         self._check_explicit_stability()
         if not self._idle():
@@ -190,9 +194,7 @@ class Drag(System):
         from components.emitter import Emitter
         from systems.integrate import integration_scheme
 
-        if type(self).process is not Drag.process or self.quadratic > 0.0 or (self.cd > 0.0 and self.air_density > 0.0):
-            return
-        if not (self.linear > 0.0 or self.viscosity > 0.0):
+        if type(self).process is not Drag.process or self._quadratic_set() or not self._linear_set():
             return
         scheme = integration_scheme(self.scene)
         if scheme == "exact":

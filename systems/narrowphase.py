@@ -1069,9 +1069,8 @@ class Narrowphase(System):
         # 0.22 r low, and 0.8 r broke a 3-stack; symplectic Euler, 0.6 r let a 2-stack's top ball fall
         # through. Past a quarter of the smallest radius a warning: the speeds at the start were fine,
         # and a study may want to see it.
-        own = self.scene.schedule.by_name.get(self.instance_name)
-        if own is not None and not own.enabled:
-            return  # (switched off in the scene: a choice)
+        if self._switched_off_in_scene():
+            return  # (a choice)
         depth = (0.5 if self._ballistic else 1.0) * float(np.linalg.norm(acting_gravity(self.scene))) * h * h
         if depth > 0.25 * smallest:
             self.scene.report_warning(

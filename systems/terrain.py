@@ -941,9 +941,8 @@ class TerrainCollision(System):
         Immovable particles may stand in the ground (a half-buried boulder)."""
         from components.emitter import Emitter
 
-        own = self.scene.schedule.by_name.get(self.instance_name)
-        if own is not None and not own.enabled:
-            return  # (switched off in the scene: nothing collides with the terrain until it is switched on)
+        if self._switched_off_in_scene():
+            return  # (nothing collides with the terrain until it is switched on)
         h = self.scene.dt / self.scene.substeps
         g = acting_gravity(self.scene)
         names = [e.name for e in self.scene.spec.entities]
