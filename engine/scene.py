@@ -202,16 +202,16 @@ class Scene:
         if any(e.stage in FIXED_STAGES and type(e.system).__module__.split(".")[0] not in ("systems", "engine")
                for e in entries):
             return
-        moves = any(e.stage == "integrate" for e in entries)
-        has_particles = self.particle_count > 0 or bool(esper.get_component(Emitter))
-        if has_particles and not moves:
+        if self.particle_count == 0 and not esper.get_component(Emitter):
+            return  # (nothing to move or to collide)
+        if not any(e.stage == "integrate" for e in entries):
             self.report_warning("systems", "no system of the integrate stage: nothing moves the particles "
                                            "(add [systems.integrate])")
         if any(isinstance(e.system, TerrainCollision) for e in entries):
             return
         for entity in self.spec.entities:
             if "terrain" in entity.tables and entity.name in self.entities and \
-                    esper.try_component(self.entities[entity.name], Terrain) is not None and has_particles:
+                    esper.try_component(self.entities[entity.name], Terrain) is not None:
                 self.report_warning(f"entities[{entity.index}].terrain",
                                     "no terrain system in the scene: particles pass through this terrain "
                                     "(add [systems.terrain])")
