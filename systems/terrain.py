@@ -316,6 +316,7 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
     push = delta  # how far to move along n
     jn = 0.0  # normal velocity change (impulse per unit mass), m/s
     resting = True
+    tau = 0.0  # an impact's time since touch (s): friction acted then, not now
     if vn < 0.0 and not ballistic:
         # the textbook schemes' reflection: v_n -> -e v_n, and the normal coordinate moved back by
         # e of the substep's travel, push = delta + e (|v_n| h - delta). For e = 1 this returns the
@@ -336,6 +337,7 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
         if bounces(e, vc, pull, h, rest_speed):
             # impact: leave at e*vc, advanced ballistically for the time since first touch
             resting = False
+            tau = time_since_touch(-vn, vc, delta, h)
             un, off = rebound_from_touch(-vn, vc, delta, pull, e, h)
             push = delta + off
             jn = un - vn
@@ -353,6 +355,14 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
         tx = vx - wn * nx
         ty = vy - wn * ny
         tz = vz - wn * nz
+        if tau > 0.0:
+            # an impact: the friction impulse acted at the touch, tau ago, on the tangential velocity
+            # the particle had then (gravity's tangential part has changed it since: t - g_t tau),
+            # and it has flown on since with the changed velocity (the position below)
+            gn = gx * nx + gy * ny + gz * nz
+            tx -= (gx - gn * nx) * tau
+            ty -= (gy - gn * ny) * tau
+            tz -= (gz - gn * nz) * tau
         speed = math.sqrt(tx * tx + ty * ty + tz * tz)
         bound = mu_i * mu_fac * jn
         if speed <= bound:
@@ -363,7 +373,12 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
         vx += dvx
         vy += dvy
         vz += dvz
-        if resting:
+        if tau > 0.0:
+            # the flight since the touch went with the velocity friction left: tau times its change
+            px += tau * dvx
+            py += tau * dvy
+            pz += tau * dvz
+        elif resting:
             # A constant force over the substep moves the position by what the same dv, as a kick
             # spread over the substep, moved it in the flight: dv h phi(kr h) / G(kr h) (h / 2
             # without drag; phi, G: systems.integrate), so a particle that friction holds on a
@@ -641,13 +656,21 @@ def bounces(e, vc, pull, h, rest_speed):  # pragma: no cover - compiled
 
 
 @njit(inline="always")
+def time_since_touch(approach, vc, delta, h):  # pragma: no cover - compiled
+    """How long ago (s, at most h) a particle now ``delta`` (m) deep, approaching at ``approach``
+    (m/s), touched at ``vc`` (:func:`touch_speed`): ``tau = (s - vc) / A``, written
+    ``2 delta / (s + vc)`` (no cancellation, and valid for A = 0 too)."""
+    return min(2.0 * delta / (approach + vc), h)
+
+
+@njit(inline="always")
 def rebound_from_touch(approach, vc, delta, pull, e, h):  # pragma: no cover - compiled
     """The rebound from the moment of touch (:func:`touch_speed`), of a particle seen ``delta`` (m)
     deep at ``approach`` (m/s): it left at ``e vc`` ``tau = (s - vc) / A`` ago (written
     ``2 delta / (s + vc)``, without the cancellation, and for A = 0 too; at most h) and flew
     ballistically since. Returns (its normal speed now, m/s; how far beyond the point of touch it
     is now, m, at least 0)."""
-    tau = min(2.0 * delta / (approach + vc), h)
+    tau = time_since_touch(approach, vc, delta, h)
     out = e * vc
     return out - pull * tau, max(out * tau - 0.5 * pull * tau * tau, 0.0)
 

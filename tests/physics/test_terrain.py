@@ -242,6 +242,63 @@ def test_friction_stops_but_never_reverses(make_scene):
     assert vx[10] == pytest.approx(v0 - mu * G * 11 * DT, rel=1e-9)
 
 
+def _at_time(scene, block, t_end):
+    """Position and velocity of the block's particle 0 at time ``t_end`` (s), after its last bounce:
+    stepped to the last step before, then flown on ballistically under g."""
+    scene.step(int(t_end / scene.dt))
+    x = block.position[0].copy()
+    v = block.velocity[0].copy()
+    left = t_end - scene.time
+    return x + v * left + 0.5 * np.array([0.0, -G, 0.0]) * left**2, v + np.array([0.0, -G, 0.0]) * left
+
+
+@pytest.mark.parametrize("dt", [1 / 480, DT, 1 / 30, 0.05, 0.1])
+@pytest.mark.parametrize(("e", "mu"), [(0.5, 0.3), (0.8, 0.1)])
+def test_a_bounce_with_friction_flies_on_from_the_touch_with_the_slowed_speed(make_scene, dt, e, mu):
+    """A ball thrown sideways onto flat ground: Coulomb friction at the impact takes mu (1 + e) v_c off
+    its sideways speed, and from the point of touch it flies on with what is left. Closed form of its
+    place at the top of the second flight, at any dt (the touch falls between steps): the position as
+    well as the velocity (the impact is reconstructed from the moment of touch, friction too)."""
+    h0, r, vx0, x0 = 2.0, 0.1, 6.0, -30.0
+    s = _scene(make_scene, 'function = "flat", size = [80.0, 4.0], cell = 1.0',
+               f"position = [[{x0}, {h0 + r}, 0.0]], velocity = [[{vx0}, 0.0, 0.0]], radius = {r}, "
+               f"friction = {mu}, restitution = {e}", dt)
+    b = s.component("p", ParticleBlock)
+    t_touch = math.sqrt(2 * h0 / G)
+    vc = G * t_touch  # normal speed at the touch
+    vx1 = vx0 - mu * (1 + e) * vc  # sliding throughout the impact (still > 0 here)
+    t_top = t_touch + e * vc / G
+    x, v = _at_time(s, b, t_top)
+    want_x = x0 + vx0 * t_touch + vx1 * (t_top - t_touch)
+    assert x[0] == pytest.approx(want_x, abs=1e-9)
+    assert x[1] == pytest.approx(r + (e * vc) ** 2 / (2 * G), abs=1e-9)
+    assert v[0] == pytest.approx(vx1, abs=1e-9)
+
+
+@pytest.mark.parametrize("dt", [DT, 1 / 30, 0.1])
+def test_an_impact_that_friction_sticks_on_an_incline_rebounds_along_the_normal(make_scene, dt):
+    """A ball dropped onto a 20 degree incline with friction enough to stop its tangential velocity at
+    the touch (tan 20 < mu (1 + e)): it leaves the point of touch at e v_c along the normal and has only
+    gravity's pull since, wherever the touch fell between steps (friction acts on the velocity it had
+    at the touch, not on the one it has a fraction of a step later)."""
+    angle, e, mu, r, drop = 20.0, 0.5, 0.5, 0.1, 1.5
+    t = math.radians(angle)
+    n = np.array([math.sin(t), math.cos(t), 0.0])
+    x0 = -5.0
+    touch = np.array([x0, -math.tan(t) * x0 + r / math.cos(t), 0.0])  # centre at the touch: r from the plane
+    s = _scene(make_scene, f'function = "incline", angle = {angle}, size = [40.0, 4.0], cell = 1.0',
+               f"position = [[{x0}, {float(touch[1] + drop)!r}, 0.0]], radius = {r}, friction = {mu}, "
+               f"restitution = {e}", dt)
+    b = s.component("p", ParticleBlock)
+    t_touch = math.sqrt(2 * drop / G)
+    vc_n = G * t_touch * math.cos(t)  # normal speed at the touch; the tangential one, G t_touch sin t, stops
+    after = 0.6 * 2 * e * vc_n / (G * math.cos(t))  # before the second touch
+    x, v = _at_time(s, b, t_touch + after)
+    g = np.array([0.0, -G, 0.0])
+    np.testing.assert_allclose(x, touch + e * vc_n * n * after + 0.5 * g * after**2, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(v, e * vc_n * n + g * after, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("direction", [(0.0, -1.0, 0.0), (0.6, -0.8, 0.0), (-0.8, -0.6, 0.0)])
 def test_no_tunnelling_at_100_m_s(make_scene, direction):
     vel = 100.0 * np.array(direction)
