@@ -274,8 +274,8 @@ def _sample(heights, x0, z0, cell, xs, zs, h_out, n_out):  # pragma: no cover - 
 class Terrain:
     """A heightfield terrain component; see the module docstring for the exact surface."""
 
-    __slots__ = ("_clearance", "_heights", "cell", "friction", "georef", "name", "nodata", "restitution", "source",
-                 "x0", "z0")
+    __slots__ = ("_clearance", "_heights", "cell", "friction", "georef", "name", "nodata", "origin_lines", "projection",
+                 "restitution", "source", "x0", "z0")
 
     def __init__(
         self,
@@ -290,6 +290,8 @@ class Terrain:
         source: str = "",
         georef: tuple[float, float] = (0.0, 0.0),
         nodata: np.ndarray | None = None,
+        origin_lines: tuple[str, ...] = (),
+        projection: bytes | None = None,
     ) -> None:
         if not (cell > 0.0 and math.isfinite(cell)):
             raise ValueError(f"terrain cell size must be > 0, got {cell}")
@@ -312,6 +314,11 @@ class Terrain:
         #: (nz, nx) bool, True at nodes the DEM had as NODATA (their heights were filled in, for a
         #: continuous surface); maps written on this grid mark them NODATA. None: every node is data.
         self.nodata = None if nodata is None else np.asarray(nodata, dtype=np.bool_).copy()
+        #: a DEM's header origin lines as its file writes them (:attr:`engine.dem.Dem.origin_lines`), written
+        #: back into maps on this grid; () for terrains without a map
+        self.origin_lines = tuple(origin_lines)
+        #: a DEM's coordinate system (its ``.prj`` file's bytes), copied beside each map; None: none known
+        self.projection = projection
 
     # -- the heights ----------------------------------------------------------------------------
     @property

@@ -99,6 +99,12 @@ class Dem:
     filled: int = 0
     #: (nrows, ncols) bool, True where the file had NODATA (the heights there are filled in); None: none
     nodata: np.ndarray | None = None
+    #: the header's two origin lines as the file has them (``("xllcenter 123456.789", "yllcorner
+    #: 1200000.3")``, key in lower case): written back as they are into grids on the same cells
+    #: (:func:`dem_bytes`), so the maps' georeference is the DEM's to the byte, not recomputed
+    origin_lines: tuple[str, ...] = ()
+    #: the coordinate system: the text of the ``.prj`` file beside the DEM (same name), None without one
+    projection: bytes | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -153,6 +159,7 @@ def _not_utf8(path: Path) -> str:
 def _read(path: Path, fh: TextIO) -> Dem:
     """:func:`read_dem` on the open file: the header line by line, then the data block."""
     header: dict[str, float] = {}
+    written: dict[str, str] = {}  # each header value as the file writes it
     line_no = 0  # lines read so far (the next line's number is line_no + 1)
     first_data = ""  # the first data line (and the rest of its file line), read with the header
     # lines as str.splitlines counts them everywhere (\f, \v and the Unicode separators end one too)
@@ -183,6 +190,7 @@ def _read(path: Path, fh: TextIO) -> Dem:
             if not _is_float(parts[1]):
                 raise ValueError
             header[key] = float(parts[1])
+            written[key] = parts[1]
         except ValueError:
             raise DemError(f"{path}: line {line_no + 1}: {parts[0]} value {parts[1]!r} is not a number") from None
         line_no += 1
@@ -236,8 +244,24 @@ def _read(path: Path, fh: TextIO) -> Dem:
     east_ll = header["xllcenter"] if "xllcenter" in header else header["xllcorner"] + half
     north_ll = header["yllcenter"] if "yllcenter" in header else header["yllcorner"] + half
     # The lower-left centre is the south-west cell (last row); row 0 lies (nrows-1) cells further north.
+    origin_lines = tuple(f"{k} {written[k]}" for k in ("xllcorner", "xllcenter", "yllcorner", "yllcenter")
+                         if k in written)
     return Dem(heights=heights, cellsize=cell, east0=east_ll, north0=north_ll + (nrows - 1) * cell, filled=filled,
-               nodata=~valid if filled else None)
+               nodata=~valid if filled else None, origin_lines=origin_lines, projection=_projection(path))
+
+
+def _projection(path: Path) -> bytes | None:
+    """The ``.prj`` file beside a DEM (``slope.prj`` for ``slope.asc``, any case of the suffix): its
+    bytes, or None when there is none or it cannot be read (the coordinate system is metadata the maps
+    carry on; the heights do not need it)."""
+    for suffix in (".prj", ".PRJ", ".Prj"):
+        prj = path.with_suffix(suffix)
+        try:
+            if prj.is_file():
+                return prj.read_bytes()
+        except OSError:
+            return None
+    return None
 
 
 #: characters of the data block parsed at a time (the text of one chunk lives at once, beside the heights)
@@ -424,15 +448,17 @@ def dem_bytes(
     yllcorner: float = 0.0,
     nodata: float = -9999.0,
     decimals: int = 3,
+    origin_lines: tuple[str, ...] = (),
 ) -> bytes:
-    """``heights`` (row 0 = north) as the text of an ESRI ASCII grid, UTF-8 encoded."""
+    """``heights`` (row 0 = north) as the text of an ESRI ASCII grid, UTF-8 encoded. ``origin_lines``: the
+    two origin lines to write instead of ``xllcorner``/``yllcorner`` (a DEM's own, :attr:`Dem.origin_lines`)."""
     heights = np.asarray(heights, dtype=np.float64)
     nrows, ncols = heights.shape
     out = [
         f"ncols {ncols}",
         f"nrows {nrows}",
-        f"xllcorner {float(xllcorner)!r}",  # (float: a numpy number's repr is not a number)
-        f"yllcorner {float(yllcorner)!r}",
+        # (float: a numpy number's repr is not a number)
+        *(origin_lines or (f"xllcorner {float(xllcorner)!r}", f"yllcorner {float(yllcorner)!r}")),
         f"cellsize {float(cellsize)!r}",
         f"NODATA_value {nodata:g}",
     ]

@@ -246,11 +246,14 @@ def main(args: argparse.Namespace) -> int:
         shown = len(scene.warnings)
         result = run_scene(scene, n, record_every=args.record_every or 0, progress=not args.quiet)
         print_warnings(scene.warnings[shown:])  # (any a system reported while the scene ran)
-        maps_error = ""
+        out_error = maps_error = ""  # (each output is written even when the other cannot be)
         # (a Ctrl-C while the results are written waits for them; a run that had ended stays ended)
         with _InterruptFlag() as late:
             if args.out is not None:
-                write_npz(args.out, result.arrays(), make_folder=True)
+                try:
+                    write_npz(args.out, result.arrays(), make_folder=True)
+                except LawineError as err:
+                    out_error = f"--out {err}"
             if args.maps is not None:
                 maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
                 try:
@@ -262,8 +265,9 @@ def main(args: argparse.Namespace) -> int:
 
                     problem = picture_problem()
                     if not args.quiet:
-                        gone = "".join(f"; removed {p} of an earlier run ({problem}: not drawn anew)"
-                                       for p in maps.removed)
+                        gone = "".join(f"; removed {p} of an earlier run ("
+                                       + (f"{problem}: not drawn anew)" if p.suffix == ".png"
+                                          else "this DEM has no .prj)") for p in maps.removed)
                         print(f"maps: {', '.join(str(p) for p in written)}{gone}")
                     if problem and problem != "no matplotlib":  # (installed, but broken: say so)
                         print(f"lawine: warning: no maps.png: {problem}", file=sys.stderr)
@@ -301,17 +305,20 @@ def main(args: argparse.Namespace) -> int:
         if late.raised and not result.interrupted:
             print("lawine: note: Ctrl-C while the results were written: the run had ended; they were written "
                   "in full", file=sys.stderr)
-        if maps_error and not result.failed:  # (the run itself ended well: say what of it was kept)
-            raise LawineError(maps_error + (f" (the results were written: {printable(str(args.out))})"
-                                            if args.out is not None else ""))
+        if (out_error or maps_error) and not result.failed:  # (the run itself ended well: say what was kept)
+            kept = [f"{what} were written: {printable(str(p))}" for what, p, bad in (
+                ("the results", args.out, out_error), ("the maps", args.maps, maps_error)) if p is not None and not bad]
+            raise LawineError("; ".join(e for e in (out_error, maps_error) if e)
+                              + "".join(f" ({k})" for k in kept))
         if result.failed:
-            kept = [str(p) for p in (args.out, None if maps_error else args.maps) if p is not None]
+            kept = [str(p) for p, bad in ((args.out, out_error), (args.maps, maps_error)) if p is not None and not bad]
             # one line: the error, then where it stopped and what was kept
             written = f"; the results so far were written: {printable(', '.join(kept))}, marked failed" if kept else ""
             print(f"lawine: error: {printable(str(args.scene))}: {printable(result.failed)} (stopped at t = "
                   f"{scene.time:.4g} s{written})", file=sys.stderr)
-            if maps_error:
-                print(f"lawine: error: {maps_error}", file=sys.stderr)
+            for error in (out_error, maps_error):
+                if error:
+                    print(f"lawine: error: {error}", file=sys.stderr)
             return 2
         if not args.quiet:
             k, u = scene.energy()

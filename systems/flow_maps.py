@@ -72,7 +72,9 @@ figures.
 
 Binning is a numba kernel over the particle arrays: no per-particle Python.
 ``lawine run --maps DIR`` writes the maps as ESRI ASCII grids with the
-terrain's georeference, the summary as ``runout.json`` and, with matplotlib, a
+terrain's georeference (a DEM's header origin lines as its file has them, and its ``.prj``
+file, the coordinate system, beside each grid as ``<map>.prj``; an earlier run's ``.prj`` files
+are removed when this DEM has none), the summary as ``runout.json`` and, with matplotlib, a
 picture of all four as ``maps.png``; without matplotlib, a ``maps.png`` an earlier run left in
 ``DIR`` is removed with the writing of the new set (it would show another run), and the command
 says so. It warns, one line each, when ``left_extent`` or ``off_map_particles`` is not 0, and
@@ -174,6 +176,24 @@ def fold_peaks(moving_volume, moving_mass, moving_momentum, cell_area, packing, 
                 max_speed[j, i] = u
             if pressure > max_pressure[j, i]:
                 max_pressure[j, i] = pressure
+
+
+def _dem_origin(terrain, xll: float, yll: float) -> tuple[str, ...]:
+    """The terrain's DEM header origin lines (``xllcorner``/``xllcenter`` and the y pair, as its file
+    writes them), when they give the lower-left corner the maps are on (``xll``, ``yll``, m, to well
+    under a millimetre: the same cells); () otherwise, and for a terrain without a DEM. Written back as
+    they are, the maps' georeference is the DEM's to the byte, where the corner recomputed through the
+    world frame carries rounding (1200000.2999999998 for 1200000.3)."""
+    lines = tuple(getattr(terrain, "origin_lines", ()))
+    if len(lines) != 2:
+        return ()
+    half = 0.5 * terrain.cell
+    for line, corner in zip(lines, (xll, yll), strict=True):
+        key, value = line.split()
+        at = float(value) - (half if key.endswith("center") else 0.0)
+        if abs(at - corner) > 1e-6 * max(1.0, terrain.cell):
+            return ()
+    return lines
 
 
 class FlowMaps(System):
@@ -470,8 +490,9 @@ class FlowMaps(System):
         run's picture) is removed after the renames; :attr:`removed` lists what was.
 
         Nodes the DEM had as NODATA are NODATA (-9999) in the maps too. Each map has enough decimals
-        for four significant digits of its smallest value above 0 (at least 4, at most 12), so
-        summing a grid gives its total. ``interrupted`` / ``failed``
+        for four significant digits of its smallest value above 0 (at least 4, at most 20: the thin
+        deposit of a few particles on cells of kilometres still has its digits), so summing a grid
+        gives its total. ``interrupted`` / ``failed``
         (the run stopped early by Ctrl-C / an error, and which): recorded in runout.json, since maps
         of part of a run look like those of a whole one."""
         import json
@@ -491,29 +512,37 @@ class FlowMaps(System):
         # node (i, j): easting = E_ref + x0 + i cell, northing = N_ref - (z0 + j cell); row 0 (j = 0) is north.
         xll = east_ref + t.x0 - 0.5 * t.cell
         yll = north_ref - (t.z0 + (nz - 1) * t.cell) - 0.5 * t.cell
+        origin_lines = _dem_origin(t, xll, yll)
         # every file is made in memory first, then they are written as one set (engine.output.atomic_write_all)
         files: dict[Path, bytes] = {}
         maps = self.maps(final=not failed)  # (binned once: the grids, the summary and the picture agree)
         data = self._data_nodes(maps["deposit_depth"].shape)
         for name, grid in maps.items():
             # four significant digits of the smallest value that is not 0 (a thin deposit of small
-            # particles on coarse cells must not be written as 0), at least 4 decimals, at most 12
+            # particles on coarse cells must not be written as 0), at least 4 decimals, at most 20
             values = grid[data]
             least = float(values[values > 0.0].min(initial=math.inf))
-            decimals = 4 if not 0.0 < least < math.inf else min(12, max(4, 3 - math.floor(math.log10(least))))
-            files[folder / f"{name}.asc"] = dem_bytes(np.where(data, grid, NODATA), t.cell, xllcorner=xll,
-                                                      yllcorner=yll, nodata=NODATA, decimals=decimals)
+            decimals = 4 if not 0.0 < least < math.inf else min(20, max(4, 3 - math.floor(math.log10(least))))
+            grid_text = dem_bytes(np.where(data, grid, NODATA), t.cell, xllcorner=xll, yllcorner=yll, nodata=NODATA,
+                                  decimals=decimals, origin_lines=origin_lines)
+            files[folder / f"{name}.asc"] = grid_text
         summary = self.runout(maps)
         summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing,
                        interrupted=bool(interrupted), failed=failed or None)
         files[folder / "runout.json"] = json.dumps(summary, indent=2).encode()
         self.runout_written = summary
+        # the DEM's coordinate system beside each grid (a GIS reads it from there), or none: then an
+        # earlier run's .prj must not stay to give these grids another run's coordinate system
+        prj = [folder / f"{name}.prj" for name in MAP_NAMES]
+        projection = getattr(t, "projection", None)
+        if projection is not None:
+            files.update(dict.fromkeys(prj, projection))
         picture = folder / "maps.png"
-        self.removed = []
+        self.removed = [] if projection is not None else [p for p in prj if p.is_symlink() or p.is_file()]
         if picture.name in self.file_names():  # (matplotlib is optional: the picture needs it, the grids do not)
             from engine.maps_plot import render_maps
 
             files[picture] = render_maps(t, maps, summary, self.scene.name, data=data)
         elif picture.is_symlink() or picture.is_file():
-            self.removed = [picture]  # (it would show another run beside these grids)
+            self.removed.append(picture)  # (it would show another run beside these grids)
         return atomic_write_all(files, remove=tuple(self.removed))

@@ -11,7 +11,7 @@ from tests_support import scene_toml
 from components.particles import ParticleBlock
 from engine.dem import read_dem
 from engine.errors import LawineError, SceneError
-from systems.flow_maps import bin_particles
+from systems.flow_maps import MAP_NAMES, bin_particles
 
 SCENE = """
 [scene]
@@ -454,6 +454,41 @@ particles = {{ position = [[0.0, 2000.0, 0.0]] }}
         (source.east0, source.north0, source.cellsize), abs=1e-6)
 
 
+def test_maps_copy_the_dem_origin_lines_and_its_projection(tmp_path):
+    """The maps' header carries the DEM's origin lines as its file writes them (an xllcenter stays one;
+    1200000.3 is not recomputed into 1200000.2999999998), and the DEM's .prj (its coordinate system)
+    lies beside each grid; a later run on a DEM without one removes the earlier run's .prj files."""
+    rows = "\n".join(" ".join(["10.0"] * 12) for _ in range(10))
+    header = "ncols 12\nnrows 10\nxllcenter 123456.789\nyllcorner 1200000.3\ncellsize 0.3\n"
+    (tmp_path / "geo.asc").write_text(header + rows + "\n")
+    wkt = b'PROJCS["ETRS89 / UTM zone 32N",GEOGCS["ETRS89"]]'
+    (tmp_path / "geo.prj").write_bytes(wkt)
+    (tmp_path / "bare.asc").write_text(header + rows + "\n")
+
+    def run(dem):
+        scene = tmp_path / f"{dem}.toml"
+        scene.write_text(f"""
+[systems.flow_maps]
+[[entities]]
+name = "ground"
+terrain = {{ file = "{dem}.asc" }}
+[[entities]]
+name = "p"
+particles = {{ position = [[0.0, 12.0, 0.0]], radius = 0.1 }}
+""")
+        r = run_lawine("run", str(scene), "--steps", "1", "--maps", str(tmp_path / "maps"), "--quiet")
+        assert r.returncode == 0, r.stderr
+
+    run("geo")
+    for name in MAP_NAMES:
+        lines = (tmp_path / "maps" / f"{name}.asc").read_text().splitlines()
+        assert lines[2:5] == ["xllcenter 123456.789", "yllcorner 1200000.3", "cellsize 0.3"]
+        assert (tmp_path / "maps" / f"{name}.prj").read_bytes() == wkt
+    run("bare")
+    assert not list((tmp_path / "maps").glob("*.prj"))
+    assert (tmp_path / "maps" / "deposit_depth.asc").read_text().splitlines()[2] == "xllcenter 123456.789"
+
+
 def test_the_picture_draws_the_contours_where_the_terrain_is():
     # a hill at node (row 5, column 8) of an asymmetric grid: the innermost contour ring of the
     # picture's contour lines surrounds x = x0 + 8 cell, z = z0 + 5 cell (rows run south, +z)
@@ -756,3 +791,22 @@ def test_maps_that_cannot_be_written_after_the_run_say_what_was_kept(tmp_path, m
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line == (f"lawine: error: --maps {maps / 'max_speed.asc'}: cannot write: No space left on device "
                     f"(the results were written: {npz})")
+
+
+def test_results_that_cannot_be_written_after_the_run_still_leave_the_maps(tmp_path, monkeypatch, capsys):
+    """--out fails after the run (a full disk): the maps are written all the same, and the one error line
+    names the failed --out and says the maps were written (the maps used to be lost with it)."""
+    from engine.cli import main
+    from engine.errors import LawineError
+
+    def full(path, arrays, **_):
+        raise LawineError(f"{path}: cannot write: No space left on device")
+
+    monkeypatch.setattr("engine.output.write_npz", full)  # (the runner imports it when it writes)
+    npz, maps = tmp_path / "r.npz", tmp_path / "m"
+    rc = main(["run", str(_falling_scene(tmp_path)), "--steps", "3", "--quiet", "--out", str(npz), "--maps", str(maps)])
+    assert rc == 2 and not npz.exists()
+    assert (maps / "runout.json").is_file() and (maps / "deposit_depth.asc").is_file()
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line == (f"lawine: error: --out {npz}: cannot write: No space left on device "
+                    f"(the maps were written: {maps})")
