@@ -211,6 +211,9 @@ class Schedule:
         #: (earlier, later) -> who asked for that order, for the message about a cycle
         asked: dict[tuple[str, str], list[str]] = {}
         stage_index = STAGES.index(stage)
+        # the frame systems lawine play would add to this stage (the scene runs none of their kind),
+        # by each name a constraint may give them (theirs, their sets'), and the orders among them
+        absent, played = self._played(stage, asked)
         for e in listed:
             cls_name = type(e.system).__name__
             for relation, names in (("after", e.after), ("before", e.before)):
@@ -219,6 +222,14 @@ class Schedule:
                     # a constraint the scene wrote is reported at that key; a class's own at its system
                     key = f"systems.{e.name}.{relation}" if by_scene else f"systems.{e.name}"
                     members = self._members(other)
+                    # in its own stage, the order is kept against the systems play adds (a cycle through
+                    # them is refused here too, not only when the scene is played)
+                    for added in absent.get(other, ()):
+                        earlier, later = (added, e.name) if relation == "after" else (e.name, added)
+                        played.setdefault(later, set()).add(earlier)
+                        asked.setdefault((earlier, later), []).append(
+                            (f"systems.{e.name}.{relation}" if by_scene
+                             else f"class {cls_name}'s own {relation} (systems.{e.name})") + f" (play adds {added})")
                     if not members:
                         frame_stages = player_frame_names().get(other)
                         if frame_stages is None:
@@ -260,8 +271,11 @@ class Schedule:
                         source = (f"systems.{e.name}.{relation}" if by_scene
                                   else f"class {cls_name}'s own {relation} (systems.{e.name})")
                         asked.setdefault((earlier, later), []).append(source)
+        # (nodes in listing order, then those play adds: the cycle reported is the same every time)
+        with_played = {n: graph[n] | played.get(n, set()) for n in graph}
+        with_played.update({n: set(p) for n, p in played.items() if n not in graph})
         try:
-            graphlib.TopologicalSorter(graph).prepare()
+            graphlib.TopologicalSorter(with_played).prepare()
         except graphlib.CycleError as err:
             cycle = err.args[1]  # (each before the next, the first again at the end)
             steps = [f"{a} before {b}: {', '.join(dict.fromkeys(asked[a, b]))}" for a, b in itertools.pairwise(cycle)]
@@ -270,6 +284,34 @@ class Schedule:
             return listed
         # graphlib found no cycle; order depth first, staying close to the listing order.
         return [self.by_name[n] for n in _stable_topological(list(graph), graph, position)]
+
+    def _played(self, stage: str, asked: dict[tuple[str, str], list[str]]
+                ) -> tuple[dict[str, list[str]], dict[str, set[str]]]:
+        """The frame systems of ``stage`` that ``lawine play`` adds to this scene (it runs no system of
+        their class): ``{name a constraint may give: [the added systems it stands for]}`` (a system's
+        own name, and its sets', ``debug``), and the orders their classes ask among them and against
+        the scene's systems (``{later: {earlier}}``, the sources added to ``asked``). With these in the
+        graph a cycle through a system play adds is found by validate and run as well."""
+        classes = [(name, cls) for name, cls in _player_frame_classes() if cls.stage == stage
+                   and name not in self.by_name and not any(isinstance(e.system, cls) for e in self.entries)]
+        absent: dict[str, list[str]] = {}
+        for name, cls in classes:
+            for key in (name, *cls.sets):
+                absent.setdefault(key, []).append(name)
+        played: dict[str, set[str]] = {}
+        here = {e.name for e in self.entries if e.stage == stage}
+        for name, cls in classes:
+            for relation, names in (("after", cls.after), ("before", cls.before)):
+                for other in names:
+                    targets = absent.get(other, []) + [m.name for m in self._members(other) if m.name in here]
+                    for t in targets:
+                        if t == name:
+                            continue
+                        earlier, later = (t, name) if relation == "after" else (name, t)
+                        played.setdefault(later, set()).add(earlier)
+                        asked.setdefault((earlier, later), []).append(f"class {cls.__name__}'s own {relation} "
+                                                                      f"({name}, added by lawine play)")
+        return absent, played
 
     # -- switching --------------------------------------------------------------------------
     def is_enabled(self, entry: SystemEntry | str) -> bool:

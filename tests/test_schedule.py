@@ -350,6 +350,25 @@ def test_ordering_against_the_players_frame_systems_keeps_the_stage_order(make_s
         make_scene(HEADER + table)
 
 
+@pytest.mark.parametrize("table", [
+    '[systems.debug_velocity]\nafter = ["debug_grid"]\nbefore = ["debug_grid"]\n',
+    '[systems.o]\nsystem = "probes:OverlayProbe"\nafter = ["debug"]\nbefore = ["debug_grid"]\n',
+    '[systems.debug_velocity]\nafter = ["debug_grid"]\nbefore = ["debug_bounds"]\n'
+    '[systems.debug_bounds]\nbefore = ["debug_grid"]\n',
+])
+def test_a_cycle_through_a_frame_system_play_adds_is_refused_without_play_too(tmp_path, table):
+    """An ordering cycle that closes through an overlay lawine play adds (absent from the scene file):
+    play refuses it, and so must validate and run (they said ok, and the scene then failed to play)."""
+    from engine.player import load_spec
+    from engine.scene import Scene
+
+    path = tmp_path / "c.toml"
+    path.write_text(HEADER + table)
+    for build in (lambda: Scene.load(path), lambda: Scene(load_spec(path))):
+        with pytest.raises(SceneError, match=r"systems: ordering cycle in stage 'overlay': .*debug_grid"):
+            build()
+
+
 def test_the_player_orders_an_overlay_after_the_debug_set(tmp_path):
     from engine.player import load_spec
     from engine.scene import Scene
