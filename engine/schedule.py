@@ -153,6 +153,7 @@ class Schedule:
             raise ScheduleError(problems)
         self.set_enabled_flags: dict[str, bool] = {s: True for e in self.entries for s in e.sets}
         problems += self._set_names()
+        problems += self._frame_names()
         self.order: dict[str, list[SystemEntry]] = {stage: self._sort_stage(stage, problems) for stage in STAGES}
         if problems:
             raise ScheduleError(list(dict.fromkeys(problems)))  # (each once, in the order found)
@@ -185,6 +186,22 @@ class Schedule:
                              f"{e.name!r} is the name of a set ({whose}): switching it (Tab in lawine play, "
                              f"Schedule.set_enabled) would switch this system instead of the set; give "
                              f"[systems.{e.name}] another name"))
+        return problems
+
+    def _frame_names(self) -> list[tuple[str, str]]:
+        """A system named like a frame system ``lawine play`` adds (``render``, ``debug_bounds``, ...) that
+        runs in another stage: play adds none under a name the scene has taken, so the scene would be
+        played without it (a gravity named ``render``: nothing drawn) or its key would switch this one.
+        (A system of that name in that stage stands in for it: a renderer of one's own.)"""
+        problems = []
+        for name, cls in _player_frame_classes():
+            e = self.by_name.get(name)
+            if e is None or e.stage == cls.stage:
+                continue
+            problems.append((f"systems.{name}",
+                             f"{name!r} is the name of the {cls.stage}-stage system lawine play adds "
+                             f"({cls.__name__}); this one runs in stage {e.stage}, so play would leave "
+                             f"{name} out: give [systems.{name}] another name"))
         return problems
 
     # -- ordering ---------------------------------------------------------------------------

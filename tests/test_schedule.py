@@ -369,6 +369,23 @@ def test_a_cycle_through_a_frame_system_play_adds_is_refused_without_play_too(tm
             build()
 
 
+@pytest.mark.parametrize(("name", "cls"), [("render", "gravity"), ("debug_bounds", "drag"),
+                                           ("hud", "probes:OverlayProbe")])
+def test_a_system_named_like_a_frame_system_play_adds_but_of_another_stage_is_refused(make_scene, name, cls):
+    """A gravity named render: play adds no render under a name the scene has taken, so the scene played
+    with nothing drawn, and no command said why. Refused at the name, as validate, run and play build."""
+    with pytest.raises(SceneError, match=rf"systems\.{name}: '{name}' is the name of the \w+-stage system "
+                                         rf"lawine play adds .* give \[systems\.{name}\] another name"):
+        make_scene(HEADER + f'[systems.{name}]\nsystem = "{cls}"\n' + ONE_PARTICLE)
+
+
+def test_an_overlay_of_ones_own_may_take_the_name_of_one_play_adds(make_scene):
+    """A system of that stage under that name stands in for lawine's (play then adds none)."""
+    s = make_scene(HEADER + '[systems.debug_bounds]\nsystem = "probes:OverlayProbe"\n' + ONE_PARTICLE)
+    assert s.schedule.by_name["debug_bounds"].stage == "overlay"
+    s.close()
+
+
 def test_the_player_orders_an_overlay_after_the_debug_set(tmp_path):
     from engine.player import load_spec
     from engine.scene import Scene
