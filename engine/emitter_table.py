@@ -172,6 +172,12 @@ def _terrain_collides(scene: Scene) -> bool:
     return any(issubclass(spec.cls, TerrainCollision) for spec in scene.spec.systems)
 
 
+def _terrains(scene: Scene, build: EntityBuild) -> list[Terrain]:
+    """The terrains an emitter's particles meet: those of the entities listed before, then one on the
+    emitter's own entity (built before it, not yet in the world)."""
+    return [t for _, (t,) in scene.components(Terrain)] + [c for c in build.components if isinstance(c, Terrain)]
+
+
 def _terrain_failed(ctx: Context) -> bool:
     """Whether a terrain table has reported a problem (so it built no terrain)."""
     return any(re.match(r"entities\[\d+\]\.terrain\b", p.key) for p in ctx.problems)
@@ -428,7 +434,7 @@ def _place_lattice(lo, hi, poly, spacing, count):
 
 
 @entity_table(
-    "emitter", SCHEMA, "a region that releases particles (all at once or at a rate)", after=("particles",)
+    "emitter", SCHEMA, "a region that releases particles (all at once or at a rate)", after=("particles", "terrain")
 )
 def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, build: EntityBuild) -> None:
     if "count" not in values:
@@ -473,14 +479,15 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         ctx.problem(f"{key}.mass", "give mass or density, not both")
     if values["spacing"] is not None and values["layout"] != "lattice":
         ctx.problem(f"{key}.spacing", 'spacing is for layout = "lattice"; a random layout has none')
-    terrain = scene.resources.get("terrain")
+    terrain = scene.resources.get("terrain")  # (the first terrain, also one on this very entity)
     region_key = f"{key}.box" if has_box else f"{key}.y"  # (where the heights were given)
     if values["on_terrain"] and lo[1] < 0.0:
         ctx.problem(region_key, f"with on_terrain the heights are above the surface (0: resting on it); {lo[1]:g} m "
                     "would bury particles in the terrain")
     if values["on_terrain"] and terrain is None:
         if not _terrain_failed(ctx):  # (a terrain that failed to build has said so already)
-            ctx.problem(f"{key}.on_terrain", "needs a terrain entity listed before this emitter in [[entities]]")
+            ctx.problem(f"{key}.on_terrain", "needs a terrain: on this entity, or on one listed before it in "
+                        "[[entities]]")
         return
     if len(ctx.problems) > before or "radius" not in values:
         return
@@ -525,7 +532,7 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         # plane, plus the height t; a lattice's upper layers at r_max, so a column's spheres keep the
         # lattice spacing (>= 2 r_max) between their centres whatever their radii. Where several
         # terrains (listed before) cover the point, on the highest of them.
-        terrains = [t for _, (t,) in scene.components(Terrain)]  # (the first of them is ``terrain``)
+        terrains = _terrains(scene, build)  # (the first of them is ``terrain``)
         lift = radius if values["layout"] != "lattice" else np.where(pos[:, 1] > lo[1], r_max, radius)  # m
         rest = np.full(count, -np.inf)
         for ground_terrain in terrains:
@@ -539,7 +546,7 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
             return
         pos[:, 1] = rest + pos[:, 1]
     elif values["collide"] is not False and _terrain_collides(scene):
-        for ground_terrain in (t for _, (t,) in scene.components(Terrain)):  # (every terrain listed before)
+        for ground_terrain in _terrains(scene, build):  # (every terrain listed before, and one on this entity)
             ground = ground_terrain.height_at(pos[:, 0], pos[:, 2])  # (NaN off the terrain: not below it)
             buried = pos[:, 1] < ground
             if buried.any():

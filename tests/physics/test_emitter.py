@@ -163,6 +163,28 @@ radius = 0.1
     assert d.min() >= 0.2 - 1e-12
 
 
+def test_an_emitter_on_its_terrains_own_entity_rests_on_it(make_scene):
+    """A terrain and an emitter on one entity: the emitter is built after the terrain and places its
+    particles on it (it said the emitter needed a terrain listed before it, the one beside it unseen)."""
+    s = make_scene("""
+[[entities]]
+name = "both"
+[entities.emitter]
+count = 20
+on_terrain = true
+box = { min = [-2.0, 0.0, -2.0], max = [2.0, 0.0, 2.0] }
+radius = 0.1
+[entities.terrain]
+function = "incline"
+angle = 20.0
+size = [10.0, 10.0]
+""")
+    t = s.component("both", Terrain)
+    p = s.component("both", ParticleBlock).position[:20]
+    gap = (p[:, 1] - t.height_at(p[:, 0], p[:, 2])) * t.normal_at(p[:, 0], p[:, 2])[:, 1] - 0.1
+    np.testing.assert_allclose(gap, 0.0, atol=1e-12)
+
+
 @pytest.mark.parametrize("layout", ["lattice", "random"])
 def test_on_terrain_every_bottom_sphere_touches_the_surface_whatever_its_radius(make_scene, layout):
     """Radii drawn from U(0.05, 0.15) on a 20-degree slope, heights y = [0, 0] (random) or the
@@ -324,7 +346,7 @@ def test_followers_are_stored(make_scene):
          r"emitter\.friction\.uniform: expected \[lo, hi\] with 0 <= lo"),
         (f"count = 5, radius = -1.0, {BOX}", r"emitter\.radius: expected"),
         ("count = 5, on_terrain = true, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
-         r"emitter\.on_terrain: needs a terrain entity"),
+         r"emitter\.on_terrain: needs a terrain: on this entity, or on one listed before it"),
         ("count = 5, mass = 1.0, density = 2.0, box = { min = [0.0, 0.0, 0.0], max = [1.0, 1.0, 1.0] }",
          r"emitter\.mass: give mass or density, not both"),
         ("count = 5, box = { min = [0.0, 0.0, 0.0], max = [-1.0, 1.0, 1.0] }", r"emitter\.box: max .* must be >= min"),
