@@ -241,7 +241,7 @@ def _parse_entities(items: Any, ctx: Context) -> list[EntitySpec]:
         return []
     tables = entity_tables()
     out = []
-    seen: set[str] = set()
+    seen: dict[str, tuple[int, bool]] = {}  # name -> (the entry that has it, whether written)
     for i, item in enumerate(items):
         key = f"entities[{i}]"
         if not isinstance(item, dict):
@@ -251,9 +251,18 @@ def _parse_entities(items: Any, ctx: Context) -> list[EntitySpec]:
         if not isinstance(name, str) or not name:
             ctx.expected(f"{key}.name", "a non-empty string", name)
             name = f"entity{i}"
+        written = "name" in item
         if name in seen:
-            ctx.problem(f"{key}.name", f"duplicate entity name {name!r}")
-        seen.add(name)
+            first, first_written = seen[name]
+            if written and not first_written:  # (the name the author wrote clashes with a default)
+                ctx.problem(f"{key}.name", f"duplicate entity name {name!r}: entities[{first}] has no name and "
+                                           f"is called {name!r} by default; name one of them otherwise")
+            elif not written:  # (its default is a name another entry wrote)
+                ctx.problem(f"{key}.name", f"no name, and its default {name!r} is the name of entities[{first}]: "
+                                           "give this entity a name")
+            else:
+                ctx.problem(f"{key}.name", f"duplicate entity name {name!r}")
+        seen.setdefault(name, (i, written))
         parsed: dict[str, dict[str, Any]] = {}
         for table_name, body in item.items():
             if table_name == "name":

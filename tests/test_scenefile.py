@@ -142,6 +142,23 @@ def test_duplicate_entity_names_and_empty_entities():
     assert "entities[2]: entity 'b' has no component tables" in text
 
 
+@pytest.mark.parametrize(("entities", "said"), [
+    ('{}, { name = "entity0" }', "entities[1].name: duplicate entity name 'entity0': entities[0] has no name and "
+                                  "is called 'entity0' by default; name one of them otherwise"),
+    ('{ name = "entity1" }, {}', "entities[1].name: no name, and its default 'entity1' is the name of entities[0]: "
+                                  "give this entity a name"),
+])
+def test_a_written_entity_name_that_clashes_with_a_default_says_so(tmp_path, entities, said):
+    """An entry without a name is entity<i>: a clash with it says so, not only "duplicate name"."""
+    from engine.scenefile import read_scene
+
+    path = tmp_path / "n.toml"
+    path.write_text(f"entities = [{entities}]\n")
+    with pytest.raises(SceneError) as err:
+        read_scene(path)
+    assert said in str(err.value)
+
+
 def test_system_common_keys_are_checked():
     msgs = problems('[systems.gravity]\nenabled = "yes"\nafter = 3\n')
     text = "\n".join(msgs)
