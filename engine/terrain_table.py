@@ -41,7 +41,7 @@ from engine.entities import EntityBuild, entity_table
 from engine.errors import LawineError
 from engine.heightfields import FUNCTIONS
 from engine.obj_terrain import MAX_NODES, too_many_nodes
-from engine.schema import COORDINATE, Choice, Context, Field, Float, Int, Str, Vec
+from engine.schema import COORDINATE, MAX_COORDINATE, Choice, Context, Field, Float, Int, Str, Vec
 
 if TYPE_CHECKING:
     from engine.scene import Scene
@@ -220,6 +220,11 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     if not np.isfinite(lifted).all():  # (heights near the float range: bumps or an offset pushed them past)
         ctx.problem(f"{key}.offset" if values["offset"] is not None else key,
                     "the terrain's heights leave the float range")
+        return
+    highest = float(np.abs(lifted).max())
+    if highest > MAX_COORDINATE:  # (as a DEM's or an OBJ's heights are bounded: a function's and an offset's too)
+        ctx.problem(f"{key}.offset" if values["offset"] is not None and abs(offset[1]) > 0.0 else key,
+                    f"the terrain's heights reach {highest:.6g} m, beyond {MAX_COORDINATE:g} m: not a terrain")
         return
     terrain = Terrain(
         lifted,

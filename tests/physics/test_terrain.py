@@ -817,6 +817,11 @@ def test_terrain_system_without_terrain_is_an_error(make_scene):
         ('function = "flat", size = [200.0, 20.0], cell = 1e-6',
          r"terrain.cell: cell 1e-06 m over the size \[200.0, 20.0\] m makes 2e\+08 x 2e\+07 nodes, more than"),
         ('function = "flat", size = [200.0, 20.0], cell = 1e-300', r"terrain.cell: expected a number >= 1e-06"),
+        # heights beyond the bound a DEM's and an OBJ's have (1e9 m), from a function or an offset
+        ('function = "incline", height = 1e9, angle = 45.0, size = [1e6, 1e5], cell = 1e4',
+         r"terrain: the terrain's heights reach 1\.0005e\+09 m, beyond 1e\+09 m: not a terrain"),
+        ('function = "flat", height = 9e8, offset = [0.0, 9e8, 0.0]',
+         r"terrain.offset: the terrain's heights reach 1\.8e\+09 m"),
     ],
 )
 def test_bad_terrain_tables(make_scene, table, message):
