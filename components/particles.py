@@ -94,6 +94,23 @@ COLUMNS: dict[str, Column] = {
 }
 
 
+#: bytes one row of a block takes (every column)
+ROW_BYTES = sum(np.dtype(col.dtype).itemsize * int(np.prod(col.shape, dtype=np.int64)) for col in COLUMNS.values())
+
+
+def available_memory() -> int | None:
+    """Bytes of memory the system can give a new allocation without swapping (Linux's MemAvailable),
+    None where it cannot be told."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 #: killed particles a block remembers for the sleep system (:meth:`ParticleBlock.take_vanished`);
 #: past this many it remembers only that there were more (then every sleeper is woken)
 VANISHED_CAP = 65536
@@ -125,6 +142,13 @@ class ParticleBlock:
     def __init__(self, capacity: int, *, name: str = "particles", ids: IdCounter | None = None) -> None:
         if capacity < 0:
             raise ValueError(f"capacity must be >= 0, got {capacity}")
+        # Filling the columns touches every page: a block larger than the memory there is would get
+        # the process killed by the system part way (no error, no message), so it is refused first
+        need = int(capacity) * ROW_BYTES
+        free = available_memory() if need > 1 << 28 else None  # (a few hundred MB: not worth asking)
+        if free is not None and need > free:
+            raise MemoryError(f"{int(capacity):,} particle rows of {ROW_BYTES} bytes need {need / 1e9:.3g} GB, "
+                              f"more than the {free / 1e9:.3g} GB of memory available")
         self.name = name
         self.capacity = int(capacity)
         self.count = 0

@@ -125,8 +125,9 @@ class Scene:
                 key = f"entities[{entity.index}].{table_name}"
                 try:
                     tables[table_name].build(entity.tables[table_name], ctx, key, self, build)
-                except MemoryError:
-                    ctx.problem(key, "not enough memory to build it: are the counts or sizes what you meant?")
+                except MemoryError as err:
+                    why = f" ({err})" if str(err) else ""
+                    ctx.problem(key, f"not enough memory to build it{why}: are the counts or sizes what you meant?")
             if build.components:
                 self.entities[entity.name] = esper.create_entity(*build.components)
         self._problems.extend(ctx.problems)

@@ -84,3 +84,17 @@ def test_reorder_refuses_anything_but_a_permutation_of_the_live_rows(order):
     with pytest.raises(ValueError, match="reorder needs"):
         b.reorder(np.array(order))
     np.testing.assert_array_equal(b.live("id"), ids)  # nothing moved
+
+
+def test_a_block_larger_than_the_memory_available_is_refused_at_its_key(make_scene, monkeypatch):
+    """Filling a block's columns touches every page: one larger than the memory there is got the process
+    killed part way, with no message. It is refused first, at the table that asked for it."""
+    from engine import SceneError
+
+    monkeypatch.setattr("components.particles.available_memory", lambda: 100_000_000)
+    with pytest.raises(SceneError) as err:
+        make_scene("[[entities]]\nname = 'p'\nparticles = { position = [[0.0, 1.0, 0.0]], capacity = 2000000 }\n")
+    (problem,) = err.value.problems
+    assert problem.key == "entities[0].particles"
+    assert "not enough memory to build it (2,000,001 particle rows of" in problem.message
+    assert "more than the 0.1 GB of memory available" in problem.message
