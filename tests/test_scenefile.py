@@ -228,8 +228,11 @@ def test_a_byte_order_mark_before_the_scene_is_skipped(tmp_path):
          "entities[0].terrain.bumpiness", "a number >= 0 and <= 1e+06"),
         ('[[entities]]\nname = "g"\nterrain = { function = "flat", height = 1e308 }\n',
          "entities[0].terrain.height", "a number >= -1e+09 and <= 1e+09"),
-        ('[[entities]]\nname = "g"\nterrain = { function = "flat", height = 9e8, offset = [0.0, 9e8, 0.0] }\n',
+        ('[[entities]]\nname = "g"\nterrain = { function = "flat", height = 9e8, offset = [0.0, 4e7, 0.0] }\n',
          None, None),  # (within the bounds: fine)
+        # each key within its bounds, the heights together past the bound a DEM's have (1e9 m)
+        ('[[entities]]\nname = "g"\nterrain = { function = "flat", height = 9e8, offset = [0.0, 9e8, 0.0] }\n',
+         "entities[0].terrain.offset", "the terrain's heights reach 1.8e+09 m, beyond 1e+09 m"),
         # integers too large for a float in the emitter's own kinds
         ('[[entities]]\nname = "e"\nemitter = { count = 5, radius = 1' + "0" * 400 + ', box = { min = [0.0, 0.0, 0.0], '
          'max = [1.0, 1.0, 1.0] } }\n', "entities[0].emitter.radius", "a number > 0 and <= 10000"),
