@@ -25,7 +25,7 @@ $(SYSSTAMP):
 	@touch $@
 
 $(STAMP): pyproject.toml $(SYSSTAMP)
-	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet --upgrade pip "setuptools>=77"
 	$(PY) -m pip install --quiet -e '.[dev]'
 	@touch $@
 
