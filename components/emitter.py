@@ -120,8 +120,10 @@ class Emitter:
             self._substeps += 1
             self.elapsed = self._before + self._substeps * dt
             # floor(R t) are owed by time t; the tolerance keeps the rounding of t = k h (a few ulp,
-            # whatever k) from withholding one at exact boundaries (10 x 0.01 s is 0.1 s to an ulp)
-            owed = math.floor(self.rate * self.elapsed * (1.0 + 1e-12) + 1e-9)
+            # whatever k) from withholding one at exact boundaries (10 x 0.01 s is 0.1 s to an ulp).
+            # Relative only: an absolute one (1e-9) released a particle a substep early whenever R t
+            # fell within it below a whole number (dt = 0.4999999998 s at 1 per second)
+            owed = math.floor(self.rate * self.elapsed * (1.0 + 1e-12))
             k = min(max(owed - self.emitted, 0), self.pending)
         self.release(k)
         return k

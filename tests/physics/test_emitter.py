@@ -63,6 +63,17 @@ def test_rate_releases_floor_rate_times_t(make_scene, rate, dt):
         assert b.count == math.floor(Fraction(rate) * steps_done * exact_dt), (rate, dt, steps_done)
 
 
+def test_a_rate_releases_nothing_before_its_time_however_close(make_scene):
+    """1 per second at dt = 0.4999999998 s: t = 0.9999999996 s after two steps owes none (R t < 1), the
+    third step owes one (an absolute tolerance of 1e-9 on R t released it a step early)."""
+    s = _emitter_scene(make_scene, f"count = 10, rate = 1.0, {BOX}", dt=0.4999999998)
+    b = s.component("e", ParticleBlock)
+    s.step(2)
+    assert b.count == 0
+    s.step(1)
+    assert b.count == 1
+
+
 @pytest.mark.parametrize(("dt", "substeps"), [(0.1, 1), (0.05, 2), (0.03, 1), (0.01, 1), (1 / 120, 3)])
 def test_a_stream_leads_the_exact_positions_by_at_most_one_substep(make_scene, dt, substeps):
     """10 per second from one point at v0 = (10, 0, 0), no gravity: particle n is due at t_n = n / 10 and
