@@ -32,6 +32,13 @@ misses, and the study prints by how much:
 * ``cell``: one ball of r = 5 m among 3,000 of r = 0.05 m, against the 3,000 alone, a resting cloud:
   the broadphase's one cell size follows the largest radius. Printed: the ratio of the two step
   times (median of timed steps, measured alternately).
+* ``slide-drag``: a light ball (v_t near 2 m/s) sliding down a 30 degree incline with quadratic
+  drag, friction 0 and 0.5, dt 1/120 and 0.1 s. Expected: its speed tends to the terminal sliding
+  speed of m g (sin t - mu cos t) = c2 v_t^2. Printed: v / v_t - 1 after 14 s (drag sees the
+  velocity before the contact's friction takes its part off).
+* ``rebound``: a ball dropped 1 m onto one of its own mass resting on the ground, e = 0.5 and 0.9,
+  the default solver. Expected: it rebounds to e^2 times the drop, as off the ground. Printed: the
+  first rebound's height / (e^2 h0) - 1 (Gauss-Seidel's sweeps through the ground row).
 """
 
 from __future__ import annotations
@@ -216,6 +223,75 @@ radius = {radii}
     return statistics.median(times[True]) / statistics.median(times[False])
 
 
+def slide_drag(mu: float, dt: float, seconds: float) -> float:
+    """A light ball (r = 0.1 m, density 300, drag factor 20, Cd 0.47 in air of 1.2 kg/m^3) sliding down
+    a 30 degree incline with friction mu: its speed after ``seconds`` against the terminal sliding
+    speed m g (sin t - mu cos t) = c2 v_t^2. Returns v / v_t - 1."""
+    t = math.radians(30.0)
+    r, x0 = 0.1, -95.0
+    p = [x0 + r * math.sin(t), -math.tan(t) * x0 + r * math.cos(t)]
+    ball = f"radius = {r}, friction = {mu}, restitution = 0.0, density = 300.0, drag = 20.0"
+    s = _scene(f"""
+[scene]
+dt = {dt!r}
+[systems.gravity]
+[systems.drag]
+cd = 0.47
+[systems.integrate]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = {{ function = "incline", angle = 30.0, size = [200.0, 4.0], cell = 1.0 }}
+[[entities]]
+name = "p"
+particles = {{ position = [[{p[0]!r}, {p[1]!r}, 0.0]], {ball} }}
+""")
+    from components.particles import ParticleBlock
+
+    b = s.component("p", ParticleBlock)
+    s.step(round(seconds / dt))
+    v, m = float(np.linalg.norm(b.velocity[0])), float(b.mass[0])
+    s.close()
+    c2 = 20.0 * 0.5 * 1.2 * 0.47 * math.pi * r * r  # kg/m
+    return v / math.sqrt(m * -G * (math.sin(t) - mu * math.cos(t)) / c2) - 1.0
+
+
+def rebound(e: float, dt: float) -> float:
+    """A ball (r = 0.2 m) dropped 1 m onto a ball of its own mass resting on flat ground, the default
+    solver: the first rebound's height above the touch against e^2 times the drop (the resting ball
+    on the immovable ground should send it back as the ground itself would). Returns h1 / (e^2 h0) - 1."""
+    r, h0 = 0.2, 1.0
+    s = _scene(f"""
+[scene]
+dt = {dt!r}
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.narrowphase]
+[systems.terrain]
+[[entities]]
+name = "ground"
+terrain = {{ function = "flat", size = [4.0, 4.0], cell = 0.5 }}
+[[entities]]
+name = "p"
+particles = {{ position = [[0.0, {r}, 0.0], [0.0, {3 * r + h0}, 0.0]], radius = {r}, restitution = {e} }}
+""")
+    from components.particles import ParticleBlock
+
+    b = s.component("p", ParticleBlock)
+    top = []
+    prev = 0.0
+    for _ in range(round(3.0 / dt)):
+        s.step(1)
+        vy = float(b.velocity[1, 1])
+        if prev <= 0.0 < vy:  # leaving: the height its speed carries it to, above the point of touch
+            top.append(float(b.position[1, 1]) - 3 * r + vy * vy / (2 * -G))
+            break
+        prev = vy
+    s.close()
+    return top[0] / (e * e * h0) - 1.0 if top else math.nan
+
+
 def run(quick: bool = False) -> dict[str, Any]:
     speed, moved = heavy(2.0 if quick else 20.0)
     return {
@@ -228,6 +304,9 @@ def run(quick: bool = False) -> dict[str, Any]:
         "heavy_moved_m": moved,
         "bowl_rise_m": bowl(3.0 if quick else 30.0),
         "cell_step_ratio": cell(5 if quick else 30),
+        "slide_drag_speed_error": {f"mu={mu} dt={dt:.4g}": slide_drag(mu, dt, 14.0)
+                                   for mu in (0.0, 0.5) for dt in (1 / 120, 0.1)},
+        "rebound_error": {f"e={e} dt={dt:.4g}": rebound(e, dt) for e in (0.5, 0.9) for dt in (1 / 120, 0.002)},
     }
 
 
@@ -250,6 +329,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{out['heavy_moved_m']:.3g} m")
     print(f"bowl: largest rise above a ball's starting energy {out['bowl_rise_m']:.3g} m")
     print(f"cell: one r = 5 m ball among 3,000 of 0.05 m makes the step {out['cell_step_ratio']:.3g} times as long")
+    print("slide-drag: terminal sliding speed against m g (sin t - mu cos t) = c2 v_t^2: "
+          + ", ".join(f"{v:+.2%} ({k})" for k, v in out["slide_drag_speed_error"].items()))
+    print("rebound: first rebound off a ball resting on the ground against e^2 h0: "
+          + ", ".join(f"{v:+.1%} ({k})" for k, v in out["rebound_error"].items()))
     return 0
 
 
