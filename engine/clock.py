@@ -12,8 +12,10 @@ steps, which makes the next frame later still):
 * a frame's elapsed time is clamped to ``max_frame_time`` (0.25 s), and
 * at most ``max_steps`` steps are paid per frame; the rest of the debt is dropped.
 
-Both are counted, so the HUD can show the slowdown. Frame times that make no
-sense (negative, NaN, inf) count as zero and are counted too.
+Both are counted, so the HUD can show the slowdown: simulated seconds per wall
+second over the last few seconds (an exponential window of :data:`SLOWDOWN_WINDOW`,
+so a hitch at start-up is forgotten). Frame times that make no sense (negative,
+NaN, inf) count as zero and are counted too.
 
 The time source is injected, so tests drive the clock without sleeping:
 
@@ -31,7 +33,10 @@ import math
 import time
 from collections.abc import Callable
 
-__all__ = ["FixedClock"]
+__all__ = ["SLOWDOWN_WINDOW", "FixedClock"]
+
+#: the time constant (s of wall time) of the window :attr:`FixedClock.slowdown` averages over
+SLOWDOWN_WINDOW = 2.0
 
 
 class FixedClock:
@@ -45,6 +50,8 @@ class FixedClock:
         "max_frame_time",
         "max_steps",
         "paused",
+        "recent_sim",
+        "recent_wall",
         "sim_time",
         "steps_dropped",
         "steps_paid",
@@ -76,6 +83,8 @@ class FixedClock:
         self.bad_frames = 0      # frame times that were negative, NaN or inf
         self.sim_time = 0.0      # s of simulated time paid out
         self.wall_time = 0.0     # s of (sane, unclamped) wall time seen while running
+        self.recent_sim = 0.0    # the same two, each earlier second weighted down by exp(-1 / window)
+        self.recent_wall = 0.0
 
     def start(self) -> None:
         """Start (or restart) measuring from now; the accumulator is emptied."""
@@ -83,13 +92,15 @@ class FixedClock:
         self.accumulator = 0.0
 
     def resume(self) -> None:
-        """Unpause, measuring from now with one step owed. While paused the renderer draws the latest
-        state (alpha 1); starting from an empty accumulator, the next frame would draw alpha ~0 of
-        the way from the state before it: a jump back by up to a step. With a step owed, the next
-        frame pays it, and draws from the latest state onwards."""
+        """Unpause, measuring from now, the accumulator emptied: no step is owed for the time paused,
+        nor one more (a step paid on resume is simulated time no wall time covers). While paused the
+        renderer draws the latest state (alpha 1); from an empty accumulator the next frame draws alpha
+        ~0 of the way from the state before it, so whoever interpolates makes the latest state the
+        one before it too (the player copies the positions into ``prev_position``), and drawing goes
+        on from the state shown while paused."""
         self.paused = False
         self.last_time = self.time_source()
-        self.accumulator = self.dt
+        self.accumulator = 0.0
 
     def tick(self) -> int:
         """Read the time source and return how many steps to run for the frame since the last tick."""
@@ -109,6 +120,8 @@ class FixedClock:
         if self.paused:
             return 0
         self.wall_time += elapsed
+        keep = math.exp(-elapsed / SLOWDOWN_WINDOW)  # (of the window's weight so far)
+        self.recent_wall = self.recent_wall * keep + elapsed
         if elapsed > self.max_frame_time:
             self.time_dropped += elapsed - self.max_frame_time
             elapsed = self.max_frame_time
@@ -123,6 +136,7 @@ class FixedClock:
             self.time_dropped += (due - steps) * self.dt
         self.steps_paid += steps
         self.sim_time += steps * self.dt
+        self.recent_sim = self.recent_sim * keep + steps * self.dt
         return steps
 
     @property
@@ -132,5 +146,7 @@ class FixedClock:
 
     @property
     def slowdown(self) -> float:
-        """Simulated seconds per wall second: 1.0 is real time, 0.5 means half speed."""
-        return self.sim_time / self.wall_time if self.wall_time > 0 else 1.0
+        """Simulated seconds per wall second over the last few seconds (each earlier one weighted by
+        exp(-1 / SLOWDOWN_WINDOW)): 1.0 is real time, 0.5 means half speed. (``sim_time / wall_time``
+        is the whole run's.)"""
+        return self.recent_sim / self.recent_wall if self.recent_wall > 0 else 1.0

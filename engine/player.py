@@ -395,7 +395,11 @@ class Player:
             self.rc.force_hud = True
         elif action == "pause":
             if clock.paused:
-                clock.resume()  # (drawing goes on from the state shown while paused, not a step before it)
+                # drawing goes on from the state shown while paused, not a step before it: that state
+                # becomes the one the renderer interpolates from (the clock owes no step on resume)
+                for block in scene.blocks():
+                    block.prev_position[: block.count] = block.position[: block.count]
+                clock.resume()
             else:
                 clock.paused = True
         elif action == "step":

@@ -6,10 +6,10 @@ more than drawing it), and on demand (``rc.force_hud``, set for screenshots).
 
 What it shows:
 
-* fps (smoothed) and the simulated time; the *slowdown* is
-  ``clock.sim_time / clock.wall_time``, simulated seconds per wall second
-  (1.00 = real time; lower when the simulation cannot keep up and the clock
-  drops steps rather than freeze the window);
+* fps (smoothed) and the simulated time; the *slowdown* is ``clock.slowdown``,
+  simulated seconds per wall second over the last few seconds (1.00 = real time;
+  lower when the simulation cannot keep up and the clock drops steps rather than
+  freeze the window);
 * particles: active and sleeping, and how many render-only followers are drawn;
 * the last step's ms and the three systems that took longest
   (``scene.schedule`` entries' ``last_ms``);

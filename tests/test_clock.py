@@ -61,11 +61,11 @@ def test_pause_stops_paying_steps():
     assert c.advance(0.03) == 3
 
 
-def test_resuming_draws_on_from_the_state_shown_while_paused():
-    """Paused, the latest state x_n is drawn (alpha 1 between x_(n-1) and x_n). A frame e after the
-    resume must not draw behind it: the owed step is paid at once (x_(n+1)), and the frame draws
-    alpha = e / dt of the way from x_n. (Started from an empty accumulator it drew alpha = e / dt from
-    x_(n-1): a jump back by almost a step when dt is longer than a frame.)"""
+def test_resuming_owes_no_step():
+    """Resumed after a pause, the clock owes nothing for the time paused, nor one step more: each
+    resume paid a step no wall time covered, so pausing and resuming ran the simulation ahead of the
+    wall clock (and the HUD's slowdown above 1). The player makes the state shown while paused the
+    one it draws from (tests/render: resume draws no step back)."""
     t = FakeTime()
     c = FixedClock(0.04, time_source=t)
     c.start()
@@ -76,8 +76,25 @@ def test_resuming_draws_on_from_the_state_shown_while_paused():
     assert c.tick() == 0
     c.resume()
     t.now += 1 / 60
-    assert not c.paused and c.tick() == 1
+    assert not c.paused and c.tick() == 0
     assert c.alpha == pytest.approx((1 / 60) / 0.04, rel=1e-9)
+    t.now += 0.04
+    assert c.tick() == 1
+    assert c.sim_time == pytest.approx(0.08) and c.slowdown == pytest.approx(0.08 / (0.05 + 1 / 60 + 0.04), rel=0.05)
+
+
+def test_the_slowdown_forgets_a_start_up_hitch():
+    """A first frame of 0.4 s (start-up: clamped, its steps dropped), then a minute of frames the
+    simulation keeps up with: the HUD's slowdown is 1, not the whole run's average (0.99 after a
+    minute, 0.77 after the first second)."""
+    c = FixedClock(1 / 60)
+    c.advance(0.4)
+    for _ in range(60):
+        c.advance(1 / 60)
+    assert c.sim_time / c.wall_time < 0.8  # the whole run's, after its first second
+    for _ in range(60 * 20):
+        c.advance(1 / 60)
+    assert c.slowdown == pytest.approx(1.0, abs=1e-3)
 
 
 def test_slowdown_reports_simulated_over_wall_time():

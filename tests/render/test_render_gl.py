@@ -159,6 +159,35 @@ def test_pause_stops_the_simulation_clock_and_period_steps_once(player):
     assert scene.steps > steps + 1
 
 
+def test_resuming_draws_on_from_the_state_shown_while_paused_and_owes_no_step(tmp_path):
+    """A falling flake, dt (0.05 s) longer than a frame: paused, the latest state is drawn. The first
+    frame after resuming must not draw it a step back (from an empty accumulator the interpolation
+    started at the state before), and no step is paid that no wall time covers."""
+    from engine.player import Player
+    from systems.debug_overlay import drawn_flakes
+
+    path = tmp_path / "fall.toml"
+    path.write_text('[scene]\ndt = 0.05\n[systems.gravity]\n[systems.integrate]\n[systems.hud]\nenabled = false\n'
+                    '[view]\nwidth = 64\nheight = 48\n[[entities]]\nname = "f"\n'
+                    'particles = { position = [[0.0, 50.0, 0.0]], velocity = [[0.0, -5.0, 0.0]] }\n')
+    p = Player(path, headless=True)
+    try:
+        frame(p, 7)
+        p.dispatch(_key("SPACE"))
+        frame(p)
+        shown = drawn_flakes(p.scene, p.rc)[0, 1]
+        assert shown == pytest.approx(p.scene.snapshot()["position"][0, 1], abs=1e-4)  # (float32 instances)
+        steps = p.scene.steps
+        p.dispatch(_key("SPACE"))
+        frame(p)  # 1/60 s: less than a step
+        assert p.scene.steps == steps
+        assert drawn_flakes(p.scene, p.rc)[0, 1] == pytest.approx(shown, abs=1e-4)
+        frame(p, 3)  # a step paid, and drawn on from there: lower, never above the paused state
+        assert p.scene.steps == steps + 1 and drawn_flakes(p.scene, p.rc)[0, 1] < shown
+    finally:
+        p.close()
+
+
 def test_camera_drag_and_wheel_move_the_view(player):
     cam = player.rc.camera
     before_img = frame(player, 2)
