@@ -481,6 +481,9 @@ class Player:
             per_step = sim_ms / 1e3 / steps
             scene.clock.max_steps = max(1, min(5, int(self.sim_budget / max(per_step, 1e-6))))
         self.steps_last = steps
+        # (its own GL context current: another player in this process, opened or closed since, may
+        # have left its own or none)
+        self.window.switch_to()
         rc.paused = scene.clock.paused
         # Paused, the latest state is shown as it is; running, one step behind, interpolated.
         rc.alpha = 1.0 if scene.clock.paused else scene.clock.alpha
@@ -495,6 +498,7 @@ class Player:
         """Write the current frame as a PNG (atomically: temp file + os.replace)."""
         from engine.gl.png import write_png
 
+        self.window.switch_to()  # (its own frame, whichever player drew last)
         return write_png(path, self.rc.read_pixels())
 
     def run_headless(self, frames: int, events: list[Event] = (), screenshot: str | Path | None = None) -> None:
