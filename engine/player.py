@@ -54,6 +54,15 @@ class Binding:
     action: str
     help: str
 
+    @property
+    def label(self) -> str:
+        """The key as the README and the help write it (``Space``, ``.``, ``Tab``, ``Esc``; pyglet's names
+        are SPACE, PERIOD, TAB, ESCAPE, which ``--keys`` takes too)."""
+        return _LABELS.get(self.key, self.key)
+
+
+_LABELS = {"SPACE": "Space", "PERIOD": ".", "TAB": "Tab", "ESCAPE": "Esc"}
+
 
 #: THE key table: the help overlay, ``lawine play --help`` and the event handler all read it.
 BINDINGS: tuple[Binding, ...] = (
@@ -103,7 +112,7 @@ HEADLESS_FRAME = 1.0 / 60.0
 
 def bindings_help() -> str:
     """The controls as a text table (for ``--help`` and the help overlay)."""
-    rows = [(b.key, b.help) for b in BINDINGS] + [(m, a) for m, a in MOUSE]
+    rows = [(b.label, b.help) for b in BINDINGS] + [(m, a) for m, a in MOUSE]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k.ljust(width)}  {h}" for k, h in rows)
 

@@ -326,7 +326,7 @@ def main(args: argparse.Namespace) -> int:
             print(
                 f"{printable(scene.name)}: {scene.steps} steps, t = {scene.time:.4g} s, {scene.particle_count} "
                 "particles, "
-                f"{result.wall_s:.2f} s wall ({rate:.0f} steps/s), E = {k + u:.6g} J"
+                f"{result.wall_s:.2f} s wall ({rate:.3g} steps/s), E = {k + u:.6g} J"
                 + (f" -> {printable(str(args.out))}" if args.out else ""),
                 file=sys.stderr if args.out is None else sys.stdout,
             )

@@ -69,7 +69,7 @@ def hud_lines(scene: Any, rc: Any) -> list[str]:
 def help_lines(scene: Any) -> list[str]:
     from engine.player import BINDINGS, MOUSE
 
-    keys = [(b.key, b.help) for b in BINDINGS]
+    keys = [(b.label, b.help) for b in BINDINGS]
     keys += [(k, f"toggle {name}") for k, name in scene.key_bindings.items() if k not in {b.key for b in BINDINGS}]
     width = max(len(k) for k, _ in keys)
     lines = ["keys"] + [f"  {k.ljust(width)}  {h}" for k, h in keys] + ["mouse"]

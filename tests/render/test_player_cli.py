@@ -23,7 +23,8 @@ def test_play_help_lists_every_binding(capsys):
         parser.parse_args(["play", "--help"])
     text = capsys.readouterr().out
     for b in BINDINGS:
-        assert b.key in text and b.help in text
+        assert f"  {b.label} " in text and b.help in text
+        assert key_name(b.label) == b.key  # (the name shown is one --keys takes for that key)
     assert "orbit" in text and "zoom" in text and "--headless" in text
 
 
