@@ -810,3 +810,29 @@ def test_results_that_cannot_be_written_after_the_run_still_leave_the_maps(tmp_p
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line == (f"lawine: error: --out {npz}: cannot write: No space left on device "
                     f"(the maps were written: {maps})")
+
+
+def test_fold_peaks_keeps_each_cells_largest_depth_speed_and_pressure_against_numpy():
+    """The peak kernel against a numpy reference from the definitions: per cell with moving snow,
+    depth = V / (cell^2 phi), U = |sum m v| / sum m, p = (phi m / V) U^2 / 1000 kPa, each map keeping
+    the larger of what it held and this record's value; cells with no moving mass unchanged."""
+    from systems.flow_maps import fold_peaks
+
+    rng = np.random.default_rng(7)
+    nz, nx, area, phi = 9, 13, 4.0, 0.6
+    mass = np.where(rng.random((nz, nx)) < 0.3, 0.0, rng.uniform(1.0, 500.0, (nz, nx)))  # kg (0: none moving)
+    volume = np.where(mass > 0.0, mass / rng.uniform(100.0, 400.0, (nz, nx)), 0.0)  # m^3
+    momentum = rng.normal(0.0, 2000.0, (nz, nx, 3)) * (mass > 0.0)[..., None]  # kg m/s
+    peaks = [rng.uniform(0.0, 2.0, (nz, nx)) for _ in range(3)]  # what earlier records left
+    got = [p.copy() for p in peaks]
+    fold_peaks(volume, mass, momentum, area, phi, *got)
+
+    moving = mass > 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = volume / (area * phi)
+        speed = np.linalg.norm(momentum, axis=2) / mass
+        pressure = phi * mass / volume * speed**2 / 1000.0
+    for before, after, record in zip(peaks, got, (depth, speed, pressure), strict=True):
+        want = np.where(moving, np.maximum(before, np.where(moving, record, 0.0)), before)
+        np.testing.assert_allclose(after, want, rtol=1e-14, atol=0.0)
+    assert (got[1][moving] >= speed[moving] * (1 - 1e-14)).all()
