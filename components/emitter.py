@@ -121,8 +121,9 @@ class Emitter:
             self.elapsed = self._before + self._substeps * dt
             # floor(R t) are owed by time t; the tolerance keeps the rounding of t = k h (a few ulp,
             # whatever k) from withholding one at exact boundaries (10 x 0.01 s is 0.1 s to an ulp).
-            # Relative only: an absolute one (1e-9) released a particle a substep early whenever R t
-            # fell within it below a whole number (dt = 0.4999999998 s at 1 per second)
+            # Relative only (1e-12 R t, some thousand times rounding's reach, so a substep early only
+            # when R t falls that close below a whole number): an absolute 1e-9 released a particle a
+            # substep early at 1 per second and dt = 0.4999999998 s
             owed = math.floor(self.rate * self.elapsed * (1.0 + 1e-12))
             k = min(max(owed - self.emitted, 0), self.pending)
         self.release(k)

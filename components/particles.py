@@ -98,17 +98,37 @@ COLUMNS: dict[str, Column] = {
 ROW_BYTES = sum(np.dtype(col.dtype).itemsize * int(np.prod(col.shape, dtype=np.int64)) for col in COLUMNS.values())
 
 
+def _read_int(path: str) -> int | None:
+    """The integer a one-line file holds; None when it is missing, "max" (no limit) or not a number."""
+    try:
+        with open(path, encoding="ascii") as f:
+            text = f.read().strip()
+        return int(text)
+    except (OSError, ValueError):
+        return None
+
+
 def available_memory() -> int | None:
-    """Bytes of memory the system can give a new allocation without swapping (Linux's MemAvailable),
-    None where it cannot be told."""
+    """Bytes of memory a new allocation can get without the process being killed or swapping: Linux's
+    MemAvailable, or less where the process's cgroup (a container) has a limit: what is left under it
+    (cgroup v2 ``memory.max`` less ``memory.current``, v1 ``memory.limit_in_bytes`` less
+    ``memory.usage_in_bytes``). None where none of these can be told."""
+    found: list[int] = []
     try:
         with open("/proc/meminfo", encoding="ascii") as f:
             for line in f:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+                    found.append(int(line.split()[1]) * 1024)
+                    break
     except (OSError, ValueError, IndexError):
-        return None
-    return None
+        pass
+    for limit_file, usage_file in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+                                   ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                                    "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+        limit, usage = _read_int(limit_file), _read_int(usage_file)
+        if limit is not None and usage is not None and limit < 1 << 60:  # (v1 writes "no limit" as ~2^63)
+            found.append(max(limit - usage, 0))
+    return min(found) if found else None
 
 
 #: killed particles a block remembers for the sleep system (:meth:`ParticleBlock.take_vanished`);

@@ -254,6 +254,8 @@ def main(args: argparse.Namespace) -> int:
                     write_npz(args.out, result.arrays(), make_folder=True)
                 except LawineError as err:
                     out_error = f"--out {err}"
+                except MemoryError:
+                    out_error = f"--out {printable(str(args.out))}: not enough memory to write the results"
             if args.maps is not None:
                 maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
                 try:
@@ -267,7 +269,8 @@ def main(args: argparse.Namespace) -> int:
                     if not args.quiet:
                         gone = "".join(f"; removed {p} of an earlier run ("
                                        + (f"{problem}: not drawn anew)" if p.suffix == ".png"
-                                          else "this DEM has no .prj)") for p in maps.removed)
+                                          else "this terrain has no .prj: no coordinate system)")
+                                       for p in maps.removed)
                         print(f"maps: {', '.join(str(p) for p in written)}{gone}")
                     if problem and problem != "no matplotlib":  # (installed, but broken: say so)
                         print(f"lawine: warning: no maps.png: {problem}", file=sys.stderr)
@@ -314,11 +317,9 @@ def main(args: argparse.Namespace) -> int:
             kept = [str(p) for p, bad in ((args.out, out_error), (args.maps, maps_error)) if p is not None and not bad]
             # one line: the error, then where it stopped and what was kept
             written = f"; the results so far were written: {printable(', '.join(kept))}, marked failed" if kept else ""
+            lost = "".join(f"; {error}" for error in (out_error, maps_error) if error)  # (said in the same line)
             print(f"lawine: error: {printable(str(args.scene))}: {printable(result.failed)} (stopped at t = "
-                  f"{scene.time:.4g} s{written})", file=sys.stderr)
-            for error in (out_error, maps_error):
-                if error:
-                    print(f"lawine: error: {error}", file=sys.stderr)
+                  f"{scene.time:.4g} s{written}{lost})", file=sys.stderr)
             return 2
         if not args.quiet:
             k, u = scene.energy()

@@ -196,8 +196,8 @@ class Schedule:
         problems = []
         for name, cls in _player_frame_classes():
             e = self.by_name.get(name)
-            if e is None or e.stage == cls.stage:
-                continue
+            if e is None or e.stage == cls.stage or any(isinstance(o.system, cls) for o in self.entries):
+                continue  # (one of that class under another name: play adds none, and nothing is lost)
             problems.append((f"systems.{name}",
                              f"{name!r} is the name of the {cls.stage}-stage system lawine play adds "
                              f"({cls.__name__}); this one runs in stage {e.stage}, so play would leave "

@@ -223,7 +223,9 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         return
     highest = float(np.abs(lifted).max())
     if highest > MAX_COORDINATE:  # (as a DEM's or an OBJ's heights are bounded: a function's and an offset's too)
-        ctx.problem(f"{key}.offset" if values["offset"] is not None and abs(offset[1]) > 0.0 else key,
+        # said at the offset only when the heights without it were within the bound
+        by_offset = values["offset"] is not None and float(np.abs(heights).max()) <= MAX_COORDINATE
+        ctx.problem(f"{key}.offset" if by_offset else key,
                     f"the terrain's heights reach {highest:.6g} m, beyond {MAX_COORDINATE:g} m: not a terrain")
         return
     terrain = Terrain(

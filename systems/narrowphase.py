@@ -58,7 +58,7 @@ g above the point of touch; it leaves with the speed a rebound at touch would ha
 ``sqrt(e^2 (s^2 + 2 A g) - 2 A g)``. So a ball bouncing on an immovable sphere, or on a heavy
 one lying on the ground, follows ``h_n = e^(2n) h_0`` and never rises above it
 (tests/physics/test_narrowphase.py); on a ball of its own mass resting on the ground,
-Gauss-Seidel's few sweeps through the ground row leave the first rebound 6 to 9 % low
+Gauss-Seidel's few sweeps through the ground row leave the first rebound 6 to 10 % low
 (``python -m benchmarks.limits``, case rebound). In a
 pile the reconstruction is per contact, from the pre-solve velocities: exact for one impact at
 a time, an estimate when several meet, and a particle resting on other particles (not on the

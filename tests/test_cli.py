@@ -138,6 +138,42 @@ particles = { position = [[0.0, 0.0, 0.0]] }
     assert d["position"][0, 1] == pytest.approx(0.5 * G * float(d["t"]) ** 2, rel=1e-9)
 
 
+def test_an_error_mid_run_whose_results_cannot_be_written_is_still_one_line(tmp_path, monkeypatch, capsys):
+    """A plugin raising mid-run and --out failing after it (a full disk): one error line that says both,
+    and that the maps were written."""
+    from engine.cli import main
+    from engine.errors import LawineError
+
+    def full(path, arrays, **_):
+        raise LawineError(f"{path}: cannot write: No space left on device")
+
+    monkeypatch.setattr("engine.output.write_npz", full)
+    monkeypatch.syspath_prepend(str(ROOT / "tests"))
+    scene = tmp_path / "fails.toml"
+    scene.write_text("""
+[scene]
+dt = 0.01
+[systems.gravity]
+[systems.integrate]
+[systems.boom]
+system = "probes:RaisesAt"
+at = 3
+[[entities]]
+name = "ground"
+terrain = { function = "flat", size = [4.0, 4.0], cell = 1.0 }
+[[entities]]
+name = "flakes"
+particles = { position = [[0.0, 1.0, 0.0]] }
+""")
+    out, maps = tmp_path / "r.npz", tmp_path / "m"
+    assert main(["run", str(scene), "--steps", "10", "--quiet", "--out", str(out), "--maps", str(maps)]) == 2
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("lawine:")]
+    assert len(lines) == 1 and "failed while running" in lines[0], lines
+    assert lines[0].endswith(f"(stopped at t = 0.03 s; the results so far were written: {maps}, marked failed; "
+                             f"--out {out}: cannot write: No space left on device)")
+    assert (maps / "runout.json").is_file() and not out.exists()
+
+
 @pytest.mark.parametrize(
     ("system", "expected"),
     [

@@ -98,3 +98,28 @@ def test_a_block_larger_than_the_memory_available_is_refused_at_its_key(make_sce
     assert problem.key == "entities[0].particles"
     assert "not enough memory to build it (2,000,001 particle rows of" in problem.message
     assert "more than the 0.1 GB of memory available" in problem.message
+
+
+def test_the_memory_available_is_the_least_of_the_system_and_the_cgroup(monkeypatch):
+    """In a container the cgroup's limit, less what it holds, can be far below MemAvailable (which is
+    the host's there): the block check uses the least of them, and ignores a limit that is "max"."""
+    import builtins
+    import io
+
+    from components import particles
+
+    files = {"/proc/meminfo": "MemTotal: 32000000 kB\nMemAvailable: 16000000 kB\n",
+             "/sys/fs/cgroup/memory.max": "4000000000\n", "/sys/fs/cgroup/memory.current": "1000000000\n"}
+    real_open = builtins.open
+
+    def fake_open(path, *args, **kwargs):
+        if str(path) in files:
+            return io.StringIO(files[str(path)])
+        if str(path).startswith(("/proc/", "/sys/")):
+            raise FileNotFoundError(path)
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", fake_open)
+    assert particles.available_memory() == 3_000_000_000
+    files["/sys/fs/cgroup/memory.max"] = "max\n"
+    assert particles.available_memory() == 16_000_000 * 1024

@@ -379,6 +379,15 @@ def test_a_system_named_like_a_frame_system_play_adds_but_of_another_stage_is_re
         make_scene(HEADER + f'[systems.{name}]\nsystem = "{cls}"\n' + ONE_PARTICLE)
 
 
+def test_a_frame_systems_name_is_free_when_the_scene_runs_that_system_under_another(make_scene):
+    """The scene runs lawine's Render as my_render: play adds none, so a system named render loses
+    nothing (the check is for the system play would leave out)."""
+    s = make_scene(HEADER + '[systems.render]\nsystem = "gravity"\n[systems.my_render]\nsystem = "render"\n'
+                   + ONE_PARTICLE)
+    assert s.schedule.by_name["render"].stage == "forces"
+    s.close()
+
+
 def test_an_overlay_of_ones_own_may_take_the_name_of_one_play_adds(make_scene):
     """A system of that stage under that name stands in for lawine's (play then adds none)."""
     s = make_scene(HEADER + '[systems.debug_bounds]\nsystem = "probes:OverlayProbe"\n' + ONE_PARTICLE)

@@ -63,7 +63,7 @@ def test_rate_releases_floor_rate_times_t(make_scene, rate, dt):
         assert b.count == math.floor(Fraction(rate) * steps_done * exact_dt), (rate, dt, steps_done)
 
 
-def test_a_rate_releases_nothing_before_its_time_however_close(make_scene):
+def test_a_rate_releases_nothing_a_substep_early_near_a_whole_number(make_scene):
     """1 per second at dt = 0.4999999998 s: t = 0.9999999996 s after two steps owes none (R t < 1), the
     third step owes one (an absolute tolerance of 1e-9 on R t released it a step early)."""
     s = _emitter_scene(make_scene, f"count = 10, rate = 1.0, {BOX}", dt=0.4999999998)

@@ -822,6 +822,9 @@ def test_terrain_system_without_terrain_is_an_error(make_scene):
          r"terrain: the terrain's heights reach 1\.0005e\+09 m, beyond 1e\+09 m: not a terrain"),
         ('function = "flat", height = 9e8, offset = [0.0, 9e8, 0.0]',
          r"terrain.offset: the terrain's heights reach 1\.8e\+09 m"),
+        # (past the bound without the offset: said at the terrain, not at a harmless offset)
+        ('function = "incline", height = 1e9, angle = 45.0, size = [1e6, 1e5], cell = 1e4, offset = [0.0, 1.0, 0.0]',
+         r"\.terrain: the terrain's heights reach 1\.0005e\+09 m"),
     ],
 )
 def test_bad_terrain_tables(make_scene, table, message):
