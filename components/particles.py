@@ -172,6 +172,9 @@ class ParticleBlock:
         self.name = name
         self.capacity = int(capacity)
         self.count = 0
+        #: counts the changes of which particle is in which row (spawn, kill, reorder): a copy or a
+        #: view of the rows taken before (the broadphase's collision set) is stale once it moves on
+        self.rows_version = 0
         #: where new particles get their ids (shared by all blocks of a scene)
         self.ids = ids if ids is not None else IdCounter()
         #: how many particles were killed over the block's life, by reason
@@ -245,6 +248,7 @@ class ParticleBlock:
             self.prev_position[rows] = self.position[rows]
         self.id[rows] = self.ids.take(n) if ids is None else ids
         self.count += n
+        self.rows_version += 1
         return self.id[rows].copy()
 
     def kill(self, mask: np.ndarray, reason: str = "killed") -> int:
@@ -266,6 +270,7 @@ class ParticleBlock:
             # Fancy indexing copies the kept rows first, so the in-place write is safe.
             arr[:k] = arr[keep]
         self.count = k
+        self.rows_version += 1
         self.killed[reason] = self.killed.get(reason, 0) + dead
         return dead
 
@@ -318,6 +323,7 @@ class ParticleBlock:
         for column_name in COLUMNS:
             arr = getattr(self, column_name)
             arr[:n] = arr[order]  # fancy indexing copies first, so the in-place write is safe
+        self.rows_version += 1
 
     def __repr__(self) -> str:
         return f"ParticleBlock({self.name!r}, count={self.count}, capacity={self.capacity})"

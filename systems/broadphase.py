@@ -173,6 +173,8 @@ class CollisionSet:
 
     def __init__(self) -> None:
         self.blocks: list[ParticleBlock] = []
+        #: every block given to :meth:`gather` (empty ones too) with its ``rows_version`` then
+        self._taken: list[tuple[ParticleBlock, int]] = []
         self.offsets = np.zeros(1, dtype=np.int64)
         self.count = 0
         self.copied = False
@@ -184,6 +186,7 @@ class CollisionSet:
 
     def gather(self, blocks: list[ParticleBlock]) -> None:
         """Point at (one block) or copy (several blocks) the live columns."""
+        self._taken = [(b, b.rows_version) for b in blocks]
         self.blocks = [b for b in blocks if b.count > 0]
         counts = [b.count for b in self.blocks]
         self.offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]) if counts else np.zeros(1, np.int64)
@@ -197,6 +200,12 @@ class CollisionSet:
                 for b, start in zip(self.blocks, self.offsets[:-1]):
                     arr[start : start + b.count] = b.live(name)
             setattr(self, name, arr)
+
+    def current(self) -> bool:
+        """Whether every block still holds in each row the particle it held at :meth:`gather` (no spawn,
+        kill or reorder since): else the views are shifted, the copies (and the pairs found on them)
+        stale, and :meth:`scatter` would write them over the wrong particles."""
+        return all(b.rows_version == v for b, v in self._taken)
 
     def scatter(self) -> None:
         """Write the columns the contact solver changes back into the blocks (no-op for one block)."""
@@ -535,6 +544,8 @@ class Broadphase(System):
         self.sorts = 0
         self.scene.resources["collision"] = self.collision
         self.scene.resources["pairs"] = Pairs(np.zeros(0, np.int32), np.zeros(0, np.int32))
+        #: the system that made them, for a narrowphase that finds them stale (:meth:`CollisionSet.current`)
+        self.scene.resources["broadphase"] = self
 
     def process(self, dt: float) -> None:
         blocks = [comps[0].block for _, comps in self.matches()]
@@ -547,6 +558,7 @@ class Broadphase(System):
             sort_rows = self._sort_rows
         i, j = self.grid.find(cs.position, cs.radius, cs.asleep, self.margin, parallel, self.wake_margin,
                               sort_rows)
+        cs._taken = [(b, b.rows_version) for b in blocks]  # (its own re-sort moved rows it knows of)
         self.scene.resources["collision"] = cs
         self.scene.resources["pairs"] = Pairs(i, j, self.margin, self.wake_margin, self.grid.part, self.scene.time,
                                               self.grid.split)

@@ -1109,6 +1109,16 @@ class Narrowphase(System):
             # cold and sag after the broadphase was off for a moment
             self.contacts = 0
             return
+        if not cs.current():
+            # rows moved since the broadphase gathered them (a system between the two spawned or
+            # killed: a plugin's sink, the guard's kill mode): its pairs and copies are of other rows,
+            # and solving them would write one particle's state over another's. Found again.
+            finder = self.scene.resources.get("broadphase")
+            if finder is None:
+                self.contacts = 0
+                return
+            finder.process(dt)
+            pairs, cs = self.scene.resources["pairs"], self.scene.resources["collision"]
         self._follow_params()
         self._watch_speeds(cs, dt)  # (with no pair too: particles that passed through each other find none)
         if pairs.count == 0:  # nothing touches (the sleepers' contacts are kept)

@@ -410,3 +410,24 @@ class WritesNaN(System):
         if self.scene.steps == self.at:
             for _, (vel,) in self.matches():
                 vel.linear[:] = np.nan
+
+
+class SinkBetween(System):
+    """Kills the particle with id ``target`` at step ``at_step``, between the broadphase and the
+    narrowphase (a sink a scene lists in the collide stage)."""
+
+    name = "sink_between"
+    stage = "collide"
+    query = (Velocity,)
+    after = ("broadphase",)
+    before = ("narrowphase",)
+    params = {"at_step": Field(Int(ge=0), default=10), "target": Field(Int(ge=0), default=0)}
+
+    def process(self, dt):
+        if self.scene.steps != self.at_step:
+            return
+        for _, (vel,) in self.matches():
+            b = vel.block
+            hit = b.id[: b.count] == self.target
+            if hit.any():
+                b.kill(hit, "sink")

@@ -803,3 +803,55 @@ def test_gravity_that_carries_a_resting_particle_deep_into_its_support_is_warned
         with Scene.from_toml(text.format(g=g, scheme="", off=off, dust=extra).replace(
                 "[systems.gravity]", "[systems.emitter]\n[systems.gravity]")) as scene:
             assert scene.warnings == [], (g, off, extra)
+
+
+def _sink_scene(make_scene, tables: str, ground: bool) -> object:
+    terrain = ('[[entities]]\nname = "ground"\nterrain = { function = "flat", size = [4.0, 4.0], cell = 0.5 }\n'
+               if ground else "")
+    return make_scene(f"""
+[systems.gravity]
+[systems.integrate]
+[systems.broadphase]
+[systems.sink]
+system = "probes:SinkBetween"
+at_step = 20
+target = 1
+[systems.narrowphase]
+{"[systems.terrain]" if ground else ""}
+{terrain}{tables}""")
+
+
+def test_a_kill_between_the_broadphase_and_the_narrowphase_leaves_a_resting_row_in_place(make_scene):
+    """A sink listed between the two kills a particle of a resting row in two blocks: the broadphase's
+    pairs and copied rows are then of other rows. Solved and written back as they were, each survivor
+    after it in its block took its predecessor's state (a jump of a spacing). Every survivor stays
+    where it rested, with its own id."""
+    rows = [[-0.8 + 0.4 * k, 0.2, 0.0] for k in range(5)]
+    s = _sink_scene(make_scene, f"[[entities]]\nname = 'a'\nparticles = {{ position = {rows[:3]}, radius = 0.2 }}\n"
+                                f"[[entities]]\nname = 'b'\nparticles = {{ position = {rows[3:]}, radius = 0.2 }}\n",
+                    ground=True)
+    names = [e.name for e in s.schedule.fixed]
+    assert names.index("broadphase") < names.index("sink") < names.index("narrowphase")
+    s.step(20)
+    before = {int(i): p.copy() for i, p in zip(s.snapshot()["id"], s.snapshot()["position"], strict=True)}
+    s.step(5)
+    after = {int(i): p for i, p in zip(s.snapshot()["id"], s.snapshot()["position"], strict=True)}
+    assert sorted(after) == [0, 2, 3, 4]
+    for i, p in after.items():
+        np.testing.assert_allclose(p, before[i], atol=1e-6, err_msg=f"particle {i}")
+
+
+def test_a_kill_between_the_broadphase_and_the_narrowphase_leaves_a_falling_column_in_free_fall(make_scene):
+    """One block, a column of touching balls falling together (no force between them: each falls as
+    y0 - g t^2 / 2). A sink between the two kills the second ball: the pairs then joined shifted rows
+    and a stale copy past the count, and the balls above it were thrown about. Every survivor stays on
+    its own free-fall path."""
+    rows = [[0.0, 5.0 + 0.4 * k, 0.0] for k in range(6)]
+    s = _sink_scene(make_scene, f"[[entities]]\nname = 'a'\nparticles = {{ position = {rows}, radius = 0.2 }}\n",
+                    ground=False)
+    s.step(25)
+    snap = s.snapshot()
+    assert sorted(int(i) for i in snap["id"]) == [0, 2, 3, 4, 5]
+    for i, p in zip(snap["id"], snap["position"], strict=True):
+        want = rows[int(i)][1] - 0.5 * 9.81 * s.time**2
+        assert p[1] == pytest.approx(want, abs=1e-6), int(i)
