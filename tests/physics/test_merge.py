@@ -318,3 +318,57 @@ emitter = { count = 64, layout = "lattice", radius = 0.1, box = { min = [0.0, 50
 """)
     s.step(10)
     assert s.blocks()[0].count == 64
+
+
+def _choose_by_hand(pi, pj, x, v, m, w, r, speed, max_radius, h):
+    """The merge rule written out one pair at a time, from the docs: in pair order, a pair of two
+    movable particles that neither an earlier merge used, closing slower than ``speed``, overlapping or
+    closing its gap within h, whose merged volume stays within max_radius, merges; the heavier survives
+    (the first on a tie)."""
+    used, out = set(), []
+    for i, j in zip(pi.tolist(), pj.tolist(), strict=True):
+        if i in used or j in used or w[i] == 0.0 or w[j] == 0.0:
+            continue
+        u = v[j] - v[i]
+        if float(u @ u) >= speed * speed:
+            continue
+        d = x[j] - x[i]
+        dist = float(np.sqrt(d @ d))
+        if dist >= r[i] + r[j]:
+            closing = -float(u @ d) / dist
+            if not closing * h * (1.0 + 1e-9) + 1e-12 >= dist - (r[i] + r[j]):
+                continue
+        if r[i] ** 3 + r[j] ** 3 > max_radius**3:
+            continue
+        used |= {i, j}
+        out.append((j, i) if m[j] > m[i] else (i, j))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_merge_choice_kernel_matches_the_rule_written_out_pair_by_pair(seed):
+    """choose_merges against a pure-Python statement of its rule, on random clouds with shared particles,
+    immovable ones, fast pairs, gaps that close and gaps that do not, and a radius cap."""
+    from systems.merge import choose_merges
+
+    rng = np.random.default_rng(seed)
+    n = 60
+    x = rng.uniform(0.0, 1.5, (n, 3))
+    v = rng.normal(0.0, 0.4, (n, 3))
+    r = rng.uniform(0.05, 0.25, n)
+    m = rng.uniform(0.5, 2.0, n)
+    m[rng.random(n) < 0.1] = 1.0  # ties
+    w = np.where(rng.random(n) < 0.15, 0.0, 1.0 / m)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)
+             if np.linalg.norm(x[j] - x[i]) < r[i] + r[j] + 0.05]
+    pairs = [pairs[k] for k in rng.permutation(len(pairs))]
+    pi = np.array([p[0] for p in pairs], dtype=np.int32)
+    pj = np.array([p[1] for p in pairs], dtype=np.int32)
+    speed, max_radius, h = 0.5, 0.3, 1 / 60
+    used = np.zeros(n, dtype=np.bool_)
+    survivor = np.zeros(len(pairs), dtype=np.int64)
+    absorbed = np.zeros(len(pairs), dtype=np.int64)
+    k = choose_merges(pi, pj, x, v, m, w, r, speed, max_radius, used, survivor, absorbed, h)
+    want = _choose_by_hand(pi, pj, x, v, m, w, r, speed, max_radius, h)
+    assert list(zip(survivor[:k].tolist(), absorbed[:k].tolist(), strict=True)) == want
+    assert len(want) >= 3 and not used.any()  # (the scratch flags are left clean)
