@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.dem import fill_nodata
+from engine.dem import MAX_CELLSIZE, MIN_CELLSIZE, fill_nodata
 from engine.errors import LawineError
 from engine.jit import njit
 from engine.obj_lines import obj_statements
@@ -265,6 +265,9 @@ def obj_heightfield(path: str | Path, cell: float | None = None,
     given = cell is not None
     if cell is None:
         cell = median_edge(a, b, c)
+        if not MIN_CELLSIZE <= cell <= MAX_CELLSIZE:  # (the bounds a cell written in the scene has, and a DEM's)
+            raise ObjCellError(f"{path}: the default cell (the median edge) {cell:.10g} m is outside "
+                               f"[{MIN_CELLSIZE:g}, {MAX_CELLSIZE:g}] m: check the file's units, or give cell")
     x0, z0 = float(used[:, 0].min()), float(used[:, 2].min())
     x1, z1 = float(used[:, 0].max()), float(used[:, 2].max())
     # (what the errors call the cell: the user's, or the default they never wrote)

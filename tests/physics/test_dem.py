@@ -259,6 +259,12 @@ def test_obj_vertices_may_carry_colours_on_some_lines(make_scene, tmp_path):
         ("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 x3\n", r"line 4: face corner 'x3' does not start with a vertex number"),
         ("v 0 0 0\nv 1,5 0 0\nv 1 0 1\nf 1 2 3\n", r"line 2: the x of this vertex is not a number: '1,5'"),
         ("v 0 0 zz\n", r"line 1: the z of this vertex is not a number: 'zz'"),
+        # what Python's float() reads and a C reader does not: not numbers in an OBJ
+        ("v 0 0 0\nv 1_000 0 0\nv 1 0 1\nf 1 2 3\n", r"line 2: the x of this vertex is not a number: '1_000'"),
+        ("v 0 0 0\nv \uff15 0 0\nv 1 0 1\nf 1 2 3\n", r"line 2: the x of this vertex is not a number: '\uff15'"),
+        # a default cell (the median edge) outside the bounds a written cell has: the file's units
+        ("v 0 0 0\nv 2e5 0 0\nv 2e5 0 2e5\nv 0 0 2e5\nf 1 2 3\nf 1 3 4\n",
+         r"the default cell \(the median edge\) 200000 m is outside \[1e-06, 100000\] m: check the file's units"),
     ],
 )
 def test_obj_that_is_not_a_surface(make_scene, tmp_path, text, message):
@@ -768,3 +774,45 @@ def test_every_key_that_means_nothing_in_a_terrain_table_is_said_at_once(make_sc
         make_scene(f"[[entities]]\nname = 'g'\n[entities.terrain]\n{table.replace('FILE', str(plane))}\n")
     said = [p.key.removeprefix("entities[0].terrain.") for p in err.value.problems]
     assert set(keys) <= set(said), said
+
+
+def test_a_concave_face_of_an_obj_covers_only_its_own_ground(make_scene, tmp_path):
+    """An L-shaped flat top (a 6-corner face at y = 10 over [0, 4]^2 less [2, 4]^2, listed from the
+    corner (4, 0)) beside a quad at y = 0 filling the notch: split as a fan from its first corner, two
+    of its triangles reached over the notch and put 10 m of plateau there. The notch is at 0 at every
+    node, the L at 10."""
+    mesh = tmp_path / "terrace.obj"
+    mesh.write_text("v 0 10 0\nv 4 10 0\nv 4 10 2\nv 2 10 2\nv 2 10 4\nv 0 10 4\n"
+                    "v 2 0 2\nv 4 0 2\nv 4 0 4\nv 2 0 4\nf 2 3 4 5 6 1\nf 7 10 9 8\n")
+    s = make_scene(f'[[entities]]\nname = "g"\nterrain = {{ file = "{mesh}", cell = 0.25 }}\n')
+    t = s.component("g", Terrain)
+    xs, zs = np.meshgrid(t.x0 + t.cell * np.arange(t.nx), t.z0 + t.cell * np.arange(t.nz))
+    notch = (xs > 2.0) & (zs > 2.0)
+    assert notch.sum() == 64
+    np.testing.assert_array_equal(t.heights[notch], 0.0)
+    assert (t.heights[(xs < 2.0) | (zs < 2.0)] == 10.0).all()
+
+
+@pytest.mark.parametrize("corners", [
+    [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],  # a convex quad: the fan, as pywavefront makes it
+    [(4, 0, 0), (4, 0, 2), (2, 0, 2), (2, 0, 4), (0, 0, 4), (0, 0, 0)],  # the L from a concave corner's neighbour
+    [(0, 0, 0), (3, 0, 0), (3, 0, 3), (2, 0, 1), (1, 0, 3), (0, 0, 3)],  # a notch from the top edge
+    [(0, 0, 0), (0, 2, 0), (2, 2, 0), (2, 1, 0), (1, 1, 0), (1, 0, 0)],  # an L standing in the x-y plane
+])
+def test_an_obj_face_is_split_into_triangles_that_cover_it_exactly(corners):
+    """split_face's triangles lie inside the face and add up to its area (shoelace), whichever plane
+    it lies in and however it turns; a convex face keeps pywavefront's fan."""
+    from engine.obj_lines import split_face
+
+    pts = np.array(corners, dtype=float)
+    tris = split_face([tuple(p) for p in pts])
+    assert len(tris) == len(pts) - 2 and sorted({k for t in tris for k in t}) == list(range(len(pts)))
+    normal = np.zeros(3)
+    for k in range(len(pts)):
+        normal += np.cross(pts[k], pts[(k + 1) % len(pts)])
+    area = 0.5 * np.linalg.norm(normal)  # the face's own (shoelace, in its plane)
+    parts = [0.5 * np.cross(pts[b] - pts[a], pts[c] - pts[a]) for a, b, c in tris]
+    assert sum(float(p @ normal) for p in parts) / np.linalg.norm(normal) == pytest.approx(area, rel=1e-12)
+    assert all(float(p @ normal) > 0.0 for p in parts), "every triangle turns as the face does: none overlap"
+    if len(pts) == 4:
+        assert tris == [(0, 1, 2), (0, 2, 3)]
