@@ -18,7 +18,8 @@ narrowphase, terrain (``outside = "ignore"``, so N stays fixed).
 
 What is reported (:func:`run_dense_slope`): ms per step per system (the
 schedule's ``last_ms``) and in total, median of ``steps`` timed steps (>= 5)
-after ``warmup`` untimed steps; numba compile (or cache load) time separately:
+after the packing has landed (:func:`settle`: 0.4 s of simulated time) and ``warmup`` more
+untimed steps; numba compile (or cache load) time separately:
 the first step minus the median step. ``--settled`` additionally times the
 same N as a *settled deposit*: a gentle slope (10 degrees, mu 0.6, sleep on),
 run until at least 99.5 % of the particles sleep, then timed the same way;
@@ -37,7 +38,8 @@ import sys
 import time
 from typing import Any
 
-__all__ = ["build_dense_slope", "dense_slope_toml", "main", "pack", "run_dense_slope", "run_settled"]
+__all__ = ["SETTLE_S", "build_dense_slope", "dense_slope_toml", "main", "pack", "run_dense_slope", "run_settled",
+           "settle"]
 
 #: lattice spacing of the packing, m (r in [0.2, 0.5]: neighbours overlap when r_i + r_j > 0.7)
 SPACING = 0.7
@@ -94,13 +96,29 @@ friction = {friction}
 """
 
 
+#: simulated seconds the packing is stepped before anything is timed (:func:`settle`): it starts
+#: up to 0.3 m above the ground (a small sphere in the lattice of the largest) and has landed by then
+SETTLE_S = 0.4
+
+
+def settle(scene) -> None:
+    """Step the packed scene until :data:`SETTLE_S` of simulated time has passed since it was packed
+    (untimed): by then 97 % of the bottom layer rests on the ground and the flow is under way, where
+    timing from the packing measured a falling lattice at first, and a different share of that fall
+    at each N (the steps a sample takes depend on how long one step is)."""
+    left = round(SETTLE_S / scene.dt) - scene.steps
+    if left > 0:
+        scene.step(left)
+
+
 def pack(scene) -> None:
     """Move the emitted particles into the dense packing: a cubic lattice of spacing 0.7 m on the slope.
 
     The emitter's own lattice refuses overlapping spheres, so the emitter only draws the particles
     (radii, masses from the scene's seeded RNG) and this places them: columns on a square grid in
-    x-z centred on the terrain (at most 0.84 of its width), bottom layer resting on the surface
-    (centre at s(x, z) + r_max / n_y), layers 0.7 m apart.
+    x-z centred on the terrain (at most 0.84 of its width), bottom layer at the height where the
+    largest sphere rests on the surface (centre at s(x, z) + r_max / n_y: a smaller one starts
+    r_max - r above it and falls onto it, :func:`settle`), layers 0.7 m apart.
     """
     import numpy as np
 
@@ -161,6 +179,7 @@ def run_dense_slope(n: int, steps: int = 20, threads: int = 1, warmup: int = 3) 
     t0 = time.perf_counter()
     scene.step()
     first_ms = (time.perf_counter() - t0) * 1e3
+    settle(scene)
     for _ in range(max(0, warmup - 1)):
         scene.step()
     out = _time_steps(scene, steps)

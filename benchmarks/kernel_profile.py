@@ -36,12 +36,13 @@ def profile(n: int, threads: int, steps: int) -> tuple[float, dict[str, float]]:
     """(ms per step, ms per step per kernel)."""
     import systems.broadphase as broadphase
     import systems.narrowphase as narrowphase
-    from benchmarks.dense_slope import build_dense_slope
+    from benchmarks.dense_slope import build_dense_slope, settle
 
     totals: dict[str, float] = collections.defaultdict(float)
     scene = build_dense_slope(n, threads)
     try:
         scene.step(1)  # compile (or load) every kernel before wrapping: compiled callers keep the real ones
+        settle(scene)  # (the packing lands first, as the scaling benchmark times it)
         for module in (broadphase, narrowphase):
             for name in dir(module):
                 if hasattr(getattr(module, name), "py_func"):  # a numba dispatcher

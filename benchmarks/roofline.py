@@ -129,9 +129,10 @@ def bytes_per_contact(iterations: int, position_iterations: int, warm: bool = Tr
 def solve_traffic(n: int, threads: int, steps: int = 5, warmup: int = 3) -> dict[str, Any]:
     """The dense slope at ``n``: contacts per step, the sweeps' bytes, and the solve kernel's median ms."""
     import systems.narrowphase as narrowphase
-    from benchmarks.dense_slope import build_dense_slope
+    from benchmarks.dense_slope import build_dense_slope, settle
 
     scene = build_dense_slope(n, threads)
+    settle(scene)  # (the packing lands first, as the scaling benchmark times it)
     # with threads > 1 the narrowphase still solves serially below its parallel minimum of pairs:
     # both kernels are timed, and the row names the one that ran
     names = ("solve_serial", "solve_parallel")

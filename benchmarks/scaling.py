@@ -100,6 +100,14 @@ def build_scene(n: int, threads: int = 1):
     raise RuntimeError("benchmarks/dense_slope.py has no scene builder this benchmark knows")
 
 
+def _settle(scene) -> None:
+    """Let the dense slope's packing land before anything is timed (its module's ``settle``)."""
+    module = _dense_slope()
+    settle = getattr(module, "settle", None) if module is not None else None
+    if callable(settle):
+        settle(scene)
+
+
 def _call(fn, **kwargs):
     import inspect
 
@@ -117,7 +125,8 @@ def _call(fn, **kwargs):
 
 
 def reference_scene(scene) -> Any:
-    """The dense slope's initial state as a :class:`~benchmarks.reference_python.RefScene`."""
+    """The dense slope's state (landed: the one lawine is timed from) as a
+    :class:`~benchmarks.reference_python.RefScene`."""
     from benchmarks.reference_python import Heightmap, RefScene
     from components.terrain import Terrain
 
@@ -180,6 +189,7 @@ def time_lawine(n: int, threads: int = 1, repeats: int = 5) -> dict[str, Any]:
         t0 = time.perf_counter()
         scene.step(1)  # warm-up: compiles or loads the numba kernels
         first_s = time.perf_counter() - t0
+        _settle(scene)  # (untimed: the packing lands first)
         t0 = time.perf_counter()
         scene.step(1)
         one = max(time.perf_counter() - t0, 1e-6)
@@ -207,12 +217,14 @@ def time_lawine(n: int, threads: int = 1, repeats: int = 5) -> dict[str, Any]:
 
 
 def time_reference(impl: str, n: int, repeats: int = 5, budget_s: float | None = None) -> dict[str, Any]:
-    """ms per step of a reference implementation on the dense slope's initial state at N."""
+    """ms per step of a reference implementation on the dense slope at N, from the landed packing
+    lawine is timed from."""
     from benchmarks.timing import measure
 
     scene = build_scene(n, 1)
     substeps = scene.substeps
     try:
+        _settle(scene)  # the state lawine is timed from, landed (the references do the same work on it)
         ref_scene = reference_scene(scene)
     finally:
         scene.close()
