@@ -490,6 +490,10 @@ def dt_sweep(dts: tuple[float, ...] | None = None) -> StressResult:
                 above = [dt for dt in dts if dt > limit]
                 if (above and u != above[0]) or (not above and u is not None) or (u is not None and u in below):
                     problems.append(f"{scheme}: unstable from {u}, expected the first dt above 2/k = {limit:.3g} s")
+        elif "exact" in details[label] and details[label]["exact"]["unstable_from"] is not None:
+            # the resting contact: the exact scheme must hold it at every dt too (the Euler schemes are
+            # reported, not judged: how far they hold is what the sweep finds out)
+            problems.append(f"exact scheme broke on {label} from dt = {details[label]['exact']['unstable_from']:.3g} s")
     if all(isinstance(details.get(lbl), str) for lbl, _, _ in checks):
         return StressResult(case, 0, "n/a", "not available yet (needs drag or terrain)", details)
     return StressResult(case, steps, "fail" if problems else "pass", "; ".join(problems or summary), details)

@@ -44,6 +44,17 @@ def test_dt_sweep_finds_the_euler_stability_limit_two_over_k():
         assert out[scheme]["unstable_from"] == 0.11  # first dt above 2/k = 0.1 s
 
 
+def test_dt_sweep_fails_when_the_exact_scheme_breaks_on_resting_contact(monkeypatch):
+    """The resting half of the sweep can fail the case: the exact scheme losing the resting contact is a
+    failure (it only reported it before), the Euler schemes' limits are reported."""
+    real = S.resting_check
+    monkeypatch.setattr(S, "resting_check",
+                        lambda scheme, dt, seconds=5.0: (False, False) if scheme == "exact" and dt > 0.1
+                        else real(scheme, dt, 0.2))
+    r = S.dt_sweep((0.05, 0.2))
+    assert r.result == "fail" and r.worst.startswith("exact scheme broke on resting from dt = 0.2 s")
+
+
 def test_clock_spikes_never_pay_more_than_max_steps():
     r = S.clock_spikes()
     assert max(r.details["steps"]) <= 5
