@@ -555,16 +555,22 @@ def write_readme(out_dir: str | Path = "bench-out", root: str | Path = ".") -> l
 
             raise LawineError(f"--out {src}: cannot read the figure: {err.strerror or err}; rerun the part that "
                               "makes it; nothing written") from None
-    written = [atomic_write_bytes(docs / "img" / name, data) for name, data in pictures]
+    # every page and picture as one set (engine.output.atomic_write_all): a target that cannot be
+    # written leaves all of them as they were, so the README and docs/performance.md never disagree
+    files: dict[Path, bytes] = {docs / "img" / name: data for name, data in pictures}
     # docs/performance.md lives in docs/, so its image links are relative to docs/.
-    written.append(atomic_write_text(docs / "performance.md", fragment))
+    files[docs / "performance.md"] = fragment.encode("utf-8")
     readme = root / "README.md"
     if readme.exists():
         # README has its own "## Performance and accuracy" heading above the block; sections become ###
         body = fragment.split("\n", 2)[2] if fragment.startswith("# ") else fragment
         new = replace_block(readme.read_text(encoding="utf-8"), body.replace("](img/", "](docs/img/"))
         if new is not None:
-            written.append(atomic_write_text(readme, new))
+            files[readme] = new.encode("utf-8")
         else:
             print(f"lawine bench readme: {readme} has no {BEGIN} ... {END} block: left alone")
-    return written
+    from engine.output import atomic_write_all, make_folder_for
+
+    for path in files:
+        make_folder_for(path)  # (docs/img may be missing in a fresh root)
+    return atomic_write_all(files)

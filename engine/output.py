@@ -37,7 +37,7 @@ import numpy as np
 from engine.errors import LawineError
 
 __all__ = ["Recorder", "atomic_write", "atomic_write_all", "atomic_write_bytes", "check_writable",
-           "check_writable_file", "check_writable_folder", "write_npz"]
+           "check_writable_file", "check_writable_folder", "make_folder_for", "write_npz"]
 
 
 def _stage(path: Path, write: Callable[[IO[bytes]], None]) -> str:
@@ -129,7 +129,7 @@ def atomic_write_all(files: dict[Path, bytes], remove: tuple[Path, ...] = ()) ->
     return list(files)
 
 
-def _make_folder(path: Path) -> None:
+def make_folder_for(path: Path) -> None:
     """Create the folder ``path`` goes in (and those above it) if it is missing."""
     check_writable_folder(path.parent)  # (a file where a folder should be: said so, not "File exists")
     try:
@@ -142,7 +142,7 @@ def atomic_write_bytes(path: str | Path, data: bytes, *, make_folder: bool = Fal
     """Write ``data`` to ``path`` atomically; with ``make_folder``, create the folder first."""
     path = Path(path)
     if make_folder:
-        _make_folder(path)
+        make_folder_for(path)
     return atomic_write(path, lambda f: f.write(data))
 
 
@@ -232,7 +232,7 @@ def write_npz(path: str | Path, arrays: dict[str, Any], *, make_folder: bool = F
     """Save arrays as an uncompressed .npz, atomically; with ``make_folder``, create the folder first."""
     path = Path(path)
     if make_folder:
-        _make_folder(path)
+        make_folder_for(path)
     return atomic_write(path, lambda f: np.savez(f, **arrays))
 
 

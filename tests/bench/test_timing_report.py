@@ -111,6 +111,27 @@ def test_write_readme_fills_the_block_from_the_json_files(tmp_path):
     assert (root / "docs" / "performance.md") in written
 
 
+def test_write_readme_writes_the_pages_as_one_set(tmp_path, monkeypatch):
+    """A README that cannot be written (a read-only file system, here its check): docs/performance.md is
+    not written either (the pages were written one after the other, and a failure on the last left them
+    disagreeing)."""
+    import engine.output as output
+
+    root, text = _checkout(tmp_path)
+    out = write_parts(tmp_path / "bench-out", "stress")
+    real = output.check_writable
+
+    def read_only_readme(path):
+        if path.name == "README.md":
+            raise LawineError(f"{path}: cannot write: Read-only file system")
+        return real(path)
+
+    monkeypatch.setattr(output, "check_writable", read_only_readme)
+    with pytest.raises(LawineError, match=r"README\.md: cannot write"):
+        write_readme(out, root)
+    assert (root / "README.md").read_text() == text and not (root / "docs" / "performance.md").exists()
+
+
 def _refused(tmp_path, part, data, match):
     """write_readme on a folder whose ``part`` JSON is ``data`` (text: written as it is) must refuse with
     one line naming the part's file, and leave the README alone."""
