@@ -108,8 +108,7 @@ def obj_statements(path: Path, error: type[LawineError]) -> Iterator[str]:
                 xyz.extend(float(w) for w in words[1:4])
                 yield f"v {words[1]} {words[2]} {words[3]}\n"
             else:
-                _check_face(where, words, vertices, error)
-                corners = [int(corner.split("/", 1)[0]) for corner in words[1:]]
+                corners = _check_face(where, words, vertices, error)
                 if len(corners) == 3:
                     yield f"f {corners[0]} {corners[1]} {corners[2]}\n"
                     continue
@@ -189,9 +188,12 @@ def _check_vertex(where: str, words: list[str], error: type[LawineError]) -> Non
                         f"{MAX_COORDINATE:g} m (check the file's units)")
 
 
-def _check_face(where: str, words: list[str], vertices: int, error: type[LawineError]) -> None:
+def _check_face(where: str, words: list[str], vertices: int, error: type[LawineError]) -> list[int]:
+    """The face's vertex numbers (as the file writes them: 1-based, or negative from the last), each
+    checked."""
     if len(words) < 4:
         raise error(f"{where} a face needs at least 3 corners, found {len(words) - 1}")
+    corners = []
     for corner in words[1:]:
         head = corner.split("/", 1)[0]
         try:
@@ -202,3 +204,5 @@ def _check_face(where: str, words: list[str], vertices: int, error: type[LawineE
             known = (f"the {vertices} vertices defined before this line are 1 .. {vertices} (or -1 .. -{vertices})"
                      if vertices else "no vertex is defined before this line")
             raise error(f"{where} face corner {corner!r} refers to vertex {head}, but {known}")
+        corners.append(k)
+    return corners
