@@ -406,8 +406,7 @@ class Player:
             if clock.paused:
                 # drawing goes on from the state shown while paused, not a step before it: that state
                 # becomes the one the renderer interpolates from (the clock owes no step on resume)
-                for block in scene.blocks():
-                    block.prev_position[: block.count] = block.position[: block.count]
+                scene.remember_positions()
                 clock.resume()
             else:
                 clock.paused = True

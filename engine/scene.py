@@ -307,6 +307,11 @@ class Scene:
         if esper.current_world != self.world:
             esper.switch_world(self.world)
 
+    def remember_positions(self) -> None:
+        """Copy every block's positions into ``prev_position``, the state the renderer interpolates from."""
+        for block in self.blocks():
+            block.prev_position[: block.count] = block.position[: block.count]
+
     def step(self, n: int = 1) -> None:
         """Advance ``n`` fixed steps of ``dt`` seconds, each running the fixed stages ``substeps`` times."""
         self.activate()
@@ -315,8 +320,7 @@ class Scene:
         h = self.dt / self.substeps
         for _ in range(n):
             if self.keep_previous:
-                for block in self.blocks():
-                    block.prev_position[: block.count] = block.position[: block.count]
+                self.remember_positions()
             self.schedule.begin_step()
             for k in range(1, self.substeps + 1):
                 self.schedule.run_fixed(h)

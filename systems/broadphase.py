@@ -186,7 +186,7 @@ class CollisionSet:
 
     def gather(self, blocks: list[ParticleBlock]) -> None:
         """Point at (one block) or copy (several blocks) the live columns."""
-        self._taken = [(b, b.rows_version) for b in blocks]
+        self.note_rows(blocks)
         self.blocks = [b for b in blocks if b.count > 0]
         counts = [b.count for b in self.blocks]
         self.offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]) if counts else np.zeros(1, np.int64)
@@ -200,6 +200,11 @@ class CollisionSet:
                 for b, start in zip(self.blocks, self.offsets[:-1]):
                     arr[start : start + b.count] = b.live(name)
             setattr(self, name, arr)
+
+    def note_rows(self, blocks: list[ParticleBlock]) -> None:
+        """Take the blocks' rows as they are now as the ones gathered (:meth:`current`): what
+        :meth:`gather` does, and what a re-sort that moved the rows itself, views and all, says."""
+        self._taken = [(b, b.rows_version) for b in blocks]
 
     def current(self) -> bool:
         """Whether every block still holds in each row the particle it held at :meth:`gather` (no spawn,
@@ -558,7 +563,7 @@ class Broadphase(System):
             sort_rows = self._sort_rows
         i, j = self.grid.find(cs.position, cs.radius, cs.asleep, self.margin, parallel, self.wake_margin,
                               sort_rows)
-        cs._taken = [(b, b.rows_version) for b in blocks]  # (its own re-sort moved rows it knows of)
+        cs.note_rows(blocks)  # (its own re-sort moved rows it knows of)
         self.scene.resources["collision"] = cs
         self.scene.resources["pairs"] = Pairs(i, j, self.margin, self.wake_margin, self.grid.part, self.scene.time,
                                               self.grid.split)
