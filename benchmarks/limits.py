@@ -136,9 +136,12 @@ def cone(r: float, h: float = 1 / 120) -> float:
     return float((e - np.minimum.accumulate(e)).max())
 
 
-def heavy(seconds: float) -> tuple[float, float]:
-    s = _scene("""
+def _on_flat_ground(particles: str, size: float, dt: float | None = None) -> Any:
+    """Particles (the ``[entities.particles]`` table's lines) on flat ground of ``size`` m, 0.5 m cells,
+    with gravity, integration, sphere contacts and terrain collision (the scene's dt, or ``dt``)."""
+    return _scene(f"""
 [scene]
+{"" if dt is None else f"dt = {dt!r}"}
 [systems.gravity]
 [systems.integrate]
 [systems.broadphase]
@@ -146,16 +149,21 @@ def heavy(seconds: float) -> tuple[float, float]:
 [systems.terrain]
 [[entities]]
 name = "g"
-terrain = { function = "flat", size = [20.0, 20.0], cell = 0.5 }
+terrain = {{ function = "flat", size = [{size}, {size}], cell = 0.5 }}
 [[entities]]
 name = "s"
 [entities.particles]
+{particles}
+""")
+
+
+def heavy(seconds: float) -> tuple[float, float]:
+    s = _on_flat_ground("""
 position = [[0.0, 0.2, 0.0], [0.0, 0.6, 0.0], [0.0, 1.0, 0.0], [0.0, 1.4, 0.0], [0.0, 1.8, 0.0]]
 radius = 0.2
 mass = [1.0, 1e4, 1.0, 1.0, 1.0]
 restitution = 0.2
-friction = 0.5
-""")
+friction = 0.5""", 20.0)
     block = s.blocks()[0]
     speed = moved = 0.0
     for _ in range(round(seconds / s.dt)):
@@ -261,35 +269,20 @@ def rebound(e: float, dt: float) -> float:
     solver: the first rebound's height above the touch against e^2 times the drop (the resting ball
     on the immovable ground should send it back as the ground itself would). Returns h1 / (e^2 h0) - 1."""
     r, h0 = 0.2, 1.0
-    s = _scene(f"""
-[scene]
-dt = {dt!r}
-[systems.gravity]
-[systems.integrate]
-[systems.broadphase]
-[systems.narrowphase]
-[systems.terrain]
-[[entities]]
-name = "ground"
-terrain = {{ function = "flat", size = [4.0, 4.0], cell = 0.5 }}
-[[entities]]
-name = "p"
-particles = {{ position = [[0.0, {r}, 0.0], [0.0, {3 * r + h0}, 0.0]], radius = {r}, restitution = {e} }}
-""")
-    from components.particles import ParticleBlock
-
-    b = s.component("p", ParticleBlock)
-    top = []
+    s = _on_flat_ground(f"position = [[0.0, {r}, 0.0], [0.0, {3 * r + h0}, 0.0]]\nradius = {r}\nrestitution = {e}",
+                        4.0, dt)
+    b = s.blocks()[0]
+    top = math.nan
     prev = 0.0
     for _ in range(round(3.0 / dt)):
         s.step(1)
         vy = float(b.velocity[1, 1])
         if prev <= 0.0 < vy:  # leaving: the height its speed carries it to, above the point of touch
-            top.append(float(b.position[1, 1]) - 3 * r + vy * vy / (2 * -G))
+            top = float(b.position[1, 1]) - 3 * r + vy * vy / (2 * -G)
             break
         prev = vy
     s.close()
-    return top[0] / (e * e * h0) - 1.0 if top else math.nan
+    return top / (e * e * h0) - 1.0
 
 
 def run(quick: bool = False) -> dict[str, Any]:

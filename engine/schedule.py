@@ -188,6 +188,11 @@ class Schedule:
                              f"[systems.{e.name}] another name"))
         return problems
 
+    def _runs_kind(self, cls: type[System]) -> bool:
+        """Whether the scene runs a system of this class (or a subclass), under any name: then lawine
+        play adds none of it."""
+        return any(isinstance(e.system, cls) for e in self.entries)
+
     def _frame_names(self) -> list[tuple[str, str]]:
         """A system named like a frame system ``lawine play`` adds (``render``, ``debug_bounds``, ...) that
         runs in another stage: play adds none under a name the scene has taken, so the scene would be
@@ -196,7 +201,7 @@ class Schedule:
         problems = []
         for name, cls in _player_frame_classes():
             e = self.by_name.get(name)
-            if e is None or e.stage == cls.stage or any(isinstance(o.system, cls) for o in self.entries):
+            if e is None or e.stage == cls.stage or self._runs_kind(cls):
                 continue  # (one of that class under another name: play adds none, and nothing is lost)
             problems.append((f"systems.{name}",
                              f"{name!r} is the name of the {cls.stage}-stage system lawine play adds "
@@ -310,7 +315,7 @@ class Schedule:
         the scene's systems (``{later: {earlier}}``, the sources added to ``asked``). With these in the
         graph a cycle through a system play adds is found by validate and run as well."""
         classes = [(name, cls) for name, cls in _player_frame_classes() if cls.stage == stage
-                   and name not in self.by_name and not any(isinstance(e.system, cls) for e in self.entries)]
+                   and name not in self.by_name and not self._runs_kind(cls)]
         absent: dict[str, list[str]] = {}
         for name, cls in classes:
             for key in (name, *cls.sets):

@@ -1034,10 +1034,10 @@ class Narrowphase(System):
             colliding.add(id(b))
             if b.count == 0:
                 continue
-            smallest = min(smallest, float(col.radius.min()))
             speed = _speeds(b.live("velocity"))
             k = int(np.argmax(speed))
             rmin = float(col.radius.min())
+            smallest = min(smallest, rmin)
             if speed[k] * h > rmin:
                 self.scene.report_problem(
                     "scene.dt",
