@@ -49,6 +49,7 @@ default to 1, so by default a particle's own coefficients apply unchanged.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -274,8 +275,8 @@ def _sample(heights, x0, z0, cell, xs, zs, h_out, n_out):  # pragma: no cover - 
 class Terrain:
     """A heightfield terrain component; see the module docstring for the exact surface."""
 
-    __slots__ = ("_clearance", "_heights", "cell", "friction", "georef", "name", "nodata", "origin_lines", "projection",
-                 "restitution", "source", "x0", "z0")
+    __slots__ = ("_clearance", "_heights", "cell", "friction", "georef", "inputs", "name", "nodata", "origin_lines",
+                 "projection", "restitution", "source", "x0", "z0")
 
     def __init__(
         self,
@@ -292,6 +293,7 @@ class Terrain:
         nodata: np.ndarray | None = None,
         origin_lines: tuple[str, ...] = (),
         projection: bytes | None = None,
+        inputs: tuple[Path, ...] = (),
     ) -> None:
         if not (cell > 0.0 and math.isfinite(cell)):
             raise ValueError(f"terrain cell size must be > 0, got {cell}")
@@ -319,6 +321,9 @@ class Terrain:
         self.origin_lines = tuple(origin_lines)
         #: a DEM's coordinate system (its ``.prj`` file's bytes), copied beside each map; None: none known
         self.projection = projection
+        #: the files the heights were read from (a DEM and its ``.prj``, an OBJ mesh), which no output
+        #: of a run may overwrite; () for a procedural terrain
+        self.inputs = tuple(Path(p) for p in inputs)
 
     # -- the heights ----------------------------------------------------------------------------
     @property

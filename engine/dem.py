@@ -105,6 +105,8 @@ class Dem:
     origin_lines: tuple[str, ...] = ()
     #: the coordinate system: the text of the ``.prj`` file beside the DEM (same name), None without one
     projection: bytes | None = None
+    #: the ``.prj`` file it was read from, None without one
+    projection_file: Path | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -246,22 +248,24 @@ def _read(path: Path, fh: TextIO) -> Dem:
     # The lower-left centre is the south-west cell (last row); row 0 lies (nrows-1) cells further north.
     origin_lines = tuple(f"{k} {written[k]}" for k in ("xllcorner", "xllcenter", "yllcorner", "yllcenter")
                          if k in written)
+    projection, projection_file = _projection(path)
     return Dem(heights=heights, cellsize=cell, east0=east_ll, north0=north_ll + (nrows - 1) * cell, filled=filled,
-               nodata=~valid if filled else None, origin_lines=origin_lines, projection=_projection(path))
+               nodata=~valid if filled else None, origin_lines=origin_lines, projection=projection,
+               projection_file=projection_file)
 
 
-def _projection(path: Path) -> bytes | None:
+def _projection(path: Path) -> tuple[bytes | None, Path | None]:
     """The ``.prj`` file beside a DEM (``slope.prj`` for ``slope.asc``, any case of the suffix): its
-    bytes, or None when there is none or it cannot be read (the coordinate system is metadata the maps
-    carry on; the heights do not need it)."""
+    bytes and its path, or (None, None) when there is none or it cannot be read (the coordinate system
+    is metadata the maps carry on; the heights do not need it)."""
     for suffix in (".prj", ".PRJ", ".Prj"):
         prj = path.with_suffix(suffix)
         try:
             if prj.is_file():
-                return prj.read_bytes()
+                return prj.read_bytes(), prj
         except OSError:
-            return None
-    return None
+            return None, None
+    return None, None
 
 
 #: characters of the data block parsed at a time (the text of one chunk lives at once, beside the heights)

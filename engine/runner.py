@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -34,13 +35,25 @@ def configure(p: argparse.ArgumentParser) -> None:
     group = p.add_mutually_exclusive_group()
     group.add_argument("--duration", type=float, help="simulated seconds to run (default: the scene's duration)")
     group.add_argument("--steps", type=int, help="fixed steps to run instead of a duration")
-    p.add_argument("--out", type=Path, help="write final state and time series here (.npz)")
-    p.add_argument("--maps", type=Path, metavar="DIR",
+    p.add_argument("--out", type=_named("a .npz file name"), help="write final state and time series here (.npz)")
+    p.add_argument("--maps", type=_named("a folder name"), metavar="DIR",
                    help="write deposit, peak flow depth, speed and pressure maps (ESRI ASCII) and runout.json "
                         "into DIR; adds the flow_maps system if the scene lacks it (needs a terrain)")
     p.add_argument("--record-every", type=int, default=None, metavar="N",
                    help="record the time series every N >= 1 steps (default: about 1000 samples per run)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+
+
+def _named(expected: str):
+    """An argparse type: a Path, refusing the empty string (which ``Path`` reads as the current folder:
+    a script whose ``--maps "$DIR"`` lost its variable would scatter maps wherever it runs)."""
+
+    def path(text: str) -> Path:
+        if not text:
+            raise argparse.ArgumentTypeError(f"expected {expected}, found an empty string")
+        return Path(text)
+
+    return path
 
 
 class RunResult:
@@ -198,9 +211,44 @@ def _ensure_flow_maps(spec) -> tuple[type, str | None]:
     return cls, name
 
 
+def _scene_inputs(scene) -> dict[str, str]:
+    """The files a scene was read from, by real path: the scene file and its terrains' files (a DEM and
+    its ``.prj``, an OBJ mesh), each with what it is, for a message."""
+    from components.terrain import Terrain
+
+    inputs = {os.path.realpath(scene.spec.path): "the scene file"}
+    for _, (terrain,) in scene.components(Terrain):
+        for path in terrain.inputs:
+            inputs.setdefault(os.path.realpath(path), f"an input of terrain {printable(terrain.name)!r}")
+    return inputs
+
+
+def _check_outputs(scene, args: argparse.Namespace, maps_class: type | None) -> None:
+    """Refuse, before the run, outputs that would overwrite the scene's own input files, and map files
+    that cannot be written (every file the maps will take, ``.prj`` beside each grid included)."""
+    from engine.output import check_writable
+
+    paths: list[tuple[str, Path]] = [] if args.out is None else [("--out", args.out)]
+    if maps_class is not None:
+        maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
+        paths += [("--maps", args.maps / name) for name in maps.file_names()]
+    inputs = _scene_inputs(scene)
+    for option, path in paths:
+        what = inputs.get(os.path.realpath(path))
+        if what is not None:
+            raise LawineError(f"{option} {printable(str(path))}: would overwrite {what}: write it elsewhere")
+    if maps_class is not None and args.maps.is_dir():  # (a folder still to be made holds nothing to clash)
+        for option, path in paths:
+            if option == "--maps":
+                try:
+                    check_writable(path)
+                except LawineError as err:
+                    raise LawineError(f"--maps {err}") from None
+
+
 def main(args: argparse.Namespace) -> int:
     from engine.errors import print_warnings
-    from engine.output import check_writable, check_writable_file, check_writable_folder, write_npz
+    from engine.output import check_writable_file, check_writable_folder, write_npz
     from engine.scene import Scene
     from engine.scenefile import read_scene
 
@@ -222,12 +270,6 @@ def main(args: argparse.Namespace) -> int:
     added: str | None = None
     if args.maps is not None:
         maps_class, added = _ensure_flow_maps(spec)
-        if args.maps.is_dir():  # every file the maps will take must be writable, before the run
-            for name in maps_class.file_names():
-                try:
-                    check_writable(args.maps / name)
-                except LawineError as err:
-                    raise LawineError(f"--maps {err}") from None
     try:
         scene = Scene(spec)
     except SceneError as err:
@@ -237,6 +279,11 @@ def main(args: argparse.Namespace) -> int:
         mine = f"systems.{added}"
         raise SceneError([Problem(p.file, "--maps", p.message) if p.key == mine or p.key.startswith(mine + ".")
                           else p for p in err.problems]) from None
+    try:
+        _check_outputs(scene, args, maps_class if args.maps is not None else None)
+    except LawineError:
+        scene.close()
+        raise
     print_warnings(scene.warnings)
     try:
         n = _steps_for(scene, args.duration, args.steps)

@@ -152,14 +152,14 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
             else:
                 x0, z0 = -0.5 * (ncols - 1) * dem.cellsize, -0.5 * (nrows - 1) * dem.cellsize
             return (dem.heights, dem.cellsize, x0, z0, (dem.east0, dem.north0), dem.nodata,
-                    (dem.origin_lines, dem.projection))
+                    (dem.origin_lines, dem.projection, (path, dem.projection_file) if dem.projection_file else (path,)))
         if suffix == ".obj":
             from engine.obj_terrain import ObjCellError, obj_heightfield
 
             try:
                 heights, cell, x0, z0, holes = obj_heightfield(path, values["cell"], values["up"])
                 # (nodes under no face are NODATA for the maps, as a DEM's are; no map coordinates)
-                return heights, cell, x0, z0, None, holes if holes.any() else None, ((), None)
+                return heights, cell, x0, z0, None, holes if holes.any() else None, ((), None, (path,))
             except ObjCellError as err:  # the cell given does not suit the mesh: say so at .cell
                 ctx.problem(f"{key}.cell" if values["cell"] is not None else f"{key}.file", str(err))
                 return None
@@ -209,7 +209,7 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     if grid is None:
         return
     heights, cell, x0, z0, *from_map = grid
-    map_node0, nodata, (origin_lines, projection) = from_map if from_map else (None, None, ((), None))
+    map_node0, nodata, (origin_lines, projection, inputs) = from_map if from_map else (None, None, ((), None, ()))
     offset = values["offset"] if values["offset"] is not None else np.zeros(3)
     x0, z0 = x0 + offset[0], z0 + offset[2]
     # georef: map coordinates of the world origin, so that node 0 at world (x0, z0) lies at the
@@ -241,6 +241,7 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         nodata=nodata,
         origin_lines=origin_lines,
         projection=projection,
+        inputs=inputs,
     )
     build.components.append(terrain)
     scene.resources.setdefault("terrain", terrain)

@@ -474,12 +474,14 @@ class FlowMaps(System):
             return np.ones(shape, dtype=np.bool_)
         return ~nodata
 
-    @classmethod
-    def file_names(cls) -> tuple[str, ...]:
-        """The names of the files :meth:`write` writes into its folder (maps.png only with a matplotlib
-        that imports: :func:`picture_problem`)."""
+    def file_names(self) -> tuple[str, ...]:
+        """The names of the files :meth:`write` writes (or, for a ``.prj``, may remove) in its folder:
+        the grids, runout.json, maps.png only with a matplotlib that imports (:func:`picture_problem`),
+        and a ``.prj`` beside each grid (the terrain's coordinate system, or an earlier run's file
+        that would give these grids the wrong one)."""
         picture = () if picture_problem() else ("maps.png",)
-        return (*(f"{name}.asc" for name in MAP_NAMES), "runout.json", *picture)
+        return (*(f"{name}.asc" for name in MAP_NAMES), "runout.json", *picture,
+                *(f"{name}.prj" for name in MAP_NAMES))
 
     def write(self, folder, *, interrupted: bool = False, failed: str = "") -> list:
         """Write the maps as ESRI ASCII grids, runout.json and (with matplotlib) maps.png into ``folder``,

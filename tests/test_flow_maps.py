@@ -262,14 +262,13 @@ def test_maps_are_written_as_one_set_or_not_at_all(make_scene, tmp_path, monkeyp
     the folder with the previous run's files, none of the new ones, and no temporary files."""
     import os
 
-    from systems.flow_maps import FlowMaps
 
     s = make_scene(SCENE.format(positions=[[0.0, 1.0, 0.0]]).replace("[systems.flow_maps]\n",
                    "[systems.gravity]\n[systems.integrate]\n[systems.flow_maps]\n"))
     maps = s.schedule.by_name["flow_maps"].system
     out = tmp_path / "maps"
     first = maps.write(out)
-    assert sorted(p.name for p in first) == sorted(FlowMaps.file_names())
+    assert sorted(p.name for p in first) == sorted(n for n in maps.file_names() if not n.endswith(".prj"))
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     s.step(30)
     real_fsync, calls = os.fsync, []
@@ -487,6 +486,61 @@ particles = {{ position = [[0.0, 12.0, 0.0]], radius = 0.1 }}
     run("bare")
     assert not list((tmp_path / "maps").glob("*.prj"))
     assert (tmp_path / "maps" / "deposit_depth.asc").read_text().splitlines()[2] == "xllcenter 123456.789"
+
+
+def test_maps_that_would_overwrite_the_scenes_dem_are_refused_before_the_run(tmp_path):
+    """A DEM named like a map (deposit_depth.asc) in the --maps folder, or the scene file itself where
+    a map goes, is the user's input: refused in one line before the run, the file left as it was."""
+    rows = "\n".join(" ".join(["10.0"] * 12) for _ in range(10))
+    dem = tmp_path / "deposit_depth.asc"
+    dem.write_bytes(f"ncols 12\nnrows 10\nxllcorner 0\nyllcorner 0\ncellsize 0.5\n{rows}\n".encode())
+    before = dem.read_bytes()
+    scene = tmp_path / "runout.json"  # (a scene file may have any name)
+    scene.write_text('[systems.gravity]\n[systems.integrate]\n[[entities]]\nname = "ground"\n'
+                     'terrain = { file = "deposit_depth.asc" }\n[[entities]]\nname = "p"\n'
+                     "particles = { position = [[0.0, 12.0, 0.0]], radius = 0.1 }\n")
+    npz = tmp_path / "run.npz"
+    r = run_lawine("run", str(scene), "--steps", "5", "--maps", str(tmp_path), "--out", str(npz))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "running" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line == f"lawine: error: --maps {dem}: would overwrite an input of terrain 'ground': write it elsewhere"
+    assert dem.read_bytes() == before and not npz.exists()
+    dem.rename(tmp_path / "dem.asc")
+    scene.write_text(scene.read_text().replace("deposit_depth.asc", "dem.asc"))
+    r = run_lawine("run", str(scene), "--steps", "5", "--maps", str(tmp_path))
+    (line,) = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and line.endswith(f"{scene}: would overwrite the scene file: write it elsewhere"), line
+
+
+def test_a_prj_beside_a_map_that_cannot_be_written_is_refused_before_the_run(tmp_path):
+    """With a DEM that has a .prj, each grid gets one: a folder in the way of one is found before the
+    run (as for the grids), not after it, when the maps of the whole run would be lost."""
+    rows = "\n".join(" ".join(["10.0"] * 12) for _ in range(10))
+    (tmp_path / "geo.asc").write_text(f"ncols 12\nnrows 10\nxllcorner 0\nyllcorner 0\ncellsize 0.5\n{rows}\n")
+    (tmp_path / "geo.prj").write_bytes(b'PROJCS["ETRS89 / UTM zone 32N"]')
+    scene = tmp_path / "s.toml"
+    scene.write_text('[systems.gravity]\n[systems.integrate]\n[[entities]]\nname = "ground"\n'
+                     'terrain = { file = "geo.asc" }\n[[entities]]\nname = "p"\n'
+                     "particles = { position = [[0.0, 12.0, 0.0]], radius = 0.1 }\n")
+    out = tmp_path / "maps"
+    (out / "max_speed.prj").mkdir(parents=True)
+    npz = tmp_path / "run.npz"
+    r = run_lawine("run", str(scene), "--steps", "5", "--maps", str(out), "--out", str(npz))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "running" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line == f"lawine: error: --maps {out / 'max_speed.prj'}: cannot write: is a folder"
+    assert not npz.exists() and sorted(p.name for p in out.iterdir()) == ["max_speed.prj"]
+
+
+@pytest.mark.parametrize("option", ["--maps", "--out"])
+def test_an_empty_output_name_is_refused_not_read_as_the_current_folder(tmp_path, option):
+    from tests_support import SCENES
+
+    r = run_lawine("run", str(SCENES / "incline.toml"), "--steps", "2", option, "", cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert f"argument {option}: expected a" in line and "found an empty string" in line, line
+    assert not list(tmp_path.iterdir())
 
 
 def test_the_picture_draws_the_contours_where_the_terrain_is():
