@@ -94,8 +94,8 @@ it). After the contact the position is re-projected up to twice against the
 triangle now under it.
 
 **The sides of the extent.** A particle whose substep began outside the terrain's
-x-z extent and whose path crosses into it lower than the surface there, by more
-than its radius plus the substep's free fall so far (``r + |g| t_c^2 / 2``), came
+x-z extent and whose path crosses into it with its centre lower than the surface there,
+by more than the substep's free fall so far (``|g| t_c^2 / 2``), came
 in through the terrain's side (a plateau next to lower ground, a terrain flown
 round and re-entered, to stay or flying through): the side is a vertical wall at
 the edge, unless other terrains continue the ground beyond that edge, flush or
@@ -124,7 +124,11 @@ explicit Euler moved with the substep's start velocity.) The particle is put bac
 and its velocity into the wall reversed with restitution, instead of being lifted onto the
 surface (which would gain ``m g`` times the height of the step). The wall has the terrain's
 Coulomb friction: the normal impulse per unit mass ``(1 + e) |v_n|`` takes up to ``mu`` times
-itself off the speed along the wall (stopping it, never reversing it).
+itself off the speed along the wall (stopping it, never reversing it). A centre less than a radius
+over the edge's top where it crossed met the edge's *corner* (a step lower than the centre):
+this terrain's contact lifts it onto the top as usual, and then :func:`_corner` applies the corner's
+impact (normal from the edge to the centre) and takes the lift's potential energy from the kinetic
+energy, or, when there is not enough of it, makes the side a wall after all.
 
 Threads
 -------
@@ -251,10 +255,12 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
 
     Where its x-z path (straight in a substep) crosses the edge, at time t_c into the substep, it
     was at the height of its path there (the parabola, or the chord of the textbook schemes); it came
-    through the side when that is lower than the surface just inside the edge by more than r +
-    |g_y| t_c^2 / 2: the radius, and what the substep's free fall took it down before the contact
-    it was in could hold it up (a ball sliding across a flush seam between two terrains dips under
-    it in mid-substep when g h^2 / 2 > r, and came in over the top). Also returns ``t_c``, s.
+    through the side when its centre was lower than the surface just inside the edge by more than
+    |g_y| t_c^2 / 2, what the substep's free fall took it down before the contact it was in could hold
+    it up (a ball sliding across a flush seam between two terrains dips in mid-substep when g h^2 / 2
+    is large, and came in over the top). Also returns ``t_c`` (s) and the centre's height over the
+    edge's top there, m, plus that allowance (inf off the surface): from 0 to r, it met the edge's
+    corner (:func:`_corner`).
     (``ay``, ``kr``: the vertical acceleration and the drag rate of the flight; with drag the height
     on the path is found back from the end, at ``py`` moving at ``vy``: :func:`_back_along`.)"""
     nz, nx = heights.shape
@@ -262,7 +268,7 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
     z1 = z0 + (nz - 1) * cell
     t, axis, sign = _entry(sx, sz, px, pz, x0, z0, x1, z1)
     if t < 0.0:
-        return False, 0, 0.0, 0.0
+        return False, 0, 0.0, 0.0, math.inf
     inset = 1e-9 * cell
     ex = min(max(sx + t * (px - sx), x0 + inset), x1 - inset)
     ez = min(max(sz + t * (pz - sz), z0 + inset), z1 - inset)
@@ -274,7 +280,9 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
     else:
         ey = sy + svy * tc + 0.5 * ay * tc * tc
     ok, es, _, _, _ = surface_at(heights, x0, z0, cell, ex, ez)
-    return ok and ey < es - (ri + 0.5 * abs(gy) * tc * tc), axis, sign, tc
+    dip = 0.5 * abs(gy) * tc * tc
+    above = ey - es if ok else math.inf  # the centre's height over the edge's top where it crossed, m
+    return ok and above < -dip, axis, sign, tc, above + dip
 
 
 @njit(inline="always")
@@ -407,6 +415,91 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
     return px, py, pz, vx, vy, vz
 
 
+@njit(inline="always")
+def _wall(px, py, pz, vx, vy, vz, axis, sign, line, e, mu):  # pragma: no cover - compiled
+    """A particle that came in through a terrain's side (axis 0: x, 2: z; ``sign`` -1 the low edge, +1
+    the high one): back against the wall (the centre on ``line``, a radius out), the velocity into it
+    reflected with ``e``; Coulomb friction takes ``mu`` times the normal impulse per unit mass,
+    ``(1 + e) |v_n|``, off the speed along the wall, clamped at zero (it stops the sliding, never
+    reverses it). Returns the new (p, v)."""
+    jn = 0.0  # normal impulse per unit mass, m/s
+    if axis == 0:
+        px = line
+        if vx * sign < 0.0:
+            jn = (1.0 + e) * abs(vx)
+            vx = -e * vx
+        ta, tb = vy, vz
+    else:
+        pz = line
+        if vz * sign < 0.0:
+            jn = (1.0 + e) * abs(vz)
+            vz = -e * vz
+        ta, tb = vx, vy
+    slide = math.sqrt(ta * ta + tb * tb)
+    if jn > 0.0 and slide > 0.0:
+        keep = max(0.0, 1.0 - mu * jn / slide)
+        if axis == 0:
+            vy *= keep
+            vz *= keep
+        else:
+            vx *= keep
+            vy *= keep
+    return px, py, pz, vx, vy, vz
+
+
+@njit(inline="always")
+def _corner(vx, vy, vz, y1, y0, v0x, v0y, v0z, axis, sign, sin_phi, e, mu, gy):  # pragma: no cover - compiled
+    """A particle that came in over a walled side at its corner (a step lower than its centre), after
+    this terrain's contact lifted it onto the top, to height ``y1`` with velocity v: the corner's impact
+    and the climb's cost. Returns (climbed, v).
+
+    The edge's top touches the sphere at angle phi above its equator, ``sin phi = (y_c - s) / r``
+    (the centre's height over the top where it crossed, over r); the contact normal, from the corner to
+    the centre, is ``n = (sign cos phi, sin phi)`` in the plane of the crossing axis and y. An approach
+    along n (``v . n < 0``) is an impact: ``v -= (1 + e) (v . n) n``, Coulomb friction taking up to
+    ``mu (1 + e) |v . n|`` off the velocity across n (stopping it, never reversing it). Then the climb
+    is paid for: per unit mass the particle may leave with no more energy than it came to the step with,
+    ``|v|^2 / 2 + G y`` (G = -g_y, the pull down; ``y0``, ``v0``: height and velocity where integration
+    left it, on the path that reached the step), so the lift ``y1 - y0`` costs ``G (y1 - y0)`` of its
+    kinetic energy. Without that much it does not get up: ``climbed`` False (the caller makes the side a
+    wall). A low step (phi near 90 degrees) costs little of a fast particle's speed; one nearly as high as
+    its centre stops it as a wall does with e = 0."""
+    cos_phi = math.sqrt(max(0.0, 1.0 - sin_phi * sin_phi))
+    nh = sign * cos_phi  # along the crossing axis
+    ny = sin_phi
+    along = vx if axis == 0 else vz
+    vn = along * nh + vy * ny
+    if vn < 0.0:
+        jn = -(1.0 + e) * vn  # normal impulse per unit mass, m/s
+        along += jn * nh
+        vy += jn * ny
+        across = vz if axis == 0 else vx  # the third axis: across the crossing plane
+        # the velocity across n: in the crossing plane (along the tangent), and along the third axis
+        tn = along * nh + vy * ny
+        tx, ty, tc = along - tn * nh, vy - tn * ny, across
+        slide = math.sqrt(tx * tx + ty * ty + tc * tc)
+        if slide > 0.0:
+            keep = max(0.0, 1.0 - mu * jn / slide)
+            along = tn * nh + tx * keep
+            vy = tn * ny + ty * keep
+            across = tc * keep
+        if axis == 0:
+            vx, vz = along, across
+        else:
+            vz, vx = along, across
+    pull = max(0.0, -gy)
+    spare = (v0x * v0x + v0y * v0y + v0z * v0z) + 2.0 * pull * (y0 - y1)  # |v|^2 it may leave with, m^2/s^2
+    speed2 = vx * vx + vy * vy + vz * vz
+    if spare < 0.0:
+        return False, vx, vy, vz
+    if speed2 > spare:
+        scale = math.sqrt(spare / speed2)
+        vx *= scale
+        vy *= scale
+        vz *= scale
+    return True, vx, vy, vz
+
+
 @njit
 def _resolve(
     px, py, pz, vx, vy, vz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed,
@@ -434,6 +527,10 @@ def _resolve(
     a resting contact's arithmetic.)
     """
     fresh = prior < 0.0
+    corner = False  # the path came in over a walled side at its corner (see below)
+    corner_state = (px, py, pz, vx, vy, vz)
+    corner_line = corner_tc = corner_sin = corner_sign = 0.0
+    corner_axis = 0
     if not (math.isfinite(px) and math.isfinite(pz)):
         return False, False, px, py, pz, vx, vy, vz, 0.0, 0.0  # NaN: the guard's to report, not killed
     inside, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
@@ -443,13 +540,16 @@ def _resolve(
     began_inside, s0, n0x, n0y, n0z = surface_at(heights, x0, z0, cell, sx, sz)
     # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
     if not settling and not began_inside and math.isfinite(sx) and math.isfinite(sz):
-        hit, axis, sign, tc = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme, oy, ay, kr,
-                                        ovy)
+        hit, axis, sign, tc, above = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme,
+                                               oy, ay, kr, ovy)
+        walled = (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1
+        # not under the edge's top but less than a radius over it: the corner (a step lower than the centre)
+        corner = not hit and walled and above < ri
         # after an earlier terrain's contact, a wall met before it on the path replaces it, from the state
         # integration left; one met after it acts on the state that contact left, when that still lies
         # past the wall (a bounce on the floor, then the terrace's side), and not at all when that
         # contact put the particle back short of it (an earlier wall)
-        apply = hit and (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1
+        apply = (hit or corner) and walled
         # where the centre goes: a radius outside the side it came through
         nrows, ncols = heights.shape
         if axis == 0:
@@ -461,34 +561,19 @@ def _resolve(
                 px, py, pz, vx, vy, vz = ox, oy, oz, ovx, ovy, ovz
             else:
                 apply = ((px if axis == 0 else pz) - line) * sign < 0.0  # still past the wall's line
-        if apply:
-            # back against the wall (the centre a radius out), the velocity into it reflected with e;
-            # Coulomb friction takes mu times the normal impulse per unit mass, (1 + e) |v_n|, off the
-            # speed along the wall, clamped at zero (it stops the sliding, never reverses it)
-            e = e_i * e_fac
-            jn = 0.0  # normal impulse per unit mass, m/s
-            if axis == 0:
-                px = line
-                if vx * sign < 0.0:
-                    jn = (1.0 + e) * abs(vx)
-                    vx = -e * vx
-                ta, tb = vy, vz
-            else:
-                pz = line
-                if vz * sign < 0.0:
-                    jn = (1.0 + e) * abs(vz)
-                    vz = -e * vz
-                ta, tb = vx, vy
-            slide = math.sqrt(ta * ta + tb * tb)
-            if jn > 0.0 and slide > 0.0:
-                keep = max(0.0, 1.0 - mu_i * mu_fac * jn / slide)
-                if axis == 0:
-                    vy *= keep
-                    vz *= keep
-                else:
-                    vx *= keep
-                    vy *= keep
+        if apply and hit:
+            px, py, pz, vx, vy, vz = _wall(px, py, pz, vx, vy, vz, axis, sign, line, e_i * e_fac, mu_i * mu_fac)
             return kill_outside, True, px, py, pz, vx, vy, vz, h - tc, h - tc  # (met h - tc before the end)
+        if apply:  # the corner: resolved below, once this terrain's contact has lifted it onto the top
+            corner_state = (px, py, pz, vx, vy, vz)
+            corner_line, corner_axis, corner_sign, corner_tc = line, axis, sign, tc
+            corner_sin = min(max(above / ri, 0.0), 1.0)
+            if not fresh:  # (the contact below works from the path integration made: it starts from there)
+                prior = -1.0
+                fresh = True
+                ox, oy, oz, ovx, ovy, ovz = px, py, pz, vx, vy, vz
+        else:
+            corner = False
     # -- sweep: a fast particle's centre may have entered the solid earlier on its path, over a
     # ridge, or in the part of the path inside the extent when it ends outside (not when it began
     # under the surface already: then nothing was crossed)
@@ -619,6 +704,14 @@ def _resolve(
             px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i, mu_i,
                                                     heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
                                                     rest_speed, ballistic, kr)
+    if corner:
+        cx0, cy0, cz0, cvx, cvy, cvz = corner_state
+        ok, vx1, vy1, vz1 = _corner(vx1, vy1, vz1, py1, cy0, cvx, cvy, cvz, corner_axis, corner_sign, corner_sin,
+                                    e_i * e_fac, mu_i * mu_fac, gy)
+        if not ok:  # too slow to climb the step: its side is a wall after all
+            px1, py1, pz1, vx1, vy1, vz1 = _wall(cx0, cy0, cz0, cvx, cvy, cvz, corner_axis, corner_sign, corner_line,
+                                                 e_i * e_fac, mu_i * mu_fac)
+            return kill_outside, True, px1, py1, pz1, vx1, vy1, vz1, h - corner_tc, h - corner_tc
     return False, True, px1, py1, pz1, vx1, vy1, vz1, when, f_sigma if went_in else 0.0
 
 

@@ -1089,6 +1089,61 @@ def test_a_side_wall_has_the_terrains_coulomb_friction(make_scene, mu):
     assert b.velocity[0, 2] >= 0.0, "friction never reverses the sliding"
 
 
+@pytest.mark.parametrize("step", [0.05, 0.1, 0.15])
+def test_a_step_lower_than_the_centre_is_a_corner_the_ball_climbs_paying_for_it(make_scene, step):
+    """A ball (r = 0.2 m, e = 0, mu = 0) sliding at v0 into a plateau whose top is lower than its centre
+    meets the edge's corner, at angle phi above its equator, sin phi = (r - step) / r: the contact
+    normal n = (-cos phi, sin phi) takes all of the velocity along n (e = 0), leaving
+    v0 (sin^2 phi, sin phi cos phi); with the energy for the lift it then flies onto the top and slides
+    on at v0 sin^2 phi (mu = 0). Before, the ball was lifted onto the top at its full speed, gaining
+    m g step."""
+    r, v0 = 0.2, 2.0
+    s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
+                      f'function = "flat", size = [4.0, 4.0], cell = 0.5, height = {step}, offset = [12.0, 0.0, 0.0]',
+                      f"position = [[8.0, {r}, 0.0]], velocity = [[{v0}, 0.0, 0.0]], radius = {r}, "
+                      "restitution = 0.0, friction = 0.0")
+    b = s.component("p", ParticleBlock)
+    e0 = sum(s.energy())
+    for _ in range(240):
+        s.step(1)
+        assert sum(s.energy()) <= e0 * (1 + 1e-12), "no energy is gained at the step"
+    sin_phi = (r - step) / r
+    assert b.position[0, 0] > 10.0 and b.position[0, 1] == pytest.approx(step + r, abs=1e-9), "it is on the top"
+    assert b.velocity[0, 0] == pytest.approx(v0 * sin_phi ** 2, rel=1e-9)
+
+
+@pytest.mark.parametrize(("step", "e", "mu"), [(0.05, 0.0, 0.0), (0.1, 0.5, 0.3), (0.2, 0.0, 0.0), (0.3, 0.5, 0.0),
+                                             (0.39, 0.0, 0.3)])
+def test_a_step_up_to_a_plateau_never_gains_energy(make_scene, step, e, mu):
+    """Any step height from a quarter of the radius to nearly the diameter (the ball used to be lifted onto
+    any step lower than 2 r at its full speed): total energy never rises, whatever e and mu."""
+    r = 0.2
+    for v0 in (0.5, 2.0, 6.0):
+        s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
+                          f'function = "flat", size = [4.0, 4.0], cell = 0.5, height = {step}, '
+                          "offset = [12.0, 0.0, 0.0]",
+                          f"position = [[9.0, {r}, 0.0]], velocity = [[{v0}, 0.0, 0.3]], radius = {r}, "
+                          f"restitution = {e}, friction = {mu}")
+        e0 = sum(s.energy())
+        for _ in range(180):
+            s.step(1)
+            assert sum(s.energy()) <= e0 + 1e-12 * abs(e0), (v0, s.time)
+
+
+def test_a_ball_too_slow_to_climb_a_low_step_is_stopped_by_its_side(make_scene):
+    """A step half the radius high asks for g step = 0.98 J/kg of the ball's energy; at 0.5 m/s it has
+    0.125: its side acts as a wall (e = 0: it stops against it, a radius short of the edge)."""
+    r = 0.2
+    s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
+                      'function = "flat", size = [4.0, 4.0], cell = 0.5, height = 0.1, offset = [12.0, 0.0, 0.0]',
+                      f"position = [[9.5, {r}, 0.0]], velocity = [[0.5, 0.0, 0.0]], radius = {r}, "
+                      "restitution = 0.0, friction = 0.0")
+    b = s.component("p", ParticleBlock)
+    s.step(480)
+    assert b.position[0, 0] == pytest.approx(10.0 - r, abs=1e-9) and b.position[0, 1] == pytest.approx(r, abs=1e-9)
+    assert b.velocity[0, 0] == 0.0
+
+
 def test_a_wall_at_the_edge_of_the_extent_stops_a_fast_particle_leaving_through_it(make_scene, tmp_path):
     """The last column of the DEM is a wall 5 m high; a ball at 100 m/s whose substep would end past
     the edge must meet the wall (the part of its path inside the extent is swept), not fly through."""
