@@ -181,8 +181,12 @@ class Scene:
         for entry in self.schedule.entries:
             try:
                 entry.system.setup()
-            except LawineError:
-                raise
+            except SceneError as err:  # (problems at their own keys: reported with the others)
+                for problem in err.problems:
+                    if problem not in self._problems:
+                        self._problems.append(problem)
+            except LawineError as err:  # (a plugin's own error: at its table, with the others)
+                self.report_problem(f"systems.{entry.name}", f"setup failed: {err}")
             except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
                 raise
             except BaseException as err:  # a plugin's setup (sys.exit too): report it, do not end

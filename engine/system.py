@@ -157,7 +157,7 @@ class System(esper.Processor):
     # -- description ----------------------------------------------------------------------------
     @classmethod
     def description(cls) -> str:
-        doc = inspect.getdoc(cls) or ""
+        doc = inspect.cleandoc(cls.__dict__.get("__doc__") or "")  # (its own: not a base class's, as getdoc gives)
         return doc.strip().splitlines()[0] if doc.strip() else "(no description)"
 
 

@@ -101,6 +101,30 @@ FAILING = textwrap.dedent('''
             pass
 
 
+    class SetupLawineError(System):
+        name = "setup_lawine_error"
+        stage = "forces"
+
+        def setup(self):
+            from engine import LawineError
+
+            raise LawineError("the wind file is missing")
+
+        def process(self, dt):
+            pass
+
+
+    class SetupProblems(System):
+        name = "setup_problems"
+        stage = "forces"
+
+        def setup(self):
+            self.problem("", "not in this scene")
+
+        def process(self, dt):
+            pass
+
+
     class SetupExit(System):
         name = "setup_exit"
         stage = "forces"
@@ -326,6 +350,21 @@ def test_sys_exit_in_a_plugins_hooks_is_one_error_naming_file_and_system(tmp_pat
     (line,) = _error_lines(r)
     assert r.returncode == 2 and "ok" not in r.stdout
     assert line.startswith(f"lawine: error: {path}: {message}")
+
+
+def test_a_lawine_error_in_a_plugins_setup_names_file_and_system_and_hides_no_other_problem(tmp_path):
+    """A plugin's setup raising lawine's own error (as a plugin may, to refuse) is one line at its table,
+    beside every other system's problems: it used to come alone, naming neither file nor system."""
+    path = _scene(tmp_path, '[systems.gravity]\n[systems.a]\nsystem = "failing:SetupProblems"\n'
+                            '[systems.x]\nsystem = "failing:SetupLawineError"\n'
+                            '[systems.z]\nsystem = "failing:SetupExit"\n')
+    for command in (("validate",), ("run", "--steps", "1")):
+        r = run_lawine(*command, str(path), cwd=tmp_path)
+        assert r.returncode == 2 and _error_lines(r) == [
+            f"lawine: error: {path}: systems.a: not in this scene",
+            f"lawine: error: {path}: systems.x: setup failed: the wind file is missing",
+            f"lawine: error: {path}: systems.z: setup failed: SystemExit: 0",
+        ], r.stderr
 
 
 def test_sys_exit_in_a_plugins_reset_is_a_system_failure_and_ctrl_c_in_setup_stays_ctrl_c(tmp_path, loaded):

@@ -308,3 +308,28 @@ def test_a_scalar_default_goes_through_its_kind_as_a_written_value_does(make_sce
     (w_default, k_default), (w_written, _) = probes.ConvertedScalar.seen
     assert (w_default, w_written) == ("OK", "X")
     assert isinstance(k_default, float) and k_default == 2.0
+
+
+def test_a_system_without_a_docstring_of_its_own_has_no_description():
+    """`lawine systems` lists each system's own docstring's first line; one without a docstring says so,
+    instead of showing its base class's (System's own, for a plugin)."""
+    from engine import System
+
+    class Docless(System):
+        name = "docless"
+        stage = "forces"
+
+        def process(self, dt):
+            pass
+
+    class Described(Docless):
+        """Pushes things.
+
+        More lines."""
+
+    class Inherits(Described):
+        pass
+
+    assert Docless.description() == "(no description)"
+    assert Described.description() == "Pushes things."
+    assert Inherits.description() == "(no description)"

@@ -83,6 +83,8 @@ spaceship = { warp = 9 }
         ("gravity = [0.0, -1e300, 0.0]", "scene.gravity", "list of 3 numbers >= -1e+06 and <= 1e+06"),
         ("seed = -1", "scene.seed", ">= 0"),
         ("duration = 1e6\ndt = 0.000001", "scene.duration", "steps"),
+        ("duration = 0.04\ndt = 0.1", "scene.duration", "0.04 s is less than half a step (dt = 0.1 s)"),
+        ("duration = 0.004", "scene.duration", "less than half a step"),  # (at the default dt, 1/120 s)
         ("substeps = 1.5", "scene.substeps", "an integer"),
     ],
 )
