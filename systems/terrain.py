@@ -972,6 +972,14 @@ def collide_terrain_parallel(
     return outside
 
 
+def _table_key(where: str, table: str, k: int | None) -> str:
+    """The scene key of a block's particles from ``table`` ("particles": their positions, or
+    "emitter"): ``entities[k].<table>``, or ``where`` for a block no entity of the file names."""
+    if k is None:
+        return where
+    return f"{where}.{table}" + (".position" if table == "particles" else "")
+
+
 def edge_walls(terrain: Terrain, others: list[Terrain], samples: int = 33) -> int:
     """Which sides of ``terrain``'s extent are walls: bits 1, 2, 4, 8 for the low-x, high-x, low-z and
     high-z edges. A side is no wall where other terrains continue the ground beyond it, flush or
@@ -1075,10 +1083,12 @@ class TerrainCollision(System):
                 movable = np.concatenate([movable, np.ones(em.pending, dtype=np.bool_)])
             if not x.shape[0]:
                 continue
-            table = "emitter" if em is not None else "particles"
+            # rows from the particles table (placed), then the emitter's (emitted so far, still to come):
+            # each problem is said at the table its particles come from
+            placed = np.zeros(x.shape[0], dtype=np.bool_)
+            placed[: block.count - (em.emitted if em is not None else 0)] = True
             k = names.index(block.name) if block.name in names else None
-            key = f"entities[{k}].{table}" + (".position" if table == "particles" else "") if k is not None \
-                else f"entities.{block.name}"
+            where = f"entities[{k}]" if k is not None else f"entities.{block.name}"
             # where the first substep's free flight ends: what the kill judges
             end = x + v * h + 0.5 * g * h * h
             covered = np.zeros(x.shape[0], dtype=np.bool_)
@@ -1090,17 +1100,24 @@ class TerrainCollision(System):
                 covered |= np.isfinite(ground) | over
                 buried = movable & (x[:, 1] < ground)
                 if buried.any():
-                    self.scene.report_problem(
-                        key, f"{int(buried.sum())} particles start with their centre below the surface of terrain "
-                        f"{t.name!r}: the terrain would throw them up onto it (raise them"
-                        + (", or list the terrain before the emitter and give the region on_terrain = true"
-                           if table == "emitter" else "") + ")")
+                    for from_table, rows in (("particles", buried & placed), ("emitter", buried & ~placed)):
+                        if rows.any():
+                            self.scene.report_problem(
+                                _table_key(where, from_table, k),
+                                f"{int(rows.sum())} particles start with their centre below the surface of terrain "
+                                f"{t.name!r}: the terrain would throw them up onto it (raise them"
+                                + (", or list the terrain before the emitter and give the region on_terrain = true"
+                                   if from_table == "emitter" else "") + ")")
                     return
             if self.outside == "kill" and not covered.all():
-                self.scene.report_problem(
-                    key, f"{int((~covered).sum())} particles start outside every terrain's extent, and their first "
-                    'substep does not end over a terrain\'s surface: the terrain system (outside = "kill") would '
-                    'remove them in it (move them over a terrain, or set [systems.terrain] outside = "ignore")')
+                for from_table, rows in (("particles", ~covered & placed), ("emitter", ~covered & ~placed)):
+                    if rows.any():
+                        self.scene.report_problem(
+                            _table_key(where, from_table, k),
+                            f"{int(rows.sum())} particles start outside every terrain's extent, and their first "
+                            'substep does not end over a terrain\'s surface: the terrain system (outside = "kill") '
+                            'would remove them in it (move them over a terrain, or set [systems.terrain] outside = '
+                            '"ignore")')
                 return
 
     def _check_radii(self) -> None:

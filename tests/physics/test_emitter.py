@@ -623,3 +623,31 @@ def test_an_emitter_made_in_code_without_a_scatter_uses_the_interpolate_systems(
     s.component("e", Emitter).follower_jitter = None
     interp = next(e.system for e in s.schedule.entries if e.name == "interpolate")
     assert interp.block_followers(s.component("e", ParticleBlock)) == (4, 0.0, 2.5)
+
+
+def test_a_buried_placed_particle_beside_an_emitter_is_said_at_its_own_table(make_scene):
+    """A block with a particles table and an emitter: a placed particle under the ground is the
+    particles table's position (it used to be blamed on the emitter, with the emitter's advice), and
+    an emitted one under it the emitter's."""
+    body = """
+[systems.gravity]
+[systems.integrate]
+[systems.terrain]
+[systems.emitter]
+[[entities]]
+name = "all"
+particles = {{ position = [[0.0, {y}, 0.0]], capacity = 20 }}
+emitter = {{ count = 10, box = {{ min = [0.0, {lo}, 0.0], max = [1.0, {hi}, 1.0] }}, rate = 100.0 }}
+[[entities]]
+name = "t"
+terrain = {{ function = "flat" }}
+"""
+    with pytest.raises(SceneError) as err:
+        make_scene(body.format(y=-5.0, lo=1.0, hi=2.0))
+    (problem,) = err.value.problems
+    assert problem.key == "entities[0].particles.position" and problem.message.startswith("1 particles start")
+    assert "on_terrain" not in problem.message
+    with pytest.raises(SceneError) as err:
+        make_scene(body.format(y=1.0, lo=-3.0, hi=-1.0))
+    (problem,) = err.value.problems
+    assert problem.key == "entities[0].emitter" and problem.message.startswith("10 particles start")
