@@ -71,7 +71,7 @@ from components.emitter import Emitter
 from components.particles import Collider, ParticleBlock
 from components.terrain import Terrain
 from engine.entities import EntityBuild, entity_table
-from engine.particles_table import DEFAULT_DENSITY, add_block_components, check_mass, sphere_mass
+from engine.particles_table import DEFAULT_DENSITY, MAX_MASS, MIN_MASS, add_block_components, check_mass, sphere_mass
 from engine.schema import (
     COORDINATE,
     INVALID,
@@ -196,6 +196,40 @@ def dist_max(dist: tuple[str, float, float]) -> float:
         return a * math.exp(CLIP_SD * b)
     except OverflowError:  # (a sigma in the hundreds: past the float range)
         return math.inf
+
+
+def dist_min(dist: tuple[str, float, float]) -> float:
+    """Smallest value a (clipped) distribution can produce."""
+    name, a, b = dist
+    if name in ("const", "uniform"):
+        return a
+    if name == "normal":
+        return a - CLIP_SD * b
+    try:
+        return a * math.exp(-CLIP_SD * b)
+    except OverflowError:
+        return math.inf
+
+
+def _mass_range_refused(values: dict[str, Any], ctx: Context, key: str, count: int) -> bool:
+    """Refuse masses that can fall outside :data:`MIN_MASS` .. :data:`MAX_MASS` kg anywhere in the
+    range the distributions can draw (``mass``, or ``density`` times the radii's volumes), not only in
+    the draws this seed made: whether a scene is valid must not depend on its seed."""
+    if values["mass"] is not None:
+        low, high, where, given = dist_min(values["mass"]), dist_max(values["mass"]), f"{key}.mass", "mass"
+    else:
+        density = values["density"] if values["density"] is not None else ("const", DEFAULT_DENSITY, 0.0)
+        volume = (4.0 / 3.0) * math.pi
+        with np.errstate(over="ignore", under="ignore"):
+            low = float(dist_min(density) * volume * np.float64(dist_min(values["radius"])) ** 3)
+            high = float(dist_max(density) * volume * np.float64(dist_max(values["radius"])) ** 3)
+        where, given = f"{key}.density", "density and radius give a mass"
+    if low >= MIN_MASS and high <= MAX_MASS:
+        return False
+    found = (f"{given}{' of' if given != 'mass' else ''} {low:g} kg for {count} particle(s)" if low == high
+             else f"{given} from {low:g} to {high:g} kg (the distributions' whole range)")
+    ctx.problem(where, f"{found}; expected a finite mass of at least {MIN_MASS:g} kg and at most {MAX_MASS:g} kg")
+    return True
 
 
 def dist_mean(dist: tuple[str, float, float]) -> float:
@@ -554,6 +588,8 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
                             f"surface of terrain {ground_terrain.name!r}: raise the region, or use on_terrain = "
                             "true for heights above the surface")
                 return
+    if _mass_range_refused(values, ctx, key, count):  # (judged on the distributions' ranges: whatever the seed draws)
+        return
     if values["mass"] is not None:
         mass = sample(values["mass"], count, rng)
         if check_mass(mass, ctx, f"{key}.mass", derived=False) is INVALID:

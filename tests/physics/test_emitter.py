@@ -651,3 +651,23 @@ terrain = {{ function = "flat" }}
         make_scene(body.format(y=1.0, lo=-3.0, hi=-1.0))
     (problem,) = err.value.problems
     assert problem.key == "entities[0].emitter" and problem.message.startswith("10 particles start")
+
+
+@pytest.mark.parametrize("table", ["mass = { lognormal = [1e-19, 1.0] }", "density = { uniform = [1e-18, 1.0] }"])
+def test_masses_an_emitter_may_draw_out_of_bounds_are_refused_whatever_the_seed(make_scene, table):
+    """The bounds on mass (1e-20 .. 1e15 kg) are judged on the whole range the distributions can draw
+    (a lognormal to 4 sigma: 1e-19 e^-4 = 1.8e-21 kg), so the scene is refused for every seed; it used to
+    be refused only for the seeds whose draws fell below, and a larger count made it invalid."""
+    for seed in range(6):
+        with pytest.raises(SceneError) as err:
+            make_scene(f"""
+[scene]
+seed = {seed}
+[systems.gravity]
+[systems.integrate]
+[[entities]]
+name = "snow"
+emitter = {{ count = 10, box = {{ min = [0.0, 0.0, 0.0], max = [10.0, 10.0, 10.0] }}, radius = 0.1, {table} }}
+""")
+        (problem,) = err.value.problems
+        assert problem.key == f"entities[0].emitter.{table.split()[0]}" and "whole range" in problem.message
