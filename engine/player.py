@@ -573,7 +573,8 @@ def load_spec(path: Path) -> Any:
         if any(issubclass(s.cls, cls) for s in spec.systems):
             continue  # (the scene runs one under a name of its own)
         params = parse_table({}, cls.params, ctx, f"systems.{name}", convert_defaults=True)
-        spec.systems.append(SystemSpec(name=name, cls=cls, params=params, enabled=enabled, key=keys.get(name)))
+        spec.systems.append(SystemSpec(name=name, cls=cls, params=params, enabled=enabled, key=keys.get(name),
+                                       added_by="lawine play"))
     ctx.raise_if_any()
     return spec
 

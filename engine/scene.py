@@ -165,6 +165,7 @@ class Scene:
                     before=tuple(sys_spec.cls.before) + tuple(sys_spec.before),
                     scene_after=tuple(sys_spec.after),
                     scene_before=tuple(sys_spec.before),
+                    added_by=sys_spec.added_by,
                 )
             )
         self._raise_problems()

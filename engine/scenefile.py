@@ -86,6 +86,8 @@ class SystemSpec:
     after: tuple[str, ...] = ()
     before: tuple[str, ...] = ()
     key: str | None = None
+    #: who added it, when the scene file does not list it ("lawine play": a frame system), for messages
+    added_by: str = ""
 
 
 @dataclass

@@ -121,6 +121,8 @@ class SystemEntry:
     before: tuple[str, ...] = ()
     scene_after: tuple[str, ...] = ()
     scene_before: tuple[str, ...] = ()
+    #: who added it when the scene file does not list it ("lawine play"), for messages
+    added_by: str = ""
 
     @property
     def strict(self) -> set[str]:
@@ -266,27 +268,31 @@ class Schedule:
                                 who = "" if by_scene else f": its class {cls_name} asks to"
                                 problems.append((key, f"system {e.name!r} (stage {stage}){who} "
                                                       f"{'cannot ' if not who else ''}run {relation} {other!r} "
-                                                      f"(stage {other_stage}, added by lawine play)"))
+                                                      f"(stage {other_stage}, added by lawine play)"
+                                                      + (", against the stage order" if who else "")))
                         continue
                     if members == [e]:  # (a kind or set with other members orders e against those)
                         if by_scene and other in (e.name, type(e.system).name):
                             problems.append((key, f"system {e.name!r} cannot run {relation} itself"))
                         continue
+                    # members in other stages: the stage order decides; contradicting it is an error, in
+                    # the scene's constraints and in the class's own alike, said once for the name given
+                    # (a set or a kind with members in one stage: one line, as validate says it)
+                    against = [m for m in members if m is not e and m.stage != stage
+                               and not _stage_allows(relation, STAGES.index(m.stage), stage_index)]
+                    if against:
+                        group = [m for m in against if m.name == other] or against  # (the system, or the set)
+                        stages = ", ".join(sorted({m.stage for m in group}, key=STAGES.index))
+                        added = ", added by lawine play" if all(m.added_by for m in group) else ""
+                        if by_scene:
+                            problems.append((key, f"system {e.name!r} (stage {stage}) cannot run {relation} "
+                                                  f"{other!r} (stage {stages}{added})"))
+                        else:
+                            problems.append((key, f"system {e.name!r} (stage {stage}): its class {cls_name} "
+                                                  f"asks to run {relation} {other!r} (stage {stages}{added}), "
+                                                  "against the stage order"))
                     for m in members:
-                        if m is e:
-                            continue
-                        if m.stage != stage:
-                            # Across stages the stage order decides; contradicting it is an error, in
-                            # the scene's constraints and in the class's own alike
-                            if _stage_allows(relation, STAGES.index(m.stage), stage_index):
-                                continue
-                            if by_scene:
-                                problems.append((key, f"system {e.name!r} (stage {stage}) cannot run {relation} "
-                                                      f"{m.name!r} (stage {m.stage})"))
-                            else:
-                                problems.append((key, f"system {e.name!r} (stage {stage}): its class {cls_name} "
-                                                      f"asks to run {relation} {m.name!r} (stage {m.stage}), "
-                                                      "against the stage order"))
+                        if m is e or m.stage != stage:
                             continue
                         earlier, later = (m.name, e.name) if relation == "after" else (e.name, m.name)
                         graph[later].add(earlier)

@@ -350,6 +350,28 @@ def test_ordering_against_the_players_frame_systems_keeps_the_stage_order(make_s
         make_scene(HEADER + table)
 
 
+@pytest.mark.parametrize(("table", "message"), [
+    ('[systems.gravity]\nafter = ["debug"]\n',
+     "systems.gravity.after: system 'gravity' (stage forces) cannot run after 'debug' (stage overlay, added by "
+     "lawine play)"),
+    ('[systems.gravity]\nafter = ["debug_bounds"]\n',
+     "systems.gravity.after: system 'gravity' (stage forces) cannot run after 'debug_bounds' (stage overlay, added "
+     "by lawine play)"),
+])
+def test_a_stage_order_problem_against_the_frame_systems_is_one_line_played_or_not(tmp_path, table, message):
+    """Ordering a force after the debug set: one problem, said alike by validate and run (the overlays
+    absent) and by play (which adds all eight of them: it said one line per overlay, worded otherwise)."""
+    from engine.player import load_spec
+    from engine.scene import Scene
+
+    path = tmp_path / "o.toml"
+    path.write_text(HEADER + table)
+    for build in (lambda: Scene.load(path), lambda: Scene(load_spec(path))):
+        with pytest.raises(SceneError) as err:
+            build()
+        assert [str(p) for p in err.value.problems] == [f"{path}: {message}"]
+
+
 @pytest.mark.parametrize("table", [
     '[systems.debug_velocity]\nafter = ["debug_grid"]\nbefore = ["debug_grid"]\n',
     '[systems.o]\nsystem = "probes:OverlayProbe"\nafter = ["debug"]\nbefore = ["debug_grid"]\n',
