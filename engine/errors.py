@@ -39,7 +39,8 @@ def raised_at(err: BaseException) -> str:
 
     frames = traceback.extract_tb(err.__traceback__)
     at = f" ({frames[-1].filename}:{frames[-1].lineno})" if frames else ""
-    return f"{type(err).__name__}: {err}{at}"
+    said = str(err)
+    return f"{type(err).__name__}{': ' + said if said else ''}{at}"
 
 
 class LawineError(Exception):

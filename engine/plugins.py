@@ -129,8 +129,13 @@ def _check(obj: object, what: str) -> type[System]:
                                   "the one after/before find it by")
             raise PluginError(f"{what}: its stage {getattr(obj, 'stage', None)!r} is not one of lawine's "
                               f"({', '.join(STAGES)})")
+        import types
+
+        # (a module as its file: lawine imports a scene's modules under names private to their folder)
+        shown = f"module {getattr(obj, '__file__', None) or obj.__name__}" if isinstance(obj, types.ModuleType) \
+            else repr(obj)
         raise PluginError(
-            f"{what} is {obj!r}, not a lawine system class "
+            f"{what} is {shown}, not a lawine system class "
             "(a subclass of engine.System with a name and a stage)"
         )
     from engine.schema import REQUIRED, Context, Field, Kind, as_written

@@ -116,12 +116,24 @@ class Context:
 
 
 def _show(value: Any) -> str:
-    text = repr(value) if isinstance(value, str) else str(value)
-    if isinstance(value, bool):
-        text = "true" if value else "false"
-    if isinstance(value, dict):
-        text = "a table"
+    """A value found in the scene, as the file writes it (TOML's true and false, an array's items
+    so too, a table as "a table", an array of tables as such), cut to 60 characters."""
+    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        return "an array of tables"
+    text = "a table" if isinstance(value, dict) else _as_toml(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _as_toml(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_as_toml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_as_toml(v)}" for k, v in value.items()) + "}"
+    return str(value)
 
 
 class Kind:

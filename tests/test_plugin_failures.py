@@ -521,3 +521,13 @@ def test_keyboard_interrupt_raised_by_a_system_in_a_run_is_its_failure_and_the_r
     assert lines == [f"lawine: error: {path}: systems.x: failed while running: raised KeyboardInterrupt (stopped at "
                      f"t = 0 s; the results so far were written: {out}, marked failed)"]
     assert str(np.load(out)["failed"]) == "systems.x: failed while running: raised KeyboardInterrupt"
+
+
+def test_a_module_named_where_a_class_belongs_is_said_by_its_file(tmp_path):
+    """system = "failing:" names the module, not a class: the message shows the module's file, not the
+    private name lawine imported it under."""
+    path = _scene(tmp_path, '[systems.gravity]\n[systems.x]\nsystem = "failing:"\n')
+    r = run_lawine("validate", str(path), cwd=tmp_path)
+    (line,) = _error_lines(r)
+    assert r.returncode == 2 and f"is module {tmp_path / 'failing.py'}, not a lawine system class" in line, line
+    assert "_lawine_scene_" not in line

@@ -332,3 +332,22 @@ def test_a_pipe_a_device_and_a_symbolic_link_loop_are_refused_without_reading(tm
         with pytest.raises(SceneError) as err:
             read_scene(path)  # (a pipe would wait for a writer for ever)
         assert [str(p) for p in err.value.problems] == [f"{path}: {reason}"]
+
+
+def test_values_found_are_shown_as_the_file_writes_them():
+    """A wrong value is quoted in TOML's spelling (true, not Python's True), and an array of tables
+    where one table belongs is called that (not Python's list of dicts)."""
+    msgs = problems('[[entities]]\nname = "a"\n[[entities.particles]]\nposition = [[0.0, 1.0, 0.0]]\n'
+                    '[[entities]]\nname = "b"\nparticles = { position = [[0.0, 1.0, 0.0]], radius = [true] }\n')
+    assert "bad.toml: entities[0].particles: expected a table, found an array of tables" in msgs
+    assert any(m.startswith("bad.toml: entities[1].particles.radius:") and m.endswith("found [true]") for m in msgs)
+
+
+def test_an_exception_without_a_message_is_said_without_an_empty_one():
+    from engine.errors import raised_at
+
+    try:
+        raise MemoryError
+    except MemoryError as err:
+        said = raised_at(err)
+    assert said.startswith("MemoryError (") and f"{Path(__file__).name}:" in said, said
