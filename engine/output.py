@@ -37,7 +37,8 @@ import numpy as np
 from engine.errors import LawineError
 
 __all__ = ["Recorder", "atomic_write", "atomic_write_all", "atomic_write_bytes", "check_writable",
-           "check_writable_file", "check_writable_folder", "make_folder_for", "write_npz"]
+           "check_writable_file", "check_writable_folder", "make_folder", "make_folder_for", "remove_made_folders",
+           "write_npz"]
 
 
 def _stage(path: Path, write: Callable[[IO[bytes]], None]) -> str:
@@ -129,21 +130,48 @@ def atomic_write_all(files: dict[Path, bytes], remove: tuple[Path, ...] = ()) ->
     return list(files)
 
 
-def make_folder_for(path: Path) -> None:
-    """Create the folder ``path`` goes in (and those above it) if it is missing."""
+def make_folder_for(path: Path) -> list[Path]:
+    """Create the folder ``path`` goes in (and those above it) if it is missing; returns the folders
+    made, deepest first (for :func:`remove_made_folders` should the write then fail)."""
     check_writable_folder(path.parent)  # (a file where a folder should be: said so, not "File exists")
+    return make_folder(path.parent, f"{path}: cannot write")
+
+
+def make_folder(folder: Path, refusal: str) -> list[Path]:
+    """Create ``folder`` and the missing ones above it; returns those made, deepest first. An OSError
+    becomes a LawineError ``"<refusal>: <reason>"``."""
+    missing = []
+    place = Path(folder)
+    while not place.exists() and place != place.parent:
+        missing.append(place)
+        place = place.parent
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        Path(folder).mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise LawineError(f"{path}: cannot write: {err.strerror or err}") from None
+        remove_made_folders(missing)
+        raise LawineError(f"{refusal}: {err.strerror or err}") from None
+    return missing
+
+
+def remove_made_folders(folders: list[Path]) -> None:
+    """Remove the folders a write made (deepest first) that are still empty: a write that failed
+    leaves no trace, not even an empty folder."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:
+            return  # (not empty, or gone: the ones above it hold it)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes, *, make_folder: bool = False) -> Path:
     """Write ``data`` to ``path`` atomically; with ``make_folder``, create the folder first."""
     path = Path(path)
-    if make_folder:
-        make_folder_for(path)
-    return atomic_write(path, lambda f: f.write(data))
+    made = make_folder_for(path) if make_folder else []
+    try:
+        return atomic_write(path, lambda f: f.write(data))
+    except BaseException:
+        remove_made_folders(made)
+        raise
 
 
 def check_writable(path: str | Path) -> None:
@@ -231,9 +259,12 @@ def _name_max(folder: Path) -> int:
 def write_npz(path: str | Path, arrays: dict[str, Any], *, make_folder: bool = False) -> Path:
     """Save arrays as an uncompressed .npz, atomically; with ``make_folder``, create the folder first."""
     path = Path(path)
-    if make_folder:
-        make_folder_for(path)
-    return atomic_write(path, lambda f: np.savez(f, **arrays))
+    made = make_folder_for(path) if make_folder else []
+    try:
+        return atomic_write(path, lambda f: np.savez(f, **arrays))
+    except BaseException:
+        remove_made_folders(made)
+        raise
 
 
 def check_writable_file(path: str | Path, what: str) -> None:

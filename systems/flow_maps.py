@@ -496,18 +496,25 @@ class FlowMaps(System):
         deposit of a few particles on cells of kilometres still has its digits), so summing a grid
         gives its total. ``interrupted`` / ``failed``
         (the run stopped early by Ctrl-C / an error, and which): recorded in runout.json, since maps
-        of part of a run look like those of a whole one."""
+        of part of a run look like those of a whole one. A folder it made for a set it then failed to
+        write is removed again: a failure leaves no trace."""
+        from engine.output import make_folder, remove_made_folders
+
+        folder = Path(folder)
+        made = make_folder(folder, f"{folder}: cannot write maps")
+        try:
+            return self._write(folder, interrupted, failed)
+        except BaseException:
+            remove_made_folders(made)  # (a set not written leaves no empty folder behind)
+            raise
+
+    def _write(self, folder: Path, interrupted: bool, failed: str) -> list:
+        """:meth:`write` into a folder that exists."""
         import json
 
         from engine.dem import dem_bytes
-        from engine.errors import LawineError
         from engine.output import atomic_write_all
 
-        folder = Path(folder)
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise LawineError(f"{folder}: cannot write maps: {err.strerror or err}") from None
         t = self.terrain
         east_ref, north_ref = getattr(t, "georef", (0.0, 0.0))
         nz = t.heights.shape[0]

@@ -288,6 +288,28 @@ def test_maps_are_written_as_one_set_or_not_at_all(make_scene, tmp_path, monkeyp
     assert (out / "runout.json").read_bytes() != before["runout.json"]
 
 
+def test_maps_and_results_that_fail_to_be_written_leave_no_folder_made_for_them(make_scene, tmp_path, monkeypatch):
+    """A full disk while the maps (or the npz) are written into folders the write made: those folders
+    are removed again, nothing of the failed write is left; a folder that was there stays."""
+    import os
+
+    from engine.output import write_npz
+
+    s = make_scene(SCENE.format(positions=[[0.0, 1.0, 0.0]]))
+    maps = s.schedule.by_name["flow_maps"].system
+    (tmp_path / "kept").mkdir()
+
+    def full_disk(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full_disk)
+    with pytest.raises(LawineError, match="No space left on device"):
+        maps.write(tmp_path / "kept" / "new" / "maps")
+    with pytest.raises(LawineError, match="No space left on device"):
+        write_npz(tmp_path / "kept" / "out" / "run.npz", {"x": np.zeros(3)}, make_folder=True)
+    assert not list((tmp_path / "kept").iterdir())
+
+
 def test_maps_flag_adds_the_system_and_needs_a_terrain(tmp_path):
     from tests_support import SCENES
 
