@@ -166,6 +166,12 @@ SUBSTEPS = (
     Method("exact x16 substeps", "exact", 16),
 )
 
+#: quadratic drag: backward Euler (the drag system's default) with substeps, and the midpoint rule
+DRAG_METHODS = (
+    *SUBSTEPS,
+    Method("midpoint drag", "exact", 1, (("drag", (("method", "midpoint"),)),)),
+)
+
 #: contact treatments of the sphere narrowphase: Gauss-Seidel sweeps per substep
 CONTACTS = (
     Method("exact", "exact", 1),
@@ -516,8 +522,9 @@ CASES: dict[str, Case] = {
              _linear_drag_scene, _linear_drag_eval, requires=("gravity", "drag", "integrate")),
         Case("quadratic-drag", "quadratic drag from rest", "v(t) = v_t tanh(g t / v_t)", 3.0,
              _quadratic_drag_scene, _quadratic_drag_eval, requires=("gravity", "drag", "integrate"),
-             # drag takes the whole substep implicitly, so the scheme does not matter: substeps do
-             methods=SUBSTEPS),
+             # drag takes the whole substep (implicitly, or by the midpoint rule), so the integrate
+             # scheme does not matter: substeps and the drag's own method do
+             methods=DRAG_METHODS),
         Case("bounce", "bounce heights, e = 0.8", "h_n = e^(2n) h0, n = 1..3", 2.5,
              _bounce_scene, _bounce_eval, requires=("gravity", "integrate", "terrain")),
         Case("incline", "sliding on a 30 deg incline, mu = 0.3", "s = g (sin a - mu cos a) t^2 / 2", 2.0,

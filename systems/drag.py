@@ -41,6 +41,29 @@ order in h on the way there (``v = v_t tanh(g t / v_t)`` from rest, error O(h)).
 Because it uses the acceleration accumulated so far, drag runs after gravity
 (and after any other force system) in the ``forces`` stage.
 
+*The midpoint rule* (``method = "midpoint"``): second order instead. Over the substep the
+relative velocity obeys ``u' = a - lambda(|u|) u`` with the drag rate ``lambda(s) = k1 + (c2/m) s``
+(1/s). Held at a fixed rate, that is linear and solved exactly:
+
+    u(t) = u e^(-lambda t) + a (1 - e^(-lambda t)) / lambda
+
+The rule holds the rate at its value half way, ``lambda(s)`` with ``s = |u(h/2)|`` from the same
+formula (one scalar equation for s, solved by Newton's method inside the bracket
+``0 <= s <= |u| + |a| h/2``, starting from backward Euler's half-way speed), and takes u(h) with it:
+the exponential midpoint rule, error O(h^2) (v and x, from rest to ``v_t tanh(g t / v_t)`` and on a
+3-d throw against a fine Runge-Kutta reference: tests/physics/test_drag.py). Its properties at any h:
+u(h) is a weighted mean of u and ``a / lambda`` with positive weights (no sign flip, bounded); the
+terminal velocity is its fixed point exactly (at ``u = v_t`` the half-way speed is ``v_t``); and its
+speed is clamped to ``max(|u|, v_t)`` (``k1 v_t + (c2/m) v_t^2 = |a|``), a bound the exact solution
+keeps (``d|u|/dt <= |a| - lambda(|u|) |u|``), so it never passes the terminal speed from below, which
+the unclamped rule does by a few per cent once h is more than about ``v_t / g``. (From far above
+the terminal speed at such an h, the rate held at the half-way speed is too high for the substep's
+end: the speed can dip under ``v_t`` in that first substep, and is back at it in the next, where
+backward Euler never passes it; at 45 v_t and a substep of 300 v_t / g: tested.) The acceleration
+handed to integrate is ``(u(h) + w - v) / h`` as above: the position moves by the mean of the two
+velocities, second order too. It costs a few exponentials per particle and substep more than
+backward Euler (``python -m benchmarks.accuracy`` compares the two: ``lawine bench accuracy``).
+
 Sleeping particles are skipped (integrate does not move them anyway).
 """
 
@@ -52,15 +75,76 @@ import numpy as np
 
 from components.particles import Mass, Velocity
 from engine.jit import njit, prange
-from engine.schema import VELOCITY, Field, Float, Vec
+from engine.schema import VELOCITY, Choice, Field, Float, Vec
 from engine.system import System
+
+
+@njit(inline="always")
+def _relax(ux, uy, uz, ax, ay, az, lam, tau):  # pragma: no cover - compiled
+    """u(tau) of ``u' = a - lam u`` from u (rate ``lam`` >= 0, 1/s, held fixed): ``u e^(-lam tau) +
+    a (1 - e^(-lam tau)) / lam``, and ``W = (1 - e^(-lam tau)) / lam`` (s; tau as lam -> 0). Returns
+    (u(tau), E = e^(-lam tau), W)."""
+    x = lam * tau
+    e = math.exp(-x)
+    w = -math.expm1(-x) / lam if x > 1e-12 else tau
+    return ux * e + ax * w, uy * e + ay * w, uz * e + az * w, e, w
+
+
+@njit(inline="always")
+def _midpoint_step(ux, uy, uz, ax, ay, az, k1, q, h):  # pragma: no cover - compiled
+    """One substep of ``u' = a - (k1 + q |u|) u`` by the exponential midpoint rule (see the module
+    docstring): the rate frozen at the speed the same rule gives half way, ``s = |u(h/2)|`` (a scalar
+    equation, solved by Newton's method inside a bracket), then u(h) with that rate; its speed at most
+    ``max(|u|, v_t)``, as the exact solution's. Returns u(h)."""
+    tau = 0.5 * h
+    u0 = math.sqrt(ux * ux + uy * uy + uz * uz)
+    amag = math.sqrt(ax * ax + ay * ay + az * az)
+    lo, hi = 0.0, u0 + amag * tau  # |u(h/2)| <= |u| + |a| h/2 for any rate >= 0: the root lies in [0, hi]
+    # start from backward Euler's speed half way: s (1 + k1 tau + q tau s) = |u + a tau|
+    px, py, pz = ux + ax * tau, uy + ay * tau, uz + az * tau
+    w0 = math.sqrt(px * px + py * py + pz * pz)
+    b = 1.0 + k1 * tau
+    s = 2.0 * w0 / (b + math.sqrt(b * b + 4.0 * q * tau * w0))
+    for _ in range(60):
+        lam = k1 + q * s
+        mx, my, mz, e, w = _relax(ux, uy, uz, ax, ay, az, lam, tau)
+        m = math.sqrt(mx * mx + my * my + mz * mz)
+        f = m - s  # F(s) = |u(h/2; s)| - s: positive below the root
+        if f > 0.0:
+            lo = s
+        else:
+            hi = s
+        # F'(s) = q (u_half . du_half/dlam) / |u_half| - 1, du_half/dlam = -tau u E + a dW/dlam
+        dw = (tau * e - w) / lam if lam * tau > 1e-6 else -0.5 * tau * tau
+        dx, dy, dz = -tau * ux * e + ax * dw, -tau * uy * e + ay * dw, -tau * uz * e + az * dw
+        slope = (q * (mx * dx + my * dy + mz * dz) / m if m > 0.0 else 0.0) - 1.0
+        nxt = s - f / slope if slope < 0.0 else -1.0
+        if not (lo < nxt < hi):
+            nxt = 0.5 * (lo + hi)  # (Newton left the bracket: bisect)
+        if abs(nxt - s) <= 1e-15 * max(s, 1e-300) or hi - lo <= 1e-15 * hi:
+            s = nxt
+            break
+        s = nxt
+    vx, vy, vz, _, _ = _relax(ux, uy, uz, ax, ay, az, k1 + q * s, h)
+    # the exact speed never passes the terminal speed v_t (k1 v_t + q v_t^2 = |a|) from below, and
+    # never grows from above it: |u(h)| <= max(|u|, v_t)
+    vt = 2.0 * amag / (k1 + math.sqrt(k1 * k1 + 4.0 * q * amag)) if amag > 0.0 else 0.0
+    bound = max(u0, vt)
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if speed > bound:
+        scale = bound / speed
+        vx *= scale
+        vy *= scale
+        vz *= scale
+    return vx, vy, vz
 
 
 @njit
 def apply_drag(v, a, k, mass, radius, factor, asleep, c1, visc, c2, cd_half_rho_pi, wx, wy, wz,
-               h):  # pragma: no cover - compiled
-    """Linear drag into ``k`` and ``a`` (exact in integrate); quadratic as a backward-Euler velocity update.
-    ``factor``: each particle's ``drag`` column, times both coefficients."""
+               h, midpoint=False):  # pragma: no cover - compiled
+    """Linear drag into ``k`` and ``a`` (exact in integrate); quadratic as a backward-Euler velocity update
+    (``midpoint``: the exponential midpoint rule, :func:`_midpoint_step`). ``factor``: each particle's
+    ``drag`` column, times both coefficients."""
     for i in range(v.shape[0]):
         if asleep[i]:
             continue
@@ -71,7 +155,13 @@ def apply_drag(v, a, k, mass, radius, factor, asleep, c1, visc, c2, cd_half_rho_
         f = factor[i]
         lin = f * (c1 + 6.0 * math.pi * visc * r) / m  # k1, 1/s
         quad = f * (c2 + cd_half_rho_pi * r * r) / m  # c2/m, 1/m
-        if quad > 0.0 and h > 0.0:
+        if quad > 0.0 and h > 0.0 and midpoint:
+            ex, ey, ez = _midpoint_step(v[i, 0] - wx, v[i, 1] - wy, v[i, 2] - wz, a[i, 0], a[i, 1], a[i, 2],
+                                        lin, quad, h)
+            a[i, 0] = (ex + wx - v[i, 0]) / h
+            a[i, 1] = (ey + wy - v[i, 1]) / h
+            a[i, 2] = (ez + wz - v[i, 2]) / h
+        elif quad > 0.0 and h > 0.0:
             # backward Euler over the substep: u' (1 + k1 h + quad h |u'|) = u + a h
             px = v[i, 0] - wx + a[i, 0] * h
             py = v[i, 1] - wy + a[i, 1] * h
@@ -102,6 +192,8 @@ def _largest_rate(mass: np.ndarray, radius: np.ndarray, factor: np.ndarray, c1: 
     return float(rate.max())
 
 
+#: How quadratic drag is integrated (the ``method`` parameter; module docstring).
+METHODS = ("backward-euler", "midpoint")
 #: Fewest particles for which the parallel kernel pays for starting the threads (measured here).
 PARALLEL_MIN = 50_000
 #: Fixed chunks of the parallel driver (each chunk runs the serial kernel on its rows).
@@ -110,14 +202,14 @@ CHUNKS = 16
 
 @njit(parallel=True)
 def apply_drag_parallel(v, a, k, mass, radius, factor, asleep, c1, visc, c2, cd_half_rho_pi, wx, wy, wz,
-                        h):  # pragma: no cover - compiled
+                        h, midpoint=False):  # pragma: no cover - compiled
     """:func:`apply_drag` over threads: rows are independent, so the result is bit-identical."""
     n = v.shape[0]
     for c in prange(CHUNKS):
         lo = c * n // CHUNKS
         hi = (c + 1) * n // CHUNKS
         apply_drag(v[lo:hi], a[lo:hi], k[lo:hi], mass[lo:hi], radius[lo:hi], factor[lo:hi], asleep[lo:hi],
-                   c1, visc, c2, cd_half_rho_pi, wx, wy, wz, h)
+                   c1, visc, c2, cd_half_rho_pi, wx, wy, wz, h, midpoint)
 
 
 class Drag(System):
@@ -141,6 +233,9 @@ class Drag(System):
                     doc="drag coefficient Cd: c2 = 1/2 rho Cd pi r^2 (sphere ~0.47)"),
         "air_density": Field(Float(ge=0.0, le=1e5), default=1.2, doc="air density rho for cd", unit="kg/m^3"),
         "wind": Field(Vec(3, VELOCITY), default=None, doc="air velocity", unit="m/s"),
+        "method": Field(Choice(METHODS), default="backward-euler",
+                        doc="how quadratic drag is integrated: backward-euler (first order, never past the terminal "
+                            "speed) or midpoint (exponential midpoint rule, second order)"),
     }
 
     linear: float
@@ -149,6 +244,7 @@ class Drag(System):
     cd: float
     air_density: float
     wind: np.ndarray | None
+    method: str
 
     def _linear_set(self) -> bool:
         """Linear drag is set: ``linear``, or Stokes drag from ``viscosity``."""
@@ -227,5 +323,5 @@ class Drag(System):
             kernel = apply_drag_parallel if threads > 1 and n >= PARALLEL_MIN else apply_drag
             kernel(
                 b.velocity[:n], b.acceleration[:n], b.drag_rate[:n], b.mass[:n], b.radius[:n], b.drag[:n], b.asleep[:n],
-                self.linear, self.viscosity, self.quadratic, cd_term, w[0], w[1], w[2], dt,
+                self.linear, self.viscosity, self.quadratic, cd_term, w[0], w[1], w[2], dt, self.method == "midpoint",
             )

@@ -106,11 +106,12 @@ def _terminal(m, r, cd, rho):
     return math.sqrt(2 * m * 9.81 / (rho * cd * math.pi * r * r))
 
 
+@pytest.mark.parametrize("method", ["backward-euler", "midpoint"])
 @pytest.mark.parametrize("dt", [0.01, 0.1, 1.0])
-def test_quadratic_drag_reaches_exact_terminal_velocity(make_scene, dt):
+def test_quadratic_drag_reaches_exact_terminal_velocity(make_scene, dt, method):
     m, r, cd, rho = 0.01, 0.05, 0.47, 1.2
     vt = _terminal(m, r, cd, rho)
-    s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}",
+    s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}\nmethod = \"{method}\"",
                f"position = [[0.0, 0.0, 0.0]], radius = {r}, mass = {m}", dt)
     b = s.component("p", ParticleBlock)
     speeds = []
@@ -123,12 +124,13 @@ def test_quadratic_drag_reaches_exact_terminal_velocity(make_scene, dt):
     assert (np.diff(speeds) >= -1e-12).all(), "and speeds up monotonically"
 
 
+@pytest.mark.parametrize("method", ["backward-euler", "midpoint"])
 @pytest.mark.parametrize("dt", [1 / 120, 0.1, 1.0])
-def test_at_terminal_speed_the_position_moves_at_terminal_speed(make_scene, dt):
+def test_at_terminal_speed_the_position_moves_at_terminal_speed(make_scene, dt, method):
     # at the fixed point v = v_t of backward Euler the particle must fall v_t t, not (v_t - g dt/2) t
     m, r, cd, rho = 0.01, 0.05, 0.47, 1.2
     vt = _terminal(m, r, cd, rho)
-    s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}",
+    s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}\nmethod = \"{method}\"",
                f"position = [[0.0, 0.0, 0.0]], velocity = [[0.0, {-vt!r}, 0.0]], radius = {r}, mass = {m}", dt)
     b = s.component("p", ParticleBlock)
     s.step(round(10.0 / dt))
@@ -158,10 +160,11 @@ def test_quadratic_drag_follows_tanh_with_first_order_error(make_scene):
     assert position_errors[1] == pytest.approx(position_errors[0] / 2, rel=0.2), "the position too"
 
 
-def test_huge_dt_from_above_terminal_no_overshoot_no_sign_flip(make_scene):
+@pytest.mark.parametrize("method", ["backward-euler", "midpoint"])
+def test_huge_dt_from_above_terminal_no_overshoot_no_sign_flip(make_scene, method):
     m, r, cd, rho = 0.01, 0.05, 0.47, 1.2
     vt = _terminal(m, r, cd, rho)
-    s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}",
+    s = _scene(make_scene, f"cd = {cd}\nair_density = {rho}\nmethod = \"{method}\"",
                f"position = [[0.0, 0.0, 0.0]], velocity = [[0.0, -300.0, 0.0]], radius = {r}, mass = {m}", 1.0)
     b = s.component("p", ParticleBlock)
     speeds = []
@@ -170,21 +173,27 @@ def test_huge_dt_from_above_terminal_no_overshoot_no_sign_flip(make_scene):
         assert b.velocity[0, 1] < 0, "still falling: no sign flip"
         speeds.append(-b.velocity[0, 1])
     speeds = np.array(speeds)
-    assert (np.diff(speeds) <= 1e-12).all() and (speeds >= vt * (1 - 1e-12)).all(), "slows towards v_t, never past it"
+    if method == "backward-euler":
+        assert (np.diff(speeds) <= 1e-12).all() and (speeds >= vt * (1 - 1e-12)).all(), \
+            "slows towards v_t, never past it"
+    else:  # (the midpoint rule, 45 v_t at dt = 300 v_t / g: may dip under v_t in the first substep, as documented)
+        assert (speeds < 300.0).all() and (speeds[2:] >= vt * (1 - 1e-12)).all()
     assert speeds[-1] == pytest.approx(vt, rel=1e-6)
 
 
-def test_pure_quadratic_drag_at_huge_dt_keeps_direction(make_scene):
-    s = make_scene("""
+@pytest.mark.parametrize("method", ["backward-euler", "midpoint"])
+def test_pure_quadratic_drag_at_huge_dt_keeps_direction(make_scene, method):
+    s = make_scene(f"""
 [scene]
 dt = 1.0
 gravity = [0.0, 0.0, 0.0]
 [systems.drag]
 quadratic = 0.5
+method = "{method}"
 [systems.integrate]
 [[entities]]
 name = "p"
-particles = { position = [[0.0, 0.0, 0.0]], velocity = [[30.0, -40.0, 0.0]], mass = 1.0 }
+particles = {{ position = [[0.0, 0.0, 0.0]], velocity = [[30.0, -40.0, 0.0]], mass = 1.0 }}
 """)
     b = s.component("p", ParticleBlock)
     prev = 50.0
@@ -195,6 +204,67 @@ particles = { position = [[0.0, 0.0, 0.0]], velocity = [[30.0, -40.0, 0.0]], mas
         assert 0 < speed < prev
         np.testing.assert_allclose(v / speed, [0.6, -0.8, 0.0], atol=1e-12)
         prev = speed
+
+
+def _fall_errors(make_scene, method, dt, duration=1.5):
+    """Largest errors of a fall from rest under quadratic drag against the closed form, v = v_t tanh(g t /
+    v_t) and x = (v_t^2 / g) ln cosh(g t / v_t), relative to v_t and to v_t t."""
+    m, r, cd, rho = 0.01, 0.05, 0.47, 1.2
+    vt = _terminal(m, r, cd, rho)
+    s = _scene(make_scene, f'cd = {cd}\nair_density = {rho}\nmethod = "{method}"',
+               f"position = [[0.0, 0.0, 0.0]], radius = {r}, mass = {m}", dt)
+    b = s.component("p", ParticleBlock)
+    worst = worst_x = 0.0
+    for _ in range(round(duration / dt)):
+        s.step(1)
+        worst = max(worst, abs(-b.velocity[0, 1] - vt * math.tanh(9.81 * s.time / vt)))
+        worst_x = max(worst_x, abs(-b.position[0, 1] - vt * vt / 9.81 * math.log(math.cosh(9.81 * s.time / vt))))
+    return worst / vt, worst_x / (vt * s.time)
+
+
+def test_midpoint_quadratic_drag_follows_tanh_with_second_order_error(make_scene):
+    """The midpoint rule: half the dt, a quarter of the error, in the velocity and the position; and far
+    below backward Euler's at the same dt."""
+    (v1, x1), (v2, x2) = (_fall_errors(make_scene, "midpoint", dt) for dt in (0.02, 0.01))
+    assert v1 < 1e-4 and x1 < 1e-4
+    assert math.log2(v1 / v2) == pytest.approx(2.0, abs=0.15) and math.log2(x1 / x2) == pytest.approx(2.0, abs=0.15)
+    be_v, be_x = _fall_errors(make_scene, "backward-euler", 0.01)
+    assert v2 < be_v / 50 and x2 < be_x / 50
+
+
+def _rk4_quadratic_drag(v0, q, duration, n):
+    """A fine classical Runge-Kutta reference for x' = v, v' = g - q |v| v (numpy, n steps)."""
+    h = duration / n
+    x, v = np.zeros(3), np.asarray(v0, dtype=float)
+
+    def f(u):
+        return G - q * np.linalg.norm(u) * u
+
+    for _ in range(n):
+        k1 = f(v)
+        k2 = f(v + 0.5 * h * k1)
+        k3 = f(v + 0.5 * h * k2)
+        k4 = f(v + h * k3)
+        x = x + h / 6 * (v + 2 * (v + 0.5 * h * k1) + 2 * (v + 0.5 * h * k2) + (v + h * k3))
+        v = v + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x, v
+
+
+def test_midpoint_quadratic_drag_is_second_order_on_a_3d_throw(make_scene):
+    """Thrown up and sideways (8, 15, 3) m/s with c2/m = 0.3 1/m for 2 s: over the top, where the drag's
+    direction turns round, against a fine RK4 reference: second order in x and v."""
+    v0, q, duration = (8.0, 15.0, 3.0), 0.3, 2.0
+    x_ref, v_ref = _rk4_quadratic_drag(v0, q, duration, 8000)
+    errors = []
+    for dt in (0.04, 0.02):
+        s = _scene(make_scene, f'quadratic = {q}\nmethod = "midpoint"',
+                   f"position = [[0.0, 0.0, 0.0]], velocity = [[{v0[0]}, {v0[1]}, {v0[2]}]], mass = 1.0", dt)
+        b = s.component("p", ParticleBlock)
+        s.step(round(duration / dt))
+        errors.append((np.linalg.norm(b.position[0] - x_ref), np.linalg.norm(b.velocity[0] - v_ref)))
+    (x1, u1), (x2, u2) = errors
+    assert x1 < 5e-3 * np.linalg.norm(x_ref) and u1 < 1e-3 * np.linalg.norm(v_ref)
+    assert math.log2(x1 / x2) == pytest.approx(2.0, abs=0.2) and math.log2(u1 / u2) == pytest.approx(2.0, abs=0.2)
 
 
 def test_immovable_particles_feel_no_drag(make_scene):

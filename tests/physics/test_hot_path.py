@@ -60,8 +60,9 @@ def test_parallel_integrate_is_bit_identical(scheme):
     np.testing.assert_allclose(x[free], want[free], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("midpoint", [False, True])
 @pytest.mark.parametrize("quadratic", [0.0, 0.05])
-def test_parallel_drag_is_bit_identical(quadratic):
+def test_parallel_drag_is_bit_identical(quadratic, midpoint):
     from systems.drag import apply_drag, apply_drag_parallel
 
     _, v0, a0, k0, asleep, inv_mass = _particles(1005, seed=2)
@@ -71,7 +72,7 @@ def test_parallel_drag_is_bit_identical(quadratic):
     runs = []
     for kernel in (apply_drag, apply_drag_parallel):
         v, a, k = v0.copy(), a0.copy(), k0.copy()
-        kernel(v, a, k, mass, radius, factor, asleep, 0.2, 1.8e-5, quadratic, 0.3, 1.0, 0.0, -0.5, 0.01)
+        kernel(v, a, k, mass, radius, factor, asleep, 0.2, 1.8e-5, quadratic, 0.3, 1.0, 0.0, -0.5, 0.01, midpoint)
         runs.append(np.concatenate([v.ravel(), a.ravel(), k]))
     np.testing.assert_array_equal(runs[0], runs[1])
 
