@@ -124,11 +124,12 @@ explicit Euler moved with the substep's start velocity.) The particle is put bac
 and its velocity into the wall reversed with restitution, instead of being lifted onto the
 surface (which would gain ``m g`` times the height of the step). The wall has the terrain's
 Coulomb friction: the normal impulse per unit mass ``(1 + e) |v_n|`` takes up to ``mu`` times
-itself off the speed along the wall (stopping it, never reversing it). A centre less than a radius
-over the edge's top where it crossed met the edge's *corner* (a step lower than the centre):
+itself off the speed along the wall (stopping it, never reversing it). A path that passed the edge's
+top within a radius met the edge's *corner* (:func:`_corner_normal`: a step lower than the centre):
 this terrain's contact lifts it onto the top as usual, and then :func:`_corner` applies the corner's
-impact (normal from the edge to the centre) and takes the lift's potential energy from the kinetic
-energy, or, when there is not enough of it, makes the side a wall after all.
+impact (normal from the edge to the centre where the sphere touched it) and the pivot over the
+corner, paid from the kinetic energy; without enough of it the particle stays where it touched the
+corner, its motion into the side reflected as by the wall.
 
 Threads
 -------
@@ -258,9 +259,10 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
     through the side when its centre was lower than the surface just inside the edge by more than
     |g_y| t_c^2 / 2, what the substep's free fall took it down before the contact it was in could hold
     it up (a ball sliding across a flush seam between two terrains dips in mid-substep when g h^2 / 2
-    is large, and came in over the top). Also returns ``t_c`` (s) and the centre's height over the
-    edge's top there, m, plus that allowance (inf off the surface): from 0 to r, it met the edge's
-    corner (:func:`_corner`).
+    is large, and came in over the top). Also returns ``t_c`` (s), the centre's height over the
+    edge's top there plus that allowance (m; inf off the surface; the corner's geometry,
+    :func:`_corner_normal`), the top's height there (m) and its unit normal's components along the
+    crossing axis and y.
     (``ay``, ``kr``: the vertical acceleration and the drag rate of the flight; with drag the height
     on the path is found back from the end, at ``py`` moving at ``vy``: :func:`_back_along`.)"""
     nz, nx = heights.shape
@@ -268,7 +270,7 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
     z1 = z0 + (nz - 1) * cell
     t, axis, sign = _entry(sx, sz, px, pz, x0, z0, x1, z1)
     if t < 0.0:
-        return False, 0, 0.0, 0.0, math.inf
+        return False, 0, 0.0, 0.0, math.inf, 0.0, 0.0, 1.0
     inset = 1e-9 * cell
     ex = min(max(sx + t * (px - sx), x0 + inset), x1 - inset)
     ez = min(max(sz + t * (pz - sz), z0 + inset), z1 - inset)
@@ -279,10 +281,10 @@ def _side_hit(sx, sy, sz, svy, px, pz, heights, x0, z0, cell, ri, gy, h, scheme,
         _, ey, _, _, _, _ = _back_along(0.0, py, 0.0, 0.0, vy, 0.0, 0.0, ay, 0.0, kr, h - tc, h, 0)
     else:
         ey = sy + svy * tc + 0.5 * ay * tc * tc
-    ok, es, _, _, _ = surface_at(heights, x0, z0, cell, ex, ez)
+    ok, es, enx, eny, enz = surface_at(heights, x0, z0, cell, ex, ez)
     dip = 0.5 * abs(gy) * tc * tc
     above = ey - es if ok else math.inf  # the centre's height over the edge's top where it crossed, m
-    return ok and above < -dip, axis, sign, tc, above + dip
+    return ok and above < -dip, axis, sign, tc, above + dip, es, (enx if axis == 0 else enz), eny
 
 
 @njit(inline="always")
@@ -448,56 +450,100 @@ def _wall(px, py, pz, vx, vy, vz, axis, sign, line, e, mu):  # pragma: no cover 
 
 
 @njit(inline="always")
-def _corner(vx, vy, vz, y1, y0, v0x, v0y, v0z, axis, sign, sin_phi, e, mu, gy):  # pragma: no cover - compiled
-    """A particle that came in over a walled side at its corner (a step lower than its centre), after
-    this terrain's contact lifted it onto the top, to height ``y1`` with velocity v: the corner's impact
-    and the climb's cost. Returns (climbed, v).
+def _corner_normal(above, svp, svy, top_p, top_y, ri):  # pragma: no cover - compiled
+    """Where a particle crossing a walled side touched the edge's corner, in the crossing plane
+    (coordinates p, along the crossing axis into the terrain, and y): the corner at p = 0 and the
+    top's height s; the centre crossed p = 0 at ``above`` over s (the supported height: see
+    :func:`_side_hit`), moving along d = (svp, svy) (the substep's start velocity, in-plane).
 
-    The edge's top touches the sphere at angle phi above its equator, ``sin phi = (y_c - s) / r``
-    (the centre's height over the top where it crossed, over r); the contact normal, from the corner to
-    the centre, is ``n = (sign cos phi, sin phi)`` in the plane of the crossing axis and y. An approach
-    along n (``v . n < 0``) is an impact: ``v -= (1 + e) (v . n) n``, Coulomb friction taking up to
-    ``mu (1 + e) |v . n|`` off the velocity across n (stopping it, never reversing it). Then the climb
-    is paid for: per unit mass the particle may leave with no more energy than it came to the step with,
-    ``|v|^2 / 2 + G y`` (G = -g_y, the pull down; ``y0``, ``v0``: height and velocity where integration
-    left it, on the path that reached the step), so the lift ``y1 - y0`` costs ``G (y1 - y0)`` of its
-    kinetic energy. Without that much it does not get up: ``climbed`` False (the caller makes the side a
-    wall). A low step (phi near 90 degrees) costs little of a fast particle's speed; one nearly as high as
-    its centre stops it as a wall does with e = 0."""
-    cos_phi = math.sqrt(max(0.0, 1.0 - sin_phi * sin_phi))
-    nh = sign * cos_phi  # along the crossing axis
-    ny = sin_phi
-    along = vx if axis == 0 else vz
-    vn = along * nh + vy * ny
-    if vn < 0.0:
+    The centre's path passes the corner at ``delta = |d_p| above`` (d normalised); with delta < r
+    the sphere touched the corner where its centre was a radius from it, before the closest approach,
+    ``sqrt(r^2 - delta^2)`` back along d; the contact normal there, from the corner to the centre, is
+    ``n = (m - sqrt(r^2 - delta^2) d) / r`` (m: the corner's perpendicular to the path, towards it).
+    The corner is what the sphere meets first while its centre is not over the top's plane there:
+    ``n . t <= 0``, t the top's tangent into the terrain (from its normal ``(top_p, top_y)``). (Moving
+    down a slope onto a tile a little higher, that touch comes after the centre crossed the edge.)
+    Returns (touched, n_p, n_y, delta): touched when delta < r and the touch was the corner's (else
+    the sphere cleared the corner, or met the top beyond it)."""
+    dn = math.sqrt(svp * svp + svy * svy)
+    if not (dn > 0.0) or above < 0.0:
+        return False, 0.0, 1.0, ri
+    dp, dy = svp / dn, svy / dn
+    delta = abs(dp) * above
+    if delta >= ri:
+        return False, 0.0, 1.0, ri
+    # c - k = (0, above): its part across the path, m = (c - k) - ((c - k) . d) d
+    along_ck = above * dy
+    mp, my = -along_ck * dp, above - along_ck * dy
+    back = math.sqrt(ri * ri - delta * delta)
+    n_p, n_y = (mp - back * dp) / ri, (my - back * dy) / ri
+    if n_p * top_y - n_y * top_p > 0.0:  # (n . t with t = (top_y, -top_p): over the top's plane, not the corner)
+        return False, 0.0, 1.0, ri
+    return True, n_p, n_y, delta
+
+
+#: A corner whose bump across the path (r - delta) is less than this share of the radius is a seam:
+#: no impact, only the climb is paid for (a tile a millimetre higher is no kerb).
+SEAM_BUMP = 0.1
+
+
+@njit(inline="always")
+def _corner(px1, py1, pz1, heights, x0, z0, cell, axis, sign, es, sy, svx, svy, svz, n_p, n_y, delta, ri, e, mu,
+            gy, h):  # pragma: no cover - compiled
+    """A particle that came in over a walled side at its corner (a step lower than its path), which this
+    terrain's contact then put on the top at p1: the corner's impact and the climb, from the substep's
+    start (height ``sy``, velocity sv). Returns (climbed, v): the velocity on the top, or when it does
+    not get up, the velocity after the impact (the caller puts it back outside, as a wall does).
+
+    In the crossing plane (p into the terrain, y) the touch (:func:`_corner_normal`, normal n) is at
+    height ``y_c = s + r n_y``; the in-plane speed there is the start's less what the climb to y_c cost,
+    ``V^2 = |sv_in|^2 + 2 G (sy - y_c)`` (G = -g_y, the pull down), along the start's direction; the
+    speed along the edge is kept. An approach along n is an impact: ``V -= (1 + e) (V . n) n``, Coulomb
+    friction taking up to ``mu (1 + e) |V . n|`` off the velocity across n (stopping it, never reversing
+    it); a bump under ``SEAM_BUMP`` r takes none. Then the particle pivots over the corner, as a ball
+    rolls up a kerb: it gets up when it moves over it (``V . t > 0``, t the tangent towards the top)
+    and its in-plane kinetic energy pays the rest of the climb, to the height the contact put it at:
+    ``u^2 = |V|^2 - 2 G (y1 - y_c) >= 0``; it then moves along the top (the plane of the triangle under
+    p1) at u, less the substep's sliding friction there. So it leaves with no more energy than the
+    substep began with, less the impact's loss."""
+    into = -sign
+    svp = into * (svx if axis == 0 else svz)  # in-plane, along p
+    across = svz if axis == 0 else svx  # along the edge
+    pull = max(0.0, -gy)
+    y_c = es + ri * n_y
+    dn = math.sqrt(svp * svp + svy * svy)
+    speed2 = dn * dn + 2.0 * pull * (sy - y_c)
+    speed = math.sqrt(speed2) if speed2 > 0.0 else 0.0
+    vp, vy = speed * svp / dn, speed * svy / dn
+    vn = vp * n_p + vy * n_y
+    if vn < 0.0 and ri - delta >= SEAM_BUMP * ri:  # (a smaller bump across the path: a seam, no impact)
         jn = -(1.0 + e) * vn  # normal impulse per unit mass, m/s
-        along += jn * nh
-        vy += jn * ny
-        across = vz if axis == 0 else vx  # the third axis: across the crossing plane
-        # the velocity across n: in the crossing plane (along the tangent), and along the third axis
-        tn = along * nh + vy * ny
-        tx, ty, tc = along - tn * nh, vy - tn * ny, across
-        slide = math.sqrt(tx * tx + ty * ty + tc * tc)
+        vp += jn * n_p
+        vy += jn * n_y
+        tn = vp * n_p + vy * n_y
+        tp, ty = vp - tn * n_p, vy - tn * n_y
+        slide = math.sqrt(tp * tp + ty * ty + across * across)
         if slide > 0.0:
             keep = max(0.0, 1.0 - mu * jn / slide)
-            along = tn * nh + tx * keep
-            vy = tn * ny + ty * keep
-            across = tc * keep
+            vp, vy = tn * n_p + tp * keep, tn * n_y + ty * keep
+            across *= keep
+    over = vp * n_y - vy * n_p  # along t = (n_y, -n_p): over the corner, towards the top
+    u2 = vp * vp + vy * vy - 2.0 * pull * (py1 - y_c)
+    if over <= 0.0 or u2 < 0.0:
         if axis == 0:
-            vx, vz = along, across
-        else:
-            vz, vx = along, across
-    pull = max(0.0, -gy)
-    spare = (v0x * v0x + v0y * v0y + v0z * v0z) + 2.0 * pull * (y0 - y1)  # |v|^2 it may leave with, m^2/s^2
-    speed2 = vx * vx + vy * vy + vz * vz
-    if spare < 0.0:
-        return False, vx, vy, vz
-    if speed2 > spare:
-        scale = math.sqrt(spare / speed2)
-        vx *= scale
-        vy *= scale
-        vz *= scale
-    return True, vx, vy, vz
+            return False, into * vp, vy, across
+        return False, across, vy, into * vp
+    ok, _, snx, sny, snz = surface_at(heights, x0, z0, cell, px1, pz1)
+    sp = into * (snx if axis == 0 else snz) if ok else 0.0
+    sy_ = sny if ok else 1.0
+    norm = math.sqrt(sy_ * sy_ + sp * sp)
+    # and the substep's sliding friction, as the top's resting contact takes it: mu (G n_y h) off the speed
+    u = math.sqrt(u2)
+    u = max(0.0, u - mu * pull * (sy_ / norm) * h)
+    tp_, ty_ = u * sy_ / norm, -u * sp / norm  # along the top, in the crossing plane
+    if axis == 0:
+        return True, into * tp_, ty_, across
+    return True, across, ty_, into * tp_
 
 
 @njit
@@ -529,22 +575,28 @@ def _resolve(
     fresh = prior < 0.0
     corner = False  # the path came in over a walled side at its corner (see below)
     corner_state = (px, py, pz, vx, vy, vz)
-    corner_line = corner_tc = corner_sin = corner_sign = 0.0
+    corner_line = corner_tc = corner_sign = corner_top = corner_np = 0.0
+    corner_ny = 1.0
+    corner_delta = ri
     corner_axis = 0
     if not (math.isfinite(px) and math.isfinite(pz)):
         return False, False, px, py, pz, vx, vy, vz, 0.0, 0.0  # NaN: the guard's to report, not killed
     inside, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
     # where the substep began (on its path as integration made it)
     scheme = 0 if ballistic else (2 if euler else 1)
-    sx, sy, sz, _, svy, _ = _back_along(ox, oy, oz, ovx, ovy, ovz, ax, ay, az, kr, h, h, scheme)
+    sx, sy, sz, svx, svy, svz = _back_along(ox, oy, oz, ovx, ovy, ovz, ax, ay, az, kr, h, h, scheme)
     began_inside, s0, n0x, n0y, n0z = surface_at(heights, x0, z0, cell, sx, sz)
     # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
     if not settling and not began_inside and math.isfinite(sx) and math.isfinite(sz):
-        hit, axis, sign, tc, above = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell, ri, gy, h, scheme,
-                                               oy, ay, kr, ovy)
+        hit, axis, sign, tc, above, top, top_n, top_ny = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell,
+                                                                   ri, gy, h, scheme, oy, ay, kr, ovy)
         walled = (walls >> ((1 if sign > 0.0 else 0) + (2 if axis == 2 else 0))) & 1
-        # not under the edge's top but less than a radius over it: the corner (a step lower than the centre)
-        corner = not hit and walled and above < ri
+        # not under the edge's top, but its path passed the edge's corner within a radius: the corner
+        corner = False
+        n_p, n_y, delta = 0.0, 1.0, ri
+        if not hit and walled and above < math.inf:
+            corner, n_p, n_y, delta = _corner_normal(above, -sign * (svx if axis == 0 else svz), svy, -sign * top_n,
+                                                     top_ny, ri)
         # after an earlier terrain's contact, a wall met before it on the path replaces it, from the state
         # integration left; one met after it acts on the state that contact left, when that still lies
         # past the wall (a bounce on the floor, then the terrace's side), and not at all when that
@@ -567,7 +619,7 @@ def _resolve(
         if apply:  # the corner: resolved below, once this terrain's contact has lifted it onto the top
             corner_state = (px, py, pz, vx, vy, vz)
             corner_line, corner_axis, corner_sign, corner_tc = line, axis, sign, tc
-            corner_sin = min(max(above / ri, 0.0), 1.0)
+            corner_top, corner_np, corner_ny, corner_delta = top, n_p, n_y, delta
             if not fresh:  # (the contact below works from the path integration made: it starts from there)
                 prior = -1.0
                 fresh = True
@@ -705,12 +757,20 @@ def _resolve(
                                                     heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
                                                     rest_speed, ballistic, kr)
     if corner:
-        cx0, cy0, cz0, cvx, cvy, cvz = corner_state
-        ok, vx1, vy1, vz1 = _corner(vx1, vy1, vz1, py1, cy0, cvx, cvy, cvz, corner_axis, corner_sign, corner_sin,
-                                    e_i * e_fac, mu_i * mu_fac, gy)
-        if not ok:  # too slow to climb the step: its side is a wall after all
-            px1, py1, pz1, vx1, vy1, vz1 = _wall(cx0, cy0, cz0, cvx, cvy, cvz, corner_axis, corner_sign, corner_line,
-                                                 e_i * e_fac, mu_i * mu_fac)
+        ok, cvx, cvy, cvz = _corner(px1, py1, pz1, heights, x0, z0, cell, corner_axis, corner_sign, corner_top, sy,
+                                    svx, svy, svz, corner_np, corner_ny, corner_delta, ri, e_i * e_fac, mu_i * mu_fac,
+                                    gy, h)
+        if ok:
+            vx1, vy1, vz1 = cvx, cvy, cvz
+        else:
+            # it does not get up: where it touched the corner (outside, the centre a radius from the
+            # edge), with what the impact left it, its motion into the side reflected as by a wall
+            cx0, _, cz0, _, _, _ = corner_state
+            at = corner_line - corner_sign * ri - corner_sign * ri * corner_np  # (the edge, then r n_p out)
+            px1, py1, pz1 = (at, corner_top + ri * corner_ny, cz0) if corner_axis == 0 else \
+                (cx0, corner_top + ri * corner_ny, at)
+            _, _, _, vx1, vy1, vz1 = _wall(px1, py1, pz1, cvx, cvy, cvz, corner_axis, corner_sign, at,
+                                           e_i * e_fac, 0.0)
             return kill_outside, True, px1, py1, pz1, vx1, vy1, vz1, h - corner_tc, h - corner_tc
     return False, True, px1, py1, pz1, vx1, vy1, vz1, when, f_sigma if went_in else 0.0
 

@@ -1089,27 +1089,27 @@ def test_a_side_wall_has_the_terrains_coulomb_friction(make_scene, mu):
     assert b.velocity[0, 2] >= 0.0, "friction never reverses the sliding"
 
 
-@pytest.mark.parametrize("step", [0.05, 0.1, 0.15])
-def test_a_step_lower_than_the_centre_is_a_corner_the_ball_climbs_paying_for_it(make_scene, step):
+@pytest.mark.parametrize(("step", "v0"), [(0.05, 2.0), (0.1, 4.0), (0.15, 8.0)])
+def test_a_step_lower_than_the_centre_is_a_corner_the_ball_climbs_paying_for_it(make_scene, step, v0):
     """A ball (r = 0.2 m, e = 0, mu = 0) sliding at v0 into a plateau whose top is lower than its centre
-    meets the edge's corner, at angle phi above its equator, sin phi = (r - step) / r: the contact
-    normal n = (-cos phi, sin phi) takes all of the velocity along n (e = 0), leaving
-    v0 (sin^2 phi, sin phi cos phi); with the energy for the lift it then flies onto the top and slides
-    on at v0 sin^2 phi (mu = 0). Before, the ball was lifted onto the top at its full speed, gaining
-    m g step."""
-    r, v0 = 0.2, 2.0
+    touches the edge's corner at angle phi above its equator, sin phi = (r - step) / r: the impact (e = 0)
+    takes all of the velocity along the normal from the corner, leaving v0 sin phi along the tangent;
+    pivoting over the corner, its centre rises r (1 - sin phi) more, so it slides on along the top at
+    sqrt(v0^2 sin^2 phi - 2 g r (1 - sin phi)) (mu = 0). It used to be lifted onto the top at its full
+    speed, gaining m g step."""
+    r, g = 0.2, 9.81
     s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
                       f'function = "flat", size = [4.0, 4.0], cell = 0.5, height = {step}, offset = [12.0, 0.0, 0.0]',
                       f"position = [[8.0, {r}, 0.0]], velocity = [[{v0}, 0.0, 0.0]], radius = {r}, "
                       "restitution = 0.0, friction = 0.0")
     b = s.component("p", ParticleBlock)
     e0 = sum(s.energy())
-    for _ in range(240):
+    for _ in range(120):
         s.step(1)
         assert sum(s.energy()) <= e0 * (1 + 1e-12), "no energy is gained at the step"
     sin_phi = (r - step) / r
     assert b.position[0, 0] > 10.0 and b.position[0, 1] == pytest.approx(step + r, abs=1e-9), "it is on the top"
-    assert b.velocity[0, 0] == pytest.approx(v0 * sin_phi ** 2, rel=1e-9)
+    assert b.velocity[0, 0] == pytest.approx(math.sqrt((v0 * sin_phi) ** 2 - 2 * g * r * (1 - sin_phi)), rel=1e-9)
 
 
 @pytest.mark.parametrize(("step", "e", "mu"), [(0.05, 0.0, 0.0), (0.1, 0.5, 0.3), (0.2, 0.0, 0.0), (0.3, 0.5, 0.0),
@@ -1130,18 +1130,55 @@ def test_a_step_up_to_a_plateau_never_gains_energy(make_scene, step, e, mu):
             assert sum(s.energy()) <= e0 + 1e-12 * abs(e0), (v0, s.time)
 
 
-def test_a_ball_too_slow_to_climb_a_low_step_is_stopped_by_its_side(make_scene):
-    """A step half the radius high asks for g step = 0.98 J/kg of the ball's energy; at 0.5 m/s it has
-    0.125: its side acts as a wall (e = 0: it stops against it, a radius short of the edge)."""
-    r = 0.2
+@pytest.mark.parametrize(("step", "v0"), [(0.1, 0.5), (0.1, 2.0), (0.15, 3.0)])
+def test_a_ball_too_slow_to_climb_a_low_step_is_stopped_by_its_side(make_scene, step, v0):
+    """After the corner's impact (e = 0) the ball keeps v0 sin phi (sin phi = (r - step) / r), and climbing
+    over the corner asks for 2 g r (1 - sin phi) of its squared speed: here more than it has (step 0.1:
+    v0^2 / 4 against 1.96 m^2/s^2; step 0.15: 9/16 against 2.94). It never gets onto the top: it ends
+    resting against the corner, on the low ground (its centre sqrt(r^2 - (r - step)^2) short of the edge)."""
+    r, g = 0.2, 9.81
+    sin_phi = (r - step) / r
+    assert (v0 * sin_phi) ** 2 < 2 * g * r * (1 - sin_phi)
     s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
-                      'function = "flat", size = [4.0, 4.0], cell = 0.5, height = 0.1, offset = [12.0, 0.0, 0.0]',
-                      f"position = [[9.5, {r}, 0.0]], velocity = [[0.5, 0.0, 0.0]], radius = {r}, "
+                      f'function = "flat", size = [4.0, 4.0], cell = 0.5, height = {step}, offset = [12.0, 0.0, 0.0]',
+                      f"position = [[9.5, {r}, 0.0]], velocity = [[{v0}, 0.0, 0.0]], radius = {r}, "
                       "restitution = 0.0, friction = 0.0")
     b = s.component("p", ParticleBlock)
-    s.step(480)
-    assert b.position[0, 0] == pytest.approx(10.0 - r, abs=1e-9) and b.position[0, 1] == pytest.approx(r, abs=1e-9)
-    assert b.velocity[0, 0] == 0.0
+    e0 = sum(s.energy())
+    for _ in range(480):
+        s.step(1)
+        assert b.position[0, 0] < 10.0 and sum(s.energy()) <= e0 * (1 + 1e-12)
+    assert b.position[0, 0] == pytest.approx(10.0 - math.sqrt(r * r - (r - step) ** 2), abs=2e-3)
+    assert b.position[0, 1] == pytest.approx(r, abs=1e-6) and abs(b.velocity[0, 0]) < 1e-6
+
+
+@pytest.mark.parametrize(("angle", "step"), [(30.0, 0.02), (30.0, 0.05), (45.0, 0.02), (45.0, 0.05)])
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_a_low_step_between_two_slope_tiles_gives_no_energy(make_scene, angle, step, direction):
+    """Two tiles of one slope, the second lifted by a step smaller than r (1/cos t - 1): a ball sliding
+    up or down the slope over the seam centres r / cos t over the lower tile, more than a radius over
+    the edge's top, yet meets its corner (its path passes within r of it). It used to be lifted onto the
+    higher tile for nothing, gaining up to m g step."""
+    r = 0.2
+    tilt = math.tan(math.radians(angle))
+    # tile centres (each tile's height function is centred on it: y = y0 - tan t (x - centre)); the ball
+    # starts on the lower tile, moving down the slope (+x) or up it (-x) towards the other
+    low_x, high_x = (-10.0, 10.0) if direction > 0 else (10.0, -10.0)
+    high_y = step + tilt * (low_x - high_x)  # (one slope, the high tile lifted by the step)
+    tiles = [("low", f'function = "slope", size = [20.0, 4.0], cell = 0.5, angle = {angle}, '
+                     f"offset = [{low_x}, 0.0, 0.0]"),
+             ("high", f'function = "slope", size = [20.0, 4.0], cell = 0.5, angle = {angle}, '
+                      f"offset = [{high_x}, {high_y!r}, 0.0]")]
+    x = -3.0 if direction > 0 else 3.0
+    y = -tilt * (x - low_x) + r / math.cos(math.radians(angle))
+    speed = 6.0
+    vx, vy = direction * speed * math.cos(math.radians(angle)), -direction * speed * math.sin(math.radians(angle))
+    s = _terrains_scene(make_scene, tiles, f"position = [[{x}, {y}, 0.0]], velocity = [[{vx}, {vy}, 0.0]], "
+                        f"radius = {r}, restitution = 0.0, friction = 0.0", DT, "exact", "ignore")
+    e0 = sum(s.energy())
+    for _ in range(120):
+        s.step(1)
+        assert sum(s.energy()) <= e0 + 1e-9 * abs(e0), s.time
 
 
 def test_a_wall_at_the_edge_of_the_extent_stops_a_fast_particle_leaving_through_it(make_scene, tmp_path):
