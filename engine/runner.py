@@ -216,11 +216,22 @@ def _scene_inputs(scene) -> dict[str, str]:
     its ``.prj``, an OBJ mesh), each with what it is, for a message."""
     from components.terrain import Terrain
 
-    inputs = {os.path.realpath(scene.spec.path): "the scene file"}
+    inputs: dict[str, str] = {}
+    named = [(scene.spec.path, "the scene file")]
     for _, (terrain,) in scene.components(Terrain):
-        for path in terrain.inputs:
-            inputs.setdefault(os.path.realpath(path), f"an input of terrain {printable(terrain.name)!r}")
+        named += [(path, f"an input of terrain {printable(terrain.name)!r}") for path in terrain.inputs]
+    for path, what in named:
+        # the file read, and the name it was read by (a link there, replaced by a write, is the input gone)
+        inputs.setdefault(os.path.realpath(path), what)
+        inputs.setdefault(_where_written(path), what)
     return inputs
+
+
+def _where_written(path: Path) -> str:
+    """The file a write to ``path`` replaces: its folder resolved, its own name kept (an atomic write
+    renames over a link there; it does not write through it)."""
+    path = Path(path)
+    return os.path.join(os.path.realpath(path.parent), path.name)
 
 
 def _check_outputs(scene, args: argparse.Namespace, maps_class: type | None) -> None:
@@ -234,7 +245,7 @@ def _check_outputs(scene, args: argparse.Namespace, maps_class: type | None) -> 
         paths += [("--maps", args.maps / name) for name in maps.file_names()]
     inputs = _scene_inputs(scene)
     for option, path in paths:
-        what = inputs.get(os.path.realpath(path))
+        what = inputs.get(_where_written(path))
         if what is not None:
             raise LawineError(f"{option} {printable(str(path))}: would overwrite {what}: write it elsewhere")
     if maps_class is not None and args.maps.is_dir():  # (a folder still to be made holds nothing to clash)
@@ -284,7 +295,8 @@ def main(args: argparse.Namespace) -> int:
     except LawineError:
         scene.close()
         raise
-    print_warnings(scene.warnings)
+    # (a duration too short for a step is this command's error when it runs it, and nothing when given its own)
+    print_warnings([w for w in scene.warnings if w.key != "scene.duration"])
     try:
         n = _steps_for(scene, args.duration, args.steps)
         if not args.quiet:

@@ -107,6 +107,10 @@ class Scene:
         self._problems = []
         #: what works but is likely not meant (:meth:`report_warning`); the commands print these
         self.warnings: list[Problem] = []
+        if round(self.duration / self.dt) == 0:  # (a headless run rounds its duration to whole steps)
+            self.report_warning("scene.duration", f"{self.duration:g} s is less than half a step (dt = {self.dt:g} "
+                                                  "s): a run of the scene's own duration has no step to run (lawine "
+                                                  "run refuses it; give --steps or --duration)")
         if self.threads > 1:
             from engine.jit import set_threads
 

@@ -158,12 +158,8 @@ def parse_data(data: dict[str, Any], ctx: Context, path: Path) -> SceneSpec:
         ctx.expected("scene", "a table", scene_table)
         scene_table = {}
     settings = parse_table(scene_table, SCENE_SCHEMA, ctx, "scene")
-    if "dt" in settings and "duration" in settings:
-        if settings["duration"] / settings["dt"] > MAX_STEPS:
-            ctx.problem("scene.duration", f"duration/dt is more than {MAX_STEPS:,} steps; is dt or duration wrong?")
-        elif round(settings["duration"] / settings["dt"]) == 0:  # (a run rounds the duration to whole steps)
-            ctx.problem("scene.duration", f"{settings['duration']:g} s is less than half a step (dt = "
-                                          f"{settings['dt']:g} s): no step would run")
+    if "dt" in settings and "duration" in settings and settings["duration"] / settings["dt"] > MAX_STEPS:
+        ctx.problem("scene.duration", f"duration/dt is more than {MAX_STEPS:,} steps; is dt or duration wrong?")
     spec = SceneSpec(path=path, settings=settings)
     spec.systems = _parse_systems(data.get("systems", {}), ctx)
     spec.entities = _parse_entities(data.get("entities", []), ctx)

@@ -534,6 +534,31 @@ def test_maps_that_would_overwrite_the_scenes_dem_are_refused_before_the_run(tmp
     assert r.returncode == 2 and line.endswith(f"{scene}: would overwrite the scene file: write it elsewhere"), line
 
 
+def test_a_link_named_like_a_map_is_replaced_not_written_through_unless_the_scene_reads_by_it(tmp_path):
+    """A write replaces a link in the maps folder (it does not write through it): a link there to the
+    scene's DEM is no clash, and the DEM stays as it was; but a scene that names its DEM by that link
+    would read the map next time: refused."""
+    rows = "\n".join(" ".join(["10.0"] * 12) for _ in range(10))
+    dem = tmp_path / "dem.asc"
+    dem.write_text(f"ncols 12\nnrows 10\nxllcorner 0\nyllcorner 0\ncellsize 0.5\n{rows}\n")
+    before = dem.read_bytes()
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    (maps / "deposit_depth.asc").symlink_to(dem)
+    body = ('[systems.gravity]\n[systems.integrate]\n[[entities]]\nname = "ground"\nterrain = {{ file = "{}" }}\n'
+            '[[entities]]\nname = "p"\nparticles = {{ position = [[0.0, 12.0, 0.0]], radius = 0.1 }}\n')
+    scene = tmp_path / "s.toml"
+    scene.write_text(body.format("dem.asc"))
+    r = run_lawine("run", str(scene), "--steps", "2", "--maps", str(maps), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert dem.read_bytes() == before and not (maps / "deposit_depth.asc").is_symlink()
+    (maps / "deposit_depth.asc").unlink()
+    (maps / "deposit_depth.asc").symlink_to(dem)
+    scene.write_text(body.format("maps/deposit_depth.asc"))
+    r = run_lawine("run", str(scene), "--steps", "2", "--maps", str(maps), "--quiet")
+    assert r.returncode == 2 and "would overwrite an input of terrain 'ground'" in r.stderr, r.stderr
+
+
 def test_a_prj_beside_a_map_that_cannot_be_written_is_refused_before_the_run(tmp_path):
     """With a DEM that has a .prj, each grid gets one: a folder in the way of one is found before the
     run (as for the grids), not after it, when the maps of the whole run would be lost."""

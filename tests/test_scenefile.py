@@ -83,8 +83,6 @@ spaceship = { warp = 9 }
         ("gravity = [0.0, -1e300, 0.0]", "scene.gravity", "list of 3 numbers >= -1e+06 and <= 1e+06"),
         ("seed = -1", "scene.seed", ">= 0"),
         ("duration = 1e6\ndt = 0.000001", "scene.duration", "steps"),
-        ("duration = 0.04\ndt = 0.1", "scene.duration", "0.04 s is less than half a step (dt = 0.1 s)"),
-        ("duration = 0.004", "scene.duration", "less than half a step"),  # (at the default dt, 1/120 s)
         ("substeps = 1.5", "scene.substeps", "an integer"),
     ],
 )
@@ -293,16 +291,6 @@ def test_settings_that_contradict_or_do_nothing_are_refused(text, key, expected)
     assert any(m.startswith(f"bad.toml: {key}: ") and expected in m for m in msgs), msgs
 
 
-def test_a_duration_shorter_than_half_a_step_is_refused(tmp_path):
-    from conftest import run_lawine
-
-    scene = tmp_path / "s.toml"
-    scene.write_text("[scene]\ndt = 0.01\nduration = 0.004\n[systems.gravity]\n")
-    r = run_lawine("run", str(scene))
-    assert r.returncode == 2 and r.stderr.strip() == (
-        f"lawine: error: {scene}: scene.duration: 0.004 s is less than half a step (dt = 0.01 s): no step would run")
-
-
 @pytest.mark.parametrize("text", ["", "\ufeff", "# nothing here\n", "[scene]\nname = \"alone\"\ndt = 0.01\n"])
 def test_an_empty_scene_is_refused(text):
     (msg,) = problems(text, "empty.toml")
@@ -351,3 +339,22 @@ def test_an_exception_without_a_message_is_said_without_an_empty_one():
     except MemoryError as err:
         said = raised_at(err)
     assert said.startswith("MemoryError (") and f"{Path(__file__).name}:" in said, said
+
+
+@pytest.mark.parametrize("settings", ["duration = 0.04\ndt = 0.1", "duration = 0.004"])
+def test_a_duration_shorter_than_half_a_step_is_warned_of_and_refused_only_where_used(tmp_path, settings):
+    """[scene] duration is the default length of a headless run: one shorter than half a step (here at
+    dt = 0.1 s, and at the default 1/120 s) is warned of by validate (it said ok), refused by a run that
+    would use it, and no obstacle to a run given its own length."""
+    from conftest import run_lawine
+
+    path = tmp_path / "short.toml"
+    path.write_text(f"[scene]\n{settings}\n[systems.gravity]\n[systems.integrate]\n[[entities]]\nname = \"b\"\n"
+                    "particles = { position = [[0.0, 1.0, 0.0]] }\n")
+    r = run_lawine("validate", str(path))
+    assert r.returncode == 0 and "scene.duration: " in r.stderr and "less than half a step" in r.stderr, r.stderr
+    r = run_lawine("run", str(path), "--quiet")
+    assert r.returncode == 2 and "less than half a step" in r.stderr and "Traceback" not in r.stderr
+    for length in (("--steps", "3"), ("--duration", "0.5")):
+        r = run_lawine("run", str(path), "--quiet", *length)
+        assert r.returncode == 0, r.stderr
