@@ -31,6 +31,8 @@ __all__ = ["Camera"]
 
 #: Largest coordinate (m) of the box :meth:`Camera.fit` frames (its corners are clipped to it).
 FIT_LIMIT = 1e9
+#: the smallest bounding radius :meth:`Camera.fit` frames, m (a single grain: a view a few centimetres across)
+FIT_SMALLEST = 0.01
 #: Largest |pitch|, rad (just short of straight down / up, where look-at degenerates).
 MAX_PITCH = math.radians(89.0)
 
@@ -56,7 +58,7 @@ class Camera:
     pitch: float = math.radians(25.0)
     fov: float = 50.0            # vertical field of view, degrees
     smoothing: float = 0.08      # s, time constant of the exponential smoothing
-    min_distance: float = 0.2    # m
+    min_distance: float = 0.02   # m (a scene of millimetre grains is looked at from centimetres)
     max_distance: float = 1e7    # m (a DEM of a whole mountain range is framed from a few 100 km)
     #: radians of orbit per pixel of mouse drag
     orbit_speed: float = 0.006
@@ -114,15 +116,19 @@ class Camera:
         g = self.goal
         self.target, self.distance, self.yaw, self.pitch = g.target.copy(), g.distance, g.yaw, g.pitch
 
-    def fit(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        """Aim at the box [lo, hi] (m) from far enough to see all of it; snaps. (A box reaching past
-        +-``FIT_LIMIT`` is cut there: a particle 1e300 m away must not turn the view into NaN.)"""
+    def fit(self, lo: np.ndarray, hi: np.ndarray, aspect: float = 16.0 / 9.0) -> None:
+        """Aim at the box [lo, hi] (m) from far enough to see all of it in a view ``aspect`` (width /
+        height) wide; snaps. (A box reaching past +-``FIT_LIMIT`` is cut there: a particle 1e300 m away
+        must not turn the view into NaN; one smaller than a centimetre is framed as one.)"""
         lo = np.clip(np.asarray(lo, dtype=np.float64), -FIT_LIMIT, FIT_LIMIT)
         hi = np.clip(np.asarray(hi, dtype=np.float64), -FIT_LIMIT, FIT_LIMIT)
         centre = (lo + hi) / 2.0
-        radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 0.5)
-        # The bounding sphere fills the vertical field of view: d = r / sin(fov/2), plus a margin.
-        d = 0.9 * radius / math.sin(math.radians(self.fov) / 2.0)
+        radius = max(float(np.linalg.norm(hi - lo)) / 2.0, FIT_SMALLEST)
+        # The bounding sphere just fits the narrower field of view: d = r / sin(half angle); the vertical
+        # one is fov, the horizontal one 2 atan(aspect tan(fov/2)) (narrower in a tall view)
+        half = math.radians(self.fov) / 2.0
+        half = min(half, math.atan(max(aspect, 1e-6) * math.tan(half)))
+        d = radius / math.sin(half)
         # within the zoom's limits, so the first wheel click moves from where the framing put it
         d = min(max(d, self.min_distance), self.max_distance)
         self.goal.target, self.goal.distance = centre, d
@@ -157,7 +163,7 @@ class Camera:
     def clip_planes(self) -> tuple[float, float]:
         """(near, far) in m: far reaches past the whole scene, near as far out as that allows."""
         far = self.distance + 3.0 * self.scene_radius + 10.0
-        near = max(0.02, min(self.distance * 0.05, far / 2000.0))
+        near = max(1e-3, min(self.distance * 0.05, far / 2000.0))
         return near, far
 
     def projection(self, aspect: float) -> np.ndarray:

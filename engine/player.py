@@ -58,7 +58,15 @@ class Binding:
     def label(self) -> str:
         """The key as the README and the help write it (``Space``, ``.``, ``Tab``, ``Esc``; pyglet's names
         are SPACE, PERIOD, TAB, ESCAPE, which ``--keys`` takes too)."""
-        return _LABELS.get(self.key, self.key)
+        return key_label(self.key)
+
+
+def key_label(key: str) -> str:
+    """A key as people write it: pyglet's SPACE, PERIOD, TAB, ESCAPE as ``Space``, ``.``, ``Tab``,
+    ``Esc``, and its digits ``_1`` as ``1``."""
+    if len(key) == 2 and key[0] == "_" and key[1].isdigit():
+        return key[1]
+    return _LABELS.get(key, key)
 
 
 _LABELS = {"SPACE": "Space", "PERIOD": ".", "TAB": "Tab", "ESCAPE": "Esc"}
@@ -342,7 +350,7 @@ class Player:
         v = self.view
         cam = Camera(fov=v["fov"], yaw=math.radians(v["yaw"]), pitch=math.radians(v["pitch"]))
         lo, hi = scene_bounds(self.scene)
-        cam.fit(lo, hi)
+        cam.fit(lo, hi, self.rc.aspect)
         if v["target"] is not None:
             cam.goal.target = np.asarray(v["target"], dtype=np.float64)
         if v["distance"] is not None:
@@ -402,6 +410,12 @@ class Player:
         if action == "help":
             self.rc.show_help = not self.rc.show_help
             self.rc.force_hud = True
+            if self.rc.show_help:  # the HUD draws the help: one switched off is switched on to show it
+                from systems.hud import Hud
+
+                for entry in scene.schedule.entries:
+                    if isinstance(entry.system, Hud) and not scene.schedule.is_enabled(entry):
+                        scene.schedule.set_enabled(entry.name, True)
         elif action == "pause":
             if clock.paused:
                 # drawing goes on from the state shown while paused, not a step before it: that state
@@ -510,10 +524,13 @@ class Player:
         return write_png(path, self.rc.read_pixels())
 
     def run_headless(self, frames: int, events: list[Event] = (), screenshot: str | Path | None = None) -> None:
-        """Render ``frames`` frames of 1/60 s offscreen, dispatching ``events``; optionally save the last."""
+        """Render ``frames`` frames of 1/60 s offscreen, dispatching ``events``; optionally save the last.
+        Nothing waits on a headless frame, so each pays all the steps its 1/60 s is due (the window's cap
+        of a few steps per frame would slow a scene of dt < 1/300 s: 600 frames are 10 s of any scene)."""
         pending = list(events)
         self.scene.clock.start()
         for i in range(frames):
+            self.scene.clock.max_steps = max(5, math.ceil(HEADLESS_FRAME / self.scene.dt) + 1)  # (dt may change)
             while pending and pending[0].frame <= i:
                 self.dispatch(pending.pop(0))
             if not self.running:

@@ -21,6 +21,7 @@ What it shows:
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from engine.system import System
@@ -28,11 +29,23 @@ from engine.system import System
 __all__ = ["Hud", "help_top", "hud_lines"]
 
 
+#: SI prefixes the HUD writes numbers with, largest first (u for micro: plain ASCII)
+_PREFIXES = ((1e18, "E"), (1e15, "P"), (1e12, "T"), (1e9, "G"), (1e6, "M"), (1e3, "k"), (1.0, ""), (1e-3, "m"),
+             (1e-6, "u"), (1e-9, "n"))
+
+
 def _si(x: float, unit: str) -> str:
-    for factor, prefix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
-        if abs(x) >= factor:
-            return f"{x / factor:.2f} {prefix}{unit}"
-    return f"{x:.1f} {unit}"
+    """``x`` with an SI prefix and three significant digits (1.05 PJ, 12.3 J, 4.56 mJ); 0 as 0, never
+    -0.0 (a grain's energy in J rounds so), and what is past the prefixes in powers of ten."""
+    if not math.isfinite(x):
+        return f"{x} {unit}"
+    size = abs(x)
+    if size < 1e-12:
+        return f"0 {unit}"
+    for factor, prefix in _PREFIXES:
+        if size >= factor * 0.9995:  # (999.96 is written 1.00 k, not 1e+03)
+            return f"{x / factor:.3g} {prefix}{unit}" if size < 1e21 else f"{x:.3g} {unit}"
+    return f"{x:.3g} {unit}"
 
 
 def hud_lines(scene: Any, rc: Any) -> list[str]:
@@ -67,10 +80,11 @@ def hud_lines(scene: Any, rc: Any) -> list[str]:
 
 
 def help_lines(scene: Any) -> list[str]:
-    from engine.player import BINDINGS, MOUSE
+    from engine.player import BINDINGS, MOUSE, key_label
 
     keys = [(b.label, b.help) for b in BINDINGS]
-    keys += [(k, f"toggle {name}") for k, name in scene.key_bindings.items() if k not in {b.key for b in BINDINGS}]
+    keys += [(key_label(k), f"toggle {name}") for k, name in scene.key_bindings.items()
+             if k not in {b.key for b in BINDINGS}]
     width = max(len(k) for k, _ in keys)
     lines = ["keys"] + [f"  {k.ljust(width)}  {h}" for k, h in keys] + ["mouse"]
     # the input first, as in the key rows (a row per input: "right drag, shift + left drag" is two)
@@ -127,6 +141,7 @@ class Hud(System):
         back = pyglet.graphics.Group(order=0)
         front = pyglet.graphics.Group(order=1)
         ui = type("HudUi", (), {})()
+        ui.size = size
         ui.batch = batch
         ui.panel = pyglet.shapes.Rectangle(0, 0, 10, 10, color=(12, 18, 30, 150), batch=batch, group=back)
         ui.label = pyglet.text.Label(
@@ -161,7 +176,11 @@ class Hud(System):
                 covered = False
                 if rc.show_help:
                     ui.help.text = "\n".join(help_lines(self.scene))
+                    ui.help.font_size = ui.size
                     hw, hh = ui.help.content_width, ui.help.content_height
+                    if hh + 18 > h:  # (a window too small for it even at the top: smaller type, down to 4 pt)
+                        ui.help.font_size = max(4, int(ui.size * (h - 18) / hh))
+                        hw, hh = ui.help.content_width, ui.help.content_height
                     top = help_top(w, h, lw, lh, hw, hh)
                     covered = help_covers_hud(w, h, lw, lh, hw, hh)
                     ui.help.x, ui.help.y = (12, top) if covered else (w - hw - 20, top)

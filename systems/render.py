@@ -90,8 +90,9 @@ class Render(System):
     flake_mesh: str | None
 
     def setup(self) -> None:
-        # the shadow pass runs before this one each frame, the first frame too: it reads the scale here
-        self.scene.resources["flake_radius_scale"] = self.radius_scale
+        # the shadow pass runs before this one each frame, the first frame too: it reads the scale from
+        # this system (as it is then: a value set while the scene runs is drawn in both passes at once)
+        self.scene.resources["flake_radius_scale"] = lambda: self.radius_scale
         if self.flake_mesh is not None:
             mesh = load_flake_mesh(self.scene, self.flake_mesh)
             if isinstance(mesh, str):
@@ -99,9 +100,19 @@ class Render(System):
             else:
                 # The shadow pass (which runs first each frame) draws the same mesh.
                 self.scene.resources["flake_mesh"] = mesh
-        self.flake = np.array([0.92, 0.95, 1.0]) if self.flake_color is None else np.asarray(self.flake_color)
-        self.snow = np.array([0.86, 0.89, 0.95]) if self.snow_color is None else np.asarray(self.snow_color)
-        self.rock = np.array([0.16, 0.15, 0.15]) if self.rock_color is None else np.asarray(self.rock_color)
+
+    # (the colours are read from the parameters each frame: a value set while the scene runs is drawn)
+    @property
+    def flake(self) -> np.ndarray:
+        return np.array([0.92, 0.95, 1.0]) if self.flake_color is None else np.asarray(self.flake_color, float)
+
+    @property
+    def snow(self) -> np.ndarray:
+        return np.array([0.86, 0.89, 0.95]) if self.snow_color is None else np.asarray(self.snow_color, float)
+
+    @property
+    def rock(self) -> np.ndarray:
+        return np.array([0.16, 0.15, 0.15]) if self.rock_color is None else np.asarray(self.rock_color, float)
 
     def has_work(self) -> bool:
         return "render" in self.scene.resources

@@ -129,7 +129,8 @@ class Shadow(System):
                     mesh.draw()
                 gl.glDisable(gl.GL_POLYGON_OFFSET_FILL)
             # the flakes as the render pass draws them (it sets rc.radius_scale only when it runs, after this)
-            scale = float(self.scene.resources.get("flake_radius_scale", rc.radius_scale))
+            scale = self.scene.resources.get("flake_radius_scale")
+            scale = float(scale() if scale is not None else rc.radius_scale)
             mesh = self.scene.resources.get("flake_mesh")
             if mesh is not None and rc.instance_count and rc.instance_buffer is not None and rc.seed_buffer is not None:
                 from systems.render import flake_mesh_gpu

@@ -103,6 +103,30 @@ def test_fit_shows_the_whole_box():
     assert np.all(np.abs(ndc[:, :2]) <= 1.0) and np.all(np.abs(ndc[:, 2]) < 1.0)
 
 
+@pytest.mark.parametrize("aspect", [16 / 9, 1.0, 9 / 16, 0.25])
+def test_fit_shows_the_whole_box_in_a_tall_view_too(aspect):
+    """Framing fits the narrower field of view: in a portrait window the horizontal one (it used to fit
+    the vertical one only, and a tall window cut the scene's sides off)."""
+    cam = Camera(fov=50.0)
+    lo, hi = np.array([-20.0, 0.0, -5.0]), np.array([20.0, 8.0, 5.0])
+    cam.fit(lo, hi, aspect)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    ndc = transform_points(cam.projection(aspect) @ cam.view(), corners)
+    assert np.all(np.abs(ndc[:, :2]) <= 1.0) and np.all(np.abs(ndc[:, 2]) < 1.0)
+
+
+def test_fit_of_millimetre_grains_looks_from_centimetres():
+    """Three grains of 0.5 mm within 4 mm: framed from a few centimetres (the framing used to stop at a
+    0.5 m sphere, seen from over a metre: a two-pixel speck), and they stay in front of the near plane."""
+    cam = Camera(fov=50.0)
+    lo, hi = np.array([-0.002, 0.0, -0.001]), np.array([0.002, 0.002, 0.001])
+    cam.fit(lo, hi)
+    assert cam.goal.distance < 0.05
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    ndc = transform_points(cam.projection(16 / 9) @ cam.view(), corners)
+    assert np.all(np.abs(ndc[:, :2]) <= 1.0) and np.all(np.abs(ndc[:, 2]) < 1.0)
+
+
 def test_fit_of_a_mountain_range_shows_it_and_stays_within_the_zoom_limits():
     cam = Camera(fov=50.0)
     lo, hi = np.array([0.0, 0.0, 0.0]), np.array([6e5, 3e3, 6e5])  # 600 km of DEM

@@ -191,3 +191,24 @@ def test_the_help_overlay_puts_the_input_first_in_every_row():
     assert [row.split()[0] for row in mouse] == ["left", "right", "shift", "wheel"]
     assert [row.split()[-1] for row in mouse] == ["orbit", "pan", "pan", "zoom"]
     assert lines[1].split()[0] == BINDINGS[0].key and lines[-len(mouse) - 2].split() == ["W", "toggle", "wind"]
+
+
+def test_a_scene_key_on_a_digit_is_shown_as_the_digit():
+    """pyglet names the digit keys _1 .. _9 (a scene's key = "1" is stored so): the help shows 1."""
+    from systems.hud import help_lines
+
+    class Scene:
+        key_bindings = {"_1": "gravity", "W": "wind"}
+
+    lines = help_lines(Scene())
+    assert any(row.split() == ["1", "toggle", "gravity"] for row in lines), lines
+    assert not any("_1" in row for row in lines)
+
+
+def test_hud_numbers_have_si_prefixes_from_nano_to_exa_and_no_negative_zero():
+    from systems.hud import _si
+
+    assert _si(1051952.79e9, "J") == "1.05 PJ"  # (a DEM's potential energy: it stopped at G)
+    assert _si(-0.0456, "J") == "-45.6 mJ" and _si(4.56e-6, "J") == "4.56 uJ"
+    assert _si(-1e-20, "J") == "0 J" and _si(-0.0, "J") == "0 J"  # (a grain's energy: was "-0.0 J")
+    assert _si(12.345, "J") == "12.3 J"

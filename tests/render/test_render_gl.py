@@ -221,6 +221,46 @@ def test_shadow_darkens_the_ground_under_a_flake(player):
     assert lit_with_shadows < without_shadows - 25
 
 
+def test_render_settings_set_while_the_scene_runs_are_drawn_in_both_passes(player):
+    """A flake colour set on the running render system is drawn at once (it was copied once, at setup),
+    and so is a radius scale in the shadow pass too (the shadow kept the scale of setup: small flakes
+    cast full-size shadows)."""
+    scene, rc = player.scene, player.rc
+    render = scene.schedule.by_name["render"].system
+    l = rc.light.direction
+    centre = np.array([0.0, 3.0, 0.0])
+    shadow_px = pixel_of(player, centre - l * (centre[1] / l[1]))
+    flake_px = pixel_of(player, centre)
+    before_flake, before_shadow = patch(frame(player, 2), flake_px), patch(frame(player), shadow_px).mean()
+    try:
+        render.flake_color = (1.0, 0.0, 0.0)
+        red = patch(frame(player), flake_px)
+        render.flake_color = None
+        render.radius_scale = 0.3
+        small_shadow = patch(frame(player), shadow_px).mean()
+    finally:
+        render.flake_color, render.radius_scale = None, 1.0
+    assert red[0] > red[1] + 60 and red[0] > red[2] + 60, (before_flake, red)  # now red, was white
+    assert small_shadow > before_shadow + 20, (before_shadow, small_shadow)  # a smaller shadow: more light there
+
+
+def test_h_shows_the_help_with_the_hud_switched_off_too(player):
+    """The HUD draws the help: with the HUD switched off, H switches it on to show the help (H did
+    nothing there)."""
+    sched, rc = player.scene.schedule, player.rc
+    was = sched.is_enabled("hud")
+    sched.set_enabled("hud", False)
+    try:
+        assert player.press("H") == "help"
+        assert rc.show_help and sched.is_enabled("hud")
+        frame(player)
+        player.press("H")
+        assert not rc.show_help and sched.is_enabled("hud")  # (hiding the help leaves the HUD as it is)
+    finally:
+        rc.show_help = False
+        sched.set_enabled("hud", was)
+
+
 def test_reset_restarts_the_scene_and_keeps_switches(player):
     scene = player.scene
     frame(player, 10)
