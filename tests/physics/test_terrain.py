@@ -1089,6 +1089,16 @@ def test_a_side_wall_has_the_terrains_coulomb_friction(make_scene, mu):
     assert b.velocity[0, 2] >= 0.0, "friction never reverses the sliding"
 
 
+def _plateau_step(make_scene, step, x, v0, r=0.2, e=0.0, mu=0.0, vz=0.0):
+    """Flat ground 20 m long, and a flat plateau ``step`` m higher from x = 10 m on (cell 0.5 m), with a
+    ball of radius r at (x, r) sliding towards it at v0 (and vz along the edge)."""
+    return _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
+                         f'function = "flat", size = [4.0, 4.0], cell = 0.5, height = {step}, '
+                         "offset = [12.0, 0.0, 0.0]",
+                         f"position = [[{x}, {r}, 0.0]], velocity = [[{v0}, 0.0, {vz}]], radius = {r}, "
+                         f"restitution = {e}, friction = {mu}")
+
+
 @pytest.mark.parametrize(("step", "v0"), [(0.05, 2.0), (0.1, 4.0), (0.15, 8.0)])
 def test_a_step_lower_than_the_centre_is_a_corner_the_ball_climbs_paying_for_it(make_scene, step, v0):
     """A ball (r = 0.2 m, e = 0, mu = 0) sliding at v0 into a plateau whose top is lower than its centre
@@ -1098,10 +1108,7 @@ def test_a_step_lower_than_the_centre_is_a_corner_the_ball_climbs_paying_for_it(
     sqrt(v0^2 sin^2 phi - 2 g r (1 - sin phi)) (mu = 0). It used to be lifted onto the top at its full
     speed, gaining m g step."""
     r, g = 0.2, 9.81
-    s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
-                      f'function = "flat", size = [4.0, 4.0], cell = 0.5, height = {step}, offset = [12.0, 0.0, 0.0]',
-                      f"position = [[8.0, {r}, 0.0]], velocity = [[{v0}, 0.0, 0.0]], radius = {r}, "
-                      "restitution = 0.0, friction = 0.0")
+    s = _plateau_step(make_scene, step, 8.0, v0, r)
     b = s.component("p", ParticleBlock)
     e0 = sum(s.energy())
     for _ in range(120):
@@ -1119,11 +1126,7 @@ def test_a_step_up_to_a_plateau_never_gains_energy(make_scene, step, e, mu):
     any step lower than 2 r at its full speed): total energy never rises, whatever e and mu."""
     r = 0.2
     for v0 in (0.5, 2.0, 6.0):
-        s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
-                          f'function = "flat", size = [4.0, 4.0], cell = 0.5, height = {step}, '
-                          "offset = [12.0, 0.0, 0.0]",
-                          f"position = [[9.0, {r}, 0.0]], velocity = [[{v0}, 0.0, 0.3]], radius = {r}, "
-                          f"restitution = {e}, friction = {mu}")
+        s = _plateau_step(make_scene, step, 9.0, v0, r, e, mu, vz=0.3)
         e0 = sum(s.energy())
         for _ in range(180):
             s.step(1)
@@ -1139,10 +1142,7 @@ def test_a_ball_too_slow_to_climb_a_low_step_is_stopped_by_its_side(make_scene, 
     r, g = 0.2, 9.81
     sin_phi = (r - step) / r
     assert (v0 * sin_phi) ** 2 < 2 * g * r * (1 - sin_phi)
-    s = _two_terrains(make_scene, 'function = "flat", size = [20.0, 4.0], cell = 0.5',
-                      f'function = "flat", size = [4.0, 4.0], cell = 0.5, height = {step}, offset = [12.0, 0.0, 0.0]',
-                      f"position = [[9.5, {r}, 0.0]], velocity = [[{v0}, 0.0, 0.0]], radius = {r}, "
-                      "restitution = 0.0, friction = 0.0")
+    s = _plateau_step(make_scene, step, 9.5, v0, r)
     b = s.component("p", ParticleBlock)
     e0 = sum(s.energy())
     for _ in range(480):
