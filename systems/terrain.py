@@ -127,9 +127,9 @@ Coulomb friction: the normal impulse per unit mass ``(1 + e) |v_n|`` takes up to
 itself off the speed along the wall (stopping it, never reversing it). A path that passed the edge's
 top within a radius met the edge's *corner* (:func:`_corner_normal`: a step lower than the centre):
 this terrain's contact lifts it onto the top as usual, and then :func:`_corner` applies the corner's
-impact (normal from the edge to the centre where the sphere touched it) and the pivot over the
-corner, paid from the kinetic energy; without enough of it the particle stays where it touched the
-corner, its motion into the side reflected as by the wall.
+impact (normal from the edge to the centre where the sphere touched it) and the climb over it, paid
+from the kinetic energy; without enough of it the particle goes back to where the substep began,
+outside, its motion into the side reflected as by the wall.
 
 Threads
 -------
@@ -488,62 +488,75 @@ SEAM_BUMP = 0.1
 
 
 @njit(inline="always")
-def _corner(px1, py1, pz1, heights, x0, z0, cell, axis, sign, es, sy, svx, svy, svz, n_p, n_y, delta, ri, e, mu,
-            gy, h):  # pragma: no cover - compiled
-    """A particle that came in over a walled side at its corner (a step lower than its path), which this
-    terrain's contact then put on the top at p1: the corner's impact and the climb, from the substep's
-    start (height ``sy``, velocity sv). Returns (climbed, v): the velocity on the top, or when it does
-    not get up, the velocity after the impact (the caller puts it back outside, as a wall does).
+def _impact(vp, vy, across, n_p, n_y, e, mu):  # pragma: no cover - compiled
+    """An impact on the normal n (in the crossing plane) of velocity (vp, vy, across): approaching along
+    n, ``v -= (1 + e) (v . n) n``, Coulomb friction taking up to ``mu (1 + e) |v . n|`` off the velocity
+    across n (stopping it, never reversing it). Returns the new velocity."""
+    vn = vp * n_p + vy * n_y
+    if vn >= 0.0:
+        return vp, vy, across
+    jn = -(1.0 + e) * vn  # normal impulse per unit mass, m/s
+    vp += jn * n_p
+    vy += jn * n_y
+    tn = vp * n_p + vy * n_y
+    tp, ty = vp - tn * n_p, vy - tn * n_y
+    slide = math.sqrt(tp * tp + ty * ty + across * across)
+    if slide > 0.0:
+        keep = max(0.0, 1.0 - mu * jn / slide)
+        vp, vy = tn * n_p + tp * keep, tn * n_y + ty * keep
+        across *= keep
+    return vp, vy, across
 
-    In the crossing plane (p into the terrain, y) the touch (:func:`_corner_normal`, normal n) is at
-    height ``y_c = s + r n_y``; the in-plane speed there is the start's less what the climb to y_c cost,
-    ``V^2 = |sv_in|^2 + 2 G (sy - y_c)`` (G = -g_y, the pull down), along the start's direction; the
-    speed along the edge is kept. An approach along n is an impact: ``V -= (1 + e) (V . n) n``, Coulomb
-    friction taking up to ``mu (1 + e) |V . n|`` off the velocity across n (stopping it, never reversing
-    it); a bump under ``SEAM_BUMP`` r takes none. Then the particle pivots over the corner, as a ball
-    rolls up a kerb: it gets up when it moves over it (``V . t > 0``, t the tangent towards the top)
-    and its in-plane kinetic energy pays the rest of the climb, to the height the contact put it at:
-    ``u^2 = |V|^2 - 2 G (y1 - y_c) >= 0``; it then moves along the top (the plane of the triangle under
-    p1) at u, less the substep's sliding friction there. So it leaves with no more energy than the
-    substep began with, less the impact's loss."""
+
+@njit(inline="always")
+def _corner(py1, axis, sign, es, sy, svx, svy, svz, oy, ovx, ovy, ovz, n_p, n_y, delta, ri, e, mu,
+            gy):  # pragma: no cover - compiled
+    """A particle that came in over a walled side at its corner (a step lower than its path), which this
+    terrain's contact then put on the top at height ``y1``: the corner's impact and the climb. Returns
+    (climbed, v): the velocity on the top, or, when it does not get up, the velocity the substep began
+    with after the corner's impact (the caller puts it back where the substep began, outside).
+
+    In the crossing plane (p into the terrain, y) the sphere touched the corner at height
+    ``y_c = s + r n_y`` (:func:`_corner_normal`, normal n). Its energy there is at most what the substep
+    began with (height ``sy``, velocity sv) and what integration left it, whichever is less (the
+    textbook schemes' two differ), so its in-plane speed at the touch is
+    ``V^2 = 2 (E_in / m - G y_c)`` (G = -g_y, the pull down; E_in the in-plane part), along the start's
+    direction; the speed along the edge is kept. An approach along n is an impact (:func:`_impact`; a
+    bump under ``SEAM_BUMP`` r takes none). It gets up when the velocity the impact left still carries
+    it into the terrain (``V_p > 0``: a ball that bounced back off a corner nearly as high as its
+    centre does not) and its kinetic energy pays for the rest of the climb, to the height the contact
+    put it at: ``u^2 = |V|^2 - 2 G (y1 - y_c) >= 0``; it then goes on in the direction the impact left it,
+    at speed u (a bounce off the corner of a cliff flies up, a slide over a kerb goes on over it). So
+    it leaves with no more energy than it came with, less the impact's loss."""
     into = -sign
-    svp = into * (svx if axis == 0 else svz)  # in-plane, along p
-    across = svz if axis == 0 else svx  # along the edge
     pull = max(0.0, -gy)
+    svp = into * (svx if axis == 0 else svz)  # in-plane, along p
+    ovp = into * (ovx if axis == 0 else ovz)
+    across = svz if axis == 0 else svx  # along the edge
+    seam = ri - delta < SEAM_BUMP * ri  # (a smaller bump across the path: a seam, no impact)
     y_c = es + ri * n_y
     dn = math.sqrt(svp * svp + svy * svy)
-    speed2 = dn * dn + 2.0 * pull * (sy - y_c)
-    speed = math.sqrt(speed2) if speed2 > 0.0 else 0.0
-    vp, vy = speed * svp / dn, speed * svy / dn
-    vn = vp * n_p + vy * n_y
-    if vn < 0.0 and ri - delta >= SEAM_BUMP * ri:  # (a smaller bump across the path: a seam, no impact)
-        jn = -(1.0 + e) * vn  # normal impulse per unit mass, m/s
-        vp += jn * n_p
-        vy += jn * n_y
-        tn = vp * n_p + vy * n_y
-        tp, ty = vp - tn * n_p, vy - tn * n_y
-        slide = math.sqrt(tp * tp + ty * ty + across * across)
-        if slide > 0.0:
-            keep = max(0.0, 1.0 - mu * jn / slide)
-            vp, vy = tn * n_p + tp * keep, tn * n_y + ty * keep
-            across *= keep
-    over = vp * n_y - vy * n_p  # along t = (n_y, -n_p): over the corner, towards the top
-    u2 = vp * vp + vy * vy - 2.0 * pull * (py1 - y_c)
-    if over <= 0.0 or u2 < 0.0:
-        if axis == 0:
-            return False, into * vp, vy, across
-        return False, across, vy, into * vp
-    ok, _, snx, sny, snz = surface_at(heights, x0, z0, cell, px1, pz1)
-    sp = into * (snx if axis == 0 else snz) if ok else 0.0
-    sy_ = sny if ok else 1.0
-    norm = math.sqrt(sy_ * sy_ + sp * sp)
-    # and the substep's sliding friction, as the top's resting contact takes it: mu (G n_y h) off the speed
-    u = math.sqrt(u2)
-    u = max(0.0, u - mu * pull * (sy_ / norm) * h)
-    tp_, ty_ = u * sy_ / norm, -u * sp / norm  # along the top, in the crossing plane
+    budget = min(0.5 * dn * dn + pull * sy, 0.5 * (ovp * ovp + ovy * ovy) + pull * oy)  # in-plane, J/kg
+    speed2 = 2.0 * (budget - pull * y_c)
+    if speed2 > 0.0 and dn > 0.0:
+        speed = math.sqrt(speed2)
+        vp, vy = speed * svp / dn, speed * svy / dn
+        if not seam:
+            vp, vy, across = _impact(vp, vy, across, n_p, n_y, e, mu)
+        u2 = vp * vp + vy * vy - 2.0 * pull * (py1 - y_c)
+        if vp > 0.0 and u2 >= 0.0:
+            scale = math.sqrt(u2 / (vp * vp + vy * vy)) if vp * vp + vy * vy > 0.0 else 0.0
+            if axis == 0:
+                return True, into * vp * scale, vy * scale, across
+            return True, across, vy * scale, into * vp * scale
+    # it does not get up: the impact acts on the velocity the substep began with (it goes back there)
+    across = svz if axis == 0 else svx
+    vp, vy = svp, svy
+    if not seam:
+        vp, vy, across = _impact(vp, vy, across, n_p, n_y, e, mu)
     if axis == 0:
-        return True, into * tp_, ty_, across
-    return True, across, ty_, into * tp_
+        return False, into * vp, vy, across
+    return False, across, vy, into * vp
 
 
 @njit
@@ -575,7 +588,7 @@ def _resolve(
     fresh = prior < 0.0
     corner = False  # the path came in over a walled side at its corner (see below)
     corner_state = (px, py, pz, vx, vy, vz)
-    corner_line = corner_tc = corner_sign = corner_top = corner_np = 0.0
+    corner_tc = corner_sign = corner_top = corner_np = 0.0
     corner_ny = 1.0
     corner_delta = ri
     corner_axis = 0
@@ -618,7 +631,7 @@ def _resolve(
             return kill_outside, True, px, py, pz, vx, vy, vz, h - tc, h - tc  # (met h - tc before the end)
         if apply:  # the corner: resolved below, once this terrain's contact has lifted it onto the top
             corner_state = (px, py, pz, vx, vy, vz)
-            corner_line, corner_axis, corner_sign, corner_tc = line, axis, sign, tc
+            corner_axis, corner_sign, corner_tc = axis, sign, tc
             corner_top, corner_np, corner_ny, corner_delta = top, n_p, n_y, delta
             if not fresh:  # (the contact below works from the path integration made: it starts from there)
                 prior = -1.0
@@ -757,21 +770,18 @@ def _resolve(
                                                     heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
                                                     rest_speed, ballistic, kr)
     if corner:
-        ok, cvx, cvy, cvz = _corner(px1, py1, pz1, heights, x0, z0, cell, corner_axis, corner_sign, corner_top, sy,
-                                    svx, svy, svz, corner_np, corner_ny, corner_delta, ri, e_i * e_fac, mu_i * mu_fac,
-                                    gy, h)
+        _, cy0, _, cvx0, cvy0, cvz0 = corner_state
+        ok, cvx, cvy, cvz = _corner(py1, corner_axis, corner_sign, corner_top, sy, svx, svy, svz, cy0, cvx0, cvy0,
+                                    cvz0, corner_np, corner_ny, corner_delta, ri, e_i * e_fac, mu_i * mu_fac, gy)
         if ok:
             vx1, vy1, vz1 = cvx, cvy, cvz
         else:
-            # it does not get up: where it touched the corner (outside, the centre a radius from the
-            # edge), with what the impact left it, its motion into the side reflected as by a wall
-            cx0, _, cz0, _, _, _ = corner_state
-            at = corner_line - corner_sign * ri - corner_sign * ri * corner_np  # (the edge, then r n_p out)
-            px1, py1, pz1 = (at, corner_top + ri * corner_ny, cz0) if corner_axis == 0 else \
-                (cx0, corner_top + ri * corner_ny, at)
-            _, _, _, vx1, vy1, vz1 = _wall(px1, py1, pz1, cvx, cvy, cvz, corner_axis, corner_sign, at,
-                                           e_i * e_fac, 0.0)
-            return kill_outside, True, px1, py1, pz1, vx1, vy1, vz1, h - corner_tc, h - corner_tc
+            # it does not get up: back where the substep began (outside, a state it had), with what the
+            # corner's impact left of the velocity it began with, its motion into the side reflected as
+            # by a wall: its energy only falls, and a particle pressing into the corner rests there
+            ax_ = sx if corner_axis == 0 else sz
+            _, _, _, vx1, vy1, vz1 = _wall(sx, sy, sz, cvx, cvy, cvz, corner_axis, corner_sign, ax_, e_i * e_fac, 0.0)
+            return kill_outside, True, sx, sy, sz, vx1, vy1, vz1, h - corner_tc, h - corner_tc
     return False, True, px1, py1, pz1, vx1, vy1, vz1, when, f_sigma if went_in else 0.0
 
 
