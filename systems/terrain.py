@@ -463,22 +463,30 @@ def _corner_normal(above, svp, svy, top_p, top_y, ri):  # pragma: no cover - com
     The corner is what the sphere meets first while its centre is not over the top's plane there:
     ``n . t <= 0``, t the top's tangent into the terrain (from its normal ``(top_p, top_y)``). (Moving
     down a slope onto a tile a little higher, that touch comes after the centre crossed the edge.)
-    Returns (touched, n_p, n_y, delta): touched when delta < r and the touch was the corner's (else
-    the sphere cleared the corner, or met the top beyond it)."""
-    dn = math.sqrt(svp * svp + svy * svy)
-    if not (dn > 0.0) or above < 0.0:
+    Returns (touched, n_p, n_y, delta): touched when delta < r and the touch was the corner's, or, where
+    the path says nothing (at rest, moving straight up or down, or over the top's plane), when the
+    sphere overlaps the corner as its centre crosses the edge's line (``above < r``): it sits on the
+    corner, n straight up (a climb onto the top is then paid from where its centre is)."""
+    if not (0.0 <= above < math.inf):
         return False, 0.0, 1.0, ri
+    # (a sphere over the edge's line less than a radius above its top overlaps the corner there: when the
+    # path does not say where it touched (at rest, moving up or down, or over the top's plane), it
+    # sits on the corner, n straight up, and a climb is paid from where its centre is)
+    sits = above < ri
+    dn = math.sqrt(svp * svp + svy * svy)
+    if not (dn > 0.0):
+        return sits, 0.0, 1.0, above if sits else ri
     dp, dy = svp / dn, svy / dn
     delta = abs(dp) * above
     if delta >= ri:
-        return False, 0.0, 1.0, ri
+        return sits, 0.0, 1.0, above if sits else ri
     # c - k = (0, above): its part across the path, m = (c - k) - ((c - k) . d) d
     along_ck = above * dy
     mp, my = -along_ck * dp, above - along_ck * dy
     back = math.sqrt(ri * ri - delta * delta)
     n_p, n_y = (mp - back * dp) / ri, (my - back * dy) / ri
     if n_p * top_y - n_y * top_p > 0.0:  # (n . t with t = (top_y, -top_p): over the top's plane, not the corner)
-        return False, 0.0, 1.0, ri
+        return sits, 0.0, 1.0, above if sits else ri
     return True, n_p, n_y, delta
 
 
@@ -600,6 +608,13 @@ def _resolve(
     sx, sy, sz, svx, svy, svz = _back_along(ox, oy, oz, ovx, ovy, ovz, ax, ay, az, kr, h, h, scheme)
     began_inside, s0, n0x, n0y, n0z = surface_at(heights, x0, z0, cell, sx, sz)
     # -- side: coming into the extent below the surface (to stay, or through) hits the terrain's side
+    if not settling and not began_inside and not fresh and math.isfinite(px) and math.isfinite(pz):
+        # an earlier terrain's contact pushed it in across the side (a resting contact's push along a
+        # slope's normal, by a hair): the side is judged on the way to where it is now
+        end_in, _, _, _, _ = surface_at(heights, x0, z0, cell, ox, oz)
+        now_in, _, _, _, _ = surface_at(heights, x0, z0, cell, px, pz)
+        if now_in and not end_in:
+            ox, oy, oz, ovx, ovy, ovz = px, py, pz, vx, vy, vz
     if not settling and not began_inside and math.isfinite(sx) and math.isfinite(sz):
         hit, axis, sign, tc, above, top, top_n, top_ny = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell,
                                                                    ri, gy, h, scheme, oy, ay, kr, ovy)

@@ -1155,6 +1155,35 @@ def test_a_ball_too_slow_to_climb_a_low_step_is_stopped_by_its_side(make_scene, 
     assert b.position[0, 1] == pytest.approx(r, abs=1e-6) and np.abs(b.velocity[0]).max() < 1e-6
 
 
+@pytest.mark.parametrize(("step", "mu"), [(0.15, 0.0), (0.15, 0.1), (0.2, 0.1)])
+def test_a_ball_resting_against_a_corner_on_a_slope_stays_there(make_scene, step, mu):
+    """A ball released at rest on a 10 degree slope tile above a seam where the next (downhill) tile is
+    lifted by a step it cannot climb rolls into the corner and rests there: no creep past it, no jumps
+    back, no energy gained (each substep the low tile's resting contact pushed it a hair across the
+    edge's line along the slope's normal, and the plateau then lifted it onto its top for nothing)."""
+    r, angle = 0.2, 10.0
+    tilt, c = math.tan(math.radians(angle)), math.cos(math.radians(angle))
+    tiles = [("low", f'function = "slope", size = [20.0, 4.0], cell = 0.5, angle = {angle}, '
+                     "offset = [-10.0, 0.0, 0.0]"),
+             ("high", f'function = "slope", size = [20.0, 4.0], cell = 0.5, angle = {angle}, '
+                      f"offset = [10.0, {step + tilt * -20.0!r}, 0.0]")]
+    x = -0.5
+    s = _terrains_scene(make_scene, tiles, f"position = [[{x}, {-tilt * (x + 10.0) + r / c!r}, 0.0]], "
+                        f"velocity = [[0.0, 0.0, 0.0]], radius = {r}, restitution = 0.0, friction = {mu}")
+    b = s.component("p", ParticleBlock)
+    last = sum(s.energy())
+    xs = []
+    for _ in range(1200):  # 10 s
+        s.step(1)
+        now = sum(s.energy())
+        assert now <= last + 1e-9 * abs(last), s.time
+        last = now
+        xs.append(b.position[0, 0])
+    xs = np.array(xs)
+    assert xs.max() < 0.0 and np.abs(np.diff(xs)).max() < 0.05, "never onto the top, no jumps"
+    assert np.ptp(xs[600:]) < 1e-3 and np.abs(b.velocity[0]).max() < 0.01, "at rest against the corner"
+
+
 @pytest.mark.parametrize(("angle", "step"), [(30.0, 0.02), (30.0, 0.05), (45.0, 0.02), (45.0, 0.05)])
 @pytest.mark.parametrize("direction", [1.0, -1.0])
 def test_a_low_step_between_two_slope_tiles_gives_no_energy(make_scene, angle, step, direction):
