@@ -56,7 +56,10 @@ u(h) is a weighted mean of u and ``a / lambda`` with positive weights (no sign f
 terminal velocity is its fixed point exactly (at ``u = v_t`` the half-way speed is ``v_t``); and its
 speed is clamped to ``max(|u|, v_t)`` (``k1 v_t + (c2/m) v_t^2 = |a|``), a bound the exact solution
 keeps (``d|u|/dt <= |a| - lambda(|u|) |u|``), so it never passes the terminal speed from below, which
-the unclamped rule does by a few per cent once h is more than about ``v_t / g``. (From far above
+the unclamped rule does by a few per cent once h is more than about ``v_t / g``. (Moving against the
+pull at a substep beyond about ``4 v_t / g``, the half-way equation has several roots; the one Newton's
+method finds from backward Euler's start is taken, so there the result is not smooth in dt, though
+within the bound. From far above
 the terminal speed at such an h, the rate held at the half-way speed is too high for the substep's
 end: the speed can dip under ``v_t`` in that first substep, and is back at it in the next, where
 backward Euler never passes it; at 45 v_t and a substep of 300 v_t / g: tested.) The acceleration
@@ -118,8 +121,10 @@ def _midpoint_step(ux, uy, uz, ax, ay, az, k1, q, h):  # pragma: no cover - comp
         dw = (tau * e - w) / lam if lam * tau > 1e-6 else -0.5 * tau * tau
         dx, dy, dz = -tau * ux * e + ax * dw, -tau * uy * e + ay * dw, -tau * uz * e + az * dw
         slope = (q * (mx * dx + my * dy + mz * dz) / m if m > 0.0 else 0.0) - 1.0
+        if f == 0.0:
+            break  # (the root itself)
         nxt = s - f / slope if slope < 0.0 else -1.0
-        if not (lo < nxt < hi):
+        if not (lo <= nxt <= hi):
             nxt = 0.5 * (lo + hi)  # (Newton left the bracket: bisect)
         if abs(nxt - s) <= 1e-15 * max(s, 1e-300) or hi - lo <= 1e-15 * hi:
             s = nxt

@@ -43,9 +43,13 @@ def _si(x: float, unit: str) -> str:
     if size < 1e-12:
         return f"0 {unit}"
     for factor, prefix in _PREFIXES:
-        if size >= factor * 0.9995:  # (999.96 is written 1.00 k, not 1e+03)
-            return f"{x / factor:.3g} {prefix}{unit}" if size < 1e21 else f"{x:.3g} {unit}"
-    return f"{x:.3g} {unit}"
+        if size >= factor * 0.9995:  # (999.96 is written 1.00 k, not 1000 or 1e+03)
+            value = x / factor
+            if abs(value) >= 999.5:  # (past the largest prefix)
+                return f"{x:.2e} {unit}"
+            decimals = 0 if abs(value) >= 99.95 else (1 if abs(value) >= 9.995 else 2)
+            return f"{value:.{decimals}f} {prefix}{unit}"
+    return f"{x:.2e} {unit}"
 
 
 def hud_lines(scene: Any, rc: Any) -> list[str]:
@@ -178,12 +182,12 @@ class Hud(System):
                     ui.help.text = "\n".join(help_lines(self.scene))
                     ui.help.font_size = ui.size
                     hw, hh = ui.help.content_width, ui.help.content_height
-                    if hh + 18 > h:  # (a window too small for it even at the top: smaller type, down to 4 pt)
-                        ui.help.font_size = max(4, int(ui.size * (h - 18) / hh))
+                    if hh + 18 > h or hw + 30 > w:  # (a window too small for it: smaller type, down to 4 pt)
+                        ui.help.font_size = max(4, int(ui.size * min((h - 18) / hh, (w - 30) / hw)))
                         hw, hh = ui.help.content_width, ui.help.content_height
                     top = help_top(w, h, lw, lh, hw, hh)
                     covered = help_covers_hud(w, h, lw, lh, hw, hh)
-                    ui.help.x, ui.help.y = (12, top) if covered else (w - hw - 20, top)
+                    ui.help.x, ui.help.y = (12, top) if covered else (max(12, w - hw - 20), top)
                     ui.help_panel.x, ui.help_panel.y = ui.help.x - 10, top - hh - 8
                     ui.help_panel.width, ui.help_panel.height = hw + 24, hh + 14
                 ui.help.visible = ui.help_panel.visible = rc.show_help

@@ -211,4 +211,5 @@ def test_hud_numbers_have_si_prefixes_from_nano_to_exa_and_no_negative_zero():
     assert _si(1051952.79e9, "J") == "1.05 PJ"  # (a DEM's potential energy: it stopped at G)
     assert _si(-0.0456, "J") == "-45.6 mJ" and _si(4.56e-6, "J") == "4.56 uJ"
     assert _si(-1e-20, "J") == "0 J" and _si(-0.0, "J") == "0 J"  # (a grain's energy: was "-0.0 J")
-    assert _si(12.345, "J") == "12.3 J"
+    assert _si(12.345, "J") == "12.3 J" and _si(2.0, "J") == "2.00 J"  # (three digits: the width stays)
+    assert _si(999.96, "J") == "1.00 kJ" and _si(9.995e20, "J") == "1.00e+21 J"
