@@ -174,7 +174,12 @@ class Hud(System):
                 rc.force_hud = False
                 ui.label.text = "\n".join(hud_lines(self.scene, rc))
                 ui.label.y = h - 10
+                if ui.label.font_size != ui.size:
+                    ui.label.font_size = ui.size
                 lw, lh = ui.label.content_width, ui.label.content_height
+                if lw + 30 > w:  # (a window too narrow for its lines: smaller type, down to 4 pt)
+                    ui.label.font_size = max(4, int(ui.size * (w - 30) / lw))
+                    lw, lh = ui.label.content_width, ui.label.content_height
                 ui.panel.x, ui.panel.y = 4, h - lh - 18
                 ui.panel.width, ui.panel.height = lw + 18, lh + 14
                 covered = False

@@ -261,6 +261,25 @@ def test_h_shows_the_help_with_the_hud_switched_off_too(player):
         sched.set_enabled("hud", was)
 
 
+def test_the_hud_and_the_help_fit_a_small_window(player):
+    """At 320 x 180 the HUD's lines (the frame timings are long) and the help both fit the window's width,
+    and the help its height: the type shrinks (the HUD's lines ran off the right edge)."""
+    sched, rc = player.scene.schedule, player.rc
+    was = sched.is_enabled("hud")
+    sched.set_enabled("hud", True)
+    rc.show_help = True
+    rc.force_hud = True
+    try:
+        frame(player, 2)
+        ui = rc.resource("hud-ui", lambda: None)
+        w, h = rc.size
+        assert ui.label.content_width + 18 <= w and ui.help.content_width + 24 <= w
+        assert ui.help.content_height + 14 <= h
+    finally:
+        rc.show_help = False
+        sched.set_enabled("hud", was)
+
+
 def test_reset_restarts_the_scene_and_keeps_switches(player):
     scene = player.scene
     frame(player, 10)
