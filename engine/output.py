@@ -165,10 +165,15 @@ def remove_made_folders(folders: list[Path]) -> None:
 
 def atomic_write_bytes(path: str | Path, data: bytes, *, make_folder: bool = False) -> Path:
     """Write ``data`` to ``path`` atomically; with ``make_folder``, create the folder first."""
-    path = Path(path)
+    return _write_in_folder(Path(path), lambda f: f.write(data), make_folder)
+
+
+def _write_in_folder(path: Path, write: Callable[[IO[bytes]], None], make_folder: bool) -> Path:
+    """:func:`atomic_write`, with ``make_folder`` first making the folder it goes in, and removing the
+    folders it made again should the write fail."""
     made = make_folder_for(path) if make_folder else []
     try:
-        return atomic_write(path, lambda f: f.write(data))
+        return atomic_write(path, write)
     except BaseException:
         remove_made_folders(made)
         raise
@@ -258,13 +263,7 @@ def _name_max(folder: Path) -> int:
 
 def write_npz(path: str | Path, arrays: dict[str, Any], *, make_folder: bool = False) -> Path:
     """Save arrays as an uncompressed .npz, atomically; with ``make_folder``, create the folder first."""
-    path = Path(path)
-    made = make_folder_for(path) if make_folder else []
-    try:
-        return atomic_write(path, lambda f: np.savez(f, **arrays))
-    except BaseException:
-        remove_made_folders(made)
-        raise
+    return _write_in_folder(Path(path), lambda f: np.savez(f, **arrays), make_folder)
 
 
 def check_writable_file(path: str | Path, what: str) -> None:
