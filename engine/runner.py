@@ -239,22 +239,18 @@ def _check_outputs(scene, args: argparse.Namespace, maps_class: type | None) -> 
     that cannot be written (every file the maps will take, ``.prj`` beside each grid included)."""
     from engine.output import check_writable
 
-    paths: list[tuple[str, Path]] = [] if args.out is None else [("--out", args.out)]
-    if maps_class is not None:
-        maps = next(e.system for e in scene.schedule.entries if isinstance(e.system, maps_class))
-        paths += [("--maps", args.maps / name) for name in maps.file_names()]
+    map_files = [] if maps_class is None else [args.maps / name for name in maps_class.file_names()]
     inputs = _scene_inputs(scene)
-    for option, path in paths:
+    for option, path in [*([] if args.out is None else [("--out", args.out)]), *(("--maps", p) for p in map_files)]:
         what = inputs.get(_where_written(path))
         if what is not None:
             raise LawineError(f"{option} {printable(str(path))}: would overwrite {what}: write it elsewhere")
-    if maps_class is not None and args.maps.is_dir():  # (a folder still to be made holds nothing to clash)
-        for option, path in paths:
-            if option == "--maps":
-                try:
-                    check_writable(path)
-                except LawineError as err:
-                    raise LawineError(f"--maps {err}") from None
+    if map_files and args.maps.is_dir():  # (a folder still to be made holds nothing to clash)
+        for path in map_files:
+            try:
+                check_writable(path)
+            except LawineError as err:
+                raise LawineError(f"--maps {err}") from None
 
 
 def main(args: argparse.Namespace) -> int:

@@ -474,7 +474,8 @@ class FlowMaps(System):
             return np.ones(shape, dtype=np.bool_)
         return ~nodata
 
-    def file_names(self) -> tuple[str, ...]:
+    @classmethod
+    def file_names(cls) -> tuple[str, ...]:
         """The names of the files :meth:`write` writes (or, for a ``.prj``, may remove) in its folder:
         the grids, runout.json, maps.png only with a matplotlib that imports (:func:`picture_problem`),
         and a ``.prj`` beside each grid (the terrain's coordinate system, or an earlier run's file
