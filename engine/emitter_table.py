@@ -219,10 +219,8 @@ def _mass_range_refused(values: dict[str, Any], ctx: Context, key: str, count: i
         low, high, where, given = dist_min(values["mass"]), dist_max(values["mass"]), f"{key}.mass", "mass"
     else:
         density = values["density"] if values["density"] is not None else ("const", DEFAULT_DENSITY, 0.0)
-        volume = (4.0 / 3.0) * math.pi
-        with np.errstate(over="ignore", under="ignore"):
-            low = float(dist_min(density) * volume * np.float64(dist_min(values["radius"])) ** 3)
-            high = float(dist_max(density) * volume * np.float64(dist_max(values["radius"])) ** 3)
+        low = float(sphere_mass(np.float64(dist_min(density)), np.float64(dist_min(values["radius"]))))
+        high = float(sphere_mass(np.float64(dist_max(density)), np.float64(dist_max(values["radius"]))))
         where, given = f"{key}.density", "density and radius give a mass"
     if low >= MIN_MASS and high <= MAX_MASS:
         return False
