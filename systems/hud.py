@@ -121,6 +121,18 @@ def help_covers_hud(width: int, height: int, hud_w: float, hud_h: float, help_w:
     return not _side_by_side(width, hud_w, help_w) and height - hud_h - 36 - help_h - 8 < 0
 
 
+def _fit(label: Any, size: int, width: float, height: float) -> tuple[float, float]:
+    """Set a text label to ``size`` pt, or smaller (down to 4 pt) where its text is wider than ``width``
+    or taller than ``height`` px (a small window); returns its content (width, height), px."""
+    if label.font_size != size:
+        label.font_size = size
+    w, h = label.content_width, label.content_height
+    if (w > width or h > height) and w > 0 and h > 0:
+        label.font_size = max(4, int(size * min(width / w, height / h)))
+        w, h = label.content_width, label.content_height
+    return w, h
+
+
 class Hud(System):
     """On-screen statistics: fps, time and slowdown, counts, timings, energy, overlays; help on H."""
 
@@ -174,22 +186,13 @@ class Hud(System):
                 rc.force_hud = False
                 ui.label.text = "\n".join(hud_lines(self.scene, rc))
                 ui.label.y = h - 10
-                if ui.label.font_size != ui.size:
-                    ui.label.font_size = ui.size
-                lw, lh = ui.label.content_width, ui.label.content_height
-                if lw + 30 > w:  # (a window too narrow for its lines: smaller type, down to 4 pt)
-                    ui.label.font_size = max(4, int(ui.size * (w - 30) / lw))
-                    lw, lh = ui.label.content_width, ui.label.content_height
+                lw, lh = _fit(ui.label, ui.size, w - 30, math.inf)
                 ui.panel.x, ui.panel.y = 4, h - lh - 18
                 ui.panel.width, ui.panel.height = lw + 18, lh + 14
                 covered = False
                 if rc.show_help:
                     ui.help.text = "\n".join(help_lines(self.scene))
-                    ui.help.font_size = ui.size
-                    hw, hh = ui.help.content_width, ui.help.content_height
-                    if hh + 18 > h or hw + 30 > w:  # (a window too small for it: smaller type, down to 4 pt)
-                        ui.help.font_size = max(4, int(ui.size * min((h - 18) / hh, (w - 30) / hw)))
-                        hw, hh = ui.help.content_width, ui.help.content_height
+                    hw, hh = _fit(ui.help, ui.size, w - 30, h - 18)
                     top = help_top(w, h, lw, lh, hw, hh)
                     covered = help_covers_hud(w, h, lw, lh, hw, hh)
                     ui.help.x, ui.help.y = (12, top) if covered else (max(12, w - hw - 20), top)
