@@ -64,6 +64,11 @@ def lit_program(rc: Any, name: str) -> Any:
     return rc.resource(f"prog-{name}-pcf{pcf}", lambda: Program(name, name, defines={"PCF_RADIUS": pcf}))
 
 
+def _colour(value: Any, default: tuple[float, float, float]) -> np.ndarray:
+    """A colour parameter as linear RGB: its value, or ``default`` when it is None."""
+    return np.asarray(default if value is None else value, dtype=np.float64)
+
+
 class Render(System):
     """Main pass: sky, lit terrain from the physics triangles, flakes as instanced sphere impostors."""
 
@@ -104,15 +109,15 @@ class Render(System):
     # (the colours are read from the parameters each frame: a value set while the scene runs is drawn)
     @property
     def flake(self) -> np.ndarray:
-        return np.array([0.92, 0.95, 1.0]) if self.flake_color is None else np.asarray(self.flake_color, float)
+        return _colour(self.flake_color, (0.92, 0.95, 1.0))
 
     @property
     def snow(self) -> np.ndarray:
-        return np.array([0.86, 0.89, 0.95]) if self.snow_color is None else np.asarray(self.snow_color, float)
+        return _colour(self.snow_color, (0.86, 0.89, 0.95))
 
     @property
     def rock(self) -> np.ndarray:
-        return np.array([0.16, 0.15, 0.15]) if self.rock_color is None else np.asarray(self.rock_color, float)
+        return _colour(self.rock_color, (0.16, 0.15, 0.15))
 
     def has_work(self) -> bool:
         return "render" in self.scene.resources
