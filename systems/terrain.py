@@ -611,9 +611,8 @@ def _resolve(
     if not settling and not began_inside and not fresh and math.isfinite(px) and math.isfinite(pz):
         # an earlier terrain's contact pushed it in across the side (a resting contact's push along a
         # slope's normal, by a hair): the side is judged on the way to where it is now
-        end_in, _, _, _, _ = surface_at(heights, x0, z0, cell, ox, oz)
         now_in, _, _, _, _ = surface_at(heights, x0, z0, cell, px, pz)
-        if now_in and not end_in:
+        if now_in and not surface_at(heights, x0, z0, cell, ox, oz)[0]:
             ox, oy, oz, ovx, ovy, ovz = px, py, pz, vx, vy, vz
     if not settling and not began_inside and math.isfinite(sx) and math.isfinite(sz):
         hit, axis, sign, tc, above, top, top_n, top_ny = _side_hit(sx, sy, sz, svy, ox, oz, heights, x0, z0, cell,
