@@ -188,8 +188,7 @@ class Scene:
                 entry.system.setup()
             except SceneError as err:  # (problems at their own keys: reported with the others)
                 for problem in err.problems:
-                    if problem not in self._problems:
-                        self._problems.append(problem)
+                    _add_once(self._problems, problem)
             except LawineError as err:  # (a plugin's own error: at its table, with the others)
                 self.report_problem(f"systems.{entry.name}", f"setup failed: {err}")
             except KeyboardInterrupt:  # (Ctrl-C stays an interrupt)
@@ -232,9 +231,7 @@ class Scene:
 
     def _record(self, found: list[Problem], key: str, message: str) -> None:
         """Append the problem or warning at ``key`` of this scene's file to ``found``, unless it is there."""
-        problem = Problem(self.spec.file, key, message)
-        if problem not in found:
-            found.append(problem)
+        _add_once(found, Problem(self.spec.file, key, message))
 
     def _check_emitters_run(self) -> None:
         """An emitter with a rate needs a system that releases its particles (the emitter system);
@@ -516,3 +513,9 @@ def _fresh(params: Mapping[str, Any]) -> dict[str, Any]:
         except Exception:  # (a value a plugin's own kind made that cannot be copied: handed over as it is)
             out[key] = value
     return out
+
+
+def _add_once(found: list[Problem], problem: Problem) -> None:
+    """Append ``problem`` to ``found`` unless the same one is there (two systems asking one question)."""
+    if problem not in found:
+        found.append(problem)
