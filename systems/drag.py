@@ -56,8 +56,8 @@ u(h) is a weighted mean of u and ``a / lambda`` with positive weights (no sign f
 terminal velocity is its fixed point exactly (at ``u = v_t`` the half-way speed is ``v_t``); and its
 speed is clamped to ``max(|u|, v_t)`` (``k1 v_t + (c2/m) v_t^2 = |a|``), a bound the exact solution
 keeps (``d|u|/dt <= |a| - lambda(|u|) |u|``), so it never passes the terminal speed from below, which
-the unclamped rule does by a few per cent once h is more than about ``v_t / g``. (Moving against the
-pull at a substep beyond about ``4 v_t / g``, the half-way equation has several roots; the one Newton's
+the unclamped rule does once h is long against ``v_t / g``. (Moving against the pull at a substep
+several times ``v_t / g``, the half-way equation can have several roots; the one Newton's
 method finds from backward Euler's start is taken, so there the result is not smooth in dt, though
 within the bound. From far above
 the terminal speed at such an h, the rate held at the half-way speed is too high for the substep's
