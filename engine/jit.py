@@ -6,6 +6,13 @@ available") when it cannot write next to the source or into
 ``NUMBA_CACHE_DIR`` at a folder we can write (the user's cache, else a temp
 folder), and, if even that fails, turns caching off so the code still runs.
 
+numba checks a cached function against its own source file only, not against the files of the
+functions it calls and inlines: a kernel in ``systems/terrain.py`` that inlines a function of
+``components/terrain.py`` would load its old machine code after only the latter changed. So the
+cache goes into a subfolder named by a stamp of lawine's own sources (:func:`source_stamp`: the
+path, size and modification time of every ``.py`` file of its packages): any change to any of them
+starts a fresh cache (the first run compiles again), and stamps older than a week are removed.
+
 Parallel kernels are opt-in (the scene's ``threads`` setting). The threading
 layer is OpenMP with ``OMP_WAIT_POLICY=passive`` (threads sleep at the end of a
 parallel loop instead of spinning), falling back to ``workqueue`` where OpenMP
@@ -32,11 +39,14 @@ Hot kernels use :func:`njit` from here::
 
 from __future__ import annotations
 
+import hashlib
 import os
+import shutil
 import tempfile
+import time
 from pathlib import Path
 
-__all__ = ["CACHE_ENABLED", "njit", "prange", "set_threads"]
+__all__ = ["CACHE_ENABLED", "njit", "prange", "set_threads", "source_stamp"]
 
 
 def _writable(folder: Path) -> bool:
@@ -50,17 +60,52 @@ def _writable(folder: Path) -> bool:
         return False
 
 
+#: lawine's packages holding compiled kernels, beside this one
+PACKAGES = ("engine", "components", "systems", "benchmarks")
+#: a stamp folder of the cache not used for this long is removed (s)
+STALE_S = 7 * 24 * 3600.0
+
+
+def source_stamp(root: Path, packages: tuple[str, ...] = PACKAGES) -> str:
+    """16 hex digits that change when any ``.py`` file under ``root / package`` is added, removed,
+    resized or touched (sha1 of the sorted relative paths, sizes and modification times, ns)."""
+    digest = hashlib.sha1()
+    for package in packages:
+        for path in sorted((root / package).rglob("*.py")):
+            try:
+                st = path.stat()
+            except OSError:
+                continue
+            digest.update(f"{path.relative_to(root).as_posix()}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return digest.hexdigest()[:16]
+
+
+def _prune(base: Path, keep: str) -> None:
+    """Remove the stamp folders under ``base`` other than ``keep`` unused for :data:`STALE_S` (best effort)."""
+    now = time.time()
+    try:
+        for entry in os.scandir(base):
+            name = entry.name
+            if (name != keep and len(name) == 16 and all(c in "0123456789abcdef" for c in name)
+                    and entry.is_dir(follow_symlinks=False) and now - entry.stat().st_mtime > STALE_S):
+                shutil.rmtree(entry.path, ignore_errors=True)
+    except OSError:
+        pass
+
+
 def _choose_cache_dir() -> bool:
+    stamp = source_stamp(Path(__file__).resolve().parent.parent)
     given = os.environ.get("NUMBA_CACHE_DIR")
-    if given and _writable(Path(given)):
-        return True
-    candidates = [
+    bases = ([Path(given)] if given else []) + [
         Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "lawine" / "numba",
         Path(tempfile.gettempdir()) / f"lawine-numba-{os.getuid() if hasattr(os, 'getuid') else 'user'}",
     ]
-    for folder in candidates:
+    for base in bases:
+        folder = base / stamp
         if _writable(folder):
             os.environ["NUMBA_CACHE_DIR"] = str(folder)
+            os.utime(folder)  # (used now: kept from pruning)
+            _prune(base, stamp)
             return True
     return False
 
