@@ -55,7 +55,7 @@ import numpy as np
 
 from engine.jit import njit
 
-__all__ = ["Terrain", "clear_above", "clearance_table", "support_at", "surface_at"]
+__all__ = ["Terrain", "clear_above", "clear_lift", "clearance_table", "support_at", "surface_at"]
 
 
 @njit(inline="always")
@@ -146,6 +146,91 @@ def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):  # pra
     v = vb * denom
     w = vc * denom
     return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+
+
+@njit(inline="always")
+def _corner_points(heights, x0, z0, cell, i, j, lower):  # pragma: no cover - compiled
+    """The corners of triangle ``lower`` (0: A, corners 00, 01, 11; 1: B, corners 00, 11, 10) of cell
+    (i, j), in world coordinates."""
+    xa, za = x0 + i * cell, z0 + j * cell
+    a = (xa, heights[j, i], za)
+    c11 = (xa + cell, heights[j + 1, i + 1], za + cell)
+    if lower == 0:
+        return a, (xa, heights[j + 1, i], za + cell), c11
+    return a, c11, (xa + cell, heights[j, i + 1], za)
+
+
+@njit(inline="always")
+def _distance_to_triangle(heights, x0, z0, cell, i, j, lower, x, y, z):  # pragma: no cover - compiled
+    """(distance, unit vector from the triangle's nearest point to p) for triangle ``lower`` of cell (i, j)."""
+    a, b, c = _corner_points(heights, x0, z0, cell, i, j, lower)
+    qx, qy, qz = _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+    ux, uy, uz = x - qx, y - qy, z - qz
+    dist = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if dist > 0.0:
+        return dist, ux / dist, uy / dist, uz / dist
+    return 0.0, 0.0, 1.0, 0.0
+
+
+@njit
+def clear_lift(heights, x0, z0, cell, x, y, z, r, normals):  # pragma: no cover - compiled
+    """The least lift ``t >= 0`` (m) that leaves a sphere (centre x, y, z, radius r <= cell) clear of the
+    surface when raised straight up: its centre above it and at least r from every triangle under its
+    footprint (the cells within r of the centre in x and z). Also writes into ``normals`` (a
+    ``(k, 3)`` array, k >= 18) the unit normals, at the lifted centre (from each one's nearest point
+    to it), of the triangles the sphere was lifted clear of or touches there: those it was wedged
+    against. Returns ``(t, count)``; ``(-1, 0)`` outside the extent.
+
+    The centre must not end under the surface, so t starts at ``max(0, s - y)``. The distance from a
+    triangle (a convex set) to a point moving up a vertical line is convex in t, so the heights where
+    it is below r form one interval; t moves to the top of each interval it lies in (bisection, to
+    about 1e-12 of the range) until it lies in none."""
+    inside, s, _, _, _ = surface_at(heights, x0, z0, cell, x, z)
+    if not inside:
+        return -1.0, 0
+    nrow, ncol = heights.shape
+    i0 = max(0, min(math.floor((x - r - x0) / cell), ncol - 2))
+    i1 = max(0, min(math.floor((x + r - x0) / cell), ncol - 2))
+    j0 = max(0, min(math.floor((z - r - z0) / cell), nrow - 2))
+    j1 = max(0, min(math.floor((z + r - z0) / cell), nrow - 2))
+    top = -math.inf  # the highest corner under the footprint: r above it the sphere is clear
+    for j in range(j0, j1 + 2):
+        for i in range(i0, i1 + 2):
+            top = max(top, heights[j, i])
+    t = max(0.0, s - y)
+    span = max(top + r - y, t) + r  # (clear at t = span)
+    passed = 0  # bit per triangle (2 per cell, row by row over the footprint's cells) lifted clear of
+    for _ in range(64):  # (each round lifts past at least one triangle's interval; 18 at most)
+        moved = False
+        for j in range(j0, j1 + 1):
+            for i in range(i0, i1 + 1):
+                for lower in range(2):
+                    if _distance_to_triangle(heights, x0, z0, cell, i, j, lower, x, y + t, z)[0] >= r:
+                        continue
+                    passed |= 1 << (2 * ((j - j0) * 3 + (i - i0)) + lower)
+                    lo, hi = t, span
+                    for _ in range(60):
+                        mid = 0.5 * (lo + hi)
+                        if _distance_to_triangle(heights, x0, z0, cell, i, j, lower, x, y + mid, z)[0] < r:
+                            lo = mid
+                        else:
+                            hi = mid
+                    t = hi
+                    moved = True
+        if not moved:
+            break
+    touching = 0
+    for j in range(j0, j1 + 1):
+        for i in range(i0, i1 + 1):
+            for lower in range(2):
+                dist, ux, uy, uz = _distance_to_triangle(heights, x0, z0, cell, i, j, lower, x, y + t, z)
+                was = (passed >> (2 * ((j - j0) * 3 + (i - i0)) + lower)) & 1
+                if (was or dist <= r * (1.0 + 1e-9) + 1e-12) and touching < normals.shape[0]:
+                    normals[touching, 0] = ux
+                    normals[touching, 1] = uy
+                    normals[touching, 2] = uz
+                    touching += 1
+    return t, touching
 
 
 #: the support plane's normal must rise at least this much (n_y) to stand for the contact

@@ -91,7 +91,9 @@ hair off a face but driving into it is swept like any other. A path that began
 with the centre under the surface already crossed nothing and is not swept. A path that ends outside the
 extent is swept too, along its part inside (a wall at the edge of a DEM stops
 it). After the contact the position is re-projected up to twice against the
-triangle now under it.
+triangle now under it; one still inside after that is wedged in a concave crease
+(:func:`_wedged`: lifted straight up from where the contact began until clear of
+every triangle under it, its velocity into them taken off, the lift paid from its speed).
 
 **The sides of the extent.** A particle whose substep began outside the terrain's
 x-z extent and whose path crosses into it with its centre lower than the surface there,
@@ -164,7 +166,7 @@ import math
 import numpy as np
 
 from components.particles import Collider, Elasticity, Transform, Velocity
-from components.terrain import Terrain, clear_above, support_at, surface_at
+from components.terrain import Terrain, clear_above, clear_lift, support_at, surface_at
 from engine.jit import njit, prange
 from engine.schema import Choice, Field, Float
 from engine.system import System
@@ -179,6 +181,12 @@ SAME_FACE = 1e-2
 #: Fewest particles in a block for which ``threads > 1`` uses the parallel kernel (dense slope with
 #: 2 threads: slower at 10k, faster at 20k; ``lawine bench scaling``). Same bits either way.
 PARALLEL_MIN = 20_000
+#: re-projections of a contact against the triangle now under the centre before it counts as wedged
+#: in a concave crease (:func:`_contact`)
+REPROJECTIONS = 2
+#: ... and inside it by more than this fraction of its radius (rounding leaves a resting contact a
+#: hair inside its face)
+WEDGED = 1e-6
 #: the reason (``block.killed``) a particle that left the terrain's extent is counted under
 LEFT_TERRAIN = "left terrain"
 
@@ -318,6 +326,7 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
     d = (py - s) * ny - ri
     if d >= 0.0:
         return px, py, pz, vx, vy, vz
+    start = (px, py, pz, vx, vy, vz)  # (for a wedge: see the re-projection below)
     delta = -d
     vn = vx * nx + vy * ny + vz * nz
     pull = -(gx * nx + gy * ny + gz * nz)  # A, m/s^2 into the surface
@@ -399,12 +408,18 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
             py += share * dvy
             pz += share * dvz
     # -- re-project against the triangle now under the centre (creases, bumps) ---------------
-    for _ in range(2):
+    for k in range(REPROJECTIONS + 1):
         ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
         if not ok:
             break
         d = (py - s) * ny - ri
         if d >= 0.0:
+            break
+        if k == REPROJECTIONS and d < -WEDGED * ri:
+            # still inside (by more than rounding): wedged in a concave crease (a V, a pit) between
+            # steep faces that push it across into each other, each push deeper under the next
+            return _wedged(start, heights, x0, z0, cell, ri, gy)
+        if k == REPROJECTIONS:
             break
         px -= d * nx
         py -= d * ny
@@ -415,6 +430,77 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
             vy -= wn * ny
             vz -= wn * nz
     return px, py, pz, vx, vy, vz
+
+
+@njit
+def _wedged(start, heights, x0, z0, cell, ri, gy):  # pragma: no cover - compiled
+    """A contact wedged in a concave crease, from where it began (``start``: position and velocity):
+    the sphere is lifted straight up, the least that leaves it clear of every triangle under it
+    (:func:`components.terrain.clear_lift`; up leaves every face of a heightfield), and its velocity
+    loses its part into any triangle it was lifted clear of or touches, exactly (:func:`_into_cone`).
+    The lift is not along the faces' normals, so it is paid for: the speed left loses the potential
+    energy the lift gained, ``-g_y t`` per unit mass (all of it when it was less). So a wedged particle
+    stays where the crease holds it, no higher, and only loses energy (no bounce, no friction in a
+    wedge)."""
+    px, py, pz, vx, vy, vz = start
+    normals = np.empty((18, 3))
+    lift, touching = clear_lift(heights, x0, z0, cell, px, py, pz, ri, normals)
+    if lift < 0.0:
+        return start
+    vx, vy, vz = _into_cone(vx, vy, vz, normals, touching)
+    speed2 = vx * vx + vy * vy + vz * vz
+    left = speed2 + 2.0 * gy * lift  # (g_y < 0: the lift's cost, 2 g t per unit mass in v^2)
+    scale = math.sqrt(left / speed2) if left > 0.0 and speed2 > 0.0 else 0.0
+    if gy >= 0.0:
+        scale = 1.0  # (no gravity pulling down: the lift costs nothing)
+    return px, py + lift, pz, vx * scale, vy * scale, vz * scale
+
+
+@njit(inline="always")
+def _feasible(wx, wy, wz, normals, count):  # pragma: no cover - compiled
+    """Whether w moves into none of the first ``count`` normals (w . n_k >= 0, to rounding)."""
+    scale = 1e-12 * (abs(wx) + abs(wy) + abs(wz))
+    for k in range(count):
+        if wx * normals[k, 0] + wy * normals[k, 1] + wz * normals[k, 2] < -scale:
+            return False
+    return True
+
+
+@njit
+def _into_cone(vx, vy, vz, normals, count):  # pragma: no cover - compiled
+    """The velocity nearest to v that moves into none of the first ``count`` unit normals n_k (rows of
+    ``normals``): the Euclidean projection onto the convex cone ``{w : w . n_k >= 0}``. In 3-d it lies
+    on a face of the cone: v itself, v less its part along one n_k, its part along the edge
+    ``n_k x n_l`` of two, or 0; each candidate that is in the cone is tried and the nearest kept. It is
+    never faster than v (a projection onto a convex set holding 0), so a wedged particle only loses
+    energy."""
+    if _feasible(vx, vy, vz, normals, count):
+        return vx, vy, vz
+    bx = by = bz = 0.0
+    best = vx * vx + vy * vy + vz * vz  # (w = 0 is always in the cone)
+    for k in range(count):
+        vn = vx * normals[k, 0] + vy * normals[k, 1] + vz * normals[k, 2]
+        if vn >= 0.0:
+            continue
+        wx, wy, wz = vx - vn * normals[k, 0], vy - vn * normals[k, 1], vz - vn * normals[k, 2]
+        cost = vn * vn
+        if cost < best and _feasible(wx, wy, wz, normals, count):
+            bx, by, bz, best = wx, wy, wz, cost
+    for k in range(count):
+        for m in range(k + 1, count):
+            ux = normals[k, 1] * normals[m, 2] - normals[k, 2] * normals[m, 1]
+            uy = normals[k, 2] * normals[m, 0] - normals[k, 0] * normals[m, 2]
+            uz = normals[k, 0] * normals[m, 1] - normals[k, 1] * normals[m, 0]
+            norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+            if norm < 1e-9:
+                continue  # (one plane twice)
+            ux, uy, uz = ux / norm, uy / norm, uz / norm
+            along = vx * ux + vy * uy + vz * uz
+            wx, wy, wz = along * ux, along * uy, along * uz
+            cost = (vx - wx) ** 2 + (vy - wy) ** 2 + (vz - wz) ** 2
+            if cost < best and _feasible(wx, wy, wz, normals, count):
+                bx, by, bz, best = wx, wy, wz, cost
+    return bx, by, bz
 
 
 @njit(inline="always")

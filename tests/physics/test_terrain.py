@@ -1353,6 +1353,76 @@ def test_a_deep_contact_in_a_v_shaped_valley_ends_above_the_surface(make_scene, 
         assert x[1] >= t.height_at(x[0], x[2]), "the centre ends above the surface"
 
 
+@pytest.mark.parametrize(("shape", "dt"), [("pit", 1 / 30), ("pit", 1 / 120), ("trench", 1 / 30), ("diagonal", 1 / 30)])
+def test_balls_in_a_steep_crease_never_end_under_the_surface(make_scene, tmp_path, shape, dt):
+    # one node 4 m deep in flat ground of 0.5 m cells (a pit, faces at about 83 degrees), a row of them
+    # (a trench), or the diagonal: pushed out along one steep face a ball lands under the opposite one,
+    # and the re-projection pushes it back. Small balls dropped in at random must stay above the surface
+    # at every step (they fell through it) and never gain energy, 1/2 v^2 + g y per unit mass (lifted
+    # out of the crease while keeping their speed, they did)
+    from engine.dem import write_dem
+
+    heights = np.zeros((9, 9))
+    if shape == "pit":
+        heights[4, 4] = -4.0
+    elif shape == "trench":
+        heights[:, 4] = -4.0
+    else:
+        np.fill_diagonal(heights, -4.0)
+    write_dem(tmp_path / "crease.asc", heights, 0.5)
+    rng = np.random.default_rng(1)
+    n = 60
+    rows = lambda a: "[" + ", ".join("[" + ", ".join(repr(float(c)) for c in r) + "]" for r in a) + "]"  # noqa: E731
+    flat = lambda a: "[" + ", ".join(repr(float(c)) for c in a) + "]"  # noqa: E731
+    pos = np.column_stack([rng.uniform(-0.4, 0.4, n), rng.uniform(0.2, 1.0, n), rng.uniform(-0.4, 0.4, n)])
+    s = _scene(make_scene, f'file = "{tmp_path / "crease.asc"}"',
+               f"position = {rows(pos)}, velocity = {rows(rng.normal(0.0, 1.0, (n, 3)))}, "
+               f"radius = {flat(rng.uniform(0.02, 0.1, n))}, restitution = {flat(rng.uniform(0.0, 1.0, n))}, "
+               f"friction = {flat(rng.uniform(0.0, 1.0, n))}", dt=dt, terrain_system='outside = "ignore"')
+    b = s.component("p", ParticleBlock)
+    t = s.component("ground", Terrain)
+
+    def energy():
+        return 0.5 * (b.velocity[:n] ** 2).sum(axis=1) + G * b.position[:n, 1]
+
+    start = energy()
+    for _ in range(round(3.0 / dt)):
+        s.step(1)
+        x = b.position[:n]
+        s_at = t.height_at(x[:, 0], x[:, 2])
+        over = np.isfinite(s_at)
+        assert (x[over, 1] >= s_at[over]).all(), "every centre ends the step above the surface"
+        assert (energy() <= start + 1e-9 * (1.0 + np.abs(start))).all(), "no ball gains energy"
+
+
+def _dykstra(v, normals, rounds=20000):
+    """The projection of v onto the cone {w : w . n_k >= 0} by Dykstra's alternating projections (an
+    independent reference: it converges to the nearest point of an intersection of convex sets)."""
+    w = v.copy()
+    fix = np.zeros((len(normals), 3))
+    for _ in range(rounds):
+        for k, n in enumerate(normals):
+            y = w + fix[k]
+            w = y - min(0.0, float(y @ n)) * n
+            fix[k] = y - w
+    return w
+
+
+def test_a_wedged_velocity_is_projected_onto_the_cone_of_its_faces():
+    from systems.terrain import _into_cone
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        count = int(rng.integers(1, 5))
+        normals = rng.normal(size=(count, 3))
+        normals[:, 1] = np.abs(normals[:, 1]) + 0.05  # faces of a heightfield: n_y > 0
+        normals /= np.linalg.norm(normals, axis=1)[:, None]
+        v = rng.normal(0.0, 3.0, 3)
+        got = np.array(_into_cone(float(v[0]), float(v[1]), float(v[2]), normals, count))
+        np.testing.assert_allclose(got, _dykstra(v, normals), atol=1e-7)
+        assert (normals @ got >= -1e-12).all() and got @ got <= v @ v * (1 + 1e-12)
+
+
 @pytest.mark.parametrize("scheme", ["exact", "symplectic-euler"])
 def test_a_cliff_up_from_a_flat_stretch_stops_a_small_fast_ball(make_scene, tmp_path, scheme):
     # flat ground, then a one-cell ramp up a 10 m cliff to a plateau parallel to the ground: a 1 cm ball
