@@ -86,8 +86,9 @@ def render_maps(terrain: Any, maps: dict[str, np.ndarray], runout: dict[str, Any
     import matplotlib.pyplot as plt
 
     # a large grid is drawn from blocks of k x k nodes (PICTURE_NODES): the heights' mean, each map's
-    # largest value (a narrow track stays in the picture), a block with any data node has data
-    k = -(-max(terrain.heights.shape) // PICTURE_NODES)
+    # largest value (a narrow track stays in the picture), a block with any data node has data; at
+    # least two blocks across the shorter side (shading and contours need two rows and two columns)
+    k = max(1, min(-(-max(terrain.heights.shape) // PICTURE_NODES), min(terrain.heights.shape) // 2))
     if k > 1:
         from types import SimpleNamespace
 

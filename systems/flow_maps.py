@@ -60,7 +60,9 @@ as in ``deposit_volume_m3``: snow in none of the maps, as with the terrain syste
 ``outside = "ignore"``, which lets particles fly on past the extent, with a DEM clipped by
 NODATA, or over another terrain, outside the mapped grid; when not 0, the reach and the deposit
 volume are lower bounds, and ``deposit_volume_m3 + off_map_volume_m3`` is all the colliding snow
-still there; particles with a non-finite position or velocity, in a failed run, are in neither), and
+still there; particles with a non-finite position or velocity, in a failed run, are in neither, and a
+peak that overflows float64 is left out of its map: no grid holds inf, and runout.json is strict
+JSON, a value it cannot hold written as null), and
 ``sample_travel_m`` (the farthest the fastest particle moved between two records, its speed at a
 record times ``every`` steps: the peaks are sampled at the records, so where this exceeds a cell, a
 fast particle may skip cells on its path and the peak maps and the affected area have gaps; lower
@@ -156,7 +158,9 @@ def bin_particles(pos, vel, radius, mass, x0, z0, cell, moving_speed, volume, mo
 def fold_peaks(moving_volume, moving_mass, moving_momentum, cell_area, packing, max_flow_depth, max_speed,
                max_pressure):  # pragma: no cover - compiled
     """Fold one record into the peak maps, cell by cell (only cells with moving snow change):
-    depth = V / (cell^2 phi); U = |sum m v| / sum m; p = (phi m / V) U^2 / 1000, kPa."""
+    depth = V / (cell^2 phi); U = |sum m v| / sum m; p = (phi m / V) U^2 / 1000, kPa. A value that
+    overflows float64 (a run blowing up: finite speeds of 1e160 m/s square to inf) is left out of
+    its map, as non-finite state is, so no grid or summary holds inf."""
     nz, nx = moving_mass.shape
     for j in range(nz):
         for i in range(nx):
@@ -168,13 +172,15 @@ def fold_peaks(moving_volume, moving_mass, moving_momentum, cell_area, packing, 
             p0 = moving_momentum[j, i, 0]
             p1 = moving_momentum[j, i, 1]
             p2 = moving_momentum[j, i, 2]
-            u = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2) / m
+            # |p| scaled by its largest component, so its square does not overflow before the root
+            big = max(abs(p0), abs(p1), abs(p2))
+            u = big * math.sqrt((p0 / big) ** 2 + (p1 / big) ** 2 + (p2 / big) ** 2) / m if big > 0.0 else 0.0
             pressure = packing * m / vol * u * u * 1e-3
-            if depth > max_flow_depth[j, i]:
+            if depth > max_flow_depth[j, i] and math.isfinite(depth):
                 max_flow_depth[j, i] = depth
-            if u > max_speed[j, i]:
+            if u > max_speed[j, i] and math.isfinite(u):
                 max_speed[j, i] = u
-            if pressure > max_pressure[j, i]:
+            if pressure > max_pressure[j, i] and math.isfinite(pressure):
                 max_pressure[j, i] = pressure
 
 
@@ -194,6 +200,18 @@ def _dem_origin(terrain, xll: float, yll: float) -> tuple[str, ...]:
         if abs(at - corner) > 1e-6 * max(1.0, terrain.cell):
             return ()
     return lines
+
+
+def _json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float (nested in dicts and lists) as None: JSON has no inf or NaN
+    (Python writes ``Infinity``, which other readers refuse)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 class FlowMaps(System):
@@ -539,7 +557,7 @@ class FlowMaps(System):
         summary = self.runout(maps)
         summary.update(scene=self.scene.name, t=self.scene.time, cell_m=t.cell, packing=self.packing,
                        interrupted=bool(interrupted), failed=failed or None)
-        files[folder / "runout.json"] = json.dumps(summary, indent=2).encode()
+        files[folder / "runout.json"] = json.dumps(_json_safe(summary), indent=2, allow_nan=False).encode()
         self.runout_written = summary
         # the DEM's coordinate system beside each grid (a GIS reads it from there), or none: then an
         # earlier run's .prj must not stay to give these grids another run's coordinate system

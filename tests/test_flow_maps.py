@@ -663,6 +663,51 @@ def test_a_picture_of_a_grid_larger_than_its_pixels_keeps_a_one_node_track():
     assert matplotlib.image.imread(io.BytesIO(png)).shape[2] in (3, 4)
 
 
+@pytest.mark.parametrize("shape", [(2, 1025), (4, 4100), (3000, 3)])
+def test_a_picture_of_a_long_narrow_grid_is_drawn(shape):
+    """A strip longer than PICTURE_NODES with a few nodes across (an 8 km chute at 2 m): blocks of
+    nodes as wide as the strip left one row, which shading and contours cannot draw (a traceback,
+    and no maps at all). The picture comes out."""
+    import io
+
+    import matplotlib.image
+
+    from components.terrain import Terrain
+    from engine.maps_plot import render_maps
+
+    nz, nx = shape
+    terrain = Terrain(heights=np.add.outer(np.arange(nz) * 0.5, np.arange(nx) * 0.1), cell=2.0)
+    maps = {name: np.ones(shape) for name in ("deposit_depth", "max_flow_depth", "max_speed", "max_pressure")}
+    png = render_maps(terrain, maps, {"reach_m": 0.0, "drop_m": 0.0}, "strip")
+    assert matplotlib.image.imread(io.BytesIO(png)).ndim == 3
+
+
+def test_peaks_of_huge_finite_momenta_are_exact_or_left_out_never_inf():
+    """A run blowing up has finite speeds whose squares overflow: |p| = 5e200 kg m/s (3e200, 4e200, 0)
+    on 1e50 kg is U = 5e150 m/s exactly (the naive sum of squares is inf), and its pressure,
+    (phi m / V) U^2 / 1000, overflows: it is left out, the map keeps what it had."""
+    from systems.flow_maps import fold_peaks
+
+    volume = np.array([[2.0, 1.0]])
+    mass = np.array([[1e50, 3.0]])
+    momentum = np.array([[[3e200, 4e200, 0.0], [6.0, 0.0, 8.0]]])
+    depth, speed, pressure = np.zeros((1, 2)), np.zeros((1, 2)), np.array([[7.0, 0.0]])
+    fold_peaks(volume, mass, momentum, 4.0, 0.5, depth, speed, pressure)
+    assert speed[0, 0] == pytest.approx(5e150, rel=1e-15) and pressure[0, 0] == 7.0
+    assert depth[0, 0] == 2.0 / (4.0 * 0.5)
+    # the ordinary cell: U = 10 / 3 m/s, p = 0.5 * 3 / 1 * U^2 / 1000 kPa
+    assert speed[0, 1] == pytest.approx(10.0 / 3.0, rel=1e-15)
+    assert pressure[0, 1] == pytest.approx(0.5 * 3.0 * (10.0 / 3.0) ** 2 / 1000.0, rel=1e-15)
+
+
+def test_the_summary_is_valid_json_whatever_it_holds():
+    from systems.flow_maps import _json_safe
+
+    text = json.dumps(_json_safe({"a": math.inf, "b": [1.0, -math.inf, np.float64("nan")], "c": "x", "d": 2}),
+                      allow_nan=False)
+    assert json.loads(text) == {"a": None, "b": [1.0, None, None], "c": "x", "d": 2}
+
+
 def test_a_run_the_guard_stops_still_writes_finite_maps_marked_failed(tmp_path):
     """A plugin writes inf into a velocity at step 7 (of 60), the guard stops the run there: the guard's
     error line comes out, exit 2, and the maps hold the records before it (finite, marked failed)."""
