@@ -465,6 +465,26 @@ def _place_lattice(lo, hi, poly, spacing, count):
     return np.stack([tiled[:, 0], ys, tiled[:, 1]], axis=1)
 
 
+def _polygon_region(corners: np.ndarray, ctx: Context, key: str) -> np.ndarray | None:
+    """The polygon's corners without repeats, or None when they make no region (the problem said)."""
+    if corners.shape[0] > MAX_POLYGON_CORNERS:
+        ctx.problem(f"{key}.polygon", f"{corners.shape[0]:,} corners, more than the "
+                    f"{MAX_POLYGON_CORNERS:,} a region may have: simplify the outline")
+        return None
+    poly, corner_rows = without_repeats(corners)
+    crossing = crossing_edges(poly) if poly.shape[0] >= 3 else None
+    if crossing is not None:
+        first, second = (int(corner_rows[e]) for e in crossing)
+        ctx.problem(f"{key}.polygon", f"its edges from corner {first} and from corner {second} (counted from 0, "
+                    "each to the next corner) cross or touch: give a simple polygon, one outline that does "
+                    "not meet itself")
+        return None
+    if poly.shape[0] < 3 or _polygon_area(poly) <= 0.0:
+        ctx.problem(f"{key}.polygon", "a polygon needs at least 3 distinct corners enclosing some area")
+        return None
+    return poly
+
+
 @entity_table(
     "emitter", SCHEMA, "a region that releases particles (all at once or at a rate)", after=("particles", "terrain")
 )
@@ -487,30 +507,26 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         if values["y"] is not None:
             ctx.problem(f"{key}.y", "y is for polygon regions; a box has its own min/max")
     else:
-        if values["polygon"].shape[0] > MAX_POLYGON_CORNERS:
-            ctx.problem(f"{key}.polygon", f"{values['polygon'].shape[0]:,} corners, more than the "
-                        f"{MAX_POLYGON_CORNERS:,} a region may have: simplify the outline")
-            return
-        poly, corner_rows = without_repeats(values["polygon"])
-        crossing = crossing_edges(poly) if poly.shape[0] >= 3 else None
-        if crossing is not None:
-            first, second = (int(corner_rows[e]) for e in crossing)
-            ctx.problem(f"{key}.polygon", f"its edges from corner {first} and from corner {second} (counted from 0, "
-                        "each to the next corner) cross or touch: give a simple polygon, one outline that does "
-                        "not meet itself")
-            return
-        if poly.shape[0] < 3 or _polygon_area(poly) <= 0.0:
-            ctx.problem(f"{key}.polygon", "a polygon needs at least 3 distinct corners enclosing some area")
-            return
         yr = values["y"] if values["y"] is not None else np.zeros(2)
         if yr[1] < yr[0]:
             ctx.problem(f"{key}.y", f"expected [low, high] with low <= high, found {yr.tolist()}")
-        lo = np.array([poly[:, 0].min(), yr[0], poly[:, 1].min()])
-        hi = np.array([poly[:, 0].max(), yr[1], poly[:, 1].max()])
+        poly = _polygon_region(values["polygon"], ctx, key)  # (None: its problem is said; the others below too)
+        if poly is not None:
+            lo = np.array([poly[:, 0].min(), yr[0], poly[:, 1].min()])
+            hi = np.array([poly[:, 0].max(), yr[1], poly[:, 1].max()])
+        else:
+            lo = hi = None
     if values["mass"] is not None and values["density"] is not None:
         ctx.problem(f"{key}.mass", "give mass or density, not both")
     if values["spacing"] is not None and values["layout"] != "lattice":
         ctx.problem(f"{key}.spacing", 'spacing is for layout = "lattice"; a random layout has none')
+    if values["layout"] == "lattice" and values["spacing"] is not None and "radius" in values:
+        r_max = dist_max(values["radius"])
+        if values["spacing"] < 2.0 * r_max:
+            ctx.problem(f"{key}.spacing", f"lattice spacing {values['spacing']:g} m is less than the largest diameter "
+                        f"{2 * r_max:g} m: particles would overlap")
+    if lo is None:
+        return
     terrain = scene.resources.get("terrain")  # (the first terrain, also one on this very entity)
     region_key = f"{key}.box" if has_box else f"{key}.y"  # (where the heights were given)
     if values["on_terrain"] and lo[1] < 0.0:
@@ -529,13 +545,7 @@ def build_emitter(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
     r_max = dist_max(radius_dist)
     # positions: t = height above the surface when on terrain
     if values["layout"] == "lattice":
-        spacing = values["spacing"] if values["spacing"] is not None else 2.0 * r_max * 1.02
-        if spacing < 2.0 * r_max:
-            ctx.problem(
-                f"{key}.spacing", f"lattice spacing {spacing:g} m is less than the largest diameter "
-                f"{2 * r_max:g} m: particles would overlap",
-            )
-            return
+        spacing = values["spacing"] if values["spacing"] is not None else 2.0 * r_max * 1.02  # (checked above)
         sites = _place_lattice(lo, hi, poly, spacing, count)
         if sites is None:
             ctx.problem(

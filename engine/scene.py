@@ -36,7 +36,7 @@ from engine.clock import FixedClock
 from engine.entities import EntityBuild, build_order, entity_tables
 from engine.errors import LawineError, Problem, SceneError, SystemFailedError, raised_at
 from engine.keys import key_name
-from engine.scenefile import SceneSpec, parse_scene, read_scene
+from engine.scenefile import MAX_STEPS, SceneSpec, parse_scene, read_scene
 from engine.schedule import Schedule, ScheduleError, SystemEntry
 from engine.schema import Context
 from engine.system import unique_root
@@ -107,6 +107,10 @@ class Scene:
         self._problems = []
         #: what works but is likely not meant (:meth:`report_warning`); the commands print these
         self.warnings: list[Problem] = []
+        if self.duration / self.dt > MAX_STEPS:
+            self.report_warning("scene.duration", f"duration/dt is more than {MAX_STEPS:,} steps (is dt or duration "
+                                                  "wrong?): lawine run refuses a run of the scene's own duration; "
+                                                  "give --steps or --duration")
         if round(self.duration / self.dt) == 0:  # (a headless run rounds its duration to whole steps)
             self.report_warning("scene.duration", f"{self.duration:g} s is less than half a step (dt = {self.dt:g} "
                                                   "s): a run of the scene's own duration has no step to run (lawine "

@@ -158,8 +158,6 @@ def parse_data(data: dict[str, Any], ctx: Context, path: Path) -> SceneSpec:
         ctx.expected("scene", "a table", scene_table)
         scene_table = {}
     settings = parse_table(scene_table, SCENE_SCHEMA, ctx, "scene")
-    if "dt" in settings and "duration" in settings and settings["duration"] / settings["dt"] > MAX_STEPS:
-        ctx.problem("scene.duration", f"duration/dt is more than {MAX_STEPS:,} steps; is dt or duration wrong?")
     spec = SceneSpec(path=path, settings=settings)
     spec.systems = _parse_systems(data.get("systems", {}), ctx)
     spec.entities = _parse_entities(data.get("entities", []), ctx)
@@ -184,6 +182,9 @@ def _parse_systems(table: Any, ctx: Context) -> list[SystemSpec]:
             continue
         common_values = {k: body[k] for k in COMMON_SYSTEM_KEYS if k in body}
         common = parse_table(common_values, COMMON_SYSTEM_KEYS, ctx, key)
+        if "system" in body and "system" not in common:
+            continue  # (its own problem is reported: checking the table against the class its name
+            # would load instead, or saying that name is unknown, would be a second, wrong one)
         target = common.get("system") or name
         try:
             cls = load_system(target, ctx.base_dir)

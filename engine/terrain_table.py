@@ -104,11 +104,11 @@ def _from_function(values: dict[str, Any], ctx: Context, key: str) -> tuple[np.n
     shape = _function_keys(values, ctx, key)
     if shape is None:
         return None
-    if "wavelength" in shape and shape["bumpiness"] > 0.0 and shape["wavelength"] < MIN_WAVELENGTH_CELLS * cell:
+    noise = "wavelength" in shape and shape["bumpiness"] > 0.0 and shape["wavelength"] < MIN_WAVELENGTH_CELLS * cell
+    if noise:  # (the grid's own problems below are said too)
         shortest = MIN_WAVELENGTH_CELLS * cell
         ctx.problem(f"{key}.wavelength", f"bumps of wavelength {shape['wavelength']:g} m on a grid of cell {cell:g} m "
                     f"would be noise: give at least {MIN_WAVELENGTH_CELLS:g} cells ({shortest:g} m), or a smaller cell")
-        return None
     far_too_many = too_many_nodes(size[0], size[1], cell)
     if far_too_many:
         ax, az = far_too_many
@@ -128,6 +128,8 @@ def _from_function(values: dict[str, Any], ctx: Context, key: str) -> tuple[np.n
         return None
     if nx * nz > MAX_NODES:
         ctx.problem(f"{key}.cell", f"{nx}x{nz} nodes is more than {MAX_NODES:,}: choose a larger cell")
+        return None
+    if noise:
         return None
     x0 = -0.5 * (nx - 1) * cell
     z0 = -0.5 * (nz - 1) * cell

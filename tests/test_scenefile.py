@@ -82,7 +82,6 @@ spaceship = { warp = 9 }
         ("gravity = [0.0, -9.81]", "scene.gravity", "list of 3"),
         ("gravity = [0.0, -1e300, 0.0]", "scene.gravity", "list of 3 numbers >= -1e+06 and <= 1e+06"),
         ("seed = -1", "scene.seed", ">= 0"),
-        ("duration = 1e6\ndt = 0.000001", "scene.duration", "steps"),
         ("substeps = 1.5", "scene.substeps", "an integer"),
     ],
 )
@@ -164,6 +163,28 @@ def test_system_common_keys_are_checked():
     text = "\n".join(msgs)
     assert "systems.gravity.enabled: expected true or false" in text
     assert "systems.gravity.after: expected a list of strings" in text
+
+
+@pytest.mark.parametrize(("table", "keys"), [
+    ('terrain = { function = "slope", size = [10.0, 10.3], cell = 0.5, wavelength = 0.1, bumpiness = 1.0 }',
+     ["terrain.wavelength", "terrain.size"]),
+    ("emitter = { count = 10, polygon = [[0, 0], [1, 1], [1, 0], [0, 1]], y = [0, 1], layout = \"lattice\", "
+     "spacing = 0.01, radius = 0.2, mass = 1.0, density = 100.0 }",
+     ["emitter.polygon", "emitter.mass", "emitter.spacing"]),
+])
+def test_the_problems_of_one_terrain_or_emitter_table_are_said_together(table, keys):
+    # (the first hid the others: each fix revealed the next)
+    msgs = problems(f'[[entities]]\nname = "e"\n{table}\n')
+    assert [m.split(": ")[1] for m in msgs] == [f"entities[0].{k}" for k in keys], msgs
+
+
+@pytest.mark.parametrize(("value", "found"), [("5", "5"), ('""', "''")])
+@pytest.mark.parametrize("table", ["w", "drag"])
+def test_a_bad_system_value_is_its_one_problem(value, found, table):
+    # (it also said the table's name was an unknown system, or checked the table's keys against the
+    # built-in system of that name, which nobody asked for)
+    msgs = problems(f"[systems.{table}]\nsystem = {value}\naccel = 2\n")
+    assert msgs == [f"bad.toml: systems.{table}.system: expected a non-empty string, found {found}"], msgs
 
 
 @pytest.mark.parametrize(
@@ -341,20 +362,23 @@ def test_an_exception_without_a_message_is_said_without_an_empty_one():
     assert said.startswith("MemoryError (") and f"{Path(__file__).name}:" in said, said
 
 
-@pytest.mark.parametrize("settings", ["duration = 0.04\ndt = 0.1", "duration = 0.004"])
-def test_a_duration_shorter_than_half_a_step_is_warned_of_and_refused_only_where_used(tmp_path, settings):
+@pytest.mark.parametrize(("settings", "said"), [("duration = 0.04\ndt = 0.1", "less than half a step"),
+                                               ("duration = 0.004", "less than half a step"),
+                                               ("duration = 1e7\ndt = 0.01", "more than 100,000,000 steps")])
+def test_a_duration_of_no_step_or_too_many_is_warned_of_and_refused_only_where_used(tmp_path, settings, said):
     """[scene] duration is the default length of a headless run: one shorter than half a step (here at
     dt = 0.1 s, and at the default 1/120 s) is warned of by validate (it said ok), refused by a run that
-    would use it, and no obstacle to a run given its own length."""
+    would use it, and no obstacle to a run given its own length. So is one of more than 1e8 steps (it
+    was refused outright, though --steps or --duration would not use it)."""
     from conftest import run_lawine
 
     path = tmp_path / "short.toml"
     path.write_text(f"[scene]\n{settings}\n[systems.gravity]\n[systems.integrate]\n[[entities]]\nname = \"b\"\n"
                     "particles = { position = [[0.0, 1.0, 0.0]] }\n")
     r = run_lawine("validate", str(path))
-    assert r.returncode == 0 and "scene.duration: " in r.stderr and "less than half a step" in r.stderr, r.stderr
+    assert r.returncode == 0 and "scene.duration: " in r.stderr and said in r.stderr, r.stderr
     r = run_lawine("run", str(path), "--quiet")
-    assert r.returncode == 2 and "less than half a step" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "scene.duration: " in r.stderr and "Traceback" not in r.stderr, r.stderr
     for length in (("--steps", "3"), ("--duration", "0.5")):
         r = run_lawine("run", str(path), "--quiet", *length)
         assert r.returncode == 0, r.stderr
