@@ -237,8 +237,11 @@ def test_friction_stops_but_never_reverses(make_scene):
     vx = np.array(vx)
     assert (vx >= 0).all() and (np.diff(vx) <= 0).all()
     assert vx[-1] == 0.0
-    # v decreases by mu g per second until it stops: stop distance v0^2 / (2 mu g)
-    assert b.position[0, 0] == pytest.approx(v0**2 / (2 * mu * G), abs=v0 * DT)
+    # v decreases by mu g per second until it stops: stop distance v0^2 / (2 mu g), and the substep it
+    # stops in moves it u h / 2 for the speed u < mu g h it has left, where u^2 / (2 mu g) would do:
+    # between 0 and mu g h^2 / 8 more
+    over = b.position[0, 0] - v0**2 / (2 * mu * G)
+    assert -1e-12 <= over <= mu * G * DT**2 / 8 + 1e-12
     assert vx[10] == pytest.approx(v0 - mu * G * 11 * DT, rel=1e-9)
 
 
