@@ -193,6 +193,7 @@ def clear_lift(heights, x0, z0, cell, x, y, z, r, normals):  # pragma: no cover 
     i1 = max(0, min(math.floor((x + r - x0) / cell), ncol - 2))
     j0 = max(0, min(math.floor((z - r - z0) / cell), nrow - 2))
     j1 = max(0, min(math.floor((z + r - z0) / cell), nrow - 2))
+    i1, j1 = min(i1, i0 + 2), min(j1, j0 + 2)  # (r <= cell spans 3 cells; rounding at a grid line, 4)
     top = -math.inf  # the highest corner under the footprint: r above it the sphere is clear
     for j in range(j0, j1 + 2):
         for i in range(i0, i1 + 2):
@@ -245,10 +246,14 @@ def support_at(heights, x0, z0, cell, x, y, z, r):  # pragma: no cover - compile
     That is the plane of the triangle under the centre, unless the sphere is past a *convex* edge of
     it: its nearest point on that plane (the foot) then lies over another triangle, lower there than
     the plane. The plane stands above the surface there and would read a sphere rolling over the
-    edge as deep inside it, and push it up. Then the gap is measured to the triangle itself (its
-    nearest point on the edge or a corner) and the plane returned is the one through that point
-    square to the line from it to the centre. (A concave crease, where the neighbour rises above the
-    plane, keeps the plane; the collision re-projects against the next triangle.)
+    edge as deep inside it, and push it up. Then the gap is measured to the nearer of the triangle
+    itself (its nearest point on the edge or a corner) and the triangle under the foot (across a
+    fold too slight to tell from a plane, that one's face: measured to the first triangle's edge
+    alone, a sphere sank into it by up to r (1 - cos t) on a slope t), never deeper than the plane
+    (the plane itself where the neighbour reads deeper), and the plane returned is the one through
+    that nearest point square to the line from it to the centre. (A concave crease,
+    where the neighbour rises above the plane, keeps the plane; the collision re-projects against
+    the next triangle.)
     """
     inside, i, j, fu, fw = _locate(heights, x0, z0, cell, x, z)
     if not inside:
@@ -270,16 +275,20 @@ def support_at(heights, x0, z0, cell, x, y, z, r):  # pragma: no cover - compile
     hf, _, _ = _triangle(heights, fi, fj, ffu, ffw)
     if not hf < fy - 1e-9 * (1.0 + abs(fy)):
         return True, h, nx, ny, nz  # (the neighbour is not lower: a concave crease or flush)
-    # the triangle's corners, world coordinates
-    xa, za = x0 + i * cell, z0 + j * cell
-    h00, h10 = heights[j, i], heights[j, i + 1]
-    h01, h11 = heights[j + 1, i], heights[j + 1, i + 1]
-    if fw >= fu:  # triangle A: corners 00, 01, 11
-        qx, qy, qz = _closest_on_triangle(x, y, z, xa, h00, za, xa, h01, za + cell, xa + cell, h11, za + cell)
-    else:  # triangle B: corners 00, 11, 10
-        qx, qy, qz = _closest_on_triangle(x, y, z, xa, h00, za, xa + cell, h11, za + cell, xa + cell, h10, za)
+    # the nearest point of the triangle, and of the one under the foot: the sphere touches whichever is
+    # nearer (across a fold too slight to tell, the neighbour's face; past a real edge, the edge)
+    a, b, c = _corner_points(heights, x0, z0, cell, i, j, 0 if fw >= fu else 1)
+    qx, qy, qz = _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+    a, b, c = _corner_points(heights, x0, z0, cell, fi, fj, 0 if ffw >= ffu else 1)
+    kx, ky, kz = _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
     ux, uy, uz = x - qx, y - qy, z - qz
     dist = math.sqrt(ux * ux + uy * uy + uz * uz)
+    wx, wy, wz = x - kx, y - ky, z - kz
+    dist_foot = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if dist_foot < dist:
+        if dist_foot - r < d:
+            return True, h, nx, ny, nz  # (never deeper than the plane it replaces: the plane)
+        qx, qy, qz, ux, uy, uz, dist = kx, ky, kz, wx, wy, wz, dist_foot
     if not dist > 0.0:
         return True, h, nx, ny, nz
     mx, my, mz = ux / dist, uy / dist, uz / dist

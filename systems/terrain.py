@@ -91,9 +91,10 @@ hair off a face but driving into it is swept like any other. A path that began
 with the centre under the surface already crossed nothing and is not swept. A path that ends outside the
 extent is swept too, along its part inside (a wall at the edge of a DEM stops
 it). After the contact the position is re-projected up to twice against the
-triangle now under it; one still inside after that is wedged in a concave crease
-(:func:`_wedged`: lifted straight up from where the contact began until clear of
-every triangle under it, its velocity into them taken off, the lift paid from its speed).
+triangle now under it; a centre still under the surface after that is wedged in a
+concave crease (:func:`_wedged`: lifted straight up from where the contact began until
+clear of every triangle under it, its velocity into them taken off, the lift paid from
+its speed, or back to where the substep began, at rest, where the speed cannot pay).
 
 **The sides of the extent.** A particle whose substep began outside the terrain's
 x-z extent and whose path crosses into it with its centre lower than the surface there,
@@ -181,12 +182,9 @@ SAME_FACE = 1e-2
 #: Fewest particles in a block for which ``threads > 1`` uses the parallel kernel (dense slope with
 #: 2 threads: slower at 10k, faster at 20k; ``lawine bench scaling``). Same bits either way.
 PARALLEL_MIN = 20_000
-#: re-projections of a contact against the triangle now under the centre before it counts as wedged
-#: in a concave crease (:func:`_contact`)
+#: re-projections of a contact against the triangle now under the centre; a centre still under the
+#: surface after them is wedged in a concave crease (:func:`_contact`, :func:`_wedged`)
 REPROJECTIONS = 2
-#: ... and inside it by more than this fraction of its radius (rounding leaves a resting contact a
-#: hair inside its face)
-WEDGED = 1e-6
 #: the reason (``block.killed``) a particle that left the terrain's extent is counted under
 LEFT_TERRAIN = "left terrain"
 
@@ -319,10 +317,11 @@ def _under_plane(qx, qz, qs, px, s, pz, nx, ny, nz, tol):  # pragma: no cover - 
 
 @njit(inline="always")
 def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0, cell, e_fac, mu_fac,
-             gx, gy, gz, h, rest_speed, ballistic, kr):  # pragma: no cover - compiled
+             gx, gy, gz, h, rest_speed, ballistic, kr, began):  # pragma: no cover - compiled
     """The contact of a particle at p (inside the extent) with the triangle under it (height s,
     unit normal n): impact or rest, friction, and the re-projection. Returns (p, v). ``kr``: the
-    linear drag rate (1/s) its flight had (the resting friction's share of the substep's motion)."""
+    linear drag rate (1/s) its flight had (the resting friction's share of the substep's motion);
+    ``began``: where its substep began (x, y, z), for a wedge (:func:`_wedged`)."""
     d = (py - s) * ny - ri
     if d >= 0.0:
         return px, py, pz, vx, vy, vz
@@ -408,6 +407,18 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
             py += share * dvy
             pz += share * dvz
     # -- re-project against the triangle now under the centre (creases, bumps) ---------------
+    ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
+    if ok and (py - s) * ny - ri < 0.0:
+        return _reproject(px, py, pz, vx, vy, vz, start, began, heights, x0, z0, cell, ri, gy)
+    return px, py, pz, vx, vy, vz
+
+
+@njit
+def _reproject(px, py, pz, vx, vy, vz, start, began, heights, x0, z0, cell, ri, gy):  # pragma: no cover
+    """:func:`_contact`'s re-projection, for a centre its contact left inside the triangle now under it:
+    out along that triangle's normal (its velocity into it taken off), up to :data:`REPROJECTIONS`
+    times; a centre still under the surface then is wedged (:func:`_wedged`, from ``start``, where the
+    contact began, or ``began``, where the substep did)."""
     for k in range(REPROJECTIONS + 1):
         ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
         if not ok:
@@ -415,12 +426,12 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
         d = (py - s) * ny - ri
         if d >= 0.0:
             break
-        if k == REPROJECTIONS and d < -WEDGED * ri:
-            # still inside (by more than rounding): wedged in a concave crease (a V, a pit) between
-            # steep faces that push it across into each other, each push deeper under the next
-            return _wedged(start, heights, x0, z0, cell, ri, gy)
         if k == REPROJECTIONS:
-            break
+            if py < surface_at(heights, x0, z0, cell, px, pz)[1]:
+                # the centre still under the surface: wedged in a concave crease (a V, a pit) between
+                # steep faces that push it across into each other, each push deeper under the next
+                return _wedged(start, began, heights, x0, z0, cell, ri, gy)
+            break  # (a sphere still overlapping a face, its centre above: the next substep's contact)
         px -= d * nx
         py -= d * ny
         pz -= d * nz
@@ -433,26 +444,28 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
 
 
 @njit
-def _wedged(start, heights, x0, z0, cell, ri, gy):  # pragma: no cover - compiled
-    """A contact wedged in a concave crease, from where it began (``start``: position and velocity):
-    the sphere is lifted straight up, the least that leaves it clear of every triangle under it
-    (:func:`components.terrain.clear_lift`; up leaves every face of a heightfield), and its velocity
-    loses its part into any triangle it was lifted clear of or touches, exactly (:func:`_into_cone`).
-    The lift is not along the faces' normals, so it is paid for: the speed left loses the potential
-    energy the lift gained, ``-g_y t`` per unit mass (all of it when it was less). So a wedged particle
-    stays where the crease holds it, no higher, and only loses energy (no bounce, no friction in a
-    wedge)."""
+def _wedged(start, began, heights, x0, z0, cell, ri, gy):  # pragma: no cover - compiled
+    """A contact wedged in a concave crease, its centre left under the surface, from where it began
+    (``start``: position and velocity): the sphere is lifted straight up, the least that leaves it
+    clear of every triangle under it (:func:`components.terrain.clear_lift`; up leaves every face of
+    a heightfield), and its velocity loses its part into any triangle it was lifted clear of or
+    touches, exactly (:func:`_into_cone`). The lift is not along the faces' normals, so it is paid
+    from that speed: ``2 g t`` off ``v^2``. Where the speed cannot pay for it, the particle goes back
+    to where its substep began (``began``, where it was clear), at rest. Either way it only loses
+    energy (no bounce, no friction in a wedge)."""
     px, py, pz, vx, vy, vz = start
     normals = np.empty((18, 3))
     lift, touching = clear_lift(heights, x0, z0, cell, px, py, pz, ri, normals)
     if lift < 0.0:
         return start
     vx, vy, vz = _into_cone(vx, vy, vz, normals, touching)
+    if gy >= 0.0:
+        return px, py + lift, pz, vx, vy, vz  # (no gravity pulling down: the lift costs nothing)
     speed2 = vx * vx + vy * vy + vz * vz
     left = speed2 + 2.0 * gy * lift  # (g_y < 0: the lift's cost, 2 g t per unit mass in v^2)
-    scale = math.sqrt(left / speed2) if left > 0.0 and speed2 > 0.0 else 0.0
-    if gy >= 0.0:
-        scale = 1.0  # (no gravity pulling down: the lift costs nothing)
+    if left < 0.0:
+        return began[0], began[1], began[2], 0.0, 0.0, 0.0
+    scale = math.sqrt(left / speed2) if speed2 > 0.0 else 0.0
     return px, py + lift, pz, vx * scale, vy * scale, vz * scale
 
 
@@ -856,7 +869,8 @@ def _resolve(
     if not inside:
         return kill_outside, False, px, py, pz, vx, vy, vz, 0.0, 0.0
     px1, py1, pz1, vx1, vy1, vz1 = _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, z0,
-                                            cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, ballistic, kr)
+                                            cell, e_fac, mu_fac, gx, gy, gz, h, rest_speed, ballistic, kr,
+                                            (sx, sy, sz))
     if shortcut or dipped:
         # the end point's contact stood for the first one met (or for the resting face's dip): unless it
         # left the centre under the surface (pushed along its face across a crease, deep under the next
@@ -868,7 +882,7 @@ def _resolve(
                 fs, fnx, fny, fnz = ds_, dnx_, dny_, dnz_
             px1, py1, pz1, vx1, vy1, vz1 = _contact(fx, fy, fz, fvx, fvy, fvz, fs, fnx, fny, fnz, ri, e_i, mu_i,
                                                     heights, x0, z0, cell, e_fac, mu_fac, gx, gy, gz, h,
-                                                    rest_speed, ballistic, kr)
+                                                    rest_speed, ballistic, kr, (sx, sy, sz))
     if corner:
         _, cy0, _, cvx0, cvy0, cvz0 = corner_state
         ok, cvx, cvy, cvz = _corner(py1, corner_axis, corner_sign, corner_top, sy, svx, svy, svz, cy0, cvx0, cvy0,

@@ -211,6 +211,35 @@ def test_sliding_block_accelerates_at_g_sin_minus_mu_cos(make_scene, angle, mu, 
     np.testing.assert_allclose(b.velocity[0], a * T * down, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("drop", [0.0, 1e-3])
+def test_a_fold_too_slight_to_see_slides_as_the_plane(make_scene, tmp_path, drop):
+    # a 37 degree plane DEM of 2 m cells with one node lowered by a millimetre (a convex fold of 0.03
+    # degrees along a cell's diagonal), a ball resting tangent to it 1.4 cm beside the diagonal: the
+    # surface is within 1 mm of the plane, so it must slide as on the plane, s = a T^2 / 2 down the
+    # fall line with a = g (sin t - mu cos t). Measured to its own triangle's edge alone, it sank 1.8 cm
+    # into the neighbour's face, rode the diagonal 38 degrees off the fall line, at 60 % of the speed.
+    from engine.dem import write_dem
+
+    t, mu, cell, r = math.radians(37.0), 0.3, 2.0, 0.25
+    heights = np.tile(20.0 - math.tan(t) * cell * np.arange(6), (6, 1))
+    heights[2, 1] -= drop  # (node i = 1, j = 2: a corner of the cell (1, 1) the ball starts in)
+    write_dem(tmp_path / "fold.asc", heights, cell)
+    terrain = f'file = "{tmp_path / "fold.asc"}"'
+    ground = _scene(make_scene, terrain, "position = [[0.0, 100.0, 0.0]]", terrain_system='outside = "ignore"')
+    T = ground.component("ground", Terrain)
+    x, z = float(T.x0 + 1.50 * cell), float(T.z0 + 1.49 * cell)
+    y = float(T.height_at(x, z) + r / T.normal_at(x, z)[1])
+    s = _scene(make_scene, terrain, f"position = [[{x!r}, {y!r}, {z!r}]], radius = {r}, friction = {mu}")
+    b = s.component("p", ParticleBlock)
+    p0 = b.position[0].copy()
+    s.step(60)
+    down = np.array([math.cos(t), -math.sin(t), 0.0])  # (heights fall towards +x)
+    moved = b.position[0] - p0
+    a = G * (math.sin(t) - mu * math.cos(t))
+    assert moved @ down == pytest.approx(0.5 * a * s.time**2, abs=2e-3)
+    assert abs(moved[2]) < 2e-3, "down the fall line"
+
+
 @pytest.mark.parametrize(
     ("angle", "mu", "dt"), [(30.0, 0.6, DT), (20.0, 0.5, 1 / 60), (10.0, 0.2, 0.02), (30.0, 0.8, DT), (30.0, 0.8, 0.5)]
 )
@@ -874,13 +903,14 @@ terrain = { function = "slope", angle = 25.0, bumpiness = 0.4, wavelength = 6.0,
     assert not np.array_equal(a.heights, c.heights)
 
 
-def _distance_to_triangle_under(t, p):
+def _distance_to_triangle_under(t, p, at=None):
     """Distance from point p to the terrain triangle under it (two per cell, the diagonal from corner
-    00 to 11), by minimising over the triangle in barycentric coordinates on a fine grid and then
-    exactly on each edge and the interior: brute force, no closest-point formula."""
-    i = min(int((p[0] - t.x0) / t.cell), t.nx - 2)
-    j = min(int((p[2] - t.z0) / t.cell), t.nz - 2)
-    fu, fw = (p[0] - t.x0) / t.cell - i, (p[2] - t.z0) / t.cell - j
+    00 to 11), or under the point ``at`` (x, z), by minimising exactly on each edge and over the
+    interior: brute force, no closest-point formula."""
+    ax, az = (p[0], p[2]) if at is None else at
+    i = min(int((ax - t.x0) / t.cell), t.nx - 2)
+    j = min(int((az - t.z0) / t.cell), t.nz - 2)
+    fu, fw = (ax - t.x0) / t.cell - i, (az - t.z0) / t.cell - j
     corner = {(a, b): np.array([t.x0 + (i + a) * t.cell, t.heights[j + b, i + a], t.z0 + (j + b) * t.cell])
               for a in (0, 1) for b in (0, 1)}
     a, b, c = (corner[0, 0], corner[0, 1], corner[1, 1]) if fw >= fu else (corner[0, 0], corner[1, 1], corner[1, 0])
@@ -928,8 +958,9 @@ def test_a_sphere_rolling_over_a_convex_edge_is_not_lifted():
 def test_the_support_plane_past_a_convex_edge_measures_the_distance_to_the_triangle():
     """support_at against brute force on random spheres over a bumpy heightfield: where it keeps the
     plane of the triangle under the centre, the gap is that plane's; where it does not (past a
-    convex edge), the gap is the distance to that triangle (brute force) minus r, and the plane it
-    gives is never deeper than the plane it replaced."""
+    convex edge), the gap is the distance to the nearer of that triangle and the one under the foot
+    (the centre moved onto the plane along its normal; brute force) minus r, but never deeper than
+    the plane it replaced."""
     from components.terrain import support_at, surface_at
 
     rng = np.random.default_rng(8)
@@ -947,7 +978,11 @@ def test_the_support_plane_past_a_convex_edge_measures_the_distance_to_the_trian
             continue
         replaced += 1
         assert plane_gap < 0.0 and gap >= plane_gap - 1e-12
-        assert gap == pytest.approx(_distance_to_triangle_under(t, np.array([x, y, z])) - r, abs=1e-9)
+        n = t.normal_at(x, z)
+        foot = np.array([x, y, z]) - (y - s) * n[1] * n  # (the plane's distance is (y - s) n_y)
+        own = _distance_to_triangle_under(t, np.array([x, y, z]))
+        beyond = _distance_to_triangle_under(t, np.array([x, y, z]), (foot[0], foot[2]))
+        assert gap == pytest.approx(own - r if own <= beyond else max(beyond - r, plane_gap), abs=1e-9)
         assert abs(nx2 * nx2 + ny2 * ny2 + nz2 * nz2 - 1.0) < 1e-12
     assert replaced > 100
 
