@@ -407,18 +407,24 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
             py += share * dvy
             pz += share * dvz
     # -- re-project against the triangle now under the centre (creases, bumps) ---------------
+    first = (nx, ny, nz)  # (the contact's own face)
     ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
     if ok and (py - s) * ny - ri < 0.0:
-        return _reproject(px, py, pz, vx, vy, vz, start, began, heights, x0, z0, cell, ri, gy)
+        return _reproject(px, py, pz, vx, vy, vz, first, start, began, heights, x0, z0, cell, ri, gy)
     return px, py, pz, vx, vy, vz
 
 
 @njit
-def _reproject(px, py, pz, vx, vy, vz, start, began, heights, x0, z0, cell, ri, gy):  # pragma: no cover
+def _reproject(px, py, pz, vx, vy, vz, first, start, began, heights, x0, z0, cell, ri, gy):  # pragma: no cover
     """:func:`_contact`'s re-projection, for a centre its contact left inside the triangle now under it:
-    out along that triangle's normal (its velocity into it taken off), up to :data:`REPROJECTIONS`
-    times; a centre still under the surface then is wedged (:func:`_wedged`, from ``start``, where the
-    contact began, or ``began``, where the substep did)."""
+    out along that triangle's normal, up to :data:`REPROJECTIONS` times, the velocity losing its part
+    into every face met so far, the contact's own (``first``) too (:func:`_into_cone`: in a V, taking
+    it off one face at a time left the part into the other, and a ball sliding along a steep gully
+    gathered speed down into it); a centre still under the surface then is wedged (:func:`_wedged`,
+    from ``start``, where the contact began, or ``began``, where the substep did)."""
+    faces = np.empty((REPROJECTIONS + 1, 3))
+    faces[0, 0], faces[0, 1], faces[0, 2] = first
+    met = 1
     for k in range(REPROJECTIONS + 1):
         ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
         if not ok:
@@ -435,11 +441,9 @@ def _reproject(px, py, pz, vx, vy, vz, start, began, heights, x0, z0, cell, ri, 
         px -= d * nx
         py -= d * ny
         pz -= d * nz
-        wn = vx * nx + vy * ny + vz * nz
-        if wn < 0.0:
-            vx -= wn * nx
-            vy -= wn * ny
-            vz -= wn * nz
+        faces[met, 0], faces[met, 1], faces[met, 2] = nx, ny, nz
+        met += 1
+        vx, vy, vz = _into_cone(vx, vy, vz, faces, met)
     return px, py, pz, vx, vy, vz
 
 

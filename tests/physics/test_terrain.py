@@ -1433,6 +1433,36 @@ def test_balls_in_a_steep_crease_never_end_under_the_surface(make_scene, tmp_pat
         assert (energy() <= start + 1e-9 * (1.0 + np.abs(start))).all(), "no ball gains energy"
 
 
+@pytest.mark.parametrize("dt", [1 / 120, 1 / 30, 0.1])
+def test_a_frictionless_ball_slides_along_a_steep_trench_at_its_speed(make_scene, tmp_path, dt):
+    # a one-node trench along z, 4 m deep on 0.5 m cells (faces y = 8 |x| - 4), a frictionless,
+    # inelastic ball resting in it against both faces (centre r sqrt(1 + 8^2) above the crease) sent
+    # along it at 3 m/s: nothing acts along z, so it keeps 3 m/s and travels 3 m in 1 s, never gaining
+    # energy. (Taking its velocity off one face at a time, it gathered speed down into the V; the
+    # lift out of it cost more than it had, and it was stopped: 1.2 m in 1 s at dt = 1/30.)
+    from engine.dem import write_dem
+
+    heights = np.zeros((41, 9))  # (rows along z, columns along x: the trench is column 4, x = 0)
+    heights[:, 4] = -4.0
+    write_dem(tmp_path / "trench.asc", heights, 0.5)
+    r = 0.1
+    y = -4.0 + r * math.sqrt(65.0) + 1e-6
+    s = _scene(make_scene, f'file = "{tmp_path / "trench.asc"}"',
+               f"position = [[0.0, {y!r}, -8.0]], velocity = [[0.0, 0.0, 3.0]], radius = {r}, restitution = 0.0, "
+               "friction = 0.0", dt=dt)
+    b = s.component("p", ParticleBlock)
+    t = s.component("ground", Terrain)
+    z0 = b.position[0, 2]
+    start = 0.5 * 9.0 + G * y
+    for _ in range(round(1.0 / dt)):
+        s.step(1)
+        x = b.position[0]
+        assert x[1] >= t.height_at(x[0], x[2]), "the centre ends above the surface"
+        assert 0.5 * b.velocity[0] @ b.velocity[0] + G * x[1] <= start + 1e-9, "no energy gained"
+    assert b.velocity[0, 2] == pytest.approx(3.0, rel=1e-9)
+    assert b.position[0, 2] - z0 == pytest.approx(3.0 * s.time, rel=1e-9)
+
+
 def _dykstra(v, normals, rounds=20000):
     """The projection of v onto the cone {w : w . n_k >= 0} by Dykstra's alternating projections (an
     independent reference: it converges to the nearest point of an intersection of convex sets)."""
