@@ -15,9 +15,11 @@ misses, and the study prints by how much:
   e = 1. Printed: K after / K before - 1, for e = 1 (every approach an impact; with the default 6
   sweeps and with 100: the gain is the solved targets', not the sweeps' error) and for e = 0.9
   with the narrowphase's defaults.
-* ``edge``: a frictionless, inelastic ball of r = 0.5 m sliding at 3 m/s over a plateau's edge
-  into a 60 degree face (terrain collision only, 0.5 m cells). Expected: its energy never rises.
-  Printed: the largest rise of energy per unit mass above the start, J/kg.
+* ``edge``: a frictionless, inelastic ball of r = 0.5 m sliding at 3 m/s, and at 1 m/s, over a
+  plateau's edge into a 60 degree face (terrain collision only, 0.5 m cells). Expected: its energy
+  never rises. Printed: the largest rise of energy per unit mass above the start, J/kg (the slow
+  ball rolls round the edge, pushed out along the line from the edge to its centre each substep
+  without its velocity changing).
 * ``cone``: the same ball climbing a cone 1.2 m high (slope 0.8), 0.3 m off its axis, for r = 0.5,
   0.25 and 0.1 m. Expected: no rise. Printed: the largest rise above the lowest energy so far,
   J/kg (a sphere crossing onto a triangle a substep late is pushed out along the tilted line to
@@ -117,11 +119,11 @@ def _glide(heights: np.ndarray, x: list[float], v: list[float], r: float, h: flo
     return np.array(energy)
 
 
-def edge() -> float:
+def edge(speed: float = 3.0) -> float:
     xs = np.arange(81) * 0.5
     heights = np.tile(np.where(xs <= 10.0, 0.0, -(xs - 10.0) * math.tan(math.radians(60.0))), (9, 1))
-    e = _glide(heights, [7.0, 0.5, 2.0], [3.0, 0.0, 0.0], 0.5, 1 / 120, 2.0)
-    start = 0.5 * 9.0 - G * 0.5
+    e = _glide(heights, [7.0, 0.5, 2.0], [speed, 0.0, 0.0], 0.5, 1 / 120, 2.0 * 3.0 / speed)
+    start = 0.5 * speed * speed - G * 0.5
     return float(max(e.max() - start, 0.0))
 
 
@@ -292,6 +294,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         "impacts_gain_e1_100_sweeps": impacts(1.0, 0.0, 100),
         "impacts_gain_e09_defaults": impacts(0.9, None),
         "edge_rise_j_per_kg": edge(),
+        "edge_slow_rise_j_per_kg": edge(1.0),
         "cone_rise_j_per_kg": {str(r): cone(r) for r in (0.5, 0.25, 0.1)},
         "heavy_speed_m_s": speed,
         "heavy_moved_m": moved,
@@ -315,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     sweeps = out["impacts_gain_e1_100_sweeps"]
     print(f"impacts: K gain {out['impacts_gain_e1']:+.1%} with e = 1 ({sweeps:+.1%} with 100 sweeps), "
           f"{out['impacts_gain_e09_defaults']:+.1%} with e = 0.9 and the defaults")
-    print(f"edge: largest energy rise {out['edge_rise_j_per_kg']:.3g} J/kg")
+    print(f"edge: largest energy rise {out['edge_rise_j_per_kg']:.3g} J/kg at 3 m/s, "
+          f"{out['edge_slow_rise_j_per_kg']:.3g} J/kg at 1 m/s")
     print("cone: largest rise above the lowest energy so far "
           + ", ".join(f"{v:.3g} J/kg (r = {k} m)" for k, v in out["cone_rise_j_per_kg"].items()))
     print(f"heavy: a ball 1e4 times heavier reports up to {out['heavy_speed_m_s']:.3g} m/s, moving "

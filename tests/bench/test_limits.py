@@ -8,8 +8,8 @@ from benchmarks.limits import edge, impacts, run
 def test_the_limits_study_runs_and_reports_every_case():
     out = run(quick=True)
     assert set(out) == {"impacts_gain_e1", "impacts_gain_e1_100_sweeps", "impacts_gain_e09_defaults",
-                        "edge_rise_j_per_kg", "cone_rise_j_per_kg", "heavy_speed_m_s", "heavy_moved_m",
-                        "bowl_rise_m", "cell_step_ratio", "slide_drag_speed_error", "rebound_error"}
+                        "edge_rise_j_per_kg", "edge_slow_rise_j_per_kg", "cone_rise_j_per_kg", "heavy_speed_m_s",
+                        "heavy_moved_m", "bowl_rise_m", "cell_step_ratio", "slide_drag_speed_error", "rebound_error"}
     assert all(math.isfinite(v) for v in out["cone_rise_j_per_kg"].values())
     assert out["cell_step_ratio"] > 0.0
     # without friction the sliding ball reaches the closed form's terminal speed (the drag's fixed point)
