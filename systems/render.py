@@ -199,10 +199,11 @@ def load_flake_mesh(scene: Any, raw: str) -> tuple[np.ndarray, np.ndarray, np.nd
         v, t = load_obj_mesh(path)
     except LawineError as err:
         return str(err)
-    # a flake is drawn at its particle's radius: the mesh stands for a unit one (its vertices within
-    # about 1 of its origin), and it must have some area to be seen at all
+    # a flake is drawn at its particle's radius: the mesh stands for a unit one (the vertices its faces
+    # use within about 1 of its origin; a loose vertex is not drawn), and it must have some area to be
+    # seen at all
     area = 0.5 * np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1).sum()
-    reach = float(np.linalg.norm(v, axis=1).max())
+    reach = float(np.linalg.norm(v[np.unique(t)], axis=1).max())
     if not area > 1e-12 * max(reach, 1.0) ** 2:
         return f"{path}: its faces have no area: a flake drawn from it is invisible"
     if not 0.05 <= reach <= 20.0:

@@ -117,6 +117,8 @@ def test_missing_or_broken_flake_mesh_is_a_scene_error_naming_file_and_key(make_
     ("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", "its faces have no area: a flake drawn from it is invisible"),
     ("v 0 0 0\nv 100 0 0\nv 0 100 0\nf 1 2 3\n", "its farthest vertex is 100 from its origin"),
     ("v 0 0 0\nv 0.001 0 0\nv 0 0.001 0\nf 1 2 3\n", "its farthest vertex is 0.001 from its origin"),
+    # (a loose vertex, drawn by no face, neither makes it large enough nor too large)
+    ("v 0 0 0\nv 0.001 0 0\nv 0 0.001 0\nv 1 0 0\nf 1 2 3\n", "its farthest vertex is 0.001 from its origin"),
     ("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",
      "line 2: the x of this vertex is nan, not a finite number within 1e+09 m (check the file's units)"),
 ])
@@ -135,6 +137,15 @@ def test_a_flake_mesh_that_cannot_stand_for_a_flake_is_refused(make_scene, tmp_p
     (problem,) = err.value.problems
     assert problem.key == "systems.render.flake_mesh" and said in problem.message
     assert "terrain" not in problem.message
+
+
+def test_a_loose_vertex_far_out_does_not_refuse_a_flake_mesh(make_scene, tmp_path):
+    mesh = tmp_path / "octa.obj"
+    mesh.write_text("v 1 0 0\nv -1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nv 0 0 -1\nv 100 0 0\n"
+                    "f 1 3 5\nf 3 2 5\nf 2 4 5\nf 4 1 5\nf 3 1 6\nf 2 3 6\nf 4 2 6\nf 1 4 6\n")
+    s = make_scene(f'[systems.integrate]\n[systems.render]\nflake_mesh = "{mesh}"\n'
+                   "[[entities]]\nparticles = { position = [[0.0, 0.0, 0.0]] }\n")
+    s.close()
 
 
 def test_a_two_sided_mesh_keeps_a_normal_per_side():
