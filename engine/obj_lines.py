@@ -53,10 +53,12 @@ AXES = ("x", "y", "z")
 
 
 class ObjText(NamedTuple):
-    """How to read an OBJ file's text: its encoding, and whether it starts with a byte-order mark."""
+    """How to read an OBJ file's text: its encoding, whether it starts with a byte-order mark, and
+    whether it holds a NUL byte (no text file does: binary data, or UTF-16 or UTF-32 text)."""
 
     encoding: str
     bom: bool
+    nul: bool = False
 
 
 def _open_binary(path: Path) -> IO[bytes]:
@@ -69,13 +71,15 @@ def _text(path: Path) -> ObjText:
         bom = f.read(len(codecs.BOM_UTF8)) == codecs.BOM_UTF8
         f.seek(len(codecs.BOM_UTF8) if bom else 0)
         decoder = codecs.getincrementaldecoder("utf-8")()
+        nul = False
         try:
             for chunk in iter(lambda: f.read(1 << 20), b""):
+                nul = nul or b"\x00" in chunk
                 decoder.decode(chunk)
             decoder.decode(b"", final=True)
         except UnicodeDecodeError:
-            return ObjText("latin-1", bom)
-    return ObjText("utf-8", bom)
+            return ObjText("latin-1", bom, nul or b"\x00" in chunk)
+    return ObjText("utf-8", bom, nul)
 
 
 def _lines(path: Path, text: ObjText) -> Iterator[str]:
@@ -95,6 +99,9 @@ def obj_statements(path: Path, error: type[LawineError]) -> Iterator[str]:
     a broken gzip stream, names the file)."""
     try:
         text = _text(path)
+        if text.nul:
+            raise error(f"{path}: holds NUL bytes: not an OBJ text file (binary data, or UTF-16 text: save it "
+                        "as UTF-8 or ASCII)")
         vertices = 0
         xyz = array("d")  # every vertex so far, for splitting the faces a fan would get wrong
         for number, line in enumerate(_lines(path, text), 1):

@@ -274,6 +274,15 @@ def test_obj_that_is_not_a_surface(make_scene, tmp_path, text, message):
         _terrain(make_scene, path)
 
 
+@pytest.mark.parametrize("encoding", ["utf-16", "utf-32"])
+def test_an_obj_in_utf16_is_refused_as_such(make_scene, tmp_path, encoding):
+    # (its 'v' lines were not read: "no vertices", which sent the author looking for the wrong fault)
+    path = tmp_path / "wide.obj"
+    path.write_bytes("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 3\n".encode(encoding))
+    with pytest.raises(SceneError, match=rf"{tmp_path}/wide\.obj: holds NUL bytes: not an OBJ text file"):
+        _terrain(make_scene, path)
+
+
 # -- shipped resources ---------------------------------------------------------------------------------
 def test_shipped_dem_is_a_mountain_slope():
     dem = read_dem(ROOT / "resources" / "slope.asc")
