@@ -172,6 +172,11 @@ def _from_file(values: dict[str, Any], ctx: Context, key: str) -> tuple[Any, ...
     return None
 
 
+#: a terrain with more than this share of its nodes filled in (a DEM's NODATA, nodes under no face of an
+#: OBJ mesh) is warned of
+MOSTLY_FILLED = 0.5
+
+
 @entity_table("terrain", SCHEMA, "a heightfield terrain from a DEM, an OBJ mesh or a height function")
 def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, build: EntityBuild) -> None:
     from components.terrain import Terrain
@@ -245,5 +250,12 @@ def build_terrain(values: dict[str, Any], ctx: Context, key: str, scene: Scene, 
         projection=projection,
         inputs=inputs,
     )
+    if nodata is not None and nodata.mean() > MOSTLY_FILLED:
+        # (two small patches far apart make a large grid that is nearly all fill: likely not meant)
+        dem = Path(values["file"]).suffix.lower() == ".asc"
+        where = "have data" if dem else "lie under a face of the mesh"
+        scene.report_warning(f"{key}.file", f"{values['file']}: only {int((~nodata).sum()):,} of the grid's "
+                                            f"{nodata.size:,} nodes {where}; the rest are filled from their "
+                                            "neighbours (NODATA in the maps): is that the surface meant?")
     build.components.append(terrain)
     scene.resources.setdefault("terrain", terrain)

@@ -274,6 +274,28 @@ def test_obj_that_is_not_a_surface(make_scene, tmp_path, text, message):
         _terrain(make_scene, path)
 
 
+@pytest.mark.parametrize(("holes", "warned"), [(0, False), (3, False), (6, True)])
+def test_a_terrain_mostly_filled_in_is_warned_of(make_scene, tmp_path, holes, warned):
+    # a 3 x 3 DEM with `holes` NODATA nodes of 9, and an OBJ of two small triangles 300 m apart (a grid
+    # of some 90,000 nodes, six under a face): filled from their neighbours, likely not the surface meant
+    values = [str(float(k)) for k in range(9)]
+    for k in range(holes):
+        values[k] = "-9999"
+    dem = tmp_path / "holes.asc"
+    dem.write_text("ncols 3\nnrows 3\nxllcorner 0\nyllcorner 0\ncellsize 1\nNODATA_value -9999\n"
+                   + "\n".join(" ".join(values[3 * r:3 * r + 3]) for r in range(3)) + "\n")
+    s = make_scene(f"[[entities]]\nname = 'g'\nterrain = {{ file = '{dem}' }}\n")
+    said = [w for w in s.warnings if w.key == "entities[0].terrain.file"]
+    assert bool(said) == warned, said
+    if warned:
+        assert f"only {9 - holes} of the grid's 9 nodes have data" in said[0].message
+    mesh = tmp_path / "far.obj"
+    mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 0 1\nv 300 0 300\nv 301 0 300\nv 300 0 301\nf 1 2 3\nf 4 5 6\n")
+    s = make_scene(f"[[entities]]\nname = 'g'\nterrain = {{ file = '{mesh}' }}\n")
+    (said,) = [w for w in s.warnings if w.key == "entities[0].terrain.file"]
+    assert "nodes lie under a face of the mesh" in said.message
+
+
 @pytest.mark.parametrize("encoding", ["utf-16", "utf-32"])
 def test_an_obj_in_utf16_is_refused_as_such(make_scene, tmp_path, encoding):
     # (its 'v' lines were not read: "no vertices", which sent the author looking for the wrong fault)
