@@ -272,19 +272,25 @@ def support_at(heights, x0, z0, cell, x, y, z, r):  # pragma: no cover - compile
     f_in, fi, fj, ffu, ffw = _locate(heights, x0, z0, cell, fx, fz)
     if not f_in or (fi == i and fj == j and (ffw >= ffu) == (fw >= fu)):
         return True, h, nx, ny, nz  # (over the same triangle, or off the extent: the plane)
-    hf, _, _ = _triangle(heights, fi, fj, ffu, ffw)
+    hf, fgx, fgz = _triangle(heights, fi, fj, ffu, ffw)
     if not hf < fy - 1e-9 * (1.0 + abs(fy)):
         return True, h, nx, ny, nz  # (the neighbour is not lower: a concave crease or flush)
     # the nearest point of the triangle, and of the one under the foot: the sphere touches whichever is
     # nearer (across a fold too slight to tell, the neighbour's face; past a real edge, the edge)
     a, b, c = _corner_points(heights, x0, z0, cell, i, j, 0 if fw >= fu else 1)
     qx, qy, qz = _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
-    a, b, c = _corner_points(heights, x0, z0, cell, fi, fj, 0 if ffw >= ffu else 1)
-    kx, ky, kz = _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
     ux, uy, uz = x - qx, y - qy, z - qz
     dist = math.sqrt(ux * ux + uy * uy + uz * uz)
-    wx, wy, wz = x - kx, y - ky, z - kz
-    dist_foot = math.sqrt(wx * wx + wy * wy + wz * wz)
+    # (the foot's triangle is no nearer than its plane: where that is as far, its nearest point is not
+    # looked for; a real edge's steep face below)
+    fax, faz = -fgx / cell, -fgz / cell
+    plane_far = abs(y - (hf - fax * (x - fx) - faz * (z - fz))) / math.sqrt(fax * fax + 1.0 + faz * faz)
+    dist_foot = math.inf
+    if plane_far < dist:
+        a, b, c = _corner_points(heights, x0, z0, cell, fi, fj, 0 if ffw >= ffu else 1)
+        kx, ky, kz = _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+        wx, wy, wz = x - kx, y - ky, z - kz
+        dist_foot = math.sqrt(wx * wx + wy * wy + wz * wz)
     if dist_foot < dist:
         if dist_foot - r < d:
             return True, h, nx, ny, nz  # (never deeper than the plane it replaces: the plane)
