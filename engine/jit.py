@@ -104,7 +104,10 @@ def _choose_cache_dir() -> bool:
         folder = base / stamp
         if _writable(folder):
             os.environ["NUMBA_CACHE_DIR"] = str(folder)
-            os.utime(folder)  # (used now: kept from pruning)
+            try:
+                os.utime(folder)  # (used now: kept from pruning)
+            except OSError:
+                pass
             _prune(base, stamp)
             return True
     return False
