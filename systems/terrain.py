@@ -410,25 +410,30 @@ def _contact(px, py, pz, vx, vy, vz, s, nx, ny, nz, ri, e_i, mu_i, heights, x0, 
     first = (nx, ny, nz)  # (the contact's own face)
     ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
     if ok and (py - s) * ny - ri < 0.0:
-        return _reproject(px, py, pz, vx, vy, vz, first, start, began, heights, x0, z0, cell, ri, gy)
+        return _reproject(px, py, pz, vx, vy, vz, first, (s, nx, ny, nz), start, began, heights, x0, z0, cell,
+                          ri, gy)
     return px, py, pz, vx, vy, vz
 
 
 @njit
-def _reproject(px, py, pz, vx, vy, vz, first, start, began, heights, x0, z0, cell, ri, gy):  # pragma: no cover
-    """:func:`_contact`'s re-projection, for a centre its contact left inside the triangle now under it:
-    out along that triangle's normal, up to :data:`REPROJECTIONS` times, the velocity losing its part
-    into every face met so far, the contact's own (``first``) too (:func:`_into_cone`: in a V, taking
-    it off one face at a time left the part into the other, and a ball sliding along a steep gully
-    gathered speed down into it); a centre still under the surface then is wedged (:func:`_wedged`,
-    from ``start``, where the contact began, or ``began``, where the substep did)."""
-    faces = np.empty((REPROJECTIONS + 1, 3))
-    faces[0, 0], faces[0, 1], faces[0, 2] = first
+def _reproject(px, py, pz, vx, vy, vz, first, under, start, began, heights, x0, z0, cell, ri,
+               gy):  # pragma: no cover - compiled
+    """:func:`_contact`'s re-projection, for a centre its contact left inside the triangle now under it
+    (``under``: that triangle's support, ``(s, nx, ny, nz)``): out along that triangle's normal, up to
+    :data:`REPROJECTIONS` times, the velocity losing its part into every face met so far, the
+    contact's own (``first``) too (:func:`_into_cone`: in a V, taking it off one face at a time left
+    the part into the other, and a ball sliding along a steep gully gathered speed down into it); a
+    centre still under the surface then is wedged (:func:`_wedged`, from ``start``, where the contact
+    began, or ``began``, where the substep did). (Half the resting contacts on a plain slope come here,
+    a rounding's depth inside their own face: no array is made, and the cone of one face is its plane.)"""
+    faces = (first, first, first)
     met = 1
+    s, nx, ny, nz = under
     for k in range(REPROJECTIONS + 1):
-        ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
-        if not ok:
-            break
+        if k > 0:
+            ok, s, nx, ny, nz = support_at(heights, x0, z0, cell, px, py, pz, ri)
+            if not ok:
+                break
         d = (py - s) * ny - ri
         if d >= 0.0:
             break
@@ -441,7 +446,17 @@ def _reproject(px, py, pz, vx, vy, vz, first, start, began, heights, x0, z0, cel
         px -= d * nx
         py -= d * ny
         pz -= d * nz
-        faces[met, 0], faces[met, 1], faces[met, 2] = nx, ny, nz
+        if met == 1 and (nx, ny, nz) == first:  # (its own face again, a rounding deep: its plane)
+            wn = vx * nx + vy * ny + vz * nz
+            if wn < 0.0:
+                vx -= wn * nx
+                vy -= wn * ny
+                vz -= wn * nz
+            if k == REPROJECTIONS - 1 and d > -1e-6 * ri:
+                break  # (a last push by a rounding cannot leave the centre under the surface)
+            continue
+        face = (nx, ny, nz)
+        faces = (faces[0], face if met == 1 else faces[1], face if met == 2 else faces[2])
         met += 1
         vx, vy, vz = _into_cone(vx, vy, vz, faces, met)
     return px, py, pz, vx, vy, vz
@@ -455,8 +470,9 @@ def _wedged(start, began, heights, x0, z0, cell, ri, gy):  # pragma: no cover - 
     a heightfield), and its velocity loses its part into any triangle it was lifted clear of or
     touches, exactly (:func:`_into_cone`). The lift is not along the faces' normals, so it is paid
     from that speed: ``2 g t`` off ``v^2``. Where the speed cannot pay for it, the particle goes back
-    to where its substep began (``began``, where it was clear), at rest. Either way it only loses
-    energy (no bounce, no friction in a wedge)."""
+    to where its substep began (``began``), at rest, when it was clear there; so it only loses energy
+    (no bounce, no friction in a wedge). (Where it was not, set down overlapping a face, it is lifted
+    clear at rest: the one case that gains, as pushing out any overlap does.)"""
     px, py, pz, vx, vy, vz = start
     normals = np.empty((18, 3))
     lift, touching = clear_lift(heights, x0, z0, cell, px, py, pz, ri, normals)
@@ -468,7 +484,12 @@ def _wedged(start, began, heights, x0, z0, cell, ri, gy):  # pragma: no cover - 
     speed2 = vx * vx + vy * vy + vz * vz
     left = speed2 + 2.0 * gy * lift  # (g_y < 0: the lift's cost, 2 g t per unit mass in v^2)
     if left < 0.0:
-        return began[0], began[1], began[2], 0.0, 0.0, 0.0
+        back, _ = clear_lift(heights, x0, z0, cell, began[0], began[1], began[2], ri, normals)
+        if back == 0.0:
+            return began[0], began[1], began[2], 0.0, 0.0, 0.0
+        # (the substep began inside too, or off this terrain: a particle set down overlapping a face
+        # stayed frozen there. Lifted clear at rest, once, like any overlap pushed out)
+        return px, py + lift, pz, 0.0, 0.0, 0.0
     scale = math.sqrt(left / speed2) if speed2 > 0.0 else 0.0
     return px, py + lift, pz, vx * scale, vy * scale, vz * scale
 
@@ -478,7 +499,8 @@ def _feasible(wx, wy, wz, normals, count):  # pragma: no cover - compiled
     """Whether w moves into none of the first ``count`` normals (w . n_k >= 0, to rounding)."""
     scale = 1e-12 * (abs(wx) + abs(wy) + abs(wz))
     for k in range(count):
-        if wx * normals[k, 0] + wy * normals[k, 1] + wz * normals[k, 2] < -scale:
+        n = normals[k]
+        if wx * n[0] + wy * n[1] + wz * n[2] < -scale:
             return False
     return True
 
@@ -486,28 +508,31 @@ def _feasible(wx, wy, wz, normals, count):  # pragma: no cover - compiled
 @njit
 def _into_cone(vx, vy, vz, normals, count):  # pragma: no cover - compiled
     """The velocity nearest to v that moves into none of the first ``count`` unit normals n_k (rows of
-    ``normals``): the Euclidean projection onto the convex cone ``{w : w . n_k >= 0}``. In 3-d it lies
-    on a face of the cone: v itself, v less its part along one n_k, its part along the edge
-    ``n_k x n_l`` of two, or 0; each candidate that is in the cone is tried and the nearest kept. It is
-    never faster than v (a projection onto a convex set holding 0), so a wedged particle only loses
-    energy."""
+    ``normals``, an array or a tuple of 3-tuples): the Euclidean projection onto the convex cone
+    ``{w : w . n_k >= 0}``. In 3-d it lies on a face of the cone: v itself, v less its part along one
+    n_k, its part along the edge ``n_k x n_l`` of two, or 0; each candidate that is in the cone is
+    tried and the nearest kept. It is never faster than v (a projection onto a convex set holding 0),
+    so a wedged particle only loses energy."""
     if _feasible(vx, vy, vz, normals, count):
         return vx, vy, vz
     bx = by = bz = 0.0
     best = vx * vx + vy * vy + vz * vz  # (w = 0 is always in the cone)
     for k in range(count):
-        vn = vx * normals[k, 0] + vy * normals[k, 1] + vz * normals[k, 2]
+        n = normals[k]
+        vn = vx * n[0] + vy * n[1] + vz * n[2]
         if vn >= 0.0:
             continue
-        wx, wy, wz = vx - vn * normals[k, 0], vy - vn * normals[k, 1], vz - vn * normals[k, 2]
+        wx, wy, wz = vx - vn * n[0], vy - vn * n[1], vz - vn * n[2]
         cost = vn * vn
         if cost < best and _feasible(wx, wy, wz, normals, count):
             bx, by, bz, best = wx, wy, wz, cost
     for k in range(count):
         for m in range(k + 1, count):
-            ux = normals[k, 1] * normals[m, 2] - normals[k, 2] * normals[m, 1]
-            uy = normals[k, 2] * normals[m, 0] - normals[k, 0] * normals[m, 2]
-            uz = normals[k, 0] * normals[m, 1] - normals[k, 1] * normals[m, 0]
+            a = normals[k]
+            b = normals[m]
+            ux = a[1] * b[2] - a[2] * b[1]
+            uy = a[2] * b[0] - a[0] * b[2]
+            uz = a[0] * b[1] - a[1] * b[0]
             norm = math.sqrt(ux * ux + uy * uy + uz * uz)
             if norm < 1e-9:
                 continue  # (one plane twice)

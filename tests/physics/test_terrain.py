@@ -1463,6 +1463,26 @@ def test_a_frictionless_ball_slides_along_a_steep_trench_at_its_speed(make_scene
     assert b.position[0, 2] - z0 == pytest.approx(3.0 * s.time, rel=1e-9)
 
 
+def test_a_ball_set_down_deep_in_a_steep_trench_is_pushed_out_not_frozen(make_scene, tmp_path):
+    # its centre above the surface but overlapping both faces of a one-node trench by most of its radius,
+    # at rest: the lift out of the crease costs more than its speed, and the substep began just as deep,
+    # so going back there froze it, inside, for good. It is lifted clear, and then it rests in the V.
+    from engine.dem import write_dem
+
+    heights = np.zeros((41, 9))
+    heights[:, 4] = -4.0
+    write_dem(tmp_path / "trench.asc", heights, 0.5)
+    r = 0.1
+    s = _scene(make_scene, f'file = "{tmp_path / "trench.asc"}"',
+               f"position = [[0.02, -3.65, 0.0]], radius = {r}, restitution = 0.0, friction = 0.0", dt=1 / 30)
+    b = s.component("p", ParticleBlock)
+    s.step(1)
+    face = 8.0 * abs(b.position[0, 0]) - 4.0  # (the faces y = 8 |x| - 4: the one under the centre)
+    assert (b.position[0, 1] - face) / math.sqrt(65.0) >= r * (1.0 - 1e-9), "clear of the face under it"
+    s.step(60)
+    assert b.position[0, 1] > -3.65 + 0.3 and np.abs(b.velocity[0]).max() < 0.5
+
+
 def _dykstra(v, normals, rounds=20000):
     """The projection of v onto the cone {w : w . n_k >= 0} by Dykstra's alternating projections (an
     independent reference: it converges to the nearest point of an intersection of convex sets)."""
