@@ -80,14 +80,19 @@ def source_stamp(root: Path, packages: tuple[str, ...] = PACKAGES) -> str:
     return digest.hexdigest()[:16]
 
 
+def _is_stamp(name: str) -> bool:
+    """Whether a folder name is a :func:`source_stamp`."""
+    return len(name) == 16 and all(c in "0123456789abcdef" for c in name)
+
+
 def _prune(base: Path, keep: str) -> None:
     """Remove the stamp folders under ``base`` other than ``keep`` unused for :data:`STALE_S` (best effort)."""
     now = time.time()
     try:
         for entry in os.scandir(base):
             name = entry.name
-            if (name != keep and len(name) == 16 and all(c in "0123456789abcdef" for c in name)
-                    and entry.is_dir(follow_symlinks=False) and now - entry.stat().st_mtime > STALE_S):
+            if (name != keep and _is_stamp(name) and entry.is_dir(follow_symlinks=False)
+                    and now - entry.stat().st_mtime > STALE_S):
                 shutil.rmtree(entry.path, ignore_errors=True)
     except OSError:
         pass
@@ -96,6 +101,8 @@ def _prune(base: Path, keep: str) -> None:
 def _choose_cache_dir() -> bool:
     stamp = source_stamp(Path(__file__).resolve().parent.parent)
     given = os.environ.get("NUMBA_CACHE_DIR")
+    if given and _is_stamp(Path(given).name):
+        given = str(Path(given).parent)  # (a stamp folder this module chose for a parent process: its base)
     bases = ([Path(given)] if given else []) + [
         Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "lawine" / "numba",
         Path(tempfile.gettempdir()) / f"lawine-numba-{os.getuid() if hasattr(os, 'getuid') else 'user'}",

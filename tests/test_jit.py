@@ -65,3 +65,16 @@ def test_stamp_folders_unused_for_a_week_are_pruned_and_nothing_else(tmp_path):
         os.utime(folder, (past, past))
     _prune(tmp_path, keep.name)
     assert not old.exists() and recent.exists() and other.exists() and keep.exists()
+
+
+def test_a_child_process_uses_its_parents_cache_folder_not_one_inside_it(tmp_path):
+    # (the folder chosen was written back into NUMBA_CACHE_DIR, and a child took it for its base:
+    # base/stamp/stamp, compiling everything again)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    child = ("import os, subprocess, sys, engine.jit; print(os.environ['NUMBA_CACHE_DIR']); sys.stdout.flush(); "
+             "subprocess.run([sys.executable, '-c', 'import os, engine.jit; print(os.environ[\"NUMBA_CACHE_DIR\"])'], "
+             "check=True)")
+    out = subprocess.run([sys.executable, "-c", child], cwd=ROOT, env=env, capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert len(out) == 2 and out[0] == out[1] and Path(out[0]).parent == tmp_path / "cache", out
+
