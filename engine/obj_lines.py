@@ -77,8 +77,9 @@ def _text(path: Path) -> ObjText:
                 nul = nul or b"\x00" in chunk
                 decoder.decode(chunk)
             decoder.decode(b"", final=True)
-        except UnicodeDecodeError:
-            return ObjText("latin-1", bom, nul or b"\x00" in chunk)
+        except UnicodeDecodeError:  # (Latin-1 then; the rest is still looked through for a NUL byte)
+            nul = nul or b"\x00" in chunk or any(b"\x00" in rest for rest in iter(lambda: f.read(1 << 20), b""))
+            return ObjText("latin-1", bom, nul)
     return ObjText("utf-8", bom, nul)
 
 

@@ -174,7 +174,7 @@ def fold_peaks(moving_volume, moving_mass, moving_momentum, cell_area, packing, 
             p2 = moving_momentum[j, i, 2]
             # |p| scaled by its largest component, so its square does not overflow before the root
             big = max(abs(p0), abs(p1), abs(p2))
-            u = big * math.sqrt((p0 / big) ** 2 + (p1 / big) ** 2 + (p2 / big) ** 2) / m if big > 0.0 else 0.0
+            u = big / m * math.sqrt((p0 / big) ** 2 + (p1 / big) ** 2 + (p2 / big) ** 2) if big > 0.0 else 0.0
             pressure = packing * m / vol * u * u * 1e-3
             if depth > max_flow_depth[j, i] and math.isfinite(depth):
                 max_flow_depth[j, i] = depth

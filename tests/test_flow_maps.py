@@ -695,6 +695,10 @@ def test_peaks_of_huge_finite_momenta_are_exact_or_left_out_never_inf():
     fold_peaks(volume, mass, momentum, 4.0, 0.5, depth, speed, pressure)
     assert speed[0, 0] == pytest.approx(5e150, rel=1e-15) and pressure[0, 0] == 7.0
     assert depth[0, 0] == 2.0 / (4.0 * 0.5)
+    # a finite speed whose |p| alone is near the float range: U = |(1.5e308, 1.5e308, 0)| / 1e10
+    fold_peaks(np.ones((1, 1)), np.array([[1e10]]), np.array([[[1.5e308, 1.5e308, 0.0]]]), 4.0, 0.5,
+               np.zeros((1, 1)), (big := np.zeros((1, 1))), np.zeros((1, 1)))
+    assert big[0, 0] == pytest.approx(1.5e298 * math.sqrt(2.0), rel=1e-15)
     # the ordinary cell: U = 10 / 3 m/s, p = 0.5 * 3 / 1 * U^2 / 1000 kPa
     assert speed[0, 1] == pytest.approx(10.0 / 3.0, rel=1e-15)
     assert pressure[0, 1] == pytest.approx(0.5 * 3.0 * (10.0 / 3.0) ** 2 / 1000.0, rel=1e-15)

@@ -296,11 +296,14 @@ def test_a_terrain_mostly_filled_in_is_warned_of(make_scene, tmp_path, holes, wa
     assert "nodes lie under a face of the mesh" in said.message
 
 
-@pytest.mark.parametrize("encoding", ["utf-16", "utf-32"])
+@pytest.mark.parametrize("encoding", ["utf-16", "utf-32", "latin-1 first"])
 def test_an_obj_in_utf16_is_refused_as_such(make_scene, tmp_path, encoding):
-    # (its 'v' lines were not read: "no vertices", which sent the author looking for the wrong fault)
+    # (its 'v' lines were not read: "no vertices", which sent the author looking for the wrong fault;
+    # and a NUL byte after a byte that is not UTF-8 was not looked for)
     path = tmp_path / "wide.obj"
-    path.write_bytes("v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 3\n".encode(encoding))
+    text = "v 0 0 0\nv 1 0 0\nv 1 0 1\nf 1 2 3\n"
+    path.write_bytes(b"# caf\xe9\n" + b"\n" * (1 << 20) + text.encode("utf-16") if encoding == "latin-1 first"
+                     else text.encode(encoding))
     with pytest.raises(SceneError, match=rf"{tmp_path}/wide\.obj: holds NUL bytes: not an OBJ text file"):
         _terrain(make_scene, path)
 
