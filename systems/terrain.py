@@ -446,7 +446,8 @@ def _reproject(px, py, pz, vx, vy, vz, first, under, start, began, heights, x0, 
         px -= d * nx
         py -= d * ny
         pz -= d * nz
-        if met == 1 and (nx, ny, nz) == first:  # (its own face again, a rounding deep: its plane)
+        if met == 1 and abs(nx - first[0]) + abs(ny - first[1]) + abs(nz - first[2]) < 1e-12:
+            # (its own face again, or one in its plane, a rounding deep: that plane)
             wn = vx * nx + vy * ny + vz * nz
             if wn < 0.0:
                 vx -= wn * nx
