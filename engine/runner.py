@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.errors import LawineError, Problem, SceneError, SystemFailedError, printable
+from engine.scenefile import MAX_STEPS
 
 __all__ = ["RunResult", "configure", "main", "run_scene"]
 
@@ -98,21 +99,20 @@ class RunResult:
 
 def _steps_for(scene, duration: float | None, steps: int | None) -> int:
     if steps is not None:
-        if steps < 0 or steps > 100_000_000:
-            raise LawineError(f"--steps: expected 0..100000000, found {steps}")
+        if steps < 0 or steps > MAX_STEPS:
+            raise LawineError(f"--steps: expected 0..{MAX_STEPS}, found {steps}")
         return steps
     d = scene.duration if duration is None else duration
     if not math.isfinite(d) or d < 0:
         raise LawineError(f"--duration: expected a finite number >= 0, found {d}")
     steps_needed = d / scene.dt
-    if steps_needed > 100_000_000:
-        where = "--duration" if duration is not None else f"{scene.spec.file}: scene.duration"
+    where = "--duration" if duration is not None else f"{scene.spec.file}: scene.duration"
+    if steps_needed > MAX_STEPS:  # (the bound the scene warns of: engine.scene)
         raise LawineError(
             f"{where}: {d:g} s at dt = {scene.dt:g} s is {steps_needed:.3g} steps; that is surely a mistake"
         )
     n = round(steps_needed)
     if n == 0 and d > 0:
-        where = "--duration" if duration is not None else f"{scene.spec.file}: scene.duration"
         raise LawineError(f"{where}: {d:g} s is less than half a step (dt = {scene.dt:g} s): no step would run")
     return n
 
@@ -271,8 +271,9 @@ def main(args: argparse.Namespace) -> int:
             check_writable_folder(args.maps, "maps", () if args.out is None else (args.out,))
         except LawineError as err:
             raise LawineError(f"--maps {err}") from None
-    if args.record_every is not None and not 1 <= args.record_every <= 100_000_000:
-        raise LawineError(f"--record-every: expected a number of steps from 1 to 100000000, found {args.record_every}")
+    if args.record_every is not None and not 1 <= args.record_every <= MAX_STEPS:
+        raise LawineError(f"--record-every: expected a number of steps from 1 to {MAX_STEPS}, "
+                          f"found {args.record_every}")
     spec = read_scene(args.scene)
     added: str | None = None
     if args.maps is not None:
