@@ -161,10 +161,16 @@ def _corner_points(heights, x0, z0, cell, i, j, lower):  # pragma: no cover - co
 
 
 @njit(inline="always")
+def _nearest_on(heights, x0, z0, cell, i, j, lower, x, y, z):  # pragma: no cover - compiled
+    """The point of triangle ``lower`` of cell (i, j) nearest p (:func:`_corner_points`)."""
+    a, b, c = _corner_points(heights, x0, z0, cell, i, j, lower)
+    return _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+
+
+@njit(inline="always")
 def _distance_to_triangle(heights, x0, z0, cell, i, j, lower, x, y, z):  # pragma: no cover - compiled
     """(distance, unit vector from the triangle's nearest point to p) for triangle ``lower`` of cell (i, j)."""
-    a, b, c = _corner_points(heights, x0, z0, cell, i, j, lower)
-    qx, qy, qz = _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+    qx, qy, qz = _nearest_on(heights, x0, z0, cell, i, j, lower, x, y, z)
     ux, uy, uz = x - qx, y - qy, z - qz
     dist = math.sqrt(ux * ux + uy * uy + uz * uz)
     if dist > 0.0:
@@ -277,8 +283,7 @@ def support_at(heights, x0, z0, cell, x, y, z, r):  # pragma: no cover - compile
         return True, h, nx, ny, nz  # (the neighbour is not lower: a concave crease or flush)
     # the nearest point of the triangle, and of the one under the foot: the sphere touches whichever is
     # nearer (across a fold too slight to tell, the neighbour's face; past a real edge, the edge)
-    a, b, c = _corner_points(heights, x0, z0, cell, i, j, 0 if fw >= fu else 1)
-    qx, qy, qz = _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+    qx, qy, qz = _nearest_on(heights, x0, z0, cell, i, j, 0 if fw >= fu else 1, x, y, z)
     ux, uy, uz = x - qx, y - qy, z - qz
     dist = math.sqrt(ux * ux + uy * uy + uz * uz)
     # (the foot's triangle is no nearer than its plane: where that is as far, its nearest point is not
@@ -287,8 +292,7 @@ def support_at(heights, x0, z0, cell, x, y, z, r):  # pragma: no cover - compile
     plane_far = abs(y - (hf - fax * (x - fx) - faz * (z - fz))) / math.sqrt(fax * fax + 1.0 + faz * faz)
     dist_foot = math.inf
     if plane_far < dist:
-        a, b, c = _corner_points(heights, x0, z0, cell, fi, fj, 0 if ffw >= ffu else 1)
-        kx, ky, kz = _closest_on_triangle(x, y, z, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+        kx, ky, kz = _nearest_on(heights, x0, z0, cell, fi, fj, 0 if ffw >= ffu else 1, x, y, z)
         wx, wy, wz = x - kx, y - ky, z - kz
         dist_foot = math.sqrt(wx * wx + wy * wy + wz * wz)
     if dist_foot < dist:
