@@ -683,17 +683,22 @@ def _corner(py1, axis, sign, es, sy, svx, svy, svz, oy, ovx, ovy, ovz, n_p, n_y,
         u2 = vp * vp + vy * vy - 2.0 * pull * (py1 - y_c)
         if vp > 0.0 and u2 >= 0.0:
             scale = math.sqrt(u2 / (vp * vp + vy * vy)) if vp * vp + vy * vy > 0.0 else 0.0
-            if axis == 0:
-                return True, into * vp * scale, vy * scale, across
-            return True, across, vy * scale, into * vp * scale
+            return (True, *_from_plane(axis, into * vp * scale, vy * scale, across))
     # it does not get up: the impact acts on the velocity the substep began with (it goes back there)
     across = svz if axis == 0 else svx
     vp, vy = svp, svy
     if not seam:
         vp, vy, across = _impact(vp, vy, across, n_p, n_y, e, mu)
+    return (False, *_from_plane(axis, into * vp, vy, across))
+
+
+@njit(inline="always")
+def _from_plane(axis, along, vy, across):  # pragma: no cover - compiled
+    """A velocity given in a crossing's plane (``along`` the crossing axis, 0 for x or 2 for z, ``vy``,
+    and ``across`` it, along the edge) as (vx, vy, vz)."""
     if axis == 0:
-        return False, into * vp, vy, across
-    return False, across, vy, into * vp
+        return along, vy, across
+    return across, vy, along
 
 
 @njit
