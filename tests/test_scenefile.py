@@ -362,10 +362,16 @@ def test_an_exception_without_a_message_is_said_without_an_empty_one():
     assert said.startswith("MemoryError (") and f"{Path(__file__).name}:" in said, said
 
 
-@pytest.mark.parametrize(("settings", "said"), [("duration = 0.04\ndt = 0.1", "less than half a step"),
-                                               ("duration = 0.004", "less than half a step"),
-                                               ("duration = 1e7\ndt = 0.01", "more than 100,000,000 steps")])
-def test_a_duration_of_no_step_or_too_many_is_warned_of_and_refused_only_where_used(tmp_path, settings, said):
+@pytest.mark.parametrize(("settings", "said", "refused"), [
+    ("duration = 0.04\ndt = 0.1", "less than half a step", "0.04 s is less than half a step (dt = 0.1 s): no step "
+                                                          "would run"),
+    ("duration = 0.004", "less than half a step", "0.004 s is less than half a step (dt = 0.00833333 s): no step "
+                                                  "would run"),
+    ("duration = 1e7\ndt = 0.01", "more than 100,000,000 steps", "1e+07 s at dt = 0.01 s is 1e+09 steps; that is "
+                                                                 "surely a mistake"),
+])
+def test_a_duration_of_no_step_or_too_many_is_warned_of_and_refused_only_where_used(tmp_path, settings, said,
+                                                                                      refused):
     """[scene] duration is the default length of a headless run: one shorter than half a step (here at
     dt = 0.1 s, and at the default 1/120 s) is warned of by validate (it said ok), refused by a run that
     would use it, and no obstacle to a run given its own length. So is one of more than 1e8 steps (it
@@ -378,7 +384,7 @@ def test_a_duration_of_no_step_or_too_many_is_warned_of_and_refused_only_where_u
     r = run_lawine("validate", str(path))
     assert r.returncode == 0 and "scene.duration: " in r.stderr and said in r.stderr, r.stderr
     r = run_lawine("run", str(path), "--quiet")
-    assert r.returncode == 2 and "scene.duration: " in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert r.returncode == 2 and r.stderr.strip() == f"lawine: error: {path}: scene.duration: {refused}", r.stderr
     for length in (("--steps", "3"), ("--duration", "0.5")):
         r = run_lawine("run", str(path), "--quiet", *length)
         assert r.returncode == 0, r.stderr
